@@ -56,10 +56,11 @@ RATE_MAX = 1e4      # rad/s: a rate or bias state beyond this is as broken as a 
 
 
 @njit(cache=True, fastmath=_FM)
-def _health(x, P, nseg, chol, fail):
+def _health(x, P, nseg, chol, fail, L):
     """Cheap checks per segment (finite state and diagonal, unit quaternion, diagonal
-    >= -1e-12); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I``. Reasons -> ``fail``."""
-    n = NS * nseg
+    >= -1e-12), O(n); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I`` (O(n^3),
+    ``L`` (n, n) scratch: only its lower triangle is written and read). Reasons -> ``fail``."""
+    n = P.shape[0]
     anyf = False
     for s in range(nseg):
         o = NS * s
@@ -80,7 +81,6 @@ def _health(x, P, nseg, chol, fail):
             anyf = True
     if anyf or not chol:
         return anyf
-    L = np.zeros((n, n))
     for i in range(n):
         for j in range(i + 1):
             acc = P[i, j]
@@ -138,20 +138,18 @@ def _drot_dq(q, v, J):
 
 
 @njit(cache=True, fastmath=_FM)
-def _conj(q):
-    """Quaternion conjugate [w, -x, -y, -z] (a new array)."""
-    qc = np.empty(4)
+def _conj(q, qc):
+    """Quaternion conjugate [w, -x, -y, -z] -> ``qc``."""
     qc[0] = q[0]
     qc[1] = -q[1]
     qc[2] = -q[2]
     qc[3] = -q[3]
-    return qc
 
 
 @njit(cache=True, fastmath=_FM)
-def _drot_t_dq(q, v, J):
-    """d conj(q) v q / dq."""
-    qc = _conj(q)
+def _drot_t_dq(q, v, J, qc):
+    """d conj(q) v q / dq (``qc``: scratch of length 4)."""
+    _conj(q, qc)
     _drot_dq(qc, v, J)
     for i in range(3):
         for j in range(1, 4):
@@ -159,26 +157,27 @@ def _drot_t_dq(q, v, J):
 
 
 @njit(cache=True, fastmath=_FM)
-def _rot_t(q, v, out):
-    qc = _conj(q)
+def _rot_t(q, v, out, qc):
+    _conj(q, qc)
     _rot(qc, v, out)
 
 
 @njit(cache=True, fastmath=_FM)
-def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out):
-    """Eq 9-11 from q (see model.gd_step)."""
+def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out, grad, qc, d, r, J):
+    """Eq 9-11 from q (see model.gd_step). ``grad``, ``qc`` (4), ``d``, ``r`` (3) and
+    ``J`` (3, 4): scratch."""
     for i in range(4):
         out[i] = q[i]
     na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
     if not na > 0.0:
         return
-    grad = np.zeros(4)
-    d = np.zeros(3)
+    for i in range(4):
+        grad[i] = 0.0
+    d[0] = 0.0
+    d[1] = 0.0
     d[2] = -1.0
-    r = np.empty(3)
-    J = np.empty((3, 4))
-    _rot_t(q, d, r)
-    _drot_t_dq(q, d, J)
+    _rot_t(q, d, r, qc)
+    _drot_t_dq(q, d, J, qc)
     for i in range(3):
         for j in range(4):
             J[i, j] -= 2.0 * d[i] * q[j]
@@ -191,8 +190,8 @@ def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out):
         nf = math.sqrt(field[0] * field[0] + field[1] * field[1] + field[2] * field[2])
         for i in range(3):
             d[i] = field[i] / nf
-        _rot_t(q, d, r)
-        _drot_t_dq(q, d, J)
+        _rot_t(q, d, r, qc)
+        _drot_t_dq(q, d, J, qc)
         for i in range(3):
             for j in range(4):
                 J[i, j] -= 2.0 * d[i] * q[j]
@@ -224,7 +223,7 @@ def _triad(q, acc, mag, field, out):
     d = np.zeros(3)
     d[2] = -1.0
     up = np.empty(3)
-    _rot_t(q, d, up)
+    _rot_t(q, d, up, np.empty(4))
     nu = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
     a = np.empty(3)
     for i in range(3):
@@ -283,11 +282,29 @@ def _triad(q, acc, mag, field, out):
 
 @njit(cache=True, fastmath=_FM)
 def _predict(x, P, dt, nseg, pv, gnext, frac):
-    """x, P over dt (in place). Block-diagonal Phi, see model.propagate_segment."""
-    n = NS * nseg
+    """x, P over dt (in place); :func:`_predict_ws` with its scratch allocated here."""
+    _predict_ws(x, P, dt, nseg, pv, gnext, frac, np.empty((2, 4, 4)), np.empty((4, 4, 3)), np.empty((3, 4)))
+
+
+@njit(cache=True, fastmath=_FM)
+def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
+    """x, P over dt (in place). Block-diagonal Phi, see model.propagate_segment.
+
+    ``P`` must be symmetric on entry (every kernel step leaves it so). Per segment only
+    the bias and quaternion rows of ``Phi`` differ from the identity: ``Phi P`` is
+    computed on those 7 rows (all ``n`` columns), ``(Phi P) Phi^T`` on those rows only,
+    and the other rows' new columns are the mirror of the rows just computed (exactly
+    what the column transform would give on a symmetric ``P``). Rows and columns of
+    states beyond the segment blocks change only through these transforms.
+    Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4).
+    """
+    n = P.shape[0]
     sw, sb, tau, sq = pv[0], pv[1], pv[2], pv[3]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
+    Lq, Rd = M44[0], M44[1]
+    D, Jq, Jqw, Jqb = M43[0], M43[1], M43[2], M43[3]
+    dl, qn, t0 = V4[0], V4[1], V4[2]
     for s in range(nseg):
         o = NS * s
         fr = frac[s]
@@ -308,43 +325,35 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
             g = (h * c * nw - sn) / (nw * nw * nw)
             dcf = -h * f
         wv = (wx, wy, wz)
-        dl = np.empty(4)
         dl[0] = c
         dl[1] = f * wx
         dl[2] = f * wy
         dl[3] = f * wz
-        D = np.empty((4, 3))
         for j in range(3):
             D[0, j] = dcf * wv[j]
             for i in range(3):
                 D[1 + i, j] = g * wv[i] * wv[j]
             D[1 + j, j] += f
         qw, qx, qy, qz = x[o + 6], x[o + 7], x[o + 8], x[o + 9]
-        Lq = np.empty((4, 4))
         Lq[0, 0], Lq[0, 1], Lq[0, 2], Lq[0, 3] = qw, -qx, -qy, -qz
         Lq[1, 0], Lq[1, 1], Lq[1, 2], Lq[1, 3] = qx, qw, -qz, qy
         Lq[2, 0], Lq[2, 1], Lq[2, 2], Lq[2, 3] = qy, qz, qw, -qx
         Lq[3, 0], Lq[3, 1], Lq[3, 2], Lq[3, 3] = qz, -qy, qx, qw
-        Rd = np.empty((4, 4))
         a0, a1, a2, a3 = dl[0], dl[1], dl[2], dl[3]
         Rd[0, 0], Rd[0, 1], Rd[0, 2], Rd[0, 3] = a0, -a1, -a2, -a3
         Rd[1, 0], Rd[1, 1], Rd[1, 2], Rd[1, 3] = a1, a0, a3, -a2
         Rd[2, 0], Rd[2, 1], Rd[2, 2], Rd[2, 3] = a2, -a3, a0, a1
         Rd[3, 0], Rd[3, 1], Rd[3, 2], Rd[3, 3] = a3, a2, -a1, a0
-        Jq = np.zeros((4, 3))
         for i in range(4):
             for j in range(3):
                 acc = 0.0
                 for k in range(4):
                     acc += Lq[i, k] * D[k, j]
                 Jq[i, j] = acc
-        Jqw = np.empty((4, 3))
-        Jqb = np.empty((4, 3))
         for i in range(4):
             for j in range(3):
                 Jqw[i, j] = (1.0 - fr) * Jq[i, j]
                 Jqb[i, j] = -fr * Jq[i, j]
-        qn = np.empty(4)
         for i in range(4):
             acc = 0.0
             for k in range(4):
@@ -355,8 +364,7 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
             x[o + 3 + i] *= e
         for i in range(4):
             x[o + 6 + i] = qn[i]
-        # rows: Pn = Phi P (only rows of this segment change)
-        t0 = np.empty(4)
+        # rows: Phi P (only the bias and quaternion rows of this segment change)
         for col in range(n):
             for i in range(4):
                 acc = 0.0
@@ -369,8 +377,8 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
                 P[o + 6 + i, col] = t0[i]
             for i in range(3):
                 P[o + 3 + i, col] *= e
-        # columns: P Phi^T
-        for row in range(n):
+        # columns: (Phi P) Phi^T on the changed rows ...
+        for row in range(o + 3, o + NS):
             for i in range(4):
                 acc = 0.0
                 for k in range(4):
@@ -382,6 +390,11 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
                 P[row, o + 6 + i] = t0[i]
             for i in range(3):
                 P[row, o + 3 + i] *= e
+        # ... and the mirror of the new rows on the others
+        for row in range(n):
+            if row < o + 3 or row >= o + NS:
+                for i in range(3, NS):
+                    P[row, o + i] = P[o + i, row]
         # Qd
         nq = math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
         for i in range(3):
@@ -402,31 +415,32 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
                 if i == j:
                     v += sq * dt
                 P[o + 6 + i, o + 6 + j] += v
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+        # symmetrise the segment's block (everything else is symmetric by construction)
+        for i in range(o, o + NS):
+            for j in range(i + 1, o + NS):
+                v = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = v
+                P[j, i] = v
 
 
 @njit(cache=True, fastmath=_FM)
-def _normalize(x, P, nseg):
-    n = NS * nseg
+def _normalize(x, P, nseg, qh, J, t0):
+    """Unit quaternions, ``P`` through the normalisation's Jacobian (symmetric ``P`` on
+    entry; only the quaternion rows are transformed, their columns mirrored).
+    Scratch: ``qh``, ``t0`` (4), ``J`` (4, 4)."""
+    n = P.shape[0]
     for s in range(nseg):
         i0 = NS * s + IQ
         nq = 0.0
         for i in range(4):
             nq += x[i0 + i] * x[i0 + i]
         nq = math.sqrt(nq)
-        qh = np.empty(4)
         for i in range(4):
             qh[i] = x[i0 + i] / nq
-        J = np.empty((4, 4))
         for i in range(4):
             for j in range(4):
                 J[i, j] = -qh[i] * qh[j] / nq
             J[i, i] += 1.0 / nq
-        t0 = np.empty(4)
         for col in range(n):
             for i in range(4):
                 acc = 0.0
@@ -435,7 +449,7 @@ def _normalize(x, P, nseg):
                 t0[i] = acc
             for i in range(4):
                 P[i0 + i, col] = t0[i]
-        for row in range(n):
+        for row in range(i0, i0 + 4):
             for i in range(4):
                 acc = 0.0
                 for k in range(4):
@@ -443,13 +457,17 @@ def _normalize(x, P, nseg):
                 t0[i] = acc
             for i in range(4):
                 P[row, i0 + i] = t0[i]
+        for row in range(n):
+            if row < i0 or row >= i0 + 4:
+                for i in range(4):
+                    P[row, i0 + i] = P[i0 + i, row]
+        for i in range(i0, i0 + 4):
+            for j in range(i + 1, i0 + 4):
+                v = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = v
+                P[j, i] = v
         for i in range(4):
             x[i0 + i] = qh[i]
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
 
 
 @njit(cache=True, fastmath=_FM)
@@ -468,22 +486,28 @@ def _chol_solve(Lc, b, m, out, z):
 
 
 @njit(cache=True, fastmath=_FM)
-def _update(x, P, y, H, R, m, n, S_out, gate):
+def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm):
     """EKF update (Joseph form); returns (nis, accepted). S_out (m, m) receives S.
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric), ``K^T = S^-1 U^T`` (Cholesky, solved for
     all n columns at once), ``V^T = S K^T`` and the Joseph form
-    ``P + sum_a [-K_a U_a^T + (V_a - U_a) K_a^T]`` (= ``(I-KH)P(I-KH)^T + KRK^T``).
+    ``P + sum_a [-K_a U_a^T + (V_a - U_a) K_a^T]`` (= ``(I-KH)P(I-KH)^T + KRK^T``,
+    symmetric: computed on the upper triangle and mirrored).
+    Scratch (m <= 7): ``Wmn`` (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7).
     """
-    UT = np.zeros((m, n))
+    n = P.shape[0]
+    UT, KT, VT = Wmn[0], Wmn[1], Wmn[2]
+    S, Lc = Wmm[0], Wmm[1]
+    tmp, zs = Wm[0], Wm[1]
     for j in range(m):
+        for i in range(n):
+            UT[j, i] = 0.0
         for k in range(n):
             hk = H[j, k]
             if hk != 0.0:
                 for i in range(n):
                     UT[j, i] += hk * P[k, i]
-    S = np.empty((m, m))
     for a in range(m):
         for b in range(m):
             acc = R[a, b]
@@ -500,8 +524,7 @@ def _update(x, P, y, H, R, m, n, S_out, gate):
     for a in range(m):
         for b in range(m):
             S_out[a, b] = S[a, b]
-    # Cholesky S = L L^T
-    Lc = np.zeros((m, m))
+    # Cholesky S = L L^T (lower triangle of Lc)
     for i in range(m):
         for j in range(i + 1):
             acc = S[i, j]
@@ -513,8 +536,6 @@ def _update(x, P, y, H, R, m, n, S_out, gate):
                 Lc[i, i] = math.sqrt(acc)
             else:
                 Lc[i, j] = acc / Lc[j, j]
-    tmp = np.empty(m)
-    zs = np.empty(m)
     _chol_solve(Lc, y, m, tmp, zs)
     nis = 0.0
     for i in range(m):
@@ -522,7 +543,6 @@ def _update(x, P, y, H, R, m, n, S_out, gate):
     if not nis <= gate:
         return nis, False
     # K^T = S^-1 U^T: forward then back substitution on whole rows.
-    KT = np.empty((m, n))
     for i in range(m):
         for c in range(n):
             KT[i, c] = UT[i, c]
@@ -546,8 +566,9 @@ def _update(x, P, y, H, R, m, n, S_out, gate):
         for i in range(n):
             x[i] += KT[j, i] * yj
     # V^T = S K^T
-    VT = np.zeros((m, n))
     for b in range(m):
+        for c in range(n):
+            VT[b, c] = 0.0
         for a in range(m):
             sba = S[b, a]
             for c in range(n):
@@ -556,13 +577,11 @@ def _update(x, P, y, H, R, m, n, S_out, gate):
         for a in range(m):
             c1 = -KT[a, i]
             c2 = VT[a, i] - UT[a, i]
-            for j in range(n):
+            for j in range(i, n):
                 P[i, j] += c1 * UT[a, j] + c2 * KT[a, j]
     for i in range(n):
         for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+            P[j, i] = P[i, j]
     return nis, True
 
 
@@ -581,8 +600,12 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     ``e`` with stage 2: the gap test is then skipped), 0 = after its update (resume at
     ``e + 1``);
     ``nis_buf (nseg, W)`` the NIS-per-dof windows.
+
+    ``n = P.shape[0]`` (the segment blocks first, any further states after them). All
+    scratch is allocated once here; the measurement-1 Jacobians and noises are constant
+    per segment (0/1 selectors) and built once.
     """
-    n = NS * nseg
+    n = P.shape[0]
     t = kst[0]
     t_last = np.empty(nseg)
     nxt = np.zeros(nseg, np.int64)
@@ -596,17 +619,49 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     n_rej = np.int64(kst[1 + 2 * nseg])
     W = nis_buf.shape[1]
     chol_every = np.int64(pv[27])
-    H = np.zeros((7, n))
+    # measurement 1 (constant per segment): gyro rows w + b, quaternion rows q
+    H1 = np.zeros((nseg, 7, n))
+    R1 = np.zeros((nseg, 7, 7))
+    for s in range(nseg):
+        o = NS * s
+        for k in range(3):
+            H1[s, k, o + k] = 1.0
+            H1[s, k, o + 3 + k] = 1.0
+            R1[s, k, k] = pv[4 + 3 * s + k]
+        for k in range(4):
+            H1[s, 3 + k, o + 6 + k] = 1.0
+            R1[s, 3 + k, 3 + k] = pv[10 + 4 * s + k]
+    # measurement 2: the columns written below are rewritten at every knee event
+    H2 = np.zeros((3, n))
+    R2 = np.zeros((3, 3))
+    for j in range(3):
+        R2[j, j] = pv[20]
     y = np.zeros(7)
-    R = np.zeros((7, 7))
     Hc = np.zeros((6, n))
     yc = np.zeros(6)
     S = np.zeros((7, 7))
+    Sc = np.zeros((6, 6))
     qn = np.empty(4)
     gb = np.empty(3)
     r3 = np.empty(3)
     J = np.empty((3, 4))
     a = np.empty(3)
+    Mq = np.empty((3, 3))
+    ek = np.zeros(3)
+    # scratch of the steps
+    Lh = np.empty((n, n))
+    M44 = np.empty((2, 4, 4))
+    M43 = np.empty((4, 4, 3))
+    V4 = np.empty((3, 4))
+    Wmn = np.empty((3, 7, n))
+    Wmm = np.empty((2, 7, 7))
+    Wm = np.empty((2, 7))
+    qh = np.empty(4)
+    Jn = np.empty((4, 4))
+    t4 = np.empty(4)
+    g4 = np.empty((2, 4))
+    g3 = np.empty((2, 3))
+    Jg = np.empty((3, 4))
     gnext = np.zeros((nseg, 3))
     frac = np.zeros(nseg)
     ret = -1
@@ -625,11 +680,11 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                         frac[s] = min(1.0, max(0.0, fr))
                         for k in range(3):
                             gnext[s, k] = imu_gyr[s, j, k]
-            _predict(x, P, te - t, nseg, pv, gnext, frac)
+            _predict_ws(x, P, te - t, nseg, pv, gnext, frac, M44, M43, V4)
             t = te
             # Health after the prediction, before the update can spread a bad block
             # (the caller recovers and resumes at this same event, without predicting).
-            if _health(x, P, nseg, False, fail):
+            if _health(x, P, nseg, False, fail, Lh):
                 ret = e
                 kst[2 + 4 * nseg] = 1.0
                 break
@@ -654,42 +709,35 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
             use_q = abs(na - pv[22]) <= pv[18]
             m = 7 if use_q else 3
-            for j in range(7):
-                for k in range(n):
-                    H[j, k] = 0.0
-                for k in range(7):
-                    R[j, k] = 0.0
+            H = H1[s]
+            R = R1[s]
             for k in range(3):
-                H[k, o + k] = 1.0
-                H[k, o + 3 + k] = 1.0
                 y[k] = gyr[k] - x[o + k] - x[o + 3 + k]
-                R[k, k] = pv[4 + 3 * s + k]
             if use_q:
                 for k in range(3):
                     gb[k] = gyr[k] - x[o + 3 + k]
                 if pv[24] == 1.0:
                     _triad(x[o + 6:o + 10], acc, imu_mag[s, idx], field, qn)
                 else:
-                    _gd_step(x[o + 6:o + 10], gb, acc, imu_mag[s, idx], field, dt, pv[19], pv[23], qn)
+                    _gd_step(x[o + 6:o + 10], gb, acc, imu_mag[s, idx], field, dt, pv[19], pv[23], qn,
+                             g4[0], g4[1], g3[0], g3[1], Jg)
                 dot = 0.0
                 for k in range(4):
                     dot += qn[k] * x[o + 6 + k]
                 sg = 1.0 if dot >= 0.0 else -1.0
                 for k in range(4):
-                    H[3 + k, o + 6 + k] = 1.0
                     y[3 + k] = sg * qn[k] - x[o + 6 + k]
-                    R[3 + k, 3 + k] = pv[10 + 4 * s + k]
             ok = False
             nis = 0.0
             if use_q:
-                nis, ok = _update(x, P, y, H, R, 7, n, S, pv[25])
+                nis, ok = _update(x, P, y, H, R, 7, S, pv[25], Wmn, Wmm, Wm)
                 if not ok:
                     use_q = False
                     m = 3
             if not use_q:
-                nis, ok = _update(x, P, y, H, R, 3, n, S, np.inf)
+                nis, ok = _update(x, P, y, H, R, 3, S, np.inf, Wmn, Wmm, Wm)
             if ok:
-                _normalize(x, P, nseg)
+                _normalize(x, P, nseg, qh, Jn, t4)
             for k in range(7):
                 d1_y[s, idx, k] = y[k] if k < m else np.nan
                 d1_s[s, idx, k] = S[k, k] if k < m else np.nan
@@ -702,11 +750,6 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                     wcnt[s] += 1
         elif typ == 2:
             for j in range(3):
-                for k in range(n):
-                    H[j, k] = 0.0
-                for k in range(3):
-                    R[j, k] = 0.0
-                R[j, j] = pv[20]
                 y[j] = 0.0
             for s in range(2):
                 o = NS * s
@@ -727,10 +770,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 for i in range(3):
                     y[i] -= sign * r3[i]
                     for k in range(4):
-                        H[i, o + 6 + k] = sign * J[i, k]
+                        H2[i, o + 6 + k] = sign * J[i, k]
                 # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
-                Mq = np.empty((3, 3))
-                ek = np.zeros(3)
                 for k in range(3):
                     ek[:] = 0.0
                     ek[k] = 1.0
@@ -745,10 +786,10 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                             if k == j:
                                 jw += wr
                             sacc += Mq[i, k] * jw
-                        H[i, o + j] = sign * sacc
-            nis, ok = _update(x, P, y, H, R, 3, n, S, np.inf)
+                        H2[i, o + j] = sign * sacc
+            nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm)
             if ok:
-                _normalize(x, P, nseg)
+                _normalize(x, P, nseg, qh, Jn, t4)
             for i in range(3):
                 d2_y[idx, i] = y[i]
                 for j in range(3):
@@ -793,12 +834,11 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                                 for k in range(3):
                                     sacc += Rcw[i, k] * J[k, c]
                                 Hc[3 * j + i, o + 6 + c] = sacc
-                Sc = np.zeros((6, 6))
                 gate = pv[21] if n_rej < pv[26] else np.inf
-                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, n, Sc, gate)
+                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
-                    _normalize(x, P, nseg)
+                    _normalize(x, P, nseg, qh, Jn, t4)
                 for i in range(6):
                     d3_y[idx, i] = yc[i] if i < m else np.nan
                     for j in range(6):
@@ -807,7 +847,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 d3_ok[idx] = ok
         # Filter health after the event.
         chol = chol_every > 0 and (e + 1) % chol_every == 0
-        bad = _health(x, P, nseg, chol, fail)
+        bad = _health(x, P, nseg, chol, fail, Lh)
         if typ < 2 and wcnt[typ] >= W and not bad:
             wsum = 0.0
             for k in range(W):
