@@ -486,35 +486,42 @@ def _chol_solve(Lc, b, m, out, z):
 
 
 @njit(cache=True, fastmath=_FM)
-def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm):
+def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (Joseph form); returns (nis, accepted). S_out (m, m) receives S.
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric), ``K^T = S^-1 U^T`` (Cholesky, solved for
     all n columns at once), ``V^T = S K^T`` and the Joseph form
-    ``P + sum_a [-K_a U_a^T + (V_a - U_a) K_a^T]`` (= ``(I-KH)P(I-KH)^T + KRK^T``,
-    symmetric: computed on the upper triangle and mirrored).
-    Scratch (m <= 7): ``Wmn`` (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7).
+    ``P + sum_a [-K_a U_a^T + (V_a - U_a) K_a^T]`` (= ``(I-KH)P(I-KH)^T + KRK^T``).
+    Scratch (m <= 7): ``Wmn`` (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7), ``nzk`` (7, n)
+    and ``nzc`` (7) int64 (the column indices of the nonzeros of H and their count per row).
     """
     n = P.shape[0]
     UT, KT, VT = Wmn[0], Wmn[1], Wmn[2]
     S, Lc = Wmm[0], Wmm[1]
     tmp, zs = Wm[0], Wm[1]
+    # the nonzeros of H, row by row (Jacobians are sparse: selectors, quaternion blocks)
+    for j in range(m):
+        c = 0
+        for k in range(n):
+            if H[j, k] != 0.0:
+                nzk[j, c] = k
+                c += 1
+        nzc[j] = c
     for j in range(m):
         for i in range(n):
             UT[j, i] = 0.0
-        for k in range(n):
+        for t in range(nzc[j]):
+            k = nzk[j, t]
             hk = H[j, k]
-            if hk != 0.0:
-                for i in range(n):
-                    UT[j, i] += hk * P[k, i]
+            for i in range(n):
+                UT[j, i] += hk * P[k, i]
     for a in range(m):
         for b in range(m):
             acc = R[a, b]
-            for k in range(n):
-                hk = H[a, k]
-                if hk != 0.0:
-                    acc += hk * UT[b, k]
+            for t in range(nzc[a]):
+                k = nzk[a, t]
+                acc += H[a, k] * UT[b, k]
             S[a, b] = acc
     for a in range(m):
         for b in range(a + 1, m):
@@ -573,15 +580,19 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm):
             sba = S[b, a]
             for c in range(n):
                 VT[b, c] += sba * KT[a, c]
+    # (the full square and an averaging symmetrisation: faster at these sizes than the
+    # upper triangle alone, whose rows of varying length vectorise badly)
     for i in range(n):
         for a in range(m):
             c1 = -KT[a, i]
             c2 = VT[a, i] - UT[a, i]
-            for j in range(i, n):
+            for j in range(n):
                 P[i, j] += c1 * UT[a, j] + c2 * KT[a, j]
     for i in range(n):
         for j in range(i + 1, n):
-            P[j, i] = P[i, j]
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
     return nis, True
 
 
@@ -656,6 +667,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     Wmn = np.empty((3, 7, n))
     Wmm = np.empty((2, 7, 7))
     Wm = np.empty((2, 7))
+    nzk = np.empty((7, n), np.int64)
+    nzc = np.empty(7, np.int64)
     qh = np.empty(4)
     Jn = np.empty((4, 4))
     t4 = np.empty(4)
@@ -730,12 +743,12 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             ok = False
             nis = 0.0
             if use_q:
-                nis, ok = _update(x, P, y, H, R, 7, S, pv[25], Wmn, Wmm, Wm)
+                nis, ok = _update(x, P, y, H, R, 7, S, pv[25], Wmn, Wmm, Wm, nzk, nzc)
                 if not ok:
                     use_q = False
                     m = 3
             if not use_q:
-                nis, ok = _update(x, P, y, H, R, 3, S, np.inf, Wmn, Wmm, Wm)
+                nis, ok = _update(x, P, y, H, R, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh, Jn, t4)
             for k in range(7):
@@ -787,7 +800,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                                 jw += wr
                             sacc += Mq[i, k] * jw
                         H2[i, o + j] = sign * sacc
-            nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm)
+            nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh, Jn, t4)
             for i in range(3):
@@ -835,7 +848,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                                     sacc += Rcw[i, k] * J[k, c]
                                 Hc[3 * j + i, o + 6 + c] = sacc
                 gate = pv[21] if n_rej < pv[26] else np.inf
-                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm)
+                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
                     _normalize(x, P, nseg, qh, Jn, t4)
