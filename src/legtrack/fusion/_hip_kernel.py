@@ -27,10 +27,10 @@ def _inv3(A, out):
 
 
 @njit(cache=True)
-def _inv6(A, out):
-    """Inverse of a symmetric positive definite 6x6 matrix (Cholesky)."""
+def _inv6(A, out, L, Li):
+    """Inverse of a symmetric positive definite 6x6 matrix (Cholesky); ``L``, ``Li``:
+    (6, 6) scratch (their upper triangles must be zero)."""
     n = 6
-    L = np.zeros((n, n))
     for i in range(n):
         for j in range(i + 1):
             s = A[i, j]
@@ -40,7 +40,6 @@ def _inv6(A, out):
                 L[i, i] = np.sqrt(s)
             else:
                 L[i, j] = s / L[j, j]
-    Li = np.zeros((n, n))
     for i in range(n):
         Li[i, i] = 1.0 / L[i, i]
         for j in range(i):
@@ -75,6 +74,9 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     Si = np.empty((3, 3))
     K = np.empty((6, 3))
     yv = np.empty(3)
+    Rm = np.empty((3, 3))
+    A = np.empty((6, 6))
+    AP = np.empty((6, 6))
     n_rej = 0
     for e in range(E):
         dt = ts[e] - t_prev
@@ -135,21 +137,31 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
                 for i in range(6):
                     for k in range(3):
                         x[i] += K[i, k] * yv[k]
-                # Joseph: A P A^T + K R K^T with A = I - K [I 0]
-                A = np.eye(6)
+                # Joseph: A P A^T + K R K^T with A = I - K [I 0] (explicit loops)
                 for i in range(6):
+                    for j in range(6):
+                        A[i, j] = 1.0 if i == j else 0.0
                     for k in range(3):
                         A[i, k] -= K[i, k]
-                AP = A @ P
-                P2 = AP @ A.T
+                for k in range(3):
+                    for l in range(3):
+                        Rm[k, l] = cc[j0, k, l] + (floor if k == l else 0.0)
                 for i in range(6):
                     for j in range(6):
                         s = 0.0
+                        for k in range(6):
+                            s += A[i, k] * P[k, j]
+                        AP[i, j] = s
+                for i in range(6):
+                    for j in range(6):
+                        s2 = 0.0
+                        for k in range(6):
+                            s2 += AP[i, k] * A[j, k]
+                        s = 0.0
                         for k in range(3):
                             for l in range(3):
-                                r = cc[j0, k, l] + (floor if k == l else 0.0)
-                                s += K[i, k] * r * K[j, l]
-                        P[i, j] = P2[i, j] + s
+                                s += K[i, k] * Rm[k, l] * K[j, l]
+                        P[i, j] = s2 + s
         for i in range(6):
             xs_f[e, i] = x[i]
             for j in range(6):
@@ -161,6 +173,8 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     G = np.empty((6, 6))
     PF = np.empty((6, 6))
     d = np.empty(6)
+    L6 = np.zeros((6, 6))
+    Li6 = np.zeros((6, 6))
     for e in range(E - 2, -1, -1):
         dt = dts[e + 1]
         # PF = P_f F^T : columns 0..2 get + dt * column 3..5
@@ -168,7 +182,7 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
             for j in range(3):
                 PF[i, j] = Ps_f[e, i, j] + dt * Ps_f[e, i, 3 + j]
                 PF[i, 3 + j] = Ps_f[e, i, 3 + j]
-        _inv6(Ps_p[e + 1], Ppi)
+        _inv6(Ps_p[e + 1], Ppi, L6, Li6)
         for i in range(6):
             for j in range(6):
                 s = 0.0
