@@ -200,3 +200,125 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
         if kind[e] == 0:
             for k in range(3):
                 out[idx[e], k] = xsm[e, k]
+
+
+@njit(cache=True)
+def _gls_hips(est, cov, R_wc, p_wc, hip_w, cov_w):
+    """Per frame, the generalised-least-squares combination of the ``J`` hip estimates
+    ``est (F, J, 3)`` with covariances ``cov (F, J, 3, 3)`` (camera frame), rotated to the
+    world (``R_wc``, ``p_wc``) -> ``hip_w (F, 3)``, ``cov_w (F, 3, 3)``. An estimate is
+    used when it and its covariance are finite; a frame with none keeps its first estimate
+    if finite (covariance NaN), else NaN. The NumPy reference is
+    :func:`legtrack.kinematics.chain.hip_camera_frames` with ``backend="numpy"``."""
+    F, J = est.shape[0], est.shape[1]
+    W = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Ai = np.empty((3, 3))
+    b = np.empty(3)
+    h = np.empty(3)
+    T = np.empty((3, 3))
+    for f in range(F):
+        for i in range(3):
+            b[i] = 0.0
+            for j in range(3):
+                A[i, j] = 0.0
+        n_use = 0
+        for jj in range(J):
+            ok = True
+            for i in range(3):
+                if not np.isfinite(est[f, jj, i]):
+                    ok = False
+                for j in range(3):
+                    if not np.isfinite(cov[f, jj, i, j]):
+                        ok = False
+            if not ok:
+                continue
+            n_use += 1
+            _inv3(cov[f, jj], W)
+            for i in range(3):
+                for j in range(3):
+                    A[i, j] += W[i, j]
+                    b[i] += W[i, j] * est[f, jj, j]
+        if n_use > 0:
+            _inv3(A, Ai)
+            for i in range(3):
+                s = 0.0
+                for j in range(3):
+                    s += Ai[i, j] * b[j]
+                h[i] = s
+        else:
+            for i in range(3):
+                h[i] = est[f, 0, i]
+            if not (np.isfinite(h[0]) and np.isfinite(h[1]) and np.isfinite(h[2])):
+                for i in range(3):
+                    h[i] = np.nan
+            for i in range(3):
+                for j in range(3):
+                    Ai[i, j] = np.nan
+        for i in range(3):
+            s = p_wc[i]
+            for j in range(3):
+                s += R_wc[i, j] * h[j]
+            hip_w[f, i] = s
+        # R A^-1 R^T
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += R_wc[i, k] * Ai[k, j]
+                T[i, j] = s
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += T[i, k] * R_wc[j, k]
+                cov_w[f, i, j] = s
+
+
+@njit(cache=True)
+def _refine_deltas(chain_f, p_cam, cov_cam, R_wc, p_wc, chain_var, floor, delta):
+    """Per frame, the joint-refinement correction ``K (z - chain)`` with
+    ``K = chain_var (chain_var I + C)^-1``, ``z = R_wc p_cam + p_wc`` and
+    ``C = R_wc cov_cam R_wc^T + floor I`` (world); NaN where an input is not finite.
+    The NumPy reference is :func:`legtrack.kinematics.chain.refine_joints_with_camera`
+    with ``backend="numpy"``."""
+    F = chain_f.shape[0]
+    T = np.empty((3, 3))
+    C = np.empty((3, 3))
+    Ci = np.empty((3, 3))
+    z = np.empty(3)
+    for f in range(F):
+        ok = True
+        for i in range(3):
+            s = p_wc[i]
+            for j in range(3):
+                s += R_wc[i, j] * p_cam[f, j]
+            z[i] = s
+            if not (np.isfinite(s) and np.isfinite(chain_f[f, i])):
+                ok = False
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += R_wc[i, k] * cov_cam[f, k, j]
+                T[i, j] = s
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += T[i, k] * R_wc[j, k]
+                if i == j:
+                    s += floor
+                C[i, j] = s + (chain_var if i == j else 0.0)
+                if not np.isfinite(s):
+                    ok = False
+        if not ok:
+            for i in range(3):
+                delta[f, i] = np.nan
+            continue
+        _inv3(C, Ci)
+        for i in range(3):
+            s = 0.0
+            for j in range(3):
+                s += chain_var * Ci[i, j] * (z[j] - chain_f[f, j])
+            delta[f, i] = s

@@ -81,7 +81,7 @@ def hip_from_reference(reference, reference_config, time_s, max_gap_s: float = 0
 
 
 def hip_camera_frames(camera, q_world_camera, p_world_camera_m, q_world_thigh=None, q_world_shank=None,
-                      time_q_s=None, lengths_m=None, orientation_var_m2: float = 1e-4):
+                      time_q_s=None, lengths_m=None, orientation_var_m2: float = 1e-4, backend: str = "numba"):
     """The hip joint centre of every camera frame, in the world, with its covariance.
 
     Without orientations: the camera's hip. With the segment orientations
@@ -92,6 +92,10 @@ def hip_camera_frames(camera, q_world_camera, p_world_camera_m, q_world_thigh=No
     (``l = [-L, 0, 0]``), weighted by the camera covariances (plus ``orientation_var_m2``
     per segment carried, m^2). The camera depth is the noisy axis; three estimates of it
     average down (docs/model.md, "Hip").
+
+    ``backend``: ``"numba"`` (the per-frame combination in the private kernel
+    ``legtrack.fusion._hip_kernel._gls_hips``) or ``"numpy"`` (the batched reference below;
+    tested to agree).
 
     Returns
     -------
@@ -119,6 +123,15 @@ def hip_camera_frames(camera, q_world_camera, p_world_camera_m, q_world_thigh=No
         cov = C.copy()
         cov[:, 1] += orientation_var_m2 * np.eye(3)
         cov[:, 2] += 2.0 * orientation_var_m2 * np.eye(3)
+    if backend == "numba":
+        from ..fusion._hip_kernel import _gls_hips
+        hip_w = np.empty((F, 3))
+        cov_w = np.empty((F, 3, 3))
+        _gls_hips(np.ascontiguousarray(est, float), np.ascontiguousarray(cov, float), np.ascontiguousarray(R_wc, float),
+                  np.ascontiguousarray(p_wc, float), hip_w, cov_w)
+        return t_f, hip_w, cov_w
+    if backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     # Batched GLS: W_j = C_j^-1 for the usable estimates (0 otherwise).
     use = np.all(np.isfinite(est), axis=2) & np.all(np.isfinite(cov.reshape(F, -1, 9)), axis=2)   # (F, J)
     cov_safe = np.where(use[..., None, None], cov, np.eye(3))
@@ -157,7 +170,7 @@ def hip_from_camera(camera, q_world_camera, p_world_camera_m, time_s, q_world_th
 
 def refine_joints_with_camera(time_s, p_world_joints_m, camera, q_world_camera, p_world_camera_m,
                               chain_var_m2: float, camera_floor_m2: float = 0.0, max_gap_s: float | None = None,
-                              joints=(1, 2)) -> np.ndarray:
+                              joints=(1, 2), backend: str = "numba") -> np.ndarray:
     """Joint-level refinement: combine the chain's knee/ankle with the camera's, per axis of trust.
 
     At every camera frame each refined joint is the minimum-variance combination of the
@@ -168,6 +181,10 @@ def refine_joints_with_camera(time_s, p_world_joints_m, camera, q_world_camera, 
     no correction farther than ``max_gap_s`` (default 2.5 frame periods) from a frame.
     This re-uses camera data already in the filter (measurement 3), so it is a heuristic
     (docs/model.md, "Joint refinement").
+
+    ``backend``: ``"numba"`` (the per-frame correction in the private kernel
+    ``legtrack.fusion._hip_kernel._refine_deltas``) or ``"numpy"`` (the batched reference
+    below; tested to agree).
 
     Returns
     -------
@@ -180,9 +197,22 @@ def refine_joints_with_camera(time_s, p_world_joints_m, camera, q_world_camera, 
         max_gap_s = 2.5 * (np.median(np.diff(t_f)) if t_f.shape[0] > 1 else 1.0)
     R_wc = quat_to_matrix(q_world_camera)
     p_wc = np.asarray(p_world_camera_m, float)
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     out = P.copy()
     for j in joints:
         chain_f = interp_points(t, P[:, j], t_f, max_gap_s)                     # (F, 3)
+        if backend == "numba":
+            from ..fusion._hip_kernel import _refine_deltas
+            delta = np.empty((t_f.shape[0], 3))
+            _refine_deltas(chain_f, np.ascontiguousarray(np.asarray(camera.p_camera_joints_m, float)[:, j]),
+                           np.ascontiguousarray(np.asarray(camera.cov_camera_joints_m2, float)[:, j]),
+                           np.ascontiguousarray(R_wc, float), np.ascontiguousarray(p_wc, float),
+                           float(chain_var_m2), float(camera_floor_m2), delta)
+            d_t = interp_points(t_f, delta, t, max_gap_s)
+            d_t[~np.all(np.isfinite(d_t), axis=1)] = 0.0
+            out[:, j] = P[:, j] + d_t
+            continue
         z = np.asarray(camera.p_camera_joints_m, float)[:, j] @ R_wc.T + p_wc
         C = R_wc @ np.asarray(camera.cov_camera_joints_m2, float)[:, j] @ R_wc.T + camera_floor_m2 * np.eye(3)
         ok = np.all(np.isfinite(chain_f), axis=1) & np.all(np.isfinite(z), axis=1) & \
