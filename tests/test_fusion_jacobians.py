@@ -75,16 +75,52 @@ def test_knee_constraint_jacobian():
     np.testing.assert_allclose(y2, 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("mount", [False, True])
 @pytest.mark.parametrize("kind", [1, 2, 3, 4])
-def test_camera_measurement_jacobian(kind):
+def test_camera_measurement_jacobian(kind, mount):
     rng = np.random.default_rng(5 + kind)
     x = _state(rng)
+    if mount:   # the four mounting states after the segment blocks, a few degrees
+        x = np.concatenate([x, 0.08 * rng.normal(size=4)])
     Rcw = M._rotmat(quat_from_rotvec([0.3, 1.0, 0.2]))
-    v = rng.normal(size=(2, 3))
+    A = rng.normal(size=(2, 3, 3))
     z = rng.normal(size=6)
-    y, H = M.meas3(x, kind, z, Rcw, v)
+    y, H = M.meas3(x, kind, z, Rcw, A)
     assert y.shape == (6 if kind == 3 else 3,)
-    np.testing.assert_allclose(H, _fd(lambda xx: -M.meas3(xx, kind, z, Rcw, v)[0], x), atol=1e-7)
+    np.testing.assert_allclose(H, _fd(lambda xx: -M.meas3(xx, kind, z, Rcw, A)[0], x), atol=1e-7)
+    if mount:
+        assert np.any(H[:, 20:] != 0.0)
+
+
+@pytest.mark.parametrize("theta", [(0.0, 0.0), (0.05, -0.02), (-0.3, 0.4)])
+def test_mount_direction_is_a_unit_vector_with_its_jacobian(theta):
+    from legtrack.rotations import quat_rotate
+    u, du = M.mount_direction(np.array(theta))
+    assert abs(np.linalg.norm(u) - 1.0) < 1e-15
+    np.testing.assert_allclose(du, _fd(lambda t: M.mount_direction(t)[0], np.array(theta)), atol=1e-9)
+    # the orientation correction takes the segment axis onto u ...
+    q = M.q_segment0_segment(np.array([theta]))[0]
+    np.testing.assert_allclose(quat_rotate(q, np.array([1.0, 0.0, 0.0])), u, atol=1e-12)
+    # ... and is, to first order, a rotation by t_y about y and t_z about z
+    if max(abs(t) for t in theta) < 0.1:
+        rv = 2.0 * q[1:] / q[0]
+        np.testing.assert_allclose(rv, [0.0, theta[0], theta[1]], atol=2e-3)
+
+
+def test_prediction_keeps_the_mounting_states_constant():
+    rng = np.random.default_rng(12)
+    x = np.concatenate([_state(rng), [0.01, -0.02, 0.03, 0.04]])
+    x[6:10] /= np.linalg.norm(x[6:10])
+    x[16:20] /= np.linalg.norm(x[16:20])
+    P = np.eye(24) * 1e-3
+    p = FusionParams.default()
+    xn, Pn = M.predict(x, P, 0.01, p)
+    np.testing.assert_array_equal(xn[20:], x[20:])
+    np.testing.assert_allclose(np.diag(Pn)[20:], 1e-3 + p.mount_psd_rad2_s * 0.01, rtol=1e-12)
+    x20, P20 = M.predict(x[:20], P[:20, :20], 0.01, p)
+    np.testing.assert_allclose(xn[:20], x20, atol=1e-15)
+    np.testing.assert_allclose(Pn[:20, :20], P20, atol=1e-15)
+    assert M.mount_offset(24) == 20 and M.mount_offset(20) == -1 and M.mount_offset(10) == -1
 
 
 def test_gyro_measurement_jacobian_and_sign_alignment():

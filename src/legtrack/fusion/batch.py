@@ -132,7 +132,7 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
                 n_out=None):
     """Run the events; returns x_out, pdiag_out, the raw diagnostic arrays and the
     health log ``health`` (list of ``(t, segment, reasons)``)."""
-    n = M.NS * nseg
+    n = x0.shape[0]
     n_out = imu[0][0].shape[0] if n_out is None else int(n_out)
     nmax = max(g.shape[0] for g, _, _ in imu)
     gyr = np.full((nseg, nmax, 3), np.nan)
@@ -335,11 +335,13 @@ class FusionResult:
     q_world_thigh, q_world_shank : (N, 4) segment orientations (segment -> world, NED).
     p_world_joints_m : (N, 3, 3) hip, knee, ankle, world, m (NaN without a hip).
     hip_source : ``"camera"``, ``"reference"`` or ``"none"``.
-    x : (N, 20) the filter state after each thigh sample; p_diag : (N, 20) diag of P.
+    x : (N, n) the filter state after each thigh sample (n = 20, or 24 with the mounting states: columns 20-23 thigh (t_y, t_z), shank (t_y, t_z), rad); p_diag : (N, n) diag of P.
     diagnostics : dict ``update type -> dict of arrays``; types ``imu_thigh``,
         ``imu_shank`` (time_s, innovation (.,7), S_diag (.,7), nis, gate_open = quaternion
         part used), ``knee`` (time_s, innovation (.,3), S (.,3,3), nis, gate_open) and
-        ``camera`` (time_s, kind, innovation (.,6), S (.,6,6), nis, gate_open = accepted).
+        ``camera`` (time_s, kind, innovation (.,6), S (.,6,6), nis, gate_open = accepted);
+        with the mounting states ``mount`` (time_s, theta_rad (N, 2, 2) per segment
+        (thigh, shank) x (t_y, t_z), sd_rad the same shape; docs/model.md, section 6a).
         ``faults`` (one boolean array per :data:`FLAG_NAMES` entry, per output row) and
         ``health`` (time_s, segment, reasons: one row per filter-health recovery).
     params : FusionParams
@@ -681,15 +683,20 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     toc = _time.perf_counter()
     valid_th = np.zeros(N, bool)
     valid_th[rows_idx] = np.all(np.isfinite(out["x"]), axis=1)
-    x = np.full((N, 20), np.nan)
-    pd = np.full((N, 20), np.nan)
+    n_state = x0.shape[0]
+    x = np.full((N, n_state), np.nan)
+    pd = np.full((N, n_state), np.nan)
     x[rows_idx], pd[rows_idx] = out["x"], out["pdiag"]
     xv = x[valid_th]
     q_th = np.full((N, 4), np.nan)
     q_sh = np.full((N, 4), np.nan)
-    q_th[valid_th] = quat_positive(q_world_segment_from_sensor(xv[:, M.IQ:M.IQ + 4], geo.q_segment_sensor[0]))
-    q_sh[valid_th] = quat_positive(q_world_segment_from_sensor(xv[:, M.NS + M.IQ:M.NS + M.IQ + 4],
-                                                               geo.q_segment_sensor[1]))
+    mo = M.mount_offset(n_state)
+    q_s0s = [None, None]
+    if mo >= 0:          # the mounting states' correction of the written mounting
+        q_s0s = [M.q_segment0_segment(xv[:, mo + M.NM * s:mo + M.NM * (s + 1)]) for s in range(2)]
+    q_th[valid_th] = quat_positive(_q_world_segment(xv[:, M.IQ:M.IQ + 4], geo.q_segment_sensor[0], q_s0s[0]))
+    q_sh[valid_th] = quat_positive(_q_world_segment(xv[:, M.NS + M.IQ:M.NS + M.IQ + 4], geo.q_segment_sensor[1],
+                                                    q_s0s[1]))
     # Hip.
     cfg = session.config
     source = "none"
@@ -723,7 +730,11 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                 t_f, p_f, c_f = hip_camera_frames(camera, geo.q_world_camera, geo.p_world_camera_m, q_th[ok],
                                                   q_sh[ok], t_out[ok], geo.length_m,
                                                   orientation_var_m2=params.hip_chain_var_m2)
-            r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
+            if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
+                A0 = geo.segment_frame_sensor_m()[0]
+                r_hip = geo.p_sensor_knee_m[0] - _mount_vectors(xv[:, mo:mo + M.NM], A0)
+            else:
+                r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
             t_ok = t_out[ok]
             f_th = _interp_finite(th_ok.acc_m_s2, th_ok.time_s, t_ok)
             dw_th = _interp_cols(np.gradient(th_ok.gyr_rad_s, th_ok.time_s, axis=0), th_ok.time_s, t_ok)
@@ -759,6 +770,9 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     if mode == "fusion":
         diag["camera"] = {"time_s": t_cam, "kind": cam_kind, "innovation": out["d3_y"], "S": out["d3_s"],
                           "nis": out["d3_nis"], "gate_open": out["d3_ok"]}
+    if mo >= 0:          # the mounting states: the correction learnt for each segment (rad)
+        diag["mount"] = {"time_s": t_out.copy(), "theta_rad": x[:, mo:mo + 2 * M.NM].reshape(N, 2, M.NM),
+                         "sd_rad": np.sqrt(np.maximum(pd[:, mo:mo + 2 * M.NM], 0.0)).reshape(N, 2, M.NM)}
     health = out["health"]
     diag["health"] = {"time_s": np.array([h[0] for h in health], float),
                       "segment": np.array([h[1] for h in health], np.int64),
@@ -774,6 +788,20 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                         p_world_joints_m=joints, hip_source=source, x=x, p_diag=pd, diagnostics=diag,
                         params=params, timings_s={"filter_s": toc - tic}, flags=flags, fault_counts=counts,
                         warnings=msgs)
+
+
+def _q_world_segment(q_world_sensor, q_segment_sensor, q_segment0_segment=None):
+    """``q_world_sensor * conj(q_segment_sensor) [* q_segment0_segment]`` per row."""
+    from ..kinematics.chain import q_world_segment_from_sensor
+    from ..rotations import quat_mul
+    q = q_world_segment_from_sensor(q_world_sensor, q_segment_sensor)
+    return q if q_segment0_segment is None else quat_mul(q, q_segment0_segment)
+
+
+def _mount_vectors(theta, A):
+    """``(N, 3)`` ``A u(theta)`` per row (:func:`legtrack.fusion.model.mount_direction`)."""
+    w = np.stack([np.ones(theta.shape[0]), theta[:, 1], -theta[:, 0]], axis=1)
+    return (w / np.linalg.norm(w, axis=1, keepdims=True)) @ np.asarray(A, float).T
 
 
 def _knee_masked(rec, gap_s):

@@ -1,6 +1,7 @@
 """Streaming hybrid EKF (paper section 5): the NumPy reference implementation.
 
-:class:`HybridEKF` holds the 20-entry state of eq 5 for the two segments and takes the
+:class:`HybridEKF` holds the 20-entry state of eq 5 for the two segments (plus four
+mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``) and takes the
 measurements as they arrive (each IMU at its own times, the camera at its own); it
 exposes, like FilterPy, ``x, P`` (posterior), ``x_prior, P_prior``, and for the last
 update ``y`` (innovation), ``S``, ``K`` and ``nis``. :class:`OrientationEKF` is the
@@ -18,7 +19,7 @@ from . import model as M
 from .params import FusionGeometry, FusionParams
 
 __all__ = ["HybridEKF", "OrientationEKF", "initial_state", "camera_measurement", "camera_measurements",
-           "reinitialize_segment"]
+           "reinitialize_segment", "has_mount_states"]
 
 SEGMENT_INDEX = {"thigh": 0, "shank": 1, 0: 0, 1: 1}
 
@@ -44,17 +45,27 @@ def _wahba_q_world_sensor(acc, mag, field_world):
     return quat_from_two_vectors(acc, M.DOWN_SPECIFIC_FORCE)
 
 
+def has_mount_states(params: FusionParams, nseg: int) -> bool:
+    """Whether the state carries the mounting states (``params.mount_sigma0_rad > 0``, two
+    segments; docs/model.md, "Mounting states")."""
+    return nseg == 2 and params.mount_sigma0_rad > 0
+
+
 def initial_state(params: FusionParams, gyr, acc, mag, field_world):
     """Paper eq 21: ``x0 = [w_m, 0, q_nabla_0]`` per segment and a diagonal ``P0``.
 
     ``gyr, acc, mag`` are ``(nseg, 3)`` first samples. The quaternion block of ``P0`` is
-    ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). Returns ``x, P``.
+    ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). With the mounting states
+    (:func:`has_mount_states`) ``NM`` zeros per segment follow the segment blocks, with
+    variance ``mount_sigma0_rad^2``. Returns ``x, P``.
     """
     gyr, acc, mag = (np.atleast_2d(np.asarray(a, float)) for a in (gyr, acc, mag))
     nseg = gyr.shape[0]
-    n = M.NS * nseg
+    n = (M.NS + (M.NM if has_mount_states(params, nseg) else 0)) * nseg
     x = np.zeros(n)
     P = np.zeros((n, n))
+    for i in range(M.NS * nseg, n):
+        P[i, i] = params.mount_sigma0_rad ** 2
     for s in range(nseg):
         o = M.NS * s
         q = _wahba_q_world_sensor(acc[s], mag[s], field_world)
@@ -241,7 +252,7 @@ class HybridEKF:
         if nseg not in (1, 2):
             raise ValueError("nseg must be 1 or 2")
         self.nseg = nseg
-        self.n = M.NS * nseg
+        self.n = (M.NS + (M.NM if has_mount_states(self.params, nseg) else 0)) * nseg
         self.x = None
         self.P = None
         self.t = None
@@ -252,7 +263,7 @@ class HybridEKF:
         self._t_last = [None] * nseg
         self._next = [None] * nseg
         self._cam_rejects = 0
-        self.v_sensor = self.geometry.segment_axis_sensor_m()
+        self.A_sensor = self.geometry.segment_frame_sensor_m()[:nseg]
         self.R_camera_world = None
         if self.geometry.q_world_camera is not None:
             from ..rotations import quat_to_matrix
@@ -296,12 +307,23 @@ class HybridEKF:
         if self.x is None:
             raise RuntimeError("call initialize(t, gyr, acc, mag) first")
 
+    @property
+    def mount_rad(self) -> np.ndarray:
+        """``(nseg, 2)`` the mounting states (rad; zeros without them)."""
+        self._need_init()
+        mo = M.mount_offset(self.x.shape[0])
+        if mo < 0:
+            return np.zeros((self.nseg, M.NM))
+        return self.x[mo:].reshape(self.nseg, M.NM).copy()
+
     def q_world_segment(self, segment) -> np.ndarray:
-        """The segment orientation ``q_world_sensor * conj(q_segment_sensor)`` (4,)."""
+        """The segment orientation ``q_world_sensor * conj(q_segment_sensor) *
+        q_segment0_segment(theta)`` (4,) (the last factor: the mounting states' correction)."""
         from ..rotations import quat_conj, quat_mul
         s = SEGMENT_INDEX[segment]
         q = self.x[M.NS * s + M.IQ:M.NS * s + M.IQ + 4]
-        return quat_mul(q, quat_conj(self.geometry.q_segment_sensor[s]))
+        return quat_mul(quat_mul(q, quat_conj(self.geometry.q_segment_sensor[s])),
+                        M.q_segment0_segment(self.mount_rad[s])[0])
 
     # -- steps ------------------------------------------------------------------------
     def set_next_gyro(self, segment, t_next, gyr_next):
@@ -430,7 +452,7 @@ class HybridEKF:
 
     def update_camera_vectors(self, kind, z, R):
         """Measurement 3 from prepared vectors (:func:`camera_measurement`), at the state time."""
-        y, H = M.meas3(self.x, kind, z, self.R_camera_world, self.v_sensor)
+        y, H = M.meas3(self.x, kind, z, self.R_camera_world, self.A_sensor)
         m = y.shape[0]
         gate = self.params.camera_nis_gate if self._cam_rejects < self.params.camera_max_rejects else np.inf
         self._update(y, H, R[:m, :m], gate=gate)

@@ -15,6 +15,7 @@ import numpy as np
 
 NS = 10          # states per segment
 IW, IB, IQ = 0, 3, 6
+NM = 2           # mounting states per segment (after all segment blocks; docs/model.md)
 DOWN_SPECIFIC_FORCE = np.array([0.0, 0.0, -1.0])  # direction of the specific force at rest, NED
 
 
@@ -130,6 +131,43 @@ def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0
     return x_new, Phi, Qd
 
 
+def n_segments(n: int) -> int:
+    """Number of segments of a state of length ``n`` (``NS`` or ``NS + NM`` each)."""
+    return n // NS
+
+
+def mount_offset(n: int) -> int:
+    """Index of the first mounting state in a state of length ``n``, or -1 without them."""
+    nseg = n // NS
+    return NS * nseg if n == (NS + NM) * nseg else -1
+
+
+def mount_direction(theta):
+    """Unit direction of the segment's long axis in the WRITTEN segment frame, turned by the
+    mounting states ``theta = (t_y, t_z)`` (rad), and its Jacobian.
+
+    ``w = [1, t_z, -t_y]`` (a rotation by ``t_y`` about y and ``t_z`` about z, to first
+    order; gnomonic, so any direction of the front hemisphere is reachable and the length
+    stays exact), ``u = w / |w|``, ``du/dtheta = (I - u u^T) / |w| dw/dtheta``.
+    Returns ``u (3,)`` and ``du (3, 2)``.
+    """
+    w = np.array([1.0, theta[1], -theta[0]])
+    nw = float(np.sqrt(w @ w))
+    u = w / nw
+    dw = np.array([[0.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    return u, (np.eye(3) - np.outer(u, u)) @ dw / nw
+
+
+def q_segment0_segment(theta) -> np.ndarray:
+    """``(N, 4)`` rotation from the corrected segment frame to the written one: the shortest
+    rotation taking ``[1, 0, 0]`` to :func:`mount_direction` (``theta (N, 2)``)."""
+    theta = np.atleast_2d(np.asarray(theta, float))
+    w = np.stack([np.ones(theta.shape[0]), theta[:, 1], -theta[:, 0]], axis=1)
+    u = w / np.linalg.norm(w, axis=1, keepdims=True)
+    q = np.stack([1.0 + u[:, 0], np.zeros(theta.shape[0]), -u[:, 2], u[:, 1]], axis=1)   # [1 + e.u, e x u]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
 def lookahead_fraction(t0, t1, t_last, t_next) -> float:
     """Where the midpoint of the step ``[t0, t1]`` lies between a segment's previous
     sample ``t_last`` and its next one ``t_next`` (0..1; 0 when either is unknown)."""
@@ -146,10 +184,14 @@ def predict(x, P, dt, p, gyr_next=None, frac=None):
     the interpolation fraction (see :func:`propagate_segment`); ``None`` = constant rate.
     Returns new ``x``, ``P``.
     """
-    nseg = x.shape[0] // NS
+    n = x.shape[0]
+    nseg = n_segments(n)
     x = x.copy()
-    Phi = np.zeros((NS * nseg, NS * nseg))
+    Phi = np.eye(n)           # mounting states (after the segment blocks): constant
     Qd = np.zeros_like(Phi)
+    mo = mount_offset(n)
+    if mo >= 0:
+        Qd[mo:, mo:] = p.mount_psd_rad2_s * dt * np.eye(n - mo)
     for s in range(nseg):
         sl = slice(NS * s, NS * (s + 1))
         if gyr_next is None or frac is None or frac[s] == 0.0:
@@ -196,11 +238,14 @@ def health_check(x, P, chol: bool = False) -> np.ndarray:
     passed: a Cholesky attempt of ``P + 1e-9 I`` (the quaternion blocks are singular along
     ``q`` by construction); its failure sets ``H_COV_NOT_PD`` on every segment.
     """
-    nseg = x.shape[0] // NS
+    nseg = n_segments(x.shape[0])
+    mo = mount_offset(x.shape[0])
     d = np.diag(P)
     fail = np.zeros(nseg, np.int64)
     for s in range(nseg):
-        sl = slice(NS * s, NS * (s + 1))
+        sl = np.r_[NS * s:NS * (s + 1)]
+        if mo >= 0:     # a segment's mounting states count as its own
+            sl = np.r_[sl, mo + NM * s:mo + NM * (s + 1)]
         nonfin = ~(np.isfinite(x[sl]) & np.isfinite(d[sl]))
         with np.errstate(invalid="ignore"):
             nonfin[:6] |= np.abs(x[sl][:6]) > RATE_MAX
@@ -373,15 +418,38 @@ def _rotmat(q) -> np.ndarray:
 CAMERA_KINDS = {0: (), 1: ((0,),), 2: ((1,),), 3: ((0,), (1,)), 4: ((0, 1),)}
 
 
-def meas3(x, kind, z, R_camera_world, v_sensor):
+def segment_vectors_sensor(x, A_sensor):
+    """``(nseg, 3)`` proximal -> distal vectors in the sensor frames and their Jacobians in
+    the mounting states ``(nseg, 3, 2)`` (zeros without mounting states):
+    ``v_s = A_s u(theta_s)`` (:func:`mount_direction`; ``A_s = -L_s R_sensor_segment``)."""
+    A_sensor = np.asarray(A_sensor, float)
+    nseg = A_sensor.shape[0]
+    mo = mount_offset(x.shape[0])
+    v = np.empty((nseg, 3))
+    dv = np.zeros((nseg, 3, NM))
+    for s in range(nseg):
+        if mo >= 0:
+            u, du = mount_direction(x[mo + NM * s:mo + NM * (s + 1)])
+            v[s], dv[s] = A_sensor[s] @ u, A_sensor[s] @ du
+        else:
+            v[s] = A_sensor[s][:, 0]
+    return v, dv
+
+
+def meas3(x, kind, z, R_camera_world, A_sensor):
     """Measurement 3 (eqs 19-20): camera joint-difference vectors.
 
     ``kind`` 1: hip->knee only; 2: knee->ankle only; 3: both; 4: hip->ankle (knee
     missing). ``h_j = R_camera_world sum_s rot(q_s, v_s)`` with ``v_s = R_sensor_segment
-    [-L_s, 0, 0]``. ``z`` is (6,) (the first ``3 * rows`` used). Returns ``(y, H)``.
+    [-L_s, 0, 0]``, turned by the mounting states when ``x`` has them
+    (:func:`segment_vectors_sensor`; ``A_sensor (nseg, 3, 3)`` is
+    ``FusionGeometry.segment_frame_sensor_m()``). ``z`` is (6,) (the first ``3 * rows``
+    used). Returns ``(y, H)``.
     """
     rows = CAMERA_KINDS[kind]
     m = 3 * len(rows)
+    mo = mount_offset(x.shape[0])
+    v, dv = segment_vectors_sensor(x, A_sensor)
     H = np.zeros((m, x.shape[0]))
     y = np.empty(m)
     for j, segs in enumerate(rows):
@@ -389,7 +457,9 @@ def meas3(x, kind, z, R_camera_world, v_sensor):
         for s in segs:
             o = NS * s
             q = x[o + IQ:o + IQ + 4]
-            h += R_camera_world @ rot(q, v_sensor[s])
-            H[3 * j:3 * j + 3, o + IQ:o + IQ + 4] = R_camera_world @ drot_dq(q, v_sensor[s])
+            h += R_camera_world @ rot(q, v[s])
+            H[3 * j:3 * j + 3, o + IQ:o + IQ + 4] = R_camera_world @ drot_dq(q, v[s])
+            if mo >= 0:
+                H[3 * j:3 * j + 3, mo + NM * s:mo + NM * (s + 1)] = R_camera_world @ _rotmat(q) @ dv[s]
         y[3 * j:3 * j + 3] = z[3 * j:3 * j + 3] - h
     return y, H

@@ -144,6 +144,16 @@ class FusionParams:
         with this isotropic variance (m^2); ``None`` = no refinement (the paper).
     joint_refine_joints : tuple of int
         Which joints are refined (1 = knee, 2 = ankle).
+    mount_sigma0_rad : float
+        Fusion mode: the IMU mounting (``q_segment_sensor`` in ``session.toml``) is
+        corrected by two extra states per segment, the small rotation of the segment's
+        long axis about the segment's y and z axes as seen from the sensor (rad;
+        docs/model.md, "Mounting states"); this is their prior standard deviation (rad).
+        0 = off (the mounting as written, the paper). Only the camera observes them
+        (measurement 3), so :meth:`for_mode` turns them off in the other modes.
+    mount_psd_rad2_s : float
+        PSD of the random walk of the mounting states (rad^2/s): soft tissue moves the
+        sensor slowly relative to the bone; 0 = constant.
     init_rate_var_rad2_s2, init_bias_var_rad2_s2, init_quat_var : float
         Initial covariance (paper eq 21: ``P0 = R_{0,1}``; the bias is not in ``R1``).
     imu_gap_s : float
@@ -205,6 +215,8 @@ class FusionParams:
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 1e-4
     joint_refine_joints: tuple = (1, 2)
+    mount_sigma0_rad: float = 0.0
+    mount_psd_rad2_s: float = 1e-6
     init_rate_var_rad2_s2: float = 1e-2
     init_bias_var_rad2_s2: float = 4e-4
     init_quat_var: float = 1e-2
@@ -229,7 +241,8 @@ class FusionParams:
         for name in ("bias_tau_s", "acc_gate_m_s2", "gd_alpha", "knee_var_m2_s4", "camera_cov_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s"):
+        for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
+                     "mount_sigma0_rad", "mount_psd_rad2_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.hip_mode not in ("smoothed", "interpolated"):
@@ -297,17 +310,23 @@ class FusionParams:
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
                    quat_nis_gate=float("inf"),
                    knee_var_fusion_m2_s4=None, hip_mode="interpolated", joint_refine_var_m2=None,
+                   mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0,
                    init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
     def for_mode(self, mode: str) -> "FusionParams":
         """The parameters the filter runs with in ``mode`` (``"fusion"``: ``knee_var_m2_s4``
-        replaced by ``knee_var_fusion_m2_s4`` when that is set; other modes: unchanged).
+        replaced by ``knee_var_fusion_m2_s4`` when that is set; other modes: the mounting
+        states off, ``mount_sigma0_rad = 0``, since nothing but the camera observes them).
         :func:`legtrack.fusion.run_fusion` applies this; a streaming
         :class:`~legtrack.fusion.HybridEKF` fed camera vectors should be given
         ``params.for_mode("fusion")``."""
-        if mode == "fusion" and self.knee_var_fusion_m2_s4 is not None:
-            return replace(self, knee_var_m2_s4=self.knee_var_fusion_m2_s4)
+        if mode == "fusion":
+            if self.knee_var_fusion_m2_s4 is not None:
+                return replace(self, knee_var_m2_s4=self.knee_var_fusion_m2_s4)
+            return self
+        if self.mount_sigma0_rad > 0:
+            return replace(self, mount_sigma0_rad=0.0)
         return self
 
     def with_(self, **kw) -> "FusionParams":
@@ -380,3 +399,11 @@ class FusionGeometry:
         v = np.zeros((2, 3))
         v[:, 0] = -self.length_m
         return quat_rotate(quat_conj(self.q_segment_sensor), v)
+
+    def segment_frame_sensor_m(self) -> np.ndarray:
+        """``(2, 3, 3)``: ``A_s = -L_s R_sensor_segment``, the map from a unit direction in the
+        written segment frame to the proximal -> distal vector in the sensor frame, m
+        (``A_s [1, 0, 0] = segment_axis_sensor_m()[s]``; the mounting states turn the unit
+        direction, docs/model.md, "Mounting states")."""
+        from ..rotations import quat_conj, quat_to_matrix
+        return -self.length_m[:, None, None] * quat_to_matrix(quat_conj(self.q_segment_sensor))
