@@ -84,7 +84,7 @@ def test_normalize_with_states_after_the_segments():
         x_want[i:i + 4] = q / nq
     P_want = T @ P @ T.T
     xk, Pk = x.copy(), P.copy()
-    K._normalize(xk, Pk, 2, np.empty(4), np.empty((4, 4)), np.empty(4))
+    K._normalize(xk, Pk, 2, np.empty(4))
     np.testing.assert_allclose(xk, x_want, atol=1e-15)
     np.testing.assert_allclose(Pk, P_want, rtol=1e-12, atol=1e-16)
     assert np.array_equal(Pk, Pk.T)

@@ -302,9 +302,9 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
     sw, sb, tau, sq = pv[0], pv[1], pv[2], pv[3]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
-    Lq, Rd = M44[0], M44[1]
-    D, Jq, Jqw, Jqb = M43[0], M43[1], M43[2], M43[3]
-    dl, qn, t0 = V4[0], V4[1], V4[2]
+    Lq = M44[0]
+    D, Jq, Jqw = M43[0], M43[1], M43[2]
+    dl, qn = V4[0], V4[1]
     for s in range(nseg):
         o = NS * s
         fr = frac[s]
@@ -340,10 +340,6 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
         Lq[2, 0], Lq[2, 1], Lq[2, 2], Lq[2, 3] = qy, qz, qw, -qx
         Lq[3, 0], Lq[3, 1], Lq[3, 2], Lq[3, 3] = qz, -qy, qx, qw
         a0, a1, a2, a3 = dl[0], dl[1], dl[2], dl[3]
-        Rd[0, 0], Rd[0, 1], Rd[0, 2], Rd[0, 3] = a0, -a1, -a2, -a3
-        Rd[1, 0], Rd[1, 1], Rd[1, 2], Rd[1, 3] = a1, a0, a3, -a2
-        Rd[2, 0], Rd[2, 1], Rd[2, 2], Rd[2, 3] = a2, -a3, a0, a1
-        Rd[3, 0], Rd[3, 1], Rd[3, 2], Rd[3, 3] = a3, a2, -a1, a0
         for i in range(4):
             for j in range(3):
                 acc = 0.0
@@ -353,7 +349,6 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
         for i in range(4):
             for j in range(3):
                 Jqw[i, j] = (1.0 - fr) * Jq[i, j]
-                Jqb[i, j] = -fr * Jq[i, j]
         for i in range(4):
             acc = 0.0
             for k in range(4):
@@ -364,32 +359,40 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
             x[o + 3 + i] *= e
         for i in range(4):
             x[o + 6 + i] = qn[i]
+        # The quaternion rows of Phi: [Jqw | Jqb | Rd] = [(1 - fr) Jq | -fr Jq | R(delta)],
+        # applied as Rd q + Jq ((1 - fr) w - fr b). Coefficients in scalars (no array
+        # loads the stores into P could alias).
+        cw, cb = 1.0 - fr, -fr
+        j00, j01, j02 = Jq[0, 0], Jq[0, 1], Jq[0, 2]
+        j10, j11, j12 = Jq[1, 0], Jq[1, 1], Jq[1, 2]
+        j20, j21, j22 = Jq[2, 0], Jq[2, 1], Jq[2, 2]
+        j30, j31, j32 = Jq[3, 0], Jq[3, 1], Jq[3, 2]
         # rows: Phi P (only the bias and quaternion rows of this segment change)
         for col in range(n):
-            for i in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += Rd[i, k] * P[o + 6 + k, col]
-                for k in range(3):
-                    acc += Jqw[i, k] * P[o + k, col] + Jqb[i, k] * P[o + 3 + k, col]
-                t0[i] = acc
-            for i in range(4):
-                P[o + 6 + i, col] = t0[i]
-            for i in range(3):
-                P[o + 3 + i, col] *= e
+            u0 = cw * P[o, col] + cb * P[o + 3, col]
+            u1 = cw * P[o + 1, col] + cb * P[o + 4, col]
+            u2 = cw * P[o + 2, col] + cb * P[o + 5, col]
+            q0, q1, q2, q3 = P[o + 6, col], P[o + 7, col], P[o + 8, col], P[o + 9, col]
+            P[o + 6, col] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
+            P[o + 7, col] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
+            P[o + 8, col] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
+            P[o + 9, col] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
+            P[o + 3, col] *= e
+            P[o + 4, col] *= e
+            P[o + 5, col] *= e
         # columns: (Phi P) Phi^T on the changed rows ...
         for row in range(o + 3, o + NS):
-            for i in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += Rd[i, k] * P[row, o + 6 + k]
-                for k in range(3):
-                    acc += Jqw[i, k] * P[row, o + k] + Jqb[i, k] * P[row, o + 3 + k]
-                t0[i] = acc
-            for i in range(4):
-                P[row, o + 6 + i] = t0[i]
-            for i in range(3):
-                P[row, o + 3 + i] *= e
+            u0 = cw * P[row, o] + cb * P[row, o + 3]
+            u1 = cw * P[row, o + 1] + cb * P[row, o + 4]
+            u2 = cw * P[row, o + 2] + cb * P[row, o + 5]
+            q0, q1, q2, q3 = P[row, o + 6], P[row, o + 7], P[row, o + 8], P[row, o + 9]
+            P[row, o + 6] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
+            P[row, o + 7] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
+            P[row, o + 8] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
+            P[row, o + 9] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
+            P[row, o + 3] *= e
+            P[row, o + 4] *= e
+            P[row, o + 5] *= e
         # ... and the mirror of the new rows on the others
         for row in range(n):
             if row < o + 3 or row >= o + NS:
@@ -424,10 +427,10 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
 
 
 @njit(cache=True, fastmath=_FM)
-def _normalize(x, P, nseg, qh, J, t0):
+def _normalize(x, P, nseg, qh):
     """Unit quaternions, ``P`` through the normalisation's Jacobian (symmetric ``P`` on
     entry; only the quaternion rows are transformed, their columns mirrored).
-    Scratch: ``qh``, ``t0`` (4), ``J`` (4, 4)."""
+    Scratch: ``qh`` (4)."""
     n = P.shape[0]
     for s in range(nseg):
         i0 = NS * s + IQ
@@ -437,26 +440,23 @@ def _normalize(x, P, nseg, qh, J, t0):
         nq = math.sqrt(nq)
         for i in range(4):
             qh[i] = x[i0 + i] / nq
-        for i in range(4):
-            for j in range(4):
-                J[i, j] = -qh[i] * qh[j] / nq
-            J[i, i] += 1.0 / nq
+        # J = (I - qh qh^T) / |q| applied as (p - qh (qh . p)) / |q| (scalars, see _predict_ws)
+        h0, h1, h2, h3 = qh[0], qh[1], qh[2], qh[3]
+        inq = 1.0 / nq
         for col in range(n):
-            for i in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += J[i, k] * P[i0 + k, col]
-                t0[i] = acc
-            for i in range(4):
-                P[i0 + i, col] = t0[i]
+            p0, p1, p2, p3 = P[i0, col], P[i0 + 1, col], P[i0 + 2, col], P[i0 + 3, col]
+            d = h0 * p0 + h1 * p1 + h2 * p2 + h3 * p3
+            P[i0, col] = (p0 - h0 * d) * inq
+            P[i0 + 1, col] = (p1 - h1 * d) * inq
+            P[i0 + 2, col] = (p2 - h2 * d) * inq
+            P[i0 + 3, col] = (p3 - h3 * d) * inq
         for row in range(i0, i0 + 4):
-            for i in range(4):
-                acc = 0.0
-                for k in range(4):
-                    acc += J[i, k] * P[row, i0 + k]
-                t0[i] = acc
-            for i in range(4):
-                P[row, i0 + i] = t0[i]
+            p0, p1, p2, p3 = P[row, i0], P[row, i0 + 1], P[row, i0 + 2], P[row, i0 + 3]
+            d = h0 * p0 + h1 * p1 + h2 * p2 + h3 * p3
+            P[row, i0] = (p0 - h0 * d) * inq
+            P[row, i0 + 1] = (p1 - h1 * d) * inq
+            P[row, i0 + 2] = (p2 - h2 * d) * inq
+            P[row, i0 + 3] = (p3 - h3 * d) * inq
         for row in range(n):
             if row < i0 or row >= i0 + 4:
                 for i in range(4):
@@ -670,8 +670,6 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     nzk = np.empty((7, n), np.int64)
     nzc = np.empty(7, np.int64)
     qh = np.empty(4)
-    Jn = np.empty((4, 4))
-    t4 = np.empty(4)
     g4 = np.empty((2, 4))
     g3 = np.empty((2, 3))
     Jg = np.empty((3, 4))
@@ -750,7 +748,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             if not use_q:
                 nis, ok = _update(x, P, y, H, R, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
-                _normalize(x, P, nseg, qh, Jn, t4)
+                _normalize(x, P, nseg, qh)
             for k in range(7):
                 d1_y[s, idx, k] = y[k] if k < m else np.nan
                 d1_s[s, idx, k] = S[k, k] if k < m else np.nan
@@ -802,7 +800,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                         H2[i, o + j] = sign * sacc
             nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
-                _normalize(x, P, nseg, qh, Jn, t4)
+                _normalize(x, P, nseg, qh)
             for i in range(3):
                 d2_y[idx, i] = y[i]
                 for j in range(3):
@@ -851,7 +849,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
-                    _normalize(x, P, nseg, qh, Jn, t4)
+                    _normalize(x, P, nseg, qh)
                 for i in range(6):
                     d3_y[idx, i] = yc[i] if i < m else np.nan
                     for j in range(6):
