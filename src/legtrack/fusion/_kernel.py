@@ -304,7 +304,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
     h = 0.5 * dt
     Lq = M44[0]
     D, Jq, Jqw = M43[0], M43[1], M43[2]
-    dl, qn = V4[0], V4[1]
+    dl, qn, qhat = V4[0], V4[1], V4[2]
     for s in range(nseg):
         o = NS * s
         fr = frac[s]
@@ -400,6 +400,9 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
                     P[row, o + i] = P[o + i, row]
         # Qd
         nq = math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
+        for i in range(4):
+            qhat[i] = qn[i] / nq
+        gv0, gv1, gv2 = pv[4 + 3 * s], pv[5 + 3 * s], pv[6 + 3 * s]
         for i in range(3):
             P[o + i, o + i] += sw * dt
             P[o + 3 + i, o + 3 + i] += sb * 0.5 * tau * (1.0 - e * e)
@@ -411,10 +414,8 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
                 acc = 0.0
                 for k in range(3):
                     acc += Jqw[i, k] * Jqw[j, k]
-                acc2 = 0.0
-                for k in range(3):
-                    acc2 += Jq[i, k] * pv[4 + 3 * s + k] * Jq[j, k]
-                v = (sw * dt / 3.0) * acc + fr * fr * acc2 - sq * dt * (qn[i] / nq) * (qn[j] / nq)
+                acc2 = Jq[i, 0] * gv0 * Jq[j, 0] + Jq[i, 1] * gv1 * Jq[j, 1] + Jq[i, 2] * gv2 * Jq[j, 2]
+                v = (sw * dt / 3.0) * acc + fr * fr * acc2 - sq * dt * qhat[i] * qhat[j]
                 if i == j:
                     v += sq * dt
                 P[o + 6 + i, o + 6 + j] += v
