@@ -27,11 +27,10 @@ def _inv3(A, out):
 
 
 @njit(cache=True)
-def _inv6(A, out, L, Li):
-    """Inverse of a symmetric positive definite 6x6 matrix (Cholesky); ``L``, ``Li``:
-    (6, 6) scratch (their upper triangles must be zero)."""
-    n = 6
-    for i in range(n):
+def _chol6(A, L):
+    """Lower Cholesky factor of a symmetric positive definite 6x6 matrix (lower triangle
+    of ``L`` written)."""
+    for i in range(6):
         for j in range(i + 1):
             s = A[i, j]
             for k in range(j):
@@ -40,19 +39,6 @@ def _inv6(A, out, L, Li):
                 L[i, i] = np.sqrt(s)
             else:
                 L[i, j] = s / L[j, j]
-    for i in range(n):
-        Li[i, i] = 1.0 / L[i, i]
-        for j in range(i):
-            s = 0.0
-            for k in range(j, i):
-                s -= L[i, k] * Li[k, j]
-            Li[i, j] = s / L[i, i]
-    for i in range(n):
-        for j in range(n):
-            s = 0.0
-            for k in range(max(i, j), n):
-                s += Li[k, i] * Li[k, j]
-            out[i, j] = s
 
 
 @njit(cache=True)
@@ -167,14 +153,13 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
             for j in range(6):
                 Ps_f[e, i, j] = P[i, j]
         t_prev = ts[e]
-    # RTS: G = P_f F^T P_p^-1
+    # RTS: x_s[e] = x_f[e] + G (x_s[e+1] - x_p[e+1]) with G = P_f F^T P_p^-1; only G d
+    # is needed: P_p z = d by Cholesky, then x_s[e] = x_f[e] + (P_f F^T) z.
     xsm = xs_f.copy()
-    Ppi = np.empty((6, 6))
-    G = np.empty((6, 6))
     PF = np.empty((6, 6))
     d = np.empty(6)
-    L6 = np.zeros((6, 6))
-    Li6 = np.zeros((6, 6))
+    z = np.empty(6)
+    L6 = np.empty((6, 6))
     for e in range(E - 2, -1, -1):
         dt = dts[e + 1]
         # PF = P_f F^T : columns 0..2 get + dt * column 3..5
@@ -182,19 +167,23 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
             for j in range(3):
                 PF[i, j] = Ps_f[e, i, j] + dt * Ps_f[e, i, 3 + j]
                 PF[i, 3 + j] = Ps_f[e, i, 3 + j]
-        _inv6(Ps_p[e + 1], Ppi, L6, Li6)
-        for i in range(6):
-            for j in range(6):
-                s = 0.0
-                for k in range(6):
-                    s += PF[i, k] * Ppi[k, j]
-                G[i, j] = s
         for i in range(6):
             d[i] = xsm[e + 1, i] - xs_p[e + 1, i]
+        _chol6(Ps_p[e + 1], L6)
+        for i in range(6):
+            s = d[i]
+            for k in range(i):
+                s -= L6[i, k] * z[k]
+            z[i] = s / L6[i, i]
+        for i in range(5, -1, -1):
+            s = z[i]
+            for k in range(i + 1, 6):
+                s -= L6[k, i] * z[k]
+            z[i] = s / L6[i, i]
         for i in range(6):
             s = 0.0
             for k in range(6):
-                s += G[i, k] * d[k]
+                s += PF[i, k] * z[k]
             xsm[e, i] = xs_f[e, i] + s
     for e in range(E):
         if kind[e] == 0:
