@@ -302,9 +302,8 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
     sw, sb, tau, sq = pv[0], pv[1], pv[2], pv[3]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
-    Lq = M44[0]
-    D, Jq, Jqw = M43[0], M43[1], M43[2]
-    dl, qn, qhat = V4[0], V4[1], V4[2]
+    Jq, Jqw = M43[0], M43[1]
+    qn, qhat = V4[0], V4[1]
     for s in range(nseg):
         o = NS * s
         fr = frac[s]
@@ -324,36 +323,34 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
             f = sn / nw
             g = (h * c * nw - sn) / (nw * nw * nw)
             dcf = -h * f
-        wv = (wx, wy, wz)
-        dl[0] = c
-        dl[1] = f * wx
-        dl[2] = f * wy
-        dl[3] = f * wz
-        for j in range(3):
-            D[0, j] = dcf * wv[j]
-            for i in range(3):
-                D[1 + i, j] = g * wv[i] * wv[j]
-            D[1 + j, j] += f
+        # delta = [c, f w]; D = d delta / d w = [dcf w^T; g w w^T + f I]; Jq = L(q) D,
+        # qn = L(q) delta, in scalars: with L(q) = [lc | Lv] (first column lc = q) and
+        # lw = Lv w, Jq[:, j] = w_j (dcf lc + g lw) + f Lv[:, j] and qn = c lc + f lw.
+        a0, a1, a2, a3 = c, f * wx, f * wy, f * wz
         qw, qx, qy, qz = x[o + 6], x[o + 7], x[o + 8], x[o + 9]
-        Lq[0, 0], Lq[0, 1], Lq[0, 2], Lq[0, 3] = qw, -qx, -qy, -qz
-        Lq[1, 0], Lq[1, 1], Lq[1, 2], Lq[1, 3] = qx, qw, -qz, qy
-        Lq[2, 0], Lq[2, 1], Lq[2, 2], Lq[2, 3] = qy, qz, qw, -qx
-        Lq[3, 0], Lq[3, 1], Lq[3, 2], Lq[3, 3] = qz, -qy, qx, qw
-        a0, a1, a2, a3 = dl[0], dl[1], dl[2], dl[3]
-        for i in range(4):
-            for j in range(3):
-                acc = 0.0
-                for k in range(4):
-                    acc += Lq[i, k] * D[k, j]
-                Jq[i, j] = acc
+        lw0 = -qx * wx - qy * wy - qz * wz
+        lw1 = qw * wx - qz * wy + qy * wz
+        lw2 = qz * wx + qw * wy - qx * wz
+        lw3 = -qy * wx + qx * wy + qw * wz
+        c0 = dcf * qw + g * lw0
+        c1 = dcf * qx + g * lw1
+        c2 = dcf * qy + g * lw2
+        c3 = dcf * qz + g * lw3
+        j00, j01, j02 = wx * c0 - f * qx, wy * c0 - f * qy, wz * c0 - f * qz
+        j10, j11, j12 = wx * c1 + f * qw, wy * c1 - f * qz, wz * c1 + f * qy
+        j20, j21, j22 = wx * c2 + f * qz, wy * c2 + f * qw, wz * c2 - f * qx
+        j30, j31, j32 = wx * c3 - f * qy, wy * c3 + f * qx, wz * c3 + f * qw
+        Jq[0, 0], Jq[0, 1], Jq[0, 2] = j00, j01, j02
+        Jq[1, 0], Jq[1, 1], Jq[1, 2] = j10, j11, j12
+        Jq[2, 0], Jq[2, 1], Jq[2, 2] = j20, j21, j22
+        Jq[3, 0], Jq[3, 1], Jq[3, 2] = j30, j31, j32
         for i in range(4):
             for j in range(3):
                 Jqw[i, j] = (1.0 - fr) * Jq[i, j]
-        for i in range(4):
-            acc = 0.0
-            for k in range(4):
-                acc += Lq[i, k] * dl[k]
-            qn[i] = acc
+        qn[0] = c * qw + f * lw0
+        qn[1] = c * qx + f * lw1
+        qn[2] = c * qy + f * lw2
+        qn[3] = c * qz + f * lw3
         # state
         for i in range(3):
             x[o + 3 + i] *= e
@@ -363,10 +360,6 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
         # applied as Rd q + Jq ((1 - fr) w - fr b). Coefficients in scalars (no array
         # loads the stores into P could alias).
         cw, cb = 1.0 - fr, -fr
-        j00, j01, j02 = Jq[0, 0], Jq[0, 1], Jq[0, 2]
-        j10, j11, j12 = Jq[1, 0], Jq[1, 1], Jq[1, 2]
-        j20, j21, j22 = Jq[2, 0], Jq[2, 1], Jq[2, 2]
-        j30, j31, j32 = Jq[3, 0], Jq[3, 1], Jq[3, 2]
         # rows: Phi P (only the bias and quaternion rows of this segment change)
         for col in range(n):
             u0 = cw * P[o, col] + cb * P[o + 3, col]
