@@ -44,10 +44,11 @@ def interp_points(t_src, p_src, t_dst, max_gap_s: float) -> np.ndarray:
     p_src = np.asarray(p_src, float)
     t_dst = np.asarray(t_dst, float)
     out = np.full((t_dst.shape[0], 3), np.nan)
-    ok = np.all(np.isfinite(p_src), axis=1)
-    if ok.sum() == 0:
+    fin = np.isfinite(p_src)
+    ok = fin[:, 0] & fin[:, 1] & fin[:, 2]
+    if not ok.any():
         return out
-    ts, ps = t_src[ok], p_src[ok]
+    ts, ps = (t_src, p_src) if ok.all() else (t_src[ok], p_src[ok])
     if ts.shape[0] == 1:
         near = np.abs(t_dst - ts[0]) <= 0.5 * max_gap_s
         out[near] = ps[0]
