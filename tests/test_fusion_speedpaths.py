@@ -178,3 +178,23 @@ def test_refine_joints_numba_matches_numpy():
         assert np.nanmax(np.abs(a - chain)) > 1e-3               # the correction does something
     with pytest.raises(ValueError):
         refine_joints_with_camera(t_q, chain, cam, q_wc, p_wc, 1e-4, backend="fortran")
+
+
+def test_interp_quats_numba_matches_quat_slerp():
+    from legtrack.kinematics.chain import interp_quats
+    rng = np.random.default_rng(7)
+    n = 400
+    q = rng.normal(size=(n, 4)) * rng.uniform(0.5, 2.0, (n, 1))  # not unit
+    q[50] = q[49] * 3.0                                          # same rotation (the small-angle branch)
+    q[80] = -q[79]                                               # sign flip (shortest path)
+    q[120] = q[119] + 1e-9                                       # nearly equal
+    t_src = np.cumsum(rng.uniform(0.005, 0.02, n))
+    t_dst = np.sort(rng.uniform(t_src[0] - 0.1, t_src[-1] + 0.1, 3000))
+    t_dst[:3] = t_src[[49, 79, 119]] + 1e-4
+    a = interp_quats(t_src, q, t_dst, backend="numba")
+    b = interp_quats(t_src, q, t_dst, backend="numpy")
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-15)
+    q[10] = 0.0
+    with pytest.raises(ValueError):
+        interp_quats(t_src, q, t_dst)                            # the reference's zero-norm error

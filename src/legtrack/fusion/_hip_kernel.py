@@ -311,3 +311,51 @@ def _refine_deltas(chain_f, p_cam, cov_cam, R_wc, p_wc, chain_var, floor, delta)
             for j in range(3):
                 s += chain_var * Ci[i, j] * (z[j] - chain_f[f, j])
             delta[f, i] = s
+
+
+@njit(cache=True)
+def _slerp_rows(q0, q1, u, out):
+    """Row-wise :func:`legtrack.rotations.quat_slerp` (same steps: normalise, shortest
+    path, ``q0 * exp(u log(conj(q0) q1))``, normalise) -> ``out (N, 4)``; returns False
+    (``out`` incomplete) when a quaternion has zero norm."""
+    for r in range(q0.shape[0]):
+        n0 = np.sqrt(q0[r, 0] * q0[r, 0] + q0[r, 1] * q0[r, 1] + q0[r, 2] * q0[r, 2] + q0[r, 3] * q0[r, 3])
+        n1 = np.sqrt(q1[r, 0] * q1[r, 0] + q1[r, 1] * q1[r, 1] + q1[r, 2] * q1[r, 2] + q1[r, 3] * q1[r, 3])
+        if n0 == 0.0 or n1 == 0.0:
+            return False
+        aw, ax, ay, az = q0[r, 0] / n0, q0[r, 1] / n0, q0[r, 2] / n0, q0[r, 3] / n0
+        bw, bx, by, bz = q1[r, 0] / n1, q1[r, 1] / n1, q1[r, 2] / n1, q1[r, 3] / n1
+        if aw * bw + ax * bx + ay * by + az * bz < 0.0:
+            bw, bx, by, bz = -bw, -bx, -by, -bz
+        # rel = conj(a) * b
+        pw, px, py, pz = aw, -ax, -ay, -az
+        rw = pw * bw - px * bx - py * by - pz * bz
+        rx = pw * bx + px * bw + py * bz - pz * by
+        ry = pw * by - px * bz + py * bw + pz * bx
+        rz = pw * bz + px * by - py * bx + pz * bw
+        # rotation vector of rel (normalised, w >= 0)
+        nr = np.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+        if nr == 0.0:
+            return False
+        rw, rx, ry, rz = rw / nr, rx / nr, ry / nr, rz / nr
+        if rw < 0.0:
+            rw, rx, ry, rz = -rw, -rx, -ry, -rz
+        w = min(max(rw, -1.0), 1.0)
+        s = np.sqrt(rx * rx + ry * ry + rz * rz)
+        ang = 2.0 * np.arctan2(s, w)
+        k = 2.0 / w if s < 1e-12 else ang / s
+        t = u[r]
+        vx, vy, vz = t * (k * rx), t * (k * ry), t * (k * rz)
+        # exp
+        a = np.sqrt(vx * vx + vy * vy + vz * vz)
+        half = 0.5 * a
+        kk = 0.5 - a * a / 48.0 if a < 1e-8 else np.sin(half) / a
+        ew, ex, ey, ez = np.cos(half), kk * vx, kk * vy, kk * vz
+        # a * e, normalised
+        ow = aw * ew - ax * ex - ay * ey - az * ez
+        ox = aw * ex + ax * ew + ay * ez - az * ey
+        oy = aw * ey - ax * ez + ay * ew + az * ex
+        oz = aw * ez + ax * ey - ay * ex + az * ew
+        no = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
+        out[r, 0], out[r, 1], out[r, 2], out[r, 3] = ow / no, ox / no, oy / no, oz / no
+    return True

@@ -64,13 +64,25 @@ def interp_points(t_src, p_src, t_dst, max_gap_s: float) -> np.ndarray:
     return out
 
 
-def interp_quats(t_src, q_src, t_dst) -> np.ndarray:
-    """Slerp of ``(N, 4)`` orientations to ``t_dst`` (held constant outside the span)."""
+def interp_quats(t_src, q_src, t_dst, backend: str = "numba") -> np.ndarray:
+    """Slerp of ``(N, 4)`` orientations to ``t_dst`` (held constant outside the span).
+
+    ``backend``: ``"numba"`` (row-wise kernel ``legtrack.fusion._hip_kernel._slerp_rows``)
+    or ``"numpy"`` (:func:`legtrack.rotations.quat_slerp`; tested to agree)."""
     t_src = np.asarray(t_src, float)
     t_dst = np.asarray(t_dst, float)
     j = np.clip(np.searchsorted(t_src, t_dst), 1, t_src.shape[0] - 1)
     t0, t1 = t_src[j - 1], t_src[j]
     u = np.clip((t_dst - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0, 1.0)
+    if backend == "numba":
+        from ..fusion._hip_kernel import _slerp_rows
+        q = np.asarray(q_src, float)
+        out = np.empty((t_dst.shape[0], 4))
+        if _slerp_rows(np.ascontiguousarray(q[j - 1]), np.ascontiguousarray(q[j]), np.ascontiguousarray(u), out):
+            return out
+        # a zero quaternion: the reference raises its error
+    elif backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     return quat_slerp(q_src[j - 1], q_src[j], u)
 
 
