@@ -90,15 +90,16 @@ def test_normalize_with_states_after_the_segments():
     assert np.array_equal(Pk, Pk.T)
 
 
+@pytest.mark.parametrize("n_extra", [N_EXTRA, 3])
 @pytest.mark.parametrize("m", [3, 6, 7])
-def test_update_with_states_after_the_segments(m):
+def test_update_with_states_after_the_segments(m, n_extra):
     rng = np.random.default_rng(3 + m)
-    n = 2 * M.NS + N_EXTRA
+    n = 2 * M.NS + n_extra
     x, P = _state(rng, n)
     H = np.zeros((7, n))
     H[:m, 6:10] = rng.normal(size=(m, 4))          # quaternion block
     H[:m, 16:20] = rng.normal(size=(m, 4))
-    H[:m, 20:] = rng.normal(size=(m, N_EXTRA))     # the extra states' columns
+    H[:m, 20:] = rng.normal(size=(m, n_extra))     # the extra states' columns (odd n too)
     H[0, 0] = H[0, 3] = 1.0                        # a selector row part
     R = np.zeros((7, 7))
     R[:m, :m] = np.diag(rng.uniform(1e-3, 1e-2, m))

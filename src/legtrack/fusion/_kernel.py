@@ -575,8 +575,22 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
             for c in range(n):
                 VT[b, c] += sba * KT[a, c]
     # (the full square and an averaging symmetrisation: faster at these sizes than the
-    # upper triangle alone, whose rows of varying length vectorise badly)
-    for i in range(n):
+    # upper triangle alone, whose rows of varying length vectorise badly; two rows at a
+    # time share the loads of U^T and K^T)
+    i = 0
+    while i + 1 < n:
+        for a in range(m):
+            c1 = -KT[a, i]
+            c2 = VT[a, i] - UT[a, i]
+            c3 = -KT[a, i + 1]
+            c4 = VT[a, i + 1] - UT[a, i + 1]
+            for j in range(n):
+                u = UT[a, j]
+                k = KT[a, j]
+                P[i, j] += c1 * u + c2 * k
+                P[i + 1, j] += c3 * u + c4 * k
+        i += 2
+    if i < n:
         for a in range(m):
             c1 = -KT[a, i]
             c2 = VT[a, i] - UT[a, i]
