@@ -31,6 +31,10 @@ NS = 10
 IW, IB, IQ = 0, 3, 6
 # Reassociation and contraction only (no 'nnan'/'ninf': NaN marks missing data here).
 _FM = {"reassoc", "contract", "nsz", "arcp"}
+# A division by zero gives inf/NaN (as in the NumPy reference, run under errstate(all=
+# "ignore")), which the health check then catches, instead of raising ZeroDivisionError;
+# it also drops the zero test before every division (~5% of the kernel's time).
+_EM = "numpy"
 
 
 def pack_params(p, gravity_m_s2: float) -> np.ndarray:
@@ -55,7 +59,7 @@ H_NONFINITE, H_QUAT_NORM, H_COV_NEGATIVE, H_COV_NOT_PD, H_NIS, H_GAP = 1, 2, 4, 
 RATE_MAX = 1e4      # rad/s: a rate or bias state beyond this is as broken as a NaN
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _health(x, P, nseg, chol, fail, L):
     """Cheap checks per segment (finite state and diagonal, unit quaternion, diagonal
     >= -1e-12), O(n); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I`` (O(n^3),
@@ -99,7 +103,7 @@ def _health(x, P, nseg, chol, fail, L):
     return False
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _rot(q, v, out):
     w, ux, uy, uz = q[0], q[1], q[2], q[3]
     uu = ux * ux + uy * uy + uz * uz
@@ -113,7 +117,7 @@ def _rot(q, v, out):
     out[2] = a * v[2] + 2.0 * uv * uz + 2.0 * w * cz
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _drot_dq(q, v, J):
     """J (3, 4) = d rot(q, v) / dq."""
     w, ux, uy, uz = q[0], q[1], q[2], q[3]
@@ -137,7 +141,7 @@ def _drot_dq(q, v, J):
     J[2, 2] -= 2.0 * w * v[0]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _conj(q, qc):
     """Quaternion conjugate [w, -x, -y, -z] -> ``qc``."""
     qc[0] = q[0]
@@ -146,7 +150,7 @@ def _conj(q, qc):
     qc[3] = -q[3]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _drot_t_dq(q, v, J, qc):
     """d conj(q) v q / dq (``qc``: scratch of length 4)."""
     _conj(q, qc)
@@ -156,13 +160,13 @@ def _drot_t_dq(q, v, J, qc):
             J[i, j] = -J[i, j]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _rot_t(q, v, out, qc):
     _conj(q, qc)
     _rot(qc, v, out)
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out, grad, qc, d, r, J):
     """Eq 9-11 from q (see model.gd_step). ``grad``, ``qc`` (4), ``d``, ``r`` (3) and
     ``J`` (3, 4): scratch."""
@@ -212,7 +216,7 @@ def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out, grad, qc, d, r, 
         out[i] /= s
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _triad(q, acc, mag, field, out):
     """See model.triad_measurement."""
     for i in range(4):
@@ -280,13 +284,13 @@ def _triad(q, acc, mag, field, out):
         out[i] = q1[i] / nn
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _predict(x, P, dt, nseg, pv, gnext, frac):
     """x, P over dt (in place); :func:`_predict_ws` with its scratch allocated here."""
     _predict_ws(x, P, dt, nseg, pv, gnext, frac, np.empty((2, 4, 4)), np.empty((4, 4, 3)), np.empty((3, 4)))
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
     """x, P over dt (in place). Block-diagonal Phi, see model.propagate_segment.
 
@@ -420,7 +424,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
                 P[j, i] = v
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _normalize(x, P, nseg, qh):
     """Unit quaternions, ``P`` through the normalisation's Jacobian (symmetric ``P`` on
     entry; only the quaternion rows are transformed, their columns mirrored).
@@ -464,7 +468,7 @@ def _normalize(x, P, nseg, qh):
             x[i0 + i] = qh[i]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _chol_solve(Lc, b, m, out, z):
     """Solve (L L^T) out = b for the first m entries (z: scratch of length >= m)."""
     for i in range(m):
@@ -479,7 +483,7 @@ def _chol_solve(Lc, b, m, out, z):
         out[i] = acc / Lc[i, i]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (Joseph form); returns (nis, accepted). S_out (m, m) receives S.
 
@@ -604,7 +608,7 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     return nis, True
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
          imu_t, imu_n, imu_gyr, imu_acc, imu_mag, knee_f, knee_dw, cam_kind, cam_z, cam_R,
          pv, field, vsens, lever, Rcw,
