@@ -199,3 +199,18 @@ def test_interp_quats_numba_matches_quat_slerp():
     q[10] = 0.0
     with pytest.raises(ValueError):
         interp_quats(t_src, q, t_dst)                            # the reference's zero-norm error
+
+
+def test_joint_positions_rotate_the_segment_axis_like_quat_rotate():
+    from legtrack.rotations import quat_rotate
+    rng = np.random.default_rng(8)
+    n = 500
+    hip = rng.normal(size=(n, 3))
+    hip[7] = np.nan
+    q_t = rng.normal(size=(n, 4))
+    q_t /= np.linalg.norm(q_t, axis=1, keepdims=True)
+    q_s = rng.normal(size=(n, 4)) * 1.3                      # not unit: the same formula either way
+    got = joint_positions(hip, q_t, q_s, 0.42, 0.43)
+    knee = hip + quat_rotate(q_t, np.tile([-0.42, 0.0, 0.0], (n, 1)))
+    ankle = knee + quat_rotate(q_s, np.tile([-0.43, 0.0, 0.0], (n, 1)))
+    _same(got, np.stack([hip, knee, ankle], axis=1), 1e-14)

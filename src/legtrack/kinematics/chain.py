@@ -30,11 +30,22 @@ def joint_positions(p_world_hip_m, q_world_thigh, q_world_shank, thigh_length_m:
     (N, 3, 3) joints (hip, knee, ankle) x axes, m.
     """
     hip = np.asarray(p_world_hip_m, float)
-    n = hip.shape[0]
-    ex = np.array([-1.0, 0.0, 0.0])
-    knee = hip + quat_rotate(q_world_thigh, np.broadcast_to(ex * thigh_length_m, (n, 3)))
-    ankle = knee + quat_rotate(q_world_shank, np.broadcast_to(ex * shank_length_m, (n, 3)))
+    knee = hip + _rotate_x(q_world_thigh, -float(thigh_length_m))
+    ankle = knee + _rotate_x(q_world_shank, -float(shank_length_m))
     return np.stack([hip, knee, ankle], axis=1)
+
+
+def _rotate_x(q, a):
+    """``quat_rotate(q, [a, 0, 0])`` per row, its formula ``v + w t + u x t`` (``t = 2 u x v``)
+    written out for ``v`` along x: ``[a - 2a (y^2 + z^2), 2a (w z + x y), 2a (x z - w y)]``."""
+    q = np.asarray(q, float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3,))
+    a2 = 2.0 * a
+    out[..., 0] = a - a2 * (y * y + z * z)
+    out[..., 1] = a2 * (w * z + x * y)
+    out[..., 2] = a2 * (x * z - w * y)
+    return out
 
 
 def interp_points(t_src, p_src, t_dst, max_gap_s: float) -> np.ndarray:
