@@ -42,12 +42,34 @@ def _chol6(A, L):
 
 
 @njit(cache=True)
+def _predict6(P, dt, q, Pn):
+    """``P = F P F^T + Q`` in place (``F = [[I, dt I], [0, I]]``, white-acceleration ``Q``);
+    ``Pn`` (6, 6) scratch. The RTS pass recomputes the predicted covariances with it
+    (the same operations, so the same numbers) instead of storing them."""
+    for i in range(6):
+        for j in range(6):
+            Pn[i, j] = P[i, j]
+    for i in range(3):
+        for j in range(6):
+            Pn[i, j] += dt * P[3 + i, j]
+    for i in range(6):
+        for j in range(3):
+            P[i, j] = Pn[i, j] + dt * Pn[i, 3 + j]
+        for j in range(3, 6):
+            P[i, j] = Pn[i, j]
+    for k in range(3):
+        P[k, k] += q * dt ** 3 / 3.0
+        P[k, 3 + k] += q * dt ** 2 / 2.0
+        P[3 + k, k] += q * dt ** 2 / 2.0
+        P[3 + k, 3 + k] += q * dt
+
+
+@njit(cache=True)
 def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     E = ts.shape[0]
     xs_f = np.empty((E, 6))
     Ps_f = np.empty((E, 6, 6))
     xs_p = np.empty((E, 6))
-    Ps_p = np.empty((E, 6, 6))
     dts = np.empty(E)
     x = np.zeros(6)
     for k in range(3):
@@ -71,26 +93,9 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
         for k in range(3):
             x[k] += dt * x[3 + k] + 0.5 * dt * dt * u[k]
             x[3 + k] += dt * u[k]
-        for i in range(6):
-            for j in range(6):
-                Pn[i, j] = P[i, j]
-        for i in range(3):
-            for j in range(6):
-                Pn[i, j] += dt * P[3 + i, j]
-        for i in range(6):
-            for j in range(3):
-                P[i, j] = Pn[i, j] + dt * Pn[i, 3 + j]
-            for j in range(3, 6):
-                P[i, j] = Pn[i, j]
-        for k in range(3):
-            P[k, k] += q * dt ** 3 / 3.0
-            P[k, 3 + k] += q * dt ** 2 / 2.0
-            P[3 + k, k] += q * dt ** 2 / 2.0
-            P[3 + k, 3 + k] += q * dt
+        _predict6(P, dt, q, Pn)
         for i in range(6):
             xs_p[e, i] = x[i]
-            for j in range(6):
-                Ps_p[e, i, j] = P[i, j]
         if kind[e] == 0:
             j0 = idx[e]
             fin = True
@@ -160,6 +165,7 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     d = np.empty(6)
     z = np.empty(6)
     L6 = np.empty((6, 6))
+    Pp = np.empty((6, 6))
     for e in range(E - 2, -1, -1):
         dt = dts[e + 1]
         # PF = P_f F^T : columns 0..2 get + dt * column 3..5
@@ -169,7 +175,11 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
                 PF[i, 3 + j] = Ps_f[e, i, 3 + j]
         for i in range(6):
             d[i] = xsm[e + 1, i] - xs_p[e + 1, i]
-        _chol6(Ps_p[e + 1], L6)
+        for i in range(6):
+            for j in range(6):
+                Pp[i, j] = Ps_f[e, i, j]
+        _predict6(Pp, dt, q, Pn)                # = the forward pass's P_p[e + 1]
+        _chol6(Pp, L6)
         for i in range(6):
             s = d[i]
             for k in range(i):
