@@ -214,3 +214,26 @@ def test_joint_positions_rotate_the_segment_axis_like_quat_rotate():
     knee = hip + quat_rotate(q_t, np.tile([-0.42, 0.0, 0.0], (n, 1)))
     ankle = knee + quat_rotate(q_s, np.tile([-0.43, 0.0, 0.0], (n, 1)))
     _same(got, np.stack([hip, knee, ankle], axis=1), 1e-14)
+
+
+def test_interp_points_numba_matches_numpy():
+    """Bit for bit, on sources with missing and non-finite rows, repeated times and
+    unsorted or NaN targets, for gap limits from tight to none."""
+    from legtrack.kinematics.chain import interp_points
+    rng = np.random.default_rng(9)
+    for trial in range(120):
+        M = int(rng.integers(2, 60))
+        ts = np.sort(rng.uniform(0.0, 10.0, M))
+        if trial % 3 == 0:
+            ts[rng.integers(0, M - 1)] = ts[rng.integers(0, M)]
+            ts = np.sort(ts)                                 # a repeated time
+        ps = rng.normal(size=(M, 3))
+        ps[rng.random(M) < 0.1] = np.nan
+        if trial % 5 == 0:
+            ps[rng.integers(0, M), 1] = np.inf
+        td = np.concatenate([np.sort(rng.uniform(-1.0, 11.0, 100)), rng.uniform(-1.0, 11.0, 50), ts, [np.nan]])
+        for gap in (0.3, 1.0, 50.0):
+            a = interp_points(ts, ps, td, gap)
+            b = interp_points(ts, ps, td, gap, backend="numpy")
+            assert np.array_equal(a, b, equal_nan=True), (trial, gap)
+    assert np.isfinite(a).any() and np.isnan(a).any()

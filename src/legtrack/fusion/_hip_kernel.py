@@ -369,3 +369,69 @@ def _slerp_rows(q0, q1, u, out):
         no = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
         out[r, 0], out[r, 1], out[r, 2], out[r, 3] = ow / no, ox / no, oy / no, oz / no
     return True
+
+
+@njit(cache=True)
+def _interp_rows(ts, ps, t_dst, max_gap, out):
+    """:func:`legtrack.kinematics.chain.interp_points` on finite rows ``ts`` (increasing),
+    ``ps (M, 3)`` (M >= 2): ``np.interp``'s rule per column (the end values outside the
+    span, exact sample values at the samples), then NaN across gaps longer than
+    ``max_gap`` and beyond half of it outside the span."""
+    M = ts.shape[0]
+    lo_t = ts[0] - 0.5 * max_gap
+    hi_t = ts[M - 1] + 0.5 * max_gap
+    jj = 0
+    for i in range(t_dst.shape[0]):
+        x = t_dst[i]
+        # searchsorted(ts, x, side="left"), from the previous answer (sorted t_dst: a few
+        # steps forward), else by bisection
+        a = 0
+        if jj == 0 or ts[jj - 1] < x:
+            a = jj
+            n_step = 0
+            while a < M and ts[a] < x and n_step < 8:
+                a += 1
+                n_step += 1
+        b = M
+        while a < b:
+            mid = (a + b) >> 1
+            if ts[mid] < x:
+                a = mid + 1
+            else:
+                b = mid
+        jj = a
+        lo = min(max(jj - 1, 0), M - 1)
+        hi = min(max(jj, 0), M - 1)
+        if ts[hi] - ts[lo] > max_gap or x < lo_t or x > hi_t or np.isnan(x):
+            for k in range(3):
+                out[i, k] = np.nan
+            continue
+        # np.interp: the last j with ts[j] <= x (searchsorted side="right" minus one)
+        if x < ts[0]:
+            for k in range(3):
+                out[i, k] = ps[0, k]
+            continue
+        if x > ts[M - 1]:
+            for k in range(3):
+                out[i, k] = ps[M - 1, k]
+            continue
+        a = jj
+        while a < M and ts[a] <= x:               # past the samples equal to x
+            a += 1
+        j = a - 1
+        if j >= M - 1:
+            for k in range(3):
+                out[i, k] = ps[M - 1, k]
+            continue
+        if ts[j] == x:
+            for k in range(3):
+                out[i, k] = ps[j, k]
+            continue
+        for k in range(3):
+            slope = (ps[j + 1, k] - ps[j, k]) / (ts[j + 1] - ts[j])
+            v = slope * (x - ts[j]) + ps[j, k]
+            if np.isnan(v):
+                v = slope * (x - ts[j + 1]) + ps[j + 1, k]
+                if np.isnan(v) and ps[j, k] == ps[j + 1, k]:
+                    v = ps[j, k]
+            out[i, k] = v

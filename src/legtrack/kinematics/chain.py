@@ -48,9 +48,12 @@ def _rotate_x(q, a):
     return out
 
 
-def interp_points(t_src, p_src, t_dst, max_gap_s: float) -> np.ndarray:
+def interp_points(t_src, p_src, t_dst, max_gap_s: float, backend: str = "numba") -> np.ndarray:
     """Linear interpolation of ``(F, 3)`` points to ``t_dst``; NaN outside the source span
-    (beyond half ``max_gap_s``) and across gaps (missing samples) longer than ``max_gap_s``."""
+    (beyond half ``max_gap_s``) and across gaps (missing samples) longer than ``max_gap_s``.
+
+    ``backend``: ``"numba"`` (``legtrack.fusion._hip_kernel._interp_rows``, one pass) or
+    ``"numpy"`` (``np.interp`` per column and the gap test below; tested to agree)."""
     t_src = np.asarray(t_src, float)
     p_src = np.asarray(p_src, float)
     t_dst = np.asarray(t_dst, float)
@@ -64,6 +67,13 @@ def interp_points(t_src, p_src, t_dst, max_gap_s: float) -> np.ndarray:
         near = np.abs(t_dst - ts[0]) <= 0.5 * max_gap_s
         out[near] = ps[0]
         return out
+    if backend == "numba":
+        from ..fusion._hip_kernel import _interp_rows
+        _interp_rows(np.ascontiguousarray(ts), np.ascontiguousarray(ps), np.ascontiguousarray(t_dst),
+                     float(max_gap_s), out)
+        return out
+    if backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     for k in range(3):
         out[:, k] = np.interp(t_dst, ts, ps[:, k])
     j = np.searchsorted(ts, t_dst)
