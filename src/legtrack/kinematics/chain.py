@@ -244,7 +244,8 @@ def refine_joints_with_camera(time_s, p_world_joints_m, camera, q_world_camera, 
                            np.ascontiguousarray(R_wc, float), np.ascontiguousarray(p_wc, float),
                            float(chain_var_m2), float(camera_floor_m2), delta)
             d_t = interp_points(t_f, delta, t, max_gap_s)
-            d_t[~np.all(np.isfinite(d_t), axis=1)] = 0.0
+            fin = np.isfinite(d_t)
+            d_t[~(fin[:, 0] & fin[:, 1] & fin[:, 2])] = 0.0
             out[:, j] = P[:, j] + d_t
             continue
         z = np.asarray(camera.p_camera_joints_m, float)[:, j] @ R_wc.T + p_wc
