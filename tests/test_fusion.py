@@ -33,7 +33,8 @@ def walk(simulated):
     return _load(simulated("walk", duration_s=7.0, realism="clean", seed=2, render_video=False, static_s=1.0))
 
 
-def test_numba_and_numpy_agree_over_a_session(simulated):
+@pytest.mark.parametrize("mount", [False, True])
+def test_numba_and_numpy_agree_over_a_session(simulated, mount):
     session, truth, cam, geo = _load(simulated("walk", duration_s=2.5, realism="lab", seed=4, render_video=False,
                                                static_s=0.5, ramp_s=0.5))
     # Multi-rate (shank at half the rate, own clock) and frames missing each marker in turn.
@@ -47,8 +48,12 @@ def test_numba_and_numpy_agree_over_a_session(simulated):
     P[40:42] = np.nan
     C[40:42] = np.nan
     cam = dataclasses.replace(cam, p_camera_joints_m=P, cov_camera_joints_m2=C)
-    a = run_fusion(session, cam, "fusion", geometry=geo, backend="numba")
-    b = run_fusion(session, cam, "fusion", geometry=geo, backend="numpy")
+    params = FusionParams.default().with_(mount_sigma0_rad=0.087 if mount else 0.0)
+    a = run_fusion(session, cam, "fusion", params, geometry=geo, backend="numba")
+    b = run_fusion(session, cam, "fusion", params, geometry=geo, backend="numpy")
+    assert a.x.shape[1] == (24 if mount else 20)
+    if mount:     # the lab preset's misalignment: the mounting states move
+        assert np.nanmax(np.abs(a.x[:, 20:])) > np.radians(0.5)
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.p_diag, b.p_diag, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(a.p_world_joints_m, b.p_world_joints_m, rtol=0, atol=1e-9)
@@ -119,7 +124,7 @@ def test_streaming_state_save_restore_equals_one_run(walk):
     feed(three, n, 2 * n)
     np.testing.assert_array_equal(one.x, three.x)
     np.testing.assert_array_equal(one.P, three.P)
-    assert one.nis == three.nis and one.S.shape == (7, 7) and one.K.shape == (20, 7)
+    assert one.nis == three.nis and one.S.shape == (7, 7) and one.K.shape == (24, 7)     # with the mounting states
 
 
 def test_result_files(walk, tmp_path):
@@ -221,3 +226,28 @@ def test_fusion_mode_knee_variance_and_refined_joints():
         FusionParams.default().with_(joint_refine_joints=(0,))
     with pytest.raises(ValueError):
         FusionParams.default().with_(knee_var_fusion_m2_s4=0.0)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_fused_orientation_neither_leads_nor_lags(simulated, backend):
+    """The gyro-aided prediction integrates the next gyro sample; the process noise must not
+    count that rate increment a second time through the update (docs/model.md, section 2):
+    when it did, the fused knee angle led the truth by ~2 ms (0.8 deg RMS running)."""
+    from legtrack.kinematics.angles import knee_flexion_deg
+    session, truth, cam, geo = _load(simulated("run", duration_s=4.0, realism="clean", seed=7, render_video=False,
+                                               static_s=1.0, ramp_s=0.5), sigma_depth_m=0.02)
+    res = run_fusion(session, cam, "fusion", geometry=geo, backend=backend)
+    m = res.time_s > 1.5
+    t = res.time_s[m]
+
+    def knee(qt, qs):
+        a, b = quat_to_matrix(qt), quat_to_matrix(qs)
+        return knee_flexion_deg(-a[:, :, 0], -b[:, :, 0], a[:, :, 2])
+
+    est = knee(res.q_world_thigh[m], res.q_world_shank[m])
+    lags_ms = np.arange(-3.0, 3.01, 0.5)
+    rmse = [np.sqrt(np.mean((est - knee(truth.interp("q_world_thigh", t + lag / 1e3),
+                                        truth.interp("q_world_shank", t + lag / 1e3))) ** 2)) for lag in lags_ms]
+    best = lags_ms[int(np.argmin(rmse))]
+    assert abs(best) <= 0.5, dict(zip(lags_ms.tolist(), np.round(rmse, 3).tolist()))
+    assert rmse[int(np.argmin(np.abs(lags_ms)))] < 0.3

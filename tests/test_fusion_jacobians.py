@@ -47,17 +47,47 @@ def test_increment_jacobian(w):
     np.testing.assert_allclose(D, _fd(lambda ww: M.delta_quat(ww, dt)[0], w, eps=1e-5), atol=1e-9)
 
 
-@pytest.mark.parametrize("frac", [0.0, 0.5, 0.8])
-def test_process_jacobian_is_the_flow_map_jacobian(frac):
+@pytest.mark.parametrize("frac, lead_s", [(0.0, 0.0), (0.5, 0.0), (0.8, 0.0), (0.75, 0.0025), (0.3, 0.004)])
+def test_process_jacobian_is_the_flow_map_jacobian(frac, lead_s):
     rng = np.random.default_rng(3)
     x = _state(rng, 1)
     g = rng.normal(size=3) * 2
     p = FusionParams.default()
-    _, Phi, Qd = M.propagate_segment(x, 0.013, p, g, frac, (1e-4, 2e-4, 3e-4))
-    J = _fd(lambda xx: M.propagate_segment(xx, 0.013, p, g, frac, (1e-4, 2e-4, 3e-4))[0], x)
+    _, Phi, Qd = M.propagate_segment(x, 0.013, p, g, frac, (1e-4, 2e-4, 3e-4), lead_s)
+    J = _fd(lambda xx: M.propagate_segment(xx, 0.013, p, g, frac, (1e-4, 2e-4, 3e-4), lead_s)[0], x)
     np.testing.assert_allclose(Phi, J, atol=1e-8)
     np.testing.assert_allclose(Qd, Qd.T, atol=1e-15)
     assert np.min(np.linalg.eigvalsh(Qd)) > -1e-15
+
+
+def test_process_noise_counts_the_lookahead_increment_once():
+    """Cross-covariance of q and w from the rate's random walk: sw dt (1/2 - k) J with
+    k = frac + lead/dt (docs/model.md): zero for one whole step with the next sample known,
+    the paper's sw dt/2 J without lookahead; the same as a Monte Carlo of the increment."""
+    x = _state(np.random.default_rng(4), 1)
+    x[6:10] /= np.linalg.norm(x[6:10])
+    p = FusionParams.default()
+    dt = 0.01
+    _, _, Q0 = M.propagate_segment(x, dt, p)
+    _, D = M.delta_quat(x[:3], dt)
+    Jq = M.qleft(x[6:10]) @ D
+    np.testing.assert_allclose(Q0[6:10, 0:3], p.rate_psd_rad2_s3 * dt / 2 * Jq, rtol=1e-12)
+    _, _, Qh = M.propagate_segment(x, dt, p, x[:3] + x[3:6], 0.5)
+    np.testing.assert_allclose(Qh[6:10, 0:3], 0.0, atol=1e-15)
+    # two steps splitting one sample interval: the second's k includes the first's weight
+    _, _, Q2 = M.propagate_segment(x, dt / 2, p, x[:3] + x[3:6], 0.75, lead_s=0.25 * dt / 2)
+    _, D2 = M.delta_quat(0.25 * x[:3] + 0.75 * x[:3], dt / 2)
+    k = 0.75 + 0.25
+    np.testing.assert_allclose(Q2[6:10, 0:3], p.rate_psd_rad2_s3 * dt / 2 * (0.5 - k) * (M.qleft(x[6:10]) @ D2),
+                               rtol=1e-12)
+    # Monte Carlo of the scalar angle error int B - k dt B(dt) against B(dt)
+    rng = np.random.default_rng(0)
+    n, sw, kap = 400, 2.0, 0.3
+    inc = rng.normal(size=(20000, n)) * np.sqrt(sw * dt / n)
+    B = np.cumsum(inc, axis=1)
+    ang = B.sum(axis=1) * dt / n - kap * dt * B[:, -1]
+    np.testing.assert_allclose(np.mean(ang * B[:, -1]), sw * dt * dt * (0.5 - kap), rtol=0.05)
+    np.testing.assert_allclose(np.var(ang), sw * dt ** 3 * (1 / 3 - kap + kap ** 2), rtol=0.05)
 
 
 def test_knee_constraint_jacobian():

@@ -144,6 +144,22 @@ def _diag_summary(diag, prefix: str = "") -> dict:
     return out
 
 
+def _mount_summary(diag) -> dict:
+    """The mounting correction the fusion learnt (docs/model.md, section 6a), at the last
+    output row: per segment ``{"t_y": deg, "t_z": deg, "sd_deg": [.., ..]}``; {} without it."""
+    m = (diag or {}).get("mount") if isinstance(diag, dict) else None
+    if not m:
+        return {}
+    th, sd = np.asarray(m["theta_rad"], float), np.asarray(m["sd_rad"], float)
+    ok = np.flatnonzero(np.all(np.isfinite(th.reshape(th.shape[0], -1)), axis=1))
+    if ok.shape[0] == 0:
+        return {}
+    i = ok[-1]
+    return {seg: {"t_y": round(float(np.degrees(th[i, k, 0])), 3), "t_z": round(float(np.degrees(th[i, k, 1])), 3),
+                  "sd_deg": [round(float(np.degrees(v)), 3) for v in sd[i, k]]}
+            for k, seg in enumerate(("thigh", "shank"))}
+
+
 class _Staging:
     """A hidden folder inside ``out_dir``; :meth:`commit` moves its files into ``out_dir``."""
 
@@ -322,6 +338,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                       "diagnostics": _diag_summary(getattr(res, "diagnostics", None)),
                                       "timings_s": _plain(getattr(res, "timings_s", {})),
                                       "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
+                mnt = _mount_summary(getattr(res, "diagnostics", None))
+                if mnt:
+                    run["modes"][step]["mounting_correction_deg"] = mnt
             bar.close()
         run["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
         run["timings_s"]["total_s"] = time.perf_counter() - t0

@@ -12,7 +12,10 @@ Parameter vector ``pv`` (see :func:`pack_params`):
   10-17 quat_var (seg0 wxyz, seg1 wxyz), 18 acc_gate, 19 gd_alpha, 20 knee_var,
   21 camera_nis_gate, 22 gravity, 23 gd_min_rate, 24 qnabla_mode (0 gd_step, 1 triad),
   25 quat_nis_gate, 26 camera_max_rejects, 27 health_chol_every, 28 health_nis_window,
-  29 health_nis_max, 30 imu_gap_reset_s.
+  29 health_nis_max, 30 imu_gap_reset_s, 31 mount_psd.
+
+State: ``NS`` entries per segment, then (optionally) ``NM`` mounting states per segment
+(docs/model.md, "Mounting states"): ``n = x.shape[0]`` is 20 or 24.
 
 Filter health (docs/model.md, "Faults and filter health"): after every event
 :func:`_health` checks the state; on a failure :func:`_run` returns the event index and the
@@ -28,6 +31,7 @@ import numpy as np
 from numba import njit
 
 NS = 10
+NM = 2
 IW, IB, IQ = 0, 3, 6
 # Reassociation and contraction only (no 'nnan'/'ninf': NaN marks missing data here).
 _FM = {"reassoc", "contract", "nsz", "arcp"}
@@ -38,7 +42,7 @@ _EM = "numpy"
 
 
 def pack_params(p, gravity_m_s2: float) -> np.ndarray:
-    v = np.zeros(31)
+    v = np.zeros(32)
     v[0], v[1], v[2], v[3] = p.rate_psd_rad2_s3, p.bias_psd_rad2_s3, p.bias_tau_s, p.quat_psd_1_s
     v[4:10] = np.ravel(p.gyr_var_rad2_s2)
     v[10:18] = np.ravel(p.quat_var)
@@ -51,6 +55,7 @@ def pack_params(p, gravity_m_s2: float) -> np.ndarray:
     v[28] = p.health_nis_window
     v[29] = p.health_nis_max
     v[30] = p.imu_gap_reset_s
+    v[31] = p.mount_psd_rad2_s
     return v
 
 
@@ -63,8 +68,10 @@ RATE_MAX = 1e4      # rad/s: a rate or bias state beyond this is as broken as a 
 def _health(x, P, nseg, chol, fail, L):
     """Cheap checks per segment (finite state and diagonal, unit quaternion, diagonal
     >= -1e-12), O(n); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I`` (O(n^3),
-    ``L`` (n, n) scratch: only its lower triangle is written and read). Reasons -> ``fail``."""
+    ``L`` (n, n) scratch: only its lower triangle is written and read). Reasons -> ``fail``.
+    A segment's mounting states (when ``n = (NS + NM) nseg``) count as its own."""
     n = P.shape[0]
+    mo = NS * nseg if n == (NS + NM) * nseg else -1
     anyf = False
     for s in range(nseg):
         o = NS * s
@@ -76,6 +83,12 @@ def _health(x, P, nseg, chol, fail, L):
                 r |= H_NONFINITE
             elif P[o + i, o + i] < -1e-12:
                 r |= H_COV_NEGATIVE
+        if mo >= 0:
+            for i in range(mo + NM * s, mo + NM * (s + 1)):
+                if not (math.isfinite(x[i]) and math.isfinite(P[i, i])):
+                    r |= H_NONFINITE
+                elif P[i, i] < -1e-12:
+                    r |= H_COV_NEGATIVE
         if r & H_NONFINITE == 0:
             nq = math.sqrt(x[o + 6] * x[o + 6] + x[o + 7] * x[o + 7] + x[o + 8] * x[o + 8] + x[o + 9] * x[o + 9])
             if abs(nq - 1.0) > 1e-6:
@@ -286,12 +299,14 @@ def _triad(q, acc, mag, field, out):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _predict(x, P, dt, nseg, pv, gnext, frac):
-    """x, P over dt (in place); :func:`_predict_ws` with its scratch allocated here."""
-    _predict_ws(x, P, dt, nseg, pv, gnext, frac, np.empty((2, 4, 4)), np.empty((4, 4, 3)), np.empty((3, 4)))
+    """x, P over dt (in place); :func:`_predict_ws` with its scratch allocated here and no
+    lookahead weight used earlier in the sample intervals (``lead = 0``)."""
+    _predict_ws(x, P, dt, nseg, pv, gnext, frac, np.zeros(nseg), np.empty((2, 4, 4)), np.empty((4, 4, 3)),
+                np.empty((3, 4)))
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
+def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
     """x, P over dt (in place). Block-diagonal Phi, see model.propagate_segment.
 
     ``P`` must be symmetric on entry (every kernel step leaves it so). Per segment only
@@ -300,13 +315,18 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
     and the other rows' new columns are the mirror of the rows just computed (exactly
     what the column transform would give on a symmetric ``P``). Rows and columns of
     states beyond the segment blocks change only through these transforms.
+    ``lead`` (nseg,): the weight ``sum frac dt`` the earlier steps of each segment's current
+    sample interval put on its next gyro sample (``model.propagate_segment``'s ``lead_s``).
+    States after the segment blocks (the mounting states) are constant with PSD ``pv[31]``.
     Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4).
     """
     n = P.shape[0]
+    for i in range(NS * nseg, n):
+        P[i, i] += pv[31] * dt
     sw, sb, tau, sq = pv[0], pv[1], pv[2], pv[3]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
-    Jq, Jqw = M43[0], M43[1]
+    Jq = M43[0]
     qn, qhat = V4[0], V4[1]
     for s in range(nseg):
         o = NS * s
@@ -348,9 +368,6 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
         Jq[1, 0], Jq[1, 1], Jq[1, 2] = j10, j11, j12
         Jq[2, 0], Jq[2, 1], Jq[2, 2] = j20, j21, j22
         Jq[3, 0], Jq[3, 1], Jq[3, 2] = j30, j31, j32
-        for i in range(4):
-            for j in range(3):
-                Jqw[i, j] = (1.0 - fr) * Jq[i, j]
         qn[0] = c * qw + f * lw0
         qn[1] = c * qx + f * lw1
         qn[2] = c * qy + f * lw2
@@ -403,16 +420,20 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, M44, M43, V4):
         for i in range(3):
             P[o + i, o + i] += sw * dt
             P[o + 3 + i, o + 3 + i] += sb * 0.5 * tau * (1.0 - e * e)
+        # the rate increment as far as the lookahead already integrated it (k = fr + lead/dt)
+        kap = fr + (lead[s] / dt if dt > 0.0 else 0.0)
+        cqw = sw * dt * (0.5 - kap)
+        cqq = sw * dt * (1.0 / 3.0 - kap + kap * kap)
         for i in range(4):
             for j in range(3):
-                P[o + 6 + i, o + j] += 0.5 * sw * dt * Jqw[i, j]
-                P[o + j, o + 6 + i] += 0.5 * sw * dt * Jqw[i, j]
+                P[o + 6 + i, o + j] += cqw * Jq[i, j]
+                P[o + j, o + 6 + i] += cqw * Jq[i, j]
             for j in range(4):
                 acc = 0.0
                 for k in range(3):
-                    acc += Jqw[i, k] * Jqw[j, k]
+                    acc += Jq[i, k] * Jq[j, k]
                 acc2 = Jq[i, 0] * gv0 * Jq[j, 0] + Jq[i, 1] * gv1 * Jq[j, 1] + Jq[i, 2] * gv2 * Jq[j, 2]
-                v = (sw * dt / 3.0) * acc + fr * fr * acc2 - sq * dt * qhat[i] * qhat[j]
+                v = cqq * acc + fr * fr * acc2 - sq * dt * qhat[i] * qhat[j]
                 if i == j:
                     v += sq * dt
                 P[o + 6 + i, o + 6 + j] += v
@@ -611,24 +632,31 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
          imu_t, imu_n, imu_gyr, imu_acc, imu_mag, knee_f, knee_dw, cam_kind, cam_z, cam_R,
-         pv, field, vsens, lever, Rcw,
+         pv, field, Amat, lever, Rcw,
          x_out, pdiag_out, d1_y, d1_s, d1_nis, d1_gate, d2_y, d2_s, d2_nis, d3_y, d3_s, d3_nis, d3_ok):
     """Events ``e_start..``; returns the index of an event after which the health check
     failed (``fail`` holds the reasons; its row is not written) or -1 at the end.
 
     ``kst`` (the loop state, read and written): ``[t, t_last (nseg), next sample (nseg),
-    camera rejects, NIS window count (nseg), NIS window position (nseg), stage]``; stage 1 =
+    camera rejects, NIS window count (nseg), NIS window position (nseg), stage, lookahead
+    weight used in the current sample interval (nseg)]``; stage 1 =
     the failure was found after the prediction of event ``e`` (resume at ``e``), 3 = event
     ``e`` is a segment's first sample after a gap longer than ``imu_gap_reset_s`` (resume at
     ``e`` with stage 2: the gap test is then skipped), 0 = after its update (resume at
     ``e + 1``);
-    ``nis_buf (nseg, W)`` the NIS-per-dof windows.
+    ``nis_buf (nseg, W)`` the NIS-per-dof windows. ``Amat (nseg, 3, 3)``: ``-L R_sensor_segment``
+    per segment: the segment vector in the sensor frame is ``Amat[s] u(theta_s)``, ``u`` the
+    mounting states' direction (``model.mount_direction``; ``[1, 0, 0]`` without them).
 
     ``n = P.shape[0]`` (the segment blocks first, any further states after them). All
     scratch is allocated once here; the measurement-1 Jacobians and noises are constant
     per segment (0/1 selectors) and built once.
     """
     n = P.shape[0]
+    mo = NS * nseg if n == (NS + NM) * nseg else -1
+    vs = np.zeros((nseg, 3))
+    dvs = np.zeros((nseg, 3, NM))
+    uu = np.empty(3)
     t = kst[0]
     t_last = np.empty(nseg)
     nxt = np.zeros(nseg, np.int64)
@@ -639,6 +667,9 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
         nxt[s] = np.int64(kst[1 + nseg + s])
         wcnt[s] = np.int64(kst[2 + 2 * nseg + s])
         wpos[s] = np.int64(kst[2 + 3 * nseg + s])
+    lead = np.empty(nseg)
+    for s in range(nseg):
+        lead[s] = kst[3 + 4 * nseg + s]
     n_rej = np.int64(kst[1 + 2 * nseg])
     W = nis_buf.shape[1]
     chol_every = np.int64(pv[27])
@@ -703,7 +734,9 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                         frac[s] = min(1.0, max(0.0, fr))
                         for k in range(3):
                             gnext[s, k] = imu_gyr[s, j, k]
-            _predict_ws(x, P, te - t, nseg, pv, gnext, frac, M44, M43, V4)
+            _predict_ws(x, P, te - t, nseg, pv, gnext, frac, lead, M44, M43, V4)
+            for s in range(nseg):
+                lead[s] += frac[s] * (te - t)
             t = te
             # Health after the prediction, before the update can spread a bad block
             # (the caller recovers and resumes at this same event, without predicting).
@@ -726,6 +759,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             o = NS * s
             dt = 0.0 if math.isnan(t_last[s]) else te - t_last[s]
             t_last[s] = te
+            lead[s] = 0.0          # a new sample interval: no lookahead used in it yet
             nxt[s] = idx + 1
             gyr = imu_gyr[s, idx]
             acc = imu_acc[s, idx]
@@ -829,6 +863,22 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 for j in range(6):
                     for k in range(n):
                         Hc[j, k] = 0.0
+                # the segment vectors in the sensor frames (turned by the mounting states) and
+                # their Jacobians: du/dtheta = (I - u u^T) / |w| [[0, 0], [0, 1], [-1, 0]]
+                for s in range(nseg):
+                    if mo >= 0:
+                        ty = x[mo + NM * s]
+                        tz = x[mo + NM * s + 1]
+                        nw = math.sqrt(1.0 + ty * ty + tz * tz)
+                        uu[0], uu[1], uu[2] = 1.0 / nw, tz / nw, -ty / nw
+                        for i in range(3):
+                            au = Amat[s, i, 0] * uu[0] + Amat[s, i, 1] * uu[1] + Amat[s, i, 2] * uu[2]
+                            vs[s, i] = au
+                            dvs[s, i, 0] = (au * uu[2] - Amat[s, i, 2]) / nw     # A (u u_z - e_z) / |w|
+                            dvs[s, i, 1] = (Amat[s, i, 1] - au * uu[1]) / nw     # A (e_y - u u_y) / |w|
+                    else:
+                        for i in range(3):
+                            vs[s, i] = Amat[s, i, 0]
                 for j in range(nrow):
                     if kind == 1:
                         s0, s1 = 0, -1
@@ -845,8 +895,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                             continue
                         o = NS * s
                         q = x[o + 6:o + 10]
-                        _rot(q, vsens[s], r3)
-                        _drot_dq(q, vsens[s], J)
+                        _rot(q, vs[s], r3)
+                        _drot_dq(q, vs[s], J)
                         for i in range(3):
                             sacc = 0.0
                             for k in range(3):
@@ -857,6 +907,17 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                                 for k in range(3):
                                     sacc += Rcw[i, k] * J[k, c]
                                 Hc[3 * j + i, o + 6 + c] = sacc
+                        if mo >= 0:
+                            # d h / d theta_s = Rcw M(q) dv_s (M(q) e = rot(q, e))
+                            for c in range(NM):
+                                for k in range(3):
+                                    uu[k] = dvs[s, k, c]
+                                _rot(q, uu, r3)
+                                for i in range(3):
+                                    sacc = 0.0
+                                    for k in range(3):
+                                        sacc += Rcw[i, k] * r3[k]
+                                    Hc[3 * j + i, mo + NM * s + c] = sacc
                 gate = pv[21] if n_rej < pv[26] else np.inf
                 nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
@@ -894,5 +955,6 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
         kst[1 + nseg + s] = nxt[s]
         kst[2 + 2 * nseg + s] = wcnt[s]
         kst[2 + 3 * nseg + s] = wpos[s]
+        kst[3 + 4 * nseg + s] = lead[s]
     kst[1 + 2 * nseg] = n_rej
     return ret

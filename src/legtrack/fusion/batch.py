@@ -155,7 +155,7 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
                d3_y=np.full((F, 6), np.nan), d3_s=np.full((F, 6, 6), np.nan), d3_nis=np.full(F, np.nan),
                d3_ok=np.zeros(F, bool), health=[])
     lever = np.ascontiguousarray(geometry.p_sensor_knee_m, float)
-    vsens = np.ascontiguousarray(geometry.segment_axis_sensor_m(), float)
+    Amat = np.ascontiguousarray(geometry.segment_frame_sensor_m()[:nseg], float)
     if geometry.q_world_camera is not None:
         from ..rotations import quat_to_matrix
         Rcw = np.ascontiguousarray(quat_to_matrix(geometry.q_world_camera).T)
@@ -168,14 +168,14 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
         K = _kernel()
         pv = K.pack_params(params, geometry.gravity_m_s2)
         x, P = np.ascontiguousarray(x0.copy()), np.ascontiguousarray(P0.copy())
-        kst = np.zeros(3 + 4 * nseg)
+        kst = np.zeros(3 + 5 * nseg)
         kst[0] = float(t0)
         kst[1:1 + nseg] = np.nan
         fail = np.zeros(nseg, np.int64)
         args = (tim, nsamp, gyr, acc, mag, np.ascontiguousarray(knee_f, float), np.ascontiguousarray(knee_dw, float),
                 np.ascontiguousarray(cam_kind, np.int64), np.ascontiguousarray(cam_z, float),
                 np.ascontiguousarray(cam_R, float), pv, np.ascontiguousarray(geometry.field_world_uT, float),
-                vsens, lever, Rcw, out["x"], out["pdiag"], out["d1_y"], out["d1_s"], out["d1_nis"], out["d1_gate"],
+                Amat, lever, Rcw, out["x"], out["pdiag"], out["d1_y"], out["d1_s"], out["d1_nis"], out["d1_gate"],
                 out["d2_y"], out["d2_s"], out["d2_nis"], out["d3_y"], out["d3_s"], out["d3_nis"], out["d3_ok"])
         e = 0
         while e < E:

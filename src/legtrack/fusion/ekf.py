@@ -262,6 +262,7 @@ class HybridEKF:
         self.gate_open = False
         self._t_last = [None] * nseg
         self._next = [None] * nseg
+        self._lead = [0.0] * nseg
         self._cam_rejects = 0
         self.A_sensor = self.geometry.segment_frame_sensor_m()[:nseg]
         self.R_camera_world = None
@@ -278,17 +279,19 @@ class HybridEKF:
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self._t_last = [None] * self.nseg
         self._next = [None] * self.nseg
+        self._lead = [0.0] * self.nseg
 
     def get_state(self) -> dict:
         """A copy of everything needed to resume (see :meth:`set_state`)."""
         return {"x": self.x.copy(), "P": self.P.copy(), "t": self.t, "t_last": list(self._t_last),
-                "next": list(self._next), "cam_rejects": self._cam_rejects}
+                "next": list(self._next), "cam_rejects": self._cam_rejects, "lead": list(self._lead)}
 
     def set_state(self, state: dict):
         self.x, self.P, self.t = state["x"].copy(), state["P"].copy(), state["t"]
         self._t_last = list(state["t_last"])
         self._next = list(state["next"])
         self._cam_rejects = int(state.get("cam_rejects", 0))
+        self._lead = list(state.get("lead", [0.0] * self.nseg))
 
     def check_health(self, chol: bool = True) -> np.ndarray:
         """Reason bits per segment (:func:`legtrack.fusion.model.health_check`; 0 = healthy)."""
@@ -350,7 +353,9 @@ class HybridEKF:
                 if self._next[s] is not None and self._next[s][0] >= float(t):
                     frac[s] = M.lookahead_fraction(self.t, float(t), self._t_last[s], self._next[s][0])
                     gyr_next[s] = self._next[s][1]
-            self.x, self.P = M.predict(self.x, self.P, dt, self.params, gyr_next, frac)
+            lead = np.array(self._lead, float)
+            self.x, self.P = M.predict(self.x, self.P, dt, self.params, gyr_next, frac, lead)
+            self._lead = list(lead + frac * dt)
             self.t = float(t)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
@@ -397,6 +402,7 @@ class HybridEKF:
         o = M.NS * s
         dt = 0.0 if self._t_last[s] is None else float(t) - self._t_last[s]
         self._t_last[s] = float(t)
+        self._lead[s] = 0.0           # a new sample interval: no lookahead used in it yet
         use_q = abs(np.sqrt(acc @ acc) - self.geometry.gravity_m_s2) <= p.acc_gate_m_s2
         qn = None
         if use_q:

@@ -89,7 +89,7 @@ def delta_quat(w, dt):
     return delta, D
 
 
-def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0)):
+def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0), lead_s=0.0):
     """Process model (eqs 2-4) over ``dt`` for one segment block.
 
     The quaternion is propagated exactly (``q * exp(w_eff dt / 2)``) with the rate
@@ -98,6 +98,10 @@ def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0
     (``gyr_next``), ``frac`` is the position of the step's midpoint between the previous
     and the next sample, i.e. the rate is interpolated linearly between the samples
     (trapezoidal integration; docs/model.md, "Gyro-aided propagation").
+
+    ``lead_s`` (s): the weight the earlier steps since the segment's previous sample already
+    put on ``gyr_next`` (the sum of their ``frac * dt``); the process noise then counts the
+    rate increments that the lookahead has already integrated only once.
 
     Returns ``x_new (10,)``, ``Phi (10, 10)`` (Jacobian of the discrete flow map) and
     ``Qd (10, 10)`` (discretised process noise, Van Loan's closed form; docs/model.md).
@@ -121,10 +125,14 @@ def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0
     Qd = np.zeros((NS, NS))
     sw = p.rate_psd_rad2_s3
     Qd[IW:IW + 3, IW:IW + 3] = sw * dt * np.eye(3)
-    Qd[IQ:IQ + 4, IW:IW + 3] = 0.5 * sw * dt * Jqw
-    Qd[IW:IW + 3, IQ:IQ + 4] = 0.5 * sw * dt * Jqw.T
+    # The rate's random-walk increment B over the step, as far as the mean already used it:
+    # the lookahead put weight k = frac dt + lead_s on the next gyro sample (which contains
+    # B): q's error is int B - k B(dt), w's is B(dt) (docs/model.md, "Covariance over the step").
+    kap = frac + (lead_s / dt if dt > 0 else 0.0)
+    Qd[IQ:IQ + 4, IW:IW + 3] = sw * dt * (0.5 - kap) * Jq
+    Qd[IW:IW + 3, IQ:IQ + 4] = sw * dt * (0.5 - kap) * Jq.T
     qhat = qn / np.sqrt(qn @ qn)
-    Qd[IQ:IQ + 4, IQ:IQ + 4] = ((sw * dt / 3.0) * (Jqw @ Jqw.T)
+    Qd[IQ:IQ + 4, IQ:IQ + 4] = (sw * dt * (1.0 / 3.0 - kap + kap * kap) * (Jq @ Jq.T)
                                + frac * frac * (Jq * np.asarray(gyr_var, float)) @ Jq.T
                                + p.quat_psd_1_s * dt * (np.eye(4) - np.outer(qhat, qhat)))
     Qd[IB:IB + 3, IB:IB + 3] = p.bias_psd_rad2_s3 * 0.5 * p.bias_tau_s * (1.0 - e * e) * np.eye(3)
@@ -176,12 +184,13 @@ def lookahead_fraction(t0, t1, t_last, t_next) -> float:
     return float(min(1.0, max(0.0, (0.5 * (t0 + t1) - t_last) / (t_next - t_last))))
 
 
-def predict(x, P, dt, p, gyr_next=None, frac=None):
+def predict(x, P, dt, p, gyr_next=None, frac=None, lead=None):
     """Propagate the whole state and covariance over ``dt`` (eqs 22-24).
 
     The segments evolve independently, so ``Phi`` and ``Qd`` are block diagonal.
     ``gyr_next`` (nseg, 3) and ``frac`` (nseg,) give each segment's next gyro sample and
-    the interpolation fraction (see :func:`propagate_segment`); ``None`` = constant rate.
+    the interpolation fraction, ``lead`` (nseg,) the lookahead weight already used since the
+    segment's last sample (see :func:`propagate_segment`); ``None`` = constant rate.
     Returns new ``x``, ``P``.
     """
     n = x.shape[0]
@@ -198,7 +207,8 @@ def predict(x, P, dt, p, gyr_next=None, frac=None):
             x[sl], Phi[sl, sl], Qd[sl, sl] = propagate_segment(x[sl], dt, p)
         else:
             x[sl], Phi[sl, sl], Qd[sl, sl] = propagate_segment(x[sl], dt, p, gyr_next[s], frac[s],
-                                                               p.gyr_var_rad2_s2[s])
+                                                               p.gyr_var_rad2_s2[s],
+                                                               0.0 if lead is None else lead[s])
     P = Phi @ P @ Phi.T + Qd
     return x, 0.5 * (P + P.T)
 

@@ -215,7 +215,7 @@ class FusionParams:
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 1e-4
     joint_refine_joints: tuple = (1, 2)
-    mount_sigma0_rad: float = 0.0
+    mount_sigma0_rad: float = 0.087
     mount_psd_rad2_s: float = 1e-6
     init_rate_var_rad2_s2: float = 1e-2
     init_bias_var_rad2_s2: float = 4e-4

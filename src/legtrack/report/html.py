@@ -110,6 +110,12 @@ def _session_summary(session, run: dict) -> str:
         rows.append(("Run", run.get("created_utc", "-")))
         for m, info in run.get("modes", {}).items():
             rows.append((f"Mode {m}", f"{info.get('samples', '-')} samples, hip from {info.get('hip_source', '-')}"))
+            mc = info.get("mounting_correction_deg")
+            if isinstance(mc, dict) and mc:
+                rows.append((f"IMU mounting learnt ({m})", "; ".join(
+                    f"{seg}: {d.get('t_y', float('nan')):+.1f} deg about y, {d.get('t_z', float('nan')):+.1f} deg "
+                    f"about z (sd {max(d.get('sd_deg', [float('nan')])):.1f})" for seg, d in mc.items()
+                    if isinstance(d, dict))))
         tm = run.get("timings_s", {})
         if tm:
             rows.append(("Timings", ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in tm.items()

@@ -1,0 +1,93 @@
+"""Mounting states (docs/model.md, section 6a): the fusion learns an unreported IMU mounting
+rotation from the camera and the joints improve; the streaming class agrees with the batch."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from legtrack.fusion import FusionGeometry, FusionParams, HybridEKF, run_fusion
+from legtrack.fusion import model as M
+from legtrack.rotations import quat_conj, quat_rotate
+
+MISALIGNMENT_DEG = 4.0
+
+
+@pytest.fixture(scope="module")
+def misaligned(simulated):
+    """Clean 8 s run in place whose IMUs sit 4 deg (per axis, random) off the written mounting."""
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("run", duration_s=8.0, realism="clean", seed=8, render_video=False, static_s=1.5,
+                     misalignment_deg=MISALIGNMENT_DEG)
+    truth, session = read_truth(path), read_session(path)
+    cam = synthesize_camera_joints(truth, sigma_px=0.5, sigma_depth_m=0.02, seed=1)
+    c = truth.camera
+    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=c.q_world_camera,
+                              p_world_camera_m=c.p_world_camera_m)
+    return session, truth, cam, geo
+
+
+def _axis_error_deg(theta, q_written, q_true):
+    """Angle between the segment's long axis in the sensor frame as estimated (written
+    mounting turned by ``theta``) and as simulated."""
+    u, _ = M.mount_direction(theta)
+    est = quat_rotate(quat_conj(q_written), u)
+    true = quat_rotate(quat_conj(q_true), np.array([1.0, 0.0, 0.0]))
+    return float(np.degrees(np.arccos(np.clip(est @ true, -1.0, 1.0))))
+
+
+def _rmse_cm(res, truth, t_from):
+    m = res.time_s >= t_from
+    e = res.p_world_joints_m[m] - truth.interp("p_world_joints_m", res.time_s[m])
+    return 100 * np.sqrt(np.mean(np.sum(e ** 2, axis=-1), axis=0))
+
+
+def test_mounting_states_learn_the_misalignment_and_improve_the_joints(misaligned):
+    session, truth, cam, geo = misaligned
+    on = run_fusion(session, cam, "fusion", FusionParams.default().with_(mount_sigma0_rad=0.087), geometry=geo)
+    off = run_fusion(session, cam, "fusion", FusionParams.default().with_(mount_sigma0_rad=0.0), geometry=geo)
+    assert on.x.shape[1] == 24 and off.x.shape[1] == 20
+    for k, seg in enumerate(("thigh", "shank")):
+        q_true = np.asarray(getattr(truth, f"q_segment_sensor_{seg}"), float)
+        q_written = geo.q_segment_sensor[k]
+        before = _axis_error_deg(np.zeros(2), q_written, q_true)
+        after = _axis_error_deg(on.x[-1, 20 + 2 * k:22 + 2 * k], q_written, q_true)
+        assert before > 2.0, (seg, before)          # the simulated misalignment is there ...
+        assert after < 0.4 * before, (seg, before, after)   # ... and mostly learnt
+        # the filter's own uncertainty covers its error (3 sigma, per component)
+        sd_deg = np.degrees(np.sqrt(on.p_diag[-1, 20 + 2 * k:22 + 2 * k]))
+        assert np.all(sd_deg < 1.0)
+    t_from = float(truth.static_s) + 0.5
+    e_on, e_off = _rmse_cm(on, truth, t_from), _rmse_cm(off, truth, t_from)
+    assert e_on[1] < 0.8 * e_off[1] and e_on[2] < 0.9 * e_off[2], (e_on, e_off)
+    # the output orientation carries the correction: the chain's knee is hip + R_world_thigh [-L, 0, 0]
+    i = on.time_s.shape[0] // 2
+    knee = on.p_world_joints_m[i, 0] + quat_rotate(on.q_world_thigh[i], np.array([-geo.length_m[0], 0.0, 0.0]))
+    assert np.linalg.norm(knee - on.p_world_joints_m[i, 1]) < 0.03     # within the refinement's reach
+
+
+def test_imu_mode_has_no_mounting_states(misaligned):
+    session, truth, cam, geo = misaligned
+    res = run_fusion(session, None, "imu", FusionParams.default().with_(mount_sigma0_rad=0.087), geometry=geo,
+                     hip="none")
+    assert res.x.shape[1] == 20
+    assert FusionParams.default().with_(mount_sigma0_rad=0.1).for_mode("imu").mount_sigma0_rad == 0.0
+    assert FusionParams.paper().mount_sigma0_rad == 0.0
+
+
+def test_streaming_filter_exposes_the_mounting_and_its_segment_orientation():
+    p = FusionParams.default().with_(mount_sigma0_rad=0.05)
+    geo = FusionGeometry(q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]), p_world_camera_m=np.zeros(3))
+    f = HybridEKF(p, geo)
+    acc = np.array([[0.0, 0.0, -9.81], [0.0, 0.0, -9.81]])
+    f.initialize(0.0, np.zeros((2, 3)), acc, np.full((2, 3), np.nan))
+    assert f.x.shape == (24,) and f.P.shape == (24, 24)
+    np.testing.assert_allclose(np.diag(f.P)[20:], 0.05 ** 2)
+    np.testing.assert_array_equal(f.mount_rad, np.zeros((2, 2)))
+    f.x[20:24] = [0.02, -0.03, 0.0, 0.01]
+    for s in range(2):
+        v_chain = quat_rotate(f.q_world_segment(s), np.array([-geo.length_m[s], 0.0, 0.0]))
+        v_meas = quat_rotate(f.x[10 * s + 6:10 * s + 10], M.segment_vectors_sensor(f.x, geo.segment_frame_sensor_m())[0][s])
+        np.testing.assert_allclose(v_chain, v_meas, atol=1e-12)
