@@ -55,13 +55,15 @@ def test_predict_with_states_after_the_segments(frac):
             x_want[sl], Phi[sl, sl], Qd[sl, sl] = M.propagate_segment(x[sl], dt, p)
         else:
             x_want[sl], Phi[sl, sl], Qd[sl, sl] = M.propagate_segment(x[sl], dt, p, gn[s], frac, p.gyr_var_rad2_s2[s])
+    Qd[2 * M.NS:, 2 * M.NS:] = p.mount_psd_rad2_s * dt * np.eye(N_EXTRA)    # random walk of the extra states
     P_want = Phi @ P @ Phi.T + Qd
     xk, Pk = x.copy(), P.copy()
     K._predict(xk, Pk, dt, 2, K.pack_params(p, 9.81), gn, fr)
     np.testing.assert_allclose(xk, x_want, rtol=0, atol=1e-14)
     np.testing.assert_allclose(Pk, P_want, rtol=1e-11, atol=1e-15)
     assert np.array_equal(Pk, Pk.T)
-    np.testing.assert_array_equal(Pk[2 * M.NS:, 2 * M.NS:], P[2 * M.NS:, 2 * M.NS:])   # constant states
+    np.testing.assert_allclose(Pk[2 * M.NS:, 2 * M.NS:], P[2 * M.NS:, 2 * M.NS:]
+                               + p.mount_psd_rad2_s * dt * np.eye(N_EXTRA), rtol=0, atol=1e-18)   # constant states
     # the leading block does not depend on the extra states
     x20, P20 = x[:20].copy(), P[:20, :20].copy()
     K._predict(x20, P20, dt, 2, K.pack_params(p, 9.81), gn, fr)
