@@ -83,20 +83,27 @@ def quat_increment(w, dt):
 
 # --------------------------------------------------------------------------- the model
 
-def process_model(x, dt, p, gyr_next=None, frac=None):
-    """Propagate the state over ``dt``: ``(x_new, F, Q)``, all 20 x 20 (``F`` the Jacobian of
-    the flow map; ``Q`` the discretised process noise of docs/model.md).
+def process_model(x, dt, p, gyr_next=None, frac=None, lead=None):
+    """Propagate the state over ``dt``: ``(x_new, F, Q)``, n x n with n = 20, or 24 with the
+    four mounting states after the two segment blocks (constant, random walk of PSD
+    ``mount_psd_rad2_s``) (``F`` the Jacobian of the flow map; ``Q`` the discretised process
+    noise of docs/model.md).
 
     Gyro-aided propagation (docs/model.md): with a segment's next gyro sample known
     (``gyr_next[s]``), the quaternion turns at ``(1 - frac) w + frac (gyr_next - b)``,
-    ``frac[s]`` the position of the step's midpoint between that segment's samples.
+    ``frac[s]`` the position of the step's midpoint between that segment's samples;
+    ``lead[s]`` the weight the earlier steps of the same sample interval already put on that
+    sample, so that the rate's random-walk increment enters ``Q`` with the weight
+    ``k = frac + lead / dt`` the mean gave it: ``Q_qw = sw dt (1/2 - k) J``,
+    ``Q_qq = sw dt (1/3 - k + k^2) J J^T``.
     """
     n = x.shape[0]
     x_new = x.copy()
     F = np.eye(n)
     Q = np.zeros((n, n))
     e = np.exp(-dt / p.bias_tau_s)
-    for s in range(n // NS):
+    Q[2 * NS:, 2 * NS:] = p.mount_psd_rad2_s * dt * np.eye(n - 2 * NS)
+    for s in range(2):
         o = NS * s
         w, b, q = x[o:o + 3], x[o + 3:o + 6], x[o + 6:o + 10]
         c = 0.0 if frac is None else float(frac[s])
@@ -110,13 +117,13 @@ def process_model(x, dt, p, gyr_next=None, frac=None):
         F[o + 6:o + 10, o + 6:o + 10] = quat_right(delta)
         F[o + 6:o + 10, o:o + 3] = (1.0 - c) * Jq
         F[o + 6:o + 10, o + 3:o + 6] = -c * Jq
-        Jqw = (1.0 - c) * Jq
+        k = c + (0.0 if lead is None or dt <= 0 else float(lead[s]) / dt)
         sw = p.rate_psd_rad2_s3
         qh = q_new / np.linalg.norm(q_new)
         Q[o:o + 3, o:o + 3] = sw * dt * np.eye(3)
-        Q[o + 6:o + 10, o:o + 3] = 0.5 * sw * dt * Jqw
-        Q[o:o + 3, o + 6:o + 10] = 0.5 * sw * dt * Jqw.T
-        Q[o + 6:o + 10, o + 6:o + 10] = ((sw * dt / 3.0) * Jqw @ Jqw.T
+        Q[o + 6:o + 10, o:o + 3] = sw * dt * (0.5 - k) * Jq
+        Q[o:o + 3, o + 6:o + 10] = sw * dt * (0.5 - k) * Jq.T
+        Q[o + 6:o + 10, o + 6:o + 10] = (sw * dt * (1.0 / 3.0 - k + k * k) * Jq @ Jq.T
                                          + c * c * Jq @ np.diag(p.gyr_var_rad2_s2[s]) @ Jq.T
                                          + p.quat_psd_1_s * dt * (np.eye(4) - np.outer(qh, qh)))
         Q[o + 3:o + 6, o + 3:o + 6] = p.bias_psd_rad2_s3 * 0.5 * p.bias_tau_s * (1.0 - e * e) * np.eye(3)
@@ -231,20 +238,37 @@ def H_knee(x, f, dw, lever):
 CAMERA_ROWS = {1: ((0,),), 2: ((1,),), 3: ((0,), (1,)), 4: ((0, 1),)}
 
 
-def h_camera(x, kind, R_cw, v_sensor):
+def segment_vector(x, s, A):
+    """Segment ``s``'s proximal -> distal vector in its sensor frame and its derivative in the
+    mounting states (docs/model.md, "Mounting states"): ``v = A_s u``, ``u = w / |w|``,
+    ``w = [1, t_z, -t_y]`` (``A_s = -L_s R_sensor_segment``); without them ``u = [1, 0, 0]``."""
+    if x.shape[0] == 2 * NS:
+        return A[s][:, 0], None
+    ty, tz = x[2 * NS + 2 * s], x[2 * NS + 2 * s + 1]
+    w = np.array([1.0, tz, -ty])
+    nw = np.linalg.norm(w)
+    u = w / nw
+    dw = np.array([[0.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])    # dw / d(t_y, t_z)
+    return A[s] @ u, A[s] @ ((np.eye(3) - np.outer(u, u)) / nw) @ dw
+
+
+def h_camera(x, kind, R_cw, A):
     out = []
     for segs in CAMERA_ROWS[kind]:
-        out.append(sum(R_cw @ rot_matrix(x[NS * s + 6:NS * s + 10]) @ v_sensor[s] for s in segs))
+        out.append(sum(R_cw @ rot_matrix(x[NS * s + 6:NS * s + 10]) @ segment_vector(x, s, A)[0] for s in segs))
     return np.concatenate(out)
 
 
-def H_camera(x, kind, R_cw, v_sensor):
+def H_camera(x, kind, R_cw, A):
     rows = CAMERA_ROWS[kind]
     H = np.zeros((3 * len(rows), x.shape[0]))
     for j, segs in enumerate(rows):
         for s in segs:
             o = NS * s
-            H[3 * j:3 * j + 3, o + 6:o + 10] = R_cw @ rot_jacobian(x[o + 6:o + 10], v_sensor[s])
+            v, dv = segment_vector(x, s, A)
+            H[3 * j:3 * j + 3, o + 6:o + 10] = R_cw @ rot_jacobian(x[o + 6:o + 10], v)
+            if dv is not None:
+                H[3 * j:3 * j + 3, 2 * NS + 2 * s:2 * NS + 2 * s + 2] = R_cw @ rot_matrix(x[o + 6:o + 10]) @ dv
     return H
 
 
@@ -266,12 +290,12 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
         self.t = float(t0)
         self.t_last = [None, None]
         self.next = [None, None]   # each segment's next gyro sample (time, rate), when known
+        self.lead = [0.0, 0.0]     # weight already put on that sample in the current interval
         self._x_next = None
         from legtrack.rotations import quat_to_matrix  # the conventions module, not the fusion code
         self.R_cw = None if geometry.q_world_camera is None else quat_to_matrix(geometry.q_world_camera).T
-        v = np.zeros((2, 3))
-        v[:, 0] = -np.asarray(geometry.length_m, float)
-        self.v_sensor = np.array([rot_matrix(conj(geometry.q_segment_sensor[s])) @ v[s] for s in range(2)])
+        self.A = np.array([-float(geometry.length_m[s]) * rot_matrix(conj(geometry.q_segment_sensor[s]))
+                           for s in range(2)])
 
     def predict_x(self, u=0):
         self.x = self._x_next
@@ -285,7 +309,8 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
                 if self.next[s] is not None and self.next[s][0] >= t:
                     frac[s] = lookahead_fraction(self.t, t, self.t_last[s], self.next[s][0])
                     gyr_next[s] = self.next[s][1]
-            self._x_next, self.F, self.Q = process_model(self.x, dt, self.params, gyr_next, frac)
+            self._x_next, self.F, self.Q = process_model(self.x, dt, self.params, gyr_next, frac, self.lead)
+            self.lead = [self.lead[s] + frac[s] * dt for s in range(2)]
             self.predict()
             self.P = 0.5 * (self.P + self.P.T)
             self.t = t
@@ -319,6 +344,7 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
         p, g = self.params, self.geo
         dt = 0.0 if self.t_last[s] is None else t - self.t_last[s]
         self.t_last[s] = t
+        self.lead[s] = 0.0
         use_q = abs(np.linalg.norm(acc) - g.gravity_m_s2) <= p.acc_gate_m_s2
         o = NS * s
         r = np.array(list(p.gyr_var_rad2_s2[s]) + list(p.quat_var[s]))
@@ -344,7 +370,7 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
 
     def update_camera(self, kind, z, R):
         m = 3 * len(CAMERA_ROWS[kind])
-        return self._update(z[:m], H_camera, h_camera, R[:m, :m], (kind, self.R_cw, self.v_sensor),
+        return self._update(z[:m], H_camera, h_camera, R[:m, :m], (kind, self.R_cw, self.A),
                             gate=self.params.camera_nis_gate)
 
 
@@ -365,7 +391,7 @@ def run_events(ev, params, geometry, x0, P0, t0, n_rows):
 
     Returns
     -------
-    x_out : ndarray (n_rows, 20)
+    x_out : ndarray (n_rows, n)
         The state after each event that has a row.
     """
     kf = FilterPyHybridEKF(params, geometry, x0, P0, t0)

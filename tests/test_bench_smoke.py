@@ -154,9 +154,15 @@ def test_filterpy_ekf_jacobians_match_finite_differences():
     f, dw, lever = rng.normal(size=(2, 3)), rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
     assert np.allclose(F.H_knee(x, f, dw, lever), fd(lambda z: F.h_knee(z, f, dw, lever), x), atol=1e-7)
     Rcw = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
-    v = rng.normal(size=(2, 3))
+    A = rng.normal(size=(2, 3, 3))
+    x24 = np.concatenate([x, 0.05 * rng.normal(size=4)])     # with the four mounting states
     for kind in (1, 2, 3, 4):
-        assert np.allclose(F.H_camera(x, kind, Rcw, v), fd(lambda z: F.h_camera(z, kind, Rcw, v), x), atol=1e-7)
+        for xx in (x, x24):
+            assert np.allclose(F.H_camera(xx, kind, Rcw, A), fd(lambda z: F.h_camera(z, kind, Rcw, A), xx), atol=1e-7)
+    lead = np.array([0.002, 0.0])
+    _, F24, Q24 = F.process_model(x24, 0.01, p, gyr_next, frac, lead)
+    assert np.allclose(F24, fd(lambda z: F.process_model(z, 0.01, p, gyr_next, frac, lead)[0], x24), atol=1e-7)
+    assert np.allclose(Q24, Q24.T) and np.all(np.linalg.eigvalsh(Q24) > -1e-15)
     for use_q in (True, False):
         assert np.allclose(F.H_imu(x, 1, use_q), fd(lambda z: F.h_imu(z, 1, use_q), x), atol=1e-7)
     # the exact quaternion increment is the rotation vector's quaternion

@@ -84,10 +84,19 @@ def _events(times: list, extra: list, t_rows=None) -> _Events:
 
 
 def _finite_rows(*arrays) -> np.ndarray:
+    """(N,) rows finite in every array (column by column: several times faster than
+    ``np.all(np.isfinite(a), axis=1)`` on the narrow arrays used here)."""
     ok = np.ones(arrays[0].shape[0], bool)
     for a in arrays:
-        ok &= np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+        f = np.isfinite(a.reshape(a.shape[0], -1))
+        for k in range(f.shape[1]):
+            ok &= f[:, k]
     return ok
+
+
+def _norm_rows(v) -> np.ndarray:
+    """(N,) Euclidean norm of each row of ``v`` (N, 3)."""
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
 
 
 def _recover(x, P, fail, nxt, imu, params, geometry, log, t):
@@ -433,13 +442,14 @@ def _knee_inputs(thigh, shank, t):
 
     f = np.empty((t.shape[0], 2, 3))
     dw = np.empty((t.shape[0], 2, 3))
-    f[:, 0] = _interp_cols(thigh.acc_m_s2, thigh.time_s, t)
-    dw[:, 0] = _interp_cols(dgyr(thigh), thigh.time_s, t)
+    own = t is thigh.time_s or (t.shape == thigh.time_s.shape and np.array_equal(t, thigh.time_s))
+    f[:, 0] = thigh.acc_m_s2 if own else _interp_cols(thigh.acc_m_s2, thigh.time_s, t)   # np.interp at its nodes: the same
+    dw[:, 0] = dgyr(thigh) if own else _interp_cols(dgyr(thigh), thigh.time_s, t)
     f[:, 1] = _interp_cols(shank.acc_m_s2, shank.time_s, t)
     dw[:, 1] = _interp_cols(dgyr(shank), shank.time_s, t)
     valid = (t >= shank.time_s[0]) & (t <= shank.time_s[-1]) & _finite_rows(f, dw)
     with np.errstate(invalid="ignore"):      # absurd inputs (a pathological gyro sample) are unusable
-        valid &= np.all(np.abs(dw.reshape(-1, 6)) <= KNEE_DW_MAX_RAD_S2, axis=1)
+        valid &= np.abs(dw.reshape(-1, 6)).max(axis=1) <= KNEE_DW_MAX_RAD_S2
     return f, dw, valid
 
 
@@ -452,8 +462,10 @@ def _saturated(v, rng) -> np.ndarray:
     """(N,) a component at or beyond the stated range (``rng`` None: never)."""
     if rng is None or not np.isfinite(rng) or rng <= 0:
         return np.zeros(v.shape[0], bool)
+    lim = rng * (1.0 - SATURATION_RTOL)
     with np.errstate(invalid="ignore"):
-        return np.any(np.abs(v) >= rng * (1.0 - SATURATION_RTOL), axis=1)
+        a = np.abs(v)
+        return (a[:, 0] >= lim) | (a[:, 1] >= lim) | (a[:, 2] >= lim)
 
 
 def _screen_imu(rec, imu_cfg, geo: FusionGeometry, params: FusionParams) -> dict:
@@ -470,21 +482,21 @@ def _screen_imu(rec, imu_cfg, geo: FusionGeometry, params: FusionParams) -> dict
     if N > 1:       # a non-increasing time (the reader refuses them; arrays may not) is unusable
         run_max = np.maximum.accumulate(np.where(time_ok, t, -np.inf))
         time_ok[1:] &= t[1:] > run_max[:-1]
-    gyr_fin = np.all(np.isfinite(g), axis=1)
-    acc_fin = np.all(np.isfinite(a), axis=1)
+    gyr_fin = _finite_rows(g)
+    acc_fin = _finite_rows(a)
     gyr_sat = gyr_fin & _saturated(g, None if imu_cfg is None else imu_cfg.gyr_range_rad_s)
     acc_sat = acc_fin & _saturated(a, None if imu_cfg is None else imu_cfg.acc_range_m_s2)
     keep = time_ok & gyr_fin & ~gyr_sat
     acc_ok = acc_fin & ~acc_sat
-    mag_fin = np.all(np.isfinite(m), axis=1)
+    mag_fin = _finite_rows(m)
     F = np.asarray(geo.field_world_uT, float)
     nF = float(np.linalg.norm(F))
     with np.errstate(invalid="ignore", divide="ignore"):
-        nm = np.linalg.norm(m, axis=1)
+        nm = _norm_rows(m)
         bad_norm = np.abs(nm - nF) > params.mag_norm_tol * nF
-        na = np.linalg.norm(a, axis=1)
+        na = _norm_rows(a)
         dip_ok = acc_ok & (np.abs(na - geo.gravity_m_s2) <= params.mag_dip_acc_tol_m_s2) & \
-            (np.linalg.norm(g, axis=1) <= params.mag_dip_gyr_tol_rad_s)
+            (_norm_rows(g) <= params.mag_dip_gyr_tol_rad_s)
         ang = np.degrees(np.arccos(np.clip(np.sum(a * m, axis=1) / (na * nm), -1.0, 1.0)))
         ang0 = np.degrees(np.arccos(np.clip(-F[2] / nF, -1.0, 1.0)))    # up = [0, 0, -1] (NED)
         bad_dip = dip_ok & (np.abs(ang - ang0) > params.mag_dip_tol_deg)
@@ -682,7 +694,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                       (cam_kind, cam_z, cam_R), params, geo, backend, n_out=t_rows.shape[0])
     toc = _time.perf_counter()
     valid_th = np.zeros(N, bool)
-    valid_th[rows_idx] = np.all(np.isfinite(out["x"]), axis=1)
+    valid_th[rows_idx] = _finite_rows(out["x"])
     n_state = x0.shape[0]
     x = np.full((N, n_state), np.nan)
     pd = np.full((N, n_state), np.nan)
@@ -809,7 +821,7 @@ def _knee_masked(rec, gap_s):
     rejected, or next to a gap: the gyro's central difference and the interpolation would
     span it) are NaN, so that the interpolated knee inputs there are NaN (invalid)."""
     from dataclasses import replace
-    bad = ~np.all(np.isfinite(rec.acc_m_s2), axis=1) | _near_gap(rec.time_s, gap_s)
+    bad = ~_finite_rows(rec.acc_m_s2) | _near_gap(rec.time_s, gap_s)
     if not np.any(bad):
         return rec
     acc = rec.acc_m_s2.copy()
@@ -819,7 +831,7 @@ def _knee_masked(rec, gap_s):
 
 def _interp_finite(values, t_src, t_dst):
     """Per-column interpolation over the finite rows only (rejected samples bridged)."""
-    ok = np.all(np.isfinite(values), axis=1)
+    ok = _finite_rows(values)
     if not np.any(ok):
         return np.zeros((t_dst.shape[0], values.shape[1]))
     return _interp_cols(values[ok], t_src[ok], t_dst)
