@@ -513,7 +513,7 @@ def _clean_recording(rec, scr):
     k = scr["keep"]
     acc = np.where(scr["acc_ok"][k, None], rec.acc_m_s2[k], np.nan)
     mag = np.where(scr["mag_ok"][k, None], rec.mag_uT[k], np.nan)
-    return replace(rec, time_s=rec.time_s[k].copy(), gyr_rad_s=rec.gyr_rad_s[k].copy(), acc_m_s2=acc, mag_uT=mag)
+    return replace(rec, time_s=rec.time_s[k], gyr_rad_s=rec.gyr_rad_s[k], acc_m_s2=acc, mag_uT=mag)   # (boolean indexing copies)
 
 
 def _near_gap(t, gap_s) -> np.ndarray:
@@ -748,12 +748,17 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
             else:
                 r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
             t_ok = t_out[ok]
-            f_th = _interp_finite(th_ok.acc_m_s2, th_ok.time_s, t_ok)
-            dw_th = _interp_cols(np.gradient(th_ok.gyr_rad_s, th_ok.time_s, axis=0), th_ok.time_s, t_ok)
+            dgyr_th = np.gradient(th_ok.gyr_rad_s, th_ok.time_s, axis=0)
+            if t_ok.shape == th_ok.time_s.shape and np.array_equal(t_ok, th_ok.time_s) and \
+                    _finite_rows(th_ok.acc_m_s2).all():
+                f_th, dw_th = th_ok.acc_m_s2, dgyr_th        # already at the output times (interp is exact there)
+            else:
+                f_th = _interp_finite(th_ok.acc_m_s2, th_ok.time_s, t_ok)
+                dw_th = _interp_cols(dgyr_th, th_ok.time_s, t_ok)
             a_hip = hip_acceleration_world(xv[:, M.IQ:M.IQ + 4], xv[:, M.IW:M.IW + 3], dw_th, f_th, r_hip,
                                            geo.gravity_m_s2)
             with np.errstate(invalid="ignore"):
-                a_hip[~np.all(np.abs(a_hip) <= HIP_ACC_MAX_M_S2, axis=1)] = np.nan   # -> zero input
+                a_hip[~(np.abs(a_hip).max(axis=1) <= HIP_ACC_MAX_M_S2)] = np.nan   # -> zero input
             p_hip = np.full((N, 3), np.nan)
             p_hip[ok] = smooth_hip(t_ok, a_hip, t_f, p_f, c_f, params.hip_acc_psd_m2_s3, params.hip_var_floor_m2,
                                    nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects)
