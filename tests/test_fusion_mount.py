@@ -78,8 +78,13 @@ def test_imu_mode_has_no_mounting_states(misaligned):
 
 
 def test_streaming_filter_exposes_the_mounting_and_its_segment_orientation():
+    from legtrack.rotations import quat_from_rotvec
     p = FusionParams.default().with_(mount_sigma0_rad=0.05)
-    geo = FusionGeometry(q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]), p_world_camera_m=np.zeros(3))
+    # a written mounting far from identity (sensor turned on the segment), so that the
+    # segment-frame parametrisation and the sensor-frame vectors are really exercised
+    geo = FusionGeometry(q_segment_sensor=np.array([quat_from_rotvec([1.2, -0.4, 0.3]),
+                                                    quat_from_rotvec([0.0, 2.0, -0.7])]),
+                         q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]), p_world_camera_m=np.zeros(3))
     f = HybridEKF(p, geo)
     acc = np.array([[0.0, 0.0, -9.81], [0.0, 0.0, -9.81]])
     f.initialize(0.0, np.zeros((2, 3)), acc, np.full((2, 3), np.nan))
@@ -87,7 +92,50 @@ def test_streaming_filter_exposes_the_mounting_and_its_segment_orientation():
     np.testing.assert_allclose(np.diag(f.P)[20:], 0.05 ** 2)
     np.testing.assert_array_equal(f.mount_rad, np.zeros((2, 2)))
     f.x[20:24] = [0.02, -0.03, 0.0, 0.01]
+    f.x[6:10] = quat_from_rotvec([0.3, -0.2, 1.0])
+    f.x[16:20] = quat_from_rotvec([-0.5, 0.1, 0.4])
     for s in range(2):
         v_chain = quat_rotate(f.q_world_segment(s), np.array([-geo.length_m[s], 0.0, 0.0]))
         v_meas = quat_rotate(f.x[10 * s + 6:10 * s + 10], M.segment_vectors_sensor(f.x, geo.segment_frame_sensor_m())[0][s])
         np.testing.assert_allclose(v_chain, v_meas, atol=1e-12)
+        # with theta = 0 the written mounting: q_world_sensor * conj(q_segment_sensor)
+        x0 = f.x.copy()
+        f.x[20:24] = 0.0
+        from legtrack.rotations import quat_conj as _qc, quat_mul as _qm
+        q0 = _qm(f.x[10 * s + 6:10 * s + 10], _qc(geo.q_segment_sensor[s]))
+        np.testing.assert_allclose(np.abs(f.q_world_segment(s) @ q0), 1.0, atol=1e-12)
+        f.x = x0
+
+
+@pytest.mark.parametrize("mount", [0.0, 0.087])
+def test_turning_the_sensors_on_their_segments_changes_nothing(misaligned, mount):
+    """Frame conventions end to end: re-express each IMU's data in a sensor frame turned by
+    a fixed rotation (gyro, accelerometer, magnetometer, lever arm), and say so in the
+    mounting; the fused segment orientations, joints and mounting states must not move
+    (every noise model is isotropic, the gradient step equivariant)."""
+    from legtrack.rotations import quat_from_rotvec, quat_mul, quat_to_matrix
+    session, truth, cam, geo = misaligned
+    turns = {"thigh": quat_from_rotvec([0.4, 1.9, -0.8]), "shank": quat_from_rotvec([-2.5, 0.3, 0.6])}
+    imu, cfgs = dict(session.imu), dict(session.config.imus)
+    q_ss, lever = [], []
+    for k, seg in enumerate(("thigh", "shank")):
+        q_new_old = turns[seg]                          # old sensor frame -> new sensor frame
+        Rm = quat_to_matrix(q_new_old)
+        rec = imu[seg]
+        imu[seg] = dataclasses.replace(rec, gyr_rad_s=rec.gyr_rad_s @ Rm.T, acc_m_s2=rec.acc_m_s2 @ Rm.T,
+                                       mag_uT=rec.mag_uT @ Rm.T)
+        q_ss.append(quat_mul(geo.q_segment_sensor[k], quat_conj(q_new_old)))   # segment <- new sensor
+        lever.append(Rm @ geo.p_sensor_knee_m[k])
+        cfgs[seg] = dataclasses.replace(cfgs[seg], q_segment_sensor=q_ss[-1], p_sensor_knee_m=lever[-1])
+    turned = dataclasses.replace(session, imu=imu, config=dataclasses.replace(session.config, imus=cfgs))
+    geo2 = dataclasses.replace(geo, q_segment_sensor=np.array(q_ss), p_sensor_knee_m=np.array(lever))
+    # qnabla_mode "triad": the paper's gradient step uses Madgwick's Jacobian form (his eq 20),
+    # whose extra -2 d q^T term dots a world direction with a sensor-frame residual: it is
+    # not invariant to the sensor frame (measured here: up to ~0.06 deg), by construction.
+    p = FusionParams.default().with_(mount_sigma0_rad=mount, qnabla_mode="triad")
+    a = run_fusion(session, cam, "fusion", p, geometry=geo)
+    b = run_fusion(turned, cam, "fusion", p, geometry=geo2)
+    for qa, qb in ((a.q_world_thigh, b.q_world_thigh), (a.q_world_shank, b.q_world_shank)):
+        np.testing.assert_allclose(np.abs(np.sum(qa * qb, axis=1)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(a.p_world_joints_m, b.p_world_joints_m, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(a.x[:, 20:], b.x[:, 20:], rtol=0, atol=1e-9)
