@@ -505,6 +505,17 @@ def _chol_solve(Lc, b, m, out, z):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
+def _symmetrize(P):
+    """``P <- (P + P^T) / 2`` in place."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (Joseph form); returns (nis, accepted). S_out (m, m) receives S.
 
@@ -621,11 +632,10 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
             c2 = VT[a, i] - UT[a, i]
             for j in range(n):
                 P[i, j] += c1 * UT[a, j] + c2 * KT[a, j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v
+    # (no symmetrisation here: the Joseph expression is symmetric up to rounding, the
+    # following normalisation and prediction mirror the rows they transform, and
+    # :func:`_symmetrize` runs before every periodic Cholesky test; it cost ~19% of an
+    # update at n = 24)
     return nis, True
 
 
@@ -931,6 +941,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 d3_ok[idx] = ok
         # Filter health after the event.
         chol = chol_every > 0 and (e + 1) % chol_every == 0
+        if chol:
+            _symmetrize(P)
         bad = _health(x, P, nseg, chol, fail, Lh)
         if typ < 2 and wcnt[typ] >= W and not bad:
             wsum = 0.0
