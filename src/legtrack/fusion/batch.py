@@ -511,6 +511,8 @@ def _clean_recording(rec, scr):
     """The samples that enter the filter, with rejected accelerometer/magnetometer rows NaN."""
     from dataclasses import replace
     k = scr["keep"]
+    if k.all() and scr["acc_ok"].all() and scr["mag_ok"].all():
+        return rec          # nothing to remove (the filter's inputs are never written to)
     acc = np.where(scr["acc_ok"][k, None], rec.acc_m_s2[k], np.nan)
     mag = np.where(scr["mag_ok"][k, None], rec.mag_uT[k], np.nan)
     return replace(rec, time_s=rec.time_s[k], gyr_rad_s=rec.gyr_rad_s[k], acc_m_s2=acc, mag_uT=mag)   # (boolean indexing copies)
@@ -696,10 +698,13 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     valid_th = np.zeros(N, bool)
     valid_th[rows_idx] = _finite_rows(out["x"])
     n_state = x0.shape[0]
-    x = np.full((N, n_state), np.nan)
-    pd = np.full((N, n_state), np.nan)
-    x[rows_idx], pd[rows_idx] = out["x"], out["pdiag"]
-    xv = x[valid_th]
+    if rows_idx.shape[0] == N:        # every thigh sample is an output row (the usual case)
+        x, pd = out["x"], out["pdiag"]
+    else:
+        x = np.full((N, n_state), np.nan)
+        pd = np.full((N, n_state), np.nan)
+        x[rows_idx], pd[rows_idx] = out["x"], out["pdiag"]
+    xv = x if valid_th.all() else x[valid_th]
     q_th = np.full((N, 4), np.nan)
     q_sh = np.full((N, 4), np.nan)
     mo = M.mount_offset(n_state)
