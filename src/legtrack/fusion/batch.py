@@ -94,6 +94,16 @@ def _finite_rows(*arrays) -> np.ndarray:
     return ok
 
 
+def _rows_within(a, lim) -> np.ndarray:
+    """(N,) rows of ``a`` whose every entry has ``|x| <= lim`` (NaN: no), column by column
+    (a reduction along a short axis is several times slower)."""
+    b = np.abs(a.reshape(a.shape[0], -1)) <= lim
+    ok = b[:, 0].copy()
+    for k in range(1, b.shape[1]):
+        ok &= b[:, k]
+    return ok
+
+
 def _norm_rows(v) -> np.ndarray:
     """(N,) Euclidean norm of each row of ``v`` (N, 3)."""
     return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
@@ -449,7 +459,7 @@ def _knee_inputs(thigh, shank, t):
     dw[:, 1] = _interp_cols(dgyr(shank), shank.time_s, t)
     valid = (t >= shank.time_s[0]) & (t <= shank.time_s[-1]) & _finite_rows(f, dw)
     with np.errstate(invalid="ignore"):      # absurd inputs (a pathological gyro sample) are unusable
-        valid &= np.abs(dw.reshape(-1, 6)).max(axis=1) <= KNEE_DW_MAX_RAD_S2
+        valid &= _rows_within(dw, KNEE_DW_MAX_RAD_S2)
     return f, dw, valid
 
 
@@ -763,7 +773,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
             a_hip = hip_acceleration_world(xv[:, M.IQ:M.IQ + 4], xv[:, M.IW:M.IW + 3], dw_th, f_th, r_hip,
                                            geo.gravity_m_s2)
             with np.errstate(invalid="ignore"):
-                a_hip[~(np.abs(a_hip).max(axis=1) <= HIP_ACC_MAX_M_S2)] = np.nan   # -> zero input
+                a_hip[~_rows_within(a_hip, HIP_ACC_MAX_M_S2)] = np.nan   # -> zero input
             p_hip = np.full((N, 3), np.nan)
             p_hip[ok] = smooth_hip(t_ok, a_hip, t_f, p_f, c_f, params.hip_acc_psd_m2_s3, params.hip_var_floor_m2,
                                    nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects)
