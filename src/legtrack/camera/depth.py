@@ -22,12 +22,15 @@ Fusion (:class:`DepthFilter`)
     (the paper's "system model": accurate, nearly exact constraints between neighbouring
     depths) and the area depths ``Z_area = Z / sqrt(s)`` (the paper's "measurement":
     independent per marker, noisier, and the only source of the sign of a depth
-    difference). The scale ``s`` absorbs what biases all three markers' areas alike
-    (rendering or compression spreading the edge, blur, a threshold, the lens): it is
-    observable because the distances fix the absolute depth, so a common area bias does
-    not leak into the depths (without ``s`` it would, through a spurious out-of-plane tilt
-    that also satisfies the distance equations). Everything the filter did is inspectable:
-    prior, posterior, innovation, its covariance and the NIS.
+    difference). The scale ``s`` can absorb what biases all three markers' areas alike
+    (rendering or compression spreading the edge, blur, a threshold, the lens) when the
+    lengths are trusted (the distances then fix the absolute depth, so a common area bias
+    does not leak into the depths; without ``s`` it would, through a spurious out-of-plane
+    tilt that also satisfies the distance equations). By default the areas set the scale
+    instead (``s`` pinned to 0.1 %) and the length errors ``b`` are estimated: with both
+    loose the filter drifts along their common direction (see ``DepthParams``).
+    Everything the filter did is inspectable: prior, posterior, innovation, its
+    covariance and the NIS.
 """
 from __future__ import annotations
 
@@ -61,11 +64,17 @@ class DepthParams:
     tilt_correction : bool
         Use the estimated marker normal (segment z axis) in the area model. Default True.
     area_scale_log_sigma : float
-        Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.01:
-        the measured sub-pixel areas are trusted to 1 % (they are unbiased to ~0.5 % on the
-        simulated video, codec included), so the areas fix the absolute depth and correct
-        the written lengths (``length_rel_sigma``). 0.1 (and ``length_rel_sigma=0``) lets
-        ``s`` absorb any common area bias and takes the depth scale from the lengths.
+        Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.001:
+        the measured sub-pixel areas set the absolute depth (they are unbiased to 0.1 % on
+        the rendered frames standing, +0.2-0.5 % moving; the codec adds a frozen +-1 % per
+        marker and pose) and correct the written lengths (``length_rel_sigma``). Not 0.01
+        (the default before 2026-12-13): ``s``, ``b`` and the depths then drift together
+        along the common scale direction whenever the leg moves, because the distance
+        equations' error is one-sided (``|d|`` grows with any error of the out-of-plane
+        depth difference, whatever its sign): -0.3 to -0.5 cm on all three markers with
+        exact areas and rays, ``log s`` -0.006 after 8 s of walking (docs/camera.md,
+        "Depth bias"). 0.1 (and ``length_rel_sigma=0``) lets ``s`` absorb any common area
+        bias and takes the depth scale from the lengths.
     area_scale_rw_per_sqrt_s : float
         Random walk of ``log s`` (1/sqrt(s)); 0 (default) freezes it.
     outlier_gate : float
@@ -93,7 +102,7 @@ class DepthParams:
     initial_velocity_sigma_m_s: float = 0.5
     iterations: int = 4
     tilt_correction: bool = True
-    area_scale_log_sigma: float = 0.01
+    area_scale_log_sigma: float = 0.001
     area_scale_rw_per_sqrt_s: float = 0.0
     outlier_gate: float = 4.0
     length_rel_sigma: float = 0.015
