@@ -8,7 +8,7 @@ Two checks against known answers:
 - the whole tracker on a short simulated clean walk, fed the RENDERED frames (through
   ``frame_callback``, before the codec, whose frozen +-1 % area error per marker and pose
   is a property of the video, not of the tracker): marker depth bias per marker against
-  ``read_truth`` (before: -0.34 to -0.40 cm while walking, all three markers).
+  ``read_truth`` (before: -0.33 to -0.40 cm while walking, all three markers).
 """
 from __future__ import annotations
 
@@ -36,12 +36,12 @@ def _swinging_leg_bias(params: DepthParams, seconds: float = 8.0, seed: int = 0)
 
 def test_depth_filter_has_no_common_bias_on_a_moving_leg():
     bias, f = _swinging_leg_bias(DepthParams())
-    assert np.all(np.abs(bias) < 0.0015), bias           # measured 0.07 / 0.02 / 0.05 cm
+    assert np.all(np.abs(bias) < 0.0015), bias           # measured +0.08 / -0.02 / -0.05 cm
     assert abs(np.log(f.area_scale)) < 0.001, f.area_scale
     # the mechanism, for the record: with s loose (1 %) all three depths drift nearer together
     loose, f2 = _swinging_leg_bias(DepthParams(area_scale_log_sigma=0.01))
-    assert np.all(loose < -0.0025), loose                 # measured -0.32 / -0.36 / -0.43 cm
-    assert np.log(f2.area_scale) < -0.004
+    assert np.all(loose < -0.0025), loose                 # measured -0.31 / -0.40 / -0.43 cm
+    assert np.log(f2.area_scale) < -0.004            # measured -0.0056
 
 
 @pytest.fixture(scope="module")
