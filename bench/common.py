@@ -391,7 +391,7 @@ def synthetic_imu(n: int, fs_hz: float = 100.0, seed: int = 0, g: float = 9.81,
 
 
 def peak_rss_child(module: str, func: str, args: dict, repeats: int = 3, max_s: float = 60.0,
-                   trace: bool = True, timeout_s: float = 600) -> dict:
+                   trace: bool = True, timeout_s: float = 600, fixed_mmap: bool = False) -> dict:
     """Run ``module.func(**args)`` in a fresh Python; report its time and peak memory.
 
     The child (``python bench/common.py --child ...``) imports ``bench/<module>.py`` and
@@ -404,10 +404,23 @@ def peak_rss_child(module: str, func: str, args: dict, repeats: int = 3, max_s: 
     set-up, so transient allocations while loading do not hide it; ``ru_maxrss`` growth
     where that reset is unavailable); and, with ``trace``, the tracemalloc peak of one
     more, traced call (the Python/NumPy heap the work allocates).
+
+    ``fixed_mmap``: run the child with glibc's mmap threshold fixed at 64 KiB (see below), for
+    a peak that counts alike at every input size; it slows the work (every large array is
+    mapped afresh), so time it in a separate child.
     """
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", module, func,
            json.dumps({"args": args, "repeats": repeats, "max_s": max_s, "trace": trace})]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT, env=os.environ)
+    # glibc serves blocks below its mmap threshold from the heap, where freed memory stays
+    # resident; the threshold grows with the allocations (up to 32 MiB), so how much of the
+    # work's peak VmHWM sees depended on the recording's length (arrays freed by the
+    # set-up were re-used, resident, by short recordings only). A fixed threshold maps
+    # every array above 64 KiB afresh and returns it when freed: the peak counts alike
+    # at every length.
+    env = dict(os.environ)
+    if fixed_mmap:
+        env.update(MALLOC_MMAP_THRESHOLD_="65536", MALLOC_TRIM_THRESHOLD_="131072")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, cwd=ROOT, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"child {module}.{func} failed (rc {proc.returncode}): {proc.stderr[-2000:]}")
     last = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1]

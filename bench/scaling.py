@@ -73,6 +73,16 @@ def run(quick: bool, workdir: Path) -> dict:
         r = guarded(section, f"fusion on {d:g} s", lambda d=d: common.peak_rss_child(
             "scaling", "fusion_job", {"session": str(sessions[d]), "warmup_session": str(warm)},
             repeats=repeats, max_s=40.0, trace=quick or d <= 600, timeout_s=900))
+        # the peak in a second child with glibc's mmap threshold fixed (common.peak_rss_child):
+        # with the default, short recordings re-used memory the set-up had freed and
+        # resident, and their peak read low (the exponent then 1.10 with linear arrays)
+        m = guarded(section, f"fusion on {d:g} s (memory)", lambda d=d: common.peak_rss_child(
+            "scaling", "fusion_job", {"session": str(sessions[d]), "warmup_session": str(warm)},
+            repeats=1, max_s=40.0, trace=False, timeout_s=900, fixed_mmap=True))
+        if r is not None and m is not None:
+            for key in ("peak_growth_MiB", "baseline_rss_MiB", "peak_rss_MiB", "peak_method"):
+                r[key] = m[key]
+            r["peak_method"] = f"{m['peak_method']}, glibc mmap threshold fixed at 64 KiB (separate child)"
         if r is not None:
             r["samples"] = len(read_session(sessions[d], load_reference=False).imu["thigh"])
             res[d] = r
