@@ -230,6 +230,10 @@ class HybridEKF:
     Parameters
     ----------
     params : FusionParams
+        Use ``params.for_mode("fusion")`` when camera vectors will be fed (the default
+        carries the four mounting states, ``x`` then has 24 entries) and
+        ``params.for_mode("imu")`` for IMUs alone (no mounting states: nothing but the
+        camera observes them, so they would only cost time).
     geometry : FusionGeometry
     nseg : int
         2 (thigh, shank) or 1 (a single segment, as :class:`OrientationEKF`).
