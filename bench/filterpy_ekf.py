@@ -291,6 +291,7 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
         self.t_last = [None, None]
         self.next = [None, None]   # each segment's next gyro sample (time, rate), when known
         self.lead = [0.0, 0.0]     # weight already put on that sample in the current interval
+        self.cam_rejects = 0       # consecutive rejected camera frames
         self._x_next = None
         from legtrack.rotations import quat_to_matrix  # the conventions module, not the fusion code
         self.R_cw = None if geometry.q_world_camera is None else quat_to_matrix(geometry.q_world_camera).T
@@ -369,9 +370,13 @@ class FilterPyHybridEKF(ExtendedKalmanFilter):
                             (f, dw, np.asarray(self.geo.p_sensor_knee_m, float)))
 
     def update_camera(self, kind, z, R):
+        """Measurement 3; rejected above ``camera_nis_gate`` unless the ``camera_max_rejects``
+        frames before were all rejected (then accepted: the filter re-anchors)."""
         m = 3 * len(CAMERA_ROWS[kind])
-        return self._update(z[:m], H_camera, h_camera, R[:m, :m], (kind, self.R_cw, self.A),
-                            gate=self.params.camera_nis_gate)
+        gate = self.params.camera_nis_gate if self.cam_rejects < self.params.camera_max_rejects else np.inf
+        nis, ok = self._update(z[:m], H_camera, h_camera, R[:m, :m], (kind, self.R_cw, self.A), gate=gate)
+        self.cam_rejects = 0 if ok else self.cam_rejects + 1
+        return nis, ok
 
 
 def run_events(ev, params, geometry, x0, P0, t0, n_rows):

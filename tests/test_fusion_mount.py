@@ -56,16 +56,24 @@ def test_mounting_states_learn_the_misalignment_and_improve_the_joints(misaligne
         after = _axis_error_deg(on.x[-1, 20 + 2 * k:22 + 2 * k], q_written, q_true)
         assert before > 2.0, (seg, before)          # the simulated misalignment is there ...
         assert after < 0.4 * before, (seg, before, after)   # ... and mostly learnt
-        # the filter's own uncertainty covers its error (3 sigma, per component)
+        # the filter is confident about them (its sd is not a bound on the error: the
+        # camera's errors are not white, docs/model.md section 6a)
         sd_deg = np.degrees(np.sqrt(on.p_diag[-1, 20 + 2 * k:22 + 2 * k]))
         assert np.all(sd_deg < 1.0)
     t_from = float(truth.static_s) + 0.5
     e_on, e_off = _rmse_cm(on, truth, t_from), _rmse_cm(off, truth, t_from)
     assert e_on[1] < 0.8 * e_off[1] and e_on[2] < 0.9 * e_off[2], (e_on, e_off)
-    # the output orientation carries the correction: the chain's knee is hip + R_world_thigh [-L, 0, 0]
-    i = on.time_s.shape[0] // 2
-    knee = on.p_world_joints_m[i, 0] + quat_rotate(on.q_world_thigh[i], np.array([-geo.length_m[0], 0.0, 0.0]))
-    assert np.linalg.norm(knee - on.p_world_joints_m[i, 1]) < 0.03     # within the refinement's reach
+    # the output orientation carries the correction: without the joint refinement the chain's
+    # knee is exactly hip + R_world_thigh [-L, 0, 0] = hip + rot(q_world_sensor, v_thigh(theta))
+    raw = run_fusion(session, cam, "fusion", FusionParams.default().with_(mount_sigma0_rad=0.087,
+                                                                          joint_refine_var_m2=None), geometry=geo)
+    ok = np.all(np.isfinite(raw.p_world_joints_m[:, 1]), axis=1)
+    L = np.array([-geo.length_m[0], 0.0, 0.0])
+    knee = raw.p_world_joints_m[ok, 0] + quat_rotate(raw.q_world_thigh[ok], np.tile(L, (ok.sum(), 1)))
+    np.testing.assert_allclose(knee, raw.p_world_joints_m[ok, 1], rtol=0, atol=1e-9)
+    v = np.array([M.segment_vectors_sensor(xr, geo.segment_frame_sensor_m())[0][0] for xr in raw.x[ok]])
+    np.testing.assert_allclose(raw.p_world_joints_m[ok, 0] + quat_rotate(raw.x[ok, 6:10], v),
+                               raw.p_world_joints_m[ok, 1], rtol=0, atol=1e-9)
 
 
 def test_imu_mode_has_no_mounting_states(misaligned):
@@ -139,3 +147,35 @@ def test_turning_the_sensors_on_their_segments_changes_nothing(misaligned, mount
         np.testing.assert_allclose(np.abs(np.sum(qa * qb, axis=1)), 1.0, atol=1e-9)
     np.testing.assert_allclose(a.p_world_joints_m, b.p_world_joints_m, rtol=0, atol=1e-8)
     np.testing.assert_allclose(a.x[:, 20:], b.x[:, 20:], rtol=0, atol=1e-9)
+
+
+def test_health_recovery_covers_the_mounting_states():
+    """A broken mounting state or a non-PD segment-to-mounting block is repaired by the
+    recovery (``batch._recover``), not found again at every later event."""
+    from legtrack.fusion.batch import _recover
+    from legtrack.fusion.ekf import initial_state
+    p = FusionParams.default()
+    acc = np.array([[0.0, 0.0, -9.81], [0.3, 0.0, -9.8]])
+    mag = np.array([[20.0, 1.0, 44.0], [19.0, -2.0, 44.0]])
+    imu = [(np.zeros((5, 3)), np.tile(acc[s], (5, 1)), np.tile(mag[s], (5, 1))) for s in range(2)]
+    x, P = initial_state(p, np.zeros((2, 3)), acc, mag, np.array([20.0, 0.0, 44.0]))
+    assert x.shape == (24,)
+    # 1. a non-finite mounting state of the thigh
+    xb, Pb = x.copy(), P.copy()
+    xb[21] = np.nan
+    fail = M.health_check(xb, Pb)
+    assert fail[0] & M.H_NONFINITE and fail[1] == 0
+    _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), [], 0.0)
+    assert np.all(M.health_check(xb, Pb, chol=True) == 0)
+    np.testing.assert_allclose(np.diag(Pb)[20:22], p.mount_sigma0_rad ** 2)
+    np.testing.assert_array_equal(xb[22:], x[22:])          # the shank's untouched
+    # 2. a thigh quaternion correlated with its mounting state beyond 1: not PD
+    xb, Pb = x.copy(), P.copy()
+    c = 1.02 * np.sqrt(Pb[7, 7] * Pb[20, 20])
+    Pb[7, 20] = Pb[20, 7] = c
+    fail = M.health_check(xb, Pb, chol=True)
+    assert np.all(fail == M.H_COV_NOT_PD)
+    log = []
+    _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), log, 0.0)
+    assert [s for _, s, _ in log] == [0]                     # found in the thigh's group
+    assert np.all(M.health_check(xb, Pb, chol=True) == 0)

@@ -114,24 +114,31 @@ def _recover(x, P, fail, nxt, imu, params, geometry, log, t):
     segment; ``nxt`` each segment's next sample index (its latest sample is ``nxt - 1``).
 
     A full-covariance Cholesky failure (``H_COV_NOT_PD``) is narrowed down: segments whose
-    own block fails are re-initialised; if none does, the cross-covariances are zeroed.
+    own block (with its mounting states, when the state has them) fails are
+    re-initialised; if none does, the covariances between the segments' groups are zeroed.
     Every action is appended to ``log`` as ``(t, segment, reasons)`` (segment -1 = cross).
     """
     from .ekf import reinitialize_segment
     nseg = fail.shape[0]
+    mo = M.mount_offset(x.shape[0])
+
+    def group(s):        # the state indices a segment owns
+        idx = np.arange(M.NS * s, M.NS * (s + 1))
+        return idx if mo < 0 else np.r_[idx, mo + M.NM * s:mo + M.NM * (s + 1)]
+
     reset = [s for s in range(nseg) if fail[s] & ~M.H_COV_NOT_PD]
     if any(fail[s] & M.H_COV_NOT_PD for s in range(nseg)) and not reset:
         for s in range(nseg):
-            sl = slice(M.NS * s, M.NS * (s + 1))
+            g = group(s)
             try:
-                np.linalg.cholesky(P[sl, sl] + 1e-9 * np.eye(M.NS))
+                np.linalg.cholesky(P[np.ix_(g, g)] + 1e-9 * np.eye(g.shape[0]))
             except np.linalg.LinAlgError:
                 reset.append(s)
         if not reset:
             for s in range(nseg):
                 for r in range(nseg):
                     if r != s:
-                        P[M.NS * s:M.NS * (s + 1), M.NS * r:M.NS * (r + 1)] = 0.0
+                        P[np.ix_(group(s), group(r))] = 0.0
             log.append((float(t), -1, int(M.H_COV_NOT_PD)))
             return
     for s in reset:

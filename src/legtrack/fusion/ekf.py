@@ -83,7 +83,8 @@ def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_
     ``q`` from :func:`legtrack.imu.gradient_descent.initial_orientation` (gravity from
     ``acc_m_s2``, heading from ``mag_uT`` when finite); without a usable accelerometer
     sample the (normalised) quaternion is kept if finite, else identity. Rate and bias 0;
-    the block of ``P`` as ``P0`` (:func:`initial_state`), cross-covariances 0.
+    the block of ``P`` as ``P0`` (:func:`initial_state`), cross-covariances 0. The segment's
+    mounting states are kept, or reset to their prior when they are not finite.
     """
     from ..imu.gradient_descent import initial_orientation
     o = M.NS * s
@@ -104,6 +105,18 @@ def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_
         P[o + M.IW + i, o + M.IW + i] = params.init_rate_var_rad2_s2
         P[o + M.IB + i, o + M.IB + i] = params.init_bias_var_rad2_s2
     P[o + M.IQ:o + M.IQ + 4, o + M.IQ:o + M.IQ + 4] = params.init_quat_var * (np.eye(4) - np.outer(q, q))
+    # The segment's mounting states (when the state has them) keep what was learnt, unless
+    # they are broken themselves: then back to the prior, uncorrelated.
+    mo = M.mount_offset(x.shape[0])
+    if mo >= 0:
+        mi = slice(mo + M.NM * s, mo + M.NM * (s + 1))
+        d = np.diagonal(P)[mi]
+        if not (np.all(np.isfinite(x[mi])) and np.all(np.isfinite(d)) and np.all(d >= 0.0)):
+            x[mi] = 0.0
+            P[mi, :] = 0.0
+            P[:, mi] = 0.0
+            for k in range(mo + M.NM * s, mo + M.NM * (s + 1)):
+                P[k, k] = params.mount_sigma0_rad ** 2
 
 
 def camera_measurement(p_camera_joints_m, cov_camera_joints_m2, params: FusionParams, cov_depth_m2=None):

@@ -6,7 +6,8 @@ acceleration at the IMU rate once its orientation is known (from the EKF):
     a_hip = R_world_sensor (f + w x (w x r_h) + dw x r_h) + [0, 0, g]
 
 with ``r_h`` the hip joint centre in the thigh sensor frame (``p_sensor_knee_m`` plus the
-thigh axis ``R_sensor_segment [L, 0, 0]``). A linear Kalman filter on ``[p, v]`` (world,
+thigh axis ``R_sensor_segment [L, 0, 0]``; in fusion mode that axis is turned by the
+mounting states per sample, docs/model.md section 6a). A linear Kalman filter on ``[p, v]`` (world,
 6 states) takes ``a_hip`` as its input and the camera hips as measurements; a
 Rauch-Tung-Striebel pass smooths it (offline). This is where the IMUs correct the
 camera's depth (docs/model.md, "Hip").

@@ -1,7 +1,8 @@
 """The EKF's mathematics in plain NumPy: the readable reference implementation.
 
 Everything here has a twin in :mod:`legtrack.fusion._kernel` (numba, explicit loops);
-``tests/test_fusion_kernel.py`` checks that they agree to 1e-9 over a whole session.
+``tests/test_fusion.py::test_numba_and_numpy_agree_over_a_session`` checks that they agree to
+1e-9 over a whole session.
 Equation numbers are the paper's; derivations are in ``docs/model.md``.
 
 Conventions: Hamilton quaternions ``[w, x, y, z]``; ``q = q_world_sensor``;
@@ -204,7 +205,8 @@ def predict(x, P, dt, p, gyr_next=None, frac=None, lead=None):
     for s in range(nseg):
         sl = slice(NS * s, NS * (s + 1))
         if gyr_next is None or frac is None or frac[s] == 0.0:
-            x[sl], Phi[sl, sl], Qd[sl, sl] = propagate_segment(x[sl], dt, p)
+            x[sl], Phi[sl, sl], Qd[sl, sl] = propagate_segment(x[sl], dt, p,
+                                                               lead_s=0.0 if lead is None else lead[s])
         else:
             x[sl], Phi[sl, sl], Qd[sl, sl] = propagate_segment(x[sl], dt, p, gyr_next[s], frac[s],
                                                                p.gyr_var_rad2_s2[s],
@@ -405,7 +407,7 @@ def meas2(x, f, dw, r):
 
     ``h = rot(q_u, a_u) - rot(q_l, a_l)``, ``z = 0``, with ``a_s = f_s + w_s x (w_s x r_s)
     + dw_s x r_s``. ``f``, ``dw``, ``r`` are (2, 3): specific force, angular
-    acceleration (inputs) and lever arm per segment. Returns ``(y (3,), H (3, 20))``.
+    acceleration (inputs) and lever arm per segment. Returns ``(y (3,), H (3, n))``.
     """
     H = np.zeros((3, x.shape[0]))
     h = np.zeros(3)
