@@ -30,6 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..imu.gradient_descent import _gd_step_kernel   # the gradient-descent step (eqs 9-11), shared
+
 NS = 10
 NM = 2
 IW, IB, IQ = 0, 3, 6
@@ -164,69 +166,9 @@ def _conj(q, qc):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _drot_t_dq(q, v, J, qc):
-    """d conj(q) v q / dq (``qc``: scratch of length 4)."""
-    _conj(q, qc)
-    _drot_dq(qc, v, J)
-    for i in range(3):
-        for j in range(1, 4):
-            J[i, j] = -J[i, j]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _rot_t(q, v, out, qc):
     _conj(q, qc)
     _rot(qc, v, out)
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
-def _gd_step(q, gyr, acc, mag, field, dt, alpha, min_rate, out, grad, qc, d, r, J):
-    """Eq 9-11 from q (see model.gd_step). ``grad``, ``qc`` (4), ``d``, ``r`` (3) and
-    ``J`` (3, 4): scratch."""
-    for i in range(4):
-        out[i] = q[i]
-    na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
-    if not na > 0.0:
-        return
-    for i in range(4):
-        grad[i] = 0.0
-    d[0] = 0.0
-    d[1] = 0.0
-    d[2] = -1.0
-    _rot_t(q, d, r, qc)
-    _drot_t_dq(q, d, J, qc)
-    for i in range(3):
-        for j in range(4):
-            J[i, j] -= 2.0 * d[i] * q[j]
-    for i in range(3):
-        f = r[i] - acc[i] / na
-        for j in range(4):
-            grad[j] += J[i, j] * f
-    nm = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
-    if nm > 0.0 and math.isfinite(nm):
-        nf = math.sqrt(field[0] * field[0] + field[1] * field[1] + field[2] * field[2])
-        for i in range(3):
-            d[i] = field[i] / nf
-        _rot_t(q, d, r, qc)
-        _drot_t_dq(q, d, J, qc)
-        for i in range(3):
-            for j in range(4):
-                J[i, j] -= 2.0 * d[i] * q[j]
-        for i in range(3):
-            f = r[i] - mag[i] / nm
-            for j in range(4):
-                grad[j] += J[i, j] * f
-    ng = math.sqrt(grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2] + grad[3] * grad[3])
-    if not ng > 0.0:
-        return
-    mu = alpha * 0.5 * max(math.sqrt(gyr[0] * gyr[0] + gyr[1] * gyr[1] + gyr[2] * gyr[2]), min_rate) * dt
-    s = 0.0
-    for i in range(4):
-        out[i] = q[i] - mu * grad[i] / ng
-        s += out[i] * out[i]
-    s = math.sqrt(s)
-    for i in range(4):
-        out[i] /= s
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -723,9 +665,13 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     nzk = np.empty((7, n), np.int64)
     nzc = np.empty(7, np.int64)
     qh = np.empty(4)
-    g4 = np.empty((2, 4))
-    g3 = np.empty((2, 3))
-    Jg = np.empty((3, 4))
+    grad4 = np.empty(4)
+    nf = math.sqrt(field[0] * field[0] + field[1] * field[1] + field[2] * field[2])
+    has_field = nf > 0.0
+    fdir = np.zeros(3)
+    if has_field:
+        for k in range(3):
+            fdir[k] = field[k] / nf
     gnext = np.zeros((nseg, 3))
     frac = np.zeros(nseg)
     ret = -1
@@ -786,8 +732,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 if pv[24] == 1.0:
                     _triad(x[o + 6:o + 10], acc, imu_mag[s, idx], field, qn)
                 else:
-                    _gd_step(x[o + 6:o + 10], gb, acc, imu_mag[s, idx], field, dt, pv[19], pv[23], qn,
-                             g4[0], g4[1], g3[0], g3[1], Jg)
+                    _gd_step_kernel(x[o + 6:o + 10], gb, acc, imu_mag[s, idx], fdir, has_field, dt, pv[19],
+                                    pv[23], 0, qn, grad4)
                 dot = 0.0
                 for k in range(4):
                     dot += qn[k] * x[o + 6 + k]

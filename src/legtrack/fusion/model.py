@@ -296,35 +296,14 @@ def kf_update(x, P, y, H, R):
     return x, 0.5 * (P + P.T), K, S, nis
 
 
-def _madgwick_jacobian(q, d):
-    """Madgwick's Jacobian of ``f = R(q)^T d - s`` written with ``1 - 2(y^2 + z^2)`` on the
-    diagonal (his eq 20 form): the homogeneous form's Jacobian minus ``2 d q^T``."""
-    return drot_t_dq(q, d) - 2.0 * np.outer(d, q)
-
-
 def gd_step(q, gyr, acc, mag, field_world, dt, alpha, min_rate=0.0):
-    """One gradient-descent step of eqs 9-11 from ``q`` (``q_world_sensor``, NED).
-
-    ``f = [R(q)^T d_g - a^, R(q)^T d_m - m^]`` (Jacobian in Madgwick's form) with ``d_g = [0, 0, -1]`` (the specific
-    force at rest points up) and ``d_m`` the earth field direction;
-    ``q_nabla = q - mu grad / |grad|``, ``mu = alpha |q_dot_w| dt = alpha |w| dt / 2``,
-    normalised. Without a usable magnetometer (NaN or zero) only gravity is used.
-    """
-    na = float(np.sqrt(acc @ acc))
-    if not na > 0.0:
-        return q.copy()
-    a = acc / na
-    grad = _madgwick_jacobian(q, DOWN_SPECIFIC_FORCE).T @ (rot_t(q, DOWN_SPECIFIC_FORCE) - a)
-    nm = float(np.sqrt(mag @ mag))
-    if nm > 0.0 and np.isfinite(nm):
-        dm = field_world / np.sqrt(field_world @ field_world)
-        grad = grad + _madgwick_jacobian(q, dm).T @ (rot_t(q, dm) - mag / nm)
-    ng = float(np.sqrt(grad @ grad))
-    if not ng > 0.0:
-        return q.copy()
-    mu = alpha * 0.5 * max(float(np.sqrt(gyr @ gyr)), min_rate) * dt
-    qn = q - mu * grad / ng
-    return qn / np.sqrt(qn @ qn)
+    """One gradient-descent step of eqs 9-11 from ``q`` (``q_world_sensor``, NED): the imu
+    package's :func:`legtrack.imu.gradient_descent.gd_step` with the known field direction
+    (the kernel calls the same package's compiled step). Objective and Jacobian in
+    Madgwick's form (docs/model.md, section 4); ``mu = alpha max(|w|, min_rate) dt / 2``.
+    Without a usable magnetometer (NaN or zero) only gravity is used."""
+    from ..imu.gradient_descent import gd_step as _gd
+    return _gd(q, gyr, acc, mag, field_world, dt, alpha, min_rate_rad_s=min_rate)
 
 
 def quat_from_two_unit(a, b) -> np.ndarray:
