@@ -27,6 +27,38 @@ def _inv3(A, out):
 
 
 @njit(cache=True)
+def _mm(A, B, out):
+    """``out = A B`` (explicit loops, the sum over ``k`` in order)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def _mmt(A, B, out):
+    """``out = A B^T`` (explicit loops, the sum over ``k`` in order)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[i, k] * B[j, k]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def _affine3(R, v, p, out):
+    """``out = p + R v`` (3-vectors)."""
+    for i in range(3):
+        s = p[i]
+        for j in range(3):
+            s += R[i, j] * v[j]
+        out[i] = s
+
+
+@njit(cache=True)
 def _chol6(A, L):
     """Lower Cholesky factor of a symmetric positive definite 6x6 matrix (lower triangle
     of ``L`` written)."""
@@ -119,12 +151,7 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
             accept = nis <= gate or n_rej >= max_rejects
             n_rej = 0 if accept else n_rej + 1
             if accept:
-                for i in range(6):
-                    for j in range(3):
-                        s = 0.0
-                        for k in range(3):
-                            s += P[i, k] * Si[k, j]
-                        K[i, j] = s
+                _mm(P[:, :3], Si, K)
                 for i in range(6):
                     for k in range(3):
                         x[i] += K[i, k] * yv[k]
@@ -137,22 +164,15 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
                 for k in range(3):
                     for l in range(3):
                         Rm[k, l] = cc[j0, k, l] + (floor if k == l else 0.0)
+                _mm(A, P, AP)
+                _mmt(AP, A, P)
                 for i in range(6):
                     for j in range(6):
-                        s = 0.0
-                        for k in range(6):
-                            s += A[i, k] * P[k, j]
-                        AP[i, j] = s
-                for i in range(6):
-                    for j in range(6):
-                        s2 = 0.0
-                        for k in range(6):
-                            s2 += AP[i, k] * A[j, k]
                         s = 0.0
                         for k in range(3):
                             for l in range(3):
                                 s += K[i, k] * Rm[k, l] * K[j, l]
-                        P[i, j] = s2 + s
+                        P[i, j] += s
         for i in range(6):
             xs_f[e, i] = x[i]
             for j in range(6):
@@ -254,24 +274,9 @@ def _gls_hips(est, cov, R_wc, p_wc, hip_w, cov_w):
             for i in range(3):
                 for j in range(3):
                     Ai[i, j] = np.nan
-        for i in range(3):
-            s = p_wc[i]
-            for j in range(3):
-                s += R_wc[i, j] * h[j]
-            hip_w[f, i] = s
-        # R A^-1 R^T
-        for i in range(3):
-            for j in range(3):
-                s = 0.0
-                for k in range(3):
-                    s += R_wc[i, k] * Ai[k, j]
-                T[i, j] = s
-        for i in range(3):
-            for j in range(3):
-                s = 0.0
-                for k in range(3):
-                    s += T[i, k] * R_wc[j, k]
-                cov_w[f, i, j] = s
+        _affine3(R_wc, h, p_wc, hip_w[f])
+        _mm(R_wc, Ai, T)                    # R A^-1 R^T
+        _mmt(T, R_wc, cov_w[f])
 
 
 @njit(cache=True)
@@ -288,29 +293,18 @@ def _refine_deltas(chain_f, p_cam, cov_cam, R_wc, p_wc, chain_var, floor, delta)
     z = np.empty(3)
     for f in range(F):
         ok = True
+        _affine3(R_wc, p_cam[f], p_wc, z)
         for i in range(3):
-            s = p_wc[i]
-            for j in range(3):
-                s += R_wc[i, j] * p_cam[f, j]
-            z[i] = s
-            if not (np.isfinite(s) and np.isfinite(chain_f[f, i])):
+            if not (np.isfinite(z[i]) and np.isfinite(chain_f[f, i])):
                 ok = False
+        _mm(R_wc, cov_cam[f], T)
+        _mmt(T, R_wc, C)
         for i in range(3):
+            C[i, i] += floor
             for j in range(3):
-                s = 0.0
-                for k in range(3):
-                    s += R_wc[i, k] * cov_cam[f, k, j]
-                T[i, j] = s
-        for i in range(3):
-            for j in range(3):
-                s = 0.0
-                for k in range(3):
-                    s += T[i, k] * R_wc[j, k]
-                if i == j:
-                    s += floor
-                C[i, j] = s + (chain_var if i == j else 0.0)
-                if not np.isfinite(s):
+                if not np.isfinite(C[i, j]):
                     ok = False
+            C[i, i] += chain_var
         if not ok:
             for i in range(3):
                 delta[f, i] = np.nan
