@@ -766,7 +766,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                                                   orientation_var_m2=params.hip_chain_var_m2)
             if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
                 A0 = geo.segment_frame_sensor_m()[0]
-                r_hip = geo.p_sensor_knee_m[0] - _mount_vectors(xv[:, mo:mo + M.NM], A0)
+                r_hip = geo.p_sensor_knee_m[0] - M.mount_directions(xv[:, mo:mo + M.NM]) @ A0.T
             else:
                 r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
             t_ok = t_out[ok]
@@ -835,12 +835,6 @@ def _q_world_segment(q_world_sensor, q_segment_sensor, q_segment0_segment=None):
     from ..rotations import quat_mul
     q = q_world_segment_from_sensor(q_world_sensor, q_segment_sensor)
     return q if q_segment0_segment is None else quat_mul(q, q_segment0_segment)
-
-
-def _mount_vectors(theta, A):
-    """``(N, 3)`` ``A u(theta)`` per row (:func:`legtrack.fusion.model.mount_direction`)."""
-    w = np.stack([np.ones(theta.shape[0]), theta[:, 1], -theta[:, 0]], axis=1)
-    return (w / np.linalg.norm(w, axis=1, keepdims=True)) @ np.asarray(A, float).T
 
 
 def _knee_masked(rec, gap_s):

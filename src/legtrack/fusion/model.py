@@ -167,13 +167,18 @@ def mount_direction(theta):
     return u, (np.eye(3) - np.outer(u, u)) @ dw / nw
 
 
+def mount_directions(theta) -> np.ndarray:
+    """:func:`mount_direction` row by row: ``theta (N, 2)`` -> ``u (N, 3)``."""
+    theta = np.atleast_2d(np.asarray(theta, float))
+    w = np.stack([np.ones(theta.shape[0]), theta[:, 1], -theta[:, 0]], axis=1)
+    return w / np.linalg.norm(w, axis=1, keepdims=True)
+
+
 def q_segment0_segment(theta) -> np.ndarray:
     """``(N, 4)`` rotation from the corrected segment frame to the written one: the shortest
     rotation taking ``[1, 0, 0]`` to :func:`mount_direction` (``theta (N, 2)``)."""
-    theta = np.atleast_2d(np.asarray(theta, float))
-    w = np.stack([np.ones(theta.shape[0]), theta[:, 1], -theta[:, 0]], axis=1)
-    u = w / np.linalg.norm(w, axis=1, keepdims=True)
-    q = np.stack([1.0 + u[:, 0], np.zeros(theta.shape[0]), -u[:, 2], u[:, 1]], axis=1)   # [1 + e.u, e x u]
+    u = mount_directions(theta)
+    q = np.stack([1.0 + u[:, 0], np.zeros(u.shape[0]), -u[:, 2], u[:, 1]], axis=1)   # [1 + e.u, e x u]
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
