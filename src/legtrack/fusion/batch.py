@@ -234,6 +234,14 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
     wcnt = np.zeros(nseg, np.int64)
     wpos = np.zeros(nseg, np.int64)
     chol_every = int(params.health_chol_every)
+
+    def recover(fail, te):      # recovery; a re-initialised segment's NIS window restarts
+        n_log = len(out["health"])
+        _recover(f.x, f.P, fail, nxt, imu, params, geometry, out["health"], te)
+        for _, s, _ in out["health"][n_log:]:
+            if s >= 0:
+                wcnt[s], wpos[s], nis_buf[s] = 0, 0, 0.0
+
     with np.errstate(all="ignore"):
         for e in range(E):
             te, typ, i = ev.t[e], ev.type[e], ev.idx[e]
@@ -243,18 +251,11 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
             f.predict(te)          # (the updates below then predict over dt = 0)
             fail = M.health_check(f.x, f.P, False)
             if np.any(fail):
-                n_log = len(out["health"])
-                _recover(f.x, f.P, fail, nxt, imu, params, geometry, out["health"], te)
-                for _, s, _ in out["health"][n_log:]:
-                    if s >= 0:
-                        wcnt[s], wpos[s], nis_buf[s] = 0, 0, 0.0
+                recover(fail, te)
             if typ < 2 and f._t_last[typ] is not None and te - f._t_last[typ] > params.imu_gap_reset_s:
                 fail = np.zeros(nseg, np.int64)
                 fail[typ] = M.H_GAP
-                n_log = len(out["health"])
-                _recover(f.x, f.P, fail, nxt, imu, params, geometry, out["health"], te)
-                for _, s, _ in out["health"][n_log:]:
-                    wcnt[s], wpos[s], nis_buf[s] = 0, 0, 0.0
+                recover(fail, te)
             if typ < 2:
                 nxt[typ] = i + 1
                 f.update_imu(typ, te, gyr[typ, i], acc[typ, i], mag[typ, i])
@@ -283,11 +284,7 @@ def _run_events(ev: _Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam,
             if typ < 2 and wcnt[typ] >= W and not np.any(fail) and np.sum(nis_buf[typ]) / W > params.health_nis_max:
                 fail[typ] |= M.H_NIS
             if np.any(fail):
-                n_log = len(out["health"])
-                _recover(f.x, f.P, fail, nxt, imu, params, geometry, out["health"], te)
-                for _, s, _ in out["health"][n_log:]:
-                    if s >= 0:
-                        wcnt[s], wpos[s], nis_buf[s] = 0, 0, 0.0
+                recover(fail, te)
             if ev.row[e] >= 0:
                 out["x"][ev.row[e]] = f.x
                 out["pdiag"][ev.row[e]] = np.diag(f.P)
