@@ -1,4 +1,4 @@
-"""``legtrack calibrate {intrinsics,camera-world,reference-world,check} ...``.
+"""``legtrack calibrate {intrinsics,camera-world,reference-world,check,mounting} ...``.
 
 Each subcommand measures one part of the set-up and writes it into ``session.toml``
 (atomically, through :func:`legtrack.io.write_session_config`), keeping a short record of
@@ -13,7 +13,7 @@ _BOARD_HELP = "inner corners COLSxROWS, e.g. 9x6 for a board of 10x7 squares"
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("calibrate", help="camera intrinsics, camera/reference-to-world rotations, check",
+    p = subparsers.add_parser("calibrate", help="camera intrinsics, camera/reference-to-world rotations, check, IMU mounting",
                               description="Calibrate the set-up and write the results into session.toml.")
     sub = p.add_subparsers(dest="calibrate_step", metavar="STEP")
     p.set_defaults(func=_no_step, _parser=p)
@@ -103,6 +103,9 @@ def register(subparsers) -> None:
     k.add_argument("--static-s", type=float, default=2.0, metavar="S", help="static seconds used (default 2)")
     k.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     k.set_defaults(func=run_check)
+
+    from .calibrate_mounting import register as register_mounting
+    register_mounting(sub)
 
 
 def _no_step(args) -> int:

@@ -21,6 +21,17 @@ def register(subparsers) -> None:
     p.add_argument("--heading-deg", type=float, default=None, metavar="D", help="subject heading from north (deg)")
     p.add_argument("--side", choices=("right", "left"), default=None, help="instrumented leg (default right)")
     p.add_argument("--static-s", type=float, default=None, metavar="S", help="standing time at the start (s)")
+    p.add_argument("--mounting", choices=("nominal", "random"), default=None,
+                   help="IMU mountings: nominal (near the written identity; default) or random (drawn over all "
+                        "rotations; session.toml still says the identity)")
+    for dev in ("camera", "reference"):
+        p.add_argument(f"--{dev}-clock-offset-s", type=float, default=None, metavar="S",
+                       help=f"the {dev}'s own clock reads this at session time 0 (s; default 0)")
+        p.add_argument(f"--{dev}-clock-drift-ppm", type=float, default=None, metavar="PPM",
+                       help=f"the {dev}'s own clock runs this much fast (ppm; default 0)")
+    p.add_argument("--clock-declared", action="store_true",
+                   help="write clock = \"own\" with the true offsets and drifts (default: \"unknown\" when "
+                        "a clock is offset or drifting, \"session\" otherwise)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +51,16 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None:
             kw[key] = v
+    for key in ("mounting", "camera_clock_offset_s", "camera_clock_drift_ppm", "reference_clock_offset_s",
+                "reference_clock_drift_ppm"):
+        v = getattr(args, key)
+        if v is not None:
+            kw[key] = v
+    for key in ("camera_clock_drift_ppm", "reference_clock_drift_ppm"):
+        if key in kw and not abs(kw[key]) < 1e4:
+            raise UsageError(f"--{key[:-4].replace('_', '-')}-ppm must be within +-1e4 ppm, got {kw[key]}")
+    if args.clock_declared:
+        kw["clock_declared"] = True
     for key in ("thigh_length_m", "shank_length_m"):
         if key in kw and not 0.1 <= kw[key] <= 1.0:
             raise UsageError(f"--{key[:-2].replace('_', '-')} must be between 0.1 and 1.0 m, got {kw[key]}")

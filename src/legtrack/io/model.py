@@ -21,6 +21,43 @@ FRAMES_COLUMNS = ("frame", "time_s")
 #: ``orientations_<mode>.csv``: ``q_world_thigh`` then ``q_world_shank``, ``[w, x, y, z]``.
 ORIENTATION_COLUMNS = ("time_s",) + tuple(f"{s}_q{c}" for s in SEGMENTS for c in "wxyz")
 MARKER_COLORS = ("green", "red", "blue")
+#: ``clock`` of ``[camera]`` and ``[reference]`` (spec, section Clocks).
+CLOCKS = ("session", "own", "unknown")
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """How a device's times relate to the session (IMU) clock (spec, section Clocks).
+
+    Attributes
+    ----------
+    clock : str or None
+        ``"session"`` (already on the session clock), ``"own"`` (the device's own clock) or
+        ``"unknown"``; ``None`` when the key is absent (treated as ``"unknown"``).
+    time_offset_s : float or None
+        With ``clock = "own"``: the device time at session time 0, s.
+    clock_drift_ppm : float or None
+        With ``clock = "own"``: how much faster the device clock runs, parts per million.
+
+    Session time = ``(t_device - time_offset_s) / (1 + 1e-6 * clock_drift_ppm)``.
+    """
+
+    clock: str | None = None
+    time_offset_s: float | None = None
+    clock_drift_ppm: float | None = None
+
+    @property
+    def declared(self) -> bool:
+        """True when the times need no estimate: on the session clock, or offset and drift given."""
+        return self.clock == "session" or (self.clock == "own" and self.time_offset_s is not None
+                                           and self.clock_drift_ppm is not None)
+
+    def to_session(self, t_device_s) -> np.ndarray:
+        """Device times -> session times with the declared offset and drift (unchanged without them)."""
+        t = np.asarray(t_device_s, float)
+        if self.clock != "own" or self.time_offset_s is None:
+            return t
+        return (t - self.time_offset_s) / (1.0 + 1e-6 * (self.clock_drift_ppm or 0.0))
 
 
 @dataclass(frozen=True)
@@ -106,7 +143,8 @@ class CameraConfig:
     """The ``[camera]`` section: intrinsics (pixels), timing and pose in the world.
 
     ``q_world_camera`` maps camera-frame vectors (OpenCV: x right, y down, z forward) to
-    NED; ``p_world_camera_m`` is the optical centre in the world frame.
+    NED; ``p_world_camera_m`` is the optical centre in the world frame. ``clock``: the
+    keys ``clock``, ``time_offset_s``, ``clock_drift_ppm`` (:class:`ClockConfig`).
     """
 
     file: str
@@ -122,6 +160,7 @@ class CameraConfig:
     p_world_camera_m: np.ndarray
     frames: str | None = None
     t0_s: float = 0.0
+    clock: ClockConfig = field(default_factory=ClockConfig)
 
     @property
     def K(self) -> np.ndarray:
@@ -153,11 +192,12 @@ class MarkersConfig:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """The ``[reference]`` section: file and the pose of the reference frame in the world."""
+    """The ``[reference]`` section: file, the pose of the reference frame in the world, its clock."""
 
     file: str
     q_world_reference: np.ndarray
     p_world_reference_m: np.ndarray
+    clock: ClockConfig = field(default_factory=ClockConfig)
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ import numpy as np
 from ..errors import InputError, Problem
 from . import toml_write
 from .csvio import atomic_write_text, check_time_column, read_numeric_csv, write_numeric_csv
-from .model import (FORMAT, FRAMES_COLUMNS, IMU_COLUMNS, JOINTS, MARKER_COLORS, SEGMENTS, CameraConfig,
-                    ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, ReferenceConfig, Session,
+from .model import (CLOCKS, FORMAT, FRAMES_COLUMNS, IMU_COLUMNS, JOINTS, MARKER_COLORS, SEGMENTS, CameraConfig,
+                    ClockConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, ReferenceConfig, Session,
                     SessionConfig, Subject, World)
 
 _MISSING = object()
@@ -29,7 +29,8 @@ _MISSING = object()
 SPEC_KEYS = frozenset("""format name description subject side thigh_length_m shank_length_m world gravity_m_s2
 magnetic_field_uT imu thigh shank file q_segment_sensor p_sensor_knee_m acc_range_m_s2 gyr_range_rad_s camera frames
 fps t0_s width_px height_px fx_px fy_px cx_px cy_px distortion q_world_camera p_world_camera_m markers color side_m hip
-knee ankle segment offset_m reference q_world_reference p_world_reference_m""".split())
+knee ankle segment offset_m reference q_world_reference p_world_reference_m clock time_offset_s
+clock_drift_ppm""".split())
 
 _FALLBACK = {float: math.nan, int: None, str: None, dict: {}}
 
@@ -130,6 +131,20 @@ class _Toml:
             self.fail(f"key {key}", f"expected a unit quaternion [w, x, y, z], norm is {n:.6f}")
         return q / n if n > 0 else q
 
+    def clock(self, table: str) -> ClockConfig:
+        """``clock``, ``time_offset_s``, ``clock_drift_ppm`` of ``[camera]`` or ``[reference]``."""
+        clock = self.get(f"{table}.clock", str, None)
+        if clock is not None and clock not in CLOCKS:
+            self.fail(f"key {table}.clock", f"expected one of {', '.join(CLOCKS)}, got {clock!r}")
+        off = self.get(f"{table}.time_offset_s", float, None)
+        drift = self.get(f"{table}.clock_drift_ppm", float, None)
+        if drift is not None and not abs(drift) < 1e5:
+            self.fail(f"key {table}.clock_drift_ppm", f"expected a drift in ppm within +-1e5, got {drift!r}")
+        if (off is not None or drift is not None) and clock != "own":
+            self.fail(f"key {table}.{'time_offset_s' if off is not None else 'clock_drift_ppm'}",
+                      f"only meaningful with {table}.clock = \"own\" (found clock = {clock!r})")
+        return ClockConfig(clock, off, drift)
+
 
 def parse_session_toml(text: str, file: str = "session.toml", problems: list | None = None) -> SessionConfig:
     """Parse the text of ``session.toml`` into a :class:`SessionConfig`.
@@ -199,7 +214,7 @@ def parse_session_toml(text: str, file: str = "session.toml", problems: list | N
             distortion=t.get(f"{c}.distortion", "vector", np.zeros(5)),
             q_world_camera=t.quaternion(f"{c}.q_world_camera"),
             p_world_camera_m=t.get(f"{c}.p_world_camera_m", "vector", length=3),
-            frames=frames, t0_s=t.get(f"{c}.t0_s", float, 0.0))
+            frames=frames, t0_s=t.get(f"{c}.t0_s", float, 0.0), clock=t.clock(c))
         if camera.fps <= 0:
             t.fail("key camera.fps", "expected a positive frame rate")
         for name in ("width_px", "height_px", "fx_px", "fy_px"):
@@ -214,7 +229,8 @@ def parse_session_toml(text: str, file: str = "session.toml", problems: list | N
     reference = None
     if "reference" in doc:
         reference = ReferenceConfig(t.get("reference.file", str), t.quaternion("reference.q_world_reference"),
-                                    t.get("reference.p_world_reference_m", "vector", length=3))
+                                    t.get("reference.p_world_reference_m", "vector", length=3),
+                                    clock=t.clock("reference"))
     name = t.get("name", str, "")
     description = t.get("description", str, "")
     files = {f"imu.{seg}.file": imus[seg].file for seg in SEGMENTS}
@@ -340,6 +356,14 @@ def config_to_dict(cfg: SessionConfig) -> dict:
     def v(x):
         return [float(y) for y in x]
 
+    def clock(c: ClockConfig) -> dict:
+        d = {} if c.clock is None else {"clock": c.clock}
+        if c.time_offset_s is not None:
+            d["time_offset_s"] = float(c.time_offset_s)
+        if c.clock_drift_ppm is not None:
+            d["clock_drift_ppm"] = float(c.clock_drift_ppm)
+        return d
+
     doc: dict = {"format": FORMAT, "name": cfg.name}
     if cfg.description:
         doc["description"] = cfg.description
@@ -364,6 +388,7 @@ def config_to_dict(cfg: SessionConfig) -> dict:
                   "height_px": int(c.height_px), "fx_px": float(c.fx_px), "fy_px": float(c.fy_px),
                   "cx_px": float(c.cx_px), "cy_px": float(c.cy_px), "distortion": v(c.distortion),
                   "q_world_camera": q(c.q_world_camera), "p_world_camera_m": v(c.p_world_camera_m)})
+        d.update(clock(c.clock))
         doc["camera"] = d
     if cfg.markers is not None:
         m = cfg.markers
@@ -374,7 +399,7 @@ def config_to_dict(cfg: SessionConfig) -> dict:
     if cfg.reference is not None:
         r = cfg.reference
         doc["reference"] = {"file": r.file, "q_world_reference": q(r.q_world_reference),
-                            "p_world_reference_m": v(r.p_world_reference_m)}
+                            "p_world_reference_m": v(r.p_world_reference_m), **clock(r.clock)}
     doc.update(cfg.extra)
     return doc
 

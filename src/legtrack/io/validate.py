@@ -390,19 +390,20 @@ TABLE_KEYS = {
     "imu.thigh": ("file", "q_segment_sensor", "p_sensor_knee_m", "acc_range_m_s2", "gyr_range_rad_s"),
     "imu.shank": ("file", "q_segment_sensor", "p_sensor_knee_m", "acc_range_m_s2", "gyr_range_rad_s"),
     "camera": ("file", "frames", "fps", "t0_s", "width_px", "height_px", "fx_px", "fy_px", "cx_px", "cy_px",
-               "distortion", "q_world_camera", "p_world_camera_m"),
+               "distortion", "q_world_camera", "p_world_camera_m", "clock", "time_offset_s", "clock_drift_ppm"),
     "markers": ("color", "side_m", "hip", "knee", "ankle"),
     "markers.hip": ("segment", "offset_m"),
     "markers.knee": ("segment", "offset_m"),
     "markers.ankle": ("segment", "offset_m"),
-    "reference": ("file", "q_world_reference", "p_world_reference_m"),
+    "reference": ("file", "q_world_reference", "p_world_reference_m", "clock", "time_offset_s", "clock_drift_ppm"),
 }
 
 
 #: Optional keys: a misspelt one is silently ignored by the reader (a misspelt required key
 #: is reported by the reader itself, with the spelling it found).
 OPTIONAL_KEYS = frozenset({"name", "description", "camera", "markers", "reference", "acc_range_m_s2",
-                           "gyr_range_rad_s", "frames", "t0_s", "distortion"})
+                           "gyr_range_rad_s", "frames", "t0_s", "distortion", "clock", "time_offset_s",
+                           "clock_drift_ppm"})
 
 
 def _misspelt_keys(checker: "_Checker", file, doc: dict) -> None:
@@ -516,11 +517,15 @@ def validate_session(path, params: ValidateParams = ValidateParams()) -> Validat
         size = (cam.width_px, cam.height_px) if cam else None
         times = c.check_camera(root / video if video else None, root / frames if frames else None,
                                cam.fps if cam else None, size)
+        if cam is not None and times is not None:
+            times = cam.clock.to_session(times)    # a declared own clock: compare on the session clock
         _overlap(c, root / frames if frames else root / "session.toml", "frame", times, imu_span)
     if isinstance(doc.get("reference"), dict):
         ref = cfg.reference.file if cfg else _doc_str(doc, "reference", "file")
         if ref is not None:
             lengths = {"thigh": cfg.subject.thigh_length_m, "shank": cfg.subject.shank_length_m} if cfg else None
             t = c.check_reference(root / ref, lengths)
+            if cfg is not None and t is not None:
+                t = cfg.reference.clock.to_session(t)
             _overlap(c, root / ref, "reference", t, imu_span)
     return report

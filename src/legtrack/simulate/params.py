@@ -46,6 +46,10 @@ class SimParams:
     mag_noise_uT : magnetometer white noise per sample.
     mag_disturbance_uT : magnetic disturbance (steel floor) magnitude at the standing shank sensor.
     misalignment_deg : unreported mounting rotation (per axis) of each IMU.
+    mounting : ``"nominal"`` (the true mounting is the written one, identity, times the
+        ``misalignment_deg`` rotation) or ``"random"`` (each IMU's true mounting drawn
+        uniformly over all rotations; ``session.toml`` still says the identity; the written
+        lever arm ``p_sensor_knee_m`` is in the true sensor frame, as a lab measures it).
     mount_position_error_m : error of the written lever arm ``p_sensor_knee_m`` (per axis).
     sta_thigh_deg, sta_shank_deg : soft-tissue artefact rotation amplitude of the sensor.
     sta_position_m : soft-tissue artefact displacement amplitude of the sensor.
@@ -65,6 +69,11 @@ class SimParams:
         from ``frames.csv``, whose times then jump by 2/fps); none during the standing start.
     camera_time_offset_s : unreported camera-IMU synchronisation error: each frame's true
         mid-exposure time minus its ``frames.csv`` time (s).
+    camera_clock_offset_s, camera_clock_drift_ppm : the camera's own clock: ``frames.csv``
+        and ``t0_s`` are written on it, ``t_camera = offset + t_session * (1 + 1e-6 * drift)``
+        (spec, section Clocks); ``[camera] clock`` is then ``"unknown"`` (``"session"`` when
+        both are 0), or ``"own"`` with the true values when ``clock_declared``.
+    clock_declared : write ``clock = "own"`` with the true offsets and drifts.
     fps, width_px, height_px, fx_px, fy_px, cx_px, cy_px, distortion : intrinsics (OpenCV).
     exposure_s : exposure (motion blur); blur_subframes : sub-frames averaged per frame.
     pixel_noise_dn : Gaussian pixel noise (8-bit digital numbers).
@@ -85,6 +94,8 @@ class SimParams:
     --------------------------
     reference_rate_hz, reference_noise_m, reference_gap_rate_hz (gaps per joint per second),
     reference_gap_mean_s, reference_heading_deg (its frame's rotation about vertical).
+    reference_clock_offset_s, reference_clock_drift_ppm : the reference's own clock, as for
+        the camera.
     """
 
     # subject and motion
@@ -121,6 +132,7 @@ class SimParams:
     mag_noise_uT: float = 0.05
     mag_disturbance_uT: float = 0.0
     misalignment_deg: float = 0.0
+    mounting: str = "nominal"
     mount_position_error_m: float = 0.0
     sta_thigh_deg: float = 0.0
     sta_shank_deg: float = 0.0
@@ -142,6 +154,9 @@ class SimParams:
     camera_roll_deg: float = 0.5
     frame_drop_rate: float = 0.0                 # probability that a frame is missing (off)
     camera_time_offset_s: float = 0.0            # true exposure time - frames.csv time (unreported)
+    camera_clock_offset_s: float = 0.0
+    camera_clock_drift_ppm: float = 0.0
+    clock_declared: bool = False
     fps: float = 30.0
     width_px: int = 640
     height_px: int = 480
@@ -176,6 +191,21 @@ class SimParams:
     reference_gap_rate_hz: float = 0.02
     reference_gap_mean_s: float = 0.1
     reference_heading_deg: float = 35.0
+    reference_clock_offset_s: float = 0.0
+    reference_clock_drift_ppm: float = 0.0
+
+    def camera_session_time_s(self, t_camera_s):
+        """Camera-clock times -> the session times they name (spec, section Clocks)."""
+        return (t_camera_s - self.camera_clock_offset_s) / (1.0 + 1e-6 * self.camera_clock_drift_ppm)
+
+    def camera_true_time_s(self, t_camera_s):
+        """Camera-clock times of frames -> the session times the camera really saw
+        (the clock model plus the unreported ``camera_time_offset_s``)."""
+        return self.camera_session_time_s(t_camera_s) + self.camera_time_offset_s
+
+    def reference_session_time_s(self, t_reference_s):
+        """Reference-clock times -> session times."""
+        return (t_reference_s - self.reference_clock_offset_s) / (1.0 + 1e-6 * self.reference_clock_drift_ppm)
 
     def replace(self, **kw) -> "SimParams":
         """A copy with fields replaced; unknown names raise :class:`UsageError`."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UsageError
-from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
+from ..io.model import (CameraConfig, ClockConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                         ReferenceConfig, SessionConfig, Subject, World)
 from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate
 from .leg import LegModel, Mounting
@@ -25,6 +25,7 @@ from .truth import TruthWriter
 from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
+MOUNTINGS = ("nominal", "random")
 GRAVITY_M_S2 = 9.81
 EARTH_FIELD_UT = np.array([20.0, 0.0, 44.0])    # NED, dip ~65.6 deg (central Europe-like)
 DEFAULT_DURATION_S = {"walk": 20.0, "run": 25.0, "static": 10.0}
@@ -91,6 +92,14 @@ class MagneticField:
 
 def _random_rotation_deg(rng, sigma_deg: float) -> np.ndarray:
     return quat_from_rotvec(np.radians(sigma_deg) * rng.standard_normal(3))
+
+
+def _clock_config(offset_s: float, drift_ppm: float, declared: bool) -> ClockConfig:
+    """``clock = "session"`` when the device clock is the session clock, else ``"unknown"``
+    (or ``"own"`` with the true values when they are declared)."""
+    if declared:
+        return ClockConfig("own", float(offset_s), float(drift_ppm))
+    return ClockConfig("session" if offset_s == 0.0 and drift_ppm == 0.0 else "unknown")
 
 
 def _camera_pose(p: SimParams, model: LegModel):
@@ -194,8 +203,11 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(8)]
-    rng_const, rng_imu_t, rng_imu_s, rng_ref, rng_drop, rng_render, rng_mag, rng_misc = streams
+    if p.mounting not in MOUNTINGS:
+        raise UsageError(f"unknown mounting {p.mounting!r}: expected one of {', '.join(MOUNTINGS)}")
+    # the ninth stream is new: the first eight are the same as before it existed
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(9)]
+    rng_const, rng_imu_t, rng_imu_s, rng_ref, rng_drop, rng_render, rng_mag, rng_misc, rng_mount = streams
 
     # ---- per-seed constants ----------------------------------------------------------------
     Lt, Ls = p.thigh_length_m, p.shank_length_m
@@ -206,6 +218,9 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     mountings, q_nominal = {}, {}
     for seg in SEGMENTS:
         q_mis = _random_rotation_deg(rng_const, p.misalignment_deg)
+        if p.mounting == "random":      # uniform over SO(3): a normalised 4-D Gaussian
+            q_mis = quat_positive(rng_mount.standard_normal(4))
+            q_mis = q_mis / np.linalg.norm(q_mis)
         pos = mount_nominal[seg] + p.mount_position_error_m * rng_const.standard_normal(3)
         sta_deg = p.sta_thigh_deg if seg == "thigh" else p.sta_shank_deg
         gain = np.radians(sta_deg) * np.array([1.0, 0.45, 0.6]) * rng_const.choice([-1.0, 1.0], 3)
@@ -249,15 +264,23 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         imu_t[seg] = t[(t >= 0) & (t <= duration)]
     n_truth = int(np.floor(duration * p.truth_rate_hz)) + 1
     truth_t = np.arange(n_truth) / p.truth_rate_hz
-    n_frames = int(np.floor((duration - 0.5 / p.fps) * p.fps)) + 1
-    frame_t = 0.5 / p.fps + np.arange(max(n_frames, 0)) / p.fps      # middle of exposure
-    seen = frame_t + p.camera_time_offset_s                            # true exposure times within the truth
-    frame_t = frame_t[(frame_t <= duration) & (seen >= 0.0) & (seen <= duration)]
+    # frame times on the camera's own clock (the identity unless camera_clock_* are set)
+    k0 = int(np.ceil(p.camera_clock_offset_s * p.fps - 0.5)) - 1
+    n_frames = int(np.floor((duration - 0.5 / p.fps) * p.fps)) + 3
+    frame_t = 0.5 / p.fps + (k0 + np.arange(max(n_frames, 0))) / p.fps       # middle of exposure, camera clock
+    frame_s = p.camera_session_time_s(frame_t)                                # ... on the session clock
+    seen = p.camera_true_time_s(frame_t)                                      # true exposure times within the truth
+    frame_t = frame_t[(frame_s >= 0.0) & (frame_s <= duration) & (seen >= 0.0) & (seen <= duration)]
     if p.frame_drop_rate > 0:       # frames the camera never delivered (not in the video nor frames.csv)
         keep = rng_misc.random(len(frame_t)) >= p.frame_drop_rate
-        keep[frame_t < p.static_s] = True
+        keep[p.camera_session_time_s(frame_t) < p.static_s] = True
         frame_t = frame_t[keep]
-    ref_t = np.arange(int(np.floor(duration * p.reference_rate_hz)) + 1) / p.reference_rate_hz  # C3D: whole periods
+    # reference samples: whole periods of its own clock (C3D), kept where they fall in the session
+    r0 = int(np.floor(p.reference_clock_offset_s * p.reference_rate_hz)) - 1
+    ref_dev = (r0 + np.arange(int(np.floor(duration * p.reference_rate_hz)) + 4)) / p.reference_rate_hz
+    ref_t = p.reference_session_time_s(ref_dev)
+    inside = (ref_t >= 0.0) & (ref_t <= duration)
+    ref_dev, ref_t = ref_dev[inside], ref_t[inside]
 
     # Gyro bias random walk: knots at 10 Hz over the whole session (small), linear between.
     knot_dt = 0.1
@@ -323,10 +346,11 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
             acc = _adc(acc, p.acc_range_m_s2, p.adc_bits)
             mag = _adc(mag, p.mag_range_uT, p.adc_bits)
             imu_parts[seg].append(np.column_stack([t, gyr, acc, mag]))
-        t = ref_t[(ref_t >= a) & ((ref_t < b) | last)]
+        sel_r = (ref_t >= a) & ((ref_t < b) | last)
+        t = ref_t[sel_r]
         if t.size:
             joints = model.positions(t)[0]
-            ref_parts.append((t, joints))
+            ref_parts.append((ref_dev[sel_r], joints, t))
 
     imu = {}
     for seg in SEGMENTS:
@@ -336,13 +360,14 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     # ---- reference ------------------------------------------------------------------------
     rt = np.concatenate([x[0] for x in ref_parts])
     rj = np.concatenate([x[1] for x in ref_parts])
+    rt_session = np.concatenate([x[2] for x in ref_parts])
     from ..rotations import quat_to_matrix
     R_wr = quat_to_matrix(q_wr)
     pts = (rj - p_wr) @ R_wr + p.reference_noise_m * rng_ref.standard_normal(rj.shape)
     for j in range(3):
         gap = _burst_mask(rng_ref, len(rt), p.reference_gap_rate_hz / p.reference_rate_hz,
                           p.reference_gap_mean_s * p.reference_rate_hz)
-        gap[rt < p.static_s] = False   # the static start stays complete (calibration needs it)
+        gap[rt_session < p.static_s] = False   # the static start stays complete (calibration needs it)
         pts[gap, j] = np.nan
     reference = Reference(rt, pts)
 
@@ -350,7 +375,8 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     cam_cfg = CameraConfig(file="video.mp4", fps=p.fps, width_px=p.width_px, height_px=p.height_px,
                            fx_px=p.fx_px, fy_px=p.fy_px, cx_px=p.cx_px, cy_px=p.cy_px,
                            distortion=np.array(p.distortion, float), q_world_camera=q_wc, p_world_camera_m=p_wc,
-                           frames="frames.csv", t0_s=float(frame_t[0]) if len(frame_t) else 0.0)
+                           frames="frames.csv", t0_s=float(frame_t[0]) if len(frame_t) else 0.0,
+                           clock=_clock_config(p.camera_clock_offset_s, p.camera_clock_drift_ppm, p.clock_declared))
     frame_truth = render_frames(out / "video.mp4" if render_video else None, model, p, cam_cfg, frame_t,
                                 rng_render, rng_drop, progress=progress,
                                 frame_callback=frame_callback)
@@ -365,7 +391,8 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         name=f"sim-{scenario}-{realism}-{seed}", subject=Subject(p.side, float(L_written[0]), float(L_written[1])),
         world=World(GRAVITY_M_S2, EARTH_FIELD_UT.copy()), imus=imus, markers=markers,
         camera=cam_cfg if render_video else None,
-        reference=ReferenceConfig(ref_file, q_wr, p_wr),
+        reference=ReferenceConfig(ref_file, q_wr, p_wr, clock=_clock_config(
+            p.reference_clock_offset_s, p.reference_clock_drift_ppm, p.clock_declared)),
         description=(f"legtrack simulator: scenario {scenario}, realism {realism}, seed {seed}, "
                      f"{duration:g} s, standing for the first {p.static_s:g} s. Ground truth in truth.npz."))
     from ..io.session_io import write_session
@@ -375,12 +402,16 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     for k, v in frame_truth.items():
         tw.add(k, v)
     cam_json = {f.name: getattr(cam_cfg, f.name) for f in dataclasses.fields(cam_cfg)}
-    cam_json = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in cam_json.items()}
+    cam_json = {k: (v.tolist() if isinstance(v, np.ndarray) else dataclasses.asdict(v)
+                    if dataclasses.is_dataclass(v) else v) for k, v in cam_json.items()}
     params_json = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(p).items()}
     consts = {"static_s": p.static_s if scenario != "static" else duration, "thigh_length_m": Lt,
               "shank_length_m": Ls, "marker_offsets_m": offs_true, "scenario": scenario, "realism": realism,
               "seed": int(seed), "params_json": json.dumps(params_json, sort_keys=True),
-              "camera_json": json.dumps(cam_json, sort_keys=True)}
+              "camera_json": json.dumps(cam_json, sort_keys=True),
+              "camera_clock_offset_s": p.camera_clock_offset_s, "camera_clock_drift_ppm": p.camera_clock_drift_ppm,
+              "reference_clock_offset_s": p.reference_clock_offset_s,
+              "reference_clock_drift_ppm": p.reference_clock_drift_ppm}
     for seg in SEGMENTS:
         consts[f"q_segment_sensor_{seg}"] = mountings[seg].q_segment_sensor
         consts[f"p_segment_sensor_{seg}_m"] = mountings[seg].p_segment_sensor_m

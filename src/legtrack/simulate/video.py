@@ -49,9 +49,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
     if p.dropouts:
         for j in range(3):
             drop[:, j] = _burst_mask(rng_drop, F, p.dropout_rate_hz / p.fps, p.dropout_mean_frames)
-        drop[frame_t < p.static_s] = False   # the standing start stays clean (calibration uses it)
+        drop[p.camera_session_time_s(np.asarray(frame_t, float)) < p.static_s] = False   # the standing start stays clean (calibration uses it)
     out = {"frame_time_s": np.asarray(frame_t, float),
-           "frame_true_time_s": np.asarray(frame_t, float) + p.camera_time_offset_s, "uv_px": np.zeros((F, 3, 2)),
+           "frame_true_time_s": p.camera_true_time_s(np.asarray(frame_t, float)), "uv_px": np.zeros((F, 3, 2)),
            "visible": np.zeros((F, 3), bool), "not_visible_reason": np.zeros((F, 3), np.int8),
            "visible_fraction": np.ones((F, 3)), "p_camera_markers_m": np.zeros((F, 3, 3)),
            "p_camera_joints_m": np.zeros((F, 3, 3))}
@@ -97,7 +97,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
     try:
         for f0 in range(0, F, FRAME_CHUNK):
             f1 = min(F, f0 + FRAME_CHUNK)
-            tm = np.asarray(frame_t[f0:f1], float) + p.camera_time_offset_s   # what the camera really sees
+            tm = p.camera_true_time_s(np.asarray(frame_t[f0:f1], float))   # what the camera really sees
             n = len(tm)
             corners, centres, joints, _, ang = _marker_geometry(model, tm, p.marker_side_m)
             uvc, zc = cam.project(corners)                       # (n, 3, 4, 2), (n, 3, 4)

@@ -1,0 +1,430 @@
+"""Sensor-to-segment mounting (``q_segment_sensor``) from a standing pose and the walking itself.
+
+Two steps, no camera needed:
+
+1. **Long axes from gravity.** In a still standing window (named, or detected with the
+   IMU package's rest detector, :func:`legtrack.imu.rest.rest_gyro_bias`) each
+   accelerometer reads the specific force ``+g`` along "up": the direction of the
+   segment's long axis ``x`` (which points from the distal to the proximal joint) when the
+   segment stands vertical, or tilted by the declared standing angles.
+2. **The knee's hinge axis from the gyroscopes.** For a hinge joint the angular rates of
+   thigh and shank differ only by a rotation about the joint axis ``j``, so the rate
+   components perpendicular to it have equal norms:
+   ``|w_thigh x j_thigh| = |w_shank x j_shank|`` (Seel, Raisch & Schauer, "IMU-based joint
+   angle measurement for gait analysis", Sensors 14, 2014, eq. 3). ``j_thigh`` and
+   ``j_shank`` (unit vectors in each sensor frame, spherical coordinates) are found by
+   Gauss-Newton (Levenberg-Marquardt damped) from several starts; the lowest cost wins.
+
+The constraint leaves the signs open (``+-j`` in each frame). They are resolved with one
+physical fact: the knee flexes one way only. Integrated from the standing window, the
+flexion ``int (w_shank.j_shank - w_thigh.j_thigh) dt`` of the right pair of signs stays
+at or above zero while walking; of the other three pairs one gives minus the flexion and
+two give plus or minus the sum of the segments' pitch angles, which swing both ways. The
+pair whose 2nd percentile is highest wins (the margin to the next one is checked). The segment
+``z`` axis is then ``j`` (it points to the subject's left for either leg, so knee flexion
+is a positive rotation about it), ``x`` is gravity's direction made perpendicular to ``z``,
+and ``y = z x x`` points anterior. The residual error of ``x`` about ``z`` is the standing
+pose's segment inclination, which the user may state (``standing_hip_flexion_deg``,
+``standing_knee_flexion_deg``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..imu.rest import RestParams, rest_gyro_bias
+from ..rotations import matrix_to_quat, quat_positive
+
+__all__ = ["MountingParams", "HingeAxis", "MountingResult", "calibrate_mounting", "find_static_window",
+           "hinge_axis", "segment_frame"]
+
+
+@dataclass(frozen=True)
+class MountingParams:
+    """Settings of :func:`calibrate_mounting`.
+
+    Attributes
+    ----------
+    static_min_s : float
+        Shortest still window accepted when detecting one, s. Default 1.0 s.
+    rest : RestParams
+        Rest detector thresholds. Default: a 0.5 s window, gyro sd below 0.03 rad/s
+        (above the per-sample noise of an MTx-class gyro at 100 Hz, ~0.012 rad/s), mean
+        rate below 0.05 rad/s, accelerometer sd below 0.2 m/s^2, ``| |acc| - g |`` below
+        0.5 m/s^2.
+    min_rate_rad_s : float
+        Samples where both gyroscopes turn slower than this are left out of the hinge
+        fit (they hold no information about the axis), rad/s. Default 0.3 rad/s.
+    max_samples : int
+        The hinge fit uses at most this many samples (evenly thinned). Default 4000.
+    starts : int
+        Gauss-Newton starts (random unit vectors, fixed seed). Default 8.
+    iterations : int
+        Gauss-Newton iterations per start. Default 40.
+    standing_hip_flexion_deg, standing_knee_flexion_deg : float
+        The standing pose's hip and knee flexion, degrees (default 0: thigh vertical,
+        knee straight). They set the long axes' inclination about the hinge axis.
+    """
+
+    static_min_s: float = 1.0
+    rest: RestParams = field(default_factory=lambda: RestParams(gyr_std_rad_s=0.03, gyr_mean_rad_s=0.05,
+                                                                 acc_std_m_s2=0.2))
+    min_rate_rad_s: float = 0.3
+    max_samples: int = 4000
+    starts: int = 8
+    iterations: int = 40
+    standing_hip_flexion_deg: float = 0.0
+    standing_knee_flexion_deg: float = 0.0
+
+    def __post_init__(self):
+        for name in ("static_min_s", "min_rate_rad_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MountingParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.starts < 1 or self.iterations < 1 or self.max_samples < 50:
+            raise ValueError("MountingParams: starts >= 1, iterations >= 1 and max_samples >= 50 expected")
+
+
+@dataclass(frozen=True)
+class HingeAxis:
+    """The knee's hinge axis in both sensor frames (sign-resolved: ``+z`` of the segments).
+
+    Attributes
+    ----------
+    j_thigh_sensor, j_shank_sensor : ndarray (3,)
+        Unit vectors, thigh and shank sensor frames.
+    residual_rad_s : float
+        RMS of ``|w_thigh x j_thigh| - |w_shank x j_shank|`` over the samples used, rad/s.
+    relative_residual : float
+        That RMS over the RMS of ``|w_thigh x j_thigh|`` (0 = a perfect hinge).
+    n_samples : int
+        Samples used.
+    starts_agreeing : int
+        Starts that ended on the winning axis (within 2 deg, either sign).
+    swing_correlation : float
+        Correlation of the thigh's and the shank's rates about the axis (for information).
+    """
+
+    j_thigh_sensor: np.ndarray
+    j_shank_sensor: np.ndarray
+    residual_rad_s: float
+    relative_residual: float
+    n_samples: int
+    starts_agreeing: int
+    swing_correlation: float = float("nan")
+
+
+@dataclass(frozen=True)
+class MountingResult:
+    """What :func:`calibrate_mounting` found.
+
+    Attributes
+    ----------
+    q_segment_sensor : dict
+        ``"thigh"``/``"shank"`` -> (4,) ``[w, x, y, z]``, ``w >= 0``: sensor -> segment.
+    hinge : HingeAxis
+    static_window_s, walk_window_s : tuple of float
+        The windows used (IMU clock, s).
+    up_sensor : dict
+        Segment -> (3,) unit "up" in the sensor frame over the static window.
+    hinge_tilt_deg : dict
+        Segment -> how far the hinge axis is from perpendicular to "up" in the standing
+        pose, degrees (a horizontal knee axis gives 0; the long axis is made perpendicular).
+    knee_flexion_deg : tuple of float
+        2nd and 98th percentiles of the knee flexion integrated from the standing pose over
+        the walking window (the common sign makes it positive).
+    quality : float
+        0..1: ``min(1 - relative_residual / 0.5, 1 - max(hinge_tilt_deg) / 30, flexion
+        range / 30 deg)``, clipped; 0.6 or more is good.
+    quality_label : str
+        ``"good"`` (>= 0.6), ``"fair"`` (>= 0.3) or ``"poor"``.
+    warnings : list of str
+    """
+
+    q_segment_sensor: dict
+    hinge: HingeAxis
+    static_window_s: tuple
+    walk_window_s: tuple
+    up_sensor: dict
+    hinge_tilt_deg: dict
+    knee_flexion_deg: tuple
+    quality: float
+    quality_label: str
+    warnings: list = field(default_factory=list)
+
+    def record(self) -> dict:
+        """The ``[calibration.mounting]`` record written into ``session.toml``."""
+        r = lambda v, n=6: [round(float(x), n) for x in v]  # noqa: E731
+        return {"static_s": r(self.static_window_s, 3), "walk_s": r(self.walk_window_s, 3),
+                "hinge_axis_thigh_sensor": r(self.hinge.j_thigh_sensor),
+                "hinge_axis_shank_sensor": r(self.hinge.j_shank_sensor),
+                "hinge_residual_rad_s": round(float(self.hinge.residual_rad_s), 5),
+                "hinge_relative_residual": round(float(self.hinge.relative_residual), 4),
+                "hinge_tilt_deg": r([self.hinge_tilt_deg["thigh"], self.hinge_tilt_deg["shank"]], 2),
+                "knee_flexion_deg": r(self.knee_flexion_deg, 1),
+                "quality": round(float(self.quality), 3), "quality_label": self.quality_label}
+
+
+# ---------------------------------------------------------------------------------------------
+# Static window
+# ---------------------------------------------------------------------------------------------
+
+def _runs(mask: np.ndarray) -> list:
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def find_static_window(thigh, shank, gravity_m_s2: float = 9.81, params: MountingParams | None = None) -> tuple:
+    """The longest window where both IMUs are still (rest detector), ``(t0_s, t1_s)``.
+
+    Parameters
+    ----------
+    thigh, shank : legtrack.io.ImuRecording
+    gravity_m_s2 : float
+    params : MountingParams
+
+    Raises
+    ------
+    ValueError
+        No common still window of ``params.static_min_s`` or more.
+    """
+    p = params or MountingParams()
+    t = thigh.time_s
+    _, rest_t = rest_gyro_bias(t, thigh.gyr_rad_s, thigh.acc_m_s2, gravity_m_s2, p.rest)
+    _, rest_s = rest_gyro_bias(shank.time_s, shank.gyr_rad_s, shank.acc_m_s2, gravity_m_s2, p.rest)
+    rs = np.interp(t, shank.time_s, rest_s.astype(float)) > 0.999
+    both = rest_t & rs
+    best = None
+    for a, b in _runs(both):
+        t0, t1 = t[a] - p.rest.window_s, t[b - 1]    # each rest flag covers its trailing window
+        if best is None or t1 - t0 > best[1] - best[0]:
+            best = (max(float(t0), float(t[0])), float(t1))
+    if best is None or best[1] - best[0] < p.static_min_s:
+        found = "none" if best is None else f"the longest is {best[1] - best[0]:.2f} s"
+        raise ValueError(f"no still window of {p.static_min_s:g} s or more where both IMUs rest ({found})")
+    return best
+
+
+def _window(rec, t0: float, t1: float):
+    sel = (rec.time_s >= t0) & (rec.time_s <= t1) & np.all(np.isfinite(rec.gyr_rad_s), 1) & \
+        np.all(np.isfinite(rec.acc_m_s2), 1)
+    return sel
+
+
+# ---------------------------------------------------------------------------------------------
+# Hinge axis (Seel et al. 2014)
+# ---------------------------------------------------------------------------------------------
+
+def _sph(a: np.ndarray) -> np.ndarray:
+    """(phi, theta) -> unit vector and its two partial derivatives, (3,), (3,), (3,)."""
+    ph, th = a
+    j = np.array([np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th), np.sin(ph)])
+    dph = np.array([-np.sin(ph) * np.cos(th), -np.sin(ph) * np.sin(th), np.cos(ph)])
+    dth = np.array([-np.cos(ph) * np.sin(th), np.cos(ph) * np.cos(th), 0.0])
+    return j, dph, dth
+
+
+def _to_sph(j: np.ndarray) -> np.ndarray:
+    j = j / np.linalg.norm(j)
+    return np.array([np.arcsin(np.clip(j[2], -1, 1)), np.arctan2(j[1], j[0])])
+
+
+def _residual(x, g1, g2):
+    """Residuals ``|g1 x j1| - |g2 x j2|`` (n,) and their Jacobian (n, 4) over ``x = (phi1, theta1, phi2, theta2)``."""
+    j1, d1p, d1t = _sph(x[:2])
+    j2, d2p, d2t = _sph(x[2:])
+    c1, c2 = np.cross(g1, j1), np.cross(g2, j2)
+    n1 = np.maximum(np.linalg.norm(c1, axis=1), 1e-12)
+    n2 = np.maximum(np.linalg.norm(c2, axis=1), 1e-12)
+    e = n1 - n2
+    dj1 = np.cross(c1, g1) / n1[:, None]        # d|g x j| / dj = (g x j) x g / |g x j|
+    dj2 = np.cross(c2, g2) / n2[:, None]
+    J = np.column_stack([dj1 @ d1p, dj1 @ d1t, -(dj2 @ d2p), -(dj2 @ d2t)])
+    return e, J
+
+
+def _gauss_newton(x, g1, g2, iterations: int):
+    lam = 1e-3
+    e, J = _residual(x, g1, g2)
+    cost = float(e @ e)
+    for _ in range(iterations):
+        H, gr = J.T @ J, J.T @ e
+        step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -gr)
+        xn = x + step
+        en, Jn = _residual(xn, g1, g2)
+        cn = float(en @ en)
+        if cn < cost:
+            x, e, J, lam = xn, en, Jn, max(lam / 3, 1e-9)
+            if cost - cn < 1e-12 * max(cost, 1e-12):
+                cost = cn
+                break
+            cost = cn
+        else:
+            lam *= 10
+            if lam > 1e8:
+                break
+    return x, cost
+
+
+def hinge_axis(gyr_thigh_rad_s, gyr_shank_rad_s, params: MountingParams | None = None) -> HingeAxis:
+    """The hinge axis in both sensor frames from simultaneous gyroscope samples (signs unresolved).
+
+    Parameters
+    ----------
+    gyr_thigh_rad_s, gyr_shank_rad_s : array_like (N, 3)
+        Bias-corrected angular rates at the same instants, each in its sensor frame.
+    params : MountingParams
+
+    Returns
+    -------
+    HingeAxis
+        ``swing_correlation`` NaN: the signs are resolved by :func:`calibrate_mounting`.
+    """
+    p = params or MountingParams()
+    g1 = np.asarray(gyr_thigh_rad_s, float)
+    g2 = np.asarray(gyr_shank_rad_s, float)
+    ok = np.all(np.isfinite(g1), 1) & np.all(np.isfinite(g2), 1) & \
+        (np.maximum(np.linalg.norm(g1, axis=1), np.linalg.norm(g2, axis=1)) > p.min_rate_rad_s)
+    g1, g2 = g1[ok], g2[ok]
+    if g1.shape[0] < 50:
+        raise ValueError(f"only {g1.shape[0]} samples with motion: the hinge axis needs walking "
+                         f"(rates above {p.min_rate_rad_s:g} rad/s)")
+    if g1.shape[0] > p.max_samples:
+        idx = np.linspace(0, g1.shape[0] - 1, p.max_samples).round().astype(int)
+        g1, g2 = g1[idx], g2[idx]
+    rng = np.random.default_rng(20140701)
+    sols = []
+    for _ in range(p.starts):
+        x0 = np.concatenate([_to_sph(rng.standard_normal(3)), _to_sph(rng.standard_normal(3))])
+        x, cost = _gauss_newton(x0, g1, g2, p.iterations)
+        sols.append((cost, _sph(x[:2])[0], _sph(x[2:])[0]))
+    sols.sort(key=lambda s: s[0])
+    cost, j1, j2 = sols[0]
+    agree = sum(1 for _, a, b in sols if abs(a @ j1) > np.cos(np.radians(2)) and abs(b @ j2) > np.cos(np.radians(2)))
+    rms = np.sqrt(cost / g1.shape[0])
+    ref = np.sqrt(np.mean(np.linalg.norm(np.cross(g1, j1), axis=1) ** 2))
+    return HingeAxis(j1, j2, float(rms), float(rms / max(ref, 1e-12)), int(g1.shape[0]), int(agree))
+
+
+def segment_frame(up_sensor, z_sensor, inclination_rad: float = 0.0) -> np.ndarray:
+    """``q_segment_sensor`` from "up" and the segment ``z`` axis, both in the sensor frame.
+
+    ``inclination_rad`` is the standing segment's rotation about ``z`` from vertical
+    (positive: its proximal end tilted anterior); "up" is then ``(cos, -sin, 0)`` in the
+    segment frame. ``up_sensor`` is made perpendicular to ``z_sensor`` first.
+    """
+    z = np.asarray(z_sensor, float)
+    z = z / np.linalg.norm(z)
+    u = np.asarray(up_sensor, float)
+    x0 = u - (u @ z) * z
+    x0 = x0 / np.linalg.norm(x0)
+    B = np.column_stack([x0, np.cross(z, x0), z])       # sensor-frame vectors
+    c, s = np.cos(inclination_rad), np.sin(inclination_rad)
+    A = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # the same vectors in the segment frame
+    return quat_positive(matrix_to_quat(A @ B.T))
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole calibration
+# ---------------------------------------------------------------------------------------------
+
+def calibrate_mounting(thigh, shank, gravity_m_s2: float = 9.81, static_window_s=None, walk_window_s=None,
+                       params: MountingParams | None = None) -> MountingResult:
+    """Both IMUs' ``q_segment_sensor`` from a standing window and walking (module docstring).
+
+    Parameters
+    ----------
+    thigh, shank : legtrack.io.ImuRecording
+        The session's IMU recordings (session clock).
+    gravity_m_s2 : float
+    static_window_s : (t0, t1) or None
+        Still standing window, s; ``None``: the longest common rest (:func:`find_static_window`).
+    walk_window_s : (t0, t1) or None
+        Walking window, s; ``None``: everything after the static window (or before it when
+        nothing follows).
+    params : MountingParams
+
+    Returns
+    -------
+    MountingResult
+
+    Raises
+    ------
+    ValueError
+        A window without samples, no still window, too little motion.
+    """
+    p = params or MountingParams()
+    warn: list = []
+    if static_window_s is None:
+        static_window_s = find_static_window(thigh, shank, gravity_m_s2, p)
+    s0, s1 = (float(v) for v in static_window_s)
+    up, bias = {}, {}
+    for seg, rec in (("thigh", thigh), ("shank", shank)):
+        sel = _window(rec, s0, s1)
+        if sel.sum() < 5:
+            raise ValueError(f"the static window {s0:g}..{s1:g} s holds {int(sel.sum())} {seg} samples")
+        a = rec.acc_m_s2[sel].mean(axis=0)
+        gstd = float(np.max(rec.gyr_rad_s[sel].std(axis=0)))
+        if gstd > 5 * p.rest.gyr_std_rad_s or abs(np.linalg.norm(a) - gravity_m_s2) > 2 * p.rest.acc_norm_tol_m_s2:
+            warn.append(f"{seg}: the static window {s0:g}..{s1:g} s is not still (gyro sd {gstd:.3f} rad/s, "
+                        f"|acc| {np.linalg.norm(a):.2f} m/s^2)")
+        up[seg] = a / np.linalg.norm(a)
+        bias[seg] = rec.gyr_rad_s[sel].mean(axis=0)
+    t = thigh.time_s
+    if walk_window_s is None:
+        after = t > s1 + 0.5
+        walk_window_s = (float(t[after][0]), float(t[-1])) if after.sum() > 100 else (float(t[0]), s0)
+    w0, w1 = (float(v) for v in walk_window_s)
+    sel = _window(thigh, w0, w1) & (t >= shank.time_s[0]) & (t <= shank.time_s[-1])
+    if sel.sum() < 100:
+        raise ValueError(f"the walking window {w0:g}..{w1:g} s holds {int(sel.sum())} samples")
+
+    def shank_at(tt):
+        return np.column_stack([np.interp(tt, shank.time_s, shank.gyr_rad_s[:, k]) for k in range(3)])
+
+    g1 = thigh.gyr_rad_s[sel] - bias["thigh"]
+    g2 = shank_at(t[sel]) - bias["shank"]
+    h = hinge_axis(g1, g2, p)
+    j1, j2 = h.j_thigh_sensor, h.j_shank_sensor
+    # signs: the knee flexes one way only. Integrated from the standing window, the flexion
+    # int (w_shank.j_shank - w_thigh.j_thigh) dt of the right pair of signs stays >= 0 while
+    # walking; the other three pairs give -flexion or +-(thigh + shank pitch), two-sided.
+    lo, hi = min(s0, w0), max(s1, w1)
+    span = (t >= lo) & (t <= hi) & np.all(np.isfinite(thigh.gyr_rad_s), 1)
+    ts = t[span]
+    a_th = (thigh.gyr_rad_s[span] - bias["thigh"]) @ j1
+    a_sh = (shank_at(ts) - bias["shank"]) @ j2
+    still = (ts >= s0) & (ts <= s1)
+    walking = (ts >= w0) & (ts <= w1)
+    cands = []
+    for s_th, s_sh in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        rate = s_sh * a_sh - s_th * a_th
+        theta = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(ts))])
+        theta = np.degrees(theta - (np.median(theta[still]) if np.any(still) else 0.0))
+        cands.append((float(np.percentile(theta[walking], 2)), s_th, s_sh, theta))
+    cands.sort(key=lambda c: -c[0])
+    _, s_th, s_sh, theta = cands[0]
+    margin = cands[0][0] - cands[1][0]
+    j1, j2 = s_th * j1, s_sh * j2
+    corr = float(np.corrcoef(g1 @ j1, g2 @ j2)[0, 1])
+    flex = (float(np.percentile(theta[walking], 2)), float(np.percentile(theta[walking], 98)))
+    if margin < 10 or flex[1] - flex[0] < 20:
+        warn.append(f"the knee flexes only {flex[1] - flex[0]:.0f} deg while walking (sign margin "
+                    f"{margin:.0f} deg): the axis' sign is uncertain")
+    hinge = HingeAxis(j1, j2, h.residual_rad_s, h.relative_residual, h.n_samples, h.starts_agreeing, corr)
+    hip = np.radians(p.standing_hip_flexion_deg)
+    incl = {"thigh": -hip, "shank": -hip + np.radians(p.standing_knee_flexion_deg)}
+    q, tilt = {}, {}
+    for seg, j in (("thigh", j1), ("shank", j2)):
+        tilt[seg] = float(np.degrees(abs(np.arcsin(np.clip(up[seg] @ j, -1, 1)))))
+        q[seg] = segment_frame(up[seg], j, incl[seg])
+    quality = float(np.clip(min(1 - h.relative_residual / 0.5, 1 - max(tilt.values()) / 30.0,
+                                (flex[1] - flex[0]) / 30.0), 0.0, 1.0))
+    label = "good" if quality >= 0.6 else "fair" if quality >= 0.3 else "poor"
+    if h.relative_residual > 0.25:
+        warn.append(f"the hinge model fits poorly (relative residual {h.relative_residual:.2f}): is the "
+                    f"window walking, are both IMUs on the same leg?")
+    if max(tilt.values()) > 15:
+        warn.append(f"the hinge axis is {max(tilt.values()):.0f} deg off horizontal in the standing pose: "
+                    f"is the static window really standing?")
+    return MountingResult(q, hinge, (s0, s1), (w0, w1), up, tilt, flex, quality, label, warn)

@@ -1,0 +1,91 @@
+"""``legtrack calibrate mounting SESSION``: ``q_segment_sensor`` of both IMUs from standing and walking.
+
+See :mod:`legtrack.calibration.mounting` for the method and ``docs/calibration.md`` for the
+procedure. Writes ``[imu.<segment>] q_segment_sensor`` and a record under
+``[calibration.mounting]`` through :func:`legtrack.io.write_session_config`.
+"""
+from __future__ import annotations
+
+import sys
+
+
+def register(sub) -> None:
+    m = sub.add_parser("mounting", help="q_segment_sensor of both IMUs from a standing pose and walking",
+                       description="Each segment's long axis from gravity in a still standing window, the knee's "
+                                   "hinge axis in both sensor frames from the gyroscopes while walking (Seel et al. "
+                                   "2014), sign-resolved; writes q_segment_sensor of both IMUs, the hinge axis, the "
+                                   "residual and a quality figure into session.toml. No camera needed.")
+    m.add_argument("session", metavar="SESSION")
+    m.add_argument("--static", metavar="T0:T1", help="still standing window, s (default: the longest window where "
+                                                     "both IMUs rest)")
+    m.add_argument("--walk", metavar="T0:T1", help="walking window, s (default: everything after the static window)")
+    m.add_argument("--standing-hip-deg", type=float, default=0.0, metavar="DEG",
+                   help="hip flexion in the standing pose, degrees (default 0: thigh vertical)")
+    m.add_argument("--standing-knee-deg", type=float, default=0.0, metavar="DEG",
+                   help="knee flexion in the standing pose, degrees (default 0: knee straight)")
+    m.add_argument("--dry-run", action="store_true", help="print what was found, write nothing")
+    m.set_defaults(func=run_mounting)
+
+
+def _window(text: str | None, option: str):
+    from ..errors import UsageError
+    if text is None:
+        return None
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise UsageError(f"{option}: expected T0:T1 in seconds, got {text!r}") from None
+    if not b > a:
+        raise UsageError(f"{option}: the window must end after it starts, got {text!r}")
+    return a, b
+
+
+def run_mounting(args) -> int:
+    from dataclasses import replace
+    from datetime import datetime, timezone
+    from pathlib import Path
+
+    from ..calibration.mounting import MountingParams, calibrate_mounting
+    from ..errors import InputError
+    from ..io import read_session, write_session_config
+    from .calibrate import _with_record
+    static = _window(args.static, "--static")
+    walk = _window(args.walk, "--walk")
+    session = read_session(args.session, load_reference=False)
+    cfg = session.config
+    params = MountingParams(standing_hip_flexion_deg=args.standing_hip_deg,
+                            standing_knee_flexion_deg=args.standing_knee_deg)
+    try:
+        res = calibrate_mounting(session.imu["thigh"], session.imu["shank"], cfg.world.gravity_m_s2, static, walk,
+                                 params)
+    except ValueError as e:
+        where = "--static/--walk" if (static or walk) else "imu/*.csv"
+        raise InputError(str(Path(args.session) / "session.toml"), where, str(e)) from None
+    h = res.hinge
+    fmt = lambda v: ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
+    print(f"static window {res.static_window_s[0]:.2f}..{res.static_window_s[1]:.2f} s, walking "
+          f"{res.walk_window_s[0]:.2f}..{res.walk_window_s[1]:.2f} s")
+    print(f"hinge axis: thigh sensor [{fmt(h.j_thigh_sensor)}], shank sensor [{fmt(h.j_shank_sensor)}]; residual "
+          f"{h.residual_rad_s:.3f} rad/s ({100 * h.relative_residual:.1f}% of the rate), {h.starts_agreeing} of "
+          f"{params.starts} starts agree")
+    print(f"hinge axis off horizontal when standing: thigh {res.hinge_tilt_deg['thigh']:.1f} deg, shank "
+          f"{res.hinge_tilt_deg['shank']:.1f} deg; knee flexion while walking {res.knee_flexion_deg[0]:.0f}.."
+          f"{res.knee_flexion_deg[1]:.0f} deg")
+    for seg in ("thigh", "shank"):
+        print(f"[imu.{seg}] q_segment_sensor = [{fmt(res.q_segment_sensor[seg])}]")
+    print(f"quality {res.quality:.2f} ({res.quality_label})")
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if res.quality_label == "poor":
+        print("warning: poor mounting calibration: check the windows (--static, --walk)", file=sys.stderr)
+    if args.dry_run:
+        print("(dry run: nothing written)")
+        return 0
+    imus = {seg: replace(ic, q_segment_sensor=res.q_segment_sensor[seg]) for seg, ic in cfg.imus.items()}
+    record = res.record()
+    record["standing_hip_deg"] = float(args.standing_hip_deg)
+    record["standing_knee_deg"] = float(args.standing_knee_deg)
+    record["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    write_session_config(args.session, _with_record(replace(cfg, imus=imus), "mounting", record))
+    print(f"written to {Path(args.session) / 'session.toml'}")
+    return 0
