@@ -9,7 +9,9 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``joints_<mode>.trc``: the joint centres for OpenSim (m);
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
 
-and ``run.json`` (versions, parameters, session hash, timings, hip source, warnings).
+and ``run.json`` (versions, parameters, session hash, timings, hip source, warnings, and the
+camera's and reference's clocks: declared or estimated offset, drift, confidence; see
+:mod:`legtrack.clocks`).
 Every file is written into a staging folder inside ``out_dir`` and moved into place with
 ``os.replace``: an interrupted run leaves complete files (old or new), never a part.
 """
@@ -209,7 +211,8 @@ def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray,
     write_trc(stage.dir / f"joints_{mode}.trc", t, p, ("hip", "knee", "ankle"), units="m")
 
 
-def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True) -> dict:
+def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True,
+          sync: bool = True) -> dict:
     """Track a session in the given modes and write the results folder.
 
     Parameters
@@ -226,6 +229,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31).
     progress : bool
         tqdm progress bars on stderr.
+    sync : bool
+        Put the camera's and the reference's times on the session clock (:mod:`legtrack.clocks`):
+        as declared in ``session.toml``, or estimated from the data and applied when the
+        confidence suffices. ``False``: their times are used as written.
 
     Returns
     -------
@@ -278,6 +285,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         "timings_s": timings,
         "counts": {},
         "warnings": [],
+        "clocks": {},
     }
     t1 = time.perf_counter()
     run["session_sha256"] = session_hash(session)
@@ -293,6 +301,14 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
             bar = tqdm(steps, desc="legtrack track", unit="stage", disable=not progress, file=sys.stderr,
                        leave=False)
             camera_track = None
+            if sync and session.reference is not None:
+                from .clocks import synchronise, warn_if_low, with_reference_clock
+                ts = time.perf_counter()
+                est = synchronise(session, "reference", session.reference.time_s, session.reference.points_m)
+                warn_if_low(est)
+                session = with_reference_clock(session, est)
+                run["clocks"]["reference"] = est.as_dict()
+                timings["sync_reference_s"] = time.perf_counter() - ts
             for step in bar:
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
@@ -303,6 +319,19 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
+                    if sync:
+                        from dataclasses import replace as _replace
+
+                        from .clocks import synchronise, warn_if_low
+                        ts = time.perf_counter()
+                        est = synchronise(session, "camera", camera_track.frame_times_s,
+                                          camera_track.p_camera_joints_m)
+                        warn_if_low(est)
+                        if est.applied:
+                            camera_track = _replace(camera_track,
+                                                    frame_times_s=est.to_session(camera_track.frame_times_s))
+                        run["clocks"]["camera"] = est.as_dict()
+                        timings["sync_camera_s"] = time.perf_counter() - ts
                     tc = np.asarray(camera_track.frame_times_s, float)
                     pc = np.asarray(camera_track.p_world_joints_m, float)
                     valid = np.all(np.isfinite(pc), axis=-1)

@@ -16,6 +16,9 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="default", metavar="NAME",
                    help="camera and fusion settings: default (ours) or paper (thresholded marker area; "
                         "the paper's Q and R, eqs 28-31)")
+    p.add_argument("--no-sync", action="store_true",
+                   help="use the camera's and reference's times as written (default: put them on the IMU clock "
+                        "as session.toml declares, or estimate offset and drift from the data)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -26,7 +29,10 @@ def run(args) -> int:
     modes = parse_modes(args.modes)
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
-    info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet)
+    info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet,
+                 sync=not args.no_sync)
+    for dev, c in info.get("clocks", {}).items():
+        print(c["message"])
     for mode, m in info["modes"].items():
         print(f"{mode}: {m.get('samples', 0)} samples, hip from {m.get('hip_source', 'unknown')}")
     print(f"results in {args.out} ({info['timings_s'].get('total_s', 0.0):.1f} s)")

@@ -56,6 +56,12 @@ class EvaluationResult:
     moving_source : str
     experiment : str or None
         ``"walk"`` / ``"run"`` when known (selects the paper's tables for comparison).
+    reference_clock : dict
+        How the reference's times were put on the session clock
+        (:meth:`legtrack.clocks.ClockEstimate.as_dict`); ``position`` uses them.
+    position_unaligned : dict
+        ``position`` computed with the reference's times as written, when an estimated
+        clock correction was applied (empty otherwise): both are reported, side by side.
     """
 
     session: str
@@ -72,6 +78,8 @@ class EvaluationResult:
     moving_source: str
     experiment: str | None = None
     warnings: list = field(default_factory=list)
+    reference_clock: dict = field(default_factory=dict)
+    position_unaligned: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return _jsonable(asdict(self))
@@ -166,7 +174,8 @@ def _mode_angles(results_dir: Path, mode: str, t: np.ndarray, p: np.ndarray) -> 
     return angles_from_joints(p)
 
 
-def evaluate(session_dir, results_dir, experiment: str | None = None) -> EvaluationResult:
+def evaluate(session_dir, results_dir, experiment: str | None = None, align_reference: bool = True) \
+        -> EvaluationResult:
     """Evaluate every mode in ``results_dir`` against the reference of ``session_dir``.
 
     Parameters
@@ -179,6 +188,10 @@ def evaluate(session_dir, results_dir, experiment: str | None = None) -> Evaluat
     experiment : {"walk", "run"}, optional
         Which of the paper's experiments to compare with; guessed from the truth / session
         name when omitted.
+    align_reference : bool
+        Put the reference's times on the session clock as ``tracking`` does
+        (:func:`legtrack.clocks.synchronise`: declared, or estimated from the data). An
+        estimated correction is reported beside the scores with the times as written.
 
     Raises
     ------
@@ -215,6 +228,15 @@ def evaluate(session_dir, results_dir, experiment: str | None = None) -> Evaluat
     if bad.size:
         raise InputError(str(Path(session_dir) / cfg.reference.file), f"sample {bad[0] + 2}",
                          "reference time must be strictly increasing")
+    t_ref_written = t_ref
+    reference_clock: dict = {}
+    if align_reference:
+        from ..clocks import synchronise
+        est = synchronise(session, "reference", t_ref, ref.points_m)
+        reference_clock = est.as_dict()
+        t_ref = est.to_session(t_ref)
+        if est.source in ("estimated", "none") and not est.applied:
+            warnings.append(est.message)
     p_ref_world = ref.to_world(cfg.reference)
     q_wc = cfg.camera.q_world_camera if cfg.camera is not None else None
     axes = "camera" if q_wc is not None else "world"
@@ -285,6 +307,21 @@ def evaluate(session_dir, results_dir, experiment: str | None = None) -> Evaluat
                 r, n = metrics.rmse_deg(a_est[sel, k], a_ref[sel, k])
                 angles[part][mode][name] = {"rmse": r, "n": n}
 
+    position_unaligned: dict = {}
+    if reference_clock.get("applied") and reference_clock.get("source") == "estimated":
+        for part in parts:
+            position_unaligned[part] = {}
+        for mode in modes:
+            t, p = read_joints_csv(results_dir / f"joints_{mode}.csv")
+            e_cam = world_to_camera_axes(p - interp_gapped(t_ref_written, p_ref_world, t), q_wc)
+            for part in parts:
+                sel = np.ones(len(t), bool) if part == "all" else t >= moving_start
+                idx = [JOINTS.index(j) for j in position[part][mode]["overall_joints"]]
+                position_unaligned[part][mode] = {
+                    "joints": {j: rmse_stats(e_cam[sel, k]) for k, j in enumerate(JOINTS)},
+                    "overall": rmse_stats(e_cam[sel][:, idx].reshape(-1, 3)),
+                    "overall_joints": position[part][mode]["overall_joints"]}
+
     comparisons = {}
     for part in parts:
         c = {}
@@ -309,4 +346,5 @@ def evaluate(session_dir, results_dir, experiment: str | None = None) -> Evaluat
     return EvaluationResult(session=str(Path(session_dir)), results_dir=str(results_dir), axes=axes, modes=modes,
                             hip_source=hip_source, position=position, comparisons=comparisons, angles=angles,
                             angle_reference=angle_reference, counts=counts, moving_start_s=moving_start,
-                            moving_source=moving_source, experiment=experiment, warnings=warnings)
+                            moving_source=moving_source, experiment=experiment, warnings=warnings,
+                            reference_clock=reference_clock, position_unaligned=position_unaligned)

@@ -49,12 +49,13 @@ def _joint_label(res, mode, j):
     return j.capitalize() + ("" if j in pos["overall_joints"] else " (not in Overall)")
 
 
-def mode_tables_markdown(res, part: str = "all") -> str:
-    """The 3D, 2D and depth tables of every mode for one part (``"all"`` / ``"moving"``)."""
+def mode_tables_markdown(res, part: str = "all", unaligned: bool = False) -> str:
+    """The 3D, 2D and depth tables of every mode for one part (``"all"`` / ``"moving"``);
+    ``unaligned``: the scores against the reference's times as written (3D tables only)."""
     buf = io.StringIO()
-    comp = res.comparisons.get(part, {})
+    comp = {} if unaligned else res.comparisons.get(part, {})
     for mode in res.modes:
-        pos = res.position[part][mode]
+        pos = (res.position_unaligned if unaligned else res.position)[part][mode]
         rows_j = shown_joints(res, mode)
         title = MODE_TITLES.get(mode, mode)
         num = {k: PAPER_TABLE_NUMBERS.get((res.experiment, mode, k)) for k in ("3d", "2d", "depth")}
@@ -71,7 +72,7 @@ def mode_tables_markdown(res, part: str = "all") -> str:
         s = pos["overall"]
         rows.append(["Overall", f1(s["X"]), f1(s["Y"]), f1(s["Z"]), f1(s["norm"]), s["n"]])
         buf.write(_md_table(["Joint", "X", "Y", "Z", "sqrt(X²+Y²+Z²)", "n"], rows) + "\n")
-        if mode == "imu":
+        if mode == "imu" or unaligned:
             continue
         ch = comp.get("fusion_xz_vs_imu") if mode == "fusion" else None
         buf.write(f"2D location RMSE (cm){tag('2d')}\n\n")
@@ -182,11 +183,19 @@ def evaluation_markdown(res) -> str:
                   f"{'first' if res.experiment == 'walk' else 'second'} experiment).\n")
     for w in res.warnings:
         buf.write(f"- Warning: {w}\n")
+    clock = getattr(res, "reference_clock", None) or {}
+    if clock.get("message"):
+        buf.write(f"- Reference clock: {clock['message']}\n")
     cmp_md = paper_comparison_markdown(res)
     if cmp_md:
         buf.write("\n## Beside the paper's published numbers (whole trial)\n\n" + cmp_md)
     buf.write("\n## Joint positions, whole trial\n\n")
     buf.write(mode_tables_markdown(res, "all"))
+    if getattr(res, "position_unaligned", None):
+        buf.write("## Joint positions, whole trial, reference times as written (not aligned)\n\n")
+        buf.write("The tables above use the reference aligned by the estimated clock offset and drift; these "
+                  "use its times as recorded.\n\n")
+        buf.write(mode_tables_markdown(res, "all", unaligned=True))
     buf.write("## Joint angles\n\n")
     buf.write(f"Against: {res.angle_reference}. Whole trial:\n\n")
     buf.write(angles_markdown(res, "all") + "\n")
