@@ -67,6 +67,10 @@ class Truth:
     scenario, realism : str; seed : int; params_json : the SimParams used (JSON).
     camera_json : the camera model (JSON of the ``[camera]`` keys, also for sessions
         written without video); see :attr:`camera`.
+    camera_clock_offset_s, camera_clock_drift_ppm, reference_clock_offset_s,
+    reference_clock_drift_ppm : float
+        The true device clocks (spec, section Clocks): ``t_device = offset + t_session *
+        (1 + 1e-6 drift)``; 0 when the device is on the session clock.
     """
 
     time_s: np.ndarray
@@ -109,6 +113,10 @@ class Truth:
     acc_scale_shank: np.ndarray | None = None
     mag_world_thigh_uT: np.ndarray | None = None
     mag_world_shank_uT: np.ndarray | None = None
+    camera_clock_offset_s: float = 0.0
+    camera_clock_drift_ppm: float = 0.0
+    reference_clock_offset_s: float = 0.0
+    reference_clock_drift_ppm: float = 0.0
 
     def __post_init__(self):
         if self.frame_true_time_s is None:   # written before the field existed: no sync error
@@ -136,8 +144,9 @@ class Truth:
     @property
     def camera(self):
         """The camera model as a :class:`legtrack.io.CameraConfig`."""
-        from ..io.model import CameraConfig
+        from ..io.model import CameraConfig, ClockConfig
         d = json.loads(self.camera_json)
+        d["clock"] = ClockConfig(**d["clock"]) if isinstance(d.get("clock"), dict) else ClockConfig()
         d["distortion"] = np.array(d["distortion"], float)
         d["q_world_camera"] = np.array(d["q_world_camera"], float)
         d["p_world_camera_m"] = np.array(d["p_world_camera_m"], float)
@@ -159,7 +168,9 @@ class Truth:
 
 
 _SCALARS = {"static_s": float, "thigh_length_m": float, "shank_length_m": float, "seed": int,
-            "scenario": str, "realism": str, "params_json": str, "camera_json": str}
+            "scenario": str, "realism": str, "params_json": str, "camera_json": str,
+            "camera_clock_offset_s": float, "camera_clock_drift_ppm": float, "reference_clock_offset_s": float,
+            "reference_clock_drift_ppm": float}
 
 
 def read_truth(session_dir) -> Truth:
@@ -173,7 +184,7 @@ def read_truth(session_dir) -> Truth:
         kw = {}
         for f in dataclasses.fields(Truth):
             if f.name not in z.files:
-                if f.default is None:
+                if f.default is None or f.name.endswith(("_clock_offset_s", "_clock_drift_ppm")):
                     continue
                 raise InputError(str(p), f"array {f.name}", "missing from truth.npz")
             v = z[f.name]

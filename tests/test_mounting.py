@@ -1,0 +1,106 @@
+"""Mounting calibration (``legtrack.calibration.mounting``, ``legtrack calibrate mounting``)."""
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from legtrack.calibration.mounting import MountingParams, calibrate_mounting, hinge_axis, segment_frame
+from legtrack.rotations import quat_angle_rad, quat_from_rotvec, quat_rotate, quat_to_matrix
+
+
+def _random_unit(rng):
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+def test_hinge_axis_exact_on_a_synthetic_hinge():
+    """w_shank = R (w_thigh + theta_dot j) in an ideal hinge: the fit returns j in both frames (up to sign)."""
+    rng = np.random.default_rng(3)
+    j_seg = np.array([0.0, 0.0, 1.0])
+    R1 = quat_to_matrix(quat_from_rotvec(rng.standard_normal(3)))    # sensor -> segment
+    R2 = quat_to_matrix(quat_from_rotvec(rng.standard_normal(3)))
+    n = 3000
+    t = np.arange(n) / 100.0
+    w_thigh_seg = np.column_stack([0.8 * np.sin(1.3 * t), 0.5 * np.cos(0.7 * t), 2.0 * np.sin(5.2 * t)])
+    theta = 0.6 * (1 - np.cos(5.2 * t))
+    theta_dot = 0.6 * 5.2 * np.sin(5.2 * t)
+    # shank frame = thigh frame rotated by theta about z: w_shank_seg = Rz(theta)^T w_thigh_seg + theta_dot z
+    c, s = np.cos(theta), np.sin(theta)
+    w_sh = np.column_stack([c * w_thigh_seg[:, 0] + s * w_thigh_seg[:, 1],
+                            -s * w_thigh_seg[:, 0] + c * w_thigh_seg[:, 1], w_thigh_seg[:, 2] + theta_dot])
+    g1 = w_thigh_seg @ R1        # segment -> sensor: R1^T v, row-wise
+    g2 = w_sh @ R2
+    h = hinge_axis(g1, g2)
+    assert abs(h.j_thigh_sensor @ (R1.T @ j_seg)) == pytest.approx(1.0, abs=1e-8)
+    assert abs(h.j_shank_sensor @ (R2.T @ j_seg)) == pytest.approx(1.0, abs=1e-8)
+    assert h.residual_rad_s < 1e-6
+
+
+def test_segment_frame_round_trip():
+    """up and z built from a known mounting give that mounting back, with and without inclination."""
+    rng = np.random.default_rng(8)
+    for incl in (0.0, np.radians(7.0)):
+        q = quat_from_rotvec(rng.standard_normal(3))
+        up_seg = np.array([np.cos(incl), -np.sin(incl), 0.0])
+        up_sensor = quat_rotate(np.array([q[0], -q[1], -q[2], -q[3]]), up_seg)
+        z_sensor = quat_rotate(np.array([q[0], -q[1], -q[2], -q[3]]), np.array([0.0, 0.0, 1.0]))
+        assert np.degrees(quat_angle_rad(segment_frame(up_sensor, z_sensor, incl), q)) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def random_mount_session(simulated):
+    return simulated("walk", duration_s=13.0, seed=5, render_video=False, mounting="random")
+
+
+def test_random_mounting_found_from_short_walk(random_mount_session):
+    """10 s of walking, mountings anywhere on the sphere: each found within 1.5 deg (clean data, standing knee
+    flexion declared as the simulator's 3 deg)."""
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth
+    s, tr = read_session(random_mount_session), read_truth(random_mount_session)
+    res = calibrate_mounting(s.imu["thigh"], s.imu["shank"], 9.81, params=MountingParams(standing_knee_flexion_deg=3))
+    for seg in ("thigh", "shank"):
+        q_true = getattr(tr, f"q_segment_sensor_{seg}")
+        assert np.degrees(quat_angle_rad(q_true, [1.0, 0.0, 0.0, 0.0])) > 20   # far from the written identity
+        err = np.degrees(quat_angle_rad(res.q_segment_sensor[seg], q_true))
+        assert err < 1.5, (seg, err)
+    assert res.quality_label == "good"
+    assert res.static_window_s[1] == pytest.approx(3.0, abs=0.3)   # the simulator stands for 3 s
+    assert res.knee_flexion_deg[1] > 40
+
+
+def test_cli_writes_mounting_and_keeps_unknown_keys(random_mount_session, tmp_path, capsys):
+    import shutil
+
+    from legtrack.cli.main import main
+    from legtrack.simulate import read_truth
+    d = tmp_path / "s"
+    shutil.copytree(random_mount_session, d)
+    text = (d / "session.toml").read_text()
+    (d / "session.toml").write_text(text + "\n[lab]\noperator = \"A. N. Other\"\n")
+    assert main(["calibrate", "mounting", str(d), "--standing-knee-deg", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "hinge axis" in out and "quality" in out
+    doc = tomllib.loads((d / "session.toml").read_text())
+    assert doc["lab"]["operator"] == "A. N. Other"
+    rec = doc["calibration"]["mounting"]
+    assert rec["quality_label"] == "good" and len(rec["hinge_axis_thigh_sensor"]) == 3
+    tr = read_truth(d)
+    for seg in ("thigh", "shank"):
+        err = np.degrees(quat_angle_rad(np.array(doc["imu"][seg]["q_segment_sensor"]),
+                                        getattr(tr, f"q_segment_sensor_{seg}")))
+        assert err < 1.5
+
+
+def test_cli_bad_window_is_one_line_error(random_mount_session, capsys):
+    from legtrack.cli.main import main
+    assert main(["calibrate", "mounting", str(random_mount_session), "--static", "5:4", "--dry-run"]) != 0
+    err = capsys.readouterr().err
+    assert "--static" in err and "Traceback" not in err
+    # a window with no still standing in it: the static check warns, the walk window is empty -> error
+    assert main(["calibrate", "mounting", str(random_mount_session), "--static", "0:2", "--walk", "50:60",
+                 "--dry-run"]) != 0
+    err = capsys.readouterr().err
+    assert "walking window" in err and len(err.strip().splitlines()) == 1
