@@ -22,8 +22,8 @@ at or above zero while walking; of the other three pairs one gives minus the fle
 two give plus or minus the sum of the segments' pitch angles, which swing both ways. The
 pair whose 2nd percentile is highest wins (the margin to the next one is checked). The segment
 ``z`` axis is then ``j`` (it points to the subject's left for either leg, so knee flexion
-is a positive rotation about it), ``x`` is gravity's direction made perpendicular to ``z``,
-and ``y = z x x`` points anterior. The residual error of ``x`` about ``z`` is the standing
+is a positive rotation about it) made perpendicular to "up", ``x`` is "up" (tilted by the
+standing pose), and ``y = z x x`` points anterior. The residual error of ``x`` about ``z`` is the standing
 pose's segment inclination, which the user may state (``standing_hip_flexion_deg``,
 ``standing_knee_flexion_deg``).
 """
@@ -129,7 +129,7 @@ class MountingResult:
         Segment -> (3,) unit "up" in the sensor frame over the static window.
     hinge_tilt_deg : dict
         Segment -> how far the hinge axis is from perpendicular to "up" in the standing
-        pose, degrees (a horizontal knee axis gives 0; the long axis is made perpendicular).
+        pose, degrees (a horizontal knee axis gives 0; the axis is made perpendicular to "up").
     knee_flexion_deg : tuple of float
         2nd and 98th percentiles of the knee flexion integrated from the standing pose over
         the walking window (the common sign makes it positive).
@@ -311,14 +311,16 @@ def segment_frame(up_sensor, z_sensor, inclination_rad: float = 0.0) -> np.ndarr
 
     ``inclination_rad`` is the standing segment's rotation about ``z`` from vertical
     (positive: its proximal end tilted anterior); "up" is then ``(cos, -sin, 0)`` in the
-    segment frame. ``up_sensor`` is made perpendicular to ``z_sensor`` first.
+    segment frame. "Up" is kept as measured and ``z_sensor`` made perpendicular to it:
+    gravity fixes the long axis' direction, the hinge only the rotation about it (an error
+    of the hinge axis then turns the segment about its long axis, which moves no joint).
     """
-    z = np.asarray(z_sensor, float)
-    z = z / np.linalg.norm(z)
     u = np.asarray(up_sensor, float)
-    x0 = u - (u @ z) * z
-    x0 = x0 / np.linalg.norm(x0)
-    B = np.column_stack([x0, np.cross(z, x0), z])       # sensor-frame vectors
+    u = u / np.linalg.norm(u)
+    z = np.asarray(z_sensor, float)
+    z = z - (z @ u) * u
+    z = z / np.linalg.norm(z)
+    B = np.column_stack([u, np.cross(z, u), z])       # sensor-frame vectors
     c, s = np.cos(inclination_rad), np.sin(inclination_rad)
     A = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # the same vectors in the segment frame
     return quat_positive(matrix_to_quat(A @ B.T))

@@ -7,9 +7,12 @@ The signal both sides see is each segment's angular rate about the knee's hinge 
   sensor frame (``q_segment_sensor`` of ``session.toml``);
 - from the device's joint centres (camera frame or reference frame): the segment's unit
   long axis ``x`` (hip - knee for the thigh, knee - ankle for the shank) and its central
-  difference give ``(x cross dx/dt) . n``, where ``n`` is the hinge axis in the device
-  frame, the mean of ``x_thigh cross x_shank`` over the frames where the knee is flexed
-  (that cross product points along ``+z`` when the knee flexes, whichever the leg).
+  difference give ``(x cross dx/dt) . z``, where ``z`` is the hinge axis in the device
+  frame, the direction of ``x_thigh cross x_shank`` in the frames where the knee is
+  flexed (it points along ``+z`` when the knee flexes, whichever the leg), interpolated
+  in time between them and made perpendicular to each segment's ``x`` (the axis turns in
+  the device's frame with the hip's ab/adduction and rotation, as it does with the
+  gyroscope's segment).
 
 Device sample ``k`` at device time ``t_k`` shows the motion at session time ``t_k - L``:
 the lag ``L`` is found by correlating the device samples with the gyroscope signal
@@ -68,6 +71,10 @@ class SyncParams:
     min_drift_span_s : float
         The drift is fitted only when the windows span at least this long, s (else it is
         taken as 0). Default 8 s.
+    smooth_samples : float
+        Both signals are low-passed by the same Gaussian (zero phase: no lag) of this
+        standard deviation in device samples, which takes out most of the noise that the
+        differentiation of the device's directions adds; 0 = off. Default 0.8.
     """
 
     max_offset_s: float = 1.0
@@ -80,12 +87,14 @@ class SyncParams:
     min_window_correlation: float = 0.5
     min_confidence: float = 0.5
     min_drift_span_s: float = 8.0
+    smooth_samples: float = 0.8
 
     def __post_init__(self):
         for name in ("max_offset_s", "coarse_step_s", "window_s", "window_step_s", "window_search_s", "lag_step_s",
                      "min_drift_span_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SyncParams.{name} must be > 0, got {getattr(self, name)}")
+
 
 
 @dataclass(frozen=True)
@@ -198,8 +207,10 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
     use = np.isfinite(s) & (s > np.sin(np.radians(min_flexion_deg)))
     if use.sum() < 10:
         return None
-    axis = np.sum(c[use] / s[use, None], axis=0)
-    axis = axis / np.linalg.norm(axis)
+    # the hinge axis turns in the device frame (hip ab/adduction and rotation): per frame from
+    # the flexed knee, interpolated between (held before the first and after the last)
+    z = c[use] / s[use, None]
+    z_t = np.column_stack([np.interp(t, t[use], z[:, k]) for k in range(3)])
     dt_typ = np.median(np.diff(t)) if t.size > 1 else 0.0
     out = []
     for seg in ("thigh", "shank"):
@@ -207,9 +218,11 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
         if t.size < 3:
             out.append((np.zeros(0), np.zeros(0)))
             continue
+        zs = z_t - np.sum(z_t * u, axis=1, keepdims=True) * u      # the segment z: perpendicular to its x
+        zs = zs / np.linalg.norm(zs, axis=1, keepdims=True)
         dt = t[2:] - t[:-2]
         du = (u[2:] - u[:-2]) / dt[:, None]
-        r = np.cross(u[1:-1], du) @ axis
+        r = np.sum(np.cross(u[1:-1], du) * zs[1:-1], axis=1)
         ok = np.isfinite(r) & (dt < 2.5 * dt_typ)
         out.append((t[1:-1][ok], r[ok]))
     return out
@@ -218,6 +231,26 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
 # ---------------------------------------------------------------------------------------------
 # The estimate
 # ---------------------------------------------------------------------------------------------
+
+def _smooth(signals, sigma_s: float):
+    from scipy.ndimage import gaussian_filter1d
+    out = []
+    for t, r in signals:
+        if r.size > 3 and sigma_s > 0:
+            r = gaussian_filter1d(r, sigma_s / float(np.median(np.diff(t))), mode="nearest")
+        out.append((t, r))
+    return out
+
+
+def _prepare(device_signals, imu_signals, smooth_samples: float):
+    """Both sides low-passed by the same zero-phase Gaussian (``smooth_samples`` device
+    samples), then standardised."""
+    if smooth_samples > 0:
+        dts = [np.median(np.diff(t)) for t, _ in device_signals if t.size > 1]
+        sigma_s = smooth_samples * (float(np.median(dts)) if dts else 0.0)
+        device_signals, imu_signals = _smooth(device_signals, sigma_s), _smooth(imu_signals, sigma_s)
+    return _standardise(device_signals), _standardise(imu_signals)
+
 
 def _standardise(signals):
     out = []
@@ -312,8 +345,7 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         ``params.min_confidence``.
     """
     p = params or SyncParams()
-    dev = _standardise(device_signals)
-    imu = _standardise(imu_signals)
+    dev, imu = _prepare(device_signals, imu_signals, p.smooth_samples)
     lags = np.arange(-p.max_offset_s, p.max_offset_s + 0.5 * p.coarse_step_s, p.coarse_step_s)
     r, n = _corr_at(lags, dev, imu)
     if n < 20 or not np.any(np.isfinite(r)):
