@@ -320,16 +320,15 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
                     if sync:
-                        from dataclasses import replace as _replace
-
                         from .clocks import synchronise, warn_if_low
                         ts = time.perf_counter()
+                        # any frame fixed to the camera will do: its own, or the world the tracker mapped into
+                        pj = getattr(camera_track, "p_camera_joints_m", None)
                         est = synchronise(session, "camera", camera_track.frame_times_s,
-                                          camera_track.p_camera_joints_m)
+                                          camera_track.p_world_joints_m if pj is None else pj)
                         warn_if_low(est)
                         if est.applied:
-                            camera_track = _replace(camera_track,
-                                                    frame_times_s=est.to_session(camera_track.frame_times_s))
+                            camera_track.frame_times_s = est.to_session(camera_track.frame_times_s)
                         run["clocks"]["camera"] = est.as_dict()
                         timings["sync_camera_s"] = time.perf_counter() - ts
                     tc = np.asarray(camera_track.frame_times_s, float)
