@@ -100,7 +100,14 @@ class LegModel:
         else:
             self.tilt0 = np.radians(5.0)
         self.p_hip0_world = np.array([0.0, 0.0, -params.hip_height_m])
-        self.period_s = (self.gait.period_s / params.walk_speed_scale if scenario == "walk"
+        self.speed_scale = params.walk_speed_scale
+        self.overground_m_s = 0.0
+        if scenario == "walk" and params.overground_speed_m_s > 0:
+            self.speed_scale = 1.0
+            self.period_s = self.gait.period_s
+            self.speed_scale = params.overground_speed_m_s / self.belt_speed_m_s()
+            self.overground_m_s = float(params.overground_speed_m_s)
+        self.period_s = (self.gait.period_s / self.speed_scale if scenario == "walk"
                          else 2.0 / params.run_step_rate_hz)
         self.strike_phase = self._strike_phase() if scenario != "static" else 0.0
 
@@ -120,8 +127,8 @@ class LegModel:
                              ("hip_rotation", "hip_rotation_r"), ("knee_angle", "knee_angle_r"),
                              ("ankle_angle", "ankle_angle_r"), ("pelvis_tilt", "pelvis_tilt"),
                              ("tx", "pelvis_tx"), ("ty", "pelvis_ty"), ("tz", "pelvis_tz")):
-                v, d = self.gait.eval(ch, tau * p.walk_speed_scale)
-                out[name] = (v, d * p.walk_speed_scale)
+                v, d = self.gait.eval(ch, tau * self.speed_scale)
+                out[name] = (v, d * self.speed_scale)
             if not p.walk_surge:
                 out["tx"] = (np.zeros_like(tau), np.zeros_like(tau))
             return out
@@ -170,6 +177,44 @@ class LegModel:
         order = (k_peak + np.arange(1000)) % 1000
         low = height[order] < height.min() + 0.01
         return float(ph[order[int(np.argmax(low))]])
+
+    def _ankle_forward(self, ph) -> np.ndarray:
+        """Ankle minus hip along the heading (m) at cycle phases ``ph`` (full amplitude, in place)."""
+        cyc = self._cycle(np.asarray(ph, float) * self.period_s)
+        q_th, _, q_sh, _ = self._segments(cyc, len(ph), False)
+        body = quat_conj(np.broadcast_to(self.q_world_body, q_th.shape))
+        knee = quat_rotate(q_th, np.array([-self.p.thigh_length_m, 0.0, 0.0]))
+        ankle = quat_rotate(body, knee + quat_rotate(q_sh, np.array([-self.p.shank_length_m, 0.0, 0.0])))
+        return ankle
+
+    def belt_speed_m_s(self) -> float:
+        """Mean backward speed of the ankle relative to the hip over the stance of the in-place
+        gait (from its most anterior to its most posterior position): the speed at which the
+        stance foot stays, on average, planted when the pelvis advances at it."""
+        ph = np.arange(2000) / 2000.0
+        x = self._ankle_forward(ph)[:, 0]
+        i_ic, i_to = int(np.argmax(x)), int(np.argmin(x))
+        dph = ((i_to - i_ic) % 2000) / 2000.0
+        return float((x[i_ic] - x[i_to]) / (dph * self.period_s))
+
+    def forward_m(self, t) -> np.ndarray:
+        """Distance walked along the heading by ``t`` (overground walking; zeros otherwise), m.
+
+        ``v * (integral of the motion envelope + envelope * (tau - (t - static_s)))``: the
+        quintic ramp integrates in closed form; the second term follows the cadence warping.
+        """
+        t = np.asarray(t, float)
+        if self.overground_m_s <= 0:
+            return np.zeros(t.shape)
+        t0, w = self.p.static_s, self.p.ramp_s
+        if w > 0:
+            u = np.clip((t - t0) / w, 0.0, 1.0)
+            ramp = w * (2.5 * u ** 4 - 3.0 * u ** 5 + u ** 6) + np.maximum(t - t0 - w, 0.0)
+        else:
+            ramp = np.maximum(t - t0, 0.0)
+        s, _ = smoothstep(t, t0, w)
+        tau, _ = self.motion_time(t)
+        return self.overground_m_s * (ramp + s * (tau - (t - t0)))
 
     @staticmethod
     def _shock(tau, f: float, decay: float) -> np.ndarray:
@@ -267,6 +312,7 @@ class LegModel:
             v_body = v_body + p.sway_m * np.stack([np.sin(2 * np.pi * 0.23 * t + ph[0]),
                                                    np.sin(2 * np.pi * 0.17 * t + ph[1]),
                                                    np.zeros_like(t)], axis=-1)
+        v_body = v_body + np.multiply.outer(self.forward_m(t), np.array([1.0, 0.0, 0.0]))
         return self.p_hip0_world + quat_rotate(self.q_world_body, v_body)
 
     def lateral_sign(self) -> float:

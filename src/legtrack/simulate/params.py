@@ -28,6 +28,12 @@ class SimParams:
     ramp_s : the motion's amplitude ramps from standing to full over this time (s).
     walk_speed_scale : cadence multiplier of the real stride (1 = 1.2 s stride as recorded).
     walk_surge : keep the within-stride fore-aft pelvis surge (treadmill) instead of none.
+    overground_speed_m_s : 0 walks in place (treadmill kinematics: the stance foot slides back
+        with the belt); > 0 walks overground along the heading at this mean speed (m/s,
+        typically 0.8-1.6): the pelvis advances and the cadence is scaled so that the stride
+        length stays the recorded one and the stance foot stays (nearly) planted
+        (``walk_speed_scale`` is then replaced by ``overground_speed_m_s / natural speed``,
+        docs/simulator.md, "Overground walking"). Walking only.
     run_step_rate_hz : steps per second running in place (2 steps per stride).
     run_hip_flexion_deg, run_knee_flexion_deg : peak flexion while running in place.
     run_bounce_m : vertical pelvis oscillation amplitude (half peak-to-peak) while running.
@@ -79,6 +85,10 @@ class SimParams:
         dropout_mean_frames : mean burst length (frames).
     arm_occluder : draw the swinging hand (occludes the hip marker at times).
     distractor : a green object in the background.
+    marker_loss_s : ``((start_s, end_s), ...)`` intervals over which every marker is hidden
+        (covered: not drawn in the video, ``not_visible_reason`` = marker_loss in the truth).
+    camera_look_ahead_m : the camera's aim point is this far ahead of the standing hip along
+        the heading (overground walking: the middle of the walk); the camera stays lateral.
     length_error_m : maximum error of the written segment lengths (uniform +-).
 
     Reference (optical system)
@@ -97,6 +107,7 @@ class SimParams:
     ramp_s: float = 1.0
     walk_speed_scale: float = 1.0
     walk_surge: bool = True
+    overground_speed_m_s: float = 0.0
     run_step_rate_hz: float = 2.8
     run_hip_flexion_deg: float = 70.0
     run_knee_flexion_deg: float = 110.0
@@ -168,6 +179,8 @@ class SimParams:
     dropout_mean_frames: float = 4.0
     arm_occluder: bool = False
     distractor: bool = False
+    marker_loss_s: tuple = ()
+    camera_look_ahead_m: float = 0.0
     length_error_m: float = 0.0
 
     # reference

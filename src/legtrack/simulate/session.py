@@ -19,6 +19,7 @@ from ..errors import UsageError
 from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                         ReferenceConfig, SessionConfig, Subject, World)
 from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate
+from .contact import true_gait_events
 from .leg import LegModel, Mounting
 from .params import REALISMS, SCENARIOS, SimParams, preset
 from .truth import TruthWriter
@@ -105,7 +106,7 @@ def _camera_pose(p: SimParams, model: LegModel):
     from ..rotations import quat_to_matrix
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([np.radians(p.camera_tilt_deg), 0.0, 0.0])))
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([0.0, 0.0, np.radians(p.camera_roll_deg)])))
-    hip = model.p_hip0_world
+    hip = model.p_hip0_world + quat_rotate(model.q_world_body, np.array([p.camera_look_ahead_m, 0.0, 0.0]))
     pos = np.array([hip[0], hip[1], -p.camera_height_m]) + lat * p.camera_distance_m
     return quat_positive(matrix_to_quat(R)), pos
 
@@ -188,7 +189,13 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     duration = float(DEFAULT_DURATION_S[scenario] if duration_s is None else duration_s)
     if not duration > 0:
         raise UsageError(f"duration must be positive, got {duration}")
-    for name in ("static_s", "ramp_s", "gyr_noise_rad_s_sqrt_hz", "gyr_bias_rad_s", "acc_noise_m_s2_sqrt_hz",
+    loss = np.asarray(p.marker_loss_s, float).reshape(-1, 2) if len(p.marker_loss_s) else np.zeros((0, 2))
+    if np.any(loss[:, 1] <= loss[:, 0]):
+        raise UsageError(f"marker_loss_s: every interval needs start < end (s), got {loss.tolist()}")
+    p = p.replace(marker_loss_s=tuple(map(tuple, loss.tolist())))
+    if p.overground_speed_m_s > 0 and scenario != "walk":
+        raise UsageError(f"overground_speed_m_s applies to walking, not to scenario {scenario!r}")
+    for name in ("overground_speed_m_s", "static_s", "ramp_s", "gyr_noise_rad_s_sqrt_hz", "gyr_bias_rad_s", "acc_noise_m_s2_sqrt_hz",
                  "mag_noise_uT", "pixel_noise_dn", "exposure_s", "reference_noise_m"):
         _nonneg(name, getattr(p, name))
     out = Path(out_dir)
@@ -381,6 +388,9 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
               "shank_length_m": Ls, "marker_offsets_m": offs_true, "scenario": scenario, "realism": realism,
               "seed": int(seed), "params_json": json.dumps(params_json, sort_keys=True),
               "camera_json": json.dumps(cam_json, sort_keys=True)}
+    consts["marker_loss_s"] = loss
+    consts["overground_speed_m_s"] = model.overground_m_s
+    consts["initial_contact_s"], consts["toe_off_s"] = true_gait_events(model, duration)
     for seg in SEGMENTS:
         consts[f"q_segment_sensor_{seg}"] = mountings[seg].q_segment_sensor
         consts[f"p_segment_sensor_{seg}_m"] = mountings[seg].p_segment_sensor_m

@@ -19,8 +19,8 @@ import numpy as np
 from ..errors import InputError
 
 #: Codes of ``Truth.not_visible_reason``.
-VISIBLE, DROPOUT, OCCLUSION, OUT_OF_VIEW = 0, 1, 2, 3
-REASON_NAMES = ("visible", "dropout", "occlusion", "out_of_view")
+VISIBLE, DROPOUT, OCCLUSION, OUT_OF_VIEW, MARKER_LOSS = 0, 1, 2, 3, 4
+REASON_NAMES = ("visible", "dropout", "occlusion", "out_of_view", "marker_loss")
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,8 @@ class Truth:
     uv_px : (F, 3, 2) projected marker centres (distorted, as in the image), px; (u, v) =
         (column, row), origin at the top-left pixel's centre.
     visible : (F, 3) bool: the marker can be detected (in view, not dropped, < 50 % occluded).
-    not_visible_reason : (F, 3) int8: 0 visible, 1 dropout, 2 occlusion, 3 out of view.
+    not_visible_reason : (F, 3) int8: 0 visible, 1 dropout, 2 occlusion, 3 out of view,
+        4 marker loss (every marker hidden over ``marker_loss_s``).
     visible_fraction : (F, 3) fraction of the marker's area not covered by an occluder.
     p_camera_markers_m : (F, 3, 3) marker centres in the camera frame at mid-exposure, m.
     p_camera_joints_m : (F, 3, 3) joint centres in the camera frame at mid-exposure, m.
@@ -65,6 +66,10 @@ class Truth:
         ``gyr = gyr_scale * omega + bias + noise``, likewise the accelerometer.
     marker_offsets_m : (3, 3) true marker offsets from their joint, segment frame (no skin motion).
     scenario, realism : str; seed : int; params_json : the SimParams used (JSON).
+    marker_loss_s : (K, 2) the intervals (start, end), s, over which every marker is hidden.
+    overground_speed_m_s : mean walking speed along the heading (0: in place).
+    initial_contact_s, toe_off_s : true gait events of the instrumented leg, s (definition:
+        :mod:`legtrack.simulate.contact`, docs/simulator.md).
     camera_json : the camera model (JSON of the ``[camera]`` keys, also for sessions
         written without video); see :attr:`camera`.
     """
@@ -109,6 +114,10 @@ class Truth:
     acc_scale_shank: np.ndarray | None = None
     mag_world_thigh_uT: np.ndarray | None = None
     mag_world_shank_uT: np.ndarray | None = None
+    marker_loss_s: np.ndarray | None = None
+    overground_speed_m_s: float | None = None
+    initial_contact_s: np.ndarray | None = None
+    toe_off_s: np.ndarray | None = None
 
     def __post_init__(self):
         if self.frame_true_time_s is None:   # written before the field existed: no sync error
@@ -159,7 +168,8 @@ class Truth:
 
 
 _SCALARS = {"static_s": float, "thigh_length_m": float, "shank_length_m": float, "seed": int,
-            "scenario": str, "realism": str, "params_json": str, "camera_json": str}
+            "scenario": str, "realism": str, "params_json": str, "camera_json": str,
+            "overground_speed_m_s": float}
 
 
 def read_truth(session_dir) -> Truth:

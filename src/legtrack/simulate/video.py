@@ -10,7 +10,7 @@ from ..rotations import quat_rotate
 from .render import (COLOR_DISTRACTOR, COLOR_FAR_LEG, COLOR_GLARE, COLOR_MARKER, COLOR_NEAR_LEG, COLOR_SHOE,
                      COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, fill_coverage, foot_points, limb_points,
                      make_background, marker_corners, polygon_overlap_fraction, segment_points, vignette_map)
-from .truth import DROPOUT, OCCLUSION, OUT_OF_VIEW, VISIBLE
+from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
 FRAME_CHUNK = 60
 NOISE_BANK = 16
@@ -105,6 +105,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
             out["uv_px"][f0:f1] = uvm
             out["p_camera_markers_m"][f0:f1] = cam.to_camera(centres)
             out["p_camera_joints_m"][f0:f1] = cam.to_camera(joints)
+            hidden = np.zeros(n, bool)
+            for a, b in p.marker_loss_s:
+                hidden |= (tm >= a) & (tm < b)
             arm = _arm_polys(model, tm, ang, toward_cam) if p.arm_occluder else []
             arm_uv = [cam.project(a)[0] for a in arm]
             for i in range(n):
@@ -116,6 +119,8 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                     out["visible_fraction"][f0 + i, j] = 1.0 - frac
                     if not inside:
                         r = OUT_OF_VIEW
+                    elif hidden[i]:
+                        r = MARKER_LOSS
                     elif frac >= 0.5:
                         r = OCCLUSION
                     elif drop[f0 + i, j]:
@@ -168,7 +173,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                         reg = bg[v0:v1, u0:u1].copy()
                         for P, col in polys:
                             fill_coverage(reg, P[i, s] - origin, col, exact=False)
-                        for j in range(3):
+                        for j in range(3 * (not hidden[i])):      # covered markers are not drawn
                             col = COLOR_GLARE if drop[f0 + i, j] else np.minimum(COLOR_MARKER * shade[i, s, j], 255.0)
                             fill_coverage(reg, s_uv_mk[i, s, j] - origin, col)
                         for a in arm_sub:

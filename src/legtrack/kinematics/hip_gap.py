@@ -1,0 +1,329 @@
+"""The hip (and with it the knee and ankle) through camera gaps.
+
+The fusion takes the hip from the camera; without accepted camera frames for seconds its
+hip wanders. This module replaces the joint estimates inside every camera gap of at
+least ``min_gap_s``, from what the IMUs still tell, and marks each row with how it was
+made (:data:`HIP_METHODS`):
+
+- **before the gap** (the last ``pre_window_s`` with the camera): the hip's mean
+  velocity ``v_pre`` (least-squares line through the fused hip) and mean position;
+- **overground** (``|v_pre|`` horizontal >= ``inplace_speed_m_s``): stance propagation.
+  While the instrumented leg is in stance (:mod:`legtrack.kinematics.stance`) its ankle
+  is nearly still, so the hip moves by minus the change of the hip -> ankle vector
+  ``R_world_thigh [-L_thigh, 0, 0] + R_world_shank [-L_shank, 0, 0]`` (an inverted
+  pendulum over the stance foot; horizontal part). Between stances (the other leg
+  carries the body) the hip keeps the mean speed of the last stance (``|v_pre|`` before
+  the first one), bounded by ``max_speed_m_s``. Only the part along the walking
+  direction counts (the sway over one leg's stance is undone over the other's, which has
+  no IMU): the direction is the thigh's horizontal anterior axis averaged over
+  ``pre_window_s`` (so turns are followed), turned by its mean angle to ``v_pre``. The height is held at
+  its mean before the gap (level ground);
+- **in place** (slower than ``inplace_speed_m_s``, standing, or no stance detected):
+  held: the mean position before the gap plus the residual velocity decaying with
+  ``hold_tau_s`` (at most ``v_pre hold_tau_s`` away);
+- **back to the camera**: offline runs have the camera at both ends of a gap, so the
+  propagation's closure error at the far anchor (the fused hip ``settle_s`` after the
+  markers return, when the filter has settled) is spread linearly over the gap. That is
+  the fixed-interval (forward-backward) smoother of a position error that grows as a
+  random walk between two exact anchors, and it meets the camera without a jump; the
+  rows between the return and the far anchor are marked ``blend``. The start of the gap
+  moves from the last camera hip to the propagation over ``start_blend_s``
+  (exponentially). A gap that runs to the end of the recording has no far anchor: the
+  propagation is used as it is (causal).
+
+Knee and ankle are moved with the hip (the same shift per row), so the fused chain
+(orientations, lever arms) is kept.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rotations import quat_rotate
+
+#: Per row: how the joints were made (``hip_method`` column, docs/session-format.md).
+CAMERA, STANCE, HELD, BLEND = 0, 1, 2, 3
+HIP_METHODS = ("camera", "stance", "held", "blend")
+
+
+@dataclass(frozen=True)
+class HipGapParams:
+    """Parameters of :func:`bridge_camera_gaps` (module docstring).
+
+    Attributes
+    ----------
+    min_gap_s : float
+        Camera gaps shorter than this are left to the fusion (s). Default 0.3.
+    camera_support_s : float
+        A row has the camera when an accepted frame lies within this time of it (s).
+        Default 0.1 (three frame periods at 30 fps).
+    pre_window_s : float
+        Window before the gap for the mean velocity, position and stride-locked
+        oscillation (s). Default 3.0 (two to three strides).
+    inplace_speed_m_s : float
+        Below this mean horizontal speed the hip is held (m/s). Default 0.25.
+    hold_tau_s : float
+        Decay time of the residual velocity while held (s). Default 0.3.
+    max_speed_m_s : float
+        Bound on the propagated horizontal speed between stances (m/s). Default 2.5.
+    start_blend_s : float
+        Time constant of the move from the last camera hip to the propagation (s). Default 0.2.
+    settle_s : float
+        The far anchor is this long after the markers return (s). Default 0.5.
+    """
+
+    min_gap_s: float = 0.3
+    camera_support_s: float = 0.1
+    pre_window_s: float = 3.0
+    inplace_speed_m_s: float = 0.25
+    hold_tau_s: float = 0.3
+    max_speed_m_s: float = 2.5
+    start_blend_s: float = 0.2
+    settle_s: float = 0.5
+
+
+def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
+    """(N,) bool: an accepted camera frame lies within ``within_s`` of each row time."""
+    t = np.asarray(time_s, float)
+    f = np.sort(np.asarray(frame_times_ok_s, float))
+    f = f[np.isfinite(f)]
+    if f.shape[0] == 0:
+        return np.zeros(t.shape, bool)
+    k = np.clip(np.searchsorted(f, t), 1, f.shape[0] - 1) if f.shape[0] > 1 else np.zeros(t.shape, int)
+    d = np.minimum(np.abs(t - f[k - 1 if f.shape[0] > 1 else 0]), np.abs(t - f[k]))
+    return d <= within_s
+
+
+def _runs(mask: np.ndarray) -> list:
+    """``[(start, stop), ...]`` of the True runs of ``mask`` (stop exclusive)."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]]).astype(np.int8)
+    e = np.diff(m)
+    return list(zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1)))
+
+
+def hip_ankle_vector(q_world_thigh, q_world_shank, length_m) -> np.ndarray:
+    """(N, 3) hip -> ankle in the world frame, m: ``R_th [-L_th, 0, 0] + R_sh [-L_sh, 0, 0]``."""
+    lt, ls = float(length_m[0]), float(length_m[1])
+    return (quat_rotate(np.asarray(q_world_thigh, float), np.array([-lt, 0.0, 0.0]))
+            + quat_rotate(np.asarray(q_world_shank, float), np.array([-ls, 0.0, 0.0])))
+
+
+def gait_phase(time_s, initial_contact_s, max_stride_s: float = 2.5) -> np.ndarray:
+    """(N,) stride phase in [0, 1) between consecutive initial contacts; NaN outside strides."""
+    t = np.asarray(time_s, float)
+    ic = np.sort(np.asarray(initial_contact_s, float))
+    out = np.full(t.shape, np.nan)
+    if ic.shape[0] < 2:
+        return out
+    k = np.searchsorted(ic, t, side="right") - 1
+    inside = (k >= 0) & (k < ic.shape[0] - 1)
+    kk = k[inside]
+    T = ic[kk + 1] - ic[kk]
+    ph = (t[inside] - ic[kk]) / T
+    out[inside] = np.where(T <= max_stride_s, ph, np.nan)
+    return out
+
+
+def _phase_basis(ph: np.ndarray, n_harmonics: int) -> np.ndarray:
+    w = 2 * np.pi * ph[:, None] * np.arange(1, n_harmonics + 1)[None, :]
+    return np.concatenate([np.cos(w), np.sin(w)], axis=1)
+
+
+def _phase_template(ph_pre, x_pre, n_harmonics: int = 3):
+    """Least-squares zero-mean Fourier series in the stride phase of ``x_pre`` (K, 3); None
+    when the window does not hold one stride's worth of phases."""
+    ok = np.isfinite(ph_pre) & np.all(np.isfinite(x_pre), axis=1)
+    if ok.sum() < 20 or np.ptp(ph_pre[ok]) < 0.9:
+        return None
+    B = _phase_basis(ph_pre[ok], n_harmonics)
+    B1 = np.column_stack([np.ones(B.shape[0]), B])
+    coef = np.linalg.lstsq(B1, x_pre[ok], rcond=None)[0]
+    return coef[1:]
+
+
+def _walking_direction(t, q_world_thigh, pre, v_pre, window_s: float) -> np.ndarray:
+    """(N, 2) horizontal unit walking direction per row: the thigh's anterior axis (segment
+    y), horizontal, averaged over the trailing ``window_s`` (a stride or two: the hip
+    rotation cancels), turned by its mean angle to ``v_pre`` over the rows ``pre``."""
+    y = quat_rotate(np.asarray(q_world_thigh, float), np.array([0.0, 1.0, 0.0]))[:, :2]
+    y = np.where(np.isfinite(y), y, 0.0)
+    c = np.cumsum(np.vstack([np.zeros((1, 2)), y]), axis=0)
+    lo = np.searchsorted(t, t - window_s)
+    m = c[np.arange(1, t.shape[0] + 1)] - c[lo]
+    yaw_leg = np.arctan2(m[:, 1], m[:, 0])
+    ref = np.arctan2(v_pre[1], v_pre[0])
+    off = np.angle(np.mean(np.exp(1j * (ref - yaw_leg[pre]))))
+    yaw = yaw_leg + off
+    return np.column_stack([np.cos(yaw), np.sin(yaw)])
+
+
+def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, length_m, has_camera, stance,
+                       params: HipGapParams | None = None, phase=None) -> tuple[np.ndarray, np.ndarray]:
+    """Replace the joints inside camera gaps (module docstring).
+
+    Parameters
+    ----------
+    time_s : ndarray (N,)
+        Row times, s (increasing).
+    p_world_joints_m : ndarray (N, 3, 3)
+        Fused hip, knee, ankle (world, m).
+    q_world_thigh, q_world_shank : ndarray (N, 4)
+        Fused segment orientations.
+    length_m : (2,)
+        Thigh and shank lengths, m.
+    has_camera : ndarray (N,) bool
+        The row has camera support (:func:`camera_support`).
+    stance : ndarray (N,) bool
+        The instrumented leg is in stance (:func:`legtrack.kinematics.stance.stance_mask`).
+    params : HipGapParams, optional
+    phase : ndarray (N,), optional
+        Stride phase (:func:`gait_phase`): the hip's stride-locked oscillation before the
+        gap (a 3-harmonic series in the phase) is carried through the gap (held rows: all
+        axes; stance propagation: the height).
+
+    Returns
+    -------
+    p_world_joints_m : ndarray (N, 3, 3)
+        The joints with the gaps bridged (a copy).
+    method : ndarray (N,) int8
+        Per row, the index into :data:`HIP_METHODS`.
+    """
+    p = params or HipGapParams()
+    t = np.asarray(time_s, float)
+    P = np.array(p_world_joints_m, float, copy=True)
+    hip = P[:, 0].copy()
+    cam = np.asarray(has_camera, bool)
+    st = np.asarray(stance, bool)
+    method = np.zeros(t.shape[0], np.int8)
+    N = t.shape[0]
+    finite = np.all(np.isfinite(hip), axis=1)
+    chain = None
+    for i0, i1 in _runs(~cam):
+        if i0 == 0 or t[i1 - 1] - t[i0] < p.min_gap_s:
+            continue
+        a = i0 - 1                                       # last row with the camera
+        pre = (t >= t[a] - p.pre_window_s) & (t <= t[a]) & cam & finite
+        if pre.sum() < 3:
+            continue
+        tp, hp = t[pre], hip[pre]
+        A = np.column_stack([np.ones_like(tp), tp - t[a]])
+        coef = np.linalg.lstsq(A, hp, rcond=None)[0]    # (2, 3): mean at t_a, velocity
+        v_pre = coef[1].copy()
+        v_pre[2] = 0.0
+        mean_pre = hp.mean(axis=0)
+        # far anchor: settle_s after the return, while the camera stays
+        b = None
+        if i1 < N:
+            j = i1
+            while j < N and cam[j] and t[j] - t[i1] < p.settle_s:
+                j += 1
+            if j < N and cam[j] and finite[j]:
+                b = j
+        stop = b if b is not None else N
+        idx = np.arange(a, stop + (1 if b is not None else 0))
+        tt = t[idx] - t[a]
+        speed = float(np.hypot(v_pre[0], v_pre[1]))
+        seg_st = st[idx]
+        overground = speed >= p.inplace_speed_m_s and seg_st.any()
+        if overground:
+            if chain is None:
+                chain = hip_ankle_vector(q_world_thigh, q_world_shank, length_m)
+            u = _walking_direction(t, q_world_thigh, pre, v_pre, p.pre_window_s)
+            prop = np.empty((idx.shape[0], 3))
+            prop[0] = hip[a]
+            prop[:, 2] = mean_pre[2]
+            v = v_pre[:2].copy()
+            st_start, st_disp = None, np.zeros(2)
+            for k in range(1, idx.shape[0]):
+                i = idx[k]
+                dt = t[i] - t[i - 1]
+                if st[i] and st[i - 1] and np.all(np.isfinite(chain[[i - 1, i]])):
+                    d = -(chain[i, :2] - chain[i - 1, :2])
+                    d = (d @ u[i]) * u[i]                # along the walking direction only
+                    if st_start is None:
+                        st_start, st_disp = t[i - 1], np.zeros(2)
+                    st_disp += d
+                else:
+                    if st_start is not None and t[i - 1] - st_start > 0.1:
+                        v = st_disp / (t[i - 1] - st_start)
+                        sp = float(np.hypot(*v))
+                        if sp > p.max_speed_m_s:
+                            v *= p.max_speed_m_s / sp
+                    st_start = None
+                    d = float(np.hypot(*v)) * u[i] * dt
+                prop[k, :2] = prop[k - 1, :2] + d
+            kind = STANCE
+        else:
+            tau = p.hold_tau_s
+            prop = mean_pre[None, :] + v_pre[None, :] * (tau * (1.0 - np.exp(-tt / tau)))[:, None]
+            kind = HELD
+        if phase is not None:
+            ph = np.asarray(phase, float)
+            tmpl = _phase_template(ph[pre], hp - mean_pre)
+            if tmpl is not None:
+                ph_g = ph[idx]
+                osc = np.zeros((idx.shape[0], 3))
+                okp = np.isfinite(ph_g)
+                osc[okp] = _phase_basis(ph_g[okp], tmpl.shape[0] // 2) @ tmpl
+                if kind == STANCE:
+                    osc[:, :2] = 0.0
+                prop = prop + osc
+        # from the last camera hip into the propagation
+        w0 = np.exp(-tt / p.start_blend_s)[:, None]
+        prop = prop + w0 * (hip[a] - prop[0])[None, :]
+        if b is not None:
+            err = hip[b] - prop[-1]
+            prop = prop + (tt / tt[-1])[:, None] * err[None, :]
+        rows = idx[1:-1] if b is not None else idx[1:]
+        shift = prop[1:-1] - hip[rows] if b is not None else prop[1:] - hip[rows]
+        good = np.all(np.isfinite(shift), axis=1)
+        P[rows[good]] += shift[good][:, None, :]
+        method[rows] = np.where(cam[rows], BLEND, kind)
+    return P, method
+
+
+def bridge_fusion(session, result, params: HipGapParams | None = None, event_params=None) -> dict:
+    """:func:`bridge_camera_gaps` on a fusion result of ``session``.
+
+    The camera support comes from the frames the fusion accepted
+    (``result.diagnostics["camera"]``: ``time_s``, ``gate_open``), the stance from the shank
+    gyroscope (:func:`legtrack.kinematics.stance.detect_gait_events`).
+
+    Parameters
+    ----------
+    session : legtrack.io.Session
+    result : legtrack.fusion.FusionResult
+        ``mode="fusion"``.
+    params : HipGapParams, optional
+    event_params : legtrack.kinematics.stance.GaitEventParams, optional
+
+    Returns
+    -------
+    dict
+        ``p_world_joints_m`` (N, 3, 3), ``method`` (N,) int8 (:data:`HIP_METHODS`),
+        ``camera_less`` (N,) bool (made without the camera), ``events``
+        (:class:`~legtrack.kinematics.stance.GaitEvents`), ``stance`` (N,) bool and
+        ``gaps`` (list of ``(start_s, end_s, method name)``).
+    """
+    from .stance import detect_gait_events, sagittal_rate, stance_mask
+    p = params or HipGapParams()
+    cfg = session.config
+    rec = session.imu["shank"]
+    rate = sagittal_rate(rec.gyr_rad_s, cfg.imus["shank"].q_segment_sensor, cfg.subject.side)
+    events = detect_gait_events(rec.time_s, rate, event_params)
+    t = np.asarray(result.time_s, float)
+    stance = stance_mask(t, events)
+    cam_diag = (result.diagnostics or {}).get("camera") or {}
+    tc = np.asarray(cam_diag.get("time_s", np.zeros(0)), float)
+    ok = np.asarray(cam_diag.get("gate_open", np.zeros(0, bool)), bool)
+    has_cam = camera_support(t, tc[ok] if ok.shape == tc.shape else tc, p.camera_support_s)
+    joints, method = bridge_camera_gaps(t, result.p_world_joints_m, result.q_world_thigh, result.q_world_shank,
+                                        (cfg.subject.thigh_length_m, cfg.subject.shank_length_m), has_cam,
+                                        stance, p, phase=gait_phase(t, events.initial_contact_s))
+    gaps = []
+    for i0, i1 in _runs(method != CAMERA):
+        kinds = [HIP_METHODS[k] for k in np.unique(method[i0:i1]) if k != BLEND]
+        gaps.append((float(t[i0]), float(t[i1 - 1]), "+".join(kinds) or "blend"))
+    return {"p_world_joints_m": joints, "method": method, "camera_less": (method == STANCE) | (method == HELD),
+            "events": events, "stance": stance, "gaps": gaps}
