@@ -8,6 +8,9 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``angles_<mode>.csv``: hip and knee flexion (deg; :mod:`legtrack.kinematics.angles`);
 - ``joints_<mode>.trc``: the joint centres for OpenSim (m);
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
+- fusion: the joints bridged through camera gaps (:mod:`legtrack.kinematics.hip_gap`),
+  ``fusion_flags_fusion.csv`` with the per-row ``hip_method`` and ``camera_less`` columns,
+  and ``gait_events.csv`` (:mod:`legtrack.kinematics.stance`);
 
 and ``run.json`` (versions, parameters, session hash, timings, hip source, warnings).
 Every file is written into a staging folder inside ``out_dir`` and moved into place with
@@ -325,6 +328,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 res.write(stage.dir, step)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
+                gaps: dict = {}
+                if step == "fusion":            # the hip through camera gaps, gait events
+                    from .kinematics.hip_gap import write_bridged
+                    p, gaps = write_bridged(stage.dir, session, res)
                 if not (stage.dir / f"orientations_{step}.csv").is_file():
                     write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
                                         res.q_world_shank)
@@ -338,6 +345,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                       "diagnostics": _diag_summary(getattr(res, "diagnostics", None)),
                                       "timings_s": _plain(getattr(res, "timings_s", {})),
                                       "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
+                run["modes"][step].update(gaps)
                 mnt = _mount_summary(getattr(res, "diagnostics", None))
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt

@@ -327,3 +327,41 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         gaps.append((float(t[i0]), float(t[i1 - 1]), "+".join(kinds) or "blend"))
     return {"p_world_joints_m": joints, "method": method, "camera_less": (method == STANCE) | (method == HELD),
             "events": events, "stance": stance, "gaps": gaps}
+
+
+def write_bridged(out_dir, session, result, params: HipGapParams | None = None) -> tuple[np.ndarray, dict]:
+    """Bridge a fusion result's camera gaps and write what changes into ``out_dir``.
+
+    Writes ``joints_<mode>.csv`` (the bridged joints, same columns), ``gait_events.csv``
+    and, when the result has per-row flags, ``fusion_flags_<mode>.csv`` again with two
+    more columns: ``hip_method`` (index into :data:`HIP_METHODS`) and ``camera_less``
+    (1: the row's joints were made without the camera). All atomically.
+
+    Returns
+    -------
+    p_world_joints_m : ndarray (N, 3, 3)
+    summary : dict
+        For ``run.json``: ``camera_gaps`` (``[{"start_s", "end_s", "method"}]``),
+        ``camera_less_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
+    """
+    from pathlib import Path
+
+    from ..io.csvio import write_numeric_csv
+    from ..io.results import write_joints_csv
+    from .stance import gait_parameters, write_gait_events_csv
+    out = Path(out_dir)
+    br = bridge_fusion(session, result, params)
+    mode = result.mode
+    t = np.asarray(result.time_s, float)
+    write_joints_csv(out / f"joints_{mode}.csv", t, br["p_world_joints_m"])
+    write_gait_events_csv(out / "gait_events.csv", br["events"])
+    if result.flags is not None:
+        from ..fusion import FLAG_NAMES
+        fl = np.asarray(result.flags, np.int64)
+        bits = (fl[:, None] >> np.arange(len(FLAG_NAMES))[None, :]) & 1
+        write_numeric_csv(out / f"fusion_flags_{mode}.csv", ("time_s", "flags") + FLAG_NAMES + ("hip_method", "camera_less"),
+                          np.column_stack([t, fl, bits, br["method"], br["camera_less"].astype(int)]),
+                          int_columns=tuple(range(1, 4 + len(FLAG_NAMES))))
+    summary = {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in br["gaps"]],
+               "camera_less_rows": int(br["camera_less"].sum()), "gait": gait_parameters(br["events"])}
+    return br["p_world_joints_m"], summary
