@@ -128,6 +128,33 @@ def _session_summary(session, run: dict) -> str:
                                f"{html.escape(str(b))}</td></tr>" for a, b in rows) + "</table>"
 
 
+def _gait_table(run: dict) -> str:
+    """The fusion's gait parameters (``run.json`` modes.fusion.gait) and camera gaps as HTML; "" without them."""
+    info = (run or {}).get("modes", {}).get("fusion", {}) if isinstance((run or {}).get("modes"), dict) else {}
+    g = info.get("gait") if isinstance(info, dict) else None
+    if not isinstance(g, dict):
+        return ""
+    names = (("stride_time_s", "Stride time (s)"), ("stance_time_s", "Stance time (s)"),
+             ("swing_time_s", "Swing time (s)"), ("stance_percent", "Stance (% of stride)"),
+             ("cadence_steps_min", "Cadence (steps/min)"))
+    rows = ["<table><tr><th>Parameter</th><th>mean</th><th>sd</th><th>CV (%)</th></tr>"]
+    for key, label in names:
+        v = g.get(key)
+        if isinstance(v, dict):
+            cv = v.get("cv_percent")
+            rows.append(f"<tr><td>{label}</td><td>{v['mean']:.3f}</td><td>{v['sd']:.3f}</td>"
+                        f"<td>{'-' if cv is None else f'{cv:.1f}'}</td></tr>")
+    rows.append("</table>")
+    txt = (f"<p class='small'>Instrumented leg, from the shank gyroscope (gait_events.csv): "
+           f"{g.get('strides', 0)} strides, {g.get('initial_contacts', 0)} initial contacts, "
+           f"{g.get('toe_offs', 0)} toe-offs. Cadence counts two steps per stride.</p>")
+    gaps = info.get("camera_gaps") or []
+    if gaps:
+        txt += "<p class='small'>Estimated without the camera (shaded in the joint plots): " + html.escape("; ".join(
+            f"{d['start_s']:.2f}-{d['end_s']:.2f} s ({d['method']})" for d in gaps if isinstance(d, dict))) + "</p>"
+    return txt + "".join(rows)
+
+
 def write_report(results_dir, session_dir=None, evaluate_if_missing: bool = True, progress: bool = False) -> Path:
     """Write ``report.html`` (and ``plots/*.png``) into ``results_dir``.
 
@@ -181,6 +208,9 @@ def write_report(results_dir, session_dir=None, evaluate_if_missing: bool = True
         parts.append("<h2>Evaluation against the reference</h2>" + markdown_to_html(md, shift=1))
     else:
         parts.append("<h2>Evaluation</h2><p>No reference in the session: no error tables.</p>")
+    gait = _gait_table(run)
+    if gait:
+        parts.append("<h2>Gait events and spatio-temporal parameters</h2>" + gait)
     captions = {
         "acceleration": "IMU acceleration magnitude and the gate band in which the accelerometer corrects the "
                         "orientation (paper Figures 5 and 9).",

@@ -64,6 +64,8 @@ class PlotData:
     acc_gate_m_s2: float | None = None
     diagnostics: dict = field(default_factory=dict)
     moving_start_s: float | None = None
+    camera_less: dict = field(default_factory=dict)
+    gait_events: object = None
 
     @property
     def q_world_camera(self):
@@ -112,7 +114,43 @@ def load_plot_data(session, results_dir, run: dict | None = None) -> PlotData:
             moving = json.loads(ev.read_text(encoding="utf-8")).get("moving_start_s")
         except (ValueError, UnicodeDecodeError):
             moving = None
-    return PlotData(session, results, ref_t, ref_w, hip, gate, diags, moving)
+    camera_less = {}
+    for m in results:
+        fp = results_dir / f"fusion_flags_{m}.csv"
+        if fp.is_file():
+            try:
+                lines = fp.read_text(encoding="utf-8").splitlines()
+                cols = lines[0].split(",")
+                if "camera_less" in cols:
+                    k = cols.index("camera_less")
+                    a = np.array([[float(r.split(",")[0]), float(r.split(",")[k])] for r in lines[1:] if r])
+                    camera_less[m] = (a[:, 0], a[:, 1] > 0.5)
+            except (OSError, ValueError, IndexError):
+                pass
+    events = None
+    if (results_dir / "gait_events.csv").is_file():
+        from ..kinematics.stance import read_gait_events_csv
+        try:
+            events = read_gait_events_csv(results_dir / "gait_events.csv")
+        except (OSError, ValueError):
+            events = None
+    return PlotData(session, results, ref_t, ref_w, hip, gate, diags, moving, camera_less, events)
+
+
+def mark_gaps_and_events(ax, data: PlotData, mode: str) -> None:
+    """Shade the stretches estimated without the camera (``camera_less``) and draw the
+    gait events (initial contact: solid, toe-off: dotted) on a time axis."""
+    if mode in data.camera_less:
+        t, m = data.camera_less[mode]
+        e = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+        for a, b in zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1)):
+            ax.axvspan(t[a], t[b - 1], color="0.6", alpha=0.25, lw=0)
+    ev = data.gait_events
+    if ev is not None and mode != "camera":
+        for x in ev.initial_contact_s:
+            ax.axvline(x, color="tab:green", lw=0.6, alpha=0.6)
+        for x in ev.toe_off_s:
+            ax.axvline(x, color="tab:red", lw=0.6, alpha=0.6, ls=":")
 
 
 def time_window(data: PlotData, t: np.ndarray, window_s: float | None) -> tuple[float, float]:
@@ -127,6 +165,9 @@ def time_window(data: PlotData, t: np.ndarray, window_s: float | None) -> tuple[
 
 def plot_joints(data: PlotData, mode: str, path, window_s: float | None = 8.0) -> Path:
     """Each joint's X, Y, Z (camera frame, m) over time for ``mode``, with the reference (paper Figs 6-8).
+
+    Stretches estimated without the camera are shaded grey; initial contacts (green) and
+    toe-offs (red, dotted) of the instrumented leg are drawn (:func:`mark_gaps_and_events`).
 
     Long trials are shown over ``window_s`` seconds from just before the motion starts
     (the whole trial's errors are in :func:`plot_errors`); None shows everything.
@@ -147,6 +188,7 @@ def plot_joints(data: PlotData, mode: str, path, window_s: float | None = 8.0) -
                 ax.plot(data.ref_time_s, rc[:, k, idx], label="reference", **REF_STYLE)
             ax.plot(t, pc[:, k, idx], color=color, lw=1.0, label=mode,
                     marker="." if mode == "camera" else None, ms=3)
+            mark_gaps_and_events(ax, data, mode)
             ax.set_xlim(tw0, tw1)
             if idx == 1:
                 ax.invert_yaxis()
