@@ -1,0 +1,192 @@
+"""Bench: the hip through 10 s of marker loss and the shank-gyroscope gait events.
+
+Over ``--seeds`` simulated sessions each (camera measurements synthesised from the truth,
+no rendering: the markers are hidden by the simulator's marker loss and by the field of
+view exactly as in the video):
+
+- walking in place, 34 s, markers lost 12-22 s: knee and ankle 3D RMSE inside the gap
+  (target <= 5 cm), and the error 1-1.5 s after the return against the session's normal
+  error (RMSE with the camera before the gap; target <= 1.2x);
+- overground walking at a speed drawn in 0.8-1.6 m/s, markers lost 7-17 s (the subject
+  then walks out of the wide-angle view: no far anchor, the propagation is causal): hip
+  horizontal drift, max over the gap / distance walked in it (target <= 5 %);
+- gait events on walking in place, overground walking and running (clean and lab):
+  median |timing error| of initial contact and toe-off (target <= 20 ms), missed and
+  extra events; standing: no event, no stance.
+
+Run: ``PYTHONPATH=src python bench/gait_hip.py --seeds 10 --out bench/gait_hip_results.json``
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _fusion(path, seed):
+    from legtrack.fusion import FusionGeometry, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    tr, s = read_truth(path), read_session(path)
+    cj = synthesize_camera_joints(tr, seed=seed)
+    c = tr.camera
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=c.q_world_camera,
+                              p_world_camera_m=c.p_world_camera_m)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    return tr, s, res
+
+
+def _rmse(e):
+    return np.sqrt(np.nanmean(e ** 2, axis=0))
+
+
+def inplace(seed, tmp, realism):
+    from legtrack.kinematics.hip_gap import bridge_fusion
+    from legtrack.simulate import simulate_session
+    g0, g1 = 12.0, 22.0
+    out = simulate_session(Path(tmp) / f"inplace{seed}", "walk", seed=seed, duration_s=34.0, realism=realism,
+                           render_video=False, marker_loss_s=((g0, g1),))
+    tr, s, res = _fusion(out, seed)
+    br = bridge_fusion(s, res)
+    t = res.time_s
+    pt = tr.interp("p_world_joints_m", t)
+    e = np.linalg.norm(br["p_world_joints_m"] - pt, axis=-1) * 100
+    e_f = np.linalg.norm(res.p_world_joints_m - pt, axis=-1) * 100
+    normal = _rmse(e[(t >= tr.static_s + 1) & (t < g0)])
+    post = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 1.5)])
+    gap = (t >= g0) & (t < g1)
+    return {"seed": seed, "gap_rmse_cm": _rmse(e[gap]).tolist(), "gap_rmse_fused_only_cm": _rmse(e_f[gap]).tolist(),
+            "normal_rmse_cm": normal.tolist(), "post_1s_rmse_cm": post.tolist(),
+            "post_ratio": (post / normal).tolist(), "flagged_rows": int(br["camera_less"].sum()),
+            "gap_rows": int(gap.sum()), "flagged_outside_gap": int((br["camera_less"] & ~((t >= g0 - 0.2) & (t < g1 + 0.2))).sum())}
+
+
+def overground(seed, tmp, realism):
+    from legtrack.kinematics.hip_gap import bridge_fusion
+    from legtrack.simulate import simulate_session
+    v = float(np.random.default_rng(1000 + seed).uniform(0.8, 1.6))
+    g0, g1 = 7.0, 17.0
+    out = simulate_session(Path(tmp) / f"over{seed}", "walk", seed=seed, duration_s=18.0, realism=realism,
+                           render_video=False, marker_loss_s=((g0, g1),), overground_speed_m_s=v,
+                           camera_distance_m=4.0, fx_px=300.0, fy_px=300.0, camera_look_ahead_m=3.0,
+                           distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
+    tr, s, res = _fusion(out, seed)
+    br = bridge_fusion(s, res)
+    t = res.time_s
+    pt = tr.interp("p_world_joints_m", t)
+    gap = (t >= g0) & (t < g1)
+    d = np.linalg.norm((br["p_world_joints_m"][:, 0] - pt[:, 0])[:, :2], axis=1)
+    df = np.linalg.norm((res.p_world_joints_m[:, 0] - pt[:, 0])[:, :2], axis=1)
+    dist = float(np.linalg.norm(pt[gap][-1, 0, :2] - pt[gap][0, 0, :2]))
+    return {"seed": seed, "speed_m_s": v, "distance_m": dist, "drift_max_percent": 100 * float(d[gap].max()) / dist,
+            "drift_end_percent": 100 * float(d[gap][-1]) / dist,
+            "drift_fused_only_percent": 100 * float(df[gap].max()) / dist,
+            "methods": sorted({m for _, _, m in br["gaps"]})}
+
+
+def events(seed, tmp, scenario, realism, **kw):
+    from legtrack.io import read_session
+    from legtrack.kinematics.stance import detect_gait_events, sagittal_rate, stance_mask
+    from legtrack.simulate import read_truth, simulate_session
+    out = simulate_session(Path(tmp) / f"ev{scenario}{seed}", scenario, seed=seed, duration_s=20.0, realism=realism,
+                           render_video=False, **kw)
+    tr, s = read_truth(out), read_session(out)
+    r = s.imu["shank"]
+    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
+                                                     s.config.subject.side))
+    t_full = tr.static_s + tr.params["ramp_s"]
+    lo, hi = t_full + 0.3, float(r.time_s[-1]) - 0.3      # events near the window edges may belong to either side
+    res = {"seed": seed}
+    for name, est, true in (("ic", ev.initial_contact_s, tr.initial_contact_s), ("to", ev.toe_off_s, tr.toe_off_s)):
+        true_w = true[(true >= lo) & (true <= hi)]
+        est_w = est[(est >= lo - 0.15) & (est <= hi + 0.15)]
+        err, used = [], set()
+        for x in true_w:
+            if est_w.shape[0]:
+                k = int(np.argmin(np.abs(est_w - x)))
+                if abs(est_w[k] - x) < 0.15 and k not in used:
+                    err.append(est_w[k] - x)
+                    used.add(k)
+        est_in = est[(est >= lo) & (est <= hi)]
+        res[name] = {"true": int(true_w.shape[0]), "matched": len(err), "missed": int(true_w.shape[0] - len(err)),
+                     "extra": int(max(0, est_in.shape[0] - len(err))), "err_ms": [1e3 * x for x in err]}
+    if scenario == "static":
+        res["stance_rows"] = int(stance_mask(r.time_s, ev).sum())
+        res["events"] = int(len(ev.initial_contact_s) + len(ev.toe_off_s))
+    return res
+
+
+def _summ_events(rows):
+    out = {}
+    for name in ("ic", "to"):
+        err = np.concatenate([np.abs(r[name]["err_ms"]) for r in rows if r[name]["err_ms"]] or [np.zeros(0)])
+        sig = np.concatenate([r[name]["err_ms"] for r in rows if r[name]["err_ms"]] or [np.zeros(0)])
+        out[name] = {"median_abs_ms": float(np.median(err)) if err.size else None,
+                     "p95_abs_ms": float(np.percentile(err, 95)) if err.size else None,
+                     "mean_ms": float(np.mean(sig)) if sig.size else None,
+                     "true": sum(r[name]["true"] for r in rows), "missed": sum(r[name]["missed"] for r in rows),
+                     "extra": sum(r[name]["extra"] for r in rows)}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--realism", default="clean", choices=("clean", "lab"))
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--only", default="inplace,overground,events")
+    a = ap.parse_args(argv)
+    only = set(a.only.split(","))
+    seeds = list(range(1, a.seeds + 1))
+    report: dict = {"seeds": seeds, "realism": a.realism}
+    tic = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        if "inplace" in only:
+            rows = [inplace(s, tmp, a.realism) for s in seeds]
+            g = np.array([r["gap_rmse_cm"] for r in rows])
+            pr = np.array([r["post_ratio"] for r in rows])
+            report["inplace"] = {"rows": rows, "gap_rmse_cm_mean": g.mean(0).tolist(), "gap_rmse_cm_max": g.max(0).tolist(),
+                                 "post_ratio_max": pr.max(0).tolist(), "post_ratio_median": np.median(pr, 0).tolist()}
+            print("in place: gap RMSE hip/knee/ankle cm mean", np.round(g.mean(0), 2), "max", np.round(g.max(0), 2),
+                  "| post/normal median", np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), flush=True)
+        if "overground" in only:
+            rows = [overground(s, tmp, a.realism) for s in seeds]
+            d = np.array([r["drift_max_percent"] for r in rows])
+            report["overground"] = {"rows": rows, "drift_max_percent_median": float(np.median(d)),
+                                    "drift_max_percent_max": float(d.max())}
+            print("overground: hip drift % of distance (max over gap): median %.2f max %.2f; speeds %s" % (
+                np.median(d), d.max(), [round(r["speed_m_s"], 2) for r in rows]), flush=True)
+        if "events" in only:
+            report["events"] = {}
+            for label, scen, kw in (("walk_in_place", "walk", {}), ("walk_overground", "walk", {"overground": True}),
+                                    ("run", "run", {}), ("static", "static", {})):
+                rows = []
+                for s in seeds:
+                    k = dict(kw)
+                    if k.pop("overground", False):
+                        k["overground_speed_m_s"] = float(np.random.default_rng(2000 + s).uniform(0.8, 1.6))
+                    rows.append(events(s, tmp, scen, a.realism, **k))
+                summ = _summ_events(rows)
+                if scen == "static":
+                    summ["events"] = sum(r["events"] for r in rows)
+                    summ["stance_rows"] = sum(r["stance_rows"] for r in rows)
+                report["events"][label] = summ
+                print(label, json.dumps(summ), flush=True)
+    report["elapsed_s"] = time.time() - tic
+    if a.out:
+        Path(a.out).write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+    sys.exit(main())

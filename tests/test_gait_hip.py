@@ -1,0 +1,155 @@
+"""Gait events from the shank gyroscope and the hip through camera gaps (simulator ground truth)."""
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+
+from legtrack.kinematics.hip_gap import (BLEND, CAMERA, HELD, STANCE, bridge_camera_gaps, bridge_fusion,
+                                         camera_support, gait_phase)
+from legtrack.kinematics.stance import (GaitEvents, detect_gait_events, gait_parameters, read_gait_events_csv,
+                                        sagittal_rate, stance_mask, write_gait_events_csv)
+
+
+def _events(path):
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth
+    tr, s = read_truth(path), read_session(path)
+    r = s.imu["shank"]
+    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
+                                                     s.config.subject.side))
+    return tr, s, ev
+
+
+def _errors_ms(est, true, lo, hi):
+    true = true[(true >= lo) & (true <= hi)]
+    est = est[(est >= lo - 0.15) & (est <= hi + 0.15)]
+    return np.array([1e3 * (est[np.argmin(np.abs(est - x))] - x) for x in true]), true.shape[0], \
+        int(((est >= lo) & (est <= hi)).sum())
+
+
+@pytest.mark.parametrize("scenario", ["walk", "run"])
+def test_gait_events_match_the_true_contacts(simulated, scenario):
+    path = simulated(scenario, duration_s=9.0, seed=3, render_video=False, static_s=1.0)
+    tr, _, ev = _events(path)
+    lo, hi = tr.static_s + 1.3, 8.7
+    for est, true in ((ev.initial_contact_s, tr.initial_contact_s), (ev.toe_off_s, tr.toe_off_s)):
+        err, n_true, n_est = _errors_ms(est, true, lo, hi)
+        assert n_true >= 4
+        assert n_est == n_true                       # none missed, none extra
+        assert np.median(np.abs(err)) <= 20.0
+
+
+def test_standing_has_no_events_and_no_stance(simulated):
+    path = simulated("static", duration_s=6.0, seed=2, render_video=False, sway_m=0.003)
+    tr, s, ev = _events(path)
+    assert ev.initial_contact_s.size == 0 and ev.toe_off_s.size == 0
+    assert not stance_mask(s.imu["shank"].time_s, ev).any()
+
+
+def test_gait_parameters_and_events_file(tmp_path):
+    ic = np.array([1.0, 2.1, 3.1, 4.3])
+    to = np.array([1.6, 2.75, 3.7, 4.9])
+    g = gait_parameters(GaitEvents(ic, to))
+    T = np.diff(ic)
+    S = to[:3] - ic[:3]
+    assert g["strides"] == 3
+    assert g["stride_time_s"]["mean"] == pytest.approx(T.mean())
+    assert g["stride_time_s"]["sd"] == pytest.approx(np.std(T, ddof=1))
+    assert g["stance_percent"]["mean"] == pytest.approx(np.mean(100 * S / T))
+    assert g["cadence_steps_min"]["mean"] == pytest.approx(np.mean(120 / T))
+    write_gait_events_csv(tmp_path / "gait_events.csv", GaitEvents(ic, to))
+    back = read_gait_events_csv(tmp_path / "gait_events.csv")
+    np.testing.assert_allclose(back.initial_contact_s, ic, atol=1e-4)
+    np.testing.assert_allclose(back.toe_off_s, to, atol=1e-4)
+    lines = (tmp_path / "gait_events.csv").read_text().splitlines()
+    assert lines[0] == "time_s,event,stride" and lines[-1].endswith("toe_off,")   # after the last stride
+
+
+def test_stance_propagation_follows_a_planted_foot():
+    """An inverted pendulum of length 0.9 m over a foot planted for 60 % of each 1 s stride,
+    the hip advancing at 1.2 m/s: bridged from the stance kinematics alone (no far anchor),
+    the horizontal drift stays within 1 % of the distance; the fusion's own wander is gone."""
+    from legtrack.rotations import quat_from_two_vectors
+    dt, v, L = 0.01, 1.2, 0.9
+    t = np.arange(0, 14, dt)
+    k = np.floor(t)                                    # stride index; stance from k to k + 0.6
+    a_x = v * (k + 0.3)                                # the planted ankle, mid-stance under the hip
+    hip = np.column_stack([v * t, np.zeros_like(t), np.zeros_like(t)])
+    dx = hip[:, 0] - a_x
+    vec = np.column_stack([-dx, np.zeros_like(t), np.sqrt(L ** 2 - dx ** 2)])    # hip -> ankle, length L
+    hip[:, 2] = -vec[:, 2]
+    q_th = quat_from_two_vectors(np.broadcast_to([-1.0, 0.0, 0.0], vec.shape), vec / L)
+    joints = np.stack([hip, hip + 0.5 * vec, hip + vec], axis=1)
+    fused = joints + np.array([0.0, 0.3, 0.0]) * np.clip(t - 5, 0, None)[:, None, None]   # a wandering fusion
+    cam = t < 5.0
+    st = (t - k) < 0.6
+    out, method = bridge_camera_gaps(t, fused, q_th, q_th, (L, 0.0), cam, st)
+    gap = ~cam
+    assert set(np.unique(method[gap])) == {STANCE} and np.all(method[cam] == CAMERA)
+    drift = np.linalg.norm(out[gap, 0, :2] - hip[gap, :2], axis=1)
+    assert drift.max() < 0.01 * v * (t[-1] - 5.0)
+    assert np.linalg.norm(fused[gap, 0, :2] - hip[gap, :2], axis=1).max() > 2.0
+
+
+def test_held_hip_meets_the_camera_without_a_jump():
+    t = np.arange(0, 12, 0.01)
+    hip = np.column_stack([0.02 * np.sin(2 * np.pi * t), np.zeros_like(t), np.full_like(t, -0.9)])
+    joints = np.stack([hip, hip + [0, 0, 0.4], hip + [0, 0, 0.8]], axis=1)
+    fused = joints.copy()
+    cam = (t < 4) | (t >= 9)
+    fused[~cam] += np.linspace(0, 0.5, (~cam).sum())[:, None, None]     # the wander to remove
+    q = np.tile([1.0, 0, 0, 0], (t.shape[0], 1))
+    ph = np.mod(t, 1.0)
+    out, method = bridge_camera_gaps(t, fused, q, q, (0.4, 0.4), cam, np.zeros_like(cam), phase=ph)
+    gap = ~cam
+    assert np.all(method[gap] == HELD) and np.any(method == BLEND)
+    err = np.linalg.norm(out[gap] - joints[gap], axis=-1)
+    assert err.max() < 0.01                                              # the stride-locked swing is kept
+    step = np.linalg.norm(np.diff(out[:, 0], axis=0), axis=1)
+    assert step.max() < 0.01                                            # no jump anywhere (1 cm in 10 ms)
+    np.testing.assert_allclose(gait_phase(np.array([0.5, 1.25]), np.array([0.0, 1.0, 1.5])), [0.5, 0.5])
+    assert camera_support(np.array([0.0, 0.5]), np.array([0.05]), 0.1).tolist() == [True, False]
+
+
+def test_walking_in_place_through_marker_loss(simulated):
+    from legtrack.fusion import FusionGeometry, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("walk", duration_s=14.0, seed=4, render_video=False, static_s=1.0, marker_loss_s=((6.0, 10.0),))
+    tr, s = read_truth(path), read_session(path)
+    assert np.all(tr.not_visible_reason[(tr.frame_true_time_s >= 6.0) & (tr.frame_true_time_s < 10.0)] == 4)
+    cj = synthesize_camera_joints(tr, seed=4)
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    br = bridge_fusion(s, res)
+    t = res.time_s
+    gap = (t >= 6.2) & (t < 9.85)       # rows within 0.1 s of a frame have the camera
+    assert br["camera_less"][gap].all() and not br["camera_less"][(t < 5.9) | (t > 10.6)].any()
+    pt = tr.interp("p_world_joints_m", t)
+    e = np.linalg.norm(br["p_world_joints_m"] - pt, axis=-1)[gap]
+    e0 = np.linalg.norm(res.p_world_joints_m - pt, axis=-1)[gap]
+    rmse = np.sqrt(np.mean(e ** 2, axis=0))
+    assert np.all(rmse[1:] <= 0.05) and np.sqrt(np.mean(e0[:, 2] ** 2)) > rmse[2]
+
+
+def test_overground_simulation_walks_with_a_planted_stance_foot(simulated):
+    from legtrack.simulate import read_truth
+    path = simulated("walk", duration_s=9.0, seed=5, render_video=False, static_s=1.0, overground_speed_m_s=1.3)
+    tr = read_truth(path)
+    t = tr.time_s
+    hip = tr.p_world_joints_m[:, 0]
+    m = (t >= 4.0) & (t <= 8.0)
+    speed = np.linalg.norm(hip[m][-1, :2] - hip[m][0, :2]) / (t[m][-1] - t[m][0])
+    assert speed == pytest.approx(1.3, rel=0.05)
+    ic, to = tr.initial_contact_s, tr.toe_off_s
+    ankle = tr.p_world_joints_m[:, 2, :2]
+    for a in ic[ic > 3.0][:3]:                        # over each stance the ankle ends where it started
+        b = to[to > a][0]
+        moved = np.linalg.norm(ankle[np.searchsorted(t, b)] - ankle[np.searchsorted(t, a)])
+        assert moved < 0.1
