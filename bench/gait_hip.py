@@ -163,7 +163,7 @@ def main(argv=None) -> int:
             d = np.array([r["drift_max_percent"] for r in rows])
             report["overground"] = {"rows": rows, "drift_max_percent_median": float(np.median(d)),
                                     "drift_max_percent_max": float(d.max())}
-            print("overground: hip drift % of distance (max over gap): median %.2f max %.2f; speeds %s" % (
+            print("overground: hip drift %% of distance (max over gap): median %.2f max %.2f; speeds %s" % (
                 np.median(d), d.max(), [round(r["speed_m_s"], 2) for r in rows]), flush=True)
         if "events" in only:
             report["events"] = {}

@@ -21,6 +21,12 @@ def register(subparsers) -> None:
     p.add_argument("--heading-deg", type=float, default=None, metavar="D", help="subject heading from north (deg)")
     p.add_argument("--side", choices=("right", "left"), default=None, help="instrumented leg (default right)")
     p.add_argument("--static-s", type=float, default=None, metavar="S", help="standing time at the start (s)")
+    p.add_argument("--marker-loss", action="append", default=None, metavar="START:END",
+                   help="hide every marker from START to END seconds (video and truth); repeatable")
+    p.add_argument("--overground", default=None, metavar="M_S",
+                   help="walk overground at this speed (m/s), or 'random' (0.8-1.6 m/s from the seed)")
+    p.add_argument("--camera-look-ahead", type=float, default=None, metavar="M",
+                   help="aim the camera this far ahead of the standing hip along the heading (m)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +46,32 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None:
             kw[key] = v
+    if args.marker_loss:
+        loss = []
+        for text in args.marker_loss:
+            try:
+                a, b = (float(x) for x in text.split(":"))
+            except ValueError:
+                raise UsageError(f"--marker-loss {text!r}: expected START:END in seconds, e.g. 12:22") from None
+            if not b > a:
+                raise UsageError(f"--marker-loss {text!r}: END must be after START")
+            loss.append((a, b))
+        kw["marker_loss_s"] = tuple(loss)
+    if args.overground is not None:
+        if args.scenario != "walk":
+            raise UsageError("--overground applies to the walk scenario")
+        if args.overground == "random":
+            import numpy as np
+            kw["overground_speed_m_s"] = float(np.random.default_rng([args.seed, 1]).uniform(0.8, 1.6))
+        else:
+            try:
+                kw["overground_speed_m_s"] = float(args.overground)
+            except ValueError:
+                raise UsageError(f"--overground {args.overground!r}: expected a speed in m/s or 'random'") from None
+            if not 0.3 <= kw["overground_speed_m_s"] <= 3.0:
+                raise UsageError(f"--overground must be between 0.3 and 3.0 m/s, got {args.overground}")
+    if args.camera_look_ahead is not None:
+        kw["camera_look_ahead_m"] = args.camera_look_ahead
     for key in ("thigh_length_m", "shank_length_m"):
         if key in kw and not 0.1 <= kw[key] <= 1.0:
             raise UsageError(f"--{key[:-2].replace('_', '-')} must be between 0.1 and 1.0 m, got {kw[key]}")
