@@ -331,7 +331,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 gaps: dict = {}
                 if step == "fusion":            # the hip through camera gaps, gait events
                     from .kinematics.hip_gap import write_bridged
-                    p, gaps = write_bridged(stage.dir, session, res)
+                    p, gaps = write_bridged(stage.dir, session, res, step)
                 if not (stage.dir / f"orientations_{step}.csv").is_file():
                     write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
                                         res.q_world_shank)

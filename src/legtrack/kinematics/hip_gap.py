@@ -329,7 +329,8 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
             "events": events, "stance": stance, "gaps": gaps}
 
 
-def write_bridged(out_dir, session, result, params: HipGapParams | None = None) -> tuple[np.ndarray, dict]:
+def write_bridged(out_dir, session, result, mode: str = "fusion",
+                  params: HipGapParams | None = None) -> tuple[np.ndarray, dict]:
     """Bridge a fusion result's camera gaps and write what changes into ``out_dir``.
 
     Writes ``joints_<mode>.csv`` (the bridged joints, same columns), ``gait_events.csv``
@@ -351,11 +352,10 @@ def write_bridged(out_dir, session, result, params: HipGapParams | None = None) 
     from .stance import gait_parameters, write_gait_events_csv
     out = Path(out_dir)
     br = bridge_fusion(session, result, params)
-    mode = result.mode
     t = np.asarray(result.time_s, float)
     write_joints_csv(out / f"joints_{mode}.csv", t, br["p_world_joints_m"])
     write_gait_events_csv(out / "gait_events.csv", br["events"])
-    if result.flags is not None:
+    if getattr(result, "flags", None) is not None:
         from ..fusion import FLAG_NAMES
         fl = np.asarray(result.flags, np.int64)
         bits = (fl[:, None] >> np.arange(len(FLAG_NAMES))[None, :]) & 1
