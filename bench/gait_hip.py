@@ -63,10 +63,14 @@ def inplace(seed, tmp, realism):
     e_f = np.linalg.norm(res.p_world_joints_m - pt, axis=-1) * 100
     normal = _rmse(e[(t >= tr.static_s + 1) & (t < g0)])
     post = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 1.5)])
+    post_stride = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 2.2)])     # one stride from 1 s after the return
+    normal_f = _rmse(e_f[(t >= tr.static_s + 1) & (t < g0)])
+    post_f = _rmse(e_f[(t >= g1 + 1.0) & (t < g1 + 1.5)])
     gap = (t >= g0) & (t < g1)
     return {"seed": seed, "gap_rmse_cm": _rmse(e[gap]).tolist(), "gap_rmse_fused_only_cm": _rmse(e_f[gap]).tolist(),
             "normal_rmse_cm": normal.tolist(), "post_1s_rmse_cm": post.tolist(),
-            "post_ratio": (post / normal).tolist(), "flagged_rows": int(br["camera_less"].sum()),
+            "post_ratio": (post / normal).tolist(), "post_stride_ratio": (post_stride / normal).tolist(),
+            "post_ratio_fused_only": (post_f / normal_f).tolist(), "flagged_rows": int(br["camera_less"].sum()),
             "gap_rows": int(gap.sum()), "flagged_outside_gap": int((br["camera_less"] & ~((t >= g0 - 0.2) & (t < g1 + 0.2))).sum())}
 
 
@@ -107,18 +111,21 @@ def events(seed, tmp, scenario, realism, **kw):
     lo, hi = t_full + 0.3, float(r.time_s[-1]) - 0.3      # events near the window edges may belong to either side
     res = {"seed": seed}
     for name, est, true in (("ic", ev.initial_contact_s, tr.initial_contact_s), ("to", ev.toe_off_s, tr.toe_off_s)):
+        # every true event in [lo, hi] is matched to the nearest estimate within 0.15 s (each
+        # estimate once); an estimate in [lo + 0.15, hi - 0.15] with no true event within
+        # 0.15 s is extra (the margins keep events near the window edges out of both counts)
         true_w = true[(true >= lo) & (true <= hi)]
-        est_w = est[(est >= lo - 0.15) & (est <= hi + 0.15)]
         err, used = [], set()
         for x in true_w:
-            if est_w.shape[0]:
-                k = int(np.argmin(np.abs(est_w - x)))
-                if abs(est_w[k] - x) < 0.15 and k not in used:
-                    err.append(est_w[k] - x)
+            if est.shape[0]:
+                k = int(np.argmin(np.abs(est - x)))
+                if abs(est[k] - x) < 0.15 and k not in used:
+                    err.append(est[k] - x)
                     used.add(k)
-        est_in = est[(est >= lo) & (est <= hi)]
+        inner = est[(est >= lo + 0.15) & (est <= hi - 0.15)]
+        extra = int(sum(1 for x in inner if true.shape[0] == 0 or np.min(np.abs(true - x)) >= 0.15))
         res[name] = {"true": int(true_w.shape[0]), "matched": len(err), "missed": int(true_w.shape[0] - len(err)),
-                     "extra": int(max(0, est_in.shape[0] - len(err))), "err_ms": [1e3 * x for x in err]}
+                     "extra": extra, "err_ms": [1e3 * x for x in err]}
     if scenario == "static":
         res["stance_rows"] = int(stance_mask(r.time_s, ev).sum())
         res["events"] = int(len(ev.initial_contact_s) + len(ev.toe_off_s))
@@ -154,15 +161,26 @@ def main(argv=None) -> int:
             rows = [inplace(s, tmp, a.realism) for s in seeds]
             g = np.array([r["gap_rmse_cm"] for r in rows])
             pr = np.array([r["post_ratio"] for r in rows])
+            ps = np.array([r["post_stride_ratio"] for r in rows])
+            pf = np.array([r["post_ratio_fused_only"] for r in rows])
+            g0 = np.array([r["gap_rmse_fused_only_cm"] for r in rows])
             report["inplace"] = {"rows": rows, "gap_rmse_cm_mean": g.mean(0).tolist(), "gap_rmse_cm_max": g.max(0).tolist(),
-                                 "post_ratio_max": pr.max(0).tolist(), "post_ratio_median": np.median(pr, 0).tolist()}
+                                 "gap_rmse_fused_only_cm_mean": g0.mean(0).tolist(),
+                                 "post_ratio_max": pr.max(0).tolist(), "post_ratio_median": np.median(pr, 0).tolist(),
+                                 "post_stride_ratio_max": ps.max(0).tolist(),
+                                 "post_ratio_fused_only_max": pf.max(0).tolist(),
+                                 "seeds_post_ratio_over_1.2": int(np.sum(np.any(pr > 1.2, axis=1)))}
             print("in place: gap RMSE hip/knee/ankle cm mean", np.round(g.mean(0), 2), "max", np.round(g.max(0), 2),
-                  "| post/normal median", np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), flush=True)
+                  "(fusion alone", np.round(g0.mean(0), 1), ") | post(1-1.5 s)/normal median",
+                  np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), "| post(1-2.2 s)/normal max",
+                  np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2), flush=True)
         if "overground" in only:
             rows = [overground(s, tmp, a.realism) for s in seeds]
             d = np.array([r["drift_max_percent"] for r in rows])
             report["overground"] = {"rows": rows, "drift_max_percent_median": float(np.median(d)),
-                                    "drift_max_percent_max": float(d.max())}
+                                    "drift_max_percent_max": float(d.max()),
+                                    "drift_fused_only_percent_median": float(np.median(
+                                        [r["drift_fused_only_percent"] for r in rows]))}
             print("overground: hip drift %% of distance (max over gap): median %.2f max %.2f; speeds %s" % (
                 np.median(d), d.max(), [round(r["speed_m_s"], 2) for r in rows]), flush=True)
         if "events" in only:

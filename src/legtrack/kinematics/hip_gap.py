@@ -142,24 +142,39 @@ def _phase_template(ph_pre, x_pre, n_harmonics: int = 3):
     return coef[1:]
 
 
-def _walking_direction(t, q_world_thigh, pre, v_pre, window_s: float) -> np.ndarray:
-    """(N, 2) horizontal unit walking direction per row: the thigh's anterior axis (segment
-    y), horizontal, averaged over the trailing ``window_s`` (a stride or two: the hip
-    rotation cancels), turned by its mean angle to ``v_pre`` over the rows ``pre``."""
+def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=None) -> np.ndarray:
+    """(N, 2) horizontal unit walking direction per row.
+
+    The thigh's anterior axis (segment y), horizontal, averaged over the last two whole
+    strides before each row (initial contacts ``ic``: the hip rotation within the stride
+    cancels; the trailing ``window_s`` where there are not two strides yet), turned by the
+    angle between ``v_pre`` and that axis averaged over ``ref_span`` (the rows ``v_pre``
+    came from).
+    """
     y = quat_rotate(np.asarray(q_world_thigh, float), np.array([0.0, 1.0, 0.0]))[:, :2]
     y = np.where(np.isfinite(y), y, 0.0)
-    c = np.cumsum(np.vstack([np.zeros((1, 2)), y]), axis=0)
+    c = np.cumsum(np.vstack([np.zeros((1, 2)), y]), axis=0)     # c[i] = sum of rows < i
+    n = t.shape[0]
     lo = np.searchsorted(t, t - window_s)
-    m = c[np.arange(1, t.shape[0] + 1)] - c[lo]
+    hi = np.arange(1, n + 1)
+    if ic is not None and len(ic) >= 3:
+        ic = np.sort(np.asarray(ic, float))
+        k = np.searchsorted(ic, t, side="right") - 1            # last contact at or before each row
+        two = k >= 2
+        hi = np.where(two, np.searchsorted(t, ic[np.clip(k, 0, None)]), hi)
+        lo = np.where(two, np.searchsorted(t, ic[np.clip(k - 2, 0, None)]), lo)
+    m = c[hi] - c[lo]
     yaw_leg = np.arctan2(m[:, 1], m[:, 0])
-    ref = np.arctan2(v_pre[1], v_pre[0])
-    off = np.angle(np.mean(np.exp(1j * (ref - yaw_leg[pre]))))
+    r0, r1 = np.searchsorted(t, ref_span[0]), np.searchsorted(t, ref_span[1])
+    mr = c[max(r1, r0 + 1)] - c[r0]
+    off = np.arctan2(v_pre[1], v_pre[0]) - np.arctan2(mr[1], mr[0])
     yaw = yaw_leg + off
     return np.column_stack([np.cos(yaw), np.sin(yaw)])
 
 
 def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, length_m, has_camera, stance,
-                       params: HipGapParams | None = None, phase=None) -> tuple[np.ndarray, np.ndarray]:
+                       params: HipGapParams | None = None, phase=None,
+                       initial_contact_s=None) -> tuple[np.ndarray, np.ndarray]:
     """Replace the joints inside camera gaps (module docstring).
 
     Parameters
@@ -181,6 +196,11 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         Stride phase (:func:`gait_phase`): the hip's stride-locked oscillation before the
         gap (a 3-harmonic series in the phase) is carried through the gap (held rows: all
         axes; stance propagation: the height).
+    initial_contact_s : ndarray (K,), optional
+        Initial contacts (s): the mean velocity and position before the gap are taken over
+        whole strides (between the first and last contact in ``pre_window_s``), and the
+        walking direction is averaged over the last two strides, so the stride's sway and
+        hip rotation cancel. Without them: a least-squares line over ``pre_window_s``.
 
     Returns
     -------
@@ -210,8 +230,19 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         A = np.column_stack([np.ones_like(tp), tp - t[a]])
         coef = np.linalg.lstsq(A, hp, rcond=None)[0]    # (2, 3): mean at t_a, velocity
         v_pre = coef[1].copy()
-        v_pre[2] = 0.0
         mean_pre = hp.mean(axis=0)
+        span = (tp[0], tp[-1])
+        if initial_contact_s is not None:
+            icp = np.sort(np.asarray(initial_contact_s, float))
+            icp = icp[(icp >= tp[0]) & (icp <= tp[-1])]
+            if icp.shape[0] >= 2:
+                h0 = np.array([np.interp(icp[0], tp, hp[:, k]) for k in range(3)])
+                h1 = np.array([np.interp(icp[-1], tp, hp[:, k]) for k in range(3)])
+                v_pre = (h1 - h0) / (icp[-1] - icp[0])
+                whole = (tp >= icp[0]) & (tp < icp[-1])
+                mean_pre = hp[whole].mean(axis=0)
+                span = (icp[0], icp[-1])
+        v_pre[2] = 0.0
         # far anchor: settle_s after the return, while the camera stays
         b = None
         if i1 < N:
@@ -229,7 +260,7 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         if overground:
             if chain is None:
                 chain = hip_ankle_vector(q_world_thigh, q_world_shank, length_m)
-            u = _walking_direction(t, q_world_thigh, pre, v_pre, p.pre_window_s)
+            u = _walking_direction(t, q_world_thigh, v_pre, span, p.pre_window_s, initial_contact_s)
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
@@ -320,7 +351,8 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     has_cam = camera_support(t, tc[ok] if ok.shape == tc.shape else tc, p.camera_support_s)
     joints, method = bridge_camera_gaps(t, result.p_world_joints_m, result.q_world_thigh, result.q_world_shank,
                                         (cfg.subject.thigh_length_m, cfg.subject.shank_length_m), has_cam,
-                                        stance, p, phase=gait_phase(t, events.initial_contact_s))
+                                        stance, p, phase=gait_phase(t, events.initial_contact_s),
+                                        initial_contact_s=events.initial_contact_s)
     gaps = []
     for i0, i1 in _runs(method != CAMERA):
         kinds = [HIP_METHODS[k] for k in np.unique(method[i0:i1]) if k != BLEND]
