@@ -7,7 +7,7 @@ view exactly as in the video):
 - walking in place, 34 s, markers lost 12-22 s: knee and ankle 3D RMSE inside the gap
   (target <= 5 cm), and the error 1-1.5 s after the return against the session's normal
   error (RMSE with the camera before the gap; target <= 1.2x);
-- overground walking at a speed drawn in 0.8-1.6 m/s, markers lost 7-17 s (the subject
+- overground walking at speeds spread evenly over 0.8-1.6 m/s, markers lost 7-17 s (the subject
   then walks out of the wide-angle view: no far anchor, the propagation is causal): hip
   horizontal drift, max over the gap / distance walked in it (target <= 5 %);
 - gait events on walking in place, overground walking and running (clean and lab):
@@ -74,10 +74,9 @@ def inplace(seed, tmp, realism):
             "gap_rows": int(gap.sum()), "flagged_outside_gap": int((br["camera_less"] & ~((t >= g0 - 0.2) & (t < g1 + 0.2))).sum())}
 
 
-def overground(seed, tmp, realism):
+def overground(seed, tmp, realism, v):
     from legtrack.kinematics.hip_gap import bridge_fusion
     from legtrack.simulate import simulate_session
-    v = float(np.random.default_rng(1000 + seed).uniform(0.8, 1.6))
     g0, g1 = 7.0, 17.0
     out = simulate_session(Path(tmp) / f"over{seed}", "walk", seed=seed, duration_s=18.0, realism=realism,
                            render_video=False, marker_loss_s=((g0, g1),), overground_speed_m_s=v,
@@ -175,7 +174,8 @@ def main(argv=None) -> int:
                   np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), "| post(1-2.2 s)/normal max",
                   np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2), flush=True)
         if "overground" in only:
-            rows = [overground(s, tmp, a.realism) for s in seeds]
+            speeds = np.linspace(0.8, 1.6, len(seeds)) if len(seeds) > 1 else np.array([1.2])
+            rows = [overground(s, tmp, a.realism, float(v)) for s, v in zip(seeds, speeds)]
             d = np.array([r["drift_max_percent"] for r in rows])
             report["overground"] = {"rows": rows, "drift_max_percent_median": float(np.median(d)),
                                     "drift_max_percent_max": float(d.max()),
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
                 for s in seeds:
                     k = dict(kw)
                     if k.pop("overground", False):
-                        k["overground_speed_m_s"] = float(np.random.default_rng(2000 + s).uniform(0.8, 1.6))
+                        k["overground_speed_m_s"] = float(0.8 + 0.8 * (s - seeds[0]) / max(len(seeds) - 1, 1))
                     rows.append(events(s, tmp, scen, a.realism, **k))
                 summ = _summ_events(rows)
                 if scen == "static":

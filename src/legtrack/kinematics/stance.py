@@ -50,6 +50,11 @@ class GaitEventParams:
     to_window_frac : float
         Toe-off is searched over this fraction of the median stride before the mid-swing
         peak. Default 0.4.
+    ic_feature : {"zero_crossing", "minimum"}
+        Initial contact at the zero crossing after the mid-swing peak (default; the
+        simulator's kinematic contact, docs/gait.md) or at the first local minimum after
+        that crossing (the classic detector's feature; on real walking with a foot-strike
+        transient it lies 30-60 ms later, closer to the impact).
     """
 
     lowpass_hz: float = 12.0
@@ -58,6 +63,11 @@ class GaitEventParams:
     min_stride_s: float = 0.4
     max_stride_s: float = 2.5
     to_window_frac: float = 0.4
+    ic_feature: str = "zero_crossing"
+
+    def __post_init__(self):
+        if self.ic_feature not in ("zero_crossing", "minimum"):
+            raise ValueError(f"GaitEventParams.ic_feature must be 'zero_crossing' or 'minimum', got {self.ic_feature!r}")
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,15 @@ def _lowpass(x: np.ndarray, fs_hz: float, fc_hz: float) -> np.ndarray:
         return x
     b, a = butter(2, fc_hz / (0.5 * fs_hz))
     return filtfilt(b, a, x)
+
+
+def _vertex(w: np.ndarray, j: int, dt: float) -> float:
+    """Offset (s) of the vertex of the parabola through samples j-1, j, j+1 (0 at an edge)."""
+    if j <= 0 or j + 1 >= w.shape[0]:
+        return 0.0
+    y0, y1, y2 = w[j - 1], w[j], w[j + 1]
+    den = y0 - 2 * y1 + y2
+    return 0.5 * dt * (y0 - y2) / den if den > 0 else 0.0
 
 
 def detect_gait_events(time_s: np.ndarray, rate_rad_s: np.ndarray,
@@ -143,14 +162,17 @@ def detect_gait_events(time_s: np.ndarray, rate_rad_s: np.ndarray,
         if neg.shape[0]:
             j = i + int(neg[0])           # first sample at or below zero
             a, b = wu[j - 1], wu[j]
-            ic.append(tu[j - 1] + dt * (a / (a - b) if a != b else 1.0))
+            if p.ic_feature == "zero_crossing":
+                ic.append(tu[j - 1] + dt * (a / (a - b) if a != b else 1.0))
+            else:
+                while j + 1 < nxt and wu[j + 1] < wu[j]:
+                    j += 1
+                ic.append(tu[j] + _vertex(wu, j, dt))
         lo = max(0 if k == 0 else pk[k - 1] + 1, i - win)
         if i - lo >= 3:
             j = lo + int(np.argmin(wu[lo:i]))
             if lo < j < i - 1:            # an interior minimum: parabola through it
-                y0, y1, y2 = wu[j - 1], wu[j], wu[j + 1]
-                den = y0 - 2 * y1 + y2
-                to.append(tu[j] + (0.5 * dt * (y0 - y2) / den if den > 0 else 0.0))
+                to.append(tu[j] + _vertex(wu, j, dt))
     return GaitEvents(np.asarray(ic, float), np.asarray(to, float))
 
 
