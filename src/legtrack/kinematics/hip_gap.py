@@ -333,7 +333,9 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     -------
     dict
         ``p_world_joints_m`` (N, 3, 3), ``method`` (N,) int8 (:data:`HIP_METHODS`),
-        ``camera_less`` (N,) bool (made without the camera), ``events``
+        ``camera_less`` (N,) bool (made without the camera: every row of a gap of at
+        least ``min_gap_s``, also one the bridge cannot take, e.g. at the start, where
+        the fusion's estimate stays), ``events``
         (:class:`~legtrack.kinematics.stance.GaitEvents`), ``stance`` (N,) bool and
         ``gaps`` (list of ``(start_s, end_s, method name)``).
     """
@@ -357,7 +359,14 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     for i0, i1 in _runs(method != CAMERA):
         kinds = [HIP_METHODS[k] for k in np.unique(method[i0:i1]) if k != BLEND]
         gaps.append((float(t[i0]), float(t[i1 - 1]), "+".join(kinds) or "blend"))
-    return {"p_world_joints_m": joints, "method": method, "camera_less": (method == STANCE) | (method == HELD),
+    camera_less = (method == STANCE) | (method == HELD)
+    for i0, i1 in _runs(~has_cam):        # gaps left to the fusion (at the start: no anchor) count too
+        if t[i1 - 1] - t[i0] >= p.min_gap_s:
+            camera_less[i0:i1] = True
+            if np.all(method[i0:i1] == CAMERA):
+                gaps.append((float(t[i0]), float(t[i1 - 1]), "fusion (not bridged)"))
+    gaps.sort()
+    return {"p_world_joints_m": joints, "method": method, "camera_less": camera_less,
             "events": events, "stance": stance, "gaps": gaps}
 
 
