@@ -107,7 +107,9 @@ def events(seed, tmp, scenario, realism, **kw):
     ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
                                                      s.config.subject.side))
     t_full = tr.static_s + tr.params["ramp_s"]
-    lo, hi = t_full + 0.3, float(r.time_s[-1]) - 0.3      # events near the window edges may belong to either side
+    # a toe-off is placed from the mid-swing peak after it (about 0.35 s later): events within
+    # 0.5 s of the end cannot all be placed, nor the first after the ramp
+    lo, hi = t_full + 0.3, float(r.time_s[-1]) - 0.5
     res = {"seed": seed}
     for name, est, true in (("ic", ev.initial_contact_s, tr.initial_contact_s), ("to", ev.toe_off_s, tr.toe_off_s)):
         # every true event in [lo, hi] is matched to the nearest estimate within 0.15 s (each
