@@ -13,7 +13,10 @@ made (:data:`HIP_METHODS`):
   ``R_world_thigh [-L_thigh, 0, 0] + R_world_shank [-L_shank, 0, 0]`` (an inverted
   pendulum over the stance foot; horizontal part). Between stances (the other leg
   carries the body) the hip keeps the mean speed of the last stance (``|v_pre|`` before
-  the first one), bounded by ``max_speed_m_s``. Only the part along the walking
+  the first one), bounded by ``max_speed_m_s``. The stance step is calibrated once per
+  gap against the camera: scaled by ``|v_pre|`` over the speed the stance kinematics
+  gave over the same strides before the gap (within 0.7-1.3; it absorbs length and
+  mounting errors and the foot's roll). Only the part along the walking
   direction counts (the sway over one leg's stance is undone over the other's, which has
   no IMU): the direction is the thigh's horizontal anterior axis averaged over
   ``pre_window_s`` (so turns are followed), turned by its mean angle to ``v_pre``. The height is held at
@@ -71,6 +74,12 @@ class HipGapParams:
         Time constant of the move from the last camera hip to the propagation (s). Default 0.2.
     settle_s : float
         The far anchor is this long after the markers return (s). Default 0.5.
+    calibrate_step : bool
+        Scale the stance step to the camera's speed before the gap (module docstring).
+        Default True.
+    calibration_window_s : float
+        ... over the whole strides of at most this long before the gap with the camera
+        all along (s). Default 8.0.
     """
 
     min_gap_s: float = 0.3
@@ -81,6 +90,8 @@ class HipGapParams:
     max_speed_m_s: float = 2.5
     start_blend_s: float = 0.2
     settle_s: float = 0.5
+    calibrate_step: bool = True
+    calibration_window_s: float = 8.0
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -172,6 +183,25 @@ def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=No
     return np.column_stack([np.cos(yaw), np.sin(yaw)])
 
 
+def _stance_gain(t, chain, u, stance, span, speed_m_s: float, limits=(0.7, 1.3)) -> float:
+    """Step-length calibration against the camera: the pre-gap mean speed ``speed_m_s``
+    over the mean hip speed the stance kinematics give over ``span`` (their displacement
+    along ``u`` over the stance time), clipped to ``limits``; 1 without two stance rows.
+
+    It absorbs what makes the pendulum's step systematically long or short: segment
+    lengths, the mounting, an ankle that rolls over the foot within stance."""
+    r = np.flatnonzero((t > span[0]) & (t <= span[1]))
+    r = r[(r > 0)]
+    r = r[stance[r] & stance[r - 1] & np.all(np.isfinite(chain[r]), axis=1) & np.all(np.isfinite(chain[r - 1]), axis=1)]
+    if r.shape[0] < 10:
+        return 1.0
+    d = np.sum(-np.einsum("ij,ij->i", chain[r, :2] - chain[r - 1, :2], u[r]))
+    dur = float(np.sum(t[r] - t[r - 1]))
+    if not (d > 0 and dur > 0):
+        return 1.0
+    return float(np.clip(speed_m_s / (d / dur), *limits))
+
+
 def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, length_m, has_camera, stance,
                        params: HipGapParams | None = None, phase=None,
                        initial_contact_s=None) -> tuple[np.ndarray, np.ndarray]:
@@ -261,6 +291,22 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
             if chain is None:
                 chain = hip_ankle_vector(q_world_thigh, q_world_shank, length_m)
             u = _walking_direction(t, q_world_thigh, v_pre, span, p.pre_window_s, initial_contact_s)
+            gain = 1.0
+            if p.calibrate_step:
+                c0 = a
+                while c0 > 0 and cam[c0 - 1] and t[a] - t[c0 - 1] <= p.calibration_window_s:
+                    c0 -= 1
+                cspan, cspeed = span, speed
+                if initial_contact_s is not None:
+                    icc = np.sort(np.asarray(initial_contact_s, float))
+                    icc = icc[(icc >= t[c0]) & (icc <= t[a])]
+                    ok_rows = cam[c0:a + 1] & finite[c0:a + 1]
+                    if icc.shape[0] >= 2 and ok_rows.sum() > 3:
+                        tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
+                        e0 = np.array([np.interp(icc[0], tc_, hc_[:, k]) for k in range(2)])
+                        e1 = np.array([np.interp(icc[-1], tc_, hc_[:, k]) for k in range(2)])
+                        cspan, cspeed = (icc[0], icc[-1]), float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
+                gain = _stance_gain(t, chain, u, st, cspan, cspeed)
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
@@ -271,7 +317,7 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 dt = t[i] - t[i - 1]
                 if st[i] and st[i - 1] and np.all(np.isfinite(chain[[i - 1, i]])):
                     d = -(chain[i, :2] - chain[i - 1, :2])
-                    d = (d @ u[i]) * u[i]                # along the walking direction only
+                    d = gain * (d @ u[i]) * u[i]         # along the walking direction only
                     if st_start is None:
                         st_start, st_disp = t[i - 1], np.zeros(2)
                     st_disp += d
