@@ -153,3 +153,21 @@ def test_overground_simulation_walks_with_a_planted_stance_foot(simulated):
         b = to[to > a][0]
         moved = np.linalg.norm(ankle[np.searchsorted(t, b)] - ankle[np.searchsorted(t, a)])
         assert moved < 0.1
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--marker-loss", "12-22"], "expected START:END"),
+    (["--marker-loss", "22:12"], "END must be after START"),
+    (["--overground", "fast"], "expected a speed in m/s"),
+])
+def test_simulate_cli_refuses_bad_gap_and_speed_options(tmp_path, args, words):
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ)
+    env.pop("LEGTRACK_DEBUG", None)
+    r = subprocess.run([sys.executable, "-m", "legtrack.cli.main", "simulate", "walk", "--out", str(tmp_path / "s"),
+                        "--no-video", "--duration", "2", *args], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode != 0 and "Traceback" not in r.stdout + r.stderr
+    assert words in r.stdout + r.stderr
+    assert not (tmp_path / "s" / "session.toml").exists()
