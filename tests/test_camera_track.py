@@ -1,5 +1,7 @@
 """Camera-only tracking end to end: synthetic leg frames, simulated sessions, bad videos, outputs."""
 import shutil
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,7 +112,8 @@ def test_clean_walk_accuracy(clean_walk, clean_track):
 
 
 def test_simcheck_metrics_and_depth_bias(clean_walk, clean_track, capsys):
-    from legtrack.camera.simcheck import evaluate
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from camera_accuracy import evaluate
     truth = _truth(clean_walk)
     r = evaluate(clean_walk, track=clean_track)
     ident, wrong, cen, rms2d, rmsz = _metrics(clean_track, truth)

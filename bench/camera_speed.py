@@ -1,4 +1,4 @@
-"""Speed of the camera stage, decode excluded: ``python -m legtrack.camera.bench [SESSION] [--frames N]``.
+"""Speed of the camera stage, decode excluded: ``python bench/camera_speed.py [SESSION] [--frames N]``.
 
 Decodes up to N frames of the session's video into memory first (or renders synthetic
 640x480 frames without a session), then times, on one thread (``cv2.setNumThreads(1)``,
@@ -19,8 +19,8 @@ import numpy as np
 
 
 def _frames_from_session(path, n):
-    from ..io import read_session
-    from .track import iter_video_frames
+    from legtrack.io import read_session
+    from legtrack.camera.track import iter_video_frames
     s = read_session(path, load_reference=False)
     frames, times = [], []
     for i, f in iter_video_frames(s, len(s.frame_times_s) if s.frame_times_s is not None else None):
@@ -32,7 +32,7 @@ def _frames_from_session(path, n):
 
 
 def _synthetic(n):
-    from .synth import render
+    from legtrack.camera.synth import render
     rng = np.random.default_rng(0)
     frames = []
     for k in range(min(n, 20)):
@@ -65,13 +65,13 @@ def measure(frames, detector, tracker=None, times=None, repeat: int = 2) -> dict
 
 def main(argv=None) -> int:
     import cv2
-    ap = argparse.ArgumentParser(prog="python -m legtrack.camera.bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="bench/camera_speed.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("session", nargs="?", help="a session folder (default: synthetic frames)")
     ap.add_argument("--frames", type=int, default=240)
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
-    from .detect import DetectParams, MarkerDetector
-    from .track import CameraTracker
+    from legtrack.camera.detect import DetectParams, MarkerDetector
+    from legtrack.camera.track import CameraTracker
     if a.session:
         s, frames, times = _frames_from_session(a.session, a.frames)
         det = MarkerDetector(DetectParams(color=s.config.markers.color))

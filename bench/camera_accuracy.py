@@ -1,4 +1,4 @@
-"""Camera-only accuracy on simulated sessions: ``python -m legtrack.camera.simcheck SESSION [...]``.
+"""Camera-only accuracy on simulated sessions: ``python bench/camera_accuracy.py SESSION [...]``.
 
 For each session (written by :func:`legtrack.simulate.simulate_session`, with its
 ``truth.npz``) runs :func:`track_camera` and prints, per joint (hip, knee, ankle):
@@ -25,9 +25,9 @@ def evaluate(session_dir, params=None, track=None) -> dict:
 
     ``track``: an already computed :class:`CameraTrack` of the session (else it is tracked
     with ``params``)."""
-    from ..io import read_session
-    from ..simulate import read_truth
-    from .track import CameraParams, track_camera
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth
+    from legtrack.camera.track import CameraParams, track_camera
     s = read_session(session_dir, load_reference=False)
     truth = read_truth(session_dir)
     tr = track if track is not None else track_camera(s, params or CameraParams())
@@ -48,12 +48,12 @@ def evaluate(session_dir, params=None, track=None) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m legtrack.camera.simcheck", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="bench/camera_accuracy.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("sessions", nargs="+")
     ap.add_argument("--plain", action="store_true", help="also the paper's thresholded pixel count, area model only")
     a = ap.parse_args(argv)
-    from .depth import DepthParams
-    from .track import CameraParams
+    from legtrack.camera.depth import DepthParams
+    from legtrack.camera.track import CameraParams
     print("session | joint | visible | identity | wrong | centroid px | 2D cm | depth cm" +
           (" | plain depth cm" if a.plain else "") + " | depth bias cm")
     for sd in a.sessions:
