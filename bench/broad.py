@@ -43,7 +43,8 @@ if str(ROOT / "src") not in sys.path:
     sys.path.insert(0, str(ROOT / "src"))
 
 from legtrack.imu import GradientDescentParams, MadgwickParams, ned_to_enu, orientation_rmse_deg  # noqa: E402
-from legtrack.imu.orientation import ekf_available, estimate_field_ned, estimate_orientation  # noqa: E402
+from legtrack.constants import GRAVITY_M_S2, STANDARD_GRAVITY_M_S2  # noqa: E402
+from legtrack.orientation import ekf_available, estimate_field_ned, estimate_orientation  # noqa: E402
 from legtrack.rotations import quat_mul, quat_slerp  # noqa: E402
 
 #: Magnetically disturbed trials are the ones with a magnet (groups stationary_magnet, attached_magnet).
@@ -124,7 +125,7 @@ GYRO_BIAS = {"mode": "rest", "mag_gate": "default"}
 
 
 def _ours(tr, method, params):
-    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), 9.81,
+    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                            method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
                                            mag_gate=GYRO_BIAS["mag_gate"]))
 
@@ -174,7 +175,7 @@ def run_fusion(tr):
                                              magnetic_rejection=10.0, rejection_timeout=int(5 * rate)))
     ahrs.set_sample_period(1.0 / rate)
     gyr = np.degrees(tr["gyr"])
-    acc = tr["acc"] / 9.81
+    acc = tr["acc"] / GRAVITY_M_S2
     mag = tr["mag"]
     out = np.empty((gyr.shape[0], 4))
     for k in range(gyr.shape[0]):
@@ -305,7 +306,7 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
         v = []
         for t in tune_set:
             tr = trials_data[t]
-            q = ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), 9.81,
+            q = ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                                 method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
                                                 mag_gate=gate))
             v.append(score(tr, q)["total_rmse_deg"])
@@ -332,7 +333,7 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
                          GradientDescentParams(alpha=alpha, mag_reference=ref), best_gate if gname == "best" else None)
     out["gd"].sort(key=lambda r: r[0])
     if ekf and ekf_available():
-        from legtrack.imu.orientation import single_imu_ekf_params
+        from legtrack.orientation import single_imu_ekf_params
 
         base = single_imu_ekf_params()   # every other field pinned as in the preset
         for mr in (10.0, 20.0, 50.0):
@@ -341,7 +342,7 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
                     for gname in ("best", "none"):
                         p = base.with_(qnabla_mode="gd_step", gd_alpha=1.1, gd_min_rate_rad_s=mr,
                                        quat_var=((qv,) * 4,) * 2,
-                                       acc_gate_m_s2=1e3 if acc_gate_g is None else acc_gate_g * 9.80665)
+                                       acc_gate_m_s2=1e3 if acc_gate_g is None else acc_gate_g * STANDARD_GRAVITY_M_S2)
                         evaluate("ekf", f"gd_step alpha=1.1 min_rate={mr} quat_var={qv} "
                                  f"acc_gate={'off' if acc_gate_g is None else f'{acc_gate_g} g'} gate={gname}",
                                  p, best_gate if gname == "best" else None)

@@ -57,6 +57,8 @@ pin_threads()
 
 import numpy as np  # noqa: E402  (after the thread environment is fixed)
 
+from legtrack.constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2  # noqa: E402
+
 
 # --------------------------------------------------------------------------- timing
 
@@ -355,8 +357,8 @@ def simulate(workdir: Path, scenario: str, duration_s: float, render_video: bool
     return path
 
 
-def synthetic_imu(n: int, fs_hz: float = 100.0, seed: int = 0, g: float = 9.81,
-                  field_world_uT=(20.0, 0.0, 44.0)):
+def synthetic_imu(n: int, fs_hz: float = 100.0, seed: int = 0, g: float = GRAVITY_M_S2,
+                  field_world_uT=tuple(EARTH_FIELD_NED_UT)):
     """Physically consistent single-IMU data (rotation about a fixed point), NED world.
 
     A smooth random rotation; the gyroscope is its body rate, the accelerometer reads

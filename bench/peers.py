@@ -22,8 +22,10 @@ from common import fmt, md_table, new_section, guarded, note_missing, spread  # 
 
 import numpy as np  # noqa: E402
 
+from legtrack.constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2  # noqa: E402
+
 FS_HZ = 100.0
-FIELD_WORLD_UT = np.array([20.0, 0.0, 44.0])
+FIELD_WORLD_UT = EARTH_FIELD_NED_UT.copy()
 
 
 # --------------------------------------------------------------------------- orientation
@@ -77,7 +79,7 @@ def _orientation_callables(gyr, acc, mag, fs_hz=FS_HZ):
     import vqf
 
     gyr_deg = np.degrees(gyr)
-    acc_g = acc / 9.81
+    acc_g = acc / GRAVITY_M_S2
 
     def imufusion_loop():
         ahrs = imufusion.Ahrs()

@@ -4,9 +4,9 @@ import pytest
 
 from legtrack.cli.main import main
 from legtrack.errors import UsageError
-from legtrack.imu import (DEFAULT_FIELD_NED_UT, Q_ENU_NED, estimate_field_ned, estimate_orientation, ned_to_enu,
+from legtrack.imu import (DEFAULT_FIELD_NED_UT, Q_ENU_NED, estimate_field_ned, ned_to_enu,
                           orientation_errors_rad, orientation_rmse_deg)
-from legtrack.imu.orientation import ekf_available
+from legtrack.orientation import ekf_available, estimate_orientation
 from legtrack.io.csvio import read_numeric_csv
 from legtrack.io.model import ImuRecording
 from legtrack.io.session_io import write_imu_csv
@@ -150,7 +150,7 @@ def test_without_magnetometer_argument(method):
 def test_single_imu_ekf_preset_scales_with_rate():
     if not ekf_available():
         pytest.skip("legtrack.fusion not in this build")
-    from legtrack.imu.orientation import EKF_PRESET_RATE_HZ, single_imu_ekf_params
+    from legtrack.orientation import EKF_PRESET_RATE_HZ, single_imu_ekf_params
     p0 = single_imu_ekf_params()
     p100 = single_imu_ekf_params(100.0)
     assert p0.quat_var[0][0] == pytest.approx(1e-3)

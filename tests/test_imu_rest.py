@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from legtrack.imu.rest import RestParams, rest_gyro_bias
-from legtrack.imu.orientation import estimate_orientation
+from legtrack.orientation import estimate_orientation
 from legtrack.errors import UsageError
 
 G = 9.81

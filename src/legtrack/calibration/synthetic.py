@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..rotations import matrix_to_quat, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate, quat_to_matrix
 
 __all__ = ["project_world_points", "look_at_q_world_camera", "make_static_leg_session"]
@@ -101,8 +102,8 @@ def make_static_leg_session(out_dir, *, heading_deg: float = 30.0, hip_flexion_d
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    g = 9.81
-    m_world = np.array([20.0, 0.0, 44.0])
+    g = GRAVITY_M_S2
+    m_world = EARTH_FIELD_NED_UT.copy()
     # Segment frames at heading 0: x up, y north (anterior), z = x cross y = west (left).
     base = matrix_to_quat(np.column_stack([[0, 0, -1.0], [1.0, 0, 0], np.cross([0, 0, -1.0], [1.0, 0, 0])]))
     q_wt = quat_mul(quat_mul(_rz(heading_deg), base), quat_from_axis_angle([0, 0, 1.0], np.deg2rad(-hip_flexion_deg)))

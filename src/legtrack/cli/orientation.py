@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import sys
 
+from ..constants import GRAVITY_M_S2
+
 DESCRIPTION = (
     "Estimate the orientation of one IMU (q_world_sensor: maps sensor vectors to the earth frame) from its "
     "gyroscope, accelerometer and magnetometer, and write time_s,qw,qx,qy,qz. The earth frame is NED "
@@ -30,7 +32,8 @@ def register(subparsers) -> None:
     p.add_argument("--frame", choices=("ned", "enu"), default="ned", help="earth frame of the output (default ned)")
     p.add_argument("--field-uT", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
                    help="earth magnetic field in NED, uT (default: estimated from the static start)")
-    p.add_argument("--gravity", type=float, default=9.81, metavar="G", help="gravity, m/s^2 (default 9.81)")
+    p.add_argument("--gravity", type=float, default=GRAVITY_M_S2, metavar="G",
+                   help=f"gravity, m/s^2 (default {GRAVITY_M_S2:g})")
     p.add_argument("--static-s", type=float, default=0.5, metavar="S",
                    help="length of the resting start used for the field estimate, s (default 0.5)")
     p.add_argument("--gyro-bias", choices=("rest", "none"), default="rest",
@@ -78,7 +81,8 @@ def run(args) -> int:
     import numpy as np
 
     from ..errors import UsageError
-    from ..imu import GradientDescentParams, MadgwickParams, MagGateParams, estimate_orientation, ned_to_enu
+    from ..imu import GradientDescentParams, MadgwickParams, MagGateParams, ned_to_enu
+    from ..orientation import estimate_orientation
     from ..io.csvio import write_numeric_csv
     from ..io.session_io import read_imu_csv
     from ..rotations import quat_positive

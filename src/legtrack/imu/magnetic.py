@@ -8,7 +8,7 @@ sample itself (no orientation estimate), so the gate is causal. Disturbed sample
 NaN, which every orientation method treats as "no magnetometer" (the heading is then carried
 by the gyroscope). The reference is the earth field ``field_world_uT`` (NED) given to the
 method: for a bare IMU file, the field estimated from its resting start
-(:func:`legtrack.imu.orientation.estimate_field_ned`), which also absorbs the sensor's
+(:func:`estimate_field_ned`), which also absorbs the sensor's
 magnetometer scale.
 """
 from __future__ import annotations
@@ -17,7 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MagGateParams", "magnetic_disturbance", "gate_magnetometer"]
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
+
+__all__ = ["MagGateParams", "magnetic_disturbance", "gate_magnetometer", "estimate_field_ned", "DEFAULT_FIELD_NED_UT"]
+
+#: The session format's example earth field (NED, uT; dip 65.6 deg): used when nothing better is known.
+DEFAULT_FIELD_NED_UT = EARTH_FIELD_NED_UT
 
 
 @dataclass(frozen=True)
@@ -47,7 +52,7 @@ class MagGateParams:
                 raise ValueError(f"MagGateParams.{name} must be > 0 (inf = off), got {v}")
 
 
-def magnetic_disturbance(acc_m_s2, mag_uT, field_world_uT, gravity_m_s2: float = 9.81,
+def magnetic_disturbance(acc_m_s2, mag_uT, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2,
                          params: MagGateParams | None = None) -> np.ndarray:
     """Which magnetometer samples are disturbed (see the module notes).
 
@@ -88,10 +93,48 @@ def magnetic_disturbance(acc_m_s2, mag_uT, field_world_uT, gravity_m_s2: float =
     return bad
 
 
-def gate_magnetometer(acc_m_s2, mag_uT, field_world_uT, gravity_m_s2: float = 9.81,
+def gate_magnetometer(acc_m_s2, mag_uT, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2,
                       params: MagGateParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(mag with disturbed samples set to NaN, disturbed)``."""
     m = np.array(mag_uT, dtype=float, copy=True)
     bad = magnetic_disturbance(acc_m_s2, m, field_world_uT, gravity_m_s2, params)
     m[bad] = np.nan
     return m, bad
+
+
+def estimate_field_ned(acc_m_s2, mag_uT) -> np.ndarray:
+    """Earth field in NED (magnetic north) from static samples: ``[H, 0, Z]`` (uT).
+
+    With magnetic north as the world ``x`` axis only the dip angle is unknown; it is the
+    angle between the measured field and the horizontal plane that gravity defines:
+    ``Z = -m . u`` (``u`` = accelerometer direction, "up"), ``H = |m - (m . u) u|``.
+
+    Parameters
+    ----------
+    acc_m_s2, mag_uT : array_like, shape (M, 3) or (3,)
+        Samples of a sensor at rest (averaged; non-finite rows dropped).
+
+    Returns
+    -------
+    field_ned_uT : ndarray, shape (3,)
+        :data:`DEFAULT_FIELD_NED_UT` when there is no finite magnetometer sample.
+
+    Raises
+    ------
+    ValueError
+        No finite non-zero accelerometer sample.
+    """
+    a = np.atleast_2d(np.asarray(acc_m_s2, float))
+    m = np.atleast_2d(np.asarray(mag_uT, float))
+    a = a[np.all(np.isfinite(a), axis=1)]
+    if a.shape[0] == 0 or np.linalg.norm(a.mean(axis=0)) == 0:
+        raise ValueError("estimate_field_ned needs a finite, non-zero accelerometer sample")
+    u = a.mean(axis=0)
+    u = u / np.linalg.norm(u)
+    m = m[np.all(np.isfinite(m), axis=1)]
+    if m.shape[0] == 0 or np.linalg.norm(m.mean(axis=0)) == 0:
+        return DEFAULT_FIELD_NED_UT.copy()
+    mm = m.mean(axis=0)
+    z = -float(np.dot(mm, u))
+    h = float(np.linalg.norm(mm - np.dot(mm, u) * u))
+    return np.array([h, 0.0, z])

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..constants import GRAVITY_M_S2
+
 __all__ = ["RestParams", "rest_gyro_bias"]
 
 
@@ -62,7 +64,7 @@ def _trailing(x, lo):
     return mean, np.sqrt(np.maximum(var, 0.0))
 
 
-def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = 9.81, params: RestParams | None = None):
+def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = GRAVITY_M_S2, params: RestParams | None = None):
     """Causal gyroscope bias from the rest phases.
 
     Parameters

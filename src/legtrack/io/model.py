@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
+
 FORMAT = "legtrack-session/1"
 SEGMENTS = ("thigh", "shank")
 JOINTS = ("hip", "knee", "ankle")
@@ -39,8 +41,8 @@ class Subject:
 class World:
     """The world (NED) frame's physics: gravity (m/s^2) and the earth field (uT, NED)."""
 
-    gravity_m_s2: float = 9.81
-    magnetic_field_uT: np.ndarray = field(default_factory=lambda: np.array([20.0, 0.0, 44.0]))
+    gravity_m_s2: float = GRAVITY_M_S2
+    magnetic_field_uT: np.ndarray = field(default_factory=EARTH_FIELD_NED_UT.copy)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..rotations import matrix_to_quat
 from .model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                     ReferenceConfig, SessionConfig, Subject, World)
@@ -44,7 +45,7 @@ def sample_config(camera: bool = False, reference: str | None = "csv", video_nam
     if reference:
         ref = ReferenceConfig(f"reference.{reference}", np.array([1.0, 0, 0, 0]), np.zeros(3))
     return SessionConfig(name="sample-standing", subject=Subject("right", 0.42, 0.43),
-                         world=World(9.81, np.array([20.0, 0.0, 44.0])), imus=imus, markers=markers, camera=cam,
+                         world=World(GRAVITY_M_S2, EARTH_FIELD_NED_UT.copy()), imus=imus, markers=markers, camera=cam,
                          reference=ref, description="A right leg standing still (legtrack.io.sample)")
 
 

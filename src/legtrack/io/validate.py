@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import GRAVITY_M_S2
 from ..errors import InputError, Problem
 from .csvio import parse_numeric_csv
 from .model import FRAMES_COLUMNS, IMU_COLUMNS, JOINT_COLUMNS, JOINTS, SEGMENTS, SessionConfig
@@ -488,7 +489,7 @@ def validate_session(path, params: ValidateParams = ValidateParams()) -> Validat
     if cfg is not None:
         c.summary["subject"] = {"side": cfg.subject.side, "thigh_length_m": cfg.subject.thigh_length_m,
                                 "shank_length_m": cfg.subject.shank_length_m}
-    gravity = cfg.world.gravity_m_s2 if cfg else 9.81
+    gravity = cfg.world.gravity_m_s2 if cfg else GRAVITY_M_S2
     spans = []
     for seg in SEGMENTS:
         name = cfg.imus[seg].file if cfg else _doc_str(doc, "imu", seg, "file")

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import UsageError
 from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                         ReferenceConfig, SessionConfig, Subject, World)
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate
 from .leg import LegModel, Mounting
 from .params import REALISMS, SCENARIOS, SimParams, preset
@@ -25,8 +26,6 @@ from .truth import TruthWriter
 from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
-GRAVITY_M_S2 = 9.81
-EARTH_FIELD_UT = np.array([20.0, 0.0, 44.0])    # NED, dip ~65.6 deg (central Europe-like)
 DEFAULT_DURATION_S = {"walk": 20.0, "run": 25.0, "static": 10.0}
 SEGMENTS = ("thigh", "shank")
 JOINT_SEGMENT = ("thigh", "thigh", "shank")      # segment each marker rides on (spec example)
@@ -51,7 +50,7 @@ class MagneticField:
     MAX_STANDING_DIP_CHANGE_DEG = 2.0
 
     def __init__(self, disturbance_uT: float, rng: np.random.Generator, centre_xy, probe_m=None):
-        self.B0 = EARTH_FIELD_UT.copy()
+        self.B0 = EARTH_FIELD_NED_UT.copy()
         n = 16
         xy = np.asarray(centre_xy, float) + rng.uniform(-1.5, 1.5, (n, 2))
         z = rng.uniform(0.2, 0.5, n)
@@ -363,7 +362,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     ref_file = "reference.csv" if reference_format == "csv" else "reference.c3d"
     cfg = SessionConfig(
         name=f"sim-{scenario}-{realism}-{seed}", subject=Subject(p.side, float(L_written[0]), float(L_written[1])),
-        world=World(GRAVITY_M_S2, EARTH_FIELD_UT.copy()), imus=imus, markers=markers,
+        world=World(GRAVITY_M_S2, EARTH_FIELD_NED_UT.copy()), imus=imus, markers=markers,
         camera=cam_cfg if render_video else None,
         reference=ReferenceConfig(ref_file, q_wr, p_wr),
         description=(f"legtrack simulator: scenario {scenario}, realism {realism}, seed {seed}, "

@@ -1,74 +1,31 @@
-"""One entry point for single-IMU orientation: the EKF, the paper's gradient descent, Madgwick.
+"""Orientation of one IMU, any method: the single-IMU EKF, the paper's gradient descent, Madgwick.
 
 ``estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2, method, params)``
-returns ``q_world_sensor`` (N, 4) in the NED world frame for every method. The EKF
-(``method="ekf"``) is the fusion package's single-IMU filter
+returns ``q_world_sensor`` (N, 4) in the NED world frame for every method, after the causal
+gyro-bias (:mod:`legtrack.imu.rest`) and magnetic-disturbance (:mod:`legtrack.imu.magnetic`)
+steps. The EKF (``method="ekf"``) is the fusion package's single-IMU filter
 (:func:`legtrack.fusion.orientation_ekf`: the one-segment ``[omega, b, q]`` block of the
-paper's state with measurement equation 1, the gradient-descent quaternion).
+paper's state with measurement equation 1, the gradient-descent quaternion); the gradient
+descent and Madgwick's filter are the imu package's. This module sits above both packages
+(``docs/architecture.md``), beside :mod:`legtrack.pipeline`.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..errors import UsageError
-from .gradient_descent import GradientDescentParams, gradient_descent_orientation
-from .madgwick import MadgwickParams, madgwick_orientation
-from .magnetic import MagGateParams, gate_magnetometer
-from .rest import RestParams, rest_gyro_bias
+from .constants import GRAVITY_M_S2
+from .errors import UsageError
+from .fusion import orientation_ekf
+from .fusion.params import FusionParams
+from .imu.gradient_descent import GradientDescentParams, gradient_descent_orientation
+from .imu.madgwick import MadgwickParams, madgwick_orientation
+from .imu.magnetic import DEFAULT_FIELD_NED_UT, MagGateParams, estimate_field_ned, gate_magnetometer
+from .imu.rest import RestParams, rest_gyro_bias
 
 __all__ = ["METHODS", "DEFAULT_FIELD_NED_UT", "estimate_orientation", "estimate_field_ned", "ekf_available",
-           "single_imu_ekf_params"]
+           "single_imu_ekf_params", "EKF_PRESET_RATE_HZ"]
 
 METHODS = ("ekf", "gd", "madgwick")
-
-#: The session format's example earth field (NED, uT; dip 65.6 deg): used when nothing better is known.
-DEFAULT_FIELD_NED_UT = np.array([20.0, 0.0, 44.0])
-
-
-def estimate_field_ned(acc_m_s2, mag_uT) -> np.ndarray:
-    """Earth field in NED (magnetic north) from static samples: ``[H, 0, Z]`` (uT).
-
-    With magnetic north as the world ``x`` axis only the dip angle is unknown; it is the
-    angle between the measured field and the horizontal plane that gravity defines:
-    ``Z = -m . u`` (``u`` = accelerometer direction, "up"), ``H = |m - (m . u) u|``.
-
-    Parameters
-    ----------
-    acc_m_s2, mag_uT : array_like, shape (M, 3) or (3,)
-        Samples of a sensor at rest (averaged; non-finite rows dropped).
-
-    Returns
-    -------
-    field_ned_uT : ndarray, shape (3,)
-        :data:`DEFAULT_FIELD_NED_UT` when there is no finite magnetometer sample.
-
-    Raises
-    ------
-    ValueError
-        No finite non-zero accelerometer sample.
-    """
-    a = np.atleast_2d(np.asarray(acc_m_s2, float))
-    m = np.atleast_2d(np.asarray(mag_uT, float))
-    a = a[np.all(np.isfinite(a), axis=1)]
-    if a.shape[0] == 0 or np.linalg.norm(a.mean(axis=0)) == 0:
-        raise ValueError("estimate_field_ned needs a finite, non-zero accelerometer sample")
-    u = a.mean(axis=0)
-    u = u / np.linalg.norm(u)
-    m = m[np.all(np.isfinite(m), axis=1)]
-    if m.shape[0] == 0 or np.linalg.norm(m.mean(axis=0)) == 0:
-        return DEFAULT_FIELD_NED_UT.copy()
-    mm = m.mean(axis=0)
-    z = -float(np.dot(mm, u))
-    h = float(np.linalg.norm(mm - np.dot(mm, u) * u))
-    return np.array([h, 0.0, z])
-
-
-def _ekf_function():
-    try:
-        from ..fusion import orientation_ekf  # noqa: PLC0415 - optional until the fusion package lands
-    except ImportError:
-        return None
-    return orientation_ekf
 
 
 #: Sample rate the single-IMU EKF preset was tuned at (BROAD), Hz.
@@ -104,8 +61,6 @@ def single_imu_ekf_params(sample_rate_hz: float | None = None):
     -------
     legtrack.fusion.params.FusionParams
     """
-    from ..fusion.params import FusionParams  # noqa: PLC0415 - optional dependency on the fusion package
-
     scale = 1.0
     if sample_rate_hz is not None:
         if not (np.isfinite(sample_rate_hz) and sample_rate_hz > 0):
@@ -120,14 +75,14 @@ def single_imu_ekf_params(sample_rate_hz: float | None = None):
 
 
 def ekf_available() -> bool:
-    """Whether :func:`legtrack.fusion.orientation_ekf` is importable in this build."""
-    return _ekf_function() is not None
+    """Whether ``method="ekf"`` can run: always (the fusion package is part of legtrack)."""
+    return True
 
 
 GYRO_BIAS_MODES = ("rest", "none")
 
 
-def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: float = 9.81,
+def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2,
                          method: str = "ekf", params=None, *, gyro_bias: str = "rest",
                          rest_params: RestParams | None = None,
                          mag_gate: MagGateParams | None | str = "default") -> np.ndarray:
@@ -170,8 +125,7 @@ def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: fl
     Raises
     ------
     UsageError
-        Unknown method, parameters of the wrong type, or ``"ekf"`` when the fusion
-        package's single-IMU filter is not part of this build.
+        Unknown method or parameters of the wrong type.
     """
     if method not in METHODS:
         raise UsageError(f"unknown orientation method {method!r}; expected one of {', '.join(METHODS)}")
@@ -200,14 +154,10 @@ def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: fl
         if params is not None and not isinstance(params, MadgwickParams):
             raise UsageError(f"method 'madgwick' takes MadgwickParams, got {type(params).__name__}")
         return madgwick_orientation(time_s, gyr, acc, mag, params=params, field_world_uT=field_world_uT)
-    fn = _ekf_function()
-    if fn is None:
-        raise UsageError("orientation method 'ekf' needs legtrack.fusion.orientation_ekf, which is not "
-                         "in this build; use --method gd or --method madgwick")
     if params is None:
         t = np.asarray(time_s, float)
         rate = 1.0 / float(np.median(np.diff(t))) if t.shape[0] > 1 else None
         params = single_imu_ekf_params(rate)
-    return np.asarray(fn(np.asarray(time_s, float), np.asarray(gyr, float), np.asarray(acc, float),
-                         np.asarray(mag, float), np.asarray(field_world_uT, float), float(gravity_m_s2),
-                         params))
+    return np.asarray(orientation_ekf(np.asarray(time_s, float), np.asarray(gyr, float), np.asarray(acc, float),
+                                      np.asarray(mag, float), np.asarray(field_world_uT, float), float(gravity_m_s2),
+                                      params))
