@@ -10,6 +10,7 @@ from legtrack.calibration import frames as F
 from legtrack.calibration.synthetic import look_at_q_world_camera, make_static_leg_session, project_world_points
 from legtrack.cli.main import main
 from legtrack.io import ImuRecording, read_session, read_session_config, write_imu_csv
+from legtrack.io.model import ReferenceConfig
 from legtrack.rotations import (quat_angle_rad, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate,
                                 quat_to_matrix)
 
@@ -185,9 +186,11 @@ def test_reference_from_vertical_and_heading(vertical, heading_axis, heading):
 def test_equation_27_composes_through_the_world():
     q_wr = F.q_world_reference_from_heading("z", 70.0)
     q_ws = quat_from_axis_angle([1.0, 2.0, -0.5], 0.8)
-    q_rs = F.compose_eq27(q_wr, q_ws)
     v = np.array([0.3, -0.2, 0.9])
-    assert np.allclose(quat_rotate(q_rs, v), quat_to_matrix(q_wr).T @ quat_to_matrix(q_ws) @ v)
+    v_reference = quat_to_matrix(q_wr).T @ quat_to_matrix(q_ws) @ v   # q_reference_sensor = conj(q_wr) q_ws
+    ref = ReferenceConfig("reference.trc", q_wr, np.array([0.5, -1.0, 0.2]))
+    assert np.allclose(ref.to_world(v_reference), quat_rotate(q_ws, v) + [0.5, -1.0, 0.2])
+    assert np.allclose(ref.to_world(np.tile(v_reference, (4, 3, 1)))[3, 2], quat_rotate(q_ws, v) + [0.5, -1.0, 0.2])
     with pytest.raises(ValueError, match="horizontal"):
         F.q_world_reference_from_heading("z", 0.0, "-z")
     with pytest.raises(ValueError, match="axis"):

@@ -111,18 +111,18 @@ def test_json_report(clean, tmp_path, capsys):
     assert len(doc["details"]["camera"]["p_world_joints_m"]) == 3
 
 
-def test_fallback_detector_finds_the_markers(clean):
-    """The simple colour-minus-grey detector (used when legtrack.camera is absent) against the truth."""
+def test_check_detector_finds_the_markers(clean):
+    """The check's blobs (the camera package's MarkerDetector) against the truth."""
     import cv2
 
-    from legtrack.calibration.check import _blobs_simple
+    from legtrack.calibration.check import _blobs
     from legtrack.calibration.synthetic import project_world_points
     from legtrack.rotations import quat_rotate
     path, truth = clean
     cap = cv2.VideoCapture(str(path / "video.mp4"))
     ok, frame = cap.read()
     cap.release()
-    uv, area, _ = _blobs_simple(frame, "green")
+    uv, area, _ = _blobs(frame, "green")
     assert len(uv) == 3
     q = [truth["q_world_thigh"], truth["q_world_thigh"], truth["q_world_shank"]]
     centres = np.array([j + quat_rotate(qq, [0, 0, -0.05]) for j, qq in zip(truth["joints_m"], q)])
@@ -166,11 +166,8 @@ def test_field_along_gravity_fails_the_magnetic_item_without_crashing(clean, tmp
     assert "heading.imus" not in it  # no thigh heading to compare
 
 
-def test_check_without_the_camera_module_uses_the_fallback_detector(clean, monkeypatch):
-    import sys
-    monkeypatch.setitem(sys.modules, "legtrack.camera.detect", None)  # import now raises ImportError
+def test_check_with_the_camera_detector_and_depth_model(clean):
     rep = check_session(read_session(clean[0]))
-    assert rep.details["camera"]["detector"].startswith("fallback")
     assert rep.ok, [(i.name, i.message) for i in rep.items if i.status == "fail"]
     assert _items(rep)["length.thigh"].value < 0.1
 

@@ -38,12 +38,17 @@ lengths, magnetic disturbance). The thresholds are documented in ``docs/calibrat
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
+import cv2
 import numpy as np
 
+from ..camera.depth import area_depth_m
+from ..camera.detect import DetectParams, MarkerDetector
+from ..camera.geometry import area_scale, project, undistort_normalized
+from ..errors import InputError
 from ..rotations import quat_conj, quat_mul, quat_rotate
-from .frames import DOWN_WORLD, heading_deg_of, pixel_rays, q_world_sensor_from_static, static_imu
+from .frames import DOWN_WORLD, heading_deg_of, q_world_sensor_from_static, static_imu
 
 __all__ = ["CheckParams", "CheckItem", "CheckReport", "check_session", "format_report", "detect_markers_3d",
            "detect_hip_pixel"]
@@ -164,89 +169,23 @@ def _wrap_deg(x: float) -> float:
 
 # ----------------------------------------------------------------------------- camera side
 
-_DETECTOR_USED = {"name": ""}
-
-
 def _blobs(frame, color: str):
-    """Centroids ``(n, 2)``, areas ``(n,)`` and second moments ``(n, 2, 2)`` of marker-coloured blobs.
-
-    Uses :class:`legtrack.camera.detect.MarkerDetector` when it is available (and has the
-    interface this module was written against); otherwise a simple colour-minus-grey
-    threshold and connected components (:func:`_blobs_simple`).
-    """
-    try:
-        from ..camera.detect import DetectParams, MarkerDetector
-        b = MarkerDetector(DetectParams(color=color)).detect(frame)
-        out = (np.column_stack([b.u_px, b.v_px]).reshape(-1, 2), np.asarray(b.area_px, float).reshape(-1),
-               np.asarray(b.cov_px2, float).reshape(-1, 2, 2))
-        _DETECTOR_USED["name"] = "legtrack.camera.detect.MarkerDetector"
-        return out
-    except (ImportError, AttributeError, TypeError):
-        _DETECTOR_USED["name"] = "fallback (colour minus grey, connected components)"
-        return _blobs_simple(frame, color)
-
-
-def _blobs_simple(frame, color: str):
-    """Fallback detector: ``C - grey`` above a robust threshold, connected components, then
-    coverage-weighted moments.
-
-    Each blob's coverage is ``(d - background) / (plateau - background)``, clipped to
-    [0, 1], over the blob dilated by 2 px (background: median of a ring around it; plateau:
-    median of the blob eroded by 1 px), so anti-aliased edges count by the fraction of the
-    pixel they cover and the area does not depend on the threshold.
-    """
-    import cv2
-    ch = {"blue": 0, "green": 1, "red": 2}[color]
-    f = frame.astype(np.float32)
-    grey = 0.114 * f[..., 0] + 0.587 * f[..., 1] + 0.299 * f[..., 2]
-    d = f[..., ch] - grey
-    med = float(np.median(d))
-    mad = float(np.median(np.abs(d - med))) * 1.4826
-    T = med + max(8.0 * mad, 15.0)
-    mask = (d > T).astype(np.uint8)
-    n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    k3 = np.ones((3, 3), np.uint8)
-    H, W = d.shape
-    uv, area, cov = [], [], []
-    for k in range(1, n):
-        if st[k, cv2.CC_STAT_AREA] < 6:
-            continue
-        x0, y0, w, h = (int(st[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
-                                                 cv2.CC_STAT_HEIGHT))
-        u0, v0, u1, v1 = max(0, x0 - 6), max(0, y0 - 6), min(W, x0 + w + 6), min(H, y0 + h + 6)
-        own = (lab[v0:v1, u0:u1] == k).astype(np.uint8)
-        dw = d[v0:v1, u0:u1]
-        support = cv2.dilate(own, k3, iterations=2) > 0
-        ring = (cv2.dilate(own, k3, iterations=5) > 0) & ~(cv2.dilate(own, k3, iterations=3) > 0)
-        core = cv2.erode(own, k3, iterations=1) > 0
-        if not ring.any():
-            continue
-        bg = float(np.median(dw[ring]))
-        plateau = float(np.median(dw[core])) if core.any() else float(dw[own > 0].max())
-        if plateau - bg < 5.0:
-            continue
-        c = np.clip((dw - bg) / (plateau - bg), 0.0, 1.0) * support
-        m = c.sum()
-        ys, xs = np.mgrid[v0:v1, u0:u1]
-        cu, cv_ = (c * xs).sum() / m, (c * ys).sum() / m
-        duu = (c * (xs - cu) ** 2).sum() / m
-        dvv = (c * (ys - cv_) ** 2).sum() / m
-        duv = (c * (xs - cu) * (ys - cv_)).sum() / m
-        uv.append([cu, cv_])
-        area.append(float(m))
-        cov.append([[duu, duv], [duv, dvv]])
-    if not uv:
-        return np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2, 2))
-    return np.array(uv), np.array(area), np.array(cov)
+    """Centroids ``(n, 2)``, areas ``(n,)`` and second moments ``(n, 2, 2)`` of marker-coloured
+    blobs, from :class:`legtrack.camera.detect.MarkerDetector`."""
+    b = MarkerDetector(DetectParams(color=color)).detect(frame)
+    return (np.column_stack([b.u_px, b.v_px]).reshape(-1, 2), np.asarray(b.area_px, float).reshape(-1),
+            np.asarray(b.cov_px2, float).reshape(-1, 2, 2))
 
 
 def detect_markers_3d(frame, cam, markers_cfg):
     """The three largest marker blobs of one frame, in the world frame, ordered hip, knee, ankle.
 
-    Depth comes from each blob's apparent size: the edge in pixels is ``sqrt(area / cos t)``
-    with the foreshortening ``cos t = sqrt(lambda_min / lambda_max)`` of its second moments
-    (a square tilted about one of its axes), converted to the angle it subtends with the
-    lens model at that place in the image; the distance is ``side_m / angle``. The markers are
+    Depth comes from each blob's apparent size with the camera package's area model
+    (:func:`legtrack.camera.depth.area_depth_m`, ``Z = sqrt(A |n . r| / a)``): the marker
+    faces the camera along its ray, tilted by ``t`` about one of its axes, so
+    ``|n . r| = cos t |r|`` with the foreshortening ``cos t = sqrt(lambda_min / lambda_max)``
+    of the blob's second moments, and ``a`` is the pixel area in normalised-image units
+    (:func:`legtrack.camera.geometry.area_scale`, lens distortion included). The markers are
     then ordered by height in the world (the subject is upright): highest is the hip.
 
     Returns
@@ -265,27 +204,13 @@ def detect_markers_3d(frame, cam, markers_cfg):
     # (pixel box, 4:2:0 chroma) adds about 0.4 px^2 of variance to both axes.
     blur = 0.4
     cos_tilt = np.sqrt(np.clip((lam[:, 0] - blur) / np.maximum(lam[:, 1] - blur, 1e-9), 0.05, 1.0))
-    side_px = np.sqrt(np.maximum(area, 1e-9) / cos_tilt)
-    rays = pixel_rays(uv, cam.K, cam.distortion)
-    # Angle subtended per pixel at each blob (includes lens distortion), from rays half a side away.
-    ang = np.empty(len(uv))
-    for i in range(len(uv)):
-        h = side_px[i] / 2.0
-        r = pixel_rays(uv[i] + np.array([[-h, 0], [h, 0], [0, -h], [0, h]]), cam.K, cam.distortion)
-        ang[i] = 0.5 * (np.arccos(np.clip(r[0] @ r[1], -1, 1)) + np.arccos(np.clip(r[2] @ r[3], -1, 1))) / (2 * h)
-    dist = markers_cfg.side_m / (side_px * ang)
-    p_cam = rays * dist[:, None]
+    rays = np.column_stack([undistort_normalized(uv, cam), np.ones(len(uv))])  # r = (x', y', 1)
+    z = area_depth_m(np.maximum(area, 1e-9) * area_scale(uv, cam), markers_cfg.side_m ** 2,
+                     cos_tilt * np.linalg.norm(rays, axis=1))
+    p_cam = rays * z[:, None]
     p_world = quat_rotate(cam.q_world_camera, p_cam) + np.asarray(cam.p_world_camera_m, float)
     order = np.argsort(p_world @ DOWN_WORLD)  # smallest "down" = highest first
     return p_world[order], uv[order]
-
-
-def _project(p_camera_m, cam) -> np.ndarray:
-    """Pixels ``(N, 2)`` of camera-frame points ``(N, 3)`` (with the lens distortion)."""
-    import cv2
-    uv, _ = cv2.projectPoints(np.asarray(p_camera_m, float).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K,
-                              np.asarray(cam.distortion, float))
-    return uv.reshape(-1, 2)
 
 
 def _frame_times(session, n_frames_hint: int | None = None):
@@ -298,7 +223,6 @@ def _frame_times(session, n_frames_hint: int | None = None):
 
 def _read_static_frames(session, t0: float, t1: float, max_frames: int):
     """Frames (BGR) whose times fall in ``[t0, t1]``, at most ``max_frames`` spread evenly."""
-    import cv2
     path = session.video_path
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
@@ -328,11 +252,6 @@ def _read_static_frames(session, t0: float, t1: float, max_frames: int):
 
 def detect_hip_pixel(root, cfg, q_world_camera) -> list:
     """The hip marker's pixel in the first frame of a session's video (highest of the three markers)."""
-    from dataclasses import replace
-
-    import cv2
-
-    from ..errors import InputError
     cam = replace(cfg.camera, q_world_camera=np.asarray(q_world_camera, float))
     path = root / cam.file
     cap = cv2.VideoCapture(str(path))
@@ -452,8 +371,7 @@ def check_session(session, params: CheckParams = CheckParams()) -> CheckReport:
         if q is not None and np.any(pl.offset_m):
             J[j] = P[j] - quat_rotate(q, pl.offset_m)
     seg_vec = {"thigh": J[0] - J[1], "shank": J[1] - J[2]}
-    rep.details["camera"] = {"frames_read": len(frames), "frames_with_markers": n_with, "p_world_joints_m": J,
-                             "detector": _DETECTOR_USED["name"]}
+    rep.details["camera"] = {"frames_read": len(frames), "frames_with_markers": n_with, "p_world_joints_m": J}
 
     # Inclination: IMU gravity vs camera.
     diffs = {}
@@ -472,7 +390,7 @@ def check_session(session, params: CheckParams = CheckParams()) -> CheckReport:
             continue
         x_cam = quat_rotate(quat_conj(cam.q_world_camera), quat_rotate(q, [1.0, 0.0, 0.0]))
         p_d = quat_rotate(quat_conj(cam.q_world_camera), P[jd] - cam.p_world_camera_m)
-        uv_pred = _project(np.array([p_d, p_d + 0.1 * x_cam]), cam)
+        uv_pred = project(np.array([p_d, p_d + 0.1 * x_cam]), cam)
         pred, meas = uv_pred[1] - uv_pred[0], UV[jp] - UV[jd]
         img[seg] = float(np.degrees(np.arctan2(pred[0] * meas[1] - pred[1] * meas[0], pred @ meas)))
     rep.details["camera"]["image_angle_deg"] = img
@@ -584,9 +502,7 @@ def _check_reference(session, imu: dict, rep: CheckReport, params: CheckParams, 
     if len(pts) == 0:
         rep.items.append(CheckItem("reference", "skipped", "no complete reference sample in the static interval"))
         return None
-    from ..rotations import quat_to_matrix
-    Jr = np.median(pts, axis=0)
-    Jw = Jr @ quat_to_matrix(cfg.reference.q_world_reference).T + np.asarray(cfg.reference.p_world_reference_m, float)
+    Jw = cfg.reference.to_world(np.median(pts, axis=0))
     seg_vec = {"thigh": Jw[0] - Jw[1], "shank": Jw[1] - Jw[2]}
     rep.details["reference"] = {"p_world_joints_m": Jw, "samples": int(len(pts))}
     diffs = {}

@@ -3,7 +3,9 @@
 The paper (section 6.1) finds every sensor's rotation to the earth frame from two
 directions known in both frames, gravity and magnetic north (Wahba's problem, solved here
 with Davenport's q-method, :func:`legtrack.rotations.davenport_q_method`), and composes
-the rest with its equation (27), ``q_V_S = q_V_N * q_N_S``.
+the rest with its equation (27), ``q_V_S = q_V_N * q_N_S``: the session stores every
+rotation to the world, and the reference's points reach the world through
+:meth:`legtrack.io.model.ReferenceConfig.to_world`.
 
 Geometry used for the camera (derived in ``docs/calibration.md``):
 
@@ -30,13 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..imu.gradient_descent import initial_orientation
 from ..rotations import (davenport_q_method, matrix_to_quat, quat_conj, quat_mul, quat_positive, quat_rotate,
                          quat_to_matrix)
 
 __all__ = ["DOWN_WORLD", "NORTH_WORLD", "pixel_rays", "line_plane_normal", "direction_from_parallel_lines",
            "horizontal_direction_from_line", "q_world_from_down_north", "LineCalibration", "q_world_camera_from_lines",
            "StaticImu", "static_imu", "q_world_sensor_from_static", "camera_position_from_point",
-           "parse_axis", "q_world_reference_from_heading", "compose_eq27", "heading_deg_of", "FloorBoardCalibration",
+           "parse_axis", "q_world_reference_from_heading", "heading_deg_of", "FloorBoardCalibration",
            "q_world_camera_from_floor_board", "reference_heading_from_imus"]
 
 DOWN_WORLD = np.array([0.0, 0.0, 1.0])   # gravity direction in NED
@@ -376,8 +379,9 @@ def static_imu(rec, static_s: float, start_s: float | None = None) -> StaticImu:
 def q_world_sensor_from_static(acc_m_s2, mag_uT, magnetic_field_world_uT) -> np.ndarray:
     """``q_world_sensor`` of a resting IMU from its mean accelerometer and magnetometer.
 
-    Uses the pairs (gravity, east) with east = gravity x field, in both frames, so the
-    field's inclination (dip) does not enter, only its horizontal direction.
+    The imu package's static solution (:func:`legtrack.imu.gradient_descent.initial_orientation`:
+    gravity and the field's horizontal part, so the field's inclination (dip) does not
+    enter), with the readings checked first: here a heading is required.
 
     Raises
     ------
@@ -397,7 +401,7 @@ def q_world_sensor_from_static(acc_m_s2, mag_uT, magnetic_field_world_uT) -> np.
     e_s, e_w = np.cross(down_s, m_s), np.cross(DOWN_WORLD, m_w)
     if np.linalg.norm(e_s) < np.sin(np.deg2rad(1.0)) or np.linalg.norm(e_w) < np.sin(np.deg2rad(1.0)):
         raise ValueError("gravity and the magnetic field are parallel: heading is undetermined")
-    return davenport_q_method(np.array([DOWN_WORLD, e_w]), np.array([down_s, e_s]))
+    return initial_orientation(acc, mag, magnetic_field_world_uT)
 
 
 def camera_position_from_point(uv_px, distance_m: float, K, distortion, q_world_camera,
@@ -504,11 +508,6 @@ def reference_heading_from_imus(joints_reference_m, q_world_thigh, q_world_shank
     spread = abs((h[0] - h[1] + 180.0) % 360.0 - 180.0)
     h_imu = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(h))))))
     return float((h_imu - h_ref0 + 180.0) % 360.0 - 180.0), float(spread)
-
-
-def compose_eq27(q_world_reference, q_world_x) -> np.ndarray:
-    """The paper's equation (27), ``q_V_S = q_V_N * q_N_S``: ``q_reference_x = conj(q_world_reference) * q_world_x``."""
-    return quat_positive(quat_mul(quat_conj(q_world_reference), q_world_x))
 
 
 def heading_deg_of(v_world) -> float:

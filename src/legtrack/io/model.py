@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
+from ..rotations import quat_to_matrix
 
 FORMAT = "legtrack-session/1"
 SEGMENTS = ("thigh", "shank")
@@ -161,6 +162,16 @@ class ReferenceConfig:
     q_world_reference: np.ndarray
     p_world_reference_m: np.ndarray
 
+    def to_world(self, points_m) -> np.ndarray:
+        """Reference-frame points mapped into the world frame, metres (any shape ``(..., 3)``).
+
+        The paper's equation (27), ``q_V_S = q_V_N * q_N_S`` (V the optical reference, N the
+        earth frame, here the world): every sensor is referred to the world, so a reference
+        point maps as ``p_world = R(q_world_reference) p_reference + p_world_reference_m``.
+        """
+        R = quat_to_matrix(self.q_world_reference)
+        return np.asarray(points_m, float) @ R.T + np.asarray(self.p_world_reference_m, float)
+
 
 @dataclass(frozen=True)
 class Reference:
@@ -178,10 +189,8 @@ class Reference:
     points_m: np.ndarray
 
     def to_world(self, cfg: ReferenceConfig) -> np.ndarray:
-        """Points mapped into the world frame, ``(N, 3, 3)`` metres."""
-        from ..rotations import quat_to_matrix
-        R = quat_to_matrix(cfg.q_world_reference)
-        return self.points_m @ R.T + np.asarray(cfg.p_world_reference_m, float)
+        """Points mapped into the world frame, ``(N, 3, 3)`` metres (:meth:`ReferenceConfig.to_world`)."""
+        return cfg.to_world(self.points_m)
 
 
 @dataclass(frozen=True)
