@@ -29,8 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
+from tqdm import tqdm
+
+from . import __version__
+from .camera import CameraParams, track_camera
 from .errors import InputError, UsageError
-from .io.results import write_orientations_csv
+from .fusion import FusionParams, run_fusion
+from .io import read_session
+from .io.csvio import atomic_write_text
+from .io.trc import write_trc
+from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
 
 MODES = ("imu", "camera", "fusion")
 PRESETS = ("default", "paper")
@@ -79,7 +87,6 @@ def session_hash(session) -> str:
 
 def versions() -> dict:
     """Versions of legtrack, Python and the numerical libraries used."""
-    from . import __version__
     out = {"legtrack": __version__, "python": platform.python_version(), "numpy": np.__version__}
     for mod, key in (("cv2", "opencv"), ("numba", "numba"), ("scipy", "scipy")):
         try:
@@ -200,11 +207,8 @@ class _Staging:
 
 
 def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray, angles: np.ndarray) -> None:
-    from .io.results import write_joints_csv
-    from .io.trc import write_trc
-    from .kinematics.angles import write_angles_csv
-    if not (stage.dir / f"joints_{mode}.csv").is_file():
-        write_joints_csv(stage.dir / f"joints_{mode}.csv", t, p)
+    """The files every mode has beside its own (``joints_<mode>.csv`` is the mode's):
+    ``angles_<mode>.csv`` and ``joints_<mode>.trc``."""
     write_angles_csv(stage.dir / f"angles_{mode}.csv", t, angles)
     write_trc(stage.dir / f"joints_{mode}.trc", t, p, ("hip", "knee", "ankle"), units="m")
 
@@ -239,11 +243,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     InputError
         The session cannot be read.
     """
-    from tqdm import tqdm
-
-    from .io import read_session
-    from .kinematics.angles import angles_from_joints, angles_from_orientations
-
     if preset not in PRESETS:
         raise UsageError(f"unknown preset {preset!r}: expected one of {', '.join(PRESETS)}")
     timings: dict = {}
@@ -297,9 +296,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
-                    from .camera import CameraParams, track_camera
-                    cparams = CameraParams.paper() if (preset == "paper" and hasattr(CameraParams, "paper")) \
-                        else CameraParams()
+                    cparams = CameraParams.paper() if preset == "paper" else CameraParams()
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
@@ -316,7 +313,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
-                from .fusion import FusionParams, run_fusion
                 fparams = FusionParams.paper() if preset == "paper" else FusionParams.default()
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
@@ -325,20 +321,17 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 res.write(stage.dir, step)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
-                if not (stage.dir / f"orientations_{step}.csv").is_file():
-                    write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
-                                        res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
                 valid = np.all(np.isfinite(p), axis=-1)
-                run["modes"][step] = {"hip_source": _summarise_hip_source(getattr(res, "hip_source", None)),
+                run["modes"][step] = {"hip_source": _summarise_hip_source(res.hip_source),
                                       "samples": int(len(t)),
                                       "missing": {j: int((~valid[:, k]).sum())
                                                   for k, j in enumerate(("hip", "knee", "ankle"))},
-                                      "diagnostics": _diag_summary(getattr(res, "diagnostics", None)),
-                                      "timings_s": _plain(getattr(res, "timings_s", {})),
-                                      "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
-                mnt = _mount_summary(getattr(res, "diagnostics", None))
+                                      "diagnostics": _diag_summary(res.diagnostics),
+                                      "timings_s": _plain(res.timings_s),
+                                      "fault_counts": _plain(res.fault_counts or {})}
+                mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
             bar.close()
@@ -347,7 +340,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         for mode in order:
             run["modes"].setdefault(mode, {})["files"] = sorted(p.name for p in stage.dir.iterdir()
                                                                 if mode in p.name)
-        from .evaluation.evaluate import atomic_write_text
         atomic_write_text(stage.dir / "run.json", json.dumps(_plain(run), indent=1) + "\n")
         stage.commit()
     finally:

@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
+from ..io import write_session
+from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
+                        ReferenceConfig, SessionConfig, Subject, World)
 from ..rotations import matrix_to_quat, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate, quat_to_matrix
 
 __all__ = ["project_world_points", "look_at_q_world_camera", "make_static_leg_session"]
@@ -96,9 +99,6 @@ def make_static_leg_session(out_dir, *, heading_deg: float = 30.0, hip_flexion_d
     """
     import cv2
 
-    from ..io import write_session
-    from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, SessionConfig,
-                            Subject, World)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -181,7 +181,6 @@ def make_static_leg_session(out_dir, *, heading_deg: float = 30.0, hip_flexion_d
     reference = ref_cfg = None
     R_wr = p_wr = None
     if reference_heading_deg is not None:
-        from ..io.model import Reference, ReferenceConfig
         h = np.deg2rad(reference_heading_deg)
         x_r, z_r = np.array([np.cos(h), np.sin(h), 0.0]), np.array([0.0, 0.0, -1.0])
         R_wr = np.column_stack([x_r, np.cross(z_r, x_r), z_r])

@@ -14,8 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, UsageError
 from ..io.model import Session
+from ..io.results import read_joints_csv
 from . import geometry as geo
 from .identify import MARKERS
 from .track import CameraParams, CameraTracker, iter_video_frames, read_detections_csv
@@ -27,7 +28,6 @@ MARKER_COLORS = {"hip": (0, 0, 255), "knee": (255, 128, 0), "ankle": (0, 255, 25
 
 def _joints_at_frames(path: Path, frame_times_s: np.ndarray, fps: float) -> np.ndarray:
     """Joint centres (F, 3, 3) of a ``joints_<mode>.csv`` at the frame times: the nearest row within half a frame."""
-    from ..io.results import read_joints_csv
     t, p = read_joints_csv(path)
     out = np.full((len(frame_times_s), 3, 3), np.nan)
     if len(t) == 0:
@@ -110,7 +110,6 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
     -------
     Path of the video.
     """
-    from ..errors import UsageError
     cfg = session.config
     if cfg.camera is None or cfg.markers is None:
         raise UsageError(f"session {session.root}: no [camera] section, nothing to overlay")

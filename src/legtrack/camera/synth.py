@@ -9,6 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .geometry import project
+
 _SS = 16
 
 
@@ -144,7 +146,6 @@ def leg_markers_camera(t_s: np.ndarray, thigh_m: float = 0.42, shank_m: float = 
 def render_leg_frame(cam, p_markers_m: np.ndarray, R_segments, side_m: float = 0.05, **render_kw) -> np.ndarray:
     """Render the three square markers (camera frame centres (3, 3), each with its segment
     rotation (3, 3, 3)) through the session camera (``project``: distortion included)."""
-    from .geometry import project
     polys = []
     h = side_m / 2
     sq = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]])

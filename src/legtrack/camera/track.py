@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, UsageError
 from ..io.model import CameraConfig, MarkersConfig, Session, Subject
+from ..io.results import write_joints_csv
 from ..types import CameraJoints
 from . import geometry as geo
 from .depth import DepthFilter, DepthParams, area_depth_m, distance_model_depths
@@ -461,7 +462,6 @@ class CameraTrack:
 
     def write(self, out_dir) -> None:
         """Write ``joints_camera.csv`` (world frame, frame times) and ``camera_detections.csv`` atomically."""
-        from ..io.results import write_joints_csv
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         write_joints_csv(out / "joints_camera.csv", self.frame_times_s, self.p_world_joints_m)
@@ -574,7 +574,6 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     InputError
         No camera section, or a missing/corrupt/truncated video (the file and the frame).
     """
-    from ..errors import UsageError
     cfg = session.config
     if cfg.camera is None or cfg.markers is None:
         raise UsageError(f"session {session.root}: no [camera] section, camera-only tracking is impossible")

@@ -201,7 +201,7 @@ def run_intrinsics(args) -> int:
               "date": _stamp()}
     if args.out:
         from ..io import toml_write
-        from ..io.session_io import atomic_write_text
+        from ..io.csvio import atomic_write_text
         doc = {"camera": {"width_px": res.width_px, "height_px": res.height_px, "fx_px": res.fx_px,
                           "fy_px": res.fy_px, "cx_px": res.cx_px, "cy_px": res.cy_px,
                           "distortion": [float(x) for x in res.distortion]},

@@ -119,7 +119,7 @@ def summary_markdown(done: dict, realism: str, duration_desc: str) -> str:
 
 def run(args) -> int:
     from ..errors import UsageError
-    from ..evaluation.evaluate import atomic_write_text
+    from ..io.csvio import atomic_write_text
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")

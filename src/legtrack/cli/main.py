@@ -28,18 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"legtrack {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            mod = importlib.import_module(f"legtrack.cli.{name}")
-        except ModuleNotFoundError as e:
-            if e.name == f"legtrack.cli.{name}":
-                continue  # command not part of this build
-            raise
-        mod.register(sub)
+        importlib.import_module(f"legtrack.cli.{name}").register(sub)
     return p
-
-
-class _Parser(argparse.ArgumentParser):
-    pass
 
 
 def main(argv=None) -> int:

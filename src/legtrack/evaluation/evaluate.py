@@ -15,10 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io.csvio import atomic_write_text  # noqa: F401 (re-exported for report, demo, pipeline)
+from ..io import read_session
+from ..io.csvio import atomic_write_text
 from ..io.model import JOINTS, ORIENTATION_COLUMNS  # noqa: F401
-from ..io.results import read_orientations_csv
+from ..io.results import read_joints_csv, read_orientations_csv
+from ..kinematics.angles import angles_from_joints, angles_from_orientations, read_angles_csv
+from ..simulate import read_truth
 from . import metrics
+from .tables import evaluation_csv_rows, evaluation_markdown
 from .metrics import interp_gapped, relative_change, rmse_stats, world_to_camera_axes
 
 #: Joints pooled into the "Overall" row per mode, as in the paper: the IMU-only mode takes
@@ -77,12 +81,10 @@ class EvaluationResult:
         return _jsonable(asdict(self))
 
     def to_markdown(self) -> str:
-        from .tables import evaluation_markdown
         return evaluation_markdown(self)
 
     def write(self, out_dir) -> dict:
         """Write ``evaluation.md``, ``evaluation.csv``, ``evaluation.json`` atomically; returns their paths."""
-        from .tables import evaluation_csv_rows
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {"md": out / "evaluation.md", "csv": out / "evaluation.csv", "json": out / "evaluation.json"}
@@ -130,9 +132,8 @@ def load_truth(session_dir):
     if not (root / "truth.npz").is_file():
         return None
     try:
-        from ..simulate import read_truth
         return read_truth(root)
-    except (ImportError, InputError):
+    except InputError:
         pass  # not the simulator's full layout: read the arrays it has (time_s, q_world_thigh, ...)
     z = np.load(root / "truth.npz", allow_pickle=False)
     return type("Truth", (), {k: z[k] for k in z.files})()
@@ -154,7 +155,6 @@ def _experiment(session, truth, run: dict) -> str | None:
 
 
 def _mode_angles(results_dir: Path, mode: str, t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    from ..kinematics.angles import angles_from_joints, angles_from_orientations, read_angles_csv
     pa = results_dir / f"angles_{mode}.csv"
     if pa.is_file():
         ta, a = read_angles_csv(pa)
@@ -185,10 +185,6 @@ def evaluate(session_dir, results_dir, experiment: str | None = None) -> Evaluat
     InputError
         No reference in the session, or no joints file in ``results_dir``.
     """
-    from ..io import read_session
-    from ..io.results import read_joints_csv
-    from ..kinematics.angles import angles_from_joints, angles_from_orientations
-
     results_dir = Path(results_dir)
     session = read_session(session_dir)
     cfg = session.config

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .c3d import read_c3d, write_c3d
 from .csvio import check_time_column, read_numeric_csv, write_numeric_csv
 from .model import JOINT_COLUMNS, JOINTS, Reference
+from .trc import read_trc, write_trc
 
 
 def read_reference(path) -> Reference:
@@ -30,10 +32,8 @@ def read_reference(path) -> Reference:
         check_time_column(path, a[:, 0])
         return Reference(np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1:].reshape(-1, 3, 3)))
     if suf == ".c3d":
-        from .c3d import read_c3d
         return read_c3d(path)
     if suf == ".trc":
-        from .trc import read_trc
         return read_trc(path)
     raise InputError(str(path), "", f"unknown reference format {suf!r}: expected .csv, .c3d or .trc")
 
@@ -46,10 +46,8 @@ def write_reference(path, ref: Reference) -> None:
         data = np.column_stack([ref.time_s, ref.points_m.reshape(-1, 9)])
         write_numeric_csv(path, JOINT_COLUMNS, data, empty_nan=True)
     elif suf == ".c3d":
-        from .c3d import write_c3d
         write_c3d(path, ref)
     elif suf == ".trc":
-        from .trc import write_trc
         write_trc(path, ref.time_s, ref.points_m, JOINTS)
     else:
         raise InputError(str(path), "", f"unknown reference format {suf!r}: expected .csv, .c3d or .trc")

@@ -16,11 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, Problem
+from ..rotations import quat_positive
 from . import toml_write
 from .csvio import atomic_write_text, check_time_column, read_numeric_csv, write_numeric_csv
 from .model import (FORMAT, FRAMES_COLUMNS, IMU_COLUMNS, JOINTS, MARKER_COLORS, SEGMENTS, CameraConfig,
                     ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, ReferenceConfig, Session,
                     SessionConfig, Subject, World)
+from .reference import read_reference, write_reference
 
 _MISSING = object()
 
@@ -322,7 +324,6 @@ def read_session(root: str | Path, load_reference: bool = True) -> Session:
         frame_times = read_frames_csv(p)
     reference = None
     if load_reference and cfg.reference is not None:
-        from .reference import read_reference
         p = root / cfg.reference.file
         if not p.is_file():
             raise InputError(str(p), "", "missing file (named by key reference.file in session.toml)")
@@ -332,7 +333,6 @@ def read_session(root: str | Path, load_reference: bool = True) -> Session:
 
 def config_to_dict(cfg: SessionConfig) -> dict:
     """The TOML document of a :class:`SessionConfig` (quaternions written with ``w >= 0``)."""
-    from ..rotations import quat_positive
 
     def q(v):
         return [float(x) for x in quat_positive(v)]
@@ -410,7 +410,6 @@ def write_session(root: str | Path, cfg: SessionConfig, imu: dict, frame_times_s
     if frame_times_s is not None and cfg.camera is not None and cfg.camera.frames is not None:
         write_frames_csv(root / cfg.camera.frames, frame_times_s)
     if reference is not None and cfg.reference is not None:
-        from .reference import write_reference
         write_reference(root / cfg.reference.file, reference)
     write_session_config(root, cfg)
     return root

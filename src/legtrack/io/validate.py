@@ -21,6 +21,7 @@ from ..constants import GRAVITY_M_S2
 from ..errors import InputError, Problem
 from .csvio import parse_numeric_csv
 from .model import FRAMES_COLUMNS, IMU_COLUMNS, JOINT_COLUMNS, JOINTS, SEGMENTS, SessionConfig
+from .reference import read_reference
 from .session_io import parse_session_toml
 
 
@@ -318,7 +319,6 @@ class _Checker:
                 return None
             t, pts, t_bad = a[:, 0], a[:, 1:].reshape(-1, 3, 3), unreadable[:, 0]
         else:
-            from .reference import read_reference
             try:
                 ref = read_reference(path)
             except InputError as e:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..io.csvio import read_numeric_csv, write_numeric_csv
 from ..rotations import quat_to_matrix
 
 #: Unit "down" in the world (NED) frame.
@@ -163,7 +164,6 @@ ANGLES_COLUMNS = ("time_s",) + ANGLE_NAMES
 
 def write_angles_csv(path, time_s: np.ndarray, angles_deg: np.ndarray) -> None:
     """Write ``angles_<mode>.csv``: ``time_s,hip_flexion_deg,knee_flexion_deg`` (atomic; NaN as ``nan``)."""
-    from ..io.csvio import write_numeric_csv
     a = np.asarray(angles_deg, float)
     if a.shape != (len(time_s), 2):
         raise ValueError(f"angles must be (N, 2), got {a.shape}")
@@ -172,6 +172,5 @@ def write_angles_csv(path, time_s: np.ndarray, angles_deg: np.ndarray) -> None:
 
 def read_angles_csv(path) -> tuple[np.ndarray, np.ndarray]:
     """Read ``angles_<mode>.csv``; returns ``(time_s (N,), angles_deg (N, 2))``."""
-    from ..io.csvio import read_numeric_csv
     a = read_numeric_csv(path, ANGLES_COLUMNS, allow_empty=ANGLE_NAMES)
     return a[:, 0].copy(), a[:, 1:].copy()

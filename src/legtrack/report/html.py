@@ -15,6 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..evaluation import evaluate
+from ..evaluation.evaluate import read_run_json, result_modes
+from ..io import read_session
+from ..io.csvio import atomic_write_text
+from .plots import load_plot_data, make_all_plots
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;
@@ -148,9 +153,6 @@ def write_report(results_dir, session_dir=None, evaluate_if_missing: bool = True
     Path
         The report file.
     """
-    from ..evaluation.evaluate import atomic_write_text, read_run_json, result_modes
-    from ..io import read_session
-    from .plots import load_plot_data, make_all_plots
 
     results_dir = Path(results_dir)
     if not results_dir.is_dir():
@@ -166,7 +168,6 @@ def write_report(results_dir, session_dir=None, evaluate_if_missing: bool = True
     session = read_session(session_dir)
     eval_md_path = results_dir / "evaluation.md"
     if not eval_md_path.is_file() and evaluate_if_missing and session.reference is not None:
-        from ..evaluation import evaluate
         evaluate(session_dir, results_dir).write(results_dir)
     data = load_plot_data(session, results_dir, run)
     figs = make_all_plots(data, results_dir / "plots", progress=progress)

@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..evaluation.evaluate import read_run_json, result_modes
 from ..evaluation.metrics import interp_gapped, world_to_camera_axes
 from ..io.model import JOINTS
+from ..io.results import read_joints_csv
 
 MODE_COLORS = {"imu": "tab:orange", "camera": "tab:blue", "fusion": "tab:green"}
 REF_STYLE = dict(color="black", lw=1.0, alpha=0.8)
@@ -80,8 +82,6 @@ class PlotData:
 
 def load_plot_data(session, results_dir, run: dict | None = None) -> PlotData:
     """Read the joints files of ``results_dir`` and the session's reference into :class:`PlotData`."""
-    from ..evaluation.evaluate import read_run_json, result_modes
-    from ..io.results import read_joints_csv
     results_dir = Path(results_dir)
     run = run if run is not None else read_run_json(results_dir)
     results = {m: read_joints_csv(results_dir / f"joints_{m}.csv") for m in result_modes(results_dir)}

@@ -19,7 +19,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..rotations import quat_rotate
+from ..rotations import quat_rotate, quat_to_matrix
 
 SS = 4          # supersampling factor per axis
 SHIFT = 4       # fractional bits for cv2.fillPoly
@@ -99,7 +99,6 @@ class Camera:
     """Pinhole + OpenCV distortion; ``project(p_world)`` -> ``(uv (...,2), z_cam (...))``."""
 
     def __init__(self, K, dist, q_world_camera, p_world_camera_m, width_px: int, height_px: int):
-        from ..rotations import quat_to_matrix
         self.K = np.asarray(K, float)
         self.dist = np.asarray(dist, float)
         self.R_wc = quat_to_matrix(q_world_camera)

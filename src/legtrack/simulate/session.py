@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
 from ..io.model import (CameraConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                         ReferenceConfig, SessionConfig, Subject, World)
-from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
-from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate
+from ..io.session_io import write_session
+from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate, quat_to_matrix
 from .leg import LegModel, Mounting
 from .params import REALISMS, SCENARIOS, SimParams, preset
 from .truth import TruthWriter
@@ -101,7 +102,6 @@ def _camera_pose(p: SimParams, model: LegModel):
     x_c = np.cross(y_c, z_c)
     R = np.column_stack([x_c, y_c, z_c])                         # R_world_camera
     # known small attitude errors: pitch about camera x, roll about camera z
-    from ..rotations import quat_to_matrix
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([np.radians(p.camera_tilt_deg), 0.0, 0.0])))
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([0.0, 0.0, np.radians(p.camera_roll_deg)])))
     hip = model.p_hip0_world
@@ -335,7 +335,6 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     # ---- reference ------------------------------------------------------------------------
     rt = np.concatenate([x[0] for x in ref_parts])
     rj = np.concatenate([x[1] for x in ref_parts])
-    from ..rotations import quat_to_matrix
     R_wr = quat_to_matrix(q_wr)
     pts = (rj - p_wr) @ R_wr + p.reference_noise_m * rng_ref.standard_normal(rj.shape)
     for j in range(3):
@@ -367,7 +366,6 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         reference=ReferenceConfig(ref_file, q_wr, p_wr),
         description=(f"legtrack simulator: scenario {scenario}, realism {realism}, seed {seed}, "
                      f"{duration:g} s, standing for the first {p.static_s:g} s. Ground truth in truth.npz."))
-    from ..io.session_io import write_session
     write_session(out, cfg, imu, frame_t if render_video else None, reference)
 
     # ---- truth constants -----------------------------------------------------------------

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.model import CameraConfig
 
 #: Codes of ``Truth.not_visible_reason``.
 VISIBLE, DROPOUT, OCCLUSION, OUT_OF_VIEW = 0, 1, 2, 3
@@ -136,7 +137,6 @@ class Truth:
     @property
     def camera(self):
         """The camera model as a :class:`legtrack.io.CameraConfig`."""
-        from ..io.model import CameraConfig
         d = json.loads(self.camera_json)
         d["distortion"] = np.array(d["distortion"], float)
         d["q_world_camera"] = np.array(d["q_world_camera"], float)
