@@ -67,8 +67,8 @@ class DepthParams:
         Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.001:
         the measured sub-pixel areas set the absolute depth (they are unbiased to 0.1 % on
         the rendered frames standing, +0.2-0.5 % moving; the codec adds a frozen +-1 % per
-        marker and pose) and correct the written lengths (``length_rel_sigma``). Not 0.01
-        (the default before 2026-12-13): ``s``, ``b`` and the depths then drift together
+        marker and pose) and correct the written lengths (``length_rel_sigma``). Not 0.01:
+        ``s``, ``b`` and the depths then drift together
         along the common scale direction whenever the leg moves, because the distance
         equations' error is one-sided (``|d|`` grows with any error of the out-of-plane
         depth difference, whatever its sign): -0.3 to -0.5 cm on all three markers with
