@@ -22,9 +22,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-__all__ = ["FusionParams", "FusionGeometry", "STANDARD_GRAVITY_M_S2"]
+from ..constants import STANDARD_GRAVITY_M_S2
 
-STANDARD_GRAVITY_M_S2 = 9.80665
+__all__ = ["FusionParams", "FusionGeometry", "STANDARD_GRAVITY_M_S2"]
 
 #: The paper's printed ``Q`` bias entry: the spectral density of ``W`` in eq 3 (rad^2/s^3 . s^2).
 PAPER_BIAS_W_PSD = 0.045
