@@ -68,6 +68,8 @@ LOCAL_IMPORTS = {
     # MUST GO with the fusion split: the fusion package's local imports (the kinematics cycle
     # and the modules they hide it behind) move to module level when the cycle is gone.
     "legtrack.fusion": "the fusion package's imports around the fusion <-> kinematics cycle",
+    "legtrack.pipeline": "`track` looks its camera and fusion stages up when it runs them, so that "
+                         "tests/test_pipeline.py can stand them in through sys.modules",
     "legtrack.kinematics.chain": "the other end of the fusion <-> kinematics cycle (fusion._hip_kernel)",
 }
 

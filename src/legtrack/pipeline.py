@@ -32,11 +32,10 @@ import numpy as np
 from tqdm import tqdm
 
 from . import __version__
-from .camera import CameraParams, track_camera
 from .errors import InputError, UsageError
-from .fusion import FusionParams, run_fusion
 from .io import read_session
 from .io.csvio import atomic_write_text
+from .io.results import write_orientations_csv
 from .io.trc import write_trc
 from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
 
@@ -296,6 +295,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
+                    from .camera import CameraParams, track_camera  # the stage, looked up when it runs
                     cparams = CameraParams.paper() if preset == "paper" else CameraParams()
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
@@ -313,6 +313,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
+                from .fusion import FusionParams, run_fusion  # the stage, looked up when it runs
                 fparams = FusionParams.paper() if preset == "paper" else FusionParams.default()
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
@@ -321,6 +322,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 res.write(stage.dir, step)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
+                if not (stage.dir / f"orientations_{step}.csv").is_file():  # a result that writes joints only
+                    write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
+                                           res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
                 valid = np.all(np.isfinite(p), axis=-1)
@@ -329,8 +333,8 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                       "missing": {j: int((~valid[:, k]).sum())
                                                   for k, j in enumerate(("hip", "knee", "ankle"))},
                                       "diagnostics": _diag_summary(res.diagnostics),
-                                      "timings_s": _plain(res.timings_s),
-                                      "fault_counts": _plain(res.fault_counts or {})}
+                                      "timings_s": _plain(getattr(res, "timings_s", {})),
+                                      "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
                 mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
