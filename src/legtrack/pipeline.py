@@ -28,7 +28,6 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
-
 from tqdm import tqdm
 
 from . import __version__
