@@ -152,7 +152,7 @@ def test_turning_the_sensors_on_their_segments_changes_nothing(misaligned, mount
 def test_health_recovery_covers_the_mounting_states():
     """A broken mounting state or a non-PD segment-to-mounting block is repaired by the
     recovery (``batch._recover``), not found again at every later event."""
-    from legtrack.fusion.batch import _recover
+    from legtrack.fusion.health import recover as _recover
     from legtrack.fusion.ekf import initial_state
     p = FusionParams.default()
     acc = np.array([[0.0, 0.0, -9.81], [0.3, 0.0, -9.8]])

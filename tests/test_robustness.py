@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from legtrack.fusion import FusionGeometry, FusionParams, HybridEKF, run_fusion
-from legtrack.fusion.batch import FLAG, FLAG_NAMES, FusionWarning, _screen_imu
+from legtrack.fusion.faults import FLAG, FLAG_NAMES, FusionWarning
+from legtrack.fusion.screening import screen_imu as _screen_imu
 from legtrack.rotations import quat_angle_rad
 
 

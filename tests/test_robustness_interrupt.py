@@ -109,7 +109,7 @@ def test_killed_track_leaves_complete_files(simulated, tmp_path):
 
 def test_fusion_result_write_is_atomic(tmp_path, monkeypatch):
     """A failure while FusionResult.write saves the npz leaves no partial file under an output name."""
-    from legtrack.fusion.batch import FusionResult
+    from legtrack.fusion.results import FusionResult
     from legtrack.fusion import FusionParams
     n = 5
     res = FusionResult(mode="imu", time_s=np.arange(n) * 0.01, q_world_thigh=np.tile([1.0, 0, 0, 0], (n, 1)),

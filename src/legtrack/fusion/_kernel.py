@@ -3,25 +3,27 @@
 Explicit loops on contiguous float64 arrays; the block structure is used: the
 process model is block diagonal (two segments), and inside a segment only the
 quaternion rows of ``Phi`` are non-trivial, so ``Phi P Phi^T`` costs O(n) rows;
-measurement Jacobians are applied skipping their zeros. The update is the Joseph form
-written as ``P - K U^T - U K^T + K S K^T`` (``U = P H^T``), which is algebraically
+measurement Jacobians are applied skipping their zeros. The update (eq. 26) is the Joseph
+form written as ``P - K U^T - U K^T + K S K^T`` (``U = P H^T``), which is algebraically
 ``(I - K H) P (I - K H)^T + K R K^T`` and costs O(n^2 m) instead of O(n^3).
 
-Parameter vector ``pv`` (see :func:`pack_params`):
-  0 rate_psd, 1 bias_psd, 2 bias_tau, 3 quat_psd, 4-9 gyr_var (seg0 xyz, seg1 xyz),
-  10-17 quat_var (seg0 wxyz, seg1 wxyz), 18 acc_gate, 19 gd_alpha, 20 knee_var,
-  21 camera_nis_gate, 22 gravity, 23 gd_min_rate, 24 qnabla_mode (0 gd_step, 1 triad),
-  25 quat_nis_gate, 26 camera_max_rejects, 27 health_chol_every, 28 health_nis_window,
-  29 health_nis_max, 30 imu_gap_reset_s, 31 mount_psd.
+Twins in :mod:`legtrack.fusion.model` (the NumPy reference): :func:`_predict_ws` =
+``model.predict`` (eqs. 22-24), :func:`meas1` = ``model.meas1`` (eqs. 12-13),
+:func:`meas2` = ``model.meas2`` (eqs. 15-18), :func:`meas3` = ``model.meas3``
+(eqs. 19-20), :func:`_update` = ``model.kf_update`` (eq. 26), :func:`_normalize` =
+``model.normalize``, :func:`_health` = ``model.health_check``.
 
-State: ``NS`` entries per segment, then (optionally) ``NM`` mounting states per segment
-(docs/model.md, "Mounting states"): ``n = x.shape[0]`` is 20 or 24.
+The layouts (state indices, the parameter vector ``pv``, event types, health bits, resume
+stages) are those of :mod:`legtrack.fusion.layout`. :func:`_run` takes its arguments as
+five records (:class:`~legtrack.fusion.layout.KernelEvents`,
+:class:`~legtrack.fusion.layout.LoopState`, :class:`~legtrack.fusion.layout.KernelInputs`,
+:class:`~legtrack.fusion.layout.KernelModel`, :class:`~legtrack.fusion.layout.KernelOutputs`).
 
-Filter health (docs/model.md, "Faults and filter health"): after every event
-:func:`_health` checks the state; on a failure :func:`_run` returns the event index and the
-per-segment reasons (``fail``) and the caller (``batch._run_events``) re-initialises the
-segment in Python (the same code as for the NumPy reference) and resumes the kernel at the
-next event with the carried loop state ``kst`` / ``nis_buf``.
+Filter health (:mod:`legtrack.fusion.health`): after every event :func:`_health` checks the
+state; on a failure :func:`_run` returns the event index with the per-segment reasons in
+``LoopState.fail`` and the driver (:func:`legtrack.fusion.driver.run_events`) recovers in
+Python (the same code as for the NumPy reference) and resumes the kernel with the carried
+loop state.
 """
 from __future__ import annotations
 
@@ -30,40 +32,20 @@ import math
 import numpy as np
 from numba import njit
 
-from ..imu.gradient_descent import _gd_step_kernel   # the gradient-descent step (eqs 9-11), shared
+from ..imu.gradient_descent import _gd_step_kernel   # the gradient-descent step (eqs. 9-11), shared
+from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE,
+                     H_QUAT_NORM, IQ, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
+                     PV_CAMERA_NIS_GATE, PV_GD_ALPHA, PV_GD_MIN_RATE, PV_GRAVITY, PV_GYR_VAR, PV_HEALTH_CHOL_EVERY,
+                     PV_HEALTH_NIS_MAX, PV_IMU_GAP_RESET, PV_KNEE_VAR, PV_MOUNT_PSD, PV_QNABLA_TRIAD,
+                     PV_QUAT_NIS_GATE, PV_QUAT_PSD, PV_QUAT_VAR, PV_RATE_PSD, RATE_MAX, STAGE_AFTER_PREDICTION,
+                     STAGE_AFTER_UPDATE, STAGE_GAP_RESET, STAGE_SKIP_GAP_TEST, pack_params)  # noqa: F401
 
-NS = 10
-NM = 2
-IW, IB, IQ = 0, 3, 6
 # Reassociation and contraction only (no 'nnan'/'ninf': NaN marks missing data here).
 _FM = {"reassoc", "contract", "nsz", "arcp"}
 # A division by zero gives inf/NaN (as in the NumPy reference, run under errstate(all=
 # "ignore")), which the health check then catches, instead of raising ZeroDivisionError;
 # it also drops the zero test before every division (~5% of the kernel's time).
 _EM = "numpy"
-
-
-def pack_params(p, gravity_m_s2: float) -> np.ndarray:
-    v = np.zeros(32)
-    v[0], v[1], v[2], v[3] = p.rate_psd_rad2_s3, p.bias_psd_rad2_s3, p.bias_tau_s, p.quat_psd_1_s
-    v[4:10] = np.ravel(p.gyr_var_rad2_s2)
-    v[10:18] = np.ravel(p.quat_var)
-    v[18], v[19], v[20], v[21], v[22] = p.acc_gate_m_s2, p.gd_alpha, p.knee_var_m2_s4, p.camera_nis_gate, gravity_m_s2
-    v[23] = p.gd_min_rate_rad_s
-    v[24] = 1.0 if p.qnabla_mode == "triad" else 0.0
-    v[25] = p.quat_nis_gate
-    v[26] = p.camera_max_rejects
-    v[27] = p.health_chol_every
-    v[28] = p.health_nis_window
-    v[29] = p.health_nis_max
-    v[30] = p.imu_gap_reset_s
-    v[31] = p.mount_psd_rad2_s
-    return v
-
-
-# Health reason bits (also in batch.HEALTH_REASONS).
-H_NONFINITE, H_QUAT_NORM, H_COV_NEGATIVE, H_COV_NOT_PD, H_NIS, H_GAP = 1, 2, 4, 8, 16, 32
-RATE_MAX = 1e4      # rad/s: a rate or bias state beyond this is as broken as a NaN
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -259,13 +241,14 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
     states beyond the segment blocks change only through these transforms.
     ``lead`` (nseg,): the weight ``sum frac dt`` the earlier steps of each segment's current
     sample interval put on its next gyro sample (``model.propagate_segment``'s ``lead_s``).
-    States after the segment blocks (the mounting states) are constant with PSD ``pv[31]``.
+    States after the segment blocks (the mounting states) are constant with PSD
+    ``pv[PV_MOUNT_PSD]``.
     Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4).
     """
     n = P.shape[0]
     for i in range(NS * nseg, n):
-        P[i, i] += pv[31] * dt
-    sw, sb, tau, sq = pv[0], pv[1], pv[2], pv[3]
+        P[i, i] += pv[PV_MOUNT_PSD] * dt
+    sw, sb, tau, sq = pv[PV_RATE_PSD], pv[PV_BIAS_PSD], pv[PV_BIAS_TAU], pv[PV_QUAT_PSD]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
     Jq = M43[0]
@@ -358,7 +341,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
         nq = math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
         for i in range(4):
             qhat[i] = qn[i] / nq
-        gv0, gv1, gv2 = pv[4 + 3 * s], pv[5 + 3 * s], pv[6 + 3 * s]
+        gv0, gv1, gv2 = pv[PV_GYR_VAR + 3 * s], pv[PV_GYR_VAR + 1 + 3 * s], pv[PV_GYR_VAR + 2 + 3 * s]
         for i in range(3):
             P[o + i, o + i] += sw * dt
             P[o + 3 + i, o + 3 + i] += sb * 0.5 * tau * (1.0 - e * e)
@@ -582,71 +565,225 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
-         imu_t, imu_n, imu_gyr, imu_acc, imu_mag, knee_f, knee_dw, cam_kind, cam_z, cam_R,
-         pv, field, Amat, lever, Rcw,
-         x_out, pdiag_out, d1_y, d1_s, d1_nis, d1_gate, d2_y, d2_s, d2_nis, d3_y, d3_s, d3_nis, d3_ok):
-    """Events ``e_start..``; returns the index of an event after which the health check
-    failed (``fail`` holds the reasons; its row is not written) or -1 at the end.
-
-    ``kst`` (the loop state, read and written): ``[t, t_last (nseg), next sample (nseg),
-    camera rejects, NIS window count (nseg), NIS window position (nseg), stage, lookahead
-    weight used in the current sample interval (nseg)]``; stage 1 =
-    the failure was found after the prediction of event ``e`` (resume at ``e``), 3 = event
-    ``e`` is a segment's first sample after a gap longer than ``imu_gap_reset_s`` (resume at
-    ``e`` with stage 2: the gap test is then skipped), 0 = after its update (resume at
-    ``e + 1``);
-    ``nis_buf (nseg, W)`` the NIS-per-dof windows. ``Amat (nseg, 3, 3)``: ``-L R_sensor_segment``
-    per segment: the segment vector in the sensor frame is ``Amat[s] u(theta_s)``, ``u`` the
-    mounting states' direction (``model.mount_direction``; ``[1, 0, 0]`` without them).
-
-    ``n = P.shape[0]`` (the segment blocks first, any further states after them). All
-    scratch is allocated once here; the measurement-1 Jacobians and noises are constant
-    per segment (0/1 selectors) and built once.
-    """
-    n = P.shape[0]
-    mo = NS * nseg if n == (NS + NM) * nseg else -1
-    vs = np.zeros((nseg, 3))
-    dvs = np.zeros((nseg, 3, NM))
-    uu = np.empty(3)
-    t = kst[0]
-    t_last = np.empty(nseg)
-    nxt = np.zeros(nseg, np.int64)
-    wcnt = np.zeros(nseg, np.int64)
-    wpos = np.zeros(nseg, np.int64)
-    for s in range(nseg):
-        t_last[s] = kst[1 + s]
-        nxt[s] = np.int64(kst[1 + nseg + s])
-        wcnt[s] = np.int64(kst[2 + 2 * nseg + s])
-        wpos[s] = np.int64(kst[2 + 3 * nseg + s])
-    lead = np.empty(nseg)
-    for s in range(nseg):
-        lead[s] = kst[3 + 4 * nseg + s]
-    n_rej = np.int64(kst[1 + 2 * nseg])
-    W = nis_buf.shape[1]
-    chol_every = np.int64(pv[27])
-    # measurement 1 (constant per segment): gyro rows w + b, quaternion rows q
-    H1 = np.zeros((nseg, 7, n))
-    R1 = np.zeros((nseg, 7, 7))
+def meas1_jacobians(nseg, n, pv, H1, R1):
+    """Measurement 1's Jacobians ``H1 (nseg, 7, n)`` and noises ``R1 (nseg, 7, 7)`` (eq. 13),
+    constant per segment (0/1 selectors): gyro rows ``w + b``, quaternion rows ``q``."""
     for s in range(nseg):
         o = NS * s
         for k in range(3):
             H1[s, k, o + k] = 1.0
             H1[s, k, o + 3 + k] = 1.0
-            R1[s, k, k] = pv[4 + 3 * s + k]
+            R1[s, k, k] = pv[PV_GYR_VAR + 3 * s + k]
         for k in range(4):
-            H1[s, 3 + k, o + 6 + k] = 1.0
-            R1[s, 3 + k, 3 + k] = pv[10 + 4 * s + k]
-    # measurement 2: the columns written below are rewritten at every knee event
+            H1[s, 3 + k, o + IQ + k] = 1.0
+            R1[s, 3 + k, 3 + k] = pv[PV_QUAT_VAR + 4 * s + k]
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
+    """The quaternion measurement ``q_nabla`` of eq. 12 for the segment at offset ``o`` ->
+    ``qn``: one gradient-descent step (eqs. 9-11) from the prior, or the static TRIAD
+    solution (``pv[PV_QNABLA_TRIAD]``); ``model.gd_step`` / ``model.triad_measurement``."""
+    for k in range(3):
+        gb[k] = gyr[k] - x[o + 3 + k]
+    if pv[PV_QNABLA_TRIAD] == 1.0:
+        _triad(x[o + 6:o + 10], acc, mag, field, qn)
+    else:
+        _gd_step_kernel(x[o + 6:o + 10], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
+                        pv[PV_GD_MIN_RATE], 0, qn, grad4)
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def meas1(x, o, gyr, qn, use_q, y):
+    """Measurement 1 (eqs. 12-13) of the segment at offset ``o``, ``model.meas1``: the
+    innovation ``y = [gyr - (w + b), q_nabla - q]`` (7,), or its first 3 entries without
+    the quaternion part (``use_q`` False); ``q_nabla`` (``qn``) sign-aligned with ``q``
+    first. The Jacobian is constant (:func:`meas1_jacobians`)."""
+    for k in range(3):
+        y[k] = gyr[k] - x[o + k] - x[o + 3 + k]
+    if use_q:
+        dot = 0.0
+        for k in range(4):
+            dot += qn[k] * x[o + 6 + k]
+        sg = 1.0 if dot >= 0.0 else -1.0
+        for k in range(4):
+            y[3 + k] = sg * qn[k] - x[o + 6 + k]
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
+    """Measurement 2 (eqs. 15-18; the knee constraint in acceleration form), ``model.meas2``:
+    ``h = rot(q_u, a_u) - rot(q_l, a_l)``, ``z = 0``, ``a_s = f_s + w_s x (w_s x r_s) +
+    dw_s x r_s``; ``f, dw, lever`` (2, 3). The innovation ``-h`` -> ``y (3,)``, the
+    Jacobian's rate and quaternion columns -> ``H2 (3, n)`` (its other columns stay zero).
+    Scratch: ``a, r3, ek (3,)``, ``J (3, 4)``, ``Mq (3, 3)``."""
+    for j in range(3):
+        y[j] = 0.0
+    for s in range(2):
+        o = NS * s
+        sign = 1.0 if s == 0 else -1.0
+        w = x[o:o + 3]
+        fs = f[s]
+        dws = dw[s]
+        rr = lever[s]
+        # a = f + w x (w x r) + dw x r
+        wr = w[0] * rr[0] + w[1] * rr[1] + w[2] * rr[2]
+        ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        a[0] = fs[0] + w[0] * wr - rr[0] * ww + dws[1] * rr[2] - dws[2] * rr[1]
+        a[1] = fs[1] + w[1] * wr - rr[1] * ww + dws[2] * rr[0] - dws[0] * rr[2]
+        a[2] = fs[2] + w[2] * wr - rr[2] * ww + dws[0] * rr[1] - dws[1] * rr[0]
+        q = x[o + 6:o + 10]
+        _rot(q, a, r3)
+        _drot_dq(q, a, J)
+        for i in range(3):
+            y[i] -= sign * r3[i]
+            for k in range(4):
+                H2[i, o + 6 + k] = sign * J[i, k]
+        # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
+        for k in range(3):
+            ek[:] = 0.0
+            ek[k] = 1.0
+            _rot(q, ek, r3)
+            for i in range(3):
+                Mq[i, k] = r3[i]
+        for i in range(3):
+            for j in range(3):
+                sacc = 0.0
+                for k in range(3):
+                    jw = w[k] * rr[j] - 2.0 * rr[k] * w[j]
+                    if k == j:
+                        jw += wr
+                    sacc += Mq[i, k] * jw
+                H2[i, o + j] = sign * sacc
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
+    """Measurement 3 (eqs. 19-20; camera joint-difference vectors), ``model.meas3``.
+
+    ``kind`` 1: hip->knee; 2: knee->ankle; 3: both; 4: hip->ankle (knee missing).
+    ``h_j = R_camera_world sum_s rot(q_s, v_s)``, ``v_s = Amat[s] u(theta_s)`` (``u`` the
+    mounting states' direction, ``model.mount_direction``; ``[1, 0, 0]`` without them, ``mo
+    = -1``). The innovation ``z - h`` -> ``yc (6,)``, the Jacobian -> ``Hc (6, n)`` (the
+    first ``m`` rows). Returns ``m`` (3 or 6). Scratch: ``vs (nseg, 3)``, ``dvs (nseg, 3,
+    NM)``, ``uu, r3 (3,)``, ``J (3, 4)``.
+    """
+    n = x.shape[0]
+    nrow = 2 if kind == 3 else 1
+    m = 3 * nrow
+    for j in range(6):
+        for k in range(n):
+            Hc[j, k] = 0.0
+    # the segment vectors in the sensor frames (turned by the mounting states) and
+    # their Jacobians: du/dtheta = (I - u u^T) / |w| [[0, 0], [0, 1], [-1, 0]]
+    for s in range(nseg):
+        if mo >= 0:
+            ty = x[mo + NM * s]
+            tz = x[mo + NM * s + 1]
+            nw = math.sqrt(1.0 + ty * ty + tz * tz)
+            uu[0], uu[1], uu[2] = 1.0 / nw, tz / nw, -ty / nw
+            for i in range(3):
+                au = Amat[s, i, 0] * uu[0] + Amat[s, i, 1] * uu[1] + Amat[s, i, 2] * uu[2]
+                vs[s, i] = au
+                dvs[s, i, 0] = (au * uu[2] - Amat[s, i, 2]) / nw     # A (u u_z - e_z) / |w|
+                dvs[s, i, 1] = (Amat[s, i, 1] - au * uu[1]) / nw     # A (e_y - u u_y) / |w|
+        else:
+            for i in range(3):
+                vs[s, i] = Amat[s, i, 0]
+    for j in range(nrow):
+        if kind == 1:
+            s0, s1 = 0, -1
+        elif kind == 2:
+            s0, s1 = 1, -1
+        elif kind == 3:
+            s0, s1 = j, -1
+        else:
+            s0, s1 = 0, 1
+        for i in range(3):
+            yc[3 * j + i] = z[3 * j + i]
+        for s in (s0, s1):
+            if s < 0:
+                continue
+            o = NS * s
+            q = x[o + 6:o + 10]
+            _rot(q, vs[s], r3)
+            _drot_dq(q, vs[s], J)
+            for i in range(3):
+                sacc = 0.0
+                for k in range(3):
+                    sacc += Rcw[i, k] * r3[k]
+                yc[3 * j + i] -= sacc
+                for c in range(4):
+                    sacc = 0.0
+                    for k in range(3):
+                        sacc += Rcw[i, k] * J[k, c]
+                    Hc[3 * j + i, o + 6 + c] = sacc
+            if mo >= 0:
+                # d h / d theta_s = Rcw M(q) dv_s (M(q) e = rot(q, e))
+                for c in range(NM):
+                    for k in range(3):
+                        uu[k] = dvs[s, k, c]
+                    _rot(q, uu, r3)
+                    for i in range(3):
+                        sacc = 0.0
+                        for k in range(3):
+                            sacc += Rcw[i, k] * r3[k]
+                        Hc[3 * j + i, mo + NM * s + c] = sacc
+    return m
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def _run(ev, st, inp, mdl, out, e_start):
+    """Events ``e_start..``; returns the index of an event after which the health check
+    failed (``st.fail`` holds the reasons; its row is not written) or -1 at the end.
+
+    ``ev`` :data:`~legtrack.fusion.layout.KernelEvents`, ``st``
+    :data:`~legtrack.fusion.layout.LoopState` (read and written), ``inp``
+    :data:`~legtrack.fusion.layout.KernelInputs`, ``mdl``
+    :data:`~legtrack.fusion.layout.KernelModel`, ``out``
+    :data:`~legtrack.fusion.layout.KernelOutputs`. On a stop ``st.stage`` says how to
+    resume (``STAGE_*``): ``STAGE_AFTER_PREDICTION``, the failure was found after the
+    prediction of event ``e`` (resume at ``e``); ``STAGE_GAP_RESET``, event ``e`` is a
+    segment's first sample after a gap longer than ``imu_gap_reset_s`` (resume at ``e``
+    with ``STAGE_SKIP_GAP_TEST``: the gap test is then skipped); ``STAGE_AFTER_UPDATE``,
+    after its update (resume at ``e + 1``).
+
+    ``n = P.shape[0]`` (the segment blocks first, any further states after them). All
+    scratch is allocated once here.
+    """
+    ev_t, ev_type, ev_idx, ev_row = ev.t, ev.type, ev.idx, ev.row
+    x, P, fail, nis_buf = st.x, st.P, st.fail, st.nis_buf
+    t_last, nxt, wcnt, wpos, lead = st.t_last, st.nxt, st.wcnt, st.wpos, st.lead
+    imu_t, imu_n, imu_gyr, imu_acc, imu_mag = inp.imu_t, inp.imu_n, inp.imu_gyr, inp.imu_acc, inp.imu_mag
+    knee_f, knee_dw, cam_kind, cam_z, cam_R = inp.knee_f, inp.knee_dw, inp.cam_kind, inp.cam_z, inp.cam_R
+    pv, field, Amat, lever, Rcw = mdl.pv, mdl.field, mdl.Amat, mdl.lever, mdl.Rcw
+    x_out, pdiag_out = out.x_out, out.pdiag_out
+    d1_y, d1_s, d1_nis, d1_gate = out.d1_y, out.d1_s, out.d1_nis, out.d1_gate
+    d2_y, d2_s, d2_nis = out.d2_y, out.d2_s, out.d2_nis
+    d3_y, d3_s, d3_nis, d3_ok = out.d3_y, out.d3_s, out.d3_nis, out.d3_ok
+    nseg = t_last.shape[0]
+    n = P.shape[0]
+    mo = NS * nseg if n == (NS + NM) * nseg else -1
+    t = st.t[0]
+    n_rej = st.n_rej[0]
+    W = nis_buf.shape[1]
+    chol_every = np.int64(pv[PV_HEALTH_CHOL_EVERY])
+    H1 = np.zeros((nseg, 7, n))
+    R1 = np.zeros((nseg, 7, 7))
+    meas1_jacobians(nseg, n, pv, H1, R1)
+    # measurement 2: the columns written by meas2 are rewritten at every knee event
     H2 = np.zeros((3, n))
     R2 = np.zeros((3, 3))
     for j in range(3):
-        R2[j, j] = pv[20]
+        R2[j, j] = pv[PV_KNEE_VAR]
     y = np.zeros(7)
     Hc = np.zeros((6, n))
     yc = np.zeros(6)
     S = np.zeros((7, 7))
     Sc = np.zeros((6, 6))
+    vs = np.zeros((nseg, 3))
+    dvs = np.zeros((nseg, 3, NM))
+    uu = np.empty(3)
     qn = np.empty(4)
     gb = np.empty(3)
     r3 = np.empty(3)
@@ -675,11 +812,12 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
     gnext = np.zeros((nseg, 3))
     frac = np.zeros(nseg)
     ret = -1
-    skip_gap = e_start if kst[2 + 4 * nseg] == 2.0 else -1
-    kst[2 + 4 * nseg] = 0.0
+    skip_gap = e_start if st.stage[0] == STAGE_SKIP_GAP_TEST else -1
+    st.stage[0] = STAGE_AFTER_UPDATE
     for e in range(e_start, ev_t.shape[0]):
         te = ev_t[e]
         if te > t:
+            # eqs. 22-24, the rate interpolated towards each segment's next sample
             for s in range(nseg):
                 frac[s] = 0.0
                 j = nxt[s]
@@ -698,19 +836,20 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             # (the caller recovers and resumes at this same event, without predicting).
             if _health(x, P, nseg, False, fail, Lh):
                 ret = e
-                kst[2 + 4 * nseg] = 1.0
+                st.stage[0] = STAGE_AFTER_PREDICTION
                 break
         typ = ev_type[e]
         idx = ev_idx[e]
-        if typ < 2 and e != skip_gap and not math.isnan(t_last[typ]) and te - t_last[typ] > pv[30]:
+        if typ < EV_N_IMU and e != skip_gap and not math.isnan(t_last[typ]) and \
+                te - t_last[typ] > pv[PV_IMU_GAP_RESET]:
             # first sample after a long gap: the caller re-initialises the segment from it
             for s in range(nseg):
                 fail[s] = 0
             fail[typ] = H_GAP
             ret = e
-            kst[2 + 4 * nseg] = 3.0
+            st.stage[0] = STAGE_GAP_RESET
             break
-        if typ < 2:
+        if typ < EV_N_IMU:
             s = typ
             o = NS * s
             dt = 0.0 if math.isnan(t_last[s]) else te - t_last[s]
@@ -720,35 +859,20 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
             gyr = imu_gyr[s, idx]
             acc = imu_acc[s, idx]
             na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
-            use_q = abs(na - pv[22]) <= pv[18]
+            use_q = abs(na - pv[PV_GRAVITY]) <= pv[PV_ACC_GATE]          # eq. 14
             m = 7 if use_q else 3
-            H = H1[s]
-            R = R1[s]
-            for k in range(3):
-                y[k] = gyr[k] - x[o + k] - x[o + 3 + k]
             if use_q:
-                for k in range(3):
-                    gb[k] = gyr[k] - x[o + 3 + k]
-                if pv[24] == 1.0:
-                    _triad(x[o + 6:o + 10], acc, imu_mag[s, idx], field, qn)
-                else:
-                    _gd_step_kernel(x[o + 6:o + 10], gb, acc, imu_mag[s, idx], fdir, has_field, dt, pv[19],
-                                    pv[23], 0, qn, grad4)
-                dot = 0.0
-                for k in range(4):
-                    dot += qn[k] * x[o + 6 + k]
-                sg = 1.0 if dot >= 0.0 else -1.0
-                for k in range(4):
-                    y[3 + k] = sg * qn[k] - x[o + 6 + k]
+                q_nabla(x, o, gyr, acc, imu_mag[s, idx], field, fdir, has_field, dt, pv, qn, gb, grad4)
+            meas1(x, o, gyr, qn, use_q, y)
             ok = False
             nis = 0.0
             if use_q:
-                nis, ok = _update(x, P, y, H, R, 7, S, pv[25], Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update(x, P, y, H1[s], R1[s], 7, S, pv[PV_QUAT_NIS_GATE], Wmn, Wmm, Wm, nzk, nzc)
                 if not ok:
                     use_q = False
                     m = 3
             if not use_q:
-                nis, ok = _update(x, P, y, H, R, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update(x, P, y, H1[s], R1[s], 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
             for k in range(7):
@@ -761,45 +885,8 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 wpos[s] = (wpos[s] + 1) % W
                 if wcnt[s] < W:
                     wcnt[s] += 1
-        elif typ == 2:
-            for j in range(3):
-                y[j] = 0.0
-            for s in range(2):
-                o = NS * s
-                sign = 1.0 if s == 0 else -1.0
-                w = x[o:o + 3]
-                f = knee_f[idx, s]
-                dw = knee_dw[idx, s]
-                rr = lever[s]
-                # a = f + w x (w x r) + dw x r
-                wr = w[0] * rr[0] + w[1] * rr[1] + w[2] * rr[2]
-                ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-                a[0] = f[0] + w[0] * wr - rr[0] * ww + dw[1] * rr[2] - dw[2] * rr[1]
-                a[1] = f[1] + w[1] * wr - rr[1] * ww + dw[2] * rr[0] - dw[0] * rr[2]
-                a[2] = f[2] + w[2] * wr - rr[2] * ww + dw[0] * rr[1] - dw[1] * rr[0]
-                q = x[o + 6:o + 10]
-                _rot(q, a, r3)
-                _drot_dq(q, a, J)
-                for i in range(3):
-                    y[i] -= sign * r3[i]
-                    for k in range(4):
-                        H2[i, o + 6 + k] = sign * J[i, k]
-                # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
-                for k in range(3):
-                    ek[:] = 0.0
-                    ek[k] = 1.0
-                    _rot(q, ek, r3)
-                    for i in range(3):
-                        Mq[i, k] = r3[i]
-                for i in range(3):
-                    for j in range(3):
-                        sacc = 0.0
-                        for k in range(3):
-                            jw = w[k] * rr[j] - 2.0 * rr[k] * w[j]
-                            if k == j:
-                                jw += wr
-                            sacc += Mq[i, k] * jw
-                        H2[i, o + j] = sign * sacc
+        elif typ == EV_KNEE:
+            meas2(x, knee_f[idx], knee_dw[idx], lever, y, H2, a, r3, J, Mq, ek)
             nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
@@ -808,73 +895,14 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 for j in range(3):
                     d2_s[idx, i, j] = S[i, j]
             d2_nis[idx] = nis
-        elif typ == 3:
+        elif typ == EV_CAMERA:
             kind = cam_kind[idx]
             if kind == 0:
                 d3_ok[idx] = False
                 d3_nis[idx] = np.nan
             else:
-                nrow = 2 if kind == 3 else 1
-                m = 3 * nrow
-                for j in range(6):
-                    for k in range(n):
-                        Hc[j, k] = 0.0
-                # the segment vectors in the sensor frames (turned by the mounting states) and
-                # their Jacobians: du/dtheta = (I - u u^T) / |w| [[0, 0], [0, 1], [-1, 0]]
-                for s in range(nseg):
-                    if mo >= 0:
-                        ty = x[mo + NM * s]
-                        tz = x[mo + NM * s + 1]
-                        nw = math.sqrt(1.0 + ty * ty + tz * tz)
-                        uu[0], uu[1], uu[2] = 1.0 / nw, tz / nw, -ty / nw
-                        for i in range(3):
-                            au = Amat[s, i, 0] * uu[0] + Amat[s, i, 1] * uu[1] + Amat[s, i, 2] * uu[2]
-                            vs[s, i] = au
-                            dvs[s, i, 0] = (au * uu[2] - Amat[s, i, 2]) / nw     # A (u u_z - e_z) / |w|
-                            dvs[s, i, 1] = (Amat[s, i, 1] - au * uu[1]) / nw     # A (e_y - u u_y) / |w|
-                    else:
-                        for i in range(3):
-                            vs[s, i] = Amat[s, i, 0]
-                for j in range(nrow):
-                    if kind == 1:
-                        s0, s1 = 0, -1
-                    elif kind == 2:
-                        s0, s1 = 1, -1
-                    elif kind == 3:
-                        s0, s1 = j, -1
-                    else:
-                        s0, s1 = 0, 1
-                    for i in range(3):
-                        yc[3 * j + i] = cam_z[idx, 3 * j + i]
-                    for s in (s0, s1):
-                        if s < 0:
-                            continue
-                        o = NS * s
-                        q = x[o + 6:o + 10]
-                        _rot(q, vs[s], r3)
-                        _drot_dq(q, vs[s], J)
-                        for i in range(3):
-                            sacc = 0.0
-                            for k in range(3):
-                                sacc += Rcw[i, k] * r3[k]
-                            yc[3 * j + i] -= sacc
-                            for c in range(4):
-                                sacc = 0.0
-                                for k in range(3):
-                                    sacc += Rcw[i, k] * J[k, c]
-                                Hc[3 * j + i, o + 6 + c] = sacc
-                        if mo >= 0:
-                            # d h / d theta_s = Rcw M(q) dv_s (M(q) e = rot(q, e))
-                            for c in range(NM):
-                                for k in range(3):
-                                    uu[k] = dvs[s, k, c]
-                                _rot(q, uu, r3)
-                                for i in range(3):
-                                    sacc = 0.0
-                                    for k in range(3):
-                                        sacc += Rcw[i, k] * r3[k]
-                                    Hc[3 * j + i, mo + NM * s + c] = sacc
-                gate = pv[21] if n_rej < pv[26] else np.inf
+                m = meas3(x, kind, cam_z[idx], Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J)
+                gate = pv[PV_CAMERA_NIS_GATE] if n_rej < pv[PV_CAMERA_MAX_REJECTS] else np.inf
                 nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
@@ -890,11 +918,11 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
         if chol:
             _symmetrize(P)
         bad = _health(x, P, nseg, chol, fail, Lh)
-        if typ < 2 and wcnt[typ] >= W and not bad:
+        if typ < EV_N_IMU and wcnt[typ] >= W and not bad:
             wsum = 0.0
             for k in range(W):
                 wsum += nis_buf[typ, k]
-            if wsum / W > pv[29]:
+            if wsum / W > pv[PV_HEALTH_NIS_MAX]:
                 fail[typ] |= H_NIS
                 bad = True
         if bad:
@@ -906,13 +934,7 @@ def _run(ev_t, ev_type, ev_idx, ev_row, nseg, x, P, e_start, kst, nis_buf, fail,
                 x_out[row, i] = x[i]
                 pdiag_out[row, i] = P[i, i]
     if ret < 0:
-        kst[2 + 4 * nseg] = 0.0
-    kst[0] = t
-    for s in range(nseg):
-        kst[1 + s] = t_last[s]
-        kst[1 + nseg + s] = nxt[s]
-        kst[2 + 2 * nseg + s] = wcnt[s]
-        kst[2 + 3 * nseg + s] = wpos[s]
-        kst[3 + 4 * nseg + s] = lead[s]
-    kst[1 + 2 * nseg] = n_rej
+        st.stage[0] = STAGE_AFTER_UPDATE
+    st.t[0] = t
+    st.n_rej[0] = n_rej
     return ret

@@ -1,6 +1,6 @@
 """Streaming hybrid EKF (paper section 5): the NumPy reference implementation.
 
-:class:`HybridEKF` holds the 20-entry state of eq 5 for the two segments (plus four
+:class:`HybridEKF` holds the 20-entry state of eq. 5 for the two segments (plus four
 mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``) and takes the
 measurements as they arrive (each IMU at its own times, the camera at its own); it
 exposes, like FilterPy, ``x, P`` (posterior), ``x_prior, P_prior``, and for the last
@@ -15,108 +15,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..rotations import quat_conj, quat_mul, quat_to_matrix
 from . import model as M
+from .health import HealthMonitor
+from .layout import H_GAP
 from .params import FusionGeometry, FusionParams
+from .state import has_mount_states, initial_state, reinitialize_segment
 
 __all__ = ["HybridEKF", "OrientationEKF", "initial_state", "camera_measurement", "camera_measurements",
            "reinitialize_segment", "has_mount_states"]
 
 SEGMENT_INDEX = {"thigh": 0, "shank": 1, 0: 0, 1: 1}
-
-
-def _wahba_q_world_sensor(acc, mag, field_world):
-    """Static orientation from one accelerometer (and magnetometer) sample.
-
-    Gravity is matched exactly (weight 1) and the magnetometer only fixes the heading
-    (weight 1e-3, i.e. TRIAD-like); without a magnetometer the heading is 0 (the
-    shortest rotation taking the measured up direction to world up).
-    """
-    from ..rotations import davenport_q_method, quat_from_two_vectors
-    acc = np.asarray(acc, float)
-    mag = np.asarray(mag, float)
-    if not (np.all(np.isfinite(acc)) and np.linalg.norm(acc) > 0):
-        raise ValueError(f"the initial orientation needs a finite, non-zero accelerometer sample, got {acc}")
-    if np.all(np.isfinite(mag)) and np.linalg.norm(mag) > 0:
-        a = acc / np.linalg.norm(acc)
-        m = mag / np.linalg.norm(mag)
-        if np.linalg.norm(np.cross(a, m)) > 1e-3:
-            return davenport_q_method(np.array([M.DOWN_SPECIFIC_FORCE, field_world]), np.array([acc, mag]),
-                                      weights=np.array([1.0, 1e-3]))
-    return quat_from_two_vectors(acc, M.DOWN_SPECIFIC_FORCE)
-
-
-def has_mount_states(params: FusionParams, nseg: int) -> bool:
-    """Whether the state carries the mounting states (``params.mount_sigma0_rad > 0``, two
-    segments; docs/model.md, "Mounting states")."""
-    return nseg == 2 and params.mount_sigma0_rad > 0
-
-
-def initial_state(params: FusionParams, gyr, acc, mag, field_world):
-    """Paper eq 21: ``x0 = [w_m, 0, q_nabla_0]`` per segment and a diagonal ``P0``.
-
-    ``gyr, acc, mag`` are ``(nseg, 3)`` first samples. The quaternion block of ``P0`` is
-    ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). With the mounting states
-    (:func:`has_mount_states`) ``NM`` zeros per segment follow the segment blocks, with
-    variance ``mount_sigma0_rad^2``. Returns ``x, P``.
-    """
-    gyr, acc, mag = (np.atleast_2d(np.asarray(a, float)) for a in (gyr, acc, mag))
-    nseg = gyr.shape[0]
-    n = (M.NS + (M.NM if has_mount_states(params, nseg) else 0)) * nseg
-    x = np.zeros(n)
-    P = np.zeros((n, n))
-    for i in range(M.NS * nseg, n):
-        P[i, i] = params.mount_sigma0_rad ** 2
-    for s in range(nseg):
-        o = M.NS * s
-        q = _wahba_q_world_sensor(acc[s], mag[s], field_world)
-        x[o + M.IW:o + M.IW + 3] = gyr[s]
-        x[o + M.IQ:o + M.IQ + 4] = q
-        P[o + M.IW:o + M.IW + 3, o + M.IW:o + M.IW + 3] = params.init_rate_var_rad2_s2 * np.eye(3)
-        P[o + M.IB:o + M.IB + 3, o + M.IB:o + M.IB + 3] = params.init_bias_var_rad2_s2 * np.eye(3)
-        P[o + M.IQ:o + M.IQ + 4, o + M.IQ:o + M.IQ + 4] = params.init_quat_var * (np.eye(4) - np.outer(q, q))
-    return x, P
-
-
-def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_world_uT):
-    """Re-initialise segment ``s`` of ``x, P`` in place (a filter-health recovery).
-
-    ``q`` from :func:`legtrack.imu.gradient_descent.initial_orientation` (gravity from
-    ``acc_m_s2``, heading from ``mag_uT`` when finite); without a usable accelerometer
-    sample the (normalised) quaternion is kept if finite, else identity. Rate and bias 0;
-    the block of ``P`` as ``P0`` (:func:`initial_state`), cross-covariances 0. The segment's
-    mounting states are kept, or reset to their prior when they are not finite.
-    """
-    from ..imu.gradient_descent import initial_orientation
-    o = M.NS * s
-    acc = np.asarray(acc_m_s2, float)
-    mag = np.asarray(mag_uT, float)
-    q_old = x[o + M.IQ:o + M.IQ + 4]
-    if np.all(np.isfinite(acc)) and np.linalg.norm(acc) > 0:
-        q = initial_orientation(acc, mag if np.all(np.isfinite(mag)) else np.full(3, np.nan), field_world_uT)
-    elif np.all(np.isfinite(q_old)) and np.linalg.norm(q_old) > 0:
-        q = q_old / np.linalg.norm(q_old)
-    else:
-        q = np.array([1.0, 0.0, 0.0, 0.0])
-    x[o:o + M.NS] = 0.0
-    x[o + M.IQ:o + M.IQ + 4] = q
-    P[o:o + M.NS, :] = 0.0
-    P[:, o:o + M.NS] = 0.0
-    for i in range(3):
-        P[o + M.IW + i, o + M.IW + i] = params.init_rate_var_rad2_s2
-        P[o + M.IB + i, o + M.IB + i] = params.init_bias_var_rad2_s2
-    P[o + M.IQ:o + M.IQ + 4, o + M.IQ:o + M.IQ + 4] = params.init_quat_var * (np.eye(4) - np.outer(q, q))
-    # The segment's mounting states (when the state has them) keep what was learnt, unless
-    # they are broken themselves: then back to the prior, uncorrelated.
-    mo = M.mount_offset(x.shape[0])
-    if mo >= 0:
-        mi = slice(mo + M.NM * s, mo + M.NM * (s + 1))
-        d = np.diagonal(P)[mi]
-        if not (np.all(np.isfinite(x[mi])) and np.all(np.isfinite(d)) and np.all(d >= 0.0)):
-            x[mi] = 0.0
-            P[mi, :] = 0.0
-            P[:, mi] = 0.0
-            for k in range(mo + M.NM * s, mo + M.NM * (s + 1)):
-                P[k, k] = params.mount_sigma0_rad ** 2
 
 
 def camera_measurement(p_camera_joints_m, cov_camera_joints_m2, params: FusionParams, cov_depth_m2=None):
@@ -248,8 +157,17 @@ class HybridEKF:
         ``params.for_mode("imu")`` for IMUs alone (no mounting states: nothing but the
         camera observes them, so they would only cost time).
     geometry : FusionGeometry
+        The set-up (mountings, lever arms, lengths, gravity, earth field, camera pose), e.g.
+        :meth:`FusionGeometry.from_session`; required: the knee constraint and the camera
+        measurement depend on it.
     nseg : int
         2 (thigh, shank) or 1 (a single segment, as :class:`OrientationEKF`).
+    health : bool
+        Run the filter-health policy of :mod:`legtrack.fusion.health` at every event
+        (every ``update_*`` call and :meth:`advance`): checks after the prediction and after
+        the update, the gap reset, the NIS window, and the recovery of a failing segment
+        (logged in ``health_monitor.log``). The batch functions run it; default off (the
+        checks are then available through :meth:`check_health`).
 
     Attributes
     ----------
@@ -261,11 +179,20 @@ class HybridEKF:
         Innovation, its covariance, the gain and the NIS ``y^T S^-1 y`` of the last update.
     t : float
         Time of the state (s).
+    health_monitor : HealthMonitor or None
+        The filter-health policy's state (with ``health=True``).
+    recovery_sample : callable
+        ``(segment, gap) -> (acc_m_s2, mag_uT)``: the sample a recovery re-initialises a
+        segment from; by default the segment's latest sample with a finite accelerometer
+        given to :meth:`update_imu` (after a gap, the new sample itself when usable), else
+        the one given to :meth:`initialize`.
     """
 
-    def __init__(self, params: FusionParams | None = None, geometry: FusionGeometry | None = None, nseg: int = 2):
-        self.params = params if params is not None else FusionParams.default()
-        self.geometry = geometry if geometry is not None else FusionGeometry()
+    def __init__(self, params: FusionParams, geometry: FusionGeometry, nseg: int = 2, *, health: bool = False):
+        if not isinstance(geometry, FusionGeometry):
+            raise TypeError(f"HybridEKF needs a FusionGeometry (e.g. FusionGeometry.from_session), got {geometry!r}")
+        self.params = params
+        self.geometry = geometry
         if nseg not in (1, 2):
             raise ValueError("nseg must be 1 or 2")
         self.nseg = nseg
@@ -284,24 +211,47 @@ class HybridEKF:
         self.A_sensor = self.geometry.segment_frame_sensor_m()[:nseg]
         self.R_camera_world = None
         if self.geometry.q_world_camera is not None:
-            from ..rotations import quat_to_matrix
             self.R_camera_world = quat_to_matrix(self.geometry.q_world_camera).T
+        self._health = bool(health)
+        self.health_monitor = None
+        self.recovery_sample = self._latest_usable_sample
+        self._usable = [None] * nseg          # per segment: (acc, mag) of the latest usable sample
+        self._current = [None] * nseg         # the sample being processed (for a gap reset)
+        self._initial = [None] * nseg
 
     # -- state ------------------------------------------------------------------------
     def initialize(self, t, gyr, acc, mag):
-        """Paper eq 21 from the first samples ``(nseg, 3)`` of each IMU, at time ``t`` (s)."""
-        self.x, self.P = initial_state(self.params, np.reshape(gyr, (self.nseg, 3)), np.reshape(acc, (self.nseg, 3)),
-                                       np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT)
+        """Paper eq. 21 from the first samples ``(nseg, 3)`` of each IMU, at time ``t`` (s)."""
+        x, P = initial_state(self.params, np.reshape(gyr, (self.nseg, 3)), np.reshape(acc, (self.nseg, 3)),
+                             np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT)
+        self.start(t, x, P, acc, mag)
+
+    def start(self, t, x, P, acc=None, mag=None):
+        """Start from the state ``x, P`` at time ``t`` (s); ``acc, mag (nseg, 3)``: the
+        samples a recovery falls back to before the first usable one (NaN if None)."""
+        self.x, self.P = np.array(x, float), np.array(P, float)
         self.t = float(t)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self._t_last = [None] * self.nseg
         self._next = [None] * self.nseg
         self._lead = [0.0] * self.nseg
+        self.health_monitor = HealthMonitor(self.params, self.nseg) if self._health else None
+        acc0, mag0 = (np.full((self.nseg, 3), np.nan) if v is None else np.reshape(np.asarray(v, float), (self.nseg, 3))
+                      for v in (acc, mag))
+        self._initial = [(acc0[s].copy(), mag0[s].copy()) for s in range(self.nseg)]
+        self._usable = [None] * self.nseg
+        self._current = [None] * self.nseg
 
     def get_state(self) -> dict:
         """A copy of everything needed to resume (see :meth:`set_state`)."""
-        return {"x": self.x.copy(), "P": self.P.copy(), "t": self.t, "t_last": list(self._t_last),
-                "next": list(self._next), "cam_rejects": self._cam_rejects, "lead": list(self._lead)}
+        state = {"x": self.x.copy(), "P": self.P.copy(), "t": self.t, "t_last": list(self._t_last),
+                 "next": list(self._next), "cam_rejects": self._cam_rejects, "lead": list(self._lead),
+                 "samples": (list(self._usable), list(self._current), list(self._initial))}
+        h = self.health_monitor
+        if h is not None:
+            state["health"] = {"nis_buf": h.nis_buf.copy(), "wcnt": h.wcnt.copy(), "wpos": h.wpos.copy(),
+                               "n_events": h.n_events, "log": list(h.log)}
+        return state
 
     def set_state(self, state: dict):
         self.x, self.P, self.t = state["x"].copy(), state["P"].copy(), state["t"]
@@ -309,6 +259,13 @@ class HybridEKF:
         self._next = list(state["next"])
         self._cam_rejects = int(state.get("cam_rejects", 0))
         self._lead = list(state.get("lead", [0.0] * self.nseg))
+        if "samples" in state:
+            self._usable, self._current, self._initial = (list(v) for v in state["samples"])
+        if "health" in state and self._health:
+            h = self.health_monitor = HealthMonitor(self.params, self.nseg)
+            hs = state["health"]
+            h.nis_buf, h.wcnt, h.wpos = hs["nis_buf"].copy(), hs["wcnt"].copy(), hs["wpos"].copy()
+            h.n_events, h.log = int(hs["n_events"]), list(hs["log"])
 
     def check_health(self, chol: bool = True) -> np.ndarray:
         """Reason bits per segment (:func:`legtrack.fusion.model.health_check`; 0 = healthy)."""
@@ -322,6 +279,43 @@ class HybridEKF:
         self._need_init()
         reinitialize_segment(self.x, self.P, SEGMENT_INDEX[segment], self.params, acc_m_s2, mag_uT,
                              self.geometry.field_world_uT)
+
+    # -- filter health (legtrack.fusion.health) -------------------------------------------
+    def _latest_usable_sample(self, segment, gap):
+        if gap and self._current[segment] is not None and np.all(np.isfinite(self._current[segment][0])):
+            return self._current[segment]
+        return self._usable[segment] if self._usable[segment] is not None else self._initial[segment]
+
+    def _recover(self, fail, t):
+        self.health_monitor.recover(self.x, self.P, fail, t, self.recovery_sample, self.geometry.field_world_uT)
+
+    def _begin_event(self, t, segment=None):
+        """Predict to ``t``; with the health policy, the checks after the prediction and, for
+        a segment's sample after a long gap, the gap reset."""
+        self.predict(t)
+        if self.health_monitor is None:
+            return
+        fail = M.health_check(self.x, self.P, False)
+        if np.any(fail):
+            self._recover(fail, t)
+        if segment is not None and self.health_monitor.gap_reset_due(float(t), self._t_last[segment]):
+            fail = np.zeros(self.nseg, np.int64)
+            fail[segment] = H_GAP
+            self._recover(fail, t)
+
+    def _end_event(self, t, segment=None):
+        """With the health policy: the checks after the update (segment: an IMU sample's)."""
+        if self.health_monitor is None:
+            return
+        fail = self.health_monitor.after_event(self.x, self.P, segment)
+        if np.any(fail):
+            self._recover(fail, t)
+
+    def advance(self, t):
+        """An event without a measurement at time ``t`` (s): predict (and, with the health
+        policy, check)."""
+        self._begin_event(t)
+        self._end_event(t)
 
     def _need_init(self):
         if self.x is None:
@@ -339,7 +333,6 @@ class HybridEKF:
     def q_world_segment(self, segment) -> np.ndarray:
         """The segment orientation ``q_world_sensor * conj(q_segment_sensor) *
         q_segment0_segment(theta)`` (4,) (the last factor: the mounting states' correction)."""
-        from ..rotations import quat_conj, quat_mul
         s = SEGMENT_INDEX[segment]
         q = self.x[M.NS * s + M.IQ:M.NS * s + M.IQ + 4]
         return quat_mul(quat_mul(q, quat_conj(self.geometry.q_segment_sensor[s])),
@@ -358,7 +351,7 @@ class HybridEKF:
         self._next[s] = None if t_next is None else (float(t_next), np.asarray(gyr_next, float))
 
     def predict(self, t):
-        """Propagate to time ``t`` (s) (eqs 22-24); ``x_prior, P_prior`` are the result."""
+        """Propagate to time ``t`` (s) (eqs. 22-24); ``x_prior, P_prior`` are the result."""
         self._need_init()
         dt = float(t) - self.t
         if dt < 0:
@@ -397,24 +390,28 @@ class HybridEKF:
             self.K = np.zeros_like(K)
 
     def update_imu(self, segment, t, gyr_rad_s, acc_m_s2, mag_uT):
-        """Measurement 1 (eqs 12-14) for one IMU sample at time ``t``.
+        """Measurement 1 (eqs. 12-14) for one IMU sample at time ``t``.
 
-        Predicts to ``t``, runs one gradient-descent step (eq 9) from the prior
+        Predicts to ``t``, runs one gradient-descent step (eq. 9) from the prior
         quaternion, and updates with ``[gyro, q_nabla]``, or with the gyro alone when
-        ``| |a| - g | > acc_gate_m_s2`` (eq 14) or the accelerometer sample is NaN.
+        ``| |a| - g | > acc_gate_m_s2`` (eq. 14) or the accelerometer sample is NaN.
         ``gate_open`` tells which. A non-finite gyro sample only predicts.
         """
         s = SEGMENT_INDEX[segment]
         p = self.params
         gyr, acc, mag = (np.asarray(v, float) for v in (gyr_rad_s, acc_m_s2, mag_uT))
         if not np.all(np.isfinite(gyr)):
-            self.predict(t)          # an unusable sample: propagate only (a NaN accelerometer
+            self._begin_event(t)     # an unusable sample: propagate only (a NaN accelerometer
             # alone leaves the gyro part: the quaternion part is then off, as in the gate)
             self.y = self.S = self.K = None
             self.nis, self.gate_open, self.q_nabla = np.nan, False, None
+            self._end_event(t)
             return
         self.set_next_gyro(s, t, gyr)
-        self.predict(t)
+        self._current[s] = (acc, mag)
+        self._begin_event(t, s)
+        if np.all(np.isfinite(acc)):
+            self._usable[s] = (acc, mag)
         self._next[s] = None
         o = M.NS * s
         dt = 0.0 if self._t_last[s] is None else float(t) - self._t_last[s]
@@ -439,6 +436,9 @@ class HybridEKF:
             self._update(y, H, np.diag(r[:3]))
         self.gate_open = bool(use_q)
         self.q_nabla = qn
+        if self.health_monitor is not None:
+            self.health_monitor.record_nis(s, self.nis, self.y.shape[0])
+        self._end_event(t, s)
 
     def update_knee(self, t, f_m_s2, dw_rad_s2):
         """Measurement 2 (knee constraint, acceleration form) at time ``t``.
@@ -446,13 +446,14 @@ class HybridEKF:
         ``f_m_s2`` (2, 3): specific force of the thigh and shank IMU at ``t``;
         ``dw_rad_s2`` (2, 3): their angular accelerations (sensor frames).
         """
-        self.predict(t)
+        self._begin_event(t)
         y, H = M.meas2(self.x, np.asarray(f_m_s2, float), np.asarray(dw_rad_s2, float),
                        self.geometry.p_sensor_knee_m)
         self._update(y, H, self.params.knee_var_m2_s4 * np.eye(3))
+        self._end_event(t)
 
     def update_camera(self, t, p_camera_joints_m, cov_camera_joints_m2=None, cov_depth_m2=None):
-        """Measurement 3 (eqs 19-20) from one camera frame at time ``t``.
+        """Measurement 3 (eqs. 19-20) from one camera frame at time ``t``.
 
         ``cov_depth_m2`` (3, 3): the frame's joint-depth covariance
         (``CameraJoints.cov_depth_m2``), or None (see :func:`camera_measurements`).
@@ -465,16 +466,21 @@ class HybridEKF:
         if self.R_camera_world is None:
             raise ValueError("the geometry has no q_world_camera: cannot use camera frames")
         kind, z, R = camera_measurement(p_camera_joints_m, cov_camera_joints_m2, self.params, cov_depth_m2)
-        self.predict(t)
+        self.update_camera_vectors(kind, z, R, t)
+        return kind
+
+    def update_camera_vectors(self, kind, z, R, t=None):
+        """Measurement 3 from prepared vectors (:func:`camera_measurement`) at time ``t``
+        (s; None: at the state time). ``kind`` 0 (no vector) only predicts."""
+        self._begin_event(self.t if t is None else t)
         if kind == 0:
             self.y = self.S = self.K = None
             self.nis, self.gate_open = np.nan, False
-            return kind
-        self.update_camera_vectors(kind, z, R)
-        return kind
+        else:
+            self._camera_update(kind, z, R)
+        self._end_event(self.t)
 
-    def update_camera_vectors(self, kind, z, R):
-        """Measurement 3 from prepared vectors (:func:`camera_measurement`), at the state time."""
+    def _camera_update(self, kind, z, R):
         y, H = M.meas3(self.x, kind, z, self.R_camera_world, self.A_sensor)
         m = y.shape[0]
         gate = self.params.camera_nis_gate if self._cam_rejects < self.params.camera_max_rejects else np.inf
@@ -490,9 +496,10 @@ class OrientationEKF(HybridEKF):
     """
 
     def __init__(self, params: FusionParams | None = None, gravity_m_s2: float = 9.81,
-                 field_world_uT=(20.0, 0.0, 44.0)):
+                 field_world_uT=(20.0, 0.0, 44.0), *, health: bool = False):
+        # one segment: only gravity and the earth field of the geometry are used
         geo = FusionGeometry(gravity_m_s2=gravity_m_s2, field_world_uT=np.asarray(field_world_uT, float))
-        super().__init__(params, geo, nseg=1)
+        super().__init__(params if params is not None else FusionParams.default(), geo, nseg=1, health=health)
 
     def update(self, t, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)):
         """One sample; initialises from it when the filter is empty. Returns ``q_world_sensor``."""

@@ -16,12 +16,23 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hip_acceleration_world", "smooth_hip"]
+from ..errors import UsageError
+from ..rotations import quat_rotate
+from . import model as M
+from ._hip_kernel import _smooth
+from .chain import hip_camera_frames, hip_from_camera, hip_from_reference
+from .screening import finite_rows, interp_cols, interp_finite, rows_within
+
+__all__ = ["hip_acceleration_world", "smooth_hip", "select_hip", "HIP_ACC_MAX_M_S2", "HIP_SOURCES"]
+
+#: Hip accelerations beyond this (m/s^2) are treated as missing (zero input to the smoother).
+HIP_ACC_MAX_M_S2 = 1e4
+#: The ``hip`` choices of :func:`legtrack.fusion.run_fusion`.
+HIP_SOURCES = ("auto", "camera", "reference", "none")
 
 
 def hip_acceleration_world(q_world_sensor, w_rad_s, dw_rad_s2, f_m_s2, r_hip_sensor_m, gravity_m_s2):
     """``(N, 3)`` hip acceleration in the world (m/s^2) from the thigh IMU (see module doc)."""
-    from ..rotations import quat_rotate
     r = np.broadcast_to(np.asarray(r_hip_sensor_m, float), w_rad_s.shape)
     a = f_m_s2 + np.cross(w_rad_s, np.cross(w_rad_s, r)) + np.cross(dw_rad_s2, r)
     return quat_rotate(q_world_sensor, a) + np.array([0.0, 0.0, gravity_m_s2])
@@ -64,7 +75,6 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
     order = np.lexsort((kind, ts))
     ts, kind, idx = ts[order], kind[order], idx[order]
     if backend == "numba":
-        from ._hip_kernel import _smooth
         out = np.empty((N, 3))
         cc0 = np.where(np.isfinite(cc), cc, 0.0)
         _smooth(np.ascontiguousarray(ts), kind, idx, np.ascontiguousarray(a), np.ascontiguousarray(pc),
@@ -130,3 +140,71 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
     sel = kind == 0
     out[idx[sel]] = xs[sel, :3]
     return out
+
+
+def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, q_world_thigh, q_world_shank, x_valid,
+               thigh):
+    """The hip of a batch run at the output times: ``(p_world_hip_m (N, 3), source)``.
+
+    ``hip`` (:data:`HIP_SOURCES`): ``"auto"`` takes the camera in fusion mode; in imu mode
+    the reference when the session has one, else the camera, else none. ``"camera"``:
+    ``params.hip_mode`` ``"interpolated"`` (the per-frame camera hip, :func:`hip_from_camera`)
+    or ``"smoothed"`` (the camera hips fused with the thigh IMU's acceleration,
+    :func:`smooth_hip`). ``valid (N,)`` the output rows with a state, ``q_world_thigh,
+    q_world_shank (N, 4)`` the segment orientations, ``x_valid`` the states of the valid
+    rows, ``thigh`` the screened thigh recording. ``source``: ``"camera"``,
+    ``"reference"`` or ``"none"``.
+    """
+    N = t_out.shape[0]
+    cfg = session.config
+    if hip == "auto":
+        if mode == "fusion":
+            hip = "camera"
+        elif session.reference is not None and cfg.reference is not None:
+            hip = "reference"
+        elif camera is not None and geo.q_world_camera is not None:
+            hip = "camera"
+        else:
+            hip = "none"
+    if hip == "reference":
+        if session.reference is None or cfg.reference is None:
+            raise UsageError(f"session {session.root}: hip from the reference, but the session has no reference")
+        return hip_from_reference(session.reference, cfg.reference, t_out), "reference"
+    if hip == "none":
+        return np.full((N, 3), np.nan), "none"
+    if hip != "camera":
+        raise UsageError(f"hip must be 'auto', 'camera', 'reference' or 'none', got {hip!r}")
+    if camera is None or geo.q_world_camera is None:
+        raise UsageError("the hip from the camera needs camera joints and q_world_camera")
+    ok = valid
+    q_th, q_sh, xv = q_world_thigh, q_world_shank, x_valid
+    if params.hip_mode == "interpolated":
+        return hip_from_camera(camera, geo.q_world_camera, geo.p_world_camera_m, t_out, q_world_thigh=q_th[ok],
+                               q_world_shank=q_sh[ok], time_q_s=t_out[ok], lengths_m=geo.length_m), "camera"
+    if params.hip_chain_var_m2 is None:
+        t_f, p_f, c_f = hip_camera_frames(camera, geo.q_world_camera, geo.p_world_camera_m)
+    else:
+        t_f, p_f, c_f = hip_camera_frames(camera, geo.q_world_camera, geo.p_world_camera_m, q_th[ok],
+                                          q_sh[ok], t_out[ok], geo.length_m,
+                                          orientation_var_m2=params.hip_chain_var_m2)
+    mo = M.mount_offset(xv.shape[1])
+    if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
+        A0 = geo.segment_frame_sensor_m()[0]
+        r_hip = geo.p_sensor_knee_m[0] - M.mount_directions(xv[:, mo:mo + M.NM]) @ A0.T
+    else:
+        r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
+    t_ok = t_out[ok]
+    dgyr_th = np.gradient(thigh.gyr_rad_s, thigh.time_s, axis=0)
+    if t_ok.shape == thigh.time_s.shape and np.array_equal(t_ok, thigh.time_s) and \
+            finite_rows(thigh.acc_m_s2).all():
+        f_th, dw_th = thigh.acc_m_s2, dgyr_th        # already at the output times (interp is exact there)
+    else:
+        f_th = interp_finite(thigh.acc_m_s2, thigh.time_s, t_ok)
+        dw_th = interp_cols(dgyr_th, thigh.time_s, t_ok)
+    a_hip = hip_acceleration_world(xv[:, M.IQ:M.IQ + 4], xv[:, M.IW:M.IW + 3], dw_th, f_th, r_hip, geo.gravity_m_s2)
+    with np.errstate(invalid="ignore"):
+        a_hip[~rows_within(a_hip, HIP_ACC_MAX_M_S2)] = np.nan   # -> zero input
+    p_hip = np.full((N, 3), np.nan)
+    p_hip[ok] = smooth_hip(t_ok, a_hip, t_f, p_f, c_f, params.hip_acc_psd_m2_s3, params.hip_var_floor_m2,
+                           nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects)
+    return p_hip, "camera"

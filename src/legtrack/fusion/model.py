@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-NS = 10          # states per segment
-IW, IB, IQ = 0, 3, 6
-NM = 2           # mounting states per segment (after all segment blocks; docs/model.md)
+from ..imu.gradient_descent import gd_step as _gd_step
+from .layout import (H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE, H_QUAT_NORM, HEALTH_REASONS,  # noqa: F401
+                     IB, IQ, IW, NM, NS, RATE_MAX, mount_offset, n_segments)
+
 DOWN_SPECIFIC_FORCE = np.array([0.0, 0.0, -1.0])  # direction of the specific force at rest, NED
 
 
@@ -140,17 +141,6 @@ def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0
     return x_new, Phi, Qd
 
 
-def n_segments(n: int) -> int:
-    """Number of segments of a state of length ``n`` (``NS`` or ``NS + NM`` each)."""
-    return n // NS
-
-
-def mount_offset(n: int) -> int:
-    """Index of the first mounting state in a state of length ``n``, or -1 without them."""
-    nseg = n // NS
-    return NS * nseg if n == (NS + NM) * nseg else -1
-
-
 def mount_direction(theta):
     """Unit direction of the segment's long axis in the WRITTEN segment frame, turned by the
     mounting states ``theta = (t_y, t_z)`` (rad), and its Jacobian.
@@ -238,13 +228,6 @@ def normalize(x, P):
     return x, 0.5 * (P + P.T)
 
 
-# Filter-health reason bits (the kernel's H_* constants).
-H_NONFINITE, H_QUAT_NORM, H_COV_NEGATIVE, H_COV_NOT_PD, H_NIS, H_GAP = 1, 2, 4, 8, 16, 32
-RATE_MAX = 1e4      # rad/s: a rate or bias state beyond this counts as non-finite
-HEALTH_REASONS = {H_NONFINITE: "nonfinite", H_QUAT_NORM: "quat_norm", H_COV_NEGATIVE: "cov_negative",
-                  H_COV_NOT_PD: "cov_not_pd", H_NIS: "nis_window", H_GAP: "gap_reset"}
-
-
 def health_check(x, P, chol: bool = False) -> np.ndarray:
     """Filter health after an event: reason bits per segment, ``(nseg,)`` int (0 = healthy).
 
@@ -307,8 +290,7 @@ def gd_step(q, gyr, acc, mag, field_world, dt, alpha, min_rate=0.0):
     (the kernel calls the same package's compiled step). Objective and Jacobian in
     Madgwick's form (docs/model.md, section 4); ``mu = alpha max(|w|, min_rate) dt / 2``.
     Without a usable magnetometer (NaN or zero) only gravity is used."""
-    from ..imu.gradient_descent import gd_step as _gd
-    return _gd(q, gyr, acc, mag, field_world, dt, alpha, min_rate_rad_s=min_rate)
+    return _gd_step(q, gyr, acc, mag, field_world, dt, alpha, min_rate_rad_s=min_rate)
 
 
 def quat_from_two_unit(a, b) -> np.ndarray:

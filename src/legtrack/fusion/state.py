@@ -1,0 +1,105 @@
+"""The filter's initial state (paper eq. 21) and the re-initialisation of one segment."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..imu.gradient_descent import initial_orientation
+from ..rotations import davenport_q_method, quat_from_two_vectors
+from . import model as M
+from .params import FusionParams
+
+__all__ = ["initial_state", "reinitialize_segment", "has_mount_states"]
+
+
+def _wahba_q_world_sensor(acc, mag, field_world):
+    """Static orientation from one accelerometer (and magnetometer) sample.
+
+    Gravity is matched exactly (weight 1) and the magnetometer only fixes the heading
+    (weight 1e-3, i.e. TRIAD-like); without a magnetometer the heading is 0 (the
+    shortest rotation taking the measured up direction to world up).
+    """
+    acc = np.asarray(acc, float)
+    mag = np.asarray(mag, float)
+    if not (np.all(np.isfinite(acc)) and np.linalg.norm(acc) > 0):
+        raise ValueError(f"the initial orientation needs a finite, non-zero accelerometer sample, got {acc}")
+    if np.all(np.isfinite(mag)) and np.linalg.norm(mag) > 0:
+        a = acc / np.linalg.norm(acc)
+        m = mag / np.linalg.norm(mag)
+        if np.linalg.norm(np.cross(a, m)) > 1e-3:
+            return davenport_q_method(np.array([M.DOWN_SPECIFIC_FORCE, field_world]), np.array([acc, mag]),
+                                      weights=np.array([1.0, 1e-3]))
+    return quat_from_two_vectors(acc, M.DOWN_SPECIFIC_FORCE)
+
+
+def has_mount_states(params: FusionParams, nseg: int) -> bool:
+    """Whether the state carries the mounting states (``params.mount_sigma0_rad > 0``, two
+    segments; docs/model.md, "Mounting states")."""
+    return nseg == 2 and params.mount_sigma0_rad > 0
+
+
+def initial_state(params: FusionParams, gyr, acc, mag, field_world):
+    """Paper eq. 21: ``x0 = [w_m, 0, q_nabla_0]`` per segment and a diagonal ``P0``.
+
+    ``gyr, acc, mag`` are ``(nseg, 3)`` first samples. The quaternion block of ``P0`` is
+    ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). With the mounting states
+    (:func:`has_mount_states`) ``NM`` zeros per segment follow the segment blocks, with
+    variance ``mount_sigma0_rad^2``. Returns ``x, P``.
+    """
+    gyr, acc, mag = (np.atleast_2d(np.asarray(a, float)) for a in (gyr, acc, mag))
+    nseg = gyr.shape[0]
+    n = (M.NS + (M.NM if has_mount_states(params, nseg) else 0)) * nseg
+    x = np.zeros(n)
+    P = np.zeros((n, n))
+    for i in range(M.NS * nseg, n):
+        P[i, i] = params.mount_sigma0_rad ** 2
+    for s in range(nseg):
+        o = M.NS * s
+        q = _wahba_q_world_sensor(acc[s], mag[s], field_world)
+        x[o + M.IW:o + M.IW + 3] = gyr[s]
+        x[o + M.IQ:o + M.IQ + 4] = q
+        P[o + M.IW:o + M.IW + 3, o + M.IW:o + M.IW + 3] = params.init_rate_var_rad2_s2 * np.eye(3)
+        P[o + M.IB:o + M.IB + 3, o + M.IB:o + M.IB + 3] = params.init_bias_var_rad2_s2 * np.eye(3)
+        P[o + M.IQ:o + M.IQ + 4, o + M.IQ:o + M.IQ + 4] = params.init_quat_var * (np.eye(4) - np.outer(q, q))
+    return x, P
+
+
+def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_world_uT):
+    """Re-initialise segment ``s`` of ``x, P`` in place (a filter-health recovery).
+
+    ``q`` from :func:`legtrack.imu.gradient_descent.initial_orientation` (gravity from
+    ``acc_m_s2``, heading from ``mag_uT`` when finite); without a usable accelerometer
+    sample the (normalised) quaternion is kept if finite, else identity. Rate and bias 0;
+    the block of ``P`` as ``P0`` (:func:`initial_state`), cross-covariances 0. The segment's
+    mounting states are kept, or reset to their prior when they are not finite.
+    """
+    o = M.NS * s
+    acc = np.asarray(acc_m_s2, float)
+    mag = np.asarray(mag_uT, float)
+    q_old = x[o + M.IQ:o + M.IQ + 4]
+    if np.all(np.isfinite(acc)) and np.linalg.norm(acc) > 0:
+        q = initial_orientation(acc, mag if np.all(np.isfinite(mag)) else np.full(3, np.nan), field_world_uT)
+    elif np.all(np.isfinite(q_old)) and np.linalg.norm(q_old) > 0:
+        q = q_old / np.linalg.norm(q_old)
+    else:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    x[o:o + M.NS] = 0.0
+    x[o + M.IQ:o + M.IQ + 4] = q
+    P[o:o + M.NS, :] = 0.0
+    P[:, o:o + M.NS] = 0.0
+    for i in range(3):
+        P[o + M.IW + i, o + M.IW + i] = params.init_rate_var_rad2_s2
+        P[o + M.IB + i, o + M.IB + i] = params.init_bias_var_rad2_s2
+    P[o + M.IQ:o + M.IQ + 4, o + M.IQ:o + M.IQ + 4] = params.init_quat_var * (np.eye(4) - np.outer(q, q))
+    # The segment's mounting states (when the state has them) keep what was learnt, unless
+    # they are broken themselves: then back to the prior, uncorrelated.
+    mo = M.mount_offset(x.shape[0])
+    if mo >= 0:
+        mi = slice(mo + M.NM * s, mo + M.NM * (s + 1))
+        d = np.diagonal(P)[mi]
+        if not (np.all(np.isfinite(x[mi])) and np.all(np.isfinite(d)) and np.all(d >= 0.0)):
+            x[mi] = 0.0
+            P[mi, :] = 0.0
+            P[:, mi] = 0.0
+            for k in range(mo + M.NM * s, mo + M.NM * (s + 1)):
+                P[k, k] = params.mount_sigma0_rad ** 2
+
