@@ -1,5 +1,7 @@
-"""numba kernel of the hip smoother (private); the NumPy reference is
-:func:`legtrack.fusion.hip.smooth_hip` with ``backend="numpy"`` (tested to agree)."""
+"""numba kernels of the hip and the chain (private): the hip smoother (NumPy reference
+:func:`legtrack.fusion.hip.smooth_hip` with ``backend="numpy"``), and the per-frame GLS hip,
+the joint refinement, the row-wise slerp and the gap-aware interpolation of
+:mod:`legtrack.fusion.chain` (each tested to agree with its ``backend="numpy"`` reference)."""
 from __future__ import annotations
 
 import numpy as np
@@ -228,7 +230,7 @@ def _gls_hips(est, cov, R_wc, p_wc, hip_w, cov_w):
     world (``R_wc``, ``p_wc``) -> ``hip_w (F, 3)``, ``cov_w (F, 3, 3)``. An estimate is
     used when it and its covariance are finite; a frame with none keeps its first estimate
     if finite (covariance NaN), else NaN. The NumPy reference is
-    :func:`legtrack.kinematics.chain.hip_camera_frames` with ``backend="numpy"``."""
+    :func:`legtrack.fusion.chain.hip_camera_frames` with ``backend="numpy"``."""
     F, J = est.shape[0], est.shape[1]
     W = np.empty((3, 3))
     A = np.empty((3, 3))
@@ -284,7 +286,7 @@ def _refine_deltas(chain_f, p_cam, cov_cam, R_wc, p_wc, chain_var, floor, delta)
     """Per frame, the joint-refinement correction ``K (z - chain)`` with
     ``K = chain_var (chain_var I + C)^-1``, ``z = R_wc p_cam + p_wc`` and
     ``C = R_wc cov_cam R_wc^T + floor I`` (world); NaN where an input is not finite.
-    The NumPy reference is :func:`legtrack.kinematics.chain.refine_joints_with_camera`
+    The NumPy reference is :func:`legtrack.fusion.chain.refine_joints_with_camera`
     with ``backend="numpy"``."""
     F = chain_f.shape[0]
     T = np.empty((3, 3))
@@ -367,7 +369,7 @@ def _slerp_rows(q0, q1, u, out):
 
 @njit(cache=True)
 def _interp_rows(ts, ps, t_dst, max_gap, out):
-    """:func:`legtrack.kinematics.chain.interp_points` on finite rows ``ts`` (increasing),
+    """:func:`legtrack.fusion.chain.interp_points` on finite rows ``ts`` (increasing),
     ``ps (M, 3)`` (M >= 2): ``np.interp``'s rule per column (the end values outside the
     span, exact sample values at the samples), then NaN across gaps longer than
     ``max_gap`` and beyond half of it outside the span."""

@@ -8,12 +8,12 @@ form written as ``P - K U^T - U K^T + K S K^T`` (``U = P H^T``), which is algebr
 ``(I - K H) P (I - K H)^T + K R K^T`` and costs O(n^2 m) instead of O(n^3).
 
 Twins in :mod:`legtrack.fusion.model` (the NumPy reference): :func:`_predict_ws` =
-``model.predict`` (eqs. 22-24), :func:`meas1` = ``model.meas1`` (eqs. 12-13),
-:func:`meas2` = ``model.meas2`` (eqs. 15-18), :func:`meas3` = ``model.meas3``
-(eqs. 19-20), :func:`_update` = ``model.kf_update`` (eq. 26), :func:`_normalize` =
+``model.predict`` (eq. 22, eq. 23, eq. 24), :func:`meas1` = ``model.meas1`` (eq. 12, eq. 13),
+:func:`meas2` = ``model.meas2`` (eq. 15, eq. 16, eq. 17, eq. 18), :func:`meas3` = ``model.meas3``
+(eq. 19, eq. 20), :func:`_update` = ``model.kf_update`` (eq. 26), :func:`_normalize` =
 ``model.normalize``, :func:`_health` = ``model.health_check``.
 
-The layouts (state indices, the parameter vector ``pv``, event types, health bits, resume
+The layouts (the state of eq. 5, the parameter vector ``pv``, event types, health bits, resume
 stages) are those of :mod:`legtrack.fusion.layout`. :func:`_run` takes its arguments as
 five records (:class:`~legtrack.fusion.layout.KernelEvents`,
 :class:`~legtrack.fusion.layout.LoopState`, :class:`~legtrack.fusion.layout.KernelInputs`,
@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..imu.gradient_descent import _gd_step_kernel   # the gradient-descent step (eqs. 9-11), shared
+from ..imu.gradient_descent import _gd_step_kernel   # eq. 9, eq. 10, eq. 11 (shared with legtrack.imu)
 from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE,
                      H_QUAT_NORM, IQ, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
                      PV_CAMERA_NIS_GATE, PV_GD_ALPHA, PV_GD_MIN_RATE, PV_GRAVITY, PV_GYR_VAR, PV_HEALTH_CHOL_EVERY,
@@ -231,7 +231,8 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
-    """x, P over dt (in place). Block-diagonal Phi, see model.propagate_segment.
+    """x, P over dt (in place): the process model (eq. 2, eq. 3, eq. 4; eq. 6) discretised
+    (eq. 22, eq. 23, eq. 24). Block-diagonal Phi, see model.propagate_segment.
 
     ``P`` must be symmetric on entry (every kernel step leaves it so). Per segment only
     the bias and quaternion rows of ``Phi`` differ from the identity: ``Phi P`` is
@@ -442,7 +443,8 @@ def _symmetrize(P):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
-    """EKF update (Joseph form); returns (nis, accepted). S_out (m, m) receives S.
+    """EKF update (eq. 25, eq. 26; Joseph form); returns (nis, accepted). S_out (m, m)
+    receives S.
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric), ``K^T = S^-1 U^T`` (Cholesky, solved for
@@ -582,7 +584,7 @@ def meas1_jacobians(nseg, n, pv, H1, R1):
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
     """The quaternion measurement ``q_nabla`` of eq. 12 for the segment at offset ``o`` ->
-    ``qn``: one gradient-descent step (eqs. 9-11) from the prior, or the static TRIAD
+    ``qn``: one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior, or the static TRIAD
     solution (``pv[PV_QNABLA_TRIAD]``); ``model.gd_step`` / ``model.triad_measurement``."""
     for k in range(3):
         gb[k] = gyr[k] - x[o + 3 + k]
@@ -595,7 +597,7 @@ def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def meas1(x, o, gyr, qn, use_q, y):
-    """Measurement 1 (eqs. 12-13) of the segment at offset ``o``, ``model.meas1``: the
+    """Measurement 1 (eq. 12, eq. 13) of the segment at offset ``o``, ``model.meas1``: the
     innovation ``y = [gyr - (w + b), q_nabla - q]`` (7,), or its first 3 entries without
     the quaternion part (``use_q`` False); ``q_nabla`` (``qn``) sign-aligned with ``q``
     first. The Jacobian is constant (:func:`meas1_jacobians`)."""
@@ -612,7 +614,8 @@ def meas1(x, o, gyr, qn, use_q, y):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
-    """Measurement 2 (eqs. 15-18; the knee constraint in acceleration form), ``model.meas2``:
+    """Measurement 2 (eq. 15, eq. 16, eq. 17, eq. 18: the knee constraint in acceleration form),
+    ``model.meas2``:
     ``h = rot(q_u, a_u) - rot(q_l, a_l)``, ``z = 0``, ``a_s = f_s + w_s x (w_s x r_s) +
     dw_s x r_s``; ``f, dw, lever`` (2, 3). The innovation ``-h`` -> ``y (3,)``, the
     Jacobian's rate and quaternion columns -> ``H2 (3, n)`` (its other columns stay zero).
@@ -659,7 +662,7 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
-    """Measurement 3 (eqs. 19-20; camera joint-difference vectors), ``model.meas3``.
+    """Measurement 3 (eq. 19, eq. 20; camera joint-difference vectors), ``model.meas3``.
 
     ``kind`` 1: hip->knee; 2: knee->ankle; 3: both; 4: hip->ankle (knee missing).
     ``h_j = R_camera_world sum_s rot(q_s, v_s)``, ``v_s = Amat[s] u(theta_s)`` (``u`` the
@@ -817,7 +820,7 @@ def _run(ev, st, inp, mdl, out, e_start):
     for e in range(e_start, ev_t.shape[0]):
         te = ev_t[e]
         if te > t:
-            # eqs. 22-24, the rate interpolated towards each segment's next sample
+            # eq. 22, eq. 23, eq. 24, the rate interpolated towards each segment's next sample
             for s in range(nseg):
                 frac[s] = 0.0
                 j = nxt[s]

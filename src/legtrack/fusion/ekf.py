@@ -351,7 +351,7 @@ class HybridEKF:
         self._next[s] = None if t_next is None else (float(t_next), np.asarray(gyr_next, float))
 
     def predict(self, t):
-        """Propagate to time ``t`` (s) (eqs. 22-24); ``x_prior, P_prior`` are the result."""
+        """Propagate to time ``t`` (s) (eq. 22, eq. 23, eq. 24); ``x_prior, P_prior`` are the result."""
         self._need_init()
         dt = float(t) - self.t
         if dt < 0:
@@ -390,7 +390,7 @@ class HybridEKF:
             self.K = np.zeros_like(K)
 
     def update_imu(self, segment, t, gyr_rad_s, acc_m_s2, mag_uT):
-        """Measurement 1 (eqs. 12-14) for one IMU sample at time ``t``.
+        """Measurement 1 (eq. 12, eq. 13, eq. 14) for one IMU sample at time ``t``.
 
         Predicts to ``t``, runs one gradient-descent step (eq. 9) from the prior
         quaternion, and updates with ``[gyro, q_nabla]``, or with the gyro alone when
@@ -453,7 +453,7 @@ class HybridEKF:
         self._end_event(t)
 
     def update_camera(self, t, p_camera_joints_m, cov_camera_joints_m2=None, cov_depth_m2=None):
-        """Measurement 3 (eqs. 19-20) from one camera frame at time ``t``.
+        """Measurement 3 (eq. 19, eq. 20) from one camera frame at time ``t``.
 
         ``cov_depth_m2`` (3, 3): the frame's joint-depth covariance
         (``CameraJoints.cov_depth_m2``), or None (see :func:`camera_measurements`).

@@ -3,7 +3,9 @@
 Everything here has a twin in :mod:`legtrack.fusion._kernel` (numba, explicit loops);
 ``tests/test_fusion.py::test_numba_and_numpy_agree_over_a_session`` checks that they agree to
 1e-9 over a whole session.
-Equation numbers are the paper's; derivations are in ``docs/model.md``.
+Equation numbers are the paper's (written ``eq. N``, as in the kernel, so that grep finds
+both twins); derivations are in ``docs/model.md``. The state of eq. 5 and every other
+layout: :mod:`legtrack.fusion.layout`.
 
 Conventions: Hamilton quaternions ``[w, x, y, z]``; ``q = q_world_sensor``;
 ``L(p) q = p * q`` and ``Rr(q) p = p * q``. ``rot(q) v`` is the *quadratic form*
@@ -92,7 +94,7 @@ def delta_quat(w, dt):
 
 
 def propagate_segment(xs, dt, p, gyr_next=None, frac=0.0, gyr_var=(0.0, 0.0, 0.0), lead_s=0.0):
-    """Process model (eqs 2-4) over ``dt`` for one segment block.
+    """Process model (eq. 2, eq. 3, eq. 4; eq. 6) over ``dt`` for one segment block.
 
     The quaternion is propagated exactly (``q * exp(w_eff dt / 2)``) with the rate
     ``w_eff = (1 - frac) w + frac (gyr_next - b)``: ``frac = 0`` is the pure process model
@@ -181,7 +183,7 @@ def lookahead_fraction(t0, t1, t_last, t_next) -> float:
 
 
 def predict(x, P, dt, p, gyr_next=None, frac=None, lead=None):
-    """Propagate the whole state and covariance over ``dt`` (eqs 22-24).
+    """Propagate the whole state and covariance over ``dt`` (eq. 22, eq. 23, eq. 24).
 
     The segments evolve independently, so ``Phi`` and ``Qd`` are block diagonal.
     ``gyr_next`` (nseg, 3) and ``frac`` (nseg,) give each segment's next gyro sample and
@@ -267,7 +269,7 @@ def health_check(x, P, chol: bool = False) -> np.ndarray:
 
 
 def kf_update(x, P, y, H, R):
-    """Discrete EKF update (eq 26) in Joseph form.
+    """Discrete EKF update (eq. 25, eq. 26) in Joseph form.
 
     ``K = P H^T S^-1``, ``S = H P H^T + R``, ``x+ = x + K y``,
     ``P+ = (I - K H) P (I - K H)^T + K R K^T``.
@@ -285,7 +287,7 @@ def kf_update(x, P, y, H, R):
 
 
 def gd_step(q, gyr, acc, mag, field_world, dt, alpha, min_rate=0.0):
-    """One gradient-descent step of eqs 9-11 from ``q`` (``q_world_sensor``, NED): the imu
+    """One gradient-descent step (eq. 9, eq. 10, eq. 11) from ``q`` (``q_world_sensor``, NED): the imu
     package's :func:`legtrack.imu.gradient_descent.gd_step` with the known field direction
     (the kernel calls the same package's compiled step). Objective and Jacobian in
     Madgwick's form (docs/model.md, section 4); ``mu = alpha max(|w|, min_rate) dt / 2``.
@@ -337,7 +339,7 @@ def triad_measurement(q, acc, mag, field_world):
 
 
 def meas1(x, seg, gyr, q_nabla, use_quat):
-    """Measurement 1 (eqs 12-13) for one segment: ``h = [w + b, q]``.
+    """Measurement 1 (eq. 12, eq. 13) for one segment: ``h = [w + b, q]``.
 
     Returns ``(y, H)`` with the innovation ``y = z - h(x)`` (7,) or (3,) without the
     quaternion part, and ``H`` (m, n). ``q_nabla`` is sign-aligned with the state first.
@@ -369,7 +371,8 @@ def knee_lever_acc(w, dw, f, r):
 
 
 def meas2(x, f, dw, r):
-    """Measurement 2 (knee constraint, acceleration form; docs/model.md).
+    """Measurement 2 (eq. 15, eq. 16, eq. 17, eq. 18: the knee constraint, in acceleration
+    form; docs/model.md).
 
     ``h = rot(q_u, a_u) - rot(q_l, a_l)``, ``z = 0``, with ``a_s = f_s + w_s x (w_s x r_s)
     + dw_s x r_s``. ``f``, ``dw``, ``r`` are (2, 3): specific force, angular
@@ -415,7 +418,7 @@ def segment_vectors_sensor(x, A_sensor):
 
 
 def meas3(x, kind, z, R_camera_world, A_sensor):
-    """Measurement 3 (eqs 19-20): camera joint-difference vectors.
+    """Measurement 3 (eq. 19, eq. 20): camera joint-difference vectors.
 
     ``kind`` 1: hip->knee only; 2: knee->ankle only; 3: both; 4: hip->ankle (knee
     missing). ``h_j = R_camera_world sum_s rot(q_s, v_s)`` with ``v_s = R_sensor_segment

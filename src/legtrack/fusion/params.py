@@ -5,7 +5,7 @@ densities, measurement variances, gates; units in every name) and
 :class:`FusionGeometry` (what the session says about the set-up: mountings, lever
 arms, lengths, gravity, earth field, camera pose).
 
-State layout (paper eq 5), per segment ``s`` (0 = thigh / upper leg, 1 = shank / lower
+State layout (paper eq. 5), per segment ``s`` (0 = thigh / upper leg, 1 = shank / lower
 leg), offset ``10 s``::
 
     [w_x, w_y, w_z,  b_x, b_y, b_z,  q_w, q_x, q_y, q_z]
@@ -22,11 +22,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..rotations import quat_conj, quat_rotate, quat_to_matrix
+
 __all__ = ["FusionParams", "FusionGeometry", "STANDARD_GRAVITY_M_S2"]
 
 STANDARD_GRAVITY_M_S2 = 9.80665
 
-#: The paper's printed ``Q`` bias entry: the spectral density of ``W`` in eq 3 (rad^2/s^3 . s^2).
+#: The paper's printed ``Q`` bias entry: the spectral density of ``W`` in eq. 3 (rad^2/s^3 . s^2).
 PAPER_BIAS_W_PSD = 0.045
 #: The paper's printed ``R2`` (a knee velocity variance, (m/s)^2) ...
 PAPER_KNEE_VAR_VEL = 1e-4
@@ -51,13 +53,13 @@ class FusionParams:
         prints 0 (which freezes the rate states); 0 is allowed but will not track.
     bias_psd_rad2_s3 : float
         PSD of the white noise ``n_b`` driving the bias (``db/dt = -b/tau + n_b``),
-        rad^2/s^3. The paper's eq 3 is ``db/dt = -T b + T W`` with ``T = I / tau`` and its
-        eq 23 uses ``L Q L^T`` with ``L = df/dW = T``, so ``n_b = T W`` and this PSD is
+        rad^2/s^3. The paper's eq. 3 is ``db/dt = -T b + T W`` with ``T = I / tau`` and its
+        eq. 23 uses ``L Q L^T`` with ``L = df/dW = T``, so ``n_b = T W`` and this PSD is
         ``q_W / tau^2``, ``q_W`` the paper's printed ``Q`` bias entry (0.045, the density of
         ``W``). The stationary bias standard deviation is ``sqrt(bias_psd tau / 2) =
         sqrt(q_W / (2 tau))``.
     bias_tau_s : float
-        Bias time constant ``tau`` of paper eqs 3-4 (s), the same on the three axes.
+        Bias time constant ``tau`` of paper eq. 3, eq. 4 (s), the same on the three axes.
     quat_psd_1_s : float
         PSD of white noise added directly to the quaternion derivative (1/s), projected
         onto the unit sphere's tangent; the paper prints 0.
@@ -67,7 +69,7 @@ class FusionParams:
         Variance of the gradient-descent quaternion measurement per component
         (dimensionless), for (thigh, shank): paper ``R_q``.
     acc_gate_m_s2 : float
-        Paper eq 14: the quaternion part of measurement 1 is switched off when
+        Paper eq. 14: the quaternion part of measurement 1 is switched off when
         ``| |a| - g | >`` this (m/s^2). The paper's 0.2 is read as 0.2 m/s^2 (see model.md).
     quat_nis_gate : float
         NIS gate of measurement 1: when the NIS of ``[gyro, q_nabla]`` exceeds this value
@@ -77,15 +79,15 @@ class FusionParams:
         (NIS ~ ``mu^2 / (P_qq + R_q)``; with the defaults it shuts above |w| ~ 2.8 rad/s);
         see docs/model.md, section 4. The innovation has 6 effective dof, not 7.
     gd_alpha : float
-        ``alpha`` of eq 11 (dimensionless, > 1): gradient step ``mu = alpha |q_dot| dt``.
+        ``alpha`` of eq. 11 (dimensionless, > 1): gradient step ``mu = alpha |q_dot| dt``.
     qnabla_mode : str
-        How the quaternion measurement of eq 12 is made: ``"gd_step"`` (the paper: one
-        gradient-descent step, eq 9, from the filter's prior at the sample time) or
+        How the quaternion measurement of eq. 12 is made: ``"gd_step"`` (the paper: one
+        gradient-descent step, eq. 9, from the filter's prior at the sample time) or
         ``"triad"`` (the full static solution of the sample: gravity matched exactly,
         heading from the magnetometer; independent of the prior). See docs/model.md.
     gd_min_rate_rad_s : float
         Floor on ``|w|`` in ``mu`` (rad/s) so that the measurement still pulls at rest
-        (``mu = alpha max(|w|, floor) dt / 2``); 0 is the paper's eq 11 exactly.
+        (``mu = alpha max(|w|, floor) dt / 2``); 0 is the paper's eq. 11 exactly.
     knee_var_m2_s4 : float
         Variance per axis of the knee-acceleration constraint (measurement 2), (m/s^2)^2.
     knee_var_fusion_m2_s4 : float or None
@@ -94,10 +96,9 @@ class FusionParams:
         and mounting-angle errors make it a slowly varying BIAS that 100 samples a second
         of an "independent" ``R2`` average into a confident, wrong relative orientation
         (lab running: ~3 deg on the thigh's flexion axis). With the camera observing both
-        segment vectors, measurement 2 can be weighted less (docs/model.md, "Measurement 2
-        with the camera"). Measured: 15 fixes lab running's thigh but costs hip depth on
-        lab walking (seed 41: hip 1.05 -> 2.35 cm), so the default is ``None``. See
-        :meth:`for_mode`.
+        segment vectors, measurement 2 can be weighted less; that fixes lab running's thigh
+        but costs hip depth on lab walking (the figures: docs/model.md, section 7), so the
+        default is ``None``. See :meth:`for_mode`.
     camera_fixed_var_m2 : float or None
         When set, measurement 3 uses ``R3 = diag(this)`` per vector component (the
         paper's ``1e-8``) and ignores the camera's covariance; m^2.
@@ -140,7 +141,7 @@ class FusionParams:
     joint_refine_var_m2 : float or None
         Fusion mode: the chain's joints ``joint_refine_joints`` (where orientation errors
         add up along the chain) are combined with the camera's
-        (:func:`legtrack.kinematics.chain.refine_joints_with_camera`), the chain weighted
+        (:func:`legtrack.fusion.chain.refine_joints_with_camera`), the chain weighted
         with this isotropic variance (m^2); ``None`` = no refinement (the paper).
     joint_refine_joints : tuple of int
         Which joints are refined (1 = knee, 2 = ankle).
@@ -155,7 +156,7 @@ class FusionParams:
         PSD of the random walk of the mounting states (rad^2/s): soft tissue moves the
         sensor slowly relative to the bone; 0 = constant.
     init_rate_var_rad2_s2, init_bias_var_rad2_s2, init_quat_var : float
-        Initial covariance (paper eq 21: ``P0 = R_{0,1}``; the bias is not in ``R1``).
+        Initial covariance (paper eq. 21: ``P0 = R_{0,1}``; the bias is not in ``R1``).
     imu_gap_s : float
         Faults (docs/model.md, "Faults and filter health"): a segment whose last usable
         sample is older than this (s) is being bridged by prediction alone (flagged); the
@@ -274,7 +275,7 @@ class FusionParams:
 
     @classmethod
     def paper(cls) -> "FusionParams":
-        """The paper's Q and R as printed (eqs 28-31).
+        """The paper's Q and R as printed (eq. 28, eq. 29, eq. 30, eq. 31).
 
         ``Q = diag[0 (rates), 0.045 (bias), 0 (quaternion)]`` per segment, ``R1`` the 14
         printed values (thigh: w 3, q 4; shank: w 3, q 4), ``R3 = 1e-8`` per component, the
@@ -284,19 +285,19 @@ class FusionParams:
 
         Two printed numbers cannot be used as printed (docs/model.md, section 8):
 
-        * the bias ``Q`` entry 0.045 is the density of the paper's ``W`` (eq 3,
-          ``db/dt = -T b + T W``, ``L = T`` in eq 23), so the noise driving ``db/dt`` has
+        * the bias ``Q`` entry 0.045 is the density of the paper's ``W`` (eq. 3,
+          ``db/dt = -T b + T W``, ``L = T`` in eq. 23), so the noise driving ``db/dt`` has
           density ``0.045 / tau^2`` (``bias_psd_rad2_s3``); used directly it would give a
           stationary bias spread of ``sqrt(0.045 tau / 2) = 2.1 rad/s`` instead of
           ``sqrt(0.045 / (2 tau)) = 0.011 rad/s``;
-        * ``R2 = 1e-4`` is a knee VELOCITY variance (the paper's eq 15); our measurement 2
+        * ``R2 = 1e-4`` is a knee VELOCITY variance (the paper's eq. 15); our measurement 2
           is the knee ACCELERATION, whose residual variance on clean simulated walking is
           0.02-0.07 (m/s^2)^2 per axis (0.055 mean), so ``knee_var_m2_s4 = 0.06``.
           1e-4 as is would be ~600x too tight.
 
         The paper has no innovation (rate) gate on measurement 1: ``quat_nis_gate = inf``
-        (before the review the preset inherited the default 20, which with the frozen rates
-        dropped the quaternion part of 99 % of the samples).
+        (the default 20 would, with the frozen rates, drop the quaternion part of 99 % of the
+        samples).
         Its frozen rates make measurement 1 inconsistent by construction (NIS per dof in
         the hundreds), so the NIS-window health check is off (``health_nis_max = inf``);
         the other health checks stay.
@@ -395,7 +396,6 @@ class FusionGeometry:
     def segment_axis_sensor_m(self) -> np.ndarray:
         """``(2, 3)``: the vector proximal -> distal joint, ``[-L, 0, 0]`` in the segment frame,
         expressed in each SENSOR frame (``R_sensor_segment [-L, 0, 0]``), m."""
-        from ..rotations import quat_conj, quat_rotate
         v = np.zeros((2, 3))
         v[:, 0] = -self.length_m
         return quat_rotate(quat_conj(self.q_segment_sensor), v)
@@ -405,5 +405,4 @@ class FusionGeometry:
         written segment frame to the proximal -> distal vector in the sensor frame, m
         (``A_s [1, 0, 0] = segment_axis_sensor_m()[s]``; the mounting states turn the unit
         direction, docs/model.md, "Mounting states")."""
-        from ..rotations import quat_conj, quat_to_matrix
         return -self.length_m[:, None, None] * quat_to_matrix(quat_conj(self.q_segment_sensor))

@@ -1,9 +1,9 @@
-"""Measurements behind the maths-review notes of docs/model.md (issue 5).
+"""Measurements behind the figures of docs/model.md (orientation and joint errors, gate use, NIS).
 
-    python -m legtrack.fusion.review --scenario walk --realism clean --seed 1 --preset paper
-    python -m legtrack.fusion.review --preset paper-as-printed --seed 7
-    python -m legtrack.fusion.review --preset default --set quat_nis_gate=inf --realism lab
-    python -m legtrack.fusion.review --render --realism lab --seed 31 --set camera_depth_cov=False
+    python bench/fusion_review.py --scenario walk --realism clean --seed 1 --preset paper
+    python bench/fusion_review.py --preset paper-as-printed --seed 7
+    python bench/fusion_review.py --preset default --set quat_nis_gate=inf --realism lab
+    python bench/fusion_review.py --render --realism lab --seed 31 --set camera_depth_cov=False
 
 Simulates a 10 s session (cached under ``--out``), runs IMU-only and fusion and prints, after
 ``static_s + ramp_s``: orientation RMSE (deg, thigh / shank segment frames), joint RMSE (cm,
@@ -25,9 +25,9 @@ __all__ = ["measure", "preset", "main"]
 
 
 def preset(name: str, overrides: dict | None = None):
-    """``"default"``, ``"paper"`` or ``"paper-as-printed"`` (the paper preset before the review:
+    """``"default"``, ``"paper"`` or ``"paper-as-printed"`` (the paper's values used as printed:
     ``bias_psd = 0.045`` directly, ``R2 = 1e-4``, the default rate gate 20), with ``overrides`` applied."""
-    from .params import FusionParams
+    from legtrack.fusion.params import FusionParams
     if name == "default":
         p = FusionParams.default()
     elif name == "paper":
@@ -40,7 +40,7 @@ def preset(name: str, overrides: dict | None = None):
 
 
 def _angle_deg(qa, qb):
-    from ..rotations import quat_conj, quat_mul
+    from legtrack.rotations import quat_conj, quat_mul
     dq = quat_mul(quat_conj(qa), qb)
     return np.degrees(2 * np.arccos(np.clip(np.abs(dq[:, 0]), 0.0, 1.0)))
 
@@ -49,10 +49,10 @@ def measure(session_dir, params, camera=None, modes=("imu", "fusion")) -> dict:
     """Errors and diagnostics of ``run_fusion`` on a simulated session (see the module doc).
 
     ``camera``: a ``CameraJoints`` or None (synthetic: 1 px, 4 cm depth, seed 0)."""
-    from ..io import read_session
-    from ..simulate import read_truth, synthesize_camera_joints
-    from .batch import run_fusion
-    from .params import FusionGeometry
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    from legtrack.fusion import run_fusion
+    from legtrack.fusion.params import FusionGeometry
     truth, s = read_truth(session_dir), read_session(session_dir)
     if camera is None:
         camera = synthesize_camera_joints(truth, sigma_px=1.0, sigma_depth_m=0.04, seed=0)
@@ -99,7 +99,7 @@ def _parse_set(items):
 
 
 def main(argv=None) -> int:
-    from ..simulate import simulate_session
+    from legtrack.simulate import simulate_session
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="walk")
     ap.add_argument("--realism", default="clean")
@@ -121,8 +121,8 @@ def main(argv=None) -> int:
         if pk.is_file():
             cam = pickle.loads(pk.read_bytes())
         else:
-            from ..camera import track_camera
-            from ..io import read_session
+            from legtrack.camera import track_camera
+            from legtrack.io import read_session
             cam = track_camera(read_session(d)).to_camera_joints()
             pk.write_bytes(pickle.dumps(cam))
     res = measure(d, preset(a.preset, _parse_set(a.set)), cam)

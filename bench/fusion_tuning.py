@@ -1,6 +1,6 @@
 """Evaluate the fusion presets on simulated sessions (the numbers in docs/model.md).
 
-    python -m legtrack.fusion.tuning --seeds 2 3 4 --duration 20 --out /tmp/fusion-eval
+    python bench/fusion_tuning.py --seeds 2 3 4 --duration 20 --out /tmp/fusion-eval
 
 Simulates walk/run x clean/lab sessions without video, makes camera joints with
 :func:`legtrack.simulate.synthesize_camera_joints` (``--sigma-px``, ``--sigma-depth``),
@@ -32,11 +32,11 @@ def _errors_cm(t, p, truth, t_from, R_cw):
 
 def evaluate_session(path, presets: dict, sigma_px: float = 1.0, sigma_depth_m: float = 0.04, seed: int = 0):
     """RMSE (cm) per joint (hip, knee, ankle) of camera-only, IMU-only and fusion per preset."""
-    from ..io import read_session
-    from ..rotations import quat_to_matrix
-    from ..simulate import read_truth, synthesize_camera_joints
-    from .batch import run_fusion
-    from .params import FusionGeometry
+    from legtrack.io import read_session
+    from legtrack.rotations import quat_to_matrix
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    from legtrack.fusion import run_fusion
+    from legtrack.fusion.params import FusionGeometry
     truth = read_truth(path)
     session = read_session(path)
     cam = synthesize_camera_joints(truth, sigma_px=sigma_px, sigma_depth_m=sigma_depth_m, seed=seed)
@@ -61,8 +61,8 @@ def evaluate_session(path, presets: dict, sigma_px: float = 1.0, sigma_depth_m: 
 
 
 def main(argv=None) -> int:
-    from ..simulate import simulate_session
-    from .params import FusionParams
+    from legtrack.simulate import simulate_session
+    from legtrack.fusion.params import FusionParams
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
     ap.add_argument("--duration", type=float, default=20.0)
