@@ -49,28 +49,18 @@ ALLOWED: dict[str, frozenset] = {
                       "calibration", "orientation", "pipeline"}),
 }
 
-#: Upward edges that exist today and must go: (importing module prefix, imported unit) -> why.
-KNOWN_UPWARD = {
-    # MUST GO: fusion/batch.py calls legtrack.kinematics.chain (the hip and the joint chain)
-    # while kinematics/chain.py calls the fusion package's hip kernels. The fusion split
-    # removes this cycle; delete this entry when it lands.
-    ("legtrack.fusion", "kinematics"): "fusion <-> kinematics cycle (fusion/batch.py -> kinematics.chain)",
-    # MUST GO: research scripts inside the fusion package that drive the simulator; they move
-    # to bench/ with the fusion split. Delete these entries when they have moved.
-    ("legtrack.fusion.review", "simulate"): "research script inside the fusion package",
-    ("legtrack.fusion.tuning", "simulate"): "research script inside the fusion package",
-}
+#: Upward edges allowed as exceptions, each to be removed: (importing module prefix, imported
+#: unit) -> why. None today; an entry must name what removes it.
+KNOWN_UPWARD: dict = {}
 
 #: Modules (prefix) whose function-local imports of legtrack modules are allowed, and why.
 LOCAL_IMPORTS = {
     "legtrack.cli": "`legtrack --help` imports every command module to build the parser; each command "
                     "imports what it runs when it runs (cli/main.py)",
-    # MUST GO with the fusion split: the fusion package's local imports (the kinematics cycle
-    # and the modules they hide it behind) move to module level when the cycle is gone.
-    "legtrack.fusion": "the fusion package's imports around the fusion <-> kinematics cycle",
     "legtrack.pipeline": "`track` looks its camera and fusion stages up when it runs them, so that "
                          "tests/test_pipeline.py can stand them in through sys.modules",
-    "legtrack.kinematics.chain": "the other end of the fusion <-> kinematics cycle (fusion._hip_kernel)",
+    "legtrack.fusion.driver": "the numba kernel is imported on first use, after the default NUMBA_CACHE_DIR "
+                              "is set (fusion/driver.py:_kernel)",
 }
 
 

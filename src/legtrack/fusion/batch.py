@@ -16,6 +16,7 @@ import warnings
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
 from ..rotations import quat_mul, quat_positive
 from . import model as M
@@ -38,8 +39,8 @@ MODES = ("imu", "fusion")
 _SEGMENTS = ("thigh", "shank")
 
 
-def orientation_ekf(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=(20.0, 0.0, 44.0),
-                    gravity_m_s2: float = 9.81, params: FusionParams | None = None, *, backend: str = "numba",
+def orientation_ekf(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=tuple(EARTH_FIELD_NED_UT),
+                    gravity_m_s2: float = GRAVITY_M_S2, params: FusionParams | None = None, *, backend: str = "numba",
                     return_state: bool = False):
     """Single-IMU orientation with the paper's EKF (one ``[w, b, q]`` block, measurement 1).
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..rotations import quat_conj, quat_mul, quat_to_matrix
 from . import model as M
 from .health import HealthMonitor
@@ -495,8 +496,8 @@ class OrientationEKF(HybridEKF):
     entries of ``params.gyr_var_rad2_s2`` and ``params.quat_var`` are used.
     """
 
-    def __init__(self, params: FusionParams | None = None, gravity_m_s2: float = 9.81,
-                 field_world_uT=(20.0, 0.0, 44.0), *, health: bool = False):
+    def __init__(self, params: FusionParams | None = None, gravity_m_s2: float = GRAVITY_M_S2,
+                 field_world_uT=tuple(EARTH_FIELD_NED_UT), *, health: bool = False):
         # one segment: only gravity and the earth field of the geometry are used
         geo = FusionGeometry(gravity_m_s2=gravity_m_s2, field_world_uT=np.asarray(field_world_uT, float))
         super().__init__(params if params is not None else FusionParams.default(), geo, nseg=1, health=health)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..constants import STANDARD_GRAVITY_M_S2
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2, STANDARD_GRAVITY_M_S2
 from ..rotations import quat_conj, quat_rotate, quat_to_matrix
 
 __all__ = ["FusionParams", "FusionGeometry", "STANDARD_GRAVITY_M_S2"]
@@ -356,8 +356,8 @@ class FusionGeometry:
     q_segment_sensor: np.ndarray = field(default_factory=lambda: np.tile([1.0, 0.0, 0.0, 0.0], (2, 1)))
     p_sensor_knee_m: np.ndarray = field(default_factory=lambda: np.array([[-0.20, 0.0, 0.06], [0.21, 0.0, 0.06]]))
     length_m: np.ndarray = field(default_factory=lambda: np.array([0.42, 0.43]))
-    gravity_m_s2: float = 9.81
-    field_world_uT: np.ndarray = field(default_factory=lambda: np.array([20.0, 0.0, 44.0]))
+    gravity_m_s2: float = GRAVITY_M_S2
+    field_world_uT: np.ndarray = field(default_factory=EARTH_FIELD_NED_UT.copy)
     q_world_camera: np.ndarray | None = None
     p_world_camera_m: np.ndarray | None = None
 
