@@ -8,7 +8,8 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``angles_<mode>.csv``: hip and knee flexion (deg; :mod:`legtrack.kinematics.angles`);
 - ``joints_<mode>.trc``: the joint centres for OpenSim (m);
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
-- fusion: the joints bridged through camera gaps (:mod:`legtrack.kinematics.hip_gap`),
+- fusion: the joints bridged through camera gaps (:mod:`legtrack.kinematics.hip_gap`, put into the
+  result before it is written),
   ``fusion_flags_fusion.csv`` with the per-row ``hip_method`` and ``camera_less`` columns,
   and ``gait_events.csv`` (:mod:`legtrack.kinematics.stance`);
 
@@ -321,13 +322,16 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
                 res = run_fusion(session, cam_joints, mode=step, params=fparams)
                 timings[f"{step}_s"] = time.perf_counter() - ts
+                bridge, gaps = None, {}
+                if step == "fusion":            # the joints through camera gaps (kinematics.hip_gap)
+                    from .kinematics.hip_gap import bridge_fusion, write_gap_files
+                    bridge = bridge_fusion(session, res)
+                    res.p_world_joints_m = bridge["p_world_joints_m"]
                 res.write(stage.dir, step)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
-                gaps: dict = {}
-                if step == "fusion":            # the hip through camera gaps, gait events
-                    from .kinematics.hip_gap import write_bridged
-                    p, gaps = write_bridged(stage.dir, session, res, step)
+                if bridge is not None:
+                    gaps = write_gap_files(stage.dir, res, bridge, step)
                 if not (stage.dir / f"orientations_{step}.csv").is_file():  # a result that writes joints only
                     write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
                                            res.q_world_shank)

@@ -40,10 +40,14 @@ Knee and ankle are moved with the hip (the same shift per row), so the fused cha
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from ..fusion import FLAG_NAMES
+from ..io.csvio import write_numeric_csv
 from ..rotations import quat_rotate
+from .stance import detect_gait_events, gait_parameters, sagittal_rate, stance_mask, write_gait_events_csv
 
 #: Per row: how the joints were made (``hip_method`` column, docs/session-format.md).
 CAMERA, STANCE, HELD, BLEND = 0, 1, 2, 3
@@ -385,7 +389,6 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         (:class:`~legtrack.kinematics.stance.GaitEvents`), ``stance`` (N,) bool and
         ``gaps`` (list of ``(start_s, end_s, method name)``).
     """
-    from .stance import detect_gait_events, sagittal_rate, stance_mask
     p = params or HipGapParams()
     cfg = session.config
     rec = session.imu["shank"]
@@ -416,39 +419,37 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
             "events": events, "stance": stance, "gaps": gaps}
 
 
-def write_bridged(out_dir, session, result, mode: str = "fusion",
-                  params: HipGapParams | None = None) -> tuple[np.ndarray, dict]:
-    """Bridge a fusion result's camera gaps and write what changes into ``out_dir``.
+def write_gap_files(out_dir, result, bridge: dict, mode: str = "fusion") -> dict:
+    """Write what the bridge adds to a results folder, atomically.
 
-    Writes ``joints_<mode>.csv`` (the bridged joints, same columns), ``gait_events.csv``
-    and, when the result has per-row flags, ``fusion_flags_<mode>.csv`` again with two
-    more columns: ``hip_method`` (index into :data:`HIP_METHODS`) and ``camera_less``
-    (1: the row's joints were made without the camera). All atomically.
+    ``gait_events.csv`` and, when the result has per-row flags, ``fusion_flags_<mode>.csv``
+    again (after :meth:`FusionResult.write`) with two more columns: ``hip_method`` (index
+    into :data:`HIP_METHODS`) and ``camera_less`` (1: the row's joints were made without
+    the camera). The joints themselves are the result's (:func:`bridge_fusion`'s
+    ``p_world_joints_m`` put into it before it is written).
+
+    Parameters
+    ----------
+    out_dir : path
+    result : legtrack.fusion.FusionResult
+    bridge : dict
+        :func:`bridge_fusion` of that result.
+    mode : str
 
     Returns
     -------
-    p_world_joints_m : ndarray (N, 3, 3)
-    summary : dict
+    dict
         For ``run.json``: ``camera_gaps`` (``[{"start_s", "end_s", "method"}]``),
         ``camera_less_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
     """
-    from pathlib import Path
-
-    from ..io.csvio import write_numeric_csv
-    from ..io.results import write_joints_csv
-    from .stance import gait_parameters, write_gait_events_csv
     out = Path(out_dir)
-    br = bridge_fusion(session, result, params)
     t = np.asarray(result.time_s, float)
-    write_joints_csv(out / f"joints_{mode}.csv", t, br["p_world_joints_m"])
-    write_gait_events_csv(out / "gait_events.csv", br["events"])
+    write_gait_events_csv(out / "gait_events.csv", bridge["events"])
     if getattr(result, "flags", None) is not None:
-        from ..fusion import FLAG_NAMES
         fl = np.asarray(result.flags, np.int64)
         bits = (fl[:, None] >> np.arange(len(FLAG_NAMES))[None, :]) & 1
         write_numeric_csv(out / f"fusion_flags_{mode}.csv", ("time_s", "flags") + FLAG_NAMES + ("hip_method", "camera_less"),
-                          np.column_stack([t, fl, bits, br["method"], br["camera_less"].astype(int)]),
+                          np.column_stack([t, fl, bits, bridge["method"], bridge["camera_less"].astype(int)]),
                           int_columns=tuple(range(1, 4 + len(FLAG_NAMES))))
-    summary = {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in br["gaps"]],
-               "camera_less_rows": int(br["camera_less"].sum()), "gait": gait_parameters(br["events"])}
-    return br["p_world_joints_m"], summary
+    return {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in bridge["gaps"]],
+            "camera_less_rows": int(bridge["camera_less"].sum()), "gait": gait_parameters(bridge["events"])}

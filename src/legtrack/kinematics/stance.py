@@ -23,9 +23,11 @@ of variation are :func:`gait_parameters`; ``gait_events.csv`` is
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from ..io.csvio import atomic_write_text
 from ..rotations import quat_rotate
 
 
@@ -256,7 +258,6 @@ def write_gait_events_csv(path, events: GaitEvents) -> None:
     (the stride an event opens or lies in), empty for events outside every stride.
     Written atomically.
     """
-    from ..io.csvio import atomic_write_text
     st = strides(events)
     rows = [(float(x), "initial_contact") for x in events.initial_contact_s] + \
            [(float(x), "toe_off") for x in events.toe_off_s]
@@ -270,7 +271,6 @@ def write_gait_events_csv(path, events: GaitEvents) -> None:
 
 def read_gait_events_csv(path) -> GaitEvents:
     """Read :func:`write_gait_events_csv`'s file back."""
-    from pathlib import Path
     ic, to = [], []
     for line in Path(path).read_text(encoding="utf-8").splitlines()[1:]:
         if not line.strip():

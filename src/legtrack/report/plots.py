@@ -24,6 +24,7 @@ from ..evaluation.evaluate import read_run_json, result_modes
 from ..evaluation.metrics import interp_gapped, world_to_camera_axes
 from ..io.model import JOINTS
 from ..io.results import read_joints_csv
+from ..kinematics.stance import read_gait_events_csv
 
 MODE_COLORS = {"imu": "tab:orange", "camera": "tab:blue", "fusion": "tab:green"}
 REF_STYLE = dict(color="black", lw=1.0, alpha=0.8)
@@ -129,7 +130,6 @@ def load_plot_data(session, results_dir, run: dict | None = None) -> PlotData:
                 pass
     events = None
     if (results_dir / "gait_events.csv").is_file():
-        from ..kinematics.stance import read_gait_events_csv
         try:
             events = read_gait_events_csv(results_dir / "gait_events.csv")
         except (OSError, ValueError):

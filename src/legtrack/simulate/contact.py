@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..rotations import quat_rotate
+from .render import foot_points
 
 #: Running: ankle height band above its lowest height that counts as contact (m).
 RUN_CONTACT_M = 0.01
@@ -52,7 +53,6 @@ def true_gait_events(model, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
         x = (joints[:, 2] - joints[:, 0]) @ fwd
         ic, to = _maxima(x), _maxima(-x)
     else:
-        from .render import foot_points
         _, q, _, _, ang, _, _ = model.positions(t)
         low = -foot_points(joints[:, 2], q["shank"], ang["ankle_angle"][0])[..., 2].max(axis=1)
         contact = np.concatenate([[False], low < RUN_CONTACT_M, [False]])
