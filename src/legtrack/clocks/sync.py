@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..io.model import ClockConfig
 from ..rotations import quat_conj, quat_rotate
 
 __all__ = ["SyncParams", "ClockEstimate", "ClockWarning", "imu_hinge_rates", "device_hinge_rates", "estimate_clock",
@@ -422,7 +423,6 @@ def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | N
     if device not in DEVICES:
         raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {device!r}")
     cfg = session.config.camera if device == "camera" else session.config.reference
-    from ..io.model import ClockConfig
     clk = cfg.clock if cfg is not None else ClockConfig()
     if clk.clock == "session":
         return ClockEstimate(device, "session", 0.0, 0.0, confidence=1.0,
