@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from legtrack.fusion.faults import FLAG_NAMES
+
 from legtrack.io.results import read_joints_csv, write_joints_csv
 from legtrack.io.trc import read_trc
 from legtrack.kinematics.angles import read_angles_csv
@@ -83,6 +85,7 @@ def fake_modules(fail_mode=None):
     cam.track_camera, cam.CameraParams = track_camera, FakeParams
     fus = types.ModuleType("legtrack.fusion")
     fus.run_fusion, fus.FusionParams = run_fusion, FakeParams
+    fus.FLAG_NAMES = FLAG_NAMES  # the flag names the joints bridge reads, as the real package exports them
     return cam, fus, calls
 
 
