@@ -20,7 +20,10 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay", "demo")
+COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay",
+            "demo")
+#: Commands whose module name differs from the command (``import`` is a Python keyword).
+MODULES = {"import": "importing"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,9 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
-            mod = importlib.import_module(f"legtrack.cli.{name}")
+            mod = importlib.import_module(f"legtrack.cli.{MODULES.get(name, name)}")
         except ModuleNotFoundError as e:
-            if e.name == f"legtrack.cli.{name}":
+            if e.name == f"legtrack.cli.{MODULES.get(name, name)}":
                 continue  # command not part of this build
             raise
         mod.register(sub)

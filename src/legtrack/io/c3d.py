@@ -162,6 +162,69 @@ def _param(c, group: str, name: str):
         return None
 
 
+def read_c3d_points(path) -> tuple[np.ndarray, dict, float]:
+    """Read every point of a C3D file, in metres.
+
+    Returns
+    -------
+    time_s : ndarray (N,)
+        From ``POINT:RATE`` and the first frame.
+    points_m : dict
+        ``label -> (N, 3)`` metres in the file's (reference) frame, NaN where the residual
+        is negative; labels without the subject prefix (``Subject:RKNE`` -> ``RKNE``).
+    rate_hz : float
+
+    Raises
+    ------
+    InputError
+        Missing or corrupt file, unknown units, no rate.
+    """
+    path = Path(path)
+    f = str(path)
+    if not path.is_file():
+        raise InputError(f, "", "missing file")
+    check_c3d_structure(path)
+    import ezc3d
+    try:
+        with _memory_budget(path.stat().st_size):
+            c = ezc3d.c3d(f, extract_forceplat_data=False)
+    except (RuntimeError, OSError, ValueError, IndexError, MemoryError) as ex:
+        raise InputError(f, "", f"not a readable C3D file ({ex})") from None
+    labels = _param(c, "POINT", "LABELS")
+    labels = [str(s).strip() for s in (labels or [])]
+    # Vicon Nexus writes "Subject:hip"; the subject prefix is dropped.
+    labels = [s.rsplit(":", 1)[-1] for s in labels]
+    units = _param(c, "POINT", "UNITS")
+    unit = str(units[0]).strip() if units is not None and len(units) else ""
+    if unit not in UNITS_M:
+        raise InputError(f, "parameter POINT:UNITS",
+                         (f"unknown units {unit!r}" if unit else "missing or empty") +
+                         f": expected one of {', '.join(UNITS_M)}")
+    rate = _param(c, "POINT", "RATE")
+    rate = float(np.asarray(rate, float).ravel()[0]) if rate is not None and np.size(rate) else 0.0
+    if not math.isfinite(rate) or rate <= 0:
+        rate = float(c["header"]["points"]["frame_rate"])
+    if not math.isfinite(rate) or rate <= 0:
+        raise InputError(f, "parameter POINT:RATE", f"expected a positive frame rate, got {rate!r}")
+    pts = np.asarray(c["data"]["points"], float)  # (4, P, N)
+    if pts.ndim != 3 or pts.shape[0] < 3 or len(labels) > pts.shape[1]:
+        raise InputError(f, "header, word 2", f"the file holds {pts.shape[1] if pts.ndim == 3 else 0} points but "
+                                              f"POINT:LABELS names {len(labels)}")
+    xyz = np.transpose(pts[:3, :len(labels), :], (2, 1, 0)) * UNITS_M[unit]  # (N, P, 3)
+    res = c["data"].get("meta_points", {}).get("residuals")
+    if res is not None and np.size(res):
+        r = np.asarray(res, float)
+        if r.ndim == 3 and r.shape[1] >= len(labels) and r.shape[2] == xyz.shape[0]:
+            xyz[r[0][:len(labels)].T < 0] = np.nan
+    xyz[~np.isfinite(xyz).all(axis=-1)] = np.nan
+    first = int(c["header"]["points"]["first_frame"])
+    time_s = (first + np.arange(xyz.shape[0])) / rate
+    points = {}
+    for k, name in enumerate(labels):
+        points.setdefault(name, np.ascontiguousarray(xyz[:, k]))
+    return np.ascontiguousarray(time_s), points, rate
+
+
 def read_c3d(path) -> Reference:
     """Read the points ``hip``, ``knee``, ``ankle`` of a C3D file, in metres.
 
@@ -181,53 +244,13 @@ def read_c3d(path) -> Reference:
     InputError
         Missing or corrupt file, missing points, unknown units, no rate.
     """
-    path = Path(path)
-    f = str(path)
-    if not path.is_file():
-        raise InputError(f, "", "missing file")
-    check_c3d_structure(path)
-    import ezc3d
-    try:
-        with _memory_budget(path.stat().st_size):
-            c = ezc3d.c3d(f, extract_forceplat_data=False)
-    except (RuntimeError, OSError, ValueError, IndexError, MemoryError) as ex:
-        raise InputError(f, "", f"not a readable C3D file ({ex})") from None
-    labels = _param(c, "POINT", "LABELS")
-    labels = [str(s).strip() for s in (labels or [])]
-    # Vicon Nexus writes "Subject:hip"; the subject prefix is dropped.
-    labels = [s.rsplit(":", 1)[-1] for s in labels]
-    missing = [j for j in JOINTS if j not in labels]
+    time_s, points, _ = read_c3d_points(path)
+    missing = [j for j in JOINTS if j not in points]
     if missing:
-        raise InputError(f, "parameter POINT:LABELS",
+        raise InputError(str(path), "parameter POINT:LABELS",
                          f"missing point(s) {', '.join(missing)}: expected points named hip, knee, ankle "
-                         f"(found {', '.join(labels) if labels else 'none'})")
-    units = _param(c, "POINT", "UNITS")
-    unit = str(units[0]).strip() if units is not None and len(units) else ""
-    if unit not in UNITS_M:
-        raise InputError(f, "parameter POINT:UNITS",
-                         (f"unknown units {unit!r}" if unit else "missing or empty") +
-                         f": expected one of {', '.join(UNITS_M)}")
-    rate = _param(c, "POINT", "RATE")
-    rate = float(np.asarray(rate, float).ravel()[0]) if rate is not None and np.size(rate) else 0.0
-    if not math.isfinite(rate) or rate <= 0:
-        rate = float(c["header"]["points"]["frame_rate"])
-    if not math.isfinite(rate) or rate <= 0:
-        raise InputError(f, "parameter POINT:RATE", f"expected a positive frame rate, got {rate!r}")
-    pts = np.asarray(c["data"]["points"], float)  # (4, P, N)
-    idx = [labels.index(j) for j in JOINTS]
-    if pts.ndim != 3 or pts.shape[0] < 3 or max(idx) >= pts.shape[1]:
-        raise InputError(f, "header, word 2", f"the file holds {pts.shape[1] if pts.ndim == 3 else 0} points but "
-                                              f"POINT:LABELS names {len(labels)} (hip, knee, ankle among them)")
-    xyz = np.transpose(pts[:3, idx, :], (2, 1, 0)) * UNITS_M[unit]  # (N, 3, 3)
-    res = c["data"].get("meta_points", {}).get("residuals")
-    if res is not None and np.size(res):
-        r = np.asarray(res, float)
-        if r.ndim == 3 and r.shape[1] > max(idx) and r.shape[2] == xyz.shape[0]:
-            xyz[r[0][idx].T < 0] = np.nan
-    xyz[~np.isfinite(xyz).all(axis=-1)] = np.nan
-    first = int(c["header"]["points"]["first_frame"])
-    time_s = (first + np.arange(xyz.shape[0])) / rate
-    return Reference(np.ascontiguousarray(time_s), np.ascontiguousarray(xyz))
+                         f"(found {', '.join(points) if points else 'none'})")
+    return Reference(time_s, np.ascontiguousarray(np.stack([points[j] for j in JOINTS], axis=1)))
 
 
 def write_c3d(path, ref: Reference, units: str = "mm") -> None:
