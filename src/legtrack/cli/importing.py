@@ -55,6 +55,9 @@ def _common(p) -> None:
     r.add_argument("--reference-clock", choices=("session", "own", "unknown"), help="as --camera-clock")
     r.add_argument("--reference-offset-s", type=float, metavar="S", help="with --reference-clock own")
     r.add_argument("--reference-drift-ppm", type=float, metavar="PPM", help="with --reference-clock own")
+    p.add_argument("--apply-clocks", action="store_true",
+                   help="convert the times of a clock declared own (with offset and drift) to the session clock "
+                        "on writing, and declare it session (for trackers that do not read the Clocks keys)")
     p.add_argument("--quiet", action="store_true", help="print only the session folder")
 
 
@@ -279,11 +282,39 @@ def _frames(args):
     return None
 
 
+def _apply_clocks(doc: dict, reference, frame_times, notes: list):
+    """``--apply-clocks``: device times declared ``own`` with an offset -> session times, ``clock = "session"``."""
+    from dataclasses import replace
+
+    from ..io.session_import import to_session_clock
+    for name in ("camera", "reference"):
+        sect = doc.get(name)
+        if not isinstance(sect, dict) or sect.get("clock") != "own" or "time_offset_s" not in sect:
+            continue
+        off, drift = float(sect.pop("time_offset_s")), float(sect.pop("clock_drift_ppm", 0.0))
+        sect["clock"] = "session"
+        if name == "camera":
+            if frame_times is not None:
+                frame_times = to_session_clock(frame_times, off, drift)
+            else:
+                sect["t0_s"] = float(to_session_clock(sect.get("t0_s", 0.0), off, drift))
+                if "fps" in sect:
+                    sect["fps"] = float(sect["fps"]) * (1.0 + 1e-6 * drift)
+        elif reference is not None:
+            ref, rs = reference
+            reference = (replace(ref, time_s=to_session_clock(ref.time_s, off, drift)), rs)
+        notes.append(f"{name} times converted to the session clock (offset {off:g} s, drift {drift:g} ppm)")
+    return reference, frame_times
+
+
 def _finish(args, imus, notes) -> int:
     from ..io.session_import import summary_lines, write_imported_session
     doc = args._doc
-    summary = write_imported_session(args.out, doc, imus, reference=_reference(args), video=args.video,
-                                     frame_times_s=_frames(args), force=args.force, notes=notes)
+    reference, frames = _reference(args), _frames(args)
+    if args.apply_clocks:
+        reference, frames = _apply_clocks(doc, reference, frames, notes)
+    summary = write_imported_session(args.out, doc, imus, reference=reference, video=args.video,
+                                     frame_times_s=frames, force=args.force, notes=notes)
     if args.quiet:
         print(args.out)
     else:

@@ -21,6 +21,13 @@ def register(subparsers) -> None:
     p.add_argument("--heading-deg", type=float, default=None, metavar="D", help="subject heading from north (deg)")
     p.add_argument("--side", choices=("right", "left"), default=None, help="instrumented leg (default right)")
     p.add_argument("--static-s", type=float, default=None, metavar="S", help="standing time at the start (s)")
+    p.add_argument("--export-vendor", metavar="DIR",
+                   help="also write the recording in the vendors' formats (Xsens .txt, Vicon Nexus CSV, webcam "
+                        "video + frames on its own clock, a lab-notes template without mountings) into DIR")
+    p.add_argument("--camera-offset-s", type=float, default=0.137, metavar="S",
+                   help="with --export-vendor: the webcam clock's offset from the IMUs' (default 0.137)")
+    p.add_argument("--camera-drift-ppm", type=float, default=80.0, metavar="PPM",
+                   help="with --export-vendor: the webcam clock's drift (default 80)")
     p.set_defaults(func=run)
 
 
@@ -49,4 +56,11 @@ def run(args) -> int:
                            realism=args.realism, render_video=not args.no_video,
                            reference_format=args.reference_format, progress=True, **kw)
     print(f"wrote {out} (ground truth: {out / 'truth.npz'})")
+    if args.export_vendor:
+        from ..simulate.vendor import export_vendor
+        w = export_vendor(out, Path(args.export_vendor), camera_offset_s=args.camera_offset_s,
+                          camera_drift_ppm=args.camera_drift_ppm)
+        print(f"vendor files in {args.export_vendor}: {', '.join(Path(p).name for p in w['xsens'].values())}, "
+              f"{Path(w['nexus']).name} (labels {w['labels']})" + (", webcam video + frames.csv" if "video" in w else "")
+              + ", lab_notes.toml, export.json")
     return 0
