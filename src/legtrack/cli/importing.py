@@ -195,8 +195,9 @@ def _build_doc(args, notes: list) -> tuple[dict, float]:
         else:
             f0, d0 = DEFAULT_FIELD_UT, DEFAULT_DIP_DEG
             if args.field_ut is None:
-                notes.append(f"--field-ut not given: the magnetometer is scaled with {f0:.1f} uT (a central-"
-                             f"European field); look up the local total intensity (NOAA/BGS WMM calculator)")
+                notes.append(f"--field-ut not given: world.magnetic_field_uT from {f0:.1f} uT (a central-"
+                             f"European field; a normalised magnetometer is scaled with it); look up the local "
+                             f"total intensity (NOAA/BGS WMM calculator)")
         fu = f0 if args.field_ut is None else args.field_ut
         if not fu > 0:
             raise UsageError(f"--field-ut must be positive, got {fu}")

@@ -439,12 +439,13 @@ def read_mapped_csv(path, mapping_path, segment: str, field_uT: float = DEFAULT_
     """
     path = Path(path)
     f = str(path)
-    names, d = _header_names(path, None)
-    m0 = read_csv_mapping(mapping_path, None)
-    if m0.delimiter is not None:
-        d = m0.delimiter
-        names = [c.strip() for c in _read_text(path).split("\n", 1)[0].rstrip("\r").split(d)]
-    m = read_csv_mapping(mapping_path, names if m0.header_lines == 1 else None)
+    try:
+        layout = tomllib.loads(_read_text(Path(mapping_path)))
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(str(mapping_path), "", f"not valid TOML ({e})") from None
+    delim = layout.get("delimiter") if layout.get("delimiter") in (",", ";", "\t", " ") else None
+    names, d = _header_names(path, delim)
+    m = read_csv_mapping(mapping_path, names if layout.get("header_lines", 1) == 1 else None)
     s = m.sensors[segment]
     lines = _read_text(path).replace("\r\n", "\n").replace("\r", "\n").split("\n")
     while lines and lines[-1].strip() == "":

@@ -1,0 +1,331 @@
+"""``legtrack import``: Xsens MT Manager exports, mapped CSV, lab marker files, atomic session writing."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from legtrack.cli.main import main
+from legtrack.errors import InputError
+from legtrack.io.imu_import import axes_matrix, imus_from_csv, imus_from_xsens, read_csv_mapping
+from legtrack.io.optical import joints_from_markers, parse_label_map, read_markers, read_nexus_csv, write_nexus_csv
+from legtrack.io.validate import validate_session
+from legtrack.io.xsens import read_xsens_txt, unwrap_counter, write_xsens_txt
+from legtrack.rotations import quat_angle_rad
+
+ROOT = Path(__file__).resolve().parents[1]
+LEG = ["--side", "right", "--thigh-length", "0.42", "--shank-length", "0.43", "--thigh-knee=-0.2,0,0.06",
+       "--shank-knee", "0.2,0,0.06"]
+
+# Every fixture of ../shared/data/xsens: what importing it as one IMU gives (None: it imports).
+XSENS_FIXTURES = {
+    "MT2022_ACC_00B42D4B.txt": "no gyroscope columns",
+    "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt": "give the rate (--rate-hz)",
+    "MT2022_ACC_GYRO_ROT_EULER_TAB_00B42D4F.txt": "give the rate (--rate-hz)",
+    "MT2022_ACC_GYRO_ROT_MAT_COMMA_00B42D4B.txt": "give the rate (--rate-hz)",
+    "MT2022_ACC_GYRO_ROT_MAT_SEMICOLON_00B42D4B.txt": "give the rate (--rate-hz)",
+    "MT2022_ACC_GYRO_ROT_MAT_SPACE_00B42D4B.txt": "give the rate (--rate-hz)",
+    "MT46_01-000_00B42D4D.txt": None,
+    "MT46_01-000_00B42D4E.txt": None,
+    "MT_01200312-002-000_00B474BA.txt": "no gyroscope columns",
+    "MT_01200454_000-000_00B40DE4.txt": "give the rate (--rate-hz)",
+    "MT_012005D6-000_sit_to_stand-000_00B421ED.txt": "no gyroscope columns",
+    "MT_012005D6_009-001_00B4227C.txt": "no gyroscope columns",
+    "MT_012005D6_009-001_00B4227D.txt": "no gyroscope columns",
+    "MT_012005D6_031-000_00B421AF.txt": None,
+    "MT_012005D6_031-000_00B4227B.txt": None,
+    "test1_00B421E6.txt": None,
+}
+
+
+@pytest.fixture(scope="module")
+def xsens_dir(shared_dir):
+    d = shared_dir / "data" / "xsens"
+    if not d.is_dir():
+        pytest.skip(f"{d} not found")
+    return d
+
+
+def test_fixture_list_is_complete(xsens_dir):
+    assert sorted(p.name for p in xsens_dir.glob("*.txt") if not p.name.startswith("LICENSE")) == \
+        sorted(XSENS_FIXTURES)
+
+
+@pytest.mark.parametrize("name", sorted(XSENS_FIXTURES))
+def test_every_xsens_fixture_imports_or_says_why(xsens_dir, name):
+    expected = XSENS_FIXTURES[name]
+    x = read_xsens_txt(xsens_dir / name)
+    if expected is None:
+        imp = imus_from_xsens({"thigh": x})["thigh"]
+        assert imp.summary["samples"] == len(x) - imp.summary["dropped_rows"] > 0
+        assert abs(imp.summary["rate_hz"] - 100.0) < 1e-6
+        assert np.all(np.diff(imp.recording.time_s) > 0)
+        return
+    with pytest.raises(InputError) as e:
+        imus_from_xsens({"thigh": x})
+    text = str(e.value)
+    assert expected in text and "\n" not in text and str(xsens_dir / name) in text
+    if "--rate-hz" in expected:   # with the rate given, it imports (NaN rows dropped)
+        imp = imus_from_xsens({"thigh": x}, rate_hz=100.0)["thigh"]
+        assert imp.summary["rate_hz"] == pytest.approx(100.0)
+        if "NAN" in name:
+            assert imp.summary["dropped_rows"] >= 1
+
+
+def test_xsens_layouts_read_the_same_values(xsens_dir):
+    """Tab, comma, semicolon and space exports of one recording hold the same numbers."""
+    names = [f"MT2022_ACC_GYRO_ROT_MAT_{d}_00B42D4B.txt" for d in ("COMMA", "SEMICOLON", "SPACE")]
+    xs = [read_xsens_txt(xsens_dir / n) for n in names]
+    assert [x.delimiter for x in xs] == ["comma", "semicolon", "space"]
+    for x in xs[1:]:
+        np.testing.assert_array_equal(x.acc_m_s2, xs[0].acc_m_s2)
+        np.testing.assert_array_equal(x.gyr_rad_s, xs[0].gyr_rad_s)
+        np.testing.assert_array_equal(x.packet_counter, xs[0].packet_counter)
+
+
+def test_xsens_orientation_columns_agree(xsens_dir):
+    """The file with quaternion, Euler angles and matrix: all three give one orientation."""
+    import legtrack.io.xsens as X
+    x = read_xsens_txt(xsens_dir / "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt")
+    assert x.orientation_source == "quaternion"
+    lines = (xsens_dir / "MT2022_ACC_GYRO_ROT_ALL_TAB_NAN_00B42D4B.txt").read_text().splitlines()
+    cols = lines[12].split("\t")
+    row = [float(v) for v in lines[13].split("\t")]
+    rpy = np.array([[row[cols.index(c)] for c in X.EULER_COLUMNS]])
+    R = np.array([[row[cols.index(f"Mat[{r}][{c}]")] for c in (1, 2, 3)] for r in (1, 2, 3)])
+    from legtrack.rotations import matrix_to_quat
+    q_e = X._euler_to_quat(rpy)[0]
+    assert math.degrees(quat_angle_rad(q_e, x.q_frame_sensor[0])) < 0.01
+    assert math.degrees(quat_angle_rad(matrix_to_quat(R), x.q_frame_sensor[0])) < 0.01
+
+
+def test_unwrap_counter():
+    np.testing.assert_array_equal(unwrap_counter(np.array([65534, 65535, 0, 2]), 65536), [65534, 65535, 65536, 65538])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(2, 60), start=st.integers(0, 65535), stf0=st.integers(0, 2**32 - 1),
+       delim=st.sampled_from(["\t", ",", ";", " "]), use_stf=st.booleans(), data=st.data())
+def test_xsens_round_trip_with_wraps_and_lost_packets(tmp_path_factory, n, start, stf0, delim, use_stf, data):
+    rng = np.random.default_rng(n + start)
+    step = np.array(data.draw(st.lists(st.integers(1, 4), min_size=n - 1, max_size=n - 1)), np.int64)
+    k = np.concatenate([[0], np.cumsum(step)])           # packet numbers: steps > 1 are lost packets
+    acc, gyr, mag = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    p = tmp_path_factory.mktemp("xs") / "rt_00B40001.txt"
+    write_xsens_txt(p, start + k, acc, gyr, mag, sample_time_fine=stf0 + 100 * k if use_stf else None,
+                    update_rate_hz=100.0, delimiter=delim)
+    x = read_xsens_txt(p)
+    assert x.device_id == "00B40001"
+    np.testing.assert_array_equal(x.packet_counter - x.packet_counter[0], k)
+    imp = imus_from_xsens({"thigh": x}, field_uT=50.0)["thigh"]
+    np.testing.assert_allclose(imp.recording.time_s, k / 100.0, atol=1e-9)   # gaps stay gaps
+    np.testing.assert_allclose(imp.recording.acc_m_s2, acc, atol=5e-7)
+    np.testing.assert_allclose(imp.recording.mag_uT, 50.0 * mag, atol=5e-5)
+    assert imp.summary["lost_samples"] == int(np.sum(step - 1))
+    assert imp.summary["gaps"] == int(np.sum(step > 1))
+
+
+def _valid_xsens_text() -> str:
+    rows = ["// Update Rate: 100.0Hz", "// DeviceId: 00B40002",
+            "PacketCounter\tSampleTimeFine\tAcc_X\tAcc_Y\tAcc_Z\tGyr_X\tGyr_Y\tGyr_Z"]
+    for i in range(6):
+        rows.append(f"{65534 + i if i < 2 else i - 2:05d}\t\t0.1\t0.2\t9.8\t0.01\t0.02\t0.03")
+    return "\n".join(rows) + "\n"
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_xsens_files_raise_input_error_only(tmp_path_factory, data):
+    text = list(_valid_xsens_text())
+    for _ in range(data.draw(st.integers(1, 6))):
+        i = data.draw(st.integers(0, len(text) - 1))
+        op = data.draw(st.sampled_from(["del", "ins", "rep"]))
+        ch = data.draw(st.sampled_from(list("0123456789.-eE\t,; \nNaXx/:")))
+        if op == "del":
+            del text[i]
+        elif op == "ins":
+            text.insert(i, ch)
+        else:
+            text[i] = ch
+    p = tmp_path_factory.mktemp("fz") / "f.txt"
+    p.write_text("".join(text))
+    try:
+        imus_from_xsens({"thigh": read_xsens_txt(p)})
+    except InputError as e:
+        assert "\n" not in str(e)
+
+
+# ---------------------------------------------------------------------------- generic CSV
+
+def test_apdm_through_the_example_mapping(shared_dir):
+    f = shared_dir / "data" / "xsens" / "apdm_format7.csv"
+    imp = imus_from_csv({"thigh": f, "shank": f}, ROOT / "examples" / "apdm_format7.toml")
+    row = [float(v) for v in f.read_text().splitlines()[3].split(",")]
+    np.testing.assert_allclose(imp["shank"].recording.gyr_rad_s[0], row[18:21])
+    np.testing.assert_allclose(imp["thigh"].recording.acc_m_s2[0], row[1:4])
+    np.testing.assert_allclose(imp["thigh"].recording.mag_uT[0], row[7:10])
+    assert imp["thigh"].recording.time_s[0] == 0.0
+    assert imp["thigh"].summary["rate_hz"] == pytest.approx(128.0, rel=1e-3)
+
+
+def test_csv_units_axes_and_fixed_rate(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text('[time]\nrate_hz = 50.0\n[sensor]\ngyr = { columns = ["gx", "gy", "gz"], unit = "deg/s" }\n'
+                 'acc = { columns = ["ax", "ay", "az"], unit = "g" }\n'
+                 'mag = { columns = ["mx", "my", "mz"], unit = "normalised" }\naxes = ["-y", "x", "z"]\n')
+    f = tmp_path / "d.csv"
+    f.write_text("gx,gy,gz,ax,ay,az,mx,my,mz\n90,0,0,0,0,1,1,0,0\n0,180,0,1,0,0,0,1,0\n")
+    r = imus_from_csv({"thigh": f, "shank": f}, m, field_uT=50.0)["thigh"].recording
+    np.testing.assert_allclose(r.time_s, [0.0, 0.02])
+    # our x = -file y, our y = file x
+    np.testing.assert_allclose(r.gyr_rad_s, [[0, math.pi / 2, 0], [-math.pi, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(r.acc_m_s2, [[0, 0, 9.80665], [0, 9.80665, 0]])
+    np.testing.assert_allclose(r.mag_uT, [[0, 50, 0], [-50, 0, 0]])
+
+
+def test_axes_matrix_is_a_rotation_and_rejects_reflections():
+    R = axes_matrix(["-y", "x", "z"])
+    np.testing.assert_array_equal(R @ np.array([1.0, 0, 0]), [0, 1, 0])   # a file x reads as our y
+    with pytest.raises(InputError, match="reflection"):
+        axes_matrix(["y", "x", "z"])
+    with pytest.raises(InputError, match="once"):
+        axes_matrix(["x", "x", "z"])
+
+
+@pytest.mark.parametrize("body, where", [
+    ('[time]\ncolumn = 1\nunit = "min"\n[sensor]\n', "key time.unit"),
+    ('[time]\nrate_hz = -1\n', "key time.rate_hz"),
+    ('[time]\nrate_hz = 1\n[sensor]\ngyr = { columns = [1, 2], unit = "rad/s" }\n', "key sensor.gyr.columns"),
+    ('[time]\nrate_hz = 1\n[sensor]\ngyr = { columns = [1, 2, 3], unit = "rpm" }\n', "key sensor.gyr.unit"),
+    ('[time]\nrate_hz = 1\n[sensor]\ngyr = { columns = [1, 2, 3], unit = "rad/s" }\n', "key thigh.acc"),
+    ('tim = 1\n', "key tim"),
+])
+def test_bad_mappings_name_the_key(tmp_path, body, where):
+    m = tmp_path / "m.toml"
+    m.write_text(body)
+    with pytest.raises(InputError) as e:
+        read_csv_mapping(m)
+    assert where in str(e.value) and str(m) in str(e.value)
+
+
+# ---------------------------------------------------------------------------- optical reference
+
+def test_label_map():
+    assert parse_label_map("hip=RHJC,knee=RKNE+RKNM,ankle=RAJC") == \
+        {"hip": ("RHJC",), "knee": ("RKNE", "RKNM"), "ankle": ("RAJC",)}
+    for bad in ("hip=A,knee=B", "hip=A,knee=B,ankle=C,hip=D", "hip=A,knee=B+,ankle=C", "foot=A,hip=A,knee=B,ankle=C"):
+        with pytest.raises(ValueError):
+            parse_label_map(bad)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(2, 30), rate=st.sampled_from([50.0, 100.0, 120.0, 250.0]), data=st.data())
+def test_nexus_round_trip(tmp_path_factory, n, rate, data):
+    rng = np.random.default_rng(n)
+    t = (data.draw(st.integers(0, 500)) + np.arange(n)) / rate
+    pts = {"RHJC": rng.uniform(-2, 2, (n, 3)), "RKNE": rng.uniform(-2, 2, (n, 3)), "RKNM": rng.uniform(-2, 2, (n, 3))}
+    lost = data.draw(st.integers(0, n - 1))
+    pts["RKNE"][lost] = np.nan
+    p = tmp_path_factory.mktemp("nx") / "trial.csv"
+    write_nexus_csv(p, t, pts, rate_hz=rate)
+    t2, pts2, rate2, unit = read_nexus_csv(p)
+    assert unit == "mm" and rate2 == rate
+    np.testing.assert_allclose(t2, t, atol=1e-9)
+    for k in pts:
+        np.testing.assert_allclose(pts2[k], pts[k], atol=1e-8, equal_nan=True)
+    ref = joints_from_markers(p, t2, pts2, parse_label_map("hip=RHJC,knee=RKNE+RKNM,ankle=RKNM"))
+    np.testing.assert_allclose(ref.points_m[:, 1], (pts["RKNE"] + pts["RKNM"]) / 2, atol=1e-8, equal_nan=True)
+    assert np.isnan(ref.points_m[lost, 1]).all()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_nexus_files_raise_input_error_only(tmp_path_factory, data):
+    d = tmp_path_factory.mktemp("nf")
+    p = d / "t.csv"
+    write_nexus_csv(p, np.arange(4) / 100.0, {"A": np.ones((4, 3)), "B": np.zeros((4, 3))}, rate_hz=100.0)
+    text = list(p.read_text())
+    for _ in range(data.draw(st.integers(1, 5))):
+        i = data.draw(st.integers(0, len(text) - 1))
+        ch = data.draw(st.sampled_from(list("0123456789.-,\nXYZm:a")))
+        if data.draw(st.booleans()):
+            text[i] = ch
+        else:
+            del text[i]
+    p.write_text("".join(text))
+    try:
+        t, pts, _, _ = read_nexus_csv(p)
+        joints_from_markers(p, t, pts, parse_label_map("hip=A,knee=A+B,ankle=B"))
+    except InputError as e:
+        assert "\n" not in str(e)
+
+
+def test_trc_and_c3d_markers_with_a_label_map(tmp_path):
+    from legtrack.io.c3d import write_c3d
+    from legtrack.io.model import Reference
+    from legtrack.io.trc import write_trc
+    rng = np.random.default_rng(1)
+    t = np.arange(5) / 100.0
+    p = rng.normal(size=(5, 4, 3))
+    write_trc(tmp_path / "a.trc", t, p, names=["Sub:RHJC", "RKNE", "RKNM", "RAJC"], units="mm")
+    tt, pts, rate, _ = read_markers(tmp_path / "a.trc")
+    ref = joints_from_markers(tmp_path / "a.trc", tt, pts, parse_label_map("hip=RHJC,knee=RKNE+RKNM,ankle=RAJC"))
+    np.testing.assert_allclose(ref.points_m[:, 1], (p[:, 1] + p[:, 2]) / 2, atol=1e-6)
+    write_c3d(tmp_path / "b.c3d", Reference(t, p[:, :3]), units="mm")
+    tt, pts, rate, _ = read_markers(tmp_path / "b.c3d")
+    assert rate == pytest.approx(100.0) and set(pts) == {"hip", "knee", "ankle"}
+    np.testing.assert_allclose(pts["knee"], p[:, 1], atol=1e-5)
+    with pytest.raises(InputError, match="no marker RKNE"):
+        joints_from_markers(tmp_path / "b.c3d", tt, pts, parse_label_map("hip=hip,knee=RKNE,ankle=ankle"))
+
+
+# ---------------------------------------------------------------------------- the command
+
+def test_import_xsens_pair_writes_a_valid_session(xsens_dir, tmp_path, capsys):
+    out = tmp_path / "s"
+    code = main(["import", "xsens", str(xsens_dir / "MT_012005D6_031-000_00B421AF.txt"),
+                 str(xsens_dir / "MT_012005D6_031-000_00B4227B.txt"), "--thigh", "00B421AF", "--shank", "_00b4227b",
+                 "--out", str(out), *LEG])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "3369 samples, 100.00 Hz" in text and "valid" in text
+    s = json.loads((out / "import_summary.json").read_text())
+    assert s["imu"]["thigh"]["samples"] == 3369 and s["validate"] == []
+    assert 40 < s["imu"]["thigh"]["field_median_uT"] < 50     # normalised ~0.94 x 48.3 uT
+    assert not validate_session(out).problems
+    r = subprocess.run([sys.executable, str(xsens_dir.parents[1] / "tools" / "spec_check.py"), str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout
+    assert not list(tmp_path.glob(".s.import-*"))
+
+
+def test_import_errors_leave_nothing_behind(xsens_dir, tmp_path, capsys):
+    out = tmp_path / "s"
+    files = [str(xsens_dir / "MT_012005D6_031-000_00B421AF.txt"), str(xsens_dir / "MT_012005D6_031-000_00B4227B.txt")]
+    base = ["import", "xsens", *files, "--thigh", "00B421AF", "--shank", "00B4227B", "--out", str(out)]
+    assert main(base + LEG[:2]) == 2                                 # lengths missing
+    assert "key subject.thigh_length_m" in capsys.readouterr().err
+    ref = tmp_path / "r.csv"
+    write_nexus_csv(ref, np.arange(3) / 100.0, {"RHJC": np.zeros((3, 3))}, rate_hz=100.0)
+    assert main(base + LEG + ["--reference", str(ref), "--labels", "hip=RHJC,knee=RKJC,ankle=RAJC",
+                              "--reference-up", "z"]) == 2
+    assert "no marker RAJC, RKJC" in capsys.readouterr().err
+    assert main(base + LEG + ["--reference", str(ref)]) == 2
+    assert "--reference-up" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.glob(".s.*"))
+    assert main(base + LEG) == 0
+    assert main(base + LEG) == 2 and "--force" in capsys.readouterr().err
+    assert main(base + LEG + ["--force"]) == 0
+
+
+def test_opensense_mapping_names_the_files(xsens_dir, tmp_path, capsys):
+    code = main(["import", "xsens", "--opensense-mapping", str(xsens_dir / "myIMUMappings.xml"),
+                 "--out", str(tmp_path / "s"), *LEG])
+    err = capsys.readouterr().err
+    assert code == 2 and "MT_012005D6_009-001_00B4227C.txt" in err and "no gyroscope columns" in err
