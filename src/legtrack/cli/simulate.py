@@ -24,10 +24,11 @@ def register(subparsers) -> None:
     p.add_argument("--export-vendor", metavar="DIR",
                    help="also write the recording in the vendors' formats (Xsens .txt, Vicon Nexus CSV, webcam "
                         "video + frames on its own clock, a lab-notes template without mountings) into DIR")
-    p.add_argument("--camera-offset-s", type=float, default=0.137, metavar="S",
-                   help="with --export-vendor: the webcam clock's offset from the IMUs' (default 0.137)")
-    p.add_argument("--camera-drift-ppm", type=float, default=80.0, metavar="PPM",
-                   help="with --export-vendor: the webcam clock's drift (default 80)")
+    p.add_argument("--vendor-camera-offset-s", type=float, default=None, metavar="S",
+                   help="with --export-vendor: the webcam clock's offset from the IMUs' (default: the simulated "
+                        "camera clock if it has one, else 0.137)")
+    p.add_argument("--vendor-camera-drift-ppm", type=float, default=None, metavar="PPM",
+                   help="with --export-vendor: the webcam clock's drift (default: the simulated one, else 80)")
     p.set_defaults(func=run)
 
 
@@ -58,8 +59,8 @@ def run(args) -> int:
     print(f"wrote {out} (ground truth: {out / 'truth.npz'})")
     if args.export_vendor:
         from ..simulate.vendor import export_vendor
-        w = export_vendor(out, Path(args.export_vendor), camera_offset_s=args.camera_offset_s,
-                          camera_drift_ppm=args.camera_drift_ppm)
+        w = export_vendor(out, Path(args.export_vendor), camera_offset_s=args.vendor_camera_offset_s,
+                          camera_drift_ppm=args.vendor_camera_drift_ppm)
         print(f"vendor files in {args.export_vendor}: {', '.join(Path(p).name for p in w['xsens'].values())}, "
               f"{Path(w['nexus']).name} (labels {w['labels']})" + (", webcam video + frames.csv" if "video" in w else "")
               + ", lab_notes.toml, export.json")

@@ -48,7 +48,17 @@ def _nearest(t_truth: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t_truth[i - 1] - t) <= np.abs(t_truth[i] - t), i - 1, i)
 
 
-def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_drift_ppm: float = 80.0,
+#: The webcam clock the exporter gives a simulated session whose camera is on the session clock.
+DEFAULT_CAMERA_OFFSET_S = 0.137
+DEFAULT_CAMERA_DRIFT_PPM = 80.0
+
+
+def _device_clock(params: dict, name: str) -> tuple[float, float]:
+    """The simulator's own clock of ``camera`` or ``reference``: ``(offset_s, drift_ppm)`` (0, 0 if none)."""
+    return float(params.get(f"{name}_clock_offset_s", 0.0)), float(params.get(f"{name}_clock_drift_ppm", 0.0))
+
+
+def export_vendor(session_dir, out_dir, camera_offset_s: float | None = None, camera_drift_ppm: float | None = None,
                   reference_lead_s: float = 1.5, thigh_id: str = "00B4A001", shank_id: str = "00B4A002",
                   counter_start: int = 65_000, sample_time_fine_start: int = 2**32 - 40_000,
                   trial: str = "MT_walk-000") -> dict:
@@ -60,10 +70,13 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
         A folder written by :func:`legtrack.simulate.simulate_session` (with ``truth.npz``).
     out_dir : path
         Folder to write (created).
-    camera_offset_s, camera_drift_ppm : float
-        The webcam clock against the IMUs': ``t_cam = (1 + 1e-6 drift) t_session + offset``.
+    camera_offset_s, camera_drift_ppm : float, optional
+        The webcam clock against the imported session's (IMU) clock:
+        ``t_cam = (1 + 1e-6 drift) t_session + offset``. Default: the simulator's own camera
+        clock when it has one (``SimParams.camera_clock_*``), else 0.137 s and 80 ppm.
     reference_lead_s : float
-        Vicon's capture starts this long before the IMUs' first sample (whole frames).
+        Vicon's clock runs this far ahead of the simulated reference clock (whole frames),
+        as when the capture starts before the IMUs.
     thigh_id, shank_id : str
         Xsens device ids (8 hex digits).
     counter_start, sample_time_fine_start : int
@@ -79,7 +92,8 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
         ``xsens`` (segment -> path), ``nexus``, ``video``, ``frames``, ``lab_notes``,
         ``labels`` (the label map text), ``session_shift_s`` (the imported session clock is
         the simulator's minus this), ``camera_offset_s``, ``camera_drift_ppm``,
-        ``reference_offset_s`` (Vicon time minus imported session time), ``reference_heading_deg``.
+        ``reference_offset_s``, ``reference_drift_ppm`` (the Vicon clock against the imported
+        session's), ``reference_heading_deg``.
     """
     src = Path(session_dir)
     out = Path(out_dir)
@@ -104,6 +118,7 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
                         extra_header=("Firmware Version: 4.4.0", "Coordinate system: ENU"))
         written["xsens"][seg] = str(p)
 
+    params = json.loads(truth.params_json)
     # Vicon: joint centres as markers in the lab frame (z up), its clock started earlier.
     ref = s.reference
     R_wr = quat_to_matrix(cfg.reference.q_world_reference)
@@ -120,7 +135,9 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
                f"{side}MED": ankle - lateral * ANKLE_HALF_WIDTH_M * z_shank}
     ref_rate = 1.0 / float(np.median(np.diff(ref.time_s)))
     lead = round(reference_lead_s * ref_rate) / ref_rate
-    # Vicon time = simulator time + lead; imported session time = simulator time - shift.
+    # Vicon time = the simulated reference clock + lead, that clock = off_r + (1 + d_r) t_sim, and
+    # the imported session clock t_imp = t_sim - shift: Vicon = off_r + lead + (1 + d_r) shift + (1 + d_r) t_imp.
+    off_r, d_r = _device_clock(params, "reference")
     t_vicon = ref.time_s + lead
     p = out / "vicon" / f"{trial}.csv"
     write_nexus_csv(p, t_vicon, markers, rate_hz=ref_rate)
@@ -139,10 +156,17 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
             os.link(src / cfg.camera.file, dst)
         except OSError:
             shutil.copyfile(src / cfg.camera.file, dst)
-        t_cam = (1.0 + 1e-6 * camera_drift_ppm) * (s.frame_times_s - shift) + camera_offset_s
+        off_c, d_c = _device_clock(params, "camera")
+        t_sim = (s.frame_times_s - off_c) / (1.0 + 1e-6 * d_c)
+        if camera_offset_s is None:
+            camera_offset_s = off_c + (1.0 + 1e-6 * d_c) * shift if (off_c, d_c) != (0.0, 0.0) \
+                else DEFAULT_CAMERA_OFFSET_S
+        if camera_drift_ppm is None:
+            camera_drift_ppm = d_c if (off_c, d_c) != (0.0, 0.0) else DEFAULT_CAMERA_DRIFT_PPM
+        t_cam = (1.0 + 1e-6 * camera_drift_ppm) * (t_sim - shift) + camera_offset_s
         write_frames_csv(vdir / "frames.csv", t_cam)
         written.update(video=str(dst), frames=str(vdir / "frames.csv"))
-        for key in ("file", "frames", "t0_s"):
+        for key in ("file", "frames", "t0_s", "clock", "time_offset_s", "clock_drift_ppm"):
             notes["camera"].pop(key, None)
     else:
         notes.pop("camera", None)
@@ -160,8 +184,9 @@ def export_vendor(session_dir, out_dir, camera_offset_s: float = 0.137, camera_d
     atomic_write_text(p, "# What the lab measured by hand (a template for `legtrack import --template`).\n"
                          "# The sensors' mountings on the segments are not known.\n" + dumps(notes))
     written["lab_notes"] = str(p)
-    written.update(session_shift_s=shift, camera_offset_s=float(camera_offset_s),
-                   camera_drift_ppm=float(camera_drift_ppm), reference_offset_s=round(float(lead + shift), 9),
+    written.update(session_shift_s=shift, camera_offset_s=None if camera_offset_s is None else float(camera_offset_s),
+                   camera_drift_ppm=None if camera_drift_ppm is None else float(camera_drift_ppm),
+                   reference_offset_s=round(off_r + lead + (1.0 + 1e-6 * d_r) * shift, 9), reference_drift_ppm=d_r,
                    reference_heading_deg=heading, reference_vertical_axis="z", device_ids=[thigh_id, shank_id],
                    field_uT=field_norm)
     atomic_write_text(out / "export.json", json.dumps(written, indent=2) + "\n")

@@ -1,0 +1,81 @@
+"""The walk-through of docs/real-recordings.md on a session exported in the vendors' formats.
+
+A simulated session is written as a lab would bring it (two Xsens MT Manager exports, a
+Vicon Nexus CSV with Vicon labels, z up, mm, a webcam video with its frame times on its
+own clock, hand-measured notes without the sensors' mountings), imported with
+``legtrack import xsens``, tracked and evaluated; its accuracy must match the same
+session tracked directly.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from legtrack.cli.main import main
+from legtrack.evaluation import evaluate
+from legtrack.io import read_session
+from legtrack.io.validate import validate_session
+from legtrack.pipeline import track
+from legtrack.simulate.vendor import export_vendor
+
+#: Fusion and IMU-only 3D RMSE (cm) of the imported session against the direct one: the
+#: files round the samples (6 decimals, 0.1 ms sample times, 1e-5 mm) and shift the clock
+#: by under 5 ms, nothing else.
+TOLERANCE_CM = 0.15
+
+
+def import_command(lab, w, out):
+    """The import of the walk-through, with the clocks declared (from export.json)."""
+    return ["import", "xsens", *w["xsens"].values(), "--thigh", w["device_ids"][0], "--shank", w["device_ids"][1],
+            "--template", w["lab_notes"], "--video", w["video"], "--frames", w["frames"],
+            "--camera-clock", "own", "--camera-offset-s", repr(w["camera_offset_s"]),
+            "--camera-drift-ppm", repr(w["camera_drift_ppm"]),
+            "--reference", w["nexus"], "--labels", w["labels"], "--reference-up", "z",
+            "--reference-heading-deg", repr(w["reference_heading_deg"]),
+            "--reference-clock", "own", "--reference-offset-s", repr(w["reference_offset_s"]),
+            "--reference-drift-ppm", repr(w["reference_drift_ppm"]), "--apply-clocks", "--out", str(out)]
+
+
+def _rmse(session, results):
+    r = evaluate(session, results)
+    return {m: {j: r.position["all"][m]["joints"][j]["norm"] for j in ("knee", "ankle")} for m in ("imu", "fusion")}
+
+
+def test_walk_through_on_exported_vendor_files(simulated, tmp_path, capsys):
+    sim = simulated("walk", duration_s=10.0, realism="clean", seed=7)
+    lab = tmp_path / "lab"
+    w = export_vendor(sim, lab)
+    assert json.loads((lab / "export.json").read_text())["labels"] == "hip=RHJC,knee=RKNE+RKNM,ankle=RANK+RMED"
+    notes = (lab / "lab_notes.toml").read_text()
+    assert "q_segment_sensor" not in notes and "clock" not in notes       # mountings and clocks unknown
+    text = (lab / "xsens" / "MT_walk-000_00B4A001.txt").read_text()
+    assert "\n00000\t" in text and "\n65535\t" in text                    # the packet counter wraps
+
+    out = tmp_path / "imported"
+    assert main(import_command(lab, w, out)) == 0
+    printed = capsys.readouterr().out
+    assert "legtrack validate: valid" in printed and "Vicon Nexus CSV" in printed
+    assert not validate_session(out).problems
+    a, b = read_session(sim), read_session(out)
+    for seg in ("thigh", "shank"):
+        np.testing.assert_allclose(b.imu[seg].time_s, a.imu[seg].time_s - w["session_shift_s"], atol=6e-5)
+        np.testing.assert_allclose(b.imu[seg].gyr_rad_s, a.imu[seg].gyr_rad_s, atol=6e-7)
+        np.testing.assert_allclose(b.imu[seg].mag_uT, a.imu[seg].mag_uT, atol=5e-5)
+    ra = a.reference.to_world(a.config.reference)
+    rb = b.reference.to_world(b.config.reference)
+    np.testing.assert_allclose(b.reference.time_s, a.reference.time_s - w["session_shift_s"], atol=1e-9)
+    np.testing.assert_allclose(rb, ra, atol=1e-7, equal_nan=True)          # Z-up mm -> NED m, knee = mean
+    frames_sim = a.frame_times_s if a.config.camera is None or not hasattr(a.config.camera, "clock") else \
+        a.config.camera.clock.to_session(a.frame_times_s)
+    np.testing.assert_allclose(b.frame_times_s, frames_sim - w["session_shift_s"], atol=1e-6)
+
+    modes = ("imu", "fusion")
+    track(sim, tmp_path / "res_direct", modes=modes, progress=False)
+    track(out, tmp_path / "res_imported", modes=modes, progress=False)
+    direct, imported = _rmse(sim, tmp_path / "res_direct"), _rmse(out, tmp_path / "res_imported")
+    print(f"direct {direct}\nimported {imported}")
+    for m in modes:
+        for j in ("knee", "ankle"):
+            assert abs(imported[m][j] - direct[m][j]) < TOLERANCE_CM, (m, j, direct, imported)
