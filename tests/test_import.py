@@ -329,3 +329,54 @@ def test_opensense_mapping_names_the_files(xsens_dir, tmp_path, capsys):
                  "--out", str(tmp_path / "s"), *LEG])
     err = capsys.readouterr().err
     assert code == 2 and "MT_012005D6_009-001_00B4227C.txt" in err and "no gyroscope columns" in err
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 40), delim=st.sampled_from([",", ";", "\t"]), t_unit=st.sampled_from(["s", "ms", "us"]),
+       gyr_unit=st.sampled_from(["rad/s", "deg/s"]), acc_unit=st.sampled_from(["m/s^2", "g"]),
+       mag_unit=st.sampled_from(["uT", "nT", "gauss"]), data=st.data())
+def test_mapped_csv_round_trip(tmp_path_factory, n, delim, t_unit, gyr_unit, acc_unit, mag_unit, data):
+    from legtrack.io.imu_import import ACC_UNITS, GYR_UNITS, MAG_UNITS, TIME_UNITS
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.001, 0.05, n))
+    si = {"gyr": rng.normal(size=(n, 3)), "acc": rng.normal(size=(n, 3)) * 10, "mag": rng.normal(size=(n, 3)) * 40}
+    scale = {"gyr": GYR_UNITS[gyr_unit], "acc": ACC_UNITS[acc_unit], "mag": MAG_UNITS[mag_unit]}
+    order = data.draw(st.permutations(list(range(10))))       # file column of t, gyr xyz, acc xyz, mag xyz
+    raw = np.column_stack([t / TIME_UNITS[t_unit]] + [si[q] / scale[q] for q in ("gyr", "acc", "mag")])
+    d = tmp_path_factory.mktemp("mc")
+    names = [f"c{k}" for k in range(10)]
+    file_cols = np.empty((n, 10))
+    file_cols[:, order] = raw
+    (d / "d.csv").write_text(delim.join(names) + "\n" + "\n".join(delim.join(repr(float(v)) for v in row)
+                                                                     for row in file_cols) + "\n")
+    cols = lambda a, b: "[" + ", ".join(f'"c{order[k]}"' for k in range(a, b)) + "]"  # noqa: E731
+    (d / "m.toml").write_text(
+        f'delimiter = "{delim}"\n[time]\ncolumn = "c{order[0]}"\nunit = "{t_unit}"\n[sensor]\n'
+        f'gyr = {{ columns = {cols(1, 4)}, unit = "{gyr_unit}" }}\nacc = {{ columns = {cols(4, 7)}, unit = "{acc_unit}" }}\n'
+        f'mag = {{ columns = {cols(7, 10)}, unit = "{mag_unit}" }}\n'.replace('"\t"', '"\\t"'))
+    r = imus_from_csv({"thigh": d / "d.csv", "shank": d / "d.csv"}, d / "m.toml")["thigh"].recording
+    np.testing.assert_allclose(r.time_s, t - t[0], atol=1e-9)
+    np.testing.assert_allclose(r.gyr_rad_s, si["gyr"], rtol=1e-12)
+    np.testing.assert_allclose(r.acc_m_s2, si["acc"], rtol=1e-12)
+    np.testing.assert_allclose(r.mag_uT, si["mag"], rtol=1e-12)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_mapped_csv_raise_input_error_only(tmp_path_factory, data):
+    d = tmp_path_factory.mktemp("mf")
+    (d / "m.toml").write_text('[time]\ncolumn = 1\nunit = "ms"\n[sensor]\ngyr = { columns = [2, 3, 4], unit = "deg/s" }\n'
+                              'acc = { columns = [5, 6, 7], unit = "g" }\n')
+    text = list("t,a,b,c,d,e,f\n0,1,2,3,4,5,6\n10,1,2,3,4,5,6\n20,1,2,3,4,5,6\n")
+    for _ in range(data.draw(st.integers(1, 5))):
+        i = data.draw(st.integers(0, len(text) - 1))
+        ch = data.draw(st.sampled_from(list("0123456789.-e,;\nNa x")))
+        if data.draw(st.booleans()):
+            text[i] = ch
+        else:
+            del text[i]
+    (d / "d.csv").write_text("".join(text))
+    try:
+        imus_from_csv({"thigh": d / "d.csv", "shank": d / "d.csv"}, d / "m.toml")
+    except InputError as e:
+        assert "\n" not in str(e)
