@@ -21,14 +21,22 @@ def register(subparsers) -> None:
     p.add_argument("--heading-deg", type=float, default=None, metavar="D", help="subject heading from north (deg)")
     p.add_argument("--side", choices=("right", "left"), default=None, help="instrumented leg (default right)")
     p.add_argument("--static-s", type=float, default=None, metavar="S", help="standing time at the start (s)")
+    p.add_argument("--mounting", choices=("nominal", "random"), default=None,
+                   help="IMU mountings: nominal (near the written identity; default) or random (drawn over all "
+                        "rotations; session.toml still says the identity)")
+    for dev in ("camera", "reference"):
+        p.add_argument(f"--{dev}-clock-offset-s", type=float, default=None, metavar="S",
+                       help=f"the {dev}'s own clock reads this at session time 0 (s; default 0)")
+        p.add_argument(f"--{dev}-clock-drift-ppm", type=float, default=None, metavar="PPM",
+                       help=f"the {dev}'s own clock runs this much fast (ppm; default 0)")
+    p.add_argument("--clock-declared", action="store_true",
+                   help="write clock = \"own\" with the true offsets and drifts (default: \"unknown\" when "
+                        "a clock is offset or drifting, \"session\" otherwise)")
     p.add_argument("--export-vendor", metavar="DIR",
                    help="also write the recording in the vendors' formats (Xsens .txt, Vicon Nexus CSV, webcam "
-                        "video + frames on its own clock, a lab-notes template without mountings) into DIR")
-    p.add_argument("--vendor-camera-offset-s", type=float, default=None, metavar="S",
-                   help="with --export-vendor: the webcam clock's offset from the IMUs' (default: the simulated "
-                        "camera clock if it has one, else 0.137)")
-    p.add_argument("--vendor-camera-drift-ppm", type=float, default=None, metavar="PPM",
-                   help="with --export-vendor: the webcam clock's drift (default: the simulated one, else 80)")
+                        "video + frames on its own clock, a lab-notes template without mountings) into DIR; the "
+                        "webcam's clock is the simulated one (--camera-clock-*), or 0.137 s late and 80 ppm fast "
+                        "when that is the session clock")
     p.set_defaults(func=run)
 
 
@@ -48,6 +56,16 @@ def run(args) -> int:
         v = getattr(args, name)
         if v is not None:
             kw[key] = v
+    for key in ("mounting", "camera_clock_offset_s", "camera_clock_drift_ppm", "reference_clock_offset_s",
+                "reference_clock_drift_ppm"):
+        v = getattr(args, key)
+        if v is not None:
+            kw[key] = v
+    for key in ("camera_clock_drift_ppm", "reference_clock_drift_ppm"):
+        if key in kw and not abs(kw[key]) < 1e4:
+            raise UsageError(f"--{key[:-4].replace('_', '-')}-ppm must be within +-1e4 ppm, got {kw[key]}")
+    if args.clock_declared:
+        kw["clock_declared"] = True
     for key in ("thigh_length_m", "shank_length_m"):
         if key in kw and not 0.1 <= kw[key] <= 1.0:
             raise UsageError(f"--{key[:-2].replace('_', '-')} must be between 0.1 and 1.0 m, got {kw[key]}")
@@ -59,8 +77,7 @@ def run(args) -> int:
     print(f"wrote {out} (ground truth: {out / 'truth.npz'})")
     if args.export_vendor:
         from ..simulate.vendor import export_vendor
-        w = export_vendor(out, Path(args.export_vendor), camera_offset_s=args.vendor_camera_offset_s,
-                          camera_drift_ppm=args.vendor_camera_drift_ppm)
+        w = export_vendor(out, Path(args.export_vendor))
         print(f"vendor files in {args.export_vendor}: {', '.join(Path(p).name for p in w['xsens'].values())}, "
               f"{Path(w['nexus']).name} (labels {w['labels']})" + (", webcam video + frames.csv" if "video" in w else "")
               + ", lab_notes.toml, export.json")
