@@ -287,23 +287,24 @@ def _apply_clocks(doc: dict, reference, frame_times, notes: list):
     """``--apply-clocks``: device times declared ``own`` with an offset -> session times, ``clock = "session"``."""
     from dataclasses import replace
 
-    from ..io.session_import import to_session_clock
+    from ..io.model import ClockConfig
     for name in ("camera", "reference"):
         sect = doc.get(name)
         if not isinstance(sect, dict) or sect.get("clock") != "own" or "time_offset_s" not in sect:
             continue
         off, drift = float(sect.pop("time_offset_s")), float(sect.pop("clock_drift_ppm", 0.0))
+        to_session = ClockConfig("own", off, drift).to_session
         sect["clock"] = "session"
         if name == "camera":
             if frame_times is not None:
-                frame_times = to_session_clock(frame_times, off, drift)
+                frame_times = to_session(frame_times)
             else:
-                sect["t0_s"] = float(to_session_clock(sect.get("t0_s", 0.0), off, drift))
+                sect["t0_s"] = float(to_session(sect.get("t0_s", 0.0)))
                 if "fps" in sect:
                     sect["fps"] = float(sect["fps"]) * (1.0 + 1e-6 * drift)
         elif reference is not None:
             ref, rs = reference
-            reference = (replace(ref, time_s=to_session_clock(ref.time_s, off, drift)), rs)
+            reference = (replace(ref, time_s=to_session(ref.time_s)), rs)
         notes.append(f"{name} times converted to the session clock (offset {off:g} s, drift {drift:g} ppm)")
     return reference, frame_times
 

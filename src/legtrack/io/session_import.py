@@ -85,12 +85,6 @@ def complete_doc(doc: dict, name: str, notes: list) -> dict:
     return doc
 
 
-def to_session_clock(t_device_s, time_offset_s: float, clock_drift_ppm: float = 0.0) -> np.ndarray:
-    """Device times to the session clock (the session format's Clocks):
-    ``(t_device - time_offset_s) / (1 + 1e-6 * clock_drift_ppm)``, seconds."""
-    return (np.asarray(t_device_s, float) - time_offset_s) / (1.0 + 1e-6 * clock_drift_ppm)
-
-
 def _fmt(v, digits=3):
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
