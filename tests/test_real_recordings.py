@@ -5,6 +5,14 @@ Vicon Nexus CSV with Vicon labels, z up, mm, a webcam video with its frame times
 own clock, hand-measured notes without the sensors' mountings), imported with
 ``legtrack import xsens``, tracked and evaluated; its accuracy must match the same
 session tracked directly.
+
+- ``test_import_round_trip_tracks_like_the_session``: clocks declared on import, the
+  mountings nominal: every file of the import equals the simulator's up to rounding, and
+  the scores match to ``TOLERANCE_CM``.
+- ``test_walk_through``: the whole walk-through with nothing declared: random mountings
+  found by ``calibrate mounting``, the webcam's and Vicon's offsets and drifts estimated
+  by ``track``; the fusion scores within ``FUSION_TOLERANCE`` of the same session tracked
+  with its true mountings and clocks.
 """
 from __future__ import annotations
 
@@ -38,12 +46,18 @@ def import_command(lab, w, out):
             "--reference-drift-ppm", repr(w["reference_drift_ppm"]), "--apply-clocks", "--out", str(out)]
 
 
+#: Walk-through against the direct run with the true mountings and clocks: the final
+#: (fusion) knee and ankle 3D RMSE within this fraction, plus 0.05 cm. (The IMU-only mode
+#: integrates the mounting found, a degree or two from the true one, and is printed only.)
+FUSION_TOLERANCE = 0.10
+
+
 def _rmse(session, results):
     r = evaluate(session, results)
     return {m: {j: r.position["all"][m]["joints"][j]["norm"] for j in ("knee", "ankle")} for m in ("imu", "fusion")}
 
 
-def test_walk_through_on_exported_vendor_files(simulated, tmp_path, capsys):
+def test_import_round_trip_tracks_like_the_session(simulated, tmp_path, capsys):
     sim = simulated("walk", duration_s=10.0, realism="clean", seed=7)
     lab = tmp_path / "lab"
     w = export_vendor(sim, lab)
@@ -79,3 +93,43 @@ def test_walk_through_on_exported_vendor_files(simulated, tmp_path, capsys):
     for m in modes:
         for j in ("knee", "ankle"):
             assert abs(imported[m][j] - direct[m][j]) < TOLERANCE_CM, (m, j, direct, imported)
+
+
+def _with_true_setup(src, dst):
+    """A copy of a simulated session with its true mountings written (its clocks are declared)."""
+    import shutil
+    from dataclasses import replace
+
+    from legtrack.io import read_session_config, write_session_config
+    from legtrack.simulate import read_truth
+    shutil.copytree(src, dst)
+    cfg, truth = read_session_config(dst), read_truth(dst)
+    imus = {s: replace(cfg.imus[s], q_segment_sensor=getattr(truth, f"q_segment_sensor_{s}")) for s in cfg.imus}
+    write_session_config(dst, replace(cfg, imus=imus))
+    return dst
+
+
+@pytest.mark.slow
+def test_walk_through(simulated, tmp_path, capsys):
+    sim = simulated("walk", duration_s=16.0, realism="clean", seed=7, mounting="random",
+                    camera_clock_offset_s=0.137, camera_clock_drift_ppm=80.0,
+                    reference_clock_offset_s=0.25, reference_clock_drift_ppm=-40.0, clock_declared=True)
+    w = export_vendor(sim, tmp_path / "lab")
+    out = tmp_path / "walk01"
+    assert main(["import", "xsens", *w["xsens"].values(), "--thigh", w["device_ids"][0], "--shank",
+                 w["device_ids"][1], "--template", w["lab_notes"], "--video", w["video"], "--frames", w["frames"],
+                 "--reference", w["nexus"], "--labels", w["labels"], "--reference-up", "z",
+                 "--reference-heading-deg", repr(w["reference_heading_deg"]), "--out", str(out)]) == 0
+    assert "clock unknown" in capsys.readouterr().out
+    assert main(["calibrate", "mounting", str(out)]) == 0
+    assert "quality" in capsys.readouterr().out
+    modes = ("imu", "fusion")
+    info = track(out, tmp_path / "res_walk", modes=modes, progress=False)
+    track(_with_true_setup(sim, tmp_path / "direct"), tmp_path / "res_direct", modes=modes, progress=False)
+    run = json.loads((tmp_path / "res_walk" / "run.json").read_text())
+    print(json.dumps({k: v for k, v in run.items() if "clock" in k}, default=str)[:600])
+    direct, walk = _rmse(tmp_path / "direct", tmp_path / "res_direct"), _rmse(out, tmp_path / "res_walk")
+    print(f"direct {direct}\nwalk-through {walk}")
+    for j in ("knee", "ankle"):
+        assert walk["fusion"][j] <= (1 + FUSION_TOLERANCE) * direct["fusion"][j] + 0.05, (j, direct, walk)
+    assert info["modes"]["fusion"]["samples"] > 0

@@ -59,7 +59,7 @@ def _device_clock(params: dict, name: str) -> tuple[float, float]:
 
 
 def export_vendor(session_dir, out_dir, camera_offset_s: float | None = None, camera_drift_ppm: float | None = None,
-                  reference_lead_s: float = 1.5, thigh_id: str = "00B4A001", shank_id: str = "00B4A002",
+                  reference_lead_s: float = 0.0, thigh_id: str = "00B4A001", shank_id: str = "00B4A002",
                   counter_start: int = 65_000, sample_time_fine_start: int = 2**32 - 40_000,
                   trial: str = "MT_walk-000") -> dict:
     """Write a simulated session folder's recording in the vendors' formats.
