@@ -133,3 +133,20 @@ def test_walk_through(simulated, tmp_path, capsys):
     for j in ("knee", "ankle"):
         assert walk["fusion"][j] <= (1 + FUSION_TOLERANCE) * direct["fusion"][j] + 0.05, (j, direct, walk)
     assert info["modes"]["fusion"]["samples"] > 0
+
+
+def test_overlay_draws_results_at_the_frames_session_times(tmp_path):
+    """The overlay matches frames to joints on the session clock: the run's camera clock, else the declared one."""
+    from types import SimpleNamespace
+
+    from legtrack.camera.overlay import _session_frame_times
+    from legtrack.io.model import ClockConfig
+    cam = SimpleNamespace(clock=ClockConfig("own", 0.5, 100.0))
+    t = np.array([0.5, 1.5001])
+    np.testing.assert_allclose(_session_frame_times(cam, t, tmp_path), [0.0, 1.0], atol=1e-12)
+    (tmp_path / "run.json").write_text(json.dumps({"clocks": {"camera": {"applied": True, "offset_s": 0.25,
+                                                                         "drift_ppm": 0.0}}}))
+    np.testing.assert_allclose(_session_frame_times(cam, t, tmp_path), [0.25, 1.2501], atol=1e-12)
+    cam = SimpleNamespace(clock=ClockConfig("unknown"))
+    (tmp_path / "run.json").unlink()
+    np.testing.assert_array_equal(_session_frame_times(cam, t, tmp_path), t)

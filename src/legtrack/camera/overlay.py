@@ -25,6 +25,23 @@ MODE_COLORS = {"camera": (0, 200, 255), "fusion": (255, 0, 255), "imu": (255, 20
 MARKER_COLORS = {"hip": (0, 0, 255), "knee": (255, 128, 0), "ankle": (0, 255, 255)}
 
 
+def _session_frame_times(cam, frame_times_s: np.ndarray, results_dir: Path) -> np.ndarray:
+    """Frame times on the session clock: with the camera clock the run applied (``run.json``
+    ``clocks.camera``), else the one ``session.toml`` declares; unchanged without either."""
+    import json
+
+    from ..io.model import ClockConfig
+    run = results_dir / "run.json"
+    if run.is_file():
+        try:
+            c = json.loads(run.read_text()).get("clocks", {}).get("camera", {})
+        except (OSError, ValueError):
+            c = {}
+        if c.get("applied") and c.get("offset_s") is not None:
+            return ClockConfig("own", float(c["offset_s"]), float(c.get("drift_ppm") or 0.0)).to_session(frame_times_s)
+    return cam.clock.to_session(frame_times_s)
+
+
 def _joints_at_frames(path: Path, frame_times_s: np.ndarray, fps: float) -> np.ndarray:
     """Joint centres (F, 3, 3) of a ``joints_<mode>.csv`` at the frame times: the nearest row within half a frame."""
     from ..io.results import read_joints_csv
@@ -129,6 +146,7 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
             det = read_detections_csv(rd / "camera_detections.csv")
         if expected is None:
             raise UsageError("drawing results needs the frame times (frames.csv) of the session")
+        times = _session_frame_times(cam, times, rd)
         for f in sorted(rd.glob("joints_*.csv")):
             mode = f.stem[len("joints_"):]
             joints[mode] = _joints_at_frames(f, times, cam.fps)
