@@ -131,6 +131,22 @@ def test_xsens_round_trip_with_wraps_and_lost_packets(tmp_path_factory, n, start
     assert imp.summary["gaps"] == int(np.sum(step > 1))
 
 
+def _mutate(data, text: str, alphabet: str, most: int) -> str:
+    """``text`` with 1..``most`` characters deleted, inserted or replaced (hypothesis draws)."""
+    chars = list(text)
+    for _ in range(data.draw(st.integers(1, most))):
+        i = data.draw(st.integers(0, max(len(chars) - 1, 0)))
+        op = data.draw(st.sampled_from(["del", "ins", "rep"]))
+        ch = data.draw(st.sampled_from(list(alphabet)))
+        if op == "ins" or not chars:
+            chars.insert(i, ch)
+        elif op == "del":
+            del chars[i]
+        else:
+            chars[i] = ch
+    return "".join(chars)
+
+
 def _valid_xsens_text() -> str:
     rows = ["// Update Rate: 100.0Hz", "// DeviceId: 00B40002",
             "PacketCounter\tSampleTimeFine\tAcc_X\tAcc_Y\tAcc_Z\tGyr_X\tGyr_Y\tGyr_Z"]
@@ -142,19 +158,9 @@ def _valid_xsens_text() -> str:
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_fuzzed_xsens_files_raise_input_error_only(tmp_path_factory, data):
-    text = list(_valid_xsens_text())
-    for _ in range(data.draw(st.integers(1, 6))):
-        i = data.draw(st.integers(0, len(text) - 1))
-        op = data.draw(st.sampled_from(["del", "ins", "rep"]))
-        ch = data.draw(st.sampled_from(list("0123456789.-eE\t,; \nNaXx/:")))
-        if op == "del":
-            del text[i]
-        elif op == "ins":
-            text.insert(i, ch)
-        else:
-            text[i] = ch
+    text = _mutate(data, _valid_xsens_text(), "0123456789.-eE\t,; \nNaXx/:", 6)
     p = tmp_path_factory.mktemp("fz") / "f.txt"
-    p.write_text("".join(text))
+    p.write_text(text)
     try:
         imus_from_xsens({"thigh": read_xsens_txt(p)})
     except InputError as e:
@@ -250,15 +256,8 @@ def test_fuzzed_nexus_files_raise_input_error_only(tmp_path_factory, data):
     d = tmp_path_factory.mktemp("nf")
     p = d / "t.csv"
     write_nexus_csv(p, np.arange(4) / 100.0, {"A": np.ones((4, 3)), "B": np.zeros((4, 3))}, rate_hz=100.0)
-    text = list(p.read_text())
-    for _ in range(data.draw(st.integers(1, 5))):
-        i = data.draw(st.integers(0, len(text) - 1))
-        ch = data.draw(st.sampled_from(list("0123456789.-,\nXYZm:a")))
-        if data.draw(st.booleans()):
-            text[i] = ch
-        else:
-            del text[i]
-    p.write_text("".join(text))
+    text = _mutate(data, p.read_text(), "0123456789.-,\nXYZm:a", 5)
+    p.write_text(text)
     try:
         t, pts, _, _ = read_nexus_csv(p)
         joints_from_markers(p, t, pts, parse_label_map("hip=A,knee=A+B,ankle=B"))
@@ -367,15 +366,8 @@ def test_fuzzed_mapped_csv_raise_input_error_only(tmp_path_factory, data):
     d = tmp_path_factory.mktemp("mf")
     (d / "m.toml").write_text('[time]\ncolumn = 1\nunit = "ms"\n[sensor]\ngyr = { columns = [2, 3, 4], unit = "deg/s" }\n'
                               'acc = { columns = [5, 6, 7], unit = "g" }\n')
-    text = list("t,a,b,c,d,e,f\n0,1,2,3,4,5,6\n10,1,2,3,4,5,6\n20,1,2,3,4,5,6\n")
-    for _ in range(data.draw(st.integers(1, 5))):
-        i = data.draw(st.integers(0, len(text) - 1))
-        ch = data.draw(st.sampled_from(list("0123456789.-e,;\nNa x")))
-        if data.draw(st.booleans()):
-            text[i] = ch
-        else:
-            del text[i]
-    (d / "d.csv").write_text("".join(text))
+    text = _mutate(data, "t,a,b,c,d,e,f\n0,1,2,3,4,5,6\n10,1,2,3,4,5,6\n20,1,2,3,4,5,6\n", "0123456789.-e,;\nNa x", 5)
+    (d / "d.csv").write_text(text)
     try:
         imus_from_csv({"thigh": d / "d.csv", "shank": d / "d.csv"}, d / "m.toml")
     except InputError as e:

@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import InputError
 from .csvio import _read_text, atomic_write_text
 from .model import JOINTS, Reference
+from .trc import parse_marker_row
 
 UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 _LABEL = re.compile(r"^[A-Za-z0-9_.:\-]+$")
@@ -118,7 +119,7 @@ def read_nexus_csv(path) -> tuple[np.ndarray, dict, float, str]:
     units_row = [c.strip() for c in lines[start + 4].split(",")]
     if len(head) < 2 or head[0] != "Frame" or head[1] != "Sub Frame":
         raise InputError(f, f"line {start + 4}", "expected the row 'Frame,Sub Frame,X,Y,Z,...'")
-    names, cols = [], []
+    names = []
     for j in range(2, len(head), 3):
         if head[j:j + 3] != ["X", "Y", "Z"]:
             if all(h == "" for h in head[j:]):
@@ -128,13 +129,12 @@ def read_nexus_csv(path) -> tuple[np.ndarray, dict, float, str]:
         if not lab:
             raise InputError(f, f"line {start + 3}, column {j + 1}", "expected a marker label above each X column")
         names.append(_strip_subject(lab))
-        cols.append(j)
     if not names:
         raise InputError(f, f"line {start + 4}", "no X,Y,Z columns: the Trajectories section holds no markers")
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f, f"line {start + 3}", f"duplicate marker label(s) {', '.join(dup)}")
-    used = {units_row[j + k] for j in cols for k in range(3) if j + k < len(units_row)}
+    used = {units_row[j] for j in range(2, 2 + 3 * len(names)) if j < len(units_row)}
     if len(used) != 1 or next(iter(used)) not in UNITS_M:
         raise InputError(f, f"line {start + 5}", f"expected one unit (mm, cm or m) under every X,Y,Z, got "
                                                  f"{', '.join(sorted(used)) or 'none'}")
@@ -152,20 +152,7 @@ def read_nexus_csv(path) -> tuple[np.ndarray, dict, float, str]:
         cells = ln.split(",")
         if len(cells) < 2:
             raise InputError(f, f"line {lineno}", "expected Frame,Sub Frame,X,Y,Z,...")
-        for k in range(min(ncol, len(cells))):
-            j = k if k < 2 else cols[(k - 2) // 3] + (k - 2) % 3
-            if j >= len(cells):
-                continue
-            s = cells[j].strip()
-            if s == "":
-                if k < 2:
-                    raise InputError(f, f"line {lineno}, column {head[k]}", "empty cell: expected a number")
-                continue
-            try:
-                data[r, k] = float(s)
-            except ValueError:
-                what = head[k] if k < 2 else f"{names[(k - 2) // 3]} {'XYZ'[(k - 2) % 3]}"
-                raise InputError(f, f"line {lineno}, column {what}", f"expected a number, got {s[:40]!r}") from None
+        parse_marker_row(f, lineno, cells[:ncol], head[:2], names, data[r])
     frame = data[:, 0]
     t = (frame - 1.0 + data[:, 1]) / rate
     bad = np.flatnonzero(~np.isfinite(t))

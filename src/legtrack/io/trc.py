@@ -30,6 +30,29 @@ def _cells(line: str) -> list[str]:
     return [c.strip() for c in line.rstrip("\n").split("\t")]
 
 
+def parse_marker_row(f: str, lineno: int, cells, lead, names, out_row: np.ndarray) -> None:
+    """One row of a marker table into ``out_row``: the ``lead`` columns (frame, time: required),
+    then X, Y, Z of each marker in ``names`` (an empty cell is a lost point, left NaN).
+
+    Raises
+    ------
+    InputError
+        An empty leading cell or a cell that is not a number, naming the line and the column.
+    """
+    for j, cell in enumerate(cells):
+        s = cell.strip()
+        if s == "":
+            if j < len(lead):
+                raise InputError(f, f"line {lineno}, column {lead[j]}", "empty cell: expected a number")
+            continue
+        try:
+            out_row[j] = float(s)
+        except ValueError:
+            k = j - len(lead)
+            col = lead[j] if k < 0 else f"{names[k // 3]} {'XYZ'[k % 3]}"
+            raise InputError(f, f"line {lineno}, column {col}", f"expected a number, got {s[:40]!r}") from None
+
+
 def read_trc_points(path) -> tuple[np.ndarray, dict, float]:
     """Read every marker of a TRC file.
 
@@ -93,16 +116,7 @@ def read_trc_points(path) -> tuple[np.ndarray, dict, float]:
             cells.pop()
         if len(cells) > ncol or len(cells) < 2:
             raise InputError(f, f"line {lineno}", f"expected {ncol} tab-separated values, found {len(cells)}")
-        for j, s in enumerate(cells):
-            if s == "":
-                if j < 2:
-                    raise InputError(f, f"line {lineno}, column {names_row[j]}", "empty cell: expected a number")
-                continue
-            try:
-                out[i, j] = float(s)
-            except ValueError:
-                col = names_row[j] if j < 2 else f"{names[(j - 2) // 3]} {'XYZ'[(j - 2) % 3]}"
-                raise InputError(f, f"line {lineno}, column {col}", f"expected a number, got {s[:40]!r}") from None
+        parse_marker_row(f, lineno, cells, names_row[:2], names, out[i])
         if not math.isfinite(out[i, 1]):
             raise InputError(f, f"line {lineno}, column Time", f"expected a finite time, got {cells[1]!r}")
     if len(body) == 0:

@@ -176,6 +176,22 @@ def _euler_to_quat(rpy_deg: np.ndarray) -> np.ndarray:
     return quat_mul(qz, quat_mul(qy, qx))
 
 
+def _counter(f: str, name: str, v: np.ndarray, wrap: int, lineno: np.ndarray, what: str) -> np.ndarray:
+    """A wrapping counter column checked (whole numbers in 0..wrap-1, none repeated) and unwrapped."""
+    bad = np.flatnonzero(~np.isfinite(v) | (v != np.round(v)) | (v < 0) | (v >= wrap))
+    if bad.size:
+        i = bad[0]
+        got = "an empty field" if not np.isfinite(v[i]) else f"{v[i]:.9g}"
+        raise InputError(f, f"line {lineno[i]}, column {name}", f"expected {what} 0..{wrap - 1}, got {got}")
+    u = unwrap_counter(v.astype(np.int64), wrap)
+    rep = np.flatnonzero(np.diff(u) == 0)
+    if rep.size:
+        i = rep[0] + 1
+        raise InputError(f, f"line {lineno[i]}, column {name}",
+                         f"{int(v[i])} repeated from line {lineno[i - 1]}: expected one row per sample")
+    return u
+
+
 def read_xsens_txt(path) -> XsensExport:
     """Read one MT Manager ``.txt`` export.
 
@@ -255,36 +271,13 @@ def read_xsens_txt(path) -> XsensExport:
     col = {cols[j]: data[:, k] for k, j in enumerate(use)}
     skipped = tuple(c for c in cols if c and c not in want)
 
-    pc_raw = col["PacketCounter"]
-    bad = np.flatnonzero(~np.isfinite(pc_raw) | (pc_raw != np.round(pc_raw)) | (pc_raw < 0)
-                         | (pc_raw >= PACKET_COUNTER_WRAP))
-    if bad.size:
-        i = bad[0]
-        raise InputError(f, f"line {lineno[i]}, column PacketCounter",
-                         f"expected a packet counter 0..65535, got {body[i].split(ch)[cols.index('PacketCounter')].strip()!r}")
-    pc = unwrap_counter(pc_raw.astype(np.int64), PACKET_COUNTER_WRAP)
-    rep = np.flatnonzero(np.diff(pc) == 0)
-    if rep.size:
-        i = rep[0] + 1
-        raise InputError(f, f"line {lineno[i]}, column PacketCounter",
-                         f"packet {int(pc_raw[i])} repeated from line {lineno[i - 1]}: expected one row per packet")
-
+    pc = _counter(f, "PacketCounter", col["PacketCounter"], PACKET_COUNTER_WRAP, lineno, "a packet counter")
     stf = None
     if "SampleTimeFine" in col:
         s = col["SampleTimeFine"]
         fin = np.isfinite(s)
         if fin.all():
-            bad = np.flatnonzero((s != np.round(s)) | (s < 0) | (s >= SAMPLE_TIME_FINE_WRAP))
-            if bad.size:
-                i = bad[0]
-                raise InputError(f, f"line {lineno[i]}, column SampleTimeFine",
-                                 f"expected 10 kHz ticks 0..{SAMPLE_TIME_FINE_WRAP - 1}, got {s[i]:.9g}")
-            stf = unwrap_counter(s.astype(np.int64), SAMPLE_TIME_FINE_WRAP)
-            rep = np.flatnonzero(np.diff(stf) == 0)
-            if rep.size:
-                i = rep[0] + 1
-                raise InputError(f, f"line {lineno[i]}, column SampleTimeFine",
-                                 f"sample time {int(s[i])} repeated from line {lineno[i - 1]}")
+            stf = _counter(f, "SampleTimeFine", s, SAMPLE_TIME_FINE_WRAP, lineno, "10 kHz ticks")
         elif fin.any():
             i = int(np.flatnonzero(~fin)[0])
             raise InputError(f, f"line {lineno[i]}, column SampleTimeFine",
