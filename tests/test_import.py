@@ -372,3 +372,25 @@ def test_fuzzed_mapped_csv_raise_input_error_only(tmp_path_factory, data):
         imus_from_csv({"thigh": d / "d.csv", "shank": d / "d.csv"}, d / "m.toml")
     except InputError as e:
         assert "\n" not in str(e)
+
+
+def test_import_with_an_opensim_trc_reference_y_up(xsens_dir, tmp_path, capsys):
+    """A TRC in mm, OpenSim's y up, the knee as the mean of two markers; files found by --prefix."""
+    from legtrack.io import read_session
+    from legtrack.io.trc import write_trc
+    t = np.arange(200) / 100.0
+    hip, knee, ankle = np.array([0.1, 0.9, 0.2]), np.array([0.1, 0.48, 0.2]), np.array([0.1, 0.05, 0.2])
+    side = np.array([0.0, 0.0, 0.05])                          # OpenSim z: to the right
+    pts = np.stack([np.tile(p, (len(t), 1)) for p in (hip, knee + side, knee - side, ankle)], axis=1)
+    write_trc(tmp_path / "trial.trc", t, pts, names=["RHJC", "RKNE", "RKNM", "RAJC"], units="mm")
+    out = tmp_path / "s"
+    code = main(["import", "xsens", "--prefix", str(xsens_dir / "MT_012005D6_031-000"), "--thigh", "00B421AF",
+                 "--shank", "00B4227B", "--out", str(out), *LEG, "--reference", str(tmp_path / "trial.trc"),
+                 "--labels", "hip=RHJC,knee=RKNE+RKNM,ankle=RAJC", "--reference-up", "y"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "(TRC)" in text and "up axis y" in text
+    s = read_session(out)
+    w = s.reference.to_world(s.config.reference)[0]          # NED world: z down
+    np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
+    np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)

@@ -57,7 +57,7 @@ def _rmse(session, results):
     return {m: {j: r.position["all"][m]["joints"][j]["norm"] for j in ("knee", "ankle")} for m in ("imu", "fusion")}
 
 
-def test_import_round_trip_tracks_like_the_session(simulated, tmp_path, capsys):
+def test_import_round_trip_tracks_like_the_session(simulated, shared_dir, tmp_path, capsys):
     sim = simulated("walk", duration_s=10.0, realism="clean", seed=7)
     lab = tmp_path / "lab"
     w = export_vendor(sim, lab)
@@ -72,6 +72,11 @@ def test_import_round_trip_tracks_like_the_session(simulated, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "legtrack validate: valid" in printed and "Vicon Nexus CSV" in printed
     assert not validate_session(out).problems
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, str(shared_dir / "tools" / "spec_check.py"), str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout
     a, b = read_session(sim), read_session(out)
     for seg in ("thigh", "shank"):
         np.testing.assert_allclose(b.imu[seg].time_s, a.imu[seg].time_s - w["session_shift_s"], atol=6e-5)
