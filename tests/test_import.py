@@ -394,3 +394,15 @@ def test_import_with_an_opensim_trc_reference_y_up(xsens_dir, tmp_path, capsys):
     w = s.reference.to_world(s.config.reference)[0]          # NED world: z down
     np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
     np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)
+
+
+@pytest.mark.parametrize("template", ["imu = 3\n", "[imu]\nthigh = \"x\"\n", "camera = []\n", "reference = 1\n",
+                                      "[subject]\nside = 3\n", "not toml ["])
+def test_bad_templates_are_input_errors(xsens_dir, tmp_path, capsys, template):
+    (tmp_path / "t.toml").write_text(template)
+    code = main(["import", "xsens", "--prefix", str(xsens_dir / "MT_012005D6_031-000"), "--thigh", "00B421AF",
+                 "--shank", "00B4227B", "--out", str(tmp_path / "s"), "--template", str(tmp_path / "t.toml"),
+                 "--thigh-length", "0.4", "--shank-length", "0.4", "--thigh-knee=-0.2,0,0", "--shank-knee", "0.2,0,0"])
+    err = capsys.readouterr().err
+    assert code == 2 and "internal error" not in err and err.count("\n") == 1, err
+    assert not (tmp_path / "s").exists()

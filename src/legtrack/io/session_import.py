@@ -75,6 +75,13 @@ def complete_doc(doc: dict, name: str, notes: list) -> dict:
     Appends a note for every default taken (``q_segment_sensor`` identity).
     """
     doc = merge({"format": FORMAT, "name": name}, doc)
+    for key in ("imu", "imu.thigh", "imu.shank", "camera", "reference", "world", "subject"):
+        node = doc
+        for part in key.split("."):
+            node = node.get(part, {}) if isinstance(node, dict) else node
+        if not isinstance(node, dict):
+            raise InputError("session.toml (from the template and the command line)", f"key {key}",
+                             f"expected a table, got {node!r}")
     for seg in SEGMENTS:
         imu = doc.setdefault("imu", {}).setdefault(seg, {})
         imu["file"] = IMU_FILES[seg]
