@@ -179,6 +179,9 @@ def write_imported_session(out, doc: dict, imus: dict, reference=None, video=Non
     if reference is not None:
         doc.setdefault("reference", {})["file"] = "reference.csv"
         doc["reference"].setdefault("p_world_reference_m", [0.0, 0.0, 0.0])
+    elif "reference" in doc:
+        notes = list(notes) + ["the template's [reference] section was dropped: no reference given (--reference)"]
+        doc.pop("reference")
     if video is not None:
         cam = doc.setdefault("camera", {})
         cam["file"] = "video" + Path(video).suffix.lower()
