@@ -110,7 +110,8 @@ def summary_lines(summary: dict) -> list[str]:
                    f"gaps {s['gaps']} ({s['lost_samples']} samples lost, longest {_fmt(s['longest_gap_s'])} s), "
                    f"rows dropped (missing values) {s['dropped_rows']}; saturated samples gyr {sat['gyr']}, "
                    f"acc {sat['acc']}; field median "
-                   + (f"{s['field_median_uT']:.1f} uT" if s.get("field_median_uT") is not None else "- (no magnetometer)")
+                   + (f"{s['field_median_uT']:.1f} uT" if s.get("field_median_uT") is not None
+                      else "- (no magnetometer)")
                    + (f"; on-board orientation ({s['orientation']}) read as an initial guess"
                       if s.get("orientation") else ""))
     r = summary.get("reference")

@@ -12,5 +12,5 @@ from .session import simulate_session
 from .truth import REASON_NAMES, Truth, read_truth
 from .vendor import export_vendor
 
-__all__ = ["simulate_session", "export_vendor", "read_truth", "Truth", "SimParams", "synthesize_camera_joints", "preset",
-           "SCENARIOS", "REALISMS", "REASON_NAMES"]
+__all__ = ["simulate_session", "export_vendor", "read_truth", "Truth", "SimParams", "synthesize_camera_joints",
+           "preset", "SCENARIOS", "REALISMS", "REASON_NAMES"]
