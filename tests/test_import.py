@@ -406,3 +406,16 @@ def test_bad_templates_are_input_errors(xsens_dir, tmp_path, capsys, template):
     err = capsys.readouterr().err
     assert code == 2 and "internal error" not in err and err.count("\n") == 1, err
     assert not (tmp_path / "s").exists()
+
+
+def test_import_csv_command_on_the_apdm_export(shared_dir, tmp_path, capsys):
+    f = str(shared_dir / "data" / "xsens" / "apdm_format7.csv")
+    out = tmp_path / "s"
+    code = main(["import", "csv", "--mapping", str(ROOT / "examples" / "apdm_format7.toml"), "--thigh", f,
+                 "--shank", f, "--out", str(out), *LEG, "--field-ut", "50", "--dip-deg", "60"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "128.00 Hz (mapping apdm_format7.toml)" in text and "legtrack validate: valid" in text
+    from legtrack.io import read_session_config
+    np.testing.assert_allclose(read_session_config(out).world.magnetic_field_uT,
+                               [50 * math.cos(math.radians(60)), 0.0, 50 * math.sin(math.radians(60))])
