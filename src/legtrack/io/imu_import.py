@@ -175,10 +175,11 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
             v = v if first is None else _align_to(first, v, SAMPLE_TIME_FINE_WRAP)
             first = int(v[0]) if first is None else first
             ticks[seg], tick_hz[seg] = v, SAMPLE_TIME_FINE_HZ
-            x = exports[seg]
-            r = rate_hz or x.update_rate_hz
-            nominal[seg] = (1.0 / r) if r else float(np.median(np.diff(v))) / SAMPLE_TIME_FINE_HZ if len(v) > 1 \
-                else 1.0
+            r = rate_hz or exports[seg].update_rate_hz
+            if r:
+                nominal[seg] = 1.0 / r
+            else:   # no stated rate: the median sample step
+                nominal[seg] = float(np.median(np.diff(v))) / SAMPLE_TIME_FINE_HZ if len(v) > 1 else 1.0
     else:
         first = None
         for seg in segs:
