@@ -47,7 +47,7 @@ def _common(p) -> None:
                         "('+': the mean of markers); default hip=hip,knee=knee,ankle=ankle")
     r.add_argument("--reference-up", metavar="AXIS", help="the lab's axis that points up: z (Vicon, Qualisys), "
                                                           "y (OpenSim), -z ...; sets q_world_reference")
-    r.add_argument("--reference-heading-deg", type=float, default=0.0, metavar="H",
+    r.add_argument("--reference-heading-deg", type=float, default=None, metavar="H",
                    help="with --reference-up: compass heading of the lab's first horizontal axis, degrees "
                         "clockwise from magnetic north (default 0; or run `legtrack calibrate reference-world "
                         "--heading-from-imus` afterwards)")
@@ -216,9 +216,11 @@ def _build_doc(args, notes: list) -> tuple[dict, float]:
     elif args.frames or args.fps or args.t0 is not None:
         raise UsageError("--frames, --fps and --t0 need --video")
     ref: dict = {}
+    if args.reference_heading_deg is not None and not args.reference_up:
+        raise UsageError("--reference-heading-deg goes with --reference-up AXIS")
     if args.reference_up:
         try:
-            q = q_world_reference_from_heading(args.reference_up, args.reference_heading_deg)
+            q = q_world_reference_from_heading(args.reference_up, args.reference_heading_deg or 0.0)
         except ValueError as e:
             raise UsageError(f"--reference-up: {e}") from None
         ref["q_world_reference"] = [float(x) for x in q]
