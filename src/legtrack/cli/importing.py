@@ -237,8 +237,8 @@ def _build_doc(args, notes: list) -> tuple[dict, float]:
             sect["time_offset_s"] = off
         if drift is not None:
             sect["clock_drift_ppm"] = drift
-        if sect and not target and name == "reference":
-            raise UsageError("the --reference-* options need --reference FILE")
+        if sect and not target:
+            raise UsageError(f"the --{name}-* options need --{'video' if name == 'camera' else 'reference'} FILE")
     if cam:
         over["camera"] = cam
     if ref:
