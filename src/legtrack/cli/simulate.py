@@ -32,6 +32,12 @@ def register(subparsers) -> None:
     p.add_argument("--clock-declared", action="store_true",
                    help="write clock = \"own\" with the true offsets and drifts (default: \"unknown\" when "
                         "a clock is offset or drifting, \"session\" otherwise)")
+    p.add_argument("--marker-loss", action="append", default=None, metavar="START:END",
+                   help="hide every marker from START to END seconds (video and truth); repeatable")
+    p.add_argument("--overground", default=None, metavar="M_S",
+                   help="walk overground at this speed (m/s), or 'random' (0.8-1.6 m/s from the seed)")
+    p.add_argument("--camera-look-ahead", type=float, default=None, metavar="M",
+                   help="aim the camera this far ahead of the standing hip along the heading (m)")
     p.add_argument("--export-vendor", metavar="DIR",
                    help="also write the recording in the vendors' formats (Xsens .txt, Vicon Nexus CSV, webcam "
                         "video + frames on its own clock, a lab-notes template without mountings) into DIR; the "
@@ -66,6 +72,32 @@ def run(args) -> int:
             raise UsageError(f"--{key[:-4].replace('_', '-')}-ppm must be within +-1e4 ppm, got {kw[key]}")
     if args.clock_declared:
         kw["clock_declared"] = True
+    if args.marker_loss:
+        loss = []
+        for text in args.marker_loss:
+            try:
+                a, b = (float(x) for x in text.split(":"))
+            except ValueError:
+                raise UsageError(f"--marker-loss {text!r}: expected START:END in seconds, e.g. 12:22") from None
+            if not b > a:
+                raise UsageError(f"--marker-loss {text!r}: END must be after START")
+            loss.append((a, b))
+        kw["marker_loss_s"] = tuple(loss)
+    if args.overground is not None:
+        if args.scenario != "walk":
+            raise UsageError("--overground applies to the walk scenario")
+        if args.overground == "random":
+            import numpy as np
+            kw["overground_speed_m_s"] = float(np.random.default_rng([args.seed, 1]).uniform(0.8, 1.6))
+        else:
+            try:
+                kw["overground_speed_m_s"] = float(args.overground)
+            except ValueError:
+                raise UsageError(f"--overground {args.overground!r}: expected a speed in m/s or 'random'") from None
+            if not 0.3 <= kw["overground_speed_m_s"] <= 3.0:
+                raise UsageError(f"--overground must be between 0.3 and 3.0 m/s, got {args.overground}")
+    if args.camera_look_ahead is not None:
+        kw["camera_look_ahead_m"] = args.camera_look_ahead
     for key in ("thigh_length_m", "shank_length_m"):
         if key in kw and not 0.1 <= kw[key] <= 1.0:
             raise UsageError(f"--{key[:-2].replace('_', '-')} must be between 0.1 and 1.0 m, got {kw[key]}")

@@ -17,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import GRAVITY_M_S2
 from ..errors import InputError, Problem
 from .csvio import parse_numeric_csv
 from .model import FRAMES_COLUMNS, IMU_COLUMNS, JOINT_COLUMNS, JOINTS, SEGMENTS, SessionConfig
+from .reference import read_reference
 from .session_io import parse_session_toml
 
 
@@ -317,7 +319,6 @@ class _Checker:
                 return None
             t, pts, t_bad = a[:, 0], a[:, 1:].reshape(-1, 3, 3), unreadable[:, 0]
         else:
-            from .reference import read_reference
             try:
                 ref = read_reference(path)
             except InputError as e:
@@ -489,7 +490,7 @@ def validate_session(path, params: ValidateParams = ValidateParams()) -> Validat
     if cfg is not None:
         c.summary["subject"] = {"side": cfg.subject.side, "thigh_length_m": cfg.subject.thigh_length_m,
                                 "shank_length_m": cfg.subject.shank_length_m}
-    gravity = cfg.world.gravity_m_s2 if cfg else 9.81
+    gravity = cfg.world.gravity_m_s2 if cfg else GRAVITY_M_S2
     spans = []
     for seg in SEGMENTS:
         name = cfg.imus[seg].file if cfg else _doc_str(doc, "imu", seg, "file")

@@ -15,10 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
 from ..io.model import (CameraConfig, ClockConfig, ImuConfig, ImuRecording, MarkerPlacement, MarkersConfig, Reference,
                         ReferenceConfig, SessionConfig, Subject, World)
-from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate
+from ..io.session_io import write_session
+from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate, quat_to_matrix
+from .contact import true_gait_events
 from .leg import LegModel, Mounting
 from .params import REALISMS, SCENARIOS, SimParams, preset
 from .truth import TruthWriter
@@ -26,8 +29,6 @@ from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
 MOUNTINGS = ("nominal", "random")
-GRAVITY_M_S2 = 9.81
-EARTH_FIELD_UT = np.array([20.0, 0.0, 44.0])    # NED, dip ~65.6 deg (central Europe-like)
 DEFAULT_DURATION_S = {"walk": 20.0, "run": 25.0, "static": 10.0}
 SEGMENTS = ("thigh", "shank")
 JOINT_SEGMENT = ("thigh", "thigh", "shank")      # segment each marker rides on (spec example)
@@ -52,7 +53,7 @@ class MagneticField:
     MAX_STANDING_DIP_CHANGE_DEG = 2.0
 
     def __init__(self, disturbance_uT: float, rng: np.random.Generator, centre_xy, probe_m=None):
-        self.B0 = EARTH_FIELD_UT.copy()
+        self.B0 = EARTH_FIELD_NED_UT.copy()
         n = 16
         xy = np.asarray(centre_xy, float) + rng.uniform(-1.5, 1.5, (n, 2))
         z = rng.uniform(0.2, 0.5, n)
@@ -111,10 +112,9 @@ def _camera_pose(p: SimParams, model: LegModel):
     x_c = np.cross(y_c, z_c)
     R = np.column_stack([x_c, y_c, z_c])                         # R_world_camera
     # known small attitude errors: pitch about camera x, roll about camera z
-    from ..rotations import quat_to_matrix
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([np.radians(p.camera_tilt_deg), 0.0, 0.0])))
     R = R @ quat_to_matrix(quat_from_rotvec(np.array([0.0, 0.0, np.radians(p.camera_roll_deg)])))
-    hip = model.p_hip0_world
+    hip = model.p_hip0_world + quat_rotate(model.q_world_body, np.array([p.camera_look_ahead_m, 0.0, 0.0]))
     pos = np.array([hip[0], hip[1], -p.camera_height_m]) + lat * p.camera_distance_m
     return quat_positive(matrix_to_quat(R)), pos
 
@@ -197,7 +197,13 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     duration = float(DEFAULT_DURATION_S[scenario] if duration_s is None else duration_s)
     if not duration > 0:
         raise UsageError(f"duration must be positive, got {duration}")
-    for name in ("static_s", "ramp_s", "gyr_noise_rad_s_sqrt_hz", "gyr_bias_rad_s", "acc_noise_m_s2_sqrt_hz",
+    loss = np.asarray(p.marker_loss_s, float).reshape(-1, 2) if len(p.marker_loss_s) else np.zeros((0, 2))
+    if np.any(loss[:, 1] <= loss[:, 0]):
+        raise UsageError(f"marker_loss_s: every interval needs start < end (s), got {loss.tolist()}")
+    p = p.replace(marker_loss_s=tuple(map(tuple, loss.tolist())))
+    if p.overground_speed_m_s > 0 and scenario != "walk":
+        raise UsageError(f"overground_speed_m_s applies to walking, not to scenario {scenario!r}")
+    for name in ("overground_speed_m_s", "static_s", "ramp_s", "gyr_noise_rad_s_sqrt_hz", "gyr_bias_rad_s", "acc_noise_m_s2_sqrt_hz",
                  "mag_noise_uT", "pixel_noise_dn", "exposure_s", "reference_noise_m"):
         _nonneg(name, getattr(p, name))
     out = Path(out_dir)
@@ -361,7 +367,6 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     rt = np.concatenate([x[0] for x in ref_parts])
     rj = np.concatenate([x[1] for x in ref_parts])
     rt_session = np.concatenate([x[2] for x in ref_parts])
-    from ..rotations import quat_to_matrix
     R_wr = quat_to_matrix(q_wr)
     pts = (rj - p_wr) @ R_wr + p.reference_noise_m * rng_ref.standard_normal(rj.shape)
     for j in range(3):
@@ -389,13 +394,12 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     ref_file = "reference.csv" if reference_format == "csv" else "reference.c3d"
     cfg = SessionConfig(
         name=f"sim-{scenario}-{realism}-{seed}", subject=Subject(p.side, float(L_written[0]), float(L_written[1])),
-        world=World(GRAVITY_M_S2, EARTH_FIELD_UT.copy()), imus=imus, markers=markers,
+        world=World(GRAVITY_M_S2, EARTH_FIELD_NED_UT.copy()), imus=imus, markers=markers,
         camera=cam_cfg if render_video else None,
         reference=ReferenceConfig(ref_file, q_wr, p_wr, clock=_clock_config(
             p.reference_clock_offset_s, p.reference_clock_drift_ppm, p.clock_declared)),
         description=(f"legtrack simulator: scenario {scenario}, realism {realism}, seed {seed}, "
                      f"{duration:g} s, standing for the first {p.static_s:g} s. Ground truth in truth.npz."))
-    from ..io.session_io import write_session
     write_session(out, cfg, imu, frame_t if render_video else None, reference)
 
     # ---- truth constants -----------------------------------------------------------------
@@ -412,6 +416,9 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
               "camera_clock_offset_s": p.camera_clock_offset_s, "camera_clock_drift_ppm": p.camera_clock_drift_ppm,
               "reference_clock_offset_s": p.reference_clock_offset_s,
               "reference_clock_drift_ppm": p.reference_clock_drift_ppm}
+    consts["marker_loss_s"] = loss
+    consts["overground_speed_m_s"] = model.overground_m_s
+    consts["initial_contact_s"], consts["toe_off_s"] = true_gait_events(model, duration)
     for seg in SEGMENTS:
         consts[f"q_segment_sensor_{seg}"] = mountings[seg].q_segment_sensor
         consts[f"p_segment_sensor_{seg}_m"] = mountings[seg].p_segment_sensor_m
