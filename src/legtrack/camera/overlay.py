@@ -8,6 +8,7 @@ session's distortion), each mode in its own colour.
 """
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError, UsageError
-from ..io.model import Session
+from ..io.model import ClockConfig, Session
 from ..io.results import read_joints_csv
 from . import geometry as geo
 from .identify import MARKERS
@@ -29,9 +30,6 @@ MARKER_COLORS = {"hip": (0, 0, 255), "knee": (255, 128, 0), "ankle": (0, 255, 25
 def _session_frame_times(cam, frame_times_s: np.ndarray, results_dir: Path) -> np.ndarray:
     """Frame times on the session clock: with the camera clock the run applied (``run.json``
     ``clocks.camera``), else the one ``session.toml`` declares; unchanged without either."""
-    import json
-
-    from ..io.model import ClockConfig
     run = results_dir / "run.json"
     if run.is_file():
         try:

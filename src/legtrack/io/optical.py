@@ -32,8 +32,9 @@ import numpy as np
 
 from ..errors import InputError
 from .csvio import _read_text, atomic_write_text
+from . import c3d
 from .model import JOINTS, Reference
-from .trc import parse_marker_row
+from .trc import parse_marker_row, read_trc_points
 
 UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 _LABEL = re.compile(r"^[A-Za-z0-9_.:\-]+$")
@@ -202,11 +203,9 @@ def read_markers(path) -> tuple[np.ndarray, dict, float, str]:
     path = Path(path)
     suf = path.suffix.lower()
     if suf == ".c3d":
-        from . import c3d
         t, pts, rate = c3d.read_c3d_points(path)
         return t, pts, rate, "C3D POINT:UNITS"
     if suf == ".trc":
-        from .trc import read_trc_points
         t, pts, rate = read_trc_points(path)
         return t, {_strip_subject(k): v for k, v in pts.items()}, rate, "TRC Units"
     if suf == ".csv":

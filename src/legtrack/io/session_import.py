@@ -22,7 +22,10 @@ from ..errors import InputError, UsageError
 from . import toml_write
 from .csvio import _read_text, atomic_write_text
 from .model import FORMAT, JOINTS, SEGMENTS
+from .optical import format_label_map
+from .reference import write_reference
 from .session_io import parse_session_toml, write_frames_csv, write_imu_csv
+from .validate import validate_session
 
 IMU_FILES = {seg: f"imu/{seg}.csv" for seg in SEGMENTS}
 SUMMARY_JSON = "import_summary.json"
@@ -135,7 +138,6 @@ def summary_lines(summary: dict) -> list[str]:
 
 
 def _reference_summary(path, ref, rate_hz, unit, label_map, fmt) -> dict:
-    from .optical import format_label_map
     cov = {j: float(100.0 * np.mean(np.isfinite(ref.points_m[:, k]).all(axis=1))) for k, j in enumerate(JOINTS)}
     return {"file": str(path), "format": fmt, "labels": format_label_map(label_map), "samples": int(len(ref.time_s)),
             "rate_hz": float(rate_hz), "start_s": float(ref.time_s[0]), "end_s": float(ref.time_s[-1]),
@@ -211,7 +213,6 @@ def write_imported_session(out, doc: dict, imus: dict, reference=None, video=Non
             if q0 is not None:
                 summary["imu"][seg]["q_world_sensor_first_guess"] = [float(x) for x in q0]
         if reference is not None:
-            from .reference import write_reference
             ref, rs = reference
             write_reference(tmp / "reference.csv", ref)
             summary["reference"] = rs
@@ -228,7 +229,6 @@ def write_imported_session(out, doc: dict, imus: dict, reference=None, video=Non
                 c.update(frames=int(len(frame_times_s)), frames_file="frames.csv")
             summary["camera"] = c
         atomic_write_text(tmp / "session.toml", text)
-        from .validate import validate_session
         rep = validate_session(tmp)
         summary["validate"] = [str(p).replace(str(tmp), str(out)) for p in rep.problems]
         summary["notes"] = list(notes)
