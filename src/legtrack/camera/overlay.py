@@ -8,6 +8,7 @@ session's distortion), each mode in its own colour.
 """
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError, UsageError
-from ..io.model import Session
+from ..io.model import ClockConfig, Session
 from ..io.results import read_joints_csv
 from . import geometry as geo
 from .identify import MARKERS
@@ -24,6 +25,20 @@ from .track import CameraParams, CameraTracker, iter_video_frames, read_detectio
 #: BGR colours of the joint estimates per mode.
 MODE_COLORS = {"camera": (0, 200, 255), "fusion": (255, 0, 255), "imu": (255, 200, 0), "truth": (255, 255, 255)}
 MARKER_COLORS = {"hip": (0, 0, 255), "knee": (255, 128, 0), "ankle": (0, 255, 255)}
+
+
+def _session_frame_times(cam, frame_times_s: np.ndarray, results_dir: Path) -> np.ndarray:
+    """Frame times on the session clock: with the camera clock the run applied (``run.json``
+    ``clocks.camera``), else the one ``session.toml`` declares; unchanged without either."""
+    run = results_dir / "run.json"
+    if run.is_file():
+        try:
+            c = json.loads(run.read_text()).get("clocks", {}).get("camera", {})
+        except (OSError, ValueError):
+            c = {}
+        if c.get("applied") and c.get("offset_s") is not None:
+            return ClockConfig("own", float(c["offset_s"]), float(c.get("drift_ppm") or 0.0)).to_session(frame_times_s)
+    return cam.clock.to_session(frame_times_s)
 
 
 def _joints_at_frames(path: Path, frame_times_s: np.ndarray, fps: float) -> np.ndarray:
@@ -128,6 +143,7 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
             det = read_detections_csv(rd / "camera_detections.csv")
         if expected is None:
             raise UsageError("drawing results needs the frame times (frames.csv) of the session")
+        times = _session_frame_times(cam, times, rd)
         for f in sorted(rd.glob("joints_*.csv")):
             mode = f.stem[len("joints_"):]
             joints[mode] = _joints_at_frames(f, times, cam.fps)

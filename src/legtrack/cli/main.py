@@ -20,7 +20,10 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay", "demo")
+COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay",
+            "demo")
+#: Commands whose module name differs from the command (``import`` is a Python keyword).
+MODULES = {"import": "importing"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"legtrack {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"legtrack.cli.{name}").register(sub)
+        importlib.import_module(f"legtrack.cli.{MODULES.get(name, name)}").register(sub)
     return p
 
 
