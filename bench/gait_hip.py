@@ -133,6 +133,29 @@ def events(seed, tmp, scenario, realism, **kw):
     return res
 
 
+def inplace_rendered(seed, tmp, realism, duration_s=22.0, gap=(6.0, 16.0)):
+    """Walking in place through the whole product: the video rendered, tracked by
+    ``legtrack.pipeline.track`` (fusion mode, bridge included), ``joints_fusion.csv`` scored."""
+    from legtrack.io.results import read_joints_csv
+    from legtrack.pipeline import track
+    from legtrack.simulate import read_truth, simulate_session
+    g0, g1 = gap
+    out = simulate_session(Path(tmp) / f"rinplace{seed}", "walk", seed=seed, duration_s=duration_s, realism=realism,
+                           render_video=True, marker_loss_s=(gap,))
+    tic = time.time()
+    track(out, Path(tmp) / f"rinplace{seed}_out", modes=("fusion",), progress=False)
+    t, p = read_joints_csv(Path(tmp) / f"rinplace{seed}_out" / "joints_fusion.csv")
+    tr = read_truth(out)
+    e = np.linalg.norm(p - tr.interp("p_world_joints_m", t), axis=-1) * 100
+    normal = _rmse(e[(t >= tr.static_s + 1) & (t < g0)])
+    post = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 1.5)])
+    post_stride = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 2.2)])
+    gapm = (t >= g0) & (t < g1)
+    return {"seed": seed, "gap_rmse_cm": _rmse(e[gapm]).tolist(), "normal_rmse_cm": normal.tolist(),
+            "post_1s_rmse_cm": post.tolist(), "post_ratio": (post / normal).tolist(),
+            "post_stride_ratio": (post_stride / normal).tolist(), "track_s": time.time() - tic}
+
+
 def _summ_events(rows):
     out = {}
     for name in ("ic", "to"):
@@ -151,7 +174,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--realism", default="clean", choices=("clean", "lab"))
     ap.add_argument("--out", default=None)
-    ap.add_argument("--only", default="inplace,overground,events")
+    ap.add_argument("--only", default="inplace,overground,events",
+                    help="comma-separated: inplace, overground, events, rendered (video rendered and tracked; slow)")
+    ap.add_argument("--rendered-seeds", type=int, default=4, help="sessions of the rendered mode (the first seeds)")
     a = ap.parse_args(argv)
     only = set(a.only.split(","))
     seeds = list(range(1, a.seeds + 1))
@@ -175,6 +200,20 @@ def main(argv=None) -> int:
                   "(fusion alone", np.round(g0.mean(0), 1), ") | post(1-1.5 s)/normal median",
                   np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), "| post(1-2.2 s)/normal max",
                   np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2), flush=True)
+        if "rendered" in only:
+            rs = seeds[:a.rendered_seeds]
+            rows = [inplace_rendered(s, tmp, a.realism) for s in rs]
+            g = np.array([r["gap_rmse_cm"] for r in rows])
+            pr = np.array([r["post_ratio"] for r in rows])
+            report["inplace_rendered"] = {"rows": rows, "duration_s": 22.0, "gap_s": [6.0, 16.0],
+                                          "gap_rmse_cm_mean": g.mean(0).tolist(), "gap_rmse_cm_max": g.max(0).tolist(),
+                                          "normal_rmse_cm_mean": np.mean([r["normal_rmse_cm"] for r in rows], 0).tolist(),
+                                          "post_ratio_max": pr.max(0).tolist(),
+                                          "post_ratio_median": np.median(pr, 0).tolist(),
+                                          "seeds_post_ratio_over_1.2": int(np.sum(np.any(pr > 1.2, axis=1)))}
+            print("in place, rendered video (22 s, lost 6-16 s): gap RMSE hip/knee/ankle cm mean", np.round(g.mean(0), 2),
+                  "max", np.round(g.max(0), 2), "| post(1-1.5 s)/normal median", np.round(np.median(pr, 0), 2),
+                  "max", np.round(pr.max(0), 2), flush=True)
         if "overground" in only:
             speeds = np.linspace(0.8, 1.6, len(seeds)) if len(seeds) > 1 else np.array([1.2])
             rows = [overground(s, tmp, a.realism, float(v)) for s, v in zip(seeds, speeds)]

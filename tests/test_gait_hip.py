@@ -94,6 +94,47 @@ def test_stance_propagation_follows_a_planted_foot():
     assert np.linalg.norm(fused[gap, 0, :2] - hip[gap, :2], axis=1).max() > 2.0
 
 
+def _pendulum_walk(yaw_rad):
+    """The planted-foot pendulum of the test above (1.2 m/s along x, 0.9 m, 1 s strides),
+    with the thigh's heading turned by ``yaw_rad`` (N,) about the vertical."""
+    from legtrack.rotations import quat_from_axis_angle, quat_from_two_vectors, quat_mul
+    dt, v, L = 0.01, 1.2, 0.9
+    t = np.arange(0, 14, dt)
+    k = np.floor(t)
+    hip = np.column_stack([v * t, np.zeros_like(t), np.zeros_like(t)])
+    dx = hip[:, 0] - v * (k + 0.3)
+    vec = np.column_stack([-dx, np.zeros_like(t), np.sqrt(L ** 2 - dx ** 2)])
+    hip[:, 2] = -vec[:, 2]
+    q_th = quat_from_two_vectors(np.broadcast_to([-1.0, 0.0, 0.0], vec.shape), vec / L)
+    q_th = quat_mul(quat_from_axis_angle(np.broadcast_to([0.0, 0.0, 1.0], vec.shape), yaw_rad), q_th)
+    joints = np.stack([hip, hip + 0.5 * vec, hip + vec], axis=1)
+    return t, joints, q_th, (t - k) < 0.6, v, L
+
+
+def test_walking_direction_ignores_heading_drift_and_follows_turns():
+    """The fused thigh heading drifts by 4 deg over a 9 s gap (a magnetic disturbance) while
+    the hip walks straight: the bridged hip stays within 1 % of the distance (following
+    the drifted heading puts it 2.4 % sideways); a 90 deg turn of the heading is
+    followed in full."""
+    from legtrack.kinematics.hip_gap import HipGapParams, _walking_direction
+    t0 = 5.0
+    drift = np.radians(4.0) * np.clip(t0 - np.arange(0, 14, 0.01), None, 0) / -9.0
+    t, joints, q_th, st, v, L = _pendulum_walk(drift)
+    cam = t < t0
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (L, 0.0), cam, st)
+    gap = ~cam
+    assert np.all(method[gap] == STANCE)
+    err = out[gap, 0, :2] - joints[gap, 0, :2]
+    assert np.abs(err[:, 1]).max() < 0.01 * v * (t[-1] - t0)
+    out_follow, _ = bridge_camera_gaps(t, joints, q_th, q_th, (L, 0.0), cam, st, HipGapParams(turn_deg=(0.0, 1e-6)))
+    assert np.abs(out_follow[gap, 0, 1] - joints[gap, 0, 1]).max() > 0.02 * v * (t[-1] - t0)
+    turn = np.radians(90.0) * np.clip(t - 7.0, 0.0, 1.0)
+    _, _, q_turn, _, _, _ = _pendulum_walk(turn)
+    u = _walking_direction(t, q_turn, np.array([v, 0.0, 0.0]), (2.0, t0), 3.0)
+    np.testing.assert_allclose(u[-1], [0.0, 1.0], atol=1e-3)
+    np.testing.assert_allclose(u[t < 7.0], np.tile([1.0, 0.0], ((t < 7.0).sum(), 1)), atol=1e-3)
+
+
 def test_held_hip_meets_the_camera_without_a_jump():
     t = np.arange(0, 12, 0.01)
     hip = np.column_stack([0.02 * np.sin(2 * np.pi * t), np.zeros_like(t), np.full_like(t, -0.9)])

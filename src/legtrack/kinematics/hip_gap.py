@@ -18,9 +18,10 @@ made (:data:`HIP_METHODS`):
   gave over the same strides before the gap (within 0.7-1.3; it absorbs length and
   mounting errors and the foot's roll). Only the part along the walking
   direction counts (the sway over one leg's stance is undone over the other's, which has
-  no IMU): the direction is the thigh's horizontal anterior axis averaged over
-  ``pre_window_s`` (so turns are followed), turned by its mean angle to ``v_pre``. The height is held at
-  its mean before the gap (level ground);
+  no IMU): the direction is ``v_pre``'s, turned with the thigh's horizontal anterior
+  axis (averaged over two strides) once that has turned by more than ``turn_deg[0]``
+  since before the gap (so turns are followed, the IMU's slow heading drift is not). The
+  height is held at its mean before the gap (level ground);
 - **in place** (slower than ``inplace_speed_m_s``, standing, or no stance detected):
   held: the mean position before the gap plus the residual velocity decaying with
   ``hold_tau_s`` (at most ``v_pre hold_tau_s`` away);
@@ -84,6 +85,11 @@ class HipGapParams:
     calibration_window_s : float
         ... over the whole strides of at most this long before the gap with the camera
         all along (s). Default 8.0.
+    turn_deg : (float, float)
+        Overground, the walking direction follows the thigh's heading change since before
+        the gap not at all below the first value, in full above the second, linearly in
+        between (deg). Default (6.0, 20.0): the fused heading drifts by a few degrees over
+        10 s without the camera under magnetic disturbance; a turn is larger.
     """
 
     min_gap_s: float = 0.3
@@ -96,6 +102,7 @@ class HipGapParams:
     settle_s: float = 0.5
     calibrate_step: bool = True
     calibration_window_s: float = 8.0
+    turn_deg: tuple = (6.0, 20.0)
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -157,14 +164,18 @@ def _phase_template(ph_pre, x_pre, n_harmonics: int = 3):
     return coef[1:]
 
 
-def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=None) -> np.ndarray:
+def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=None,
+                       turn_deg=(6.0, 20.0)) -> np.ndarray:
     """(N, 2) horizontal unit walking direction per row.
 
-    The thigh's anterior axis (segment y), horizontal, averaged over the last two whole
-    strides before each row (initial contacts ``ic``: the hip rotation within the stride
-    cancels; the trailing ``window_s`` where there are not two strides yet), turned by the
-    angle between ``v_pre`` and that axis averaged over ``ref_span`` (the rows ``v_pre``
-    came from).
+    The direction of ``v_pre`` turned by the turn of the thigh's heading since
+    ``ref_span`` (the rows ``v_pre`` came from). The heading is the thigh's anterior axis
+    (segment y), horizontal, averaged over the last two whole strides before each row
+    (initial contacts ``ic``: the hip rotation within the stride cancels; the trailing
+    ``window_s`` where there are not two strides yet). A heading change below
+    ``turn_deg[0]`` (deg) is taken for the IMU's slow heading drift (e.g. a magnetic
+    disturbance) and not followed; above ``turn_deg[1]`` it is followed in full (a turn),
+    with a linear ramp of the followed fraction in between (no jump).
     """
     y = quat_rotate(np.asarray(q_world_thigh, float), np.array([0.0, 1.0, 0.0]))[:, :2]
     y = np.where(np.isfinite(y), y, 0.0)
@@ -182,8 +193,10 @@ def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=No
     yaw_leg = np.arctan2(m[:, 1], m[:, 0])
     r0, r1 = np.searchsorted(t, ref_span[0]), np.searchsorted(t, ref_span[1])
     mr = c[max(r1, r0 + 1)] - c[r0]
-    off = np.arctan2(v_pre[1], v_pre[0]) - np.arctan2(mr[1], mr[0])
-    yaw = yaw_leg + off
+    turn = np.angle(np.exp(1j * (yaw_leg - np.arctan2(mr[1], mr[0]))))      # wrapped to (-pi, pi]
+    lo_rad, hi_rad = np.radians(turn_deg)
+    w = np.clip((np.abs(turn) - lo_rad) / (hi_rad - lo_rad), 0.0, 1.0)
+    yaw = np.arctan2(v_pre[1], v_pre[0]) + w * turn
     return np.column_stack([np.cos(yaw), np.sin(yaw)])
 
 
@@ -294,7 +307,7 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         if overground:
             if chain is None:
                 chain = hip_ankle_vector(q_world_thigh, q_world_shank, length_m)
-            u = _walking_direction(t, q_world_thigh, v_pre, span, p.pre_window_s, initial_contact_s)
+            u = _walking_direction(t, q_world_thigh, v_pre, span, p.pre_window_s, initial_contact_s, p.turn_deg)
             gain = 1.0
             if p.calibrate_step:
                 c0 = a
