@@ -6,7 +6,8 @@ view exactly as in the video):
 
 - walking in place, 34 s, markers lost 12-22 s: knee and ankle 3D RMSE inside the gap
   (target <= 5 cm), and the error 1-1.5 s after the return against the session's normal
-  error (RMSE with the camera before the gap; target <= 1.2x);
+  error (RMSE with the camera before the gap; target <= 1.2x), and the same ratio on the same
+  session simulated without the marker loss (the control: the window's own spread);
 - overground walking at speeds spread evenly over 0.8-1.6 m/s, markers lost 7-17 s (the subject
   then walks out of the wide-angle view: no far anchor, the propagation is causal): hip
   horizontal drift, max over the gap / distance walked in it (target <= 5 %);
@@ -67,7 +68,16 @@ def inplace(seed, tmp, realism):
     normal_f = _rmse(e_f[(t >= tr.static_s + 1) & (t < g0)])
     post_f = _rmse(e_f[(t >= g1 + 1.0) & (t < g1 + 1.5)])
     gap = (t >= g0) & (t < g1)
+    # control: the same session (same seed) without the marker loss, the same windows
+    out_c = simulate_session(Path(tmp) / f"inplace{seed}_nogap", "walk", seed=seed, duration_s=34.0, realism=realism,
+                             render_video=False)
+    tr_c, _, res_c = _fusion(out_c, seed)
+    t_c = res_c.time_s
+    e_c = np.linalg.norm(res_c.p_world_joints_m - tr_c.interp("p_world_joints_m", t_c), axis=-1) * 100
+    normal_c = _rmse(e_c[(t_c >= tr_c.static_s + 1) & (t_c < g0)])
+    post_c = _rmse(e_c[(t_c >= g1 + 1.0) & (t_c < g1 + 1.5)])
     return {"seed": seed, "gap_rmse_cm": _rmse(e[gap]).tolist(), "gap_rmse_fused_only_cm": _rmse(e_f[gap]).tolist(),
+            "post_ratio_no_gap": (post_c / normal_c).tolist(), "post_rmse_no_gap_cm": post_c.tolist(),
             "normal_rmse_cm": normal.tolist(), "post_1s_rmse_cm": post.tolist(),
             "post_ratio": (post / normal).tolist(), "post_stride_ratio": (post_stride / normal).tolist(),
             "post_ratio_fused_only": (post_f / normal_f).tolist(), "flagged_rows": int(br["camera_less"].sum()),
@@ -189,17 +199,23 @@ def main(argv=None) -> int:
             pr = np.array([r["post_ratio"] for r in rows])
             ps = np.array([r["post_stride_ratio"] for r in rows])
             pf = np.array([r["post_ratio_fused_only"] for r in rows])
+            pc = np.array([r["post_ratio_no_gap"] for r in rows])
             g0 = np.array([r["gap_rmse_fused_only_cm"] for r in rows])
             report["inplace"] = {"rows": rows, "gap_rmse_cm_mean": g.mean(0).tolist(), "gap_rmse_cm_max": g.max(0).tolist(),
                                  "gap_rmse_fused_only_cm_mean": g0.mean(0).tolist(),
                                  "post_ratio_max": pr.max(0).tolist(), "post_ratio_median": np.median(pr, 0).tolist(),
                                  "post_stride_ratio_max": ps.max(0).tolist(),
                                  "post_ratio_fused_only_max": pf.max(0).tolist(),
+                                 "post_ratio_no_gap_max": pc.max(0).tolist(),
+                                 "post_ratio_no_gap_median": np.median(pc, 0).tolist(),
+                                 "seeds_post_ratio_no_gap_over_1.2": int(np.sum(np.any(pc > 1.2, axis=1))),
                                  "seeds_post_ratio_over_1.2": int(np.sum(np.any(pr > 1.2, axis=1)))}
             print("in place: gap RMSE hip/knee/ankle cm mean", np.round(g.mean(0), 2), "max", np.round(g.max(0), 2),
                   "(fusion alone", np.round(g0.mean(0), 1), ") | post(1-1.5 s)/normal median",
                   np.round(np.median(pr, 0), 2), "max", np.round(pr.max(0), 2), "| post(1-2.2 s)/normal max",
-                  np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2), flush=True)
+                  np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2),
+                  "| no marker loss, same windows: max", np.round(pc.max(0), 2), "sessions > 1.2x",
+                  int(np.sum(np.any(pc > 1.2, axis=1))), "(with loss", int(np.sum(np.any(pr > 1.2, axis=1))), ")", flush=True)
         if "rendered" in only:
             rs = seeds[:a.rendered_seeds]
             rows = [inplace_rendered(s, tmp, a.realism) for s in rs]
