@@ -113,15 +113,12 @@ def test_json_report(clean, tmp_path, capsys):
 
 def test_fallback_detector_finds_the_markers(clean):
     """The simple colour-minus-grey detector (used when legtrack.camera is absent) against the truth."""
-    import cv2
-
     from legtrack.calibration.check import _blobs_simple
     from legtrack.calibration.synthetic import project_world_points
     from legtrack.rotations import quat_rotate
     path, truth = clean
-    cap = cv2.VideoCapture(str(path / "video.mp4"))
-    ok, frame = cap.read()
-    cap.release()
+    from legtrack.io.video import read_first_frame
+    frame = read_first_frame(path / "video.mp4")
     uv, area, _ = _blobs_simple(frame, "green")
     assert len(uv) == 3
     q = [truth["q_world_thigh"], truth["q_world_thigh"], truth["q_world_shank"]]

@@ -21,10 +21,9 @@ def board_video(tmp_path_factory):
 
 def test_renderer_puts_corners_where_the_camera_projects_them(board_video):
     import cv2
-    cap = cv2.VideoCapture(str(board_video.path))
-    ok, frame = cap.read()
-    cap.release()
-    assert ok and frame.shape == (480, 640, 3)
+    from legtrack.io.video import read_first_frame
+    frame = read_first_frame(board_video.path)
+    assert frame.shape == (480, 640, 3)
     grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
     found, c = cv2.findChessboardCorners(grey, (9, 6))
     assert found

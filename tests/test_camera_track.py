@@ -251,9 +251,9 @@ def test_overlay_cli(clean_walk, clean_track, tmp_path):
     clean_track.write(res)
     out = tmp_path / "ov.mp4"
     assert main(["overlay", str(clean_walk), "--out", str(out), "--results", str(res), "--png", "100"]) == 0
-    cap = cv2.VideoCapture(str(out))
-    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    cap.release()
+    from legtrack.io.video import VideoReader
+    with VideoReader(out) as v:
+        n = v.count_frames()
     assert n == len(read_session(clean_walk).frame_times_s)
     img = cv2.imread(str(tmp_path / "ov_frame100.png"))
     assert img is not None and img.shape == (480, 640, 3)

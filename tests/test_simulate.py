@@ -125,13 +125,8 @@ def test_rendered_marker_centroids_match_projected_centres(tmp_path):
     assert np.median(e_bin) < 0.2 and np.percentile(e_bin, 95) < 0.5 and e_bin.max() < 0.75
     assert e_w.max() < 0.2            # coverage-weighted centroid: the renderer is sub-pixel exact
     # Through mp4v and back: the codec adds ~0.2 px of noise (documented)
-    cap = cv2.VideoCapture(str(d / "video.mp4"))
-    dec = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        dec.append(img)
+    from legtrack.io.video import iter_frames
+    dec = [img for _, img in iter_frames(d / "video.mp4")]
     assert len(dec) == 105
     e_vid = _centroid_errors(dec, tr, weighted=True)
     assert np.median(e_vid) < 0.35 and np.percentile(e_vid, 95) < 0.6

@@ -298,48 +298,37 @@ def _frame_times(session, n_frames_hint: int | None = None):
 
 def _read_static_frames(session, t0: float, t1: float, max_frames: int):
     """Frames (BGR) whose times fall in ``[t0, t1]``, at most ``max_frames`` spread evenly."""
-    import cv2
-    path = session.video_path
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
+    from ..errors import InputError
+    from ..io.video import VideoReader
+    try:
+        reader = VideoReader(session.video_path)
+    except InputError:
         return []
-    n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    times = _frame_times(session, n_total if n_total > 0 else None)
-    idx = np.flatnonzero((times >= t0) & (times <= t1))
-    if idx.size == 0:
-        cap.release()
-        return []
-    want = set(idx[np.unique(np.linspace(0, idx.size - 1, min(max_frames, idx.size)).round().astype(int))].tolist())
-    out = []
-    i = 0
-    last = max(want)
-    while i <= last:
-        if i in want:
-            ok, fr = cap.read()
-            if not ok:
-                break
-            out.append(fr)
-        elif not cap.grab():
-            break
-        i += 1
-    cap.release()
-    return out
+    with reader:
+        times = _frame_times(session, reader.info.frame_count)
+        idx = np.flatnonzero((times >= t0) & (times <= t1))
+        if idx.size == 0:
+            return []
+        want = idx[np.unique(np.linspace(0, idx.size - 1, min(max_frames, idx.size)).round().astype(int))]
+        try:
+            return [fr for _, fr in reader.frames(want)]
+        except InputError:
+            return []
 
 
 def detect_hip_pixel(root, cfg, q_world_camera) -> list:
     """The hip marker's pixel in the first frame of a session's video (highest of the three markers)."""
     from dataclasses import replace
 
-    import cv2
-
     from ..errors import InputError
+    from ..io.video import read_first_frame
     cam = replace(cfg.camera, q_world_camera=np.asarray(q_world_camera, float))
     path = root / cam.file
-    cap = cv2.VideoCapture(str(path))
-    ok, frame = cap.read() if cap.isOpened() else (False, None)
-    cap.release()
-    if not ok:
-        raise InputError(str(path), "frame 0", "cannot read the first frame to find the hip marker (give --hip-pixel)")
+    try:
+        frame = read_first_frame(path)
+    except InputError:
+        raise InputError(str(path), "frame 0",
+                         "cannot read the first frame to find the hip marker (give --hip-pixel)") from None
     if cfg.markers is None:
         raise InputError(f"{root}/session.toml", "key markers", "no [markers] section (give --hip-pixel)")
     _, uv = detect_markers_3d(frame, cam, cfg.markers)

@@ -158,17 +158,6 @@ class IntrinsicsResult:
         return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
 
 
-def _open_video(video):
-    import cv2
-    video = Path(video)
-    if not video.is_file():
-        raise InputError(str(video), "", "video file not found")
-    cap = cv2.VideoCapture(str(video))
-    if not cap.isOpened():
-        raise InputError(str(video), "", "OpenCV cannot open this video (unknown container or codec?)")
-    return cap
-
-
 def detect_board_views(video, params: IntrinsicsParams = IntrinsicsParams()) -> BoardViews:
     """Find the board in (up to ``max_candidates``, evenly spread) frames of a video.
 
@@ -183,25 +172,18 @@ def detect_board_views(video, params: IntrinsicsParams = IntrinsicsParams()) -> 
     BoardViews
     """
     import cv2
-    cap = _open_video(video)
-    n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    step = max(1, int(np.ceil(n_total / params.max_candidates))) if n_total > 0 else 1
+
+    from ..io.video import VideoReader
     pattern = (params.cols, params.rows)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
     idx, corners = [], []
     size = None
-    i = read = 0
-    try:
-        while read < params.max_candidates:
-            if i % step:
-                if not cap.grab():
-                    break
-                i += 1
-                continue
-            ok, frame = cap.read()
-            if not ok:
-                break
+    read = 0
+    with VideoReader(video, read_ahead=2) as reader:
+        n_total = reader.info.frame_count or 0
+        step = max(1, int(np.ceil(n_total / params.max_candidates))) if n_total > 0 else 1
+        for i, frame in reader.frames(range(0, step * params.max_candidates, step)):
             read += 1
             grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             size = grey.shape[::-1]
@@ -215,9 +197,6 @@ def detect_board_views(video, params: IntrinsicsParams = IntrinsicsParams()) -> 
                 c = cv2.cornerSubPix(grey, c, (win, win), (-1, -1), crit)
                 idx.append(i)
                 corners.append(c.reshape(-1, 2))
-            i += 1
-    finally:
-        cap.release()
     if size is None:
         raise InputError(str(video), "", "no frame could be decoded")
     return BoardViews(np.array(idx, dtype=int), np.array(corners, dtype=np.float32).reshape(-1, params.cols * params.rows, 2),

@@ -510,8 +510,11 @@ def read_detections_csv(path) -> dict:
     return out
 
 
-def iter_video_frames(session: Session, expected: int | None = None):
+def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0):
     """Yield ``(index, frame_bgr)`` from the session's video, one at a time (flat memory).
+
+    ``read_ahead`` frames are decoded ahead by a reader thread (see
+    :class:`legtrack.io.video.VideoReader`).
 
     Raises
     ------
@@ -519,39 +522,12 @@ def iter_video_frames(session: Session, expected: int | None = None):
         The video is missing or unreadable, a frame has the wrong size, or the number of
         decoded frames differs from ``expected`` (frames.csv), naming the frame.
     """
-    import cv2
+    from ..io.video import VideoReader
     cam = session.config.camera
-    path = session.video_path
-    name = str(path)
-    if not path.is_file():
-        raise InputError(name, "", "missing video file (named by key camera.file in session.toml)")
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise InputError(name, "frame 0", "could not open the video (truncated or corrupt file, not a video, "
-                                              "or a codec OpenCV cannot read)")
-        i = 0
-        while True:
-            ok, frame = cap.read()
-            if not ok or frame is None:
-                break
-            if expected is not None and i >= expected:
-                raise InputError(name, f"frame {i}", f"video has more frames than {session.config.camera.frames} "
-                                                     f"lists ({expected})")
-            if frame.ndim == 2:
-                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-            if frame.shape[0] != cam.height_px or frame.shape[1] != cam.width_px:
-                raise InputError(name, f"frame {i}", f"frame is {frame.shape[1]}x{frame.shape[0]} px, session.toml "
-                                                     f"says {cam.width_px}x{cam.height_px}")
-            yield i, frame
-            i += 1
-        if i == 0:
-            raise InputError(name, "frame 0", "could not decode any frame (truncated or corrupt video?)")
-        if expected is not None and i < expected:
-            raise InputError(name, f"frame {i}", f"could not decode frame (video has {i} frames, "
-                                                 f"{session.config.camera.frames} lists {expected})")
-    finally:
-        cap.release()
+    with VideoReader(session.video_path, (cam.width_px, cam.height_px), expected, read_ahead,
+                     what="video file (named by key camera.file in session.toml)", size_from="session.toml",
+                     count_from="frames.csv") as video:
+        yield from video.frames()
 
 
 def track_camera(session: Session, params: CameraParams = CameraParams(), progress: bool = False) -> CameraTrack:

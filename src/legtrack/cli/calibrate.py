@@ -212,10 +212,9 @@ def run_intrinsics(args) -> int:
         cam = cfg.camera
         video = Path(args.session) / cam.file
         if video.is_file():
-            import cv2
-            cap = cv2.VideoCapture(str(video))
-            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-            cap.release()
+            from ..io.video import video_info
+            info = video_info(video)
+            w, h = info.width_px, info.height_px
             if (w, h) != (0, 0) and (w, h) != (res.width_px, res.height_px):
                 raise InputError(str(args.video), "", f"the calibration video is {res.width_px}x{res.height_px} but "
                                                       f"the session video {video} is {w}x{h}: calibrate at the "
@@ -314,11 +313,12 @@ def _read_grey_image(path, colour: bool = False):
         raise InputError(str(p), "", "file not found")
     img = cv2.imread(str(p), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
     if img is None:
-        cap = cv2.VideoCapture(str(p))
-        ok, frame = cap.read() if cap.isOpened() else (False, None)
-        cap.release()
-        if not ok:
-            raise InputError(str(p), "", "neither an image nor a video OpenCV can read")
+        from ..io.video import VideoReader
+        try:
+            with VideoReader(p) as video:
+                frame = video.first_frame()
+        except InputError:
+            raise InputError(str(p), "", "neither an image nor a video OpenCV can read") from None
         img = frame if colour else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
     return img
 

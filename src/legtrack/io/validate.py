@@ -363,22 +363,19 @@ def _rel(path: Path, root: Path) -> str:
 
 
 def _count_video_frames(path: Path):
-    """``(frames, width, height)`` by decoding the whole video; ``(None, None, None)`` if unreadable."""
-    import cv2
-    cap = cv2.VideoCapture(str(path))
+    """``(frames, width, height)`` by reading the whole video; ``(None, None, None)`` if unreadable."""
+    from .video import VideoReader
     try:
-        if not cap.isOpened():
-            return None, None, None
-        ok, img = cap.read()
-        if not ok or img is None:
+        reader = VideoReader(path)
+    except InputError:
+        return None, None, None
+    with reader:
+        try:
+            img = reader.first_frame()
+        except InputError:
             return 0, None, None
         h, w = img.shape[:2]
-        n = 1
-        while cap.grab():
-            n += 1
-        return n, w, h
-    finally:
-        cap.release()
+        return 1 + reader.count_frames(), w, h
 
 
 #: The keys of each table of session.toml (the spec's), for the misspelt-key check.
