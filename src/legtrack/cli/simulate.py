@@ -15,6 +15,8 @@ def register(subparsers) -> None:
     p.add_argument("--reference-format", choices=("csv", "c3d"), default="csv", help="reference file format")
     p.add_argument("--no-video", action="store_true", help="IMU + reference only (fast; camera truth in truth.npz)")
     p.add_argument("--distractor", action="store_true", help="add a green object in the background")
+    p.add_argument("--background", choices=("plain", "textured"), default=None,
+                   help="plain wall and floor (default) or a cluttered, textured lab drawn per seed")
     p.add_argument("--no-dropouts", action="store_true", help="no marker dropout bursts")
     p.add_argument("--thigh-length", type=float, default=None, metavar="M", help="true thigh length (m)")
     p.add_argument("--shank-length", type=float, default=None, metavar="M", help="true shank length (m)")
@@ -33,6 +35,8 @@ def run(args) -> int:
     kw = {}
     if args.distractor:
         kw["distractor"] = True
+    if args.background is not None:
+        kw["background"] = args.background
     if args.no_dropouts:
         kw["dropouts"] = False
     for name, key in (("thigh_length", "thigh_length_m"), ("shank_length", "shank_length_m"),

@@ -79,6 +79,9 @@ class SimParams:
         dropout_mean_frames : mean burst length (frames).
     arm_occluder : draw the swinging hand (occludes the hip marker at times).
     distractor : a green object in the background.
+    background : ``"plain"`` (default: a wall with panels, a tiled floor, one poster) or
+        ``"textured"`` (bricks, posters, shelves, wooden floor, fine texture; a new scene
+        per seed; see :func:`~legtrack.simulate.render.make_textured_background`).
     length_error_m : maximum error of the written segment lengths (uniform +-).
 
     Reference (optical system)
@@ -168,6 +171,7 @@ class SimParams:
     dropout_mean_frames: float = 4.0
     arm_occluder: bool = False
     distractor: bool = False
+    background: str = "plain"
     length_error_m: float = 0.0
 
     # reference

@@ -1,4 +1,4 @@
-"""Render the camera's view: textured background, leg silhouettes, green square markers.
+"""Render the camera's view: a lab background (plain or cluttered), leg silhouettes, green square markers.
 
 Geometry is 3D: every outline (tapered capsules for thigh and shank, a foot, the trunk,
 the swinging arm, the 4 corners of each marker square) is a set of world points projected
@@ -148,6 +148,73 @@ def make_background(width: int, height: int, horizon_v: float, rng: np.random.Ge
     img[60:150, 40:120] = np.array([150.0, 90.0, 70.0], np.float32)
     img[75:135, 55:105] = np.array([60.0, 60.0, 170.0], np.float32)
     return img * lum[..., None]
+
+
+def _non_green(bgr: np.ndarray, margin: float = 6.0) -> np.ndarray:
+    """Colours (..., 3) with their green lowered to ``margin`` below their grey (not marker-like)."""
+    b, g, r = bgr[..., 0], bgr[..., 1], bgr[..., 2]
+    g_max = (0.299 * r + 0.114 * b - margin) / 0.413        # g <= grey - margin
+    return np.stack([b, np.minimum(g, np.maximum(g_max, 0.0)), r], -1)
+
+
+def make_textured_background(width: int, height: int, horizon_v: float, rng: np.random.Generator) -> np.ndarray:
+    """A cluttered lab background (``SimParams.background = "textured"``), float32 BGR.
+
+    On top of :func:`make_background`: a brick wall section, posters and shelves (random
+    rectangles of random colours, some with stripes and print-like detail), wooden floor
+    planks with grain, and fine luminance texture; all drawn from ``rng`` (a new scene per
+    seed). No colour is marker-like: green stays at least 6 grey levels below grey, as in a
+    lab whose walls were checked for green objects, but edges, texture and chroma raise the
+    colour-difference image's noise as a real wall does.
+    """
+    H, W = height, width
+    img = make_background(W, H, horizon_v, rng)
+    v = np.arange(H)[:, None].astype(np.float32)
+    u = np.arange(W)[None, :].astype(np.float32)
+    hv = int(np.clip(horizon_v, 1, H - 1))
+    # brick section on the wall
+    bx0 = int(rng.uniform(0, W * 0.5)); bx1 = int(min(W, bx0 + rng.uniform(W * 0.3, W * 0.7)))
+    bh, bw = rng.uniform(9, 16), rng.uniform(22, 40)
+    row = np.floor(v / bh)
+    mortar = ((v % bh) < 1.5) | (((u + (row % 2) * bw / 2) % bw) < 1.5)
+    brick_col = _non_green(np.array([70.0, 85.0, 150.0]) + rng.normal(0, 12, 3))
+    brick_var = 1.0 + 0.12 * np.sin(row * 12.9898 + np.floor((u + (row % 2) * bw / 2) / bw) * 78.233)
+    brick = np.where(mortar[..., None], np.float32(175.0), brick_col * brick_var[..., None])
+    region = np.zeros((H, W), bool)
+    region[:hv - 10, bx0:bx1] = True
+    img[region] = brick[region]
+    # posters, boxes and shelves
+    for _ in range(int(rng.integers(25, 45))):
+        w = int(rng.uniform(8, 130)); h = int(rng.uniform(6, 110))
+        x0 = int(rng.uniform(-w / 2, W - w / 2)); y0 = int(rng.uniform(-h / 2, H - h / 2))
+        xa, xb, ya, yb = max(x0, 0), min(x0 + w, W), max(y0, 0), min(y0 + h, H)
+        if xb <= xa or yb <= ya:
+            continue
+        col = _non_green(rng.uniform(15, 240, 3))
+        img[ya:yb, xa:xb] = col
+        kind = rng.integers(0, 3)
+        if kind == 1:   # stripes
+            per = rng.uniform(3, 14)
+            col2 = _non_green(rng.uniform(15, 240, 3))
+            sub = ((np.arange(ya, yb)[:, None] + 0 * np.arange(xa, xb)[None, :]) % per) < per / 2
+            img[ya:yb, xa:xb][sub] = col2
+        elif kind == 2:  # print-like detail: small dark marks
+            k = int(rng.integers(5, 30))
+            for _ in range(k):
+                mx, my = int(rng.uniform(xa, xb)), int(rng.uniform(ya, yb))
+                img[my:my + int(rng.uniform(1, 4)), mx:mx + int(rng.uniform(2, 10))] = _non_green(rng.uniform(5, 90, 3))
+    # wooden floor planks with grain
+    plank = rng.uniform(18, 30)
+    along = u + (v - hv) * rng.uniform(0.8, 2.0)
+    grain = 0.9 + 0.08 * np.sin(v * 0.9 + 3.0 * np.sin(along * 0.05)) + 0.05 * np.sin(along * 0.31)
+    wood = _non_green(np.array([60.0, 95.0, 140.0]) + rng.normal(0, 10, 3))
+    seams = (along % (plank * 3)) < 1.5
+    floor = np.where(seams[..., None], np.float32(40.0), wood * grain[..., None])
+    img[hv:] = floor[hv:]
+    # fine luminance texture (plaster, fabric)
+    fine = cv2.GaussianBlur(rng.standard_normal((H, W)).astype(np.float32), (0, 0), 0.7)
+    img *= (1.0 + 0.07 * fine)[..., None]
+    return np.clip(img, 0.0, 255.0).astype(np.float32)
 
 
 def vignette_map(width: int, height: int, strength: float) -> np.ndarray:

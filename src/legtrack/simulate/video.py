@@ -9,7 +9,8 @@ from ..errors import UsageError
 from ..rotations import quat_rotate
 from .render import (COLOR_DISTRACTOR, COLOR_FAR_LEG, COLOR_GLARE, COLOR_MARKER, COLOR_NEAR_LEG, COLOR_SHOE,
                      COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, fill_coverage, foot_points, limb_points,
-                     make_background, marker_corners, polygon_overlap_fraction, segment_points, vignette_map)
+                     make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
+                     segment_points, vignette_map)
 from .truth import DROPOUT, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
 FRAME_CHUNK = 60
@@ -64,7 +65,10 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         # the floor seen at the wall, 1.5 m behind the subject
         far = model.p_hip0_world + toward_cam * (-1.5)
         horizon_v = float(cam.project(np.array([far[0], far[1], 0.0]))[0][1])
-        bg = make_background(W, H, horizon_v, rng_render)
+        if p.background not in ("plain", "textured"):
+            raise UsageError(f"background must be 'plain' or 'textured', got {p.background!r}")
+        draw = make_textured_background if p.background == "textured" else make_background
+        bg = draw(W, H, horizon_v, rng_render)
         if p.distractor:
             fwd = quat_rotate(model.q_world_body, np.array([1.0, 0.0, 0.0]))
             c = model.p_hip0_world + 0.75 * fwd - 1.0 * toward_cam
