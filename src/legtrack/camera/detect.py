@@ -494,6 +494,26 @@ def _measure_window(d, ring, own, near, erode, grow):
     return out
 
 
+@njit(cache=True)
+def _block_means_4(frame):
+    """The frame's half-resolution (2x2 mean, OpenCV's INTER_AREA rounding) pixels at every 2nd
+    row and column: ``cv2.resize(frame, (W/2, H/2), INTER_AREA)[::2, ::2]`` exactly, at a
+    sixteenth of the cost (the frame's threshold is estimated on these pixels)."""
+    H, W = frame.shape[0] // 4, frame.shape[1] // 4
+    out = np.empty((H, W, 3), np.uint8)
+    for i in range(H):
+        for j in range(W):
+            for c in range(3):
+                out[i, j, c] = (np.int32(frame[4 * i, 4 * j, c]) + frame[4 * i, 4 * j + 1, c]
+                                + frame[4 * i + 1, 4 * j, c] + frame[4 * i + 1, 4 * j + 1, c] + 2) >> 2
+    return out
+
+
+#: Half-resolution pixels a blob must keep from the edge of a search window (the closing,
+#: the measurement margin and the 3-pixel dilation of neighbouring blobs) to be measured
+#: exactly as in a whole-frame search.
+WINDOW_INTERIOR_HALF_PX = 8
+
 _K3 = np.ones((3, 3), np.uint8)
 
 
@@ -512,13 +532,28 @@ class MarkerDetector:
         self._m = difference_matrix(params.color)
         self._measure = _measure_window if use_numba else measure_window_reference
 
-    def detect(self, frame_bgr: np.ndarray) -> Blobs:
-        """Blobs of one frame.
+    def threshold(self, frame_bgr: np.ndarray) -> float:
+        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
+        H, W = frame_bgr.shape[:2]
+        if H % 4 == 0 and W % 4 == 0:
+            return _hist_threshold(cv2.transform(_block_means_4(frame_bgr), self._m), self.params)
+        small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        return _hist_threshold(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]), self.params)
+
+    def detect(self, frame_bgr: np.ndarray, window_px=None) -> Blobs:
+        """Blobs of one frame, or of one window of it.
 
         Parameters
         ----------
         frame_bgr : ndarray (H, W, 3) uint8
             The frame as OpenCV decodes it (BGR).
+        window_px : (int, int, int, int), optional
+            Search only ``u0, v0, u1, v1`` (pixels, inclusive-exclusive; rounded out to even
+            pixels). The threshold still comes from the whole frame, and every blob found
+            farther than :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside the
+            window's edges is measured exactly as a whole-frame search measures it; blobs
+            nearer the edge (cut by it) are left out. Needs H and W divisible by 4 (else the
+            whole frame is searched).
 
         Returns
         -------
@@ -528,9 +563,26 @@ class MarkerDetector:
         if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
-        small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        ds = cv2.transform(small, self._m)
-        T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
+        edge = None
+        if window_px is not None and H % 4 == 0 and W % 4 == 0:
+            u0, v0, u1, v1 = (int(x) for x in window_px)
+            u0, v0 = max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2))
+            u1, v1 = min(W, u1 + (u1 % 2)), min(H, v1 + (v1 % 2))
+            if u1 - u0 < 8 or v1 - v0 < 8:
+                return Blobs.empty(self.threshold(frame_bgr))
+            T = self.threshold(frame_bgr)
+            ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
+                                          interpolation=cv2.INTER_AREA), self._m)
+            xo, yo = u0 // 2, v0 // 2
+            # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+            k = WINDOW_INTERIOR_HALF_PX
+            edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
+                    xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+        else:
+            small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+            ds = cv2.transform(small, self._m)
+            T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
+            xo = yo = 0
         _, b = cv2.threshold(ds, min(T, 254.0), 255, cv2.THRESH_BINARY)
         pts = cv2.findNonZero(b)
         if pts is None:
@@ -544,13 +596,17 @@ class MarkerDetector:
         if n <= 1:
             return Blobs.empty(T)
         st = st.copy()
-        st[:, 0] += x0c
-        st[:, 1] += y0c
+        st[:, 0] += x0c + xo
+        st[:, 1] += y0c + yo
+        # labels on the searched part of the half-resolution grid, origin (xo, yo)
         lab = np.zeros(b.shape, np.int32)
         lab[y0c:y1c, x0c:x1c] = labc
         ids = np.arange(1, n)
         areas = st[1:, cv2.CC_STAT_AREA] * 4.0
         ok = (areas >= p.min_area_px * 0.5) & (areas <= p.max_area_px * 2)
+        if edge is not None:
+            ok &= ((st[1:, 0] >= edge[0]) & (st[1:, 1] >= edge[1]) & (st[1:, 0] + st[1:, 2] <= edge[2])
+                   & (st[1:, 1] + st[1:, 3] <= edge[3]))
         ids = ids[ok]
         if ids.size > p.max_blobs:
             ids = ids[np.argsort(-areas[ok], kind="stable")[:p.max_blobs]]
@@ -563,9 +619,9 @@ class MarkerDetector:
             win = frame_bgr[v0:v1, u0:u1]
             d = cv2.transform(win, self._m)
             # half-resolution labels upsampled (nearest) to the window
-            ys = np.arange(v0, v1) // 2
-            xs = np.arange(u0, u1) // 2
-            lab_w = lab[np.minimum(ys, lab.shape[0] - 1)][:, np.minimum(xs, lab.shape[1] - 1)]
+            ys = np.arange(v0, v1) // 2 - yo
+            xs = np.arange(u0, u1) // 2 - xo
+            lab_w = lab[np.clip(ys, 0, lab.shape[0] - 1)][:, np.clip(xs, 0, lab.shape[1] - 1)]
             other = ((lab_w != k) & (lab_w != 0)).astype(np.uint8)
             if other.any():
                 other = cv2.dilate(other, _K3, iterations=3)

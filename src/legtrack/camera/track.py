@@ -73,6 +73,25 @@ class CameraParams:
         small area would put it far behind the leg (measured: +45 cm for a hip 30 %
         hidden while the knee was still missing). Default 0.85 (a marker 8.5 % farther
         than the median of the others); 0 disables.
+    search_window : bool
+        Track the markers in one window around their predicted positions instead of
+        searching the whole frame, when every marker was found in the previous frame and
+        has a tracked depth. The window covers each marker's continuity gate plus the
+        largest blob the size and shape tests accept; the frame's threshold still comes
+        from the whole frame. A frame is searched whole again when the window's best
+        hypothesis misses a marker or costs more than ``explained_missing_cost -
+        ambiguity_margin`` (then a blob outside the window could have changed the
+        answer), so the result equals a whole-frame search (only ``n_blobs`` counts the
+        window's candidates). Default True.
+    full_search_every_frames : int
+        The whole frame is searched at least once in this many frames (nothing new is
+        missed for long). Default 15 (twice a second at 30 frames/s).
+    window_margin_px : float
+        Added around each marker's gate, pixels (the detector's measurement margin and the
+        window's interior band). Default 24.
+    max_window_fraction : float
+        A window larger than this fraction of the frame is not worth it: the whole frame
+        is searched. Default 0.6.
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -91,6 +110,10 @@ class CameraParams:
     blur_min_speed_frac: float = 0.3
     area_sigma_per_elongation: float = 0.1
     return_min_area_ratio: float = 0.85
+    search_window: bool = True
+    full_search_every_frames: int = 15
+    window_margin_px: float = 24.0
+    max_window_fraction: float = 0.6
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -189,6 +212,10 @@ class CameraTracker:
         self._n_missing = [0] * 3
         self._R = None  # segment -> R_camera_segment from the last frame
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
+        self._since_full = 0  # frames since the last whole-frame search
+        #: Frames searched in a window, and windowed frames searched whole again (diagnostics).
+        self.n_window_frames = 0
+        self.n_window_retries = 0
 
     # -- state ----------------------------------------------------------------------------
     def get_state(self) -> dict:
@@ -196,7 +223,7 @@ class CameraTracker:
         import copy
         return copy.deepcopy({"last_uv": self._last_uv, "vel": self._vel, "acc": self._acc,
                               "last_t": self._last_t, "n_missing": self._n_missing, "R": self._R,
-                              "plateau_ref": self._plateau_ref,
+                              "plateau_ref": self._plateau_ref, "since_full": self._since_full,
                               "depth": self.depth.get_state()})
 
     def set_state(self, state: dict) -> None:
@@ -206,6 +233,7 @@ class CameraTracker:
         self._last_uv, self._vel, self._acc = s["last_uv"], s["vel"], s["acc"]
         self._last_t, self._n_missing, self._R = s["last_t"], s["n_missing"], s["R"]
         self._plateau_ref = s["plateau_ref"]
+        self._since_full = s.get("since_full", 0)
         self.depth.set_state(s["depth"])
 
     # -- 2D prediction ------------------------------------------------------------------
@@ -262,6 +290,49 @@ class CameraTracker:
                 if self._n_missing[m] > self.params.identify.max_missing_frames:
                     self._last_uv[m] = None
 
+    def search_window(self, preds) -> tuple | None:
+        """The window ``(u0, v0, u1, v1)`` (pixels) to search given the predictions, or None
+        when the whole frame must be searched (see ``CameraParams.search_window``)."""
+        p = self.params
+        if not p.search_window or self._since_full + 1 >= p.full_search_every_frames:
+            return None
+        W, H = self.cam.width_px, self.cam.height_px
+        ip = p.identify
+        lo = np.full(2, np.inf)
+        hi = np.full(2, -np.inf)
+        k_gate = float(np.sqrt(ip.missing_cost))
+        for pr in preds:
+            if pr.uv_px is None or pr.n_missing != 0 or pr.area_px is None or not np.all(np.isfinite(pr.uv_px)):
+                return None
+            sig = ip.gate_px + ip.gate_speed_frac * pr.speed_px + ip.gate_accel_frac * pr.accel_px
+            side = float(np.sqrt(max(pr.area_px, 1.0)))
+            # a candidate's centroid lies within the gate; its pixels (the largest, most
+            # elongated blob the size and shape tests accept) within ~1.5 sides + the blur
+            r = k_gate * sig + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
+            lo = np.minimum(lo, pr.uv_px - r)
+            hi = np.maximum(hi, pr.uv_px + r)
+        u0, v0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
+        u1, v1 = min(int(np.ceil(hi[0])) + 1, W), min(int(np.ceil(hi[1])) + 1, H)
+        if u1 <= u0 or v1 <= v0 or (u1 - u0) * (v1 - v0) > p.max_window_fraction * W * H:
+            return None
+        return u0, v0, u1, v1
+
+    def _detect_and_assign(self, frame_bgr: np.ndarray, preds):
+        """Blobs and their assignment: in the predicted window when that gives the whole-frame
+        answer (see ``CameraParams.search_window``), else from the whole frame."""
+        win = self.search_window(preds)
+        if win is not None:
+            blobs = self.detector.detect(frame_bgr, win)
+            asg = self.identifier.assign(blobs, preds)
+            ip = self.params.identify
+            if min(asg.blob) >= 0 and asg.cost + ip.ambiguity_margin < ip.explained_missing_cost:
+                self._since_full += 1
+                self.n_window_frames += 1
+                return asg
+            self.n_window_retries += 1
+        self._since_full = 0
+        return self.identifier.assign(self.detector.detect(frame_bgr), preds)
+
     @staticmethod
     def _along_motion(cov_px2: np.ndarray, vel: np.ndarray, min_cos: float = 0.7) -> bool:
         """The blob's long axis is along the image velocity (|cos| >= ``min_cos``)."""
@@ -273,9 +344,8 @@ class CameraTracker:
     def process(self, frame_bgr: np.ndarray, t_s: float) -> FrameResult:
         """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s)."""
         p = self.params
-        blobs = self.detector.detect(frame_bgr)
         preds = self._predictions(t_s)
-        asg = self.identifier.assign(blobs, preds)
+        asg = self._detect_and_assign(frame_bgr, preds)
         cand = asg.candidates
         idx = np.array(asg.blob)
         ok = idx >= 0
@@ -560,7 +630,8 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
-    it = iter_video_frames(session, expected)
+    from ..io.video import READ_AHEAD_FRAMES
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)  # decoding overlaps tracking
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")

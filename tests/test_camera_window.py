@@ -1,0 +1,78 @@
+"""Tracking in a window around the predicted markers equals the whole-frame search."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from legtrack.camera.detect import MarkerDetector, _hist_threshold
+from legtrack.camera.track import CameraParams, CameraTracker, iter_video_frames
+from legtrack.io import read_session
+
+SESSIONS = {
+    # the hand hides hip and knee, blur, lighting drift, vignetting (lab preset)
+    "lab_occlusions": dict(scenario="walk", duration_s=6.0, realism="lab", seed=1, static_s=1.5),
+    # a green object in the background and dropout bursts
+    "distractor": dict(scenario="walk", duration_s=5.0, realism="clean", seed=4, distractor=True, dropouts=True,
+                       dropout_rate_hz=0.6, static_s=1.0),
+    # fast running in front of a cluttered wall, with the distractor
+    "fast_run_textured": dict(scenario="run", duration_s=4.0, realism="lab", seed=2, static_s=1.0, distractor=True,
+                              background="textured"),
+}
+
+
+def _frames(path):
+    s = read_session(path)
+    return s, [f for _, f in iter_video_frames(s, len(s.frame_times_s))]
+
+
+@pytest.mark.parametrize("name", sorted(SESSIONS))
+def test_windowed_tracker_equals_the_whole_frame_search(name, shared_dir, simulated):
+    s, frames = _frames(simulated(**SESSIONS[name]))
+    cfg = s.config
+    runs = {}
+    for window in (False, True):
+        tr = CameraTracker(cfg.camera, cfg.markers, cfg.subject, CameraParams(search_window=window))
+        runs[window] = [tr.process(f, t) for f, t in zip(frames, s.frame_times_s)]
+        if window:
+            # most frames were searched in a window, and some were searched whole again
+            assert tr.n_window_frames > 0.3 * len(frames), (tr.n_window_frames, len(frames))
+    full, win = runs[False], runs[True]
+    n_missing = 0
+    for a, b in zip(full, win):
+        assert a.status == b.status                               # same identities / same missing frames
+        assert a.blob_of_marker.count(-1) == b.blob_of_marker.count(-1)
+        np.testing.assert_array_equal(np.isnan(a.uv_px), np.isnan(b.uv_px))
+        np.testing.assert_allclose(b.uv_px, a.uv_px, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(b.p_camera_joints_m, a.p_camera_joints_m, atol=1e-9, rtol=0)
+        n_missing += a.status.count("ok") < 3
+    assert n_missing > 0        # the sessions do lose markers (the comparison covers re-acquisition)
+
+
+def test_frame_threshold_from_block_means_is_exact(shared_dir, simulated):
+    """The threshold of a windowed search (from 2x2 means of every 4th pixel) equals the one of
+    the whole-frame search (from the half-resolution frame), to the grey level."""
+    s, frames = _frames(simulated(**SESSIONS["fast_run_textured"]))
+    det = MarkerDetector()
+    for f in frames[::7]:
+        H, W = f.shape[:2]
+        small = cv2.resize(f, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        ds = cv2.transform(small, det._m)
+        assert det.threshold(f) == _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), det.params)
+
+
+def test_a_window_finds_the_blobs_inside_it_and_nothing_cut_by_its_edge():
+    from legtrack.camera.synth import render
+    squares = [(200.3, 150.6, 14.0, 0.0), (330.8, 260.2, 14.0, 0.3), (450.1, 380.7, 14.0, 0.0)]
+    frame = render((480, 640), squares)
+    det = MarkerDetector()
+    full = det.detect(frame)
+    assert len(full) >= 3
+    u, v = full.u_px[0], full.v_px[0]
+    inside = det.detect(frame, (int(u) - 60, int(v) - 60, int(u) + 60, int(v) + 60))
+    k = int(np.argmin(np.hypot(inside.u_px - u, inside.v_px - v)))
+    assert abs(inside.u_px[k] - u) < 1e-9 and abs(inside.v_px[k] - v) < 1e-9
+    assert inside.area_px[k] == full.area_px[0]
+    # a window whose edge cuts the blob leaves it out
+    cut = det.detect(frame, (int(u) - 60, int(v) - 60, int(u), int(v) + 60))
+    assert not np.any(np.hypot(cut.u_px - u, cut.v_px - v) < 3)
