@@ -4,7 +4,9 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+# numba's compiled kernels: one folder per environment (legtrack's own default for this venv),
+# filled once by `legtrack warmup` at install, so no later command compiles anything.
+export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/var/cache/legtrack-numba
 export MPLBACKEND := Agg
 
 .PHONY: demo test bench install clean
@@ -13,6 +15,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e ".[test,bench]"
+	$(BIN)/legtrack warmup
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -20,7 +20,8 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay", "demo")
+COMMANDS = ("simulate", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay", "demo",
+            "warmup")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,6 +50,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        from .warmup import ensure_warm
+        ensure_warm(args.command)   # numba's compilation: once per environment, and said
         code = args.func(args)
         return int(code or 0)
     except LegtrackError as e:

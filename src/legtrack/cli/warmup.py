@@ -1,0 +1,146 @@
+"""``legtrack warmup [--force] [--quiet]``: compile the numerical kernels once for this environment.
+
+legtrack's inner loops (IMU orientation, the EKF, the marker measurement) are numba
+kernels compiled on first use and cached on disk (``NUMBA_CACHE_DIR``; by default
+``<environment>/var/cache/legtrack-numba``, see :mod:`legtrack`). Compiling them all takes
+about half a minute to a minute; ``make install`` runs this command so that no later
+command pays it. A command that needs the kernels and finds them not compiled for this
+environment (another install, a new legtrack or numba version, a cleared cache) prints one
+line saying so on stderr and compiles them first, with a progress line per step.
+
+How: a 2-second simulated running session (video included) is tracked in every mode with
+both presets and its IMU recordings run through every orientation method, so exactly the
+kernel signatures the commands use are compiled and cached. A stamp in the cache folder
+records the versions and sources it was made for.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+#: Commands that run numba kernels (the check before them is a file read).
+NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate", "evaluate")
+#: Modules holding numba kernels (their sources key the stamp).
+KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
+                  "legtrack.imu.madgwick", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
+STAMP_NAME = "legtrack-warmup.json"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("warmup", help="compile the numerical kernels once for this environment",
+                              description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p.add_argument("--force", action="store_true", help="compile again even when the stamp says it was done")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    done = warm(force=args.force, log=None if args.quiet else _log)
+    if not args.quiet and not done:
+        _log("numba kernels already compiled for this environment (legtrack warmup --force compiles again)")
+    return 0
+
+
+def _log(msg: str) -> None:
+    print(f"legtrack: {msg}", file=sys.stderr, flush=True)
+
+
+def _cache_dir() -> Path | None:
+    import legtrack  # noqa: F401 - sets the default NUMBA_CACHE_DIR
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    return Path(d) if d else None
+
+
+def stamp_key() -> str:
+    """Hash of what the compiled kernels depend on: Python, numba, NumPy, legtrack and the kernel sources."""
+    import importlib.util
+    import platform
+    from importlib.metadata import version
+
+    from .. import __version__
+    h = hashlib.sha256()   # (versions from the installed metadata: no numba import for the check)
+    h.update(f"{sys.version}|{platform.machine()}|{version('numba')}|{version('numpy')}|{__version__}".encode())
+    for mod in KERNEL_MODULES:
+        spec = importlib.util.find_spec(mod)
+        if spec is not None and spec.origin:   # numba's cache index is per source file path and content
+            h.update(spec.origin.encode() + Path(spec.origin).read_bytes())
+    return h.hexdigest()[:20]
+
+
+def is_warm() -> bool:
+    """The stamp in the cache folder matches this environment (kernels compiled)."""
+    d = _cache_dir()
+    if d is None:
+        return False
+    try:
+        return json.loads((d / STAMP_NAME).read_text()).get("key") == stamp_key()
+    except (OSError, ValueError):
+        return False
+
+
+def ensure_warm(command: str) -> None:
+    """Before a command that needs the kernels: compile them (visibly) if this environment has not."""
+    if command in NEEDS_KERNELS and not os.environ.get("LEGTRACK_NO_WARMUP") and not is_warm():
+        _log("first run in this environment: compiling the numerical kernels once "
+             "(about a minute; `legtrack warmup` does it ahead of time)")
+        warm(force=True, log=_log)
+
+
+def warm(force: bool = False, log=None) -> bool:
+    """Compile (or load) every kernel the commands use; write the stamp. False if already warm."""
+    if not force and is_warm():
+        return False
+    import tempfile
+    import warnings
+
+    say = log or (lambda msg: None)
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        steps = _steps(Path(tmp))
+        for k, (what, fn) in enumerate(steps, 1):
+            t0 = time.perf_counter()
+            say(f"compiling kernels {k}/{len(steps)}: {what}...")
+            fn()
+            say(f"compiling kernels {k}/{len(steps)}: {what} done in {time.perf_counter() - t0:.1f} s")
+    d = _cache_dir()
+    if d is not None:
+        from ..io.csvio import atomic_write_text
+        d.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(d / STAMP_NAME, json.dumps({"key": stamp_key(), "compiled_s": round(
+            time.perf_counter() - t_start, 1)}) + "\n")
+    say(f"numba kernels ready in {time.perf_counter() - t_start:.1f} s (cache: {d})")
+    return True
+
+
+def _steps(tmp: Path):
+    """The warm-up steps: ``(description, callable)``."""
+    state = {}
+
+    def simulate():
+        from ..simulate import simulate_session
+        state["session"] = simulate_session(tmp / "session", scenario="run", seed=0, duration_s=2.0, realism="lab",
+                                            static_s=1.0, render_video=True)
+
+    def track(preset):
+        def go():
+            from ..pipeline import track as run_track
+            run_track(state["session"], tmp / f"results_{preset}", modes=("imu", "camera", "fusion"), preset=preset,
+                      progress=False)
+        return go
+
+    def orientation():
+        from ..imu import DEFAULT_FIELD_NED_UT, estimate_orientation
+        from ..io import read_session
+        rec = read_session(state["session"], load_reference=False).imu["thigh"]
+        for method in ("ekf", "gd", "madgwick"):
+            for bias, gate in (("rest", "default"), ("none", None)):
+                estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, DEFAULT_FIELD_NED_UT,
+                                     9.81, method=method, gyro_bias=bias, mag_gate=gate)
+
+    return [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
+            ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation)]

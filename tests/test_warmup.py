@@ -1,0 +1,52 @@
+"""numba's compilation paid once: every kernel cached, the warm-up stamp, the visible first run."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "legtrack"
+
+
+def test_every_numba_kernel_is_cached_on_disk():
+    found = 0
+    for f in SRC.rglob("*.py"):
+        for m in re.finditer(r"@(?:numba\.)?n?jit\b(\([^)]*\))?", f.read_text()):
+            found += 1
+            assert m.group(1) and "cache=True" in m.group(1), f"{f}: {m.group(0)} compiles on every run (cache=True)"
+    assert found >= 10
+
+
+def test_the_kernel_modules_list_is_complete():
+    from legtrack.cli.warmup import KERNEL_MODULES
+    with_njit = sorted("legtrack." + ".".join(f.relative_to(SRC).with_suffix("").parts)
+                       for f in SRC.rglob("*.py") if "@njit" in f.read_text() or "@numba.njit" in f.read_text())
+    assert with_njit == sorted(KERNEL_MODULES)
+
+
+def test_stamp_decides_and_first_run_says_so(tmp_path, monkeypatch, capsys):
+    from legtrack.cli import warmup
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not warmup.is_warm()
+    calls = []
+    monkeypatch.setattr(warmup, "warm", lambda force=False, log=None: calls.append(force))
+    warmup.ensure_warm("simulate")            # needs no kernel: no check, no message
+    assert calls == [] and capsys.readouterr().err == ""
+    warmup.ensure_warm("track")
+    assert calls == [True]
+    assert "first run in this environment: compiling the numerical kernels" in capsys.readouterr().err
+    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key()}))
+    assert warmup.is_warm()
+    warmup.ensure_warm("track")
+    assert calls == [True]
+    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": "another environment"}))
+    assert not warmup.is_warm()
+
+
+def test_warmup_command_when_warm(tmp_path, monkeypatch, capsys):
+    from legtrack.cli import warmup
+    from legtrack.cli.main import main
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key()}))
+    assert main(["warmup"]) == 0
+    assert "already compiled for this environment" in capsys.readouterr().err
