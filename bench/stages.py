@@ -1,6 +1,6 @@
 """Speed of each stage of the pipeline, and of the whole pipeline.
 
-1. Video decoding, frames/s: ``cv2.VideoCapture`` reading every frame of a simulated
+1. Video decoding, frames/s: ``legtrack.io.video.VideoReader`` reading every frame of a simulated
    session's video.
 2. Marker detection + identification, frames/s: ``legtrack.camera.CameraTracker.process``
    on frames decoded into memory first (decoding excluded).
@@ -9,6 +9,12 @@
    at 30 Hz, the camera measurements synthesised from the simulator's truth (no video).
 5. End to end: ``legtrack.pipeline.track`` on a 60 s session including video decoding;
    the real-time factor is session duration / wall time.
+6. On a 34 s lab walk in front of a textured wall (``--background textured``, a cluttered
+   lab drawn per seed: real walls are not plain): decode alone with one and two FFmpeg
+   threads (the physical ceiling), the camera stage including decoding
+   (``track_camera``: windowed tracking, decoding on a reader thread) beside the
+   whole-frame search of every frame, and ``legtrack track`` (all three modes) run as a
+   process, x real time.
 
 Run alone: ``.venv/bin/python bench/stages.py [--quick]``.
 """
@@ -27,6 +33,8 @@ import numpy as np  # noqa: E402
 FUSION_TARGET_SPS = 100_000.0
 DETECTION_TARGET_FPS = 400.0
 E2E_TARGET_RTF = 20.0
+CAMERA_STAGE_TARGET_FPS = 600.0
+TRACK_PROCESS_TARGET_RTF = 30.0
 
 
 def _sizes(quick: bool) -> dict:
@@ -41,37 +49,30 @@ def _video_path(session_dir: Path) -> Path:
     return session_dir / cfg.camera.file
 
 
-def _decode_all(path: Path, keep: int = 0, start: int = 0) -> tuple[int, list]:
-    """Read every frame; keep frames ``start .. start + keep - 1`` in memory. Returns (count, kept)."""
-    import cv2
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise RuntimeError(f"OpenCV cannot open {path}")
+def _decode_all(path: Path, keep: int = 0, start: int = 0, threads: int | None = None) -> tuple[int, list]:
+    """Read every frame; keep frames ``start .. start + keep - 1`` in memory. Returns (count, kept).
+
+    ``threads``: FFmpeg decoding threads (None: OpenCV's default)."""
+    from legtrack.io.video import VideoReader
     n, kept = 0, []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        if start <= n < start + keep:
-            kept.append(frame)
-        n += 1
-    cap.release()
+    with VideoReader(path, decode_threads=threads) as video:
+        for i, frame in video.frames():
+            if start <= i < start + keep:
+                kept.append(frame)
+            n += 1
     return n, kept
 
 
 def bench_decode(section: dict, session_dir: Path, sz: dict) -> None:
+    from legtrack.io.video import video_info
     path = _video_path(session_dir)
     n, _ = _decode_all(path)
     tm = common.time_call(lambda: _decode_all(path), repeats=sz["repeats"], warmup=0)
     fps = n / tm["median_s"]
-    import cv2
-    cap = cv2.VideoCapture(str(path))
-    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC))
-    cap.release()
-    codec = "".join(chr((fourcc >> (8 * i)) & 0xFF) for i in range(4)).strip("\x00") or "?"
-    section["figures"]["decode_fps"] = common.figure(fps, "frames/s", "video decode (cv2.VideoCapture)", tm,
-                                                     frames=n, size=f"{w}x{h}", codec=codec)
+    info = video_info(path)
+    section["figures"]["decode_fps"] = common.figure(fps, "frames/s", "video decode (legtrack.io.video)", tm,
+                                                     frames=n, size=f"{info.width_px}x{info.height_px}",
+                                                     codec=info.codec)
 
 
 def _tracker(session_dir: Path):
@@ -239,6 +240,59 @@ def bench_e2e(section: dict, session_dir: Path, workdir: Path, sz: dict) -> None
                                 + ", ".join(f"{k} {v:.2f} s" for k, v in parts.items()))
 
 
+def bench_camera_stage(section: dict, session_dir: Path, workdir: Path, sz: dict) -> None:
+    """Decode ceiling (1 and 2 threads), camera stage with decoding, ``legtrack track`` as a process."""
+    import os
+    import subprocess
+    from legtrack.camera import track_camera
+    from legtrack.camera.track import CameraParams
+    from legtrack.cli.warmup import warm
+    from legtrack.io import read_session
+    warm()  # the process runs below find the kernels compiled (the first-run cost is not a figure)
+    path = _video_path(session_dir)
+    s = read_session(session_dir, load_reference=False)
+    n = len(s.frame_times_s)
+    duration = float(s.imu["thigh"].time_s[-1] - s.imu["thigh"].time_s[0])
+    reps = 3 if sz["repeats"] >= 5 else 1
+    dec = common.time_interleaved({k: (lambda k=k: _decode_all(path, threads=k)) for k in (1, 2)},
+                                  repeats=reps, warmup=0)
+    for k in (1, 2):
+        section["figures"][f"textured/decode_{k}thread_fps"] = common.figure(
+            n / dec[k]["median_s"], "frames/s", f"textured walk: decode alone, {k} FFmpeg thread{'s' * (k > 1)}",
+            dec[k], frames=n)
+    tm = common.time_call(lambda: track_camera(s), repeats=reps, warmup=1)
+    fps = n / tm["median_s"]
+    section["figures"]["textured/camera_stage_fps"] = common.figure(
+        fps, "frames/s", "textured walk: camera stage with decoding (track_camera: windows, reader thread)", tm,
+        frames=n)
+    section["targets"].append(target(f"camera stage >= {CAMERA_STAGE_TARGET_FPS:g} frames/s including decoding "
+                                     "(textured background)", fps, CAMERA_STAGE_TARGET_FPS, "frames/s"))
+    tw = common.time_call(lambda: track_camera(s, CameraParams(search_window=False)), repeats=1, warmup=0)
+    section["figures"]["textured/camera_stage_whole_frame_fps"] = common.figure(
+        n / tw["median_s"], "frames/s", "textured walk: same, whole-frame search in every frame", tw, frames=n)
+    state = {"k": 0, "timings": None}
+
+    def track_process():
+        state["k"] += 1
+        out = workdir / f"track_process_{state['k']}"
+        env = {**os.environ, "PYTHONPATH": str(common.ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        subprocess.run([sys.executable, "-m", "legtrack.cli.main", "track", str(session_dir), "--out", str(out),
+                        "--modes", "imu,camera,fusion", "--quiet"], check=True, env=env, capture_output=True)
+        import json
+        state["timings"] = json.loads((out / "run.json").read_text()).get("timings_s")
+
+    tp = common.time_call(track_process, repeats=reps, warmup=1 if reps > 1 else 0)
+    rtf = duration / tp["median_s"]
+    section["figures"]["textured/track_process_rtf"] = common.figure(
+        rtf, "x real time", "textured walk: `legtrack track` (imu, camera, fusion) as a process", tp,
+        duration_s=round(duration, 2))
+    section["targets"].append(target(f"`legtrack track` as a process >= {TRACK_PROCESS_TARGET_RTF:g}x real time "
+                                     "(textured walk)", rtf, TRACK_PROCESS_TARGET_RTF, "x"))
+    if state["timings"]:
+        section["notes"].append("textured walk, `legtrack track` process, stages of the last run (run.json): "
+                                + ", ".join(f"{k} {float(v):.2f} s" for k, v in state["timings"].items()))
+
+
 def run(quick: bool, workdir: Path) -> dict:
     section = new_section("stages", "1. Stages")
     sz = _sizes(quick)
@@ -264,6 +318,12 @@ def run(quick: bool, workdir: Path) -> dict:
             section, "e2e session", lambda: common.simulate(workdir, "walk", sz["e2e_s"], render_video=True))
         if e2e is not None:
             guarded(section, "end-to-end track (legtrack.pipeline.track)", lambda: bench_e2e(section, e2e, workdir, sz))
+    textured = guarded(section, "34 s lab walk, textured background (legtrack.simulate)",
+                       lambda: common.simulate(workdir, "walk", 2.0 if quick else 34.0, render_video=True, seed=7,
+                                               realism="lab", background="textured"))
+    if textured is not None:
+        guarded(section, "camera stage on a textured background", lambda: bench_camera_stage(
+            section, textured, workdir, sz))
     if "fusion_sps" not in section["figures"]:
         section["targets"].append(target(f"EKF fusion >= {FUSION_TARGET_SPS:,.0f} IMU samples/s (one core)",
                                          None, FUSION_TARGET_SPS, "samples/s"))
