@@ -137,8 +137,9 @@ class Blobs:
         """(n,) ratio of the larger to the smaller principal std (1 for a square)."""
         if len(self) == 0:
             return np.zeros(0)
-        ev = np.linalg.eigvalsh(self.cov_px2)
-        return np.sqrt(np.maximum(ev[:, 1], 1e-9) / np.maximum(ev[:, 0], 1e-9))
+        a, b, c = self.cov_px2[:, 0, 0], self.cov_px2[:, 0, 1], self.cov_px2[:, 1, 1]
+        m, r = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)     # eigenvalues m -+ r of [[a, b], [b, c]]
+        return np.sqrt(np.maximum(m + r, 1e-9) / np.maximum(m - r, 1e-9))
 
     @property
     def side_from_moments_px(self) -> np.ndarray:

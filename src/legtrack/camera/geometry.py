@@ -7,6 +7,8 @@ and a point at depth ``Z`` on it is ``Z * r``.
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -97,17 +99,19 @@ def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camer
     a line per segment; it is taken as zero (markers facing the camera). The marker offsets
     (mostly along z, i.e. along the optical axis) are insensitive to it to first order.
     """
-    x = np.asarray(x_camera, float)
-    x = x / np.linalg.norm(x)
+    # (3-vector arithmetic written out: this runs 4 times a frame, np.cross/norm cost ~10x more)
+    x0, x1, x2 = (float(c) for c in x_camera)
+    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / n, x1 / n, x2 / n
     s = 1.0 if (side == "right") == lateral_faces_camera else -1.0
-    z = np.array([0.0, 0.0, s]) - s * x[2] * x
-    nz = np.linalg.norm(z)
-    if nz < 1e-6:  # segment along the optical axis: any perpendicular will do
-        z = np.cross(x, [1.0, 0.0, 0.0])
-        nz = np.linalg.norm(z)
-    z /= nz
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
+    z0, z1, z2 = -s * x2 * x0, -s * x2 * x1, s - s * x2 * x2
+    nz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+    if nz < 1e-6:  # segment along the optical axis: any perpendicular will do (x cross [1, 0, 0])
+        z0, z1, z2 = 0.0, x2, -x1
+        nz = math.sqrt(z1 * z1 + z2 * z2)
+    z0, z1, z2 = z0 / nz, z1 / nz, z2 / nz
+    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, side: str,
@@ -134,7 +138,8 @@ def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, 
     seg_pairs = {"thigh": (0, 1), "shank": (1, 2)}
     for _ in range(iterations):
         for seg, (a, b) in seg_pairs.items():
-            if np.all(np.isfinite(pj[a])) and np.all(np.isfinite(pj[b])) and np.linalg.norm(pj[a] - pj[b]) > 1e-6:
+            d = pj[a] - pj[b]
+            if np.isfinite(d).all() and float(d @ d) > 1e-12:
                 R[seg] = segment_rotation_camera(pj[a] - pj[b], side, lateral_faces_camera)
         if R["thigh"] is None and R["shank"] is not None:
             R["thigh"] = R["shank"]
