@@ -37,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -321,6 +322,29 @@ class DepthFilter:
         return max(v) if v else 0.0
 
     def _solve(self, x_prior, P_prior, rays, z_area, ok):
+        """The iterated-EKF update with the visible markers' measurements (compiled kernel)."""
+        kinds, zs, Rs = [], [], []
+        for k, (i, j) in enumerate(((0, 1), (1, 2))):
+            if ok[i] and ok[j]:
+                kinds.append(k)
+                zs.append(self.D[k])
+                Rs.append(self.p.distance_sigma_m ** 2)
+        for i in range(3):
+            if ok[i]:
+                kinds.append(2 + i)
+                zs.append(z_area[i])
+                Rs.append((0.5 * self._area_sigma[i] * z_area[i]) ** 2)
+        if not kinds:
+            return None
+        z = np.array(zs)
+        xi, P, y0, S0, R, h_post, chi2 = _solve_kernel(
+            np.ascontiguousarray(x_prior, float), np.ascontiguousarray(P_prior, float),
+            np.ascontiguousarray(np.nan_to_num(rays), float), z, np.array(Rs), np.array(kinds, np.int64),
+            int(self.p.iterations))
+        return xi, P, y0, S0, tuple(_KINDS[k] for k in kinds), z, R, h_post, float(chi2)
+
+    def _solve_reference(self, x_prior, P_prior, rays, z_area, ok):
+        """NumPy version of :meth:`_solve` (readable; the tests compare the two)."""
         kinds, zs, Rs = [], [], []
         for k, (i, j) in enumerate(((0, 1), (1, 2))):
             if ok[i] and ok[j]:
@@ -389,3 +413,66 @@ def distance_model_depths(rays: np.ndarray, pair_distance_m) -> np.ndarray:
     z[2] = zs
     z[1] = np.nanmean([zt, zs]) if np.isfinite([zt, zs]).any() else np.nan
     return z
+
+
+# ----------------------------------------------------------------------------------------
+# The update's iterated-EKF solve, compiled (DepthFilter._solve_reference is the NumPy one).
+# ----------------------------------------------------------------------------------------
+
+_KINDS = ("d_hk", "d_ka", "a_hip", "a_knee", "a_ankle")
+
+
+@njit(cache=True)
+def _h_and_H(x, rays, kinds):
+    """Measurement function and Jacobian; ``kinds`` codes index :data:`_KINDS`."""
+    nm = kinds.shape[0]
+    h = np.empty(nm)
+    H = np.zeros((nm, x.shape[0]))
+    g = np.exp(-0.5 * x[6])
+    for m in range(nm):
+        kd = kinds[m]
+        if kd < 2:
+            i = kd
+            j = kd + 1
+            k = 7 + kd
+            e = np.exp(-x[k])  # the true distance is D exp(b): compare |.| exp(-b) with D
+            d0 = x[i] * rays[i, 0] - x[j] * rays[j, 0]
+            d1 = x[i] * rays[i, 1] - x[j] * rays[j, 1]
+            d2 = x[i] * rays[i, 2] - x[j] * rays[j, 2]
+            n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            h[m] = n * e
+            H[m, i] = e * (d0 * rays[i, 0] + d1 * rays[i, 1] + d2 * rays[i, 2]) / n
+            H[m, j] = -e * (d0 * rays[j, 0] + d1 * rays[j, 1] + d2 * rays[j, 2]) / n
+            H[m, k] = -n * e
+        else:  # area depth Z / sqrt(s)
+            i = kd - 2
+            h[m] = x[i] * g
+            H[m, i] = g
+            H[m, 6] = -0.5 * x[i] * g
+    return h, H
+
+
+@njit(cache=True)
+def _solve_kernel(x_prior, P_prior, rays, z, Rdiag, kinds, iterations):
+    nx = x_prior.shape[0]
+    R = np.diag(Rdiag)
+    xi = x_prior.copy()
+    K = np.zeros((nx, z.shape[0]))
+    H = np.zeros((z.shape[0], nx))
+    for _ in range(max(1, iterations)):
+        h, H = _h_and_H(xi, rays, kinds)
+        HP = H @ P_prior
+        S = HP @ H.T + R
+        K = np.linalg.solve(S, HP).T
+        xi = x_prior + K @ (z - h - H @ (x_prior - xi))  # iterated EKF (Gauss-Newton) step
+    h0, H0 = _h_and_H(x_prior, rays, kinds)
+    y0 = z - h0
+    S0 = H0 @ P_prior @ H0.T + R
+    IKH = np.eye(nx) - K @ H
+    P = IKH @ P_prior @ IKH.T + K @ R @ K.T  # Joseph form
+    h_post, _ = _h_and_H(xi, rays, kinds)
+    dx = xi - x_prior
+    rcond = 2.220446049250313e-16 * nx  # numpy's default
+    sol = np.ascontiguousarray(np.linalg.lstsq(P_prior, dx.reshape(-1, 1), rcond=rcond)[0][:, 0])
+    chi2 = np.sum((z - h_post) ** 2 / Rdiag) + dx @ sol
+    return xi, P, y0, S0, R, h_post, chi2
