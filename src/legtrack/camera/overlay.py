@@ -141,7 +141,8 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
         raise InputError(str(out_file), "", "could not open a video writer (mp4v) for this file")
     ok = False
     try:
-        it = iter_video_frames(session, expected)
+        from ..io.video import READ_AHEAD_FRAMES
+        it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)
         if progress:
             from tqdm import tqdm
             it = tqdm(it, total=expected, desc="overlay", unit="frame")

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 #: Commands that run numba kernels (the check before them is a file read).
-NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate", "evaluate")
+NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate")
 #: Modules holding numba kernels (their sources key the stamp).
 KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
                   "legtrack.imu.madgwick", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
