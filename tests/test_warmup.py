@@ -27,18 +27,18 @@ def test_the_kernel_modules_list_is_complete():
 def test_stamp_decides_and_first_run_says_so(tmp_path, monkeypatch, capsys):
     from legtrack.cli import warmup
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("LEGTRACK_NO_WARMUP", raising=False)
     assert not warmup.is_warm()
-    calls = []
-    monkeypatch.setattr(warmup, "warm", lambda force=False, log=None: calls.append(force))
     warmup.ensure_warm("simulate")            # needs no kernel: no check, no message
-    assert calls == [] and capsys.readouterr().err == ""
-    warmup.ensure_warm("track")
-    assert calls == [True]
-    assert "first run in this environment: compiling the numerical kernels" in capsys.readouterr().err
+    assert capsys.readouterr().err == ""
+    warmup.ensure_warm("track")               # empty cache: the compile minute is announced
+    assert "first run in this environment: numba compiles the numerical kernels" in capsys.readouterr().err
+    (tmp_path / "legtrack_x").mkdir()
+    (tmp_path / "legtrack_x" / "k.nbi").write_bytes(b"")
+    warmup.ensure_warm("track")               # kernels in the cache: silent
+    assert capsys.readouterr().err == ""
     (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key()}))
     assert warmup.is_warm()
-    warmup.ensure_warm("track")
-    assert calls == [True]
     (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": "another environment"}))
     assert not warmup.is_warm()
 

@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         return 2
     try:
         from .warmup import ensure_warm
-        ensure_warm(args.command)   # numba's compilation: once per environment, and said
+        ensure_warm(args.command)   # numba's first compilation is announced, not silent
         code = args.func(args)
         return int(code or 0)
     except LegtrackError as e:

@@ -4,9 +4,9 @@ legtrack's inner loops (IMU orientation, the EKF, the marker measurement) are nu
 kernels compiled on first use and cached on disk (``NUMBA_CACHE_DIR``; by default
 ``<environment>/var/cache/legtrack-numba``, see :mod:`legtrack`). Compiling them all takes
 about half a minute to a minute; ``make install`` runs this command so that no later
-command pays it. A command that needs the kernels and finds them not compiled for this
-environment (another install, a new legtrack or numba version, a cleared cache) prints one
-line saying so on stderr and compiles them first, with a progress line per step.
+command pays it. A command that needs the kernels and finds the cache empty (another
+install, a cleared cache) prints one line on stderr saying that it compiles them as it
+goes, instead of a silent minute.
 
 How: a 2-second simulated running session (video included) is tracked in every mode with
 both presets and its IMU recordings run through every orientation method, so exactly the
@@ -82,12 +82,25 @@ def is_warm() -> bool:
         return False
 
 
+def _cache_is_empty() -> bool:
+    """No compiled kernel of any kind in the cache folder yet (numba index files ``*.nbi``)."""
+    d = _cache_dir()
+    if d is None or not d.is_dir():
+        return True
+    return next(d.rglob("*.nbi"), None) is None
+
+
 def ensure_warm(command: str) -> None:
-    """Before a command that needs the kernels: compile them (visibly) if this environment has not."""
-    if command in NEEDS_KERNELS and not os.environ.get("LEGTRACK_NO_WARMUP") and not is_warm():
-        _log("first run in this environment: compiling the numerical kernels once "
-             "(about a minute; `legtrack warmup` does it ahead of time)")
-        warm(force=True, log=_log)
+    """Before a command that needs the kernels: say so on stderr when they will be compiled now.
+
+    Nothing is compiled here: the command compiles (and caches) the kernels it uses as it
+    first calls them; this line only keeps that minute from being silent. It is printed when
+    the warm-up stamp does not match and the cache folder holds no compiled kernel at all.
+    """
+    if command in NEEDS_KERNELS and not os.environ.get("LEGTRACK_NO_WARMUP") and not is_warm() \
+            and _cache_is_empty():
+        _log("first run in this environment: numba compiles the numerical kernels as they are first used "
+             "(about a minute, once; `legtrack warmup` does it ahead of time)")
 
 
 def warm(force: bool = False, log=None) -> bool:
