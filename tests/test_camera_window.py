@@ -76,3 +76,22 @@ def test_a_window_finds_the_blobs_inside_it_and_nothing_cut_by_its_edge():
     # a window whose edge cuts the blob leaves it out
     cut = det.detect(frame, (int(u) - 60, int(v) - 60, int(u), int(v) + 60))
     assert not np.any(np.hypot(cut.u_px - u, cut.v_px - v) < 3)
+
+
+def test_compiled_blob_masks_equal_the_opencv_ones(shared_dir, simulated):
+    """The per-blob masks built in one numba call (chessboard distances) give exactly the blobs
+    of the OpenCV dilations (textured wall, distractor, blur)."""
+    from legtrack.camera import detect as D
+    s, frames = _frames(simulated(**SESSIONS["fast_run_textured"]))
+    compiled = MarkerDetector()
+    opencv = MarkerDetector()
+    opencv._use_numba = False          # the OpenCV/NumPy mask steps ...
+    opencv._measure = D._measure_window  # ... with the same measurement kernel
+    n = 0
+    for f in frames[::3]:
+        a, b = compiled.detect(f), opencv.detect(f)
+        assert len(a) == len(b)
+        n += len(a)
+        for name in ("u_px", "v_px", "area_px", "n_thresholded_px", "contrast_dn", "noise_dn", "cov_px2", "bbox"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert n > 40

@@ -510,6 +510,83 @@ def _block_means_4(frame):
     return out
 
 
+@njit(cache=True)
+def _chessboard_distance(mask, cap):
+    """Chessboard (L-infinity) distance of every pixel to the nearest True of ``mask`` within the
+    window, capped at ``cap + 1``: ``dist <= n`` is ``cv2.dilate(mask, 3x3, iterations=n)``."""
+    h, w = mask.shape
+    far = cap + 1
+    d = np.empty((h, w), np.int32)
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                d[y, x] = 0
+                continue
+            v = far
+            if y > 0:
+                v = min(v, d[y - 1, x] + 1)
+                if x > 0:
+                    v = min(v, d[y - 1, x - 1] + 1)
+                if x < w - 1:
+                    v = min(v, d[y - 1, x + 1] + 1)
+            if x > 0:
+                v = min(v, d[y, x - 1] + 1)
+            d[y, x] = v
+    for y in range(h - 1, -1, -1):
+        for x in range(w - 1, -1, -1):
+            v = d[y, x]
+            if y < h - 1:
+                v = min(v, d[y + 1, x] + 1)
+                if x > 0:
+                    v = min(v, d[y + 1, x - 1] + 1)
+                if x < w - 1:
+                    v = min(v, d[y + 1, x + 1] + 1)
+            if x < w - 1:
+                v = min(v, d[y, x + 1] + 1)
+            d[y, x] = v
+    return d
+
+
+@njit(cache=True)
+def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap):
+    """One blob's masks and measurement in its window (the compiled form of the NumPy/OpenCV
+    steps in :meth:`MarkerDetector.detect` with ``use_numba=False``; the same masks).
+
+    ``d8`` (h, w) uint8: colour difference in the window at ``(u0, v0)``; ``lab``: labels on
+    the half-resolution grid with origin ``(xo, yo)``; ``k``: this blob's label. Returns
+    :func:`_measure_window`'s 12 values; ``out[10] == -1`` when the blob has no pixel above
+    the threshold in its window.
+    """
+    h, w = d8.shape
+    lh, lw = lab.shape
+    lab_w = np.empty((h, w), np.int32)
+    for y in range(h):
+        ly = min(max((v0 + y) // 2 - yo, 0), lh - 1)
+        for x in range(w):
+            lx = min(max((u0 + x) // 2 - xo, 0), lw - 1)
+            lab_w[y, x] = lab[ly, lx]
+    other = (lab_w != k) & (lab_w != 0)
+    if other.any():
+        other = _chessboard_distance(other, 3) <= 3
+    mine = _chessboard_distance(lab_w == k, 2) <= 2
+    own = np.zeros((h, w), np.bool_)
+    n_own = 0
+    for y in range(h):
+        for x in range(w):
+            if mine[y, x] and not other[y, x] and float(d8[y, x]) > T:
+                own[y, x] = True
+                n_own += 1
+    if n_own == 0:
+        out = np.full(_NOUT, np.nan)
+        out[10] = -1.0
+        return out
+    dist = _chessboard_distance(own, grow + gap)
+    near = (dist <= grow + 2) & ~other
+    ring = (dist > grow + gap) & ~other
+    erode = 2 if n_own >= 64 else 1
+    return _measure_window(d8.astype(np.float64), ring, own, near, erode, grow)
+
+
 #: Half-resolution pixels a blob must keep from the edge of a search window (the closing,
 #: the measurement margin and the 3-pixel dilation of neighbouring blobs) to be measured
 #: exactly as in a whole-frame search.
@@ -532,6 +609,7 @@ class MarkerDetector:
         self.params = params
         self._m = difference_matrix(params.color)
         self._measure = _measure_window if use_numba else measure_window_reference
+        self._use_numba = use_numba
 
     def threshold(self, frame_bgr: np.ndarray) -> float:
         """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
@@ -619,6 +697,16 @@ class MarkerDetector:
             u1, v1 = min(W, 2 * (x0 + w) + M), min(H, 2 * (y0 + h) + M)
             win = frame_bgr[v0:v1, u0:u1]
             d = cv2.transform(win, self._m)
+            if self._use_numba:
+                res = _measure_blob(d, lab, int(k), int(u0), int(v0), int(xo), int(yo), float(T), int(p.grow_px),
+                                    int(p.ring_gap_px))
+                if res[10] == -1.0:
+                    continue
+                if res[10] != 1.0 or res[3] < p.min_plateau_dn or not (p.min_area_px <= res[2] <= p.max_area_px):
+                    continue
+                rows.append((res[0] + u0, res[1] + v0, res[2], res[11], res[3], res[4], res[5], res[6], res[7],
+                             res[8], u0, v0, u1, v1))
+                continue
             # half-resolution labels upsampled (nearest) to the window
             ys = np.arange(v0, v1) // 2 - yo
             xs = np.arange(u0, u1) // 2 - xo
