@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.video import VideoReader
 
 __all__ = ["IntrinsicsParams", "BoardViews", "IntrinsicsResult", "detect_board_views", "view_descriptors",
            "select_views", "calibrate_intrinsics", "calibrate_intrinsics_from_views", "image_coverage"]
@@ -172,8 +173,6 @@ def detect_board_views(video, params: IntrinsicsParams = IntrinsicsParams()) -> 
     BoardViews
     """
     import cv2
-
-    from ..io.video import VideoReader
     pattern = (params.cols, params.rows)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3)

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import InputError, UsageError
 from ..io.model import Session
 from ..io.results import read_joints_csv
+from ..io.video import READ_AHEAD_FRAMES
 from . import geometry as geo
 from .identify import MARKERS
 from .track import CameraParams, CameraTracker, iter_video_frames, read_detections_csv
@@ -140,7 +141,6 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
         raise InputError(str(out_file), "", "could not open a video writer (mp4v) for this file")
     ok = False
     try:
-        from ..io.video import READ_AHEAD_FRAMES
         it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)
         if progress:
             from tqdm import tqdm

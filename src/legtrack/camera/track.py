@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import InputError, UsageError
 from ..io.model import CameraConfig, MarkersConfig, Session, Subject
+from ..io.video import READ_AHEAD_FRAMES, VideoReader
 from ..io.results import write_joints_csv
 from ..types import CameraJoints
 from . import geometry as geo
@@ -592,7 +593,6 @@ def iter_video_frames(session: Session, expected: int | None = None, read_ahead:
         The video is missing or unreadable, a frame has the wrong size, or the number of
         decoded frames differs from ``expected`` (frames.csv), naming the frame.
     """
-    from ..io.video import VideoReader
     cam = session.config.camera
     with VideoReader(session.video_path, (cam.width_px, cam.height_px), expected, read_ahead,
                      what="video file (named by key camera.file in session.toml)", size_from="session.toml",
@@ -629,7 +629,6 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
-    from ..io.video import READ_AHEAD_FRAMES
     it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)  # decoding overlaps tracking
     if progress:
         from tqdm import tqdm

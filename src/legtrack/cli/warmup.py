@@ -147,7 +147,7 @@ def _steps(tmp: Path):
         return go
 
     def orientation():
-        from ..imu import DEFAULT_FIELD_NED_UT, estimate_orientation
+        from ..orientation import DEFAULT_FIELD_NED_UT, estimate_orientation
         from ..io import read_session
         rec = read_session(state["session"], load_reference=False).imu["thigh"]
         for method in ("ekf", "gd", "madgwick"):

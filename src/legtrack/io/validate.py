@@ -23,6 +23,7 @@ from .csvio import parse_numeric_csv
 from .model import FRAMES_COLUMNS, IMU_COLUMNS, JOINT_COLUMNS, JOINTS, SEGMENTS, SessionConfig
 from .reference import read_reference
 from .session_io import parse_session_toml
+from .video import VideoReader
 
 
 @dataclass(frozen=True)
@@ -365,7 +366,6 @@ def _rel(path: Path, root: Path) -> str:
 
 def _count_video_frames(path: Path):
     """``(frames, width, height)`` by reading the whole video; ``(None, None, None)`` if unreadable."""
-    from .video import VideoReader
     try:
         reader = VideoReader(path)
     except InputError:
