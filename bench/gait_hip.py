@@ -15,7 +15,12 @@ view exactly as in the video):
   median |timing error| of initial contact and toe-off (target <= 20 ms), missed and
   extra events; standing: no event, no stance.
 
-Run: ``PYTHONPATH=src python bench/gait_hip.py --seeds 10 --out bench/gait_hip_results.json``
+- ``--only rendered`` (slow, about a minute per session): walking in place, 22 s, markers
+  lost 6-16 s, the video rendered and tracked by ``legtrack.pipeline.track`` (fusion mode,
+  the bridge included), ``joints_fusion.csv`` scored (``--rendered-seeds`` sessions).
+
+Run: ``PYTHONPATH=src python bench/gait_hip.py --seeds 10 --out bench/gait_hip_results.json``;
+``... --seeds 4 --only rendered --out bench/gait_hip_results_rendered.json``
 """
 from __future__ import annotations
 
