@@ -201,12 +201,11 @@ def run_intrinsics(args) -> int:
               "date": _stamp()}
     if args.out:
         from ..io import toml_write
-        from ..io.session_io import atomic_write_text
         doc = {"camera": {"width_px": res.width_px, "height_px": res.height_px, "fx_px": res.fx_px,
                           "fy_px": res.fy_px, "cx_px": res.cx_px, "cy_px": res.cy_px,
                           "distortion": [float(x) for x in res.distortion]},
                "calibration": {"intrinsics": record}}
-        atomic_write_text(Path(args.out), toml_write.dumps(doc))
+        toml_write.write_toml(Path(args.out), doc)
         print(f"intrinsics written to {args.out}")
     if cfg is not None:
         cam = cfg.camera

@@ -379,11 +379,44 @@ def config_to_dict(cfg: SessionConfig) -> dict:
     return doc
 
 
-def write_session_config(root: str | Path, cfg: SessionConfig) -> None:
-    """Write ``session.toml`` atomically."""
-    text = toml_write.dumps(config_to_dict(cfg))
-    parse_session_toml(text)  # never write what we could not read back
-    atomic_write_text(Path(root) / "session.toml", text)
+#: The format's own top-level tables: a key inside them that the format does not define is the user's.
+_SPEC_TABLES = frozenset({"subject", "world", "imu", "camera", "markers", "reference"})
+
+
+def _deleted_key(path: tuple) -> bool:
+    """Whether a key of an edited ``session.toml`` that the configuration no longer holds goes.
+
+    Top-level keys go (the configuration holds every top-level key, unknown ones in
+    ``extra``), and so does anything under a table of ``extra``; inside the format's own
+    tables only the format's keys go (an unknown key there is the user's and stays).
+    """
+    return len(path) == 1 or path[0] not in _SPEC_TABLES or path[-1] in SPEC_KEYS
+
+
+def write_session_config(root: str | Path, cfg: SessionConfig, edit: bool = True) -> None:
+    """Write ``session.toml`` atomically.
+
+    With ``edit`` and an existing file, the file is edited in place
+    (:func:`legtrack.io.toml_write.edit`): the user's comments, key order and keys this
+    format does not know are kept, only changed values are rewritten, and keys the
+    configuration no longer holds are removed (:func:`_deleted_key`). Otherwise a new file is written.
+    Nothing is written that :func:`parse_session_toml` could not read back.
+    """
+    path = Path(root) / "session.toml"
+    doc = config_to_dict(cfg)
+    if edit and path.is_file():
+        try:
+            old = path.read_text(encoding="utf-8-sig")
+        except (OSError, UnicodeDecodeError) as e:
+            raise InputError(str(path), "", f"cannot read the file to edit it ({e})") from None
+        try:
+            text = toml_write.edit(old, doc, delete=_deleted_key)
+        except Exception as e:  # noqa: BLE001 - tomlkit's parse errors have no common base class
+            raise InputError(str(path), "", f"not valid TOML, cannot edit it ({e})") from None
+    else:
+        text = toml_write.dumps(doc)
+    parse_session_toml(text, str(path))  # never write what we could not read back
+    atomic_write_text(path, text)
 
 
 def write_session(root: str | Path, cfg: SessionConfig, imu: dict, frame_times_s=None, reference=None) -> Path:
@@ -412,5 +445,5 @@ def write_session(root: str | Path, cfg: SessionConfig, imu: dict, frame_times_s
     if reference is not None and cfg.reference is not None:
         from .reference import write_reference
         write_reference(root / cfg.reference.file, reference)
-    write_session_config(root, cfg)
+    write_session_config(root, cfg, edit=False)
     return root
