@@ -6,10 +6,13 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``joints_<mode>.csv``: hip, knee, ankle centres (world NED, m);
 - ``orientations_<mode>.csv``: thigh and shank ``q_world_segment`` (imu, fusion);
 - ``angles_<mode>.csv``: hip and knee flexion (deg; :mod:`legtrack.kinematics.angles`);
-- ``joints_<mode>.trc``: the joint centres for OpenSim (m);
+- ``joints_<mode>.trc``, ``joints_<mode>.c3d``, ``angles_<mode>.mot`` and (imu, fusion)
+  ``orientations_<mode>.sto``: the same results for OpenSim, in OpenSim's lab frame
+  (:mod:`legtrack.kinematics.opensim`, docs/opensim.md);
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
 
-and ``run.json`` (versions, parameters, session hash, timings, hip source, warnings).
+and ``run.json`` (versions, parameters and their hash, session hash, timings, hip source,
+OpenSim frame, warnings).
 Every file is written into a staging folder inside ``out_dir`` and moved into place with
 ``os.replace``: an interrupted run leaves complete files (old or new), never a part.
 """
@@ -168,6 +171,7 @@ class _Staging:
         self.remove_stale(out_dir)
         self.dir = out_dir / f".staging-{os.getpid()}-{int(time.time() * 1000)}"
         self.dir.mkdir(parents=True)
+        self.opensim: dict = {}  # mode -> the arrays the OpenSim-ready files are written from
 
     @staticmethod
     def remove_stale(out_dir: Path) -> None:
@@ -201,15 +205,44 @@ class _Staging:
 
 def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray, angles: np.ndarray) -> None:
     from .io.results import write_joints_csv
-    from .io.trc import write_trc
     from .kinematics.angles import write_angles_csv
     if not (stage.dir / f"joints_{mode}.csv").is_file():
         write_joints_csv(stage.dir / f"joints_{mode}.csv", t, p)
     write_angles_csv(stage.dir / f"angles_{mode}.csv", t, angles)
-    write_trc(stage.dir / f"joints_{mode}.trc", t, p, ("hip", "knee", "ankle"), units="m")
+    stage.opensim[mode] = {"time_s": t, "p_world_joints_m": p, "angles_deg": angles}
 
 
-def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True) -> dict:
+def _camera_params(preset: str):
+    from .camera import CameraParams
+    return CameraParams.paper() if (preset == "paper" and hasattr(CameraParams, "paper")) else CameraParams()
+
+
+def _fusion_params(preset: str):
+    from .fusion import FusionParams
+    return FusionParams.paper() if preset == "paper" else FusionParams.default()
+
+
+def parameters_sha256(preset: str, modes, opensim=None) -> str:
+    """sha256 of everything that decides a run's results besides the session: the legtrack
+    version, the preset, the modes and the camera, fusion and OpenSim parameters they use.
+
+    ``legtrack batch`` skips a session whose ``run.json`` has this hash and the session's
+    :func:`session_hash`.
+    """
+    from . import __version__
+    from .io.opensim import OpenSimParams
+    order = [m for m in MODES if m in tuple(modes)]
+    doc = {"legtrack": __version__, "preset": preset, "modes": order,
+           "opensim": _plain(opensim if opensim is not None else OpenSimParams())}
+    if any(m in ("camera", "fusion") for m in order):
+        doc["camera"] = _plain(_camera_params(preset))
+    if any(m in ("imu", "fusion") for m in order):
+        doc["fusion"] = _plain(_fusion_params(preset))
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True,
+          opensim=None) -> dict:
     """Track a session in the given modes and write the results folder.
 
     Parameters
@@ -226,6 +259,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31).
     progress : bool
         tqdm progress bars on stderr.
+    opensim : legtrack.io.opensim.OpenSimParams, optional
+        Units and conventions of the OpenSim-ready files (default ``OpenSimParams()``);
+        ``opensim.heading_deg`` of ``session.toml`` is applied on top.
 
     Returns
     -------
@@ -271,6 +307,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         "session": str(Path(session.root).resolve()),
         "session_name": session.config.name,
         "session_sha256": None,
+        "parameters_sha256": None,
         "preset": preset,
         "versions": versions(),
         "parameters": {},
@@ -282,6 +319,11 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     t1 = time.perf_counter()
     run["session_sha256"] = session_hash(session)
     timings["hash_s"] = time.perf_counter() - t1
+    from .io.opensim import OpenSimParams, params_from_session
+    osim_params = opensim if opensim is not None else OpenSimParams()
+    run["parameters_sha256"] = parameters_sha256(preset, order, osim_params)
+    osim_params = params_from_session(session.config.extra, str(Path(session.root) / "session.toml"), osim_params)
+    run["parameters"]["opensim"] = _plain(osim_params)
 
     need_camera = any(m in ("camera", "fusion") for m in order)
     steps = (["camera"] if need_camera else []) + [m for m in order if m != "camera"]
@@ -297,9 +339,8 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
-                    from .camera import CameraParams, track_camera
-                    cparams = CameraParams.paper() if (preset == "paper" and hasattr(CameraParams, "paper")) \
-                        else CameraParams()
+                    from .camera import track_camera
+                    cparams = _camera_params(preset)
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
@@ -316,8 +357,8 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
-                from .fusion import FusionParams, run_fusion
-                fparams = FusionParams.paper() if preset == "paper" else FusionParams.default()
+                from .fusion import run_fusion
+                fparams = _fusion_params(preset)
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
                 res = run_fusion(session, cam_joints, mode=step, params=fparams)
@@ -330,6 +371,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                         res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
+                stage.opensim[step].update(q_world_thigh=res.q_world_thigh, q_world_shank=res.q_world_shank)
                 valid = np.all(np.isfinite(p), axis=-1)
                 run["modes"][step] = {"hip_source": _summarise_hip_source(getattr(res, "hip_source", None)),
                                       "samples": int(len(t)),
@@ -342,6 +384,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
             bar.close()
+            from .kinematics.opensim import write_opensim_outputs
+            run["opensim"] = write_opensim_outputs(stage.dir, stage.opensim, session.config.subject.side, osim_params)
+            for w in run["opensim"]["warnings"]:
+                warnings.warn(w)
         run["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
         run["timings_s"]["total_s"] = time.perf_counter() - t0
         for mode in order:

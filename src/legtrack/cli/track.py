@@ -8,7 +8,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "track", help="track a session: camera, IMU-only and fusion modes -> joints, angles, TRC, run.json",
         description="Track the leg in a session folder and write the results folder "
-                    "(joints_<mode>.csv, orientations_<mode>.csv, angles_<mode>.csv, joints_<mode>.trc, run.json).")
+                    "(joints_<mode>.csv, orientations_<mode>.csv, angles_<mode>.csv, run.json, and for OpenSim "
+                    "joints_<mode>.trc, joints_<mode>.c3d, angles_<mode>.mot, orientations_<mode>.sto).")
     p.add_argument("session", metavar="SESSION", help="session folder (with session.toml)")
     p.add_argument("--out", required=True, metavar="DIR", help="results folder (created)")
     p.add_argument("--modes", default=None, metavar="LIST",
@@ -16,8 +17,24 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="default", metavar="NAME",
                    help="camera and fusion settings: default (ours) or paper (thresholded marker area; "
                         "the paper's Q and R, eqs 28-31)")
+    add_opensim_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
+
+
+def add_opensim_arguments(p) -> None:
+    """``--trc-units`` and ``--opensim-model`` (shared with ``legtrack batch``)."""
+    p.add_argument("--trc-units", choices=("mm", "m"), default="mm",
+                   help="units of joints_<mode>.trc (OpenSim lab frame; default mm)")
+    p.add_argument("--opensim-model", choices=("gait2392", "rajagopal2015"), default="gait2392",
+                   help="sign convention of knee_angle in angles_<mode>.mot: gait2392 (negative in flexion, "
+                        "the default) or rajagopal2015 (positive in flexion)")
+
+
+def opensim_params(args):
+    """The :class:`~legtrack.io.opensim.OpenSimParams` of the command line."""
+    from ..io.opensim import OpenSimParams
+    return OpenSimParams(trc_units=args.trc_units, model=args.opensim_model)
 
 
 def run(args) -> int:
@@ -26,7 +43,8 @@ def run(args) -> int:
     modes = parse_modes(args.modes)
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
-    info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet)
+    info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet,
+                 opensim=opensim_params(args))
     for mode, m in info["modes"].items():
         print(f"{mode}: {m.get('samples', 0)} samples, hip from {m.get('hip_source', 'unknown')}")
     print(f"results in {args.out} ({info['timings_s'].get('total_s', 0.0):.1f} s)")

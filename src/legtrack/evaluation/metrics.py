@@ -10,46 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kinematics.resample import interp_gapped  # noqa: F401 - part of this module's API
 from ..rotations import quat_to_matrix
 
 #: Paper axis name -> index in the camera frame (OpenCV x, y, z).
 PAPER_AXES = {"X": 0, "Y": 2, "Z": 1}
 AXIS_LABELS = {"X": "X (image horizontal, camera x)", "Y": "Y (depth, camera z)",
                "Z": "Z (image vertical, camera y, down +)"}
-
-
-def interp_gapped(t_ref: np.ndarray, x_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``x_ref`` (M, ...) at times ``t`` (N,), never across a gap.
-
-    A result is NaN when ``t`` lies outside ``[t_ref[0], t_ref[-1]]`` or when either of
-    the two bracketing reference samples is NaN (an exact hit on a finite sample is used
-    as is). Each trailing element is treated independently.
-
-    Returns
-    -------
-    ndarray (N, ...)
-    """
-    t_ref = np.asarray(t_ref, float)
-    t = np.asarray(t, float)
-    x = np.asarray(x_ref, float)
-    shape = x.shape[1:]
-    x2 = x.reshape(len(x), -1)
-    out = np.full((len(t), x2.shape[1]), np.nan)
-    m = len(t_ref)
-    if m == 0:
-        return out.reshape((len(t),) + shape)
-    i = np.searchsorted(t_ref, t, side="right") - 1
-    exact_last = t == t_ref[-1]
-    inside = (i >= 0) & (i < m - 1)
-    ii = i[inside]
-    w = ((t[inside] - t_ref[ii]) / (t_ref[ii + 1] - t_ref[ii]))[:, None]
-    x0, x1 = x2[ii], x2[ii + 1]
-    v = x0 * (1.0 - w) + x1 * w
-    hit = (w == 0.0) & np.isfinite(x0)
-    v = np.where(hit, x0, v)
-    out[inside] = v
-    out[exact_last] = x2[-1]
-    return out.reshape((len(t),) + shape)
 
 
 def world_to_camera_axes(v_world: np.ndarray, q_world_camera: np.ndarray | None) -> np.ndarray:

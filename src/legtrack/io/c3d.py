@@ -230,7 +230,7 @@ def read_c3d(path) -> Reference:
     return Reference(np.ascontiguousarray(time_s), np.ascontiguousarray(xyz))
 
 
-def write_c3d(path, ref: Reference, units: str = "mm") -> None:
+def write_c3d(path, ref: Reference, units: str = "mm", parameters: dict | None = None) -> None:
     """Write a reference as a C3D file with points ``hip``, ``knee``, ``ankle``.
 
     Parameters
@@ -241,6 +241,9 @@ def write_c3d(path, ref: Reference, units: str = "mm") -> None:
         periods (C3D stores a rate and a first frame, not times).
     units : str
         ``"mm"``, ``"cm"`` or ``"m"``: the unit written in ``POINT:UNITS``.
+    parameters : dict, optional
+        Extra parameters, ``{(group, name): value}`` (str, or a list of numbers), for
+        example what frame the points are in.
 
     NaN points are written with residual -1 (invalid).
     """
@@ -263,6 +266,8 @@ def write_c3d(path, ref: Reference, units: str = "mm") -> None:
     c["parameters"]["POINT"]["RATE"]["value"] = [rate]
     c["parameters"]["POINT"]["LABELS"]["value"] = tuple(JOINTS)
     c.add_parameter("POINT", "UNITS", units)
+    for (group, name), value in (parameters or {}).items():
+        c.add_parameter(group, name, value)
     data = np.ones((4, 3, len(t)))
     bad = ~np.isfinite(p).all(axis=-1)  # (N, 3)
     q = np.where(bad[..., None], 0.0, p) / UNITS_M[units]

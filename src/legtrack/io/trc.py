@@ -132,7 +132,7 @@ def read_trc(path) -> Reference:
     return Reference(t, np.ascontiguousarray(np.stack([pts[j] for j in JOINTS], axis=1)))
 
 
-def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m") -> None:
+def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m", missing: str = "", comment: str = "") -> None:
     """Write a TRC file.
 
     Parameters
@@ -145,6 +145,11 @@ def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m") -> None:
     names : sequence of J str
     units : str
         ``"mm"``, ``"cm"`` or ``"m"``.
+    missing : str
+        What a NaN coordinate is written as: ``""`` (an empty cell) or ``"NaN"`` (what
+        OpenSim's reader needs when the last marker of a row is missing).
+    comment : str
+        One line of free text appended to line 1 after a tab (readers ignore it).
     """
     if units not in UNITS_M:
         raise ValueError(f"units must be one of {', '.join(UNITS_M)}, got {units!r}")
@@ -155,13 +160,17 @@ def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m") -> None:
         raise ValueError(f"points_m must be (N, {len(names)}, 3) for N = {len(t)}, got {p.shape}")
     if any(not n or "\t" in n for n in names):
         raise ValueError("marker names must be non-empty and contain no tabs")
+    if "\t" in comment or "\n" in comment or "\r" in comment:
+        raise ValueError("the TRC comment must be one line without tabs")
+    if missing not in ("", "NaN"):
+        raise ValueError(f"missing must be '' or 'NaN', got {missing!r}")
     if len(t) < 2 or not np.all(np.diff(t) > 0):
         raise ValueError("a TRC file needs at least two samples at strictly increasing times (for DataRate)")
     rate = 1.0 / float(np.median(np.diff(t)))
     path = Path(path)
     n, m = len(t), len(names)
     rows = [
-        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}" + (f"\t{comment}" if comment else ""),
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"{rate:.9g}\t{rate:.9g}\t{n}\t{m}\t{units}\t{rate:.9g}\t1\t{n}",
         "Frame#\tTime\t" + "\t".join(f"{nm}\t\t" for nm in names).rstrip("\t"),
@@ -170,6 +179,6 @@ def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m") -> None:
     ]
     q = p / UNITS_M[units]
     for i in range(n):
-        vals = ["" if not np.isfinite(x) else f"{x:.9g}" for x in q[i].ravel()]
+        vals = [missing if not np.isfinite(x) else f"{x:.9g}" for x in q[i].ravel()]
         rows.append(f"{i + 1}\t{t[i]:.9g}\t" + "\t".join(vals))
     atomic_write_text(path, "\n".join(rows) + "\n")

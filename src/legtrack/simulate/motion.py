@@ -24,12 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.opensim import R_SEGMENT_BODY
 from ..rotations import quat_conj, quat_mul, quat_rotate, matrix_to_quat
 
 # OpenSim lab axes -> body axes (x fwd, y right, z down): v_body = R_BODY_OSIM @ v_osim.
 R_BODY_OSIM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-# Segment frame -> OpenSim segment axes: seg x (proximal) = osim y (up), seg y = osim x, seg z = -osim z.
-R_OSIM_SEG = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+# Segment frame -> OpenSim segment axes: seg x (proximal) = osim y (up), seg y = osim x, seg z = -osim z
+# (the inverse of the OpenSim body axes in the segment frame).
+R_OSIM_SEG = R_SEGMENT_BODY.T
 Q_BODY_OSIM = matrix_to_quat(R_BODY_OSIM)
 Q_OSIM_SEG = matrix_to_quat(R_OSIM_SEG)
 AXES = np.eye(3)
@@ -86,20 +88,9 @@ def read_mot(path: str | Path) -> tuple[np.ndarray, dict]:
     if not path.is_file():
         raise InputError(str(path), "", "gait file not found (the walking scenario is driven by real gait data; "
                          "set LEGTRACK_GAIT_MOT or SimParams.gait_file)")
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
-    try:
-        i = next(k for k, line in enumerate(lines) if line.strip().lower() == "endheader")
-    except StopIteration:
-        raise InputError(str(path), "", "not an OpenSim .mot file: no 'endheader' line") from None
-    cols = lines[i + 1].split()
-    rows = [line.split() for line in lines[i + 2:] if line.strip()]
-    try:
-        data = np.array(rows, dtype=float)
-    except ValueError:
-        raise InputError(str(path), f"line {i + 3}", "expected numbers in the data rows") from None
-    if data.ndim != 2 or data.shape[1] != len(cols):
-        raise InputError(str(path), f"line {i + 3}", f"expected {len(cols)} columns per row")
-    return data[:, cols.index("time")], {c: data[:, j] for j, c in enumerate(cols)}
+    from ..io.opensim import read_mot as read_storage
+    t, cols, _ = read_storage(path)
+    return t, {"time": t, **cols}
 
 
 @dataclass(frozen=True)
