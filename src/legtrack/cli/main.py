@@ -20,7 +20,8 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay", "demo")
+COMMANDS = ("simulate", "validate", "calibrate", "track", "batch", "orientation", "evaluate", "report", "overlay",
+            "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:
