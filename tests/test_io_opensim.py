@@ -319,3 +319,42 @@ def test_a_two_segment_model_driven_by_the_mot_reproduces_the_joint_centres(trac
     assert np.all(rms_knee[:2] < 0.005) and np.all(rms_ankle[:2] < 0.01)
     # across it (lab z) a planar model cannot follow the leg's few degrees of hip ad-/abduction
     assert rms_knee[2] < 0.04 and rms_ankle[2] < 0.06
+
+
+@needs_opensim
+def test_opensense_imu_inverse_kinematics_recovers_our_angles(tracked, tmp_path):
+    """OpenSense (IMUPlacer + IMUInverseKinematicsTool) on orientations_fusion.sto, with no
+    sensor-to-OpenSim rotation, gives back angles_fusion.mot: same names, frame and signs.
+
+    IMUPlacer takes the first frame as the model's default pose (all coordinates 0), so
+    OpenSense's angles are ours minus our first-frame angles.
+    """
+    from legtrack.io import read_session_config
+    s, out, _ = tracked
+    cfg = read_session_config(s)
+    model, _, _ = _two_segment_model("right", cfg.subject.thigh_length_m, cfg.subject.shank_length_m)
+    model.finalizeConnections()
+    model.printToXML(str(tmp_path / "leg.osim"))
+    sto = str(out / "orientations_fusion.sto")
+    placer = osim.IMUPlacer()
+    placer.set_model_file(str(tmp_path / "leg.osim"))
+    placer.set_orientation_file_for_calibration(sto)
+    placer.set_sensor_to_opensim_rotations(osim.Vec3(0, 0, 0))
+    placer.run(False)
+    placer.getCalibratedModel().printToXML(str(tmp_path / "leg_calibrated.osim"))
+    ik = osim.IMUInverseKinematicsTool()
+    ik.set_model_file(str(tmp_path / "leg_calibrated.osim"))
+    ik.set_orientations_file(sto)
+    ik.set_sensor_to_opensim_rotations(osim.Vec3(0, 0, 0))
+    ik.set_results_directory(str(tmp_path / "ik"))
+    t_ours, ours, _ = read_mot(out / "angles_fusion.mot")
+    ik.set_time_range(0, float(t_ours[0]))
+    ik.set_time_range(1, float(t_ours[-1]))
+    ik.run(False)
+    t_ik, got, head = read_mot(tmp_path / "ik" / "ik_orientations_fusion.mot")
+    assert head["inDegrees"] == "yes" and np.allclose(t_ik, t_ours)
+    for name in ("hip_flexion_r", "knee_angle_r"):
+        want = ours[name] - ours[name][0]
+        err = got[name] - want
+        assert np.sqrt(np.nanmean(err ** 2)) < 0.5, name  # degrees
+    assert np.nanmin(got["knee_angle_r"]) < -30.0  # OpenSense too sees the swing knee negative
