@@ -25,7 +25,7 @@ import common  # noqa: E402
 from common import BENCH_DIR, ROOT, md_table  # noqa: E402
 
 #: The scripts in run order.
-SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad")
+SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch")
 #: (section, figure key) -> label of the summary table at the top of results.md.
 HEADLINE = (
     (("stages", "fusion_sps"), "EKF fusion, `run_fusion` (60 s, camera at 30 Hz)"),
@@ -43,6 +43,8 @@ HEADLINE = (
     (("accuracy", "walk/fusion/overall/Y"), "walk: fusion depth RMSE (paper 5.6 cm)"),
     (("accuracy", "run/fusion/overall/xz"), "run: fusion 2D RMSE knee+ankle (paper 6.4 cm)"),
     (("accuracy", "run/fusion/overall/Y"), "run: fusion depth RMSE (paper 8.4 cm)"),
+    (("batch", "sessions_per_minute_1_jobs"), "`legtrack batch --jobs 1` (4 s walks, every mode)"),
+    (("batch", "sessions_per_minute_2_jobs"), "`legtrack batch --jobs 2`"),
 )
 #: Seconds of budget left for ``bench/broad.py`` to run in its full form.
 FULL_BROAD_S = 150.0
@@ -195,7 +197,7 @@ def main() -> int:
     machine["session_cache"] = os.environ.get("LEGTRACK_BENCH_CACHE")
     # the least each later script needs (s, a full run on the 2-core machine): a script may
     # use the remaining budget minus what the later ones need
-    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0}
+    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0}
     if args.quick:
         # smoke mode: tiny sizes, but the first script may pay every numba compilation (a cold
         # cache on a fresh clone takes about a minute), so don't starve it for the later ones

@@ -48,7 +48,7 @@ def quick_results(tmp_path_factory):
 def test_run_all_quick_writes_every_section(quick_results):
     proc, data, md = quick_results
     names = [s["name"] for s in data["sections"]]
-    assert names == ["stages", "scaling", "peers", "accuracy", "broad"]
+    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch"]
     for s in data["sections"]:
         assert s["status"] in ("ok", "partial", "missing"), (s["name"], s["status"], s.get("missing"),
                                                              s.get("tracebacks"))
@@ -99,6 +99,8 @@ def test_existing_pieces_are_measured(quick_results):
         import peers as peers_mod
         assert peers["ekf/agreement_filterpy_max_angle_deg"]["value"] <= peers_mod.AGREE_MAX_ANGLE_DEG
         assert peers["ekf/agreement_numpy_max_angle_deg"]["value"] <= peers_mod.AGREE_MAX_ANGLE_DEG
+    if have_sim and _has("legtrack.batch", "run_batch"):
+        assert "sessions_per_minute_2_jobs" in sec["batch"]["figures"], sec["batch"]["missing"]
     if have_sim and _has("legtrack.pipeline", "track"):
         assert "e2e_rtf" in stages, sec["stages"]["missing"]
         if _has("legtrack.evaluation", "evaluate") and _has("legtrack.kinematics.chain"):

@@ -1,0 +1,82 @@
+"""Throughput of ``legtrack batch``: sessions per minute on this machine with 1 and 2 jobs.
+
+A root of simulated sessions (walks with video: every mode, and a reference, so each
+task tracks and evaluates) is batched into a fresh output folder with ``--jobs 1`` and
+``--jobs 2``, in child processes exactly as the CLI runs it; the figure is sessions per
+minute of the batch's wall time (pool start-up included). A resumed run (every session
+current) is timed too: its cost is hashing the inputs.
+
+Run alone: ``.venv/bin/python bench/batch.py [--quick]``.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import common  # noqa: E402
+from common import ROOT, fmt, md_table, new_section  # noqa: E402
+
+
+def _batch(root: Path, out: Path, jobs: int) -> float:
+    shutil.rmtree(out, ignore_errors=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out", str(out), "--jobs", str(jobs),
+           "--quiet"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"legtrack batch --jobs {jobs} exited {proc.returncode}: {proc.stderr[-800:]}")
+    return wall
+
+
+def run(quick: bool, workdir: Path) -> dict:
+    section = new_section("batch", "6. Many sessions: `legtrack batch` throughput")
+    import legtrack.batch  # noqa: F401  (fail early and clearly when batch is missing)
+    n, duration, video = (2, 2.0, False) if quick else (6, 4.0, True)
+    root = workdir / "batch_root"
+    shutil.rmtree(root, ignore_errors=True)
+    root.mkdir(parents=True)
+    for i in range(n):
+        s = common.simulate(workdir, "walk", duration, video, seed=100 + i, static_s=0.5)
+        shutil.copytree(s, root / f"s{i}", ignore=shutil.ignore_patterns(".complete"))
+    rows = []
+    for jobs in (1, 2):
+        wall = _batch(root, workdir / f"batch_out_{jobs}", jobs)
+        spm = 60.0 * n / wall
+        section["figures"][f"sessions_per_minute_{jobs}_jobs"] = common.figure(
+            spm, "sessions/min", f"legtrack batch --jobs {jobs}: {n} sessions of {duration:g} s, "
+                                 f"{'every mode' if video else 'imu mode'}")
+        rows.append([f"`--jobs {jobs}`", f"{wall:.1f} s", fmt(spm)])
+    t0 = time.perf_counter()
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out",
+                           str(workdir / "batch_out_2"), "--jobs", "2", "--quiet"],
+                          env=env, capture_output=True, text=True, timeout=900)
+    resumed = time.perf_counter() - t0
+    if proc.returncode == 0 and f"0 done, {n} skipped" in proc.stdout:
+        section["figures"]["resume_s"] = common.figure(resumed, "s", f"a resumed batch with all {n} sessions current")
+        rows.append(["`--jobs 2`, resumed (all current)", f"{resumed:.1f} s", fmt(60.0 * n / resumed)])
+    else:
+        common.note_missing(section, f"the resumed batch did not skip every session: {proc.stdout[-300:]}")
+    f1 = section["figures"]["sessions_per_minute_1_jobs"]["value"]
+    f2 = section["figures"]["sessions_per_minute_2_jobs"]["value"]
+    section["figures"]["speedup_2_jobs"] = common.figure(f2 / f1, "x", "2 jobs / 1 job")
+    section["markdown"] = "\n".join([
+        f"{n} simulated walks of {duration:g} s "
+        + ("with video (camera, imu and fusion modes" if video else "without video (imu mode")
+        + f", evaluated against the reference), batched into an empty folder; wall time of the whole `legtrack batch` command "
+        f"(pool start-up included). The machine is shared: 2 jobs on 2 cores gain only what the other "
+        f"jobs leave free.", "",
+        md_table(["run", "wall", "sessions / min"], rows), "",
+        f"2 jobs / 1 job: **{f2 / f1:.2f}x**."])
+    return section
+
+
+if __name__ == "__main__":
+    raise SystemExit(common.script_main(run, "6. Many sessions: `legtrack batch` throughput"))
