@@ -225,6 +225,13 @@ def test_bad_opensim_heading_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="key opensim.heading_deg: expected the subject's forward direction"):
         params_from_session({"opensim": {"heading_deg": "north"}}, "s/session.toml")
     assert params_from_session({"opensim": {"heading_deg": 10}}, "f").heading_deg == 10.0
+    from legtrack.io import validate_session
+    from legtrack.io.sample import write_sample_session
+    root = write_sample_session(tmp_path / "s")
+    with open(root / "session.toml", "a", encoding="utf-8") as f:
+        f.write('\n[opensim]\nheading_deg = "north"\n')
+    report = validate_session(root)
+    assert any(p.where == "key opensim.heading_deg" for p in report.problems)
 
 
 # ----------------------------------------------------------------------------- read back by OpenSim

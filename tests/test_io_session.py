@@ -13,6 +13,7 @@ from legtrack.io import (ImuRecording, Reference, read_frames_csv, read_imu_csv,
                          write_frames_csv, write_imu_csv, write_session, write_session_config)
 from legtrack.io.sample import sample_config, sample_joints_m, write_sample_session
 from legtrack.io.session_io import parse_session_toml
+from legtrack.io.toml_write import dumps
 from legtrack.rotations import quat_rotate
 
 
@@ -159,22 +160,10 @@ def test_imu_reader_refuses_bad_time_keeps_nan_data(tmp_path):
         read_imu_csv(tmp_path / "a.csv")
 
 
-GOOD = """format = "legtrack-session/1"
-
-[subject]
-side = "left"
-thigh_length_m = 0.4
-shank_length_m = 0.4
-
-[world]
-gravity_m_s2 = 9.8
-magnetic_field_uT = [20.0, 0.0, 40.0]
-""" + "".join(f"""
-[imu.{s}]
-file = "{s}.csv"
-q_segment_sensor = [1.0, 0.0, 0.0, 0.0]
-p_sensor_knee_m = [0.0, 0.0, 0.0]
-""" for s in ("thigh", "shank"))
+GOOD = dumps({"format": "legtrack-session/1", "subject": {"side": "left", "thigh_length_m": 0.4, "shank_length_m": 0.4},
+              "world": {"gravity_m_s2": 9.8, "magnetic_field_uT": [20.0, 0.0, 40.0]},
+              "imu": {s: {"file": f"{s}.csv", "q_segment_sensor": [1.0, 0.0, 0.0, 0.0],
+                          "p_sensor_knee_m": [0.0, 0.0, 0.0]} for s in ("thigh", "shank")}})
 
 
 def test_minimal_toml_parses_and_defaults():

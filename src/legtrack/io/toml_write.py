@@ -18,6 +18,7 @@ one otherwise, and replaces the file atomically.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -40,10 +41,24 @@ def plain(v):
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+#: A value that tomli-w wrote as an array of one scalar per line (no bracket inside an item).
+_MULTILINE_ARRAY = re.compile(r"= \[\n((?:[ ]+[^\[\]\n]+,\n)+)\]$", re.MULTILINE)
+
+
+def _one_line_arrays(text: str) -> str:
+    """Put each array of scalars that tomli-w spread over lines on one line: ``[1.0, 0.0, 0.0]``."""
+    return _MULTILINE_ARRAY.sub(
+        lambda m: "= [" + ", ".join(x.strip(" ")[:-1] for x in m.group(1)[:-1].split("\n")) + "]", text)
+
+
 def dumps(doc: dict) -> str:
-    """Serialise ``doc`` (a dict of values and tables) to TOML text with ``tomli_w``."""
+    """Serialise ``doc`` (a dict of values and tables) to TOML text with ``tomli_w``.
+
+    tomli-w writes every array one item per line; arrays of scalars are put back on one
+    line (quaternions and vectors read as ``[1.0, 0.0, 0.0, 0.0]``).
+    """
     import tomli_w
-    return tomli_w.dumps(plain(doc))
+    return _one_line_arrays(tomli_w.dumps(plain(doc)))
 
 
 def _same(a, b) -> bool:

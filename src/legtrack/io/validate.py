@@ -396,13 +396,14 @@ TABLE_KEYS = {
     "markers.knee": ("segment", "offset_m"),
     "markers.ankle": ("segment", "offset_m"),
     "reference": ("file", "q_world_reference", "p_world_reference_m"),
+    "opensim": ("heading_deg",),
 }
 
 
 #: Optional keys: a misspelt one is silently ignored by the reader (a misspelt required key
 #: is reported by the reader itself, with the spelling it found).
 OPTIONAL_KEYS = frozenset({"name", "description", "camera", "markers", "reference", "acc_range_m_s2",
-                           "gyr_range_rad_s", "frames", "t0_s", "distortion"})
+                           "gyr_range_rad_s", "frames", "t0_s", "distortion", "heading_deg"})
 
 
 def _misspelt_keys(checker: "_Checker", file, doc: dict) -> None:
@@ -485,6 +486,11 @@ def validate_session(path, params: ValidateParams = ValidateParams()) -> Validat
     except tomllib.TOMLDecodeError:
         return report
     _misspelt_keys(c, toml_path, doc)
+    try:
+        from .opensim import params_from_session
+        params_from_session(doc, str(toml_path))
+    except InputError as e:
+        c.problems.extend(e.problems)
     if cfg is not None:
         c.summary["subject"] = {"side": cfg.subject.side, "thigh_length_m": cfg.subject.thigh_length_m,
                                 "shank_length_m": cfg.subject.shank_length_m}
