@@ -240,12 +240,34 @@ def write_summaries(out: Path, rows: list, wall_s: float | None = None) -> None:
 
 # ----------------------------------------------------------------------------- executors
 
+#: Thread-count variables of the numerical libraries, set for the pool's workers.
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def _limit_threads(n: int) -> None:
+    """Pool initializer: OpenCV on ``n`` threads (the variables of :data:`THREAD_ENV` are set
+    before the worker starts, so the libraries read them at import)."""
+    import cv2
+    cv2.setNumThreads(n)
+
+
 def _pool_results(tasks: list, jobs: int):
-    """Yield each task's row as it finishes, on a local process pool of ``jobs`` workers."""
+    """Yield each task's row as it finishes, on a local process pool of ``jobs`` workers, each
+    limited to ``cores // jobs`` threads so that the workers do not oversubscribe the cores."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(run_session, *t) for t in tasks]
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: str(threads) for k in THREAD_ENV if k not in os.environ})
+    try:
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_limit_threads, initargs=(threads,))
+        futures = [pool.submit(run_session, *t) for t in tasks]  # the workers start here, with that environment
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+    with pool:
         for f in as_completed(futures):
             yield f.result()
 
