@@ -12,7 +12,8 @@ export MPLBACKEND := Agg
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[test,bench]"
+	$(BIN)/pip install --quiet -e ".[test,bench,dask]"
+	$(BIN)/pip install --quiet -e ".[opensim]" || echo "note: the opensim extra cannot be installed here; the tests that need it are skipped"
 	touch $(STAMP)
 
 install: $(STAMP)

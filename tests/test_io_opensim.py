@@ -25,6 +25,8 @@ from legtrack.rotations import quat_angle_rad, quat_from_axis_angle, quat_mul
 
 try:
     import opensim as osim
+    osim.Logger.removeFileSink()  # no opensim.log in the working directory
+    osim.Logger.setLevelString("warn")
     OSIM_SKIP = None
 except Exception as e:  # noqa: BLE001 - any import failure means: not on this machine
     osim, OSIM_SKIP = None, f"the opensim package cannot be imported here ({type(e).__name__}: {e}); " \
