@@ -126,10 +126,11 @@ def test_track_writes_every_output(session, tmp_path, monkeypatch):
     _, th, kn = leg_motion(t)
     moving = t > 1.2
     np.testing.assert_allclose(a[moving, 0], th[moving], atol=1e-6)
-    # TRC round trip equals the joints file
+    # TRC round trip equals the joints file, turned into OpenSim's lab frame (run.json states it)
     ref = read_trc(out / "joints_fusion.trc")
     tj, pj = read_joints_csv(out / "joints_fusion.csv")
-    np.testing.assert_allclose(ref.points_m, pj, atol=1e-8)
+    R_lab_world = np.array(run["opensim"]["frame"]["R_lab_world"])
+    np.testing.assert_allclose(ref.points_m, pj @ R_lab_world.T, atol=1e-7)
 
 
 def test_interrupted_run_leaves_no_partial_files(session, tmp_path, monkeypatch):
