@@ -107,6 +107,28 @@ def test_mot_and_sto_round_trip(tmp_path):
     assert np.allclose(q3["femur_r_imu"], q, equal_nan=True) and np.allclose(q3["tibia_r_imu"], q[::-1], equal_nan=True)
 
 
+_finite_or_nan = st.one_of(st.floats(-1e6, 1e6, allow_nan=False), st.just(float("nan")))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 6).flatmap(lambda n: st.tuples(
+    st.lists(st.floats(1e-3, 10.0), min_size=n, max_size=n),
+    st.lists(st.lists(_finite_or_nan, min_size=2, max_size=2), min_size=n, max_size=n),
+    st.lists(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), min_size=n, max_size=n))))
+def test_storage_writers_and_readers_round_trip(tmp_path_factory, data):
+    steps, cols, quats = data
+    t = np.cumsum(steps)
+    a = np.array(cols, float)
+    d = tmp_path_factory.mktemp("rt")
+    write_mot(d / "a.mot", t, {"hip_flexion_l": a[:, 0], "knee_angle_l": a[:, 1]})
+    t2, c2, _ = read_mot(d / "a.mot")
+    assert np.allclose(t2, t, rtol=1e-9) and np.allclose(c2["knee_angle_l"], a[:, 1], rtol=1e-9, equal_nan=True)
+    q = np.array(quats, float)
+    write_quaternion_sto(d / "a.sto", t, {"femur_l_imu": q})
+    _, q2, _ = read_quaternion_sto(d / "a.sto")
+    assert np.allclose(q2["femur_l_imu"], q, rtol=1e-9, atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- a tracked session
 
 @pytest.fixture(scope="module")
