@@ -1,4 +1,5 @@
-"""Throughput of ``legtrack batch``: sessions per minute on this machine with 1 and 2 jobs.
+"""Throughput of ``legtrack batch``: sessions per minute on this machine with 1 and 2 jobs
+(and on a local two-worker Dask cluster).
 
 A root of simulated sessions (walks with video: every mode, and a reference, so each
 task tracks and evaluates) is batched into a fresh output folder with ``--jobs 1`` and
@@ -22,23 +23,36 @@ import common  # noqa: E402
 from common import ROOT, fmt, md_table, new_section  # noqa: E402
 
 
-def _batch(root: Path, out: Path, jobs: int) -> float:
+def _batch(root: Path, out: Path, jobs: int, scheduler: str | None = None) -> float:
     shutil.rmtree(out, ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out", str(out), "--jobs", str(jobs),
-           "--quiet"]
+    where = ["--scheduler", scheduler] if scheduler else ["--jobs", str(jobs)]
+    cmd = [sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out", str(out), *where, "--quiet"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise RuntimeError(f"legtrack batch --jobs {jobs} exited {proc.returncode}: {proc.stderr[-800:]}")
+        raise RuntimeError(f"legtrack batch {' '.join(where)} exited {proc.returncode}: {proc.stderr[-800:]}")
     return wall
+
+
+def _dask_figure(section: dict, root: Path, workdir: Path, n: int) -> list:
+    """The same batch on a local Dask cluster of 2 single-threaded worker processes (started
+    beforehand: the figure is the batch, not the cluster's start-up)."""
+    from dask.distributed import LocalCluster
+    env = {"PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, env=env) as c:
+        wall = _batch(root, workdir / "batch_out_dask", 2, scheduler=c.scheduler_address)
+    spm = 60.0 * n / wall
+    section["figures"]["sessions_per_minute_dask_2_workers"] = common.figure(
+        spm, "sessions/min", f"legtrack batch --scheduler (LocalCluster, 2 workers): {n} sessions")
+    return ["`--scheduler` (Dask LocalCluster, 2 workers)", f"{wall:.1f} s", fmt(spm)]
 
 
 def run(quick: bool, workdir: Path) -> dict:
     section = new_section("batch", "6. Many sessions: `legtrack batch` throughput")
     import legtrack.batch  # noqa: F401  (fail early and clearly when batch is missing)
-    n, duration, video = (2, 2.0, False) if quick else (6, 4.0, True)
+    n, duration, video = (2, 2.0, False) if quick else (8, 6.0, True)
     root = workdir / "batch_root"
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir(parents=True)
@@ -53,6 +67,9 @@ def run(quick: bool, workdir: Path) -> dict:
             spm, "sessions/min", f"legtrack batch --jobs {jobs}: {n} sessions of {duration:g} s, "
                                  f"{'every mode' if video else 'imu mode'}")
         rows.append([f"`--jobs {jobs}`", f"{wall:.1f} s", fmt(spm)])
+    dask_row = common.guarded(section, "Dask LocalCluster batch", lambda: _dask_figure(section, root, workdir, n))
+    if dask_row:
+        rows.append(dask_row)
     t0 = time.perf_counter()
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run([sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out",

@@ -43,7 +43,7 @@ HEADLINE = (
     (("accuracy", "walk/fusion/overall/Y"), "walk: fusion depth RMSE (paper 5.6 cm)"),
     (("accuracy", "run/fusion/overall/xz"), "run: fusion 2D RMSE knee+ankle (paper 6.4 cm)"),
     (("accuracy", "run/fusion/overall/Y"), "run: fusion depth RMSE (paper 8.4 cm)"),
-    (("batch", "sessions_per_minute_1_jobs"), "`legtrack batch --jobs 1` (4 s walks, every mode)"),
+    (("batch", "sessions_per_minute_1_jobs"), "`legtrack batch --jobs 1` (8 walks of 6 s, every mode)"),
     (("batch", "sessions_per_minute_2_jobs"), "`legtrack batch --jobs 2`"),
 )
 #: Seconds of budget left for ``bench/broad.py`` to run in its full form.
