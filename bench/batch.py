@@ -49,6 +49,19 @@ def _dask_figure(section: dict, root: Path, workdir: Path, n: int) -> list:
     return ["`--scheduler` (Dask LocalCluster, 2 workers)", f"{wall:.1f} s", fmt(spm)]
 
 
+def _autogroup_note() -> str:
+    """The load and, when the kernel groups processes by session for scheduling, that fact."""
+    try:
+        load = os.getloadavg()[0]
+        auto = Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return ""
+    return (f" (1-minute load average {load:.1f} on {os.cpu_count()} cores"
+            + ("; the kernel's autogroup scheduling is on, so every process of one session shares that "
+               "session's CPU share against the other sessions: a second worker gains only idle cores" if auto
+               else "") + ")")
+
+
 def run(quick: bool, workdir: Path) -> dict:
     section = new_section("batch", "6. Many sessions: `legtrack batch` throughput")
     import legtrack.batch  # noqa: F401  (fail early and clearly when batch is missing)
@@ -89,7 +102,7 @@ def run(quick: bool, workdir: Path) -> dict:
         + ("with video (camera, imu and fusion modes" if video else "without video (imu mode")
         + f", evaluated against the reference), batched into an empty folder; wall time of the whole `legtrack batch` command "
         f"(pool start-up included). The machine is shared: 2 jobs on 2 cores gain only what the other "
-        f"jobs leave free.", "",
+        f"jobs leave free{_autogroup_note()}.", "",
         md_table(["run", "wall", "sessions / min"], rows), "",
         f"2 jobs / 1 job: **{f2 / f1:.2f}x**."])
     return section
