@@ -80,9 +80,10 @@ def run(quick: bool, workdir: Path) -> dict:
             spm, "sessions/min", f"legtrack batch --jobs {jobs}: {n} sessions of {duration:g} s, "
                                  f"{'every mode' if video else 'imu mode'}")
         rows.append([f"`--jobs {jobs}`", f"{wall:.1f} s", fmt(spm)])
-    dask_row = common.guarded(section, "Dask LocalCluster batch", lambda: _dask_figure(section, root, workdir, n))
-    if dask_row:
-        rows.append(dask_row)
+    if not quick:  # the cluster's start-up is seconds the smoke run does not have
+        dask_row = common.guarded(section, "Dask LocalCluster batch", lambda: _dask_figure(section, root, workdir, n))
+        if dask_row:
+            rows.append(dask_row)
     t0 = time.perf_counter()
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.run([sys.executable, "-m", "legtrack.cli.main", "batch", str(root), "--out",
