@@ -389,3 +389,46 @@ def test_opensense_imu_inverse_kinematics_recovers_our_angles(tracked, tmp_path)
         err = got[name] - want
         assert np.sqrt(np.nanmean(err ** 2)) < 0.5, name  # degrees
     assert np.nanmin(got["knee_angle_r"]) < -30.0  # OpenSense too sees the swing knee negative
+
+
+def _planar_leg(heading_deg: float, n: int = 200):
+    """Joint centres (world NED) of a leg swinging in the sagittal plane of a subject facing
+    ``heading_deg``; and its thigh orientation ``q_world_thigh``."""
+    from legtrack.rotations import matrix_to_quat
+    a = np.radians(heading_deg)
+    fwd, left = np.array([np.cos(a), np.sin(a), 0.0]), np.array([np.sin(a), -np.cos(a), 0.0])
+    down = np.array([0.0, 0.0, 1.0])
+    t = np.linspace(0, 2, n)
+    hip_f, knee_f = np.radians(25) * np.sin(2 * np.pi * t), np.radians(30) * (1 - np.cos(2 * np.pi * t))
+    d_thigh = np.cos(hip_f)[:, None] * down + np.sin(hip_f)[:, None] * fwd
+    d_shank = np.cos(hip_f - knee_f)[:, None] * down + np.sin(hip_f - knee_f)[:, None] * fwd
+    p = np.zeros((n, 3, 3))
+    p[:, 0] = [0.0, 0.0, -0.9]
+    p[:, 1] = p[:, 0] + 0.42 * d_thigh
+    p[:, 2] = p[:, 1] + 0.43 * d_shank
+    x = -d_thigh  # segment x: distal to proximal
+    y = np.cross(left, x)  # anterior, so that z = x cross y = left
+    q = matrix_to_quat(np.stack([x, y, np.broadcast_to(left, x.shape)], axis=-1))
+    return t, p, q
+
+
+@pytest.mark.parametrize("heading", [0.0, 37.0, -150.0])
+def test_forward_direction_from_orientations_and_from_joints(heading):
+    from legtrack.kinematics.opensim import lab_frame_for_run
+    t, p, q = _planar_leg(heading)
+    f, w = lab_frame_for_run({"imu": {"p_world_joints_m": p, "q_world_thigh": q}})
+    assert f.heading_deg == pytest.approx(heading, abs=1e-6) and not w and "imu" in f.source
+    f, w = lab_frame_for_run({"camera": {"p_world_joints_m": p}})
+    assert f.heading_deg == pytest.approx(heading, abs=1e-6) and "joint centres" in f.source
+    # in that frame the swing stays in the x-y plane and the knee goes forward with hip flexion
+    p_lab = f.points(p)
+    assert np.abs(p_lab[..., 2] - p_lab[:, :1, 2]).max() < 1e-9
+    i = np.argmax(np.sin(2 * np.pi * t))
+    assert p_lab[i, 1, 0] > p_lab[i, 0, 0] + 0.1
+
+
+def test_a_straight_still_leg_gives_north_and_a_warning():
+    from legtrack.kinematics.opensim import lab_frame_for_run
+    p = np.broadcast_to(np.array([[0, 0, -0.9], [0, 0, -0.48], [0, 0, -0.05]]), (50, 3, 3)).copy()
+    f, w = lab_frame_for_run({"camera": {"p_world_joints_m": p}})
+    assert f.heading_deg == 0.0 and len(w) == 1 and "opensim.heading_deg" in w[0]

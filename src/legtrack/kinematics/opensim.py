@@ -15,7 +15,8 @@ One direction is chosen per run, so that every mode's files share one frame:
    ``fusion`` mode, else the ``imu`` mode; without either (camera only) from the
    medio-lateral axis fitted to the camera's joint centres
    (:func:`legtrack.kinematics.angles.mediolateral_axis_from_joints`);
-3. north, with a warning, when none of these is defined.
+3. north, with a warning, when none of these is defined (no thigh orientation, and camera
+   joint centres of a leg that neither bends nor swings: their plane is undefined).
 
 For walking or running (in place or over ground) the direction in 2 is the direction of
 progression; the sagittal plane of the leg is the lab's x-y plane.
@@ -55,6 +56,27 @@ def mean_left_axis(q_world_thigh: np.ndarray) -> np.ndarray:
     return z.mean(axis=0)
 
 
+#: The thigh and shank directions must spread by at least this much (ratio of the second to
+#: the first singular value, about the RMS angle in rad) for their plane to define an axis.
+MIN_PLANE_SPREAD = 0.05
+
+
+def sagittal_plane_defined(p_world_joints_m: np.ndarray) -> bool:
+    """Whether the thigh and shank directions span a plane (a leg that bends or swings), so
+    that :func:`mediolateral_axis_from_joints` is a measured axis and not noise."""
+    p = np.asarray(p_world_joints_m, float)
+    ok = np.all(np.isfinite(p.reshape(len(p), -1)), axis=1)
+    if ok.sum() < 3:
+        return False
+    d = np.vstack([p[ok, 1] - p[ok, 0], p[ok, 2] - p[ok, 1]])
+    n = np.linalg.norm(d, axis=1)
+    d = d[n > 1e-9] / n[n > 1e-9, None]
+    if len(d) < 3:
+        return False
+    sv = np.linalg.svd(d, compute_uv=False)
+    return bool(sv[1] >= MIN_PLANE_SPREAD * sv[0])
+
+
 def lab_frame_for_run(data: dict, params: OpenSimParams = OpenSimParams()) -> tuple[LabFrame, list]:
     """The run's lab frame (rules in the module docstring) and the warnings it gave.
 
@@ -75,7 +97,7 @@ def lab_frame_for_run(data: dict, params: OpenSimParams = OpenSimParams()) -> tu
             f = forward_from_left(mean_left_axis(d["q_world_thigh"]))
             if f is not None:
                 return LabFrame(f, f"the {mode} mode's mean thigh medio-lateral axis"), []
-        else:
+        elif sagittal_plane_defined(d["p_world_joints_m"]):
             f = forward_from_left(mediolateral_axis_from_joints(d["p_world_joints_m"]))
             if f is not None:
                 return LabFrame(f, f"the medio-lateral axis fitted to the {mode} mode's joint centres"), []
