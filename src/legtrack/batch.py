@@ -23,12 +23,21 @@ import io
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+from tqdm import tqdm
 
 from .errors import LegtrackError, UsageError
+from .evaluation.evaluate import evaluate
+from .io import read_session
+from .io.csvio import atomic_write_text
 from .io.opensim import OpenSimParams
+from .pipeline import MODES, parameters_sha256, session_hash, track
 
 #: Summary columns, in order (then one ``rmse_<mode>_<joint>_cm`` column per mode and joint).
 BASE_COLUMNS = ("session", "status", "duration_s", "modes", "mount_thigh_deg", "mount_shank_deg",
@@ -102,11 +111,6 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
         The session's summary row (:data:`COLUMNS`); ``status`` is ``"done"``, ``"skipped"``
         or ``"failed"`` (then ``error`` holds the one-line message).
     """
-    from types import SimpleNamespace
-
-    from .io import read_session
-    from .pipeline import MODES, parameters_sha256, session_hash, track
-
     t0 = time.perf_counter()
     row: dict = {"session": key, "status": "failed"}
     try:
@@ -126,7 +130,6 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
                 run = track(session_dir, out, modes=modes, preset=params.preset, progress=False,
                             opensim=params.opensim)
             if cfg.reference is not None:
-                from .evaluation.evaluate import evaluate
                 ev = evaluate(session_dir, out).to_dict()
                 atomic_json(out / "evaluation.json", ev)
             row["status"] = "done"
@@ -138,12 +141,10 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
 
 
 def atomic_json(path: Path, doc) -> None:
-    from .io.csvio import atomic_write_text
     atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=True) + "\n")
 
 
 def _row_from_results(session, run: dict, ev: dict | None) -> dict:
-    import numpy as np
     t0 = min(float(r.time_s[0]) for r in session.imu.values())
     t1 = max(float(r.time_s[-1]) for r in session.imu.values())
     modes = [m for m in RMSE_MODES if m in (run.get("modes") or {})]
@@ -232,7 +233,6 @@ def summary_md(rows: list, tot: dict, wall_s: float | None = None) -> str:
 
 
 def write_summaries(out: Path, rows: list, wall_s: float | None = None) -> None:
-    from .io.csvio import atomic_write_text
     rows = sorted(rows, key=lambda r: r["session"])
     atomic_write_text(out / "summary.csv", summary_csv(rows))
     atomic_write_text(out / "summary.md", summary_md(rows, overall(rows), wall_s))
@@ -314,10 +314,6 @@ def run_batch(root, out, params: BatchParams = BatchParams(), jobs: int | None =
     UsageError
         ``root`` holds no session, ``jobs < 1``, or the scheduler cannot be reached.
     """
-    import sys
-
-    from tqdm import tqdm
-
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise UsageError(f"{root}: folder not found")

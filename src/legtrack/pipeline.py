@@ -31,9 +31,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from . import __version__
 from .errors import InputError, UsageError
+from .io import read_session
+from .io.csvio import atomic_write_text
+from .io.opensim import OpenSimParams, params_from_session
 from .io.results import write_orientations_csv
+from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
+from .kinematics.opensim import write_opensim_outputs
 
 MODES = ("imu", "camera", "fusion")
 PRESETS = ("default", "paper")
@@ -82,7 +89,6 @@ def session_hash(session) -> str:
 
 def versions() -> dict:
     """Versions of legtrack, Python and the numerical libraries used."""
-    from . import __version__
     out = {"legtrack": __version__, "python": platform.python_version(), "numpy": np.__version__}
     for mod, key in (("cv2", "opencv"), ("numba", "numba"), ("scipy", "scipy")):
         try:
@@ -204,20 +210,20 @@ class _Staging:
 
 
 def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray, angles: np.ndarray) -> None:
-    from .io.results import write_joints_csv
-    from .kinematics.angles import write_angles_csv
-    if not (stage.dir / f"joints_{mode}.csv").is_file():
-        write_joints_csv(stage.dir / f"joints_{mode}.csv", t, p)
+    """The files every mode has beside its own (``joints_<mode>.csv`` is the mode's):
+    ``angles_<mode>.csv``; the arrays of the OpenSim-ready files are kept for the end of the run."""
     write_angles_csv(stage.dir / f"angles_{mode}.csv", t, angles)
     stage.opensim[mode] = {"time_s": t, "p_world_joints_m": p, "angles_deg": angles}
 
 
 def _camera_params(preset: str):
+    """The camera stage's parameters of a preset (the stage looked up when it runs)."""
     from .camera import CameraParams
-    return CameraParams.paper() if (preset == "paper" and hasattr(CameraParams, "paper")) else CameraParams()
+    return CameraParams.paper() if preset == "paper" else CameraParams()
 
 
 def _fusion_params(preset: str):
+    """The fusion stage's parameters of a preset (the stage looked up when it runs)."""
     from .fusion import FusionParams
     return FusionParams.paper() if preset == "paper" else FusionParams.default()
 
@@ -229,8 +235,6 @@ def parameters_sha256(preset: str, modes, opensim=None) -> str:
     ``legtrack batch`` skips a session whose ``run.json`` has this hash and the session's
     :func:`session_hash`.
     """
-    from . import __version__
-    from .io.opensim import OpenSimParams
     order = [m for m in MODES if m in tuple(modes)]
     doc = {"legtrack": __version__, "preset": preset, "modes": order,
            "opensim": _plain(opensim if opensim is not None else OpenSimParams())}
@@ -275,11 +279,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     InputError
         The session cannot be read.
     """
-    from tqdm import tqdm
-
-    from .io import read_session
-    from .kinematics.angles import angles_from_joints, angles_from_orientations
-
     if preset not in PRESETS:
         raise UsageError(f"unknown preset {preset!r}: expected one of {', '.join(PRESETS)}")
     timings: dict = {}
@@ -319,7 +318,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     t1 = time.perf_counter()
     run["session_sha256"] = session_hash(session)
     timings["hash_s"] = time.perf_counter() - t1
-    from .io.opensim import OpenSimParams, params_from_session
     osim_params = opensim if opensim is not None else OpenSimParams()
     run["parameters_sha256"] = parameters_sha256(preset, order, osim_params)
     osim_params = params_from_session(session.config.extra, str(Path(session.root) / "session.toml"), osim_params)
@@ -339,7 +337,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
-                    from .camera import track_camera
+                    from .camera import track_camera  # the stage, looked up when it runs
                     cparams = _camera_params(preset)
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
@@ -357,7 +355,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
-                from .fusion import run_fusion
+                from .fusion import run_fusion  # the stage, looked up when it runs
                 fparams = _fusion_params(preset)
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
@@ -366,25 +364,24 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 res.write(stage.dir, step)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
-                if not (stage.dir / f"orientations_{step}.csv").is_file():
+                if not (stage.dir / f"orientations_{step}.csv").is_file():  # a result that writes joints only
                     write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
-                                        res.q_world_shank)
+                                           res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
                 stage.opensim[step].update(q_world_thigh=res.q_world_thigh, q_world_shank=res.q_world_shank)
                 valid = np.all(np.isfinite(p), axis=-1)
-                run["modes"][step] = {"hip_source": _summarise_hip_source(getattr(res, "hip_source", None)),
+                run["modes"][step] = {"hip_source": _summarise_hip_source(res.hip_source),
                                       "samples": int(len(t)),
                                       "missing": {j: int((~valid[:, k]).sum())
                                                   for k, j in enumerate(("hip", "knee", "ankle"))},
-                                      "diagnostics": _diag_summary(getattr(res, "diagnostics", None)),
+                                      "diagnostics": _diag_summary(res.diagnostics),
                                       "timings_s": _plain(getattr(res, "timings_s", {})),
                                       "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
-                mnt = _mount_summary(getattr(res, "diagnostics", None))
+                mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
             bar.close()
-            from .kinematics.opensim import write_opensim_outputs
             run["opensim"] = write_opensim_outputs(stage.dir, stage.opensim, session.config.subject.side, osim_params)
             for w in run["opensim"]["warnings"]:
                 warnings.warn(w)
@@ -393,7 +390,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         for mode in order:
             run["modes"].setdefault(mode, {})["files"] = sorted(p.name for p in stage.dir.iterdir()
                                                                 if mode in p.name)
-        from .evaluation.evaluate import atomic_write_text
         atomic_write_text(stage.dir / "run.json", json.dumps(_plain(run), indent=1) + "\n")
         stage.commit()
     finally:

@@ -22,6 +22,11 @@ import re
 from pathlib import Path
 
 import numpy as np
+import tomli_w
+import tomlkit
+from tomlkit.items import InlineTable, Table
+
+from .csvio import atomic_write_text
 
 
 def plain(v):
@@ -57,7 +62,6 @@ def dumps(doc: dict) -> str:
     tomli-w writes every array one item per line; arrays of scalars are put back on one
     line (quaternions and vectors read as ``[1.0, 0.0, 0.0, 0.0]``).
     """
-    import tomli_w
     return _one_line_arrays(tomli_w.dumps(plain(doc)))
 
 
@@ -75,8 +79,6 @@ def _same(a, b) -> bool:
 
 
 def _merge(node, new: dict, delete, path: tuple = ()) -> None:
-    import tomlkit
-    from tomlkit.items import InlineTable, Table
     for k, v in new.items():
         if k in node:
             old = node[k]
@@ -121,7 +123,6 @@ def edit(text: str, doc: dict, delete=_keep) -> str:
     str
         The edited text.
     """
-    import tomlkit
     tree = tomlkit.parse(text)
     _merge(tree, plain(doc), delete)
     return tomlkit.dumps(tree)
@@ -130,7 +131,6 @@ def edit(text: str, doc: dict, delete=_keep) -> str:
 def write_toml(path, doc: dict, delete=_keep, edit_existing: bool = True) -> str:
     """Write ``doc`` to ``path`` atomically: edit the file (:func:`edit`) when it exists and
     ``edit_existing``, write a new one (:func:`dumps`) otherwise. Returns the text written."""
-    from .csvio import atomic_write_text
     path = Path(path)
     if edit_existing and path.is_file():
         text = edit(path.read_text(encoding="utf-8-sig"), doc, delete)

@@ -23,9 +23,15 @@ progression; the sagittal plane of the leg is the lab's x-y plane.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from ..io.opensim import LabFrame, OpenSimParams
+from ..io.c3d import write_c3d
+from ..io.model import Reference
+from ..io.opensim import (LabFrame, OpenSimParams, coordinate_names, coordinates_deg, imu_names, write_mot,
+                          write_quaternion_sto)
+from ..io.trc import write_trc
 from ..rotations import quat_to_matrix
 from .angles import mediolateral_axis_from_joints
 from .resample import interp_gapped, uniform_times
@@ -130,13 +136,6 @@ def write_opensim_outputs(out_dir, data: dict, side: str, params: OpenSimParams 
         ``{"frame": LabFrame.to_dict(), "model": ..., "trc_units": ..., "c3d_units": ...,
         "coordinates": [...], "imus": [...], "warnings": [...]}``.
     """
-    from pathlib import Path
-
-    from ..io.c3d import write_c3d
-    from ..io.model import Reference
-    from ..io.opensim import coordinate_names, coordinates_deg, imu_names, write_mot, write_quaternion_sto
-    from ..io.trc import write_trc
-
     out = Path(out_dir)
     frame, warnings = lab_frame_for_run(data, params)
     line = frame.describe()

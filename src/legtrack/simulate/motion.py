@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.opensim import R_SEGMENT_BODY
+from ..io.opensim import read_mot as read_storage
 from ..rotations import quat_conj, quat_mul, quat_rotate, matrix_to_quat
 
 # OpenSim lab axes -> body axes (x fwd, y right, z down): v_body = R_BODY_OSIM @ v_osim.
@@ -88,7 +89,6 @@ def read_mot(path: str | Path) -> tuple[np.ndarray, dict]:
     if not path.is_file():
         raise InputError(str(path), "", "gait file not found (the walking scenario is driven by real gait data; "
                          "set LEGTRACK_GAIT_MOT or SimParams.gait_file)")
-    from ..io.opensim import read_mot as read_storage
     t, cols, _ = read_storage(path)
     return t, {"time": t, **cols}
 
