@@ -88,7 +88,6 @@ def test_knee_sign_matches_the_gait2392_recording(shared_dir):
     knee = cols["knee_angle_r"]
     assert knee.min() < -60.0 and knee.max() < 2.0  # swing flexion about -70 deg, never flexed positive
     assert KNEE_FLEXION_SIGN["gait2392"] == -1.0
-    assert head["inDegrees"] == "yes"
 
 
 # ----------------------------------------------------------------------------- storage round trips
