@@ -36,6 +36,17 @@ needs_opensim = pytest.mark.skipif(osim is None, reason=OSIM_SKIP or "")
 
 # ----------------------------------------------------------------------------- the frame, analytically
 
+def test_c3d_resampling_does_not_bridge_a_gap():
+    from legtrack.kinematics.opensim import resample_no_gaps
+    t = np.r_[np.arange(10) * 0.01, 0.5 + np.arange(10) * 0.01]  # a 0.41 s gap
+    x = t[:, None] * 2.0
+    tn = np.arange(0, 60) * 0.01
+    y = resample_no_gaps(t, x, tn, 100.0)
+    inside = (tn > 0.09 + 1e-9) & (tn < 0.5 - 1e-9)
+    assert np.all(np.isnan(y[inside])) and np.allclose(y[tn <= 0.09 + 1e-9], 2 * tn[tn <= 0.09 + 1e-9][:, None])
+    assert np.allclose(y[(tn >= 0.5 - 1e-9) & (tn <= 0.59 + 1e-9)], 2 * tn[(tn >= 0.5 - 1e-9) & (tn <= 0.59 + 1e-9)][:, None])
+
+
 def test_lab_frame_facing_north_and_east():
     f = LabFrame.from_heading_deg(0.0)
     assert np.allclose(f.R_lab_world, [[1, 0, 0], [0, 0, -1], [0, 1, 0]])

@@ -58,6 +58,18 @@ def _check_complete(out: Path, n_rows: int) -> dict:
             rows = [ln for ln in lines[5:] if ln.strip()]
             assert n == n_rows and len(rows) == n_rows, p
             assert len({len(r.split("\t")) for r in rows}) == 1, p
+        elif p.suffix == ".mot":
+            from legtrack.io.opensim import read_mot
+            t, cols, head = read_mot(p)
+            assert int(head["nRows"]) == n_rows and len(t) == n_rows and all(len(v) == n_rows for v in cols.values())
+        elif p.suffix == ".sto":
+            from legtrack.io.opensim import read_quaternion_sto
+            t, q, _ = read_quaternion_sto(p)
+            assert len(t) == n_rows and all(v.shape == (n_rows, 4) for v in q.values()), p
+        elif p.suffix == ".c3d":
+            from legtrack.io.c3d import read_c3d
+            ref = read_c3d(p)  # resampled onto whole periods over the recording (a gap: NaN samples)
+            assert len(ref.time_s) >= n_rows - 2 and np.isfinite(ref.points_m).any(), p
         else:
             raise AssertionError(f"unexpected output {p.name}")
     return found

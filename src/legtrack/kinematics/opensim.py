@@ -112,13 +112,25 @@ def lab_frame_for_run(data: dict, params: OpenSimParams = OpenSimParams()) -> tu
         "centres do not span a plane): x forward is north; set opensim.heading_deg in session.toml"]
 
 
+def resample_no_gaps(time_s: np.ndarray, x: np.ndarray, t_new: np.ndarray, rate_hz: float) -> np.ndarray:
+    """:func:`interp_gapped` of ``x`` (N, ...) at ``t_new``, and NaN where the two samples
+    around a new time are more than 1.5 periods apart (a gap in the recording is not bridged)."""
+    t = np.asarray(time_s, float)
+    out = interp_gapped(t, x, t_new)
+    i = np.clip(np.searchsorted(t, t_new, side="right"), 1, len(t) - 1)
+    exact = np.isin(t_new, t)
+    gap = (t[i] - t[i - 1]) > 1.5 / rate_hz
+    out[gap & ~exact] = np.nan
+    return out
+
+
 def write_opensim_outputs(out_dir, data: dict, side: str, params: OpenSimParams = OpenSimParams()) -> dict:
     """Write every mode's OpenSim-ready files into ``out_dir``; returns what ``run.json`` records.
 
     Per mode: ``joints_<mode>.trc`` (lab frame, ``params.trc_units``, the samples of
     ``joints_<mode>.csv``), ``joints_<mode>.c3d`` (lab frame, ``params.c3d_units``; C3D
     stores a rate, so the joints are interpolated at whole multiples of the median sample
-    period, never across a missing sample), ``angles_<mode>.mot``, and for imu and fusion
+    period, never across a missing sample or a gap in the recording), ``angles_<mode>.mot``, and for imu and fusion
     ``orientations_<mode>.sto``.
 
     Parameters
@@ -157,7 +169,7 @@ def write_opensim_outputs(out_dir, data: dict, side: str, params: OpenSimParams 
                                            "# " + line])
         try:
             t_c3d, rate = uniform_times(t)
-            write_c3d(out / f"joints_{mode}.c3d", Reference(t_c3d, interp_gapped(t, p_lab, t_c3d)),
+            write_c3d(out / f"joints_{mode}.c3d", Reference(t_c3d, resample_no_gaps(t, p_lab, t_c3d, rate)),
                       units=params.c3d_units,
                       parameters={("MANUFACTURER", "COMPANY"): "legtrack",
                                   ("LEGTRACK", "FRAME"): line[:255],
