@@ -40,14 +40,17 @@ ALLOWED: dict[str, frozenset] = {
     # the simulator writes sessions and their truth with its own leg model: it does not use
     # the estimator's kinematics, so its ground truth is an independent check of it
     "simulate": frozenset({"io"}),
-    "evaluation": frozenset({"io", "camera", "imu", "fusion", "kinematics", "simulate"}),
-    "report": frozenset({"io", "camera", "imu", "fusion", "kinematics", "simulate", "evaluation"}),
+    # camera and reference clocks against the IMUs: from the camera's joints and the gyroscopes
+    "clocks": frozenset({"io", "camera", "imu"}),
+    "evaluation": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate"}),
+    "report": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation"}),
     "calibration": frozenset({"io", "camera", "imu"}),
     "orientation": frozenset({"io", "imu", "fusion"}),
-    "pipeline": frozenset({"io", "camera", "imu", "fusion", "kinematics"}),
+    "pipeline": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics"}),
     # many sessions: one pipeline run (and its evaluation) per session
-    "batch": frozenset({"io", "camera", "imu", "fusion", "kinematics", "simulate", "evaluation", "pipeline"}),
-    "cli": frozenset({"io", "camera", "imu", "fusion", "kinematics", "simulate", "evaluation", "report",
+    "batch": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation",
+                        "pipeline"}),
+    "cli": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation", "report",
                       "calibration", "orientation", "pipeline", "batch"}),
 }
 

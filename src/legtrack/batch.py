@@ -61,11 +61,15 @@ class BatchParams:
         None: every mode each session allows.
     opensim : OpenSimParams
         Units and conventions of the OpenSim-ready files.
+    sync : bool
+        Put the camera's and reference's times on the IMU clock (as ``legtrack track``;
+        ``False`` is ``--no-sync``).
     """
 
     preset: str = "default"
     modes: tuple | None = None
     opensim: OpenSimParams = field(default_factory=OpenSimParams)
+    sync: bool = True
 
 
 def find_sessions(root, exclude=None) -> list:
@@ -118,7 +122,7 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
         cfg = session.config
         modes = params.modes or (MODES if cfg.camera is not None else ("imu",))
         want = (session_hash(SimpleNamespace(root=session.root, config=cfg)),
-                parameters_sha256(params.preset, modes, params.opensim))
+                parameters_sha256(params.preset, modes, params.opensim, params.sync))
         out = Path(out_dir)
         run = _read_json(out / "run.json")
         done = isinstance(run, dict) and (run.get("session_sha256"), run.get("parameters_sha256")) == want
@@ -128,7 +132,7 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
         else:
             if not done:
                 run = track(session_dir, out, modes=modes, preset=params.preset, progress=False,
-                            opensim=params.opensim)
+                            sync=params.sync, opensim=params.opensim)
             if cfg.reference is not None:
                 ev = evaluate(session_dir, out).to_dict()
                 atomic_json(out / "evaluation.json", ev)

@@ -16,7 +16,8 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
   and ``gait_events.csv`` (:mod:`legtrack.kinematics.stance`);
 
 and ``run.json`` (versions, parameters and their hash, session hash, timings, hip source,
-OpenSim frame, warnings).
+OpenSim frame, warnings, and the camera's and reference's clocks: declared or estimated
+offset, drift, confidence; see :mod:`legtrack.clocks`).
 Every file is written into a staging folder inside ``out_dir`` and moved into place with
 ``os.replace``: an interrupted run leaves complete files (old or new), never a part.
 """
@@ -232,15 +233,16 @@ def _fusion_params(preset: str):
     return FusionParams.paper() if preset == "paper" else FusionParams.default()
 
 
-def parameters_sha256(preset: str, modes, opensim=None) -> str:
+def parameters_sha256(preset: str, modes, opensim=None, sync: bool = True) -> str:
     """sha256 of everything that decides a run's results besides the session: the legtrack
-    version, the preset, the modes and the camera, fusion and OpenSim parameters they use.
+    version, the preset, the modes, whether the clocks are synchronised, and the camera,
+    fusion and OpenSim parameters the modes use.
 
     ``legtrack batch`` skips a session whose ``run.json`` has this hash and the session's
     :func:`session_hash`.
     """
     order = [m for m in MODES if m in tuple(modes)]
-    doc = {"legtrack": __version__, "preset": preset, "modes": order,
+    doc = {"legtrack": __version__, "preset": preset, "modes": order, "sync": bool(sync),
            "opensim": _plain(opensim if opensim is not None else OpenSimParams())}
     if any(m in ("camera", "fusion") for m in order):
         doc["camera"] = _plain(_camera_params(preset))
@@ -250,7 +252,7 @@ def parameters_sha256(preset: str, modes, opensim=None) -> str:
 
 
 def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True,
-          opensim=None) -> dict:
+          sync: bool = True, opensim=None) -> dict:
     """Track a session in the given modes and write the results folder.
 
     Parameters
@@ -267,6 +269,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31).
     progress : bool
         tqdm progress bars on stderr.
+    sync : bool
+        Put the camera's and the reference's times on the session clock (:mod:`legtrack.clocks`):
+        as declared in ``session.toml``, or estimated from the data and applied when the
+        confidence suffices. ``False``: their times are used as written.
     opensim : legtrack.io.opensim.OpenSimParams, optional
         Units and conventions of the OpenSim-ready files (default ``OpenSimParams()``);
         ``opensim.heading_deg`` of ``session.toml`` is applied on top.
@@ -318,12 +324,13 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         "timings_s": timings,
         "counts": {},
         "warnings": [],
+        "clocks": {},
     }
     t1 = time.perf_counter()
     run["session_sha256"] = session_hash(session)
     timings["hash_s"] = time.perf_counter() - t1
     osim_params = opensim if opensim is not None else OpenSimParams()
-    run["parameters_sha256"] = parameters_sha256(preset, order, osim_params)
+    run["parameters_sha256"] = parameters_sha256(preset, order, osim_params, sync)
     osim_params = params_from_session(session.config.extra, str(Path(session.root) / "session.toml"), osim_params)
     run["parameters"]["opensim"] = _plain(osim_params)
 
@@ -337,6 +344,14 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
             bar = tqdm(steps, desc="legtrack track", unit="stage", disable=not progress, file=sys.stderr,
                        leave=False)
             camera_track = None
+            if sync and session.reference is not None:
+                from .clocks import synchronise, warn_if_low, with_reference_clock
+                ts = time.perf_counter()
+                est = synchronise(session, "reference", session.reference.time_s, session.reference.points_m)
+                warn_if_low(est)
+                session = with_reference_clock(session, est)
+                run["clocks"]["reference"] = est.as_dict()
+                timings["sync_reference_s"] = time.perf_counter() - ts
             for step in bar:
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
@@ -346,6 +361,18 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
+                    if sync:
+                        from .clocks import synchronise, warn_if_low
+                        ts = time.perf_counter()
+                        # any frame fixed to the camera will do: its own, or the world the tracker mapped into
+                        pj = getattr(camera_track, "p_camera_joints_m", None)
+                        est = synchronise(session, "camera", camera_track.frame_times_s,
+                                          camera_track.p_world_joints_m if pj is None else pj)
+                        warn_if_low(est)
+                        if est.applied:
+                            camera_track.frame_times_s = est.to_session(camera_track.frame_times_s)
+                        run["clocks"]["camera"] = est.as_dict()
+                        timings["sync_camera_s"] = time.perf_counter() - ts
                     tc = np.asarray(camera_track.frame_times_s, float)
                     pc = np.asarray(camera_track.p_world_joints_m, float)
                     valid = np.all(np.isfinite(pc), axis=-1)

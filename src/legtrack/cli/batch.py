@@ -24,6 +24,8 @@ def register(subparsers) -> None:
                    help="comma-separated modes among imu, camera, fusion (default: all each session allows)")
     p.add_argument("--preset", default="default", metavar="NAME", help="default or paper (as legtrack track)")
     add_opensim_arguments(p)
+    p.add_argument("--no-sync", action="store_true",
+                   help="use the camera's and reference's times as written (as legtrack track --no-sync)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -35,7 +37,8 @@ def run(args) -> int:
     from .track import opensim_params
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
-    params = BatchParams(preset=args.preset, modes=parse_modes(args.modes), opensim=opensim_params(args))
+    params = BatchParams(preset=args.preset, modes=parse_modes(args.modes), opensim=opensim_params(args),
+                         sync=not args.no_sync)
     rows = run_batch(args.root, args.out, params, jobs=args.jobs, scheduler=args.scheduler,
                      progress=not args.quiet)
     tot = overall(rows)

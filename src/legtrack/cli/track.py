@@ -18,6 +18,9 @@ def register(subparsers) -> None:
                    help="camera and fusion settings: default (ours) or paper (thresholded marker area; "
                         "the paper's Q and R, eqs 28-31)")
     add_opensim_arguments(p)
+    p.add_argument("--no-sync", action="store_true",
+                   help="use the camera's and reference's times as written (default: put them on the IMU clock "
+                        "as session.toml declares, or estimate offset and drift from the data)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -44,7 +47,9 @@ def run(args) -> int:
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
     info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet,
-                 opensim=opensim_params(args))
+                 opensim=opensim_params(args), sync=not args.no_sync)
+    for dev, c in info.get("clocks", {}).items():
+        print(c["message"])
     for mode, m in info["modes"].items():
         print(f"{mode}: {m.get('samples', 0)} samples, hip from {m.get('hip_source', 'unknown')}")
     print(f"results in {args.out} ({info['timings_s'].get('total_s', 0.0):.1f} s)")
