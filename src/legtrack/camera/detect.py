@@ -137,8 +137,9 @@ class Blobs:
         """(n,) ratio of the larger to the smaller principal std (1 for a square)."""
         if len(self) == 0:
             return np.zeros(0)
-        ev = np.linalg.eigvalsh(self.cov_px2)
-        return np.sqrt(np.maximum(ev[:, 1], 1e-9) / np.maximum(ev[:, 0], 1e-9))
+        a, b, c = self.cov_px2[:, 0, 0], self.cov_px2[:, 0, 1], self.cov_px2[:, 1, 1]
+        m, r = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)     # eigenvalues m -+ r of [[a, b], [b, c]]
+        return np.sqrt(np.maximum(m + r, 1e-9) / np.maximum(m - r, 1e-9))
 
     @property
     def side_from_moments_px(self) -> np.ndarray:
@@ -494,6 +495,103 @@ def _measure_window(d, ring, own, near, erode, grow):
     return out
 
 
+@njit(cache=True)
+def _block_means_4(frame):
+    """The frame's half-resolution (2x2 mean, OpenCV's INTER_AREA rounding) pixels at every 2nd
+    row and column: ``cv2.resize(frame, (W/2, H/2), INTER_AREA)[::2, ::2]`` exactly, at a
+    sixteenth of the cost (the frame's threshold is estimated on these pixels)."""
+    H, W = frame.shape[0] // 4, frame.shape[1] // 4
+    out = np.empty((H, W, 3), np.uint8)
+    for i in range(H):
+        for j in range(W):
+            for c in range(3):
+                out[i, j, c] = (np.int32(frame[4 * i, 4 * j, c]) + frame[4 * i, 4 * j + 1, c]
+                                + frame[4 * i + 1, 4 * j, c] + frame[4 * i + 1, 4 * j + 1, c] + 2) >> 2
+    return out
+
+
+@njit(cache=True)
+def _chessboard_distance(mask, cap):
+    """Chessboard (L-infinity) distance of every pixel to the nearest True of ``mask`` within the
+    window, capped at ``cap + 1``: ``dist <= n`` is ``cv2.dilate(mask, 3x3, iterations=n)``."""
+    h, w = mask.shape
+    far = cap + 1
+    d = np.empty((h, w), np.int32)
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                d[y, x] = 0
+                continue
+            v = far
+            if y > 0:
+                v = min(v, d[y - 1, x] + 1)
+                if x > 0:
+                    v = min(v, d[y - 1, x - 1] + 1)
+                if x < w - 1:
+                    v = min(v, d[y - 1, x + 1] + 1)
+            if x > 0:
+                v = min(v, d[y, x - 1] + 1)
+            d[y, x] = v
+    for y in range(h - 1, -1, -1):
+        for x in range(w - 1, -1, -1):
+            v = d[y, x]
+            if y < h - 1:
+                v = min(v, d[y + 1, x] + 1)
+                if x > 0:
+                    v = min(v, d[y + 1, x - 1] + 1)
+                if x < w - 1:
+                    v = min(v, d[y + 1, x + 1] + 1)
+            if x < w - 1:
+                v = min(v, d[y, x + 1] + 1)
+            d[y, x] = v
+    return d
+
+
+@njit(cache=True)
+def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap):
+    """One blob's masks and measurement in its window (the compiled form of the NumPy/OpenCV
+    steps in :meth:`MarkerDetector.detect` with ``use_numba=False``; the same masks).
+
+    ``d8`` (h, w) uint8: colour difference in the window at ``(u0, v0)``; ``lab``: labels on
+    the half-resolution grid with origin ``(xo, yo)``; ``k``: this blob's label. Returns
+    :func:`_measure_window`'s 12 values; ``out[10] == -1`` when the blob has no pixel above
+    the threshold in its window.
+    """
+    h, w = d8.shape
+    lh, lw = lab.shape
+    lab_w = np.empty((h, w), np.int32)
+    for y in range(h):
+        ly = min(max((v0 + y) // 2 - yo, 0), lh - 1)
+        for x in range(w):
+            lx = min(max((u0 + x) // 2 - xo, 0), lw - 1)
+            lab_w[y, x] = lab[ly, lx]
+    other = (lab_w != k) & (lab_w != 0)
+    if other.any():
+        other = _chessboard_distance(other, 3) <= 3
+    mine = _chessboard_distance(lab_w == k, 2) <= 2
+    own = np.zeros((h, w), np.bool_)
+    n_own = 0
+    for y in range(h):
+        for x in range(w):
+            if mine[y, x] and not other[y, x] and float(d8[y, x]) > T:
+                own[y, x] = True
+                n_own += 1
+    if n_own == 0:
+        out = np.full(_NOUT, np.nan)
+        out[10] = -1.0
+        return out
+    dist = _chessboard_distance(own, grow + gap)
+    near = (dist <= grow + 2) & ~other
+    ring = (dist > grow + gap) & ~other
+    erode = 2 if n_own >= 64 else 1
+    return _measure_window(d8.astype(np.float64), ring, own, near, erode, grow)
+
+
+#: Half-resolution pixels a blob must keep from the edge of a search window (the closing,
+#: the measurement margin and the 3-pixel dilation of neighbouring blobs) to be measured
+#: exactly as in a whole-frame search.
+WINDOW_INTERIOR_HALF_PX = 8
+
 _K3 = np.ones((3, 3), np.uint8)
 
 
@@ -511,14 +609,30 @@ class MarkerDetector:
         self.params = params
         self._m = difference_matrix(params.color)
         self._measure = _measure_window if use_numba else measure_window_reference
+        self._use_numba = use_numba
 
-    def detect(self, frame_bgr: np.ndarray) -> Blobs:
-        """Blobs of one frame.
+    def threshold(self, frame_bgr: np.ndarray) -> float:
+        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
+        H, W = frame_bgr.shape[:2]
+        if H % 4 == 0 and W % 4 == 0:
+            return _hist_threshold(cv2.transform(_block_means_4(frame_bgr), self._m), self.params)
+        small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+        return _hist_threshold(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]), self.params)
+
+    def detect(self, frame_bgr: np.ndarray, window_px=None) -> Blobs:
+        """Blobs of one frame, or of one window of it.
 
         Parameters
         ----------
         frame_bgr : ndarray (H, W, 3) uint8
             The frame as OpenCV decodes it (BGR).
+        window_px : (int, int, int, int), optional
+            Search only ``u0, v0, u1, v1`` (pixels, inclusive-exclusive; rounded out to even
+            pixels). The threshold still comes from the whole frame, and every blob found
+            farther than :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside the
+            window's edges is measured exactly as a whole-frame search measures it; blobs
+            nearer the edge (cut by it) are left out. Needs H and W divisible by 4 (else the
+            whole frame is searched).
 
         Returns
         -------
@@ -528,9 +642,26 @@ class MarkerDetector:
         if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
-        small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        ds = cv2.transform(small, self._m)
-        T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
+        edge = None
+        if window_px is not None and H % 4 == 0 and W % 4 == 0:
+            u0, v0, u1, v1 = (int(x) for x in window_px)
+            u0, v0 = max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2))
+            u1, v1 = min(W, u1 + (u1 % 2)), min(H, v1 + (v1 % 2))
+            if u1 - u0 < 8 or v1 - v0 < 8:
+                return Blobs.empty(self.threshold(frame_bgr))
+            T = self.threshold(frame_bgr)
+            ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
+                                          interpolation=cv2.INTER_AREA), self._m)
+            xo, yo = u0 // 2, v0 // 2
+            # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+            k = WINDOW_INTERIOR_HALF_PX
+            edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
+                    xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+        else:
+            small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
+            ds = cv2.transform(small, self._m)
+            T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
+            xo = yo = 0
         _, b = cv2.threshold(ds, min(T, 254.0), 255, cv2.THRESH_BINARY)
         pts = cv2.findNonZero(b)
         if pts is None:
@@ -544,13 +675,17 @@ class MarkerDetector:
         if n <= 1:
             return Blobs.empty(T)
         st = st.copy()
-        st[:, 0] += x0c
-        st[:, 1] += y0c
+        st[:, 0] += x0c + xo
+        st[:, 1] += y0c + yo
+        # labels on the searched part of the half-resolution grid, origin (xo, yo)
         lab = np.zeros(b.shape, np.int32)
         lab[y0c:y1c, x0c:x1c] = labc
         ids = np.arange(1, n)
         areas = st[1:, cv2.CC_STAT_AREA] * 4.0
         ok = (areas >= p.min_area_px * 0.5) & (areas <= p.max_area_px * 2)
+        if edge is not None:
+            ok &= ((st[1:, 0] >= edge[0]) & (st[1:, 1] >= edge[1]) & (st[1:, 0] + st[1:, 2] <= edge[2])
+                   & (st[1:, 1] + st[1:, 3] <= edge[3]))
         ids = ids[ok]
         if ids.size > p.max_blobs:
             ids = ids[np.argsort(-areas[ok], kind="stable")[:p.max_blobs]]
@@ -562,10 +697,20 @@ class MarkerDetector:
             u1, v1 = min(W, 2 * (x0 + w) + M), min(H, 2 * (y0 + h) + M)
             win = frame_bgr[v0:v1, u0:u1]
             d = cv2.transform(win, self._m)
+            if self._use_numba:
+                res = _measure_blob(d, lab, int(k), int(u0), int(v0), int(xo), int(yo), float(T), int(p.grow_px),
+                                    int(p.ring_gap_px))
+                if res[10] == -1.0:
+                    continue
+                if res[10] != 1.0 or res[3] < p.min_plateau_dn or not (p.min_area_px <= res[2] <= p.max_area_px):
+                    continue
+                rows.append((res[0] + u0, res[1] + v0, res[2], res[11], res[3], res[4], res[5], res[6], res[7],
+                             res[8], u0, v0, u1, v1))
+                continue
             # half-resolution labels upsampled (nearest) to the window
-            ys = np.arange(v0, v1) // 2
-            xs = np.arange(u0, u1) // 2
-            lab_w = lab[np.minimum(ys, lab.shape[0] - 1)][:, np.minimum(xs, lab.shape[1] - 1)]
+            ys = np.arange(v0, v1) // 2 - yo
+            xs = np.arange(u0, u1) // 2 - xo
+            lab_w = lab[np.clip(ys, 0, lab.shape[0] - 1)][:, np.clip(xs, 0, lab.shape[1] - 1)]
             other = ((lab_w != k) & (lab_w != 0)).astype(np.uint8)
             if other.any():
                 other = cv2.dilate(other, _K3, iterations=3)

@@ -20,8 +20,10 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "validate", "calibrate", "track", "batch", "orientation", "evaluate", "report", "overlay",
-            "demo")
+COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "batch", "orientation", "evaluate", "report",
+            "overlay", "demo", "warmup")
+#: Commands whose module name differs from the command (``import`` is a Python keyword).
+MODULES = {"import": "importing"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"legtrack {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"legtrack.cli.{name}").register(sub)
+        importlib.import_module(f"legtrack.cli.{MODULES.get(name, name)}").register(sub)
     return p
 
 
@@ -40,6 +42,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        from .warmup import ensure_warm
+        ensure_warm(args.command)   # numba's first compilation is announced, not silent
         code = args.func(args)
         return int(code or 0)
     except LegtrackError as e:

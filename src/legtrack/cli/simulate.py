@@ -15,6 +15,8 @@ def register(subparsers) -> None:
     p.add_argument("--reference-format", choices=("csv", "c3d"), default="csv", help="reference file format")
     p.add_argument("--no-video", action="store_true", help="IMU + reference only (fast; camera truth in truth.npz)")
     p.add_argument("--distractor", action="store_true", help="add a green object in the background")
+    p.add_argument("--background", choices=("plain", "textured"), default=None,
+                   help="plain wall and floor (default) or a cluttered, textured lab drawn per seed")
     p.add_argument("--no-dropouts", action="store_true", help="no marker dropout bursts")
     p.add_argument("--thigh-length", type=float, default=None, metavar="M", help="true thigh length (m)")
     p.add_argument("--shank-length", type=float, default=None, metavar="M", help="true shank length (m)")
@@ -38,6 +40,11 @@ def register(subparsers) -> None:
                    help="walk overground at this speed (m/s), or 'random' (0.8-1.6 m/s from the seed)")
     p.add_argument("--camera-look-ahead", type=float, default=None, metavar="M",
                    help="aim the camera this far ahead of the standing hip along the heading (m)")
+    p.add_argument("--export-vendor", metavar="DIR",
+                   help="also write the recording in the vendors' formats (Xsens .txt, Vicon Nexus CSV, webcam "
+                        "video + frames on its own clock, a lab-notes template without mountings) into DIR; the "
+                        "webcam's clock is the simulated one (--camera-clock-*), or 0.137 s late and 80 ppm fast "
+                        "when that is the session clock")
     p.set_defaults(func=run)
 
 
@@ -50,6 +57,8 @@ def run(args) -> int:
     kw = {}
     if args.distractor:
         kw["distractor"] = True
+    if args.background is not None:
+        kw["background"] = args.background
     if args.no_dropouts:
         kw["dropouts"] = False
     for name, key in (("thigh_length", "thigh_length_m"), ("shank_length", "shank_length_m"),
@@ -102,4 +111,10 @@ def run(args) -> int:
                            realism=args.realism, render_video=not args.no_video,
                            reference_format=args.reference_format, progress=True, **kw)
     print(f"wrote {out} (ground truth: {out / 'truth.npz'})")
+    if args.export_vendor:
+        from ..simulate.vendor import export_vendor
+        w = export_vendor(out, Path(args.export_vendor))
+        print(f"vendor files in {args.export_vendor}: {', '.join(Path(p).name for p in w['xsens'].values())}, "
+              f"{Path(w['nexus']).name} (labels {w['labels']})" + (", webcam video + frames.csv" if "video" in w else "")
+              + ", lab_notes.toml, export.json")
     return 0
