@@ -59,8 +59,6 @@ KNOWN_UPWARD: dict = {}
 LOCAL_IMPORTS = {
     "legtrack.cli": "`legtrack --help` imports every command module to build the parser; each command "
                     "imports what it runs when it runs (cli/main.py)",
-    "legtrack.pipeline": "`track` looks its camera and fusion stages up when it runs them, so that "
-                         "tests/test_pipeline.py can stand them in through sys.modules",
     "legtrack.fusion.driver": "the numba kernel is imported on first use, after the default NUMBA_CACHE_DIR "
                               "is set (fusion/driver.py:_kernel)",
 }

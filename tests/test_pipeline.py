@@ -1,7 +1,8 @@
 """The pipeline's structure (files, run.json, atomic writes) with stand-in camera and fusion stages.
 
 The stand-ins follow the documented API (``track_camera`` -> CameraTrack, ``run_fusion`` ->
-FusionResult); the real stages are exercised by tests/test_end_to_end.py.
+FusionResult) and are put in the place of the pipeline's stage functions; the real stages
+are exercised by tests/test_end_to_end.py.
 """
 from __future__ import annotations
 
@@ -12,9 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from legtrack.fusion.faults import FLAG_NAMES
-
-from legtrack.io.results import read_joints_csv, write_joints_csv
+from legtrack import pipeline
+from legtrack.io.results import read_joints_csv, write_joints_csv, write_orientations_csv
 from legtrack.io.trc import read_trc
 from legtrack.kinematics.angles import read_angles_csv
 from legtrack.pipeline import track
@@ -45,6 +45,7 @@ def fake_modules(fail_mode=None):
     class CameraTrack:
         def __init__(self, t, p):
             self.frame_times_s, self.p_world_joints_m = t, p
+            self.p_camera_joints_m = p  # the stand-in's camera frame is the world
 
         def to_camera_joints(self):
             return ("camera-joints", len(self.frame_times_s))
@@ -68,9 +69,14 @@ def fake_modules(fail_mode=None):
             self.p_world_joints_m = p
             self.hip_source = "reference" if mode == "imu" else "camera"
             self.diagnostics = {"gate_open": np.ones((len(t), 2), bool)}
+            self.timings_s = {"filter_s": 0.0}
+            self.flags = None
+            self.fault_counts = {}
 
-        def write(self, out_dir, mode):
+        def write(self, out_dir, mode, extra_flag_columns=None):
             write_joints_csv(out_dir / f"joints_{mode}.csv", self.time_s, self.p_world_joints_m)
+            write_orientations_csv(out_dir / f"orientations_{mode}.csv", self.time_s, self.q_world_thigh,
+                                   self.q_world_shank)
             np.savez(out_dir / f"diagnostics_{mode}.npz", **self.diagnostics)
 
     def run_fusion(session, camera, mode="fusion", params=None):
@@ -81,12 +87,17 @@ def fake_modules(fail_mode=None):
         p, th, kn = leg_motion(t)
         return FusionResult(t, th, kn, p, mode)
 
-    cam = types.ModuleType("legtrack.camera")
-    cam.track_camera, cam.CameraParams = track_camera, FakeParams
-    fus = types.ModuleType("legtrack.fusion")
-    fus.run_fusion, fus.FusionParams = run_fusion, FakeParams
-    fus.FLAG_NAMES = FLAG_NAMES  # the flag names the joints bridge reads, as the real package exports them
+    cam = types.SimpleNamespace(track_camera=track_camera, CameraParams=FakeParams)
+    fus = types.SimpleNamespace(run_fusion=run_fusion, FusionParams=FakeParams)
     return cam, fus, calls
+
+
+def stand_in(monkeypatch, cam, fus):
+    """Put the stand-in camera and fusion stages in the pipeline's place of the real ones."""
+    for name in ("track_camera", "CameraParams"):
+        monkeypatch.setattr(pipeline, name, getattr(cam, name))
+    for name in ("run_fusion", "FusionParams"):
+        monkeypatch.setattr(pipeline, name, getattr(fus, name))
 
 
 @pytest.fixture
@@ -98,8 +109,7 @@ def session(tmp_path):
 
 def test_track_writes_every_output(session, tmp_path, monkeypatch):
     cam, fus, calls = fake_modules()
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.camera", cam)
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.fusion", fus)
+    stand_in(monkeypatch, cam, fus)
     out = tmp_path / "out"
     info = track(session, out, preset="paper", progress=False)
     names = sorted(p.name for p in out.iterdir())
@@ -137,8 +147,7 @@ def test_track_writes_every_output(session, tmp_path, monkeypatch):
 
 def test_interrupted_run_leaves_no_partial_files(session, tmp_path, monkeypatch):
     cam, fus, _ = fake_modules(fail_mode="fusion")
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.camera", cam)
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.fusion", fus)
+    stand_in(monkeypatch, cam, fus)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
         track(session, out, progress=False)
@@ -147,8 +156,7 @@ def test_interrupted_run_leaves_no_partial_files(session, tmp_path, monkeypatch)
 
 def test_imu_only_default_for_session_without_camera(tmp_path, monkeypatch):
     cam, fus, calls = fake_modules()
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.camera", cam)
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.fusion", fus)
+    stand_in(monkeypatch, cam, fus)
     t = np.arange(0, 2.0 + 1e-9, 0.01)
     p, _, _ = leg_motion(t)
     s = make_session(tmp_path / "s", t, p, with_camera=False)
@@ -158,8 +166,7 @@ def test_imu_only_default_for_session_without_camera(tmp_path, monkeypatch):
 
 def test_stale_staging_of_a_killed_run_is_removed(session, tmp_path, monkeypatch):
     cam, fus, _ = fake_modules()
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.camera", cam)
-    monkeypatch.setitem(__import__("sys").modules, "legtrack.fusion", fus)
+    stand_in(monkeypatch, cam, fus)
     out = tmp_path / "out"
     stale = out / ".staging-999999999-1"  # no such process
     stale.mkdir(parents=True)

@@ -37,12 +37,15 @@ import numpy as np
 from tqdm import tqdm
 
 from . import __version__
+from .camera import CameraParams, track_camera
+from .clocks import synchronise, warn_if_low, with_reference_clock
 from .errors import InputError, UsageError
+from .fusion import FusionParams, run_fusion
 from .io import read_session
 from .io.csvio import atomic_write_text
-from .io.results import write_orientations_csv
 from .io.trc import write_trc
 from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
+from .kinematics.hip_gap import bridge_fusion, flag_columns, write_gap_files
 
 MODES = ("imu", "camera", "fusion")
 PRESETS = ("default", "paper")
@@ -303,7 +306,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                        leave=False)
             camera_track = None
             if sync and session.reference is not None:
-                from .clocks import synchronise, warn_if_low, with_reference_clock
                 ts = time.perf_counter()
                 est = synchronise(session, "reference", session.reference.time_s, session.reference.points_m)
                 warn_if_low(est)
@@ -314,18 +316,15 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
-                    from .camera import CameraParams, track_camera  # the stage, looked up when it runs
                     cparams = CameraParams.paper() if preset == "paper" else CameraParams()
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
                     if sync:
-                        from .clocks import synchronise, warn_if_low
                         ts = time.perf_counter()
-                        # any frame fixed to the camera will do: its own, or the world the tracker mapped into
-                        pj = getattr(camera_track, "p_camera_joints_m", None)
+                        # any frame fixed to the camera will do: its own
                         est = synchronise(session, "camera", camera_track.frame_times_s,
-                                          camera_track.p_world_joints_m if pj is None else pj)
+                                          camera_track.p_camera_joints_m)
                         warn_if_low(est)
                         if est.applied:
                             camera_track.frame_times_s = est.to_session(camera_track.frame_times_s)
@@ -344,25 +343,20 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
-                from .fusion import FusionParams, run_fusion  # the stage, looked up when it runs
                 fparams = FusionParams.paper() if preset == "paper" else FusionParams.default()
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
                 res = run_fusion(session, cam_joints, mode=step, params=fparams)
                 timings[f"{step}_s"] = time.perf_counter() - ts
-                bridge, gaps = None, {}
+                gaps, extra_flags = {}, None
                 if step == "fusion":            # the joints through camera gaps (kinematics.hip_gap)
-                    from .kinematics.hip_gap import bridge_fusion, write_gap_files
                     bridge = bridge_fusion(session, res)
                     res.p_world_joints_m = bridge["p_world_joints_m"]
-                res.write(stage.dir, step)
+                    extra_flags = flag_columns(bridge)
+                    gaps = write_gap_files(stage.dir, bridge)
+                res.write(stage.dir, step, extra_flag_columns=extra_flags)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
-                if bridge is not None:
-                    gaps = write_gap_files(stage.dir, res, bridge, step)
-                if not (stage.dir / f"orientations_{step}.csv").is_file():  # a result that writes joints only
-                    write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
-                                           res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
                 valid = np.all(np.isfinite(p), axis=-1)
@@ -371,8 +365,8 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                       "missing": {j: int((~valid[:, k]).sum())
                                                   for k, j in enumerate(("hip", "knee", "ankle"))},
                                       "diagnostics": _diag_summary(res.diagnostics),
-                                      "timings_s": _plain(getattr(res, "timings_s", {})),
-                                      "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
+                                      "timings_s": _plain(res.timings_s),
+                                      "fault_counts": _plain(res.fault_counts)}
                 run["modes"][step].update(gaps)
                 mnt = _mount_summary(res.diagnostics)
                 if mnt:

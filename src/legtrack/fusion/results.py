@@ -62,11 +62,20 @@ class FusionResult:
     fault_counts: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
 
-    def write(self, out_dir, mode: str | None = None) -> dict:
+    def write(self, out_dir, mode: str | None = None, extra_flag_columns: dict | None = None) -> dict:
         """Write ``joints_<mode>.csv``, ``orientations_<mode>.csv``, ``diagnostics_<mode>.npz``
         and, when flags were computed, ``fusion_flags_<mode>.csv`` (``time_s, flags`` and one
         0/1 column per :data:`FLAG_NAMES` entry, one row per output row). Every file is
         written to a hidden temporary file beside it and renamed into place.
+
+        Parameters
+        ----------
+        out_dir : path
+        mode : str, optional
+            The file names' mode; default ``self.mode``.
+        extra_flag_columns : dict of str -> (N,) int array, optional
+            More integer columns of ``fusion_flags_<mode>.csv``, after the flag bits, in the
+            dict's order (e.g. :func:`legtrack.kinematics.hip_gap.flag_columns`).
 
         Returns ``{kind: path}``.
         """
@@ -97,9 +106,10 @@ class FusionResult:
             paths["flags"] = out / f"fusion_flags_{mode}.csv"
             fl = np.asarray(self.flags, np.int64)
             bits = (fl[:, None] >> np.arange(len(FLAG_NAMES))[None, :]) & 1
-            write_numeric_csv(paths["flags"], ("time_s", "flags") + FLAG_NAMES,
-                              np.column_stack([self.time_s, fl, bits]),
-                              int_columns=tuple(range(1, 2 + len(FLAG_NAMES))))
+            extra = dict(extra_flag_columns or {})
+            cols = [self.time_s, fl, bits] + [np.asarray(v, np.int64) for v in extra.values()]
+            write_numeric_csv(paths["flags"], ("time_s", "flags") + FLAG_NAMES + tuple(extra),
+                              np.column_stack(cols), int_columns=tuple(range(1, 2 + len(FLAG_NAMES) + len(extra))))
         return paths
 
 

@@ -44,8 +44,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fusion import FLAG_NAMES
-from ..io.csvio import write_numeric_csv
 from ..rotations import quat_rotate
 from .stance import detect_gait_events, gait_parameters, sagittal_rate, stance_mask, write_gait_events_csv
 
@@ -419,22 +417,36 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
             "events": events, "stance": stance, "gaps": gaps}
 
 
-def write_gap_files(out_dir, result, bridge: dict, mode: str = "fusion") -> dict:
-    """Write what the bridge adds to a results folder, atomically.
+def flag_columns(bridge: dict) -> dict:
+    """The bridge's per-row columns of ``fusion_flags_<mode>.csv``
+    (:meth:`legtrack.fusion.FusionResult.write`'s ``extra_flag_columns``).
 
-    ``gait_events.csv`` and, when the result has per-row flags, ``fusion_flags_<mode>.csv``
-    again (after :meth:`FusionResult.write`) with two more columns: ``hip_method`` (index
-    into :data:`HIP_METHODS`) and ``camera_less`` (1: the row's joints were made without
-    the camera). The joints themselves are the result's (:func:`bridge_fusion`'s
-    ``p_world_joints_m`` put into it before it is written).
+    Parameters
+    ----------
+    bridge : dict
+        :func:`bridge_fusion` of the result.
+
+    Returns
+    -------
+    dict
+        ``hip_method`` ((N,) int, index into :data:`HIP_METHODS`) and ``camera_less``
+        ((N,) int, 1: the row's joints were made without the camera).
+    """
+    return {"hip_method": np.asarray(bridge["method"]), "camera_less": bridge["camera_less"].astype(int)}
+
+
+def write_gap_files(out_dir, bridge: dict) -> dict:
+    """Write ``gait_events.csv`` of the bridge into a results folder, atomically.
+
+    The joints themselves are the result's (:func:`bridge_fusion`'s ``p_world_joints_m`` put
+    into it before it is written), the per-row columns go into its flags file
+    (:func:`flag_columns`).
 
     Parameters
     ----------
     out_dir : path
-    result : legtrack.fusion.FusionResult
     bridge : dict
-        :func:`bridge_fusion` of that result.
-    mode : str
+        :func:`bridge_fusion` of the result.
 
     Returns
     -------
@@ -442,14 +454,6 @@ def write_gap_files(out_dir, result, bridge: dict, mode: str = "fusion") -> dict
         For ``run.json``: ``camera_gaps`` (``[{"start_s", "end_s", "method"}]``),
         ``camera_less_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
     """
-    out = Path(out_dir)
-    t = np.asarray(result.time_s, float)
-    write_gait_events_csv(out / "gait_events.csv", bridge["events"])
-    if getattr(result, "flags", None) is not None:
-        fl = np.asarray(result.flags, np.int64)
-        bits = (fl[:, None] >> np.arange(len(FLAG_NAMES))[None, :]) & 1
-        write_numeric_csv(out / f"fusion_flags_{mode}.csv", ("time_s", "flags") + FLAG_NAMES + ("hip_method", "camera_less"),
-                          np.column_stack([t, fl, bits, bridge["method"], bridge["camera_less"].astype(int)]),
-                          int_columns=tuple(range(1, 4 + len(FLAG_NAMES))))
+    write_gait_events_csv(Path(out_dir) / "gait_events.csv", bridge["events"])
     return {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in bridge["gaps"]],
             "camera_less_rows": int(bridge["camera_less"].sum()), "gait": gait_parameters(bridge["events"])}
