@@ -34,7 +34,7 @@ from numba import njit
 
 from ..imu.gradient_descent import _gd_step_kernel   # eq. 9, eq. 10, eq. 11 (shared with legtrack.imu)
 from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE,
-                     H_QUAT_NORM, IQ, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
+                     H_QUAT_NORM, IB, IQ, IW, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
                      PV_CAMERA_NIS_GATE, PV_GD_ALPHA, PV_GD_MIN_RATE, PV_GRAVITY, PV_GYR_VAR, PV_HEALTH_CHOL_EVERY,
                      PV_HEALTH_NIS_MAX, PV_IMU_GAP_RESET, PV_KNEE_VAR, PV_MOUNT_PSD, PV_QNABLA_TRIAD,
                      PV_QUAT_NIS_GATE, PV_QUAT_PSD, PV_QUAT_VAR, PV_RATE_PSD, RATE_MAX, STAGE_AFTER_PREDICTION,
@@ -63,7 +63,7 @@ def _health(x, P, nseg, chol, fail, L):
         for i in range(NS):
             if not (math.isfinite(x[o + i]) and math.isfinite(P[o + i, o + i])):
                 r |= H_NONFINITE
-            elif i < 6 and abs(x[o + i]) > RATE_MAX:
+            elif i < IQ and abs(x[o + i]) > RATE_MAX:
                 r |= H_NONFINITE
             elif P[o + i, o + i] < -1e-12:
                 r |= H_COV_NEGATIVE
@@ -74,7 +74,8 @@ def _health(x, P, nseg, chol, fail, L):
                 elif P[i, i] < -1e-12:
                     r |= H_COV_NEGATIVE
         if r & H_NONFINITE == 0:
-            nq = math.sqrt(x[o + 6] * x[o + 6] + x[o + 7] * x[o + 7] + x[o + 8] * x[o + 8] + x[o + 9] * x[o + 9])
+            nq = math.sqrt(x[o + IQ] * x[o + IQ] + x[o + IQ + 1] * x[o + IQ + 1]
+                           + x[o + IQ + 2] * x[o + IQ + 2] + x[o + IQ + 3] * x[o + IQ + 3])
             if abs(nq - 1.0) > 1e-6:
                 r |= H_QUAT_NORM
         fail[s] = r
@@ -257,9 +258,9 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
     for s in range(nseg):
         o = NS * s
         fr = frac[s]
-        wx = (1.0 - fr) * x[o] + fr * (gnext[s, 0] - x[o + 3])
-        wy = (1.0 - fr) * x[o + 1] + fr * (gnext[s, 1] - x[o + 4])
-        wz = (1.0 - fr) * x[o + 2] + fr * (gnext[s, 2] - x[o + 5])
+        wx = (1.0 - fr) * x[o + IW] + fr * (gnext[s, 0] - x[o + IB])
+        wy = (1.0 - fr) * x[o + IW + 1] + fr * (gnext[s, 1] - x[o + IB + 1])
+        wz = (1.0 - fr) * x[o + IW + 2] + fr * (gnext[s, 2] - x[o + IB + 2])
         nw = math.sqrt(wx * wx + wy * wy + wz * wz)
         th = nw * h
         if th < 1e-5:
@@ -277,7 +278,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
         # qn = L(q) delta, in scalars: with L(q) = [lc | Lv] (first column lc = q) and
         # lw = Lv w, Jq[:, j] = w_j (dcf lc + g lw) + f Lv[:, j] and qn = c lc + f lw.
         a0, a1, a2, a3 = c, f * wx, f * wy, f * wz
-        qw, qx, qy, qz = x[o + 6], x[o + 7], x[o + 8], x[o + 9]
+        qw, qx, qy, qz = x[o + IQ], x[o + IQ + 1], x[o + IQ + 2], x[o + IQ + 3]
         lw0 = -qx * wx - qy * wy - qz * wz
         lw1 = qw * wx - qz * wy + qy * wz
         lw2 = qz * wx + qw * wy - qx * wz
@@ -300,43 +301,43 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
         qn[3] = c * qz + f * lw3
         # state
         for i in range(3):
-            x[o + 3 + i] *= e
+            x[o + IB + i] *= e
         for i in range(4):
-            x[o + 6 + i] = qn[i]
+            x[o + IQ + i] = qn[i]
         # The quaternion rows of Phi: [Jqw | Jqb | Rd] = [(1 - fr) Jq | -fr Jq | R(delta)],
         # applied as Rd q + Jq ((1 - fr) w - fr b). Coefficients in scalars (no array
         # loads the stores into P could alias).
         cw, cb = 1.0 - fr, -fr
         # rows: Phi P (only the bias and quaternion rows of this segment change)
         for col in range(n):
-            u0 = cw * P[o, col] + cb * P[o + 3, col]
-            u1 = cw * P[o + 1, col] + cb * P[o + 4, col]
-            u2 = cw * P[o + 2, col] + cb * P[o + 5, col]
-            q0, q1, q2, q3 = P[o + 6, col], P[o + 7, col], P[o + 8, col], P[o + 9, col]
-            P[o + 6, col] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
-            P[o + 7, col] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
-            P[o + 8, col] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
-            P[o + 9, col] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
-            P[o + 3, col] *= e
-            P[o + 4, col] *= e
-            P[o + 5, col] *= e
+            u0 = cw * P[o + IW, col] + cb * P[o + IB, col]
+            u1 = cw * P[o + IW + 1, col] + cb * P[o + IB + 1, col]
+            u2 = cw * P[o + IW + 2, col] + cb * P[o + IB + 2, col]
+            q0, q1, q2, q3 = P[o + IQ, col], P[o + IQ + 1, col], P[o + IQ + 2, col], P[o + IQ + 3, col]
+            P[o + IQ, col] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
+            P[o + IQ + 1, col] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
+            P[o + IQ + 2, col] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
+            P[o + IQ + 3, col] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
+            P[o + IB, col] *= e
+            P[o + IB + 1, col] *= e
+            P[o + IB + 2, col] *= e
         # columns: (Phi P) Phi^T on the changed rows ...
-        for row in range(o + 3, o + NS):
-            u0 = cw * P[row, o] + cb * P[row, o + 3]
-            u1 = cw * P[row, o + 1] + cb * P[row, o + 4]
-            u2 = cw * P[row, o + 2] + cb * P[row, o + 5]
-            q0, q1, q2, q3 = P[row, o + 6], P[row, o + 7], P[row, o + 8], P[row, o + 9]
-            P[row, o + 6] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
-            P[row, o + 7] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
-            P[row, o + 8] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
-            P[row, o + 9] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
-            P[row, o + 3] *= e
-            P[row, o + 4] *= e
-            P[row, o + 5] *= e
+        for row in range(o + IB, o + NS):
+            u0 = cw * P[row, o + IW] + cb * P[row, o + IB]
+            u1 = cw * P[row, o + IW + 1] + cb * P[row, o + IB + 1]
+            u2 = cw * P[row, o + IW + 2] + cb * P[row, o + IB + 2]
+            q0, q1, q2, q3 = P[row, o + IQ], P[row, o + IQ + 1], P[row, o + IQ + 2], P[row, o + IQ + 3]
+            P[row, o + IQ] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3 + j00 * u0 + j01 * u1 + j02 * u2
+            P[row, o + IQ + 1] = a1 * q0 + a0 * q1 + a3 * q2 - a2 * q3 + j10 * u0 + j11 * u1 + j12 * u2
+            P[row, o + IQ + 2] = a2 * q0 - a3 * q1 + a0 * q2 + a1 * q3 + j20 * u0 + j21 * u1 + j22 * u2
+            P[row, o + IQ + 3] = a3 * q0 + a2 * q1 - a1 * q2 + a0 * q3 + j30 * u0 + j31 * u1 + j32 * u2
+            P[row, o + IB] *= e
+            P[row, o + IB + 1] *= e
+            P[row, o + IB + 2] *= e
         # ... and the mirror of the new rows on the others
         for row in range(n):
-            if row < o + 3 or row >= o + NS:
-                for i in range(3, NS):
+            if row < o + IB or row >= o + NS:
+                for i in range(IB, NS):
                     P[row, o + i] = P[o + i, row]
         # Qd
         nq = math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
@@ -344,16 +345,16 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
             qhat[i] = qn[i] / nq
         gv0, gv1, gv2 = pv[PV_GYR_VAR + 3 * s], pv[PV_GYR_VAR + 1 + 3 * s], pv[PV_GYR_VAR + 2 + 3 * s]
         for i in range(3):
-            P[o + i, o + i] += sw * dt
-            P[o + 3 + i, o + 3 + i] += sb * 0.5 * tau * (1.0 - e * e)
+            P[o + IW + i, o + IW + i] += sw * dt
+            P[o + IB + i, o + IB + i] += sb * 0.5 * tau * (1.0 - e * e)
         # the rate increment as far as the lookahead already integrated it (k = fr + lead/dt)
         kap = fr + (lead[s] / dt if dt > 0.0 else 0.0)
         cqw = sw * dt * (0.5 - kap)
         cqq = sw * dt * (1.0 / 3.0 - kap + kap * kap)
         for i in range(4):
             for j in range(3):
-                P[o + 6 + i, o + j] += cqw * Jq[i, j]
-                P[o + j, o + 6 + i] += cqw * Jq[i, j]
+                P[o + IQ + i, o + IW + j] += cqw * Jq[i, j]
+                P[o + IW + j, o + IQ + i] += cqw * Jq[i, j]
             for j in range(4):
                 acc = 0.0
                 for k in range(3):
@@ -362,7 +363,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
                 v = cqq * acc + fr * fr * acc2 - sq * dt * qhat[i] * qhat[j]
                 if i == j:
                     v += sq * dt
-                P[o + 6 + i, o + 6 + j] += v
+                P[o + IQ + i, o + IQ + j] += v
         # symmetrise the segment's block (everything else is symmetric by construction)
         for i in range(o, o + NS):
             for j in range(i + 1, o + NS):
@@ -573,8 +574,8 @@ def meas1_jacobians(nseg, n, pv, H1, R1):
     for s in range(nseg):
         o = NS * s
         for k in range(3):
-            H1[s, k, o + k] = 1.0
-            H1[s, k, o + 3 + k] = 1.0
+            H1[s, k, o + IW + k] = 1.0
+            H1[s, k, o + IB + k] = 1.0
             R1[s, k, k] = pv[PV_GYR_VAR + 3 * s + k]
         for k in range(4):
             H1[s, 3 + k, o + IQ + k] = 1.0
@@ -587,11 +588,11 @@ def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
     ``qn``: one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior, or the static TRIAD
     solution (``pv[PV_QNABLA_TRIAD]``); ``model.gd_step`` / ``model.triad_measurement``."""
     for k in range(3):
-        gb[k] = gyr[k] - x[o + 3 + k]
+        gb[k] = gyr[k] - x[o + IB + k]
     if pv[PV_QNABLA_TRIAD] == 1.0:
-        _triad(x[o + 6:o + 10], acc, mag, field, qn)
+        _triad(x[o + IQ:o + IQ + 4], acc, mag, field, qn)
     else:
-        _gd_step_kernel(x[o + 6:o + 10], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
+        _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
                         pv[PV_GD_MIN_RATE], 0, qn, grad4)
 
 
@@ -602,14 +603,14 @@ def meas1(x, o, gyr, qn, use_q, y):
     the quaternion part (``use_q`` False); ``q_nabla`` (``qn``) sign-aligned with ``q``
     first. The Jacobian is constant (:func:`meas1_jacobians`)."""
     for k in range(3):
-        y[k] = gyr[k] - x[o + k] - x[o + 3 + k]
+        y[k] = gyr[k] - x[o + IW + k] - x[o + IB + k]
     if use_q:
         dot = 0.0
         for k in range(4):
-            dot += qn[k] * x[o + 6 + k]
+            dot += qn[k] * x[o + IQ + k]
         sg = 1.0 if dot >= 0.0 else -1.0
         for k in range(4):
-            y[3 + k] = sg * qn[k] - x[o + 6 + k]
+            y[3 + k] = sg * qn[k] - x[o + IQ + k]
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -625,7 +626,7 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
     for s in range(2):
         o = NS * s
         sign = 1.0 if s == 0 else -1.0
-        w = x[o:o + 3]
+        w = x[o + IW:o + IW + 3]
         fs = f[s]
         dws = dw[s]
         rr = lever[s]
@@ -635,13 +636,13 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
         a[0] = fs[0] + w[0] * wr - rr[0] * ww + dws[1] * rr[2] - dws[2] * rr[1]
         a[1] = fs[1] + w[1] * wr - rr[1] * ww + dws[2] * rr[0] - dws[0] * rr[2]
         a[2] = fs[2] + w[2] * wr - rr[2] * ww + dws[0] * rr[1] - dws[1] * rr[0]
-        q = x[o + 6:o + 10]
+        q = x[o + IQ:o + IQ + 4]
         _rot(q, a, r3)
         _drot_dq(q, a, J)
         for i in range(3):
             y[i] -= sign * r3[i]
             for k in range(4):
-                H2[i, o + 6 + k] = sign * J[i, k]
+                H2[i, o + IQ + k] = sign * J[i, k]
         # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
         for k in range(3):
             ek[:] = 0.0
@@ -657,7 +658,7 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
                     if k == j:
                         jw += wr
                     sacc += Mq[i, k] * jw
-                H2[i, o + j] = sign * sacc
+                H2[i, o + IW + j] = sign * sacc
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -708,7 +709,7 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
             if s < 0:
                 continue
             o = NS * s
-            q = x[o + 6:o + 10]
+            q = x[o + IQ:o + IQ + 4]
             _rot(q, vs[s], r3)
             _drot_dq(q, vs[s], J)
             for i in range(3):
@@ -720,7 +721,7 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
                     sacc = 0.0
                     for k in range(3):
                         sacc += Rcw[i, k] * J[k, c]
-                    Hc[3 * j + i, o + 6 + c] = sacc
+                    Hc[3 * j + i, o + IQ + c] = sacc
             if mo >= 0:
                 # d h / d theta_s = Rcw M(q) dv_s (M(q) e = rot(q, e))
                 for c in range(NM):

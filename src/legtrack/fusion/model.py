@@ -250,7 +250,7 @@ def health_check(x, P, chol: bool = False) -> np.ndarray:
             sl = np.r_[sl, mo + NM * s:mo + NM * (s + 1)]
         nonfin = ~(np.isfinite(x[sl]) & np.isfinite(d[sl]))
         with np.errstate(invalid="ignore"):
-            nonfin[:6] |= np.abs(x[sl][:6]) > RATE_MAX
+            nonfin[:IQ] |= np.abs(x[sl][:IQ]) > RATE_MAX
         if np.any(nonfin):
             fail[s] |= H_NONFINITE
         if np.any(~nonfin & (d[sl] < -1e-12)):
