@@ -4,31 +4,17 @@ from __future__ import annotations
 import numpy as np
 
 from ..imu.gradient_descent import initial_orientation
-from ..rotations import davenport_q_method, quat_from_two_vectors
 from . import model as M
 from .params import FusionParams
 
-__all__ = ["initial_state", "reinitialize_segment", "has_mount_states"]
+__all__ = ["initial_state", "reinitialize_segment", "has_mount_states", "INIT_HEADING_WEIGHT"]
 
-
-def _wahba_q_world_sensor(acc, mag, field_world):
-    """Static orientation from one accelerometer (and magnetometer) sample.
-
-    Gravity is matched exactly (weight 1) and the magnetometer only fixes the heading
-    (weight 1e-3, i.e. TRIAD-like); without a magnetometer the heading is 0 (the
-    shortest rotation taking the measured up direction to world up).
-    """
-    acc = np.asarray(acc, float)
-    mag = np.asarray(mag, float)
-    if not (np.all(np.isfinite(acc)) and np.linalg.norm(acc) > 0):
-        raise ValueError(f"the initial orientation needs a finite, non-zero accelerometer sample, got {acc}")
-    if np.all(np.isfinite(mag)) and np.linalg.norm(mag) > 0:
-        a = acc / np.linalg.norm(acc)
-        m = mag / np.linalg.norm(mag)
-        if np.linalg.norm(np.cross(a, m)) > 1e-3:
-            return davenport_q_method(np.array([M.DOWN_SPECIFIC_FORCE, field_world]), np.array([acc, mag]),
-                                      weights=np.array([1.0, 1e-3]))
-    return quat_from_two_vectors(acc, M.DOWN_SPECIFIC_FORCE)
+#: Weight of the magnetometer against gravity's 1 in the initial orientation (eq. 21's
+#: ``q_nabla_0``; :func:`legtrack.imu.gradient_descent.initial_orientation`'s
+#: ``heading_weight``): TRIAD-like, gravity nearly exact, the magnetometer only fixes the
+#: heading; without a magnetometer the heading is that of the shortest rotation taking the
+#: measured up direction to world up.
+INIT_HEADING_WEIGHT = 1e-3
 
 
 def has_mount_states(params: FusionParams, nseg: int) -> bool:
@@ -54,7 +40,7 @@ def initial_state(params: FusionParams, gyr, acc, mag, field_world):
         P[i, i] = params.mount_sigma0_rad ** 2
     for s in range(nseg):
         o = M.NS * s
-        q = _wahba_q_world_sensor(acc[s], mag[s], field_world)
+        q = initial_orientation(acc[s], mag[s], field_world, heading_weight=INIT_HEADING_WEIGHT)
         x[o + M.IW:o + M.IW + 3] = gyr[s]
         x[o + M.IQ:o + M.IQ + 4] = q
         P[o + M.IW:o + M.IW + 3, o + M.IW:o + M.IW + 3] = params.init_rate_var_rad2_s2 * np.eye(3)

@@ -65,7 +65,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..rotations import davenport_q_method, quat_normalize, quat_rotate
+from ..rotations import davenport_q_method, quat_from_two_vectors, quat_normalize, quat_rotate
 
 __all__ = ["GradientDescentParams", "GradientDescent", "gd_step", "gradient_descent_orientation",
            "initial_orientation", "objective", "objective_jacobian", "D_GRAVITY_WORLD"]
@@ -299,14 +299,22 @@ def _gd_batch_kernel(q0, time_s, gyr, acc, mag, fdir, has_field, alpha, min_rate
 # Public API
 # ----------------------------------------------------------------------------------------
 
-def initial_orientation(acc_m_s2, mag_uT, field_world_uT) -> np.ndarray:
+def initial_orientation(acc_m_s2, mag_uT, field_world_uT, heading_weight: float | None = None) -> np.ndarray:
     """Orientation ``q_world_sensor`` of a static sensor from its accelerometer and magnetometer.
 
-    Gravity fixes the inclination exactly; the magnetometer's component perpendicular to
-    gravity fixes the heading against the horizontal part of ``field_world_uT`` (so a wrong
-    dip angle does not tilt the result). Solved with
+    By default gravity fixes the inclination exactly; the magnetometer's component
+    perpendicular to gravity fixes the heading against the horizontal part of
+    ``field_world_uT`` (so a wrong dip angle does not tilt the result). Solved with
     :func:`legtrack.rotations.davenport_q_method` on the two orthogonal pairs
     (up, horizontal field) <-> (acc, mag perpendicular to acc).
+
+    With ``heading_weight`` the two measured directions themselves are matched instead:
+    Wahba's problem on (up, field) <-> (acc, mag) with weights ``(1, heading_weight)``
+    (a small weight is TRIAD-like: gravity nearly exact, the magnetometer only turning the
+    heading; a dip-angle mismatch tilts the result by about ``heading_weight`` times it).
+    Without a usable magnetometer (missing, zero, or within 1e-3 rad of parallel to the
+    accelerometer) that variant returns the shortest rotation taking the measured up
+    direction to world up.
 
     Parameters
     ----------
@@ -318,6 +326,9 @@ def initial_orientation(acc_m_s2, mag_uT, field_world_uT) -> np.ndarray:
         vertical) projected on the horizontal plane points north (ZYX yaw = 0).
     field_world_uT : array_like, shape (3,)
         Earth field in the NED world frame.
+    heading_weight : float, optional
+        Weight of the magnetometer against gravity's 1 in the measured-direction variant
+        (dimensionless, > 0); None (default): the orthogonal pairs.
 
     Returns
     -------
@@ -340,6 +351,15 @@ def initial_orientation(acc_m_s2, mag_uT, field_world_uT) -> np.ndarray:
     m = np.atleast_2d(np.asarray(mag_uT, float))
     m = m[np.all(np.isfinite(m), axis=1)]
     fw = np.asarray(field_world_uT, float).reshape(3)
+    if heading_weight is not None:
+        acc = a.mean(axis=0)
+        if m.shape[0]:
+            mm = m.mean(axis=0)
+            nm = np.linalg.norm(mm)
+            if nm > 0 and np.linalg.norm(np.cross(s_a, mm / nm)) > 1e-3:
+                return davenport_q_method(np.array([up, fw]), np.array([acc, mm]),
+                                          weights=np.array([1.0, heading_weight]))
+        return quat_from_two_vectors(acc, up)
     h_world = fw - np.dot(fw, up) * up if np.all(np.isfinite(fw)) else np.zeros(3)
     m_perp = np.zeros(3)
     if m.shape[0]:
