@@ -63,6 +63,43 @@ def test_initial_orientation_recovers_truth_and_handles_missing_mag():
         assert abs(xw[1]) < 1e-9 and xw[0] > 0
 
 
+def test_initial_orientation_with_heading_weight():
+    """The measured-direction variant: truth for a consistent field; with a wrong dip the tilt
+    is about heading_weight times the dip error; without a usable magnetometer the shortest
+    rotation taking the measured up to world up; the filter's initial state uses it."""
+    from legtrack.fusion.params import FusionParams
+    from legtrack.fusion.state import INIT_HEADING_WEIGHT, initial_state
+    from legtrack.rotations import davenport_q_method, quat_from_two_vectors
+
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q = quat_from_axis_angle(rng.normal(size=3), rng.uniform(0, np.pi))
+        acc, mag = _readings(q)
+        np.testing.assert_allclose(initial_orientation(acc, mag, FIELD, heading_weight=1e-3), quat_positive(q),
+                                   atol=1e-9)
+        np.testing.assert_array_equal(initial_orientation(acc, mag, FIELD, heading_weight=1e-3),
+                                      davenport_q_method(np.array([[0, 0, -1.0], FIELD]), np.array([acc, mag]),
+                                                         weights=np.array([1.0, 1e-3])))
+        # a wrong model dip (18.4 deg against 65.6 deg): the two weighted residuals balance,
+        # sin(tilt) = w sin(d - tilt), d the mismatch of the up-field angle
+        wrong = np.array([30.0, 0.0, 10.0])
+        qd = initial_orientation(acc, mag, wrong, heading_weight=1e-3)
+        tilt = np.arccos(np.clip(np.dot(quat_rotate(qd, acc / G), [0, 0, -1.0]), -1, 1))
+        d = np.arccos(-FIELD[2] / np.linalg.norm(FIELD)) - np.arccos(-wrong[2] / np.linalg.norm(wrong))
+        np.testing.assert_allclose(tilt, np.arctan2(1e-3 * np.sin(abs(d)), 1 + 1e-3 * np.cos(d)), rtol=1e-6)
+        q_up = quat_from_two_vectors(acc, [0, 0, -1.0])
+        np.testing.assert_array_equal(initial_orientation(acc, np.full(3, np.nan), FIELD, heading_weight=1e-3), q_up)
+        np.testing.assert_array_equal(initial_orientation(acc, 3.0 * acc, FIELD, heading_weight=1e-3), q_up)
+        np.testing.assert_allclose(quat_rotate(q_up, acc / G), [0, 0, -1.0], atol=1e-12)
+    assert INIT_HEADING_WEIGHT == 1e-3
+    acc2 = np.array([_readings(quat_from_axis_angle([1, 0, 0], a))[0] for a in (0.3, -1.1)])
+    mag2 = np.array([_readings(quat_from_axis_angle([1, 0, 0], a))[1] for a in (0.3, -1.1)])
+    x, _ = initial_state(FusionParams.default(), np.zeros((2, 3)), acc2, mag2, FIELD)
+    for s in range(2):
+        np.testing.assert_array_equal(x[10 * s + 6:10 * s + 10],
+                                      initial_orientation(acc2[s], mag2[s], FIELD, heading_weight=INIT_HEADING_WEIGHT))
+
+
 def test_constant_rotation_integrates_to_analytic_quaternion():
     axis = np.array([0.2, -0.5, 1.0]) / np.linalg.norm([0.2, -0.5, 1.0])
     rate = 2.3
