@@ -4,7 +4,7 @@
    (``legtrack.evaluation.evaluate``) on simulated walking and running sessions: our
    fusion RMSE next to the paper's Tables 4, 5 (walk) and 9, 10 (run), and the IMU-only
    RMSE next to Tables 1 and 6.
-2. Our IMU-only mode beside the same kinematic chain (``legtrack.kinematics.chain``, the
+2. Our IMU-only mode beside the same kinematic chain (``legtrack.fusion.chain``, the
    hip from the reference as the IMU-only mode does) driven by the off-the-shelf
    alternative a user would pick: VQF orientations, online (``vqf.VQF.updateBatch``) and
    offline (``vqf.offlineVQF``). The same evaluation scores all of them.
@@ -45,8 +45,8 @@ def vqf_orientations(rec, offline: bool) -> np.ndarray:
 
 def chain_joints(session, q_world_thigh, q_world_shank, t) -> np.ndarray:
     """Joints (N, 3, 3) at ``t`` from the reference hip and the segment orientations,
-    through ``legtrack.kinematics.chain`` (what the IMU-only mode uses)."""
-    from legtrack.kinematics.chain import hip_from_reference, joint_positions
+    through ``legtrack.fusion.chain`` (what the IMU-only mode uses)."""
+    from legtrack.fusion.chain import hip_from_reference, joint_positions
     cfg = session.config
     hip = hip_from_reference(session.reference, cfg.reference, t)
     return joint_positions(hip, q_world_thigh, q_world_shank, cfg.subject.thigh_length_m,
@@ -56,7 +56,7 @@ def chain_joints(session, q_world_thigh, q_world_shank, t) -> np.ndarray:
 def vqf_results(session, out_dir: Path) -> dict:
     """Write ``joints_vqf.csv`` / ``joints_offlinevqf.csv`` (+ orientations, run.json); timings."""
     from legtrack.io.results import write_joints_csv
-    from legtrack.kinematics.chain import interp_quats, q_world_segment_from_sensor
+    from legtrack.fusion.chain import interp_quats, q_world_segment_from_sensor
     out_dir.mkdir(parents=True, exist_ok=True)
     t = session.imu["thigh"].time_s
     timings, modes = {}, {}

@@ -101,7 +101,7 @@ def test_existing_pieces_are_measured(quick_results):
         assert peers["ekf/agreement_numpy_max_angle_deg"]["value"] <= peers_mod.AGREE_MAX_ANGLE_DEG
     if have_sim and _has("legtrack.pipeline", "track"):
         assert "e2e_rtf" in stages, sec["stages"]["missing"]
-        if _has("legtrack.evaluation", "evaluate") and _has("legtrack.kinematics.chain"):
+        if _has("legtrack.evaluation", "evaluate") and _has("legtrack.fusion.chain"):
             assert any(k.startswith("walk/fusion") for k in sec["accuracy"]["figures"]), sec["accuracy"]["missing"]
 
 

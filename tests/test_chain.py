@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from legtrack.io import Reference, ReferenceConfig
-from legtrack.kinematics import hip_camera_frames, hip_from_camera, hip_from_reference, interp_points, joint_positions
+from legtrack.fusion.chain import hip_camera_frames, hip_from_camera, hip_from_reference, interp_points, joint_positions
 from legtrack.rotations import quat_from_axis_angle, quat_from_rotvec, quat_rotate, quat_to_matrix
 from legtrack.types import CameraJoints
 
@@ -123,7 +123,7 @@ def test_hip_smoother_kernel_matches_numpy_and_beats_the_raw_camera():
 
 
 def test_joint_refinement_trusts_the_camera_across_the_image_and_the_chain_in_depth():
-    from legtrack.kinematics.chain import refine_joints_with_camera
+    from legtrack.fusion.chain import refine_joints_with_camera
     F = 60
     t_f = np.arange(F) / 30.0
     t = np.arange(0.0, t_f[-1], 0.01)

@@ -16,7 +16,7 @@ import pytest
 from legtrack.fusion import FusionParams
 from legtrack.fusion import _kernel as K
 from legtrack.fusion import model as M
-from legtrack.kinematics.chain import hip_camera_frames, joint_positions, refine_joints_with_camera
+from legtrack.fusion.chain import hip_camera_frames, joint_positions, refine_joints_with_camera
 from legtrack.rotations import quat_from_rotvec, quat_to_matrix
 from legtrack.types import CameraJoints
 
@@ -187,7 +187,7 @@ def test_refine_joints_numba_matches_numpy():
 
 
 def test_interp_quats_numba_matches_quat_slerp():
-    from legtrack.kinematics.chain import interp_quats
+    from legtrack.fusion.chain import interp_quats
     rng = np.random.default_rng(7)
     n = 400
     q = rng.normal(size=(n, 4)) * rng.uniform(0.5, 2.0, (n, 1))  # not unit
@@ -224,7 +224,7 @@ def test_joint_positions_rotate_the_segment_axis_like_quat_rotate():
 def test_interp_points_numba_matches_numpy():
     """Bit for bit, on sources with missing and non-finite rows, repeated times and
     unsorted or NaN targets, for gap limits from tight to none."""
-    from legtrack.kinematics.chain import interp_points
+    from legtrack.fusion.chain import interp_points
     rng = np.random.default_rng(9)
     for trial in range(120):
         M = int(rng.integers(2, 60))

@@ -4,8 +4,8 @@
 (segment x axis from the distal to the proximal joint, the paper's eq. 19). The hip comes
 from the camera (interpolated to the IMU times) or, in the paper's IMU-only mode, from
 the optical reference mapped to the world frame. The fused result's joints
-(:func:`legtrack.fusion.run_fusion`) are computed here; :mod:`legtrack.kinematics.chain`
-is the kinematics package's view of the same functions.
+(:func:`legtrack.fusion.run_fusion`) and the IMU-only mode's are computed here: the chain
+is part of the estimate, so it sits in the fusion package, below kinematics.
 """
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Kinematics: joint positions from the hip, segment orientations and lengths."""
-from .chain import hip_camera_frames, hip_from_camera, hip_from_reference, interp_points, interp_quats, joint_positions
+"""Kinematics of the tracked leg: joint angles (:mod:`~legtrack.kinematics.angles`), the
+joints through camera gaps (:mod:`~legtrack.kinematics.hip_gap`) and gait events
+(:mod:`~legtrack.kinematics.stance`).
 
-__all__ = ["joint_positions", "hip_from_camera", "hip_camera_frames", "hip_from_reference", "interp_points", "interp_quats"]
+The joint chain itself (joint positions from the hip, the segment orientations and the
+lengths) is computed by the fusion: :mod:`legtrack.fusion.chain`.
+"""
