@@ -21,7 +21,7 @@ from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
 COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "orientation", "evaluate", "report", "overlay",
-            "demo")
+            "demo", "warmup")
 #: Commands whose module name differs from the command (``import`` is a Python keyword).
 MODULES = {"import": "importing"}
 
@@ -42,6 +42,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        from .warmup import ensure_warm
+        ensure_warm(args.command)   # numba's first compilation is announced, not silent
         code = args.func(args)
         return int(code or 0)
     except LegtrackError as e:

@@ -94,6 +94,9 @@ class SimParams:
         dropout_mean_frames : mean burst length (frames).
     arm_occluder : draw the swinging hand (occludes the hip marker at times).
     distractor : a green object in the background.
+    background : ``"plain"`` (default: a wall with panels, a tiled floor, one poster) or
+        ``"textured"`` (bricks, posters, shelves, wooden floor, fine texture; a new scene
+        per seed; see :func:`~legtrack.simulate.render.make_textured_background`).
     marker_loss_s : ``((start_s, end_s), ...)`` intervals over which every marker is hidden
         (covered: not drawn in the video, ``not_visible_reason`` = marker_loss in the truth).
     camera_look_ahead_m : the camera's aim point is this far ahead of the standing hip along
@@ -194,6 +197,7 @@ class SimParams:
     dropout_mean_frames: float = 4.0
     arm_occluder: bool = False
     distractor: bool = False
+    background: str = "plain"
     marker_loss_s: tuple = ()
     camera_look_ahead_m: float = 0.0
     length_error_m: float = 0.0
