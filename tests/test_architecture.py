@@ -47,8 +47,11 @@ ALLOWED: dict[str, frozenset] = {
     "calibration": frozenset({"io", "camera", "imu"}),
     "orientation": frozenset({"io", "imu", "fusion"}),
     "pipeline": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics"}),
+    # many sessions: one pipeline run (and its evaluation) per session
+    "batch": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation",
+                        "pipeline"}),
     "cli": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation", "report",
-                      "calibration", "orientation", "pipeline"}),
+                      "calibration", "orientation", "pipeline", "batch"}),
 }
 
 #: Upward edges allowed as exceptions, each to be removed: (importing module prefix, imported
@@ -59,8 +62,6 @@ KNOWN_UPWARD: dict = {}
 LOCAL_IMPORTS = {
     "legtrack.cli": "`legtrack --help` imports every command module to build the parser; each command "
                     "imports what it runs when it runs (cli/main.py)",
-    "legtrack.pipeline": "`track` looks its camera and fusion stages up when it runs them, so that "
-                         "tests/test_pipeline.py can stand them in through sys.modules",
     "legtrack.fusion.driver": "the numba kernel is imported on first use, after the default NUMBA_CACHE_DIR "
                               "is set (fusion/driver.py:_kernel)",
 }

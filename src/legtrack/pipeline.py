@@ -6,16 +6,18 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``joints_<mode>.csv``: hip, knee, ankle centres (world NED, m);
 - ``orientations_<mode>.csv``: thigh and shank ``q_world_segment`` (imu, fusion);
 - ``angles_<mode>.csv``: hip and knee flexion (deg; :mod:`legtrack.kinematics.angles`);
-- ``joints_<mode>.trc``: the joint centres for OpenSim (m);
+- ``joints_<mode>.trc``, ``joints_<mode>.c3d``, ``angles_<mode>.mot`` and (imu, fusion)
+  ``orientations_<mode>.sto``: the same results for OpenSim, in OpenSim's lab frame
+  (:mod:`legtrack.kinematics.opensim`, docs/opensim.md);
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
 - fusion: the joints bridged through camera gaps (:mod:`legtrack.kinematics.hip_gap`, put into the
   result before it is written),
   ``fusion_flags_fusion.csv`` with the per-row ``hip_method`` and ``camera_less`` columns,
   and ``gait_events.csv`` (:mod:`legtrack.kinematics.stance`);
 
-and ``run.json`` (versions, parameters, session hash, timings, hip source, warnings, and the
-camera's and reference's clocks: declared or estimated offset, drift, confidence; see
-:mod:`legtrack.clocks`).
+and ``run.json`` (versions, parameters and their hash, session hash, timings, hip source,
+OpenSim frame, warnings, and the camera's and reference's clocks: declared or estimated
+offset, drift, confidence; see :mod:`legtrack.clocks`).
 Every file is written into a staging folder inside ``out_dir`` and moved into place with
 ``os.replace``: an interrupted run leaves complete files (old or new), never a part.
 """
@@ -37,12 +39,16 @@ import numpy as np
 from tqdm import tqdm
 
 from . import __version__
+from .camera import CameraParams, track_camera
+from .clocks import synchronise, warn_if_low, with_reference_clock
 from .errors import InputError, UsageError
+from .fusion import FusionParams, run_fusion
 from .io import read_session
 from .io.csvio import atomic_write_text
-from .io.results import write_orientations_csv
-from .io.trc import write_trc
+from .io.opensim import OpenSimParams, params_from_session
 from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
+from .kinematics.hip_gap import bridge_fusion, flag_columns, write_gap_files
+from .kinematics.opensim import write_opensim_outputs
 
 MODES = ("imu", "camera", "fusion")
 PRESETS = ("default", "paper")
@@ -179,6 +185,7 @@ class _Staging:
         self.remove_stale(out_dir)
         self.dir = out_dir / f".staging-{os.getpid()}-{int(time.time() * 1000)}"
         self.dir.mkdir(parents=True)
+        self.opensim: dict = {}  # mode -> the arrays the OpenSim-ready files are written from
 
     @staticmethod
     def remove_stale(out_dir: Path) -> None:
@@ -212,13 +219,41 @@ class _Staging:
 
 def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray, angles: np.ndarray) -> None:
     """The files every mode has beside its own (``joints_<mode>.csv`` is the mode's):
-    ``angles_<mode>.csv`` and ``joints_<mode>.trc``."""
+    ``angles_<mode>.csv``; the arrays of the OpenSim-ready files are kept for the end of the run."""
     write_angles_csv(stage.dir / f"angles_{mode}.csv", t, angles)
-    write_trc(stage.dir / f"joints_{mode}.trc", t, p, ("hip", "knee", "ankle"), units="m")
+    stage.opensim[mode] = {"time_s": t, "p_world_joints_m": p, "angles_deg": angles}
+
+
+def _camera_params(preset: str):
+    """The camera stage's parameters of a preset."""
+    return CameraParams.paper() if preset == "paper" else CameraParams()
+
+
+def _fusion_params(preset: str):
+    """The fusion stage's parameters of a preset."""
+    return FusionParams.paper() if preset == "paper" else FusionParams.default()
+
+
+def parameters_sha256(preset: str, modes, opensim=None, sync: bool = True) -> str:
+    """sha256 of everything that decides a run's results besides the session: the legtrack
+    version, the preset, the modes, whether the clocks are synchronised, and the camera,
+    fusion and OpenSim parameters the modes use.
+
+    ``legtrack batch`` skips a session whose ``run.json`` has this hash and the session's
+    :func:`session_hash`.
+    """
+    order = [m for m in MODES if m in tuple(modes)]
+    doc = {"legtrack": __version__, "preset": preset, "modes": order, "sync": bool(sync),
+           "opensim": _plain(opensim if opensim is not None else OpenSimParams())}
+    if any(m in ("camera", "fusion") for m in order):
+        doc["camera"] = _plain(_camera_params(preset))
+    if any(m in ("imu", "fusion") for m in order):
+        doc["fusion"] = _plain(_fusion_params(preset))
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode("utf-8")).hexdigest()
 
 
 def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True,
-          sync: bool = True) -> dict:
+          sync: bool = True, opensim=None) -> dict:
     """Track a session in the given modes and write the results folder.
 
     Parameters
@@ -239,6 +274,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         Put the camera's and the reference's times on the session clock (:mod:`legtrack.clocks`):
         as declared in ``session.toml``, or estimated from the data and applied when the
         confidence suffices. ``False``: their times are used as written.
+    opensim : legtrack.io.opensim.OpenSimParams, optional
+        Units and conventions of the OpenSim-ready files (default ``OpenSimParams()``);
+        ``opensim.heading_deg`` of ``session.toml`` is applied on top.
 
     Returns
     -------
@@ -279,6 +317,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         "session": str(Path(session.root).resolve()),
         "session_name": session.config.name,
         "session_sha256": None,
+        "parameters_sha256": None,
         "preset": preset,
         "versions": versions(),
         "parameters": {},
@@ -291,6 +330,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     t1 = time.perf_counter()
     run["session_sha256"] = session_hash(session)
     timings["hash_s"] = time.perf_counter() - t1
+    osim_params = opensim if opensim is not None else OpenSimParams()
+    run["parameters_sha256"] = parameters_sha256(preset, order, osim_params, sync)
+    osim_params = params_from_session(session.config.extra, str(Path(session.root) / "session.toml"), osim_params)
+    run["parameters"]["opensim"] = _plain(osim_params)
 
     need_camera = any(m in ("camera", "fusion") for m in order)
     steps = (["camera"] if need_camera else []) + [m for m in order if m != "camera"]
@@ -303,7 +346,6 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                        leave=False)
             camera_track = None
             if sync and session.reference is not None:
-                from .clocks import synchronise, warn_if_low, with_reference_clock
                 ts = time.perf_counter()
                 est = synchronise(session, "reference", session.reference.time_s, session.reference.points_m)
                 warn_if_low(est)
@@ -314,18 +356,15 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 bar.set_postfix_str(step)
                 ts = time.perf_counter()
                 if step == "camera":
-                    from .camera import CameraParams, track_camera  # the stage, looked up when it runs
-                    cparams = CameraParams.paper() if preset == "paper" else CameraParams()
+                    cparams = _camera_params(preset)
                     run["parameters"]["camera"] = _plain(cparams)
                     camera_track = track_camera(session, params=cparams, progress=progress)
                     timings["camera_s"] = time.perf_counter() - ts
                     if sync:
-                        from .clocks import synchronise, warn_if_low
                         ts = time.perf_counter()
-                        # any frame fixed to the camera will do: its own, or the world the tracker mapped into
-                        pj = getattr(camera_track, "p_camera_joints_m", None)
+                        # any frame fixed to the camera will do: its own
                         est = synchronise(session, "camera", camera_track.frame_times_s,
-                                          camera_track.p_world_joints_m if pj is None else pj)
+                                          camera_track.p_camera_joints_m)
                         warn_if_low(est)
                         if est.applied:
                             camera_track.frame_times_s = est.to_session(camera_track.frame_times_s)
@@ -344,40 +383,39 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                                                   "missing": {j: int((~valid[:, k]).sum())
                                                               for k, j in enumerate(("hip", "knee", "ankle"))}}
                     continue
-                from .fusion import FusionParams, run_fusion  # the stage, looked up when it runs
-                fparams = FusionParams.paper() if preset == "paper" else FusionParams.default()
+                fparams = _fusion_params(preset)
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
                 res = run_fusion(session, cam_joints, mode=step, params=fparams)
                 timings[f"{step}_s"] = time.perf_counter() - ts
-                bridge, gaps = None, {}
+                gaps, extra_flags = {}, None
                 if step == "fusion":            # the joints through camera gaps (kinematics.hip_gap)
-                    from .kinematics.hip_gap import bridge_fusion, write_gap_files
                     bridge = bridge_fusion(session, res)
                     res.p_world_joints_m = bridge["p_world_joints_m"]
-                res.write(stage.dir, step)
+                    extra_flags = flag_columns(bridge)
+                    gaps = write_gap_files(stage.dir, bridge)
+                res.write(stage.dir, step, extra_flag_columns=extra_flags)
                 t = np.asarray(res.time_s, float)
                 p = np.asarray(res.p_world_joints_m, float)
-                if bridge is not None:
-                    gaps = write_gap_files(stage.dir, res, bridge, step)
-                if not (stage.dir / f"orientations_{step}.csv").is_file():  # a result that writes joints only
-                    write_orientations_csv(stage.dir / f"orientations_{step}.csv", t, res.q_world_thigh,
-                                           res.q_world_shank)
                 _write_mode_common(stage, step, t, p, angles_from_orientations(res.q_world_thigh,
                                                                               res.q_world_shank))
+                stage.opensim[step].update(q_world_thigh=res.q_world_thigh, q_world_shank=res.q_world_shank)
                 valid = np.all(np.isfinite(p), axis=-1)
                 run["modes"][step] = {"hip_source": _summarise_hip_source(res.hip_source),
                                       "samples": int(len(t)),
                                       "missing": {j: int((~valid[:, k]).sum())
                                                   for k, j in enumerate(("hip", "knee", "ankle"))},
                                       "diagnostics": _diag_summary(res.diagnostics),
-                                      "timings_s": _plain(getattr(res, "timings_s", {})),
-                                      "fault_counts": _plain(getattr(res, "fault_counts", {}) or {})}
+                                      "timings_s": _plain(res.timings_s),
+                                      "fault_counts": _plain(res.fault_counts)}
                 run["modes"][step].update(gaps)
                 mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
             bar.close()
+            run["opensim"] = write_opensim_outputs(stage.dir, stage.opensim, session.config.subject.side, osim_params)
+            for w in run["opensim"]["warnings"]:
+                warnings.warn(w)
         run["warnings"] = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
         run["timings_s"]["total_s"] = time.perf_counter() - t0
         for mode in order:
