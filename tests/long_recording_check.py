@@ -91,7 +91,9 @@ def check(duration_s: float, work: str | None = None) -> dict:
     work = tmp.name if own else work
     report = {"duration_s": duration_s}
     try:
-        for stage in ("simulate", "camera", "fusion"):
+        # "fusion" twice: the first child fills numba's cache if anything was not compiled yet, so
+        # the second's peak memory is the fusion's own, not the compiler's
+        for stage in ("simulate", "camera", "fusion", "fusion"):
             r = subprocess.run([sys.executable, __file__, "--stage", stage, "--work", work, "--duration",
                                 str(duration_s)], env=env, capture_output=True, text=True, check=True)
             report[stage] = json.loads(r.stdout.strip().splitlines()[-1])
