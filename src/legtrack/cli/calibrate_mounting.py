@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
+
 
 def register(sub) -> None:
     m = sub.add_parser("mounting", help="q_segment_sensor of both IMUs from a standing pose and walking",
@@ -19,10 +21,12 @@ def register(sub) -> None:
     m.add_argument("--static", metavar="T0:T1", help="still standing window, s (default: the longest window where "
                                                      "both IMUs rest)")
     m.add_argument("--walk", metavar="T0:T1", help="walking window, s (default: everything after the static window)")
-    m.add_argument("--standing-hip-deg", type=float, default=0.0, metavar="DEG",
-                   help="hip flexion in the standing pose, degrees (default 0: thigh vertical)")
-    m.add_argument("--standing-knee-deg", type=float, default=0.0, metavar="DEG",
-                   help="knee flexion in the standing pose, degrees (default 0: knee straight)")
+    m.add_argument("--standing-hip-deg", type=float, default=None, metavar="DEG",
+                   help="hip flexion in the standing pose, degrees (default: from the camera-only joints in the "
+                        "static window when the session has a camera, else 0: thigh vertical)")
+    m.add_argument("--standing-knee-deg", type=float, default=None, metavar="DEG",
+                   help="knee flexion in the standing pose, degrees (default: from the camera-only joints in the "
+                        "static window when the session has a camera, else 0: knee straight)")
     m.add_argument("--dry-run", action="store_true", help="print what was found, write nothing")
     m.set_defaults(func=run_mounting)
 
@@ -40,6 +44,51 @@ def _window(text: str | None, option: str):
     return a, b
 
 
+def camera_standing_angles(session, static_window_s, margin_s: float = 0.5):
+    """Median hip and knee flexion (deg) of the camera-only joints in the standing window.
+
+    Parameters
+    ----------
+    session : legtrack.io.Session
+        With ``[camera]``, ``[markers]`` and its video.
+    static_window_s : (2,) IMU clock, s. The camera clock is not yet known (offsets up to
+        ``margin_s``), so the window is shrunk by ``margin_s`` at each end (kept at least a
+        third of its length).
+    margin_s : float
+        s, default 0.5.
+
+    Returns
+    -------
+    (hip_flexion_deg, knee_flexion_deg, frames) : float, float, int
+        NaN and 0 frames when the camera sees no complete leg there.
+    """
+    from ..camera import track_camera
+    from ..kinematics.angles import angles_from_joints
+    t0, t1 = (float(x) for x in static_window_s)
+    m = min(margin_s, (t1 - t0) / 3.0)
+    tr = track_camera(session)
+    ang = angles_from_joints(tr.p_world_joints_m)
+    sel = (tr.frame_times_s >= t0 + m) & (tr.frame_times_s <= t1 - m) & np.all(np.isfinite(ang), axis=1)
+    if not sel.any():
+        return float("nan"), float("nan"), 0
+    hip, knee = np.median(ang[sel], axis=0)
+    return float(hip), float(knee), int(sel.sum())
+
+
+def _standing_pose(args, session, static):
+    """Standing hip / knee flexion (deg) and where they came from: given, camera, or assumed 0."""
+    if args.standing_hip_deg is not None or args.standing_knee_deg is not None:
+        return (args.standing_hip_deg or 0.0, args.standing_knee_deg or 0.0, "declared (--standing-hip-deg, "
+                "--standing-knee-deg)")
+    cam = session.config.camera
+    if cam is not None and session.config.markers is not None and session.video_path is not None \
+            and session.video_path.is_file():
+        hip, knee, n = camera_standing_angles(session, static)
+        if n > 0:
+            return hip, knee, f"camera-only joints, median of {n} frames in the static window"
+    return 0.0, 0.0, "assumed straight (no camera in the static window; give --standing-hip-deg, --standing-knee-deg)"
+
+
 def run_mounting(args) -> int:
     from dataclasses import replace
     from datetime import datetime, timezone
@@ -53,18 +102,22 @@ def run_mounting(args) -> int:
     walk = _window(args.walk, "--walk")
     session = read_session(args.session, load_reference=False)
     cfg = session.config
-    params = MountingParams(standing_hip_flexion_deg=args.standing_hip_deg,
-                            standing_knee_flexion_deg=args.standing_knee_deg)
+    where = "--static/--walk" if (static or walk) else "imu/*.csv"
     try:
         res = calibrate_mounting(session.imu["thigh"], session.imu["shank"], cfg.world.gravity_m_s2, static, walk,
-                                 params)
+                                 MountingParams())
+        hip_deg, knee_deg, pose_source = _standing_pose(args, session, res.static_window_s)
+        params = MountingParams(standing_hip_flexion_deg=hip_deg, standing_knee_flexion_deg=knee_deg)
+        if hip_deg != 0.0 or knee_deg != 0.0:
+            res = calibrate_mounting(session.imu["thigh"], session.imu["shank"], cfg.world.gravity_m_s2,
+                                     res.static_window_s, walk, params)
     except ValueError as e:
-        where = "--static/--walk" if (static or walk) else "imu/*.csv"
         raise InputError(str(Path(args.session) / "session.toml"), where, str(e)) from None
     h = res.hinge
     fmt = lambda v: ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
     print(f"static window {res.static_window_s[0]:.2f}..{res.static_window_s[1]:.2f} s, walking "
           f"{res.walk_window_s[0]:.2f}..{res.walk_window_s[1]:.2f} s")
+    print(f"standing pose: hip flexion {hip_deg:.1f} deg, knee flexion {knee_deg:.1f} deg ({pose_source})")
     print(f"hinge axis: thigh sensor [{fmt(h.j_thigh_sensor)}], shank sensor [{fmt(h.j_shank_sensor)}]; residual "
           f"{h.residual_rad_s:.3f} rad/s ({100 * h.relative_residual:.1f}% of the rate), {h.starts_agreeing} of "
           f"{params.starts} starts agree")
@@ -83,8 +136,9 @@ def run_mounting(args) -> int:
         return 0
     imus = {seg: replace(ic, q_segment_sensor=res.q_segment_sensor[seg]) for seg, ic in cfg.imus.items()}
     record = res.record()
-    record["standing_hip_deg"] = float(args.standing_hip_deg)
-    record["standing_knee_deg"] = float(args.standing_knee_deg)
+    record["standing_hip_deg"] = round(float(hip_deg), 2)
+    record["standing_knee_deg"] = round(float(knee_deg), 2)
+    record["standing_pose_source"] = pose_source
     record["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     write_session_config(args.session, _with_record(replace(cfg, imus=imus), "mounting", record))
     print(f"written to {Path(args.session) / 'session.toml'}")
