@@ -49,7 +49,9 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
     from legtrack.fusion import run_fusion
     from legtrack.io import read_session
     from legtrack.rotations import quat_angle_rad
-    from legtrack.simulate import read_truth, simulate_session
+    from legtrack.camera.geometry import camera_to_world
+    from legtrack.cli.calibrate_mounting import standing_angles_deg
+    from legtrack.simulate import read_truth, simulate_session, synthesize_camera_joints
     rows = []
     for seed in seeds:
         d = workdir / f"mount-{realism}-{seed}"
@@ -58,10 +60,18 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
         s, tr = read_session(d), read_truth(d)
         q_true = {g: np.asarray(getattr(tr, f"q_segment_sensor_{g}"), float) for g in ("thigh", "shank")}
         row = {"seed": seed, "realism": realism}
-        for knee, tag in ((3.0, "declared"), (0.0, "undeclared")):
+        # the standing pose as `legtrack calibrate mounting` takes it from the camera-only joints
+        # (here the simulator's camera model at the frames: no rendering)
+        cj = synthesize_camera_joints(tr)
+        static = calibrate_mounting(s.imu["thigh"], s.imu["shank"], s.config.world.gravity_m_s2).static_window_s
+        hip_cam, knee_cam, _ = standing_angles_deg(cj.time_s, camera_to_world(cj.p_camera_joints_m, tr.camera),
+                                                   static)
+        row["standing_camera_deg"] = [hip_cam, knee_cam]
+        for hip, knee, tag in ((0.0, 3.0, "declared"), (0.0, 0.0, "undeclared"), (hip_cam, knee_cam, "camera")):
             t0 = time.perf_counter()
             r = calibrate_mounting(s.imu["thigh"], s.imu["shank"], s.config.world.gravity_m_s2,
-                                   params=MountingParams(standing_knee_flexion_deg=knee))
+                                   params=MountingParams(standing_hip_flexion_deg=hip,
+                                                         standing_knee_flexion_deg=knee))
             row[f"time_{tag}_s"] = time.perf_counter() - t0
             row[f"err_{tag}_deg"] = [float(np.degrees(quat_angle_rad(r.q_segment_sensor[g], q_true[g])))
                                      for g in ("thigh", "shank")]
@@ -69,7 +79,7 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
             row[f"q_{tag}"] = r.q_segment_sensor
         t_move = float(tr.static_s)
         row["imu_rmse_true_cm"] = _rmse_knee_ankle(run_fusion(_with_mounting(s, q_true), None, mode="imu"), tr, t_move)
-        for tag in ("declared", "undeclared"):
+        for tag in ("declared", "undeclared", "camera"):
             row[f"imu_rmse_{tag}_cm"] = _rmse_knee_ankle(run_fusion(_with_mounting(s, row[f"q_{tag}"]), None,
                                                                     mode="imu"), tr, t_move)
             del row[f"q_{tag}"]
@@ -141,10 +151,12 @@ def run(quick: bool, workdir: Path) -> dict:
             rs = [r for r in mount_rows if r["realism"] == realism]
             if not rs:
                 continue
-            for tag in ("declared", "undeclared"):
+            for tag in ("declared", "undeclared", "camera"):
                 errs = np.array([r[f"err_{tag}_deg"] for r in rs]).reshape(-1)
                 ratio = np.array([r[f"imu_rmse_{tag}_cm"] / r["imu_rmse_true_cm"] for r in rs])
-                table.append([realism, f"standing knee {'3 deg (declared)' if tag == 'declared' else '0 (default)'}",
+                pose = {"declared": "standing knee 3 deg (declared)", "undeclared": "standing knee 0 (assumed)",
+                        "camera": "from the camera model (default)"}[tag]
+                table.append([realism, pose,
                               len(rs), f"{np.median(errs):.2f}", f"{np.max(errs):.2f}",
                               f"{np.median(ratio):.3f}", f"{np.max(ratio):.3f}"])
                 key = f"mount_{realism}_{tag}"
@@ -152,6 +164,9 @@ def run(quick: bool, workdir: Path) -> dict:
                 section["figures"][f"{key}_worst_deg"] = common.figure(np.max(errs), "deg", f"{key} worst")
                 section["figures"][f"{key}_imu_ratio_worst"] = common.figure(np.max(ratio), "", f"{key} IMU RMSE "
                                                                              f"ratio worst")
+            cam = np.array([r["standing_camera_deg"] for r in rs])
+            md.append(f"- {realism}: standing pose from the camera model: hip {np.median(cam[:, 0]):+.2f} deg, knee "
+                      f"{np.median(cam[:, 1]):+.2f} deg median (knee {cam[:, 1].min():+.2f}..{cam[:, 1].max():+.2f})")
             ident = np.array([r["imu_rmse_identity_cm"] / r["imu_rmse_true_cm"] for r in rs])
             md.append(f"- {realism}: IMU-only knee/ankle RMSE with the true mounting median "
                       f"{np.median([r['imu_rmse_true_cm'] for r in rs]):.2f} cm; with the identity written in "
@@ -169,6 +184,13 @@ def run(quick: bool, workdir: Path) -> dict:
                                                  "deg", higher_is_better=False),
                                    common.target("IMU-only RMSE ratio worst (clean)", ratio, 1.10, "",
                                                  higher_is_better=False)]
+        for realism in ("clean", "lab"):
+            rs = [r for r in mount_rows if r["realism"] == realism]
+            if rs:
+                section["targets"].append(common.target(
+                    f"IMU-only RMSE ratio worst ({realism}, standing pose from the camera)",
+                    max(r["imu_rmse_camera_cm"] / r["imu_rmse_true_cm"] for r in rs), 1.10, "",
+                    higher_is_better=False))
     if clock_rows:
         md.append("\n### Clocks: offsets in +-0.5 s, drifts in +-200 ppm, 60 s sessions (57 s walking)\n")
         table = []

@@ -81,8 +81,11 @@ def test_reference_and_camera_clock_estimated(offset_session):
     assert abs(er.drift_ppm - REF["reference_clock_drift_ppm"]) < 40
     cj = synthesize_camera_joints(tr)
     ec = synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m)
-    assert ec.applied and abs(ec.offset_s - CAM["camera_clock_offset_s"]) < 0.003
-    assert abs(ec.drift_ppm - CAM["camera_clock_drift_ppm"]) < 60
+    assert ec.applied and abs(ec.offset_s - CAM["camera_clock_offset_s"]) < 0.003, ec.message
+    assert abs(ec.drift_fit_ppm - CAM["camera_clock_drift_ppm"]) < 60, ec.message
+    # the drift is applied exactly when it is 2 standard errors from 0, else taken as 0
+    assert ec.drift_applied == (abs(ec.drift_fit_ppm) >= 2 * ec.drift_sd_ppm), ec.message
+    assert ec.drift_ppm == (ec.drift_fit_ppm if ec.drift_applied else 0.0)
     # the corrected frame times land on the true ones
     assert np.max(np.abs(ec.to_session(cj.time_s) - tr.frame_true_time_s)) < 0.004
 

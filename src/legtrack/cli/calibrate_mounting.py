@@ -44,31 +44,30 @@ def _window(text: str | None, option: str):
     return a, b
 
 
-def camera_standing_angles(session, static_window_s, margin_s: float = 0.5):
-    """Median hip and knee flexion (deg) of the camera-only joints in the standing window.
+def standing_angles_deg(time_s, p_world_joints_m, static_window_s, margin_s: float = 0.5):
+    """Median hip and knee flexion (deg) of camera joints in the standing window.
 
     Parameters
     ----------
-    session : legtrack.io.Session
-        With ``[camera]``, ``[markers]`` and its video.
+    time_s : (F,) frame times, s (camera clock as written).
+    p_world_joints_m : (F, 3, 3) hip, knee, ankle, world frame, m (NaN = missing).
     static_window_s : (2,) IMU clock, s. The camera clock is not yet known (offsets up to
-        ``margin_s``), so the window is shrunk by ``margin_s`` at each end (kept at least a
-        third of its length).
+        ``margin_s``), so the window is shrunk by ``margin_s`` at each end (by a third of its
+        length at most).
     margin_s : float
         s, default 0.5.
 
     Returns
     -------
     (hip_flexion_deg, knee_flexion_deg, frames) : float, float, int
-        NaN and 0 frames when the camera sees no complete leg there.
+        NaN and 0 frames when no frame there shows the whole leg.
     """
-    from ..camera import track_camera
     from ..kinematics.angles import angles_from_joints
+    t = np.asarray(time_s, float)
     t0, t1 = (float(x) for x in static_window_s)
     m = min(margin_s, (t1 - t0) / 3.0)
-    tr = track_camera(session)
-    ang = angles_from_joints(tr.p_world_joints_m)
-    sel = (tr.frame_times_s >= t0 + m) & (tr.frame_times_s <= t1 - m) & np.all(np.isfinite(ang), axis=1)
+    ang = angles_from_joints(np.asarray(p_world_joints_m, float))
+    sel = (t >= t0 + m) & (t <= t1 - m) & np.all(np.isfinite(ang), axis=1)
     if not sel.any():
         return float("nan"), float("nan"), 0
     hip, knee = np.median(ang[sel], axis=0)
@@ -83,7 +82,9 @@ def _standing_pose(args, session, static):
     cam = session.config.camera
     if cam is not None and session.config.markers is not None and session.video_path is not None \
             and session.video_path.is_file():
-        hip, knee, n = camera_standing_angles(session, static)
+        from ..camera import track_camera
+        tr = track_camera(session)
+        hip, knee, n = standing_angles_deg(tr.frame_times_s, tr.p_world_joints_m, static)
         if n > 0:
             return hip, knee, f"camera-only joints, median of {n} frames in the static window"
     return 0.0, 0.0, "assumed straight (no camera in the static window; give --standing-hip-deg, --standing-knee-deg)"

@@ -76,6 +76,15 @@ class SyncParams:
         Both signals are low-passed by the same Gaussian (zero phase: no lag) of this
         standard deviation in device samples, which takes out most of the noise that the
         differentiation of the device's directions adds; 0 = off. Default 0.8.
+    min_drift_significance : float
+        The fitted drift is applied only when it is at least this many standard errors
+        from 0; else the times are converted with the offset alone (the mean lag: drift 0)
+        and the fitted drift is reported with its standard error. Default 2 (a drift the
+        data cannot tell from 0 at 95 % is not applied). 0 = always applied.
+    weight_windows : bool
+        Weight each window's lag in the line fit by its expected inverse variance,
+        ``n r / (1 - r^2) x`` the peak's curvature (``n`` samples, ``r`` peak correlation):
+        a window of standing or of blurred motion counts less. Default True.
     """
 
     max_offset_s: float = 1.0
@@ -89,6 +98,8 @@ class SyncParams:
     min_confidence: float = 0.5
     min_drift_span_s: float = 8.0
     smooth_samples: float = 0.8
+    min_drift_significance: float = 2.0
+    weight_windows: bool = True
 
     def __post_init__(self):
         for name in ("max_offset_s", "coarse_step_s", "window_s", "window_step_s", "window_search_s", "lag_step_s",
@@ -113,7 +124,15 @@ class ClockEstimate:
     offset_s, drift_ppm : float
         The clock model (spec, section Clocks); NaN when nothing was estimated.
     offset_sd_s, drift_sd_ppm : float
-        Standard errors of the estimate (NaN when declared).
+        Standard errors of the estimate (NaN when declared); ``drift_sd_ppm`` is that of the
+        fitted drift ``drift_fit_ppm``.
+    drift_fit_ppm : float
+        The drift fitted to the window lags (NaN when not fitted). ``drift_ppm`` is the
+        drift applied: the fitted one when it is significant
+        (``SyncParams.min_drift_significance``), else 0.
+    drift_applied : bool
+        ``drift_ppm`` is the fitted drift (False: the drift was not significant or not
+        fitted, and the offset is the recording's mean lag).
     confidence : float
         0..1 (module docstring); 1 for a declared clock.
     applied : bool
@@ -142,6 +161,8 @@ class ClockEstimate:
     window_lag_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     window_correlation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     message: str = ""
+    drift_fit_ppm: float = float("nan")
+    drift_applied: bool = False
 
     def to_session(self, t_device_s) -> np.ndarray:
         """Device times -> session times (unchanged unless :attr:`applied`)."""
@@ -157,7 +178,8 @@ class ClockEstimate:
             return round(x, n) if np.isfinite(x) else None
         return {"source": self.source, "applied": bool(self.applied), "offset_s": f(self.offset_s, 6),
                 "drift_ppm": f(self.drift_ppm, 2), "offset_sd_s": f(self.offset_sd_s, 6),
-                "drift_sd_ppm": f(self.drift_sd_ppm, 2), "confidence": f(self.confidence, 3),
+                "drift_sd_ppm": f(self.drift_sd_ppm, 2), "drift_fit_ppm": f(self.drift_fit_ppm, 2),
+                "drift_applied": bool(self.drift_applied), "confidence": f(self.confidence, 3),
                 "peak_correlation": f(self.peak_correlation, 3), "windows": int(self.n_windows),
                 "windows_agreeing": int(self.n_inliers), "message": self.message}
 
@@ -286,23 +308,33 @@ def _corr_at(lags, dev, imu, t_lo=-np.inf, t_hi=np.inf):
 
 
 def _parabolic(lags, r):
-    """Sub-step peak of ``r(lags)`` by a parabola through the maximum and its neighbours."""
+    """Sub-step peak of ``r(lags)`` by a parabola through the maximum and its neighbours.
+
+    Returns ``lag, peak, curvature`` (``-d2r/dL2`` at the peak, 1/s^2; 0 when undefined).
+    """
     i = int(np.nanargmax(r))
     if 0 < i < len(r) - 1 and np.all(np.isfinite(r[i - 1:i + 2])):
         y0, y1, y2 = r[i - 1], r[i], r[i + 1]
         den = y0 - 2 * y1 + y2
         d = 0.5 * (y0 - y2) / den if den < 0 else 0.0
         step = lags[1] - lags[0]
-        return float(lags[i] + np.clip(d, -1, 1) * step), float(y1 - 0.25 * (y0 - y2) * d)
-    return float(lags[i]), float(r[i])
+        return (float(lags[i] + np.clip(d, -1, 1) * step), float(y1 - 0.25 * (y0 - y2) * d),
+                float(max(-den, 0.0) / step ** 2))
+    return float(lags[i]), float(r[i]), 0.0
 
 
-def _robust_line(x, y, fit_slope: bool):
+def _robust_line(x, y, fit_slope: bool, weights=None):
     """Huber IRLS line ``y = c + s x`` then a least-squares fit on the 3-sigma inliers.
+
+    ``weights`` (optional, > 0): each point's relative inverse variance (the fit is made
+    on the whitened points; residuals are judged whitened).
 
     Returns ``c, s, sd_c, sd_s, inliers``.
     """
-    X = np.column_stack([np.ones_like(x), x - x.mean()]) if fit_slope else np.ones((len(x), 1))
+    w0 = np.ones(len(x)) if weights is None else np.asarray(weights, float) / np.mean(weights)
+    xm = float(np.sum(w0 * x) / np.sum(w0))
+    X = np.column_stack([np.ones_like(x), x - xm]) if fit_slope else np.ones((len(x), 1))
+    X, y = X * np.sqrt(w0)[:, None], y * np.sqrt(w0)
     w = np.ones(len(x))
     beta = np.linalg.lstsq(X, y, rcond=None)[0]
     for _ in range(20):
@@ -322,8 +354,8 @@ def _robust_line(x, y, fit_slope: bool):
     s2 = float(res @ res) / dof
     cov = s2 * np.linalg.pinv(X[inl].T @ X[inl])
     if fit_slope:
-        c = beta[0] - beta[1] * x.mean()
-        var_c = cov[0, 0] + x.mean() ** 2 * cov[1, 1]
+        c = beta[0] - beta[1] * xm
+        var_c = cov[0, 0] + xm ** 2 * cov[1, 1]
         return float(c), float(beta[1]), float(np.sqrt(var_c)), float(np.sqrt(cov[1, 1])), inl
     return float(beta[0]), 0.0, float(np.sqrt(cov[0, 0])), 0.0, inl
 
@@ -367,13 +399,13 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         centres = np.arange(t_lo + 0.5 * p.window_s, t_hi - 0.5 * p.window_s + 1e-9, p.window_step_s)
         half = 0.5 * p.window_s
     wl = np.arange(L0 - p.window_search_s, L0 + p.window_search_s + 0.5 * p.lag_step_s, p.lag_step_s)
-    wt, wlag, wr = [], [], []
+    wt, wlag, wr, wv = [], [], [], []
     for c in centres:
         rw, nw = _corr_at(wl, dev, imu, c - half, c + half)
         if nw < 20 or not np.any(np.isfinite(rw)):
             continue
         rw = np.where(np.isfinite(rw), rw, -np.inf)
-        lag, peak = _parabolic(wl, rw)
+        lag, peak, curv = _parabolic(wl, rw)
         if not np.isfinite(peak) or peak < p.min_window_correlation:
             continue
         if abs(lag - L0) >= p.window_search_s - p.lag_step_s:   # the peak is at the edge: not a peak
@@ -381,24 +413,43 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         wt.append(c)
         wlag.append(lag)
         wr.append(peak)
-    wt, wlag, wr = np.array(wt), np.array(wlag), np.array(wr)
+        # the lag's inverse variance for a correlation peak: samples x sharpness / mismatch
+        wv.append(nw * curv * peak / max(1.0 - peak ** 2, 1e-4))
+    wt, wlag, wr, wv = np.array(wt), np.array(wlag), np.array(wr), np.array(wv)
+    weights = np.maximum(wv, 1e-3 * np.max(wv)) if p.weight_windows and wv.size and np.max(wv) > 0 else None
     if wt.size == 0:
         return ClockEstimate(device, "none", confidence=0.0, peak_correlation=float(r[i0]), n_windows=len(centres),
                              message=f"{device} clock: no window correlates with the IMUs (best whole-recording "
                                      f"correlation {r[i0]:.2f} at lag {L0 * 1e3:.0f} ms): times left unchanged")
     fit_slope = wt.size >= 3 and (wt.max() - wt.min()) >= p.min_drift_span_s
-    c, s, sd_c, sd_s, inl = _robust_line(wt, wlag, fit_slope)
-    e = s / (1.0 - s)
+    # overlapping windows share their samples: their lags' errors are correlated over about
+    # window_s / window_step_s neighbours, which the least-squares errors do not see
+    overlap = np.sqrt(max(1.0, p.window_s / p.window_step_s))
+    c, s, sd_c, sd_s, inl = _robust_line(wt, wlag, fit_slope, weights)
+    sd_c, sd_s = sd_c * overlap, sd_s * overlap
+    e_fit = s / (1.0 - s) if fit_slope else float("nan")
+    drift_applied = fit_slope and abs(s) >= p.min_drift_significance * sd_s
+    if fit_slope and not drift_applied:        # not significant: the offset alone (the mean lag)
+        c, _, sd_c, _, inl = _robust_line(wt, wlag, False, weights)
+        sd_c *= overlap
+    e = e_fit if drift_applied else 0.0
     offset = c * (1.0 + e)
     conf = float(np.clip(np.median(wr[inl]), 0, 1) * inl.mean() * min(1.0, max(distinct, 0.0) / 0.3))
     applied = conf >= p.min_confidence
-    drift_txt = f"drift {e * 1e6:+.1f} +- {sd_s * 1e6:.1f} ppm" if fit_slope else "drift not estimated " \
-        f"(windows span {wt.max() - wt.min():.0f} s < {p.min_drift_span_s:g} s): taken as 0"
+    span = float(wt.max() - wt.min())
+    if not fit_slope:
+        drift_txt = f"drift not estimated (windows span {span:.0f} s < {p.min_drift_span_s:g} s): taken as 0"
+    elif drift_applied:
+        drift_txt = f"drift {e_fit * 1e6:+.1f} +- {sd_s * 1e6:.1f} ppm"
+    else:
+        drift_txt = (f"drift {e_fit * 1e6:+.1f} +- {sd_s * 1e6:.1f} ppm, not significant over {span:.0f} s "
+                     f"(< {p.min_drift_significance:g} standard errors): taken as 0")
     msg = (f"{device} clock: offset {offset * 1e3:+.1f} +- {sd_c * 1e3:.1f} ms, {drift_txt}; confidence "
            f"{conf:.2f} ({int(inl.sum())} of {len(wt)} windows agree, median peak correlation "
            f"{np.median(wr[inl]):.2f}); " + ("applied" if applied else "NOT applied (low confidence)"))
     return ClockEstimate(device, "estimated", offset, e * 1e6, sd_c, sd_s * 1e6 if fit_slope else float("nan"),
-                         conf, applied, float(np.median(wr[inl])), int(len(wt)), int(inl.sum()), wt, wlag, wr, msg)
+                         conf, applied, float(np.median(wr[inl])), int(len(wt)), int(inl.sum()), wt, wlag, wr, msg,
+                         e_fit * 1e6, bool(drift_applied))
 
 
 def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | None = None) -> ClockEstimate:
@@ -429,7 +480,8 @@ def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | N
                              message=f"{device} clock: declared on the session clock (times unchanged)")
     if clk.declared:
         return ClockEstimate(device, "declared", float(clk.time_offset_s), float(clk.clock_drift_ppm),
-                             confidence=1.0, applied=True,
+                             confidence=1.0, applied=True, drift_fit_ppm=float(clk.clock_drift_ppm),
+                             drift_applied=True,
                              message=f"{device} clock: declared offset {clk.time_offset_s * 1e3:+.1f} ms, drift "
                                      f"{clk.clock_drift_ppm:+.1f} ppm (applied)")
     p = params or SyncParams()
