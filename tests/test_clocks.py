@@ -134,3 +134,42 @@ def test_track_and_evaluate_align_the_reference(offset_session, tmp_path):
     raw = evaluate(offset_session, out2, align_reference=False)
     assert raw.position["moving"]["imu"]["overall"]["norm"] > 2 * aligned
     assert not raw.position_unaligned
+
+
+def _synthetic_rates(duration_s, offset_s, drift_ppm, noise, seed):
+    """A smooth random 'hinge rate' seen by a 100 Hz IMU (session clock) and a noisy 30 fps device whose clock
+    is ``t_dev = offset + (1 + e) t``; both segments the same signal (shank scaled)."""
+    from scipy.ndimage import gaussian_filter1d
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 0.01)
+    r = gaussian_filter1d(rng.normal(size=t.size), 12.0) * 30.0
+    imu = [(t, r), (t, -1.7 * r)]
+    t_dev = np.arange(0.05, duration_s - 0.05, 1 / 30) * (1 + 1e-6 * drift_ppm) + offset_s
+    t_true = (t_dev - offset_s) / (1 + 1e-6 * drift_ppm)
+    dev = [(t_dev, np.interp(t_true, t, k * r) + noise * rng.normal(size=t_dev.size)) for k in (1.0, -1.7)]
+    return imu, dev, t_dev, t_true
+
+
+def test_drift_standard_error_is_honest_and_gates_the_drift():
+    """Over independent noise draws, the drift's errors scatter like its standard error (not several times
+    more); a drift the recording cannot show is reported but not applied, and the mean lag is then the offset."""
+    from legtrack.clocks.sync import estimate_clock
+    z = []
+    for seed in range(6):
+        imu, dev, t_dev, t_true = _synthetic_rates(40.0, 0.21, -150.0, 0.6, seed)
+        e = estimate_clock(imu, dev)
+        assert e.applied and e.drift_applied, e.message
+        assert abs(e.offset_s - 0.21) < 0.002 and e.drift_ppm == e.drift_fit_ppm
+        z.append((e.drift_fit_ppm + 150.0) / e.drift_sd_ppm)
+    assert 0.3 < np.sqrt(np.mean(np.square(z))) < 2.0, z
+    # 16 s with a 5 ppm drift: 0.08 ms over the recording, well below what the lags show
+    imu, dev, t_dev, t_true = _synthetic_rates(16.0, -0.33, 5.0, 0.6, 1)
+    e = estimate_clock(imu, dev)
+    assert e.applied and not e.drift_applied and e.drift_ppm == 0.0, e.message
+    assert np.isfinite(e.drift_fit_ppm) and abs(e.drift_fit_ppm) < 2 * e.drift_sd_ppm
+    assert "not significant" in e.message and e.as_dict()["drift_applied"] is False
+    assert np.max(np.abs(e.to_session(t_dev) - t_true)) < 0.002
+    # the same with the gate off applies whatever was fitted
+    from legtrack.clocks import SyncParams
+    e0 = estimate_clock(imu, dev, params=SyncParams(min_drift_significance=0.0))
+    assert e0.drift_applied and e0.drift_ppm == e0.drift_fit_ppm

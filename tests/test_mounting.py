@@ -104,3 +104,48 @@ def test_cli_bad_window_is_one_line_error(random_mount_session, capsys):
                  "--dry-run"]) != 0
     err = capsys.readouterr().err
     assert "walking window" in err and len(err.strip().splitlines()) == 1
+
+
+def test_standing_angles_from_camera_joints_known_pose():
+    """Joints of a leg standing with the hip flexed 10 deg and the knee 4 deg (NED, facing north, left =
+    west), walking afterwards: the medians in the static window, the camera's clock margin left out."""
+    from legtrack.cli.calibrate_mounting import standing_angles_deg
+    t = np.arange(0.0, 8.0, 1 / 30)
+    hip = np.where(t < 3.0, 10.0, 10.0 + 25 * np.sin(2 * np.pi * (t - 3.0)))
+    knee = np.where(t < 3.0, 4.0, 4.0 + 30 * (1 - np.cos(2 * np.pi * (t - 3.0))))
+    a_thigh, a_shank = np.radians(hip), np.radians(hip - knee)      # segment angles from vertical, forward +
+    p = np.zeros((t.size, 3, 3))
+    p[:, 0] = [0.0, 0.0, -0.9]
+    p[:, 1] = p[:, 0] + 0.42 * np.column_stack([np.sin(a_thigh), 0 * t, np.cos(a_thigh)])
+    p[:, 2] = p[:, 1] + 0.43 * np.column_stack([np.sin(a_shank), 0 * t, np.cos(a_shank)])
+    p[40:45, 2] = np.nan                                                   # missing frames are left out
+    h, k, n = standing_angles_deg(t, p, (0.0, 3.0))
+    assert h == pytest.approx(10.0, abs=1e-6) and k == pytest.approx(4.0, abs=1e-6)
+    assert n == int(np.sum((t >= 0.5) & (t <= 2.5))) - 5
+    assert np.isnan(standing_angles_deg(t, p * np.nan, (0.0, 3.0))[0])
+
+
+def test_cli_takes_the_standing_pose_from_the_camera(simulated, tmp_path, capsys):
+    """A session with video, no standing pose given: the camera-only joints give the simulator's standing
+    knee (3 deg), printed and recorded, and the mounting is then found as with the pose declared."""
+    import shutil
+
+    from legtrack.cli.main import main
+    from legtrack.simulate import read_truth
+    d = tmp_path / "s"
+    shutil.copytree(simulated("walk", duration_s=8.0, realism="clean", seed=1), d)
+    assert main(["calibrate", "mounting", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "standing pose:" in out and "camera-only joints" in out, out
+    rec = tomllib.loads((d / "session.toml").read_text())["calibration"]["mounting"]
+    assert rec["standing_pose_source"].startswith("camera-only joints")
+    assert rec["standing_knee_deg"] == pytest.approx(3.0, abs=0.7) and abs(rec["standing_hip_deg"]) < 1.5
+    doc = tomllib.loads((d / "session.toml").read_text())
+    tr = read_truth(d)
+    for seg in ("thigh", "shank"):
+        err = np.degrees(quat_angle_rad(np.array(doc["imu"][seg]["q_segment_sensor"]),
+                                        getattr(tr, f"q_segment_sensor_{seg}")))
+        assert err < 1.0, (seg, err)
+    # given on the command line, the pose is taken as given
+    assert main(["calibrate", "mounting", str(d), "--standing-knee-deg", "0", "--dry-run"]) == 0
+    assert "(declared" in capsys.readouterr().out
