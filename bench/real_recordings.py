@@ -51,7 +51,8 @@ def one(seed: int, duration_s: float, work: Path) -> dict:
     track(direct, work / "res_direct", modes=("imu", "fusion"), progress=False)
     run = json.loads((work / "res_walk" / "run.json").read_text())
     return {"seed": seed, "direct": _rmse(direct, work / "res_direct"), "walk": _rmse(out, work / "res_walk"),
-            "clocks": {d: {k: run["clocks"][d].get(k) for k in ("offset_s", "drift_ppm", "confidence")}
+            "clocks": {d: {k: run["clocks"][d].get(k) for k in ("offset_s", "drift_ppm", "drift_fit_ppm",
+                                                                 "drift_sd_ppm", "drift_applied", "confidence")}
                        for d in ("camera", "reference")}}
 
 

@@ -105,7 +105,8 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         s, tr = read_session(d), read_truth(d)
         s = dataclasses.replace(s, config=dataclasses.replace(s.config, camera=tr.camera),
                                 frame_times_s=np.asarray(tr.frame_time_s, float))
-        cj = synthesize_camera_joints(tr)        # at the frames' camera-clock times, seen at their true times
+        # at the frames' camera-clock times, seen at their true times; each draw its own camera noise
+        cj = synthesize_camera_joints(tr, seed=seed)
         row = {"seed": seed, "realism": realism, "camera_offset_s": co, "camera_drift_ppm": cd,
                "reference_offset_s": ro, "reference_drift_ppm": rd}
         t0 = time.perf_counter()
@@ -114,7 +115,13 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         er = synchronise(s, "reference", s.reference.time_s, s.reference.points_m)
         for name, e, off, dr in (("camera", ec, co, cd), ("reference", er, ro, rd)):
             row[f"{name}_offset_err_ms"] = float((e.offset_s - off) * 1e3)
-            row[f"{name}_drift_err_ppm"] = float(e.drift_ppm - dr) if np.isfinite(e.drift_ppm) else float("nan")
+            row[f"{name}_drift_err_ppm"] = float(e.drift_fit_ppm - dr) if np.isfinite(e.drift_fit_ppm) \
+                else float("nan")
+            row[f"{name}_drift_sd_ppm"] = float(e.drift_sd_ppm)
+            row[f"{name}_drift_applied"] = bool(e.drift_applied)
+            t_dev = cj.time_s if name == "camera" else s.reference.time_s
+            t_ses = (t_dev - off) / (1 + 1e-6 * dr)
+            row[f"{name}_time_err_ms"] = float(np.max(np.abs(e.to_session(t_dev) - t_ses)) * 1e3)
             row[f"{name}_confidence"] = e.confidence
             row[f"{name}_applied"] = e.applied
         t_move = float(tr.static_s)
@@ -202,7 +209,11 @@ def run(quick: bool, workdir: Path) -> dict:
                 off = [r[f"{dev}_offset_err_ms"] for r in rs]
                 dr = [r[f"{dev}_drift_err_ppm"] for r in rs]
                 conf = [r[f"{dev}_confidence"] for r in rs]
-                table.append([realism, dev, len(rs), _stats(off), _stats(dr), f"{min(conf):.2f}",
+                z = np.array(dr) / np.array([r[f"{dev}_drift_sd_ppm"] for r in rs])
+                table.append([realism, dev, len(rs), _stats(off), _stats(dr),
+                              f"median {np.median([r[f'{dev}_drift_sd_ppm'] for r in rs]):.1f}",
+                              f"{np.sqrt(np.mean(z ** 2)):.2f}", sum(r[f"{dev}_drift_applied"] for r in rs),
+                              _stats([r[f"{dev}_time_err_ms"] for r in rs]), f"{min(conf):.2f}",
                               sum(r[f"{dev}_applied"] for r in rs)])
                 section["figures"][f"{realism}_{dev}_offset_worst_ms"] = common.figure(np.max(np.abs(off)), "ms",
                                                                                       f"{realism} {dev} offset")
@@ -216,8 +227,10 @@ def run(quick: bool, workdir: Path) -> dict:
                       f"{np.median([r['fusion_rmse_true_cm'] for r in rs]):.2f} cm); without any correction "
                       f"median {np.median(none):.1f}x, worst {max(none):.1f}x")
         md.insert(len(md) - sum(1 for _ in ("clean", "lab") if any(r["realism"] == _ for r in clock_rows)),
-                  common.md_table(["realism", "device", "draws", "offset error (ms)", "drift error (ppm)",
-                                   "lowest confidence", "applied"], table) + "\n")
+                  common.md_table(["realism", "device", "draws", "offset error (ms)", "fitted drift error (ppm)",
+                                   "drift standard error (ppm)", "rms error / standard error", "drift applied",
+                                   "worst time error over the recording (ms)", "lowest confidence", "applied"],
+                                  table) + "\n")
         for name in ("offset", "drift"):
             worst = max(abs(r[f"{dev}_{name}_err_{'ms' if name == 'offset' else 'ppm'}"]) for r in clock_rows
                         for dev in ("camera", "reference"))
