@@ -25,7 +25,7 @@ import common  # noqa: E402
 from common import BENCH_DIR, ROOT, md_table  # noqa: E402
 
 #: The scripts in run order.
-SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad")
+SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch")
 #: (section, figure key) -> label of the summary table at the top of results.md.
 HEADLINE = (
     (("stages", "fusion_sps"), "EKF fusion, `run_fusion` (60 s, camera at 30 Hz)"),
@@ -36,6 +36,11 @@ HEADLINE = (
     (("stages", "detection_fps"), "marker detection + identification"),
     (("stages", "decode_fps"), "video decoding (640x480)"),
     (("stages", "e2e_rtf"), "end to end, `track` on 60 s (with decoding)"),
+    (("stages", "textured/camera_stage_fps"), "textured walk: camera stage with decoding (target 600)"),
+    (("stages", "textured/camera_stage_whole_frame_fps"), "textured walk: camera stage, whole-frame search"),
+    (("stages", "textured/decode_1thread_fps"), "textured walk: decode alone, 1 thread"),
+    (("stages", "textured/decode_2thread_fps"), "textured walk: decode alone, 2 threads"),
+    (("stages", "textured/track_process_rtf"), "textured 34 s walk: `legtrack track` process (target 30x)"),
     (("stages", "gd_sps"), "gradient-descent orientation"),
     (("scaling", "time_exponent"), "fusion time ~ duration^k, k ="),
     (("scaling", "memory_exponent"), "fusion peak memory ~ duration^k, k ="),
@@ -43,6 +48,8 @@ HEADLINE = (
     (("accuracy", "walk/fusion/overall/Y"), "walk: fusion depth RMSE (paper 5.6 cm)"),
     (("accuracy", "run/fusion/overall/xz"), "run: fusion 2D RMSE knee+ankle (paper 6.4 cm)"),
     (("accuracy", "run/fusion/overall/Y"), "run: fusion depth RMSE (paper 8.4 cm)"),
+    (("batch", "sessions_per_minute_1_jobs"), "`legtrack batch --jobs 1` (8 walks of 6 s, every mode)"),
+    (("batch", "sessions_per_minute_2_jobs"), "`legtrack batch --jobs 2`"),
 )
 #: Seconds of budget left for ``bench/broad.py`` to run in its full form.
 FULL_BROAD_S = 150.0
@@ -195,7 +202,7 @@ def main() -> int:
     machine["session_cache"] = os.environ.get("LEGTRACK_BENCH_CACHE")
     # the least each later script needs (s, a full run on the 2-core machine): a script may
     # use the remaining budget minus what the later ones need
-    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0}
+    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0}
     if args.quick:
         # smoke mode: tiny sizes, but the first script may pay every numba compilation (a cold
         # cache on a fresh clone takes about a minute), so don't starve it for the later ones

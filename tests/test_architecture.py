@@ -47,8 +47,11 @@ ALLOWED: dict[str, frozenset] = {
     "calibration": frozenset({"io", "camera", "imu"}),
     "orientation": frozenset({"io", "imu", "fusion"}),
     "pipeline": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics"}),
+    # many sessions: one pipeline run (and its evaluation) per session
+    "batch": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation",
+                        "pipeline"}),
     "cli": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation", "report",
-                      "calibration", "orientation", "pipeline"}),
+                      "calibration", "orientation", "pipeline", "batch"}),
 }
 
 #: Upward edges allowed as exceptions, each to be removed: (importing module prefix, imported

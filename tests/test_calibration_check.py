@@ -113,15 +113,12 @@ def test_json_report(clean, tmp_path, capsys):
 
 def test_check_detector_finds_the_markers(clean):
     """The check's blobs (the camera package's MarkerDetector) against the truth."""
-    import cv2
-
     from legtrack.calibration.check import _blobs
     from legtrack.calibration.synthetic import project_world_points
+    from legtrack.io.video import read_first_frame
     from legtrack.rotations import quat_rotate
     path, truth = clean
-    cap = cv2.VideoCapture(str(path / "video.mp4"))
-    ok, frame = cap.read()
-    cap.release()
+    frame = read_first_frame(path / "video.mp4")
     uv, area, _ = _blobs(frame, "green")
     assert len(uv) == 3
     q = [truth["q_world_thigh"], truth["q_world_thigh"], truth["q_world_shank"]]

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError, UsageError
 from ..io.model import ClockConfig, Session
 from ..io.results import read_joints_csv
+from ..io.video import READ_AHEAD_FRAMES
 from . import geometry as geo
 from .identify import MARKERS
 from .track import CameraParams, CameraTracker, iter_video_frames, read_detections_csv
@@ -156,7 +157,7 @@ def render_overlay(session: Session, out_file, results_dir=None, params: CameraP
         raise InputError(str(out_file), "", "could not open a video writer (mp4v) for this file")
     ok = False
     try:
-        it = iter_video_frames(session, expected)
+        it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)
         if progress:
             from tqdm import tqdm
             it = tqdm(it, total=expected, desc="overlay", unit="frame")

@@ -21,8 +21,10 @@ from ..constants import GRAVITY_M_S2
 from ..errors import InputError, Problem
 from .csvio import parse_numeric_csv
 from .model import FRAMES_COLUMNS, IMU_COLUMNS, JOINT_COLUMNS, JOINTS, SEGMENTS, SessionConfig
+from .opensim import params_from_session
 from .reference import read_reference
 from .session_io import parse_session_toml
+from .video import VideoReader
 
 
 @dataclass(frozen=True)
@@ -364,22 +366,18 @@ def _rel(path: Path, root: Path) -> str:
 
 
 def _count_video_frames(path: Path):
-    """``(frames, width, height)`` by decoding the whole video; ``(None, None, None)`` if unreadable."""
-    import cv2
-    cap = cv2.VideoCapture(str(path))
+    """``(frames, width, height)`` by reading the whole video; ``(None, None, None)`` if unreadable."""
     try:
-        if not cap.isOpened():
-            return None, None, None
-        ok, img = cap.read()
-        if not ok or img is None:
+        reader = VideoReader(path)
+    except InputError:
+        return None, None, None
+    with reader:
+        try:
+            img = reader.first_frame()
+        except InputError:
             return 0, None, None
         h, w = img.shape[:2]
-        n = 1
-        while cap.grab():
-            n += 1
-        return n, w, h
-    finally:
-        cap.release()
+        return 1 + reader.count_frames(), w, h
 
 
 #: The keys of each table of session.toml (the spec's), for the misspelt-key check.
@@ -397,6 +395,7 @@ TABLE_KEYS = {
     "markers.knee": ("segment", "offset_m"),
     "markers.ankle": ("segment", "offset_m"),
     "reference": ("file", "q_world_reference", "p_world_reference_m", "clock", "time_offset_s", "clock_drift_ppm"),
+    "opensim": ("heading_deg",),
 }
 
 
@@ -404,7 +403,7 @@ TABLE_KEYS = {
 #: is reported by the reader itself, with the spelling it found).
 OPTIONAL_KEYS = frozenset({"name", "description", "camera", "markers", "reference", "acc_range_m_s2",
                            "gyr_range_rad_s", "frames", "t0_s", "distortion", "clock", "time_offset_s",
-                           "clock_drift_ppm"})
+                           "clock_drift_ppm", "heading_deg"})
 
 
 def _misspelt_keys(checker: "_Checker", file, doc: dict) -> None:
@@ -487,6 +486,10 @@ def validate_session(path, params: ValidateParams = ValidateParams()) -> Validat
     except tomllib.TOMLDecodeError:
         return report
     _misspelt_keys(c, toml_path, doc)
+    try:
+        params_from_session(doc, str(toml_path))
+    except InputError as e:
+        c.problems.extend(e.problems)
     if cfg is not None:
         c.summary["subject"] = {"side": cfg.subject.side, "thigh_length_m": cfg.subject.thigh_length_m,
                                 "shank_length_m": cfg.subject.shank_length_m}
