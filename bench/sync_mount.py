@@ -49,7 +49,9 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
     from legtrack.fusion import run_fusion
     from legtrack.io import read_session
     from legtrack.rotations import quat_angle_rad
-    from legtrack.simulate import read_truth, simulate_session
+    from legtrack.camera.geometry import camera_to_world
+    from legtrack.cli.calibrate_mounting import standing_angles_deg
+    from legtrack.simulate import read_truth, simulate_session, synthesize_camera_joints
     rows = []
     for seed in seeds:
         d = workdir / f"mount-{realism}-{seed}"
@@ -58,10 +60,18 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
         s, tr = read_session(d), read_truth(d)
         q_true = {g: np.asarray(getattr(tr, f"q_segment_sensor_{g}"), float) for g in ("thigh", "shank")}
         row = {"seed": seed, "realism": realism}
-        for knee, tag in ((3.0, "declared"), (0.0, "undeclared")):
+        # the standing pose as `legtrack calibrate mounting` takes it from the camera-only joints
+        # (here the simulator's camera model at the frames: no rendering)
+        cj = synthesize_camera_joints(tr)
+        static = calibrate_mounting(s.imu["thigh"], s.imu["shank"], s.config.world.gravity_m_s2).static_window_s
+        hip_cam, knee_cam, _ = standing_angles_deg(cj.time_s, camera_to_world(cj.p_camera_joints_m, tr.camera),
+                                                   static)
+        row["standing_camera_deg"] = [hip_cam, knee_cam]
+        for hip, knee, tag in ((0.0, 3.0, "declared"), (0.0, 0.0, "undeclared"), (hip_cam, knee_cam, "camera")):
             t0 = time.perf_counter()
             r = calibrate_mounting(s.imu["thigh"], s.imu["shank"], s.config.world.gravity_m_s2,
-                                   params=MountingParams(standing_knee_flexion_deg=knee))
+                                   params=MountingParams(standing_hip_flexion_deg=hip,
+                                                         standing_knee_flexion_deg=knee))
             row[f"time_{tag}_s"] = time.perf_counter() - t0
             row[f"err_{tag}_deg"] = [float(np.degrees(quat_angle_rad(r.q_segment_sensor[g], q_true[g])))
                                      for g in ("thigh", "shank")]
@@ -69,7 +79,7 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
             row[f"q_{tag}"] = r.q_segment_sensor
         t_move = float(tr.static_s)
         row["imu_rmse_true_cm"] = _rmse_knee_ankle(run_fusion(_with_mounting(s, q_true), None, mode="imu"), tr, t_move)
-        for tag in ("declared", "undeclared"):
+        for tag in ("declared", "undeclared", "camera"):
             row[f"imu_rmse_{tag}_cm"] = _rmse_knee_ankle(run_fusion(_with_mounting(s, row[f"q_{tag}"]), None,
                                                                     mode="imu"), tr, t_move)
             del row[f"q_{tag}"]
@@ -95,7 +105,8 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         s, tr = read_session(d), read_truth(d)
         s = dataclasses.replace(s, config=dataclasses.replace(s.config, camera=tr.camera),
                                 frame_times_s=np.asarray(tr.frame_time_s, float))
-        cj = synthesize_camera_joints(tr)        # at the frames' camera-clock times, seen at their true times
+        # at the frames' camera-clock times, seen at their true times; each draw its own camera noise
+        cj = synthesize_camera_joints(tr, seed=seed)
         row = {"seed": seed, "realism": realism, "camera_offset_s": co, "camera_drift_ppm": cd,
                "reference_offset_s": ro, "reference_drift_ppm": rd}
         t0 = time.perf_counter()
@@ -104,7 +115,13 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         er = synchronise(s, "reference", s.reference.time_s, s.reference.points_m)
         for name, e, off, dr in (("camera", ec, co, cd), ("reference", er, ro, rd)):
             row[f"{name}_offset_err_ms"] = float((e.offset_s - off) * 1e3)
-            row[f"{name}_drift_err_ppm"] = float(e.drift_ppm - dr) if np.isfinite(e.drift_ppm) else float("nan")
+            row[f"{name}_drift_err_ppm"] = float(e.drift_fit_ppm - dr) if np.isfinite(e.drift_fit_ppm) \
+                else float("nan")
+            row[f"{name}_drift_sd_ppm"] = float(e.drift_sd_ppm)
+            row[f"{name}_drift_applied"] = bool(e.drift_applied)
+            t_dev = cj.time_s if name == "camera" else s.reference.time_s
+            t_ses = (t_dev - off) / (1 + 1e-6 * dr)
+            row[f"{name}_time_err_ms"] = float(np.max(np.abs(e.to_session(t_dev) - t_ses)) * 1e3)
             row[f"{name}_confidence"] = e.confidence
             row[f"{name}_applied"] = e.applied
         t_move = float(tr.static_s)
@@ -141,10 +158,12 @@ def run(quick: bool, workdir: Path) -> dict:
             rs = [r for r in mount_rows if r["realism"] == realism]
             if not rs:
                 continue
-            for tag in ("declared", "undeclared"):
+            for tag in ("declared", "undeclared", "camera"):
                 errs = np.array([r[f"err_{tag}_deg"] for r in rs]).reshape(-1)
                 ratio = np.array([r[f"imu_rmse_{tag}_cm"] / r["imu_rmse_true_cm"] for r in rs])
-                table.append([realism, f"standing knee {'3 deg (declared)' if tag == 'declared' else '0 (default)'}",
+                pose = {"declared": "standing knee 3 deg (declared)", "undeclared": "standing knee 0 (assumed)",
+                        "camera": "from the camera model (default)"}[tag]
+                table.append([realism, pose,
                               len(rs), f"{np.median(errs):.2f}", f"{np.max(errs):.2f}",
                               f"{np.median(ratio):.3f}", f"{np.max(ratio):.3f}"])
                 key = f"mount_{realism}_{tag}"
@@ -152,6 +171,9 @@ def run(quick: bool, workdir: Path) -> dict:
                 section["figures"][f"{key}_worst_deg"] = common.figure(np.max(errs), "deg", f"{key} worst")
                 section["figures"][f"{key}_imu_ratio_worst"] = common.figure(np.max(ratio), "", f"{key} IMU RMSE "
                                                                              f"ratio worst")
+            cam = np.array([r["standing_camera_deg"] for r in rs])
+            md.append(f"- {realism}: standing pose from the camera model: hip {np.median(cam[:, 0]):+.2f} deg, knee "
+                      f"{np.median(cam[:, 1]):+.2f} deg median (knee {cam[:, 1].min():+.2f}..{cam[:, 1].max():+.2f})")
             ident = np.array([r["imu_rmse_identity_cm"] / r["imu_rmse_true_cm"] for r in rs])
             md.append(f"- {realism}: IMU-only knee/ankle RMSE with the true mounting median "
                       f"{np.median([r['imu_rmse_true_cm'] for r in rs]):.2f} cm; with the identity written in "
@@ -169,6 +191,13 @@ def run(quick: bool, workdir: Path) -> dict:
                                                  "deg", higher_is_better=False),
                                    common.target("IMU-only RMSE ratio worst (clean)", ratio, 1.10, "",
                                                  higher_is_better=False)]
+        for realism in ("clean", "lab"):
+            rs = [r for r in mount_rows if r["realism"] == realism]
+            if rs:
+                section["targets"].append(common.target(
+                    f"IMU-only RMSE ratio worst ({realism}, standing pose from the camera)",
+                    max(r["imu_rmse_camera_cm"] / r["imu_rmse_true_cm"] for r in rs), 1.10, "",
+                    higher_is_better=False))
     if clock_rows:
         md.append("\n### Clocks: offsets in +-0.5 s, drifts in +-200 ppm, 60 s sessions (57 s walking)\n")
         table = []
@@ -180,7 +209,11 @@ def run(quick: bool, workdir: Path) -> dict:
                 off = [r[f"{dev}_offset_err_ms"] for r in rs]
                 dr = [r[f"{dev}_drift_err_ppm"] for r in rs]
                 conf = [r[f"{dev}_confidence"] for r in rs]
-                table.append([realism, dev, len(rs), _stats(off), _stats(dr), f"{min(conf):.2f}",
+                z = np.array(dr) / np.array([r[f"{dev}_drift_sd_ppm"] for r in rs])
+                table.append([realism, dev, len(rs), _stats(off), _stats(dr),
+                              f"median {np.median([r[f'{dev}_drift_sd_ppm'] for r in rs]):.1f}",
+                              f"{np.sqrt(np.mean(z ** 2)):.2f}", sum(r[f"{dev}_drift_applied"] for r in rs),
+                              _stats([r[f"{dev}_time_err_ms"] for r in rs]), f"{min(conf):.2f}",
                               sum(r[f"{dev}_applied"] for r in rs)])
                 section["figures"][f"{realism}_{dev}_offset_worst_ms"] = common.figure(np.max(np.abs(off)), "ms",
                                                                                       f"{realism} {dev} offset")
@@ -194,8 +227,10 @@ def run(quick: bool, workdir: Path) -> dict:
                       f"{np.median([r['fusion_rmse_true_cm'] for r in rs]):.2f} cm); without any correction "
                       f"median {np.median(none):.1f}x, worst {max(none):.1f}x")
         md.insert(len(md) - sum(1 for _ in ("clean", "lab") if any(r["realism"] == _ for r in clock_rows)),
-                  common.md_table(["realism", "device", "draws", "offset error (ms)", "drift error (ppm)",
-                                   "lowest confidence", "applied"], table) + "\n")
+                  common.md_table(["realism", "device", "draws", "offset error (ms)", "fitted drift error (ppm)",
+                                   "drift standard error (ppm)", "rms error / standard error", "drift applied",
+                                   "worst time error over the recording (ms)", "lowest confidence", "applied"],
+                                  table) + "\n")
         for name in ("offset", "drift"):
             worst = max(abs(r[f"{dev}_{name}_err_{'ms' if name == 'offset' else 'ppm'}"]) for r in clock_rows
                         for dev in ("camera", "reference"))
