@@ -183,7 +183,7 @@ def evaluation_markdown(res) -> str:
                   f"{'first' if res.experiment == 'walk' else 'second'} experiment).\n")
     for w in res.warnings:
         buf.write(f"- Warning: {w}\n")
-    clock = getattr(res, "reference_clock", None) or {}
+    clock = res.reference_clock
     if clock.get("message"):
         buf.write(f"- Reference clock: {clock['message']}\n")
     cmp_md = paper_comparison_markdown(res)
@@ -191,7 +191,7 @@ def evaluation_markdown(res) -> str:
         buf.write("\n## Beside the paper's published numbers (whole trial)\n\n" + cmp_md)
     buf.write("\n## Joint positions, whole trial\n\n")
     buf.write(mode_tables_markdown(res, "all"))
-    if getattr(res, "position_unaligned", None):
+    if res.position_unaligned:
         buf.write("## Joint positions, whole trial, reference times as written (not aligned)\n\n")
         buf.write("The tables above use the reference aligned by the estimated clock offset and drift; these "
                   "use its times as recorded.\n\n")
