@@ -7,8 +7,13 @@ are exercised by tests/test_end_to_end.py.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+import time
 import types
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +22,7 @@ from legtrack import pipeline
 from legtrack.io.results import read_joints_csv, write_joints_csv, write_orientations_csv
 from legtrack.io.trc import read_trc
 from legtrack.kinematics.angles import read_angles_csv
-from legtrack.pipeline import track
+from legtrack.pipeline import _Staging, track
 from legtrack.rotations import matrix_to_quat, quat_from_axis_angle, quat_mul
 
 from test_evaluation import leg_motion, make_session
@@ -174,3 +179,45 @@ def test_stale_staging_of_a_killed_run_is_removed(session, tmp_path, monkeypatch
     (stale / "joints_imu.csv").write_text("partial")
     track(session, out, modes=("imu",), progress=False)
     assert not stale.exists() and (out / "joints_imu.csv").is_file()
+
+
+def _locking_child(lock: Path):
+    """A child process that takes ``lock``'s flock the way a staging run does, then sleeps."""
+    code = ("import fcntl, sys, time\n"
+            "f = open(sys.argv[1], 'w'); fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)\n"
+            "print('locked', flush=True); time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(lock)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="flock and /proc/<pid>/stat (zombie state) are Linux's")
+def test_staging_of_a_killed_unreaped_run_is_removed_and_a_live_one_kept(tmp_path):
+    # A SIGKILLed run whose parent has not reaped it is a zombie: its pid still answers
+    # kill(pid, 0), but its lock is gone, so its folder is stale.
+    out = tmp_path / "out"
+    dead, live = out / ".staging-1-1", out / ".staging-2-2"
+    procs = []
+    for d in (dead, live):
+        d.mkdir(parents=True)
+        (d / "joints_imu.csv").write_text("partial")
+        procs.append(_locking_child(d / ".lock"))
+    dead.rename(out / f".staging-{procs[0].pid}-1")
+    live.rename(out / f".staging-{procs[1].pid}-2")
+    dead, live = out / f".staging-{procs[0].pid}-1", out / f".staging-{procs[1].pid}-2"
+    try:
+        procs[0].kill()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # wait for the zombie state without reaping it
+            with open(f"/proc/{procs[0].pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    break
+            time.sleep(0.01)
+        os.kill(procs[0].pid, 0)  # the zombie's pid still exists
+        _Staging.remove_stale(out)
+        assert not dead.exists()
+        assert live.exists()
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()

@@ -38,6 +38,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+try:  # advisory locks: POSIX only; elsewhere stale staging folders are found by pid
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+
 from . import __version__
 from .camera import CameraParams, track_camera
 from .clocks import synchronise, warn_if_low, with_reference_clock
@@ -178,13 +183,19 @@ def _mount_summary(diag) -> dict:
 
 
 class _Staging:
-    """A hidden folder inside ``out_dir``; :meth:`commit` moves its files into ``out_dir``."""
+    """A hidden folder inside ``out_dir``; :meth:`commit` moves its files into ``out_dir``.
+
+    The folder holds ``.lock``, locked (``flock``) for as long as its run lives. The kernel
+    drops the lock when the process ends, even if it is killed and left unreaped as a zombie,
+    so a later run can tell a dead run's folder from a live one's without trusting pids.
+    """
 
     def __init__(self, out_dir: Path):
         self.out = out_dir
         self.remove_stale(out_dir)
         self.dir = out_dir / f".staging-{os.getpid()}-{int(time.time() * 1000)}"
         self.dir.mkdir(parents=True)
+        self._lock = _hold_lock(self.dir / ".lock")
         self.opensim: dict = {}  # mode -> the arrays the OpenSim-ready files are written from
 
     @staticmethod
@@ -197,13 +208,11 @@ class _Staging:
                 continue
             if pid == os.getpid():
                 continue
-            try:
-                os.kill(pid, 0)
-                continue  # that run is still going
-            except ProcessLookupError:
+            alive = _lock_held(d / ".lock")
+            if alive is None:  # no lock file (being created, or no flock here): ask for the pid
+                alive = _pid_alive(pid)
+            if not alive:
                 shutil.rmtree(d, ignore_errors=True)
-            except PermissionError:
-                continue
 
     def commit(self) -> list:
         moved = []
@@ -214,7 +223,54 @@ class _Staging:
         return moved
 
     def close(self):
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _hold_lock(path: Path):
+    """Open ``path`` and hold an exclusive ``flock`` on it; None where flock does not exist."""
+    if fcntl is None:
+        return None
+    f = open(path, "w")
+    fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return f
+
+
+def _lock_held(path: Path):
+    """True if a live process holds ``path``'s lock, False if nobody does, None if unknown."""
+    if fcntl is None:
+        return None
+    try:
+        f = open(path, "r+")
+    except OSError:
+        return None
+    with f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return None
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        return False
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs; a zombie (dead, not yet reaped) counts as gone."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+        return state not in ("Z", "X")
+    except (OSError, IndexError):
+        return True
 
 
 def _write_mode_common(stage: _Staging, mode: str, t: np.ndarray, p: np.ndarray, angles: np.ndarray) -> None:
