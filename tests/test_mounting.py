@@ -94,8 +94,9 @@ def test_cli_writes_mounting_and_keeps_unknown_keys(random_mount_session, tmp_pa
         assert err < 1.5
 
 
-def test_cli_bad_window_is_one_line_error(random_mount_session, capsys):
+def test_cli_bad_window_is_one_line_error(random_mount_session, capsys, monkeypatch):
     from legtrack.cli.main import main
+    monkeypatch.setenv("LEGTRACK_NO_WARMUP", "1")    # no first-run compile notice in a cold cache
     assert main(["calibrate", "mounting", str(random_mount_session), "--static", "5:4", "--dry-run"]) != 0
     err = capsys.readouterr().err
     assert "--static" in err and "Traceback" not in err
@@ -149,3 +150,31 @@ def test_cli_takes_the_standing_pose_from_the_camera(simulated, tmp_path, capsys
     # given on the command line, the pose is taken as given
     assert main(["calibrate", "mounting", str(d), "--standing-knee-deg", "0", "--dry-run"]) == 0
     assert "(declared" in capsys.readouterr().out
+
+
+def test_cli_refuses_a_poor_fit_unless_forced(shared_dir, tmp_path, capsys):
+    """The real 9-axis Xsens pair (undocumented segments) fits the hinge model poorly (quality 0.00): the
+    command exits 2 naming session.toml and the quality, leaves session.toml as it was; --force writes it."""
+    from legtrack.cli.main import main
+    x = shared_dir / "data" / "xsens"
+    files = [x / "MT_012005D6_031-000_00B421AF.txt", x / "MT_012005D6_031-000_00B4227B.txt"]
+    if not all(f.is_file() for f in files):
+        pytest.skip(f"the 9-axis pair is not in {x}")
+    d = tmp_path / "s"
+    assert main(["import", "xsens", *map(str, files), "--thigh", "00B421AF", "--shank", "00B4227B", "--out", str(d),
+                 "--side", "right", "--thigh-length", "0.42", "--shank-length", "0.43", "--thigh-knee=-0.2,0,0.06",
+                 "--shank-knee", "0.2,0,0.06"]) == 0
+    before = (d / "session.toml").read_bytes()
+    capsys.readouterr()
+    assert main(["calibrate", "mounting", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert "session.toml: calibration.mounting: mounting calibration quality 0.00 (poor" in err
+    assert "--force" in err and "Traceback" not in err
+    assert (d / "session.toml").read_bytes() == before
+    assert not [p for p in d.iterdir() if p.name not in {"session.toml", "imu", "import_summary.md",
+                                                         "import_summary.json"}]
+    assert main(["calibrate", "mounting", str(d), "--force"]) == 0
+    assert "written because of --force" in capsys.readouterr().err
+    doc = tomllib.loads((d / "session.toml").read_text())
+    assert doc["calibration"]["mounting"]["quality_label"] == "poor"
+    assert doc["imu"]["thigh"]["q_segment_sensor"] != [1.0, 0.0, 0.0, 0.0]

@@ -28,6 +28,9 @@ def register(sub) -> None:
                    help="knee flexion in the standing pose, degrees (default: from the camera-only joints in the "
                         "static window when the session has a camera, else 0: knee straight)")
     m.add_argument("--dry-run", action="store_true", help="print what was found, write nothing")
+    m.add_argument("--force", action="store_true",
+                   help="write the result even when its quality is poor (default: a poor fit is refused, nothing "
+                        "written, exit 2)")
     m.set_defaults(func=run_mounting)
 
 
@@ -130,11 +133,19 @@ def run_mounting(args) -> int:
     print(f"quality {res.quality:.2f} ({res.quality_label})")
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    if res.quality_label == "poor":
-        print("warning: poor mounting calibration: check the windows (--static, --walk)", file=sys.stderr)
     if args.dry_run:
+        if res.quality_label == "poor":
+            print("warning: poor mounting calibration: check the windows (--static, --walk)", file=sys.stderr)
         print("(dry run: nothing written)")
         return 0
+    if res.quality_label == "poor":
+        if not args.force:
+            raise InputError(str(Path(args.session) / "session.toml"), "calibration.mounting",
+                             f"mounting calibration quality {res.quality:.2f} (poor; 'fair' needs >= 0.30): not "
+                             f"written; check the still and walking windows (--static, --walk), or give --force "
+                             f"to write it anyway")
+        print(f"warning: poor mounting calibration (quality {res.quality:.2f}) written because of --force",
+              file=sys.stderr)
     imus = {seg: replace(ic, q_segment_sensor=res.q_segment_sensor[seg]) for seg, ic in cfg.imus.items()}
     record = res.record()
     record["standing_hip_deg"] = round(float(hip_deg), 2)
