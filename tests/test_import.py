@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from legtrack.cli.main import main
 from legtrack.errors import InputError
 from legtrack.io.imu_import import axes_matrix, imus_from_csv, imus_from_xsens, read_csv_mapping
-from legtrack.io.optical import joints_from_markers, parse_label_map, read_markers, read_nexus_csv, write_nexus_csv
+from legtrack.io.optical import (joints_from_markers, parse_label_map, read_markers, read_nexus_csv, read_qualisys_tsv,
+                                 write_nexus_csv, write_qualisys_tsv)
 from legtrack.io.validate import validate_session
 from legtrack.io.xsens import read_xsens_txt, unwrap_counter, write_xsens_txt
 from legtrack.rotations import quat_angle_rad
@@ -265,6 +266,116 @@ def test_fuzzed_nexus_files_raise_input_error_only(tmp_path_factory, data):
         assert "\n" not in str(e)
 
 
+# A QTM 3D TSV export as QTM 2.x writes it ("include header" ticked), by hand: two markers, one lost
+# (QTM's 0,0,0) at frame 102, exported from frame 101 on.
+QTM_TSV = (
+    "NO_OF_FRAMES\t3\nNO_OF_CAMERAS\t12\nNO_OF_MARKERS\t2\nFREQUENCY\t200\nNO_OF_ANALOG\t0\n"
+    "ANALOG_FREQUENCY\t0\nDESCRIPTION\t--\nTIME_STAMP\t2022-06-02, 12:47:37.307\t15048.13469883\n"
+    "DATA_INCLUDED\t3D\nEVENT\tstart\t101\t0.500\nMARKER_NAMES\tR_knee\tR_ankle\n"
+    "TRAJECTORY_TYPES\tMeasured\tGap-filled\n"
+    "Frame\tTime\tR_knee X\tR_knee Y\tR_knee Z\tR_ankle X\tR_ankle Y\tR_ankle Z\t\n"
+    "101\t0.500\t120.500\t-35.250\t480.000\t130.000\t-40.000\t80.125\t\n"
+    "102\t0.505\t121.000\t-35.000\t479.500\t0.000\t0.000\t0.000\t\n"
+    "103\t0.510\t121.500\t-34.750\t479.000\t131.000\t-41.000\t80.000\t\n")
+
+
+def test_qualisys_tsv_known_file(tmp_path):
+    """A hand-written QTM export: times from the frames, mm -> m, the 0,0,0 gap code -> NaN, through
+    read_markers (by suffix) and a label map."""
+    p = tmp_path / "walk.tsv"
+    p.write_text(QTM_TSV.replace("\n", "\r\n"))
+    t, pts, rate, unit = read_markers(p)
+    assert rate == 200.0 and unit == "mm" and list(pts) == ["R_knee", "R_ankle"]
+    np.testing.assert_allclose(t, [0.5, 0.505, 0.51], atol=1e-12)
+    np.testing.assert_allclose(pts["R_knee"][0], [0.1205, -0.03525, 0.48], atol=1e-12)
+    np.testing.assert_allclose(pts["R_ankle"][2], [0.131, -0.041, 0.08], atol=1e-12)
+    assert np.isnan(pts["R_ankle"][1]).all() and np.isfinite(pts["R_knee"][1]).all()
+    ref = joints_from_markers(p, t, pts, parse_label_map("hip=R_knee,knee=R_knee+R_ankle,ankle=R_ankle"))
+    np.testing.assert_allclose(ref.points_m[0, 1], [0.12525, -0.037625, 0.2800625], atol=1e-12)
+    assert np.isnan(ref.points_m[1, 1]).all()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 25), rate=st.sampled_from([60.0, 100.0, 150.0, 200.0, 500.0]), data=st.data())
+def test_qualisys_round_trip(tmp_path_factory, n, rate, data):
+    """Every layout the writer makes (column row or not, Frame/Time or not, each gap code, trailing tabs, CRLF)
+    reads back the written points to the written precision, and the lost frame as NaN."""
+    rng = np.random.default_rng(n)
+    column_row = data.draw(st.booleans())
+    frame_time = column_row or data.draw(st.booleans())
+    gap = data.draw(st.sampled_from(["zero", "null", "empty"]))
+    start = data.draw(st.integers(0, 500)) if frame_time else 0
+    t = (start + np.arange(n)) / rate
+    pts = {"RHJC": rng.uniform(-2, 2, (n, 3)), "R KNE": rng.uniform(-2, 2, (n, 3)), "RKNM": rng.uniform(-2, 2, (n, 3))}
+    lost = data.draw(st.integers(0, n - 1))
+    pts["RKNM"][lost] = np.nan
+    p = tmp_path_factory.mktemp("qtm") / "trial.tsv"
+    write_qualisys_tsv(p, t, pts, rate_hz=rate, column_row=column_row, frame_time=frame_time, gap=gap, digits=4)
+    text = p.read_text()
+    if data.draw(st.booleans()):
+        text = text.replace("\n", "\t\n")
+    if data.draw(st.booleans()):
+        text = text.replace("\n", "\r\n")
+    p.write_text(text)
+    t2, pts2, rate2, unit = read_qualisys_tsv(p)
+    assert unit == "mm" and rate2 == rate and list(pts2) == list(pts)
+    np.testing.assert_allclose(t2, t, atol=1e-9)
+    for k in pts:
+        np.testing.assert_allclose(pts2[k], pts[k], atol=0.6e-7, equal_nan=True)
+    assert np.isnan(pts2["RKNM"][lost]).all()
+
+
+@pytest.mark.parametrize("edit, where, expected", [
+    (lambda s: s.replace("MARKER_NAMES\tR_knee\tR_ankle\n", ""), "line 12", "no MARKER_NAMES line in the 11"),
+    (lambda s: s.replace("FREQUENCY\t200", "FREQUENCY\tfast"), "line 4", "FREQUENCY: expected the frame rate"),
+    (lambda s: s.replace("FREQUENCY\t200\n", ""), "", "no FREQUENCY line"),
+    (lambda s: s.replace("DATA_INCLUDED\t3D", "DATA_INCLUDED\t6D"), "line 9", "expected 3D"),
+    (lambda s: s.replace("NO_OF_MARKERS\t2", "NO_OF_MARKERS\t3"), "line 3", "expected 2, the number of MARKER_NAMES"),
+    (lambda s: s.replace("NO_OF_FRAMES\t3", "NO_OF_FRAMES\t4"), "line 1", "but 3 data rows follow"),
+    (lambda s: s.replace("\tR_ankle\n", "\tR_knee\n"), "line 11", "duplicate marker name(s) R_knee"),
+    (lambda s: s.replace("R_ankle Y", "R_ankle V"), "line 13", "no column 'R_ankle Y'"),
+    (lambda s: s.replace("479.500", "479,500"), "line 15, column R_knee Z", "expected a number, got '479,500'"),
+    (lambda s: s.replace("\t80.000\t", "\t80.000\t1\t"), "line 16", "9 columns: expected 8"),
+    (lambda s: s.replace("103\t0.510", "102\t0.510"), "line 16, column Frame", "expected increasing frames"),
+    (lambda s: s.replace("103\t0.510", "103\t0.610"), "line 16, column Time", "expected (Frame - 1) / FREQUENCY"),
+    (lambda s: s.replace("101\t0.500", "\t0.500"), "line 14, column Frame", "empty cell"),
+])
+def test_qualisys_bad_input_names_file_line_expected(tmp_path, edit, where, expected):
+    p = tmp_path / "bad.tsv"
+    p.write_text(edit(QTM_TSV))
+    with pytest.raises(InputError) as e:
+        read_qualisys_tsv(p)
+    prob = e.value.problems[0]
+    assert prob.file == str(p) and prob.where == where and expected in prob.message, str(e.value)
+
+
+def test_qualisys_without_column_row_counts_columns(tmp_path):
+    """Older QTM: data right after MARKER_NAMES; 3M columns = no Frame/Time, 3M+2 = with; else refused."""
+    head = "NO_OF_FRAMES\t2\nNO_OF_MARKERS\t1\nFREQUENCY\t100\nMARKER_NAMES\tA\n"
+    p = tmp_path / "old.tsv"
+    p.write_text(head + "1.0\t2.0\t3.0\n4.0\t5.0\t6.0\n")
+    t, pts, _, _ = read_qualisys_tsv(p)
+    np.testing.assert_allclose(t, [0.0, 0.01]) and np.testing.assert_allclose(pts["A"][1], [4e-3, 5e-3, 6e-3])
+    p.write_text(head + "7\t0.06\t1.0\t2.0\t3.0\n8\t0.07\t4.0\t5.0\t6.0\n")
+    np.testing.assert_allclose(read_qualisys_tsv(p)[0], [0.06, 0.07])
+    p.write_text(head + "1.0\t2.0\t3.0\t4.0\n1.0\t2.0\t3.0\t4.0\n")
+    with pytest.raises(InputError, match=r"line 5: 4 columns: expected 3 \(X, Y, Z of the 1 MARKER_NAMES\) or 5"):
+        read_qualisys_tsv(p)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_fuzzed_qualisys_files_raise_input_error_only(tmp_path_factory, data):
+    p = tmp_path_factory.mktemp("qf") / "t.tsv"
+    text = _mutate(data, QTM_TSV, "0123456789.-\t\nXYZ AFrameTimenull", 5)
+    p.write_text(text)
+    try:
+        t, pts, _, _ = read_qualisys_tsv(p)
+        joints_from_markers(p, t, pts, parse_label_map("hip=R_knee,knee=R_knee+R_ankle,ankle=R_ankle"))
+    except InputError as e:
+        assert "\n" not in str(e)
+
+
 def test_trc_and_c3d_markers_with_a_label_map(tmp_path):
     from legtrack.io.c3d import write_c3d
     from legtrack.io.model import Reference
@@ -394,6 +505,29 @@ def test_import_with_an_opensim_trc_reference_y_up(xsens_dir, tmp_path, capsys):
     w = s.reference.to_world(s.config.reference)[0]          # NED world: z down
     np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
     np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)
+
+
+def test_import_with_a_qualisys_reference_z_up(xsens_dir, tmp_path, capsys):
+    """A QTM TSV in mm, z up, with a marker lost in one frame: imported, the summary says Qualisys TSV, the
+    session's reference in the world has the thigh and shank lengths pointing down and the lost frame NaN."""
+    from legtrack.io import read_session
+    t = np.arange(200) / 100.0
+    hip, knee, ankle = np.array([0.1, 0.2, 0.9]), np.array([0.1, 0.2, 0.48]), np.array([0.1, 0.2, 0.05])
+    pts = {n: np.tile(p, (len(t), 1)) for n, p in (("RHJC", hip), ("RKJC", knee), ("RAJC", ankle))}
+    pts["RAJC"][50] = np.nan
+    write_qualisys_tsv(tmp_path / "trial.tsv", t, pts, rate_hz=100.0)
+    out = tmp_path / "s"
+    code = main(["import", "xsens", "--prefix", str(xsens_dir / "MT_012005D6_031-000"), "--thigh", "00B421AF",
+                 "--shank", "00B4227B", "--out", str(out), *LEG, "--reference", str(tmp_path / "trial.tsv"),
+                 "--labels", "hip=RHJC,knee=RKJC,ankle=RAJC", "--reference-up", "z"])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "(Qualisys TSV)" in text and "up axis z" in text
+    s = read_session(out)
+    w = s.reference.to_world(s.config.reference)[0]
+    np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
+    np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)
+    assert np.isnan(s.reference.points_m[50, 2]).all() and np.isfinite(s.reference.points_m[51]).all()
 
 
 @pytest.mark.parametrize("template", ["imu = 3\n", "[imu]\nthigh = \"x\"\n", "camera = []\n", "reference = 1\n",

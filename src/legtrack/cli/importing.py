@@ -41,7 +41,8 @@ def _common(p) -> None:
     c.add_argument("--camera-offset-s", type=float, metavar="S", help="with --camera-clock own: time_offset_s")
     c.add_argument("--camera-drift-ppm", type=float, metavar="PPM", help="with --camera-clock own: clock_drift_ppm")
     r = p.add_argument_group("optical reference (optional)")
-    r.add_argument("--reference", metavar="FILE", help="markers: .c3d, .trc or a Vicon Nexus .csv export")
+    r.add_argument("--reference", metavar="FILE", help="markers: .c3d, .trc, a Vicon Nexus .csv or a Qualisys QTM "
+                                                           "3D .tsv export")
     r.add_argument("--labels", default="hip=hip,knee=knee,ankle=ankle", metavar="MAP",
                    help="joint centres from the file's labels: hip=RHJC,knee=RKNE+RKNM,ankle=RAJC "
                         "('+': the mean of markers); default hip=hip,knee=knee,ankle=ankle")
@@ -255,6 +256,8 @@ def _build_doc(args, notes: list) -> tuple[dict, float]:
 
 
 def _reference(args):
+    from pathlib import Path
+
     from ..errors import UsageError
     from ..io.optical import joints_from_markers, parse_label_map, read_markers
     from ..io.session_import import _reference_summary
@@ -266,7 +269,8 @@ def _reference(args):
         raise UsageError(f"--labels: {e}") from None
     t, pts, rate, unit = read_markers(args.reference)
     ref = joints_from_markers(args.reference, t, pts, label_map)
-    fmt = {".c3d": "C3D", ".trc": "TRC", ".csv": "Vicon Nexus CSV"}[args.reference.lower()[-4:]]
+    fmt = {".c3d": "C3D", ".trc": "TRC", ".csv": "Vicon Nexus CSV", ".tsv": "Qualisys TSV"}[
+        Path(args.reference).suffix.lower()]
     rs = _reference_summary(args.reference, ref, rate, unit, label_map, fmt)
     if args.reference_up:
         rs["vertical_axis"] = args.reference_up
