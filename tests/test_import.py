@@ -395,6 +395,162 @@ def test_trc_and_c3d_markers_with_a_label_map(tmp_path):
         joints_from_markers(tmp_path / "b.c3d", tt, pts, parse_label_map("hip=hip,knee=RKNE,ankle=ankle"))
 
 
+# ---------------------------------------------------------------------------- gyroscope units
+
+def _rotating_sensor(n=2000, rate_hz=100.0):
+    """A sensor swinging about its x axis, 1.5 rad amplitude at 0.8 Hz, with gravity along its z at rest:
+    times, the exact rate (rad/s), the specific force (m/s^2, no body acceleration) and q_world_sensor."""
+    from legtrack.rotations import quat_from_axis_angle, quat_rotate
+    t = np.arange(n) / rate_hz
+    w = 2 * np.pi * 0.8
+    angle = 1.5 * np.sin(w * t)
+    gyr = np.column_stack([1.5 * w * np.cos(w * t), np.zeros(n), np.zeros(n)])
+    q = quat_from_axis_angle([1.0, 0.0, 0.0], angle)
+    conj = q * np.array([1.0, -1.0, -1.0, -1.0])
+    acc = quat_rotate(conj, np.tile([0.0, 0.0, 9.81], (n, 1)))        # world up seen in the sensor frame
+    return t, gyr, acc, q
+
+
+def test_gyro_unit_checks_on_an_analytic_swing():
+    """rad/s and deg/s told apart by each check; the orientation residual of the true unit is ~0 and of the
+    wrong one rms(w) * (1 - pi/180) (or rms(w) * (180/pi - 1) the other way); no rotation: undecided."""
+    from legtrack.io.gyro_units import accelerometer_rotation, check_gyro_unit, orientation_residuals
+    t, gyr, acc, q = _rotating_sensor()
+    rms = float(np.sqrt(np.mean(np.sum(gyr ** 2, axis=1))))
+    r = orientation_residuals(t, gyr, q)
+    assert r["rad/s"] < 0.01 * rms and r["deg/s"] == pytest.approx(rms * (1 - np.pi / 180), rel=0.01)
+    r = orientation_residuals(t, np.degrees(gyr), q)
+    assert r["deg/s"] < 0.01 * rms and r["rad/s"] == pytest.approx(rms * (180 / np.pi - 1), rel=0.01)
+    a = accelerometer_rotation(t, gyr, acc)
+    assert a["rho"] == pytest.approx(1.0, abs=0.05)
+    a = accelerometer_rotation(t, np.degrees(gyr), acc)
+    assert a["rho"] == pytest.approx(np.pi / 180, rel=0.05)
+    for k, unit in ((1.0, "rad/s"), (180 / np.pi, "deg/s")):
+        c = check_gyro_unit(t, gyr * k, acc, q)
+        assert (c.unit, c.source, c.conflict) == (unit, "orientation", False)
+        c = check_gyro_unit(t, gyr * k, acc)
+        assert (c.unit, c.source) == (unit, "accelerometer")
+    c = check_gyro_unit(t, gyr * 0.0 + 0.002, np.tile([0.0, 0.0, 9.81], (len(t), 1)))
+    assert c.unit is None and "too little rotation" in c.detail
+    c = check_gyro_unit(t[:20], np.full((20, 3), 40.0))
+    assert (c.unit, c.source) == ("deg/s", "magnitude")
+    # the orientation turns with the gyroscope read as rad/s, the accelerometer 57 times slower: a conflict
+    from legtrack.rotations import quat_from_axis_angle, quat_rotate
+    slow = quat_from_axis_angle([1.0, 0.0, 0.0], np.radians(1.5 * np.sin(2 * np.pi * 0.8 * t)))
+    acc_slow = quat_rotate(slow * np.array([1.0, -1.0, -1.0, -1.0]), np.tile([0.0, 0.0, 9.81], (len(t), 1)))
+    c = check_gyro_unit(t, gyr, acc_slow, q)
+    assert c.conflict and c.unit is None and "disagree" in c.detail
+
+
+def _xsens_in_deg_s(src: Path, dst: Path, header: str | None = None, column_units: str | None = None) -> None:
+    """``src`` with its Gyr columns multiplied by 180/pi (6 decimals), optionally a ``//`` line or units in the
+    Gyr column names."""
+    lines = src.read_text().splitlines()
+    h = next(i for i, ln in enumerate(lines) if not ln.startswith("//"))
+    cols = lines[h].split("\t")
+    gi = [cols.index(c) for c in ("Gyr_X", "Gyr_Y", "Gyr_Z")]
+    for i in range(h + 1, len(lines)):
+        cells = lines[i].split("\t")
+        for j in gi:
+            if cells[j].strip():
+                cells[j] = f"{math.degrees(float(cells[j])):.6f}"
+        lines[i] = "\t".join(cells)
+    if column_units:
+        lines[h] = "\t".join(f"{c} ({column_units})" if c.startswith("Gyr_") else c for c in cols)
+    if header:
+        lines.insert(1, "// " + header)
+    dst.write_text("\n".join(lines) + "\n")
+
+
+def test_xsens_gyroscope_in_deg_s_is_detected_and_converted(xsens_dir, tmp_path):
+    """The real 9-axis pair rewritten in deg/s: detected from the on-board orientation, converted, equal to the
+    rad/s import within the files' rounding; a header saying rad/s is refused (naming its line); --gyr-unit wins;
+    a header or column names saying deg/s are read as such."""
+    from legtrack.io.xsens import read_xsens_txt
+    names = {"thigh": "MT_012005D6_031-000_00B421AF.txt", "shank": "MT_012005D6_031-000_00B4227B.txt"}
+    ref = imus_from_xsens({s: read_xsens_txt(xsens_dir / n) for s, n in names.items()})
+    for seg in ref:
+        assert ref[seg].summary["gyr_unit"]["unit"] == "rad/s" and ref[seg].summary["gyr_unit"]["check"] == "rad/s"
+    for n in names.values():
+        _xsens_in_deg_s(xsens_dir / n, tmp_path / n)
+    deg = {s: read_xsens_txt(tmp_path / n) for s, n in names.items()}
+    got = imus_from_xsens(deg)
+    for seg in names:
+        u = got[seg].summary["gyr_unit"]
+        assert (u["unit"], u["check_source"]) == ("deg/s", "orientation") and "converted" in u["how"]
+        np.testing.assert_allclose(got[seg].recording.gyr_rad_s, ref[seg].recording.gyr_rad_s, atol=2e-8)
+    forced = imus_from_xsens(deg, gyr_unit="rad/s")
+    np.testing.assert_allclose(forced["thigh"].recording.gyr_rad_s, np.degrees(ref["thigh"].recording.gyr_rad_s),
+                               atol=1e-6)
+    wrong = tmp_path / "wrong_00B421AF.txt"
+    _xsens_in_deg_s(xsens_dir / names["thigh"], wrong, header="Gyr unit: rad/s")
+    with pytest.raises(InputError) as e:
+        imus_from_xsens({"thigh": read_xsens_txt(wrong), "shank": deg["shank"]})
+    prob = e.value.problems[0]
+    assert prob.file == str(wrong) and prob.where == "line 2" and "stated in rad/s but its values are deg/s" in \
+        prob.message and "--gyr-unit" in prob.message
+    for kw, where in (({"header": "Angular velocity (Gyr) in deg/s"}, "line 2"),
+                      ({"column_units": "deg/s"}, "line 6, column Gyr_X (deg/s)")):
+        p = tmp_path / "said_00B421AF.txt"
+        _xsens_in_deg_s(xsens_dir / names["thigh"], p, **kw)
+        x = read_xsens_txt(p)
+        assert x.gyr_unit == "deg/s" and x.columns[x.columns.index("Gyr_X")] == "Gyr_X"
+        np.testing.assert_allclose(x.gyr_rad_s, read_xsens_txt(xsens_dir / names["thigh"]).gyr_rad_s, atol=2e-8)
+        u = imus_from_xsens({"thigh": x, "shank": deg["shank"]})["thigh"].summary["gyr_unit"]
+        assert u["unit"] == "deg/s" and u["how"] == f"stated at {where}, agreeing with the on-board orientation"
+    code = main(["import", "xsens", *(str(tmp_path / n) for n in names.values()), "--thigh", "00B421AF",
+                 "--shank", "00B4227B", "--out", str(tmp_path / "s"), *LEG])
+    assert code == 0
+    summary = (tmp_path / "s" / "import_summary.md").read_text()
+    assert summary.count("gyroscope in deg/s (detected from the on-board orientation, converted to rad/s)") == 2
+    p = tmp_path / "odd_00B421AF.txt"
+    _xsens_in_deg_s(xsens_dir / names["thigh"], p, column_units="rpm")
+    with pytest.raises(InputError, match=r"line \d+, column Gyr_X \(rpm\): unit 'rpm': expected rad/s or deg/s"):
+        read_xsens_txt(p)
+
+
+def test_simulated_walk_in_deg_s_detected_from_the_accelerometer(simulated, tmp_path):
+    """No orientation columns: the simulator's walking written in deg/s is found from the accelerometer,
+    written in rad/s it is confirmed; the values read back equal the simulator's."""
+    from legtrack.io import read_session
+    from legtrack.io.xsens import read_xsens_txt
+    s = read_session(simulated("walk", duration_s=8.0, seed=2, render_video=False))
+    for unit in ("deg/s", "rad/s"):
+        exports = {}
+        for seg in ("thigh", "shank"):
+            r = s.imu[seg]
+            p = tmp_path / f"{unit[:3]}_{seg}.txt"
+            write_xsens_txt(p, np.arange(len(r.time_s)), r.acc_m_s2, r.gyr_rad_s, update_rate_hz=100.0,
+                            gyr_unit=unit)
+            exports[seg] = read_xsens_txt(p)
+        got = imus_from_xsens(exports)
+        for seg in got:
+            u = got[seg].summary["gyr_unit"]
+            assert (u["unit"], u["check"], u["check_source"]) == (unit, unit, "accelerometer"), u
+            np.testing.assert_allclose(got[seg].recording.gyr_rad_s, s.imu[seg].gyr_rad_s, atol=2e-6)
+
+
+def test_mapped_csv_whose_unit_contradicts_its_values_is_refused(simulated, tmp_path):
+    from legtrack.io import read_session
+    r = read_session(simulated("walk", duration_s=8.0, seed=2, render_video=False)).imu["thigh"]
+    f = tmp_path / "walk.csv"
+    rows = ["t,gx,gy,gz,ax,ay,az"] + [",".join(f"{v:.6f}" for v in (t, *g, *a))
+                                      for t, g, a in zip(r.time_s, np.degrees(r.gyr_rad_s), r.acc_m_s2)]
+    f.write_text("\n".join(rows) + "\n")
+    m = tmp_path / "m.toml"
+    body = ('[time]\ncolumn = "t"\n[sensor]\ngyr = {{ columns = ["gx", "gy", "gz"], unit = "{}" }}\n'
+            'acc = {{ columns = ["ax", "ay", "az"], unit = "m/s^2" }}\n')
+    m.write_text(body.format("rad/s"))
+    with pytest.raises(InputError) as e:
+        imus_from_csv({"thigh": f, "shank": f}, m)
+    prob = e.value.problems[0]
+    assert prob.file == str(m) and prob.where == "key sensor.gyr.unit" and "reads as deg/s" in prob.message
+    m.write_text(body.format("deg/s"))
+    got = imus_from_csv({"thigh": f, "shank": f}, m)["thigh"]
+    assert got.summary["gyr_unit"]["check"] == "deg/s"
+    np.testing.assert_allclose(got.recording.gyr_rad_s, r.gyr_rad_s, atol=1e-7)
+
+
 # ---------------------------------------------------------------------------- the command
 
 def test_import_xsens_pair_writes_a_valid_session(xsens_dir, tmp_path, capsys):

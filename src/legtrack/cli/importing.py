@@ -80,6 +80,9 @@ def register(subparsers) -> None:
                                                               "femur_<side>_imu / tibia_<side>_imu as thigh / shank")
     x.add_argument("--rate-hz", type=float, metavar="HZ",
                    help="update rate, for exports without SampleTimeFine and without '// Update Rate'")
+    x.add_argument("--gyr-unit", choices=("auto", "rad/s", "deg/s"), default="auto",
+                   help="unit of the Gyr columns (default auto: as the file states, else MT Manager's rad/s unless "
+                        "the on-board orientation, the accelerometer or the magnitude show deg/s, then converted)")
     _common(x)
     x.set_defaults(func=run_xsens, _parser=x)
     c = sub.add_parser("csv", help="any IMU CSV through a TOML mapping file",
@@ -345,7 +348,8 @@ def run_xsens(args) -> int:
     notes: list = []
     args._doc, field_uT = _build_doc(args, notes)
     exports = _xsens_files(args)
-    imus = imus_from_xsens(exports, field_uT=field_uT, rate_hz=args.rate_hz, ranges=_ranges(args._doc))
+    imus = imus_from_xsens(exports, field_uT=field_uT, rate_hz=args.rate_hz, ranges=_ranges(args._doc),
+                           gyr_unit=args.gyr_unit)
     return _finish(args, imus, notes)
 
 

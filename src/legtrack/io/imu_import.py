@@ -117,8 +117,39 @@ def _summary(file, device_id, t, gyr, acc, mag, nominal_s, dropped, orientation,
     return s
 
 
+def _xsens_gyro_unit(x, t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, choice: str, params) -> tuple:
+    """``(gyr rad/s, summary dict)`` for one export: the unit stated, given, or detected (module docstring)."""
+    from .gyro_units import UNITS, check_gyro_unit
+    f = str(x.path)
+    raw = np.degrees(gyr) if x.gyr_unit == "deg/s" else gyr           # the values as written
+    q = x.q_frame_sensor
+    chk = check_gyro_unit(t, raw, acc, q, params)
+    info = {"check": chk.unit, "check_source": chk.source, "check_detail": chk.detail}
+    src_name = {"orientation": "the on-board orientation", "accelerometer": "the accelerometer",
+                "magnitude": "the values' magnitude"}.get(chk.source, "")
+    if choice != "auto":
+        unit, how = choice, "given (--gyr-unit)"
+    elif chk.conflict:
+        raise InputError(f, "columns Gyr_X..Z", f"cannot tell whether the gyroscope is in rad/s or deg/s, "
+                                                f"{chk.detail}: give --gyr-unit rad/s or deg/s")
+    elif x.gyr_unit is not None:
+        if chk.unit is not None and chk.unit != x.gyr_unit:
+            raise InputError(f, x.gyr_unit_where, f"the gyroscope is stated in {x.gyr_unit} but its values are "
+                                                  f"{chk.unit} ({chk.detail}): give --gyr-unit to say which")
+        unit = x.gyr_unit
+        how = f"stated at {x.gyr_unit_where}" + (f", agreeing with {src_name}" if chk.unit else "")
+    elif chk.unit == "deg/s":
+        unit, how = "deg/s", f"detected from {src_name}, converted to rad/s"
+    elif chk.unit == "rad/s":
+        unit, how = "rad/s", f"MT Manager's unit, agreeing with {src_name}"
+    else:
+        unit, how = "rad/s", "MT Manager's unit; not checked: too little rotation in the recording"
+    info.update(unit=unit, how=how)
+    return raw * UNITS[unit], info
+
+
 def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: float | None = None,
-                    ranges: dict | None = None) -> dict:
+                    ranges: dict | None = None, gyr_unit: str = "auto", gyro_params=None) -> dict:
     """Turn MT Manager exports (one per segment) into recordings on one session clock.
 
     Parameters
@@ -131,11 +162,18 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
         Update rate, for files without ``SampleTimeFine``; overrides ``// Update Rate``.
     ranges : dict, optional
         ``segment -> {"gyr": rad/s, "acc": m/s^2}`` saturation limits (None = unknown).
+    gyr_unit : str
+        ``"auto"`` (default): the unit the file states, else rad/s (MT Manager's) unless
+        :func:`legtrack.io.gyro_units.check_gyro_unit` finds deg/s, which is then converted;
+        ``"rad/s"`` or ``"deg/s"``: the values' unit, whatever the file says.
+    gyro_params : GyroUnitParams, optional
+        For the check.
 
     Returns
     -------
     dict
-        ``segment -> ImuImport``.
+        ``segment -> ImuImport``; each summary's ``gyr_unit`` says which unit was read and how
+        it was known.
 
     Notes
     -----
@@ -150,8 +188,11 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
     ------
     InputError
         A file without gyroscope or accelerometer columns, without an update rate when
-        one is needed, or without a single complete row.
+        one is needed, or without a single complete row; a gyroscope unit stated in the file
+        that its values contradict, or checks that disagree (``gyr_unit="auto"`` only).
     """
+    if gyr_unit not in ("auto", "rad/s", "deg/s"):
+        raise ValueError(f"gyr_unit must be auto, rad/s or deg/s, got {gyr_unit!r}")
     ranges = ranges or {}
     if not math.isfinite(field_uT) or field_uT <= 0:
         raise ValueError(f"field_uT must be positive, got {field_uT}")
@@ -202,6 +243,7 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
         ok = np.isfinite(gyr).all(axis=1) & np.isfinite(acc).all(axis=1)
         if not ok.any():
             raise InputError(str(x.path), "", "no row with all of Acc_X..Z and Gyr_X..Z: nothing to import")
+        gyr, unit_info = _xsens_gyro_unit(x, t, gyr, acc, gyr_unit, gyro_params)
         rec = ImuRecording(np.ascontiguousarray(t[ok]), np.ascontiguousarray(gyr[ok]),
                            np.ascontiguousarray(acc[ok]), np.ascontiguousarray(mag[ok]))
         q0 = None
@@ -212,6 +254,7 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
         s = _summary(x.path, x.device_id, rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, nominal[seg],
                      int((~ok).sum()), x.orientation_source, ranges.get(seg, {}))
         s["time_source"] = "SampleTimeFine" if use_stf else f"PacketCounter at {1.0 / nominal[seg]:g} Hz"
+        s["gyr_unit"] = unit_info
         s["delimiter"] = x.delimiter
         if x.mag_norm is not None:
             fin = np.isfinite(x.mag_norm).all(axis=1)
@@ -524,13 +567,25 @@ def imus_from_csv(files: dict, mapping_path, field_uT: float = DEFAULT_FIELD_UT,
     raw = {seg: read_mapped_csv(p, mapping_path, seg, field_uT) for seg, p in files.items()}
     t0 = min(r[0][0] for r in raw.values())
     out = {}
+    from .gyro_units import check_gyro_unit
+    layout = tomllib.loads(_read_text(Path(mapping_path)))     # valid: read_mapped_csv has read it
     for seg, (t, gyr, acc, mag, dropped) in raw.items():
         tt = t - t0
+        key = seg if "gyr" in layout.get(seg, {}) else "sensor"
+        unit = layout[key]["gyr"]["unit"]
+        chk = check_gyro_unit(tt, gyr / GYR_UNITS[unit], acc)       # the values as written
+        if chk.conflict or (chk.unit is not None and chk.unit != unit):
+            raise InputError(str(mapping_path), f"key {key}.gyr.unit",
+                             f"{unit}, but the gyroscope of {files[seg]} ({seg}) reads as "
+                             f"{chk.unit or 'neither'}: {chk.detail}")
         rec = ImuRecording(np.ascontiguousarray(tt), np.ascontiguousarray(gyr), np.ascontiguousarray(acc),
                            np.ascontiguousarray(mag))
         nominal = float(np.median(np.diff(tt))) if len(tt) > 1 else 1.0
         s = _summary(files[seg], None, tt, gyr, acc, mag, nominal, dropped, None, ranges.get(seg, {}))
         s["time_source"] = f"mapping {Path(mapping_path).name}"
+        s["gyr_unit"] = {"unit": unit, "how": f"mapping key {key}.gyr.unit" + (
+            f", agreeing with the {chk.source}" if chk.unit else ""), "check": chk.unit, "check_source": chk.source,
+            "check_detail": chk.detail}
         out[seg] = ImuImport(rec, s, None)
     return out
 

@@ -116,7 +116,8 @@ def summary_lines(summary: dict) -> list[str]:
                    + (f"{s['field_median_uT']:.1f} uT" if s.get("field_median_uT") is not None
                       else "- (no magnetometer)")
                    + (f"; on-board orientation ({s['orientation']}) read as an initial guess"
-                      if s.get("orientation") else ""))
+                      if s.get("orientation") else "")
+                   + (f"; gyroscope in {s['gyr_unit']['unit']} ({s['gyr_unit']['how']})" if s.get("gyr_unit") else ""))
     r = summary.get("reference")
     if r:
         cov = ", ".join(f"{j} {r['coverage_pct'][j]:.1f}%" for j in JOINTS)

@@ -16,6 +16,11 @@ header line uses); empty fields and ``NaN`` are missing values. The columns read
 ``Roll``, ``Pitch``, ``Yaw``      coordinate system (``// Coordinate system:``, ENU by default)
 ============================  ==========================================================
 
+MT Manager writes the rate of turn in rad/s. An export that says otherwise, in a ``//``
+line about the gyroscope (``// Gyr unit: deg/s``, ``// Angular velocity in dps``) or in the
+column names (``Gyr_X (deg/s)``, ``Gyr_X[rad/s]``), is read in the unit it states (see
+:attr:`XsensExport.gyr_unit`); :mod:`legtrack.io.gyro_units` checks the values either way.
+
 Other columns (UTC time, free acceleration, status words...) are skipped. Nothing here
 re-times samples: the time of a packet comes from ``SampleTimeFine`` when every packet has
 one, else from the unwrapped ``PacketCounter`` and the update rate, so lost packets are
@@ -52,6 +57,12 @@ _TO_NED = {"ENU": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
            "NWU": np.diag([1.0, -1.0, -1.0])}
 
 _DELIMITERS = (("\t", "tab"), (";", "semicolon"), (",", "comma"), (" ", "space"))
+#: A unit written after a column name: ``Gyr_X (deg/s)``, ``Gyr_X[rad/s]``.
+_COLUMN_UNIT = re.compile(r"^(\w+?)\s*[\(\[]\s*([^\)\]]*?)\s*[\)\]]$")
+#: A ``//`` line about the gyroscope, and the unit words it may hold.
+_GYR_WORDS = re.compile(r"gyr|angular (?:velocity|rate)|rate of turn|rateofturn", re.I)
+_UNIT_WORDS = (("deg/s", re.compile(r"deg(?:rees?)?\s*/\s*s(?:ec)?\b|\bdps\b|°\s*/\s*s|degrees? per second", re.I)),
+               ("rad/s", re.compile(r"rad(?:ians?)?\s*/\s*s(?:ec)?\b|radians? per second", re.I)))
 _DEVICE_IN_NAME = re.compile(r"_([0-9A-Fa-f]{8})$")
 
 
@@ -87,6 +98,11 @@ class XsensExport:
         matrix or the Euler angles (the first present, in that order); NaN where missing.
     orientation_source : str or None
         ``"quaternion"``, ``"matrix"`` or ``"euler"``.
+    gyr_unit : str or None
+        The unit the file states for the gyroscope (``"rad/s"`` or ``"deg/s"``), None when it
+        states none (MT Manager's rad/s). ``gyr_rad_s`` is converted to rad/s from it.
+    gyr_unit_where : str
+        Where it is stated (``"line 4"``), empty when not.
     """
 
     path: Path
@@ -105,6 +121,8 @@ class XsensExport:
     q_frame_sensor: np.ndarray | None = None
     orientation_source: str | None = None
     skipped_columns: tuple = field(default=())
+    gyr_unit: str | None = None
+    gyr_unit_where: str = ""
 
     def __len__(self) -> int:
         return int(self.line.shape[0])
@@ -138,6 +156,43 @@ def _rate(f: str, header: dict, lineno_of) -> float | None:
     if not m or float(m.group(1)) <= 0:
         raise InputError(f, lineno_of("Update Rate"), f"expected an update rate like '100.0Hz', got {text!r}")
     return float(m.group(1))
+
+
+def _unit_in(text: str) -> str | None:
+    found = {u for u, rx in _UNIT_WORDS if rx.search(text)}
+    return found.pop() if len(found) == 1 else None
+
+
+def _declared_gyr_unit(f: str, lines: list, h: int, cols: list) -> tuple:
+    """``(unit or None, where, cols with the units dropped from the Gyr names)``.
+
+    Raises
+    ------
+    InputError
+        A unit after a Gyr column that is neither rad/s nor deg/s, the Gyr columns or the
+        header lines stating different units.
+    """
+    found = []
+    for k in range(h):
+        body = lines[k].lstrip()[2:]
+        if _GYR_WORDS.search(body):
+            u = _unit_in(body)
+            if u:
+                found.append((u, f"line {k + 1}"))
+    out = list(cols)
+    for j, c in enumerate(cols):
+        m = _COLUMN_UNIT.match(c)
+        if m and m.group(1) in GYR_COLUMNS:
+            u = _unit_in(m.group(2))
+            if u is None:
+                raise InputError(f, f"line {h + 1}, column {c}", f"unit {m.group(2)!r}: expected rad/s or deg/s")
+            out[j] = m.group(1)
+            found.append((u, f"line {h + 1}, column {c}"))
+    units = {u for u, _ in found}
+    if len(units) > 1:
+        raise InputError(f, found[0][1], "the gyroscope's unit is stated as both rad/s and deg/s ("
+                         + ", ".join(f"{u} at {w}" for u, w in found) + ")")
+    return (found[0][0], found[0][1], out) if found else (None, "", out)
 
 
 def _delimiter(line: str):
@@ -232,6 +287,7 @@ def read_xsens_txt(path) -> XsensExport:
     cols = [c.strip() for c in lines[h].split(ch)]
     while cols and cols[-1] == "":
         cols.pop()
+    gyr_unit, gyr_where, cols = _declared_gyr_unit(f, lines, h, cols)
     where_h = f"line {h + 1}"
     if "PacketCounter" not in cols:
         raise InputError(f, where_h, "no PacketCounter column: expected an MT Manager export "
@@ -293,6 +349,8 @@ def read_xsens_txt(path) -> XsensExport:
         return np.column_stack([col[c] for c in names])
 
     acc, gyr, mag = triple(ACC_COLUMNS), triple(GYR_COLUMNS), triple(MAG_COLUMNS)
+    if gyr is not None and gyr_unit == "deg/s":
+        gyr = np.radians(gyr)
     q, source = None, None
     if all(c in col for c in QUAT_COLUMNS):
         q, source = np.column_stack([col[c] for c in QUAT_COLUMNS]), "quaternion"
@@ -321,12 +379,12 @@ def read_xsens_txt(path) -> XsensExport:
     return XsensExport(path=path, device_id=dev, header=header, update_rate_hz=rate, coordinate_system=coord,
                        delimiter=dname, columns=tuple(cols), line=lineno, packet_counter=pc, sample_time_fine=stf,
                        acc_m_s2=acc, gyr_rad_s=gyr, mag_norm=mag, q_frame_sensor=q, orientation_source=source,
-                       skipped_columns=skipped)
+                       skipped_columns=skipped, gyr_unit=gyr_unit, gyr_unit_where=gyr_where)
 
 
 def write_xsens_txt(path, packet_counter, acc_m_s2, gyr_rad_s, mag_norm=None, sample_time_fine=None,
                     update_rate_hz: float | None = None, device_id: str | None = None,
-                    delimiter: str = "\t", extra_header: tuple = ()) -> None:
+                    delimiter: str = "\t", extra_header: tuple = (), gyr_unit: str = "rad/s") -> None:
     """Write an export in MT Manager's layout (for tests and the simulator's vendor export).
 
     Parameters
@@ -346,6 +404,9 @@ def write_xsens_txt(path, packet_counter, acc_m_s2, gyr_rad_s, mag_norm=None, sa
         Tab (default), ``,``, ``;`` or space.
     extra_header : sequence of str
         Further ``//`` lines (without the ``//``).
+    gyr_unit : str
+        ``"rad/s"`` (MT Manager's) or ``"deg/s"``: the unit the Gyr columns are written in
+        (converted from ``gyr_rad_s``; nothing in the file says so unless ``extra_header`` does).
 
     NaN values are written as empty fields.
     """
@@ -359,7 +420,8 @@ def write_xsens_txt(path, packet_counter, acc_m_s2, gyr_rad_s, mag_norm=None, sa
         head.append(f"// DeviceId: {device_id}")
     head += [f"// {x}" for x in extra_header]
     cols = ["PacketCounter", "SampleTimeFine", *ACC_COLUMNS, *GYR_COLUMNS]
-    blocks = [np.asarray(acc_m_s2, float), np.asarray(gyr_rad_s, float)]
+    gyr = np.asarray(gyr_rad_s, float)
+    blocks = [np.asarray(acc_m_s2, float), {"rad/s": gyr, "deg/s": np.degrees(gyr)}[gyr_unit]]
     if mag_norm is not None:
         cols += list(MAG_COLUMNS)
         blocks.append(np.asarray(mag_norm, float))
