@@ -551,6 +551,40 @@ def test_mapped_csv_whose_unit_contradicts_its_values_is_refused(simulated, tmp_
     np.testing.assert_allclose(got.recording.gyr_rad_s, r.gyr_rad_s, atol=1e-7)
 
 
+def test_onboard_frame_found_when_the_header_does_not_name_it(xsens_dir, tmp_path):
+    """The real 9-axis pair names no coordinate system: its on-board orientation fits the sensors' own gravity
+    and field as NWU (within 2 deg), not as ENU (90 deg off in heading); the first-sample guess then agrees with
+    the accelerometer + magnetometer orientation within 2 deg; the orientation series is written beside the IMU
+    files and read back; a header naming ENU is obeyed."""
+    from legtrack.imu.gradient_descent import initial_orientation
+    from legtrack.io.session_import import ONBOARD_FILES, read_onboard, write_onboard_csv
+    from legtrack.io.xsens import onboard_frame_errors_deg, read_xsens_txt
+    x = read_xsens_txt(xsens_dir / "MT_012005D6_031-000_00B421AF.txt")
+    assert not x.coordinate_system_stated
+    err = onboard_frame_errors_deg(x)
+    assert max(err["NWU"]) < 2.0 and err["ENU"][1] > 85 and err["NED"][0] > 175
+    imp = imus_from_xsens({"thigh": x, "shank": read_xsens_txt(xsens_dir / "MT_012005D6_031-000_00B4227B.txt")})
+    for seg, r in imp.items():
+        assert r.summary["onboard_frame"]["name"] == "NWU"
+        rec = r.recording
+        q_mag = initial_orientation(rec.acc_m_s2[:50].mean(0), rec.mag_uT[:50].mean(0), [20.0, 0.0, 44.0])
+        assert np.degrees(quat_angle_rad(q_mag, r.q_world_sensor_first)) < 2.0
+        assert r.q_world_sensor_onboard.shape == (len(rec.time_s), 4)
+        (tmp_path / "imu").mkdir(exist_ok=True)
+        write_onboard_csv(tmp_path / ONBOARD_FILES[seg], rec.time_s, r.q_world_sensor_onboard)
+        t, q = read_onboard(tmp_path, seg)
+        np.testing.assert_allclose(t, rec.time_s) and np.testing.assert_allclose(q, r.q_world_sensor_onboard, atol=1e-8)
+    p = tmp_path / "named_00B421AF.txt"
+    lines = (xsens_dir / "MT_012005D6_031-000_00B421AF.txt").read_text().splitlines()
+    p.write_text("\n".join(lines[:1] + ["// Coordinate system: ENU"] + lines[1:]) + "\n")
+    named = imus_from_xsens({"thigh": read_xsens_txt(p), "shank": read_xsens_txt(p)})["thigh"]
+    assert named.summary["onboard_frame"] == {"name": "ENU", "how": "stated in the header"}
+    bad = tmp_path / ONBOARD_FILES["thigh"]
+    bad.write_text("time_s,qw,qx,qy,qz\n0,1,0,0,0\n0.01,2,0,0,0\n")
+    with pytest.raises(InputError, match=r"thigh_onboard.csv: line 3: quaternion norm 2: expected 1"):
+        read_onboard(tmp_path, "thigh")
+
+
 # ---------------------------------------------------------------------------- the command
 
 def test_import_xsens_pair_writes_a_valid_session(xsens_dir, tmp_path, capsys):

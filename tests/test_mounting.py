@@ -167,14 +167,49 @@ def test_cli_refuses_a_poor_fit_unless_forced(shared_dir, tmp_path, capsys):
     before = (d / "session.toml").read_bytes()
     capsys.readouterr()
     assert main(["calibrate", "mounting", str(d)]) == 2
-    err = capsys.readouterr().err
+    cap = capsys.readouterr()
+    # the on-board orientations (written beside the IMU files by the import) put the axis far from the fit
+    assert "on-board orientation check" in cap.out and "put the knee's axis" in cap.err
+    err = cap.err
     assert "session.toml: calibration.mounting: mounting calibration quality 0.00 (poor" in err
     assert "--force" in err and "Traceback" not in err
     assert (d / "session.toml").read_bytes() == before
     assert not [p for p in d.iterdir() if p.name not in {"session.toml", "imu", "import_summary.md",
                                                          "import_summary.json"}]
+    assert sorted(p.name for p in (d / "imu").iterdir()) == ["shank.csv", "shank_onboard.csv", "thigh.csv",
+                                                             "thigh_onboard.csv"]
     assert main(["calibrate", "mounting", str(d), "--force"]) == 0
     assert "written because of --force" in capsys.readouterr().err
     doc = tomllib.loads((d / "session.toml").read_text())
     assert doc["calibration"]["mounting"]["quality_label"] == "poor"
+    assert max(doc["calibration"]["mounting"]["onboard_axis_difference_deg"]) > 10
     assert doc["imu"]["thigh"]["q_segment_sensor"] != [1.0, 0.0, 0.0, 0.0]
+
+
+def test_onboard_check_with_exact_orientations(random_mount_session):
+    """The true sensor orientations as the 'on-board' ones (clean session, a hinge knee): the axis they give is
+    the true hinge axis in both sensor frames, its difference from the calibration is the calibration's own axis
+    error, nothing is off the hinge; a thigh mounting turned 5 deg about its long axis shows as 5 deg of knee
+    rotation off the segments' z axis."""
+    from dataclasses import replace
+
+    from legtrack.calibration.mounting import onboard_hinge_check
+    from legtrack.io import read_session
+    from legtrack.rotations import quat_conj, quat_mul
+    from legtrack.simulate import read_truth
+    s, tr = read_session(random_mount_session), read_truth(random_mount_session)
+    res = calibrate_mounting(s.imu["thigh"], s.imu["shank"], 9.81, params=MountingParams(standing_knee_flexion_deg=3))
+    c = onboard_hinge_check(tr.time_s, tr.q_world_sensor_thigh, tr.time_s, tr.q_world_sensor_shank, res)
+    z = np.array([0.0, 0.0, 1.0])
+    for seg, j in (("thigh", c.j_thigh_sensor), ("shank", c.j_shank_sensor)):
+        j_true = quat_rotate(quat_conj(getattr(tr, f"q_segment_sensor_{seg}")), z)
+        assert np.degrees(np.arccos(min(1.0, j @ j_true))) < 1e-3
+        j_cal = getattr(res.hinge, f"j_{seg}_sensor")
+        assert c.axis_difference_deg[seg] == pytest.approx(np.degrees(np.arccos(min(1.0, j_cal @ j_true))), abs=1e-4)
+    assert c.off_axis_deg[1] < 1e-6 and c.knee_off_hinge_deg[0] < 0.5
+    assert 50 < c.rotation_range_deg < 90
+    turned = dict(res.q_segment_sensor, thigh=quat_mul(quat_from_rotvec([np.radians(5.0), 0, 0]),
+                                                       res.q_segment_sensor["thigh"]))
+    c5 = onboard_hinge_check(tr.time_s, tr.q_world_sensor_thigh, tr.time_s, tr.q_world_sensor_shank,
+                             replace(res, q_segment_sensor=turned))
+    assert c5.knee_off_hinge_deg[0] == pytest.approx(5.0, abs=0.5)

@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..imu.rest import RestParams, rest_gyro_bias
-from ..rotations import matrix_to_quat, quat_positive
+from ..rotations import matrix_to_quat, quat_positive, quat_to_matrix
 
-__all__ = ["MountingParams", "HingeAxis", "MountingResult", "calibrate_mounting", "find_static_window",
-           "hinge_axis", "segment_frame"]
+__all__ = ["MountingParams", "HingeAxis", "MountingResult", "OnboardHingeCheck", "calibrate_mounting",
+           "find_static_window", "hinge_axis", "onboard_hinge_check", "segment_frame"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,9 @@ class MountingParams:
     standing_hip_flexion_deg, standing_knee_flexion_deg : float
         The standing pose's hip and knee flexion, degrees (default 0: thigh vertical,
         knee straight). They set the long axes' inclination about the hinge axis.
+    onboard_warn_deg : float
+        :func:`onboard_hinge_check`: an axis difference above this is warned about, degrees.
+        Default 10 deg.
     """
 
     static_min_s: float = 1.0
@@ -76,6 +79,7 @@ class MountingParams:
     iterations: int = 40
     standing_hip_flexion_deg: float = 0.0
     standing_knee_flexion_deg: float = 0.0
+    onboard_warn_deg: float = 10.0
 
     def __post_init__(self):
         for name in ("static_min_s", "min_rate_rad_s"):
@@ -430,3 +434,119 @@ def calibrate_mounting(thigh, shank, gravity_m_s2: float = 9.81, static_window_s
         warn.append(f"the hinge axis is {max(tilt.values()):.0f} deg off horizontal in the standing pose: "
                     f"is the static window really standing?")
     return MountingResult(q, hinge, (s0, s1), (w0, w1), up, tilt, flex, quality, label, warn)
+
+
+# ---------------------------------------------------------------------------------------------
+# A check from the vendor's on-board orientation
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OnboardHingeCheck:
+    """The knee's hinge axis seen by the sensors' on-board orientations, against the calibration.
+
+    The on-board filters (e.g. Xsens') give each sensor's orientation in a common world frame
+    (heading from each sensor's own magnetometer). Across a hinge, the relative rotation
+    ``R_thighsensor_shanksensor(t)`` maps one fixed vector to another: the axis in the shank
+    sensor to the axis in the thigh sensor. Both are the top singular vectors of
+    ``sum_t R(t)`` (they maximise ``sum_t j_thigh . R(t) j_shank``).
+
+    Attributes
+    ----------
+    j_thigh_sensor, j_shank_sensor : (3,) unit, the axis from the on-board orientations,
+        signs matched to the calibration's.
+    axis_difference_deg : dict
+        ``"thigh"``/``"shank"`` -> angle between it and the calibration's hinge axis, degrees.
+    off_axis_deg : (float, float)
+        Median and 95th percentile over the walking window of the angle between
+        ``R(t) j_shank`` and ``j_thigh``, degrees: how far the on-board orientations are
+        from a hinge at all (their relative heading error, a knee that is not a hinge, or
+        sensors not across one knee).
+    knee_off_hinge_deg : (float, float)
+        Median and 95th percentile of the knee's rotation off the segments' z axis, with the
+        calibrated ``q_segment_sensor`` applied to the on-board orientations, degrees.
+    rotation_range_deg : float
+        2nd to 98th percentile of the relative rotation about the on-board axis, degrees (a
+        walking knee: about 60; a few degrees: the two sensors hardly move relative to each
+        other, and the axis means nothing).
+    samples : int
+    """
+
+    j_thigh_sensor: np.ndarray
+    j_shank_sensor: np.ndarray
+    axis_difference_deg: dict
+    off_axis_deg: tuple
+    knee_off_hinge_deg: tuple
+    rotation_range_deg: float
+    samples: int
+
+    def record(self) -> dict:
+        """Keys added to the ``[calibration.mounting]`` record."""
+        r = lambda v, n=2: [round(float(x), n) for x in v]  # noqa: E731
+        return {"onboard_axis_difference_deg": r([self.axis_difference_deg["thigh"],
+                                                  self.axis_difference_deg["shank"]]),
+                "onboard_off_axis_deg": r(self.off_axis_deg), "onboard_knee_off_hinge_deg": r(self.knee_off_hinge_deg),
+                "onboard_rotation_range_deg": round(float(self.rotation_range_deg), 1)}
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between rows of unit vectors, degrees."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
+
+
+def onboard_hinge_check(time_thigh_s, q_world_thigh_sensor, time_shank_s, q_world_shank_sensor,
+                        result: MountingResult) -> OnboardHingeCheck:
+    """The hinge axis from the on-board orientations, compared with a calibration (class docstring).
+
+    Parameters
+    ----------
+    time_thigh_s, time_shank_s : (N,), (M,) session clock, s.
+    q_world_thigh_sensor, q_world_shank_sensor : (N, 4), (M, 4) on-board orientations, sensor
+        to a common world frame (NaN = missing).
+    result : MountingResult
+        The calibration to check (its walking window and hinge axes are used).
+
+    Returns
+    -------
+    OnboardHingeCheck
+
+    Raises
+    ------
+    ValueError
+        Fewer than 100 samples of both orientations in the walking window.
+    """
+    t1 = np.asarray(time_thigh_s, float)
+    t2 = np.asarray(time_shank_s, float)
+    q1 = np.asarray(q_world_thigh_sensor, float)
+    q2 = np.asarray(q_world_shank_sensor, float)
+    w0, w1 = result.walk_window_s
+    k = np.clip(np.searchsorted(t2, t1), 1, max(len(t2) - 1, 1))
+    k = np.where(np.abs(t2[k - 1] - t1) <= np.abs(t2[k] - t1), k - 1, k)      # the nearest shank sample
+    step = float(np.median(np.diff(t1))) if len(t1) > 1 else 1.0
+    sel = (t1 >= w0) & (t1 <= w1) & (np.abs(t2[k] - t1) <= 0.5 * step) & np.isfinite(q1).all(1) & \
+        np.isfinite(q2[k]).all(1)
+    if sel.sum() < 100:
+        raise ValueError(f"the on-board orientations have {int(sel.sum())} common samples in the walking window "
+                         f"{w0:g}..{w1:g} s: expected 100 or more")
+    R1 = quat_to_matrix(q1[sel])
+    R2 = quat_to_matrix(q2[k[sel]])
+    R = np.einsum("nji,njk->nik", R1, R2)                  # R_thighsensor_shanksensor = R1^T R2
+    U, _, Vt = np.linalg.svd(R.sum(axis=0))
+    jt, js = U[:, 0], Vt[0]
+    h = result.hinge
+    if jt @ h.j_thigh_sensor + js @ h.j_shank_sensor < 0:
+        jt, js = -jt, -js
+    diff = {"thigh": float(_angle_deg(jt, h.j_thigh_sensor)), "shank": float(_angle_deg(js, h.j_shank_sensor))}
+    off = _angle_deg(np.einsum("nij,j->ni", R, js), jt[None, :])
+    Q1 = quat_to_matrix(result.q_segment_sensor["thigh"])
+    Q2 = quat_to_matrix(result.q_segment_sensor["shank"])
+    R_seg = np.einsum("ij,njk,lk->nil", Q1, R, Q2)          # R_thigh_shank = Q1 R Q2^T
+    z = np.array([0.0, 0.0, 1.0])
+    knee_off = _angle_deg(R_seg @ z, z[None, :])
+    # the rotation about the axis: a vector perpendicular to it in the shank sensor, seen in the thigh sensor
+    e = np.cross(js, [1.0, 0.0, 0.0] if abs(js[0]) < 0.9 else [0.0, 1.0, 0.0])
+    v = np.einsum("nij,j->ni", R, e / np.linalg.norm(e))
+    v -= np.outer(v @ jt, jt)
+    ang = np.unwrap(np.arctan2(np.cross(v[0], v) @ jt, v @ v[0]))
+    rot_range = float(np.degrees(np.percentile(ang, 98) - np.percentile(ang, 2)))
+    pct = lambda v: (float(np.median(v)), float(np.percentile(v, 95)))  # noqa: E731
+    return OnboardHingeCheck(jt, js, diff, pct(off), pct(knee_off), rot_range, int(sel.sum()))

@@ -93,6 +93,37 @@ def _standing_pose(args, session, static):
     return 0.0, 0.0, "assumed straight (no camera in the static window; give --standing-hip-deg, --standing-knee-deg)"
 
 
+def _onboard_check(session_dir, res, params):
+    """``(OnboardHingeCheck, warnings)`` when the session has both on-board orientation files, else None.
+
+    Prints what it found.
+    """
+    from pathlib import Path
+
+    from ..calibration.mounting import onboard_hinge_check
+    from ..errors import InputError
+    from ..io.session_import import ONBOARD_FILES, read_onboard
+    th, sh = read_onboard(session_dir, "thigh"), read_onboard(session_dir, "shank")
+    if th is None or sh is None:
+        return None
+    try:
+        c = onboard_hinge_check(th[0], th[1], sh[0], sh[1], res)
+    except ValueError as e:
+        raise InputError(str(Path(session_dir) / ONBOARD_FILES["thigh"]), "", str(e)) from None
+    print(f"on-board orientation check ({c.samples} samples): hinge axis from the on-board orientations "
+          f"{c.axis_difference_deg['thigh']:.1f} deg (thigh sensor) and {c.axis_difference_deg['shank']:.1f} deg "
+          f"(shank sensor) from the calibration's; relative rotation about it {c.rotation_range_deg:.0f} deg (2-98%), "
+          f"off it by {c.off_axis_deg[0]:.1f} deg median ({c.off_axis_deg[1]:.1f} deg 95%); knee rotation off the segments' z axis with this mounting "
+          f"{c.knee_off_hinge_deg[0]:.1f} deg median ({c.knee_off_hinge_deg[1]:.1f} deg 95%)")
+    warn = []
+    worst = max(c.axis_difference_deg.values())
+    if worst > params.onboard_warn_deg:
+        warn.append(f"the on-board orientations put the knee's axis {worst:.0f} deg from the calibration's: a "
+                    f"wrong walking window, sensors not across one knee, or a poor on-board heading "
+                    f"(off a hinge by {c.off_axis_deg[0]:.1f} deg median)")
+    return c, warn
+
+
 def run_mounting(args) -> int:
     from dataclasses import replace
     from datetime import datetime, timezone
@@ -131,7 +162,9 @@ def run_mounting(args) -> int:
     for seg in ("thigh", "shank"):
         print(f"[imu.{seg}] q_segment_sensor = [{fmt(res.q_segment_sensor[seg])}]")
     print(f"quality {res.quality:.2f} ({res.quality_label})")
-    for w in res.warnings:
+    onboard = _onboard_check(args.session, res, params)
+    warnings = list(res.warnings) + (onboard[1] if onboard else [])
+    for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.dry_run:
         if res.quality_label == "poor":
@@ -151,6 +184,8 @@ def run_mounting(args) -> int:
     record["standing_hip_deg"] = round(float(hip_deg), 2)
     record["standing_knee_deg"] = round(float(knee_deg), 2)
     record["standing_pose_source"] = pose_source
+    if onboard:
+        record.update(onboard[0].record())
     record["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     write_session_config(args.session, _with_record(replace(cfg, imus=imus), "mounting", record))
     print(f"written to {Path(args.session) / 'session.toml'}")

@@ -55,11 +55,16 @@ class ImuImport:
     q_world_sensor_first : ndarray (4,) or None
         The vendor's on-board orientation at the first sample, mapped to NED: an initial
         guess only (its heading is the vendor's, not necessarily magnetic north).
+    q_world_sensor_onboard : ndarray (N, 4) or None
+        The on-board orientation at every sample of ``recording`` (NED, the vendor's heading;
+        NaN where missing), written beside the session as ``imu/<segment>_onboard.csv`` for
+        ``legtrack calibrate mounting``'s check.
     """
 
     recording: ImuRecording
     summary: dict
     q_world_sensor_first: np.ndarray | None = None
+    q_world_sensor_onboard: np.ndarray | None = None
 
 
 def field_vector_uT(field_uT: float = DEFAULT_FIELD_UT, dip_deg: float = DEFAULT_DIP_DEG) -> np.ndarray:
@@ -115,6 +120,34 @@ def _summary(file, device_id, t, gyr, acc, mag, nominal_s, dropped, orientation,
     s["field_median_uT"] = float(np.median(np.linalg.norm(mag[fin], axis=1))) if fin.any() else None
     s["orientation"] = orientation
     return s
+
+
+def _onboard_frame(x):
+    """``(export read in its coordinate system, summary dict)``: the header's, else the one the sensor's own
+    gravity and field fit (:func:`legtrack.io.xsens.onboard_frame_errors_deg`), else ENU."""
+    from dataclasses import replace
+
+    from .xsens import onboard_frame_errors_deg
+    if x.q_frame_sensor is None:
+        return x, None
+    if x.coordinate_system_stated:
+        return x, {"name": x.coordinate_system, "how": "stated in the header"}
+    err = onboard_frame_errors_deg(x)
+    if err is None:
+        return x, {"name": x.coordinate_system, "how": "MT Manager's default (not named in the header; no still "
+                                                        "samples with a magnetometer to check it)"}
+    worst = {k: max(v) for k, v in err.items()}
+    best = min(worst, key=worst.get)
+    others = min(v for k, v in worst.items() if k != best)
+    fig = ", ".join(f"{k} {v[0]:.1f}/{v[1]:.1f}" for k, v in err.items())
+    info = {"errors_deg": {k: [round(a, 2), round(b, 2)] for k, (a, b) in err.items()}}
+    if worst[best] < 15.0 and others > 45.0:
+        info.update(name=best, how=f"not named in the header; the one whose up and north fit the sensor's "
+                                   f"gravity and field (tilt/heading error, deg: {fig})")
+        return replace(x, coordinate_system=best), info
+    info.update(name=x.coordinate_system, how=f"MT Manager's default (not named in the header; the sensor's "
+                                              f"gravity and field do not single one out: {fig})")
+    return x, info
 
 
 def _xsens_gyro_unit(x, t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, choice: str, params) -> tuple:
@@ -246,21 +279,25 @@ def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: 
         gyr, unit_info = _xsens_gyro_unit(x, t, gyr, acc, gyr_unit, gyro_params)
         rec = ImuRecording(np.ascontiguousarray(t[ok]), np.ascontiguousarray(gyr[ok]),
                            np.ascontiguousarray(acc[ok]), np.ascontiguousarray(mag[ok]))
-        q0 = None
+        q0, q_on = None, None
+        x, frame_info = _onboard_frame(x)
         qn = x.q_ned_sensor()
         if qn is not None:
             fin = np.flatnonzero(np.isfinite(qn).all(axis=1) & ok)
             q0 = qn[fin[0]] if fin.size else None
+            q_on = np.ascontiguousarray(qn[ok]) if fin.size else None
         s = _summary(x.path, x.device_id, rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, nominal[seg],
                      int((~ok).sum()), x.orientation_source, ranges.get(seg, {}))
         s["time_source"] = "SampleTimeFine" if use_stf else f"PacketCounter at {1.0 / nominal[seg]:g} Hz"
         s["gyr_unit"] = unit_info
+        if frame_info is not None:
+            s["onboard_frame"] = frame_info
         s["delimiter"] = x.delimiter
         if x.mag_norm is not None:
             fin = np.isfinite(x.mag_norm).all(axis=1)
             s["field_median_normalised"] = float(np.median(np.linalg.norm(x.mag_norm[fin], axis=1))) \
                 if fin.any() else None
-        out[seg] = ImuImport(rec, s, q0)
+        out[seg] = ImuImport(rec, s, q0, q_on)
     return out
 
 

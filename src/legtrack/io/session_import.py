@@ -28,6 +28,41 @@ from .session_io import parse_session_toml, write_frames_csv, write_imu_csv
 from .validate import validate_session
 
 IMU_FILES = {seg: f"imu/{seg}.csv" for seg in SEGMENTS}
+#: The vendor's on-board orientation beside each IMU file (optional; not part of the session
+#: format: readers of sessions ignore it). Columns ``time_s, qw, qx, qy, qz``: ``q_world_sensor``
+#: in NED with the vendor's heading, on the session clock; empty cells where missing.
+ONBOARD_FILES = {seg: f"imu/{seg}_onboard.csv" for seg in SEGMENTS}
+ONBOARD_COLUMNS = ("time_s", "qw", "qx", "qy", "qz")
+
+
+def write_onboard_csv(path, time_s, q_world_sensor) -> None:
+    """Write an on-board orientation file (:data:`ONBOARD_FILES`), atomically."""
+    from .csvio import write_numeric_csv
+    write_numeric_csv(path, ONBOARD_COLUMNS, np.column_stack([np.asarray(time_s, float),
+                                                              np.asarray(q_world_sensor, float)]), empty_nan=True)
+
+
+def read_onboard(session_dir, segment: str):
+    """``(time_s (N,), q_world_sensor (N, 4))`` from ``imu/<segment>_onboard.csv``, or None when absent.
+
+    Raises
+    ------
+    InputError
+        A file that is not ``time_s,qw,qx,qy,qz`` numbers (line and column named), or a
+        quaternion far from unit norm.
+    """
+    from .csvio import check_time_column, read_numeric_csv
+    path = Path(session_dir) / ONBOARD_FILES[segment]
+    if not path.is_file():
+        return None
+    a = read_numeric_csv(path, ONBOARD_COLUMNS, allow_empty=ONBOARD_COLUMNS[1:])
+    t, q = a[:, 0], a[:, 1:5]
+    check_time_column(path, t)
+    n = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(np.isfinite(n) & (np.abs(n - 1.0) > 1e-3))
+    if bad.size:
+        raise InputError(str(path), f"line {bad[0] + 2}", f"quaternion norm {n[bad[0]]:.6g}: expected 1")
+    return np.ascontiguousarray(t), np.ascontiguousarray(q)
 SUMMARY_JSON = "import_summary.json"
 SUMMARY_MD = "import_summary.md"
 
@@ -115,7 +150,8 @@ def summary_lines(summary: dict) -> list[str]:
                    f"acc {sat['acc']}; field median "
                    + (f"{s['field_median_uT']:.1f} uT" if s.get("field_median_uT") is not None
                       else "- (no magnetometer)")
-                   + (f"; on-board orientation ({s['orientation']}) read as an initial guess"
+                   + (f"; on-board orientation ({s['orientation']}, "
+                      f"{s['onboard_frame']['name'] if s.get('onboard_frame') else 'ENU'}) read as an initial guess"
                       if s.get("orientation") else "")
                    + (f"; gyroscope in {s['gyr_unit']['unit']} ({s['gyr_unit']['how']})" if s.get("gyr_unit") else ""))
     r = summary.get("reference")
@@ -213,6 +249,10 @@ def write_imported_session(out, doc: dict, imus: dict, reference=None, video=Non
             q0 = imus[seg].q_world_sensor_first
             if q0 is not None:
                 summary["imu"][seg]["q_world_sensor_first_guess"] = [float(x) for x in q0]
+            if imus[seg].q_world_sensor_onboard is not None:
+                write_onboard_csv(tmp / ONBOARD_FILES[seg], imus[seg].recording.time_s,
+                                  imus[seg].q_world_sensor_onboard)
+                summary["imu"][seg]["onboard_file"] = ONBOARD_FILES[seg]
         if reference is not None:
             ref, rs = reference
             write_reference(tmp / "reference.csv", ref)

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..rotations import matrix_to_quat, quat_from_axis_angle, quat_mul, quat_positive
+from ..rotations import matrix_to_quat, quat_from_axis_angle, quat_mul, quat_positive, quat_to_matrix
 from .csvio import _read_text, atomic_write_text
 
 #: Counter and clock ranges of MT Manager exports.
@@ -98,6 +98,9 @@ class XsensExport:
         matrix or the Euler angles (the first present, in that order); NaN where missing.
     orientation_source : str or None
         ``"quaternion"``, ``"matrix"`` or ``"euler"``.
+    coordinate_system_stated : bool
+        The header names the coordinate system (else ENU is assumed: see
+        :func:`onboard_frame_errors_deg` to check it).
     gyr_unit : str or None
         The unit the file states for the gyroscope (``"rad/s"`` or ``"deg/s"``), None when it
         states none (MT Manager's rad/s). ``gyr_rad_s`` is converted to rad/s from it.
@@ -123,6 +126,7 @@ class XsensExport:
     skipped_columns: tuple = field(default=())
     gyr_unit: str | None = None
     gyr_unit_where: str = ""
+    coordinate_system_stated: bool = True
 
     def __len__(self) -> int:
         return int(self.line.shape[0])
@@ -379,7 +383,49 @@ def read_xsens_txt(path) -> XsensExport:
     return XsensExport(path=path, device_id=dev, header=header, update_rate_hz=rate, coordinate_system=coord,
                        delimiter=dname, columns=tuple(cols), line=lineno, packet_counter=pc, sample_time_fine=stf,
                        acc_m_s2=acc, gyr_rad_s=gyr, mag_norm=mag, q_frame_sensor=q, orientation_source=source,
-                       skipped_columns=skipped, gyr_unit=gyr_unit, gyr_unit_where=gyr_where)
+                       skipped_columns=skipped, gyr_unit=gyr_unit, gyr_unit_where=gyr_where,
+                       coordinate_system_stated="Coordinate system" in header)
+
+
+def onboard_frame_errors_deg(export: XsensExport, gravity_m_s2: float = 9.81, tol_m_s2: float = 0.3) -> dict | None:
+    """How well the on-board orientation, read in each coordinate system, fits the sensor's own gravity and field.
+
+    For samples where ``| |acc| - g |`` is below ``tol_m_s2`` (about still), the orientation
+    mapped to NED predicts "up" and magnetic north in the sensor frame; the accelerometer
+    measures up, the magnetometer's part perpendicular to it points north. An export whose
+    header does not name its coordinate system (older MT Manager versions wrote NWU, newer
+    ones ENU) is thereby read in the right one.
+
+    Returns
+    -------
+    dict or None
+        ``"ENU"/"NED"/"NWU" -> (tilt error, heading error)``, medians in degrees; None without
+        orientation, magnetometer or 10 still samples.
+    """
+    x = export
+    if x.q_frame_sensor is None or x.mag_norm is None or x.acc_m_s2 is None:
+        return None
+    a, m, q = x.acc_m_s2, x.mag_norm, x.q_frame_sensor
+    ok = np.isfinite(a).all(1) & np.isfinite(m).all(1) & np.isfinite(q).all(1)
+    ok &= np.abs(np.linalg.norm(np.where(ok[:, None], a, 0.0), axis=1) - gravity_m_s2) < tol_m_s2
+    if ok.sum() < 10:
+        return None
+    a, m, q = a[ok], m[ok], q[ok]
+    up = a / np.linalg.norm(a, axis=1, keepdims=True)
+    mh = m - np.sum(m * up, axis=1, keepdims=True) * up
+    mh /= np.maximum(np.linalg.norm(mh, axis=1, keepdims=True), 1e-12)
+    out = {}
+    for name, R_ned_frame in _TO_NED.items():
+        q_ned = quat_mul(matrix_to_quat(R_ned_frame), q)
+        R = quat_to_matrix(q_ned)                                # sensor -> NED
+        up_pred = R[:, 2, :] * -1.0                              # R^T [0, 0, -1]
+        north = R[:, 0, :]                                       # R^T [1, 0, 0]
+        nh = north - np.sum(north * up, axis=1, keepdims=True) * up
+        nh /= np.maximum(np.linalg.norm(nh, axis=1, keepdims=True), 1e-12)
+        tilt = np.degrees(np.arccos(np.clip(np.sum(up_pred * up, axis=1), -1, 1)))
+        head = np.degrees(np.arccos(np.clip(np.sum(nh * mh, axis=1), -1, 1)))
+        out[name] = (float(np.median(tilt)), float(np.median(head)))
+    return out
 
 
 def write_xsens_txt(path, packet_counter, acc_m_s2, gyr_rad_s, mag_norm=None, sample_time_fine=None,
