@@ -3,8 +3,10 @@ peak memory and output completeness. Run manually:
 
     NUMBA_CACHE_DIR=.numba_cache .venv/bin/python tests/long_recording_check.py --duration 3600
 
-Each stage runs in its own child process so that ``resource.getrusage(RUSAGE_SELF).ru_maxrss``
-is that stage's peak RSS: ``simulate`` (the simulator, not ours), ``camera`` (truth ->
+Each stage runs in its own child process, and its peak RSS is that process's own high-water mark
+(``VmHWM`` in ``/proc/self/status``). Not ``getrusage(RUSAGE_SELF).ru_maxrss``: Linux carries the
+high-water mark across ``exec``, so a child started by a large parent (a test runner deep in a
+suite) reports at least the parent's size. The stages: ``simulate`` (the simulator, not ours), ``camera`` (truth ->
 synthetic camera joints, without rendering), ``fusion`` (read_session + run_fusion in fusion
 mode + FusionResult.write: what ``legtrack track`` does after the camera stage; its figure
 ``peak_rss_mb_before_truth`` is taken before the truth is read for the error). Prints one
@@ -24,8 +26,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _stage(name: str, work: str, duration: float) -> dict:
+def _peak_rss_mb() -> float:
+    """This process's own peak resident set (MB): ``VmHWM``, or ``ru_maxrss`` without ``/proc``."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _stage(name: str, work: str, duration: float) -> dict:
 
     import numpy as np
     t0 = time.perf_counter()
@@ -65,7 +78,7 @@ def _stage(name: str, work: str, duration: float) -> dict:
                    nan_rows=int(rows_nan.sum()), nan_rows_unflagged=int((rows_nan & (res.flags == 0)).sum()),
                    fault_counts={k: v for k, v in res.fault_counts.items() if v},
                    warnings=[str(x.message) for x in w])
-        out["peak_rss_mb_before_truth"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        out["peak_rss_mb_before_truth"] = _peak_rss_mb()
         out["files"] = sorted(p.name for p in (Path(work) / "results").iterdir())
         if duration > 600:          # the 1 kHz truth of a long session is large: no error figure
             out["wall_s"] = time.perf_counter() - t0
@@ -78,7 +91,7 @@ def _stage(name: str, work: str, duration: float) -> dict:
         m = res.time_s > 5.0
         out["rmse_cm"] = dict(zip(("hip", "knee", "ankle"), (100 * np.sqrt(np.nanmean(e[m] ** 2, axis=0))).round(2).tolist()))
     out["wall_s"] = time.perf_counter() - t0
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
 

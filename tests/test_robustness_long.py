@@ -25,9 +25,31 @@ def test_five_minute_session_complete_and_bounded(tmp_path):
                                "fusion_flags_fusion.csv"}
     lines = (tmp_path / "results" / "joints_fusion.csv").read_text().splitlines()
     assert len(lines) == 1 + 30000
-    # Memory is measured by `make bench` (bench/scaling.py: peak per 1000 samples and its
-    # exponent); this bound only catches a gross blow-up. A warm child peaks at 290-300 MB
-    # (~250 MB is numba, numpy, scipy and opencv loaded); inside the whole suite on a fresh
-    # clone it has also read 980-990 MB (docs/robustness.md), so the bound sits above that.
-    assert f["peak_rss_mb_before_truth"] < 2000
+    # Memory scaling is measured by `make bench` (bench/scaling.py: peak per 1000 samples and
+    # its exponent); this bound catches a blow-up. A warm child peaks at 290-300 MB (~250 MB is
+    # numba, numpy, scipy and opencv loaded).
+    assert f["peak_rss_mb_before_truth"] < 600
     assert f["rmse_cm"]["knee"] < 2.0 and f["rmse_cm"]["ankle"] < 2.5, f["rmse_cm"]
+
+
+def test_child_peak_memory_is_its_own_not_the_parents():
+    # ru_maxrss survives exec on Linux: a child of a large parent would report the parent's
+    # size. The check reads the child's own high-water mark.
+    if not Path("/proc/self/status").is_file():
+        pytest.skip("needs /proc/self/status (Linux)")
+    import subprocess
+    import sys
+
+    ballast = bytearray(400 * 2**20)
+    ballast[::4096] = b"\x01" * len(ballast[::4096])  # resident, not just reserved
+    code = ("import importlib.util, sys\n"
+            "spec = importlib.util.spec_from_file_location('c', sys.argv[1])\n"
+            "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
+            "print(m._peak_rss_mb())\n")
+    r = subprocess.run([sys.executable, "-c", code, str(HERE / "long_recording_check.py")],
+                       capture_output=True, text=True, check=True)
+    rss_parent_mb = next(int(ln.split()[1]) / 1024 for ln in Path("/proc/self/status").read_text().splitlines()
+                         if ln.startswith("VmRSS:"))
+    del ballast
+    assert rss_parent_mb > 400.0  # the parent really was large when the child started
+    assert float(r.stdout) < 100.0, r.stdout
