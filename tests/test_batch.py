@@ -43,7 +43,17 @@ def test_find_sessions_skips_the_output_folder(batch_root, tmp_path):
     assert found == ["broken", "lab/s1", "lab/s2", "s3"]
 
 
-def test_pool_and_dask_give_identical_summaries(batch_root, tmp_path):
+@pytest.fixture
+def restored_environ():
+    """The process environment as it was, put back after the test (LocalCluster sets thread and
+    malloc variables in its caller's environment for its workers; no later test may inherit them)."""
+    saved = dict(os.environ)
+    yield
+    os.environ.clear()
+    os.environ.update(saved)
+
+
+def test_pool_and_dask_give_identical_summaries(batch_root, tmp_path, restored_environ):
     distributed = pytest.importorskip("dask.distributed", reason="dask[distributed] is not installed "
                                                                  "(pip install 'legtrack[dask]')")
     rows_pool = run_batch(batch_root, tmp_path / "pool", jobs=2, progress=False)
