@@ -15,7 +15,10 @@ reference clocks get offsets drawn in +-0.5 s and drifts in +-200 ppm; the camer
 measurements are the simulator's camera model at the frames (``synthesize_camera_joints``:
 no rendering, no detection). Offset and drift errors of both estimates, and the fusion's
 knee/ankle 3D RMSE with the estimated clock over the same with the true one (and without
-any correction, for scale).
+any correction, for scale). The per-window lags are estimated twice on the same draws: with
+the default ``SyncParams.window_signal = "matched"`` (the IMUs' angle put through the
+device's own differencing and smoothing) and with ``"rate"`` (both sides' rates smoothed
+alike: the estimator before ``"matched"``), for the before/after comparison.
 """
 from __future__ import annotations
 
@@ -77,6 +80,16 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
                                      for g in ("thigh", "shank")]
             row[f"quality_{tag}"] = r.quality
             row[f"q_{tag}"] = r.q_segment_sensor
+            if tag == "camera":
+                # the hinge axis in the sensors' own motion: from their TRUE orientations (the on-board check
+                # with exact orientations), against the calibration's and against the nominal mounting's z
+                from legtrack.calibration.mounting import onboard_hinge_check
+                from legtrack.rotations import quat_conj, quat_rotate
+                c = onboard_hinge_check(tr.time_s, tr.q_world_sensor_thigh, tr.time_s, tr.q_world_sensor_shank, r)
+                row["axis_calibration_vs_motion_deg"] = [c.axis_difference_deg[g] for g in ("thigh", "shank")]
+                row["axis_motion_vs_nominal_deg"] = [
+                    float(np.degrees(np.arccos(np.clip(getattr(c, f"j_{g}_sensor") @ quat_rotate(
+                        quat_conj(q_true[g]), np.array([0.0, 0.0, 1.0])), -1, 1)))) for g in ("thigh", "shank")]
         t_move = float(tr.static_s)
         row["imu_rmse_true_cm"] = _rmse_knee_ankle(run_fusion(_with_mounting(s, q_true), None, mode="imu"), tr, t_move)
         for tag in ("declared", "undeclared", "camera"):
@@ -89,7 +102,7 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
 
 
 def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
-    from legtrack.clocks import synchronise
+    from legtrack.clocks import SyncParams, synchronise
     from legtrack.fusion import run_fusion
     from legtrack.io import read_session
     from legtrack.simulate import read_truth, simulate_session, synthesize_camera_joints
@@ -113,6 +126,14 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         ec = synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m)
         row["time_camera_s"] = time.perf_counter() - t0
         er = synchronise(s, "reference", s.reference.time_s, s.reference.points_m)
+        before = SyncParams(window_signal="rate")
+        for name, e, off, dr in (("camera", synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m, before), co, cd),
+                                 ("reference", synchronise(s, "reference", s.reference.time_s, s.reference.points_m,
+                                                           before), ro, rd)):
+            row[f"{name}_rate_offset_err_ms"] = float((e.offset_s - off) * 1e3)
+            row[f"{name}_rate_drift_err_ppm"] = float(e.drift_fit_ppm - dr) if np.isfinite(e.drift_fit_ppm) \
+                else float("nan")
+            row[f"{name}_rate_drift_sd_ppm"] = float(e.drift_sd_ppm)
         for name, e, off, dr in (("camera", ec, co, cd), ("reference", er, ro, rd)):
             row[f"{name}_offset_err_ms"] = float((e.offset_s - off) * 1e3)
             row[f"{name}_drift_err_ppm"] = float(e.drift_fit_ppm - dr) if np.isfinite(e.drift_fit_ppm) \
@@ -171,6 +192,17 @@ def run(quick: bool, workdir: Path) -> dict:
                 section["figures"][f"{key}_worst_deg"] = common.figure(np.max(errs), "deg", f"{key} worst")
                 section["figures"][f"{key}_imu_ratio_worst"] = common.figure(np.max(ratio), "", f"{key} IMU RMSE "
                                                                              f"ratio worst")
+            if "axis_motion_vs_nominal_deg" in rs[0]:
+                a = np.array([r["axis_calibration_vs_motion_deg"] for r in rs])
+                b = np.array([r["axis_motion_vs_nominal_deg"] for r in rs])
+                md.append(f"- {realism}: the knee axis in the sensors' true motion (from their true orientations) is "
+                          f"{np.median(b):.2f} deg median, {b.max():.2f} worst from the nominal mounting's z (the "
+                          f"soft-tissue artefact moves the sensors on the segments); the calibration's axis is "
+                          f"{np.median(a):.2f} deg median, {a.max():.2f} worst from the true-motion axis")
+                section["figures"][f"mount_{realism}_axis_motion_vs_nominal_worst_deg"] = common.figure(
+                    b.max(), "deg", f"{realism} true-motion axis vs nominal")
+                section["figures"][f"mount_{realism}_axis_calibration_vs_motion_worst_deg"] = common.figure(
+                    a.max(), "deg", f"{realism} calibration axis vs true-motion axis")
             cam = np.array([r["standing_camera_deg"] for r in rs])
             md.append(f"- {realism}: standing pose from the camera model: hip {np.median(cam[:, 0]):+.2f} deg, knee "
                       f"{np.median(cam[:, 1]):+.2f} deg median (knee {cam[:, 1].min():+.2f}..{cam[:, 1].max():+.2f})")
@@ -200,6 +232,7 @@ def run(quick: bool, workdir: Path) -> dict:
                     higher_is_better=False))
     if clock_rows:
         md.append("\n### Clocks: offsets in +-0.5 s, drifts in +-200 ppm, 60 s sessions (57 s walking)\n")
+        table_at = len(md)
         table = []
         for realism in ("clean", "lab"):
             rs = [r for r in clock_rows if r["realism"] == realism]
@@ -219,6 +252,15 @@ def run(quick: bool, workdir: Path) -> dict:
                                                                                       f"{realism} {dev} offset")
                 section["figures"][f"{realism}_{dev}_drift_worst_ppm"] = common.figure(np.nanmax(np.abs(dr)), "ppm",
                                                                                       f"{realism} {dev} drift")
+            for dev in ("camera", "reference"):
+                if f"{dev}_rate_drift_err_ppm" in rs[0]:
+                    md.append(f"- {realism} {dev}, before (window_signal \"rate\", same draws): offset error "
+                              f"{_stats([r[f'{dev}_rate_offset_err_ms'] for r in rs])} ms, drift error "
+                              f"{_stats([r[f'{dev}_rate_drift_err_ppm'] for r in rs])} ppm, drift standard error "
+                              f"median {np.median([r[f'{dev}_rate_drift_sd_ppm'] for r in rs]):.1f} ppm")
+                    section["figures"][f"{realism}_{dev}_drift_worst_before_ppm"] = common.figure(
+                        np.nanmax(np.abs([r[f"{dev}_rate_drift_err_ppm"] for r in rs])), "ppm",
+                        f"{realism} {dev} drift, window_signal rate")
             ratio = [r["fusion_rmse_estimated_cm"] / r["fusion_rmse_true_cm"] for r in rs]
             none = [r["fusion_rmse_none_cm"] / r["fusion_rmse_true_cm"] for r in rs]
             section["figures"][f"{realism}_fusion_ratio_worst"] = common.figure(max(ratio), "", f"{realism} fusion")
@@ -226,7 +268,7 @@ def run(quick: bool, workdir: Path) -> dict:
                       f"median {np.median(ratio):.3f}, worst {max(ratio):.3f} (true clock median "
                       f"{np.median([r['fusion_rmse_true_cm'] for r in rs]):.2f} cm); without any correction "
                       f"median {np.median(none):.1f}x, worst {max(none):.1f}x")
-        md.insert(len(md) - sum(1 for _ in ("clean", "lab") if any(r["realism"] == _ for r in clock_rows)),
+        md.insert(table_at,
                   common.md_table(["realism", "device", "draws", "offset error (ms)", "fitted drift error (ppm)",
                                    "drift standard error (ppm)", "rms error / standard error", "drift applied",
                                    "worst time error over the recording (ms)", "lowest confidence", "applied"],

@@ -38,8 +38,8 @@ import numpy as np
 from ..io.model import ClockConfig
 from ..rotations import quat_conj, quat_rotate
 
-__all__ = ["SyncParams", "ClockEstimate", "ClockWarning", "imu_hinge_rates", "device_hinge_rates", "estimate_clock",
-           "synchronise", "warn_if_low", "with_reference_clock"]
+__all__ = ["SyncParams", "ClockEstimate", "ClockWarning", "imu_hinge_rates", "imu_hinge_angles", "device_hinge_rates",
+           "device_hinge_angles", "device_hinge_rate_samples", "estimate_clock", "synchronise", "warn_if_low", "with_reference_clock"]
 
 DEVICES = ("camera", "reference")
 
@@ -85,6 +85,20 @@ class SyncParams:
         Weight each window's lag in the line fit by its expected inverse variance,
         ``n r / (1 - r^2) x`` the peak's curvature (``n`` samples, ``r`` peak correlation):
         a window of standing or of blurred motion counts less. Default True.
+    window_signal : str
+        What the per-window lags correlate: ``"rate"`` (the segments' rates about the hinge
+        axis), ``"angle"`` (the segments' angles about it: the device's from the
+        joint directions, no differentiation; the IMUs' integrated from the rates, each window's
+        linear trend removed on both sides, which takes out the integrated gyro bias) or
+        ``"both"``; or ``"matched"``: the device's rates against the IMUs' integrated angle
+        sampled at the device's own neighbouring sample times (minus the lag) and differenced
+        and smoothed exactly as the device's rates are, so that both sides pass through the
+        same operator (a different one on each side moves each window's peak by a fraction
+        of a millisecond, differently in each window). Default ``"matched"``: on simulated lab
+        sessions it halves the drift's standard error against ``"rate"`` (bench/sync_mount.py);
+        ``"angle"`` and ``"both"`` were worse. The whole-recording search always uses the rates.
+    device_full : list of (time_s, rate, t_before_s, t_after_s), optional
+        :func:`device_hinge_rate_samples`, for ``params.window_signal = "matched"``.
     """
 
     max_offset_s: float = 1.0
@@ -100,8 +114,12 @@ class SyncParams:
     smooth_samples: float = 0.8
     min_drift_significance: float = 2.0
     weight_windows: bool = True
+    window_signal: str = "matched"
 
     def __post_init__(self):
+        if self.window_signal not in ("rate", "angle", "both", "matched"):
+            raise ValueError(f"SyncParams.window_signal must be rate, angle, both or matched, got "
+                             f"{self.window_signal!r}")
         for name in ("max_offset_s", "coarse_step_s", "window_s", "window_step_s", "window_search_s", "lag_step_s",
                      "min_drift_span_s"):
             if not getattr(self, name) > 0:
@@ -219,6 +237,25 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
     signals : list of (time_s (M,), rate_rad_s (M,)) for thigh and shank, or None when the
         knee never flexes enough to show the axis.
     """
+    full = device_hinge_rate_samples(time_s, p_joints_m, min_flexion_deg)
+    return None if full is None else [(t, r) for t, r, _, _ in full]
+
+
+def device_hinge_rate_samples(time_s, p_joints_m, min_flexion_deg: float = 15.0):
+    """:func:`device_hinge_rates` with the times of the two samples each rate is differenced from.
+
+    Parameters
+    ----------
+    time_s : (F,) device clock, s.
+    p_joints_m : (F, 3, 3) hip, knee, ankle in any fixed frame of the device, m (NaN = missing).
+    min_flexion_deg : float
+
+    Returns
+    -------
+    signals : list of (time_s (M,), rate_rad_s (M,), t_before_s (M,), t_after_s (M,)) for thigh
+        and shank: each rate is a central difference between the samples at ``t_before_s`` and
+        ``t_after_s``; None when the knee never flexes enough to show the axis.
+    """
     t = np.asarray(time_s, float)
     p = np.asarray(p_joints_m, float)
     x = {"thigh": p[:, 0] - p[:, 1], "shank": p[:, 1] - p[:, 2]}
@@ -239,7 +276,7 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
     for seg in ("thigh", "shank"):
         u = x[seg]
         if t.size < 3:
-            out.append((np.zeros(0), np.zeros(0)))
+            out.append((np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)))
             continue
         zs = z_t - np.sum(z_t * u, axis=1, keepdims=True) * u      # the segment z: perpendicular to its x
         zs = zs / np.linalg.norm(zs, axis=1, keepdims=True)
@@ -247,7 +284,57 @@ def device_hinge_rates(time_s, p_joints_m, min_flexion_deg: float = 15.0):
         du = (u[2:] - u[:-2]) / dt[:, None]
         r = np.sum(np.cross(u[1:-1], du) * zs[1:-1], axis=1)
         ok = np.isfinite(r) & (dt < 2.5 * dt_typ)
-        out.append((t[1:-1][ok], r[ok]))
+        out.append((t[1:-1][ok], r[ok], t[:-2][ok], t[2:][ok]))
+    return out
+
+
+def imu_hinge_angles(imu_signals) -> list:
+    """The rates of :func:`imu_hinge_rates` integrated (trapezoid from 0), rad: ``[(time_s, angle), ...]``."""
+    out = []
+    for t, r in imu_signals:
+        a = np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * np.diff(t))]) if t.size else r.copy()
+        out.append((t, a))
+    return out
+
+
+def device_hinge_angles(time_s, p_joints_m, min_flexion_deg: float = 15.0):
+    """Segment angles about the hinge axis from joint centres in a device's own frame (no differentiation).
+
+    Each segment's unit long axis ``u`` (as in :func:`device_hinge_rates`) is measured about
+    the hinge axis ``z(t)`` from the segment's median direction made perpendicular to
+    ``z(t)``: ``atan2((ref x u) . z, ref . u)``, unwrapped. Its rate is the rate of
+    :func:`device_hinge_rates`.
+
+    Returns
+    -------
+    list of (time_s (M,), angle_rad (M,)) for thigh and shank, or None (as device_hinge_rates).
+    """
+    t = np.asarray(time_s, float)
+    p = np.asarray(p_joints_m, float)
+    x = {"thigh": p[:, 0] - p[:, 1], "shank": p[:, 1] - p[:, 2]}
+    for k in x:
+        n = np.linalg.norm(x[k], axis=1, keepdims=True)
+        x[k] = x[k] / np.where(n > 0, n, np.nan)
+    c = np.cross(x["thigh"], x["shank"])
+    s = np.linalg.norm(c, axis=1)
+    use = np.isfinite(s) & (s > np.sin(np.radians(min_flexion_deg)))
+    if use.sum() < 10:
+        return None
+    z = c[use] / s[use, None]
+    z_t = np.column_stack([np.interp(t, t[use], z[:, k]) for k in range(3)])
+    z_t /= np.linalg.norm(z_t, axis=1, keepdims=True)
+    out = []
+    for seg in ("thigh", "shank"):
+        u = x[seg]
+        ok = np.isfinite(u).all(axis=1)
+        if ok.sum() < 3:
+            out.append((np.zeros(0), np.zeros(0)))
+            continue
+        ref0 = np.median(u[ok], axis=0)
+        ref = ref0 - np.sum(z_t * ref0, axis=1, keepdims=True) * z_t
+        ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+        ang = np.arctan2(np.sum(np.cross(ref, u) * z_t, axis=1), np.sum(ref * u, axis=1))
+        out.append((t[ok], np.unwrap(ang[ok])))
     return out
 
 
@@ -307,6 +394,89 @@ def _corr_at(lags, dev, imu, t_lo=-np.inf, t_hi=np.inf):
     return out, n
 
 
+def _corr_detrended(lags, dev, imu, t_lo, t_hi):
+    """As :func:`_corr_at`, each part (segment, signal) with its own straight line in time removed on both
+    sides (angles: their offsets differ, and the integrated gyro bias is a slope)."""
+    parts = []
+    for (td, rd), (ti, ri) in zip(dev, imu):
+        m = (td >= t_lo) & (td < t_hi)
+        if m.sum() >= 5:
+            parts.append((td[m], rd[m], ti, ri))
+    n = sum(p[0].size for p in parts)
+    if n < 20:
+        return np.full(len(lags), np.nan), n
+
+    def detrend(tt, v):
+        X = np.column_stack([np.ones_like(tt), tt - tt.mean()])
+        return v - X @ np.linalg.lstsq(X, v, rcond=None)[0]
+
+    a = np.concatenate([detrend(td, rd) for td, rd, _, _ in parts])
+    out = np.empty(len(lags))
+    for i, L in enumerate(lags):
+        bs, as_ = [], []
+        for (td, rd, ti, ri), ap in zip(parts, np.split(a, np.cumsum([q[0].size for q in parts])[:-1])):
+            b = np.interp(td - L, ti, ri, left=np.nan, right=np.nan)
+            ok = np.isfinite(b)
+            if ok.sum() < 5:
+                continue
+            bs.append(detrend(td[ok], b[ok]))
+            as_.append(detrend(td[ok], rd[ok]) if not ok.all() else ap)
+        if not bs or sum(b.size for b in bs) < 0.8 * n:
+            out[i] = np.nan
+            continue
+        aa, bb = np.concatenate(as_), np.concatenate(bs)
+        den = np.linalg.norm(aa) * np.linalg.norm(bb)
+        out[i] = aa @ bb / den if den > 0 else np.nan
+    return out, n
+
+
+def _corr_matched(lags, dev_full, imu_angles, sigma_samples: float, t_lo, t_hi):
+    """Correlation of the device's rates in ``[t_lo, t_hi)`` with the IMUs' angles put through the device's
+    operator (``SyncParams.window_signal = "matched"``) at each lag; and the sample count.
+
+    ``dev_full``: (t, rate, t_before, t_after) per segment, the device's rates smoothed by a
+    Gaussian of ``sigma_samples`` samples; ``imu_angles``: (t, angle) per segment.
+    """
+    from scipy.ndimage import gaussian_filter1d
+    m = int(np.ceil(4 * sigma_samples)) + 1
+    parts = []
+    for (td, rd, tb, ta), (ti, ai) in zip(dev_full, imu_angles):
+        idx = np.flatnonzero((td >= t_lo) & (td < t_hi))
+        if idx.size < 5:
+            continue
+        ext = np.arange(max(idx[0] - m, 0), min(idx[-1] + m + 1, td.size))
+        inner = np.isin(ext, idx)
+        a = rd[idx]
+        sd = np.std(a)
+        if not sd > 0:
+            continue
+        parts.append(((a - a.mean()) / sd, tb[ext], ta[ext], inner, ti, ai, sd))
+    n = sum(p[0].size for p in parts)
+    if n < 20:
+        return np.full(len(lags), np.nan), n
+    a = np.concatenate([p[0] for p in parts])
+    out = np.empty(len(lags))
+    for i, L in enumerate(lags):
+        bs = []
+        for _, tb, ta, inner, ti, ai, sd in parts:
+            ab = np.interp(tb - L, ti, ai, left=np.nan, right=np.nan)
+            aa = np.interp(ta - L, ti, ai, left=np.nan, right=np.nan)
+            b = (aa - ab) / (ta - tb)
+            if sigma_samples > 0 and np.all(np.isfinite(b)):
+                b = gaussian_filter1d(b, sigma_samples, mode="nearest")
+            b = b[inner]
+            bs.append((b - np.nanmean(b)) / sd if np.any(np.isfinite(b)) else b)
+        b = np.concatenate(bs)
+        ok = np.isfinite(b)
+        if ok.sum() < 0.8 * n:
+            out[i] = np.nan
+            continue
+        aa, bb = a[ok], b[ok]
+        den = np.linalg.norm(aa) * np.linalg.norm(bb)
+        out[i] = aa @ bb / den if den > 0 else np.nan
+    return out, n
+
+
 def _parabolic(lags, r):
     """Sub-step peak of ``r(lags)`` by a parabola through the maximum and its neighbours.
 
@@ -360,8 +530,8 @@ def _robust_line(x, y, fit_slope: bool, weights=None):
     return float(beta[0]), 0.0, float(np.sqrt(cov[0, 0])), 0.0, inl
 
 
-def estimate_clock(imu_signals, device_signals, device: str = "camera", params: SyncParams | None = None) \
-        -> ClockEstimate:
+def estimate_clock(imu_signals, device_signals, device: str = "camera", params: SyncParams | None = None,
+                   device_angles=None, device_full=None) -> ClockEstimate:
     """Offset and drift of a device clock from the hinge-axis rates (module docstring).
 
     Parameters
@@ -370,6 +540,10 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
     device_signals : the same from the device (:func:`device_hinge_rates`), device clock.
     device : ``"camera"`` or ``"reference"`` (for the message).
     params : SyncParams
+    device_angles : list of (time_s, angle_rad), optional
+        :func:`device_hinge_angles`, for ``params.window_signal`` ``"angle"`` or ``"both"``
+        (the IMUs' angles are integrated from ``imu_signals``); without them the windows use
+        the rates.
 
     Returns
     -------
@@ -399,9 +573,27 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         centres = np.arange(t_lo + 0.5 * p.window_s, t_hi - 0.5 * p.window_s + 1e-9, p.window_step_s)
         half = 0.5 * p.window_s
     wl = np.arange(L0 - p.window_search_s, L0 + p.window_search_s + 0.5 * p.lag_step_s, p.lag_step_s)
+    use_angles = p.window_signal in ("angle", "both") and device_angles is not None
+    matched = p.window_signal == "matched" and device_full is not None
+    if matched:
+        dts = [np.median(np.diff(d[0])) for d in device_full if d[0].size > 1]
+        dev_dt = float(np.median(dts)) if dts else 0.0
+        sig_n = p.smooth_samples if dev_dt > 0 else 0.0
+        from scipy.ndimage import gaussian_filter1d
+        dfull = [(td, gaussian_filter1d(rd, sig_n, mode="nearest") if sig_n > 0 and rd.size > 3 else rd, tb, ta)
+                 for td, rd, tb, ta in device_full]
+        imu_ang = imu_hinge_angles(imu_signals)
+    if use_angles:
+        dev_a, imu_a = _prepare(device_angles, imu_hinge_angles(imu_signals), p.smooth_samples)
+        wdev, wimu = (dev_a, imu_a) if p.window_signal == "angle" else (dev + dev_a, imu + imu_a)
     wt, wlag, wr, wv = [], [], [], []
     for c in centres:
-        rw, nw = _corr_at(wl, dev, imu, c - half, c + half)
+        if matched:
+            rw, nw = _corr_matched(wl, dfull, imu_ang, sig_n, c - half, c + half)
+        elif use_angles:
+            rw, nw = _corr_detrended(wl, wdev, wimu, c - half, c + half)
+        else:
+            rw, nw = _corr_at(wl, dev, imu, c - half, c + half)
         if nw < 20 or not np.any(np.isfinite(rw)):
             continue
         rw = np.where(np.isfinite(rw), rw, -np.inf)
@@ -490,7 +682,11 @@ def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | N
         return ClockEstimate(device, "none", message=f"{device} clock: the knee never flexes {p.min_flexion_deg:g} "
                                                      f"deg in the {device} data: cannot estimate the clock; times "
                                                      f"left unchanged")
-    return estimate_clock(imu_hinge_rates(session), dev, device, p)
+    ang = device_hinge_angles(time_s, p_joints_m, p.min_flexion_deg) if p.window_signal in ("angle", "both") \
+        else None
+    full = device_hinge_rate_samples(time_s, p_joints_m, p.min_flexion_deg) if p.window_signal == "matched" \
+        else None
+    return estimate_clock(imu_hinge_rates(session), dev, device, p, ang, full)
 
 
 class ClockWarning(UserWarning):
