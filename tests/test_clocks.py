@@ -173,3 +173,41 @@ def test_drift_standard_error_is_honest_and_gates_the_drift():
     from legtrack.clocks import SyncParams
     e0 = estimate_clock(imu, dev, params=SyncParams(min_drift_significance=0.0))
     assert e0.drift_applied and e0.drift_ppm == e0.drift_fit_ppm
+
+
+def _synthetic_angles(duration_s, offset_s, drift_ppm, noise_rad, seed):
+    """A smooth random segment angle: its exact rate seen by a 100 Hz IMU (session clock); the angle seen by a
+    noisy 30 fps device whose clock is ``t_dev = offset + (1 + e) t``, differenced over the neighbouring frames as
+    the device's rates are (:func:`legtrack.clocks.sync.device_hinge_rate_samples`)."""
+    from scipy.ndimage import gaussian_filter1d
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 0.001)
+    angle = gaussian_filter1d(rng.normal(size=t.size), 120.0) * 60.0
+    rate = np.gradient(angle, t)
+    imu = [(t[::10], k * rate[::10]) for k in (1.0, -1.7)]
+    t_dev = np.arange(0.05, duration_s - 0.05, 1 / 30) * (1 + 1e-6 * drift_ppm) + offset_s
+    t_true = (t_dev - offset_s) / (1 + 1e-6 * drift_ppm)
+    full = []
+    for k in (1.0, -1.7):
+        a = np.interp(t_true, t, k * angle) + noise_rad * rng.normal(size=t_dev.size)
+        full.append((t_dev[1:-1], (a[2:] - a[:-2]) / (t_dev[2:] - t_dev[:-2]), t_dev[:-2], t_dev[2:]))
+    return imu, full
+
+
+def test_matched_operator_sharpens_the_drift():
+    """The device's rates are central differences of its angles: against the IMUs' angle put through the same
+    differences and smoothing ("matched") the drift's standard error is at most 0.8 of the one against the
+    IMUs' rates ("rate") in every draw, and the errors still scatter like the standard errors."""
+    from legtrack.clocks import SyncParams
+    from legtrack.clocks.sync import estimate_clock
+    z, ratio = [], []
+    for seed in range(6):
+        imu, full = _synthetic_angles(40.0, 0.21, -150.0, 0.003, seed)
+        dev = [(t, r) for t, r, _, _ in full]
+        er = estimate_clock(imu, dev, params=SyncParams(window_signal="rate"))
+        em = estimate_clock(imu, dev, params=SyncParams(window_signal="matched"), device_full=full)
+        assert em.applied and em.drift_applied and abs(em.offset_s - 0.21) < 0.0005, em.message
+        z.append((em.drift_fit_ppm + 150.0) / em.drift_sd_ppm)
+        ratio.append(em.drift_sd_ppm / er.drift_sd_ppm)
+    assert max(ratio) < 0.8, ratio
+    assert 0.2 < np.sqrt(np.mean(np.square(z))) < 2.0, z
