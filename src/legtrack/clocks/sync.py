@@ -18,7 +18,12 @@ Device sample ``k`` at device time ``t_k`` shows the motion at session time ``t_
 the lag ``L`` is found by correlating the device samples with the gyroscope signal
 interpolated at ``t_k - L``: first over the whole recording and ``+-max_offset_s`` (the
 standing start and the ramp make the peak unique; the stride's period would not), then in
-overlapping windows near that lag, each peak refined by parabolic interpolation. With
+overlapping windows near that lag, each peak refined by parabolic interpolation. In the
+windows the device's rates (central differences of its directions over the neighbouring
+samples, then smoothed) are compared with the IMUs' hinge angle (the integrated rate)
+sampled at those same neighbouring device times minus the lag and put through the same
+difference and smoothing, so that both sides pass through one operator
+(``SyncParams.window_signal = "matched"``). With
 the spec's clock model ``t_session = (t_device - time_offset_s) / (1 + 1e-6 drift_ppm)``
 the lag is linear in device time, ``L = (time_offset_s + e t_device) / (1 + e)``,
 ``e = 1e-6 drift_ppm``; a robust (Huber, then 3-sigma trimmed) straight-line fit of the
@@ -39,7 +44,7 @@ from ..io.model import ClockConfig
 from ..rotations import quat_conj, quat_rotate
 
 __all__ = ["SyncParams", "ClockEstimate", "ClockWarning", "imu_hinge_rates", "imu_hinge_angles", "device_hinge_rates",
-           "device_hinge_angles", "device_hinge_rate_samples", "estimate_clock", "synchronise", "warn_if_low", "with_reference_clock"]
+           "device_hinge_rate_samples", "estimate_clock", "synchronise", "warn_if_low", "with_reference_clock"]
 
 DEVICES = ("camera", "reference")
 
@@ -86,19 +91,16 @@ class SyncParams:
         ``n r / (1 - r^2) x`` the peak's curvature (``n`` samples, ``r`` peak correlation):
         a window of standing or of blurred motion counts less. Default True.
     window_signal : str
-        What the per-window lags correlate: ``"rate"`` (the segments' rates about the hinge
-        axis), ``"angle"`` (the segments' angles about it: the device's from the
-        joint directions, no differentiation; the IMUs' integrated from the rates, each window's
-        linear trend removed on both sides, which takes out the integrated gyro bias) or
-        ``"both"``; or ``"matched"``: the device's rates against the IMUs' integrated angle
-        sampled at the device's own neighbouring sample times (minus the lag) and differenced
-        and smoothed exactly as the device's rates are, so that both sides pass through the
-        same operator (a different one on each side moves each window's peak by a fraction
-        of a millisecond, differently in each window). Default ``"matched"``: on simulated lab
-        sessions it halves the drift's standard error against ``"rate"`` (bench/sync_mount.py);
-        ``"angle"`` and ``"both"`` were worse. The whole-recording search always uses the rates.
-    device_full : list of (time_s, rate, t_before_s, t_after_s), optional
-        :func:`device_hinge_rate_samples`, for ``params.window_signal = "matched"``.
+        What the per-window lags correlate the device's rates with: ``"rate"``, the IMUs'
+        rates (both sides smoothed alike), or ``"matched"`` (default), the IMUs' integrated
+        angle sampled at the device's own neighbouring sample times (minus the lag),
+        differenced and smoothed exactly as the device's rates are. A central difference over
+        two frames on one side and none on the other moves each window's peak by a fraction of
+        a millisecond, differently in each window; with the same operator on both sides the
+        drift's standard error halves on simulated lab sessions (bench/sync_mount.py). The
+        whole-recording search always uses the rates. (The segments' angles themselves,
+        correlated with the IMUs' integrated angles after a per-window detrend, were tried
+        and gave a larger standard error than the rates.)
     """
 
     max_offset_s: float = 1.0
@@ -117,9 +119,8 @@ class SyncParams:
     window_signal: str = "matched"
 
     def __post_init__(self):
-        if self.window_signal not in ("rate", "angle", "both", "matched"):
-            raise ValueError(f"SyncParams.window_signal must be rate, angle, both or matched, got "
-                             f"{self.window_signal!r}")
+        if self.window_signal not in ("rate", "matched"):
+            raise ValueError(f"SyncParams.window_signal must be rate or matched, got {self.window_signal!r}")
         for name in ("max_offset_s", "coarse_step_s", "window_s", "window_step_s", "window_search_s", "lag_step_s",
                      "min_drift_span_s"):
             if not getattr(self, name) > 0:
@@ -297,47 +298,6 @@ def imu_hinge_angles(imu_signals) -> list:
     return out
 
 
-def device_hinge_angles(time_s, p_joints_m, min_flexion_deg: float = 15.0):
-    """Segment angles about the hinge axis from joint centres in a device's own frame (no differentiation).
-
-    Each segment's unit long axis ``u`` (as in :func:`device_hinge_rates`) is measured about
-    the hinge axis ``z(t)`` from the segment's median direction made perpendicular to
-    ``z(t)``: ``atan2((ref x u) . z, ref . u)``, unwrapped. Its rate is the rate of
-    :func:`device_hinge_rates`.
-
-    Returns
-    -------
-    list of (time_s (M,), angle_rad (M,)) for thigh and shank, or None (as device_hinge_rates).
-    """
-    t = np.asarray(time_s, float)
-    p = np.asarray(p_joints_m, float)
-    x = {"thigh": p[:, 0] - p[:, 1], "shank": p[:, 1] - p[:, 2]}
-    for k in x:
-        n = np.linalg.norm(x[k], axis=1, keepdims=True)
-        x[k] = x[k] / np.where(n > 0, n, np.nan)
-    c = np.cross(x["thigh"], x["shank"])
-    s = np.linalg.norm(c, axis=1)
-    use = np.isfinite(s) & (s > np.sin(np.radians(min_flexion_deg)))
-    if use.sum() < 10:
-        return None
-    z = c[use] / s[use, None]
-    z_t = np.column_stack([np.interp(t, t[use], z[:, k]) for k in range(3)])
-    z_t /= np.linalg.norm(z_t, axis=1, keepdims=True)
-    out = []
-    for seg in ("thigh", "shank"):
-        u = x[seg]
-        ok = np.isfinite(u).all(axis=1)
-        if ok.sum() < 3:
-            out.append((np.zeros(0), np.zeros(0)))
-            continue
-        ref0 = np.median(u[ok], axis=0)
-        ref = ref0 - np.sum(z_t * ref0, axis=1, keepdims=True) * z_t
-        ref /= np.linalg.norm(ref, axis=1, keepdims=True)
-        ang = np.arctan2(np.sum(np.cross(ref, u) * z_t, axis=1), np.sum(ref * u, axis=1))
-        out.append((t[ok], np.unwrap(ang[ok])))
-    return out
-
-
 # ---------------------------------------------------------------------------------------------
 # The estimate
 # ---------------------------------------------------------------------------------------------
@@ -391,42 +351,6 @@ def _corr_at(lags, dev, imu, t_lo=-np.inf, t_hi=np.inf):
         aa, bb = a[ok] - a[ok].mean(), b[ok] - b[ok].mean()
         den = np.linalg.norm(aa) * np.linalg.norm(bb)
         out[i] = aa @ bb / den if den > 0 and na > 0 else np.nan
-    return out, n
-
-
-def _corr_detrended(lags, dev, imu, t_lo, t_hi):
-    """As :func:`_corr_at`, each part (segment, signal) with its own straight line in time removed on both
-    sides (angles: their offsets differ, and the integrated gyro bias is a slope)."""
-    parts = []
-    for (td, rd), (ti, ri) in zip(dev, imu):
-        m = (td >= t_lo) & (td < t_hi)
-        if m.sum() >= 5:
-            parts.append((td[m], rd[m], ti, ri))
-    n = sum(p[0].size for p in parts)
-    if n < 20:
-        return np.full(len(lags), np.nan), n
-
-    def detrend(tt, v):
-        X = np.column_stack([np.ones_like(tt), tt - tt.mean()])
-        return v - X @ np.linalg.lstsq(X, v, rcond=None)[0]
-
-    a = np.concatenate([detrend(td, rd) for td, rd, _, _ in parts])
-    out = np.empty(len(lags))
-    for i, L in enumerate(lags):
-        bs, as_ = [], []
-        for (td, rd, ti, ri), ap in zip(parts, np.split(a, np.cumsum([q[0].size for q in parts])[:-1])):
-            b = np.interp(td - L, ti, ri, left=np.nan, right=np.nan)
-            ok = np.isfinite(b)
-            if ok.sum() < 5:
-                continue
-            bs.append(detrend(td[ok], b[ok]))
-            as_.append(detrend(td[ok], rd[ok]) if not ok.all() else ap)
-        if not bs or sum(b.size for b in bs) < 0.8 * n:
-            out[i] = np.nan
-            continue
-        aa, bb = np.concatenate(as_), np.concatenate(bs)
-        den = np.linalg.norm(aa) * np.linalg.norm(bb)
-        out[i] = aa @ bb / den if den > 0 else np.nan
     return out, n
 
 
@@ -531,7 +455,7 @@ def _robust_line(x, y, fit_slope: bool, weights=None):
 
 
 def estimate_clock(imu_signals, device_signals, device: str = "camera", params: SyncParams | None = None,
-                   device_angles=None, device_full=None) -> ClockEstimate:
+                   device_full=None) -> ClockEstimate:
     """Offset and drift of a device clock from the hinge-axis rates (module docstring).
 
     Parameters
@@ -540,10 +464,9 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
     device_signals : the same from the device (:func:`device_hinge_rates`), device clock.
     device : ``"camera"`` or ``"reference"`` (for the message).
     params : SyncParams
-    device_angles : list of (time_s, angle_rad), optional
-        :func:`device_hinge_angles`, for ``params.window_signal`` ``"angle"`` or ``"both"``
-        (the IMUs' angles are integrated from ``imu_signals``); without them the windows use
-        the rates.
+    device_full : list of (time_s, rate, t_before_s, t_after_s), optional
+        :func:`device_hinge_rate_samples`, for ``params.window_signal = "matched"`` (without
+        it the windows use the rates).
 
     Returns
     -------
@@ -573,7 +496,6 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         centres = np.arange(t_lo + 0.5 * p.window_s, t_hi - 0.5 * p.window_s + 1e-9, p.window_step_s)
         half = 0.5 * p.window_s
     wl = np.arange(L0 - p.window_search_s, L0 + p.window_search_s + 0.5 * p.lag_step_s, p.lag_step_s)
-    use_angles = p.window_signal in ("angle", "both") and device_angles is not None
     matched = p.window_signal == "matched" and device_full is not None
     if matched:
         dts = [np.median(np.diff(d[0])) for d in device_full if d[0].size > 1]
@@ -583,15 +505,10 @@ def estimate_clock(imu_signals, device_signals, device: str = "camera", params: 
         dfull = [(td, gaussian_filter1d(rd, sig_n, mode="nearest") if sig_n > 0 and rd.size > 3 else rd, tb, ta)
                  for td, rd, tb, ta in device_full]
         imu_ang = imu_hinge_angles(imu_signals)
-    if use_angles:
-        dev_a, imu_a = _prepare(device_angles, imu_hinge_angles(imu_signals), p.smooth_samples)
-        wdev, wimu = (dev_a, imu_a) if p.window_signal == "angle" else (dev + dev_a, imu + imu_a)
     wt, wlag, wr, wv = [], [], [], []
     for c in centres:
         if matched:
             rw, nw = _corr_matched(wl, dfull, imu_ang, sig_n, c - half, c + half)
-        elif use_angles:
-            rw, nw = _corr_detrended(wl, wdev, wimu, c - half, c + half)
         else:
             rw, nw = _corr_at(wl, dev, imu, c - half, c + half)
         if nw < 20 or not np.any(np.isfinite(rw)):
@@ -682,11 +599,9 @@ def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | N
         return ClockEstimate(device, "none", message=f"{device} clock: the knee never flexes {p.min_flexion_deg:g} "
                                                      f"deg in the {device} data: cannot estimate the clock; times "
                                                      f"left unchanged")
-    ang = device_hinge_angles(time_s, p_joints_m, p.min_flexion_deg) if p.window_signal in ("angle", "both") \
-        else None
     full = device_hinge_rate_samples(time_s, p_joints_m, p.min_flexion_deg) if p.window_signal == "matched" \
         else None
-    return estimate_clock(imu_hinge_rates(session), dev, device, p, ang, full)
+    return estimate_clock(imu_hinge_rates(session), dev, device, p, full)
 
 
 class ClockWarning(UserWarning):
