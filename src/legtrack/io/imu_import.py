@@ -20,7 +20,8 @@ import numpy as np
 from ..errors import InputError
 from .csvio import _read_text
 from .model import ImuRecording
-from .xsens import PACKET_COUNTER_WRAP, SAMPLE_TIME_FINE_HZ, SAMPLE_TIME_FINE_WRAP
+from .gyro_units import UNITS as GYR_UNITS, check_gyro_unit
+from .xsens import PACKET_COUNTER_WRAP, SAMPLE_TIME_FINE_HZ, SAMPLE_TIME_FINE_WRAP, onboard_frame_errors_deg
 
 #: Default local field for ``--field-ut`` (uT): |[20, 0, 44]|, a central-European field (the
 #: simulator's). Look yours up with a World Magnetic Model calculator (NOAA:
@@ -31,7 +32,6 @@ DEFAULT_FIELD_UT = float(np.hypot(20.0, 44.0))
 DEFAULT_DIP_DEG = float(np.degrees(np.arctan2(44.0, 20.0)))
 STANDARD_GRAVITY_M_S2 = 9.80665
 
-GYR_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
 ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "g": STANDARD_GRAVITY_M_S2}
 MAG_UNITS = {"uT": 1.0, "nT": 1e-3, "mT": 1e3, "gauss": 100.0, "mG": 0.1, "normalised": None, "normalized": None}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
@@ -126,8 +126,6 @@ def _onboard_frame(x):
     """``(export read in its coordinate system, summary dict)``: the header's, else the one the sensor's own
     gravity and field fit (:func:`legtrack.io.xsens.onboard_frame_errors_deg`), else ENU."""
     from dataclasses import replace
-
-    from .xsens import onboard_frame_errors_deg
     if x.q_frame_sensor is None:
         return x, None
     if x.coordinate_system_stated:
@@ -152,7 +150,6 @@ def _onboard_frame(x):
 
 def _xsens_gyro_unit(x, t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, choice: str, params) -> tuple:
     """``(gyr rad/s, summary dict)`` for one export: the unit stated, given, or detected (module docstring)."""
-    from .gyro_units import UNITS, check_gyro_unit
     f = str(x.path)
     raw = np.degrees(gyr) if x.gyr_unit == "deg/s" else gyr           # the values as written
     q = x.q_frame_sensor
@@ -178,7 +175,7 @@ def _xsens_gyro_unit(x, t: np.ndarray, gyr: np.ndarray, acc: np.ndarray, choice:
     else:
         unit, how = "rad/s", "MT Manager's unit; not checked: too little rotation in the recording"
     info.update(unit=unit, how=how)
-    return raw * UNITS[unit], info
+    return raw * GYR_UNITS[unit], info
 
 
 def imus_from_xsens(exports: dict, field_uT: float = DEFAULT_FIELD_UT, rate_hz: float | None = None,
@@ -604,7 +601,6 @@ def imus_from_csv(files: dict, mapping_path, field_uT: float = DEFAULT_FIELD_UT,
     raw = {seg: read_mapped_csv(p, mapping_path, seg, field_uT) for seg, p in files.items()}
     t0 = min(r[0][0] for r in raw.values())
     out = {}
-    from .gyro_units import check_gyro_unit
     layout = tomllib.loads(_read_text(Path(mapping_path)))     # valid: read_mapped_csv has read it
     for seg, (t, gyr, acc, mag, dropped) in raw.items():
         tt = t - t0

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError, UsageError
 from . import toml_write
-from .csvio import _read_text, atomic_write_text
+from .csvio import _read_text, atomic_write_text, check_time_column, read_numeric_csv, write_numeric_csv
 from .model import FORMAT, JOINTS, SEGMENTS
 from .optical import format_label_map
 from .reference import write_reference
@@ -37,7 +37,6 @@ ONBOARD_COLUMNS = ("time_s", "qw", "qx", "qy", "qz")
 
 def write_onboard_csv(path, time_s, q_world_sensor) -> None:
     """Write an on-board orientation file (:data:`ONBOARD_FILES`), atomically."""
-    from .csvio import write_numeric_csv
     write_numeric_csv(path, ONBOARD_COLUMNS, np.column_stack([np.asarray(time_s, float),
                                                               np.asarray(q_world_sensor, float)]), empty_nan=True)
 
@@ -51,7 +50,6 @@ def read_onboard(session_dir, segment: str):
         A file that is not ``time_s,qw,qx,qy,qz`` numbers (line and column named), or a
         quaternion far from unit norm.
     """
-    from .csvio import check_time_column, read_numeric_csv
     path = Path(session_dir) / ONBOARD_FILES[segment]
     if not path.is_file():
         return None
