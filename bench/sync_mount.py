@@ -16,9 +16,10 @@ measurements are the simulator's camera model at the frames (``synthesize_camera
 no rendering, no detection). Offset and drift errors of both estimates, and the fusion's
 knee/ankle 3D RMSE with the estimated clock over the same with the true one (and without
 any correction, for scale). The per-window lags are estimated twice on the same draws: with
-the default ``SyncParams.window_signal = "matched"`` (the IMUs' angle put through the
-device's own differencing and smoothing) and with ``"rate"`` (both sides' rates smoothed
-alike: the estimator before ``"matched"``), for the before/after comparison.
+the defaults (``SyncParams.window_signal = "matched"``: the IMUs' angle put through the
+device's own differencing and smoothing; ``axis_smooth_s = 0.5``: the device's hinge axis
+low-passed) and with ``window_signal = "rate"``, ``axis_smooth_s = 0`` (the estimator
+before them), for the before/after comparison.
 """
 from __future__ import annotations
 
@@ -126,7 +127,7 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         ec = synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m)
         row["time_camera_s"] = time.perf_counter() - t0
         er = synchronise(s, "reference", s.reference.time_s, s.reference.points_m)
-        before = SyncParams(window_signal="rate")
+        before = SyncParams(window_signal="rate", axis_smooth_s=0.0)
         for name, e, off, dr in (("camera", synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m, before), co, cd),
                                  ("reference", synchronise(s, "reference", s.reference.time_s, s.reference.points_m,
                                                            before), ro, rd)):
@@ -254,7 +255,8 @@ def run(quick: bool, workdir: Path) -> dict:
                                                                                       f"{realism} {dev} drift")
             for dev in ("camera", "reference"):
                 if f"{dev}_rate_drift_err_ppm" in rs[0]:
-                    md.append(f"- {realism} {dev}, before (window_signal \"rate\", same draws): offset error "
+                    md.append(f"- {realism} {dev}, before (window_signal \"rate\", axis_smooth_s 0, same draws): "
+                              f"offset error "
                               f"{_stats([r[f'{dev}_rate_offset_err_ms'] for r in rs])} ms, drift error "
                               f"{_stats([r[f'{dev}_rate_drift_err_ppm'] for r in rs])} ppm, drift standard error "
                               f"median {np.median([r[f'{dev}_rate_drift_sd_ppm'] for r in rs]):.1f} ppm")
