@@ -17,7 +17,7 @@ no rendering, no detection). Offset and drift errors of both estimates, and the 
 knee/ankle 3D RMSE with the estimated clock over the same with the true one (and without
 any correction, for scale). The per-window lags are estimated twice on the same draws: with
 the defaults (``SyncParams.window_signal = "matched"``: the IMUs' angle put through the
-device's own differencing and smoothing; ``axis_smooth_s = 0.5``: the device's hinge axis
+device's own differencing and smoothing; ``axis_smooth_s = 0.5``: the camera's hinge axis
 low-passed) and with ``window_signal = "rate"``, ``axis_smooth_s = 0`` (the estimator
 before them), for the before/after comparison.
 """
@@ -127,7 +127,7 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         ec = synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m)
         row["time_camera_s"] = time.perf_counter() - t0
         er = synchronise(s, "reference", s.reference.time_s, s.reference.points_m)
-        before = SyncParams(window_signal="rate", axis_smooth_s=0.0)
+        before = SyncParams(window_signal="rate", axis_smooth_s=0.0, reference_axis_smooth_s=0.0)
         for name, e, off, dr in (("camera", synchronise(s, "camera", cj.time_s, cj.p_camera_joints_m, before), co, cd),
                                  ("reference", synchronise(s, "reference", s.reference.time_s, s.reference.points_m,
                                                            before), ro, rd)):

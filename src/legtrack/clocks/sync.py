@@ -102,12 +102,17 @@ class SyncParams:
         correlated with the IMUs' integrated angles after a per-window detrend, were tried
         and gave a larger standard error than the rates.)
     axis_smooth_s : float
-        The hinge axis in the device's frame (from the two segments' directions, per frame)
-        is low-passed by a zero-phase Gaussian of this standard deviation, s, before the
-        rates are taken about it: it turns slowly (with the hip's ab/adduction and rotation)
-        while its per-frame estimate carries the depth noise of both segments. Default 0.5 s
-        (0 = off; on simulated sessions the drift's standard error went from 8.4 to 5.2 ppm
-        `clean` and 7.9 to 5.9 `lab` with 0.4 s, little changed between 0.4 and 1 s).
+        For the camera: the hinge axis in its frame (from the two segments' directions, per
+        frame) is low-passed by a zero-phase Gaussian of this standard deviation, s, before
+        the rates are taken about it; its per-frame estimate carries the depth noise of both
+        segments. Default 0.5 s (0 = off). On simulated sessions the camera's drift standard
+        error went from 8.4 to 5.0 ppm (`clean`) and 7.9 to 5.5 (`lab`); the price is a
+        bias of the offset of about 0.5 ms (the axis also turns within a stride, with the
+        hip's ab/adduction and rotation, and the low-pass takes that out).
+    reference_axis_smooth_s : float
+        The same for the optical reference. Default 0 (off): its joint centres are precise,
+        the low-pass left its drift's standard error as it was and biased its offset by
+        0.3 ms at 0.1 s, 0.7 ms at 0.5 s.
     """
 
     max_offset_s: float = 1.0
@@ -125,10 +130,14 @@ class SyncParams:
     weight_windows: bool = True
     window_signal: str = "matched"
     axis_smooth_s: float = 0.5
+    reference_axis_smooth_s: float = 0.0
 
     def __post_init__(self):
         if self.window_signal not in ("rate", "matched"):
             raise ValueError(f"SyncParams.window_signal must be rate or matched, got {self.window_signal!r}")
+        for name in ("axis_smooth_s", "reference_axis_smooth_s", "smooth_samples"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"SyncParams.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("max_offset_s", "coarse_step_s", "window_s", "window_step_s", "window_search_s", "lag_step_s",
                      "min_drift_span_s"):
             if not getattr(self, name) > 0:
@@ -608,12 +617,13 @@ def synchronise(session, device: str, time_s, p_joints_m, params: SyncParams | N
                              message=f"{device} clock: declared offset {clk.time_offset_s * 1e3:+.1f} ms, drift "
                                      f"{clk.clock_drift_ppm:+.1f} ppm (applied)")
     p = params or SyncParams()
-    dev = device_hinge_rates(time_s, p_joints_m, p.min_flexion_deg, p.axis_smooth_s)
+    smooth = p.axis_smooth_s if device == "camera" else p.reference_axis_smooth_s
+    dev = device_hinge_rates(time_s, p_joints_m, p.min_flexion_deg, smooth)
     if dev is None:
         return ClockEstimate(device, "none", message=f"{device} clock: the knee never flexes {p.min_flexion_deg:g} "
                                                      f"deg in the {device} data: cannot estimate the clock; times "
                                                      f"left unchanged")
-    full = device_hinge_rate_samples(time_s, p_joints_m, p.min_flexion_deg, p.axis_smooth_s) \
+    full = device_hinge_rate_samples(time_s, p_joints_m, p.min_flexion_deg, smooth) \
         if p.window_signal == "matched" \
         else None
     return estimate_clock(imu_hinge_rates(session), dev, device, p, full)
