@@ -675,49 +675,46 @@ def test_fuzzed_mapped_csv_raise_input_error_only(tmp_path_factory, data):
         assert "\n" not in str(e)
 
 
-def test_import_with_an_opensim_trc_reference_y_up(xsens_dir, tmp_path, capsys):
-    """A TRC in mm, OpenSim's y up, the knee as the mean of two markers; files found by --prefix."""
-    from legtrack.io import read_session
+def _trc_y_up(tmp_path, t):
+    """A TRC in mm, OpenSim's y up, the knee as the mean of two markers."""
     from legtrack.io.trc import write_trc
-    t = np.arange(200) / 100.0
     hip, knee, ankle = np.array([0.1, 0.9, 0.2]), np.array([0.1, 0.48, 0.2]), np.array([0.1, 0.05, 0.2])
     side = np.array([0.0, 0.0, 0.05])                          # OpenSim z: to the right
     pts = np.stack([np.tile(p, (len(t), 1)) for p in (hip, knee + side, knee - side, ankle)], axis=1)
     write_trc(tmp_path / "trial.trc", t, pts, names=["RHJC", "RKNE", "RKNM", "RAJC"], units="mm")
-    out = tmp_path / "s"
-    code = main(["import", "xsens", "--prefix", str(xsens_dir / "MT_012005D6_031-000"), "--thigh", "00B421AF",
-                 "--shank", "00B4227B", "--out", str(out), *LEG, "--reference", str(tmp_path / "trial.trc"),
-                 "--labels", "hip=RHJC,knee=RKNE+RKNM,ankle=RAJC", "--reference-up", "y"])
-    text = capsys.readouterr().out
-    assert code == 0, text
-    assert "(TRC)" in text and "up axis y" in text
-    s = read_session(out)
-    w = s.reference.to_world(s.config.reference)[0]          # NED world: z down
-    np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
-    np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)
+    return tmp_path / "trial.trc", "hip=RHJC,knee=RKNE+RKNM,ankle=RAJC", "y", "(TRC)"
 
 
-def test_import_with_a_qualisys_reference_z_up(xsens_dir, tmp_path, capsys):
-    """A QTM TSV in mm, z up, with a marker lost in one frame: imported, the summary says Qualisys TSV, the
-    session's reference in the world has the thigh and shank lengths pointing down and the lost frame NaN."""
-    from legtrack.io import read_session
-    t = np.arange(200) / 100.0
+def _qualisys_z_up(tmp_path, t):
+    """A QTM TSV in mm, z up, with the ankle marker lost at sample 50."""
     hip, knee, ankle = np.array([0.1, 0.2, 0.9]), np.array([0.1, 0.2, 0.48]), np.array([0.1, 0.2, 0.05])
     pts = {n: np.tile(p, (len(t), 1)) for n, p in (("RHJC", hip), ("RKJC", knee), ("RAJC", ankle))}
     pts["RAJC"][50] = np.nan
     write_qualisys_tsv(tmp_path / "trial.tsv", t, pts, rate_hz=100.0)
+    return tmp_path / "trial.tsv", "hip=RHJC,knee=RKJC,ankle=RAJC", "z", "(Qualisys TSV)"
+
+
+@pytest.mark.parametrize("make", [_trc_y_up, _qualisys_z_up])
+def test_import_with_a_lab_reference(xsens_dir, tmp_path, capsys, make):
+    """The xsens files found by --prefix with a reference (TRC y up, Qualisys z up): the summary names the
+    format and the up axis; in the world the thigh and shank point down by their lengths; a lost marker is a
+    lost joint in that sample only."""
+    from legtrack.io import read_session
+    t = np.arange(200) / 100.0
+    ref, labels, up, fmt = make(tmp_path, t)
     out = tmp_path / "s"
     code = main(["import", "xsens", "--prefix", str(xsens_dir / "MT_012005D6_031-000"), "--thigh", "00B421AF",
-                 "--shank", "00B4227B", "--out", str(out), *LEG, "--reference", str(tmp_path / "trial.tsv"),
-                 "--labels", "hip=RHJC,knee=RKJC,ankle=RAJC", "--reference-up", "z"])
+                 "--shank", "00B4227B", "--out", str(out), *LEG, "--reference", str(ref), "--labels", labels,
+                 "--reference-up", up])
     text = capsys.readouterr().out
     assert code == 0, text
-    assert "(Qualisys TSV)" in text and "up axis z" in text
+    assert fmt in text and f"up axis {up}" in text
     s = read_session(out)
-    w = s.reference.to_world(s.config.reference)[0]
+    w = s.reference.to_world(s.config.reference)[0]          # NED world: z down
     np.testing.assert_allclose(w[0] - w[1], [0.0, 0.0, -0.42], atol=1e-9)
     np.testing.assert_allclose(w[1] - w[2], [0.0, 0.0, -0.43], atol=1e-9)
-    assert np.isnan(s.reference.points_m[50, 2]).all() and np.isfinite(s.reference.points_m[51]).all()
+    lost = ~np.isfinite(s.reference.points_m).all(axis=2)
+    assert lost.sum() == (1 if up == "z" else 0) and (up != "z" or lost[50, 2])
 
 
 @pytest.mark.parametrize("template", ["imu = 3\n", "[imu]\nthigh = \"x\"\n", "camera = []\n", "reference = 1\n",
