@@ -121,7 +121,7 @@ def _field(tr):
 
 
 #: Gyro-bias preprocessing of our methods (``estimate_orientation(gyro_bias=...)``); set by --gyro-bias.
-GYRO_BIAS = {"mode": "rest", "mag_gate": "default"}
+GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 
 
 def _ours(tr, method, params):
@@ -140,6 +140,17 @@ def run_madgwick(tr, params: MadgwickParams | None = None):
 
 def run_ekf(tr, params=None):
     return _ours(tr, "ekf", params)
+
+
+def run_split(tr, params=None):
+    return _ours(tr, "split", params)
+
+
+def run_ekf_gd(tr, params=None):
+    """The EKF with the paper's gradient-descent step as measurement 1 (the earlier default)."""
+    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+                                           method="ekf", params=params, gyro_bias=GYRO_BIAS["mode"],
+                                           mag_gate=GYRO_BIAS["mag_gate"], ekf_measurement="gd"))
 
 
 def run_vqf(tr):
@@ -185,16 +196,20 @@ def run_fusion(tr):
 
 
 METHOD_FUNCS = {
-    "gd": run_gd,
+    "split": run_split,
     "ekf": run_ekf,
+    "ekf_gd": run_ekf_gd,
+    "gd": run_gd,
     "madgwick": run_madgwick,
     "vqf": run_vqf,
     "vqf_offline": run_vqf_offline,
     "fusion": run_fusion,
 }
 METHOD_LABELS = {
+    "split": "ours: split filter (legtrack orientation's default)",
+    "ekf": "ours: single-IMU EKF, measurement 1 = the split filter's quaternion",
+    "ekf_gd": "ours: single-IMU EKF, measurement 1 = the gradient-descent step",
     "gd": "ours: gradient descent (paper eqs 7-11)",
-    "ekf": "ours: single-IMU EKF (measurement 1)",
     "madgwick": "ours: Madgwick (fixed mag reference)",
     "vqf": "VQF online (external)",
     "vqf_offline": "VQF offline, acausal (external)",
@@ -361,8 +376,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-100hz", action="store_true", help="skip the resampled 100 Hz case")
     ap.add_argument("--tune", action="store_true", help="print the parameter search on the tuning half")
     ap.add_argument("--methods", default=None, help="comma-separated subset of " + ",".join(METHOD_FUNCS))
-    ap.add_argument("--gyro-bias", choices=("rest", "none"), default="rest",
-                    help="gyro-bias preprocessing of our methods (default rest: causal bias from rest phases)")
+    ap.add_argument("--gyro-bias", choices=("default", "rest", "none"), default="default",
+                    help="gyro-bias preprocessing of our methods (default: none for the split filter and the EKF on "
+                         "it, which estimate the bias themselves; rest for the others: causal bias from rest phases)")
     ap.add_argument("--mag-gate", choices=("default", "none"), default="default",
                     help="magnetic disturbance gate of our methods (default: on for ekf/madgwick, off for gd)")
     ap.add_argument("--out-dir", default=str(ROOT / "bench"), help="where broad_results.md/.json go")
@@ -447,7 +463,7 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.quick or args.trials:
         stem = "broad_results_quick" if args.quick else "broad_results_subset"
-    elif args.gyro_bias != "rest" or args.mag_gate != "default" or args.methods is not None:
+    elif args.gyro_bias != "default" or args.mag_gate != "default" or args.methods is not None:
         stem = "broad_results_ablation"
     else:
         stem = "broad_results"

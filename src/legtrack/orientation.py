@@ -21,11 +21,41 @@ from .imu.gradient_descent import GradientDescentParams, gradient_descent_orient
 from .imu.madgwick import MadgwickParams, madgwick_orientation
 from .imu.magnetic import DEFAULT_FIELD_NED_UT, MagGateParams, estimate_field_ned, gate_magnetometer
 from .imu.rest import RestParams, rest_gyro_bias
+from .imu.split import SplitParams, split_orientation
+from .rotations import quat_conj, quat_rotate
 
 __all__ = ["METHODS", "DEFAULT_FIELD_NED_UT", "estimate_orientation", "estimate_field_ned", "ekf_available",
-           "single_imu_ekf_params", "EKF_PRESET_RATE_HZ"]
+           "single_imu_ekf_params", "EKF_PRESET_RATE_HZ", "directions_of", "EKF_MEASUREMENTS"]
 
-METHODS = ("ekf", "gd", "madgwick")
+METHODS = ("split", "ekf", "gd", "madgwick")
+#: What the single-IMU EKF's measurement 1 quaternion is: the split filter's estimate, or the paper's GD step.
+EKF_MEASUREMENTS = ("split", "gd")
+
+
+def directions_of(q_world_sensor, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2):
+    """The specific force and field a resting sensor with orientation ``q_world_sensor`` reads.
+
+    ``acc = R^T [0, 0, -g]`` (the accelerometer reads "up") and ``mag = R^T F``, sensor frame.
+    The fusion kernel's static (TRIAD) solver returns exactly ``q_world_sensor`` from these two
+    (gravity matched first, then the heading from the field's horizontal part), which is how an
+    orientation estimated elsewhere enters measurement 1 as its quaternion.
+
+    Parameters
+    ----------
+    q_world_sensor : array_like, shape (N, 4)
+    field_world_uT : array_like, shape (3,)
+        Earth field, NED.
+    gravity_m_s2 : float
+
+    Returns
+    -------
+    acc_m_s2, mag_uT : ndarray, shape (N, 3) each (NaN rows where ``q`` is not finite).
+    """
+    q = np.asarray(q_world_sensor, float)
+    qc = quat_conj(q)
+    up = np.broadcast_to(np.array([0.0, 0.0, -float(gravity_m_s2)]), q.shape[:-1] + (3,))
+    f = np.broadcast_to(np.asarray(field_world_uT, float).reshape(3), q.shape[:-1] + (3,))
+    return quat_rotate(qc, up), quat_rotate(qc, f)
 
 
 #: Sample rate the single-IMU EKF preset was tuned at (BROAD), Hz.
@@ -79,13 +109,32 @@ def ekf_available() -> bool:
     return True
 
 
-GYRO_BIAS_MODES = ("rest", "none")
+GYRO_BIAS_MODES = ("default", "rest", "none")
+
+#: Magnetometer pre-gate of the split filter when ``mag_gate="default"`` (its own detector runs too).
+SPLIT_MAG_GATE = None
+#: Split filter preset (``docs/orientation.md``: chosen on BROAD's tuning half).
+SPLIT_PRESET = SplitParams()
+
+
+def _ekf_split_params(params, rate_hz):
+    """The EKF preset for ``ekf_measurement="split"``: measurement 1's quaternion is the split
+    filter's estimate (an absolute orientation, the kernel's TRIAD solver on
+    :func:`directions_of`), never gated, with a fixed variance."""
+    base = params if params is not None else single_imu_ekf_params(rate_hz)
+    return base.with_(qnabla_mode="triad", acc_gate_m_s2=1e3, quat_nis_gate=float("inf"),
+                      quat_var=((EKF_SPLIT_QUAT_VAR,) * 4,) * 2) if params is None else base
+
+
+#: Variance of each component of the split filter's quaternion as the EKF's measurement 1.
+EKF_SPLIT_QUAT_VAR = 1e-5
 
 
 def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2,
-                         method: str = "ekf", params=None, *, gyro_bias: str = "rest",
+                         method: str = "split", params=None, *, gyro_bias: str = "default",
                          rest_params: RestParams | None = None,
-                         mag_gate: MagGateParams | None | str = "default") -> np.ndarray:
+                         mag_gate: MagGateParams | None | str = "default", ekf_measurement: str = "split",
+                         split_params: SplitParams | None = None, return_split: bool = False):
     """Orientation of one IMU over a recording.
 
     Parameters
@@ -96,31 +145,46 @@ def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: fl
         Gyroscope (rad/s), accelerometer (specific force, m/s^2), magnetometer (uT; all
         NaN for a sensor without one), sensor frame.
     field_world_uT : array_like, shape (3,)
-        Earth field in the NED world frame (uT); its direction is used (the EKF may use
-        the magnitude too).
+        Earth field in the NED world frame (uT): its azimuth is the heading reference, its
+        norm and dip the split filter's magnetic-disturbance reference.
     gravity_m_s2 : float
-        Gravity magnitude (the EKF's acceleration gate, paper eq 14).
-    method : {"ekf", "gd", "madgwick"}
+        Gravity magnitude.
+    method : {"split", "ekf", "gd", "madgwick"}
+        ``"split"`` (default): :func:`legtrack.imu.split.split_orientation` (inclination from the
+        low-passed acceleration, heading from the magnetometer with disturbance rejection, rest
+        and motion gyro bias). ``"ekf"``: the fusion package's single-IMU EKF. ``"gd"``: the
+        paper's gradient descent. ``"madgwick"``: Madgwick's filter.
     params : optional
-        ``GradientDescentParams`` for ``"gd"``, ``MadgwickParams`` for ``"madgwick"``, the
-        fusion package's parameter object for ``"ekf"``; ``None`` = that method's defaults
-        (for the EKF: :func:`single_imu_ekf_params`, the preset tuned on BROAD).
-    gyro_bias : {"rest", "none"}
-        ``"rest"`` (default): subtract the causal gyroscope bias estimated in the rest phases
-        (:func:`legtrack.imu.rest.rest_gyro_bias`; zero until the first rest) before any
-        method runs. ``"none"``: use the gyroscope as measured.
+        ``SplitParams`` for ``"split"``, ``GradientDescentParams`` for ``"gd"``,
+        ``MadgwickParams`` for ``"madgwick"``, the fusion package's parameter object for
+        ``"ekf"``; ``None`` = that method's preset.
+    gyro_bias : {"default", "rest", "none"}
+        ``"rest"``: subtract the causal gyroscope bias estimated in the rest phases
+        (:func:`legtrack.imu.rest.rest_gyro_bias`; zero until the first rest) before the method
+        runs. ``"none"``: the gyroscope as measured. ``"default"``: ``"none"`` for the split
+        filter and the EKF on the split measurement (the split filter estimates the bias
+        itself, at rest and in motion, and the EKF is given the gyro with that bias removed),
+        ``"rest"`` otherwise.
     rest_params : RestParams, optional
-        Thresholds of the rest detector.
+        Thresholds of the rest detector (``gyro_bias="rest"``).
     mag_gate : MagGateParams, None or "default"
         Magnetometer samples that cannot be the earth field ``field_world_uT`` (norm off by
         more than ``norm_tol``, ...) are dropped before the method runs
         (:mod:`legtrack.imu.magnetic`); ``None`` keeps every sample. ``"default"``:
-        ``MagGateParams()`` for the EKF and Madgwick, ``None`` for the gradient descent (which
-        does not integrate the gyro, so without a magnetometer its heading freezes).
+        ``MagGateParams()`` for the GD-step EKF and Madgwick, :data:`SPLIT_MAG_GATE` for the
+        split filter (and the EKF on it), ``None`` for the gradient descent.
+    ekf_measurement : {"split", "gd"}
+        Method ``"ekf"`` only: measurement 1's quaternion is the split filter's estimate
+        (default) or the paper's gradient-descent step from the prior (eqs 9-11).
+    split_params : SplitParams, optional
+        The split filter's parameters when it feeds the EKF.
+    return_split : bool
+        Also return the :class:`~legtrack.imu.split.SplitResult` (``None`` when no split filter ran).
 
     Returns
     -------
     q_world_sensor : ndarray, shape (N, 4)
+        (and the split result with ``return_split``).
 
     Raises
     ------
@@ -129,35 +193,53 @@ def estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2: fl
     """
     if method not in METHODS:
         raise UsageError(f"unknown orientation method {method!r}; expected one of {', '.join(METHODS)}")
-    if mag is None:
-        mag = np.full((np.asarray(time_s).shape[0], 3), np.nan)
+    if ekf_measurement not in EKF_MEASUREMENTS:
+        raise UsageError(f"unknown ekf_measurement {ekf_measurement!r}; expected one of {', '.join(EKF_MEASUREMENTS)}")
     if gyro_bias not in GYRO_BIAS_MODES:
         raise UsageError(f"unknown gyro_bias mode {gyro_bias!r}; expected one of {', '.join(GYRO_BIAS_MODES)}")
+    uses_split = method == "split" or (method == "ekf" and ekf_measurement == "split")
+    t = np.asarray(time_s, float)
+    g = np.asarray(gyr, float)
+    if g.shape != (t.shape[0], 3):
+        raise ValueError(f"gyr must be ({t.shape[0]}, 3) like time_s; got {g.shape}")
+    if mag is None:
+        mag = np.full((t.shape[0], 3), np.nan)
+    if gyro_bias == "default":
+        gyro_bias = "none" if uses_split else "rest"
     if gyro_bias == "rest":
-        t = np.asarray(time_s, float)
-        g = np.asarray(gyr, float)
-        if g.shape != (t.shape[0], 3):
-            raise ValueError(f"gyr must be ({t.shape[0]}, 3) like time_s; got {g.shape}")
         bias, _ = rest_gyro_bias(t, g, acc, gravity_m_s2, rest_params)
-        gyr = g - bias
+        g = g - bias
     if isinstance(mag_gate, str):
         if mag_gate != "default":
             raise UsageError(f"mag_gate must be MagGateParams, None or 'default'; got {mag_gate!r}")
-        mag_gate = None if method == "gd" else MagGateParams()
+        mag_gate = SPLIT_MAG_GATE if uses_split else (None if method == "gd" else MagGateParams())
     if mag_gate is not None:
         mag, _ = gate_magnetometer(acc, mag, field_world_uT, gravity_m_s2, mag_gate)
-    if method == "gd":
+    split = None
+    if uses_split:
+        sp = params if method == "split" else split_params
+        if sp is not None and not isinstance(sp, SplitParams):
+            raise UsageError(f"method 'split' takes SplitParams, got {type(sp).__name__}")
+        split = split_orientation(t, g, acc, mag, field_world_uT, sp if sp is not None else SPLIT_PRESET)
+    if method == "split":
+        q = split.q_world_sensor
+    elif method == "gd":
         if params is not None and not isinstance(params, GradientDescentParams):
             raise UsageError(f"method 'gd' takes GradientDescentParams, got {type(params).__name__}")
-        return gradient_descent_orientation(time_s, gyr, acc, mag, field_world_uT, params=params)
-    if method == "madgwick":
+        q = gradient_descent_orientation(time_s, g, acc, mag, field_world_uT, params=params)
+    elif method == "madgwick":
         if params is not None and not isinstance(params, MadgwickParams):
             raise UsageError(f"method 'madgwick' takes MadgwickParams, got {type(params).__name__}")
-        return madgwick_orientation(time_s, gyr, acc, mag, params=params, field_world_uT=field_world_uT)
-    if params is None:
-        t = np.asarray(time_s, float)
+        q = madgwick_orientation(time_s, g, acc, mag, params=params, field_world_uT=field_world_uT)
+    else:
         rate = 1.0 / float(np.median(np.diff(t))) if t.shape[0] > 1 else None
-        params = single_imu_ekf_params(rate)
-    return np.asarray(orientation_ekf(np.asarray(time_s, float), np.asarray(gyr, float), np.asarray(acc, float),
-                                      np.asarray(mag, float), np.asarray(field_world_uT, float), float(gravity_m_s2),
-                                      params))
+        acc_in, mag_in = np.asarray(acc, float), np.asarray(mag, float)
+        if split is not None:
+            params = _ekf_split_params(params, rate)
+            acc_in, mag_in = directions_of(split.q_world_sensor, field_world_uT, gravity_m_s2)
+            g = g - split.bias_rad_s
+        elif params is None:
+            params = single_imu_ekf_params(rate)
+        q = np.asarray(orientation_ekf(t, np.asarray(g, float), acc_in, mag_in, np.asarray(field_world_uT, float),
+                                       float(gravity_m_s2), params))
+    return (q, split) if return_split else q

@@ -61,12 +61,16 @@ _DEG = math.pi / 180.0
 class SplitParams:
     """Parameters of the split filter (defaults: VQF's, Laidig & Seel 2023, unless stated).
 
+    ``SplitParams.vqf()`` gives VQF's defaults exactly (the reference taken from the data,
+    ``tau_mag_s`` 9 s); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
+
     Attributes
     ----------
     tau_acc_s : float
         Time constant of the acceleration low-pass in the almost inertial frame, s. Default 3.
     tau_mag_s : float
-        Time constant of the heading correction, s. Default 9.
+        Time constant of the heading correction, s. Default 18 (VQF: 9): the best of 4.5-45 s
+        on BROAD's tuning half (``docs/orientation.md``).
     motion_bias, rest_bias : bool
         Gyro-bias estimation in motion (from the inclination correction) and at rest.
     mag_rejection : bool
@@ -122,7 +126,7 @@ class SplitParams:
     """
 
     tau_acc_s: float = 3.0
-    tau_mag_s: float = 9.0
+    tau_mag_s: float = 18.0
     motion_bias: bool = True
     rest_bias: bool = True
     mag_rejection: bool = True
@@ -160,6 +164,11 @@ class SplitParams:
                      "bias_vertical_forgetting", "bias_forgetting_time_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SplitParams.{name} must be > 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def vqf(cls) -> "SplitParams":
+        """VQF's default parameters (no reference from the given field, ``tau_mag_s`` 9 s)."""
+        return cls(tau_mag_s=9.0, reference_from_field=False)
 
     def with_(self, **kw) -> "SplitParams":
         from dataclasses import replace
