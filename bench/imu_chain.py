@@ -68,6 +68,8 @@ def session_kind(seed: int) -> tuple[str, str]:
 def simulate(out_dir: Path, seed: int, duration_s: float | None, mounting: str, variety: str | None) -> Path:
     from legtrack.simulate import simulate_session
     scenario, realism = session_kind(seed)
+    if (out_dir / f"s{seed}" / "truth.npz").is_file():     # a --workdir of an earlier run
+        return out_dir / f"s{seed}"
     kw = {"mounting": mounting}
     if variety is not None:
         kw["variety"] = variety

@@ -22,7 +22,7 @@ from .imu.madgwick import MadgwickParams, madgwick_orientation
 from .imu.magnetic import DEFAULT_FIELD_NED_UT, MagGateParams, estimate_field_ned, gate_magnetometer
 from .imu.rest import RestParams, rest_gyro_bias
 from .imu.split import SplitParams, split_orientation
-from .rotations import quat_conj, quat_rotate
+from .fusion.screening import directions_of
 
 __all__ = ["METHODS", "DEFAULT_FIELD_NED_UT", "estimate_orientation", "estimate_field_ned", "ekf_available",
            "single_imu_ekf_params", "EKF_PRESET_RATE_HZ", "directions_of", "EKF_MEASUREMENTS"]
@@ -30,32 +30,6 @@ __all__ = ["METHODS", "DEFAULT_FIELD_NED_UT", "estimate_orientation", "estimate_
 METHODS = ("split", "ekf", "gd", "madgwick")
 #: What the single-IMU EKF's measurement 1 quaternion is: the split filter's estimate, or the paper's GD step.
 EKF_MEASUREMENTS = ("split", "gd")
-
-
-def directions_of(q_world_sensor, field_world_uT, gravity_m_s2: float = GRAVITY_M_S2):
-    """The specific force and field a resting sensor with orientation ``q_world_sensor`` reads.
-
-    ``acc = R^T [0, 0, -g]`` (the accelerometer reads "up") and ``mag = R^T F``, sensor frame.
-    The fusion kernel's static (TRIAD) solver returns exactly ``q_world_sensor`` from these two
-    (gravity matched first, then the heading from the field's horizontal part), which is how an
-    orientation estimated elsewhere enters measurement 1 as its quaternion.
-
-    Parameters
-    ----------
-    q_world_sensor : array_like, shape (N, 4)
-    field_world_uT : array_like, shape (3,)
-        Earth field, NED.
-    gravity_m_s2 : float
-
-    Returns
-    -------
-    acc_m_s2, mag_uT : ndarray, shape (N, 3) each (NaN rows where ``q`` is not finite).
-    """
-    q = np.asarray(q_world_sensor, float)
-    qc = quat_conj(q)
-    up = np.broadcast_to(np.array([0.0, 0.0, -float(gravity_m_s2)]), q.shape[:-1] + (3,))
-    f = np.broadcast_to(np.asarray(field_world_uT, float).reshape(3), q.shape[:-1] + (3,))
-    return quat_rotate(qc, up), quat_rotate(qc, f)
 
 
 #: Sample rate the single-IMU EKF preset was tuned at (BROAD), Hz.

@@ -29,8 +29,8 @@ from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
 from .params import FusionGeometry, FusionParams
 from .results import FusionResult
-from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, screen_camera, screen_imu,
-                        slice_camera)
+from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
+                        screen_imu, slice_camera)
 from .state import initial_state
 
 __all__ = ["FusionResult", "run_fusion", "orientation_ekf", "MODES", "FLAG_NAMES", "FLAG", "FusionWarning"]
@@ -144,9 +144,9 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     extra.append((EV_OUTPUT, t_out[rows_idx[~scr[0]["keep"][rows_idx]]]))      # rows of rejected thigh samples
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
     x0, P0 = _initial_state(recs, params, geo)
-    out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs],
-                      [(r.gyr_rad_s, r.acc_m_s2, r.mag_uT) for r in recs], knee[1], knee[2], cam, params, geo,
-                      backend, n_out=rows_idx.shape[0])
+    m1_inputs, m1_params = measurement1_inputs(recs, params, geo)
+    out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs], m1_inputs, knee[1], knee[2], cam, m1_params,
+                      geo, backend, n_out=rows_idx.shape[0])
     toc = time.perf_counter()
     x, pd, valid = _output_rows(out, rows_idx, N, x0.shape[0])
     xv = x if valid.all() else x[valid]

@@ -173,6 +173,17 @@ class FusionParams:
         ``| |a| - g | <= mag_dip_acc_tol_m_s2`` and ``|w| <= mag_dip_gyr_tol_rad_s``
         (quasi-static: the accelerometer shows gravity; in motion an accelerometer of norm
         ``g`` still tilts by up to 60 deg on simulated walking).
+    imu_orientation : str
+        What measurement 1's quaternion is: ``"gd"`` (``qnabla_mode``: the paper's
+        gradient-descent step, or the static TRIAD solution of the raw sample) or ``"split"``
+        (the IMU's own split-filter orientation, :mod:`legtrack.imu.split`: inclination from
+        the acceleration low-passed in an almost inertial frame, heading from the
+        magnetometer with disturbance rejection, rest and motion gyro bias; computed causally
+        per IMU from the screened samples, never gated by eq. 14, with variance
+        ``split_quat_var`` per component; the gyro enters with the split filter's bias removed).
+        See :func:`legtrack.fusion.screening.measurement1_inputs`.
+    split_quat_var : float
+        Variance of each component of the split filter's quaternion in measurement 1.
     mag_dip_acc_tol_m_s2, mag_dip_gyr_tol_rad_s : float
     camera_lost_s : float
         Output rows farther than this (s) from the last accepted camera frame are flagged
@@ -226,6 +237,8 @@ class FusionParams:
     mag_dip_tol_deg: float = 15.0
     mag_dip_acc_tol_m_s2: float = 0.2
     mag_dip_gyr_tol_rad_s: float = 0.3
+    imu_orientation: str = "gd"
+    split_quat_var: float = 1e-5
     camera_lost_s: float = 0.5
     health_chol_every: int = 100
     health_nis_window: int = 100
@@ -245,6 +258,10 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
+        if self.imu_orientation not in ("gd", "split"):
+            raise ValueError(f"FusionParams.imu_orientation must be 'gd' or 'split', got {self.imu_orientation!r}")
+        if not self.split_quat_var > 0:
+            raise ValueError(f"FusionParams.split_quat_var must be > 0, got {self.split_quat_var}")
         if self.hip_mode not in ("smoothed", "interpolated"):
             raise ValueError(f"FusionParams.hip_mode must be 'smoothed' or 'interpolated', got {self.hip_mode!r}")
         if self.qnabla_mode not in ("gd_step", "triad"):

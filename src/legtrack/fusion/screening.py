@@ -15,7 +15,7 @@ import numpy as np
 
 from .params import FusionGeometry, FusionParams
 
-__all__ = ["finite_rows", "rows_within", "norm_rows", "interp_cols", "interp_finite", "saturated", "screen_imu",
+__all__ = ["measurement1_inputs", "finite_rows", "rows_within", "norm_rows", "interp_cols", "interp_finite", "saturated", "screen_imu",
            "clean_recording", "near_gap", "knee_masked", "knee_inputs", "screen_camera", "slice_camera",
            "SATURATION_RTOL", "KNEE_DW_MAX_RAD_S2"]
 
@@ -216,3 +216,49 @@ def slice_camera(camera, idx):
                    uv_px=np.asarray(camera.uv_px, float)[idx],
                    cov_depth_m2=None if camera.cov_depth_m2 is None
                    else np.asarray(camera.cov_depth_m2, float)[idx])
+
+
+def measurement1_inputs(recs, params: FusionParams, geo: FusionGeometry):
+    """What the kernel's measurement 1 is given per IMU, and the parameters it runs with.
+
+    ``params.imu_orientation == "gd"``: the screened samples and ``params`` unchanged.
+    ``"split"``: each IMU's split-filter orientation (:func:`legtrack.imu.split.split_orientation`
+    on its screened samples, the session's earth field as heading and disturbance reference)
+    enters as measurement 1's quaternion: the accelerometer and magnetometer columns are
+    replaced by the directions that orientation implies (:func:`directions_of`), which the
+    kernel's TRIAD solver (``qnabla_mode="triad"``) returns exactly; the eq-14 gate and the
+    quaternion NIS gate are off and the quaternion variance is ``split_quat_var``. The gyro is
+    given with the split filter's bias removed. The knee constraint's inputs are built from
+    the screened samples before this (:func:`knee_inputs`), so they are unchanged.
+
+    Returns
+    -------
+    inputs : list of ``(gyr (N, 3), acc (N, 3), mag (N, 3))`` per IMU
+    params : FusionParams
+    """
+    if params.imu_orientation == "gd":
+        return [(r.gyr_rad_s, r.acc_m_s2, r.mag_uT) for r in recs], params
+    from ..imu.split import split_orientation
+
+    out = []
+    for r in recs:
+        sp = split_orientation(r.time_s, r.gyr_rad_s, r.acc_m_s2, r.mag_uT, geo.field_world_uT)
+        acc, mag = directions_of(sp.q_world_sensor, geo.field_world_uT, geo.gravity_m_s2)
+        if not np.any(finite_rows(r.mag_uT)):
+            mag = np.full_like(mag, np.nan)      # no magnetometer: the heading stays the gyro's
+        out.append((np.ascontiguousarray(r.gyr_rad_s - sp.bias_rad_s), acc, mag))
+    qv = (float(params.split_quat_var),) * 4
+    return out, params.with_(qnabla_mode="triad", acc_gate_m_s2=1e3, quat_nis_gate=float("inf"), quat_var=(qv, qv))
+
+
+def directions_of(q_world_sensor, field_world_uT, gravity_m_s2: float):
+    """The specific force and field a resting sensor with orientation ``q_world_sensor`` reads:
+    ``acc = R^T [0, 0, -g]`` (the accelerometer reads "up"), ``mag = R^T F`` (sensor frame,
+    ``(N, 3)`` each). The TRIAD solver returns ``q_world_sensor`` exactly from the two."""
+    from ..rotations import quat_conj, quat_rotate
+
+    q = np.asarray(q_world_sensor, float)
+    qc = quat_conj(q)
+    up = np.broadcast_to(np.array([0.0, 0.0, -float(gravity_m_s2)]), q.shape[:-1] + (3,))
+    f = np.broadcast_to(np.asarray(field_world_uT, float).reshape(3), q.shape[:-1] + (3,))
+    return np.ascontiguousarray(quat_rotate(qc, up)), np.ascontiguousarray(quat_rotate(qc, f))

@@ -62,7 +62,7 @@ class SplitParams:
     """Parameters of the split filter (defaults: VQF's, Laidig & Seel 2023, unless stated).
 
     ``SplitParams.vqf()`` gives VQF's defaults exactly (the reference taken from the data,
-    ``tau_mag_s`` 9 s); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
+    ``tau_mag_s`` 9 s, rests of 1.5 s within 2 deg/s); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
 
     Attributes
     ----------
@@ -88,11 +88,15 @@ class SplitParams:
     bias_sigma_rest_rad_s : float
         Steady bias standard deviation at rest, rad/s. Default 0.03 deg/s.
     rest_min_s : float
-        Minimum duration of a rest, s. Default 1.5.
+        Minimum duration of a rest, s. Default 0.75 (VQF: 1.5).
     rest_filter_tau_s : float
         Low-pass time constant of the rest detector, s. Default 0.5.
     rest_gyr_th_rad_s : float
-        Rest: largest deviation of the rate from its low-pass, rad/s. Default 2 deg/s.
+        Rest: largest deviation of the rate from its low-pass, rad/s. Default 3 deg/s (VQF: 2;
+        an MTx-class gyro, 0.1 deg/s/sqrt(Hz) at 100 Hz, exceeds 2 deg/s in some sample of
+        almost every second at rest, so that no rest of 1.5 s was ever found on simulated
+        sessions; 3 deg/s with 0.75 s took the simulated tuning family's mean orientation
+        error from 3.1 to 2.0 deg and left BROAD's tuning half unchanged, docs/orientation.md).
     rest_acc_th_m_s2 : float
         Rest: largest deviation of the specific force from its low-pass, m/s^2. Default 0.5.
     mag_current_tau_s : float
@@ -136,9 +140,9 @@ class SplitParams:
     bias_sigma_motion_rad_s: float = 0.1 * _DEG
     bias_vertical_forgetting: float = 1e-4
     bias_sigma_rest_rad_s: float = 0.03 * _DEG
-    rest_min_s: float = 1.5
+    rest_min_s: float = 0.75
     rest_filter_tau_s: float = 0.5
-    rest_gyr_th_rad_s: float = 2.0 * _DEG
+    rest_gyr_th_rad_s: float = 3.0 * _DEG
     rest_acc_th_m_s2: float = 0.5
     mag_current_tau_s: float = 0.05
     mag_ref_tau_s: float = 20.0
@@ -168,7 +172,7 @@ class SplitParams:
     @classmethod
     def vqf(cls) -> "SplitParams":
         """VQF's default parameters (no reference from the given field, ``tau_mag_s`` 9 s)."""
-        return cls(tau_mag_s=9.0, reference_from_field=False)
+        return cls(tau_mag_s=9.0, reference_from_field=False, rest_min_s=1.5, rest_gyr_th_rad_s=2.0 * _DEG)
 
     def with_(self, **kw) -> "SplitParams":
         from dataclasses import replace
