@@ -68,7 +68,7 @@ def test_numba_and_numpy_agree_over_a_session(simulated, mount):
 def test_gate_switches_measurement_1_off_while_running(simulated):
     from legtrack.io import read_session
     path = simulated("run", duration_s=6.0, realism="clean", seed=3, render_video=False, static_s=2.0, ramp_s=0.5)
-    res = run_fusion(read_session(path), None, "imu", hip="none")
+    res = run_fusion(read_session(path), None, "imu", FusionParams(imu_orientation="gd"), hip="none")   # eq. 14's gate
     for seg in ("imu_thigh", "imu_shank"):
         d = res.diagnostics[seg]
         still, running = d["time_s"] < 1.9, d["time_s"] > 3.0
@@ -82,7 +82,8 @@ def test_fusion_beats_imu_only_and_camera_only(walk):
     session, truth, cam, geo = walk
     t0 = 2.0
     fus = run_fusion(session, cam, "fusion", geometry=geo)
-    imu = run_fusion(session, cam, "imu", geometry=geo)          # hip from the reference, as the paper
+    # the paper's IMU-only mode (gradient-descent measurement 1), hip from the reference
+    imu = run_fusion(session, cam, "imu", FusionParams(imu_orientation="gd"), geometry=geo)
     assert fus.hip_source == "camera" and imu.hip_source == "reference"
     R = quat_to_matrix(geo.q_world_camera)
     p_cam = cam.p_camera_joints_m @ R.T + geo.p_world_camera_m
@@ -92,6 +93,10 @@ def test_fusion_beats_imu_only_and_camera_only(walk):
     for j in (1, 2):      # knee, ankle
         assert e_fus[j] < e_imu[j] and e_fus[j] < e_cam[j], (e_fus, e_imu, e_cam)
     assert e_fus[1] < 1.5 and e_fus[2] < 1.5, e_fus
+    # the default IMU-only mode (the split filter's orientation as measurement 1) beats the paper's
+    split = run_fusion(session, cam, "imu", geometry=geo)
+    e_split = _rmse_cm(split.time_s, split.p_world_joints_m, truth, t0)
+    assert e_split[1] < 0.8 * e_imu[1] and e_split[2] < 0.8 * e_imu[2], (e_split, e_imu)
     q_t = truth.interp("q_world_thigh", fus.time_s)
     assert np.degrees(np.sqrt(np.mean(quat_angle_rad(fus.q_world_thigh, q_t) ** 2))) < 2.0
 
@@ -219,7 +224,10 @@ def test_fusion_mode_knee_variance_and_refined_joints():
     p = FusionParams.default().with_(knee_var_m2_s4=3.0, knee_var_fusion_m2_s4=15.0)
     assert p.for_mode("fusion").knee_var_m2_s4 == 15.0
     assert p.for_mode("imu").knee_var_m2_s4 == 3.0
-    assert FusionParams.default().for_mode("fusion") == FusionParams.default()     # None: unchanged
+    p0 = FusionParams.default().with_(split_quat_var_fusion=None, imu_orientation_fusion=None)
+    assert p0.for_mode("fusion") == p0                                             # None: unchanged
+    assert FusionParams.default().for_mode("fusion").imu_orientation == "gd"
+    assert FusionParams.default().for_mode("imu").imu_orientation == "split"
     assert FusionParams.default().joint_refine_joints == (1, 2)
     assert FusionParams.paper().for_mode("fusion").knee_var_m2_s4 == FusionParams.paper().knee_var_m2_s4
     with pytest.raises(ValueError):

@@ -182,8 +182,20 @@ class FusionParams:
         per IMU from the screened samples, never gated by eq. 14, with variance
         ``split_quat_var`` per component; the gyro enters with the split filter's bias removed).
         See :func:`legtrack.fusion.screening.measurement1_inputs`.
+    imu_orientation_fusion : str or None
+        ... used instead in fusion mode; ``None`` = ``imu_orientation``. Default ``"gd"``: with
+        the camera the gradient-descent step's weak pull lets the camera and the mounting states
+        correct the orientation, and the split filter's confident heading (a floor disturbance
+        bends it) did not help there (docs/orientation.md).
     split_quat_var : float
-        Variance of each component of the split filter's quaternion in measurement 1.
+        Variance of each component of the split filter's quaternion in measurement 1
+        (imu mode). Default 1e-4.
+    split_quat_var_fusion : float or None
+        ... used instead in fusion mode (the camera corrects the orientation too), ``None`` =
+        ``split_quat_var``. Default 1e-2. (On 12 simulated tuning sessions, seeds 100-111:
+        imu mode knee / ankle mean 1.34 / 3.01 cm with 1e-4, 1.53 / 2.99 with 1e-2; fusion
+        mode 0.491 / 0.515 with 1e-4, 0.479 / 0.486 with 1e-2; the gradient-descent step:
+        imu 3.53 / 6.89, fusion 0.480 / 0.491. docs/orientation.md.)
     mag_dip_acc_tol_m_s2, mag_dip_gyr_tol_rad_s : float
     camera_lost_s : float
         Output rows farther than this (s) from the last accepted camera frame are flagged
@@ -237,8 +249,10 @@ class FusionParams:
     mag_dip_tol_deg: float = 15.0
     mag_dip_acc_tol_m_s2: float = 0.2
     mag_dip_gyr_tol_rad_s: float = 0.3
-    imu_orientation: str = "gd"
-    split_quat_var: float = 1e-5
+    imu_orientation: str = "split"
+    imu_orientation_fusion: str | None = "gd"
+    split_quat_var: float = 1e-4
+    split_quat_var_fusion: float | None = 1e-2
     camera_lost_s: float = 0.5
     health_chol_every: int = 100
     health_nis_window: int = 100
@@ -260,8 +274,13 @@ class FusionParams:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
             raise ValueError(f"FusionParams.imu_orientation must be 'gd' or 'split', got {self.imu_orientation!r}")
+        if self.imu_orientation_fusion not in (None, "gd", "split"):
+            raise ValueError(f"FusionParams.imu_orientation_fusion must be 'gd', 'split' or None, "
+                             f"got {self.imu_orientation_fusion!r}")
         if not self.split_quat_var > 0:
             raise ValueError(f"FusionParams.split_quat_var must be > 0, got {self.split_quat_var}")
+        if self.split_quat_var_fusion is not None and not self.split_quat_var_fusion > 0:
+            raise ValueError(f"FusionParams.split_quat_var_fusion must be > 0 or None, got {self.split_quat_var_fusion}")
         if self.hip_mode not in ("smoothed", "interpolated"):
             raise ValueError(f"FusionParams.hip_mode must be 'smoothed' or 'interpolated', got {self.hip_mode!r}")
         if self.qnabla_mode not in ("gd_step", "triad"):
@@ -321,7 +340,7 @@ class FusionParams:
         r1 = 1e-3 * np.array([0.134, 0.167, 0.035, 0.005, 0.007, 0.002, 0.019,
                               0.185, 0.029, 0.057, 0.014, 0.004, 0.014, 0.004])
         tau_s, q_w = 200.0, PAPER_BIAS_W_PSD
-        return cls(rate_psd_rad2_s3=0.0, bias_psd_rad2_s3=q_w / tau_s ** 2, bias_tau_s=tau_s, quat_psd_1_s=0.0,
+        return cls(imu_orientation="gd", imu_orientation_fusion=None, rate_psd_rad2_s3=0.0, bias_psd_rad2_s3=q_w / tau_s ** 2, bias_tau_s=tau_s, quat_psd_1_s=0.0,
                    gyr_var_rad2_s2=(r1[0:3], r1[7:10]), quat_var=(r1[3:7], r1[10:14]),
                    acc_gate_m_s2=0.2, gd_alpha=10.0, gd_min_rate_rad_s=0.0, knee_var_m2_s4=PAPER_KNEE_VAR_ACC_M2_S4,
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
@@ -333,15 +352,21 @@ class FusionParams:
 
     def for_mode(self, mode: str) -> "FusionParams":
         """The parameters the filter runs with in ``mode`` (``"fusion"``: ``knee_var_m2_s4``
-        replaced by ``knee_var_fusion_m2_s4`` when that is set; other modes: the mounting
+        replaced by ``knee_var_fusion_m2_s4``, ``split_quat_var`` by ``split_quat_var_fusion`` and
+        ``imu_orientation`` by ``imu_orientation_fusion`` when those are set; other modes: the mounting
         states off, ``mount_sigma0_rad = 0``, since nothing but the camera observes them).
         :func:`legtrack.fusion.run_fusion` applies this; a streaming
         :class:`~legtrack.fusion.HybridEKF` fed camera vectors should be given
         ``params.for_mode("fusion")``."""
         if mode == "fusion":
+            p = self
             if self.knee_var_fusion_m2_s4 is not None:
-                return replace(self, knee_var_m2_s4=self.knee_var_fusion_m2_s4)
-            return self
+                p = replace(p, knee_var_m2_s4=self.knee_var_fusion_m2_s4)
+            if self.split_quat_var_fusion is not None:
+                p = replace(p, split_quat_var=self.split_quat_var_fusion)
+            if self.imu_orientation_fusion is not None:
+                p = replace(p, imu_orientation=self.imu_orientation_fusion)
+            return p
         if self.mount_sigma0_rad > 0:
             return replace(self, mount_sigma0_rad=0.0)
         return self
