@@ -16,7 +16,8 @@ the reference azimuth) with a known earth field as the disturbance reference. Pe
 3. **Heading (9D)**: the magnetometer in the 6D frame, ``m_E = R(q_6D) m``, gives the
    heading error ``atan2(F_y, F_x) - atan2(m_y, m_x) - delta``; the heading offset ``delta``
    follows it with the first-order gain of ``tau_mag_s`` (``1/n`` for the first samples, so
-   that the start converges at once). ``q_9D = [cos delta/2, 0, 0, sin delta/2] (x) q_6D``:
+   that the start converges at once; with the reference from the given field only samples
+   judged undisturbed count there). ``q_9D = [cos delta/2, 0, 0, sin delta/2] (x) q_6D``:
    the magnetometer never tilts the estimate.
 4. **Magnetic disturbance** (``mag_rejection``): the norm and dip of ``m_E`` (low-passed with
    ``mag_current_tau_s``) are compared with a reference, which starts as the given earth
@@ -663,7 +664,9 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                         gain /= mag_rej_factor
                 else:
                     reject_t = max(reject_t - mag_rej_factor * dt, 0.0)
-            if k_init != 0.0:
+            # fast start: a gain of at least 1/n over the first samples (VQF: always; with the
+            # reference from the given field, only over samples judged undisturbed)
+            if k_init != 0.0 and not (ref_from_field and disturbed):
                 if gain < k_init:
                     gain = k_init
                 k_init = k_init / (k_init + 1.0)
