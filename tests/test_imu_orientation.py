@@ -168,6 +168,20 @@ def test_cli_ekf(tmp_path):
     src = tmp_path / "imu.csv"
     write_imu_csv(src, rec)
     out = tmp_path / "q.csv"
-    assert main(["orientation", str(src), "--out", str(out)]) == 0          # method ekf is the default
+    assert main(["orientation", str(src), "--out", str(out), "--method", "ekf"]) == 0
     a = read_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"))
     assert np.max(np.degrees(orientation_errors_rad(a[:, 1:], q_true)[0])) < 5.0
+
+
+def test_cli_split_is_the_default_and_reports(tmp_path, capsys):
+    rec, q_true = _session_like_recording()
+    src = tmp_path / "imu.csv"
+    write_imu_csv(src, rec)
+    out, rep = tmp_path / "q.csv", tmp_path / "report.csv"
+    assert main(["orientation", str(src), "--out", str(out), "--report", str(rep)]) == 0   # method split
+    a = read_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"))
+    assert np.max(np.degrees(orientation_errors_rad(a[:, 1:], q_true)[0])) < 5.0
+    r = read_numeric_csv(rep, ("time_s", "bias_x_rad_s", "bias_y_rad_s", "bias_z_rad_s", "rest", "mag_disturbed"))
+    assert r.shape == (len(rec), 6) and set(np.unique(r[:, 4])) <= {0.0, 1.0}
+    assert "gyro bias" in capsys.readouterr().err
+    assert main(["orientation", str(src), "--out", str(out), "--method", "gd", "--report", str(rep)]) == 2

@@ -1,8 +1,9 @@
 """``legtrack orientation IMU.csv --out FILE``: orientation of one IMU from its own samples.
 
 Reads one IMU file in the session format's IMU columns (``time_s, gyr_*_rad_s, acc_*_m_s2,
-mag_*_uT``), estimates ``q_world_sensor`` with the single-IMU EKF, the paper's gradient
-descent or Madgwick's filter, and writes ``time_s,qw,qx,qy,qz`` (``w >= 0``) in NED or ENU.
+mag_*_uT``), estimates ``q_world_sensor`` with the split filter (default: inclination from the
+low-passed acceleration, heading from the magnetometer with disturbance rejection, rest and
+motion gyro bias), the single-IMU EKF, the paper's gradient descent or Madgwick's filter, and writes ``time_s,qw,qx,qy,qz`` (``w >= 0``) in NED or ENU.
 
 The earth field (NED, magnetic north, uT) is ``--field-uT`` when given; otherwise its dip
 is estimated from the first ``--static-s`` seconds when the sensor rests there, else the
@@ -22,13 +23,16 @@ DESCRIPTION = (
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("orientation", help="orientation of one IMU file (EKF, gradient descent, Madgwick)",
+    p = subparsers.add_parser("orientation", help="orientation of one IMU file (split filter, EKF, gradient descent, "
+                                                  "Madgwick)",
                               description=DESCRIPTION)
     p.add_argument("imu_csv", metavar="IMU.csv", help="an IMU file with the session format's IMU columns")
     p.add_argument("--out", required=True, metavar="FILE", help="output CSV: time_s,qw,qx,qy,qz")
-    p.add_argument("--method", choices=("ekf", "gd", "madgwick"), default="ekf",
-                   help="ekf: single-IMU EKF (default); gd: the paper's gradient descent (eqs 7-11); "
-                        "madgwick: Madgwick's filter")
+    p.add_argument("--method", choices=("split", "ekf", "gd", "madgwick"), default="split",
+                   help="split (default): inclination from the acceleration low-passed in an almost inertial "
+                        "frame, heading from the magnetometer while the field's norm and dip are trustworthy, "
+                        "gyro bias at rest and in motion; ekf: single-IMU EKF on the split filter's quaternion; "
+                        "gd: the paper's gradient descent (eqs 7-11); madgwick: Madgwick's filter")
     p.add_argument("--frame", choices=("ned", "enu"), default="ned", help="earth frame of the output (default ned)")
     p.add_argument("--field-uT", nargs=3, type=float, metavar=("X", "Y", "Z"), default=None,
                    help="earth magnetic field in NED, uT (default: estimated from the static start)")
@@ -36,12 +40,17 @@ def register(subparsers) -> None:
                    help=f"gravity, m/s^2 (default {GRAVITY_M_S2:g})")
     p.add_argument("--static-s", type=float, default=0.5, metavar="S",
                    help="length of the resting start used for the field estimate, s (default 0.5)")
-    p.add_argument("--gyro-bias", choices=("rest", "none"), default="rest",
-                   help="rest (default): subtract the gyro bias measured in rest phases (causal); none: raw gyro")
+    p.add_argument("--gyro-bias", choices=("default", "rest", "none"), default="default",
+                   help="rest: subtract the gyro bias measured in rest phases (causal); none: raw gyro; default: "
+                        "none for split and ekf (the split filter estimates the bias itself), rest otherwise")
     p.add_argument("--mag-norm-tol", type=float, default=None, metavar="TOL",
                    help="drop magnetometer samples whose norm differs from the field's by more than this "
-                        "fraction (default: 0.05 for ekf and madgwick, off for gd; docs/orientation.md); "
-                        "0 = keep every sample")
+                        "fraction before the method runs (default: off for split, gd and ekf, 0.05 for madgwick; "
+                        "docs/orientation.md); 0 = keep every sample. The split filter's own disturbance "
+                        "detector (norm and dip against the field, with a rejection timeout) always runs")
+    p.add_argument("--report", metavar="FILE", default=None,
+                   help="method split/ekf: also write time_s, the gyro bias (rad/s), rest and mag_disturbed (0/1) "
+                        "per sample to FILE")
     p.add_argument("--alpha", type=float, default=None, help="gradient-descent step augmentation (method gd)")
     p.add_argument("--beta", type=float, default=None, help="Madgwick gain, rad/s (method madgwick)")
     p.set_defaults(func=run)
@@ -96,6 +105,8 @@ def run(args) -> int:
         raise UsageError(f"--gravity must be a positive number of m/s^2, got {args.gravity}")
     if not (args.static_s > 0 and np.isfinite(args.static_s)):
         raise UsageError(f"--static-s must be > 0, got {args.static_s}")
+    if args.report is not None and args.method not in ("split", "ekf"):
+        raise UsageError("--report applies to --method split or ekf only")
     if args.alpha is not None and args.method != "gd":
         raise UsageError("--alpha applies to --method gd only")
     if args.beta is not None and args.method != "madgwick":
@@ -129,14 +140,22 @@ def run(args) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     try:
-        q = estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field, args.gravity,
-                                 method=args.method, params=params, gyro_bias=args.gyro_bias, mag_gate=gate)
+        q, split = estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field, args.gravity,
+                                        method=args.method, params=params, gyro_bias=args.gyro_bias, mag_gate=gate,
+                                        return_split=True)
     except ValueError as e:   # e.g. no usable accelerometer sample at the start
         raise UsageError(f"{src}: {e}") from None
     if args.frame == "enu":
         q = ned_to_enu(q)
     q = quat_positive(q)
     write_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"), np.column_stack([rec.time_s, q]))
+    if args.report is not None and split is not None:
+        write_numeric_csv(Path(args.report), ("time_s", "bias_x_rad_s", "bias_y_rad_s", "bias_z_rad_s", "rest",
+                                              "mag_disturbed"),
+                          np.column_stack([rec.time_s, split.bias_rad_s, split.rest, split.mag_disturbed]))
+        print(f"legtrack orientation: rest {100 * split.rest.mean():.0f} % of the samples, field judged disturbed "
+              f"{100 * split.mag_disturbed.mean():.0f} %, final gyro bias "
+              f"{np.degrees(split.bias_rad_s[-1]).round(3).tolist()} deg/s -> {args.report}", file=sys.stderr)
     print(f"legtrack orientation: {len(rec)} samples, method {args.method}, frame {args.frame.upper()} -> {out}",
           file=sys.stderr)
     return 0

@@ -13,6 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..imu.split import split_orientation
+from ..rotations import quat_conj, quat_rotate
 from .params import FusionGeometry, FusionParams
 
 __all__ = ["measurement1_inputs", "finite_rows", "rows_within", "norm_rows", "interp_cols", "interp_finite", "saturated", "screen_imu",
@@ -238,8 +240,6 @@ def measurement1_inputs(recs, params: FusionParams, geo: FusionGeometry):
     """
     if params.imu_orientation == "gd":
         return [(r.gyr_rad_s, r.acc_m_s2, r.mag_uT) for r in recs], params
-    from ..imu.split import split_orientation
-
     out = []
     for r in recs:
         sp = split_orientation(r.time_s, r.gyr_rad_s, r.acc_m_s2, r.mag_uT, geo.field_world_uT)
@@ -255,8 +255,6 @@ def directions_of(q_world_sensor, field_world_uT, gravity_m_s2: float):
     """The specific force and field a resting sensor with orientation ``q_world_sensor`` reads:
     ``acc = R^T [0, 0, -g]`` (the accelerometer reads "up"), ``mag = R^T F`` (sensor frame,
     ``(N, 3)`` each). The TRIAD solver returns ``q_world_sensor`` exactly from the two."""
-    from ..rotations import quat_conj, quat_rotate
-
     q = np.asarray(q_world_sensor, float)
     qc = quat_conj(q)
     up = np.broadcast_to(np.array([0.0, 0.0, -float(gravity_m_s2)]), q.shape[:-1] + (3,))
