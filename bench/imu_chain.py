@@ -24,7 +24,12 @@ orientations) is the floor that the skin artefact leaves. Methods:
 - ``ekf``: the single-IMU EKF on the split filter's quaternion (``method="ekf"``);
 - ``ekf_gd``: the EKF with the gradient-descent step (``ekf_measurement="gd"``);
 - ``vqf``: ``vqf.VQF(Ts).updateBatch(...)["quat9D"]`` (online, default parameters);
-- ``vqf_offline``: ``vqf.offlineVQF`` (acausal, for reference).
+- ``vqf_offline``: ``vqf.offlineVQF`` (acausal, for reference);
+- ``imu_mode`` / ``imu_mode_gd`` (``--mounting nominal`` only): the whole IMU-only mode,
+  ``legtrack.fusion.run_fusion(session, None, "imu")`` with the default parameters (measurement 1
+  = the split filter's quaternion) or ``FusionParams(imu_orientation="gd")`` (the paper's
+  gradient-descent step): both IMUs, the knee constraint, the WRITTEN mountings (in ``lab``
+  misaligned by about 5 deg) and lengths, the hip from the reference; scored on the joints only.
 
 Writes ``<out>.md`` and ``<out>.json``: per session and as median / worst per method, scenario
 and realism.
@@ -54,7 +59,7 @@ from legtrack.rotations import quat_mul  # noqa: E402
 #: ``q_ned_enu``: maps East-North-Up vectors (VQF's earth frame) to North-East-Down.
 Q_NED_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 SEGMENTS = ("thigh", "shank")
-METHODS = ("split", "ekf", "ekf_gd", "vqf", "vqf_offline")
+METHODS = ("split", "ekf", "ekf_gd", "vqf", "vqf_offline", "imu_mode", "imu_mode_gd")
 #: Seeds the parameters may be chosen on; the held-out family.
 TUNING_SEEDS = range(100, 150)
 VALIDATION_SEEDS = range(900, 924)
@@ -119,6 +124,17 @@ def score_session(sdir: Path, methods) -> dict:
            "duration_s": float(t[-1] - t[0]), "methods": {}}
     for method in ("truth",) + tuple(methods):
         t0 = time.perf_counter()
+        if method.startswith("imu_mode"):
+            import warnings
+            from legtrack.fusion import FusionParams, run_fusion
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = run_fusion(session, None, "imu", FusionParams(imu_orientation="gd") if method == "imu_mode_gd"
+                               else None)
+            err = np.linalg.norm(r.p_world_joints_m - truth.interp("p_world_joints_m", r.time_s), axis=-1)
+            out["methods"][method] = {"compute_s": time.perf_counter() - t0, "knee_cm": 100 * _rms(err[:, 1]),
+                                      "ankle_cm": 100 * _rms(err[:, 2])}
+            continue
         q_ws = {s: q_true[s] if method == "truth" else orientation(method, session.imu[s], field, gravity)
                 for s in SEGMENTS}
         dt_s = time.perf_counter() - t0
@@ -177,7 +193,7 @@ def summarise(sessions: list[dict], methods) -> dict:
         # per-session comparison with VQF online: sessions where ours is not worse
         if "vqf" in methods:
             for m in methods:
-                if m.startswith("vqf"):
+                if m.startswith("vqf") or m not in sessions[0]["methods"]:
                     continue
                 wins = [all(s["methods"][m][k] <= s["methods"]["vqf"][k] + 1e-9 for k in ("knee_cm", "ankle_cm"))
                         for s in g]
@@ -198,7 +214,7 @@ def render(sessions, summary, methods, argv) -> str:
         def cell(m):
             s = d[m]
             kn, an = s["knee_cm"], s["ankle_cm"]
-            c = f"{kn['median']:.2f} / {an['median']:.2f} (worst {kn['worst']:.2f} / {an['worst']:.2f})"
+            c = f"{kn['median']:.2f} / {an['median']:.2f} (worst {kn['worst']:.2f} / {an['worst']:.2f}; mean {kn['mean']:.2f} / {an['mean']:.2f})"
             if "thigh_total_deg" in s:
                 c += f"; {s['thigh_total_deg']['median']:.2f} / {s['shank_total_deg']['median']:.2f} deg"
             return c
@@ -241,6 +257,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workdir", default=None, help="where the sessions are written (default: a temporary folder)")
     args = ap.parse_args(argv)
     methods = tuple(m for m in args.methods.split(",") if m)
+    if args.mounting == "random":
+        methods = tuple(m for m in methods if not m.startswith("imu_mode"))   # needs the written mountings
     bad = [m for m in methods if m not in METHODS]
     if bad:
         print(f"imu_chain: unknown method(s) {', '.join(bad)}", file=sys.stderr)

@@ -16,8 +16,8 @@ the reference azimuth) with a known earth field as the disturbance reference. Pe
 3. **Heading (9D)**: the magnetometer in the 6D frame, ``m_E = R(q_6D) m``, gives the
    heading error ``atan2(F_y, F_x) - atan2(m_y, m_x) - delta``; the heading offset ``delta``
    follows it with the first-order gain of ``tau_mag_s`` (``1/n`` for the first samples, so
-   that the start converges at once; with the reference from the given field only samples
-   judged undisturbed count there). ``q_9D = [cos delta/2, 0, 0, sin delta/2] (x) q_6D``:
+   that the start converges at once; with the reference from the given field, samples judged
+   disturbed after the field was first trusted do not count there). ``q_9D = [cos delta/2, 0, 0, sin delta/2] (x) q_6D``:
    the magnetometer never tilts the estimate.
 4. **Magnetic disturbance** (``mag_rejection``): the norm and dip of ``m_E`` (low-passed with
    ``mag_current_tau_s``) are compared with a reference, which starts as the given earth
@@ -472,6 +472,7 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     cand_dip = 0.0
     cand_t = 0.0
     disturbed = True
+    trusted_once = False
     k_init = 1.0
     delta_rate = 0.0
     t_prev = np.nan
@@ -628,6 +629,7 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                     undist_t += dt
                     if undist_t >= mag_min_undist:
                         disturbed = False
+                        trusted_once = True
                         ref_norm += k_ref * (nd_lp[0] - ref_norm)
                         ref_dip += k_ref * (nd_lp[1] - ref_dip)
                 else:
@@ -665,8 +667,9 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                 else:
                     reject_t = max(reject_t - mag_rej_factor * dt, 0.0)
             # fast start: a gain of at least 1/n over the first samples (VQF: always; with the
-            # reference from the given field, only over samples judged undisturbed)
-            if k_init != 0.0 and not (ref_from_field and disturbed):
+            # reference from the given field, not over samples judged disturbed once the field
+            # has been trusted)
+            if k_init != 0.0 and not (ref_from_field and disturbed and trusted_once):
                 if gain < k_init:
                     gain = k_init
                 k_init = k_init / (k_init + 1.0)
