@@ -363,26 +363,6 @@ def _gain(tau, ts):
 
 
 @njit(cache=True)
-def _inv3(M, out):
-    a, b, c = M[0, 0], M[0, 1], M[0, 2]
-    d, e, f = M[1, 0], M[1, 1], M[1, 2]
-    g, h, i = M[2, 0], M[2, 1], M[2, 2]
-    A = e * i - f * h
-    B = -(d * i - f * g)
-    C = d * h - e * g
-    det = a * A + b * B + c * C
-    out[0, 0] = A / det
-    out[1, 0] = B / det
-    out[2, 0] = C / det
-    out[0, 1] = -(b * i - c * h) / det
-    out[1, 1] = (a * i - c * g) / det
-    out[2, 1] = -(a * h - b * g) / det
-    out[0, 2] = (b * f - c * e) / det
-    out[1, 2] = -(a * f - c * d) / det
-    out[2, 2] = (a * e - b * d) / det
-
-
-@njit(cache=True)
 def _wrap(x):
     if x > math.pi:
         return x - 2.0 * math.pi
@@ -458,9 +438,6 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     nd_lp = np.empty(2)
     e = np.empty(3)
     H = np.empty((3, 3))
-    S = np.empty((3, 3))
-    Si = np.empty((3, 3))
-    K = np.empty((3, 3))
     rest_t = 0.0
     rest_det = False
     # magnetic state
@@ -578,38 +555,15 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                     for i in range(3):
                         e[i] = min(max(e[i], -bias_clip), bias_clip) * deg100
                     # K = P H^T (W + H P H^T)^-1 (bias in units of 0.01 deg/s)
-                    for i in range(3):
-                        for j in range(3):
-                            s = 0.0
-                            for l in range(3):
-                                for r in range(3):
-                                    s += H[i, l] * P[l, r] * H[j, r]
-                            S[i, j] = s
+                    S = H @ P @ H.T
                     S[0, 0] += wd0
                     S[1, 1] += wd1
                     S[2, 2] += wd2
-                    _inv3(S, Si)
+                    K = P @ H.T @ np.linalg.inv(S)
+                    db = K @ e
                     for i in range(3):
-                        for j in range(3):
-                            s = 0.0
-                            for l in range(3):
-                                for r in range(3):
-                                    s += P[i, l] * H[r, l] * Si[r, j]
-                            K[i, j] = s
-                    for i in range(3):
-                        s = 0.0
-                        for j in range(3):
-                            s += K[i, j] * e[j]
-                        bias[i] += s / deg100
-                    # P = P - K H P
-                    for i in range(3):
-                        for j in range(3):
-                            s = 0.0
-                            for l in range(3):
-                                for r in range(3):
-                                    s += K[i, l] * H[l, r] * P[r, j]
-                            S[i, j] = P[i, j] - s
-                    P[:, :] = S
+                        bias[i] += db[i] / deg100
+                    P = P - K @ H @ P
                     for i in range(3):
                         bias[i] = min(max(bias[i], -bias_clip), bias_clip)
         _qmul(q_acc, q_gyr, q6)
