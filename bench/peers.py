@@ -4,8 +4,8 @@
    way on FilterPy's ``ExtendedKalmanFilter`` (``bench/filterpy_ekf.py``): IMU samples/s
    and the ratio ours / FilterPy, plus how closely the two outputs agree.
 2. Our pure-NumPy reference of the fusion step against the numba kernel.
-3. Per-sample orientation filtering: our gradient-descent orientation (paper eqs 7-11) and
-   Madgwick's filter against ``imufusion.Ahrs`` (one ``update`` per sample, a Python
+3. Per-sample orientation filtering: our split filter (``legtrack.imu.split``, VQF's
+   structure), gradient-descent orientation (paper eqs 7-11) and Madgwick's filter against ``imufusion.Ahrs`` (one ``update`` per sample, a Python
    loop, as a user of that library writes it), ``vqf.VQF.update`` per sample and
    ``vqf.VQF.updateBatch`` (its compiled loop), as samples/s and ratios.
 
@@ -47,6 +47,13 @@ def _orientation_callables(gyr, acc, mag, fs_hz=FS_HZ):
     if gradient_descent_orientation is not None:
         fns["legtrack gradient_descent_orientation (batch)"] = (
             lambda: gradient_descent_orientation(t, gyr, acc, mag, FIELD_WORLD_UT), "ours")
+    try:
+        from legtrack.imu.split import split_orientation
+    except ImportError:
+        split_orientation = None
+    if split_orientation is not None:
+        fns["legtrack split_orientation (batch)"] = (
+            lambda: split_orientation(t, gyr, acc, mag, FIELD_WORLD_UT).q_world_sensor, "ours")
     try:
         from legtrack.imu.gradient_descent import GradientDescent
     except ImportError:
