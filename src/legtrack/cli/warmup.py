@@ -26,7 +26,7 @@ from pathlib import Path
 NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate")
 #: Modules holding numba kernels (their sources key the stamp).
 KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
-                  "legtrack.imu.madgwick", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
+                  "legtrack.imu.madgwick", "legtrack.imu.split", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
 STAMP_NAME = "legtrack-warmup.json"
 
 
@@ -150,7 +150,7 @@ def _steps(tmp: Path):
         from ..orientation import DEFAULT_FIELD_NED_UT, estimate_orientation
         from ..io import read_session
         rec = read_session(state["session"], load_reference=False).imu["thigh"]
-        for method in ("ekf", "gd", "madgwick"):
+        for method in ("split", "ekf", "gd", "madgwick"):
             for bias, gate in (("rest", "default"), ("none", None)):
                 estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, DEFAULT_FIELD_NED_UT,
                                      9.81, method=method, gyro_bias=bias, mag_gate=gate)
