@@ -154,16 +154,19 @@ def test_imu_faults_are_bridged_rejected_and_counted(walk_lab):
 
 def test_disturbed_magnetometer_rejection_helps_imu_only(walk_lab):
     """A strong local field on the shank for 4 s: rejecting it (norm/dip check) keeps the
-    IMU-only shank heading close to the undisturbed run; accepting it does not."""
+    IMU-only shank heading close to the undisturbed run; accepting it does not. With the
+    gradient-descent measurement the screening gate does the rejecting; the split filter
+    (the default measurement) has its own detector, so it stays close with the gate off too."""
     session, truth, cam, geo = walk_lab
     sh = session.imu["shank"]
     mag = sh.mag_uT.copy()
     dist = (sh.time_s >= 2.0) & (sh.time_s < 6.0)
     mag[dist] = mag[dist] * 1.8 + np.array([10.0, -10.0, 5.0])     # |m| >= 70 uT vs 48 uT
     s2 = _with_imu(session, "shank", _rec(sh, mag_uT=mag))
-    off = FusionParams.default().with_(mag_norm_tol=np.inf, mag_dip_tol_deg=np.inf)
-    base = run_fusion(session, None, "imu", hip="none")
-    rej, _ = _quiet(run_fusion, s2, None, "imu", hip="none")
+    gd = FusionParams.default().with_(imu_orientation="gd")
+    off = gd.with_(mag_norm_tol=np.inf, mag_dip_tol_deg=np.inf)
+    base = run_fusion(session, None, "imu", params=gd, hip="none")
+    rej, _ = _quiet(run_fusion, s2, None, "imu", params=gd, hip="none")
     acc_, _ = _quiet(run_fusion, s2, None, "imu", params=off, hip="none")
     assert rej.fault_counts["shank_mag_rejected"] >= 0.95 * dist.sum()
     assert acc_.fault_counts["shank_mag_rejected"] == 0
@@ -174,6 +177,12 @@ def test_disturbed_magnetometer_rejection_helps_imu_only(walk_lab):
         return np.degrees(np.sqrt(np.mean(quat_angle_rad(r.q_world_shank[m], q_t) ** 2)))
     # measured (seed 5): 4.49 deg undisturbed, 4.37 rejected, 4.81 accepted
     assert err(rej) < err(base) + 0.5 and err(rej) < err(acc_), (err(base), err(rej), err(acc_))
+    # the split measurement: its own detector rejects the field with the screening gate off
+    # (measured: 6.71 undisturbed, 6.90 gate on, 6.78 gate off)
+    base_s = run_fusion(session, None, "imu", hip="none")
+    open_s, _ = _quiet(run_fusion, s2, None, "imu", params=FusionParams.default().with_(
+        mag_norm_tol=np.inf, mag_dip_tol_deg=np.inf), hip="none")
+    assert err(open_s) < err(base_s) + 0.5, (err(base_s), err(open_s))
 
 
 def test_absent_magnetometer(walk_lab):
