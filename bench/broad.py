@@ -310,7 +310,9 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
     """Grid search of our parameters on the tuning half only (``TUNE_TRIALS``).
 
     Returns ``{method: [(mean total RMSE deg, description, per-trial list), ...]}`` sorted best
-    first. The gyro-bias preprocessing is the one selected on the command line.
+    first. The gyro-bias preprocessing is the one selected on the command line. The split
+    filter's grid comes first (its preset: ``SplitParams()``); the EKF grid is the
+    gradient-descent-step EKF's (``ekf_measurement="gd"``).
     """
     from legtrack.imu import MagGateParams
 
@@ -323,13 +325,35 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
             tr = trials_data[t]
             q = ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                                 method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
-                                                mag_gate=gate))
+                                                mag_gate=gate, ekf_measurement="gd"))
             v.append(score(tr, q)["total_rmse_deg"])
         m = float(np.mean(v))
         out.setdefault(method, []).append((m, label, v))
         log(f"  {method:8s} {m:6.3f}  {label}  [{' '.join(f'{x:.1f}' for x in v)}]")
         return m
 
+    from legtrack.imu.split import SplitParams
+
+    sp = SplitParams()
+    evaluate("split", "VQF's parameters (SplitParams.vqf())", SplitParams.vqf(), None)
+    evaluate("split", "VQF's parameters + 5 % pre-gate", SplitParams.vqf(), MagGateParams())
+    for ref in (True, False):
+        for tm in (4.5, 9.0, 18.0, 30.0, 45.0):
+            for ta in (1.5, 3.0, 4.5, 6.0):
+                evaluate("split", f"reference_from_field={ref} tau_mag={tm} tau_acc={ta}",
+                         sp.with_(reference_from_field=ref, tau_mag_s=tm, tau_acc_s=ta), None)
+    for nt in (0.05, 0.1, 0.2):
+        for dip in (5.0, 10.0, 20.0):
+            evaluate("split", f"tau_mag=18 norm_tol={nt} dip_tol={dip} deg",
+                     sp.with_(mag_norm_tol=nt, mag_dip_tol_rad=np.radians(dip)), None)
+    for hr in (10.0, 30.0, 100.0):
+        evaluate("split", f"heading_rate_tau={hr}", sp.with_(heading_rate_tau_s=hr), None)
+    for th in (2.0, 3.0, 4.0):
+        for rm in (0.75, 1.5):
+            evaluate("split", f"rest {th} deg/s for {rm} s", sp.with_(rest_gyr_th_rad_s=np.radians(th), rest_min_s=rm),
+                     None)
+    evaluate("split", "preset + 5 % pre-gate", sp, MagGateParams())
+    out["split"].sort(key=lambda r: r[0])
     gates = {"none": None}
     for nt in (0.03, 0.05, 0.08, 0.1, 0.15):
         gates[f"norm {nt}"] = MagGateParams(norm_tol=nt)

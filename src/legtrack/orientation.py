@@ -1,12 +1,15 @@
-"""Orientation of one IMU, any method: the single-IMU EKF, the paper's gradient descent, Madgwick.
+"""Orientation of one IMU, any method: the split filter, the single-IMU EKF, the paper's gradient descent, Madgwick.
 
 ``estimate_orientation(time_s, gyr, acc, mag, field_world_uT, gravity_m_s2, method, params)``
-returns ``q_world_sensor`` (N, 4) in the NED world frame for every method, after the causal
-gyro-bias (:mod:`legtrack.imu.rest`) and magnetic-disturbance (:mod:`legtrack.imu.magnetic`)
-steps. The EKF (``method="ekf"``) is the fusion package's single-IMU filter
+returns ``q_world_sensor`` (N, 4) in the NED world frame for every method. The default,
+``method="split"``, is :mod:`legtrack.imu.split` (inclination from the low-passed
+acceleration, heading from the magnetometer with disturbance rejection, its own rest and
+motion gyro bias). The other methods run after the causal gyro-bias
+(:mod:`legtrack.imu.rest`) and magnetic-disturbance (:mod:`legtrack.imu.magnetic`) steps. The
+EKF (``method="ekf"``) is the fusion package's single-IMU filter
 (:func:`legtrack.fusion.orientation_ekf`: the one-segment ``[omega, b, q]`` block of the
-paper's state with measurement equation 1, the gradient-descent quaternion); the gradient
-descent and Madgwick's filter are the imu package's. This module sits above both packages
+paper's state with measurement equation 1, whose quaternion is the split filter's estimate or
+the gradient-descent step); the gradient descent and Madgwick's filter are the imu package's. This module sits above both packages
 (``docs/architecture.md``), beside :mod:`legtrack.pipeline`.
 """
 from __future__ import annotations
