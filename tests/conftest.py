@@ -44,7 +44,7 @@ def simulated(tmp_path_factory):
                     pytest.skip(f"walking is driven by ../shared/data/gait, not found at {default_gait_file()}")
             out = tmp_path_factory.mktemp(f"sim_{scenario}_{realism}_{seed}")
             cache[key] = simulate_session(out, scenario=scenario, seed=seed, duration_s=duration_s,
-                                          realism=realism, **kw)
+                                          realism=realism, **{"variety": "fixed", **kw})
         return cache[key]
 
     return make

@@ -33,7 +33,7 @@ def _stage(name: str, work: str, duration: float) -> dict:
     if name == "simulate":
         from legtrack.simulate import simulate_session
         simulate_session(Path(work) / "session", scenario="walk", seed=1, duration_s=duration, realism="lab",
-                         render_video=False)
+                         render_video=False, variety="fixed")
     elif name == "camera":
         from legtrack.simulate import read_truth, synthesize_camera_joints
         truth = read_truth(Path(work) / "session")

@@ -26,7 +26,7 @@ def batch_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("batch") / "root"
     for i, name in enumerate(("lab/s1", "lab/s2", "s3")):
         simulate_session(root / name, scenario="walk", seed=10 + i, duration_s=3.0, static_s=0.5,
-                         render_video=False, progress=False)
+                         render_video=False, progress=False, variety="fixed")
     (root / "broken").mkdir()
     (root / "broken" / "session.toml").write_text('format = "legtrack-session/1"\n', encoding="utf-8")
     return root

@@ -51,7 +51,7 @@ def rendered_walk(tmp_path_factory):
     out = tmp_path_factory.mktemp("depth_bias") / "walk"
     frames = []
     simulate_session(out, "walk", seed=5, duration_s=7.0, realism="clean", render_video=True,
-                     frame_callback=lambda i, img: frames.append(img.copy()))
+                     frame_callback=lambda i, img: frames.append(img.copy()), variety="fixed")
     return out, frames
 
 

@@ -147,7 +147,7 @@ def tracked(tmp_path_factory):
     from legtrack.pipeline import track
     from legtrack.simulate import simulate_session
     root = tmp_path_factory.mktemp("osim")
-    s = simulate_session(root / "s", scenario="walk", seed=3, duration_s=3.5, static_s=1.0, progress=False)
+    s = simulate_session(root / "s", scenario="walk", seed=3, duration_s=3.5, static_s=1.0, progress=False, variety="fixed")
     out = root / "r"
     run = track(s, out, progress=False, opensim=OpenSimParams(trc_units="mm", model="gait2392"))
     return s, out, run
@@ -237,7 +237,7 @@ def test_left_leg_names_and_session_heading(tmp_path):
     from legtrack.pipeline import track
     from legtrack.simulate import simulate_session
     s = simulate_session(tmp_path / "s", scenario="walk", seed=4, duration_s=3.0, static_s=0.5, side="left",
-                         heading_deg=-120.0, render_video=False, progress=False)
+                         heading_deg=-120.0, render_video=False, progress=False, variety="fixed")
     run = track(s, tmp_path / "r", modes=("imu",), progress=False)
     assert run["opensim"]["frame"]["heading_deg"] == pytest.approx(-120.0, abs=3.0)
     assert run["opensim"]["coordinates"] == ["hip_flexion_l", "knee_angle_l"]

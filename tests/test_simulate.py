@@ -68,7 +68,7 @@ def test_noise_free_gyro_integrates_to_the_true_orientation_after_30s(tmp_path, 
     # with the lab's kinematic errors on (STA, misalignment, stride variability): still exact
     d = simulate_session(tmp_path / scenario, scenario, seed=4, duration_s=31.0, render_video=False, **NOISE_FREE,
                          sta_thigh_deg=3.0, sta_shank_deg=1.5, misalignment_deg=3.0, stride_time_cv=0.02,
-                         stride_amp_cv=0.03)
+                         stride_amp_cv=0.03, variety="fixed")
     s, tr = read_session(d), read_truth(d)
     for seg in ("thigh", "shank"):
         r = s.imu[seg]
@@ -114,7 +114,7 @@ def test_rendered_marker_centroids_match_projected_centres(tmp_path):
     frames = []
     d = simulate_session(tmp_path / "m", "walk", seed=2, duration_s=3.5, static_s=1.0, exposure_s=0.0,
                          pixel_noise_dn=0.0,
-                         lighting_drift=0.0, frame_callback=lambda i, img: frames.append(img.copy()))
+                         lighting_drift=0.0, frame_callback=lambda i, img: frames.append(img.copy()), variety="fixed")
     tr = read_truth(d)
     assert len(frames) == len(tr.frame_time_s) == 105
     assert tr.visible.sum() == 3 * 105
@@ -197,9 +197,9 @@ def test_magnetometer_is_the_field_in_the_sensor_frame(simulated):
 
 def test_same_seed_gives_byte_identical_csv_files(tmp_path):
     kw = dict(scenario="walk", seed=7, duration_s=4.0, realism="lab", render_video=False)
-    a = simulate_session(tmp_path / "a", **kw)
-    b = simulate_session(tmp_path / "b", **kw)
-    c = simulate_session(tmp_path / "c", **{**kw, "seed": 8})
+    a = simulate_session(tmp_path / "a", **kw, variety="fixed")
+    b = simulate_session(tmp_path / "b", **kw, variety="fixed")
+    c = simulate_session(tmp_path / "c", **{**kw, "seed": 8}, variety="fixed")
     for f in ("imu/thigh.csv", "imu/shank.csv", "reference.csv", "session.toml"):
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     assert (a / "imu/thigh.csv").read_bytes() != (c / "imu/thigh.csv").read_bytes()
@@ -283,7 +283,7 @@ def test_spec_check_passes(simulated, shared_dir):
 
 
 def test_left_leg_is_the_mirror_image(tmp_path, shared_dir):
-    d = simulate_session(tmp_path / "l", "walk", seed=1, duration_s=4.0, side="left")
+    d = simulate_session(tmp_path / "l", "walk", seed=1, duration_s=4.0, side="left", variety="fixed")
     r = subprocess.run([sys.executable, str(shared_dir / "tools" / "spec_check.py"), str(d), "--static-s", "1"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stdout
@@ -294,9 +294,9 @@ def test_left_leg_is_the_mirror_image(tmp_path, shared_dir):
 def test_unknown_parameter_is_a_usage_error(tmp_path):
     from legtrack.errors import UsageError
     with pytest.raises(UsageError, match="no_such_field"):
-        simulate_session(tmp_path / "x", "static", duration_s=1.0, no_such_field=1)
+        simulate_session(tmp_path / "x", "static", duration_s=1.0, no_such_field=1, variety="fixed")
     with pytest.raises(UsageError, match="scenario"):
-        simulate_session(tmp_path / "x", "jump", duration_s=1.0)
+        simulate_session(tmp_path / "x", "jump", duration_s=1.0, variety="fixed")
 
 
 def test_cli_simulate(tmp_path):
@@ -310,7 +310,7 @@ def test_cli_simulate(tmp_path):
 def test_reference_c3d_round_trip(tmp_path):
     pytest.importorskip("ezc3d")
     d = simulate_session(tmp_path / "c3d", "walk", seed=1, duration_s=4.0, render_video=False,
-                         reference_format="c3d")
+                         reference_format="c3d", variety="fixed")
     s, tr = read_session(d), read_truth(d)
     assert s.config.reference.file == "reference.c3d"
     err = np.linalg.norm(s.reference.to_world(s.config.reference) - tr.interp("p_world_joints_m", s.reference.time_s),
@@ -361,7 +361,7 @@ def test_camera_time_offset_is_in_the_truth_not_in_frames_csv(simulated):
 def test_distractor_is_one_more_green_blob_away_from_the_markers(tmp_path):
     frames = []
     d = simulate_session(tmp_path / "dis", "static", seed=1, duration_s=0.2, distractor=True,
-                         frame_callback=lambda i, img: frames.append(img.copy()))
+                         frame_callback=lambda i, img: frames.append(img.copy()), variety="fixed")
     tr = read_truth(d)
     blobs = _green_blobs(frames[0], weighted=False)
     assert len(blobs) == 4
@@ -370,7 +370,7 @@ def test_distractor_is_one_more_green_blob_away_from_the_markers(tmp_path):
 
 
 def test_dropped_frames_leave_gaps_in_frames_csv(tmp_path, shared_dir):
-    d = simulate_session(tmp_path / "drop", "walk", seed=2, duration_s=4.0, static_s=1.0, frame_drop_rate=0.1)
+    d = simulate_session(tmp_path / "drop", "walk", seed=2, duration_s=4.0, static_s=1.0, frame_drop_rate=0.1, variety="fixed")
     s, tr = read_session(d), read_truth(d)
     dt = np.diff(s.frame_times_s)
     assert np.allclose(s.frame_times_s, tr.frame_time_s, atol=1e-8)

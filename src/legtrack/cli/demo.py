@@ -46,7 +46,8 @@ def run_demo(out, quick: bool = False, realism: str = "clean", duration_s: float
         t0 = time.perf_counter()
         log(f"[{exp}] {what}: simulating {duration:g} s ({realism})...")
         session = simulate_session(out / "sessions" / exp, scenario=exp, seed=seed + k, duration_s=duration,
-                                   realism=realism, render_video=True, progress=progress)
+                                   realism=realism, render_video=True, progress=progress,
+                                   variety="fixed")
         t1 = time.perf_counter()
         log(f"[{exp}] tracking (imu, camera, fusion; preset {preset})...")
         results = out / "results" / exp

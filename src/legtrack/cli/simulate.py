@@ -12,6 +12,10 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical CSV files; default 0)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: walk 20, run 25, static 10)")
     p.add_argument("--realism", choices=("clean", "lab"), default="clean", help="error preset (default clean)")
+    p.add_argument("--variety", choices=("wide", "fixed"), default="wide",
+                   help="wide (default): the scene (subject, 3-D motion, speed, camera placement and lens, codec, "
+                        "markers, magnetic surroundings, in lab the camera pose's calibration error) is drawn from "
+                        "the seed; fixed: the one scene of the preset (docs/simulator.md, Scene variety)")
     p.add_argument("--reference-format", choices=("csv", "c3d"), default="csv", help="reference file format")
     p.add_argument("--no-video", action="store_true", help="IMU + reference only (fast; camera truth in truth.npz)")
     p.add_argument("--distractor", action="store_true", help="add a green object in the background")
@@ -109,7 +113,7 @@ def run(args) -> int:
         raise UsageError(f"--duration must be positive, got {args.duration}")
     out = simulate_session(Path(args.out), scenario=args.scenario, seed=args.seed, duration_s=args.duration,
                            realism=args.realism, render_video=not args.no_video,
-                           reference_format=args.reference_format, progress=True, **kw)
+                           reference_format=args.reference_format, progress=True, variety=args.variety, **kw)
     print(f"wrote {out} (ground truth: {out / 'truth.npz'})")
     if args.export_vendor:
         from ..simulate.vendor import export_vendor

@@ -137,7 +137,7 @@ def _steps(tmp: Path):
     def simulate():
         from ..simulate import simulate_session
         state["session"] = simulate_session(tmp / "session", scenario="run", seed=0, duration_s=2.0, realism="lab",
-                                            static_s=1.0, render_video=True)
+                                            static_s=1.0, render_video=True, variety="fixed")
 
     def track(preset):
         def go():

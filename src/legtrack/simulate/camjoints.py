@@ -25,7 +25,8 @@ def synthesize_camera_joints(truth: Truth, camera_cfg=None, frame_times_s=None, 
     ----------
     truth : Truth
     camera_cfg : legtrack.io.CameraConfig, optional
-        Default ``truth.camera`` (the simulated camera).
+        Default: the simulated camera at its TRUE pose (``truth.camera_true``; a session's
+        written pose, ``truth.camera``, may carry a calibration error).
     frame_times_s : ndarray (F,), optional
         Default ``truth.frame_time_s``.
     sigma_px, sigma_depth_m : float
@@ -37,7 +38,7 @@ def synthesize_camera_joints(truth: Truth, camera_cfg=None, frame_times_s=None, 
     CameraJoints
         Camera frame (OpenCV axes), metres; covariance ``diag(sx^2, sy^2, sz^2)`` per joint.
     """
-    cfg = truth.camera if camera_cfg is None else camera_cfg
+    cfg = truth.camera_true if camera_cfg is None else camera_cfg
     t = np.asarray(truth.frame_time_s if frame_times_s is None else frame_times_s, float)
     F = len(t)
     cam = Camera(cfg.K, cfg.distortion, cfg.q_world_camera, cfg.p_world_camera_m, cfg.width_px, cfg.height_px)

@@ -11,6 +11,7 @@ accelerations are central second differences of the analytic positions with a st
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,16 @@ Q_MIRROR_SEG = axis_quat(2, np.pi)    # and segment z -> -z is -Rz(pi)
 ARM_MEAN_RAD = 0.3                    # the hanging arm points slightly forward (hand ahead of the hip)
 HIP_WIDTH_M = 0.18                    # distance between the two hip joint centres
 _NAMES = ("hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle", "pelvis_tilt",
-          "tx", "ty", "tz")
+          "tx", "ty", "tz", "pelvis_list", "pelvis_rotation")
+# The right hip joint centre in OpenSim's pelvis frame (gait2392 / Rajagopal models, m): the
+# hip moves with the pelvis rotation about the pelvis origin (SimParams.pelvis_3d).
+P_PELVIS_HIP_OSIM = np.array([-0.0707, -0.0661, 0.0835])
+
+
+@functools.lru_cache(maxsize=8)
+def _gait_cycle(path: str) -> GaitCycle:
+    """The recorded stride of ``path`` (read and fitted once per process)."""
+    return GaitCycle.from_mot(path)
 
 
 @dataclass(frozen=True)
@@ -95,7 +105,7 @@ class LegModel:
                       "built-in normative stride (set LEGTRACK_GAIT_MOT for recorded gait)", file=sys.stderr)
                 self.gait = GaitCycle.normative()
             else:
-                self.gait = GaitCycle.from_mot(params.gait_file or default_gait_file())
+                self.gait = _gait_cycle(str(params.gait_file or default_gait_file()))
             self.tilt0 = self.gait.channels["pelvis_tilt"].a0
         else:
             self.tilt0 = np.radians(5.0)
@@ -116,7 +126,7 @@ class LegModel:
         """Standing angles: thigh vertical, knee 3 deg flexed."""
         return {"hip_flexion": -self.tilt0, "hip_adduction": 0.0, "hip_rotation": 0.0,
                 "knee_angle": np.radians(-3.0), "ankle_angle": 0.0, "pelvis_tilt": self.tilt0,
-                "tx": 0.0, "ty": 0.0, "tz": 0.0}
+                "tx": 0.0, "ty": 0.0, "tz": 0.0, "pelvis_list": 0.0, "pelvis_rotation": 0.0}
 
     def _cycle(self, tau) -> dict:
         """Full-amplitude motion at motion time ``tau`` (s): name -> (value, d/dtau)."""
@@ -129,6 +139,18 @@ class LegModel:
                              ("tx", "pelvis_tx"), ("ty", "pelvis_ty"), ("tz", "pelvis_tz")):
                 v, d = self.gait.eval(ch, tau * self.speed_scale)
                 out[name] = (v, d * self.speed_scale)
+            for name, ch in (("pelvis_list", "pelvis_list"), ("pelvis_rotation", "pelvis_rotation")):
+                if p.pelvis_3d and ch in self.gait.channels:
+                    v, d = self.gait.eval(ch, tau * self.speed_scale)
+                    out[name] = (v, d * self.speed_scale)
+                else:
+                    out[name] = (np.zeros_like(tau), np.zeros_like(tau))
+            for name, scale in (("hip_adduction", p.hip_adduction_scale), ("hip_rotation", p.hip_rotation_scale),
+                                ("pelvis_list", p.pelvis_list_scale), ("pelvis_rotation", p.pelvis_rotation_scale)):
+                if scale != 1.0:                      # about the stride mean
+                    v, d = out[name]
+                    m = self._stride_mean(name)
+                    out[name] = (m + scale * (v - m), scale * d)
             if not p.walk_surge:
                 out["tx"] = (np.zeros_like(tau), np.zeros_like(tau))
             return out
@@ -143,17 +165,29 @@ class LegModel:
         two = 2 * np.pi * 2 * ph
         one = 2 * np.pi * ph
         w2, w1 = 2 * np.pi * 2 * f, 2 * np.pi * f
+        A, R, T = np.radians(p.run_hip_adduction_deg), np.radians(p.run_hip_rotation_deg), np.radians(p.run_pelvis_tilt_deg)
+        PL, PR = np.radians(p.run_pelvis_list_deg) * p.pelvis_3d, np.radians(p.run_pelvis_rotation_deg) * p.pelvis_3d
+        # pelvis rotation: the instrumented side forward with the hip flexion peak (phase 0.55);
+        # obliquity: the instrumented side up in its stance (phase 0.05)
+        rot, lst = 2 * np.pi * (ph - 0.55), 2 * np.pi * (ph - 0.05)
         return {
             "hip_flexion": (-self.tilt0 + H * vh, H * dh * f),
-            "hip_adduction": (np.radians(3.0) * np.sin(one), np.radians(3.0) * w1 * np.cos(one)),
-            "hip_rotation": (np.radians(4.0) * np.sin(one + 0.5), np.radians(4.0) * w1 * np.cos(one + 0.5)),
+            "hip_adduction": (A * np.sin(one), A * w1 * np.cos(one)),
+            "hip_rotation": (R * np.sin(one + 0.5), R * w1 * np.cos(one + 0.5)),
             "knee_angle": (-(k_base + (K - k_base) * vk), -(K - k_base) * dk * f),
             "ankle_angle": (-np.radians(25.0) * va + np.radians(5.0), -np.radians(25.0) * da * f),
-            "pelvis_tilt": (self.tilt0 + np.radians(2.0) * np.sin(two), np.radians(2.0) * w2 * np.cos(two)),
+            "pelvis_tilt": (self.tilt0 + T * np.sin(two), T * w2 * np.cos(two)),
+            "pelvis_list": (-PL * np.cos(lst), PL * w1 * np.sin(lst)),
+            "pelvis_rotation": (PR * np.cos(rot), -PR * w1 * np.sin(rot)),
             "tx": (0.01 * np.sin(two + 1.0), 0.01 * w2 * np.cos(two + 1.0)),
             "ty": (p.run_bounce_m * np.cos(two), -p.run_bounce_m * w2 * np.sin(two)),
             "tz": (0.01 * np.sin(one), 0.01 * w1 * np.cos(one)),
         }
+
+    def _stride_mean(self, name: str) -> float:
+        """Mean of a walking channel over the stride (its Fourier a0)."""
+        ch = {"hip_adduction": "hip_adduction_r", "hip_rotation": "hip_rotation_r"}.get(name, name)
+        return float(self.gait.channels[ch].a0) if ch in self.gait.channels else 0.0
 
     def _strike_phase(self) -> float:
         """Cycle phase of the instrumented foot's strike.
@@ -294,8 +328,10 @@ class LegModel:
         if left:
             pre.append(Q_MIRROR_BODY)
         pre.append(Q_BODY_OSIM)
-        thigh_f = pre + [(2, *ang["pelvis_tilt"]), (2, *ang["hip_flexion"]), (0, *ang["hip_adduction"]),
-                         (1, *ang["hip_rotation"])]
+        pelvis = [(2, *ang["pelvis_tilt"])]
+        if self.p.pelvis_3d:       # OpenSim's pelvis: tilt about z, list about x, rotation about y
+            pelvis += [(0, *ang["pelvis_list"]), (1, *ang["pelvis_rotation"])]
+        thigh_f = pre + pelvis + [(2, *ang["hip_flexion"]), (0, *ang["hip_adduction"]), (1, *ang["hip_rotation"])]
         post = [Q_OSIM_SEG] + ([Q_MIRROR_SEG] if left else [])
         q_th, w_th = chain(thigh_f + post, n)
         q_sh, w_sh = chain(thigh_f + [(2, *ang["knee_angle"])] + post, n)
@@ -304,6 +340,13 @@ class LegModel:
     def _hip(self, ang: dict, t) -> np.ndarray:
         p = self.p
         v = np.stack([ang["tx"][0], ang["ty"][0], ang["tz"][0]], axis=-1)  # osim axes
+        if p.pelvis_3d:            # the hip joint centre turns with the pelvis about the pelvis origin
+            n = v.shape[0]
+            q_p, _ = chain([(2, ang["pelvis_tilt"][0], np.zeros(n)), (0, ang["pelvis_list"][0], np.zeros(n)),
+                            (1, ang["pelvis_rotation"][0], np.zeros(n))], n)
+            q_0 = axis_quat(2, np.full(n, self.neutral()["pelvis_tilt"]))
+            hip = np.broadcast_to(P_PELVIS_HIP_OSIM, (n, 3))
+            v = v + quat_rotate(q_p, hip) - quat_rotate(q_0, hip)
         if self.left:
             v[:, 2] *= -1.0
         v_body = v @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]).T
@@ -355,7 +398,7 @@ class LegModel:
                 p.skin_knee_m * np.stack([0.55 * kn, 0.8 * kn, -0.1 * zs * kn], -1),
                 p.skin_ankle_m * np.stack([0.5 * an, 1.0 * an, 0.0 * an], -1)]
         mk = []
-        for j, (seg, jp) in enumerate((("thigh", hip), ("thigh", knee), ("shank", ankle))):
+        for j, (seg, jp) in enumerate((("thigh", hip), (p.knee_marker_segment, knee), ("shank", ankle))):
             mk.append(jp + quat_rotate(q[seg], self.marker_offsets_m[j] + skin[j]))
         return joints, q, p_sensor, np.stack(mk, axis=1), ang, (w_th, w_sh), kn
 

@@ -40,6 +40,8 @@ AXES = np.eye(3)
 #: Gait channels read from the OpenSim file, degrees or metres.
 GAIT_CHANNELS = ("hip_flexion_r", "hip_adduction_r", "hip_rotation_r", "knee_angle_r", "ankle_angle_r",
                  "pelvis_tilt", "pelvis_tx", "pelvis_ty", "pelvis_tz")
+#: Read when present (the three-dimensional pelvis, ``SimParams.pelvis_3d``); zero otherwise.
+OPTIONAL_GAIT_CHANNELS = ("pelvis_list", "pelvis_rotation")
 
 
 def default_gait_file() -> Path:
@@ -124,8 +126,8 @@ class GaitCycle:
         t = t - t[0]
         dt = float(np.median(np.diff(t)))
         data = {}
-        for c in GAIT_CHANNELS:
-            x = np.asarray(cols[c], float)
+        for c in GAIT_CHANNELS + OPTIONAL_GAIT_CHANNELS:
+            x = np.asarray(cols[c], float) if c in cols else np.zeros(len(t))
             if c == "pelvis_tx":                       # treadmill: remove the mean forward speed
                 x = x - np.polyfit(t, x, 1)[0] * t
             data[c] = x if c.startswith("pelvis_t") and c != "pelvis_tilt" else np.radians(x)
@@ -185,6 +187,8 @@ class GaitCycle:
         sines = {"hip_adduction_r": np.radians(4.0) * np.sin(2 * np.pi * ph),
                  "hip_rotation_r": np.radians(4.0) * np.sin(2 * np.pi * ph + 1.0),
                  "pelvis_tilt": np.radians(5.0) + np.radians(1.5) * np.sin(4 * np.pi * ph),
+                 "pelvis_list": np.radians(3.5) * np.sin(2 * np.pi * ph + 0.3),
+                 "pelvis_rotation": np.radians(4.5) * np.sin(2 * np.pi * ph - 1.2),
                  "pelvis_tx": 0.01 * np.sin(4 * np.pi * ph),
                  "pelvis_ty": -0.015 * np.cos(4 * np.pi * ph),
                  "pelvis_tz": 0.02 * np.sin(2 * np.pi * ph)}

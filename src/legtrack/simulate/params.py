@@ -40,6 +40,18 @@ class SimParams:
     sway_m : standing postural sway amplitude of the hip (m), slow.
     stride_time_cv, stride_amp_cv : stride-to-stride variability: relative std of the cadence
         and of the motion amplitude (slow smooth modulations).
+    pelvis_3d : the pelvis also lists (obliquity) and rotates (walking: the recorded
+        ``pelvis_list`` and ``pelvis_rotation``, scaled by ``pelvis_list_scale`` and
+        ``pelvis_rotation_scale``; running: ``run_pelvis_list_deg``, ``run_pelvis_rotation_deg``),
+        and the hip joint centre moves with the whole pelvis rotation (tilt included) about
+        the pelvis origin. Off: the pelvis only tilts and the hip follows the pelvis
+        translation (the sagittal pelvis).
+    hip_adduction_scale, hip_rotation_scale : walking: the recorded hip ab/adduction and
+        rotation about their stride mean are scaled by these (1 = as recorded).
+    run_hip_adduction_deg, run_hip_rotation_deg, run_pelvis_tilt_deg : running amplitudes of
+        hip ab/adduction and rotation (once a stride) and pelvis tilt (twice a stride).
+    run_pelvis_list_deg, run_pelvis_rotation_deg : running pelvis obliquity and rotation
+        amplitudes (once a stride; with ``pelvis_3d``).
     gyr_scale_error, acc_scale_error : per-axis relative scale-factor error (1-sigma).
     truth_rate_hz : rate of the high-rate ground truth in ``truth.npz``.
 
@@ -51,6 +63,11 @@ class SimParams:
     acc_noise_m_s2_sqrt_hz, acc_bias_m_s2 : accelerometer noise density and constant bias.
     mag_noise_uT : magnetometer white noise per sample.
     mag_disturbance_uT : magnetic disturbance (steel floor) magnitude at the standing shank sensor.
+    mag_local_uT : a strong local source (a steel object or a force plate on the floor, a
+        permanent dipole): its field magnitude 0.25 m above it (uT); 0 = none.
+    mag_local_position_m : where it is, in the heading frame (x forward, y right, z down)
+        from the standing shank sensor's floor point (m).
+    mag_local_direction : (3,) direction of its moment, world (NED).
     misalignment_deg : unreported mounting rotation (per axis) of each IMU.
     mounting : ``"nominal"`` (the true mounting is the written one, identity, times the
         ``misalignment_deg`` rotation) or ``"random"`` (each IMU's true mounting drawn
@@ -70,7 +87,17 @@ class SimParams:
     ------------------
     camera_distance_m : camera optical centre to the hip joint centre, lateral (m).
     camera_height_m : camera height above the floor (m).
-    camera_tilt_deg, camera_roll_deg : small, known (written) camera attitude errors.
+    camera_tilt_deg, camera_roll_deg : known (written) camera attitude: pitch about the camera
+        x axis (positive: the optical axis turns up) and roll about the optical axis (deg).
+    camera_yaw_deg : the camera stands this far round the subject from the side view, about
+        the vertical, positive towards the subject's front (deg); it still looks at the aim point.
+    camera_pose_error_rotvec_deg : (3,) the written camera pose's calibration error, a rotation
+        (camera frame, deg) of the whole camera about the standing leg's centre (the
+        calibration target), so the target reprojects where it is seen.
+    camera_range_error_m : the written camera position also moves this far along the line of
+        sight to the standing leg's centre (m; positive: nearer).
+    video_codec : ``"mp4v"`` (``video.mp4``), ``"MJPG"`` (``video.avi``) or ``"FFV1"`` (lossless,
+        ``video.mkv``).
     frame_drop_rate : probability that a frame is never delivered (missing from the video and
         from ``frames.csv``, whose times then jump by 2/fps); none during the standing start.
     camera_time_offset_s : unreported camera-IMU synchronisation error: each frame's true
@@ -88,6 +115,7 @@ class SimParams:
     marker_side_m : square marker edge.
     marker_offset_hip_m, marker_offset_knee_m, marker_offset_ankle_m : nominal marker
         offsets from their joint (segment frame of a right leg; mirrored for a left leg).
+    knee_marker_segment : the segment the knee marker rides on, ``"thigh"`` or ``"shank"``.
     marker_placement_error_m : true offset minus written offset (per axis, 1-sigma).
     skin_hip_m, skin_knee_m, skin_ankle_m : marker skin-motion amplitude (m).
     dropouts : marker dropout bursts on/off; dropout_rate_hz : bursts per marker per second;
@@ -126,6 +154,16 @@ class SimParams:
     run_hip_flexion_deg: float = 70.0
     run_knee_flexion_deg: float = 110.0
     run_bounce_m: float = 0.03
+    run_hip_adduction_deg: float = 3.0
+    run_hip_rotation_deg: float = 4.0
+    run_pelvis_tilt_deg: float = 2.0
+    run_pelvis_list_deg: float = 4.0
+    run_pelvis_rotation_deg: float = 6.0
+    pelvis_3d: bool = False
+    pelvis_list_scale: float = 1.0
+    pelvis_rotation_scale: float = 1.0
+    hip_adduction_scale: float = 1.0
+    hip_rotation_scale: float = 1.0
     sway_m: float = 0.0
     stride_time_cv: float = 0.0
     stride_amp_cv: float = 0.0
@@ -145,6 +183,9 @@ class SimParams:
     acc_bias_m_s2: float = 0.02
     mag_noise_uT: float = 0.05
     mag_disturbance_uT: float = 0.0
+    mag_local_uT: float = 0.0
+    mag_local_position_m: tuple = (0.6, 0.0, -0.05)
+    mag_local_direction: tuple = (0.0, 0.0, 1.0)
     misalignment_deg: float = 0.0
     mounting: str = "nominal"
     mount_position_error_m: float = 0.0
@@ -166,6 +207,10 @@ class SimParams:
     camera_height_m: float = 0.55
     camera_tilt_deg: float = 2.0
     camera_roll_deg: float = 0.5
+    camera_yaw_deg: float = 0.0
+    camera_pose_error_rotvec_deg: tuple = (0.0, 0.0, 0.0)
+    camera_range_error_m: float = 0.0
+    video_codec: str = "mp4v"
     frame_drop_rate: float = 0.0                 # probability that a frame is missing (off)
     camera_time_offset_s: float = 0.0            # true exposure time - frames.csv time (unreported)
     camera_clock_offset_s: float = 0.0
@@ -188,6 +233,7 @@ class SimParams:
     marker_offset_hip_m: tuple = (0.0, 0.0, -0.07)
     marker_offset_knee_m: tuple = (0.0, 0.0, -0.05)
     marker_offset_ankle_m: tuple = (0.0, 0.0, -0.04)
+    knee_marker_segment: str = "thigh"
     marker_placement_error_m: float = 0.0
     skin_hip_m: float = 0.001
     skin_knee_m: float = 0.002

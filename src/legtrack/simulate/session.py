@@ -21,17 +21,19 @@ from ..io.model import (CameraConfig, ClockConfig, ImuConfig, ImuRecording, Mark
                         ReferenceConfig, SessionConfig, Subject, World)
 from ..io.session_io import write_session
 from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positive, quat_rotate, quat_to_matrix
+from .camera_pose import camera_pose, written_camera_pose
 from .contact import true_gait_events
 from .leg import LegModel, Mounting
 from .params import REALISMS, SCENARIOS, SimParams, preset
 from .truth import TruthWriter
+from .variety import CODECS, VARIETIES, draw_scene
 from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
 MOUNTINGS = ("nominal", "random")
 DEFAULT_DURATION_S = {"walk": 20.0, "run": 25.0, "static": 10.0}
 SEGMENTS = ("thigh", "shank")
-JOINT_SEGMENT = ("thigh", "thigh", "shank")      # segment each marker rides on (spec example)
+KNEE_MARKER_SEGMENTS = ("thigh", "shank")
 
 
 # ------------------------------------------------------------------------------------------
@@ -51,8 +53,10 @@ class MagneticField:
     """
 
     MAX_STANDING_DIP_CHANGE_DEG = 2.0
+    MAX_LOCAL_STANDING_TILT_DEG = 1.0
 
-    def __init__(self, disturbance_uT: float, rng: np.random.Generator, centre_xy, probe_m=None):
+    def __init__(self, disturbance_uT: float, rng: np.random.Generator, centre_xy, probe_m=None,
+                 local_uT: float = 0.0, local_position_m=None, local_direction=None):
         self.B0 = EARTH_FIELD_NED_UT.copy()
         n = 16
         xy = np.asarray(centre_xy, float) + rng.uniform(-1.5, 1.5, (n, 2))
@@ -69,6 +73,29 @@ class MagneticField:
             tilt = np.degrees(np.arccos(np.clip(b @ self.B0 / np.linalg.norm(b) / np.linalg.norm(self.B0), -1, 1)))
             if tilt > self.MAX_STANDING_DIP_CHANGE_DEG:
                 self.scale *= self.MAX_STANDING_DIP_CHANGE_DEG / tilt
+        # a strong local source (steel object, force plate): one permanent dipole
+        self.local_pos, self.local_m = None, None
+        if local_uT > 0:
+            self.local_pos = np.asarray(local_position_m, float)
+            m = np.asarray(local_direction, float)
+            m = m / np.linalg.norm(m)
+            above = self._dipole(self.local_pos + np.array([0.0, 0.0, -0.25]), self.local_pos, m)
+            self.local_m = m * local_uT / np.linalg.norm(above)
+            probe = np.array([centre_xy[0], centre_xy[1], -0.3]) if probe_m is None else np.asarray(probe_m, float)
+            b0 = self(probe[None])[0]
+            b = b0 + self._dipole(probe, self.local_pos, self.local_m)
+            tilt = np.degrees(np.arccos(np.clip(b @ b0 / np.linalg.norm(b) / np.linalg.norm(b0), -1, 1)))
+            if tilt > self.MAX_LOCAL_STANDING_TILT_DEG:    # the standing start still passes the dip test
+                self.local_m = self.local_m * self.MAX_LOCAL_STANDING_TILT_DEG / tilt
+            self.local_uT = float(np.linalg.norm(self.local_m) * np.linalg.norm(above))   # after the cap
+
+    @staticmethod
+    def _dipole(p, pos, m):
+        """Field (..., 3) at ``p`` of a dipole of moment ``m`` (field units x m^3) at ``pos``."""
+        r = np.asarray(p, float) - pos
+        d = np.linalg.norm(r, axis=-1, keepdims=True)
+        rh = r / d
+        return (3 * np.sum(m * rh, -1, keepdims=True) * rh - m) / d ** 3
 
     def _raw(self, p):
         p = np.asarray(p, float)
@@ -83,8 +110,12 @@ class MagneticField:
     def __call__(self, p) -> np.ndarray:
         p = np.asarray(p, float)
         if self.scale == 0.0:
-            return np.broadcast_to(self.B0, p.shape).copy()
-        return self.B0 + self.scale * self._raw(p)
+            out = np.broadcast_to(self.B0, p.shape).copy()
+        else:
+            out = self.B0 + self.scale * self._raw(p)
+        if getattr(self, "local_m", None) is not None:
+            out = out + self._dipole(p, self.local_pos, self.local_m)
+        return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -101,22 +132,6 @@ def _clock_config(offset_s: float, drift_ppm: float, declared: bool) -> ClockCon
     if declared:
         return ClockConfig("own", float(offset_s), float(drift_ppm))
     return ClockConfig("session" if offset_s == 0.0 and drift_ppm == 0.0 else "unknown")
-
-
-def _camera_pose(p: SimParams, model: LegModel):
-    """Camera on the instrumented side, looking at the leg; OpenCV axes."""
-    lat_body = np.array([0.0, -1.0 if p.side == "left" else 1.0, 0.0])
-    lat = quat_rotate(model.q_world_body, lat_body)              # world direction to the camera
-    z_c = -lat
-    y_c = np.array([0.0, 0.0, 1.0])
-    x_c = np.cross(y_c, z_c)
-    R = np.column_stack([x_c, y_c, z_c])                         # R_world_camera
-    # known small attitude errors: pitch about camera x, roll about camera z
-    R = R @ quat_to_matrix(quat_from_rotvec(np.array([np.radians(p.camera_tilt_deg), 0.0, 0.0])))
-    R = R @ quat_to_matrix(quat_from_rotvec(np.array([0.0, 0.0, np.radians(p.camera_roll_deg)])))
-    hip = model.p_hip0_world + quat_rotate(model.q_world_body, np.array([p.camera_look_ahead_m, 0.0, 0.0]))
-    pos = np.array([hip[0], hip[1], -p.camera_height_m]) + lat * p.camera_distance_m
-    return quat_positive(matrix_to_quat(R)), pos
 
 
 def _reference_pose(p: SimParams, rng):
@@ -151,7 +166,7 @@ def _nonneg(name, v):
 def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s: float | None = None,
                      realism: str = "clean", render_video: bool = True, reference_format: str = "csv",
                      params: SimParams | None = None, progress: bool = False, frame_callback=None,
-                     **overrides) -> Path:
+                     variety: str = "wide", **overrides) -> Path:
     """Simulate a session folder (``legtrack-session/1``) with its ground truth.
 
     Parameters
@@ -163,7 +178,8 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     seed : int
         Same seed and arguments -> byte-identical CSV files.
     duration_s : float, optional
-        Session length (s); default 20 (walk), 25 (run), 10 (static).
+        Session length (s); default 20 (walk), 25 (run), 10 (static); a ``wide`` overground
+        walk ends (by default) 1.5 s after the subject has crossed the camera's view.
     realism : ``"clean"`` or ``"lab"``: the :class:`SimParams` preset.
     render_video : bool
         Render ``video.mp4`` (and write ``[camera]`` + ``frames.csv``). Without video the
@@ -177,6 +193,12 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     frame_callback : callable, optional
         ``frame_callback(index, image)`` with every rendered BGR uint8 frame before it is
         encoded (tests, previews; the codec adds ~0.2 px of centroid noise).
+    variety : ``"wide"`` (default) or ``"fixed"``
+        ``wide`` draws the scene from the seed (subject, 3-D motion, speed or cadence,
+        camera placement and lens, codec, markers, magnetic surroundings and, in ``lab``,
+        the camera pose's calibration error; :func:`legtrack.simulate.variety.draw_scene`),
+        over the preset (or ``params``); ``overrides`` win over the draw. ``fixed`` is the
+        one scene of the preset: same seed -> the same files as always.
     **overrides
         :class:`SimParams` fields replaced by name (e.g. ``distractor=True``).
 
@@ -191,9 +213,27 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         raise UsageError(f"unknown realism {realism!r}: expected one of {', '.join(REALISMS)}")
     if reference_format not in ("csv", "c3d"):
         raise UsageError(f"unknown reference format {reference_format!r}: expected csv or c3d")
-    p = (params if params is not None else preset(realism)).replace(**overrides)
+    if variety not in VARIETIES:
+        raise UsageError(f"unknown variety {variety!r}: expected one of {', '.join(VARIETIES)}")
+    base = (params if params is not None else preset(realism)).replace(**overrides)
+    scene = {"variety": "fixed"}
+    if variety == "wide":
+        def finish(drawn):
+            return base.replace(**{k: v for k, v in drawn.items() if k not in overrides})
+        drawn, scene = draw_scene(scenario, realism, seed, finish)
+        p = finish(drawn)
+    else:
+        p = base
+    if p.video_codec not in CODECS:
+        raise UsageError(f"unknown video_codec {p.video_codec!r}: expected one of {', '.join(CODECS)}")
+    if p.knee_marker_segment not in KNEE_MARKER_SEGMENTS:
+        raise UsageError(f"knee_marker_segment must be 'thigh' or 'shank', got {p.knee_marker_segment!r}")
     if p.side not in ("right", "left"):
         raise UsageError(f"side must be 'right' or 'left', got {p.side!r}")
+    if duration_s is None and variety == "wide" and p.overground_speed_m_s > 0:
+        # the walk across the view: from the trailing part of the view to 1.5 s past its far edge
+        cross_m = scene.get("view_half_width_m", 1.0) + p.camera_look_ahead_m
+        duration_s = round(p.static_s + p.ramp_s + cross_m / p.overground_speed_m_s + 1.5, 2)
     duration = float(DEFAULT_DURATION_S[scenario] if duration_s is None else duration_s)
     if not duration > 0:
         raise UsageError(f"duration must be positive, got {duration}")
@@ -233,6 +273,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         pos_gain = p.sta_position_m * np.array([0.4, 1.0, 0.3]) * rng_const.choice([-1.0, 1.0], 3)
         mountings[seg] = Mounting(q_mis, pos, gain, pos_gain)
         q_nominal[seg] = np.array([1.0, 0.0, 0.0, 0.0])
+    joint_segment = ("thigh", p.knee_marker_segment, "shank")      # segment each marker rides on
     offs_nominal = np.array([p.marker_offset_hip_m, p.marker_offset_knee_m, p.marker_offset_ankle_m], float)
     if p.side == "left":
         offs_nominal[:, 2] *= -1.0
@@ -250,8 +291,18 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
 
     model = LegModel(scenario, p, mountings, offs_true, sway_phase, var_phase)
     probe = model.positions(np.zeros(1))[2]["shank"][0]     # the standing shank sensor
-    field = MagneticField(p.mag_disturbance_uT, rng_mag, model.p_hip0_world[:2], probe)
-    q_wc, p_wc = _camera_pose(p, model)
+    local = {}
+    if p.mag_local_uT > 0:       # placed relative to the standing shank sensor's floor point, heading frame
+        foot = np.array([probe[0], probe[1], 0.0])
+        local = {"local_uT": p.mag_local_uT, "local_direction": p.mag_local_direction,
+                 "local_position_m": foot + quat_rotate(model.q_world_body, np.asarray(p.mag_local_position_m, float))}
+    field = MagneticField(p.mag_disturbance_uT, rng_mag, model.p_hip0_world[:2], probe, **local)
+    q_wc, p_wc = camera_pose(p, model)
+    q_wc_written, p_wc_written = q_wc, p_wc
+    if np.any(np.asarray(p.camera_pose_error_rotvec_deg, float) != 0) or p.camera_range_error_m != 0:
+        target = model.positions(np.zeros(1))[0][0].mean(axis=0)      # the standing leg's centre
+        q_wc_written, p_wc_written = written_camera_pose(q_wc, p_wc, target, p.camera_pose_error_rotvec_deg,
+                                                         p.camera_range_error_m)
     q_wr, p_wr = _reference_pose(p, rng_misc)
 
     # Written lever arms: the knee in the (true) sensor frame + a tape-measurement error.
@@ -377,25 +428,28 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     reference = Reference(rt, pts)
 
     # ---- camera model and per-frame truth ----------------------------------------------------
-    cam_cfg = CameraConfig(file="video.mp4", fps=p.fps, width_px=p.width_px, height_px=p.height_px,
+    cam_cfg = CameraConfig(file=CODECS[p.video_codec], fps=p.fps, width_px=p.width_px, height_px=p.height_px,
                            fx_px=p.fx_px, fy_px=p.fy_px, cx_px=p.cx_px, cy_px=p.cy_px,
                            distortion=np.array(p.distortion, float), q_world_camera=q_wc, p_world_camera_m=p_wc,
                            frames="frames.csv", t0_s=float(frame_t[0]) if len(frame_t) else 0.0,
                            clock=_clock_config(p.camera_clock_offset_s, p.camera_clock_drift_ppm, p.clock_declared))
-    frame_truth = render_frames(out / "video.mp4" if render_video else None, model, p, cam_cfg, frame_t,
+    frame_truth = render_frames(out / cam_cfg.file if render_video else None, model, p, cam_cfg, frame_t,
                                 rng_render, rng_drop, progress=progress,
                                 frame_callback=frame_callback)
 
+    # the camera as written (a calibration's pose; the true one above rendered the video)
+    cam_written = dataclasses.replace(cam_cfg, q_world_camera=q_wc_written, p_world_camera_m=p_wc_written)
+
     # ---- session.toml + files ------------------------------------------------------------------
     markers = MarkersConfig("green", p.marker_side_m,
-                            *[MarkerPlacement(JOINT_SEGMENT[j], offs_nominal[j]) for j in range(3)])
+                            *[MarkerPlacement(joint_segment[j], offs_nominal[j]) for j in range(3)])
     imus = {seg: ImuConfig(seg, f"imu/{seg}.csv", q_nominal[seg], p_sensor_knee[seg], p.acc_range_m_s2,
                            p.gyr_range_rad_s) for seg in SEGMENTS}
     ref_file = "reference.csv" if reference_format == "csv" else "reference.c3d"
     cfg = SessionConfig(
         name=f"sim-{scenario}-{realism}-{seed}", subject=Subject(p.side, float(L_written[0]), float(L_written[1])),
         world=World(GRAVITY_M_S2, EARTH_FIELD_NED_UT.copy()), imus=imus, markers=markers,
-        camera=cam_cfg if render_video else None,
+        camera=cam_written if render_video else None,
         reference=ReferenceConfig(ref_file, q_wr, p_wr, clock=_clock_config(
             p.reference_clock_offset_s, p.reference_clock_drift_ppm, p.clock_declared)),
         description=(f"legtrack simulator: scenario {scenario}, realism {realism}, seed {seed}, "
@@ -405,7 +459,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     # ---- truth constants -----------------------------------------------------------------
     for k, v in frame_truth.items():
         tw.add(k, v)
-    cam_json = {f.name: getattr(cam_cfg, f.name) for f in dataclasses.fields(cam_cfg)}
+    cam_json = {f.name: getattr(cam_written, f.name) for f in dataclasses.fields(cam_written)}
     cam_json = {k: (v.tolist() if isinstance(v, np.ndarray) else dataclasses.asdict(v)
                     if dataclasses.is_dataclass(v) else v) for k, v in cam_json.items()}
     params_json = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(p).items()}
@@ -417,6 +471,10 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
               "reference_clock_offset_s": p.reference_clock_offset_s,
               "reference_clock_drift_ppm": p.reference_clock_drift_ppm}
     consts["marker_loss_s"] = loss
+    consts["variety"] = variety
+    consts["scene_json"] = json.dumps(scene, sort_keys=True)
+    consts["q_world_camera_true"], consts["p_world_camera_true_m"] = q_wc, p_wc
+    consts["mag_local_uT"] = float(getattr(field, "local_uT", 0.0))
     consts["overground_speed_m_s"] = model.overground_m_s
     consts["initial_contact_s"], consts["toe_off_s"] = true_gait_events(model, duration)
     for seg in SEGMENTS:

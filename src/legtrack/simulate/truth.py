@@ -71,8 +71,15 @@ class Truth:
     overground_speed_m_s : mean walking speed along the heading (0: in place).
     initial_contact_s, toe_off_s : true gait events of the instrumented leg, s (definition:
         :mod:`legtrack.simulate.contact`, docs/simulator.md).
-    camera_json : the camera model (JSON of the ``[camera]`` keys, also for sessions
-        written without video); see :attr:`camera`.
+    camera_json : the camera model as written (JSON of the ``[camera]`` keys, also for
+        sessions written without video); see :attr:`camera`. Its pose is the written one
+        (a calibration's, with its error in ``lab`` wide scenes).
+    q_world_camera_true, p_world_camera_true_m : (4,), (3,) the camera's TRUE pose (the video
+        was rendered from it); None in truth files written before them (then the written one).
+    variety : ``"fixed"`` or ``"wide"``; scene_json : the scene drawn from the seed (JSON,
+        :func:`legtrack.simulate.variety.draw_scene`; ``{"variety": "fixed"}`` for fixed);
+        see :attr:`scene`.
+    mag_local_uT : the strong local magnetic source's field 0.25 m above it (0: none).
     camera_clock_offset_s, camera_clock_drift_ppm, reference_clock_offset_s,
     reference_clock_drift_ppm : float
         The true device clocks (spec, section Clocks): ``t_device = offset + t_session *
@@ -127,6 +134,11 @@ class Truth:
     camera_clock_drift_ppm: float = 0.0
     reference_clock_offset_s: float = 0.0
     reference_clock_drift_ppm: float = 0.0
+    q_world_camera_true: np.ndarray | None = None
+    p_world_camera_true_m: np.ndarray | None = None
+    variety: str = "fixed"
+    scene_json: str = '{"variety": "fixed"}'
+    mag_local_uT: float = 0.0
 
     def __post_init__(self):
         if self.frame_true_time_s is None:   # written before the field existed: no sync error
@@ -150,6 +162,20 @@ class Truth:
     def params(self) -> dict:
         """The simulator parameters as a dict."""
         return json.loads(self.params_json)
+
+    @property
+    def scene(self) -> dict:
+        """The scene drawn for this session (``{"variety": "fixed"}`` for the fixed scene)."""
+        return json.loads(self.scene_json)
+
+    @property
+    def camera_true(self):
+        """The camera with its TRUE pose (:attr:`camera` has the written one)."""
+        cam = self.camera
+        if self.q_world_camera_true is None:
+            return cam
+        return dataclasses.replace(cam, q_world_camera=np.asarray(self.q_world_camera_true, float),
+                                   p_world_camera_m=np.asarray(self.p_world_camera_true_m, float))
 
     @property
     def camera(self):
@@ -179,7 +205,8 @@ class Truth:
 _SCALARS = {"static_s": float, "thigh_length_m": float, "shank_length_m": float, "seed": int,
             "scenario": str, "realism": str, "params_json": str, "camera_json": str,
             "overground_speed_m_s": float, "camera_clock_offset_s": float, "camera_clock_drift_ppm": float,
-            "reference_clock_offset_s": float, "reference_clock_drift_ppm": float}
+            "reference_clock_offset_s": float, "reference_clock_drift_ppm": float, "variety": str,
+            "scene_json": str, "mag_local_uT": float}
 
 
 def read_truth(session_dir) -> Truth:
@@ -193,7 +220,8 @@ def read_truth(session_dir) -> Truth:
         kw = {}
         for f in dataclasses.fields(Truth):
             if f.name not in z.files:
-                if f.default is None or f.name.endswith(("_clock_offset_s", "_clock_drift_ppm")):
+                if f.default is None or f.name.endswith(("_clock_offset_s", "_clock_drift_ppm")) or \
+                        f.name in ("variety", "scene_json", "mag_local_uT"):
                     continue
                 raise InputError(str(p), f"array {f.name}", "missing from truth.npz")
             v = z[f.name]

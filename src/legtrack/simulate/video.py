@@ -15,7 +15,6 @@ from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
 FRAME_CHUNK = 60
 NOISE_BANK = 16
-JOINT_SEGMENT = ("thigh", "thigh", "shank")
 THIGH_R = (0.085, 0.058)
 SHANK_R = (0.052, 0.036)
 
@@ -24,10 +23,16 @@ def _camera(cfg) -> Camera:
     return Camera(cfg.K, cfg.distortion, cfg.q_world_camera, cfg.p_world_camera_m, cfg.width_px, cfg.height_px)
 
 
+def _joint_segments(p) -> tuple:
+    """The segment each marker (hip, knee, ankle) rides on."""
+    return ("thigh", p.knee_marker_segment, "shank")
+
+
 def _marker_geometry(model, t, side_m):
     """Marker corners (N, 3, 4, 3), centres (N, 3, 3), joints (N, 3, 3), segment quats, ang."""
     joints, q, _, markers, ang, _, _ = model.positions(t)
-    corners = np.stack([marker_corners(markers[:, j], q[JOINT_SEGMENT[j]], side_m) for j in range(3)], axis=1)
+    seg = _joint_segments(model.p)
+    corners = np.stack([marker_corners(markers[:, j], q[seg[j]], side_m) for j in range(3)], axis=1)
     return corners, markers, joints, q, ang
 
 
@@ -38,7 +43,7 @@ def _arm_polys(model, t, ang, toward_cam):
 
 def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, progress: bool = False,
                   frame_callback=None) -> dict:
-    """Per-frame marker truth; renders ``video_path`` (mp4v) unless it is ``None``.
+    """Per-frame marker truth; renders ``video_path`` (``p.video_codec``) unless it is ``None``.
 
     Returns the per-frame truth arrays (see :class:`~legtrack.simulate.Truth`).
     """
@@ -59,9 +64,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
 
     writer = None
     if video_path is not None:
-        writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), float(p.fps), (W, H))
+        writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*p.video_codec), float(p.fps), (W, H))
         if not writer.isOpened():
-            raise UsageError(f"cannot open a video writer for {video_path} (OpenCV mp4v)")
+            raise UsageError(f"cannot open a video writer for {video_path} (OpenCV {p.video_codec})")
         # the floor seen at the wall, 1.5 m behind the subject
         far = model.p_hip0_world + toward_cam * (-1.5)
         horizon_v = float(cam.project(np.array([far[0], far[1], 0.0]))[0][1])
@@ -88,7 +93,8 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
     _, q0 = model.positions(np.zeros(1))[:2]
-    shade0 = np.array([_shade(quat_rotate(q0[JOINT_SEGMENT[j]], np.array([0.0, 0.0, 1.0])), light)[0]
+    seg = _joint_segments(p)
+    shade0 = np.array([_shade(quat_rotate(q0[seg[j]], np.array([0.0, 0.0, 1.0])), light)[0]
                        for j in range(3)])
     n_sub = max(int(p.blur_subframes), 1) if p.exposure_s > 0 else 1
     thigh_xy = capsule_outline(p.thigh_length_m, *THIGH_R)
@@ -140,7 +146,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
             sc, _, sj, sq, sang = _marker_geometry(model, ts, p.marker_side_m)
             s_uv_mk = cam.project(sc)[0].reshape(n, n_sub, 3, 4, 2)
             # Lambertian shading of each marker (coloured on both faces): light from above the camera
-            shade = np.stack([_shade(quat_rotate(sq[JOINT_SEGMENT[j]], np.array([0.0, 0.0, 1.0])), light)
+            shade = np.stack([_shade(quat_rotate(sq[seg[j]], np.array([0.0, 0.0, 1.0])), light)
                               for j in range(3)], axis=-1).reshape(n, n_sub, 3) / shade0
             polys = []   # list of (uv (n, n_sub, K, 2), colour) in drawing order
             oj, oq_th, oq_sh, o_ank = model.other_leg(ts)
