@@ -63,11 +63,15 @@ class SimParams:
     acc_noise_m_s2_sqrt_hz, acc_bias_m_s2 : accelerometer noise density and constant bias.
     mag_noise_uT : magnetometer white noise per sample.
     mag_disturbance_uT : magnetic disturbance (steel floor) magnitude at the standing shank sensor.
-    mag_local_uT : a strong local source (a steel object or a force plate on the floor, a
-        permanent dipole): its field magnitude 0.25 m above it (uT); 0 = none.
+    mag_local_uT : a strong local source (a steel object or a force plate, a permanent
+        dipole; 0 = none): its field at the standing shank sensor when it arrives after the
+        start (``mag_local_window_s``), else its field 0.25 m above it, capped so that the
+        standing start's field turns by at most 1 deg (uT).
     mag_local_position_m : where it is, in the heading frame (x forward, y right, z down)
         from the standing shank sensor's floor point (m).
     mag_local_direction : (3,) direction of its moment, world (NED).
+    mag_local_window_s : (start, end) session times over which it is there (brought in and
+        taken away with 1 s smooth ramps).
     misalignment_deg : unreported mounting rotation (per axis) of each IMU.
     mounting : ``"nominal"`` (the true mounting is the written one, identity, times the
         ``misalignment_deg`` rotation) or ``"random"`` (each IMU's true mounting drawn
@@ -186,6 +190,7 @@ class SimParams:
     mag_local_uT: float = 0.0
     mag_local_position_m: tuple = (0.6, 0.0, -0.05)
     mag_local_direction: tuple = (0.0, 0.0, 1.0)
+    mag_local_window_s: tuple = (-1e9, 1e9)
     misalignment_deg: float = 0.0
     mounting: str = "nominal"
     mount_position_error_m: float = 0.0

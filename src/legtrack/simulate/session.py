@@ -24,9 +24,11 @@ from ..rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_positi
 from .camera_pose import camera_pose, written_camera_pose
 from .contact import true_gait_events
 from .leg import LegModel, Mounting
+from .motion import smoothstep
 from .params import REALISMS, SCENARIOS, SimParams, preset
 from .truth import TruthWriter
 from .variety import CODECS, VARIETIES, draw_scene
+from .render import Camera
 from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
@@ -56,7 +58,7 @@ class MagneticField:
     MAX_LOCAL_STANDING_TILT_DEG = 1.0
 
     def __init__(self, disturbance_uT: float, rng: np.random.Generator, centre_xy, probe_m=None,
-                 local_uT: float = 0.0, local_position_m=None, local_direction=None):
+                 local_uT: float = 0.0, local_position_m=None, local_direction=None, local_window_s=None):
         self.B0 = EARTH_FIELD_NED_UT.copy()
         n = 16
         xy = np.asarray(centre_xy, float) + rng.uniform(-1.5, 1.5, (n, 2))
@@ -73,21 +75,35 @@ class MagneticField:
             tilt = np.degrees(np.arccos(np.clip(b @ self.B0 / np.linalg.norm(b) / np.linalg.norm(self.B0), -1, 1)))
             if tilt > self.MAX_STANDING_DIP_CHANGE_DEG:
                 self.scale *= self.MAX_STANDING_DIP_CHANGE_DEG / tilt
-        # a strong local source (steel object, force plate): one permanent dipole
-        self.local_pos, self.local_m = None, None
+        # A strong local source (a steel object, a force plate): one permanent dipole, present
+        # over local_window_s (brought in and taken away, 1 s smooth ramps). local_uT is its
+        # field at the standing probe if it arrives after t = 0; if it is there from the start,
+        # its field 0.25 m above it, capped so that the standing start's dip moves <= 1 deg.
+        self.local_pos, self.local_m, self.local_window_s, self.local_uT = None, None, None, 0.0
         if local_uT > 0:
+            probe = np.array([centre_xy[0], centre_xy[1], -0.3]) if probe_m is None else np.asarray(probe_m, float)
             self.local_pos = np.asarray(local_position_m, float)
+            self.local_window_s = (-np.inf, np.inf) if local_window_s is None else tuple(map(float, local_window_s))
             m = np.asarray(local_direction, float)
             m = m / np.linalg.norm(m)
-            above = self._dipole(self.local_pos + np.array([0.0, 0.0, -0.25]), self.local_pos, m)
-            self.local_m = m * local_uT / np.linalg.norm(above)
-            probe = np.array([centre_xy[0], centre_xy[1], -0.3]) if probe_m is None else np.asarray(probe_m, float)
-            b0 = self(probe[None])[0]
-            b = b0 + self._dipole(probe, self.local_pos, self.local_m)
-            tilt = np.degrees(np.arccos(np.clip(b @ b0 / np.linalg.norm(b) / np.linalg.norm(b0), -1, 1)))
-            if tilt > self.MAX_LOCAL_STANDING_TILT_DEG:    # the standing start still passes the dip test
-                self.local_m = self.local_m * self.MAX_LOCAL_STANDING_TILT_DEG / tilt
-            self.local_uT = float(np.linalg.norm(self.local_m) * np.linalg.norm(above))   # after the cap
+            present_at_start = self.local_window_s[0] <= 0.0
+            ref = self.local_pos + np.array([0.0, 0.0, -0.25]) if present_at_start else probe
+            self.local_m = m * local_uT / np.linalg.norm(self._dipole(ref, self.local_pos, m))
+            if present_at_start:
+                b0 = self(probe[None])[0]
+                b = b0 + self._dipole(probe, self.local_pos, self.local_m)
+                tilt = np.degrees(np.arccos(np.clip(b @ b0 / np.linalg.norm(b) / np.linalg.norm(b0), -1, 1)))
+                if tilt > self.MAX_LOCAL_STANDING_TILT_DEG:    # the standing start still passes the dip test
+                    self.local_m = self.local_m * self.MAX_LOCAL_STANDING_TILT_DEG / tilt
+            self.local_uT = float(np.linalg.norm(self._dipole(ref, self.local_pos, self.local_m)))   # after the cap
+
+    def local_presence(self, t) -> np.ndarray:
+        """0..1: how much of the local source is there at times ``t`` (s), smooth 1 s ramps."""
+        t = np.asarray(t, float)
+        a, b = self.local_window_s
+        up = smoothstep(t, a, 1.0)[0] if np.isfinite(a) else np.ones(t.shape)
+        down = smoothstep(t, b, 1.0)[0] if np.isfinite(b) else np.zeros(t.shape)
+        return up - down
 
     @staticmethod
     def _dipole(p, pos, m):
@@ -107,14 +123,17 @@ class MagneticField:
             out += (3 * np.sum(m * rh, -1, keepdims=True) * rh - m) / d ** 3
         return out
 
-    def __call__(self, p) -> np.ndarray:
+    def __call__(self, p, t=None) -> np.ndarray:
+        """Field (N, 3) uT at world points ``p`` (N, 3) at session times ``t`` (N,) (the local
+        source's presence; ``t`` None: as if it were there)."""
         p = np.asarray(p, float)
         if self.scale == 0.0:
             out = np.broadcast_to(self.B0, p.shape).copy()
         else:
             out = self.B0 + self.scale * self._raw(p)
-        if getattr(self, "local_m", None) is not None:
-            out = out + self._dipole(p, self.local_pos, self.local_m)
+        if self.local_m is not None:
+            w = 1.0 if t is None else self.local_presence(t)[..., None]
+            out = out + w * self._dipole(p, self.local_pos, self.local_m)
         return out
 
 
@@ -132,6 +151,81 @@ def _clock_config(offset_s: float, drift_ppm: float, declared: bool) -> ClockCon
     if declared:
         return ClockConfig("own", float(offset_s), float(drift_ppm))
     return ClockConfig("session" if offset_s == 0.0 and drift_ppm == 0.0 else "unknown")
+
+
+def _streams(seed: int) -> list:
+    """The simulator's random streams, one per component (the ninth is newer: the first
+    eight are the same as before it existed)."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(9)]
+
+
+def _constants(p: SimParams, rng_const, rng_mount) -> dict:
+    """Per-seed constants: true IMU mountings, marker offsets, written lengths, biases, phases."""
+    Lt, Ls = p.thigh_length_m, p.shank_length_m
+    lat = 1.0 if p.side == "left" else -1.0       # segment z of the lateral skin
+    # lateral skin, mid-thigh and upper-middle shank, slightly anterior (all 3 lever-arm components count)
+    mount_nominal = {"thigh": np.array([-0.5 * Lt, 0.01, 0.07 * lat]),
+                     "shank": np.array([-0.45 * Ls, 0.015, 0.05 * lat])}
+    mountings, q_nominal = {}, {}
+    for seg in SEGMENTS:
+        q_mis = _random_rotation_deg(rng_const, p.misalignment_deg)
+        if p.mounting == "random":      # uniform over SO(3): a normalised 4-D Gaussian
+            q_mis = quat_positive(rng_mount.standard_normal(4))
+            q_mis = q_mis / np.linalg.norm(q_mis)
+        pos = mount_nominal[seg] + p.mount_position_error_m * rng_const.standard_normal(3)
+        sta_deg = p.sta_thigh_deg if seg == "thigh" else p.sta_shank_deg
+        gain = np.radians(sta_deg) * np.array([1.0, 0.45, 0.6]) * rng_const.choice([-1.0, 1.0], 3)
+        pos_gain = p.sta_position_m * np.array([0.4, 1.0, 0.3]) * rng_const.choice([-1.0, 1.0], 3)
+        mountings[seg] = Mounting(q_mis, pos, gain, pos_gain)
+        q_nominal[seg] = np.array([1.0, 0.0, 0.0, 0.0])
+    offs_nominal = np.array([p.marker_offset_hip_m, p.marker_offset_knee_m, p.marker_offset_ankle_m], float)
+    if p.side == "left":
+        offs_nominal[:, 2] *= -1.0
+    c = {"mountings": mountings, "q_nominal": q_nominal, "offs_nominal": offs_nominal,
+         "joint_segment": ("thigh", p.knee_marker_segment, "shank")}      # segment each marker rides on
+    c["offs_true"] = offs_nominal + p.marker_placement_error_m * rng_const.standard_normal((3, 3))
+    c["L_written"] = (Lt + rng_const.uniform(-p.length_error_m, p.length_error_m),
+                      Ls + rng_const.uniform(-p.length_error_m, p.length_error_m))
+    c["sway_phase"] = rng_const.uniform(0, 2 * np.pi, 2)
+    c["gyr_bias0"] = {s: p.gyr_bias_rad_s * rng_const.standard_normal(3) for s in SEGMENTS}
+    c["acc_bias"] = {s: p.acc_bias_m_s2 * rng_const.standard_normal(3) for s in SEGMENTS}
+    # drawn after the older constants, so adding them changed none of those
+    c["gyr_scale"] = {s: 1.0 + p.gyr_scale_error * rng_const.standard_normal(3) for s in SEGMENTS}
+    c["acc_scale"] = {s: 1.0 + p.acc_scale_error * rng_const.standard_normal(3) for s in SEGMENTS}
+    c["var_phase"] = rng_const.uniform(0, 2 * np.pi, 6)
+    return c
+
+
+def _camera_poses(p: SimParams, model: LegModel):
+    """``(q_world_camera, p_world_camera_m)`` true, then as written (with the calibration error)."""
+    q_wc, p_wc = camera_pose(p, model)
+    q_w, p_w = q_wc, p_wc
+    if np.any(np.asarray(p.camera_pose_error_rotvec_deg, float) != 0) or p.camera_range_error_m != 0:
+        target = model.positions(np.zeros(1))[0][0].mean(axis=0)      # the standing leg's centre
+        q_w, p_w = written_camera_pose(q_wc, p_wc, target, p.camera_pose_error_rotvec_deg, p.camera_range_error_m)
+    return q_wc, p_wc, q_w, p_w
+
+
+def standing_view(scenario: str, p: SimParams, seed: int) -> dict:
+    """How the session's first instant looks: marker centres through the true camera and
+    joint centres through the written pose, pixels (3, 2) each, and their depths (3,).
+
+    The session checker's frame-0 test compares exactly these (the blobs of the first
+    frame against the reference joints projected with ``session.toml``'s camera).
+    """
+    rng = _streams(seed)
+    c = _constants(p, rng[0], rng[8])
+    model = LegModel(scenario, p, c["mountings"], c["offs_true"], c["sway_phase"], c["var_phase"])
+    joints, _, _, markers = model.positions(np.zeros(1))[:4]
+    q_wc, p_wc, q_w, p_w = _camera_poses(p, model)
+    K = np.array([[p.fx_px, 0.0, p.cx_px], [0.0, p.fy_px, p.cy_px], [0.0, 0.0, 1.0]])
+    cam = Camera(K, p.distortion, q_wc, p_wc, p.width_px, p.height_px)
+    uv_m, z_m = cam.project(markers[0])
+    uv_j, z_j = cam.project(joints[0])
+    return {"uv_markers_px": uv_m, "uv_joints_px": uv_j, "z_m": np.minimum(z_m, z_j),
+            "uv_joints_written_px": Camera(K, p.distortion, q_w, p_w, p.width_px, p.height_px).project(joints[0])[0],
+            "q_world_camera": q_wc, "p_world_camera_m": p_wc, "q_world_camera_written": q_w,
+            "p_world_camera_written_m": p_w}
 
 
 def _reference_pose(p: SimParams, rng):
@@ -220,7 +314,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     if variety == "wide":
         def finish(drawn):
             return base.replace(**{k: v for k, v in drawn.items() if k not in overrides})
-        drawn, scene = draw_scene(scenario, realism, seed, finish)
+        drawn, scene = draw_scene(scenario, realism, seed, finish, lambda q: standing_view(scenario, q, seed))
         p = finish(drawn)
     else:
         p = base
@@ -251,58 +345,25 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
 
     if p.mounting not in MOUNTINGS:
         raise UsageError(f"unknown mounting {p.mounting!r}: expected one of {', '.join(MOUNTINGS)}")
-    # the ninth stream is new: the first eight are the same as before it existed
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(9)]
+    streams = _streams(seed)
     rng_const, rng_imu_t, rng_imu_s, rng_ref, rng_drop, rng_render, rng_mag, rng_misc, rng_mount = streams
 
     # ---- per-seed constants ----------------------------------------------------------------
     Lt, Ls = p.thigh_length_m, p.shank_length_m
-    lat = 1.0 if p.side == "left" else -1.0       # segment z of the lateral skin
-    # lateral skin, mid-thigh and upper-middle shank, slightly anterior (all 3 lever-arm components count)
-    mount_nominal = {"thigh": np.array([-0.5 * Lt, 0.01, 0.07 * lat]),
-                     "shank": np.array([-0.45 * Ls, 0.015, 0.05 * lat])}
-    mountings, q_nominal = {}, {}
-    for seg in SEGMENTS:
-        q_mis = _random_rotation_deg(rng_const, p.misalignment_deg)
-        if p.mounting == "random":      # uniform over SO(3): a normalised 4-D Gaussian
-            q_mis = quat_positive(rng_mount.standard_normal(4))
-            q_mis = q_mis / np.linalg.norm(q_mis)
-        pos = mount_nominal[seg] + p.mount_position_error_m * rng_const.standard_normal(3)
-        sta_deg = p.sta_thigh_deg if seg == "thigh" else p.sta_shank_deg
-        gain = np.radians(sta_deg) * np.array([1.0, 0.45, 0.6]) * rng_const.choice([-1.0, 1.0], 3)
-        pos_gain = p.sta_position_m * np.array([0.4, 1.0, 0.3]) * rng_const.choice([-1.0, 1.0], 3)
-        mountings[seg] = Mounting(q_mis, pos, gain, pos_gain)
-        q_nominal[seg] = np.array([1.0, 0.0, 0.0, 0.0])
-    joint_segment = ("thigh", p.knee_marker_segment, "shank")      # segment each marker rides on
-    offs_nominal = np.array([p.marker_offset_hip_m, p.marker_offset_knee_m, p.marker_offset_ankle_m], float)
-    if p.side == "left":
-        offs_nominal[:, 2] *= -1.0
-    offs_true = offs_nominal + p.marker_placement_error_m * rng_const.standard_normal((3, 3))
-    L_written = (Lt + rng_const.uniform(-p.length_error_m, p.length_error_m),
-                 Ls + rng_const.uniform(-p.length_error_m, p.length_error_m))
-    sway_phase = rng_const.uniform(0, 2 * np.pi, 2)
-    gyr_bias0 = {s: p.gyr_bias_rad_s * rng_const.standard_normal(3) for s in SEGMENTS}
-    acc_bias = {s: p.acc_bias_m_s2 * rng_const.standard_normal(3) for s in SEGMENTS}
-
-    # drawn after the older constants, so adding them changed none of those
-    gyr_scale = {s: 1.0 + p.gyr_scale_error * rng_const.standard_normal(3) for s in SEGMENTS}
-    acc_scale = {s: 1.0 + p.acc_scale_error * rng_const.standard_normal(3) for s in SEGMENTS}
-    var_phase = rng_const.uniform(0, 2 * np.pi, 6)
-
-    model = LegModel(scenario, p, mountings, offs_true, sway_phase, var_phase)
+    c = _constants(p, rng_const, rng_mount)
+    mountings, q_nominal, offs_nominal, offs_true = c["mountings"], c["q_nominal"], c["offs_nominal"], c["offs_true"]
+    joint_segment, L_written, gyr_bias0, acc_bias = c["joint_segment"], c["L_written"], c["gyr_bias0"], c["acc_bias"]
+    gyr_scale, acc_scale = c["gyr_scale"], c["acc_scale"]
+    model = LegModel(scenario, p, mountings, offs_true, c["sway_phase"], c["var_phase"])
     probe = model.positions(np.zeros(1))[2]["shank"][0]     # the standing shank sensor
     local = {}
     if p.mag_local_uT > 0:       # placed relative to the standing shank sensor's floor point, heading frame
         foot = np.array([probe[0], probe[1], 0.0])
         local = {"local_uT": p.mag_local_uT, "local_direction": p.mag_local_direction,
+                 "local_window_s": p.mag_local_window_s,
                  "local_position_m": foot + quat_rotate(model.q_world_body, np.asarray(p.mag_local_position_m, float))}
     field = MagneticField(p.mag_disturbance_uT, rng_mag, model.p_hip0_world[:2], probe, **local)
-    q_wc, p_wc = camera_pose(p, model)
-    q_wc_written, p_wc_written = q_wc, p_wc
-    if np.any(np.asarray(p.camera_pose_error_rotvec_deg, float) != 0) or p.camera_range_error_m != 0:
-        target = model.positions(np.zeros(1))[0][0].mean(axis=0)      # the standing leg's centre
-        q_wc_written, p_wc_written = written_camera_pose(q_wc, p_wc, target, p.camera_pose_error_rotvec_deg,
-                                                         p.camera_range_error_m)
+    q_wc, p_wc, q_wc_written, p_wc_written = _camera_poses(p, model)
     q_wr, p_wr = _reference_pose(p, rng_misc)
 
     # Written lever arms: the knee in the (true) sensor frame + a tape-measurement error.
@@ -385,7 +446,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
                 tw.write(f"q_world_sensor_{seg}", i0, quat_positive(st.q_world_sensor[seg]))
                 tw.write(f"p_world_sensor_{seg}_m", i0, st.p_sensor[seg])
                 tw.write(f"gyr_bias_{seg}_rad_s", i0, gyr_bias(seg, t))
-                tw.write(f"mag_world_{seg}_uT", i0, field(st.p_sensor[seg]))
+                tw.write(f"mag_world_{seg}_uT", i0, field(st.p_sensor[seg], t))
         for seg in SEGMENTS:
             ts = imu_t[seg]
             t = ts[(ts >= a) & ((ts < b) | last)]
@@ -398,7 +459,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
                 sigma_gyr * rng_imu_s.standard_normal((len(t), 3))
             acc = acc_scale[seg] * quat_rotate(qc, acc_w - g_world) + acc_bias[seg] + \
                 sigma_acc * rng_imu_s.standard_normal((len(t), 3))
-            mag = quat_rotate(qc, field(st.p_sensor[seg])) + p.mag_noise_uT * rng_imu_s.standard_normal((len(t), 3))
+            mag = quat_rotate(qc, field(st.p_sensor[seg], t)) + p.mag_noise_uT * rng_imu_s.standard_normal((len(t), 3))
             gyr = _adc(gyr, p.gyr_range_rad_s, p.adc_bits)
             acc = _adc(acc, p.acc_range_m_s2, p.adc_bits)
             mag = _adc(mag, p.mag_range_uT, p.adc_bits)

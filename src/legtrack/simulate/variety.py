@@ -1,31 +1,32 @@
 """The scene variety of simulated sessions: ``fixed`` (one scene) or ``wide`` (a scene drawn per seed).
 
-``draw_scene(scenario, realism, seed, finish)`` draws the subject, the motion, the camera, the
-markers and the magnetic surroundings of one session from the seed (its own random stream,
-so the sensor noise of a seed is the same in both varieties) and returns them as
-:class:`~legtrack.simulate.SimParams` field values plus a record of the scene (JSON-able)
-for ``truth.npz``. Every range and its source is in ``docs/simulator.md`` ("Scene variety").
+``draw_scene(scenario, realism, seed, finish, view)`` draws the subject, the motion, the
+camera, the markers and the magnetic surroundings of one session from the seed (streams of
+its own, ``[seed, SCENE_STREAM, ...]``, so the sensors' random streams are those of the fixed
+scene) and returns them as :class:`~legtrack.simulate.SimParams` field values plus a record
+of the scene (JSON-able) for ``truth.npz``. Every range and its source is in
+``docs/simulator.md`` ("Scene variety").
 
-A draw is kept only if the standing start is seen as a session checker sees it
-(``accept``): every joint and marker in the image with a margin, and each marker within
-``MARKER_JOINT_MAX_PX`` of where its joint projects through the written camera pose (the
-spec checker's frame-0 test allows 8 px); otherwise the scene is drawn again from the next
-sub-stream (``[seed, SCENE_STREAM, attempt]``), so the result is still a function of the seed.
+A scene is kept only if its standing start looks as a session checker expects: every joint
+and marker in the image with a margin, and each marker within ``MARKER_JOINT_MAX_PX`` of
+where its joint projects through the written camera pose (the spec checker's frame-0 test
+allows 8 px). Otherwise the markers, then the camera, are drawn again from the next
+sub-stream, so the scene is still a function of the seed.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import UsageError
-from .camera_pose import camera_pose, written_camera_pose
+from ..rotations import quat_angle_rad
 from .leg import LegModel
 from .params import SimParams
-from .render import Camera
 
 VARIETIES = ("fixed", "wide")
 SCENE_STREAM = 0x5CE7E
-MAX_ATTEMPTS = 400
-MARKER_JOINT_MAX_PX = 5.0
+MAX_ATTEMPTS = 200
+MARKER_ATTEMPTS = 20
+MARKER_JOINT_MAX_PX = 7.0
 EDGE_MARGIN_PX = 25.0
 CODECS = {"mp4v": "video.mp4", "MJPG": "video.avi", "FFV1": "video.mkv"}
 RESOLUTIONS = ((640, 480), (1280, 720))
@@ -45,17 +46,15 @@ def _distortion(rng, r_max: float) -> tuple:
             return (k1, k2, p1, p2, 0.0)
 
 
-def _draw(scenario: str, realism: str, rng, base: SimParams) -> tuple[dict, dict]:
-    """One candidate scene: ``(SimParams overrides, extra record)``."""
+def _draw_subject(scenario: str, realism: str, rng, base: SimParams) -> tuple[dict, dict]:
+    """Subject, motion and magnetic surroundings: ``(SimParams overrides, record)``."""
     d, rec = {}, {}
-    # ---- subject ----------------------------------------------------------------------------
     d["side"] = "left" if rng.random() < 0.5 else "right"
     d["heading_deg"] = _u(rng, 0.0, 360.0)
     thigh = _u(rng, 0.36, 0.50)
     d["thigh_length_m"] = thigh
     d["shank_length_m"] = float(np.clip(thigh * _u(rng, 0.92, 1.06), 0.34, 0.48))
     d["hip_height_m"] = d["thigh_length_m"] + d["shank_length_m"] + _u(rng, 0.065, 0.085)
-    # ---- motion -----------------------------------------------------------------------------
     d["pelvis_3d"] = True
     if scenario == "walk":
         rec["walking_speed_m_s"] = _u(rng, 0.8, 1.6)
@@ -74,7 +73,28 @@ def _draw(scenario: str, realism: str, rng, base: SimParams) -> tuple[dict, dict
         d["run_pelvis_tilt_deg"] = _u(rng, 1.5, 3.0)
         d["run_pelvis_list_deg"] = _u(rng, 2.5, 6.0)
         d["run_pelvis_rotation_deg"] = _u(rng, 3.0, 8.0)
-    # ---- camera -----------------------------------------------------------------------------
+    d["mag_disturbance_uT"] = _u(rng, 1.0, 3.0)
+    if realism == "lab":
+        if rec.get("overground"):          # on the walkway, ahead: met on the way
+            d["mag_local_uT"] = _u(rng, 15.0, 40.0)
+            pos = (_u(rng, 0.8, 2.5), _u(rng, -0.4, 0.4), -0.05)
+        else:                              # brought beside the leg for a while, then taken away
+            d["mag_local_uT"] = _u(rng, 8.0, 25.0)
+            r, a = _u(rng, 0.25, 0.45), _u(rng, 0.0, 2 * np.pi)
+            pos = (r * np.cos(a), r * np.sin(a), -0.3)
+            t_on = base.static_s + _u(rng, 1.0, 4.0)
+            d["mag_local_window_s"] = (t_on, t_on + _u(rng, 3.0, 8.0))
+        d["mag_local_position_m"] = tuple(float(x) for x in pos)
+        v = rng.standard_normal(3)
+        d["mag_local_direction"] = tuple(float(x) for x in v / np.linalg.norm(v))
+    for j in ("hip", "knee", "ankle"):
+        d[f"skin_{j}_m"] = getattr(base, f"skin_{j}_m") * _u(rng, 0.5, 2.0)
+    return d, rec
+
+
+def _draw_camera(realism: str, rng, overground: bool) -> tuple[dict, dict]:
+    """Camera placement, lens, codec, background: ``(SimParams overrides, record)``."""
+    d, rec = {}, {}
     W, H = RESOLUTIONS[0] if rng.random() < 0.8 else RESOLUTIONS[1]
     dfov = _u(rng, 55.0, 78.0)                       # diagonal field of view, deg
     fx = 0.5 * np.hypot(W, H) / np.tan(np.radians(dfov) / 2)
@@ -91,15 +111,11 @@ def _draw(scenario: str, realism: str, rng, base: SimParams) -> tuple[dict, dict
     d["camera_tilt_deg"] = float(-np.degrees(np.arctan2(d["camera_height_m"] - aim_h, d["camera_distance_m"]))
                                  + _u(rng, -2.0, 2.0))
     d["camera_roll_deg"] = _u(rng, -2.0, 2.0)
-    codec = rng.choice(["mp4v", "mp4v", "MJPG", "FFV1"])
-    d["video_codec"] = str(codec)
+    d["video_codec"] = str(rng.choice(["mp4v", "mp4v", "MJPG", "FFV1"]))
     half_width_m = d["camera_distance_m"] * (W / 2) / fx       # half the view at the subject
-    if rec.get("overground"):
-        # the subject stands in the trailing part of the view and walks across it
-        d["camera_look_ahead_m"] = 0.55 * half_width_m
-    else:
-        d["camera_look_ahead_m"] = _u(rng, -0.15, 0.15)
     rec["view_half_width_m"] = float(half_width_m)
+    # overground: the subject stands in the trailing part of the view and walks across it
+    d["camera_look_ahead_m"] = 0.55 * half_width_m if overground else _u(rng, -0.15, 0.15)
     d["distractor"] = bool(rng.random() < 0.5)
     d["background"] = "textured" if rng.random() < 0.5 else "plain"
     if realism == "lab":
@@ -107,29 +123,17 @@ def _draw(scenario: str, realism: str, rng, base: SimParams) -> tuple[dict, dict
         mag = _u(rng, 0.5, 2.0)
         d["camera_pose_error_rotvec_deg"] = (mag * np.cos(phi), mag * np.sin(phi), _u(rng, -0.3, 0.3))
         d["camera_range_error_m"] = _u(rng, 0.01, 0.03) * (1.0 if rng.random() < 0.5 else -1.0)
-    # ---- markers ----------------------------------------------------------------------------
-    d["knee_marker_segment"] = "shank" if rng.random() < 0.5 else "thigh"
-    d["marker_offset_hip_m"] = (_u(rng, -0.015, 0.015), _u(rng, -0.015, 0.015), -_u(rng, 0.03, 0.08))
-    if d["knee_marker_segment"] == "thigh":          # lateral epicondyle: at or just above the knee
-        d["marker_offset_knee_m"] = (_u(rng, 0.0, 0.03), _u(rng, -0.015, 0.015), -_u(rng, 0.03, 0.08))
-    else:                                            # fibular head: just below the knee
-        d["marker_offset_knee_m"] = (-_u(rng, 0.0, 0.04), _u(rng, -0.01, 0.02), -_u(rng, 0.03, 0.08))
-    d["marker_offset_ankle_m"] = (_u(rng, -0.01, 0.01), _u(rng, -0.015, 0.015), -_u(rng, 0.03, 0.06))
-    for j in ("hip", "knee", "ankle"):
-        d[f"skin_{j}_m"] = getattr(base, f"skin_{j}_m") * _u(rng, 0.5, 2.0)
-    # ---- magnetic surroundings --------------------------------------------------------------
-    d["mag_disturbance_uT"] = _u(rng, 1.0, 3.0)
-    if realism == "lab":
-        d["mag_local_uT"] = _u(rng, 15.0, 40.0)
-        if rec.get("overground"):
-            pos = (_u(rng, 0.8, 2.5), _u(rng, -0.4, 0.4), -0.05)
-        else:
-            r, a = _u(rng, 0.45, 0.8), _u(rng, 0.0, 2 * np.pi)
-            pos = (r * np.cos(a), r * np.sin(a), -0.05)
-        d["mag_local_position_m"] = tuple(float(x) for x in pos)
-        v = rng.standard_normal(3)
-        d["mag_local_direction"] = tuple(float(x) for x in v / np.linalg.norm(v))
     return d, rec
+
+
+def _draw_markers(rng) -> dict:
+    """Marker placement: which segment carries the knee marker, the three offsets."""
+    d = {"knee_marker_segment": "shank" if rng.random() < 0.5 else "thigh"}
+    # lateral distance from the joint centre 3-8 cm (ankle 3-6), within +-1 cm along the segment
+    d["marker_offset_hip_m"] = (_u(rng, -0.01, 0.01), _u(rng, -0.01, 0.01), -_u(rng, 0.03, 0.08))
+    d["marker_offset_knee_m"] = (_u(rng, -0.01, 0.01), _u(rng, -0.01, 0.01), -_u(rng, 0.03, 0.08))
+    d["marker_offset_ankle_m"] = (_u(rng, -0.01, 0.01), _u(rng, -0.01, 0.01), -_u(rng, 0.03, 0.06))
+    return d
 
 
 def walking_speed_scale(p: SimParams, speed_m_s: float) -> float:
@@ -138,50 +142,23 @@ def walking_speed_scale(p: SimParams, speed_m_s: float) -> float:
     return float(speed_m_s / model.belt_speed_m_s())
 
 
-def marker_offsets_nominal(p: SimParams) -> np.ndarray:
-    """(3, 3) the written marker offsets (hip, knee, ankle) in their segment frames (left leg mirrored)."""
-    offs = np.array([p.marker_offset_hip_m, p.marker_offset_knee_m, p.marker_offset_ankle_m], float)
-    if p.side == "left":
-        offs[:, 2] *= -1.0
-    return offs
+def _standing_ok(view: dict, width_px: int, height_px: int) -> tuple[bool, np.ndarray]:
+    """Every joint and marker in the image with a margin; markers near their joints' written projections."""
+    uv = np.concatenate([view["uv_markers_px"], view["uv_joints_px"]])
+    inside = (np.all(view["z_m"] > 0.5) and np.all(uv[:, 0] >= EDGE_MARGIN_PX) and
+              np.all(uv[:, 0] <= width_px - 1 - EDGE_MARGIN_PX) and np.all(uv[:, 1] >= EDGE_MARGIN_PX) and
+              np.all(uv[:, 1] <= height_px - 1 - EDGE_MARGIN_PX))
+    gap = np.linalg.norm(view["uv_markers_px"] - view["uv_joints_written_px"], axis=-1)
+    return bool(inside), gap
 
 
-def standing_view(scenario: str, p: SimParams) -> dict:
-    """How the standing start looks: pixel positions (true and written camera) at t = 0.
-
-    Returns a dict with ``uv_markers_px`` (3, 2) (true camera), ``uv_joints_written_px``
-    (3, 2) (the joints through the written pose), ``z_m`` (3,) marker depths, ``target_m``
-    (3,) the calibration target (the standing joints' centroid, world) and the written pose.
-    """
-    model = LegModel(scenario, p, {}, marker_offsets_nominal(p))
-    joints, _, _, markers = model.positions(np.zeros(1))[:4]
-    q_wc, p_wc = camera_pose(p, model)
-    target = joints[0].mean(axis=0)
-    q_w, p_w = written_camera_pose(q_wc, p_wc, target, p.camera_pose_error_rotvec_deg, p.camera_range_error_m)
-    K = np.array([[p.fx_px, 0, p.cx_px], [0, p.fy_px, p.cy_px], [0, 0, 1.0]])
-    cam = Camera(K, p.distortion, q_wc, p_wc, p.width_px, p.height_px)
-    cam_w = Camera(K, p.distortion, q_w, p_w, p.width_px, p.height_px)
-    uv_m, z_m = cam.project(markers[0])
-    uv_j, z_j = cam.project(joints[0])
-    return {"uv_markers_px": uv_m, "uv_joints_px": uv_j, "uv_joints_written_px": cam_w.project(joints[0])[0],
-            "z_m": np.minimum(z_m, z_j), "target_m": target, "q_world_camera": q_wc, "p_world_camera_m": p_wc,
-            "q_world_camera_written": q_w, "p_world_camera_written_m": p_w}
-
-
-def accept(scenario: str, p: SimParams) -> tuple[bool, dict]:
-    """Is the standing start seen as a session checker expects? ``(ok, view)``."""
-    v = standing_view(scenario, p)
-    uv = np.concatenate([v["uv_markers_px"], v["uv_joints_px"]])
-    inside = (np.all(v["z_m"] > 0.5) and np.all(uv[:, 0] >= EDGE_MARGIN_PX) and
-              np.all(uv[:, 0] <= p.width_px - 1 - EDGE_MARGIN_PX) and np.all(uv[:, 1] >= EDGE_MARGIN_PX) and
-              np.all(uv[:, 1] <= p.height_px - 1 - EDGE_MARGIN_PX))
-    gap = np.linalg.norm(v["uv_markers_px"] - v["uv_joints_written_px"], axis=-1)
-    v["marker_joint_px"] = gap
-    return bool(inside and np.all(gap < MARKER_JOINT_MAX_PX)), v
-
-
-def draw_scene(scenario: str, realism: str, seed: int, finish) -> tuple[dict, dict]:
+def draw_scene(scenario: str, realism: str, seed: int, finish, view) -> tuple[dict, dict]:
     """Draw a wide scene for ``seed``.
+
+    The subject and the motion are drawn once; then the camera, and for each camera up to
+    ``MARKER_ATTEMPTS`` marker placements, until the standing start passes the checks
+    (:func:`_standing_ok`); a camera that shows no placement within the limits is drawn
+    again (at most ``MAX_ATTEMPTS`` cameras).
 
     Parameters
     ----------
@@ -190,6 +167,9 @@ def draw_scene(scenario: str, realism: str, seed: int, finish) -> tuple[dict, di
     finish : callable
         ``finish(overrides) -> SimParams``: the session's parameters with the drawn fields
         applied (the caller's explicit overrides win over the draw).
+    view : callable
+        ``view(params) -> dict`` the standing start as the checker sees it
+        (:func:`legtrack.simulate.session.standing_view`).
 
     Returns
     -------
@@ -199,33 +179,39 @@ def draw_scene(scenario: str, realism: str, seed: int, finish) -> tuple[dict, di
     scene : dict
         The draw's record (JSON-able): the overrides, the derived quantities (fields of
         view, walking speed, camera pose error in deg and m, marker-joint pixel distances)
-        and the attempt that was kept.
+        and the attempts that were needed.
     """
     base = finish({})
-    for attempt in range(MAX_ATTEMPTS):
-        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, SCENE_STREAM, attempt])
-        d, rec = _draw(scenario, realism, rng, base)
-        if scenario == "walk":
-            v = rec["walking_speed_m_s"]
-            p_try = finish(d)
-            if rec["overground"]:
-                d["overground_speed_m_s"] = v          # (an explicit speed wins, in ``finish``)
-            elif not rec["overground"]:
-                d["walk_speed_scale"] = walking_speed_scale(p_try, v)
-        p = finish(d)
-        ok, view = accept(scenario, p)
-        if ok:
+    key = int(seed) & 0xFFFFFFFFFFFF
+    d, rec = _draw_subject(scenario, realism, np.random.default_rng([key, SCENE_STREAM, 0]), base)
+    if scenario == "walk":
+        if rec["overground"]:
+            d["overground_speed_m_s"] = rec["walking_speed_m_s"]   # (an explicit speed wins, in ``finish``)
+        else:
+            d["walk_speed_scale"] = walking_speed_scale(finish(d), rec["walking_speed_m_s"])
+    for cam_attempt in range(MAX_ATTEMPTS):
+        dc, rc = _draw_camera(realism, np.random.default_rng([key, SCENE_STREAM, 1, cam_attempt]),
+                              bool(rec.get("overground")))
+        for mk_attempt in range(MARKER_ATTEMPTS):
+            dm = _draw_markers(np.random.default_rng([key, SCENE_STREAM, 2, cam_attempt, mk_attempt]))
+            p = finish({**d, **dc, **dm})
+            v = view(p)
+            inside, gap = _standing_ok(v, p.width_px, p.height_px)
+            if not inside:
+                break                       # the camera does not show the standing leg: another camera
+            if np.all(gap < MARKER_JOINT_MAX_PX):
+                break
+        if inside and np.all(gap < MARKER_JOINT_MAX_PX):
             break
     else:
-        raise UsageError(f"no wide scene for seed {seed} passes the standing-view checks in {MAX_ATTEMPTS} draws "
+        raise UsageError(f"no wide scene for seed {seed} passes the standing-view checks in {MAX_ATTEMPTS} cameras "
                          "(explicit overrides may exclude every draw)")
-    dq = np.asarray(view["q_world_camera_written"]) * np.sign(np.dot(view["q_world_camera_written"],
-                                                                      view["q_world_camera"]))
-    err_deg = float(np.degrees(2 * np.arccos(np.clip(abs(np.dot(dq, view["q_world_camera"])), -1, 1))))
-    scene = {"variety": "wide", "attempt": attempt, **rec,
+    d = {**d, **dc, **dm}
+    err_deg = float(np.degrees(quat_angle_rad(v["q_world_camera"], v["q_world_camera_written"])))
+    scene = {"variety": "wide", "camera_attempt": cam_attempt, "marker_attempt": mk_attempt, **rec, **rc,
              "camera_pose_error_deg": err_deg,
-             "camera_position_error_m": float(np.linalg.norm(view["p_world_camera_written_m"]
-                                                             - view["p_world_camera_m"])),
-             "marker_joint_px": [float(x) for x in view["marker_joint_px"]],
-             "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}}
+             "camera_position_error_m": float(np.linalg.norm(np.asarray(v["p_world_camera_written_m"])
+                                                             - np.asarray(v["p_world_camera_m"]))),
+             "marker_joint_px": [float(x) for x in gap],
+             "params": {k: (list(x) if isinstance(x, tuple) else x) for k, x in d.items()}}
     return d, scene
