@@ -63,12 +63,13 @@ def test_accelerometer_is_specific_force_while_walking(simulated):
         assert np.abs(r.acc_m_s2[m]).max() > 3.0  # the motion is real, not a still leg
 
 
-@pytest.mark.parametrize("scenario", ["walk", "run"])
-def test_noise_free_gyro_integrates_to_the_true_orientation_after_30s(tmp_path, scenario):
-    # with the lab's kinematic errors on (STA, misalignment, stride variability): still exact
+@pytest.mark.parametrize("scenario, variety", [("walk", "fixed"), ("run", "fixed"), ("walk", "wide")])
+def test_noise_free_gyro_integrates_to_the_true_orientation_after_30s(tmp_path, scenario, variety):
+    # with the lab's kinematic errors on (STA, misalignment, stride variability): still exact;
+    # wide: through the three-dimensional pelvis and the scaled hip angles too
     d = simulate_session(tmp_path / scenario, scenario, seed=4, duration_s=31.0, render_video=False, **NOISE_FREE,
                          sta_thigh_deg=3.0, sta_shank_deg=1.5, misalignment_deg=3.0, stride_time_cv=0.02,
-                         stride_amp_cv=0.03, variety="fixed")
+                         stride_amp_cv=0.03, variety=variety)
     s, tr = read_session(d), read_truth(d)
     for seg in ("thigh", "shank"):
         r = s.imu[seg]

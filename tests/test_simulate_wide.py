@@ -11,11 +11,10 @@ import sys
 
 import numpy as np
 import pytest
-from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
 from legtrack.io import read_session
-from legtrack.rotations import quat_angle_rad, quat_exp, quat_mul
+from legtrack.rotations import quat_angle_rad
 from legtrack.simulate import SimParams, read_truth, simulate_session
 from legtrack.simulate.leg import LegModel, P_PELVIS_HIP_OSIM
 from legtrack.simulate.motion import R_BODY_OSIM, R_OSIM_SEG
@@ -23,9 +22,6 @@ from legtrack.simulate.params import preset
 from legtrack.simulate.render import Camera
 from legtrack.simulate.session import standing_view
 from legtrack.simulate.variety import CODECS, draw_scene
-
-NOISE_FREE = dict(gyr_noise_rad_s_sqrt_hz=0.0, gyr_bias_rad_s=0.0, gyr_bias_rw_rad_s_sqrt_s=0.0,
-                  acc_noise_m_s2_sqrt_hz=0.0, acc_bias_m_s2=0.0, mag_noise_uT=0.0)
 
 # sha256 of the files written by the simulator before the wide variety existed (same
 # OpenCV/FFmpeg build): `legtrack simulate walk --realism clean --seed 3 --duration 4` and
@@ -181,24 +177,6 @@ def test_pelvis_and_hip_move_in_three_dimensions(tmp_path, scenario, shared_dir)
         assert abs(rom["pelvis_rotation"] - 2 * p.run_pelvis_rotation_deg) < 0.05
         assert abs(rom["hip_adduction"] - 2 * p.run_hip_adduction_deg) < 0.05
     assert min(rom.values()) > 3.0
-
-
-def test_noise_free_gyro_integrates_through_the_three_dimensional_pelvis(tmp_path):
-    d = simulate_session(tmp_path / "g", "walk", seed=22, duration_s=10.0, render_video=False, variety="wide",
-                         **NOISE_FREE)
-    s, tr = read_session(d), read_truth(d)
-    assert _params(tr).pelvis_3d
-    for seg in ("thigh", "shank"):
-        r = s.imu[seg]
-        t = r.time_s
-        sp = CubicSpline(t, r.gyr_rad_s)
-        tt = np.linspace(t[0], t[-1], (len(t) - 1) * 10 + 1)
-        dq = quat_exp(sp(0.5 * (tt[1:] + tt[:-1])) * np.diff(tt)[:, None])
-        q = tr.interp(f"q_world_sensor_{seg}", t[:1])[0]
-        for k in range(len(dq)):
-            q = quat_mul(q, dq[k])
-        err = np.degrees(quat_angle_rad(q, tr.interp(f"q_world_sensor_{seg}", t[-1:])[0]))
-        assert err < 0.1, (seg, err)
 
 
 def test_lab_camera_pose_error_keeps_the_calibration_target_in_place(tmp_path):
