@@ -24,8 +24,9 @@ from legtrack.simulate.session import standing_view
 from legtrack.simulate.variety import CODECS, draw_scene
 
 # sha256 of the files written by the simulator before the wide variety existed (same
-# OpenCV/FFmpeg build): `legtrack simulate walk --realism clean --seed 3 --duration 4` and
-# `legtrack simulate walk --overground 1.2 --seed 2 --duration 4 --distractor`.
+# OpenCV/FFmpeg build): `legtrack simulate walk --realism clean --seed 3 --duration 4`,
+# `... run --realism lab --seed 5 --duration 4` and
+# `... walk --overground 1.2 --seed 2 --duration 4 --distractor`.
 FIXED_HASHES = {
     ("walk", "clean", 3, ()): {
         "session.toml": "70ce446c71c235eb8e7317426df6089b419e51c3bd53e3effbfdb60e99f075e5",
@@ -34,6 +35,12 @@ FIXED_HASHES = {
         "imu/shank.csv": "02b9c572b78bc05a199e32e9bad3efbd6ef48162eb38bd1849bdb33bc6af4a4b",
         "imu/thigh.csv": "5c107fbc7f836fc9189eb3d9feefa1c4a2cd6cd00b7ea5b4d5862871560670a0",
         "reference.csv": "11625d4a161f07d1aff9eb70c7e2bde25afa7d0ec3ccbaf3813c0960abcc74a0"},
+    ("run", "lab", 5, ()): {
+        "session.toml": "b71986191c4aaa2cdadb8c684033e66c3b50724b9b1e2c106ab9a5fbfd30e0b3",
+        "video.mp4": "66cd56aa85ed96d3983f940c3a924bca6d0d425f6d52c21166499e6ea9cbb7b7",
+        "imu/shank.csv": "641eadb3397eab7c523221e1e43db1da9898ff6f55dbfc2926c1e96193ba6bf0",
+        "imu/thigh.csv": "1d5f692fb3f89428427c46dd5d4356f89309040e56da8aaf838712980fe2706c",
+        "reference.csv": "80276c0a61986b25940aa447e0fccc6e7da2350004592ef11d957760daddf651"},
     ("walk", "clean", 2, ("--overground", "1.2", "--distractor")): {
         "session.toml": "fd9cbcffb4bfb07fc009ab959cd0da15e99229140b882dccf659db0863a40047",
         "video.mp4": "3aeb96a9e6306b5afbb7bb0e2a89d1de281cee846ab052f39b17461e659bc997",

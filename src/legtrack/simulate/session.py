@@ -26,9 +26,9 @@ from .contact import true_gait_events
 from .leg import LegModel, Mounting
 from .motion import smoothstep
 from .params import REALISMS, SCENARIOS, SimParams, preset
+from .render import Camera
 from .truth import TruthWriter
 from .variety import CODECS, VARIETIES, draw_scene
-from .render import Camera
 from .video import _burst_mask, render_frames
 
 CHUNK_S = 10.0
@@ -117,10 +117,7 @@ class MagneticField:
         p = np.asarray(p, float)
         out = np.zeros(p.shape)
         for pos, m in zip(self.pos, self.m):
-            r = p - pos
-            d = np.linalg.norm(r, axis=-1, keepdims=True)
-            rh = r / d
-            out += (3 * np.sum(m * rh, -1, keepdims=True) * rh - m) / d ** 3
+            out += self._dipole(p, pos, m)
         return out
 
     def __call__(self, p, t=None) -> np.ndarray:
