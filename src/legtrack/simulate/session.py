@@ -270,7 +270,7 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
         Same seed and arguments -> byte-identical CSV files.
     duration_s : float, optional
         Session length (s); default 20 (walk), 25 (run), 10 (static); a ``wide`` overground
-        walk ends (by default) 1.5 s after the subject has crossed the camera's view.
+        walk ends (by default) as the subject's hip nears the far edge of the camera's view.
     realism : ``"clean"`` or ``"lab"``: the :class:`SimParams` preset.
     render_video : bool
         Render ``video.mp4`` (and write ``[camera]`` + ``frames.csv``). Without video the
@@ -322,9 +322,10 @@ def simulate_session(out_dir, scenario: str = "walk", seed: int = 0, duration_s:
     if p.side not in ("right", "left"):
         raise UsageError(f"side must be 'right' or 'left', got {p.side!r}")
     if duration_s is None and variety == "wide" and p.overground_speed_m_s > 0:
-        # the walk across the view: from the trailing part of the view to 1.5 s past its far edge
-        cross_m = scene.get("view_half_width_m", 1.0) + p.camera_look_ahead_m
-        duration_s = round(p.static_s + p.ramp_s + cross_m / p.overground_speed_m_s + 1.5, 2)
+        # the walk across the view: from the trailing part of the view until the hip is 0.85 of
+        # the way from the view's centre to its far edge (half the ramp is spent getting up to speed)
+        cross_m = 0.85 * scene.get("view_half_width_m", 1.0) + p.camera_look_ahead_m
+        duration_s = round(p.static_s + 0.5 * p.ramp_s + cross_m / p.overground_speed_m_s, 2)
     duration = float(DEFAULT_DURATION_S[scenario] if duration_s is None else duration_s)
     if not duration > 0:
         raise UsageError(f"duration must be positive, got {duration}")
