@@ -232,3 +232,32 @@ def test_short_wide_sessions_pass_the_spec_checker(tmp_path, shared_dir, scenari
     assert r.returncode == 0 and "0 FAIL" in r.stdout, r.stdout + r.stderr
     rep = validate.validate_session(d)
     assert rep.ok, [str(x) for x in rep.problems]
+
+
+def test_wide_video_shows_the_markers_where_the_truth_and_session_toml_put_them(tmp_path):
+    import cv2
+    from legtrack.rotations import quat_rotate
+    frames = []
+    d = simulate_session(tmp_path / "v", "walk", seed=12, duration_s=4.0, realism="clean", variety="wide",
+                         knee_marker_segment="shank", camera_yaw_deg=20.0, video_codec="FFV1", exposure_s=0.0,
+                         pixel_noise_dn=0.0, distractor=False, frame_callback=lambda i, img: frames.append(img.copy()))
+    tr, cfg = read_truth(d), read_session(d).config
+    # the rendered blobs are the projected marker centres (yawed camera, distorted lens, tilted markers)
+    errs = []
+    for i, img in enumerate(frames):
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(float)
+        mask = (np.clip(img[..., 1].astype(float) - gray, 0, 255) > 30).astype(np.uint8)
+        n, _, stats, cent = cv2.connectedComponentsWithStats(mask, 8)
+        c = cent[1:][stats[1:, cv2.CC_STAT_AREA] > 5]
+        for j in range(3):
+            if tr.visible[i, j] and len(c):
+                errs.append(np.min(np.linalg.norm(c - tr.uv_px[i, j], axis=1)))
+    assert len(errs) > 0.9 * 3 * len(frames) and np.median(errs) < 0.3 and np.max(errs) < 1.0
+    # the true markers sit at the written offsets in the written segments' frames (+ skin motion, clean: mm)
+    seg_q = {"thigh": tr.q_world_thigh, "shank": tr.q_world_shank}
+    joints = tr.p_world_joints_m
+    for j, name in enumerate(("hip", "knee", "ankle")):
+        pl = getattr(cfg.markers, name)
+        expect = joints[:, j] + quat_rotate(seg_q[pl.segment], np.broadcast_to(pl.offset_m, joints[:, j].shape))
+        assert np.abs(tr.p_world_markers_m[:, j] - expect).max() < 0.005, name
+    assert cfg.markers.knee.segment == "shank"
