@@ -21,7 +21,7 @@ from legtrack.simulate.motion import R_BODY_OSIM, R_OSIM_SEG
 from legtrack.simulate.params import preset
 from legtrack.simulate.render import Camera
 from legtrack.simulate.session import standing_view
-from legtrack.simulate.variety import CODECS, draw_scene
+from legtrack.simulate.variety import CODECS, draw_scene, shank_median_g
 
 # sha256 of the files written by the simulator before the wide variety existed (same
 # OpenCV/FFmpeg build): `legtrack simulate walk --realism clean --seed 3 --duration 4`,
@@ -113,6 +113,7 @@ def test_wide_draws_stay_inside_their_ranges(scenario, realism):
             assert 0.8 <= sc["walking_speed_m_s"] <= 1.6
         if scenario == "run":
             assert 2.4 <= d["run_step_rate_hz"] <= 3.2
+            assert shank_median_g(preset(realism).replace(**d)) <= 3.1
         for k in seen:
             seen[k].add(sc.get("overground") if k == "overground" else d[k])
     # the draw varies: both legs, both knee-marker segments, markers and codecs change with the seed

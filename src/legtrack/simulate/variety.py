@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UsageError
-from ..rotations import quat_angle_rad
+from ..rotations import quat_conj, quat_mul
 from .leg import LegModel
 from .params import SimParams
 
@@ -27,6 +27,7 @@ SCENE_STREAM = 0x5CE7E
 MAX_ATTEMPTS = 200
 MARKER_ATTEMPTS = 20
 MARKER_JOINT_MAX_PX = 7.0
+RUN_SHANK_MEDIAN_MAX_G = 3.1
 EDGE_MARGIN_PX = 25.0
 CODECS = {"mp4v": "video.mp4", "MJPG": "video.avi", "FFV1": "video.mkv"}
 RESOLUTIONS = ((640, 480), (1280, 720))
@@ -136,6 +137,19 @@ def _draw_markers(rng) -> dict:
     return d
 
 
+def shank_median_g(p: SimParams) -> float:
+    """Median |specific force| (g) of the shank sensor (nominal mounting) over two strides at
+    full amplitude, for a running or walking scene."""
+    from .leg import Mounting
+    lat = 1.0 if p.side == "left" else -1.0
+    m = Mounting(np.array([1.0, 0.0, 0.0, 0.0]), np.array([-0.45 * p.shank_length_m, 0.015, 0.05 * lat]),
+                 np.zeros(3), np.zeros(3))
+    model = LegModel("run", p.replace(stride_time_cv=0.0, stride_amp_cv=0.0), {"shank": m}, np.zeros((3, 3)))
+    t = p.static_s + p.ramp_s + np.arange(0.0, 2 * model.period_s, 0.005)
+    a = model.sensor_accel(t)["shank"] - np.array([0.0, 0.0, 9.81])
+    return float(np.median(np.linalg.norm(a, axis=1)) / 9.81)
+
+
 def walking_speed_scale(p: SimParams, speed_m_s: float) -> float:
     """``walk_speed_scale`` that makes the in-place gait's belt speed ``speed_m_s``."""
     model = LegModel("walk", p.replace(walk_speed_scale=1.0, overground_speed_m_s=0.0), {}, np.zeros((3, 3)))
@@ -183,7 +197,16 @@ def draw_scene(scenario: str, realism: str, seed: int, finish, view) -> tuple[di
     """
     base = finish({})
     key = int(seed) & 0xFFFFFFFFFFFF
-    d, rec = _draw_subject(scenario, realism, np.random.default_rng([key, SCENE_STREAM, 0]), base)
+    for subject_attempt in range(MAX_ATTEMPTS):
+        d, rec = _draw_subject(scenario, realism, np.random.default_rng([key, SCENE_STREAM, 0, subject_attempt]
+                                                                        if subject_attempt else [key, SCENE_STREAM, 0]),
+                               base)
+        # running: no more vigorous than the fixed run (median shank specific force at full
+        # amplitude 3.15 g), so legtrack validate's plausibility bound (a recording's median
+        # |acc| <= 2.5 g) holds for the same session lengths (the default 25 s: 2.4-2.5 g)
+        if scenario != "run" or shank_median_g(finish(d)) <= RUN_SHANK_MEDIAN_MAX_G:
+            break
+    rec["subject_attempt"] = subject_attempt
     if scenario == "walk":
         if rec["overground"]:
             d["overground_speed_m_s"] = rec["walking_speed_m_s"]   # (an explicit speed wins, in ``finish``)
@@ -207,7 +230,8 @@ def draw_scene(scenario: str, realism: str, seed: int, finish, view) -> tuple[di
         raise UsageError(f"no wide scene for seed {seed} passes the standing-view checks in {MAX_ATTEMPTS} cameras "
                          "(explicit overrides may exclude every draw)")
     d = {**d, **dc, **dm}
-    err_deg = float(np.degrees(quat_angle_rad(v["q_world_camera"], v["q_world_camera_written"])))
+    dq = quat_mul(quat_conj(np.asarray(v["q_world_camera"], float)), np.asarray(v["q_world_camera_written"], float))
+    err_deg = float(np.degrees(2.0 * np.arctan2(np.linalg.norm(dq[1:]), abs(dq[0]))))
     scene = {"variety": "wide", "camera_attempt": cam_attempt, "marker_attempt": mk_attempt, **rec, **rc,
              "camera_pose_error_deg": err_deg,
              "camera_position_error_m": float(np.linalg.norm(np.asarray(v["p_world_camera_written_m"])
