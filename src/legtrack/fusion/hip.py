@@ -23,7 +23,7 @@ from ._hip_kernel import _smooth
 from .chain import hip_camera_frames, hip_from_camera, hip_from_reference
 from .screening import finite_rows, interp_cols, interp_finite, rows_within
 
-__all__ = ["hip_acceleration_world", "smooth_hip", "select_hip", "HIP_ACC_MAX_M_S2", "HIP_SOURCES"]
+__all__ = ["hip_acceleration_world", "smooth_hip", "HipFilter", "select_hip", "HIP_ACC_MAX_M_S2", "HIP_SOURCES"]
 
 #: Hip accelerations beyond this (m/s^2) are treated as missing (zero input to the smoother).
 HIP_ACC_MAX_M_S2 = 1e4
@@ -38,8 +38,79 @@ def hip_acceleration_world(q_world_sensor, w_rad_s, dw_rad_s2, f_m_s2, r_hip_sen
     return quat_rotate(q_world_sensor, a) + np.array([0.0, 0.0, gravity_m_s2])
 
 
+
+class HipFilter:
+    """The forward pass of the hip filter of :func:`smooth_hip`, one event at a time.
+
+    State ``x = [p, v]`` (6,) world, m and m/s, covariance ``P`` (6, 6); the input
+    acceleration is held constant between IMU samples (white-acceleration process noise of
+    PSD ``acc_psd_m2_s3``). The same object is the NumPy reference of :func:`smooth_hip`
+    (its forward pass) and the causal hip of ``legtrack live``.
+
+    Parameters
+    ----------
+    p0_m : (3,) first camera hip, world, m (the state starts there, at rest, ``P = I``).
+    t0_s : float, the state's time (s).
+    acc_psd_m2_s3, var_floor_m2, nis_gate, max_rejects : see :func:`smooth_hip`.
+    """
+
+    def __init__(self, p0_m, t0_s: float, acc_psd_m2_s3: float, var_floor_m2: float, nis_gate: float = np.inf,
+                 max_rejects: int = 5):
+        self.x = np.zeros(6)
+        self.x[:3] = p0_m
+        self.P = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+        self.t = float(t0_s)
+        self.u = np.zeros(3)
+        self.q = acc_psd_m2_s3
+        self.var_floor_m2 = var_floor_m2
+        self.nis_gate = nis_gate
+        self.max_rejects = max_rejects
+        self.n_rej = 0
+
+    def predict(self, t_s: float):
+        """Propagate to ``t_s`` with the held input; returns the prior ``(x, P, F)`` (copies)."""
+        I3 = np.eye(3)
+        dt = t_s - self.t
+        q = self.q
+        F = np.eye(6)
+        F[:3, 3:] = dt * I3
+        x = F @ self.x
+        x[:3] += 0.5 * dt * dt * self.u
+        x[3:] += dt * self.u
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = q * dt ** 3 / 3.0 * I3
+        Q[:3, 3:] = Q[3:, :3] = q * dt ** 2 / 2.0 * I3
+        Q[3:, 3:] = q * dt * I3
+        self.x, self.P, self.t = x, F @ self.P @ F.T + Q, t_s
+        return x.copy(), self.P.copy(), F
+
+    def set_input(self, a_world_m_s2) -> None:
+        """The hip acceleration (3,) from this IMU sample on (NaN: zero input)."""
+        a = np.asarray(a_world_m_s2, float)
+        self.u = a if np.all(np.isfinite(a)) else np.zeros(3)
+
+    def update(self, p_world_hip_m, cov_m2) -> bool:
+        """A camera hip (3,) with its covariance (3, 3) (NaN entries: 0); returns whether it
+        was accepted (NIS gate with the ``max_rejects`` rule)."""
+        I3 = np.eye(3)
+        R = np.where(np.isfinite(cov_m2), cov_m2, 0.0)
+        R = R + self.var_floor_m2 * I3
+        yv = p_world_hip_m - self.x[:3]
+        S = self.P[:3, :3] + R
+        Si = np.linalg.inv(S)
+        accept = (yv @ Si @ yv <= self.nis_gate) or self.n_rej >= self.max_rejects
+        self.n_rej = 0 if accept else self.n_rej + 1
+        if accept:
+            K = self.P[:, :3] @ Si
+            self.x = self.x + K @ yv
+            A = np.eye(6)
+            A[:, :3] -= K
+            self.P = A @ self.P @ A.T + K @ R @ K.T
+        return bool(accept)
+
+
 def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3: float, var_floor_m2: float,
-               nis_gate: float = np.inf, max_rejects: int = 5, backend: str = "numba"):
+               nis_gate: float = np.inf, max_rejects: int = 5, backend: str = "numba", rts: bool = True):
     """RTS-smoothed hip at ``time_s`` from the input accelerations and the camera hips.
 
     Parameters
@@ -52,7 +123,11 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
     var_floor_m2 : added to each camera covariance (isotropic), m^2.
     nis_gate : camera hips with NIS above this (3 dof) are rejected, unless the
         ``max_rejects`` before were all rejected (then the smoother re-anchors).
-    backend : ``"numba"`` (private kernel) or ``"numpy"`` (the reference loop below).
+    backend : ``"numba"`` (private kernel) or ``"numpy"`` (the reference loop below, one
+        :class:`HipFilter` step per event).
+    rts : bool
+        False: the forward (filtered, causal) pass only, without the RTS smoother; always
+        computed with the NumPy :class:`HipFilter` (the streaming hip of ``legtrack live``).
 
     Returns
     -------
@@ -74,62 +149,31 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
     idx = np.concatenate([np.arange(N), np.arange(tc.shape[0])])
     order = np.lexsort((kind, ts))
     ts, kind, idx = ts[order], kind[order], idx[order]
-    if backend == "numba":
+    if backend == "numba" and rts:
         out = np.empty((N, 3))
         cc0 = np.where(np.isfinite(cc), cc, 0.0)
         _smooth(np.ascontiguousarray(ts), kind, idx, np.ascontiguousarray(a), np.ascontiguousarray(pc),
                 np.ascontiguousarray(cc0), float(acc_psd_m2_s3), float(var_floor_m2), float(nis_gate),
                 int(max_rejects), out)
         return out
-    if backend != "numpy":
+    if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     E = ts.shape[0]
-    I3 = np.eye(3)
-    x = np.zeros(6)
-    x[:3] = pc[0]
-    P = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    hf = HipFilter(pc[0], float(ts[0]), acc_psd_m2_s3, var_floor_m2, nis_gate, max_rejects)
     xs_f = np.empty((E, 6))
     Ps_f = np.empty((E, 6, 6))
     xs_p = np.empty((E, 6))
     Ps_p = np.empty((E, 6, 6))
     Fs = np.empty((E, 6, 6))
-    t_prev = ts[0]
-    u = np.zeros(3)
-    q = acc_psd_m2_s3
-    n_rej = 0
     for e in range(E):
-        dt = ts[e] - t_prev
-        F = np.eye(6)
-        F[:3, 3:] = dt * I3
-        x = F @ x
-        x[:3] += 0.5 * dt * dt * u
-        x[3:] += dt * u
-        Q = np.zeros((6, 6))
-        Q[:3, :3] = q * dt ** 3 / 3.0 * I3
-        Q[:3, 3:] = Q[3:, :3] = q * dt ** 2 / 2.0 * I3
-        Q[3:, 3:] = q * dt * I3
-        P = F @ P @ F.T + Q
-        xs_p[e], Ps_p[e], Fs[e] = x, P, F
+        xs_p[e], Ps_p[e], Fs[e] = hf.predict(ts[e])
         if kind[e] == 0:
-            ai = a[idx[e]]
-            u = ai if np.all(np.isfinite(ai)) else np.zeros(3)
+            hf.set_input(a[idx[e]])
         else:
-            j = idx[e]
-            R = np.where(np.isfinite(cc[j]), cc[j], 0.0)
-            R = R + var_floor_m2 * I3
-            yv = pc[j] - x[:3]
-            S = P[:3, :3] + R
-            Si = np.linalg.inv(S)
-            accept = (yv @ Si @ yv <= nis_gate) or n_rej >= max_rejects
-            n_rej = 0 if accept else n_rej + 1
-            if accept:
-                K = P[:, :3] @ Si
-                x = x + K @ yv
-                A = np.eye(6)
-                A[:, :3] -= K
-                P = A @ P @ A.T + K @ R @ K.T
-        xs_f[e], Ps_f[e] = x, P
-        t_prev = ts[e]
+            hf.update(pc[idx[e]], cc[idx[e]])
+        xs_f[e], Ps_f[e] = hf.x, hf.P
+    if not rts:
+        return xs_f[kind == 0][np.argsort(idx[kind == 0])][:, :3]
     # RTS
     xs = xs_f.copy()
     for e in range(E - 2, -1, -1):
@@ -150,7 +194,8 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
     the reference when the session has one, else the camera, else none. ``"camera"``:
     ``params.hip_mode`` ``"interpolated"`` (the per-frame camera hip, :func:`hip_from_camera`)
     or ``"smoothed"`` (the camera hips fused with the thigh IMU's acceleration,
-    :func:`smooth_hip`). ``valid (N,)`` the output rows with a state, ``q_world_thigh,
+    :func:`smooth_hip`), or ``"filtered"`` (the same filter's causal forward pass, without
+    the RTS smoother: what ``legtrack live`` computes). ``valid (N,)`` the output rows with a state, ``q_world_thigh,
     q_world_shank (N, 4)`` the segment orientations, ``x_valid`` the states of the valid
     rows, ``thigh`` the screened thigh recording. ``source``: ``"camera"``,
     ``"reference"`` or ``"none"``.
@@ -206,5 +251,6 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
         a_hip[~rows_within(a_hip, HIP_ACC_MAX_M_S2)] = np.nan   # -> zero input
     p_hip = np.full((N, 3), np.nan)
     p_hip[ok] = smooth_hip(t_ok, a_hip, t_f, p_f, c_f, params.hip_acc_psd_m2_s3, params.hip_var_floor_m2,
-                           nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects)
+                           nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects,
+                           rts=params.hip_mode != "filtered")
     return p_hip, "camera"

@@ -128,7 +128,8 @@ class FusionParams:
     hip_mode : str
         Hip from the camera: ``"smoothed"`` (camera hips fused with the thigh IMU's
         acceleration, RTS smoother; :mod:`legtrack.fusion.hip`) or ``"interpolated"``
-        (the per-frame camera hip interpolated linearly, as the paper).
+        (the per-frame camera hip interpolated linearly, as the paper) or ``"filtered"``
+        (the smoother's forward pass alone: causal, the hip of ``legtrack live``).
     hip_chain_var_m2 : float or None
         The per-frame hip combines the hip marker with the knee and ankle markers carried
         back along the fused chain, each carried segment adding this variance (m^2);
@@ -245,8 +246,9 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
-        if self.hip_mode not in ("smoothed", "interpolated"):
-            raise ValueError(f"FusionParams.hip_mode must be 'smoothed' or 'interpolated', got {self.hip_mode!r}")
+        if self.hip_mode not in ("smoothed", "interpolated", "filtered"):
+            raise ValueError(f"FusionParams.hip_mode must be 'smoothed', 'interpolated' or 'filtered', "
+                             f"got {self.hip_mode!r}")
         if self.qnabla_mode not in ("gd_step", "triad"):
             raise ValueError(f"FusionParams.qnabla_mode must be 'gd_step' or 'triad', got {self.qnabla_mode!r}")
         for name in ("imu_gap_s", "imu_gap_reset_s", "mag_norm_tol", "mag_dip_tol_deg", "mag_dip_acc_tol_m_s2", "mag_dip_gyr_tol_rad_s",
