@@ -1,0 +1,599 @@
+"""The live fusion: IMU samples and camera joints in as they arrive, joint rows out.
+
+:class:`LiveFusion` runs the streaming :class:`~legtrack.fusion.HybridEKF` (with its
+filter-health policy) on the events of :func:`legtrack.fusion.run_fusion`, built one at
+a time from the samples received so far, and the causal hip
+(:class:`~legtrack.fusion.hip.HipFilter`, ``FusionParams.hip_mode = "filtered"``). The
+maths is the batch code's own: the sample screening (:func:`~legtrack.fusion.screening.screen_imu`),
+the knee constraint's inputs (:func:`~legtrack.fusion.screening.knee_inputs` on a window of
+samples around the one needed), the camera vectors
+(:func:`~legtrack.fusion.ekf.camera_measurements`), the chain hips
+(:func:`~legtrack.fusion.chain.hip_camera_frames`) and the joints
+(:func:`~legtrack.fusion.chain.joint_positions`) are called on the few rows they need.
+
+Events are processed in the batch order (time, then thigh, shank, knee, camera, output)
+once every source has delivered past them: a source's *watermark* is the time of its last
+sample, or ``now_s - max_lag_s`` when the caller gives the stream clock (a source that
+stalls then no longer holds the others back; its samples that arrive behind the filter are
+dropped and counted as late). Without ``now_s`` (a replay as fast as possible) the rows are
+the batch filter's rows: ``run_fusion(session, camera, params=live_params(...),
+backend="numpy")`` to numerical precision (tests/test_live.py).
+
+Latency: a thigh row is final once the next thigh sample, two shank samples after it and a
+camera frame at or after it have arrived (the batch filter's gyro interpolation and knee
+constraint look one sample ahead): at 100 Hz and 30 fps, about one frame interval.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..fusion import FusionGeometry, FusionParams, HybridEKF
+from ..fusion import model as M
+from ..fusion.chain import hip_camera_frames, joint_positions, q_world_segment_from_sensor
+from ..fusion.ekf import camera_measurements
+from ..fusion.hip import HIP_ACC_MAX_M_S2, HipFilter, hip_acceleration_world
+from ..fusion.layout import EV_CAMERA, EV_KNEE, EV_OUTPUT, EV_SHANK, EV_THIGH
+from ..fusion.screening import finite_rows, knee_inputs, knee_masked, rows_within, screen_imu
+from ..fusion.state import initial_state
+from ..io.model import ImuRecording
+from ..kinematics.angles import angles_from_orientations
+from ..rotations import quat_mul, quat_positive
+from ..types import CameraJoints
+
+__all__ = ["LiveFusion", "LiveRow", "live_params", "ROW_FLAGS", "SEGMENTS"]
+
+SEGMENTS = ("thigh", "shank")
+#: Bits of :attr:`LiveRow.flags` (and of the ``flags`` column of ``joints_live.csv``).
+ROW_FLAGS = {"predicted": 1, "thigh_stalled": 2, "shank_stalled": 4, "camera_stalled": 8, "camera_lost": 16,
+             "knee_unused": 32, "no_hip": 64}
+#: Kept samples behind the filter, per segment (the windows of the knee constraint and the gyro difference).
+_KEEP_BEHIND = 8
+
+
+def live_params(params: FusionParams | None = None, mode: str = "fusion") -> FusionParams:
+    """The parameters of the live filter: ``params`` (default :meth:`FusionParams.default`)
+    for ``mode``, with the causal hip (``hip_mode = "filtered"``) and without the joint
+    refinement (it interpolates the camera's corrections between frames, so it looks ahead).
+    ``run_fusion`` with these parameters is the offline twin of :class:`LiveFusion`."""
+    p = (params if params is not None else FusionParams.default()).for_mode(mode)
+    return replace(p, hip_mode="filtered", joint_refine_var_m2=None)
+
+
+@dataclass
+class LiveRow:
+    """One output row (a thigh sample time).
+
+    Attributes
+    ----------
+    time_s : float, session clock.
+    p_world_joints_m : (3, 3) hip, knee, ankle, world (NED), m; NaN without a hip.
+    q_world_thigh, q_world_shank : (4,) segment -> world.
+    angles_deg : (2,) hip and knee flexion, deg.
+    flags : int, bits of :data:`ROW_FLAGS`.
+    x : (n,) the filter state.
+    """
+
+    time_s: float
+    p_world_joints_m: np.ndarray
+    q_world_thigh: np.ndarray
+    q_world_shank: np.ndarray
+    angles_deg: np.ndarray
+    flags: int
+    x: np.ndarray
+
+
+class _Segment:
+    """One IMU's received samples: the kept (screened, cleaned) ones in a window, with
+    absolute indices ``base .. base + len - 1``."""
+
+    def __init__(self):
+        self.t, self.gyr, self.acc, self.mag = [], [], [], []
+        self.base = 0          # absolute index of self.t[0]
+        self.nxt = 0           # absolute index of the next unprocessed kept sample
+        self.t_arrived = -np.inf
+        self.ended = False
+        self.first = None      # (gyr, acc, mag) of the first kept sample, and the first finite acc
+        self.first_acc = None
+        self.late = 0
+
+    def n(self) -> int:
+        return self.base + len(self.t)
+
+    def get(self, i):
+        k = i - self.base
+        return self.t[k], self.gyr[k], self.acc[k], self.mag[k]
+
+    def window(self, lo: int, hi: int) -> ImuRecording:
+        lo, hi = max(lo, self.base), min(hi, self.n())
+        k0, k1 = lo - self.base, hi - self.base
+        return ImuRecording(np.array(self.t[k0:k1]), np.array(self.gyr[k0:k1]), np.array(self.acc[k0:k1]),
+                            np.array(self.mag[k0:k1]))
+
+    def trim(self, keep_from: int) -> None:
+        k = keep_from - self.base
+        if k > 0:
+            del self.t[:k], self.gyr[:k], self.acc[:k], self.mag[:k]
+            self.base = keep_from
+
+
+class LiveFusion:
+    """Streaming twin of :func:`legtrack.fusion.run_fusion` (numpy backend) with the causal hip.
+
+    Parameters
+    ----------
+    params : FusionParams
+        Already for the mode and live (:func:`live_params`).
+    geometry : FusionGeometry
+    imu_configs : dict segment -> ImuConfig or None (ranges for the saturation test).
+    mode : ``"fusion"`` (IMUs and camera) or ``"imu"`` (no camera; no hip: joints NaN).
+    max_lag_s : float
+        With a stream clock (``now_s`` in :meth:`poll`), how late a sample may arrive behind
+        the newest time before the filter goes on without it, s.
+    """
+
+    def __init__(self, params: FusionParams, geometry: FusionGeometry, imu_configs=None, mode: str = "fusion",
+                 max_lag_s: float = 0.15):
+        if mode not in ("fusion", "imu"):
+            raise ValueError(f"mode must be 'fusion' or 'imu', got {mode!r}")
+        if mode == "fusion" and geometry.q_world_camera is None:
+            raise ValueError("mode 'fusion' needs the geometry's q_world_camera")
+        self.params, self.geometry, self.mode = params, geometry, mode
+        self.imu_configs = dict(imu_configs or {})
+        self.max_lag_s = float(max_lag_s)
+        self.seg = [_Segment(), _Segment()]
+        self.ekf = HybridEKF(params, geometry, nseg=2, health=True)
+        self.started = False
+        self.t_first = None
+        self.t_max_thigh = -np.inf
+        self.t_max_shank = -np.inf
+        self.rows = deque()            # (t, kept index or -1): thigh rows not yet written
+        self.knee_next = 0             # absolute thigh index of the next knee decision
+        self.knee = None               # (f, dw, valid) of knee_next once decided
+        self.cam_pending = deque()     # screened frames: (t, kind, z, R, p, cov, cov_depth)
+        self.cam_hold = []             # frames before the filter starts
+        self.cam_t_arrived = -np.inf
+        self.cam_t_max = -np.inf
+        self.cam_prev_p = None
+        self.cam_ended = mode != "fusion"
+        self.cam_late = 0
+        self.t_last_camera = -np.inf   # last camera frame accepted by the filter
+        self.now_s = None
+        self._hip = _HipStage(params, geometry) if mode == "fusion" else None
+        self.out = deque()             # LiveRow, ready
+        self.n_events = 0
+        self._out_done = -np.inf       # the last row of a rejected thigh sample processed
+
+    # -- input ------------------------------------------------------------------------------
+    def push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)) -> None:
+        """One IMU sample (session clock, s; rad/s, m/s^2, uT; sensor frame)."""
+        s = segment if isinstance(segment, int) else SEGMENTS.index(segment)
+        sg = self.seg[s]
+        t = float(t_s)
+        g, a, m = (np.asarray(v, float).reshape(3) for v in (gyr_rad_s, acc_m_s2, mag_uT))
+        t_max = self.t_max_thigh if s == 0 else self.t_max_shank
+        if not (np.isfinite(t) and t > t_max):
+            return                      # an unusable time (screen_imu: time_ok)
+        if s == 0:
+            self.t_max_thigh = t
+        else:
+            self.t_max_shank = t
+        sg.t_arrived = max(sg.t_arrived, t)
+        if self.started and t <= self.ekf.t:
+            sg.late += 1                # behind the filter (the source had stalled): dropped
+            return
+        rec = ImuRecording(np.array([t]), g[None], a[None], m[None])
+        scr = screen_imu(rec, self.imu_configs.get(SEGMENTS[s]), self.geometry, self.params)
+        keep = bool(scr["keep"][0])
+        if s == 0 and (not self.started or t >= self.t_first):
+            self.rows.append((t, sg.n() if keep else -1))
+        if not keep:
+            return
+        acc = a if scr["acc_ok"][0] else np.full(3, np.nan)
+        mag = m if scr["mag_ok"][0] else np.full(3, np.nan)
+        sg.t.append(t)
+        sg.gyr.append(g)
+        sg.acc.append(acc)
+        sg.mag.append(mag)
+        if sg.first is None:
+            sg.first = (g, mag)
+        if sg.first_acc is None and np.all(np.isfinite(acc)):
+            sg.first_acc = (acc, mag)
+
+    def push_camera(self, t_s, p_camera_joints_m, cov_camera_joints_m2, cov_depth_m2=None) -> None:
+        """One camera frame's joints (session clock, s; camera frame, m; ``(3, 3)``,
+        ``(3, 3, 3)``, ``(3, 3)`` or None), from :class:`~legtrack.camera.CameraTracker`."""
+        if self.mode != "fusion":
+            return
+        t = float(t_s)
+        p = np.asarray(p_camera_joints_m, float).reshape(3, 3)
+        c = np.asarray(cov_camera_joints_m2, float).reshape(3, 3, 3)
+        cz = None if cov_depth_m2 is None else np.asarray(cov_depth_m2, float).reshape(3, 3)
+        if np.isfinite(t):
+            self.cam_t_arrived = max(self.cam_t_arrived, t)
+        if not self.started:
+            self.cam_hold.append((t, p, c, cz))
+            return
+        self._screen_camera(t, p, c, cz)
+
+    def _screen_camera(self, t, p, c, cz):
+        """:func:`~legtrack.fusion.screening.screen_camera` for one frame."""
+        if not (np.isfinite(t) and t >= self.t_first):
+            return
+        if not t > self.cam_t_max:
+            self.cam_t_max = max(self.cam_t_max, t)
+            return                                  # out of order
+        self.cam_t_max = t
+        prev, self.cam_prev_p = self.cam_prev_p, p
+        if prev is not None and np.any(np.isfinite(p)) and np.all((p == prev) | (np.isnan(p) & np.isnan(prev))):
+            return                                  # a repeated image
+        if t <= self.ekf.t:
+            self.cam_late += 1
+            return
+        kind, z, R = camera_measurements(p[None], c[None], self.params, None if cz is None else cz[None])
+        self.cam_pending.append((t, int(kind[0]), z[0], R[0], p, c, cz))
+
+    def end(self, source: str | None = None) -> None:
+        """A source ended (``"thigh"``, ``"shank"``, ``"camera"``; None: all): the events
+        waiting for it are processed now."""
+        for name in (SEGMENTS + ("camera",)) if source is None else (source,):
+            if name == "camera":
+                self.cam_ended = True
+            else:
+                self.seg[SEGMENTS.index(name)].ended = True
+
+    # -- output -----------------------------------------------------------------------------
+    def poll(self, now_s: float | None = None) -> list:
+        """Process every event that is safe now and return the finished rows
+        (:class:`LiveRow`, in time order). ``now_s``: the stream clock (session clock, s), or
+        None (wait for every source, as a replay does)."""
+        self.now_s = now_s
+        if not self.started:
+            self._try_start()
+        if self.started:
+            self._pump()
+        if self._hip is not None:
+            self._hip.flush_ready(self._all_ended())
+        out = list(self.out)
+        self.out.clear()
+        if self._hip is not None:
+            out = self._hip.take()
+        return out
+
+    def stalled(self, now_s: float) -> dict:
+        """Which sources are behind ``now_s - max_lag_s`` (name -> seconds since their last sample)."""
+        lim = now_s - self.max_lag_s
+        out = {}
+        for name, t in (("thigh", self.seg[0].t_arrived), ("shank", self.seg[1].t_arrived),
+                        ("camera", self.cam_t_arrived if self.mode == "fusion" else np.inf)):
+            if t < lim and not (name == "camera" and self.cam_ended) and \
+                    not (name != "camera" and self.seg[SEGMENTS.index(name)].ended):
+                out[name] = now_s - t if np.isfinite(t) else np.inf
+        return out
+
+    def predicted_row(self, t_s: float, flags: int = 0):
+        """A row at ``t_s`` predicted from the filter's state on a copy (the filter itself
+        is not moved): what the console and the files show while the thigh IMU stalls."""
+        if not self.started or t_s <= self.ekf.t:
+            return None
+        x, _ = M.predict(self.ekf.x.copy(), self.ekf.P.copy(), float(t_s) - self.ekf.t, self.params,
+                         np.zeros((2, 3)), np.zeros(2), np.zeros(2))
+        q_th, q_sh = _segment_orientations(x, self.geometry)
+        hip = self._hip.predict_hip(t_s) if self._hip is not None else np.full(3, np.nan)
+        return _make_row(t_s, x, q_th, q_sh, hip, self.geometry, flags | ROW_FLAGS["predicted"])
+
+    @property
+    def late_counts(self) -> dict:
+        return {"thigh": self.seg[0].late, "shank": self.seg[1].late, "camera": self.cam_late}
+
+    # -- the event loop ---------------------------------------------------------------------
+    def _watermark(self, name) -> float:
+        forced = -np.inf if self.now_s is None else self.now_s - self.max_lag_s
+        if name == "camera":
+            if self.cam_ended:
+                return np.inf
+            return max(self.cam_t_arrived, forced)
+        sg = self.seg[SEGMENTS.index(name)]
+        return np.inf if sg.ended else max(sg.t_arrived, forced)
+
+    def _all_ended(self) -> bool:
+        return self.seg[0].ended and self.seg[1].ended and self.cam_ended
+
+    def _try_start(self):
+        th, sh = self.seg
+        if th.first_acc is None or sh.first_acc is None:
+            if th.ended and sh.ended:
+                self.rows.clear()
+            return
+        # paper eq. 21 from each segment's first kept sample (its first finite accelerometer sample)
+        gyr0 = np.array([th.first[0], sh.first[0]])
+        acc0 = np.array([th.first_acc[0], sh.first_acc[0]])
+        mag0 = np.array([th.first[1], sh.first[1]])
+        x0, P0 = initial_state(self.params, gyr0, acc0, mag0, self.geometry.field_world_uT)
+        self.t_first = min(th.t[0], sh.t[0])
+        self.ekf.start(self.t_first, x0, P0, acc0, np.array([th.first_acc[1], sh.first_acc[1]]))
+        self.started = True
+        self.rows = deque(r for r in self.rows if r[0] >= self.t_first)
+        for fr in self.cam_hold:
+            self._screen_camera(*fr)
+        self.cam_hold = []
+
+    def _lookahead_ok(self, t) -> bool:
+        """Every segment's next sample is known (or will not come in time)."""
+        for name, sg in zip(SEGMENTS, self.seg):
+            if sg.nxt < sg.n() or sg.ended:
+                continue
+            if self.now_s is not None and self.now_s - self.max_lag_s >= t:
+                continue
+            return False
+        return True
+
+    def _decide_knee(self) -> bool:
+        """The knee constraint's inputs at thigh sample ``knee_next`` once its window is in."""
+        th, sh = self.seg
+        k = self.knee_next
+        if k >= th.n():
+            return False
+        t = th.t[k - th.base]
+        forced = self.now_s is not None and self.now_s - self.max_lag_s >= t
+        if not (k + 1 < th.n() or th.ended or forced):
+            return False
+        ts = np.asarray(sh.t)
+        n_after = ts.shape[0] - int(np.searchsorted(ts, t, side="right"))
+        if not (n_after >= 2 or sh.ended or forced):
+            return False
+        j = sh.base + int(np.searchsorted(ts, t, side="left"))
+        rth = knee_masked(th.window(k - 2, k + 3), self.params.imu_gap_s)
+        rsh = knee_masked(sh.window(j - 3, j + 4), self.params.imu_gap_s)
+        if rsh.time_s.shape[0] == 0:
+            self.knee = (None, None, False)
+            return True
+        f, dw, valid = knee_inputs(rth, rsh, np.array([t]))
+        self.knee = (f[0], dw[0], bool(valid[0]))
+        return True
+
+    def _candidate(self):
+        """The next event ``(t, type)`` and whether its inputs are known; None: no event."""
+        th, sh = self.seg
+        best = None
+        if th.nxt < th.n():
+            best = (th.t[th.nxt - th.base], EV_THIGH)
+        if sh.nxt < sh.n():
+            c = (sh.t[sh.nxt - sh.base], EV_SHANK)
+            best = c if best is None or c < best else best
+        if self.knee_next < th.n():
+            c = (th.t[self.knee_next - th.base], EV_KNEE)
+            best = c if best is None or c < best else best
+        if self.cam_pending:
+            c = (self.cam_pending[0][0], EV_CAMERA)
+            best = c if best is None or c < best else best
+        for t_r, i_r in self.rows:      # rows of rejected thigh samples are events of their own
+            if i_r < 0 and t_r > self._out_done:
+                c = (t_r, EV_OUTPUT)
+                best = c if best is None or c < best else best
+                break
+            if i_r >= 0 and best is not None and t_r > best[0]:
+                break
+        return best
+
+    def _pump(self):
+        th, sh = self.seg
+        ekf = self.ekf
+        while True:
+            cand = self._candidate()
+            t_safe = min(self._watermark("thigh"), self._watermark("shank"), self._watermark("camera"))
+            # rows whose every event is done
+            while self.rows and (cand is None or self.rows[0][0] < cand[0]) and self.rows[0][0] <= t_safe:
+                self._emit_row(self.rows.popleft())
+            if cand is None:
+                break
+            t, typ = cand
+            if t > t_safe or not self._lookahead_ok(t):
+                break
+            if typ == EV_KNEE and self.knee is None and not self._decide_knee():
+                break
+            with np.errstate(all="ignore"):
+                for s, sg in enumerate(self.seg):   # announce each segment's next sample (as the batch driver)
+                    if sg.nxt < sg.n():
+                        tn, gn, _, _ = sg.get(sg.nxt)
+                        ekf.set_next_gyro(s, tn, gn)
+                    else:
+                        ekf.set_next_gyro(s, None, None)
+                if typ in (EV_THIGH, EV_SHANK):
+                    sg = self.seg[typ]
+                    _, g, a, m = sg.get(sg.nxt)
+                    ekf.update_imu(typ, t, g, a, m)
+                    sg.nxt += 1
+                    sg.trim(sg.nxt - _KEEP_BEHIND)
+                elif typ == EV_KNEE:
+                    f, dw, valid = self.knee
+                    if valid:
+                        ekf.update_knee(t, f, dw)
+                    self.knee_next += 1
+                    self.knee = None
+                elif typ == EV_CAMERA:
+                    tc, kind, z, R, p, c, cz = self.cam_pending.popleft()
+                    ekf.update_camera_vectors(kind, z, R, tc)
+                    if kind != 0 and ekf.gate_open:
+                        self.t_last_camera = tc
+                    if self._hip is not None:
+                        self._hip.push_camera(tc, p, c, cz)
+                else:
+                    ekf.advance(t)
+                    self._out_done = t
+            self.n_events += 1
+            th.trim(min(th.nxt, self.knee_next) - _KEEP_BEHIND)
+
+    def _emit_row(self, row):
+        t, i = row
+        x = self.ekf.x.copy()
+        flags = 0
+        if self.now_s is not None:
+            for name in self.stalled(self.now_s):
+                flags |= ROW_FLAGS[f"{name}_stalled"]
+        if self.mode == "fusion" and t - self.t_last_camera > self.params.camera_lost_s:
+            flags |= ROW_FLAGS["camera_lost"]
+        if not finite_rows(x[None])[0]:
+            return
+        q_th, q_sh = _segment_orientations(x, self.geometry)
+        if self._hip is None:
+            self.out.append(_make_row(t, x, q_th, q_sh, np.full(3, np.nan), self.geometry, flags))
+            return
+        a_hip = self._hip_input(t, i, x)
+        self._hip.push_row(t, x, q_th, q_sh, a_hip, flags)
+
+    def _hip_input(self, t, i, x):
+        """The hip acceleration at thigh row ``i`` (:func:`legtrack.fusion.hip.select_hip`'s input)."""
+        th = self.seg[0]
+        if i < 0:
+            return np.full(3, np.nan)
+        w = th.window(i - 1, i + 2)
+        k = i - max(i - 1, th.base)
+        dgyr = np.gradient(w.gyr_rad_s, w.time_s, axis=0) if w.time_s.shape[0] > 1 else np.zeros_like(w.gyr_rad_s)
+        f = w.acc_m_s2[k]
+        geo = self.geometry
+        mo = M.mount_offset(x.shape[0])
+        if mo >= 0:
+            A0 = geo.segment_frame_sensor_m()[0]
+            r_hip = geo.p_sensor_knee_m[0] - M.mount_directions(x[None, mo:mo + M.NM]) @ A0.T
+        else:
+            r_hip = geo.p_sensor_knee_m[0] - geo.segment_axis_sensor_m()[0]
+        a = hip_acceleration_world(x[None, M.IQ:M.IQ + 4], x[None, M.IW:M.IW + 3], dgyr[k][None], f[None], r_hip,
+                                   geo.gravity_m_s2)
+        with np.errstate(invalid="ignore"):
+            a[~rows_within(a, HIP_ACC_MAX_M_S2)] = np.nan
+        return a[0]
+
+
+def _segment_orientations(x, geo):
+    """``q_world_thigh, q_world_shank (4,)`` from a state (as :func:`run_fusion`)."""
+    mo = M.mount_offset(x.shape[0])
+    out = []
+    for s in range(2):
+        q = q_world_segment_from_sensor(x[None, M.NS * s + M.IQ:M.NS * s + M.IQ + 4], geo.q_segment_sensor[s])
+        if mo >= 0:
+            q = quat_mul(q, M.q_segment0_segment(x[None, mo + M.NM * s:mo + M.NM * (s + 1)]))
+        out.append(quat_positive(q)[0])
+    return out[0], out[1]
+
+
+def _make_row(t, x, q_th, q_sh, p_hip, geo, flags) -> LiveRow:
+    joints = joint_positions(np.asarray(p_hip, float)[None], q_th[None], q_sh[None], geo.length_m[0],
+                             geo.length_m[1])[0]
+    if not np.all(np.isfinite(p_hip)):
+        flags |= ROW_FLAGS["no_hip"]
+    ang = angles_from_orientations(q_th[None], q_sh[None])[0]
+    return LiveRow(float(t), joints, q_th, q_sh, ang, int(flags), x)
+
+
+class _HipStage:
+    """The causal hip of the rows (:class:`~legtrack.fusion.hip.HipFilter`), in the batch
+    order: rows and camera hips by time, at equal times the row first. A camera hip needs
+    the orientations at its time (slerped between the rows around it); the filter starts at
+    the first camera hip, so the rows before it wait for it."""
+
+    #: Rows held before the first camera hip at most (then written without a hip).
+    MAX_HOLD = 3000
+
+    def __init__(self, params, geometry):
+        self.p, self.geo = params, geometry
+        self.rows = deque()        # rows not yet through the hip filter
+        self.cams = deque()        # camera frames not yet through it
+        self.recent = deque(maxlen=4)   # (t, q_th, q_sh) of the last rows through (for the slerp)
+        self.filter = None
+        self.ready = deque()
+
+    def push_row(self, t, x, q_th, q_sh, a_hip, flags):
+        self.rows.append((t, x, q_th, q_sh, a_hip, flags))
+
+    def push_camera(self, t, p, c, cz):
+        self.cams.append((t, p, c, cz, None, None))
+
+    def _camera_hip(self, t, p, c, cz, rows_q):
+        """The frame's chain hip (world) and covariance, or None when not yet computable."""
+        cam = CameraJoints(np.array([t]), p[None], np.full((1, 3, 3), np.nan), c[None], np.full((1, 3, 2), np.nan),
+                           None if cz is None else cz[None])
+        if self.p.hip_chain_var_m2 is None:
+            _, hw, cw = hip_camera_frames(cam, self.geo.q_world_camera, self.geo.p_world_camera_m)
+        else:
+            tq = np.array([r[0] for r in rows_q])
+            qt = np.array([r[1] for r in rows_q])
+            qs = np.array([r[2] for r in rows_q])
+            _, hw, cw = hip_camera_frames(cam, self.geo.q_world_camera, self.geo.p_world_camera_m, qt, qs, tq,
+                                          self.geo.length_m, orientation_var_m2=self.p.hip_chain_var_m2)
+        return hw[0], cw[0]
+
+    def _slerp_rows(self, tc, final):
+        """The rows around ``tc`` (last one before it, first one at or after it), or None."""
+        known = list(self.recent) + [(r[0], r[2], r[3]) for r in self.rows]
+        if not known:
+            return None
+        ts = np.array([r[0] for r in known])
+        j = int(np.searchsorted(ts, tc))
+        if j >= ts.shape[0] and not final:
+            return None
+        if len(known) < 2:
+            return known if final else None
+        j = min(max(j, 1), len(known) - 1)
+        return known[j - 1:j + 1]
+
+    def flush_ready(self, final: bool):
+        """Run the rows and frames whose inputs are known through the hip filter."""
+        for k, cam in enumerate(self.cams):          # the chain hips, in order, as far as the rows allow
+            if cam[4] is not None:
+                continue
+            rows_q = self._slerp_rows(cam[0], final)
+            if rows_q is None:
+                break
+            self.cams[k] = cam[:4] + self._camera_hip(*cam[:4], rows_q)
+        if self.filter is None:
+            first = next((c for c in self.cams if c[4] is not None and np.all(np.isfinite(c[4]))), None)
+            if first is None:
+                undecided = any(c[4] is None for c in self.cams)
+                if (final and not undecided) or len(self.rows) >= self.MAX_HOLD:
+                    while self.rows:                 # no camera hip (yet): rows without a hip
+                        self._release(self.rows.popleft(), np.full(3, np.nan))
+                    while self.cams and self.cams[0][4] is not None:
+                        self.cams.popleft()
+                return
+            t0 = min(first[0], self.rows[0][0]) if self.rows else first[0]
+            self.filter = HipFilter(first[4], t0, self.p.hip_acc_psd_m2_s3, self.p.hip_var_floor_m2,
+                                    self.p.hip_nis_gate, self.p.camera_max_rejects)
+        while self.rows or self.cams:
+            t_row = self.rows[0][0] if self.rows else np.inf
+            if self.cams and self.cams[0][0] < t_row:   # a frame before the next row (at equal times the row first)
+                tc, _, _, _, hw, cw = self.cams[0]
+                if hw is None:
+                    break
+                self.cams.popleft()
+                if np.all(np.isfinite(hw)):
+                    self.filter.predict(tc)
+                    self.filter.update(hw, cw)
+                continue
+            if not self.rows:
+                break
+            self._through(self.rows.popleft())
+
+    def _through(self, r):
+        t, x, q_th, q_sh, a_hip, flags = r
+        self.filter.predict(t)
+        self.filter.set_input(a_hip)
+        self._release(r, self.filter.x[:3].copy())
+
+    def _release(self, r, hip):
+        t, x, q_th, q_sh, a_hip, flags = r
+        self.recent.append((t, q_th, q_sh))
+        self.ready.append(_make_row(t, x, q_th, q_sh, hip, self.geo, flags))
+
+    def predict_hip(self, t):
+        if self.filter is None:
+            return np.full(3, np.nan)
+        dt = t - self.filter.t
+        return self.filter.x[:3] + dt * self.filter.x[3:] + 0.5 * dt * dt * self.filter.u
+
+    def take(self) -> list:
+        out = list(self.ready)
+        self.ready.clear()
+        return out
