@@ -20,7 +20,7 @@ from .. import __version__
 from ..errors import LegtrackError
 
 # Order shown in --help: the pipeline.
-COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "batch", "orientation", "evaluate", "report",
+COMMANDS = ("simulate", "import", "validate", "calibrate", "track", "batch", "live", "orientation", "evaluate", "report",
             "overlay", "demo", "warmup")
 #: Commands whose module name differs from the command (``import`` is a Python keyword).
 MODULES = {"import": "importing"}

@@ -262,9 +262,10 @@ class LiveFusion:
             out = self._hip.take()
         return out
 
-    def stalled(self, now_s: float) -> dict:
-        """Which sources are behind ``now_s - max_lag_s`` (name -> seconds since their last sample)."""
-        lim = now_s - self.max_lag_s
+    def stalled(self, now_s: float, after_s: float | None = None) -> dict:
+        """Which sources have sent nothing for ``after_s`` (default ``max_lag_s``) at stream
+        time ``now_s``: name -> seconds since their last sample."""
+        lim = now_s - (self.max_lag_s if after_s is None else after_s)
         out = {}
         for name, t in (("thigh", self.seg[0].t_arrived), ("shank", self.seg[1].t_arrived),
                         ("camera", self.cam_t_arrived if self.mode == "fusion" else np.inf)):
