@@ -132,7 +132,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     stalls: list = []
     open_stalls: dict = {}
     last_written = -np.inf
-    last_predicted_wall = -np.inf
+    last_predicted = -np.inf      # stream time of the last predicted row
     last_status = time.monotonic()
     last_frame = None
     t_end = None
@@ -197,13 +197,13 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
             emit(engine.poll(now), now)
             if now is not None:
                 _report_stalls(engine, now, options, open_stalls, stalls, console)
-                if "thigh" in open_stalls and time.monotonic() - last_predicted_wall >= options.predict_every_s:
+                if "thigh" in open_stalls and now - last_predicted >= options.predict_every_s:
                     flags = sum(ROW_FLAGS[f"{k}_stalled"] for k in open_stalls)
                     row = engine.predicted_row(now - options.max_lag_s, flags)
                     if row is not None:
                         counts["rows_predicted"] += 1
                         emit([row], now)
-                    last_predicted_wall = time.monotonic()
+                    last_predicted = now
             if view is not None and last_frame is not None:
                 frame, res, t_s, i = last_frame
                 if not view.show(view.compose(frame, res, t_s, i)):

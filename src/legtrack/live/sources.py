@@ -164,12 +164,17 @@ class LslImuSource:
         names: the thigh's stream and the shank's (9 channels each, :data:`LSL_CHANNELS_ONE`).
         Units: rad/s, m/s^2, uT (a stream without a magnetometer sends NaN there).
     timeout_s : float, how long to look for each stream.
-
-    The samples' LSL time stamps are corrected to this machine's LSL clock
-    (``proc_clocksync | proc_dejitter | proc_monotonize``).
+    processing_flags : int or None
+        pylsl post-processing of the time stamps; None: ``proc_clocksync | proc_monotonize``
+        (the sender's stamps put on this machine's LSL clock, never decreasing). Add
+        ``proc_dejitter`` for a sender that stamps at arrival instead of at the sample.
+    idle_end_s : float or None
+        The source counts as ended after this long without a sample (None: never; a live
+        stream ends with Ctrl-C).
     """
 
-    def __init__(self, names, timeout_s: float = 5.0):
+    def __init__(self, names, timeout_s: float = 5.0, processing_flags: int | None = None,
+                 idle_end_s: float | None = None):
         ok, why = lsl_available()
         if not ok:
             raise UsageError(f"--imu lsl:...: {why} (install the live extra: pip install 'legtrack[live]')")
@@ -188,15 +193,19 @@ class LslImuSource:
                 raise InputError(f"lsl:{name}", "channel count", f"expected {want} channels "
                                  f"({', '.join(LSL_CHANNELS_BOTH if want == 18 else LSL_CHANNELS_ONE)}), "
                                  f"got {info.channel_count()}")
-            flags = pylsl.proc_clocksync | pylsl.proc_dejitter | pylsl.proc_monotonize
+            flags = pylsl.proc_clocksync | pylsl.proc_monotonize if processing_flags is None else processing_flags
             inlet = pylsl.StreamInlet(info, max_buflen=10, processing_flags=flags)
             inlet.open_stream(timeout=timeout_s)
             self.inlets.append(inlet)
         self.both = len(names) == 1
+        self.idle_end_s = idle_end_s
+        self._last_data = time.monotonic()
         self.ended = False
 
     def read(self) -> list:
         out = []
+        if self.idle_end_s is not None and time.monotonic() - self._last_data > self.idle_end_s:
+            self.ended = True
         for k, inlet in enumerate(self.inlets):
             chunk, stamps = inlet.pull_chunk(timeout=0.0)
             for row, t in zip(chunk, stamps):
@@ -206,6 +215,8 @@ class LslImuSource:
                     out.append((1, float(t), v[9:12], v[12:15], v[15:18]))
                 else:
                     out.append((k, float(t), v[0:3], v[3:6], v[6:9]))
+        if out:
+            self._last_data = time.monotonic()
         out.sort(key=lambda r: (r[1], r[0]))
         return out
 

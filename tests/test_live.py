@@ -1,0 +1,228 @@
+"""Live tracking: the live rows equal the offline filter's (replay and LSL paths), stalls,
+the appended CSV, the view, the CLI's errors."""
+from __future__ import annotations
+
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from legtrack.camera import track_camera
+from legtrack.fusion import run_fusion
+from legtrack.io import read_session
+from legtrack.live import ROW_FLAGS, live_params
+from legtrack.live.outputs import LIVE_COLUMNS, LiveCsvWriter, read_live_csv, row_values
+from legtrack.live.runner import LiveOptions, run_live
+from legtrack.live.sources import Clock, SessionImuReplay, VideoFileSource, lsl_available
+from legtrack.live.timing import Latency
+from legtrack.pipeline import _fusion_params
+
+SESSION = dict(scenario="walk", duration_s=6.0, realism="lab", seed=1, static_s=1.5)
+
+
+@pytest.fixture(scope="module")
+def session_dir(simulated):
+    return simulated(**SESSION)
+
+
+@pytest.fixture(scope="module")
+def offline(session_dir):
+    """The offline filter-only output (no smoother, no joint refinement) of ``track``'s inputs,
+    with the NumPy reference filter and the numba kernel."""
+    session = read_session(session_dir)
+    cam = track_camera(session).to_camera_joints()
+    params = live_params(_fusion_params("default"), "fusion")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = run_fusion(session, cam, mode="fusion", params=params, backend="numpy")
+        fast = run_fusion(session, cam, mode="fusion", params=params, backend="numba")
+    return session, cam, ref, fast
+
+
+def _run(session_dir, session, imu, tmp_path, clock, **kw):
+    camera = VideoFileSource(session.video_path, clock, session.frame_times_s, size_wh=(640, 480))
+    got = []
+    summary = run_live(session.config, imu, camera, clock, tmp_path, LiveOptions(status_every_s=0.0, **kw),
+                       console=lambda line: None, on_rows=got.extend)
+    return got, summary
+
+
+def _compare(rows, ref, fast):
+    t = np.array([r.time_s for r in rows])
+    assert np.all(np.diff(t) > 0)
+    idx = np.searchsorted(ref.time_s, t)
+    assert np.array_equal(ref.time_s[idx], t)
+    assert len(rows) == len(ref.time_s)                 # every offline row, once
+    p = np.array([r.p_world_joints_m for r in rows])
+    assert np.all(np.isfinite(p))
+    np.testing.assert_allclose(p, ref.p_world_joints_m[idx], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array([r.x for r in rows]), ref.x[idx], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array([r.q_world_shank for r in rows]), ref.q_world_shank[idx], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p, fast.p_world_joints_m[idx], rtol=0, atol=1e-9)   # the numba kernel of track
+
+
+def test_live_replay_equals_offline_filter(session_dir, offline, tmp_path):
+    """A session folder replayed through the live loop (camera tracked frame by frame in
+    the loop, every source waited for): the rows are the offline filter's, and
+    joints_live.csv holds them to its 9 digits."""
+    session, _, ref, fast = offline
+    clock = Clock(speed=np.inf)
+    rows, summary = _run(session_dir, session, SessionImuReplay(session, clock), tmp_path, clock)
+    _compare(rows, ref, fast)
+    a = read_live_csv(tmp_path / "joints_live.csv")
+    np.testing.assert_allclose(a[:, 1:10].reshape(-1, 3, 3), ref.p_world_joints_m, rtol=0, atol=2e-8)
+    assert summary["counts"]["rows"] == len(ref.time_s)
+    assert summary["counts"]["camera_frames"] == len(session.frame_times_s)
+    assert (tmp_path / "live.json").is_file()
+
+
+def test_live_lsl_equals_offline_filter(session_dir, offline, tmp_path):
+    """The same session sent through two LSL streams (one per IMU, the samples stamped
+    with their session times) and read back by the LSL source."""
+    ok, why = lsl_available()
+    if not ok:
+        pytest.skip(f"the LSL path is not tested here: {why}")
+    import pylsl
+
+    from legtrack.live.sources import LslImuSource
+    session, _, ref, fast = offline
+    tag = f"legtrack-test-{time.monotonic_ns()}"
+    outlets = []
+    for seg in ("thigh", "shank"):
+        info = pylsl.StreamInfo(f"{tag}-{seg}", "IMU", 9, 100.0, pylsl.cf_double64, f"{tag}-{seg}")
+        outlets.append(pylsl.StreamOutlet(info, chunk_size=1, max_buffered=60))
+    src = LslImuSource([f"{tag}-thigh", f"{tag}-shank"], timeout_s=10.0, processing_flags=0, idle_end_s=3.0)
+
+    def send():
+        time.sleep(0.3)
+        for k, seg in enumerate(("thigh", "shank")):
+            r = session.imu[seg]
+            for i in range(r.time_s.shape[0]):
+                outlets[k].push_sample(np.concatenate([r.gyr_rad_s[i], r.acc_m_s2[i], r.mag_uT[i]]).tolist(),
+                                       float(r.time_s[i]))
+
+    th = threading.Thread(target=send, daemon=True)
+    th.start()
+    clock = Clock(speed=np.inf)
+    rows, _ = _run(session_dir, session, src, tmp_path, clock)
+    th.join()
+    _compare(rows, ref, fast)
+
+
+class _StepClock(Clock):
+    """A stream clock that advances by ``step_s`` at every reading (deterministic real time)."""
+
+    def __init__(self, t0_s, step_s):
+        super().__init__(t0_s, 1.0)
+        self.t, self.step_s = t0_s, step_s
+
+    def now(self):
+        self.t += self.step_s
+        return self.t
+
+
+def test_stalled_imu_is_predicted_flagged_and_resumed(session_dir, offline, tmp_path):
+    """The thigh IMU stalls for 0.6 s (its samples arrive in a burst when it comes back),
+    the shank disconnects for 0.5 s: the console says so, rows are predicted and flagged
+    through the thigh's stall, and the filter is back on the offline angles afterwards."""
+    session, _, ref, _ = offline
+    clock = _StepClock(0.0, 0.002)
+    imu = SessionImuReplay(session, clock, stalls=[("thigh", 2.0, 2.6, "hold"), ("shank", 3.5, 4.0, "drop")])
+    lines = []
+    rows = []
+    summary = run_live(session.config, imu, None, clock, tmp_path,
+                       LiveOptions(mode="imu", status_every_s=0.0), console=lines.append, on_rows=rows.extend)
+    text = "\n".join(lines)
+    assert "thigh IMU: no data" in text and "thigh IMU: data again" in text
+    assert "shank IMU: no data" in text and "shank IMU: data again" in text
+    t = np.array([r.time_s for r in rows])
+    fl = np.array([r.flags for r in rows])
+    assert np.all(np.diff(t) > 0)
+    pred = (fl & ROW_FLAGS["predicted"]) != 0
+    assert pred.sum() >= 5 and np.all((t[pred] > 2.0) & (t[pred] < 2.8))
+    assert np.any((fl & ROW_FLAGS["shank_stalled"]) != 0)
+    assert summary["late_samples"]["thigh"] > 0
+    assert np.all(np.isfinite(np.array([r.angles_deg for r in rows])))
+    # after both stalls, the knee angle is back on the offline (uninterrupted) filter's
+    from legtrack.kinematics.angles import angles_from_orientations
+    off = angles_from_orientations(ref.q_world_thigh, ref.q_world_shank)
+    late = t > 5.0
+    idx = np.searchsorted(ref.time_s, t[late])
+    knee_live = np.array([r.angles_deg[1] for r in rows])[late]
+    err = np.abs(knee_live - off[idx, 1])
+    assert np.median(err) < 3.0, np.median(err)
+    csv = read_live_csv(tmp_path / "joints_live.csv")
+    assert csv.shape[0] == len(rows)
+
+
+def test_joints_live_csv_valid_to_last_complete_row(tmp_path):
+    """Rows are on disk while the writer is open (flushed), and a partial last line (a
+    crash in mid-write) is dropped by the reader."""
+    from legtrack.live.engine import LiveRow
+    rows = [LiveRow(0.01 * k, np.full((3, 3), 0.1 * k), np.array([1.0, 0, 0, 0]), np.array([1.0, 0, 0, 0]),
+                    np.array([k, 2.0 * k]), k % 3, np.zeros(20)) for k in range(5)]
+    w = LiveCsvWriter(tmp_path / "joints_live.csv", flush_s=0.0)
+    w.write(rows)
+    a = read_live_csv(tmp_path / "joints_live.csv")          # read while open: flushed
+    np.testing.assert_allclose(a, row_values(rows))
+    w.close()
+    with open(tmp_path / "joints_live.csv", "a") as f:
+        f.write("0.05,0.5,0.5")
+    a = read_live_csv(tmp_path / "joints_live.csv")
+    assert a.shape == (5, len(LIVE_COLUMNS))
+    assert a[-1, -1] == 4 % 3
+
+
+def test_latency_quantiles_match_numpy():
+    rng = np.random.default_rng(3)
+    d = rng.lognormal(np.log(2e-4), 0.8, 20000)
+    lat = Latency()
+    for v in d:
+        lat.add(float(v))
+    for q in (0.5, 0.99):
+        assert abs(lat.quantile(q) / np.quantile(d, q) - 1) < 0.04
+    assert lat.summary()["n"] == 20000
+
+
+def test_view_draws_markers_leg_and_plot(session_dir, offline):
+    from legtrack.io.video import read_first_frame
+    from legtrack.live.view import LiveView
+    session, cam, ref, _ = offline
+    view = LiveView(session.config.camera, window_s=2.0)
+    from legtrack.live.engine import LiveRow
+    rows = [LiveRow(float(t), ref.p_world_joints_m[i], ref.q_world_thigh[i], ref.q_world_shank[i],
+                    np.array([10.0 * np.sin(t), 40.0 * np.sin(t) ** 2]), 0, ref.x[i])
+            for i, t in enumerate(ref.time_s[:300])]
+    view.add_rows(rows)
+    assert view.hist[-1][0] - view.hist[0][0] <= 2.0
+    frame = read_first_frame(session.video_path)
+    pic = view.compose(frame, None, 1.0, 0)
+    assert pic.shape == (frame.shape[0] + 160, frame.shape[1], 3)
+    assert np.count_nonzero(pic[frame.shape[0]:]) > 200          # the curves
+    assert np.count_nonzero(np.any(pic[:frame.shape[0]] != frame, axis=2)) > 50   # markers, leg, text
+
+
+def test_cli_live_errors(session_dir, tmp_path, capsys):
+    from legtrack.cli.main import main
+    assert main(["live", str(session_dir), "--imu", str(session_dir), "--out", str(tmp_path / "o"),
+                 "--speed", "fast"]) == 2
+    err = capsys.readouterr().err
+    assert "--speed" in err and "Traceback" not in err
+    assert main(["live", str(tmp_path / "nowhere"), "--imu", str(session_dir), "--out", str(tmp_path / "o")]) != 0
+    err = capsys.readouterr().err
+    assert "nowhere" in err and "Traceback" not in err
+    assert main(["live", str(session_dir), "--imu", "lsl:no-such-stream-xyz", "--out", str(tmp_path / "o")]) != 0
+
+
+def test_cli_live_replay_writes_rows(session_dir, offline, tmp_path):
+    """``legtrack live`` end to end, IMU-only, as fast as possible."""
+    from legtrack.cli.main import main
+    session, _, ref, _ = offline
+    assert main(["live", str(session_dir), "--imu", str(session_dir), "--out", str(tmp_path), "--speed", "max",
+                 "--quiet"]) == 0
+    a = read_live_csv(tmp_path / "joints_live.csv")
+    assert a.shape[0] == len(ref.time_s)
+    assert np.all(np.isnan(a[:, 1:10]))                   # no camera: no hip
+    assert np.all(np.isfinite(a[:, 10:12]))
