@@ -29,7 +29,7 @@ from .engine import ROW_FLAGS, LiveFusion, live_params
 from .outputs import LiveCsvWriter
 from .timing import Latency
 
-__all__ = ["LiveOptions", "run_live", "camera_clock"]
+__all__ = ["LiveOptions", "run_live", "camera_clock", "latency_summary"]
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         tracker = CameraTracker(config.camera, config.markers, config.subject, _camera_params(options.preset))
         cam_clock = camera_clock(config, options.camera_offset_s)
         console(cam_clock.message)
-    timing = {"imu_sample": Latency(), "camera_frame": Latency(), "end_to_end": Latency()}
+    timing = {"camera_tracking": Latency(), "end_to_end": Latency()}
     counts = {"imu_samples": 0, "camera_frames": 0, "rows": 0, "rows_predicted": 0, "rows_superseded": 0}
     stalls: list = []
     open_stalls: dict = {}
@@ -138,6 +138,8 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     t_end = None
     interrupted = False
     writer = LiveCsvWriter(out_dir / "joints_live.csv", options.flush_s)
+    if tracker is not None:
+        _warm_up(config, options.preset)
 
     def emit(rows, now_s):
         nonlocal last_written
@@ -160,6 +162,8 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
             on_rows(keep)
 
     clock.start()
+    if camera_source is not None:
+        camera_source.start()
     try:
         while True:
             now = clock.now()
@@ -168,14 +172,12 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
             imu_ended_before = imu_source.ended
             cam_ended_before = camera_source is None or camera_source.ended
             busy = False
+            # everything that has arrived goes in before the engine runs (a burst must not
+            # make its own later samples late)
             for s, t, g, a, m in imu_source.read():
                 busy = True
-                tic = time.perf_counter()
                 engine.push_imu(s, t, g, a, m)
-                rows = engine.poll(now)
-                timing["imu_sample"].add(time.perf_counter() - tic)
                 counts["imu_samples"] += 1
-                emit(rows, now)
             if camera_source is not None:
                 for t_cam, frame in camera_source.read():
                     busy = True
@@ -183,18 +185,15 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
                     res = tracker.process(frame, t_cam)
                     t_s = float(cam_clock.to_session(np.array([t_cam]))[0])
                     engine.push_camera(t_s, res.p_camera_joints_m, res.cov_camera_joints_m2, res.cov_depth_m2)
-                    rows = engine.poll(now)
-                    timing["camera_frame"].add(time.perf_counter() - tic)
+                    timing["camera_tracking"].add(time.perf_counter() - tic)
                     counts["camera_frames"] += 1
                     last_frame = (frame, res, t_s, counts["camera_frames"] - 1)
-                    emit(rows, now)
             if imu_ended_before and not busy:
                 engine.end("thigh")
                 engine.end("shank")
             if cam_ended_before and not busy:
                 engine.end("camera")
-            now = clock.now()
-            emit(engine.poll(now), now)
+            emit(engine.poll(now), now)        # the clock when the sources were read
             if now is not None:
                 _report_stalls(engine, now, options, open_stalls, stalls, console)
                 if "thigh" in open_stalls and now - last_predicted >= options.predict_every_s:
@@ -232,7 +231,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         stalls.append({"source": name, "from_s": st, "to_s": None})
     summary = {"format": "legtrack-live/1", "mode": mode, "preset": options.preset, "options": asdict(options),
                "counts": counts, "late_samples": engine.late_counts, "stalls": stalls,
-               "latency": {k: v.summary() for k, v in timing.items()},
+               "latency": latency_summary(engine.timing, timing),
                "camera_clock": None if cam_clock is None else cam_clock.as_dict(),
                "camera_frames_dropped": int(getattr(camera_source, "dropped", 0) or 0),
                "interrupted": interrupted}
@@ -240,6 +239,41 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     console(f"{counts['rows']} rows in {out_dir / 'joints_live.csv'}"
             + (f" ({counts['rows_predicted']} predicted during stalls)" if counts["rows_predicted"] else ""))
     return summary
+
+
+def latency_summary(engine_timing: dict, runner_timing: dict) -> dict:
+    """Every step's p50/p99 (ms), and the sums per IMU sample and per camera frame.
+
+    ``imu_sample``: a thigh sample's steps (screening, filter update, knee constraint, row,
+    hip); ``camera_frame``: tracking (detection, identification, depth) + the filter's
+    camera update + the frame's chain hip. The sums of the steps' p99 bound the p99 of the
+    whole from above."""
+    out = {k: v.summary() for k, v in {**engine_timing, **runner_timing}.items()}
+    steps = {"imu_sample": ("push_imu", "imu_update", "knee_update", "row", "hip_row"),
+             "camera_frame": ("camera_tracking", "camera_update", "hip_camera")}
+    for name, keys in steps.items():
+        have = [out[k] for k in keys if k in out and out[k]["n"]]
+        out[name] = {"steps": list(keys), "n": min((h["n"] for h in have), default=0),
+                     "p50_ms": round(sum(h["p50_ms"] for h in have), 4) if have else None,
+                     "p99_ms": round(sum(h["p99_ms"] for h in have), 4) if have else None}
+    return out
+
+
+def _warm_up(config, preset) -> None:
+    """Load the compiled kernels of the camera tracker and the chain hip before the clock
+    starts (a throw-away tracker on a black frame): the first real frame is then on time."""
+    from ..camera import CameraTracker
+    from ..fusion.chain import hip_camera_frames
+    from ..types import CameraJoints
+    cam = config.camera
+    CameraTracker(cam, config.markers, config.subject, _camera_params(preset)).process(
+        np.zeros((cam.height_px, cam.width_px, 3), np.uint8), 0.0)
+    p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]])
+    c = np.tile(1e-4 * np.eye(3), (1, 3, 1, 1))
+    hip_camera_frames(CameraJoints(np.array([0.0]), p[None], p[None], c, np.zeros((1, 3, 2))),
+                      np.asarray(cam.q_world_camera, float), np.asarray(cam.p_world_camera_m, float),
+                      np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), np.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]),
+                      np.array([-1.0, 1.0]), np.array([0.4, 0.4]))
 
 
 def _to_lsl(clock):

@@ -239,9 +239,11 @@ class _ThreadedCamera:
         self.error = None
         self._thread = None
 
-    def _start(self):
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
+    def start(self) -> None:
+        """Start reading (the first :meth:`read` does it too)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop, daemon=True)
+            self._thread.start()
 
     def _put(self, item):
         with self._lock:
@@ -251,6 +253,7 @@ class _ThreadedCamera:
                 self.dropped += 1
 
     def read(self) -> list:
+        self.start()
         with self._lock:
             out = list(self._q)
             self._q.clear()
@@ -281,7 +284,6 @@ class VideoFileSource(_ThreadedCamera):
         self.fps = self.video.info.fps or 30.0
         self.clock, self.t0_s = clock, float(t0_s)
         self._sync = threading.Semaphore(4) if not clock.realtime else None
-        self._start()
 
     def read(self) -> list:
         out = super().read()
@@ -331,7 +333,6 @@ class DeviceSource(_ThreadedCamera):
         self.cap.set(cv2.CAP_PROP_FRAME_HEIGHT, size_wh[1])
         self.cap.set(cv2.CAP_PROP_FPS, fps)
         self.name, self.clock, self.size_wh, self.latency_s = str(index), clock, tuple(size_wh), float(latency_s)
-        self._start()
 
     def _loop(self):
         try:
