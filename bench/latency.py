@@ -10,8 +10,8 @@
 2. **Long stream**: a walk without video (camera joints synthesised from the truth at
    30 Hz) streamed through :class:`~legtrack.live.LiveFusion` as fast as possible: the
    per-sample time and the process's resident memory per minute of stream, first minute
-   against last. ``--minutes`` sets the length (default 10; ``make bench`` runs 2, the
-   budget of the whole bench being 10 minutes).
+   against last (windows of a quarter of the stream below 4 minutes). ``--minutes`` sets the
+   length (default 10; ``make bench`` runs 1, the budget of the whole bench being 10 minutes).
 3. The live (filtered) joints against the offline smoothed ones of ``legtrack track`` on the
    real-time session: how much the smoother changes.
 
@@ -35,7 +35,7 @@ from common import fmt, md_table, new_section  # noqa: E402
 TITLE = "7. Live tracking: latency of `legtrack live`"
 #: Minutes of the long stream (``--minutes``); ``run_all.py`` passes ``LONG_MINUTES_MAKE_BENCH``.
 LONG_MINUTES = 10.0
-LONG_MINUTES_MAKE_BENCH = 2.0
+LONG_MINUTES_MAKE_BENCH = 1.0
 
 
 def _rss_mib() -> float:
@@ -117,14 +117,15 @@ def long_stream(workdir: Path, minutes: float) -> dict:
     ev = np.concatenate(ev)
     ev = ev[np.lexsort((ev[:, 1], ev[:, 0]))]
     per_min = []
+    win_s = 60.0 if minutes >= 4 else 15.0 * minutes
     lat, lat_all = Latency(), Latency()
     minute, n_rows = 0, 0
     t0 = float(ev[0, 0])
     wall0 = time.perf_counter()
     for t, k, i in ev:
         k, i = int(k), int(i)
-        if t - t0 >= 60.0 * (minute + 1):
-            per_min.append({"minute": minute + 1, "p50_ms": lat.summary()["p50_ms"], "p99_ms": lat.summary()["p99_ms"],
+        if t - t0 >= win_s * (minute + 1):
+            per_min.append({"minute": round(win_s * (minute + 1) / 60.0, 3), "p50_ms": lat.summary()["p50_ms"], "p99_ms": lat.summary()["p99_ms"],
                             "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
             lat = Latency()
             minute += 1
@@ -142,8 +143,8 @@ def long_stream(workdir: Path, minutes: float) -> dict:
             lat_all.add(d)
     eng.end()
     n_rows += len(eng.poll())
-    per_min.append({"minute": minute + 1, "p50_ms": lat.summary()["p50_ms"], "p99_ms": lat.summary()["p99_ms"],
-                    "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
+    per_min.append({"minute": round(win_s * (minute + 1) / 60.0, 3), "p50_ms": lat.summary()["p50_ms"],
+                    "p99_ms": lat.summary()["p99_ms"], "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
     return {"minutes": minutes, "per_minute": per_min, "all": lat_all.summary(), "rows": n_rows,
             "expected_rows": int(s.imu["thigh"].time_s.shape[0]), "wall_s": time.perf_counter() - wall0,
             "buffers": {"thigh": len(eng.seg[0].t), "shank": len(eng.seg[1].t), "rows": len(eng.rows),
@@ -153,8 +154,8 @@ def long_stream(workdir: Path, minutes: float) -> dict:
 def run(quick: bool, workdir: Path, minutes: float | None = None) -> dict:
     section = new_section("latency", TITLE)
     figs = section["figures"]
-    rt_s = 4.0 if quick else 20.0
-    minutes = (0.25 if quick else LONG_MINUTES) if minutes is None else minutes
+    rt_s = 3.0 if quick else 20.0
+    minutes = (0.1 if quick else LONG_MINUTES) if minutes is None else minutes
     sd = common.simulate(workdir, "walk", rt_s, True, seed=11, static_s=1.5)
     rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir))
     md = []
@@ -199,16 +200,16 @@ def run(quick: bool, workdir: Path, minutes: float | None = None) -> dict:
         first, last = pm[0], pm[-1]
         figs["long_minutes"] = common.figure(lg["minutes"], "min", "long stream length")
         figs["long_p50_ratio_last_first"] = common.figure(last["p50_ms"] / first["p50_ms"], "x",
-                                                          "per-sample p50, last minute / first")
+                                                          "per-sample p50, last window / first")
         figs["long_rss_growth_mib"] = common.figure(last["rss_mib"] - first["rss_mib"], "MiB",
-                                                    "resident memory, last minute - first")
+                                                    "resident memory, last window - first")
         md += [f"Long stream: {lg['minutes']:g} minutes of walking (camera joints synthesised at 30 Hz, no video) "
                f"through `LiveFusion` as fast as possible ({lg['wall_s']:.0f} s wall; {lg['rows']} of "
                f"{lg['expected_rows']} rows; buffers at the end: {lg['buffers']}). Per IMU sample over the whole "
                f"stream (push + poll per sample): p50 {lg['all']['p50_ms']} ms, p99 {lg['all']['p99_ms']} ms.", "",
-               md_table(["minute", "p50 ms", "p99 ms", "RSS MiB", "rows so far"],
+               md_table(["window ending at (min)", "p50 ms", "p99 ms", "RSS MiB", "rows so far"],
                         [[m["minute"], m["p50_ms"], m["p99_ms"], m["rss_mib"], m["rows"]] for m in pm]), "",
-               f"Last minute / first: p50 x{last['p50_ms'] / first['p50_ms']:.2f}, memory "
+               f"Last window / first: p50 x{last['p50_ms'] / first['p50_ms']:.2f}, memory "
                f"{last['rss_mib'] - first['rss_mib']:+.1f} MiB.", ""]
     section["markdown"] = "\n".join(md)
     return section

@@ -25,7 +25,7 @@ import common  # noqa: E402
 from common import BENCH_DIR, ROOT, md_table  # noqa: E402
 
 #: The scripts in run order.
-SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch")
+SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch", "latency")
 #: (section, figure key) -> label of the summary table at the top of results.md.
 HEADLINE = (
     (("stages", "fusion_sps"), "EKF fusion, `run_fusion` (60 s, camera at 30 Hz)"),
@@ -50,6 +50,9 @@ HEADLINE = (
     (("accuracy", "run/fusion/overall/Y"), "run: fusion depth RMSE (paper 8.4 cm)"),
     (("batch", "sessions_per_minute_1_jobs"), "`legtrack batch --jobs 1` (8 walks of 6 s, every mode)"),
     (("batch", "sessions_per_minute_2_jobs"), "`legtrack batch --jobs 2`"),
+    (("latency", "imu_sample_p99_ms"), "live: per IMU sample p99 (target 1 ms)"),
+    (("latency", "camera_frame_p99_ms"), "live: per 640x480 frame p99 (target 15 ms)"),
+    (("latency", "end_to_end_p50_ms"), "live: sample to row written, p50"),
 )
 #: Seconds of budget left for ``bench/broad.py`` to run in its full form.
 FULL_BROAD_S = 150.0
@@ -65,6 +68,9 @@ def run_script(name: str, quick: bool, workdir: Path, timeout_s: float) -> dict:
            "--workdir", str(workdir / "work")]
     if quick:
         cmd.append("--quick")
+    elif name == "latency":       # the 10-minute stream is `bench/latency.py` alone (docs/live.md)
+        import latency
+        cmd += ["--minutes", str(latency.LONG_MINUTES_MAKE_BENCH)]
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s, env=os.environ)
@@ -202,7 +208,8 @@ def main() -> int:
     machine["session_cache"] = os.environ.get("LEGTRACK_BENCH_CACHE")
     # the least each later script needs (s, a full run on the 2-core machine): a script may
     # use the remaining budget minus what the later ones need
-    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0}
+    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0,
+               "latency": 60.0}
     if args.quick:
         # smoke mode: tiny sizes, but the first script may pay every numba compilation (a cold
         # cache on a fresh clone takes about a minute), so don't starve it for the later ones

@@ -50,8 +50,11 @@ ALLOWED: dict[str, frozenset] = {
     # many sessions: one pipeline run (and its evaluation) per session
     "batch": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation",
                         "pipeline"}),
+    # live tracking: the streaming filter on the batch filter's events, the camera tracker,
+    # the clocks, and the presets of the pipeline (the same parameters as `legtrack track`)
+    "live": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "pipeline"}),
     "cli": frozenset({"io", "camera", "imu", "clocks", "fusion", "kinematics", "simulate", "evaluation", "report",
-                      "calibration", "orientation", "pipeline", "batch"}),
+                      "calibration", "orientation", "pipeline", "batch", "live"}),
 }
 
 #: Upward edges allowed as exceptions, each to be removed: (importing module prefix, imported

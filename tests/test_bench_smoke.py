@@ -48,7 +48,7 @@ def quick_results(tmp_path_factory):
 def test_run_all_quick_writes_every_section(quick_results):
     proc, data, md = quick_results
     names = [s["name"] for s in data["sections"]]
-    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch"]
+    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch", "latency"]
     for s in data["sections"]:
         assert s["status"] in ("ok", "partial", "missing"), (s["name"], s["status"], s.get("missing"),
                                                              s.get("tracebacks"))

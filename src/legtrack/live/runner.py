@@ -21,10 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..camera import CameraTracker
 from ..clocks import ClockEstimate, synchronise
 from ..fusion import FusionGeometry
+from ..fusion.chain import hip_camera_frames
 from ..io.csvio import atomic_write_text
 from ..io.model import Session
+from ..pipeline import _camera_params, _fusion_params   # the presets of legtrack track
+from ..types import CameraJoints
 from .engine import ROW_FLAGS, LiveFusion, live_params
 from .outputs import LiveCsvWriter
 from .timing import Latency
@@ -84,16 +88,6 @@ def camera_clock(config, offset_s=None) -> ClockEstimate:
                                                    "--camera-offset-s: frame times used unchanged")
 
 
-def _fusion_params(preset):
-    from ..pipeline import _fusion_params as fp   # the presets of legtrack track
-    return fp(preset)
-
-
-def _camera_params(preset):
-    from ..pipeline import _camera_params as cp
-    return cp(preset)
-
-
 def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOptions = LiveOptions(),
              lsl_out=None, view=None, console=print, on_rows=None) -> dict:
     """Run live tracking until the sources end (see the module docstring).
@@ -114,7 +108,6 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     -------
     dict, the content of ``live.json``.
     """
-    from ..camera import CameraTracker
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mode = options.mode
@@ -262,9 +255,6 @@ def latency_summary(engine_timing: dict, runner_timing: dict) -> dict:
 def _warm_up(config, preset) -> None:
     """Load the compiled kernels of the camera tracker and the chain hip before the clock
     starts (a throw-away tracker on a black frame): the first real frame is then on time."""
-    from ..camera import CameraTracker
-    from ..fusion.chain import hip_camera_frames
-    from ..types import CameraJoints
     cam = config.camera
     CameraTracker(cam, config.markers, config.subject, _camera_params(preset)).process(
         np.zeros((cam.height_px, cam.width_px, 3), np.uint8), 0.0)

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, UsageError
+from ..io import read_session
 from ..io.video import VideoReader
 
 __all__ = ["Clock", "SessionImuReplay", "LslImuSource", "VideoFileSource", "DeviceSource", "open_camera_source",
@@ -360,7 +361,6 @@ def open_imu_source(spec: str, clock: Clock, stalls=()):
     """``--imu``: ``lsl:NAME`` / ``lsl:THIGH,SHANK``, or a session folder to replay."""
     if spec.startswith("lsl:"):
         return LslImuSource([n for n in spec[4:].split(",") if n])
-    from ..io import read_session
     return SessionImuReplay(read_session(spec, load_reference=False), clock, stalls)
 
 
