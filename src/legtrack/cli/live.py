@@ -33,6 +33,8 @@ def register(subparsers) -> None:
                    help="how late a sample may arrive and still be used (default 0.15 s)")
     p.add_argument("--stall-s", type=float, default=0.25, metavar="S",
                    help="no data for this long is reported as a stall (default 0.25 s)")
+    p.add_argument("--shed-after-s", type=float, default=1.0, metavar="S",
+                   help="when the machine falls behind, drop data older than this (default 1 s)")
     p.add_argument("--duration-s", type=float, default=None, metavar="S", help="stop after this long")
     p.add_argument("--camera-offset-s", type=float, default=None, metavar="S",
                    help="camera clock offset t_camera = t_imu + S, when session.toml does not declare it")
@@ -66,7 +68,7 @@ def run(args) -> int:
         raise UsageError(f"--speed: expected a number or 'max', got {args.speed!r}") from None
     if not speed > 0:
         raise UsageError(f"--speed must be > 0, got {args.speed}")
-    for name in ("max_lag_s", "stall_s"):
+    for name in ("max_lag_s", "stall_s", "shed_after_s"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be > 0")
     is_lsl = args.imu.startswith("lsl:")
@@ -95,6 +97,7 @@ def run(args) -> int:
         view = LiveView(config.camera) if config.camera is not None else None
     options = LiveOptions(mode=mode, preset=args.preset, max_lag_s=args.max_lag_s, stall_s=args.stall_s,
                           duration_s=args.duration_s, camera_offset_s=args.camera_offset_s,
+                          shed_after_s=args.shed_after_s,
                           status_every_s=0.0 if args.quiet else 5.0)
     summary = run_live(config, imu, camera, clock, args.out, options, lsl_out=lsl_out, view=view,
                        console=lambda line: print(line, file=sys.stderr, flush=True))

@@ -59,6 +59,11 @@ class LiveOptions:
     camera_offset_s : float or None
         The camera clock's offset (``t_camera = t_imu + offset``), s, for a camera whose
         clock ``session.toml`` does not declare; None: as declared (or unchanged).
+    shed_after_s : float
+        When the loop falls behind (a machine too slow or too loaded for the streams), IMU
+        samples and camera frames older than this when they are read are dropped (counted
+        in ``live.json``, said on the console) so that the rows stay this close to real
+        time; the filter bridges the gap as any gap. Default 1 s.
     status_every_s : float
         Interval of the console's status line, s (0: none).
     """
@@ -71,6 +76,7 @@ class LiveOptions:
     flush_s: float = 1.0
     duration_s: float | None = None
     camera_offset_s: float | None = None
+    shed_after_s: float = 1.0
     status_every_s: float = 5.0
 
 
@@ -121,7 +127,9 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         cam_clock = camera_clock(config, options.camera_offset_s)
         console(cam_clock.message)
     timing = {"camera_tracking": Latency(), "end_to_end": Latency()}
-    counts = {"imu_samples": 0, "camera_frames": 0, "rows": 0, "rows_predicted": 0, "rows_superseded": 0}
+    counts = {"imu_samples": 0, "camera_frames": 0, "rows": 0, "rows_predicted": 0, "rows_superseded": 0,
+              "imu_samples_shed": 0, "camera_frames_shed": 0}
+    shedding = False
     stalls: list = []
     open_stalls: dict = {}
     last_written = -np.inf
@@ -167,13 +175,20 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
             busy = False
             # everything that has arrived goes in before the engine runs (a burst must not
             # make its own later samples late)
+            shed_before = counts["imu_samples_shed"] + counts["camera_frames_shed"]
             for s, t, g, a, m in imu_source.read():
                 busy = True
+                if now is not None and now - t > options.shed_after_s:
+                    counts["imu_samples_shed"] += 1
+                    continue
                 engine.push_imu(s, t, g, a, m)
                 counts["imu_samples"] += 1
             if camera_source is not None:
                 for t_cam, frame in camera_source.read():
                     busy = True
+                    if now is not None and now - t_cam > options.shed_after_s:
+                        counts["camera_frames_shed"] += 1
+                        continue
                     tic = time.perf_counter()
                     res = tracker.process(frame, t_cam)
                     t_s = float(cam_clock.to_session(np.array([t_cam]))[0])
@@ -181,6 +196,14 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
                     timing["camera_tracking"].add(time.perf_counter() - tic)
                     counts["camera_frames"] += 1
                     last_frame = (frame, res, t_s, counts["camera_frames"] - 1)
+            shed = counts["imu_samples_shed"] + counts["camera_frames_shed"] > shed_before
+            if shed and not shedding:
+                console(f"falling behind (t = {now:.2f} s): dropping data older than {options.shed_after_s:g} s "
+                        f"(the machine does not keep up with the streams)")
+            elif shedding and not shed and busy:
+                console(f"caught up (t = {now:.2f} s); {counts['imu_samples_shed']} IMU samples and "
+                        f"{counts['camera_frames_shed']} frames dropped so far")
+            shedding = shed or (shedding and not busy)
             if imu_ended_before and not busy:
                 engine.end("thigh")
                 engine.end("shank")
