@@ -226,3 +226,32 @@ def test_cli_live_replay_writes_rows(session_dir, offline, tmp_path):
     assert a.shape[0] == len(ref.time_s)
     assert np.all(np.isnan(a[:, 1:10]))                   # no camera: no hip
     assert np.all(np.isfinite(a[:, 10:12]))
+
+
+def test_lsl_outlet_publishes_rows():
+    """``--lsl-out``: every row as one sample of the channels after ``time_s``, stamped with its time."""
+    ok, why = lsl_available()
+    if not ok:
+        pytest.skip(f"the LSL outlet is not tested here: {why}")
+    import pylsl
+
+    from legtrack.live.engine import LiveRow
+    from legtrack.live.outputs import LSL_OUT_CHANNELS, LslOutlet
+    name = f"legtrack-test-out-{time.monotonic_ns()}"
+    out = LslOutlet(name)
+    info = pylsl.resolve_byprop("name", name, 1, 10.0)[0]
+    assert info.channel_count() == len(LSL_OUT_CHANNELS) == len(LIVE_COLUMNS) - 1
+    inlet = pylsl.StreamInlet(info, processing_flags=0)
+    inlet.open_stream(timeout=10.0)
+    time.sleep(0.5)
+    rows = [LiveRow(100.0 + 0.01 * k, np.full((3, 3), 0.1 * k), np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0]),
+                    np.array([k, 2.0 * k]), k, np.zeros(20)) for k in range(20)]
+    out.push(rows)
+    got, stamps = [], []
+    t_end = time.monotonic() + 10.0
+    while len(got) < 20 and time.monotonic() < t_end:
+        c, ts = inlet.pull_chunk(timeout=0.5)
+        got += c
+        stamps += ts
+    np.testing.assert_allclose(np.array(got), row_values(rows)[:, 1:])
+    np.testing.assert_allclose(stamps, [r.time_s for r in rows])
