@@ -46,12 +46,12 @@ def _rss_mib() -> float:
     return float("nan")
 
 
-def realtime(session_dir: Path, workdir: Path) -> dict:
+def realtime(session_dir: Path, workdir: Path, speed: float = 1.0) -> dict:
     from legtrack.io import read_session
     from legtrack.live.runner import LiveOptions, run_live
     from legtrack.live.sources import Clock, SessionImuReplay, VideoFileSource
     s = read_session(session_dir)
-    clock = Clock(speed=1.0)
+    clock = Clock(speed=speed)
     imu = SessionImuReplay(s, clock)
     clock.t0_s = imu.t_first_s
     cam = VideoFileSource(s.video_path, clock, s.frame_times_s, size_wh=(s.config.camera.width_px,
@@ -62,7 +62,6 @@ def realtime(session_dir: Path, workdir: Path) -> dict:
                        console=lambda line: None, on_rows=rows.extend)
     summary["wall_s"] = time.perf_counter() - t0
     summary["stream_s"] = float(s.imu["thigh"].time_s[-1] - s.imu["thigh"].time_s[0])
-    summary["rows_list"] = rows
     return summary
 
 
@@ -151,13 +150,16 @@ def long_stream(workdir: Path, minutes: float) -> dict:
                         "camera": len(eng.cam_pending)}}
 
 
-def run(quick: bool, workdir: Path, minutes: float | None = None) -> dict:
+def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lambda section: None) -> dict:
+    """The section; ``checkpoint(section)`` is called after each part (a partial section
+    survives a time-out). ``quick``: a 2 s walk replayed at 4x real speed, no smoother
+    comparison, a 3 s long stream (smoke sizes, not figures)."""
     section = new_section("latency", TITLE)
     figs = section["figures"]
-    rt_s = 3.0 if quick else 20.0
-    minutes = (0.1 if quick else LONG_MINUTES) if minutes is None else minutes
-    sd = common.simulate(workdir, "walk", rt_s, True, seed=11, static_s=1.5)
-    rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir))
+    rt_s = 2.0 if quick else 20.0
+    minutes = (0.05 if quick else LONG_MINUTES) if minutes is None else minutes
+    sd = common.simulate(workdir, "walk", rt_s, True, seed=11, static_s=0.5 if quick else 1.5)
+    rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir, 4.0 if quick else 1.0))
     md = []
     if rt is not None:
         lat = rt["latency"]
@@ -184,7 +186,8 @@ def run(quick: bool, workdir: Path, minutes: float | None = None) -> dict:
                f"{os.cpu_count()} cores). The sums bound the p99 of the whole step from above.", "",
                md_table(["step", "n", "p50 ms", "p99 ms"],
                         [[labels[k], lat[k]["n"], lat[k]["p50_ms"], lat[k]["p99_ms"]] for k in labels]), ""]
-        sm = common.guarded(section, "smoother difference", lambda: smoother_difference(sd))
+        checkpoint(section)
+        sm = None if quick else common.guarded(section, "smoother difference", lambda: smoother_difference(sd))
         if sm is not None:
             for j, name in enumerate(("hip", "knee", "ankle")):
                 figs[f"smoother_rms_cm_{name}"] = common.figure(sm["after_2s"]["rms_cm"][j], "cm",
@@ -194,6 +197,8 @@ def run(quick: bool, workdir: Path, minutes: float | None = None) -> dict:
                    md_table(["rows", "n", "RMS hip / knee / ankle", "largest hip / knee / ankle"],
                             [[k, v["rows"], " / ".join(f"{x:.2f}" for x in v["rms_cm"]),
                               " / ".join(f"{x:.2f}" for x in v["max_cm"])] for k, v in sm.items()]), ""]
+    section["markdown"] = "\n".join(md)
+    checkpoint(section)
     lg = common.guarded(section, f"{minutes:g}-minute stream", lambda: long_stream(workdir, minutes))
     if lg is not None:
         pm = lg["per_minute"]
@@ -229,10 +234,17 @@ def main() -> int:
     wd = a.workdir or Path(tempfile.mkdtemp(prefix="legtrack_bench_"))
     wd.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    sec = run(a.quick, wd, a.minutes)
+
+    def save(sec, done=False):
+        if a.json:
+            out = dict(sec, elapsed_s=time.perf_counter() - t0)
+            if not done:        # what a time-out leaves behind
+                out = dict(out, status="partial", missing=list(sec["missing"]) + ["the run did not finish"])
+            a.json.write_text(json.dumps(out, indent=1, default=common._json_default))
+
+    sec = run(a.quick, wd, a.minutes, checkpoint=save)
     sec["elapsed_s"] = time.perf_counter() - t0
-    if a.json:
-        a.json.write_text(json.dumps(sec, indent=1, default=common._json_default))
+    save(sec, done=True)
     print(common.render_section(sec))
     return 0
 

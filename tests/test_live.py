@@ -255,3 +255,35 @@ def test_lsl_outlet_publishes_rows():
         stamps += ts
     np.testing.assert_allclose(np.array(got), row_values(rows)[:, 1:])
     np.testing.assert_allclose(stamps, [r.time_s for r in rows])
+
+
+def test_rows_wait_one_second_at_most_for_the_first_camera_hip(offline):
+    """A camera that sees no marker for the first 2.5 s: the rows are written without a hip
+    (flag ``no_hip``) once they are 1 s older than the newest, then with the hip."""
+    from legtrack.fusion import FusionGeometry
+    from legtrack.live import LiveFusion
+    session, cam, _, _ = offline
+    eng = LiveFusion(live_params(_fusion_params("default"), "fusion"), FusionGeometry.from_session(session),
+                     session.config.imus)
+    ev = sorted([(t, k, i) for k, seg in enumerate(("thigh", "shank")) for i, t in enumerate(session.imu[seg].time_s)]
+                + [(t, 2, i) for i, t in enumerate(cam.time_s)])
+    rows, span = [], 0.0
+    for t, k, i in ev:
+        if t > 4.0:
+            break
+        if k < 2:
+            r = session.imu[("thigh", "shank")[k]]
+            eng.push_imu(k, r.time_s[i], r.gyr_rad_s[i], r.acc_m_s2[i], r.mag_uT[i])
+        else:
+            p = cam.p_camera_joints_m[i] if t > 2.5 else np.full((3, 3), np.nan)
+            eng.push_camera(t, p, cam.cov_camera_joints_m2[i], cam.cov_depth_m2[i])
+        got = eng.poll()
+        rows += got
+        if rows:
+            span = max(span, t - rows[-1].time_s)
+    fl = np.array([r.flags for r in rows])
+    t = np.array([r.time_s for r in rows])
+    no_hip = (fl & ROW_FLAGS["no_hip"]) != 0
+    assert span < 1.2                                   # never more than the hold behind
+    assert no_hip[t < 1.4].all() and not no_hip[t > 2.6].any()
+    assert np.all(np.isfinite(np.array([r.p_world_joints_m for r in rows])[t > 2.6]))

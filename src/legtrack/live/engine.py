@@ -517,8 +517,8 @@ class _HipStage:
     the orientations at its time (slerped between the rows around it); the filter starts at
     the first camera hip, so the rows before it wait for it."""
 
-    #: Rows held before the first camera hip at most (then written without a hip).
-    MAX_HOLD = 3000
+    #: Rows wait this long (s) for the first camera hip, then are written without a hip.
+    MAX_HOLD_S = 1.0
 
     def __init__(self, params, geometry, timing):
         self.p, self.geo, self.timing = params, geometry, timing
@@ -577,11 +577,11 @@ class _HipStage:
             first = next((c for c in self.cams if c[4] is not None and np.all(np.isfinite(c[4]))), None)
             if first is None:
                 undecided = any(c[4] is None for c in self.cams)
-                if (final and not undecided) or len(self.rows) >= self.MAX_HOLD:
-                    while self.rows:                 # no camera hip (yet): rows without a hip
-                        self._release(self.rows.popleft(), np.full(3, np.nan))
-                    while self.cams and self.cams[0][4] is not None:
-                        self.cams.popleft()
+                final = final and not undecided
+                while self.rows and (final or self.rows[-1][0] - self.rows[0][0] > self.MAX_HOLD_S):
+                    self._release(self.rows.popleft(), np.full(3, np.nan))   # no camera hip (yet)
+                while self.cams and self.cams[0][4] is not None:
+                    self.cams.popleft()
                 return
             t0 = min(first[0], self.rows[0][0]) if self.rows else first[0]
             self.filter = HipFilter(first[4], t0, self.p.hip_acc_psd_m2_s3, self.p.hip_var_floor_m2,
