@@ -335,7 +335,7 @@ class LiveFusion:
 
     def _lookahead_ok(self, t) -> bool:
         """Every segment's next sample is known (or will not come in time)."""
-        for name, sg in zip(SEGMENTS, self.seg):
+        for sg in self.seg:
             if sg.nxt < sg.n() or sg.ended:
                 continue
             if self.now_s is not None and self.now_s - self.max_lag_s >= t:
