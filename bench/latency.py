@@ -117,7 +117,7 @@ def long_stream(workdir: Path, minutes: float) -> dict:
     ev = ev[np.lexsort((ev[:, 1], ev[:, 0]))]
     per_min = []
     win_s = 60.0 if minutes >= 4 else 15.0 * minutes
-    lat, lat_all = Latency(), Latency()
+    lat, lat_all, cpu_all = Latency(), Latency(), Latency()
     minute, n_rows = 0, 0
     t0 = float(ev[0, 0])
     wall0 = time.perf_counter()
@@ -128,7 +128,7 @@ def long_stream(workdir: Path, minutes: float) -> dict:
                             "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
             lat = Latency()
             minute += 1
-        tic = time.perf_counter()
+        tic, ctic = time.perf_counter(), time.thread_time()
         if k < 2:
             r = s.imu[("thigh", "shank")[k]]
             eng.push_imu(k, r.time_s[i], r.gyr_rad_s[i], r.acc_m_s2[i], r.mag_uT[i])
@@ -140,11 +140,13 @@ def long_stream(workdir: Path, minutes: float) -> dict:
             d = time.perf_counter() - tic
             lat.add(d)
             lat_all.add(d)
+            cpu_all.add(max(time.thread_time() - ctic, 0.0))
     eng.end()
     n_rows += len(eng.poll())
     per_min.append({"minute": round(win_s * (minute + 1) / 60.0, 3), "p50_ms": lat.summary()["p50_ms"],
                     "p99_ms": lat.summary()["p99_ms"], "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
-    return {"minutes": minutes, "per_minute": per_min, "all": lat_all.summary(), "rows": n_rows,
+    return {"minutes": minutes, "per_minute": per_min, "all": lat_all.summary(), "all_cpu": cpu_all.summary(),
+            "rows": n_rows,
             "expected_rows": int(s.imu["thigh"].time_s.shape[0]), "wall_s": time.perf_counter() - wall0,
             "buffers": {"thigh": len(eng.seg[0].t), "shank": len(eng.seg[1].t), "rows": len(eng.rows),
                         "camera": len(eng.cam_pending)}}
@@ -162,30 +164,37 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
     rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir, 4.0 if quick else 1.0))
     md = []
     if rt is not None:
-        lat = rt["latency"]
+        wall, cpu, e2e = rt["latency"]["wall"], rt["latency"]["cpu"], rt["latency"]["end_to_end"]
         for key, label in (("imu_sample", "per IMU sample (sum of its steps)"),
-                           ("camera_frame", "per 640x480 camera frame (sum of its steps)"),
-                           ("end_to_end", "sample time to row written")):
+                           ("camera_frame", "per 640x480 camera frame (sum of its steps)")):
             for q in ("p50", "p99"):
-                figs[f"{key}_{q}_ms"] = common.figure(lat[key][f"{q}_ms"], "ms", f"{label}, {q}")
-        section["targets"].append(common.target("live: p99 per IMU sample <= 1 ms", lat["imu_sample"]["p99_ms"], 1.0,
-                                                "ms", higher_is_better=False))
-        section["targets"].append(common.target("live: p99 per 640x480 frame <= 15 ms",
-                                                lat["camera_frame"]["p99_ms"], 15.0, "ms", higher_is_better=False))
+                figs[f"{key}_{q}_ms"] = common.figure(wall[key][f"{q}_ms"], "ms", f"{label}, {q}, wall time")
+                figs[f"{key}_cpu_{q}_ms"] = common.figure(cpu[key][f"{q}_ms"], "ms", f"{label}, {q}, CPU time")
+        for q in ("p50", "p99"):
+            figs[f"end_to_end_{q}_ms"] = common.figure(e2e[f"{q}_ms"], "ms", f"sample time to row written, {q}")
+        section["targets"].append(common.target("live: p99 per IMU sample <= 1 ms (wall)", wall["imu_sample"]["p99_ms"],
+                                                1.0, "ms", higher_is_better=False))
+        section["targets"].append(common.target("live: p99 per 640x480 frame <= 15 ms (wall)",
+                                                wall["camera_frame"]["p99_ms"], 15.0, "ms", higher_is_better=False))
         labels = {"push_imu": "IMU sample: screening", "imu_update": "IMU sample: filter update (HybridEKF)",
                   "knee_update": "thigh sample: knee constraint", "row": "thigh sample: row (orientations, joints)",
                   "hip_row": "thigh sample: causal hip", "imu_sample": "**per IMU sample (sum)**",
                   "camera_tracking": "frame: detection + identification + depth",
                   "camera_update": "frame: filter update", "hip_camera": "frame: chain hip",
-                  "camera_frame": "**per camera frame (sum)**", "end_to_end": "sample time to row written"}
+                  "camera_frame": "**per camera frame (sum)**"}
         load = os.getloadavg()[0]
-        md += [f"Real time: a {rt['stream_s']:.0f} s simulated walk with its 640x480 video replayed at real speed "
-               f"through `run_live` ({rt['wall_s']:.1f} s wall, {rt['counts']['rows']} rows, "
-               f"{rt['counts']['camera_frames']} frames tracked, {sum(rt['late_samples'].values())} samples late, "
-               f"{rt['camera_frames_dropped']} frames dropped by the reader; 1-minute load average {load:.1f} on "
-               f"{os.cpu_count()} cores). The sums bound the p99 of the whole step from above.", "",
-               md_table(["step", "n", "p50 ms", "p99 ms"],
-                        [[labels[k], lat[k]["n"], lat[k]["p50_ms"], lat[k]["p99_ms"]] for k in labels]), ""]
+        c = rt["counts"]
+        md += [f"Real time: a {rt['stream_s']:.0f} s simulated walk with its 640x480 video replayed at "
+               f"{'4x ' if quick else ''}real speed through `run_live` ({rt['wall_s']:.1f} s wall, {c['rows']} rows, "
+               f"{c['camera_frames']} frames tracked, {c['imu_samples_shed']} IMU samples and "
+               f"{rt['camera_frames_dropped'] + c['camera_frames_shed']} frames dropped because the loop fell behind, "
+               f"{sum(rt['late_samples'].values())} samples late; 1-minute load average {load:.1f} on "
+               f"{os.cpu_count()} cores). Wall time is what the loop lived through, CPU time the step's own cost "
+               "(`time.thread_time`); the sums bound the p99 of the whole from above.", "",
+               md_table(["step", "n", "wall p50 ms", "wall p99 ms", "CPU p50 ms", "CPU p99 ms"],
+                        [[labels[k], wall[k]["n"], wall[k]["p50_ms"], wall[k]["p99_ms"], cpu[k]["p50_ms"],
+                          cpu[k]["p99_ms"]] for k in labels]), "",
+               f"Sample time to row written: p50 {e2e['p50_ms']} ms, p99 {e2e['p99_ms']} ms ({e2e['n']} rows).", ""]
         checkpoint(section)
         sm = None if quick else common.guarded(section, "smoother difference", lambda: smoother_difference(sd))
         if sm is not None:
@@ -211,7 +220,8 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
         md += [f"Long stream: {lg['minutes']:g} minutes of walking (camera joints synthesised at 30 Hz, no video) "
                f"through `LiveFusion` as fast as possible ({lg['wall_s']:.0f} s wall; {lg['rows']} of "
                f"{lg['expected_rows']} rows; buffers at the end: {lg['buffers']}). Per IMU sample over the whole "
-               f"stream (push + poll per sample): p50 {lg['all']['p50_ms']} ms, p99 {lg['all']['p99_ms']} ms.", "",
+               f"stream (push + poll per sample): wall p50 {lg['all']['p50_ms']} ms, p99 {lg['all']['p99_ms']} ms; CPU "
+               f"p50 {lg['all_cpu']['p50_ms']} ms, p99 {lg['all_cpu']['p99_ms']} ms.", "",
                md_table(["window ending at (min)", "p50 ms", "p99 ms", "RSS MiB", "rows so far"],
                         [[m["minute"], m["p50_ms"], m["p99_ms"], m["rss_mib"], m["rows"]] for m in pm]), "",
                f"Last window / first: p50 x{last['p50_ms'] / first['p50_ms']:.2f}, memory "

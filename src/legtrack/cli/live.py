@@ -101,8 +101,8 @@ def run(args) -> int:
                           status_every_s=0.0 if args.quiet else 5.0)
     summary = run_live(config, imu, camera, clock, args.out, options, lsl_out=lsl_out, view=view,
                        console=lambda line: print(line, file=sys.stderr, flush=True))
-    lat = summary["latency"]
+    lat, e2e = summary["latency"]["wall"], summary["latency"]["end_to_end"]
     print(f"per IMU sample p50 {lat['imu_sample']['p50_ms']} ms, p99 {lat['imu_sample']['p99_ms']} ms; "
           f"per camera frame p50 {lat['camera_frame']['p50_ms']} ms, p99 {lat['camera_frame']['p99_ms']} ms; "
-          f"sample to row p50 {lat['end_to_end']['p50_ms']} ms")
+          f"sample to row p50 {e2e['p50_ms']} ms (live.json: every step, wall and CPU time)")
     return 0

@@ -25,7 +25,6 @@ constraint look one sample ahead): at 100 Hz and 30 fps, about one frame interva
 """
 from __future__ import annotations
 
-import time
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -43,7 +42,7 @@ from ..io.model import ImuRecording
 from ..kinematics.angles import angles_from_orientations
 from ..rotations import quat_mul, quat_positive
 from ..types import CameraJoints
-from .timing import Latency
+from .timing import StepTimes
 
 __all__ = ["LiveFusion", "LiveRow", "live_params", "ROW_FLAGS", "SEGMENTS"]
 
@@ -165,20 +164,20 @@ class LiveFusion:
         self.now_s = None
         self.out = deque()             # LiveRow, ready
         self.n_events = 0
-        #: Processing time per step (s, :class:`~legtrack.live.timing.Latency`): screening of
+        #: Wall and CPU time per step (:class:`~legtrack.live.timing.StepTimes`): screening of
         #: an IMU sample, its filter update, the knee constraint, a camera update, a row
-        #: (orientations, hip, joints, angles).
-        self.timing = {k: Latency() for k in ("push_imu", "imu_update", "knee_update", "camera_update", "row",
-                                              "hip_row", "hip_camera")}
+        #: (orientations, joints, angles), the row's causal hip, a frame's chain hip.
+        self.timing = StepTimes(("push_imu", "imu_update", "knee_update", "camera_update", "row", "hip_row",
+                                 "hip_camera"))
         self._out_done = -np.inf       # the last row of a rejected thigh sample processed
         self._hip = _HipStage(params, geometry, self.timing) if mode == "fusion" else None
 
     # -- input ------------------------------------------------------------------------------
     def push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)) -> None:
         """One IMU sample (session clock, s; rad/s, m/s^2, uT; sensor frame)."""
-        tic = time.perf_counter()
+        tic = self.timing.start()
         self._push_imu(segment, t_s, gyr_rad_s, acc_m_s2, mag_uT)
-        self.timing["push_imu"].add(time.perf_counter() - tic)
+        self.timing.stop("push_imu", tic)
 
     def _push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT) -> None:
         s = segment if isinstance(segment, int) else SEGMENTS.index(segment)
@@ -407,7 +406,7 @@ class LiveFusion:
                 break
             if typ == EV_KNEE and self.knee is None and not self._decide_knee():
                 break
-            tic = time.perf_counter()
+            tic = self.timing.start()
             with np.errstate(all="ignore"):
                 for s, sg in enumerate(self.seg):   # announce each segment's next sample (as the batch driver)
                     if sg.nxt < sg.n():
@@ -440,14 +439,14 @@ class LiveFusion:
             key = {EV_THIGH: "imu_update", EV_SHANK: "imu_update", EV_KNEE: "knee_update",
                    EV_CAMERA: "camera_update"}.get(typ)
             if key is not None:
-                self.timing[key].add(time.perf_counter() - tic)
+                self.timing.stop(key, tic)
             self.n_events += 1
             th.trim(min(th.nxt, self.knee_next) - _KEEP_BEHIND)
 
     def _emit_row(self, row):
-        tic = time.perf_counter()
+        tic = self.timing.start()
         self._row(row)
-        self.timing["row"].add(time.perf_counter() - tic)
+        self.timing.stop("row", tic)
 
     def _row(self, row):
         t, i = row
@@ -570,9 +569,9 @@ class _HipStage:
             rows_q = self._slerp_rows(cam[0], final)
             if rows_q is None:
                 break
-            tic = time.perf_counter()
+            tic = self.timing.start()
             self.cams[k] = cam[:4] + self._camera_hip(*cam[:4], rows_q)
-            self.timing["hip_camera"].add(time.perf_counter() - tic)
+            self.timing.stop("hip_camera", tic)
         if self.filter is None:
             first = next((c for c in self.cams if c[4] is not None and np.all(np.isfinite(c[4]))), None)
             if first is None:
@@ -602,12 +601,12 @@ class _HipStage:
             self._through(self.rows.popleft())
 
     def _through(self, r):
-        tic = time.perf_counter()
+        tic = self.timing.start()
         t, x, q_th, q_sh, a_hip, flags = r
         self.filter.predict(t)
         self.filter.set_input(a_hip)
         self._release(r, self.filter.x[:3].copy())
-        self.timing["hip_row"].add(time.perf_counter() - tic)
+        self.timing.stop("hip_row", tic)
 
     def _release(self, r, hip):
         t, x, q_th, q_sh, a_hip, flags = r

@@ -31,7 +31,7 @@ from ..pipeline import _camera_params, _fusion_params   # the presets of legtrac
 from ..types import CameraJoints
 from .engine import ROW_FLAGS, LiveFusion, live_params
 from .outputs import LiveCsvWriter
-from .timing import Latency
+from .timing import Latency, StepTimes
 
 __all__ = ["LiveOptions", "run_live", "camera_clock", "latency_summary"]
 
@@ -126,7 +126,8 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         tracker = CameraTracker(config.camera, config.markers, config.subject, _camera_params(options.preset))
         cam_clock = camera_clock(config, options.camera_offset_s)
         console(cam_clock.message)
-    timing = {"camera_tracking": Latency(), "end_to_end": Latency()}
+    timing = StepTimes(("camera_tracking",))
+    end_to_end = Latency()
     counts = {"imu_samples": 0, "camera_frames": 0, "rows": 0, "rows_predicted": 0, "rows_superseded": 0,
               "imu_samples_shed": 0, "camera_frames_shed": 0}
     shedding = False
@@ -154,7 +155,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         if now_s is not None:
             w = clock.now()
             for r in keep:
-                timing["end_to_end"].add(max(w - r.time_s, 0.0))
+                end_to_end.add(max(w - r.time_s, 0.0))
         if lsl_out is not None:
             lsl_out.push(keep, _to_lsl(clock))
         if view is not None:
@@ -189,11 +190,11 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
                     if now is not None and now - t_cam > options.shed_after_s:
                         counts["camera_frames_shed"] += 1
                         continue
-                    tic = time.perf_counter()
+                    tic = timing.start()
                     res = tracker.process(frame, t_cam)
                     t_s = float(cam_clock.to_session(np.array([t_cam]))[0])
                     engine.push_camera(t_s, res.p_camera_joints_m, res.cov_camera_joints_m2, res.cov_depth_m2)
-                    timing["camera_tracking"].add(time.perf_counter() - tic)
+                    timing.stop("camera_tracking", tic)
                     counts["camera_frames"] += 1
                     last_frame = (frame, res, t_s, counts["camera_frames"] - 1)
             shed = counts["imu_samples_shed"] + counts["camera_frames_shed"] > shed_before
@@ -247,7 +248,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
         stalls.append({"source": name, "from_s": st, "to_s": None})
     summary = {"format": "legtrack-live/1", "mode": mode, "preset": options.preset, "options": asdict(options),
                "counts": counts, "late_samples": engine.late_counts, "stalls": stalls,
-               "latency": latency_summary(engine.timing, timing),
+               "latency": latency_summary(engine.timing, timing, end_to_end),
                "camera_clock": None if cam_clock is None else cam_clock.as_dict(),
                "camera_frames_dropped": int(getattr(camera_source, "dropped", 0) or 0),
                "interrupted": interrupted}
@@ -257,21 +258,26 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     return summary
 
 
-def latency_summary(engine_timing: dict, runner_timing: dict) -> dict:
-    """Every step's p50/p99 (ms), and the sums per IMU sample and per camera frame.
+def latency_summary(engine_times: StepTimes, runner_times: StepTimes, end_to_end: Latency) -> dict:
+    """Every step's p50/p99 (ms), wall and CPU, the sums per IMU sample and per camera
+    frame, and the end-to-end latency.
 
     ``imu_sample``: a thigh sample's steps (screening, filter update, knee constraint, row,
     hip); ``camera_frame``: tracking (detection, identification, depth) + the filter's
     camera update + the frame's chain hip. The sums of the steps' p99 bound the p99 of the
-    whole from above."""
-    out = {k: v.summary() for k, v in {**engine_timing, **runner_timing}.items()}
+    whole from above. ``{"wall": {...}, "cpu": {...}, "end_to_end": {...}}``."""
     steps = {"imu_sample": ("push_imu", "imu_update", "knee_update", "row", "hip_row"),
              "camera_frame": ("camera_tracking", "camera_update", "hip_camera")}
-    for name, keys in steps.items():
-        have = [out[k] for k in keys if k in out and out[k]["n"]]
-        out[name] = {"steps": list(keys), "n": min((h["n"] for h in have), default=0),
-                     "p50_ms": round(sum(h["p50_ms"] for h in have), 4) if have else None,
-                     "p99_ms": round(sum(h["p99_ms"] for h in have), 4) if have else None}
+    out = {}
+    for kind in ("wall", "cpu"):
+        d = {k: v.summary() for k, v in {**getattr(engine_times, kind), **getattr(runner_times, kind)}.items()}
+        for name, keys in steps.items():
+            have = [d[k] for k in keys if k in d and d[k]["n"]]
+            d[name] = {"steps": list(keys), "n": min((h["n"] for h in have), default=0),
+                       "p50_ms": round(sum(h["p50_ms"] for h in have), 4) if have else None,
+                       "p99_ms": round(sum(h["p99_ms"] for h in have), 4) if have else None}
+        out[kind] = d
+    out["end_to_end"] = end_to_end.summary()
     return out
 
 

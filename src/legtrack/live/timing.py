@@ -6,9 +6,11 @@ fixed (a ten-minute stream has ~120 000 IMU samples).
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
-__all__ = ["Latency"]
+__all__ = ["Latency", "StepTimes"]
 
 _LO_S, _HI_S, _NBINS = 1e-6, 1e2, 400
 _EDGES = np.geomspace(_LO_S, _HI_S, _NBINS + 1)
@@ -48,3 +50,27 @@ class Latency:
         f = lambda s: round(1e3 * s, 4) if np.isfinite(s) else None   # noqa: E731
         return {"n": int(self.n), "p50_ms": f(self.quantile(0.5)), "p99_ms": f(self.quantile(0.99)),
                 "mean_ms": f(self.total_s / self.n) if self.n else None, "max_ms": f(self.max_s)}
+
+
+class StepTimes:
+    """Wall time (``time.perf_counter``) and this thread's CPU time (``time.thread_time``)
+    of named steps, each in a :class:`Latency`.
+
+    The wall time is what the loop lives through (on a shared machine it includes the time
+    the process waited for a core); the CPU time is the step's own cost.
+    """
+
+    def __init__(self, names=()):
+        self.wall = {k: Latency() for k in names}
+        self.cpu = {k: Latency() for k in names}
+
+    @staticmethod
+    def start():
+        return time.perf_counter(), time.thread_time()
+
+    def stop(self, name: str, token) -> None:
+        w, c = token
+        if name not in self.wall:
+            self.wall[name], self.cpu[name] = Latency(), Latency()
+        self.wall[name].add(time.perf_counter() - w)
+        self.cpu[name].add(max(time.thread_time() - c, 0.0))
