@@ -49,7 +49,7 @@ __all__ = ["LiveFusion", "LiveRow", "live_params", "ROW_FLAGS", "SEGMENTS"]
 SEGMENTS = ("thigh", "shank")
 #: Bits of :attr:`LiveRow.flags` (and of the ``flags`` column of ``joints_live.csv``).
 ROW_FLAGS = {"predicted": 1, "thigh_stalled": 2, "shank_stalled": 4, "camera_stalled": 8, "camera_lost": 16,
-             "knee_unused": 32, "no_hip": 64}
+             "no_hip": 64}
 #: Kept samples behind the filter, per segment (the windows of the knee constraint and the gyro difference).
 _KEEP_BEHIND = 8
 
