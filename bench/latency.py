@@ -158,6 +158,7 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
     comparison, a 3 s long stream (smoke sizes, not figures)."""
     section = new_section("latency", TITLE)
     figs = section["figures"]
+    checkpoint(section)          # a time-out from here on leaves a partial section, not an error
     rt_s = 2.0 if quick else 20.0
     minutes = (0.05 if quick else LONG_MINUTES) if minutes is None else minutes
     sd = common.simulate(workdir, "walk", rt_s, True, seed=11, static_s=0.5 if quick else 1.5)
