@@ -287,3 +287,40 @@ def test_rows_wait_one_second_at_most_for_the_first_camera_hip(offline):
     assert span < 1.2                                   # never more than the hold behind
     assert no_hip[t < 1.4].all() and not no_hip[t > 2.6].any()
     assert np.all(np.isfinite(np.array([r.p_world_joints_m for r in rows])[t > 2.6]))
+
+
+def test_device_source_stamps_frames_at_grab(session_dir):
+    """The capture-device source (here OpenCV opening the session's video as a stream):
+    frames of the declared size, stamped on the source clock at grab time, increasing."""
+    from legtrack.errors import InputError
+    from legtrack.live.sources import DeviceSource
+    session = read_session(session_dir)
+    clock = Clock(t0_s=100.0, speed=1.0)
+    src = DeviceSource(str(session.video_path), clock, (640, 480), 30.0)
+    got = []
+    t_end = time.monotonic() + 20.0
+    while len(got) < 5 and time.monotonic() < t_end:
+        got += src.read()
+        time.sleep(0.01)
+    src.close()
+    assert len(got) >= 5
+    t = np.array([g[0] for g in got])
+    assert np.all(np.diff(t) > 0) and np.all(t >= 100.0)
+    assert all(g[1].shape == (480, 640, 3) for g in got)
+    bad = DeviceSource(str(session.video_path), clock, (320, 240), 30.0)     # not the declared size
+    with pytest.raises(InputError, match="320x240"):
+        for _ in range(200):
+            bad.read()
+            time.sleep(0.01)
+    bad.close()
+
+
+def test_cli_view_without_display_is_a_usage_error(session_dir, tmp_path, capsys, monkeypatch):
+    import sys as _sys
+    from legtrack.cli.main import main
+    if not _sys.platform.startswith("linux"):
+        pytest.skip("the display check is Linux's (DISPLAY / WAYLAND_DISPLAY)")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["live", str(session_dir), "--imu", str(session_dir), "--out", str(tmp_path), "--view"]) == 2
+    assert "--view needs a display" in capsys.readouterr().err

@@ -43,6 +43,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    import os
     from pathlib import Path
 
     import numpy as np
@@ -71,6 +72,9 @@ def run(args) -> int:
     for name in ("max_lag_s", "stall_s", "shed_after_s"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be > 0")
+    if args.view and sys.platform.startswith("linux") and \
+            not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UsageError("--view needs a display (no DISPLAY or WAYLAND_DISPLAY is set): run without --view")
     is_lsl = args.imu.startswith("lsl:")
     clock = Clock(speed=speed, lsl=is_lsl)
     lsl_out = None
