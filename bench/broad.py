@@ -121,7 +121,7 @@ def _field(tr):
 
 
 #: Gyro-bias preprocessing of our methods (``estimate_orientation(gyro_bias=...)``); set by --gyro-bias.
-GYRO_BIAS = {"mode": "rest", "mag_gate": "default"}
+GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 
 
 def _ours(tr, method, params):
@@ -140,6 +140,17 @@ def run_madgwick(tr, params: MadgwickParams | None = None):
 
 def run_ekf(tr, params=None):
     return _ours(tr, "ekf", params)
+
+
+def run_split(tr, params=None):
+    return _ours(tr, "split", params)
+
+
+def run_ekf_gd(tr, params=None):
+    """The EKF with the paper's gradient-descent step as measurement 1 (the earlier default)."""
+    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+                                           method="ekf", params=params, gyro_bias=GYRO_BIAS["mode"],
+                                           mag_gate=GYRO_BIAS["mag_gate"], ekf_measurement="gd"))
 
 
 def run_vqf(tr):
@@ -185,16 +196,20 @@ def run_fusion(tr):
 
 
 METHOD_FUNCS = {
-    "gd": run_gd,
+    "split": run_split,
     "ekf": run_ekf,
+    "ekf_gd": run_ekf_gd,
+    "gd": run_gd,
     "madgwick": run_madgwick,
     "vqf": run_vqf,
     "vqf_offline": run_vqf_offline,
     "fusion": run_fusion,
 }
 METHOD_LABELS = {
+    "split": "ours: split filter (legtrack orientation's default)",
+    "ekf": "ours: single-IMU EKF, measurement 1 = the split filter's quaternion",
+    "ekf_gd": "ours: single-IMU EKF, measurement 1 = the gradient-descent step",
     "gd": "ours: gradient descent (paper eqs 7-11)",
-    "ekf": "ours: single-IMU EKF (measurement 1)",
     "madgwick": "ours: Madgwick (fixed mag reference)",
     "vqf": "VQF online (external)",
     "vqf_offline": "VQF offline, acausal (external)",
@@ -295,7 +310,9 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
     """Grid search of our parameters on the tuning half only (``TUNE_TRIALS``).
 
     Returns ``{method: [(mean total RMSE deg, description, per-trial list), ...]}`` sorted best
-    first. The gyro-bias preprocessing is the one selected on the command line.
+    first. The gyro-bias preprocessing is the one selected on the command line. The split
+    filter's grid comes first (its preset: ``SplitParams()``); the EKF grid is the
+    gradient-descent-step EKF's (``ekf_measurement="gd"``).
     """
     from legtrack.imu import MagGateParams
 
@@ -308,13 +325,35 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
             tr = trials_data[t]
             q = ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                                 method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
-                                                mag_gate=gate))
+                                                mag_gate=gate, ekf_measurement="gd"))
             v.append(score(tr, q)["total_rmse_deg"])
         m = float(np.mean(v))
         out.setdefault(method, []).append((m, label, v))
         log(f"  {method:8s} {m:6.3f}  {label}  [{' '.join(f'{x:.1f}' for x in v)}]")
         return m
 
+    from legtrack.imu.split import SplitParams
+
+    sp = SplitParams()
+    evaluate("split", "VQF's parameters (SplitParams.vqf())", SplitParams.vqf(), None)
+    evaluate("split", "VQF's parameters + 5 % pre-gate", SplitParams.vqf(), MagGateParams())
+    for ref in (True, False):
+        for tm in (4.5, 9.0, 18.0, 30.0, 45.0):
+            for ta in (1.5, 3.0, 4.5, 6.0):
+                evaluate("split", f"reference_from_field={ref} tau_mag={tm} tau_acc={ta}",
+                         sp.with_(reference_from_field=ref, tau_mag_s=tm, tau_acc_s=ta), None)
+    for nt in (0.05, 0.1, 0.2):
+        for dip in (5.0, 10.0, 20.0):
+            evaluate("split", f"tau_mag=18 norm_tol={nt} dip_tol={dip} deg",
+                     sp.with_(mag_norm_tol=nt, mag_dip_tol_rad=np.radians(dip)), None)
+    for hr in (10.0, 30.0, 100.0):
+        evaluate("split", f"heading_rate_tau={hr}", sp.with_(heading_rate_tau_s=hr), None)
+    for th in (2.0, 3.0, 4.0):
+        for rm in (0.75, 1.5):
+            evaluate("split", f"rest {th} deg/s for {rm} s", sp.with_(rest_gyr_th_rad_s=np.radians(th), rest_min_s=rm),
+                     None)
+    evaluate("split", "preset + 5 % pre-gate", sp, MagGateParams())
+    out["split"].sort(key=lambda r: r[0])
     gates = {"none": None}
     for nt in (0.03, 0.05, 0.08, 0.1, 0.15):
         gates[f"norm {nt}"] = MagGateParams(norm_tol=nt)
@@ -361,8 +400,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-100hz", action="store_true", help="skip the resampled 100 Hz case")
     ap.add_argument("--tune", action="store_true", help="print the parameter search on the tuning half")
     ap.add_argument("--methods", default=None, help="comma-separated subset of " + ",".join(METHOD_FUNCS))
-    ap.add_argument("--gyro-bias", choices=("rest", "none"), default="rest",
-                    help="gyro-bias preprocessing of our methods (default rest: causal bias from rest phases)")
+    ap.add_argument("--gyro-bias", choices=("default", "rest", "none"), default="default",
+                    help="gyro-bias preprocessing of our methods (default: none for the split filter and the EKF on "
+                         "it, which estimate the bias themselves; rest for the others: causal bias from rest phases)")
     ap.add_argument("--mag-gate", choices=("default", "none"), default="default",
                     help="magnetic disturbance gate of our methods (default: on for ekf/madgwick, off for gd)")
     ap.add_argument("--out-dir", default=str(ROOT / "bench"), help="where broad_results.md/.json go")
@@ -447,7 +487,7 @@ def main(argv=None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     if args.quick or args.trials:
         stem = "broad_results_quick" if args.quick else "broad_results_subset"
-    elif args.gyro_bias != "rest" or args.mag_gate != "default" or args.methods is not None:
+    elif args.gyro_bias != "default" or args.mag_gate != "default" or args.methods is not None:
         stem = "broad_results_ablation"
     else:
         stem = "broad_results"
