@@ -57,10 +57,13 @@ _KEEP_BEHIND = 8
 def live_params(params: FusionParams | None = None, mode: str = "fusion") -> FusionParams:
     """The parameters of the live filter: ``params`` (default :meth:`FusionParams.default`)
     for ``mode``, with the causal hip (``hip_mode = "filtered"``) and without the joint
-    refinement (it interpolates the camera's corrections between frames, so it looks ahead).
+    refinement (it interpolates the camera's corrections between frames, so it looks ahead),
+    and measurement 1 from the gradient-descent step in every mode (``imu_orientation =
+    "gd"``: the split filter of the IMU-only mode runs over a whole recording first).
     ``run_fusion`` with these parameters is the offline twin of :class:`LiveFusion`."""
     p = (params if params is not None else FusionParams.default()).for_mode(mode)
-    return replace(p, hip_mode="filtered", joint_refine_var_m2=None)
+    return replace(p, hip_mode="filtered", joint_refine_var_m2=None, imu_orientation="gd",
+                   imu_orientation_fusion=None)
 
 
 @dataclass
