@@ -36,9 +36,9 @@ def _has(module: str, *names: str) -> bool:
 def quick_results(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench")
     env = {**os.environ, "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))}
-    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "240",
+    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "270",
                            "--out", str(tmp / "results"), "--workdir", str(tmp / "work")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+                          cwd=ROOT, capture_output=True, text=True, timeout=330, env=env)
     assert (tmp / "results.json").is_file(), proc.stdout[-3000:] + proc.stderr[-3000:]
     data = json.loads((tmp / "results.json").read_text())
     md = (tmp / "results.md").read_text()
@@ -48,7 +48,7 @@ def quick_results(tmp_path_factory):
 def test_run_all_quick_writes_every_section(quick_results):
     proc, data, md = quick_results
     names = [s["name"] for s in data["sections"]]
-    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch"]
+    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch", "latency"]
     for s in data["sections"]:
         assert s["status"] in ("ok", "partial", "missing"), (s["name"], s["status"], s.get("missing"),
                                                              s.get("tracebacks"))
