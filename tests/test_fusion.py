@@ -33,8 +33,8 @@ def walk(simulated):
     return _load(simulated("walk", duration_s=7.0, realism="clean", seed=2, render_video=False, static_s=1.0))
 
 
-@pytest.mark.parametrize("mount", [False, True])
-def test_numba_and_numpy_agree_over_a_session(simulated, mount):
+@pytest.mark.parametrize("mount,pose", [(False, False), (True, False), (False, True), (True, True)])
+def test_numba_and_numpy_agree_over_a_session(simulated, mount, pose):
     session, truth, cam, geo = _load(simulated("walk", duration_s=2.5, realism="lab", seed=4, render_video=False,
                                                static_s=0.5, ramp_s=0.5))
     # Multi-rate (shank at half the rate, own clock) and frames missing each marker in turn.
@@ -48,10 +48,17 @@ def test_numba_and_numpy_agree_over_a_session(simulated, mount):
     P[40:42] = np.nan
     C[40:42] = np.nan
     cam = dataclasses.replace(cam, p_camera_joints_m=P, cov_camera_joints_m2=C)
-    params = FusionParams.default().with_(mount_sigma0_rad=0.087 if mount else 0.0)
+    params = FusionParams.default().with_(mount_sigma0_rad=0.087 if mount else 0.0,
+                                          camera_tilt_sigma0_rad=0.05 if pose else 0.0)
+    if pose:    # a written camera pose 2 deg off: the camera-pose states move
+        from legtrack.rotations import quat_from_rotvec, quat_mul
+        geo = dataclasses.replace(geo, q_world_camera=quat_mul(quat_from_rotvec(np.radians([1.5, -1.2, 0.5])),
+                                                               geo.q_world_camera))
     a = run_fusion(session, cam, "fusion", params, geometry=geo, backend="numba")
     b = run_fusion(session, cam, "fusion", params, geometry=geo, backend="numpy")
-    assert a.x.shape[1] == (24 if mount else 20)
+    assert a.x.shape[1] == 20 + (4 if mount else 0) + (3 if pose else 0)
+    if pose:
+        assert np.nanmax(np.abs(a.x[:, -3:])) > np.radians(0.3)
     if mount:     # the lab preset's misalignment: the mounting states move
         assert np.nanmax(np.abs(a.x[:, 20:])) > np.radians(0.5)
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)

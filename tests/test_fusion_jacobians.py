@@ -105,13 +105,16 @@ def test_knee_constraint_jacobian():
     np.testing.assert_allclose(y2, 0.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("pose", [False, True])
 @pytest.mark.parametrize("mount", [False, True])
 @pytest.mark.parametrize("kind", [1, 2, 3, 4])
-def test_camera_measurement_jacobian(kind, mount):
+def test_camera_measurement_jacobian(kind, mount, pose):
     rng = np.random.default_rng(5 + kind)
     x = _state(rng)
     if mount:   # the four mounting states after the segment blocks, a few degrees
         x = np.concatenate([x, 0.08 * rng.normal(size=4)])
+    if pose:    # the three camera-pose states last, a few degrees
+        x = np.concatenate([x, 0.06 * rng.normal(size=3)])
     Rcw = M._rotmat(quat_from_rotvec([0.3, 1.0, 0.2]))
     A = rng.normal(size=(2, 3, 3))
     z = rng.normal(size=6)
@@ -119,7 +122,53 @@ def test_camera_measurement_jacobian(kind, mount):
     assert y.shape == (6 if kind == 3 else 3,)
     np.testing.assert_allclose(H, _fd(lambda xx: -M.meas3(xx, kind, z, Rcw, A)[0], x), atol=1e-7)
     if mount:
-        assert np.any(H[:, 20:] != 0.0)
+        assert np.any(H[:, 20:24] != 0.0)
+    if pose:
+        assert M.camera_pose_offset(x.shape[0]) == x.shape[0] - 3
+        assert np.all(np.abs(H[:, -3:]).sum(axis=0) > 0.0)
+
+
+def _kernel_meas3(x, kind, z, Rcw, A):
+    from legtrack.fusion import _kernel as K
+    n = x.shape[0]
+    mo, co = K._offsets(n, 2)
+    yc, Hc = np.zeros(6), np.zeros((6, n))
+    m = K.meas3(x, kind, z, A, Rcw, 2, mo, yc, Hc, np.zeros((2, 3)), np.zeros((2, 3, 2)), np.empty(3),
+                np.empty(3), np.empty((3, 4)), co, np.empty((3, 3)), np.empty(3), np.empty((3, 3)))
+    return yc[:m], Hc[:m]
+
+
+@pytest.mark.parametrize("n", [20, 23, 24, 27])
+@pytest.mark.parametrize("kind", [1, 3, 4])
+def test_camera_measurement_kernel_twin(kind, n):
+    """The numba measurement 3 equals the reference for every state layout."""
+    rng = np.random.default_rng(40 + kind + n)
+    x = np.concatenate([_state(rng), 0.07 * rng.normal(size=n - 20)])
+    Rcw = M._rotmat(quat_from_rotvec([0.3, 1.0, 0.2]))
+    A = rng.normal(size=(2, 3, 3))
+    z = rng.normal(size=6)
+    y, H = M.meas3(x, kind, z, Rcw, A)
+    yk, Hk = _kernel_meas3(x, kind, z, Rcw, A)
+    np.testing.assert_allclose(yk, y, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Hk, H, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("delta", [(0.0, 0.0, 0.0), (0.03, -0.02, 0.01), (0.5, -0.9, 0.3)])
+def test_camera_pose_rotation_is_the_corrected_pose(delta):
+    """``R(delta)^T g`` is the rotation of the corrected pose's quaternion (exact, any size),
+    ``|delta|`` the angle to third order, and its Jacobian matches central differences."""
+    from legtrack.rotations import quat_conj, quat_rotate
+    d = np.array(delta)
+    g = np.array([0.3, -0.4, 0.2])
+    r, dr = M.camera_pose_rotation(d, g)
+    qc = M.q_camera_pose_correction(d)
+    np.testing.assert_allclose(r, quat_rotate(quat_conj(qc), g), atol=1e-14)
+    np.testing.assert_allclose(dr, _fd(lambda dd: M.camera_pose_rotation(dd, g)[0], d), atol=1e-9)
+    angle = 2.0 * np.arccos(min(1.0, qc[0]))
+    assert abs(angle - np.linalg.norm(d)) <= np.linalg.norm(d) ** 3 / 12 + 1e-15
+    # at zero the Jacobian is [g]x: R(delta)^T g = g - delta x g to first order
+    if not np.any(d):
+        np.testing.assert_allclose(dr, M.skew(g), atol=1e-15)
 
 
 @pytest.mark.parametrize("theta", [(0.0, 0.0), (0.05, -0.02), (-0.3, 0.4)])
@@ -151,6 +200,28 @@ def test_prediction_keeps_the_mounting_states_constant():
     np.testing.assert_allclose(xn[:20], x20, atol=1e-15)
     np.testing.assert_allclose(Pn[:20, :20], P20, atol=1e-15)
     assert M.mount_offset(24) == 20 and M.mount_offset(20) == -1 and M.mount_offset(10) == -1
+    assert M.mount_offset(27) == 20 and M.mount_offset(23) == -1 and M.mount_offset(12) == 10
+    assert M.camera_pose_offset(27) == 24 and M.camera_pose_offset(23) == 20
+    assert M.camera_pose_offset(24) == -1 and M.camera_pose_offset(20) == -1 and M.camera_pose_offset(10) == -1
+
+
+def test_prediction_keeps_the_camera_pose_states_constant_with_their_own_psd():
+    rng = np.random.default_rng(13)
+    x = np.concatenate([_state(rng), [0.01, -0.02, 0.03, 0.04], [0.02, -0.01, 0.005]])
+    x[6:10] /= np.linalg.norm(x[6:10])
+    x[16:20] /= np.linalg.norm(x[16:20])
+    P = np.eye(27) * 1e-3
+    p = FusionParams.default().with_(camera_pose_psd_rad2_s=1e-5)
+    xn, Pn = M.predict(x, P, 0.01, p)
+    np.testing.assert_array_equal(xn[20:], x[20:])
+    np.testing.assert_allclose(np.diag(Pn)[20:24], 1e-3 + p.mount_psd_rad2_s * 0.01, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(Pn)[24:], 1e-3 + 1e-5 * 0.01, rtol=1e-12)
+    from legtrack.fusion import _kernel as K
+    from legtrack.fusion.layout import pack_params
+    xk, Pk = x.copy(), P.copy()
+    K._predict(xk, Pk, 0.01, 2, pack_params(p, 9.81), np.zeros((2, 3)), np.zeros(2))
+    np.testing.assert_allclose(xk, xn, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(Pk, Pn, rtol=0, atol=1e-14)
 
 
 def test_gyro_measurement_jacobian_and_sign_alignment():

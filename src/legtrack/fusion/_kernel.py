@@ -34,7 +34,8 @@ from numba import njit
 
 from ..imu.gradient_descent import _gd_step_kernel   # eq. 9, eq. 10, eq. 11 (shared with legtrack.imu)
 from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE,
-                     H_QUAT_NORM, IB, IQ, IW, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
+                     H_QUAT_NORM, IB, IQ, IW, NC, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
+                     PV_CAMERA_POSE_PSD,
                      PV_CAMERA_NIS_GATE, PV_GD_ALPHA, PV_GD_MIN_RATE, PV_GRAVITY, PV_GYR_VAR, PV_HEALTH_CHOL_EVERY,
                      PV_HEALTH_NIS_MAX, PV_IMU_GAP_RESET, PV_KNEE_VAR, PV_MOUNT_PSD, PV_QNABLA_TRIAD,
                      PV_QUAT_NIS_GATE, PV_QUAT_PSD, PV_QUAT_VAR, PV_RATE_PSD, RATE_MAX, STAGE_AFTER_PREDICTION,
@@ -48,14 +49,34 @@ _FM = {"reassoc", "contract", "nsz", "arcp"}
 _EM = "numpy"
 
 
+@njit(cache=True)
+def _offsets(n, nseg):
+    """``layout.mount_offset(n), layout.camera_pose_offset(n)`` (-1: not in the state)."""
+    extra = n - NS * nseg
+    mo = -1
+    if extra > 0 and (extra == NM * nseg or (nseg == 2 and extra == NM * nseg + NC)):
+        mo = NS * nseg
+    co = -1
+    if nseg == 2 and (extra == NC or extra == NM * nseg + NC):
+        co = n - NC
+    return mo, co
+
+
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _health(x, P, nseg, chol, fail, L):
     """Cheap checks per segment (finite state and diagonal, unit quaternion, diagonal
     >= -1e-12), O(n); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I`` (O(n^3),
     ``L`` (n, n) scratch: only its lower triangle is written and read). Reasons -> ``fail``.
-    A segment's mounting states (when ``n = (NS + NM) nseg``) count as its own."""
+    A segment's mounting states count as its own, the camera-pose states as every segment's."""
     n = P.shape[0]
-    mo = NS * nseg if n == (NS + NM) * nseg else -1
+    mo, co = _offsets(n, nseg)
+    rc = 0
+    if co >= 0:
+        for i in range(co, co + NC):
+            if not (math.isfinite(x[i]) and math.isfinite(P[i, i])):
+                rc |= H_NONFINITE
+            elif P[i, i] < -1e-12:
+                rc |= H_COV_NEGATIVE
     anyf = False
     for s in range(nseg):
         o = NS * s
@@ -73,6 +94,7 @@ def _health(x, P, nseg, chol, fail, L):
                     r |= H_NONFINITE
                 elif P[i, i] < -1e-12:
                     r |= H_COV_NEGATIVE
+        r |= rc
         if r & H_NONFINITE == 0:
             nq = math.sqrt(x[o + IQ] * x[o + IQ] + x[o + IQ + 1] * x[o + IQ + 1]
                            + x[o + IQ + 2] * x[o + IQ + 2] + x[o + IQ + 3] * x[o + IQ + 3])
@@ -243,13 +265,14 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
     states beyond the segment blocks change only through these transforms.
     ``lead`` (nseg,): the weight ``sum frac dt`` the earlier steps of each segment's current
     sample interval put on its next gyro sample (``model.propagate_segment``'s ``lead_s``).
-    States after the segment blocks (the mounting states) are constant with PSD
-    ``pv[PV_MOUNT_PSD]``.
+    States after the segment blocks are constant with PSD ``pv[PV_MOUNT_PSD]`` (the
+    mounting states) or ``pv[PV_CAMERA_POSE_PSD]`` (the camera-pose states).
     Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4).
     """
     n = P.shape[0]
+    mo, co = _offsets(n, nseg)
     for i in range(NS * nseg, n):
-        P[i, i] += pv[PV_MOUNT_PSD] * dt
+        P[i, i] += (pv[PV_CAMERA_POSE_PSD] if co >= 0 and i >= co else pv[PV_MOUNT_PSD]) * dt
     sw, sb, tau, sq = pv[PV_RATE_PSD], pv[PV_BIAS_PSD], pv[PV_BIAS_TAU], pv[PV_QUAT_PSD]
     e = math.exp(-dt / tau)
     h = 0.5 * dt
@@ -662,15 +685,48 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
+def _pose_rot(x, co, g, r, dr):
+    """``model.camera_pose_rotation``: ``r = R(delta)^T g`` (3,) and ``dr = d r / d delta``
+    (3, 3), ``delta = x[co:co + 3]``."""
+    u0, u1, u2 = 0.5 * x[co], 0.5 * x[co + 1], 0.5 * x[co + 2]
+    uu = u0 * u0 + u1 * u1 + u2 * u2
+    ug = u0 * g[0] + u1 * g[1] + u2 * g[2]
+    n2 = 1.0 + uu
+    a = 1.0 - uu
+    # f = (1 - u.u) g + 2 (u.g) u - 2 u x g
+    f0 = a * g[0] + 2.0 * ug * u0 - 2.0 * (u1 * g[2] - u2 * g[1])
+    f1 = a * g[1] + 2.0 * ug * u1 - 2.0 * (u2 * g[0] - u0 * g[2])
+    f2 = a * g[2] + 2.0 * ug * u2 - 2.0 * (u0 * g[1] - u1 * g[0])
+    r[0], r[1], r[2] = f0 / n2, f1 / n2, f2 / n2
+    u = (u0, u1, u2)
+    f = (f0, f1, f2)
+    for i in range(3):
+        for j in range(3):
+            d = -2.0 * g[i] * u[j] + 2.0 * u[i] * g[j]
+            if i == j:
+                d += 2.0 * ug
+            dr[i, j] = 0.5 * (d / n2 - 2.0 * f[i] * u[j] / (n2 * n2))
+    # + 2 [g]x / n2 (halved)
+    dr[0, 1] -= g[2] / n2
+    dr[0, 2] += g[1] / n2
+    dr[1, 0] += g[2] / n2
+    dr[1, 2] -= g[0] / n2
+    dr[2, 0] -= g[1] / n2
+    dr[2, 1] += g[0] / n2
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J, co, Reff, gw, dR):
     """Measurement 3 (eq. 19, eq. 20; camera joint-difference vectors), ``model.meas3``.
 
     ``kind`` 1: hip->knee; 2: knee->ankle; 3: both; 4: hip->ankle (knee missing).
     ``h_j = R_camera_world sum_s rot(q_s, v_s)``, ``v_s = Amat[s] u(theta_s)`` (``u`` the
     mounting states' direction, ``model.mount_direction``; ``[1, 0, 0]`` without them, ``mo
-    = -1``). The innovation ``z - h`` -> ``yc (6,)``, the Jacobian -> ``Hc (6, n)`` (the
-    first ``m`` rows). Returns ``m`` (3 or 6). Scratch: ``vs (nseg, 3)``, ``dvs (nseg, 3,
-    NM)``, ``uu, r3 (3,)``, ``J (3, 4)``.
+    = -1``); with the camera-pose states (``co >= 0``) ``R_camera_world = Rcw R(delta)^T``
+    (``model.camera_pose_rotation``), else ``Rcw``. The innovation ``z - h`` -> ``yc (6,)``,
+    the Jacobian -> ``Hc (6, n)`` (the first ``m`` rows). Returns ``m`` (3 or 6). Scratch:
+    ``vs (nseg, 3)``, ``dvs (nseg, 3, NM)``, ``uu, r3, gw (3,)``, ``J (3, 4)``, ``Reff, dR
+    (3, 3)``.
     """
     n = x.shape[0]
     nrow = 2 if kind == 3 else 1
@@ -678,6 +734,18 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
     for j in range(6):
         for k in range(n):
             Hc[j, k] = 0.0
+    if co >= 0:
+        # Reff = Rcw R(delta)^T, column k = Rcw (R(delta)^T e_k)
+        for k in range(3):
+            for i in range(3):
+                uu[i] = 1.0 if i == k else 0.0
+            _pose_rot(x, co, uu, r3, dR)
+            for i in range(3):
+                Reff[i, k] = Rcw[i, 0] * r3[0] + Rcw[i, 1] * r3[1] + Rcw[i, 2] * r3[2]
+    else:
+        for i in range(3):
+            for k in range(3):
+                Reff[i, k] = Rcw[i, k]
     # the segment vectors in the sensor frames (turned by the mounting states) and
     # their Jacobians: du/dtheta = (I - u u^T) / |w| [[0, 0], [0, 1], [-1, 0]]
     for s in range(nseg):
@@ -705,6 +773,7 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
             s0, s1 = 0, 1
         for i in range(3):
             yc[3 * j + i] = z[3 * j + i]
+            gw[i] = 0.0
         for s in (s0, s1):
             if s < 0:
                 continue
@@ -713,17 +782,19 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
             _rot(q, vs[s], r3)
             _drot_dq(q, vs[s], J)
             for i in range(3):
+                gw[i] += r3[i]
+            for i in range(3):
                 sacc = 0.0
                 for k in range(3):
-                    sacc += Rcw[i, k] * r3[k]
+                    sacc += Reff[i, k] * r3[k]
                 yc[3 * j + i] -= sacc
                 for c in range(4):
                     sacc = 0.0
                     for k in range(3):
-                        sacc += Rcw[i, k] * J[k, c]
+                        sacc += Reff[i, k] * J[k, c]
                     Hc[3 * j + i, o + IQ + c] = sacc
             if mo >= 0:
-                # d h / d theta_s = Rcw M(q) dv_s (M(q) e = rot(q, e))
+                # d h / d theta_s = Reff M(q) dv_s (M(q) e = rot(q, e))
                 for c in range(NM):
                     for k in range(3):
                         uu[k] = dvs[s, k, c]
@@ -731,8 +802,14 @@ def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J):
                     for i in range(3):
                         sacc = 0.0
                         for k in range(3):
-                            sacc += Rcw[i, k] * r3[k]
+                            sacc += Reff[i, k] * r3[k]
                         Hc[3 * j + i, mo + NM * s + c] = sacc
+        if co >= 0:
+            # d h / d delta = Rcw d(R(delta)^T g) / d delta, g = sum_s rot(q_s, v_s)
+            _pose_rot(x, co, gw, r3, dR)
+            for i in range(3):
+                for c in range(3):
+                    Hc[3 * j + i, co + c] = Rcw[i, 0] * dR[0, c] + Rcw[i, 1] * dR[1, c] + Rcw[i, 2] * dR[2, c]
     return m
 
 
@@ -767,7 +844,7 @@ def _run(ev, st, inp, mdl, out, e_start):
     d3_y, d3_s, d3_nis, d3_ok = out.d3_y, out.d3_s, out.d3_nis, out.d3_ok
     nseg = t_last.shape[0]
     n = P.shape[0]
-    mo = NS * nseg if n == (NS + NM) * nseg else -1
+    mo, co = _offsets(n, nseg)
     t = st.t[0]
     n_rej = st.n_rej[0]
     W = nis_buf.shape[1]
@@ -788,6 +865,9 @@ def _run(ev, st, inp, mdl, out, e_start):
     vs = np.zeros((nseg, 3))
     dvs = np.zeros((nseg, 3, NM))
     uu = np.empty(3)
+    gw = np.empty(3)
+    Reff = np.empty((3, 3))
+    dR = np.empty((3, 3))
     qn = np.empty(4)
     gb = np.empty(3)
     r3 = np.empty(3)
@@ -905,7 +985,7 @@ def _run(ev, st, inp, mdl, out, e_start):
                 d3_ok[idx] = False
                 d3_nis[idx] = np.nan
             else:
-                m = meas3(x, kind, cam_z[idx], Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J)
+                m = meas3(x, kind, cam_z[idx], Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J, co, Reff, gw, dR)
                 gate = pv[PV_CAMERA_NIS_GATE] if n_rej < pv[PV_CAMERA_MAX_REJECTS] else np.inf
                 nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1

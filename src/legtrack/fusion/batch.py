@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -151,6 +152,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     x, pd, valid = _output_rows(out, rows_idx, N, x0.shape[0])
     xv = x if valid.all() else x[valid]
     q_th, q_sh = _segment_orientations(xv, valid, geo)
+    geo = _camera_pose_corrected(geo, xv)
     p_hip, source = select_hip(hip, mode, session, camera, geo, params, t_out, valid, q_th, q_sh, xv, recs[0])
     joints = joint_positions(p_hip, np.nan_to_num(q_th, nan=1.0), np.nan_to_num(q_sh, nan=1.0), geo.length_m[0],
                              geo.length_m[1])
@@ -243,6 +245,20 @@ def _segment_orientations(xv, valid, geo):
     return q_th, q_sh
 
 
+def _camera_pose_corrected(geo, xv):
+    """The geometry with ``q_world_camera`` corrected by the camera-pose states' estimate at
+    the last output row (a constant calibration error: the hip and the joint refinement
+    use the final estimate throughout; docs/model.md, "Camera-pose states"); ``geo``
+    unchanged without them."""
+    co = M.camera_pose_offset(xv.shape[1])
+    if co < 0 or geo.q_world_camera is None or xv.shape[0] == 0:
+        return geo
+    delta = xv[-1, co:co + M.NC]
+    if not np.all(np.isfinite(delta)):
+        return geo
+    return replace(geo, q_world_camera=quat_mul(M.q_camera_pose_correction(delta), geo.q_world_camera))
+
+
 def _diagnostics(out, mode, recs, knee, camera, cam_kind, t_out, x, pd) -> dict:
     """``FusionResult.diagnostics`` (without ``faults``) from the driver's output."""
     N = t_out.shape[0]
@@ -262,6 +278,10 @@ def _diagnostics(out, mode, recs, knee, camera, cam_kind, t_out, x, pd) -> dict:
     if mo >= 0:          # the mounting states: the correction learnt for each segment (rad)
         diag["mount"] = {"time_s": t_out.copy(), "theta_rad": x[:, mo:mo + 2 * M.NM].reshape(N, 2, M.NM),
                          "sd_rad": np.sqrt(np.maximum(pd[:, mo:mo + 2 * M.NM], 0.0)).reshape(N, 2, M.NM)}
+    co = M.camera_pose_offset(x.shape[1])
+    if co >= 0:          # the camera-pose states: the correction of q_world_camera (rad, world)
+        diag["camera_pose"] = {"time_s": t_out.copy(), "delta_rad": x[:, co:co + M.NC].copy(),
+                               "sd_rad": np.sqrt(np.maximum(pd[:, co:co + M.NC], 0.0))}
     health = out["health"]
     diag["health"] = {"time_s": np.array([h[0] for h in health], float),
                       "segment": np.array([h[1] for h in health], np.int64),

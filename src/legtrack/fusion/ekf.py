@@ -21,10 +21,10 @@ from . import model as M
 from .health import HealthMonitor
 from .layout import H_GAP
 from .params import FusionGeometry, FusionParams
-from .state import has_mount_states, initial_state, reinitialize_segment
+from .state import has_camera_pose_states, has_mount_states, initial_state, reinitialize_segment
 
 __all__ = ["HybridEKF", "OrientationEKF", "initial_state", "camera_measurement", "camera_measurements",
-           "reinitialize_segment", "has_mount_states"]
+           "reinitialize_segment", "has_mount_states", "has_camera_pose_states"]
 
 SEGMENT_INDEX = {"thigh": 0, "shank": 1, 0: 0, 1: 1}
 
@@ -197,7 +197,7 @@ class HybridEKF:
         if nseg not in (1, 2):
             raise ValueError("nseg must be 1 or 2")
         self.nseg = nseg
-        self.n = (M.NS + (M.NM if has_mount_states(self.params, nseg) else 0)) * nseg
+        self.n = M.state_size(nseg, has_mount_states(self.params, nseg), has_camera_pose_states(self.params, nseg))
         self.x = None
         self.P = None
         self.t = None
@@ -329,7 +329,23 @@ class HybridEKF:
         mo = M.mount_offset(self.x.shape[0])
         if mo < 0:
             return np.zeros((self.nseg, M.NM))
-        return self.x[mo:].reshape(self.nseg, M.NM).copy()
+        return self.x[mo:mo + M.NM * self.nseg].reshape(self.nseg, M.NM).copy()
+
+    @property
+    def camera_pose_rad(self) -> np.ndarray:
+        """``(3,)`` the camera-pose states ``delta`` (rad, world frame: tilt about north and
+        east, heading about down; zeros without them; docs/model.md, "Camera-pose states")."""
+        self._need_init()
+        co = M.camera_pose_offset(self.x.shape[0])
+        return np.zeros(M.NC) if co < 0 else self.x[co:co + M.NC].copy()
+
+    @property
+    def q_world_camera(self) -> np.ndarray | None:
+        """The camera orientation the filter believes: ``q_correction(delta) *
+        q_world_camera_written`` (4,), or None without a camera pose."""
+        if self.geometry.q_world_camera is None:
+            return None
+        return quat_mul(M.q_camera_pose_correction(self.camera_pose_rad), self.geometry.q_world_camera)
 
     def q_world_segment(self, segment) -> np.ndarray:
         """The segment orientation ``q_world_sensor * conj(q_segment_sensor) *

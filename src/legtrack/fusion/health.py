@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import model as M
-from .layout import H_COV_NOT_PD, H_GAP, H_NIS, NM, NS, mount_offset
+from .layout import H_COV_NOT_PD, H_GAP, H_NIS, NC, NM, NS, camera_pose_offset, mount_offset
 from .params import FusionParams
 from .state import reinitialize_segment
 
@@ -113,7 +113,8 @@ def recover_segments(x, P, fail, sample_for, params: FusionParams, field_world_u
 
     A full-covariance Cholesky failure (``H_COV_NOT_PD``) is narrowed down: segments whose
     own block (with its mounting states, when the state has them) fails are
-    re-initialised; if none does, the covariances between the segments' groups are zeroed.
+    re-initialised; if none does, the covariances between the segments' groups (and the
+    camera-pose states', when the state has them) are zeroed.
     Every action is appended to ``log`` as ``(t, segment, reasons)`` (segment -1 = cross).
     """
     nseg = fail.shape[0]
@@ -132,10 +133,12 @@ def recover_segments(x, P, fail, sample_for, params: FusionParams, field_world_u
             except np.linalg.LinAlgError:
                 reset.append(s)
         if not reset:
-            for s in range(nseg):
-                for r in range(nseg):
-                    if r != s:
-                        P[np.ix_(group(s), group(r))] = 0.0
+            co = camera_pose_offset(x.shape[0])
+            groups = [group(s) for s in range(nseg)] + ([np.arange(co, co + NC)] if co >= 0 else [])
+            for a, ga in enumerate(groups):
+                for b, gb in enumerate(groups):
+                    if a != b:
+                        P[np.ix_(ga, gb)] = 0.0
             log.append((float(t), -1, int(H_COV_NOT_PD)))
             return
     for s in reset:

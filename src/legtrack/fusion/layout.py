@@ -10,7 +10,9 @@ State (paper eq. 5), per segment ``s`` (0 = thigh, 1 = shank) at offset ``NS * s
      IW (rad/s)      IB (rad/s)      IQ: q_world_sensor
 
 then, when the state has them, ``NM`` mounting states per segment after all segment
-blocks (docs/model.md, "Mounting states"): ``n`` is 20 or 24 for two segments.
+blocks (docs/model.md, "Mounting states"), then, when it has them, the ``NC`` camera-pose
+states (docs/model.md, "Camera-pose states"): ``n`` is 20, 24 (mountings), 23 (camera pose)
+or 27 (both) for two segments.
 
 Parameter vector ``pv`` (float64, :func:`pack_params`): the kernel's view of
 :class:`~legtrack.fusion.params.FusionParams`; ``PV_*`` name its entries.
@@ -29,6 +31,7 @@ import numpy as np
 NS = 10          # states per segment
 IW, IB, IQ = 0, 3, 6
 NM = 2           # mounting states per segment (after all segment blocks)
+NC = 3           # camera-pose states (last): the rotation error of q_world_camera, world frame (rad)
 
 # -- events (batch scheduling; at equal times the order is thigh, shank, knee, camera) ----
 EV_THIGH, EV_SHANK, EV_KNEE, EV_CAMERA, EV_OUTPUT = 0, 1, 2, 3, 4
@@ -72,7 +75,8 @@ PV_HEALTH_NIS_WINDOW = 28
 PV_HEALTH_NIS_MAX = 29
 PV_IMU_GAP_RESET = 30     # imu_gap_reset_s
 PV_MOUNT_PSD = 31         # mount_psd_rad2_s
-N_PV = 32
+PV_CAMERA_POSE_PSD = 32   # camera_pose_psd_rad2_s
+N_PV = 33
 
 
 def pack_params(p, gravity_m_s2: float) -> np.ndarray:
@@ -96,18 +100,36 @@ def pack_params(p, gravity_m_s2: float) -> np.ndarray:
     v[PV_HEALTH_NIS_MAX] = p.health_nis_max
     v[PV_IMU_GAP_RESET] = p.imu_gap_reset_s
     v[PV_MOUNT_PSD] = p.mount_psd_rad2_s
+    v[PV_CAMERA_POSE_PSD] = p.camera_pose_psd_rad2_s
     return v
 
 
 def n_segments(n: int) -> int:
-    """Number of segments of a state of length ``n`` (``NS`` or ``NS + NM`` each)."""
+    """Number of segments of a state of length ``n`` (``NS`` or ``NS + NM`` each, and
+    ``NC`` more for two segments with the camera-pose states)."""
     return n // NS
+
+
+def state_size(nseg: int, mount: bool, camera_pose: bool) -> int:
+    """Length of the state of ``nseg`` segments with or without the mounting and the
+    camera-pose states (both need two segments)."""
+    return NS * nseg + (NM * nseg if mount else 0) + (NC if camera_pose else 0)
 
 
 def mount_offset(n: int) -> int:
     """Index of the first mounting state in a state of length ``n``, or -1 without them."""
     nseg = n // NS
-    return NS * nseg if n == (NS + NM) * nseg else -1
+    extra = n - NS * nseg
+    if extra > 0 and (extra == NM * nseg or (nseg == 2 and extra == NM * nseg + NC)):
+        return NS * nseg
+    return -1
+
+
+def camera_pose_offset(n: int) -> int:
+    """Index of the first camera-pose state in a state of length ``n``, or -1 without them."""
+    nseg = n // NS
+    extra = n - NS * nseg
+    return n - NC if nseg == 2 and extra in (NC, NM * nseg + NC) else -1
 
 
 # -- the kernel's argument records ---------------------------------------------------------

@@ -18,7 +18,8 @@ import numpy as np
 
 from ..imu.gradient_descent import gd_step as _gd_step
 from .layout import (H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE, H_QUAT_NORM, HEALTH_REASONS,  # noqa: F401
-                     IB, IQ, IW, NM, NS, RATE_MAX, mount_offset, n_segments)
+                     IB, IQ, IW, NC, NM, NS, RATE_MAX, camera_pose_offset, mount_offset, n_segments,
+                     state_size)
 
 DOWN_SPECIFIC_FORCE = np.array([0.0, 0.0, -1.0])  # direction of the specific force at rest, NED
 
@@ -196,9 +197,11 @@ def predict(x, P, dt, p, gyr_next=None, frac=None, lead=None):
     x = x.copy()
     Phi = np.eye(n)           # mounting states (after the segment blocks): constant
     Qd = np.zeros_like(Phi)
-    mo = mount_offset(n)
+    mo, co = mount_offset(n), camera_pose_offset(n)
     if mo >= 0:
-        Qd[mo:, mo:] = p.mount_psd_rad2_s * dt * np.eye(n - mo)
+        Qd[mo:mo + NM * nseg, mo:mo + NM * nseg] = p.mount_psd_rad2_s * dt * np.eye(NM * nseg)
+    if co >= 0:           # the camera-pose states: constant, or a slow random walk
+        Qd[co:co + NC, co:co + NC] = p.camera_pose_psd_rad2_s * dt * np.eye(NC)
     for s in range(nseg):
         sl = slice(NS * s, NS * (s + 1))
         if gyr_next is None or frac is None or frac[s] == 0.0:
@@ -238,16 +241,20 @@ def health_check(x, P, chol: bool = False) -> np.ndarray:
     diagonal ``>= -1e-12`` (``H_COV_NEGATIVE``), each quaternion of unit norm to 1e-6
     (``H_QUAT_NORM``). With ``chol`` (every ``health_chol_every`` events) and the cheap checks
     passed: a Cholesky attempt of ``P + 1e-9 I`` (the quaternion blocks are singular along
-    ``q`` by construction); its failure sets ``H_COV_NOT_PD`` on every segment.
+    ``q`` by construction); its failure sets ``H_COV_NOT_PD`` on every segment. The
+    camera-pose states count as every segment's.
     """
     nseg = n_segments(x.shape[0])
     mo = mount_offset(x.shape[0])
+    co = camera_pose_offset(x.shape[0])
     d = np.diag(P)
     fail = np.zeros(nseg, np.int64)
     for s in range(nseg):
         sl = np.r_[NS * s:NS * (s + 1)]
         if mo >= 0:     # a segment's mounting states count as its own
             sl = np.r_[sl, mo + NM * s:mo + NM * (s + 1)]
+        if co >= 0:
+            sl = np.r_[sl, co:co + NC]
         nonfin = ~(np.isfinite(x[sl]) & np.isfinite(d[sl]))
         with np.errstate(invalid="ignore"):
             nonfin[:IQ] |= np.abs(x[sl][:IQ]) > RATE_MAX
@@ -417,6 +424,35 @@ def segment_vectors_sensor(x, A_sensor):
     return v, dv
 
 
+def camera_pose_rotation(delta, g):
+    """``R(delta)^T g`` and its Jacobian in ``delta`` (3, 3): the camera-pose error.
+
+    ``delta`` (3,) rad, world frame: ``R_world_camera = R(delta) R_world_camera_written``
+    with ``R(delta)`` the rotation of the quaternion ``[1, delta / 2] / |.|`` (a rotation by
+    ``2 atan(|delta| / 2)`` about ``delta``: ``|delta|`` to third order, exact as a rotation
+    whatever ``delta``). With ``u = delta / 2``, ``n2 = 1 + u.u``: ``R(delta)^T g = f / n2``,
+    ``f = (1 - u.u) g + 2 (u.g) u - 2 u x g`` (the quadratic form of ``conj([1, u])``),
+    ``df/du = -2 g u^T + 2 u g^T + 2 (u.g) I + 2 [g]x``; at ``delta = 0`` the Jacobian is
+    ``[g]x`` (docs/model.md, "Camera-pose states"). Returns ``r (3,)``, ``dr (3, 3)``.
+    """
+    u = 0.5 * np.asarray(delta, float)
+    g = np.asarray(g, float)
+    uu = float(u @ u)
+    n2 = 1.0 + uu
+    f = (1.0 - uu) * g + 2.0 * (u @ g) * u - 2.0 * np.cross(u, g)
+    df = -2.0 * np.outer(g, u) + 2.0 * np.outer(u, g) + 2.0 * (u @ g) * np.eye(3) + 2.0 * skew(g)
+    dr = 0.5 * (df / n2 - np.outer(f, 2.0 * u) / (n2 * n2))
+    return f / n2, dr
+
+
+def q_camera_pose_correction(delta) -> np.ndarray:
+    """``(N, 4)`` (or ``(4,)``) unit quaternion of ``R(delta)`` (:func:`camera_pose_rotation`):
+    the corrected pose is ``q_world_camera = q_correction * q_world_camera_written``."""
+    d = np.asarray(delta, float)
+    q = np.concatenate([np.ones(d.shape[:-1] + (1,)), 0.5 * d], axis=-1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def meas3(x, kind, z, R_camera_world, A_sensor):
     """Measurement 3 (eq. 19, eq. 20): camera joint-difference vectors.
 
@@ -424,23 +460,31 @@ def meas3(x, kind, z, R_camera_world, A_sensor):
     missing). ``h_j = R_camera_world sum_s rot(q_s, v_s)`` with ``v_s = R_sensor_segment
     [-L_s, 0, 0]``, turned by the mounting states when ``x`` has them
     (:func:`segment_vectors_sensor`; ``A_sensor (nseg, 3, 3)`` is
-    ``FusionGeometry.segment_frame_sensor_m()``). ``z`` is (6,) (the first ``3 * rows``
-    used). Returns ``(y, H)``.
+    ``FusionGeometry.segment_frame_sensor_m()``). With the camera-pose states ``delta``
+    ``R_camera_world`` (the written pose) becomes ``R_camera_world R(delta)^T``
+    (:func:`camera_pose_rotation`). ``z`` is (6,) (the first ``3 * rows`` used).
+    Returns ``(y, H)``.
     """
     rows = CAMERA_KINDS[kind]
     m = 3 * len(rows)
     mo = mount_offset(x.shape[0])
+    co = camera_pose_offset(x.shape[0])
     v, dv = segment_vectors_sensor(x, A_sensor)
+    Rcw = R_camera_world
+    if co >= 0:
+        Rcw = R_camera_world @ np.column_stack([camera_pose_rotation(x[co:co + NC], e)[0] for e in np.eye(3)])
     H = np.zeros((m, x.shape[0]))
     y = np.empty(m)
     for j, segs in enumerate(rows):
-        h = np.zeros(3)
+        g = np.zeros(3)
         for s in segs:
             o = NS * s
             q = x[o + IQ:o + IQ + 4]
-            h += R_camera_world @ rot(q, v[s])
-            H[3 * j:3 * j + 3, o + IQ:o + IQ + 4] = R_camera_world @ drot_dq(q, v[s])
+            g += rot(q, v[s])
+            H[3 * j:3 * j + 3, o + IQ:o + IQ + 4] = Rcw @ drot_dq(q, v[s])
             if mo >= 0:
-                H[3 * j:3 * j + 3, mo + NM * s:mo + NM * (s + 1)] = R_camera_world @ _rotmat(q) @ dv[s]
-        y[3 * j:3 * j + 3] = z[3 * j:3 * j + 3] - h
+                H[3 * j:3 * j + 3, mo + NM * s:mo + NM * (s + 1)] = Rcw @ _rotmat(q) @ dv[s]
+        if co >= 0:
+            H[3 * j:3 * j + 3, co:co + NC] = R_camera_world @ camera_pose_rotation(x[co:co + NC], g)[1]
+        y[3 * j:3 * j + 3] = z[3 * j:3 * j + 3] - Rcw @ g
     return y, H

@@ -154,6 +154,20 @@ class FusionParams:
     mount_psd_rad2_s : float
         PSD of the random walk of the mounting states (rad^2/s): soft tissue moves the
         sensor slowly relative to the bone; 0 = constant.
+    camera_tilt_sigma0_rad : float
+        Fusion mode: the camera's written orientation (``q_world_camera`` in
+        ``session.toml``) is corrected by three extra states, the small rotation
+        ``delta`` (world frame, rad) with ``R_world_camera = R(delta) R_world_camera_written``
+        (docs/model.md, "Camera-pose states"); this is the prior standard deviation of its
+        two tilt components (about north and east; the IMUs' gravity makes them observable).
+        0 = off (the pose as written, the paper); :meth:`for_mode` turns them off in the
+        other modes.
+    camera_heading_sigma0_rad : float
+        ... and of its heading component (about down). The heading is observable only
+        through the IMUs' magnetometer heading: a magnetic disturbance biases it, so keep
+        this small unless the field is trusted; 0 = the heading as written.
+    camera_pose_psd_rad2_s : float
+        PSD of the random walk of the camera-pose states (rad^2/s); 0 = constant.
     init_rate_var_rad2_s2, init_bias_var_rad2_s2, init_quat_var : float
         Initial covariance (paper eq. 21: ``P0 = R_{0,1}``; the bias is not in ``R1``).
     imu_gap_s : float
@@ -217,6 +231,9 @@ class FusionParams:
     joint_refine_joints: tuple = (1, 2)
     mount_sigma0_rad: float = 0.087
     mount_psd_rad2_s: float = 1e-6
+    camera_tilt_sigma0_rad: float = 0.05
+    camera_heading_sigma0_rad: float = 0.05
+    camera_pose_psd_rad2_s: float = 0.0
     init_rate_var_rad2_s2: float = 1e-2
     init_bias_var_rad2_s2: float = 4e-4
     init_quat_var: float = 1e-2
@@ -242,7 +259,8 @@ class FusionParams:
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
-                     "mount_sigma0_rad", "mount_psd_rad2_s"):
+                     "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
+                     "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.hip_mode not in ("smoothed", "interpolated"):
@@ -310,14 +328,16 @@ class FusionParams:
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
                    quat_nis_gate=float("inf"),
                    knee_var_fusion_m2_s4=None, hip_mode="interpolated", joint_refine_var_m2=None,
-                   mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0,
+                   mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
+                   camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
                    init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
     def for_mode(self, mode: str) -> "FusionParams":
         """The parameters the filter runs with in ``mode`` (``"fusion"``: ``knee_var_m2_s4``
         replaced by ``knee_var_fusion_m2_s4`` when that is set; other modes: the mounting
-        states off, ``mount_sigma0_rad = 0``, since nothing but the camera observes them).
+        and the camera-pose states off, ``mount_sigma0_rad = camera_tilt_sigma0_rad = 0``,
+        since nothing but the camera observes them).
         :func:`legtrack.fusion.run_fusion` applies this; a streaming
         :class:`~legtrack.fusion.HybridEKF` fed camera vectors should be given
         ``params.for_mode("fusion")``."""
@@ -325,8 +345,8 @@ class FusionParams:
             if self.knee_var_fusion_m2_s4 is not None:
                 return replace(self, knee_var_m2_s4=self.knee_var_fusion_m2_s4)
             return self
-        if self.mount_sigma0_rad > 0:
-            return replace(self, mount_sigma0_rad=0.0)
+        if self.mount_sigma0_rad > 0 or self.camera_tilt_sigma0_rad > 0:
+            return replace(self, mount_sigma0_rad=0.0, camera_tilt_sigma0_rad=0.0)
         return self
 
     def with_(self, **kw) -> "FusionParams":

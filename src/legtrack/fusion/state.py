@@ -7,7 +7,8 @@ from ..imu.gradient_descent import initial_orientation
 from . import model as M
 from .params import FusionParams
 
-__all__ = ["initial_state", "reinitialize_segment", "has_mount_states", "INIT_HEADING_WEIGHT"]
+__all__ = ["initial_state", "reinitialize_segment", "has_mount_states", "has_camera_pose_states",
+           "INIT_HEADING_WEIGHT"]
 
 #: Weight of the magnetometer against gravity's 1 in the initial orientation (eq. 21's
 #: ``q_nabla_0``; :func:`legtrack.imu.gradient_descent.initial_orientation`'s
@@ -23,21 +24,38 @@ def has_mount_states(params: FusionParams, nseg: int) -> bool:
     return nseg == 2 and params.mount_sigma0_rad > 0
 
 
+def has_camera_pose_states(params: FusionParams, nseg: int) -> bool:
+    """Whether the state carries the camera-pose states (``params.camera_tilt_sigma0_rad >
+    0``, two segments; docs/model.md, "Camera-pose states")."""
+    return nseg == 2 and params.camera_tilt_sigma0_rad > 0
+
+
+def camera_pose_prior_var(params: FusionParams) -> np.ndarray:
+    """``(NC,)`` prior variances of the camera-pose states (north, east tilt; heading), rad^2."""
+    return np.array([params.camera_tilt_sigma0_rad ** 2, params.camera_tilt_sigma0_rad ** 2,
+                     params.camera_heading_sigma0_rad ** 2])
+
+
 def initial_state(params: FusionParams, gyr, acc, mag, field_world):
     """Paper eq. 21: ``x0 = [w_m, 0, q_nabla_0]`` per segment and a diagonal ``P0``.
 
     ``gyr, acc, mag`` are ``(nseg, 3)`` first samples. The quaternion block of ``P0`` is
     ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). With the mounting states
     (:func:`has_mount_states`) ``NM`` zeros per segment follow the segment blocks, with
-    variance ``mount_sigma0_rad^2``. Returns ``x, P``.
+    variance ``mount_sigma0_rad^2``; with the camera-pose states (:func:`has_camera_pose_states`)
+    ``NC`` zeros last, variances :func:`camera_pose_prior_var`. Returns ``x, P``.
     """
     gyr, acc, mag = (np.atleast_2d(np.asarray(a, float)) for a in (gyr, acc, mag))
     nseg = gyr.shape[0]
-    n = (M.NS + (M.NM if has_mount_states(params, nseg) else 0)) * nseg
+    n = M.state_size(nseg, has_mount_states(params, nseg), has_camera_pose_states(params, nseg))
     x = np.zeros(n)
     P = np.zeros((n, n))
-    for i in range(M.NS * nseg, n):
-        P[i, i] = params.mount_sigma0_rad ** 2
+    mo, co = M.mount_offset(n), M.camera_pose_offset(n)
+    if mo >= 0:
+        for i in range(mo, mo + M.NM * nseg):
+            P[i, i] = params.mount_sigma0_rad ** 2
+    if co >= 0:
+        P[co:co + M.NC, co:co + M.NC] = np.diag(camera_pose_prior_var(params))
     for s in range(nseg):
         o = M.NS * s
         q = initial_orientation(acc[s], mag[s], field_world, heading_weight=INIT_HEADING_WEIGHT)
@@ -88,4 +106,14 @@ def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_
             P[:, mi] = 0.0
             for k in range(mo + M.NM * s, mo + M.NM * (s + 1)):
                 P[k, k] = params.mount_sigma0_rad ** 2
+    # The camera-pose states likewise (shared by the segments).
+    co = M.camera_pose_offset(x.shape[0])
+    if co >= 0:
+        ci = slice(co, co + M.NC)
+        d = np.diagonal(P)[ci]
+        if not (np.all(np.isfinite(x[ci])) and np.all(np.isfinite(d)) and np.all(d >= 0.0)):
+            x[ci] = 0.0
+            P[ci, :] = 0.0
+            P[:, ci] = 0.0
+            P[ci, ci] = np.diag(camera_pose_prior_var(params))
 
