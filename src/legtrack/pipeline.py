@@ -56,7 +56,9 @@ from .kinematics.hip_gap import bridge_fusion, flag_columns, write_gap_files
 from .kinematics.opensim import write_opensim_outputs
 
 MODES = ("imu", "camera", "fusion")
-PRESETS = ("default", "paper")
+PRESETS = ("default", "paper", "camera-pose")
+#: Prior sd of the camera-pose states' tilt in the ``camera-pose`` preset (rad; 1.1 deg).
+CAMERA_POSE_PRESET_SIGMA_RAD = 0.02
 
 
 def parse_modes(text: str | None) -> tuple | None:
@@ -163,6 +165,24 @@ def _diag_summary(diag, prefix: str = "") -> dict:
             continue
         if a.dtype == bool and a.size:
             out[f"{prefix}{k}"] = {"true": int(a.sum()), "of": int(a.size)}
+    return out
+
+
+def _camera_pose_summary(diag) -> dict:
+    """The correction of the written ``q_world_camera`` the fusion learnt (docs/model.md,
+    "Camera-pose states") at the last output row: ``{"north_deg", "east_deg", "down_deg":
+    rotation vector (world), "angle_deg", "sd_deg": [3]}``; {} without it."""
+    c = (diag or {}).get("camera_pose") if isinstance(diag, dict) else None
+    if not c:
+        return {}
+    d, sd = np.asarray(c["delta_rad"], float), np.asarray(c["sd_rad"], float)
+    ok = np.flatnonzero(np.all(np.isfinite(d), axis=1))
+    if ok.shape[0] == 0:
+        return {}
+    i = ok[-1]
+    out = {k: round(float(np.degrees(d[i, j])), 3) for j, k in enumerate(("north_deg", "east_deg", "down_deg"))}
+    out["angle_deg"] = round(float(np.degrees(np.linalg.norm(d[i]))), 3)
+    out["sd_deg"] = [round(float(np.degrees(v)), 3) for v in sd[i]]
     return out
 
 
@@ -287,6 +307,8 @@ def _camera_params(preset: str):
 
 def _fusion_params(preset: str):
     """The fusion stage's parameters of a preset."""
+    if preset == "camera-pose":     # the default with the camera-pose states on
+        return FusionParams.default().with_(camera_tilt_sigma0_rad=CAMERA_POSE_PRESET_SIGMA_RAD)
     return FusionParams.paper() if preset == "paper" else FusionParams.default()
 
 
@@ -320,10 +342,12 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         Results folder (created; files of the same names are replaced atomically).
     modes : sequence of {"imu", "camera", "fusion"} or None
         None: every mode the session allows (``imu`` only without a camera).
-    preset : {"default", "paper"}
+    preset : {"default", "paper", "camera-pose"}
         ``"default"``: ``CameraParams()`` and :meth:`FusionParams.default`; ``"paper"``:
         ``CameraParams.paper()`` (thresholded marker area, as the paper) and
-        :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31).
+        :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31); ``"camera-pose"``: the
+        default with the camera-pose states on (a written ``q_world_camera`` that may be
+        a degree or two off; docs/model.md, "Camera-pose states").
     progress : bool
         tqdm progress bars on stderr.
     sync : bool
@@ -468,6 +492,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
+                cpose = _camera_pose_summary(res.diagnostics)
+                if cpose:
+                    run["modes"][step]["camera_pose_correction_deg"] = cpose
             bar.close()
             run["opensim"] = write_opensim_outputs(stage.dir, stage.opensim, session.config.subject.side, osim_params)
             for w in run["opensim"]["warnings"]:

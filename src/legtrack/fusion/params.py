@@ -160,8 +160,11 @@ class FusionParams:
         ``delta`` (world frame, rad) with ``R_world_camera = R(delta) R_world_camera_written``
         (docs/model.md, "Camera-pose states"); this is the prior standard deviation of its
         two tilt components (about north and east; the IMUs' gravity makes them observable).
-        0 = off (the pose as written, the paper); :meth:`for_mode` turns them off in the
-        other modes.
+        0 = off (default: the pose as written, the paper); :meth:`for_mode` turns them off
+        in the other modes. 0.02 (1.1 deg, a careful calibration's error) when the written
+        pose may be a degree or two off: on an exact pose the states cost accuracy (their
+        estimate wanders by a few tenths of a degree, which moves the camera's hip by
+        ~1 cm per 0.2 deg at 3 m; docs/model.md, "Camera-pose states").
     camera_heading_sigma0_rad : float
         ... and of its heading component (about down). The heading is observable only
         through the IMUs' magnetometer heading: a magnetic disturbance biases it, so keep
@@ -231,8 +234,8 @@ class FusionParams:
     joint_refine_joints: tuple = (1, 2)
     mount_sigma0_rad: float = 0.087
     mount_psd_rad2_s: float = 1e-6
-    camera_tilt_sigma0_rad: float = 0.05
-    camera_heading_sigma0_rad: float = 0.05
+    camera_tilt_sigma0_rad: float = 0.0
+    camera_heading_sigma0_rad: float = 0.02
     camera_pose_psd_rad2_s: float = 0.0
     init_rate_var_rad2_s2: float = 1e-2
     init_bias_var_rad2_s2: float = 4e-4

@@ -121,6 +121,12 @@ def _session_summary(session, run: dict) -> str:
                     f"{seg}: {d.get('t_y', float('nan')):+.1f} deg about y, {d.get('t_z', float('nan')):+.1f} deg "
                     f"about z (sd {max(d.get('sd_deg', [float('nan')])):.1f})" for seg, d in mc.items()
                     if isinstance(d, dict))))
+            cp = info.get("camera_pose_correction_deg")
+            if isinstance(cp, dict) and cp:
+                rows.append((f"Camera pose learnt ({m})", "rotation of the written q_world_camera "
+                             + ", ".join(f"{cp.get(k, float('nan')):+.2f} deg about {k[:-4]}"
+                                         for k in ("north_deg", "east_deg", "down_deg"))
+                             + f" (sd {max(cp.get('sd_deg', [float('nan')])):.2f})"))
         tm = run.get("timings_s", {})
         if tm:
             rows.append(("Timings", ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in tm.items()

@@ -1,0 +1,122 @@
+"""Camera-pose states (docs/model.md, "Camera-pose states"): a session whose session.toml
+writes ``q_world_camera`` 2 deg off; the fusion estimates the error, reports it and the
+joints improve; off by default and in the other modes."""
+from __future__ import annotations
+
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from legtrack.fusion import FusionParams, HybridEKF, run_fusion
+from legtrack.fusion import model as M
+from legtrack.rotations import quat_angle_rad, quat_from_rotvec, quat_mul
+
+#: The written pose's error: a rotation vector (world, deg), 2 deg in all.
+ERROR_DEG = np.array([0.5, 1.8, 0.75]) * 2.0 / np.linalg.norm([0.5, 1.8, 0.75])
+
+
+@pytest.fixture(scope="module")
+def wrong_pose(simulated, tmp_path_factory):
+    """A clean 14 s walk whose session.toml says a camera orientation 2 deg off the one that
+    took the frames (rewritten by hand: ``q_written = conj(q_err) * q_true``); the camera
+    joints synthesised in the true camera frame."""
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    src = simulated("walk", duration_s=14.0, realism="clean", seed=102, render_video=False)
+    dst = tmp_path_factory.mktemp("wrong_pose") / "session"
+    shutil.copytree(src, dst)
+    truth = read_truth(dst)
+    q_true = np.asarray(truth.camera.q_world_camera, float)
+    q_err = quat_from_rotvec(np.radians(ERROR_DEG))
+    q_written = quat_mul(q_err * np.array([1.0, -1.0, -1.0, -1.0]), q_true)
+    c = truth.camera
+    toml = (dst / "session.toml").read_text()
+    if "[camera]" not in toml:     # a session simulated without video: the camera section by hand
+        toml += ("\n[camera]\n" f'file = "{c.file}"\nfps = {c.fps}\nt0_s = {c.t0_s}\n'
+                 f"width_px = {c.width_px}\nheight_px = {c.height_px}\nfx_px = {c.fx_px}\nfy_px = {c.fy_px}\n"
+                 f"cx_px = {c.cx_px}\ncy_px = {c.cy_px}\n"
+                 "distortion = [" + ", ".join(repr(float(v)) for v in c.distortion) + "]\n"
+                 "q_world_camera = [0.0, 0.0, 0.0, 1.0]\n"
+                 "p_world_camera_m = [" + ", ".join(repr(float(v)) for v in c.p_world_camera_m) + "]\n"
+                 'clock = "session"\n')
+    toml, n = re.subn(r"q_world_camera\s*=\s*\[[^\]]*\]",
+                      "q_world_camera = [" + ", ".join(f"{v:.12f}" for v in q_written) + "]", toml)
+    assert n == 1
+    (dst / "session.toml").write_text(toml)
+    session = read_session(dst)
+    assert quat_angle_rad(session.config.camera.q_world_camera, q_true) == pytest.approx(np.radians(2.0), abs=1e-6)
+    cam = synthesize_camera_joints(truth, sigma_px=0.5, sigma_depth_m=0.015, seed=3)
+    return session, truth, cam, q_true
+
+
+def _knee_ankle_cm(res, truth):
+    t0 = float(truth.static_s) + 1.0
+    m = (res.time_s >= t0) & np.all(np.isfinite(res.p_world_joints_m.reshape(len(res.time_s), -1)), axis=1)
+    e = res.p_world_joints_m[m] - truth.interp("p_world_joints_m", res.time_s[m])
+    return 100 * np.sqrt(np.mean(np.sum(e ** 2, axis=-1), axis=0))[1:]
+
+
+@pytest.mark.parametrize("mount,max_after_deg,max_ratio", [
+    (0.0, 0.5, 0.35),      # measured (seed 102, 14 s): 2.0 -> 0.29 deg; knee 5.2 -> 1.2 cm
+    (0.087, 1.3, 0.75),    # with the mounting states (default): 2.0 -> 1.05 deg; knee 5.2 -> 3.3 cm
+])
+def test_the_fusion_recovers_a_camera_pose_written_2_deg_off(wrong_pose, mount, max_after_deg, max_ratio):
+    """The mounting states share the camera's roll (about its optical axis, for leg motion
+    in the sagittal plane a rotation of both segment vectors about the same axis): with
+    them the estimate is shrunk towards the prior (docs/model.md, "Camera-pose states")."""
+    session, truth, cam, q_true = wrong_pose
+    p = FusionParams.default().with_(mount_sigma0_rad=mount)
+    on = run_fusion(session, cam, "fusion", p.with_(camera_tilt_sigma0_rad=0.02))
+    off = run_fusion(session, cam, "fusion", p)
+    n = 20 + (4 if mount else 0)
+    assert on.x.shape[1] == n + 3 and off.x.shape[1] == n and "camera_pose" not in off.diagnostics
+    d = on.diagnostics["camera_pose"]
+    delta = d["delta_rad"][-1]
+    np.testing.assert_array_equal(delta, on.x[-1, n:n + 3])
+    # the corrected pose q_corr(delta) * q_written against the true one
+    q_written = session.config.camera.q_world_camera
+    q_est = quat_mul(M.q_camera_pose_correction(delta), q_written)
+    before = np.degrees(quat_angle_rad(q_written, q_true))
+    after = np.degrees(quat_angle_rad(q_est, q_true))
+    assert before == pytest.approx(2.0, abs=1e-6)
+    assert after < max_after_deg, (np.degrees(delta), after)
+    assert np.all(d["sd_rad"][-1] < np.radians(1.5))
+    # the joints follow (the camera's hip is put in the world with the corrected pose)
+    e_on, e_off = _knee_ankle_cm(on, truth), _knee_ankle_cm(off, truth)
+    assert np.all(e_on < max_ratio * e_off), (e_on, e_off)
+
+
+def test_camera_pose_report_in_run_summary(wrong_pose):
+    from legtrack.pipeline import _camera_pose_summary
+    session, truth, cam, q_true = wrong_pose
+    res = run_fusion(session, cam, "fusion", FusionParams.default().with_(camera_tilt_sigma0_rad=0.02))
+    s = _camera_pose_summary(res.diagnostics)
+    np.testing.assert_allclose([s["north_deg"], s["east_deg"], s["down_deg"]],
+                               np.degrees(res.x[-1, 24:27]), atol=1e-3)
+    assert s["angle_deg"] == pytest.approx(np.degrees(np.linalg.norm(res.x[-1, 24:27])), abs=1e-3)
+    assert len(s["sd_deg"]) == 3 and _camera_pose_summary({}) == {}
+
+
+def test_camera_pose_states_are_off_by_default_and_outside_fusion_mode():
+    p = FusionParams.default()
+    assert p.camera_tilt_sigma0_rad == 0.0
+    on = p.with_(camera_tilt_sigma0_rad=0.02)
+    assert on.for_mode("imu").camera_tilt_sigma0_rad == 0.0
+    assert on.for_mode("fusion").camera_tilt_sigma0_rad == 0.02
+    assert FusionParams.paper().camera_tilt_sigma0_rad == 0.0
+
+
+def test_streaming_filter_exposes_the_camera_pose():
+    from legtrack.fusion import FusionGeometry
+    geo = FusionGeometry(q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]), p_world_camera_m=np.zeros(3))
+    f = HybridEKF(FusionParams.default().with_(camera_tilt_sigma0_rad=0.02, camera_heading_sigma0_rad=0.01), geo)
+    f.initialize(0.0, np.zeros((2, 3)), np.array([[0.0, 0.0, -9.81]] * 2), np.full((2, 3), np.nan))
+    assert f.x.shape == (27,)
+    np.testing.assert_allclose(np.diag(f.P)[24:], [0.02 ** 2, 0.02 ** 2, 0.01 ** 2])
+    np.testing.assert_array_equal(f.camera_pose_rad, np.zeros(3))
+    f.x[24:] = np.radians([1.0, -0.5, 0.2])
+    q = f.q_world_camera
+    np.testing.assert_allclose(np.degrees(quat_angle_rad(q, geo.q_world_camera)), np.linalg.norm([1.0, -0.5, 0.2]),
+                               rtol=1e-4)
