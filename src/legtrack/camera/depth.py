@@ -7,6 +7,20 @@ Area model
     (pixel area times :func:`~legtrack.camera.geometry.area_scale`). Facing the camera
     (``n = z_camera``) and without distortion this is the paper's ``Z = f sqrt(A / A_px)``.
 
+Tilt from the blob's shape
+    The marker plane (unit normal ``n``) maps to the normalised image, near the marker, by
+    ``J = M / Z`` with ``M = [I2 | -(x', y')] [e1 e2]`` (``e1, e2`` the plane's axes), so
+    ``det M = n . r`` and ``M M^T = G - b b^T`` with ``G = I2 + (x', y')(x', y')^T`` and
+    ``b = [I2 | -(x', y')] n``. A marker whose own second-moment matrix is isotropic (a
+    square: ``A / 12 I``, a disc: ``A / (4 pi) I``, any regular polygon) shows
+    ``Sigma = k A / Z^2 (G - b b^T)``: ``k A / Z^2`` is the largest eigenvalue of
+    ``G^-1 Sigma`` (``G - b b^T`` loses rank one direction only), hence
+    ``|n . r| = sqrt(det Sigma) / lambda_max(G^-1 Sigma)`` whatever the shape constant ``k``
+    (:func:`cos_tilt_from_moments`; facing the ray on the optical axis it is the ratio of
+    the ellipse's axes). This needs no segment orientation, so it also covers a marker
+    turned on the skin; motion blur elongates a blob too, so the tracker uses it only on
+    sharp blobs (``DepthParams.tilt_source``).
+
 Distance model
     Two markers at a known 3D distance ``D`` on rays ``r_i``, ``r_j`` satisfy
     ``|Z_i r_i - Z_j r_j| = D``. With the segment in a plane parallel to the image
@@ -112,6 +126,42 @@ class DepthParams:
     def __post_init__(self):
         if self.mode not in ("fused", "area", "distance"):
             raise ValueError(f"depth mode must be 'fused', 'area' or 'distance', got {self.mode!r}")
+
+
+def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float = 0.2) -> np.ndarray:
+    """``|n . r|`` of flat markers from their blobs' second moments (module docstring, "Tilt
+    from the blob's shape").
+
+    Parameters
+    ----------
+    cov_norm : ndarray (N, 2, 2)
+        Second central moments of each blob in undistorted normalised-image units
+        (``J Sigma_px J^T``, ``J`` :func:`legtrack.camera.geometry.pixel_jacobian`).
+    xy : ndarray (N, 2)
+        The blobs' normalised image coordinates ``(x', y')``.
+    min_cos : float
+        Lower clip (a marker seen nearly edge-on).
+
+    Returns
+    -------
+    ndarray (N,): ``sqrt(det Sigma) / lambda_max(G^-1 Sigma)``, ``G = I + xy xy^T``, clipped
+    to ``[min_cos, |r|]`` (``|n . r| <= |r|``); NaN where ``Sigma`` is not finite or not
+    positive definite.
+    """
+    C = np.asarray(cov_norm, float).reshape(-1, 2, 2)
+    p = np.asarray(xy, float).reshape(-1, 2)
+    G = np.eye(2)[None] + p[:, :, None] * p[:, None, :]
+    det_c = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
+    # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
+    det_g = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] ** 2
+    tr = (G[:, 1, 1] * C[:, 0, 0] + G[:, 0, 0] * C[:, 1, 1] - 2.0 * G[:, 0, 1] * C[:, 0, 1]) / det_g
+    dt = det_c / det_g
+    with np.errstate(invalid="ignore"):
+        lam = 0.5 * (tr + np.sqrt(np.maximum(tr * tr - 4.0 * dt, 0.0)))
+        c = np.sqrt(det_c) / lam
+    r_len = np.sqrt(1.0 + np.sum(p * p, axis=1))
+    bad = ~(np.isfinite(c) & (det_c > 0) & (lam > 0))
+    return np.where(bad, np.nan, np.clip(c, min_cos, r_len))
 
 
 def area_depth_m(area_norm: np.ndarray, marker_area_m2: float, cos_tilt=1.0) -> np.ndarray:

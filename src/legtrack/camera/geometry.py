@@ -39,18 +39,27 @@ def undistort_normalized(uv_px: np.ndarray, cam: CameraConfig) -> np.ndarray:
     return out.reshape(-1, 2)
 
 
+def pixel_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> np.ndarray:
+    """``d(x', y') / d(u, v)`` at each point (N, 2, 2): how a pixel offset maps to the
+    undistorted normalised image. ``diag(1 / fx, 1 / fy)`` without distortion; central
+    differences of ``h_px``."""
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    n = uv.shape[0]
+    st = np.concatenate([uv + [h_px, 0], uv - [h_px, 0], uv + [0, h_px], uv - [0, h_px]])
+    xy = undistort_normalized(st, cam)
+    J = np.empty((n, 2, 2))
+    J[:, :, 0] = (xy[:n] - xy[n:2 * n]) / (2 * h_px)
+    J[:, :, 1] = (xy[2 * n:3 * n] - xy[3 * n:]) / (2 * h_px)
+    return J
+
+
 def area_scale(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> np.ndarray:
     """Normalised-image area of one pixel at each point: ``|det d(x', y') / d(u, v)|`` (N,).
 
     Equals ``1 / (fx * fy)`` without distortion; central differences of ``h_px``.
     """
-    uv = np.asarray(uv_px, float).reshape(-1, 2)
-    n = uv.shape[0]
-    st = np.concatenate([uv + [h_px, 0], uv - [h_px, 0], uv + [0, h_px], uv - [0, h_px]])
-    xy = undistort_normalized(st, cam)
-    du = (xy[:n] - xy[n:2 * n]) / (2 * h_px)
-    dv = (xy[2 * n:3 * n] - xy[3 * n:]) / (2 * h_px)
-    return np.abs(du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0])
+    J = pixel_jacobian(uv_px, cam, h_px)
+    return np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
 
 
 def project(p_camera_m: np.ndarray, cam: CameraConfig) -> np.ndarray:
