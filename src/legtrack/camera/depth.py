@@ -77,7 +77,12 @@ class DepthParams:
     iterations : int
         Iterated-EKF iterations per update. Default 4.
     tilt_correction : bool
-        Use the estimated marker normal (segment z axis) in the area model. Default True.
+        Correct the area model for the marker's tilt (``|n . r|``). Default True.
+    tilt_source : str
+        Where ``|n . r|`` comes from: ``"segment"`` (default) the marker normal taken as the
+        segment's z axis of the previous frame's joints; ``"moments"`` the blob's own second
+        moments (:func:`cos_tilt_from_moments`: any marker plane, also one turned on the
+        skin), on blobs that are not motion-blurred (those keep ``"segment"``).
     area_scale_log_sigma : float
         Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.001:
         the measured sub-pixel areas set the absolute depth (they are unbiased to 0.1 % on
@@ -117,6 +122,7 @@ class DepthParams:
     initial_velocity_sigma_m_s: float = 0.5
     iterations: int = 4
     tilt_correction: bool = True
+    tilt_source: str = "segment"
     area_scale_log_sigma: float = 0.001
     area_scale_rw_per_sqrt_s: float = 0.0
     outlier_gate: float = 4.0
@@ -126,6 +132,8 @@ class DepthParams:
     def __post_init__(self):
         if self.mode not in ("fused", "area", "distance"):
             raise ValueError(f"depth mode must be 'fused', 'area' or 'distance', got {self.mode!r}")
+        if self.tilt_source not in ("segment", "moments"):
+            raise ValueError(f"depth tilt_source must be 'segment' or 'moments', got {self.tilt_source!r}")
 
 
 def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float = 0.2) -> np.ndarray:

@@ -4,7 +4,8 @@ Each frame, every assignment hypothesis (each marker gets one candidate blob or 
 no blob used twice) gets a cost, a sum of normalised squared terms:
 
 - continuity: distance from the constant-velocity prediction of that marker, in units of
-  a gate that grows while the marker is missing;
+  a gate that grows while the marker is missing (at least ``stale_min_cost`` then: a
+  stale prediction must not outbid a fresh one for the same blob);
 - size: log-ratio of the blob's area to the marker's expected area (from its tracked
   depth, or, before any depth is known, from the other blobs of the hypothesis);
 - geometry: the pixel distance between neighbouring markers must not exceed the
@@ -54,6 +55,11 @@ class IdentifyParams:
     continuity_cap_missing : float
         Largest continuity cost of a marker that was missing in the previous frame (its
         prediction is stale: the leg geometry then decides). Default 6.
+    stale_min_cost : float
+        Least continuity cost of a marker missing in the previous frame: its grown gate
+        would otherwise make any blob near its stale prediction nearly free, and a
+        neighbour's marker seen in the previous frame (running: the ankle swinging past
+        where the hidden knee was) is then taken for it. Default 2.
     max_missing_frames : int
         After this many missing frames a marker is re-acquired without continuity. Default 10.
     area_log_sigma : float
@@ -99,6 +105,7 @@ class IdentifyParams:
     gate_speed_frac: float = 0.4
     gate_accel_frac: float = 1.0
     continuity_cap_missing: float = 6.0
+    stale_min_cost: float = 2.0
     max_missing_frames: int = 10
     area_log_sigma: float = 0.25
     area_log_sigma_tracked: float = 0.1
@@ -255,7 +262,7 @@ class MarkerIdentifier:
                     d = np.hypot(cand.u_px[i] - pr.uv_px[0], cand.v_px[i] - pr.uv_px[1])
                     c += (d / sig) ** 2
                     if pr.n_missing >= 1:
-                        c = min(c, p.continuity_cap_missing)
+                        c = min(max(c, p.stale_min_cost), p.continuity_cap_missing)
                     if c > p.missing_cost:
                         continue
                 else:

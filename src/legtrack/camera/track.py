@@ -18,7 +18,7 @@ from ..io.video import READ_AHEAD_FRAMES, VideoReader
 from ..io.results import write_joints_csv
 from ..types import CameraJoints
 from . import geometry as geo
-from .depth import DepthFilter, DepthParams, area_depth_m, distance_model_depths
+from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments, distance_model_depths
 from .detect import Blobs, DetectParams, MarkerDetector
 from .identify import MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
 
@@ -363,6 +363,7 @@ class CameraTracker:
             elong[ok] = cand.elongation[sel]
         a_meas = (area_px if p.area_source == "subpixel" else thr_px).copy()
         area_sig = np.full(3, p.depth.area_rel_sigma)
+        blurred = np.zeros(3, bool)
         for m in range(3):
             if not ok[m] or p.area_source != "subpixel":
                 continue
@@ -380,6 +381,7 @@ class CameraTracker:
                     self._along_motion(cand.cov_px2[idx[m]], vel):
                 # (elongated along its motion AND fast: motion blur, not a partly hidden
                 # marker nor one touching something)
+                blurred[m] = True
                 # motion blur longer than the plateau: the blob's own plateau is too low and
                 # its area too large; use the plateau of the same marker when it was sharp
                 ref = self._plateau_ref[m]
@@ -399,6 +401,15 @@ class CameraTracker:
                 if ok[m]:
                     n = self._R[self.markers.placement(name).segment][:, 2]
                     cos_tilt[m] = max(abs(float(n @ rays[m])), 0.2)
+        if p.depth.tilt_correction and p.depth.tilt_source == "moments" and ok.any():
+            sharp = np.flatnonzero(ok & ~blurred)
+            if sharp.shape[0]:
+                J = geo.pixel_jacobian(uv[sharp], self.cam)
+                cov_n = J @ cand.cov_px2[idx[sharp]] @ np.swapaxes(J, 1, 2)
+                cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
+                for k, m in enumerate(sharp):
+                    if np.isfinite(cm[k]):
+                        cos_tilt[m] = float(cm[k])
         depth = nan3.copy()
         depth_sd = nan3.copy()
         cov_z = None
