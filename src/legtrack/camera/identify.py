@@ -60,6 +60,12 @@ class IdentifyParams:
         would otherwise make any blob near its stale prediction nearly free, and a
         neighbour's marker seen in the previous frame (running: the ankle swinging past
         where the hidden knee was) is then taken for it. Default 2.
+    stale_gate_sigmas : float
+        A marker missing in the previous frame (but for at most ``max_missing_frames``)
+        takes no blob farther than this many gate sigmas from its stale prediction: the cap
+        ``continuity_cap_missing`` lets the leg geometry decide near the prediction, not
+        anywhere in the image (running: a hidden hip took the knee swinging up beside it,
+        100 px away). Default 5.
     max_missing_frames : int
         After this many missing frames a marker is re-acquired without continuity. Default 10.
     area_log_sigma : float
@@ -106,6 +112,7 @@ class IdentifyParams:
     gate_accel_frac: float = 1.0
     continuity_cap_missing: float = 6.0
     stale_min_cost: float = 2.0
+    stale_gate_sigmas: float = 5.0
     max_missing_frames: int = 10
     area_log_sigma: float = 0.25
     area_log_sigma_tracked: float = 0.1
@@ -261,6 +268,8 @@ class MarkerIdentifier:
                 if tracked:
                     d = np.hypot(cand.u_px[i] - pr.uv_px[0], cand.v_px[i] - pr.uv_px[1])
                     c += (d / sig) ** 2
+                    if pr.n_missing >= 1 and d > p.stale_gate_sigmas * sig:
+                        continue
                     if pr.n_missing >= 1:
                         c = min(max(c, p.stale_min_cost), p.continuity_cap_missing)
                     if c > p.missing_cost:
