@@ -120,3 +120,38 @@ def test_streaming_filter_exposes_the_camera_pose():
     q = f.q_world_camera
     np.testing.assert_allclose(np.degrees(quat_angle_rad(q, geo.q_world_camera)), np.linalg.norm([1.0, -0.5, 0.2]),
                                rtol=1e-4)
+
+
+def test_health_recovery_covers_the_camera_pose_states():
+    """A broken camera-pose state fails every segment and is reset to its prior by the
+    recovery; a camera-pose block correlated beyond 1 with a segment is repaired; the
+    kernel's health check agrees with the reference."""
+    from legtrack.fusion import FusionGeometry
+    from legtrack.fusion import _kernel as K
+    from legtrack.fusion.health import recover as _recover
+    from legtrack.fusion.state import initial_state
+    p = FusionParams.default().with_(camera_tilt_sigma0_rad=0.02)
+    acc = np.array([[0.0, 0.0, -9.81], [0.3, 0.0, -9.8]])
+    mag = np.array([[20.0, 1.0, 44.0], [19.0, -2.0, 44.0]])
+    imu = [(np.zeros((5, 3)), np.tile(acc[s], (5, 1)), np.tile(mag[s], (5, 1))) for s in range(2)]
+    x, P = initial_state(p, np.zeros((2, 3)), acc, mag, np.array([20.0, 0.0, 44.0]))
+    assert x.shape == (27,)
+    xb, Pb = x.copy(), P.copy()
+    xb[25] = np.nan
+    fail = M.health_check(xb, Pb)
+    assert np.all(fail & M.H_NONFINITE)
+    fk = np.zeros(2, np.int64)
+    assert K._health(xb, Pb, 2, False, fk, np.empty((27, 27)))
+    np.testing.assert_array_equal(fk, fail)
+    _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), [], 0.0)
+    assert np.all(M.health_check(xb, Pb, chol=True) == 0)
+    np.testing.assert_array_equal(xb[24:], 0.0)
+    np.testing.assert_allclose(np.diag(Pb)[24:], [0.02 ** 2, 0.02 ** 2, p.camera_heading_sigma0_rad ** 2])
+    # a thigh quaternion correlated with the camera-pose state beyond 1: not PD, repaired
+    xb, Pb = x.copy(), P.copy()
+    c = 1.02 * np.sqrt(Pb[7, 7] * Pb[24, 24])
+    Pb[7, 24] = Pb[24, 7] = c
+    fail = M.health_check(xb, Pb, chol=True)
+    assert np.all(fail == M.H_COV_NOT_PD)
+    _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), [], 0.0)
+    assert np.all(M.health_check(xb, Pb, chol=True) == 0)
