@@ -106,6 +106,10 @@ def test_camera_pose_states_are_off_by_default_and_outside_fusion_mode():
     assert on.for_mode("imu").camera_tilt_sigma0_rad == 0.0
     assert on.for_mode("fusion").camera_tilt_sigma0_rad == 0.02
     assert FusionParams.paper().camera_tilt_sigma0_rad == 0.0
+    from legtrack.pipeline import PRESETS, _fusion_params
+    assert "camera-pose" in PRESETS
+    assert _fusion_params("camera-pose") == p.with_(camera_tilt_sigma0_rad=0.02)
+    assert _fusion_params("default") == p
 
 
 def test_streaming_filter_exposes_the_camera_pose():
