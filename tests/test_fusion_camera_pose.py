@@ -59,13 +59,16 @@ def _knee_ankle_cm(res, truth):
 
 
 @pytest.mark.parametrize("mount,max_after_deg,max_ratio", [
-    (0.0, 0.5, 0.35),      # measured (seed 102, 14 s): 2.0 -> 0.29 deg; knee 5.2 -> 1.2 cm
-    (0.087, 1.3, 0.75),    # with the mounting states (default): 2.0 -> 1.05 deg; knee 5.2 -> 3.3 cm
+    (0.0, 0.6, 0.55),      # measured (seed 102, 14 s): 1.28 -> 0.38 deg; knee / ankle 5.2 / 5.7 -> 1.8 / 2.6 cm
+    (0.087, 1.1, 0.85),    # with the mounting states (default): 1.28 -> 0.91 deg; 5.2 / 5.7 -> 3.8 / 4.4 cm
 ])
 def test_the_fusion_recovers_a_camera_pose_written_2_deg_off(wrong_pose, mount, max_after_deg, max_ratio):
-    """The mounting states share the camera's roll (about its optical axis, for leg motion
-    in the sagittal plane a rotation of both segment vectors about the same axis): with
-    them the estimate is shrunk towards the prior (docs/model.md, "Camera-pose states")."""
+    """The part of the error that moves the subject (the rotation perpendicular to the
+    optical axis) is estimated; the roll about the optical axis is left as written by
+    construction (its prior has no variance). The mounting states share the tilt with
+    the camera for leg motion in the sagittal plane: with them the estimate is shrunk
+    towards the prior (docs/model.md, "Camera-pose states")."""
+    from legtrack.rotations import quat_conj, quat_to_matrix, quat_to_rotvec
     session, truth, cam, q_true = wrong_pose
     p = FusionParams.default().with_(mount_sigma0_rad=mount)
     on = run_fusion(session, cam, "fusion", p.with_(camera_tilt_sigma0_rad=0.02))
@@ -75,13 +78,22 @@ def test_the_fusion_recovers_a_camera_pose_written_2_deg_off(wrong_pose, mount, 
     d = on.diagnostics["camera_pose"]
     delta = d["delta_rad"][-1]
     np.testing.assert_array_equal(delta, on.x[-1, n:n + 3])
-    # the corrected pose q_corr(delta) * q_written against the true one
+    # the corrected pose q_corr(delta) * q_written against the true one, split into the
+    # rotation about the optical axis and the rest
     q_written = session.config.camera.q_world_camera
+    c_z = quat_to_matrix(q_written)[:, 2]
     q_est = quat_mul(M.q_camera_pose_correction(delta), q_written)
-    before = np.degrees(quat_angle_rad(q_written, q_true))
-    after = np.degrees(quat_angle_rad(q_est, q_true))
-    assert before == pytest.approx(2.0, abs=1e-6)
-    assert after < max_after_deg, (np.degrees(delta), after)
+    before = quat_to_rotvec(quat_mul(q_true, quat_conj(q_written)))
+    after = quat_to_rotvec(quat_mul(q_true, quat_conj(q_est)))
+    assert np.degrees(np.linalg.norm(before)) == pytest.approx(2.0, abs=1e-6)
+
+    def perp_deg(v):
+        return float(np.degrees(np.linalg.norm(v - (v @ c_z) * c_z)))
+
+    assert perp_deg(before) > 1.0
+    assert perp_deg(after) < max_after_deg, (np.degrees(delta), perp_deg(after))
+    assert abs(delta @ c_z) < 1e-9                                   # no roll estimated
+    assert abs(np.degrees(after @ c_z - before @ c_z)) < 0.02
     assert np.all(d["sd_rad"][-1] < np.radians(1.5))
     # the joints follow (the camera's hip is put in the world with the corrected pose)
     e_on, e_off = _knee_ankle_cm(on, truth), _knee_ankle_cm(off, truth)
@@ -106,9 +118,7 @@ def test_camera_pose_states_are_off_by_default_and_outside_fusion_mode():
     assert on.for_mode("imu").camera_tilt_sigma0_rad == 0.0
     assert on.for_mode("fusion").camera_tilt_sigma0_rad == 0.02
     assert FusionParams.paper().camera_tilt_sigma0_rad == 0.0
-    from legtrack.pipeline import PRESETS, _fusion_params
-    assert "camera-pose" in PRESETS
-    assert _fusion_params("camera-pose") == p.with_(camera_tilt_sigma0_rad=0.02)
+    from legtrack.pipeline import _fusion_params
     assert _fusion_params("default") == p
 
 
@@ -118,7 +128,11 @@ def test_streaming_filter_exposes_the_camera_pose():
     f = HybridEKF(FusionParams.default().with_(camera_tilt_sigma0_rad=0.02, camera_heading_sigma0_rad=0.01), geo)
     f.initialize(0.0, np.zeros((2, 3)), np.array([[0.0, 0.0, -9.81]] * 2), np.full((2, 3), np.nan))
     assert f.x.shape == (27,)
-    np.testing.assert_allclose(np.diag(f.P)[24:], [0.02 ** 2, 0.02 ** 2, 0.01 ** 2])
+    # the prior: 0.02 about the camera's x axis, 0.01 about its y axis, none about its optical axis
+    from legtrack.rotations import quat_to_matrix
+    R = quat_to_matrix(geo.q_world_camera)
+    Pc = f.P[24:, 24:]
+    np.testing.assert_allclose([R[:, k] @ Pc @ R[:, k] for k in range(3)], [0.02 ** 2, 0.01 ** 2, 0.0], atol=1e-18)
     np.testing.assert_array_equal(f.camera_pose_rad, np.zeros(3))
     f.x[24:] = np.radians([1.0, -0.5, 0.2])
     q = f.q_world_camera

@@ -56,9 +56,7 @@ from .kinematics.hip_gap import bridge_fusion, flag_columns, write_gap_files
 from .kinematics.opensim import write_opensim_outputs
 
 MODES = ("imu", "camera", "fusion")
-PRESETS = ("default", "paper", "camera-pose")
-#: Prior sd of the camera-pose states' tilt in the ``camera-pose`` preset (rad; 1.1 deg).
-CAMERA_POSE_PRESET_SIGMA_RAD = 0.02
+PRESETS = ("default", "paper")
 
 
 def parse_modes(text: str | None) -> tuple | None:
@@ -307,8 +305,6 @@ def _camera_params(preset: str):
 
 def _fusion_params(preset: str):
     """The fusion stage's parameters of a preset."""
-    if preset == "camera-pose":     # the default with the camera-pose states on
-        return FusionParams.default().with_(camera_tilt_sigma0_rad=CAMERA_POSE_PRESET_SIGMA_RAD)
     return FusionParams.paper() if preset == "paper" else FusionParams.default()
 
 
@@ -342,12 +338,10 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
         Results folder (created; files of the same names are replaced atomically).
     modes : sequence of {"imu", "camera", "fusion"} or None
         None: every mode the session allows (``imu`` only without a camera).
-    preset : {"default", "paper", "camera-pose"}
+    preset : {"default", "paper"}
         ``"default"``: ``CameraParams()`` and :meth:`FusionParams.default`; ``"paper"``:
         ``CameraParams.paper()`` (thresholded marker area, as the paper) and
-        :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31); ``"camera-pose"``: the
-        default with the camera-pose states on (a written ``q_world_camera`` that may be
-        a degree or two off; docs/model.md, "Camera-pose states").
+        :meth:`FusionParams.paper` (the paper's Q and R, eqs 28-31).
     progress : bool
         tqdm progress bars on stderr.
     sync : bool

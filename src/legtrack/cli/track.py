@@ -15,9 +15,8 @@ def register(subparsers) -> None:
     p.add_argument("--modes", default=None, metavar="LIST",
                    help="comma-separated modes among imu, camera, fusion (default: all the session allows)")
     p.add_argument("--preset", default="default", metavar="NAME",
-                   help="camera and fusion settings: default (ours), paper (thresholded marker area; "
-                        "the paper's Q and R, eqs 28-31) or camera-pose (default, and the fusion estimates "
-                        "an error of the written camera orientation)")
+                   help="camera and fusion settings: default (ours) or paper (thresholded marker area; "
+                        "the paper's Q and R, eqs 28-31)")
     add_opensim_arguments(p)
     p.add_argument("--no-sync", action="store_true",
                    help="use the camera's and reference's times as written (default: put them on the IMU clock "

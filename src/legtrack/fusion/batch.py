@@ -215,7 +215,7 @@ def _initial_state(recs, params, geo):
     """Paper eq. 21 from each segment's first sample (its first finite accelerometer sample)."""
     acc0 = [r.acc_m_s2[np.flatnonzero(np.all(np.isfinite(r.acc_m_s2), axis=1))[0]] for r in recs]
     return initial_state(params, np.array([r.gyr_rad_s[0] for r in recs]), np.array(acc0),
-                         np.array([r.mag_uT[0] for r in recs]), geo.field_world_uT)
+                         np.array([r.mag_uT[0] for r in recs]), geo.field_world_uT, geo.q_world_camera)
 
 
 def _output_rows(out, rows_idx, N, n_state):

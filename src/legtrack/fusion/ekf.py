@@ -224,7 +224,8 @@ class HybridEKF:
     def initialize(self, t, gyr, acc, mag):
         """Paper eq. 21 from the first samples ``(nseg, 3)`` of each IMU, at time ``t`` (s)."""
         x, P = initial_state(self.params, np.reshape(gyr, (self.nseg, 3)), np.reshape(acc, (self.nseg, 3)),
-                             np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT)
+                             np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT,
+                             self.geometry.q_world_camera)
         self.start(t, x, P, acc, mag)
 
     def start(self, t, x, P, acc=None, mag=None):

@@ -30,20 +30,37 @@ def has_camera_pose_states(params: FusionParams, nseg: int) -> bool:
     return nseg == 2 and params.camera_tilt_sigma0_rad > 0
 
 
-def camera_pose_prior_var(params: FusionParams) -> np.ndarray:
-    """``(NC,)`` prior variances of the camera-pose states (north, east tilt; heading), rad^2."""
-    return np.array([params.camera_tilt_sigma0_rad ** 2, params.camera_tilt_sigma0_rad ** 2,
-                     params.camera_heading_sigma0_rad ** 2])
+def camera_pose_prior(params: FusionParams, q_world_camera=None) -> np.ndarray:
+    """``(NC, NC)`` prior covariance of the camera-pose states ``delta`` (world frame, rad^2).
+
+    With the written ``q_world_camera``: ``sigma_tilt^2 c_x c_x^T + sigma_heading^2 c_y
+    c_y^T`` (``c_x, c_y`` the camera's x and y axes in the world: a rotation about the
+    camera's horizontal image axis, the tilt, and about its vertical image axis, the
+    heading), nothing along the optical axis ``c_z``: a roll about the optical axis
+    does not move the subject's hip and, for leg motion in the sagittal plane, cannot be
+    told from an equal mounting error of both segments (docs/model.md, "Camera-pose
+    states"), so the filter never moves ``delta`` along it (``P`` has no variance there).
+    Without a camera pose: ``diag(sigma_tilt^2, sigma_tilt^2, sigma_heading^2)`` (north,
+    east, down).
+    """
+    if q_world_camera is None:
+        return np.diag([params.camera_tilt_sigma0_rad ** 2, params.camera_tilt_sigma0_rad ** 2,
+                        params.camera_heading_sigma0_rad ** 2])
+    from ..rotations import quat_to_matrix
+    R = quat_to_matrix(np.asarray(q_world_camera, float))
+    cx, cy = R[:, 0], R[:, 1]
+    return params.camera_tilt_sigma0_rad ** 2 * np.outer(cx, cx) + params.camera_heading_sigma0_rad ** 2 * np.outer(cy, cy)
 
 
-def initial_state(params: FusionParams, gyr, acc, mag, field_world):
+def initial_state(params: FusionParams, gyr, acc, mag, field_world, q_world_camera=None):
     """Paper eq. 21: ``x0 = [w_m, 0, q_nabla_0]`` per segment and a diagonal ``P0``.
 
     ``gyr, acc, mag`` are ``(nseg, 3)`` first samples. The quaternion block of ``P0`` is
     ``init_quat_var (I - q q^T)`` (tangent to the unit sphere). With the mounting states
     (:func:`has_mount_states`) ``NM`` zeros per segment follow the segment blocks, with
     variance ``mount_sigma0_rad^2``; with the camera-pose states (:func:`has_camera_pose_states`)
-    ``NC`` zeros last, variances :func:`camera_pose_prior_var`. Returns ``x, P``.
+    ``NC`` zeros last, covariance :func:`camera_pose_prior` (shaped by the written
+    ``q_world_camera`` when given). Returns ``x, P``.
     """
     gyr, acc, mag = (np.atleast_2d(np.asarray(a, float)) for a in (gyr, acc, mag))
     nseg = gyr.shape[0]
@@ -55,7 +72,7 @@ def initial_state(params: FusionParams, gyr, acc, mag, field_world):
         for i in range(mo, mo + M.NM * nseg):
             P[i, i] = params.mount_sigma0_rad ** 2
     if co >= 0:
-        P[co:co + M.NC, co:co + M.NC] = np.diag(camera_pose_prior_var(params))
+        P[co:co + M.NC, co:co + M.NC] = camera_pose_prior(params, q_world_camera)
     for s in range(nseg):
         o = M.NS * s
         q = initial_orientation(acc[s], mag[s], field_world, heading_weight=INIT_HEADING_WEIGHT)
@@ -115,5 +132,5 @@ def reinitialize_segment(x, P, s, params: FusionParams, acc_m_s2, mag_uT, field_
             x[ci] = 0.0
             P[ci, :] = 0.0
             P[:, ci] = 0.0
-            P[ci, ci] = np.diag(camera_pose_prior_var(params))
+            P[ci, ci] = camera_pose_prior(params)
 
