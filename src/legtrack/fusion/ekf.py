@@ -1,7 +1,8 @@
 """Streaming hybrid EKF (paper section 5): the NumPy reference implementation.
 
 :class:`HybridEKF` holds the 20-entry state of eq. 5 for the two segments (plus four
-mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``) and takes the
+mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``, and three camera-pose
+states when ``params.camera_tilt_sigma0_rad > 0``) and takes the
 measurements as they arrive (each IMU at its own times, the camera at its own); it
 exposes, like FilterPy, ``x, P`` (posterior), ``x_prior, P_prior``, and for the last
 update ``y`` (innovation), ``S``, ``K`` and ``nis``. :class:`OrientationEKF` is the

@@ -27,13 +27,15 @@ class FusionResult:
     q_world_thigh, q_world_shank : (N, 4) segment orientations (segment -> world, NED).
     p_world_joints_m : (N, 3, 3) hip, knee, ankle, world, m (NaN without a hip).
     hip_source : ``"camera"``, ``"reference"`` or ``"none"``.
-    x : (N, n) the filter state after each thigh sample (n = 20, or 24 with the mounting states: columns 20-23 thigh (t_y, t_z), shank (t_y, t_z), rad); p_diag : (N, n) diag of P.
+    x : (N, n) the filter state after each thigh sample (n = 20, or 24 with the mounting states: columns 20-23 thigh (t_y, t_z), shank (t_y, t_z), rad; 3 more, last, with the camera-pose states: ``delta`` (north, east, down), rad); p_diag : (N, n) diag of P.
     diagnostics : dict ``update type -> dict of arrays``; types ``imu_thigh``,
         ``imu_shank`` (time_s, innovation (.,7), S_diag (.,7), nis, gate_open = quaternion
         part used), ``knee`` (time_s, innovation (.,3), S (.,3,3), nis, gate_open) and
         ``camera`` (time_s, kind, innovation (.,6), S (.,6,6), nis, gate_open = accepted);
         with the mounting states ``mount`` (time_s, theta_rad (N, 2, 2) per segment
-        (thigh, shank) x (t_y, t_z), sd_rad the same shape; docs/model.md, section 6a).
+        (thigh, shank) x (t_y, t_z), sd_rad the same shape; docs/model.md, section 6a);
+        with the camera-pose states ``camera_pose`` (time_s, delta_rad (N, 3) the rotation
+        of the written ``q_world_camera``, world frame, sd_rad (N, 3); section 6b).
         ``faults`` (one boolean array per :data:`FLAG_NAMES` entry, per output row) and
         ``health`` (time_s, segment, reasons: one row per filter-health recovery).
     params : FusionParams
