@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..imu.gradient_descent import initial_orientation
+from ..rotations import quat_to_matrix
 from . import model as M
 from .params import FusionParams
 
@@ -46,7 +47,6 @@ def camera_pose_prior(params: FusionParams, q_world_camera=None) -> np.ndarray:
     if q_world_camera is None:
         return np.diag([params.camera_tilt_sigma0_rad ** 2, params.camera_tilt_sigma0_rad ** 2,
                         params.camera_heading_sigma0_rad ** 2])
-    from ..rotations import quat_to_matrix
     R = quat_to_matrix(np.asarray(q_world_camera, float))
     cx, cy = R[:, 0], R[:, 1]
     return params.camera_tilt_sigma0_rad ** 2 * np.outer(cx, cx) + params.camera_heading_sigma0_rad ** 2 * np.outer(cy, cy)
