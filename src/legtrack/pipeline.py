@@ -166,6 +166,24 @@ def _diag_summary(diag, prefix: str = "") -> dict:
     return out
 
 
+def _camera_pose_summary(diag) -> dict:
+    """The correction of the written ``q_world_camera`` the fusion learnt (docs/model.md,
+    "Camera-pose states") at the last output row: ``{"north_deg", "east_deg", "down_deg":
+    rotation vector (world), "angle_deg", "sd_deg": [3]}``; {} without it."""
+    c = (diag or {}).get("camera_pose") if isinstance(diag, dict) else None
+    if not c:
+        return {}
+    d, sd = np.asarray(c["delta_rad"], float), np.asarray(c["sd_rad"], float)
+    ok = np.flatnonzero(np.all(np.isfinite(d), axis=1))
+    if ok.shape[0] == 0:
+        return {}
+    i = ok[-1]
+    out = {k: round(float(np.degrees(d[i, j])), 3) for j, k in enumerate(("north_deg", "east_deg", "down_deg"))}
+    out["angle_deg"] = round(float(np.degrees(np.linalg.norm(d[i]))), 3)
+    out["sd_deg"] = [round(float(np.degrees(v)), 3) for v in sd[i]]
+    return out
+
+
 def _mount_summary(diag) -> dict:
     """The mounting correction the fusion learnt (docs/model.md, section 6a), at the last
     output row: per segment ``{"t_y": deg, "t_z": deg, "sd_deg": [.., ..]}``; {} without it."""
@@ -468,6 +486,9 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 mnt = _mount_summary(res.diagnostics)
                 if mnt:
                     run["modes"][step]["mounting_correction_deg"] = mnt
+                cpose = _camera_pose_summary(res.diagnostics)
+                if cpose:
+                    run["modes"][step]["camera_pose_correction_deg"] = cpose
             bar.close()
             run["opensim"] = write_opensim_outputs(stage.dir, stage.opensim, session.config.subject.side, osim_params)
             for w in run["opensim"]["warnings"]:

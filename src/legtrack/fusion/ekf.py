@@ -1,7 +1,8 @@
 """Streaming hybrid EKF (paper section 5): the NumPy reference implementation.
 
 :class:`HybridEKF` holds the 20-entry state of eq. 5 for the two segments (plus four
-mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``) and takes the
+mounting states, docs/model.md, when ``params.mount_sigma0_rad > 0``, and three camera-pose
+states when ``params.camera_tilt_sigma0_rad > 0``) and takes the
 measurements as they arrive (each IMU at its own times, the camera at its own); it
 exposes, like FilterPy, ``x, P`` (posterior), ``x_prior, P_prior``, and for the last
 update ``y`` (innovation), ``S``, ``K`` and ``nis``. :class:`OrientationEKF` is the
@@ -21,10 +22,10 @@ from . import model as M
 from .health import HealthMonitor
 from .layout import H_GAP
 from .params import FusionGeometry, FusionParams
-from .state import has_mount_states, initial_state, reinitialize_segment
+from .state import has_camera_pose_states, has_mount_states, initial_state, reinitialize_segment
 
 __all__ = ["HybridEKF", "OrientationEKF", "initial_state", "camera_measurement", "camera_measurements",
-           "reinitialize_segment", "has_mount_states"]
+           "reinitialize_segment", "has_mount_states", "has_camera_pose_states"]
 
 SEGMENT_INDEX = {"thigh": 0, "shank": 1, 0: 0, 1: 1}
 
@@ -197,7 +198,7 @@ class HybridEKF:
         if nseg not in (1, 2):
             raise ValueError("nseg must be 1 or 2")
         self.nseg = nseg
-        self.n = (M.NS + (M.NM if has_mount_states(self.params, nseg) else 0)) * nseg
+        self.n = M.state_size(nseg, has_mount_states(self.params, nseg), has_camera_pose_states(self.params, nseg))
         self.x = None
         self.P = None
         self.t = None
@@ -224,7 +225,8 @@ class HybridEKF:
     def initialize(self, t, gyr, acc, mag):
         """Paper eq. 21 from the first samples ``(nseg, 3)`` of each IMU, at time ``t`` (s)."""
         x, P = initial_state(self.params, np.reshape(gyr, (self.nseg, 3)), np.reshape(acc, (self.nseg, 3)),
-                             np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT)
+                             np.reshape(mag, (self.nseg, 3)), self.geometry.field_world_uT,
+                             self.geometry.q_world_camera)
         self.start(t, x, P, acc, mag)
 
     def start(self, t, x, P, acc=None, mag=None):
@@ -329,7 +331,23 @@ class HybridEKF:
         mo = M.mount_offset(self.x.shape[0])
         if mo < 0:
             return np.zeros((self.nseg, M.NM))
-        return self.x[mo:].reshape(self.nseg, M.NM).copy()
+        return self.x[mo:mo + M.NM * self.nseg].reshape(self.nseg, M.NM).copy()
+
+    @property
+    def camera_pose_rad(self) -> np.ndarray:
+        """``(3,)`` the camera-pose states ``delta`` (rad, world frame: tilt about north and
+        east, heading about down; zeros without them; docs/model.md, "Camera-pose states")."""
+        self._need_init()
+        co = M.camera_pose_offset(self.x.shape[0])
+        return np.zeros(M.NC) if co < 0 else self.x[co:co + M.NC].copy()
+
+    @property
+    def q_world_camera(self) -> np.ndarray | None:
+        """The camera orientation the filter believes: ``q_correction(delta) *
+        q_world_camera_written`` (4,), or None without a camera pose."""
+        if self.geometry.q_world_camera is None:
+            return None
+        return quat_mul(M.q_camera_pose_correction(self.camera_pose_rad), self.geometry.q_world_camera)
 
     def q_world_segment(self, segment) -> np.ndarray:
         """The segment orientation ``q_world_sensor * conj(q_segment_sensor) *
