@@ -115,7 +115,15 @@ def warm(force: bool = False, log=None) -> bool:
     with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         steps = _steps(Path(tmp))
-        for k, (what, fn) in enumerate(steps, 1):
+        what, fn = steps[0]
+        say(f"compiling kernels 1/{len(steps)}: {what}...")
+        fn()
+        if (os.cpu_count() or 1) >= 2:
+            t0 = time.perf_counter()
+            say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
+            _compile_side_by_side(Path(tmp))
+            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s; loading what it cached...")
+        for k, (what, fn) in enumerate(steps[1:], 2):
             t0 = time.perf_counter()
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
             fn()
@@ -128,6 +136,50 @@ def warm(force: bool = False, log=None) -> bool:
             time.perf_counter() - t_start, 1)}) + "\n")
     say(f"numba kernels ready in {time.perf_counter() - t_start:.1f} s (cache: {d})")
     return True
+
+
+def _compile_camera(tmp: str) -> None:
+    """Child of :func:`_compile_side_by_side`: the camera stage's kernels."""
+    import warnings
+
+    from ..pipeline import track as run_track
+    warnings.simplefilter("ignore")
+    run_track(Path(tmp) / "session", Path(tmp) / "side_camera", modes=("camera",), progress=False)
+
+
+def _compile_imu_fusion(tmp: str) -> None:
+    """Child of :func:`_compile_side_by_side`: the IMU and fusion kernels, the camera's joints
+    taken from the simulator's truth so that no camera kernel is needed."""
+    import dataclasses
+    import warnings
+
+    from ..fusion import FusionGeometry, FusionParams, run_fusion
+    from ..io import read_session
+    from ..pipeline import track as run_track
+    from ..simulate import read_truth, synthesize_camera_joints
+    warnings.simplefilter("ignore")
+    session_dir = Path(tmp) / "session"
+    run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
+    session = read_session(session_dir)
+    truth = read_truth(session_dir)
+    cam = synthesize_camera_joints(truth, seed=0)
+    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=truth.camera.q_world_camera,
+                              p_world_camera_m=truth.camera.p_world_camera_m)
+    for params in (FusionParams.default(), FusionParams.paper()):
+        run_fusion(session, cam, "fusion", params=params, geometry=geo)
+
+
+def _compile_side_by_side(tmp: Path) -> None:
+    """Compile the camera kernels and the IMU/fusion kernels in two processes at once (the two
+    halves take about as long; numba compiles on one core). The sequential steps afterwards
+    load them from the cache and compile whatever these missed."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [pool.submit(_compile_camera, str(tmp)), pool.submit(_compile_imu_fusion, str(tmp))]
+        for j in jobs:
+            j.result()
 
 
 def _steps(tmp: Path):
