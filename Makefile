@@ -4,6 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+RUNTIME := $(VENV)/.installed-runtime
 # numba's compiled kernels: one folder per environment (legtrack's own default for this venv),
 # filled once by `legtrack warmup` at install, so no later command compiles anything.
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/var/cache/legtrack-numba
@@ -11,17 +12,23 @@ export MPLBACKEND := Agg
 
 .PHONY: demo test bench install clean
 
-$(STAMP): pyproject.toml
+# The demo needs the package alone; the tests and benchmarks also need the extras.
+$(RUNTIME): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e .
+	$(BIN)/legtrack warmup
+	touch $(RUNTIME)
+
+$(STAMP): $(RUNTIME)
 	$(BIN)/pip install --quiet -e ".[test,bench,dask]"
 	$(BIN)/pip install --quiet -e ".[opensim]" || echo "note: the opensim extra cannot be installed here; the tests that need it are skipped"
-	$(BIN)/legtrack warmup
+	$(BIN)/legtrack warmup   # a no-op unless the extras changed numba's or NumPy's version
 	touch $(STAMP)
 
 install: $(STAMP)
 
-demo: $(STAMP)
+demo: $(RUNTIME)
 	$(BIN)/legtrack demo --out demo_output
 
 test: $(STAMP)
