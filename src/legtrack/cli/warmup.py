@@ -167,6 +167,18 @@ def _compile_imu_fusion(tmp: str) -> None:
                               p_world_camera_m=truth.camera.p_world_camera_m)
     for params in (FusionParams.default(), FusionParams.paper()):
         run_fusion(session, cam, "fusion", params=params, geometry=geo)
+    _orientation_methods(session_dir)
+
+
+def _orientation_methods(session_dir) -> None:
+    """Every single-IMU orientation method of ``legtrack orientation``, with and without its options."""
+    from ..io import read_session
+    from ..orientation import DEFAULT_FIELD_NED_UT, estimate_orientation
+    rec = read_session(session_dir, load_reference=False).imu["thigh"]
+    for method in ("split", "ekf", "gd", "madgwick"):
+        for bias, gate in (("rest", "default"), ("none", None)):
+            estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, DEFAULT_FIELD_NED_UT,
+                                 9.81, method=method, gyro_bias=bias, mag_gate=gate)
 
 
 def _compile_side_by_side(tmp: Path) -> None:
@@ -199,13 +211,7 @@ def _steps(tmp: Path):
         return go
 
     def orientation():
-        from ..orientation import DEFAULT_FIELD_NED_UT, estimate_orientation
-        from ..io import read_session
-        rec = read_session(state["session"], load_reference=False).imu["thigh"]
-        for method in ("split", "ekf", "gd", "madgwick"):
-            for bias, gate in (("rest", "default"), ("none", None)):
-                estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, DEFAULT_FIELD_NED_UT,
-                                     9.81, method=method, gyro_bias=bias, mag_gate=gate)
+        _orientation_methods(state["session"])
 
     return [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
             ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation)]
