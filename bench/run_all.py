@@ -5,6 +5,9 @@ child process (one thread: ``OPENBLAS_NUM_THREADS=1`` etc., see ``common.pin_thr
 with a time budget; they share one scratch folder so a simulated session is made once.
 A script that fails or runs out of time is reported as such; the others still run.
 
+``bench/validation.py`` runs last, with a budget of its own (:data:`VALIDATION_BUDGET_S`):
+it writes ``bench/validation_results.{md,json}`` as well as its section.
+
 Options: ``--quick`` (smoke sizes, a few seconds per script; writes to a temporary
 folder unless ``--out`` is given), ``--only NAME ...``, ``--budget-s`` (whole run),
 ``--out PREFIX`` (``PREFIX.md`` and ``PREFIX.json``; default ``bench/results``).
@@ -25,7 +28,7 @@ import common  # noqa: E402
 from common import BENCH_DIR, ROOT, md_table  # noqa: E402
 
 #: The scripts in run order.
-SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch")
+SCRIPTS = ("stages", "scaling", "peers", "accuracy", "broad", "batch", "validation")
 #: (section, figure key) -> label of the summary table at the top of results.md.
 HEADLINE = (
     (("stages", "fusion_sps"), "EKF fusion, `run_fusion` (60 s, camera at 30 Hz)"),
@@ -53,6 +56,11 @@ HEADLINE = (
 )
 #: Seconds of budget left for ``bench/broad.py`` to run in its full form.
 FULL_BROAD_S = 150.0
+#: ``bench/validation.py`` (the validation and tuning families: 44 sessions with video) runs
+#: after the others with a budget of its own, outside ``--budget-s``: its time is reported
+#: beside the 10-minute target, not in it (about 5 minutes with its sessions cached, 12-15
+#: more to simulate them on a cold cache; docs/benchmarks.md).
+VALIDATION_BUDGET_S = 3600.0
 
 
 def run_script(name: str, quick: bool, workdir: Path, timeout_s: float) -> dict:
@@ -161,8 +169,11 @@ def render(machine: dict, machine_end: dict, sections: list, total_s: float, qui
     lines += ["## Targets", ""]
     tr = [[t["name"], t["verdict"]] for t in targets]
     partial = [s["name"] for s in sections] != list(SCRIPTS)
-    tr.append(["`make bench` under 10 minutes on this machine",
-               ("met" if total_s < 600 else f"missed by {100 * (total_s - 600) / 600:.0f}%") + f" ({total_s:.0f} s)"
+    val_s = sum(s.get("wall_s", 0.0) for s in sections if s["name"] == "validation")
+    core_s = total_s - val_s
+    tr.append(["`make bench` under 10 minutes on this machine (without the validation family)",
+               ("met" if core_s < 600 else f"missed by {100 * (core_s - 600) / 600:.0f}%") + f" ({core_s:.0f} s"
+               + (f"; the validation family took {val_s:.0f} s more" if val_s else "") + ")"
                + (" (quick mode: not the real figure)" if quick else "")
                + (" (not every script ran: not the real figure)" if partial else "")])
     lines += [md_table(["target", "verdict"], tr), ""]
@@ -202,7 +213,8 @@ def main() -> int:
     machine["session_cache"] = os.environ.get("LEGTRACK_BENCH_CACHE")
     # the least each later script needs (s, a full run on the 2-core machine): a script may
     # use the remaining budget minus what the later ones need
-    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0}
+    reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0,
+               "validation": 0.0}
     if args.quick:
         # smoke mode: tiny sizes, but the first script may pay every numba compilation (a cold
         # cache on a fresh clone takes about a minute), so don't starve it for the later ones
@@ -216,6 +228,8 @@ def main() -> int:
             remaining = args.budget_s - (time.perf_counter() - t_start)
             later = sum(reserve[n] for n in names[i + 1:])
             allowed = max(20.0, remaining - later)
+            if name == "validation" and not args.quick:
+                allowed = VALIDATION_BUDGET_S
             print(f"[bench] {name} (up to {allowed:.0f} s) ...", flush=True)
             sec = run_script(name, args.quick, workdir, allowed)
             print(f"[bench] {name}: {sec['status']} in {sec.get('wall_s', 0):.0f} s", flush=True)

@@ -383,7 +383,7 @@ def render_markdown(doc: dict) -> str:
         lines += [f"### {fam.capitalize()} family (seeds {seeds[0]}-{seeds[-1]}, {len(seeds)} seeds)", ""]
         for g, st in groups.items():
             n = max(st["fusion"][j]["3d"]["n"] for j in JOINTS)
-            lines += [f"**{g}** ({n} sessions)", "", group_table(st), ""]
+            lines += [f"**{g}** ({n} session{'' if n == 1 else 's'})", "", group_table(st), ""]
     failed = [r for r in doc["sessions"] if r["status"] == "failed"]
     if failed:
         lines += ["Failed sessions:", ""] + [f"- {r['family']}/{r['name']}: {r['error']}" for r in failed] + [""]

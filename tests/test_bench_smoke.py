@@ -36,9 +36,9 @@ def _has(module: str, *names: str) -> bool:
 def quick_results(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench")
     env = {**os.environ, "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))}
-    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "240",
+    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "300",
                            "--out", str(tmp / "results"), "--workdir", str(tmp / "work")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+                          cwd=ROOT, capture_output=True, text=True, timeout=420, env=env)
     assert (tmp / "results.json").is_file(), proc.stdout[-3000:] + proc.stderr[-3000:]
     data = json.loads((tmp / "results.json").read_text())
     md = (tmp / "results.md").read_text()
@@ -48,7 +48,7 @@ def quick_results(tmp_path_factory):
 def test_run_all_quick_writes_every_section(quick_results):
     proc, data, md = quick_results
     names = [s["name"] for s in data["sections"]]
-    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch"]
+    assert names == ["stages", "scaling", "peers", "accuracy", "broad", "batch", "validation"]
     for s in data["sections"]:
         assert s["status"] in ("ok", "partial", "missing"), (s["name"], s["status"], s.get("missing"),
                                                              s.get("tracebacks"))
@@ -105,6 +105,27 @@ def test_existing_pieces_are_measured(quick_results):
         assert "e2e_rtf" in stages, sec["stages"]["missing"]
         if _has("legtrack.evaluation", "evaluate") and _has("legtrack.fusion.chain"):
             assert any(k.startswith("walk/fusion") for k in sec["accuracy"]["figures"]), sec["accuracy"]["missing"]
+    if have_sim and _has("legtrack.batch", "run_session"):
+        _validation_table_is_plausible(sec["validation"])
+
+
+def _validation_table_is_plausible(sec):
+    """The quick validation run (a clean walk and a lab run): every mode, joint and metric has a
+    median and a worst, finite, worst >= median, and within what any working tracker gives on
+    a simulated session (an RMSE of 0 or of metres is a broken pipeline, not an accuracy)."""
+    import validation
+    figs = sec["figures"]
+    assert not sec["missing"], sec["missing"]
+    for g in ("clean_walk", "lab_run"):
+        for m in validation.MODES:
+            for j in validation.JOINTS:
+                for k in validation.METRICS:
+                    if m == "imu" and j == "hip":  # the reference's hip: zero error by construction
+                        continue
+                    med = figs[f"validation/{g}/{m}/{j}/{k}_median"]["value"]
+                    worst = figs[f"validation/{g}/{m}/{j}/{k}_worst"]["value"]
+                    assert 0.01 < med <= worst < 30.0, (g, m, j, k, med, worst)
+    assert "### Targets (validation family)" in sec["markdown"] and "**clean walk** (1 session)" in sec["markdown"]
 
 
 def test_helpers_against_known_answers():
