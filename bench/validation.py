@@ -184,13 +184,16 @@ def write_pose_error(session_dir: Path, seed: int, angle_deg: float = POSE_ERROR
     return {"axis_camera": axis.tolist(), "angle_deg": err}
 
 
-def simulate_spec(spec: Spec, root: Path, variety: str | None) -> Path:
+def simulate_spec(spec: Spec, root: Path, variety: str | None, video: bool = True) -> Path:
     """The session folder of ``spec`` under ``root`` (simulated once, then reused).
 
     Simulated into a temporary sibling folder and renamed when complete, so a killed run
-    never leaves a half-made session in the cache.
+    never leaves a half-made session in the cache. ``video=False``: ``--no-video`` (the
+    camera's truth only, for :func:`legtrack.simulate.synthesize_camera_joints`).
     """
-    d = Path(root) / spec.family / spec.name
+    if spec.disturbed and not video:
+        raise ValueError("a disturbed session needs its video")
+    d = Path(root) / spec.family / (spec.name + ("" if video else "-novideo"))
     if (d / ".complete").is_file():
         return d
     d.parent.mkdir(parents=True, exist_ok=True)
@@ -199,6 +202,8 @@ def simulate_spec(spec: Spec, root: Path, variety: str | None) -> Path:
                     "--duration", f"{spec.duration_s:g}", "--realism", spec.realism]
     if spec.disturbed:
         cmd.append("--distractor")
+    if not video:
+        cmd.append("--no-video")
     if variety:
         cmd += ["--variety", variety]
     t0 = time.perf_counter()
@@ -211,6 +216,7 @@ def simulate_spec(spec: Spec, root: Path, variety: str | None) -> Path:
     if spec.disturbed:
         meta["pose_error"] = write_pose_error(tmp, spec.seed)
     (tmp / ".complete").write_text(json.dumps(meta, indent=1))
+    os.chmod(tmp, 0o755)  # mkdtemp made it private
     if d.exists():  # made meanwhile by another run
         shutil.rmtree(tmp, ignore_errors=True)
     else:
@@ -218,11 +224,11 @@ def simulate_spec(spec: Spec, root: Path, variety: str | None) -> Path:
     return d
 
 
-def simulate_all(specs: list, root: Path, variety: str | None, jobs: int) -> dict:
+def simulate_all(specs: list, root: Path, variety: str | None, jobs: int, video: bool = True) -> dict:
     """Simulate every spec (``jobs`` at a time: each is a ``legtrack simulate`` process)."""
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        paths = list(ex.map(lambda s: simulate_spec(s, root, variety), specs))
+        paths = list(ex.map(lambda s: simulate_spec(s, root, variety, video), specs))
     return dict(zip(specs, paths))
 
 
