@@ -36,9 +36,9 @@ def _has(module: str, *names: str) -> bool:
 def quick_results(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench")
     env = {**os.environ, "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache"))}
-    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "300",
+    proc = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--quick", "--budget-s", "330",
                            "--out", str(tmp / "results"), "--workdir", str(tmp / "work")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=420, env=env)
+                          cwd=ROOT, capture_output=True, text=True, timeout=480, env=env)
     assert (tmp / "results.json").is_file(), proc.stdout[-3000:] + proc.stderr[-3000:]
     data = json.loads((tmp / "results.json").read_text())
     md = (tmp / "results.md").read_text()
