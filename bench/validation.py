@@ -224,12 +224,26 @@ def simulate_spec(spec: Spec, root: Path, variety: str | None, video: bool = Tru
     return d
 
 
-def simulate_all(specs: list, root: Path, variety: str | None, jobs: int, video: bool = True) -> dict:
-    """Simulate every spec (``jobs`` at a time: each is a ``legtrack simulate`` process)."""
+def simulate_all(specs: list, root: Path, variety: str | None, jobs: int, video: bool = True,
+                 failures: dict | None = None) -> dict:
+    """Simulate every spec (``jobs`` at a time: each is a ``legtrack simulate`` process): spec -> folder.
+
+    With ``failures`` (a dict), a spec that cannot be simulated is recorded there (spec ->
+    message) and left out; without, its error is raised.
+    """
     from concurrent.futures import ThreadPoolExecutor
+
+    def one(s):
+        try:
+            return simulate_spec(s, root, variety, video)
+        except Exception as e:  # noqa: BLE001 - reported as a failed session
+            if failures is None:
+                raise
+            failures[s] = f"simulation failed: {type(e).__name__}: {e}"
+            return None
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        paths = list(ex.map(lambda s: simulate_spec(s, root, variety, video), specs))
-    return dict(zip(specs, paths))
+        paths = list(ex.map(one, specs))
+    return {s: p for s, p in zip(specs, paths) if p is not None}
 
 
 # --------------------------------------------------------------------------- tracking
@@ -418,11 +432,13 @@ def run_validation(specs: list, workdir: Path, cache: Path | None, variety: str,
     var = simulator_variety(variety)
     duration = specs[0].duration_s
     root = cache_root(cache, var, duration) if cache is not None else Path(workdir) / "sessions"
-    sessions = simulate_all(specs, root, var, jobs)
+    failures: dict = {}
+    sessions = simulate_all(specs, root, var, jobs, failures=failures)
     t_sim = time.perf_counter() - t0
     out = Path(workdir) / "results"
     shutil.rmtree(out, ignore_errors=True)
-    rows = track_all(sessions, out, jobs)
+    rows = track_all(sessions, out, jobs) if sessions else {}
+    rows.update({s: {"status": "failed", "error": msg, "wall_s": None} for s, msg in failures.items()})
     t_track = time.perf_counter() - t0 - t_sim
     records = []
     for s in specs:
@@ -431,7 +447,7 @@ def run_validation(specs: list, workdir: Path, cache: Path | None, variety: str,
         ev = json.loads(ev_path.read_text()) if ev_path.is_file() else {}
         records.append({**dataclasses.asdict(s), "name": s.name, "status": row["status"], "error": row.get("error"),
                         "wall_s": row.get("wall_s"), "figures": session_figures(ev, part),
-                        "session_dir": str(sessions[s])})
+                        "session_dir": str(sessions.get(s))})
     groups: dict = {}
     for fam in FAMILY_SEEDS:
         fam_rec = [r for r in records if r["family"] == fam and r["status"] != "failed"]
