@@ -171,7 +171,9 @@ def write_pose_error(session_dir: Path, seed: int, angle_deg: float = POSE_ERROR
     from legtrack.io.session_io import read_session_config, write_session_config
     from legtrack.rotations import quat_from_axis_angle, quat_mul, quat_angle_rad
     from legtrack.simulate import read_truth
-    q_true = np.asarray(read_truth(session_dir).camera.q_world_camera, float)
+    truth = read_truth(session_dir)
+    cam = getattr(truth, "camera_true", truth.camera)   # the pose the video was rendered from
+    q_true = np.asarray(cam.q_world_camera, float)
     axis = np.random.default_rng([int(seed), 2026]).normal(size=3)
     axis /= np.linalg.norm(axis)
     q_written = quat_mul(q_true, quat_from_axis_angle(axis, np.radians(angle_deg)))
