@@ -384,6 +384,18 @@ def group_table(st: dict) -> str:
     return md_table(["mode, RMSE", "hip", "knee", "ankle"], rows)
 
 
+def summary_table(groups: dict) -> str:
+    """One row per group of a family: 3D RMSE median / worst (cm) of the fusion, the camera and
+    the IMU-only mode at the knee and the ankle, and the fusion's hip (the README's table)."""
+    cols = [("fusion", "knee"), ("fusion", "ankle"), ("fusion", "hip"), ("camera", "knee"), ("camera", "ankle"),
+            ("imu", "knee"), ("imu", "ankle")]
+    rows = []
+    for g, st in groups.items():
+        n = max(st["fusion"][j]["3d"]["n"] for j in JOINTS)
+        rows.append([f"{g} ({n})"] + [_cell(st[m][j]["3d"]) for m, j in cols])
+    return md_table(["sessions"] + [f"{m} {j}" for m, j in cols], rows)
+
+
 def render_markdown(doc: dict) -> str:
     lines = [f"Command: `{doc['command']}` ({doc['wall_s']:.0f} s on this machine: simulate "
              f"{doc['simulate_s']:.0f} s, track + evaluate {doc['track_s']:.0f} s). Commit {doc['git_commit']}, "
@@ -397,6 +409,9 @@ def render_markdown(doc: dict) -> str:
              "The results are the validation family's.", "",
              "### Targets (validation family)", "",
              md_table(["target", "verdict"], [[t["name"], t["verdict"]] for t in doc["targets"]]), ""]
+    if doc["groups"].get("validation"):
+        lines += ["### Summary: validation family, 3D RMSE median / worst (cm)", "",
+                  summary_table(doc["groups"]["validation"]), ""]
     for fam in ("validation", "tuning"):
         groups = doc["groups"].get(fam) or {}
         if not groups:
