@@ -527,12 +527,17 @@ def run(quick: bool, workdir: Path, jobs: int = 2, variety: str = "auto", cache:
                              command=command)
         out = DEFAULT_OUT if out is None else out
     if out is not None:
-        from legtrack.io.csvio import atomic_write_text
-        out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(Path(str(out) + ".md"), "# Validation family: accuracy on sessions no tuning touched\n\n"
-                          + doc["markdown"] + "\n")
-        atomic_write_text(Path(str(out) + ".json"), json.dumps(doc, indent=1, default=common._json_default) + "\n")
+        write_results(out, doc)
     return section_from(doc, quick)
+
+
+def write_results(out: Path, doc: dict) -> None:
+    """``out``.md and ``out``.json, atomically."""
+    from legtrack.io.csvio import atomic_write_text
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(Path(str(out) + ".md"), "# Validation family: accuracy on sessions no tuning touched\n\n"
+                      + doc["markdown"] + "\n")
+    atomic_write_text(Path(str(out) + ".json"), json.dumps(doc, indent=1, default=common._json_default) + "\n")
 
 
 def main(argv=None) -> int:
@@ -549,7 +554,15 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=DURATION_S, help=f"session length, s (default {DURATION_S:g})")
     p.add_argument("--out", type=Path, default=None,
                    help="results prefix (default bench/validation_results; --quick: none unless given)")
+    p.add_argument("--render", type=Path, default=None, metavar="JSON",
+                   help="only rewrite the .md of a results .json (no run)")
     a = p.parse_args(argv)
+    if a.render is not None:
+        doc = json.loads(a.render.read_text())
+        doc["markdown"] = render_markdown(doc)
+        write_results(a.render.with_suffix(""), doc)
+        print(doc["markdown"])
+        return 0
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="legtrack-validation-") as tmp:
         workdir = a.workdir or Path(tmp)
