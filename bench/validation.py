@@ -32,7 +32,7 @@ Figures are RMSE (cm) over the moving part of each session (``evaluation.json``
 3D (``norm``), and along the camera's axes the image-plane 2D (``xz``) and depth (``Y``).
 Per family, preset and motion: the median and the worst over the sessions. The IMU-only
 mode takes its hip from the reference (as the paper), so its hip figure is not an
-estimate. The check list is the issue's accuracy targets (:func:`targets`).
+estimate. The check list is the accuracy targets (:func:`targets`).
 """
 from __future__ import annotations
 
@@ -264,13 +264,17 @@ def track_all(sessions: dict, out: Path, jobs: int) -> dict:
     return rows
 
 
+def _num(x) -> float:
+    return float(x) if isinstance(x, (int, float)) else float("nan")
+
+
 def session_figures(evaluation: dict, part: str = "moving") -> dict:
     """``{mode: {joint: {metric: cm}}}`` from an ``evaluation.json`` (NaN where absent)."""
     pos = (evaluation.get("position") or {}).get(part) or {}
     out = {}
     for m in MODES:
         joints = (pos.get(m) or {}).get("joints") or {}
-        out[m] = {j: {k: float((joints.get(j) or {}).get(v, np.nan)) for k, v in METRICS.items()} for j in JOINTS}
+        out[m] = {j: {k: _num((joints.get(j) or {}).get(v)) for k, v in METRICS.items()} for j in JOINTS}
     return out
 
 
@@ -296,7 +300,7 @@ def _check(name: str, met: bool, measured: str) -> dict:
 
 
 def targets(records: list) -> list:
-    """The issue's accuracy targets, on the validation family: a list of ``{name, met, verdict}``.
+    """The accuracy targets, on the validation family: a list of ``{name, met, verdict}``.
 
     - clean (walk and run pooled): fusion knee and ankle 3D median <= 0.8 cm and worst
       <= 1.5 cm; camera-only 2D median <= 0.8 cm and depth median <= 1.5 cm at every joint;
