@@ -58,8 +58,9 @@ HEADLINE = (
 FULL_BROAD_S = 150.0
 #: ``bench/validation.py`` (the validation and tuning families: 44 sessions with video) runs
 #: after the others with a budget of its own, outside ``--budget-s``: its time is reported
-#: beside the 10-minute target, not in it (about 5 minutes with its sessions cached, 12-15
-#: more to simulate them on a cold cache; docs/benchmarks.md).
+#: beside the 10-minute target, not in it (measured under a load average of 10-19 on the
+#: 2-core machine: 206 s to track and evaluate its 44 cached sessions; a cold cache adds
+#: 38 minutes of simulation; docs/benchmarks.md).
 VALIDATION_BUDGET_S = 3600.0
 
 
