@@ -515,18 +515,21 @@ def section_from(doc: dict, quick: bool) -> dict:
 
 
 def run(quick: bool, workdir: Path, jobs: int = 2, variety: str = "auto", cache: Path | None = None,
-        tuning_sessions: int = TUNING_SESSIONS, duration_s: float = DURATION_S, out: Path | None = None) -> dict:
+        tuning_sessions: int = TUNING_SESSIONS, duration_s: float = DURATION_S, out: Path | None = None,
+        families=tuple(FAMILY_SEEDS)) -> dict:
     """Build the specs, run them, write ``out``.{md,json} (full runs: :data:`DEFAULT_OUT`); the section."""
     if quick:
         specs = family_specs("validation", QUICK["seeds"], QUICK["duration_s"])
         command = "python bench/validation.py --quick"
         doc = run_validation(specs, workdir, None, variety, jobs, command=command)
     else:
-        specs = (family_specs("validation", None, duration_s, disturbed=True)
-                 + family_specs("tuning", FAMILY_SEEDS["tuning"][:tuning_sessions], duration_s))
+        specs = ((family_specs("validation", None, duration_s, disturbed=True) if "validation" in families else [])
+                 + (family_specs("tuning", FAMILY_SEEDS["tuning"][:tuning_sessions], duration_s)
+                    if "tuning" in families else []))
         command = "python bench/validation.py" + ("" if variety == "auto" else f" --variety {variety}") + \
             ("" if tuning_sessions == TUNING_SESSIONS else f" --tuning-sessions {tuning_sessions}") + \
-            ("" if duration_s == DURATION_S else f" --duration {duration_s:g}")
+            ("" if duration_s == DURATION_S else f" --duration {duration_s:g}") + \
+            ("" if set(families) == set(FAMILY_SEEDS) else f" --families {' '.join(families)}")
         doc = run_validation(specs, workdir, cache if cache is not None else default_cache(), variety, jobs,
                              command=command)
         out = DEFAULT_OUT if out is None else out
@@ -558,6 +561,8 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=DURATION_S, help=f"session length, s (default {DURATION_S:g})")
     p.add_argument("--out", type=Path, default=None,
                    help="results prefix (default bench/validation_results; --quick: none unless given)")
+    p.add_argument("--families", nargs="+", choices=tuple(FAMILY_SEEDS), default=list(FAMILY_SEEDS),
+                   help="which families to run (default both; choosing a parameter: tuning alone)")
     p.add_argument("--render", type=Path, default=None, metavar="JSON",
                    help="only rewrite the .md of a results .json (no run)")
     a = p.parse_args(argv)
@@ -571,7 +576,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="legtrack-validation-") as tmp:
         workdir = a.workdir or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
-        sec = run(a.quick, workdir, a.jobs, a.variety, a.cache, a.tuning_sessions, a.duration, a.out)
+        sec = run(a.quick, workdir, a.jobs, a.variety, a.cache, a.tuning_sessions, a.duration, a.out,
+                  tuple(a.families))
     sec["elapsed_s"] = time.perf_counter() - t0
     sec["quick"] = a.quick
     print(common.render_section(sec))
