@@ -219,7 +219,11 @@ def test_fusion_mode_knee_variance_and_refined_joints():
     p = FusionParams.default().with_(knee_var_m2_s4=3.0, knee_var_fusion_m2_s4=15.0)
     assert p.for_mode("fusion").knee_var_m2_s4 == 15.0
     assert p.for_mode("imu").knee_var_m2_s4 == 3.0
-    assert FusionParams.default().for_mode("fusion") == FusionParams.default()     # None: unchanged
+    d = FusionParams.default()
+    assert d.for_mode("fusion") == d.with_(knee_var_m2_s4=d.knee_var_fusion_m2_s4)
+    assert d.for_mode("fusion").knee_var_m2_s4 == 1.0 and d.for_mode("imu").knee_var_m2_s4 == 3.0
+    p = d.with_(knee_var_fusion_m2_s4=None)
+    assert p.for_mode("fusion") == p                                                # None: unchanged
     assert FusionParams.default().joint_refine_joints == (1, 2)
     assert FusionParams.paper().for_mode("fusion").knee_var_m2_s4 == FusionParams.paper().knee_var_m2_s4
     with pytest.raises(ValueError):

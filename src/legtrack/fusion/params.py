@@ -96,8 +96,10 @@ class FusionParams:
         of an "independent" ``R2`` average into a confident, wrong relative orientation
         (lab running: ~3 deg on the thigh's flexion axis). With the camera observing both
         segment vectors, measurement 2 can be weighted less; that fixes lab running's thigh
-        but costs hip depth on lab walking (the figures: docs/model.md, section 7), so the
-        default is ``None``. See :meth:`for_mode`.
+        but costs hip depth on lab walking (the figures: docs/model.md, section 7). The
+        default, 1.0, weights it MORE than the IMU-only mode's 3: chosen on the tuning
+        family (``bench/fusion_tuning.py``, docs/benchmarks.md) with the camera floor and
+        the joint refinement below. See :meth:`for_mode`.
     camera_fixed_var_m2 : float or None
         When set, measurement 3 uses ``R3 = diag(this)`` per vector component (the
         paper's ``1e-8``) and ignores the camera's covariance; m^2.
@@ -200,12 +202,12 @@ class FusionParams:
     qnabla_mode: str = "gd_step"
     gd_min_rate_rad_s: float = 0.05
     knee_var_m2_s4: float = 3.0
-    knee_var_fusion_m2_s4: float | None = None
+    knee_var_fusion_m2_s4: float | None = 1.0
     camera_fixed_var_m2: float | None = None
     camera_cov_scale: float = 1.0
     camera_depth_correlation: float = 0.0
     camera_depth_cov: bool = True
-    camera_var_floor_m2: float = 1e-4
+    camera_var_floor_m2: float = 3e-4
     camera_nis_gate: float = 50.0
     camera_max_rejects: int = 5
     hip_nis_gate: float = 30.0
@@ -213,7 +215,7 @@ class FusionParams:
     hip_chain_var_m2: float | None = 1e-4
     hip_acc_psd_m2_s3: float = 0.002
     hip_var_floor_m2: float = 1e-6
-    joint_refine_var_m2: float | None = 1e-4
+    joint_refine_var_m2: float | None = 3e-5
     joint_refine_joints: tuple = (1, 2)
     mount_sigma0_rad: float = 0.087
     mount_psd_rad2_s: float = 1e-6
