@@ -10,8 +10,8 @@ joints come from :func:`legtrack.simulate.synthesize_camera_joints` (``--sigma-p
 ``--sigma-depth``), so that a candidate costs a fraction of a second per session.
 
 The search is one pass of coordinate descent from ``FusionParams.default()`` over
-:data:`GRID` (each field in turn: every listed value tried with the others held, the best
-kept). The objective is the median over the TUNING sessions of the fusion's mean knee and
+:data:`GRID` (fusion-mode fields only; each field in turn: every listed value tried with the
+others held, the best kept). The objective is the median over the TUNING sessions of the fusion's mean knee and
 ankle 3D RMSE over the moving part (after ``static_s + ramp_s``). Only when the choice is
 made are the validation sessions simulated and run, with the default and the chosen
 parameters, and their figures printed; nothing computed on them feeds back into the
@@ -38,12 +38,14 @@ from common import md_table  # noqa: E402
 __all__ = ["GRID", "evaluate_session", "choose", "main"]
 
 #: The fields searched and the values tried (the default's value is always a candidate too).
+#: Only fields that act in fusion mode alone: the IMU-only mode (and its orientation filter,
+#: whose fields such as ``rate_psd_rad2_s3`` and ``knee_var_m2_s4`` the fusion shares) is
+#: tuned and judged on its own benchmarks.
 GRID = {
     "camera_cov_scale": (0.5, 1.0, 2.0),
-    "camera_var_floor_m2": (3e-5, 1e-4, 3e-4),
-    "joint_refine_var_m2": (3e-5, 1e-4, 3e-4),
-    "knee_var_m2_s4": (1.0, 3.0, 10.0),
-    "rate_psd_rad2_s3": (3.0, 10.0, 30.0),
+    "camera_var_floor_m2": (1e-4, 3e-4, 1e-3),
+    "joint_refine_var_m2": (1e-5, 3e-5, 1e-4),
+    "knee_var_fusion_m2_s4": (0.3, 1.0, 3.0),
 }
 
 
@@ -108,7 +110,7 @@ def choose(paths: dict, base, sigma_px: float, sigma_depth_m: float, log=print):
     log(f"  default: {best_score:.3f} cm")
     for field, values in GRID.items():
         for v in values:
-            if getattr(best, field) == v:
+            if getattr(best, field) == v or getattr(base, field) == v and best == base:
                 continue
             cand = dataclasses.replace(best, **{field: v})
             sc = score(cand)
