@@ -110,7 +110,7 @@ def choose(paths: dict, base, sigma_px: float, sigma_depth_m: float, log=print):
     log(f"  default: {best_score:.3f} cm")
     for field, values in GRID.items():
         for v in values:
-            if getattr(best, field) == v or getattr(base, field) == v and best == base:
+            if getattr(best, field) == v:
                 continue
             cand = dataclasses.replace(best, **{field: v})
             sc = score(cand)
