@@ -231,10 +231,12 @@ def test_fusion_mode_knee_variance_and_refined_joints():
     p = FusionParams.default().with_(knee_var_m2_s4=3.0, knee_var_fusion_m2_s4=15.0)
     assert p.for_mode("fusion").knee_var_m2_s4 == 15.0
     assert p.for_mode("imu").knee_var_m2_s4 == 3.0
-    p0 = FusionParams.default().with_(split_quat_var_fusion=None, imu_orientation_fusion=None)
+    d = FusionParams.default()
+    assert d.for_mode("fusion").knee_var_m2_s4 == 1.0 and d.for_mode("imu").knee_var_m2_s4 == 3.0
+    p0 = d.with_(split_quat_var_fusion=None, imu_orientation_fusion=None, knee_var_fusion_m2_s4=None)
     assert p0.for_mode("fusion") == p0                                             # None: unchanged
-    assert FusionParams.default().for_mode("fusion").imu_orientation == "gd"
-    assert FusionParams.default().for_mode("imu").imu_orientation == "split"
+    assert d.for_mode("fusion").imu_orientation == "gd"
+    assert d.for_mode("imu").imu_orientation == "split"
     assert FusionParams.default().joint_refine_joints == (1, 2)
     assert FusionParams.paper().for_mode("fusion").knee_var_m2_s4 == FusionParams.paper().knee_var_m2_s4
     with pytest.raises(ValueError):
