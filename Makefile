@@ -23,6 +23,7 @@ $(RUNTIME): pyproject.toml
 $(STAMP): $(RUNTIME)
 	$(BIN)/pip install --quiet -e ".[test,bench,dask]"
 	$(BIN)/pip install --quiet -e ".[opensim]" || echo "note: the opensim extra cannot be installed here; the tests that need it are skipped"
+	$(BIN)/pip install --quiet -e ".[live]" || echo "note: the live extra (pylsl) cannot be installed here; the LSL tests are skipped"
 	$(BIN)/legtrack warmup   # a no-op unless the extras changed numba's or NumPy's version
 	touch $(STAMP)
 
