@@ -49,7 +49,11 @@ def _run(session_dir, session, imu, tmp_path, clock, **kw):
     return got, summary
 
 
-def _compare(rows, ref, fast):
+def _compare(rows, ref, fast, backend="numba"):
+    """The live rows against the offline filter: to 1e-12 against the same backend's, to
+    1e-9 against the other's."""
+    if backend == "numba":
+        ref, fast = fast, ref
     t = np.array([r.time_s for r in rows])
     assert np.all(np.diff(t) > 0)
     idx = np.searchsorted(ref.time_s, t)
@@ -60,17 +64,18 @@ def _compare(rows, ref, fast):
     np.testing.assert_allclose(p, ref.p_world_joints_m[idx], rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.array([r.x for r in rows]), ref.x[idx], rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.array([r.q_world_shank for r in rows]), ref.q_world_shank[idx], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(p, fast.p_world_joints_m[idx], rtol=0, atol=1e-9)   # the numba kernel of track
+    np.testing.assert_allclose(p, fast.p_world_joints_m[idx], rtol=0, atol=1e-9)   # the other backend
 
 
-def test_live_replay_equals_offline_filter(session_dir, offline, tmp_path):
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_live_replay_equals_offline_filter(session_dir, offline, tmp_path, backend):
     """A session folder replayed through the live loop (camera tracked frame by frame in
-    the loop, every source waited for): the rows are the offline filter's, and
-    joints_live.csv holds them to its 9 digits."""
+    the loop, every source waited for): the rows are the offline filter's (either backend),
+    and joints_live.csv holds them to its 9 digits."""
     session, _, ref, fast = offline
     clock = Clock(speed=np.inf)
-    rows, summary = _run(session_dir, session, SessionImuReplay(session, clock), tmp_path, clock)
-    _compare(rows, ref, fast)
+    rows, summary = _run(session_dir, session, SessionImuReplay(session, clock), tmp_path, clock, backend=backend)
+    _compare(rows, ref, fast, backend)
     a = read_live_csv(tmp_path / "joints_live.csv")
     np.testing.assert_allclose(a[:, 1:10].reshape(-1, 3, 3), ref.p_world_joints_m, rtol=0, atol=2e-8)
     assert summary["counts"]["rows"] == len(ref.time_s)
@@ -155,6 +160,46 @@ def test_stalled_imu_is_predicted_flagged_and_resumed(session_dir, offline, tmp_
     assert np.median(err) < 3.0, np.median(err)
     csv = read_live_csv(tmp_path / "joints_live.csv")
     assert csv.shape[0] == len(rows)
+
+
+def test_numba_backend_equals_numpy_through_a_gap_reset(offline):
+    """The thigh IMU silent for 1.3 s (longer than ``imu_gap_reset_s``): both backends of
+    LiveFusion re-initialise the thigh at its first sample after the gap (the same health
+    log) and give the same rows, before and after it."""
+    from legtrack.fusion import FusionGeometry
+    from legtrack.fusion.layout import H_GAP
+    from legtrack.live import LiveFusion
+    session, _, _, _ = offline
+    params = live_params(_fusion_params("default"), "imu")
+    geo = FusionGeometry.from_session(session)
+    engines = {b: LiveFusion(params, geo, session.config.imus, mode="imu", backend=b) for b in ("numpy", "numba")}
+    ev = sorted((t, k, i) for k, seg in enumerate(("thigh", "shank")) for i, t in enumerate(session.imu[seg].time_s)
+                if not (k == 0 and 2.0 < t < 3.3))
+    rows = {b: [] for b in engines}
+    for t, k, i in ev:
+        r = session.imu[("thigh", "shank")[k]]
+        for b, eng in engines.items():
+            eng.push_imu(k, r.time_s[i], r.gyr_rad_s[i], r.acc_m_s2[i], r.mag_uT[i])
+            rows[b] += eng.poll()
+    for b, eng in engines.items():
+        eng.end()
+        rows[b] += eng.poll()
+    a, b = rows["numpy"], rows["numba"]
+    assert len(a) == len(b) > 400
+    np.testing.assert_array_equal([r.time_s for r in a], [r.time_s for r in b])
+    np.testing.assert_allclose(np.array([r.x for r in b]), np.array([r.x for r in a]), rtol=0, atol=1e-9)
+    logs = {k: [(round(t, 9), s, f) for t, s, f in e.ekf.health_monitor.log] for k, e in engines.items()}
+    assert logs["numba"] == logs["numpy"]
+    assert any(s == 0 and f & H_GAP and 3.3 <= t < 3.32 for t, s, f in logs["numba"])
+
+
+def test_live_fusion_rejects_an_unknown_backend(offline):
+    from legtrack.fusion import FusionGeometry
+    from legtrack.live import LiveFusion
+    session = offline[0]
+    with pytest.raises(ValueError, match="backend"):
+        LiveFusion(live_params(_fusion_params("default"), "imu"), FusionGeometry.from_session(session), mode="imu",
+                   backend="cuda")
 
 
 def test_joints_live_csv_valid_to_last_complete_row(tmp_path):

@@ -12,12 +12,12 @@ from ..rotations import quat_to_matrix
 from .ekf import HybridEKF
 from .events import Events
 from .health import HealthMonitor, latest_usable_sample
-from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, STAGE_AFTER_PREDICTION, STAGE_AFTER_UPDATE, STAGE_GAP_RESET,
+from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, EV_OUTPUT, STAGE_AFTER_PREDICTION, STAGE_AFTER_UPDATE, STAGE_GAP_RESET,
                      STAGE_SKIP_GAP_TEST, KernelEvents, KernelInputs, KernelModel, KernelOutputs, LoopState,
                      pack_params)
 from .params import FusionGeometry, FusionParams
 
-__all__ = ["run_events"]
+__all__ = ["run_events", "KernelFilter"]
 
 
 def _kernel():
@@ -150,3 +150,139 @@ def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
             if ev.row[e] >= 0:
                 out["x"][ev.row[e]] = f.x
                 out["pdiag"][ev.row[e]] = np.diag(f.P)
+
+
+class KernelFilter:
+    """The numba kernel one event at a time, with the interface of the streaming
+    :class:`~legtrack.fusion.HybridEKF` (``health=True``) that the live engine uses:
+    :meth:`start`, :meth:`set_next_gyro`, :meth:`update_imu`, :meth:`update_knee`,
+    :meth:`update_camera_vectors`, :meth:`advance`; ``x (n,)``, ``P (n, n)``, ``t`` (s) and
+    ``gate_open`` after each call.
+
+    Each call runs one event through ``_kernel._run`` on the carried
+    :data:`~legtrack.fusion.layout.LoopState` (a resumable state: a run split into events
+    equals one run), with the filter-health recovery of :func:`_run_numba`; the recovery
+    samples are those of :class:`HybridEKF` (the segment's latest sample with a finite
+    accelerometer, after a gap the new one, before any the ones given to :meth:`start`).
+    """
+
+    def __init__(self, params: FusionParams, geometry: FusionGeometry, nseg: int = 2):
+        self.params, self.geometry, self.nseg = params, geometry, int(nseg)
+        self._K = _kernel()
+        self._chol_every = max(1, int(params.health_chol_every))
+        E = self._chol_every
+        self._ev = KernelEvents(np.zeros(E), np.zeros(E, np.int64), np.zeros(E, np.int64), np.full(E, -1, np.int64))
+        self._tim = np.full((nseg, 1), np.inf)
+        self._nsamp = np.zeros(nseg, np.int64)
+        self._gyr, self._acc, self._mag = (np.full((nseg, 1, 3), np.nan) for _ in range(3))
+        self._knee_f, self._knee_dw = np.zeros((1, 2, 3)), np.zeros((1, 2, 3))
+        self._cam_kind, self._cam_z, self._cam_R = np.zeros(1, np.int64), np.zeros((1, 6)), np.zeros((1, 6, 6))
+        self._inp = KernelInputs(self._tim, self._nsamp, self._gyr, self._acc, self._mag, self._knee_f,
+                                 self._knee_dw, self._cam_kind, self._cam_z, self._cam_R)
+        Rcw = np.eye(3) if geometry.q_world_camera is None else \
+            np.ascontiguousarray(quat_to_matrix(geometry.q_world_camera).T)
+        self._mdl = KernelModel(pack_params(params, geometry.gravity_m_s2),
+                                np.ascontiguousarray(geometry.field_world_uT, float),
+                                np.ascontiguousarray(geometry.segment_frame_sensor_m()[:nseg], float),
+                                np.ascontiguousarray(geometry.p_sensor_knee_m, float), Rcw)
+        self.st = None
+        self._out = None
+        self.health_monitor = None
+        self.gate_open = False
+        self._n_events = 0
+
+    def start(self, t, x, P, acc=None, mag=None):
+        """Start from ``x, P`` at ``t`` (s); ``acc, mag (nseg, 3)`` the recovery's samples
+        before the first usable one (NaN if None)."""
+        nseg = self.nseg
+        x = np.ascontiguousarray(np.array(x, float))
+        n = x.shape[0]
+        self.health_monitor = h = HealthMonitor(self.params, nseg)
+        self.st = LoopState(x=x, P=np.ascontiguousarray(np.array(P, float)), t=np.array([float(t)]),
+                            t_last=np.full(nseg, np.nan), nxt=np.zeros(nseg, np.int64), n_rej=np.zeros(1, np.int64),
+                            wcnt=h.wcnt, wpos=h.wpos, nis_buf=h.nis_buf, stage=np.full(1, STAGE_AFTER_UPDATE, np.int64),
+                            lead=np.zeros(nseg), fail=np.zeros(nseg, np.int64))
+        o = _outputs(1, n, nseg, 1, 1, 1)
+        self._out = KernelOutputs(o["x"], o["pdiag"], o["d1_y"], o["d1_s"], o["d1_nis"], o["d1_gate"], o["d2_y"],
+                                  o["d2_s"], o["d2_nis"], o["d3_y"], o["d3_s"], o["d3_nis"], o["d3_ok"])
+        acc0, mag0 = (np.full((nseg, 3), np.nan) if v is None else np.reshape(np.asarray(v, float), (nseg, 3))
+                      for v in (acc, mag))
+        self._initial = [(acc0[s].copy(), mag0[s].copy()) for s in range(nseg)]
+        self._usable = [None] * nseg
+        self._current = [None] * nseg
+        self._n_events = 0
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.st.x
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.st.P
+
+    @property
+    def t(self) -> float:
+        return float(self.st.t[0])
+
+    def set_next_gyro(self, segment, t_next, gyr_next):
+        """Announce a segment's next gyro sample (s, rad/s; None: none known)."""
+        if t_next is None:
+            self._nsamp[segment] = 0
+            self._tim[segment, 0] = np.inf
+        else:
+            self._nsamp[segment] = 1
+            self._tim[segment, 0] = t_next
+            self._gyr[segment, 0] = gyr_next
+
+    def _sample_for(self, s, gap):
+        if gap and self._current[s] is not None and np.all(np.isfinite(self._current[s][0])):
+            return self._current[s]
+        return self._usable[s] if self._usable[s] is not None else self._initial[s]
+
+    def _event(self, t, typ, usable=None):
+        """One event of type ``typ`` at ``t`` (s); ``usable``: ``(segment, (acc, mag))`` the
+        IMU sample that counts as the segment's latest usable one once its update has run."""
+        st, K = self.st, self._K
+        k = self._n_events % self._chol_every       # the event's place in the Cholesky cycle
+        self._ev.t[k], self._ev.type[k] = t, typ
+        kev = KernelEvents(self._ev.t[:k + 1], self._ev.type[:k + 1], self._ev.idx[:k + 1], self._ev.row[:k + 1])
+        st.nxt[:] = 0
+        while True:
+            stop = K._run(kev, st, self._inp, self._mdl, self._out, k)
+            if usable is not None and st.stage[0] == STAGE_AFTER_UPDATE:
+                self._usable[usable[0]] = usable[1]
+            if stop < 0:
+                break
+            self.health_monitor.recover(st.x, st.P, st.fail, t, self._sample_for, self.geometry.field_world_uT)
+            if st.stage[0] == STAGE_AFTER_PREDICTION:     # redo the event's update
+                st.stage[0] = STAGE_AFTER_UPDATE
+            elif st.stage[0] == STAGE_GAP_RESET:          # redo the event without the gap test
+                st.stage[0] = STAGE_SKIP_GAP_TEST
+            else:
+                break
+        self._n_events += 1
+
+    def update_imu(self, segment, t, gyr_rad_s, acc_m_s2, mag_uT):
+        """Measurement 1 for one IMU sample of ``segment`` (0, 1) at ``t`` (s)."""
+        s = int(segment)
+        acc, mag = np.asarray(acc_m_s2, float), np.asarray(mag_uT, float)
+        self.set_next_gyro(s, t, gyr_rad_s)
+        self._acc[s, 0], self._mag[s, 0] = acc, mag
+        self._current[s] = (acc, mag)
+        self._event(t, s, (s, (acc, mag)) if np.all(np.isfinite(acc)) else None)
+        self.gate_open = bool(self._out.d1_gate[s, 0])
+
+    def update_knee(self, t, f_m_s2, dw_rad_s2):
+        """Measurement 2 at ``t`` (s): ``f_m_s2, dw_rad_s2 (2, 3)``."""
+        self._knee_f[0], self._knee_dw[0] = f_m_s2, dw_rad_s2
+        self._event(t, EV_KNEE)
+
+    def update_camera_vectors(self, kind, z, R, t=None):
+        """Measurement 3 from prepared vectors (:func:`~legtrack.fusion.ekf.camera_measurements`)."""
+        self._cam_kind[0], self._cam_z[0], self._cam_R[0] = kind, z, R
+        self._event(self.t if t is None else t, EV_CAMERA)
+        self.gate_open = bool(self._out.d3_ok[0])
+
+    def advance(self, t):
+        """An event without a measurement at ``t`` (s)."""
+        self._event(t, EV_OUTPUT)

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..fusion import FusionGeometry, FusionParams, HybridEKF
 from ..fusion import model as M
+from ..fusion.driver import KernelFilter
 from ..fusion.chain import hip_camera_frames, joint_positions, q_world_segment_from_sensor
 from ..fusion.ekf import camera_measurements
 from ..fusion.hip import HIP_ACC_MAX_M_S2, HipFilter, hip_acceleration_world
@@ -136,19 +137,26 @@ class LiveFusion:
     max_lag_s : float
         With a stream clock (``now_s`` in :meth:`poll`), how late a sample may arrive behind
         the newest time before the filter goes on without it, s.
+    backend : ``"numba"`` (default: the kernel of ``track``, one event per call,
+        :class:`~legtrack.fusion.driver.KernelFilter`) or ``"numpy"`` (the reference
+        :class:`~legtrack.fusion.HybridEKF`); the same events in the same order either way.
     """
 
     def __init__(self, params: FusionParams, geometry: FusionGeometry, imu_configs=None, mode: str = "fusion",
-                 max_lag_s: float = 0.15):
+                 max_lag_s: float = 0.15, backend: str = "numba"):
         if mode not in ("fusion", "imu"):
             raise ValueError(f"mode must be 'fusion' or 'imu', got {mode!r}")
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         if mode == "fusion" and geometry.q_world_camera is None:
             raise ValueError("mode 'fusion' needs the geometry's q_world_camera")
         self.params, self.geometry, self.mode = params, geometry, mode
         self.imu_configs = dict(imu_configs or {})
         self.max_lag_s = float(max_lag_s)
         self.seg = [_Segment(), _Segment()]
-        self.ekf = HybridEKF(params, geometry, nseg=2, health=True)
+        self.backend = backend
+        self.ekf = KernelFilter(params, geometry, nseg=2) if backend == "numba" else \
+            HybridEKF(params, geometry, nseg=2, health=True)
         self.started = False
         self.t_first = None
         self.t_max_thigh = -np.inf

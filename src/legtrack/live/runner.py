@@ -66,6 +66,8 @@ class LiveOptions:
         time; the filter bridges the gap as any gap. Default 1 s.
     status_every_s : float
         Interval of the console's status line, s (0: none).
+    backend : ``"numba"`` (default, the kernel of ``track``) or ``"numpy"`` (the reference
+        filter): :class:`~legtrack.live.LiveFusion`'s ``backend``.
     """
 
     mode: str = "fusion"
@@ -78,6 +80,7 @@ class LiveOptions:
     camera_offset_s: float | None = None
     shed_after_s: float = 1.0
     status_every_s: float = 5.0
+    backend: str = "numba"
 
 
 def camera_clock(config, offset_s=None) -> ClockEstimate:
@@ -119,7 +122,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     mode = options.mode
     params = live_params(_fusion_params(options.preset), mode)
     geo = FusionGeometry.from_session(Session(Path("."), config, {}))
-    engine = LiveFusion(params, geo, config.imus, mode=mode, max_lag_s=options.max_lag_s)
+    engine = LiveFusion(params, geo, config.imus, mode=mode, max_lag_s=options.max_lag_s, backend=options.backend)
     tracker = None
     cam_clock = None
     if mode == "fusion":
