@@ -46,7 +46,7 @@ def _rss_mib() -> float:
     return float("nan")
 
 
-def realtime(session_dir: Path, workdir: Path, speed: float = 1.0) -> dict:
+def realtime(session_dir: Path, workdir: Path, speed: float = 1.0, backend: str = "numba") -> dict:
     from legtrack.io import read_session
     from legtrack.live.runner import LiveOptions, run_live
     from legtrack.live.sources import Clock, SessionImuReplay, VideoFileSource
@@ -58,7 +58,8 @@ def realtime(session_dir: Path, workdir: Path, speed: float = 1.0) -> dict:
                                                                           s.config.camera.height_px))
     rows = []
     t0 = time.perf_counter()
-    summary = run_live(s.config, imu, cam, clock, workdir / "live_rt", LiveOptions(status_every_s=0.0),
+    summary = run_live(s.config, imu, cam, clock, workdir / f"live_rt_{backend}",
+                       LiveOptions(status_every_s=0.0, backend=backend),
                        console=lambda line: None, on_rows=rows.extend)
     summary["wall_s"] = time.perf_counter() - t0
     summary["stream_s"] = float(s.imu["thigh"].time_s[-1] - s.imu["thigh"].time_s[0])
@@ -162,7 +163,10 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
     rt_s = 2.0 if quick else 20.0
     minutes = (0.05 if quick else LONG_MINUTES) if minutes is None else minutes
     sd = common.simulate(workdir, "walk", rt_s, True, seed=11, static_s=0.5 if quick else 1.5)
-    rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir, 4.0 if quick else 1.0))
+    speed = 4.0 if quick else 1.0
+    # the NumPy reference filter first (before), then the numba kernel (after, the default), same session
+    rt_np = common.guarded(section, "real-time run, numpy", lambda: realtime(sd, workdir, speed, "numpy"))
+    rt = common.guarded(section, "real-time run", lambda: realtime(sd, workdir, speed, "numba"))
     md = []
     if rt is not None:
         wall, cpu, e2e = rt["latency"]["wall"], rt["latency"]["cpu"], rt["latency"]["end_to_end"]
@@ -177,7 +181,7 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
                                                 1.0, "ms", higher_is_better=False))
         section["targets"].append(common.target("live: p99 per 640x480 frame <= 15 ms (wall)",
                                                 wall["camera_frame"]["p99_ms"], 15.0, "ms", higher_is_better=False))
-        labels = {"push_imu": "IMU sample: screening", "imu_update": "IMU sample: filter update (HybridEKF)",
+        labels = {"push_imu": "IMU sample: screening", "imu_update": "IMU sample: filter update",
                   "knee_update": "thigh sample: knee constraint", "row": "thigh sample: row (orientations, joints)",
                   "hip_row": "thigh sample: causal hip", "imu_sample": "**per IMU sample (sum)**",
                   "camera_tracking": "frame: detection + identification + depth",
@@ -196,6 +200,16 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
                         [[labels[k], wall[k]["n"], wall[k]["p50_ms"], wall[k]["p99_ms"], cpu[k]["p50_ms"],
                           cpu[k]["p99_ms"]] for k in labels]), "",
                f"Sample time to row written: p50 {e2e['p50_ms']} ms, p99 {e2e['p99_ms']} ms ({e2e['n']} rows).", ""]
+        if rt_np is not None:
+            cnp = rt_np["latency"]["cpu"]
+            for q in ("p50", "p99"):
+                figs[f"imu_sample_cpu_{q}_ms_numpy"] = common.figure(cnp["imu_sample"][f"{q}_ms"], "ms",
+                                                                     f"per IMU sample, {q}, CPU time, numpy backend")
+            md += ["The same session through the NumPy reference filter (`backend=\"numpy\"`) just before, CPU "
+                   "time per step, ms (numpy -> numba):", "",
+                   md_table(["step", "CPU p50 numpy", "CPU p50 numba", "CPU p99 numpy", "CPU p99 numba"],
+                            [[labels[k], cnp[k]["p50_ms"], cpu[k]["p50_ms"], cnp[k]["p99_ms"], cpu[k]["p99_ms"]]
+                             for k in labels]), ""]
         checkpoint(section)
         sm = None if quick else common.guarded(section, "smoother difference", lambda: smoother_difference(sd))
         if sm is not None:
