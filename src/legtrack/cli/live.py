@@ -38,6 +38,8 @@ def register(subparsers) -> None:
     p.add_argument("--duration-s", type=float, default=None, metavar="S", help="stop after this long")
     p.add_argument("--camera-offset-s", type=float, default=None, metavar="S",
                    help="camera clock offset t_camera = t_imu + S, when session.toml does not declare it")
+    p.add_argument("--backend", choices=("numba", "numpy"), default="numba",
+                   help="the filter: numba (the kernel of track, default) or numpy (the reference)")
     p.add_argument("--quiet", action="store_true", help="no status lines (stalls are still reported)")
     p.set_defaults(func=run)
 
@@ -101,7 +103,7 @@ def run(args) -> int:
         view = LiveView(config.camera) if config.camera is not None else None
     options = LiveOptions(mode=mode, preset=args.preset, max_lag_s=args.max_lag_s, stall_s=args.stall_s,
                           duration_s=args.duration_s, camera_offset_s=args.camera_offset_s,
-                          shed_after_s=args.shed_after_s,
+                          shed_after_s=args.shed_after_s, backend=args.backend,
                           status_every_s=0.0 if args.quiet else 5.0)
     summary = run_live(config, imu, camera, clock, args.out, options, lsl_out=lsl_out, view=view,
                        console=lambda line: print(line, file=sys.stderr, flush=True))

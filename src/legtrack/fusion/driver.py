@@ -212,6 +212,15 @@ class KernelFilter:
         self._current = [None] * nseg
         self._n_events = 0
 
+    @staticmethod
+    def warm_up(params: FusionParams, geometry: FusionGeometry) -> None:
+        """Load (or compile) the kernel: one event on a throw-away two-segment filter."""
+        f = KernelFilter(params, geometry, 2)
+        x = np.zeros(20)
+        x[6] = x[16] = 1.0
+        f.start(0.0, x, 1e-3 * np.eye(20))
+        f.advance(0.01)
+
     @property
     def x(self) -> np.ndarray:
         return self.st.x

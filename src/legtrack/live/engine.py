@@ -183,6 +183,12 @@ class LiveFusion:
         self._out_done = -np.inf       # the last row of a rejected thigh sample processed
         self._hip = _HipStage(params, geometry, self.timing) if mode == "fusion" else None
 
+    def warm_up(self) -> None:
+        """Load the compiled filter kernel (numba backend) before the stream starts, so that
+        the first sample is on time; the engine's state is not touched."""
+        if self.backend == "numba":
+            KernelFilter.warm_up(self.params, self.geometry)
+
     # -- input ------------------------------------------------------------------------------
     def push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)) -> None:
         """One IMU sample (session clock, s; rad/s, m/s^2, uT; sensor frame)."""

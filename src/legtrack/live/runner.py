@@ -145,6 +145,7 @@ def run_live(config, imu_source, camera_source, clock, out_dir, options: LiveOpt
     writer = LiveCsvWriter(out_dir / "joints_live.csv", options.flush_s)
     if tracker is not None:
         _warm_up(config, options.preset)
+    engine.warm_up()
 
     def emit(rows, now_s):
         nonlocal last_written
