@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..rotations import quat_conj, quat_mul
-from .leg import LegModel
+from .leg import LegModel, Mounting
 from .params import SimParams
 
 VARIETIES = ("fixed", "wide")
@@ -140,7 +140,6 @@ def _draw_markers(rng) -> dict:
 def shank_median_g(p: SimParams) -> float:
     """Median |specific force| (g) of the shank sensor (nominal mounting) over two strides at
     full amplitude, for a running or walking scene."""
-    from .leg import Mounting
     lat = 1.0 if p.side == "left" else -1.0
     m = Mounting(np.array([1.0, 0.0, 0.0, 0.0]), np.array([-0.45 * p.shank_length_m, 0.015, 0.05 * lat]),
                  np.zeros(3), np.zeros(3))
