@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     for seed in (int(s) for s in a.seeds.split(",")):
         out = work / f"{a.scenario}_{a.realism}_{seed}"
         if not (out / "session.toml").exists():
-            simulate_session(out, scenario=a.scenario, seed=seed, realism=a.realism, render_video=False)
+            simulate_session(out, scenario=a.scenario, seed=seed, realism=a.realism, render_video=False, variety="fixed")
         truth, session = read_truth(out), read_session(out)
         cam = synthesize_camera_joints(truth, sigma_depth_m=0.015, sigma_px=0.5, seed=seed)
         c = truth.camera

@@ -341,9 +341,13 @@ def simulate(workdir: Path, scenario: str, duration_s: float, render_video: bool
     """A simulated session (made once per argument set and simulator version, then reused).
 
     The simulation itself is never part of a figure; with ``LEGTRACK_BENCH_CACHE`` set the
-    sessions survive between runs (keyed by the arguments and :func:`_simulator_hash`).
+    sessions survive between runs (keyed by the arguments and :func:`_simulator_hash`). The
+    scene is the preset's fixed one unless ``variety="wide"`` is passed.
     """
     from legtrack.simulate import simulate_session
+    # the benches' scenes stay the preset's one scene (comparable from run to run, the subject
+    # in view for the whole session); bench/validation.py draws wide scenes itself
+    overrides.setdefault("variety", "fixed")
     extra = "".join(f"_{k}{v}" for k, v in sorted(overrides.items()))
     tag = (f"{scenario}_{duration_s:g}s_{realism}_{'video' if render_video else 'novideo'}_{seed}{extra}"
            f"_{_simulator_hash()}")

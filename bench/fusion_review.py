@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     d = a.out / f"{tag}_{a.scenario}_{a.realism}_{a.seed}_{a.duration:g}"
     if not (d / "truth.npz").is_file():
         simulate_session(d, a.scenario, seed=a.seed, duration_s=a.duration, realism=a.realism,
-                         render_video=a.render)
+                         render_video=a.render, variety="fixed")
     cam = None
     if a.render:
         pk = d / "camera_joints.pkl"

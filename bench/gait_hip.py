@@ -60,7 +60,7 @@ def inplace(seed, tmp, realism):
     from legtrack.simulate import simulate_session
     g0, g1 = 12.0, 22.0
     out = simulate_session(Path(tmp) / f"inplace{seed}", "walk", seed=seed, duration_s=34.0, realism=realism,
-                           render_video=False, marker_loss_s=((g0, g1),))
+                           render_video=False, marker_loss_s=((g0, g1),), variety="fixed")
     tr, s, res = _fusion(out, seed)
     br = bridge_fusion(s, res)
     t = res.time_s
@@ -75,7 +75,7 @@ def inplace(seed, tmp, realism):
     gap = (t >= g0) & (t < g1)
     # control: the same session (same seed) without the marker loss, the same windows
     out_c = simulate_session(Path(tmp) / f"inplace{seed}_nogap", "walk", seed=seed, duration_s=34.0, realism=realism,
-                             render_video=False)
+                             render_video=False, variety="fixed")
     tr_c, _, res_c = _fusion(out_c, seed)
     t_c = res_c.time_s
     e_c = np.linalg.norm(res_c.p_world_joints_m - tr_c.interp("p_world_joints_m", t_c), axis=-1) * 100
@@ -96,7 +96,7 @@ def overground(seed, tmp, realism, v):
     out = simulate_session(Path(tmp) / f"over{seed}", "walk", seed=seed, duration_s=18.0, realism=realism,
                            render_video=False, marker_loss_s=((g0, g1),), overground_speed_m_s=v,
                            camera_distance_m=4.0, fx_px=300.0, fy_px=300.0, camera_look_ahead_m=3.0,
-                           distortion=(0.0, 0.0, 0.0, 0.0, 0.0))
+                           distortion=(0.0, 0.0, 0.0, 0.0, 0.0), variety="fixed")
     tr, s, res = _fusion(out, seed)
     br = bridge_fusion(s, res)
     t = res.time_s
@@ -116,7 +116,7 @@ def events(seed, tmp, scenario, realism, **kw):
     from legtrack.kinematics.stance import detect_gait_events, sagittal_rate, stance_mask
     from legtrack.simulate import read_truth, simulate_session
     out = simulate_session(Path(tmp) / f"ev{scenario}{seed}", scenario, seed=seed, duration_s=20.0, realism=realism,
-                           render_video=False, **kw)
+                           render_video=False, **kw, variety="fixed")
     tr, s = read_truth(out), read_session(out)
     r = s.imu["shank"]
     ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
@@ -156,7 +156,7 @@ def inplace_rendered(seed, tmp, realism, duration_s=22.0, gap=(6.0, 16.0)):
     from legtrack.simulate import read_truth, simulate_session
     g0, g1 = gap
     out = simulate_session(Path(tmp) / f"rinplace{seed}", "walk", seed=seed, duration_s=duration_s, realism=realism,
-                           render_video=True, marker_loss_s=(gap,))
+                           render_video=True, marker_loss_s=(gap,), variety="fixed")
     tic = time.time()
     track(out, Path(tmp) / f"rinplace{seed}_out", modes=("fusion",), progress=False)
     t, p = read_joints_csv(Path(tmp) / f"rinplace{seed}_out" / "joints_fusion.csv")

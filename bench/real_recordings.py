@@ -33,7 +33,7 @@ def one(seed: int, duration_s: float, work: Path) -> dict:
     from legtrack.simulate import export_vendor, read_truth, simulate_session
     sim = simulate_session(work / "sim", scenario="walk", seed=seed, duration_s=duration_s, mounting="random",
                            camera_clock_offset_s=0.137, camera_clock_drift_ppm=80.0, reference_clock_offset_s=0.25,
-                           reference_clock_drift_ppm=-40.0, clock_declared=True)
+                           reference_clock_drift_ppm=-40.0, clock_declared=True, variety="fixed")
     w = export_vendor(sim, work / "lab")
     out = work / "walk01"
     code = main(["import", "xsens", *w["xsens"].values(), "--thigh", w["device_ids"][0], "--shank",

@@ -60,7 +60,7 @@ def mounting_trials(workdir: Path, realism: str, seeds, duration_s: float) -> li
     for seed in seeds:
         d = workdir / f"mount-{realism}-{seed}"
         simulate_session(d, "walk", seed=seed, duration_s=duration_s, realism=realism, render_video=False,
-                         mounting="random")
+                         mounting="random", variety="fixed")
         s, tr = read_session(d), read_truth(d)
         q_true = {g: np.asarray(getattr(tr, f"q_segment_sensor_{g}"), float) for g in ("thigh", "shank")}
         row = {"seed": seed, "realism": realism}
@@ -115,7 +115,7 @@ def clock_trials(workdir: Path, realism: str, seeds, duration_s: float) -> list:
         d = workdir / f"clock-{realism}-{seed}"
         simulate_session(d, "walk", seed=seed, duration_s=duration_s, realism=realism, render_video=False,
                          camera_clock_offset_s=co, camera_clock_drift_ppm=cd, reference_clock_offset_s=ro,
-                         reference_clock_drift_ppm=rd)
+                         reference_clock_drift_ppm=rd, variety="fixed")
         s, tr = read_session(d), read_truth(d)
         s = dataclasses.replace(s, config=dataclasses.replace(s.config, camera=tr.camera),
                                 frame_times_s=np.asarray(tr.frame_time_s, float))
