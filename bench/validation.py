@@ -521,7 +521,9 @@ def run(quick: bool, workdir: Path, jobs: int = 2, variety: str = "auto", cache:
     if quick:
         specs = family_specs("validation", QUICK["seeds"], QUICK["duration_s"])
         command = "python bench/validation.py --quick"
-        doc = run_validation(specs, workdir, None, variety, jobs, command=command)
+        # the smoke run checks the tables' shape: the preset's fixed scene, where every mode
+        # has every figure (a short wide overground walk may leave the camera-only mode none)
+        doc = run_validation(specs, workdir, None, "fixed" if variety == "auto" else variety, jobs, command=command)
     else:
         specs = ((family_specs("validation", None, duration_s, disturbed=True) if "validation" in families else [])
                  + (family_specs("tuning", FAMILY_SEEDS["tuning"][:tuning_sessions], duration_s)
