@@ -114,3 +114,29 @@ def test_empty_and_bad_frames():
         det.detect(np.zeros((10, 10), np.uint8))
     with pytest.raises(ValueError):
         DetectParams(color="purple")
+
+
+def test_a_colourful_wall_does_not_lift_the_threshold_above_the_markers():
+    # Blocks whose colour difference (G - grey) spreads by +-12 grey levels: the MAD rule
+    # alone (median + 8 x 1.4826 x MAD ~ median + 70) would sit above a marker 50 levels over
+    # the wall; the threshold is capped half-way to the frame's brightest difference.
+    rng = np.random.default_rng(3)
+    h, w, v = 480, 640, 100.0
+    delta = rng.uniform(-12.0, 12.0, size=(h // 16, w // 16)) / 0.413     # G - grey = 0.413 (G - R), R = B
+    img = np.empty((h, w, 3))
+    img[..., 0] = img[..., 2] = v
+    img[..., 1] = v + np.kron(delta, np.ones((16, 16)))
+    centres = [(200.0, 150.0), (420.0, 260.0), (300.0, 380.0)]
+    for u, vv in centres:
+        img[int(vv) - 6:int(vv) + 6, int(u) - 6:int(u) + 6, 1] = v + 50.0 / 0.413
+    frame = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    det = MarkerDetector()
+    blobs = det.detect(frame)
+    d = frame[..., 1].astype(float) * 0.413 - 0.413 * frame[..., 2]
+    mad = np.median(np.abs(d - np.median(d)))
+    assert 8 * 1.4826 * mad > 50.0                     # the MAD rule alone would miss them
+    assert len(blobs.u_px) == 3
+    got = sorted(zip(blobs.u_px, blobs.v_px))
+    for (u, vv), (gu, gv) in zip(sorted((u - 0.5, vv - 0.5) for u, vv in centres), got):
+        assert abs(gu - u) < 0.75 and abs(gv - vv) < 0.75   # the ring's plane fit sees block edges
+    np.testing.assert_allclose(blobs.area_px, 144.0, rtol=0.2)  # a step in the wall under the ring biases the area

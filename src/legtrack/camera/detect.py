@@ -10,8 +10,10 @@ Per frame:
    The +64 offset keeps negative differences (skin, red clothes) so that background noise
    is not half-rectified.
 2. Whole-frame part at half resolution (``cv2.resize`` INTER_AREA on the BGR frame): a
-   threshold ``T = median + max(k * 1.4826 * MAD, min_contrast)`` from the histogram of the
-   frame's own difference image (every 2nd pixel; adapts to noise and to overall lighting),
+   threshold ``T = median + max(min(k * 1.4826 * MAD, (top - median) / 2), min_contrast)``
+   from the histogram of the frame's own difference image (every 2nd pixel; adapts to noise
+   and to overall lighting; ``top`` its brightest value, so that a textured wall's spread
+   cannot lift the threshold above a marker's plateau),
    then, on the bounding box of the pixels above it only, a 3x3 closing (merges a marker
    split by a highlight or a thin occluder) and connected components (``CCL_GRANA``).
 3. Per blob, at full resolution in a window around it (the numba kernel
@@ -182,7 +184,12 @@ def _hist_threshold(d_small: np.ndarray, p: DetectParams) -> float:
     order = np.argsort(dev, kind="stable")
     cd = np.cumsum(h[order])
     mad = float(dev[order][np.searchsorted(cd, 0.5 * n)])
-    return med + max(p.threshold_k_mad * 1.4826 * mad, p.min_contrast_dn)
+    # On a textured, colourful wall the MAD measures the wall, not the noise, and k MAD can
+    # rise above the markers' own contrast. The threshold never exceeds half-way to the
+    # frame's brightest difference (a marker's plateau when one is in view), so a marker
+    # stays above it; where the MAD rule is lower (plain walls) it is unchanged.
+    top = float(np.nonzero(h)[0][-1])
+    return med + max(min(p.threshold_k_mad * 1.4826 * mad, 0.5 * (top - med)), p.min_contrast_dn)
 
 
 # ----------------------------------------------------------------------------------------
