@@ -1,4 +1,4 @@
-"""Long recordings (issue 10, item 4): run the fusion on a long simulated session and report
+"""Long recordings: run the fusion on a long simulated session and report
 peak memory and output completeness. Run manually:
 
     NUMBA_CACHE_DIR=.numba_cache .venv/bin/python tests/long_recording_check.py --duration 3600

@@ -1,4 +1,4 @@
-"""Robustness of the fusion (issue 10, items 2-3): sensor faults, camera loss, filter health.
+"""Robustness of the fusion: sensor faults, camera loss, filter health.
 
 Faults are injected by post-processing simulated sessions (in memory: the arrays of the
 Session read from disk, and the camera measurements); docs/robustness.md lists them with

@@ -1,4 +1,4 @@
-"""Nothing lost (issue 10, item 5): ``legtrack track`` killed with SIGKILL at several moments
+"""Nothing lost: ``legtrack track`` killed with SIGKILL at several moments
 leaves, for every output file, either the previous complete version or a complete new one
 (or none), never a truncated file; temporary files are hidden (``.staging-*`` folders and
 ``.<name>.*.tmp`` files, docs/robustness.md) and never look like outputs."""

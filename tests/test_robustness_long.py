@@ -1,4 +1,4 @@
-"""Long recordings (issue 10, item 4), the in-suite part: a 5-minute simulated session through
+"""Long recordings, the in-suite part: a 5-minute simulated session through
 the fusion in a child process (tests/long_recording_check.py): every sample present, no NaN,
 peak RSS bounded. The 60-minute figures are in docs/robustness.md (same script, run by hand)."""
 from __future__ import annotations

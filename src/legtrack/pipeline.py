@@ -59,6 +59,12 @@ MODES = ("imu", "camera", "fusion")
 PRESETS = ("default", "paper")
 
 
+def check_preset(name: str) -> None:
+    """Raise :class:`UsageError` unless ``name`` is one of :data:`PRESETS`."""
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}: expected one of {', '.join(PRESETS)}")
+
+
 def parse_modes(text: str | None) -> tuple | None:
     """``"imu,fusion"`` -> ``("imu", "fusion")``; raises :class:`UsageError` for an unknown mode."""
     if text is None:
@@ -364,8 +370,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     InputError
         The session cannot be read.
     """
-    if preset not in PRESETS:
-        raise UsageError(f"unknown preset {preset!r}: expected one of {', '.join(PRESETS)}")
+    check_preset(preset)
     timings: dict = {}
     t0 = time.perf_counter()
     session = read_session(session_dir)

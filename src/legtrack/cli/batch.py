@@ -32,11 +32,9 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from ..batch import BatchParams, overall, run_batch
-    from ..errors import UsageError
-    from ..pipeline import PRESETS, parse_modes
+    from ..pipeline import check_preset, parse_modes
     from .track import opensim_params
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
+    check_preset(args.preset)
     params = BatchParams(preset=args.preset, modes=parse_modes(args.modes), opensim=opensim_params(args),
                          sync=not args.no_sync)
     rows = run_batch(args.root, args.out, params, jobs=args.jobs, scheduler=args.scheduler,

@@ -54,10 +54,9 @@ def run(args) -> int:
     from ..io.session_io import read_session_config
     from ..live.runner import LiveOptions, run_live
     from ..live.sources import Clock, SessionImuReplay, lsl_available, open_camera_source, open_imu_source
-    from ..pipeline import PRESETS
+    from ..pipeline import check_preset
 
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
+    check_preset(args.preset)
     root = Path(args.config)
     if root.suffix == ".toml":
         root = root.parent

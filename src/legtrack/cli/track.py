@@ -41,11 +41,9 @@ def opensim_params(args):
 
 
 def run(args) -> int:
-    from ..pipeline import PRESETS, parse_modes, track
-    from ..errors import UsageError
+    from ..pipeline import check_preset, parse_modes, track
     modes = parse_modes(args.modes)
-    if args.preset not in PRESETS:
-        raise UsageError(f"unknown preset {args.preset!r}: expected one of {', '.join(PRESETS)}")
+    check_preset(args.preset)
     info = track(args.session, args.out, modes=modes, preset=args.preset, progress=not args.quiet,
                  opensim=opensim_params(args), sync=not args.no_sync)
     for dev, c in info.get("clocks", {}).items():
