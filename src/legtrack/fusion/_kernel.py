@@ -249,11 +249,11 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
     """x, P over dt (in place); :func:`_predict_ws` with its scratch allocated here and no
     lookahead weight used earlier in the sample intervals (``lead = 0``)."""
     _predict_ws(x, P, dt, nseg, pv, gnext, frac, np.zeros(nseg), np.empty((2, 4, 4)), np.empty((4, 4, 3)),
-                np.empty((3, 4)))
+                np.empty((3, 4)), np.empty((NS, P.shape[0])))
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
+def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4, T):
     """x, P over dt (in place): the process model (eq. 2, eq. 3, eq. 4; eq. 6) discretised
     (eq. 22, eq. 23, eq. 24). Block-diagonal Phi, see model.propagate_segment.
 
@@ -267,7 +267,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
     sample interval put on its next gyro sample (``model.propagate_segment``'s ``lead_s``).
     States after the segment blocks are constant with PSD ``pv[PV_MOUNT_PSD]`` (the
     mounting states) or ``pv[PV_CAMERA_POSE_PSD]`` (the camera-pose states).
-    Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4).
+    Scratch: ``M44`` (2, 4, 4), ``M43`` (4, 4, 3), ``V4`` (3, 4), ``T`` (NS, n).
     """
     n = P.shape[0]
     mo, co = _offsets(n, nseg)
@@ -375,20 +375,25 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4):
         cqw = sw * dt * (0.5 - kap)
         cqq = sw * dt * (1.0 / 3.0 - kap + kap * kap)
         for i in range(4):
-            for j in range(3):
-                P[o + IQ + i, o + IW + j] += cqw * Jq[i, j]
-                P[o + IW + j, o + IQ + i] += cqw * Jq[i, j]
+            ji0, ji1, ji2 = Jq[i, 0], Jq[i, 1], Jq[i, 2]
+            P[o + IQ + i, o + IW] += cqw * ji0
+            P[o + IQ + i, o + IW + 1] += cqw * ji1
+            P[o + IQ + i, o + IW + 2] += cqw * ji2
+            P[o + IW, o + IQ + i] += cqw * ji0
+            P[o + IW + 1, o + IQ + i] += cqw * ji1
+            P[o + IW + 2, o + IQ + i] += cqw * ji2
             for j in range(4):
-                acc = 0.0
-                for k in range(3):
-                    acc += Jq[i, k] * Jq[j, k]
-                acc2 = Jq[i, 0] * gv0 * Jq[j, 0] + Jq[i, 1] * gv1 * Jq[j, 1] + Jq[i, 2] * gv2 * Jq[j, 2]
+                jj0, jj1, jj2 = Jq[j, 0], Jq[j, 1], Jq[j, 2]
+                acc = ji0 * jj0 + ji1 * jj1 + ji2 * jj2
+                acc2 = ji0 * gv0 * jj0 + ji1 * gv1 * jj1 + ji2 * gv2 * jj2
                 v = cqq * acc + fr * fr * acc2 - sq * dt * qhat[i] * qhat[j]
                 if i == j:
                     v += sq * dt
                 P[o + IQ + i, o + IQ + j] += v
-        # symmetrise the segment's block (everything else is symmetric by construction)
-        for i in range(o, o + NS):
+        # symmetrise the bias and quaternion block (the column transform of the changed rows
+        # rounds differently from their row transform; everything else is symmetric by
+        # construction: mirrored, or Qd added to both halves)
+        for i in range(o + IB, o + NS):
             for j in range(i + 1, o + NS):
                 v = 0.5 * (P[i, j] + P[j, i])
                 P[i, j] = v
@@ -440,21 +445,6 @@ def _normalize(x, P, nseg, qh):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _chol_solve(Lc, b, m, out, z):
-    """Solve (L L^T) out = b for the first m entries (z: scratch of length >= m)."""
-    for i in range(m):
-        acc = b[i]
-        for k in range(i):
-            acc -= Lc[i, k] * z[k]
-        z[i] = acc / Lc[i, i]
-    for i in range(m - 1, -1, -1):
-        acc = z[i]
-        for k in range(i + 1, m):
-            acc -= Lc[k, i] * out[k]
-        out[i] = acc / Lc[i, i]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _symmetrize(P):
     """``P <- (P + P^T) / 2`` in place."""
     n = P.shape[0]
@@ -467,20 +457,28 @@ def _symmetrize(P):
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
-    """EKF update (eq. 25, eq. 26; Joseph form); returns (nis, accepted). S_out (m, m)
-    receives S.
+    """EKF update (eq. 25, eq. 26); returns (nis, accepted). S_out (m, m) receives S.
+
+    With ``S = L L^T`` (Cholesky) and ``W = P H^T L^-T`` (n, m) the update is
+    ``x += W (L^-1 y)``, ``P -= W W^T`` and the NIS is ``|L^-1 y|^2``: the gain is the
+    optimal one, for which ``(I - K H) P (I - K H)^T + K R K^T`` (Joseph form, the NumPy
+    reference :func:`legtrack.fusion.model.kf_update`) equals ``P - K S K^T = P - W W^T``.
+    This form subtracts one positive semi-definite rank-``m`` term (``m n^2`` products
+    instead of the Joseph form's ``4 m n^2``); its rounding is that of the Joseph form's
+    within a few ulps per update (the tests compare both, and a long run stays positive
+    definite), and the periodic Cholesky test of the health check catches a loss of
+    definiteness.
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
-    contiguous row: ``U^T = H P`` (P symmetric), ``K^T = S^-1 U^T`` (Cholesky, solved for
-    all n columns at once), ``V^T = S K^T`` and the Joseph form
-    ``P + sum_a [-K_a U_a^T + (V_a - U_a) K_a^T]`` (= ``(I-KH)P(I-KH)^T + KRK^T``).
-    Scratch (m <= 7): ``Wmn`` (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7), ``nzk`` (7, n)
-    and ``nzc`` (7) int64 (the column indices of the nonzeros of H and their count per row).
+    contiguous row: ``U^T = H P`` (P symmetric) from the nonzero columns of ``H``,
+    ``W^T = L^-1 U^T`` (forward substitution on whole rows). Scratch (m <= 7): ``Wmn``
+    (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7), ``nzk`` (7, n) and ``nzc`` (7) int64 (the
+    column indices of the nonzeros of H and their count per row).
     """
     n = P.shape[0]
-    UT, KT, VT = Wmn[0], Wmn[1], Wmn[2]
+    UT, WT = Wmn[0], Wmn[1]
     S, Lc = Wmm[0], Wmm[1]
-    tmp, zs = Wm[0], Wm[1]
+    z = Wm[0]
     # the nonzeros of H, row by row (Jacobians are sparse: selectors, quaternion blocks)
     for j in range(m):
         c = 0
@@ -489,30 +487,49 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
                 nzk[j, c] = k
                 c += 1
         nzc[j] = c
+    # U^T = H P, two nonzero columns of H (rows of P) at a time
     for j in range(m):
-        for i in range(n):
-            UT[j, i] = 0.0
-        for t in range(nzc[j]):
-            k = nzk[j, t]
-            hk = H[j, k]
+        c = nzc[j]
+        u = UT[j]
+        if c == 0:
             for i in range(n):
-                UT[j, i] += hk * P[k, i]
+                u[i] = 0.0
+            continue
+        t = 1
+        k0 = nzk[j, 0]
+        h0 = H[j, k0]
+        p0 = P[k0]
+        if c % 2 == 0:
+            k1 = nzk[j, 1]
+            h1 = H[j, k1]
+            p1 = P[k1]
+            for i in range(n):
+                u[i] = h0 * p0[i] + h1 * p1[i]
+            t = 2
+        else:
+            for i in range(n):
+                u[i] = h0 * p0[i]
+        while t < c:
+            k0, k1 = nzk[j, t], nzk[j, t + 1]
+            h0, h1 = H[j, k0], H[j, k1]
+            p0, p1 = P[k0], P[k1]
+            for i in range(n):
+                u[i] += h0 * p0[i] + h1 * p1[i]
+            t += 2
+    # S = H U + R (upper triangle from the nonzeros of H, mirrored)
     for a in range(m):
-        for b in range(m):
-            acc = R[a, b]
+        for b in range(a, m):
+            acc = 0.5 * (R[a, b] + R[b, a])
             for t in range(nzc[a]):
                 k = nzk[a, t]
                 acc += H[a, k] * UT[b, k]
             S[a, b] = acc
-    for a in range(m):
-        for b in range(a + 1, m):
-            v = 0.5 * (S[a, b] + S[b, a])
-            S[a, b] = v
-            S[b, a] = v
+            S[b, a] = acc
     for a in range(m):
         for b in range(m):
             S_out[a, b] = S[a, b]
-    # Cholesky S = L L^T (lower triangle of Lc)
+    # Cholesky S = L L^T (lower triangle of Lc); z = L^-1 y, nis = |z|^2
+    nis = 0.0
     for i in range(m):
         for j in range(i + 1):
             acc = S[i, j]
@@ -524,69 +541,60 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
                 Lc[i, i] = math.sqrt(acc)
             else:
                 Lc[i, j] = acc / Lc[j, j]
-    _chol_solve(Lc, y, m, tmp, zs)
-    nis = 0.0
-    for i in range(m):
-        nis += y[i] * tmp[i]
+        acc = y[i]
+        for k in range(i):
+            acc -= Lc[i, k] * z[k]
+        z[i] = acc / Lc[i, i]
+        nis += z[i] * z[i]
     if not nis <= gate:
         return nis, False
-    # K^T = S^-1 U^T: forward then back substitution on whole rows.
+    # W^T = L^-1 U^T (forward substitution on whole rows); x += W z
     for i in range(m):
+        w = WT[i]
+        u = UT[i]
+        inv = 1.0 / Lc[i, i]
         for c in range(n):
-            KT[i, c] = UT[i, c]
+            w[c] = u[c]
         for k in range(i):
             lik = Lc[i, k]
+            wk = WT[k]
             for c in range(n):
-                KT[i, c] -= lik * KT[k, c]
-        inv = 1.0 / Lc[i, i]
+                w[c] -= lik * wk[c]
+        zi = z[i]
         for c in range(n):
-            KT[i, c] *= inv
-    for i in range(m - 1, -1, -1):
-        for k in range(i + 1, m):
-            lki = Lc[k, i]
-            for c in range(n):
-                KT[i, c] -= lki * KT[k, c]
-        inv = 1.0 / Lc[i, i]
-        for c in range(n):
-            KT[i, c] *= inv
-    for j in range(m):
-        yj = y[j]
-        for i in range(n):
-            x[i] += KT[j, i] * yj
-    # V^T = S K^T
-    for b in range(m):
-        for c in range(n):
-            VT[b, c] = 0.0
-        for a in range(m):
-            sba = S[b, a]
-            for c in range(n):
-                VT[b, c] += sba * KT[a, c]
-    # (the full square and an averaging symmetrisation: faster at these sizes than the
-    # upper triangle alone, whose rows of varying length vectorise badly; two rows at a
-    # time share the loads of U^T and K^T)
-    i = 0
-    while i + 1 < n:
-        for a in range(m):
-            c1 = -KT[a, i]
-            c2 = VT[a, i] - UT[a, i]
-            c3 = -KT[a, i + 1]
-            c4 = VT[a, i + 1] - UT[a, i + 1]
-            for j in range(n):
-                u = UT[a, j]
-                k = KT[a, j]
-                P[i, j] += c1 * u + c2 * k
-                P[i + 1, j] += c3 * u + c4 * k
-        i += 2
-    if i < n:
-        for a in range(m):
-            c1 = -KT[a, i]
-            c2 = VT[a, i] - UT[a, i]
-            for j in range(n):
-                P[i, j] += c1 * UT[a, j] + c2 * KT[a, j]
-    # (no symmetrisation here: the Joseph expression is symmetric up to rounding, the
+            w[c] *= inv
+            x[c] += w[c] * zi
+    # P -= W W^T, three (or fewer) columns of W at a time
+    a = 0
+    while a < m:
+        r = m - a
+        if r >= 3:
+            w0, w1, w2 = WT[a], WT[a + 1], WT[a + 2]
+            for i in range(n):
+                c0, c1, c2 = w0[i], w1[i], w2[i]
+                pr = P[i]
+                for j in range(n):
+                    pr[j] -= c0 * w0[j] + c1 * w1[j] + c2 * w2[j]
+            a += 3
+        elif r == 2:
+            w0, w1 = WT[a], WT[a + 1]
+            for i in range(n):
+                c0, c1 = w0[i], w1[i]
+                pr = P[i]
+                for j in range(n):
+                    pr[j] -= c0 * w0[j] + c1 * w1[j]
+            a += 2
+        else:
+            w0 = WT[a]
+            for i in range(n):
+                c0 = w0[i]
+                pr = P[i]
+                for j in range(n):
+                    pr[j] -= c0 * w0[j]
+            a += 1
+    # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
     # following normalisation and prediction mirror the rows they transform, and
-    # :func:`_symmetrize` runs before every periodic Cholesky test; it cost ~19% of an
-    # update at n = 24)
+    # :func:`_symmetrize` runs before every periodic Cholesky test)
     return nis, True
 
 
@@ -880,6 +888,7 @@ def _run(ev, st, inp, mdl, out, e_start):
     M44 = np.empty((2, 4, 4))
     M43 = np.empty((4, 4, 3))
     V4 = np.empty((3, 4))
+    Tp = np.empty((NS, n))
     Wmn = np.empty((3, 7, n))
     Wmm = np.empty((2, 7, 7))
     Wm = np.empty((2, 7))
@@ -912,7 +921,7 @@ def _run(ev, st, inp, mdl, out, e_start):
                         frac[s] = min(1.0, max(0.0, fr))
                         for k in range(3):
                             gnext[s, k] = imu_gyr[s, j, k]
-            _predict_ws(x, P, te - t, nseg, pv, gnext, frac, lead, M44, M43, V4)
+            _predict_ws(x, P, te - t, nseg, pv, gnext, frac, lead, M44, M43, V4, Tp)
             for s in range(nseg):
                 lead[s] += frac[s] * (te - t)
             t = te
