@@ -3,9 +3,10 @@
 Explicit loops on contiguous float64 arrays; the block structure is used: the
 process model is block diagonal (two segments), and inside a segment only the
 quaternion rows of ``Phi`` are non-trivial, so ``Phi P Phi^T`` costs O(n) rows;
-measurement Jacobians are applied skipping their zeros. The update (eq. 26) is the Joseph
-form written as ``P - K U^T - U K^T + K S K^T`` (``U = P H^T``), which is algebraically
-``(I - K H) P (I - K H)^T + K R K^T`` and costs O(n^2 m) instead of O(n^3).
+measurement Jacobians are applied skipping their zeros. The update (eq. 26) is
+``P - W W^T`` with ``W = P H^T L^-T`` (``S = L L^T``), which for the optimal gain equals the
+Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` of the NumPy reference and costs
+``m n^2`` products instead of O(n^3).
 
 Twins in :mod:`legtrack.fusion.model` (the NumPy reference): :func:`_predict_ws` =
 ``model.predict`` (eq. 22, eq. 23, eq. 24), :func:`meas1` = ``model.meas1`` (eq. 12, eq. 13),
