@@ -30,7 +30,7 @@ from common import fmt, guarded, md_table, new_section, spread, target  # noqa: 
 
 import numpy as np  # noqa: E402
 
-FUSION_TARGET_SPS = 100_000.0
+FUSION_TARGET_SPS = 200_000.0
 DETECTION_TARGET_FPS = 400.0
 E2E_TARGET_RTF = 20.0
 CAMERA_STAGE_TARGET_FPS = 600.0
