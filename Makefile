@@ -13,10 +13,12 @@ export MPLBACKEND := Agg
 .PHONY: demo test bench install clean
 
 # The demo needs the package alone; the tests and benchmarks also need the extras.
+# --no-compile: no byte-compiling of every installed file (a third of the install's CPU);
+# Python compiles the modules it imports, once, as they are first used.
 $(RUNTIME): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e .
+	$(BIN)/pip install --quiet --no-compile --upgrade pip
+	$(BIN)/pip install --quiet --no-compile -e .
 	$(BIN)/legtrack warmup
 	touch $(RUNTIME)
 

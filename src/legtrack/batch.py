@@ -18,6 +18,7 @@ they are rewritten after every finished session.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -255,23 +256,32 @@ def _limit_threads(n: int) -> None:
     cv2.setNumThreads(n)
 
 
-def _pool_results(tasks: list, jobs: int):
-    """Yield each task's row as it finishes, on a local process pool of ``jobs`` workers, each
-    limited to ``cores // jobs`` threads so that the workers do not oversubscribe the cores."""
+@contextlib.contextmanager
+def process_pool(jobs: int):
+    """A local process pool of ``jobs`` workers (spawned), each limited to ``cores // jobs``
+    threads so that the workers do not oversubscribe the cores. The thread variables are set
+    in this process's environment while the pool lives (the workers start at the first
+    submit) and restored after."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
     threads = max(1, (os.cpu_count() or 1) // jobs)
     saved = {k: os.environ.get(k) for k in THREAD_ENV}
     os.environ.update({k: str(threads) for k in THREAD_ENV if k not in os.environ})
     try:
-        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_limit_threads, initargs=(threads,))
-        futures = [pool.submit(run_session, *t) for t in tasks]  # the workers start here, with that environment
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_limit_threads, initargs=(threads,)) as pool:
+            yield pool
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
-    with pool:
+
+
+def _pool_results(tasks: list, jobs: int):
+    """Yield each task's row as it finishes, on :func:`process_pool`'s ``jobs`` workers."""
+    from concurrent.futures import as_completed
+    with process_pool(jobs) as pool:
+        futures = [pool.submit(run_session, *t) for t in tasks]
         for f in as_completed(futures):
             yield f.result()
 

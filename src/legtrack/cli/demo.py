@@ -28,38 +28,61 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="default", choices=("default", "paper"), help="camera and fusion settings (see legtrack track --help)")
     p.add_argument("--seed", type=int, default=1, help="simulation seed")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="experiments at once, each in its own process (default 2 on two cores or more, else 1)")
     p.set_defaults(func=run)
 
 
 def run_demo(out, quick: bool = False, realism: str = "clean", duration_s: float | None = None,
-             preset: str = "default", seed: int = 1, progress: bool = True, log=print) -> dict:
-    """Run the demo; returns ``{experiment: {"session", "results", "report", "evaluation"}}``."""
+             preset: str = "default", seed: int = 1, progress: bool = True, log=print,
+             jobs: int | None = None) -> dict:
+    """Run the demo; returns ``{experiment: {"session", "results", "report", "evaluation"}}``.
+
+    ``jobs``: experiments run at once, each in its own process (default: 2 when the machine
+    has two cores or more, else 1). Side by side, the progress bars are left out and each
+    experiment prints its steps as lines of its own (``log`` is used with ``jobs=1``).
+    """
+    import os
+    out = Path(out)
+    duration = duration_s if duration_s is not None else (8.0 if quick else 22.0)
+    if jobs is None:
+        jobs = 2 if (os.cpu_count() or 1) >= 2 else 1
+    args = [(out, k, exp, what, duration, realism, preset, seed) for k, (exp, what) in enumerate(EXPERIMENTS)]
+    if jobs <= 1:
+        return {a[2]: _experiment(*a, progress=progress, log=log) for a in args}
+    from ..batch import process_pool
+    with process_pool(min(jobs, len(args))) as pool:
+        futures = [pool.submit(_experiment, *a, progress=False) for a in args]
+        return {a[2]: f.result() for a, f in zip(args, futures)}
+
+
+def _experiment(out: Path, k: int, exp: str, what: str, duration: float, realism: str, preset: str, seed: int,
+                progress: bool = True, log=None) -> dict:
+    """One experiment: simulate, track (three modes), evaluate, report."""
     from ..evaluation import evaluate
     from ..pipeline import track
     from ..report import write_report
     from ..simulate import simulate_session
 
-    out = Path(out)
-    duration = duration_s if duration_s is not None else (8.0 if quick else 22.0)
-    done = {}
-    for k, (exp, what) in enumerate(EXPERIMENTS):
-        t0 = time.perf_counter()
-        log(f"[{exp}] {what}: simulating {duration:g} s ({realism})...")
-        session = simulate_session(out / "sessions" / exp, scenario=exp, seed=seed + k, duration_s=duration,
-                                   realism=realism, render_video=True, progress=progress,
-                                   variety="fixed")
-        t1 = time.perf_counter()
-        log(f"[{exp}] tracking (imu, camera, fusion; preset {preset})...")
-        results = out / "results" / exp
-        track(session, results, modes=("imu", "camera", "fusion"), preset=preset, progress=progress)
-        t2 = time.perf_counter()
-        res = evaluate(session, results, experiment=exp)
-        res.write(results)
-        report = write_report(results, session, progress=progress)
-        t3 = time.perf_counter()
-        log(f"[{exp}] simulate {t1 - t0:.0f} s, track {t2 - t1:.0f} s, evaluate+report {t3 - t2:.0f} s")
-        done[exp] = {"session": Path(session), "results": results, "report": report, "evaluation": res}
-    return done
+    if log is None:
+        def log(msg):
+            print(msg, flush=True)
+    t0 = time.perf_counter()
+    log(f"[{exp}] {what}: simulating {duration:g} s ({realism})...")
+    session = simulate_session(out / "sessions" / exp, scenario=exp, seed=seed + k, duration_s=duration,
+                               realism=realism, render_video=True, progress=progress,
+                               variety="fixed")
+    t1 = time.perf_counter()
+    log(f"[{exp}] tracking (imu, camera, fusion; preset {preset})...")
+    results = out / "results" / exp
+    track(session, results, modes=("imu", "camera", "fusion"), preset=preset, progress=progress)
+    t2 = time.perf_counter()
+    res = evaluate(session, results, experiment=exp)
+    res.write(results)
+    report = write_report(results, session, progress=progress)
+    t3 = time.perf_counter()
+    log(f"[{exp}] simulate {t1 - t0:.0f} s, track {t2 - t1:.0f} s, evaluate+report {t3 - t2:.0f} s")
+    return {"session": Path(session), "results": results, "report": report, "evaluation": res}
 
 
 def overall_table_markdown(done: dict) -> str:
@@ -128,7 +151,7 @@ def run(args) -> int:
         raise UsageError(f"--duration {args.duration:g}: expected at least 5 s (3 s of it are standing)")
     out.mkdir(parents=True, exist_ok=True)
     done = run_demo(out, quick=args.quick, realism=args.realism, duration_s=args.duration, preset=args.preset,
-                    seed=args.seed, progress=not args.quiet)
+                    seed=args.seed, progress=not args.quiet, jobs=args.jobs)
     dur = args.duration if args.duration is not None else (8.0 if args.quick else 22.0)
     md = summary_markdown(done, args.realism, f"{dur:g} s each, static start included")
     atomic_write_text(out / "demo_summary.md", md)

@@ -146,11 +146,12 @@ def mark_gaps_and_events(ax, data: PlotData, mode: str) -> None:
         for a, b in zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1)):
             ax.axvspan(t[a], t[b - 1], color="0.6", alpha=0.25, lw=0)
     ev = data.gait_events
-    if ev is not None and mode != "camera":
-        for x in ev.initial_contact_s:
-            ax.axvline(x, color="tab:green", lw=0.6, alpha=0.6)
-        for x in ev.toe_off_s:
-            ax.axvline(x, color="tab:red", lw=0.6, alpha=0.6, ls=":")
+    if ev is not None and mode != "camera":   # one collection per kind: a line per event is slow to draw
+        tr = ax.get_xaxis_transform()
+        if len(ev.initial_contact_s):
+            ax.vlines(ev.initial_contact_s, 0, 1, transform=tr, color="tab:green", lw=0.6, alpha=0.6)
+        if len(ev.toe_off_s):
+            ax.vlines(ev.toe_off_s, 0, 1, transform=tr, color="tab:red", lw=0.6, alpha=0.6, ls=":")
 
 
 def time_window(data: PlotData, t: np.ndarray, window_s: float | None) -> tuple[float, float]:
