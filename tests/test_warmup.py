@@ -50,3 +50,25 @@ def test_warmup_command_when_warm(tmp_path, monkeypatch, capsys):
     (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key()}))
     assert main(["warmup"]) == 0
     assert "already compiled for this environment" in capsys.readouterr().err
+
+
+def test_read_only_inputs_do_not_compile_a_second_split_kernel():
+    """A read-only array (a frozen configuration's field, a memory-mapped recording) is a
+    different numba type: the wrapper copies the small inputs, so one signature serves both."""
+    import numpy as np
+
+    from legtrack.imu.split import _split_kernel, split_orientation
+    n = 50
+    t = np.arange(n) * 0.01
+    gyr = np.zeros((n, 3))
+    acc = np.tile([0.0, 0.0, -9.81], (n, 1))
+    mag = np.tile([20.0, 0.0, 40.0], (n, 1))
+    field = np.array([20.0, 0.0, 40.0])
+    a = split_orientation(t, gyr, acc, mag, field)
+    before = len(_split_kernel.signatures)
+    field.flags.writeable = False
+    bias0 = np.zeros(3)
+    bias0.flags.writeable = False
+    b = split_orientation(t, gyr, acc, mag, field, bias0_rad_s=bias0)
+    assert len(_split_kernel.signatures) == before
+    np.testing.assert_array_equal(a.q_world_sensor, b.q_world_sensor)

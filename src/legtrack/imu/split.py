@@ -253,11 +253,11 @@ def split_orientation(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=E
                          f"{m.shape}")
     if n > 1 and not np.all(np.diff(t) > 0):
         raise ValueError("time_s must be strictly increasing")
-    f = np.asarray(field_world_uT, float).reshape(3)
+    f = np.array(field_world_uT, float).reshape(3)   # a writeable copy: a read-only array is another numba signature
     if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 0):
         raise ValueError("field_world_uT must be finite and non-zero")
     ts = float(np.median(np.diff(t))) if n > 1 else 0.01
-    b0 = np.zeros(3) if bias0_rad_s is None else np.asarray(bias0_rad_s, float).reshape(3)
+    b0 = np.zeros(3) if bias0_rad_s is None else np.array(bias0_rad_s, float).reshape(3)
     q9 = np.empty((n, 4))
     q6 = np.empty((n, 4))
     bias = np.empty((n, 3))
