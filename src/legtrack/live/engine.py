@@ -35,14 +35,17 @@ from ..fusion import model as M
 from ..fusion.driver import KernelFilter
 from ..fusion.chain import hip_camera_frames, joint_positions, q_world_segment_from_sensor
 from ..fusion.ekf import camera_measurements
+from ..fusion._hip_step import HipStepFilter
 from ..fusion.hip import HIP_ACC_MAX_M_S2, HipFilter, hip_acceleration_world
 from ..fusion.layout import EV_CAMERA, EV_KNEE, EV_OUTPUT, EV_SHANK, EV_THIGH
-from ..fusion.screening import finite_rows, knee_inputs, knee_masked, rows_within, screen_imu
+from ..fusion.screening import (KNEE_DW_MAX_RAD_S2, SATURATION_RTOL, knee_inputs, knee_masked, rows_within,
+                                 screen_imu)
 from ..fusion.state import initial_state
 from ..io.model import ImuRecording
 from ..kinematics.angles import angles_from_orientations
 from ..rotations import quat_mul, quat_positive
 from ..types import CameraJoints
+from . import _kernels as _K
 from .timing import StepTimes
 
 __all__ = ["LiveFusion", "LiveRow", "live_params", "ROW_FLAGS", "SEGMENTS"]
@@ -91,36 +94,79 @@ class LiveRow:
 
 
 class _Segment:
-    """One IMU's received samples: the kept (screened, cleaned) ones in a window, with
-    absolute indices ``base .. base + len - 1``."""
+    """One IMU's received samples: the kept (screened, cleaned) ones in a window of
+    preallocated buffers (time s, gyro rad/s, accelerometer m/s^2, magnetometer uT), with
+    absolute indices ``base .. base + len - 1`` at buffer rows ``lo .. hi - 1``."""
 
-    def __init__(self):
-        self.t, self.gyr, self.acc, self.mag = [], [], [], []
-        self.base = 0          # absolute index of self.t[0]
+    def __init__(self, capacity: int = 64):
+        self.tb = np.empty(capacity)
+        self.gb, self.ab, self.mb = (np.empty((capacity, 3)) for _ in range(3))
+        self.lo = self.hi = 0  # buffer rows of the kept window
+        self.base = 0          # absolute index of the window's first sample
         self.nxt = 0           # absolute index of the next unprocessed kept sample
         self.t_arrived = -np.inf
         self.ended = False
-        self.first = None      # (gyr, acc, mag) of the first kept sample, and the first finite acc
-        self.first_acc = None
+        self.first = None      # (gyr, mag) of the first kept sample
+        self.first_acc = None  # (acc, mag) of the first with a finite accelerometer
         self.late = 0
 
+    def __len__(self) -> int:
+        return self.hi - self.lo
+
+    @property
+    def t(self) -> np.ndarray:
+        """The window's times (a view), s."""
+        return self.tb[self.lo:self.hi]
+
     def n(self) -> int:
-        return self.base + len(self.t)
+        return self.base + self.hi - self.lo
+
+    def pos(self, i: int) -> int:
+        """Buffer row of absolute index ``i``."""
+        return i - self.base + self.lo
+
+    def time(self, i: int) -> float:
+        return float(self.tb[i - self.base + self.lo])
 
     def get(self, i):
-        k = i - self.base
-        return self.t[k], self.gyr[k], self.acc[k], self.mag[k]
+        """``(t, gyr, acc, mag)`` of absolute index ``i`` (copies)."""
+        p = i - self.base + self.lo
+        return float(self.tb[p]), self.gb[p].copy(), self.ab[p].copy(), self.mb[p].copy()
+
+    def append(self, t, g, a, m) -> None:
+        if self.hi == self.tb.shape[0]:
+            k = self.hi - self.lo
+            if 2 * k > self.tb.shape[0]:          # more than half full: grow
+                for name in ("tb", "gb", "ab", "mb"):
+                    old = getattr(self, name)
+                    new = np.empty((2 * old.shape[0],) + old.shape[1:])
+                    new[:k] = old[self.lo:self.hi]
+                    setattr(self, name, new)
+            else:                                 # move the window to the front
+                for b in (self.tb, self.gb, self.ab, self.mb):
+                    b[:k] = b[self.lo:self.hi].copy()
+            self.lo, self.hi = 0, k
+        p = self.hi
+        self.tb[p] = t
+        self.gb[p] = g
+        self.ab[p] = a
+        self.mb[p] = m
+        self.hi = p + 1
 
     def window(self, lo: int, hi: int) -> ImuRecording:
+        """Absolute indices ``[lo, hi)`` (clipped to the window) as a recording of views."""
+        a, b = self.span(lo, hi)
+        return ImuRecording(self.tb[a:b], self.gb[a:b], self.ab[a:b], self.mb[a:b])
+
+    def span(self, lo: int, hi: int):
+        """Buffer rows of absolute indices ``[lo, hi)`` clipped to the window."""
         lo, hi = max(lo, self.base), min(hi, self.n())
-        k0, k1 = lo - self.base, hi - self.base
-        return ImuRecording(np.array(self.t[k0:k1]), np.array(self.gyr[k0:k1]), np.array(self.acc[k0:k1]),
-                            np.array(self.mag[k0:k1]))
+        return lo - self.base + self.lo, max(hi, lo) - self.base + self.lo
 
     def trim(self, keep_from: int) -> None:
         k = keep_from - self.base
         if k > 0:
-            del self.t[:k], self.gyr[:k], self.acc[:k], self.mag[:k]
+            self.lo += min(k, self.hi - self.lo)
             self.base = keep_from
 
 
@@ -176,12 +222,19 @@ class LiveFusion:
         self.out = deque()             # LiveRow, ready
         self.n_events = 0
         #: Wall and CPU time per step (:class:`~legtrack.live.timing.StepTimes`): screening of
-        #: an IMU sample, its filter update, the knee constraint, a camera update, a row
-        #: (orientations, joints, angles), the row's causal hip, a frame's chain hip.
-        self.timing = StepTimes(("push_imu", "imu_update", "knee_update", "camera_update", "row", "hip_row",
-                                 "hip_camera"))
+        #: an IMU sample, its filter update, the knee constraint's inputs and its update, a
+        #: camera update, a row (orientations, the hip's input), the row's causal hip (with
+        #: its joints and angles), a frame's chain hip.
+        self.timing = StepTimes(("push_imu", "imu_update", "knee_inputs", "knee_update", "camera_update", "row",
+                                 "hip_row", "hip_camera"))
         self._out_done = -np.inf       # the last row of a rejected thigh sample processed
-        self._hip = _HipStage(params, geometry, self.timing) if mode == "fusion" else None
+        self._fast = backend == "numba"   # the per-sample work in the scalar kernels of _kernels
+        self._geo = _RowGeometry(geometry)
+        self._screen = [_ScreenLimits(self.imu_configs.get(name), geometry, params) for name in SEGMENTS]
+        self._kf, self._kdw = np.empty((2, 3)), np.empty((2, 3))
+        self._scratch3 = tuple(np.empty(3) for _ in range(8))
+        self._hip = _HipStage(params, geometry, self.timing, self._geo if self._fast else None) \
+            if mode == "fusion" else None
 
     def warm_up(self) -> None:
         """Load the compiled filter kernel (numba backend) before the stream starts, so that
@@ -208,27 +261,29 @@ class LiveFusion:
             self.t_max_thigh = t
         else:
             self.t_max_shank = t
-        sg.t_arrived = max(sg.t_arrived, t)
+        if t > sg.t_arrived:
+            sg.t_arrived = t
         if self.started and t <= self.ekf.t:
             sg.late += 1                # behind the filter (the source had stalled): dropped
             return
-        rec = ImuRecording(np.array([t]), g[None], a[None], m[None])
-        scr = screen_imu(rec, self.imu_configs.get(SEGMENTS[s]), self.geometry, self.params)
-        keep = bool(scr["keep"][0])
+        if self._fast:
+            bits = self._screen[s].screen(g, a, m)
+            keep, acc_ok, mag_ok = bits & _K.KEEP, bits & _K.ACC_OK, bits & _K.MAG_OK
+        else:
+            rec = ImuRecording(np.array([t]), g[None], a[None], m[None])
+            scr = screen_imu(rec, self.imu_configs.get(SEGMENTS[s]), self.geometry, self.params)
+            keep, acc_ok, mag_ok = bool(scr["keep"][0]), scr["acc_ok"][0], scr["mag_ok"][0]
         if s == 0 and (not self.started or t >= self.t_first):
             self.rows.append((t, sg.n() if keep else -1))
         if not keep:
             return
-        acc = a if scr["acc_ok"][0] else np.full(3, np.nan)
-        mag = m if scr["mag_ok"][0] else np.full(3, np.nan)
-        sg.t.append(t)
-        sg.gyr.append(g)
-        sg.acc.append(acc)
-        sg.mag.append(mag)
+        acc = a if acc_ok else _NAN3
+        mag = m if mag_ok else _NAN3
+        sg.append(t, g, acc, mag)
         if sg.first is None:
-            sg.first = (g, mag)
-        if sg.first_acc is None and np.all(np.isfinite(acc)):
-            sg.first_acc = (acc, mag)
+            sg.first = (g.copy(), mag.copy())
+        if sg.first_acc is None and acc_ok:
+            sg.first_acc = (acc.copy(), mag.copy())
 
     def push_camera(self, t_s, p_camera_joints_m, cov_camera_joints_m2, cov_depth_m2=None) -> None:
         """One camera frame's joints (session clock, s; camera frame, m; ``(3, 3)``,
@@ -311,7 +366,8 @@ class LiveFusion:
                          np.zeros((2, 3)), np.zeros(2), np.zeros(2))
         q_th, q_sh = _segment_orientations(x, self.geometry)
         hip = self._hip.predict_hip(t_s) if self._hip is not None else np.full(3, np.nan)
-        return _make_row(t_s, x, q_th, q_sh, hip, self.geometry, flags | ROW_FLAGS["predicted"])
+        return _make_row(t_s, x, q_th, q_sh, hip, self.geometry, flags | ROW_FLAGS["predicted"],
+                         self._geo if self._fast else None)
 
     @property
     def late_counts(self) -> dict:
@@ -341,7 +397,7 @@ class LiveFusion:
         acc0 = np.array([th.first_acc[0], sh.first_acc[0]])
         mag0 = np.array([th.first[1], sh.first[1]])
         x0, P0 = initial_state(self.params, gyr0, acc0, mag0, self.geometry.field_world_uT)
-        self.t_first = min(th.t[0], sh.t[0])
+        self.t_first = min(th.time(th.base), sh.time(sh.base))
         self.ekf.start(self.t_first, x0, P0, acc0, np.array([th.first_acc[1], sh.first_acc[1]]))
         self.started = True
         self.rows = deque(r for r in self.rows if r[0] >= self.t_first)
@@ -365,22 +421,33 @@ class LiveFusion:
         k = self.knee_next
         if k >= th.n():
             return False
-        t = th.t[k - th.base]
+        t = th.time(k)
         forced = self.now_s is not None and self.now_s - self.max_lag_s >= t
         if not (k + 1 < th.n() or th.ended or forced):
             return False
-        ts = np.asarray(sh.t)
-        n_after = ts.shape[0] - int(np.searchsorted(ts, t, side="right"))
-        if not (n_after >= 2 or sh.ended or forced):
+        ts = sh.t
+        i_right = int(np.searchsorted(ts, t, side="right"))
+        if not (ts.shape[0] - i_right >= 2 or sh.ended or forced):
             return False
-        j = sh.base + int(np.searchsorted(ts, t, side="left"))
-        rth = knee_masked(th.window(k - 2, k + 3), self.params.imu_gap_s)
-        rsh = knee_masked(sh.window(j - 3, j + 4), self.params.imu_gap_s)
-        if rsh.time_s.shape[0] == 0:
-            self.knee = (None, None, False)
-            return True
-        f, dw, valid = knee_inputs(rth, rsh, np.array([t]))
-        self.knee = (f[0], dw[0], bool(valid[0]))
+        tic = self.timing.start()
+        j = sh.base + (i_right - 1 if i_right > 0 and ts[i_right - 1] == t else i_right)  # searchsorted "left"
+        if self._fast:
+            lo, hi = th.span(k - 2, k + 3)
+            lo_s, hi_s = sh.span(j - 3, j + 4)
+            f, dw = np.empty((2, 3)), np.empty((2, 3))
+            valid = _K.knee_row(th.tb, th.gb, th.ab, lo, hi, th.pos(k), sh.tb, sh.gb, sh.ab, lo_s, hi_s, t,
+                                self.params.imu_gap_s, KNEE_DW_MAX_RAD_S2, f, dw, self._scratch3[0],
+                                self._scratch3[1])
+            self.knee = (f, dw, bool(valid))
+        else:
+            rth = knee_masked(th.window(k - 2, k + 3), self.params.imu_gap_s)
+            rsh = knee_masked(sh.window(j - 3, j + 4), self.params.imu_gap_s)
+            if rsh.time_s.shape[0] == 0:
+                self.knee = (None, None, False)
+            else:
+                f, dw, valid = knee_inputs(rth, rsh, np.array([t]))
+                self.knee = (f[0], dw[0], bool(valid[0]))
+        self.timing.stop("knee_inputs", tic)
         return True
 
     def _candidate(self):
@@ -388,12 +455,12 @@ class LiveFusion:
         th, sh = self.seg
         best = None
         if th.nxt < th.n():
-            best = (th.t[th.nxt - th.base], EV_THIGH)
+            best = (th.time(th.nxt), EV_THIGH)
         if sh.nxt < sh.n():
-            c = (sh.t[sh.nxt - sh.base], EV_SHANK)
+            c = (sh.time(sh.nxt), EV_SHANK)
             best = c if best is None or c < best else best
         if self.knee_next < th.n():
-            c = (th.t[self.knee_next - th.base], EV_KNEE)
+            c = (th.time(self.knee_next), EV_KNEE)
             best = c if best is None or c < best else best
         if self.cam_pending:
             c = (self.cam_pending[0][0], EV_CAMERA)
@@ -408,8 +475,12 @@ class LiveFusion:
         return best
 
     def _pump(self):
+        with np.errstate(all="ignore"):
+            self._pump_events()
+
+    def _pump_events(self):
         th, sh = self.seg
-        ekf = self.ekf
+        ekf, timing = self.ekf, self.timing
         while True:
             cand = self._candidate()
             t_safe = min(self._watermark("thigh"), self._watermark("shank"), self._watermark("camera"))
@@ -423,40 +494,38 @@ class LiveFusion:
                 break
             if typ == EV_KNEE and self.knee is None and not self._decide_knee():
                 break
-            tic = self.timing.start()
-            with np.errstate(all="ignore"):
-                for s, sg in enumerate(self.seg):   # announce each segment's next sample (as the batch driver)
-                    if sg.nxt < sg.n():
-                        tn, gn, _, _ = sg.get(sg.nxt)
-                        ekf.set_next_gyro(s, tn, gn)
-                    else:
-                        ekf.set_next_gyro(s, None, None)
-                if typ in (EV_THIGH, EV_SHANK):
-                    sg = self.seg[typ]
-                    _, g, a, m = sg.get(sg.nxt)
-                    ekf.update_imu(typ, t, g, a, m)
-                    sg.nxt += 1
-                    sg.trim(sg.nxt - _KEEP_BEHIND)
-                elif typ == EV_KNEE:
-                    f, dw, valid = self.knee
-                    if valid:
-                        ekf.update_knee(t, f, dw)
-                    self.knee_next += 1
-                    self.knee = None
-                elif typ == EV_CAMERA:
-                    tc, kind, z, R, p, c, cz = self.cam_pending.popleft()
-                    ekf.update_camera_vectors(kind, z, R, tc)
-                    if kind != 0 and ekf.gate_open:
-                        self.t_last_camera = tc
-                    if self._hip is not None:
-                        self._hip.push_camera(tc, p, c, cz)
+            tic = timing.start()
+            for s, sg in enumerate(self.seg):   # announce each segment's next sample (as the batch driver)
+                if sg.nxt < sg.n():
+                    p = sg.pos(sg.nxt)
+                    ekf.set_next_gyro(s, float(sg.tb[p]), sg.gb[p].copy())
                 else:
-                    ekf.advance(t)
-                    self._out_done = t
-            key = {EV_THIGH: "imu_update", EV_SHANK: "imu_update", EV_KNEE: "knee_update",
-                   EV_CAMERA: "camera_update"}.get(typ)
-            if key is not None:
-                self.timing.stop(key, tic)
+                    ekf.set_next_gyro(s, None, None)
+            if typ == EV_THIGH or typ == EV_SHANK:
+                sg = self.seg[typ]
+                _, g, a, m = sg.get(sg.nxt)
+                ekf.update_imu(typ, t, g, a, m)
+                sg.nxt += 1
+                sg.trim(sg.nxt - _KEEP_BEHIND)
+                timing.stop("imu_update", tic)
+            elif typ == EV_KNEE:
+                f, dw, valid = self.knee
+                if valid:
+                    ekf.update_knee(t, f, dw)
+                self.knee_next += 1
+                self.knee = None
+                timing.stop("knee_update", tic)
+            elif typ == EV_CAMERA:
+                tc, kind, z, R, p, c, cz = self.cam_pending.popleft()
+                ekf.update_camera_vectors(kind, z, R, tc)
+                if kind != 0 and ekf.gate_open:
+                    self.t_last_camera = tc
+                if self._hip is not None:
+                    self._hip.push_camera(tc, p, c, cz)
+                timing.stop("camera_update", tic)
+            else:
+                ekf.advance(t)
+                self._out_done = t
             self.n_events += 1
             th.trim(min(th.nxt, self.knee_next) - _KEEP_BEHIND)
 
@@ -474,11 +543,19 @@ class LiveFusion:
                 flags |= ROW_FLAGS[f"{name}_stalled"]
         if self.mode == "fusion" and t - self.t_last_camera > self.params.camera_lost_s:
             flags |= ROW_FLAGS["camera_lost"]
-        if not finite_rows(x[None])[0]:
+        if not np.isfinite(x).all():
             return
-        q_th, q_sh = _segment_orientations(x, self.geometry)
+        if self._fast:
+            q = np.empty((2, 4))
+            sc = self._scratch3
+            _K.segment_orientations(x, self._geo.mo(x), self._geo.q_segment_sensor, q, self._geo.s4a,
+                                    self._geo.s4b, sc[0])
+            q_th, q_sh = q[0], q[1]
+        else:
+            q_th, q_sh = _segment_orientations(x, self.geometry)
         if self._hip is None:
-            self.out.append(_make_row(t, x, q_th, q_sh, np.full(3, np.nan), self.geometry, flags))
+            self.out.append(_make_row(t, x, q_th, q_sh, _NAN3, self.geometry, flags,
+                                      self._geo if self._fast else None))
             return
         a_hip = self._hip_input(t, i, x)
         self._hip.push_row(t, x, q_th, q_sh, a_hip, flags)
@@ -487,7 +564,14 @@ class LiveFusion:
         """The hip acceleration at thigh row ``i`` (:func:`legtrack.fusion.hip.select_hip`'s input)."""
         th = self.seg[0]
         if i < 0:
-            return np.full(3, np.nan)
+            return _NAN3
+        if self._fast:
+            lo, hi = th.span(i - 1, i + 2)
+            g = self._geo
+            out = np.empty(3)
+            _K.hip_input(x, g.mo(x), g.A0, g.p_knee0, g.axis0, th.tb, th.gb, th.ab, lo, hi, th.pos(i),
+                         g.gravity_m_s2, HIP_ACC_MAX_M_S2, out, *self._scratch3[:6])
+            return out
         w = th.window(i - 1, i + 2)
         k = i - max(i - 1, th.base)
         dgyr = np.gradient(w.gyr_rad_s, w.time_s, axis=0) if w.time_s.shape[0] > 1 else np.zeros_like(w.gyr_rad_s)
@@ -506,6 +590,52 @@ class LiveFusion:
         return a[0]
 
 
+_NAN3 = np.full(3, np.nan)
+_NAN3.flags.writeable = False
+
+
+class _ScreenLimits:
+    """One IMU's screening constants for :func:`legtrack.live._kernels.screen_sample`
+    (those of :func:`~legtrack.fusion.screening.screen_imu`)."""
+
+    def __init__(self, imu_cfg, geo: FusionGeometry, params: FusionParams):
+        def lim(rng):
+            if rng is None or not np.isfinite(rng) or rng <= 0:
+                return np.inf
+            return float(rng) * (1.0 - SATURATION_RTOL)
+        F = np.asarray(geo.field_world_uT, float)
+        self.args = (lim(None if imu_cfg is None else imu_cfg.gyr_range_rad_s),
+                     lim(None if imu_cfg is None else imu_cfg.acc_range_m_s2), float(np.linalg.norm(F)), float(F[2]),
+                     float(geo.gravity_m_s2), float(params.mag_norm_tol), float(params.mag_dip_acc_tol_m_s2),
+                     float(params.mag_dip_gyr_tol_rad_s), float(params.mag_dip_tol_deg))
+
+    def screen(self, g, a, m) -> int:
+        return int(_K.screen_sample(g, a, m, *self.args))
+
+
+class _RowGeometry:
+    """The geometry of a row in the kernels' arrays: ``q_segment_sensor (2, 4)``, the thigh's
+    ``A0 = segment_frame_sensor_m()[0]``, ``p_knee0`` (its ``p_sensor_knee_m``) and ``axis0``
+    (its ``segment_axis_sensor_m()``), the lengths, gravity; scratch quaternions."""
+
+    def __init__(self, geo: FusionGeometry):
+        self.q_segment_sensor = np.ascontiguousarray(geo.q_segment_sensor, float)
+        self.A0 = np.ascontiguousarray(geo.segment_frame_sensor_m()[0], float)
+        self.p_knee0 = np.ascontiguousarray(geo.p_sensor_knee_m[0], float)
+        self.axis0 = np.ascontiguousarray(geo.segment_axis_sensor_m()[0], float)
+        self.length_m = np.ascontiguousarray(geo.length_m[:2], float)
+        self.gravity_m_s2 = float(geo.gravity_m_s2)
+        self.s4a, self.s4b = np.empty(4), np.empty(4)
+        self.sc = np.empty((8, 3))
+        self._mo = {}
+
+    def mo(self, x) -> int:
+        n = x.shape[0]
+        if n not in self._mo:
+            self._mo[n] = M.mount_offset(n)
+        return self._mo[n]
+
+
 def _segment_orientations(x, geo):
     """``q_world_thigh, q_world_shank (4,)`` from a state (as :func:`run_fusion`)."""
     mo = M.mount_offset(x.shape[0])
@@ -518,11 +648,17 @@ def _segment_orientations(x, geo):
     return out[0], out[1]
 
 
-def _make_row(t, x, q_th, q_sh, p_hip, geo, flags) -> LiveRow:
+def _make_row(t, x, q_th, q_sh, p_hip, geo, flags, fast: "_RowGeometry | None" = None) -> LiveRow:
+    """The row at ``t``: joints from the hip and the orientations, angles; ``fast`` (the
+    kernels' geometry) computes them in :func:`legtrack.live._kernels.joints_angles`."""
+    if not (np.isfinite(p_hip[0]) and np.isfinite(p_hip[1]) and np.isfinite(p_hip[2])):
+        flags |= ROW_FLAGS["no_hip"]
+    if fast is not None:
+        joints, ang = np.empty((3, 3)), np.empty(2)
+        _K.joints_angles(np.asarray(p_hip, float), q_th, q_sh, fast.length_m, joints, ang, fast.sc)
+        return LiveRow(float(t), joints, q_th, q_sh, ang, int(flags), x)
     joints = joint_positions(np.asarray(p_hip, float)[None], q_th[None], q_sh[None], geo.length_m[0],
                              geo.length_m[1])[0]
-    if not np.all(np.isfinite(p_hip)):
-        flags |= ROW_FLAGS["no_hip"]
     ang = angles_from_orientations(q_th[None], q_sh[None])[0]
     return LiveRow(float(t), joints, q_th, q_sh, ang, int(flags), x)
 
@@ -536,8 +672,8 @@ class _HipStage:
     #: Rows wait this long (s) for the first camera hip, then are written without a hip.
     MAX_HOLD_S = 1.0
 
-    def __init__(self, params, geometry, timing):
-        self.p, self.geo, self.timing = params, geometry, timing
+    def __init__(self, params, geometry, timing, fast: "_RowGeometry | None" = None):
+        self.p, self.geo, self.timing, self.fast = params, geometry, timing, fast
         self.rows = deque()        # rows not yet through the hip filter
         self.cams = deque()        # camera frames not yet through it
         self.recent = deque(maxlen=4)   # (t, q_th, q_sh) of the last rows through (for the slerp)
@@ -595,13 +731,14 @@ class _HipStage:
                 undecided = any(c[4] is None for c in self.cams)
                 final = final and not undecided
                 while self.rows and (final or self.rows[-1][0] - self.rows[0][0] > self.MAX_HOLD_S):
-                    self._release(self.rows.popleft(), np.full(3, np.nan))   # no camera hip (yet)
+                    self._release(self.rows.popleft(), _NAN3)   # no camera hip (yet)
                 while self.cams and self.cams[0][4] is not None:
                     self.cams.popleft()
                 return
             t0 = min(first[0], self.rows[0][0]) if self.rows else first[0]
-            self.filter = HipFilter(first[4], t0, self.p.hip_acc_psd_m2_s3, self.p.hip_var_floor_m2,
-                                    self.p.hip_nis_gate, self.p.camera_max_rejects)
+            self.filter = (HipFilter if self.fast is None else HipStepFilter)(first[4], t0, self.p.hip_acc_psd_m2_s3, self.p.hip_var_floor_m2,
+                                                                              self.p.hip_nis_gate,
+                                                                              self.p.camera_max_rejects)
         while self.rows or self.cams:
             t_row = self.rows[0][0] if self.rows else np.inf
             if self.cams and self.cams[0][0] < t_row:   # a frame before the next row (at equal times the row first)
@@ -628,7 +765,7 @@ class _HipStage:
     def _release(self, r, hip):
         t, x, q_th, q_sh, a_hip, flags = r
         self.recent.append((t, q_th, q_sh))
-        self.ready.append(_make_row(t, x, q_th, q_sh, hip, self.geo, flags))
+        self.ready.append(_make_row(t, x, q_th, q_sh, hip, self.geo, flags, self.fast))
 
     def predict_hip(self, t):
         if self.filter is None:
