@@ -93,8 +93,9 @@ def smoother_difference(session_dir: Path) -> dict:
     return out
 
 
-def long_stream(workdir: Path, minutes: float) -> dict:
-    """A walk of ``minutes`` streamed through the engine; per-minute medians and RSS."""
+def long_stream(workdir: Path, minutes: float, backend: str = "numba") -> dict:
+    """A walk of ``minutes`` streamed through the engine (``backend``); per-minute medians and
+    RSS, the per-sample time (push + poll) over the whole stream and the engine's steps."""
     from legtrack.fusion import FusionGeometry
     from legtrack.io import read_session
     from legtrack.live import LiveFusion, live_params
@@ -108,7 +109,8 @@ def long_stream(workdir: Path, minutes: float) -> dict:
     c = truth.camera
     geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=c.q_world_camera,
                               p_world_camera_m=c.p_world_camera_m)
-    eng = LiveFusion(live_params(_fusion_params("default"), "fusion"), geo, s.config.imus)
+    eng = LiveFusion(live_params(_fusion_params("default"), "fusion"), geo, s.config.imus, backend=backend)
+    eng.warm_up()
     ev = []
     for k, seg in enumerate(("thigh", "shank")):
         t = s.imu[seg].time_s
@@ -147,7 +149,8 @@ def long_stream(workdir: Path, minutes: float) -> dict:
     per_min.append({"minute": round(win_s * (minute + 1) / 60.0, 3), "p50_ms": lat.summary()["p50_ms"],
                     "p99_ms": lat.summary()["p99_ms"], "rss_mib": round(_rss_mib(), 1), "rows": n_rows})
     return {"minutes": minutes, "per_minute": per_min, "all": lat_all.summary(), "all_cpu": cpu_all.summary(),
-            "rows": n_rows,
+            "rows": n_rows, "steps_cpu": {k: v.summary() for k, v in eng.timing.cpu.items()},
+            "steps_wall": {k: v.summary() for k, v in eng.timing.wall.items()},
             "expected_rows": int(s.imu["thigh"].time_s.shape[0]), "wall_s": time.perf_counter() - wall0,
             "buffers": {"thigh": len(eng.seg[0].t), "shank": len(eng.seg[1].t), "rows": len(eng.rows),
                         "camera": len(eng.cam_pending)}}
@@ -179,11 +182,15 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
             figs[f"end_to_end_{q}_ms"] = common.figure(e2e[f"{q}_ms"], "ms", f"sample time to row written, {q}")
         section["targets"].append(common.target("live: p99 per IMU sample <= 1 ms (wall)", wall["imu_sample"]["p99_ms"],
                                                 1.0, "ms", higher_is_better=False))
+        section["targets"].append(common.target("live: p99 per IMU sample <= 1 ms (CPU)", cpu["imu_sample"]["p99_ms"],
+                                                1.0, "ms", higher_is_better=False))
         section["targets"].append(common.target("live: p99 per 640x480 frame <= 15 ms (wall)",
                                                 wall["camera_frame"]["p99_ms"], 15.0, "ms", higher_is_better=False))
         labels = {"push_imu": "IMU sample: screening", "imu_update": "IMU sample: filter update",
-                  "knee_update": "thigh sample: knee constraint", "row": "thigh sample: row (orientations, joints)",
-                  "hip_row": "thigh sample: causal hip", "imu_sample": "**per IMU sample (sum)**",
+                  "knee_inputs": "thigh sample: knee constraint's inputs",
+                  "knee_update": "thigh sample: knee constraint's update",
+                  "row": "thigh sample: row (orientations, hip input)",
+                  "hip_row": "thigh sample: causal hip, joints, angles", "imu_sample": "**per IMU sample (sum)**",
                   "camera_tracking": "frame: detection + identification + depth",
                   "camera_update": "frame: filter update", "hip_camera": "frame: chain hip",
                   "camera_frame": "**per camera frame (sum)**"}
@@ -228,6 +235,9 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
         pm = lg["per_minute"]
         first, last = pm[0], pm[-1]
         figs["long_minutes"] = common.figure(lg["minutes"], "min", "long stream length")
+        for q in ("p50", "p99"):
+            figs[f"long_imu_sample_cpu_{q}_ms"] = common.figure(lg["all_cpu"][f"{q}_ms"], "ms",
+                                                                f"long stream, per IMU sample (push + poll), {q}, CPU")
         figs["long_p50_ratio_last_first"] = common.figure(last["p50_ms"] / first["p50_ms"], "x",
                                                           "per-sample p50, last window / first")
         figs["long_rss_growth_mib"] = common.figure(last["rss_mib"] - first["rss_mib"], "MiB",
@@ -240,7 +250,11 @@ def run(quick: bool, workdir: Path, minutes: float | None = None, checkpoint=lam
                md_table(["window ending at (min)", "p50 ms", "p99 ms", "RSS MiB", "rows so far"],
                         [[m["minute"], m["p50_ms"], m["p99_ms"], m["rss_mib"], m["rows"]] for m in pm]), "",
                f"Last window / first: p50 x{last['p50_ms'] / first['p50_ms']:.2f}, memory "
-               f"{last['rss_mib'] - first['rss_mib']:+.1f} MiB.", ""]
+               f"{last['rss_mib'] - first['rss_mib']:+.1f} MiB.", "",
+               "The engine's steps over the long stream, CPU time (`LiveFusion.timing`), ms:", "",
+               md_table(["step", "n", "p50", "p99", "mean"],
+                        [[k, v["n"], v["p50_ms"], v["p99_ms"], v["mean_ms"]] for k, v in lg["steps_cpu"].items()]),
+               ""]
     section["markdown"] = "\n".join(md)
     return section
 

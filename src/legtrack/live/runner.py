@@ -266,11 +266,11 @@ def latency_summary(engine_times: StepTimes, runner_times: StepTimes, end_to_end
     """Every step's p50/p99 (ms), wall and CPU, the sums per IMU sample and per camera
     frame, and the end-to-end latency.
 
-    ``imu_sample``: a thigh sample's steps (screening, filter update, knee constraint, row,
-    hip); ``camera_frame``: tracking (detection, identification, depth) + the filter's
+    ``imu_sample``: a thigh sample's steps (screening, filter update, knee constraint's
+    inputs and update, row, hip); ``camera_frame``: tracking (detection, identification, depth) + the filter's
     camera update + the frame's chain hip. The sums of the steps' p99 bound the p99 of the
     whole from above. ``{"wall": {...}, "cpu": {...}, "end_to_end": {...}}``."""
-    steps = {"imu_sample": ("push_imu", "imu_update", "knee_update", "row", "hip_row"),
+    steps = {"imu_sample": ("push_imu", "imu_update", "knee_inputs", "knee_update", "row", "hip_row"),
              "camera_frame": ("camera_tracking", "camera_update", "hip_camera")}
     out = {}
     for kind in ("wall", "cpu"):

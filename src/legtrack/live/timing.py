@@ -7,6 +7,7 @@ fixed (a ten-minute stream has ~120 000 IMU samples).
 from __future__ import annotations
 
 import time
+from bisect import bisect_right
 
 import numpy as np
 
@@ -14,6 +15,7 @@ __all__ = ["Latency", "StepTimes"]
 
 _LO_S, _HI_S, _NBINS = 1e-6, 1e2, 400
 _EDGES = np.geomspace(_LO_S, _HI_S, _NBINS + 1)
+_EDGES_LIST = _EDGES.tolist()     # bisect on a list: the per-sample cost of timing a step stays ~1 us
 
 
 class Latency:
@@ -26,7 +28,7 @@ class Latency:
         self.max_s = 0.0
 
     def add(self, d_s: float) -> None:
-        k = int(np.searchsorted(_EDGES, d_s, side="right"))
+        k = bisect_right(_EDGES_LIST, d_s)       # = np.searchsorted(_EDGES, d_s, side="right")
         self.counts[k] += 1
         self.n += 1
         self.total_s += d_s
