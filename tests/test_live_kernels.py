@@ -204,3 +204,30 @@ def test_hip_step_filter_equals_hip_filter():
         assert fast.t == ref.t and fast.n_rej == ref.n_rej
         np.testing.assert_array_equal(fast.u, ref.u)
     assert any(accepted) and not all(accepted)
+
+
+def test_warm_up_compiles_every_kernel_the_stream_calls():
+    """After ``warm_up`` a stream (with a rejected sample, a NaN magnetometer and camera
+    frames) calls no kernel with a new signature: nothing is compiled or loaded mid-stream."""
+    from legtrack.fusion import _hip_step
+    rng = np.random.default_rng(RNG_SEED)
+    geo = _geometry(rng)
+    eng = _engines(geo)["numba"]
+    eng.warm_up()
+    kernels = [f for m in (K, _hip_step) for f in vars(m).values() if hasattr(f, "signatures")]
+    before = {f.__name__: len(f.signatures) for f in kernels}
+    assert before["screen_sample"] and before["knee_row"] and before["joints_angles"] and before["_update"]
+    acc = np.array([0.0, 0.0, -geo.gravity_m_s2])
+    for k in range(150):
+        t = 0.01 * k
+        for s in range(2):
+            g = rng.normal(scale=0.01, size=3) if k != 40 else np.full(3, np.nan)
+            eng.push_imu(s, t, g.tolist(), acc + rng.normal(scale=0.01, size=3), np.full(3, np.nan))
+        if k % 3 == 0:
+            p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]]) + rng.normal(scale=1e-3, size=(3, 3))
+            eng.push_camera(t, p, np.tile(1e-4 * np.eye(3), (3, 1, 1)))
+        eng.poll()
+    eng.end()
+    rows = eng.poll()
+    assert {f.__name__: len(f.signatures) for f in kernels} == before
+    assert rows is not None

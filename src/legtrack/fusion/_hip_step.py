@@ -10,7 +10,7 @@ from numba import njit
 from ._hip_kernel import _inv3, _mm, _mmt, _predict6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _predict(x, P, u, t, t_s, q, Pn):
     """``HipFilter.predict`` in place: ``x (6,)``, ``P (6, 6)`` to ``t_s`` (s) with the held
     input ``u (3,)``; ``t (1,)`` the state's time; ``Pn (6, 6)`` scratch."""
@@ -23,7 +23,7 @@ def _predict(x, P, u, t, t_s, q, Pn):
     t[0] = t_s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _set_input(u, a):
     """``HipFilter.set_input``: ``u = a``, or zero when ``a`` is not finite."""
     fin = np.isfinite(a[0]) and np.isfinite(a[1]) and np.isfinite(a[2])
@@ -31,7 +31,7 @@ def _set_input(u, a):
         u[k] = a[k] if fin else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _update(x, P, n_rej, p, cov, floor, gate, max_rejects, S, Si, K, yv, Rm, A, AP):
     """``HipFilter.update`` in place: a camera hip ``p (3,)``, covariance ``cov (3, 3)`` (NaN
     entries: 0); ``n_rej (1,)`` the rejections in a row. Returns whether it was accepted.

@@ -13,7 +13,8 @@ calls with ``backend="numpy"`` (``tests/test_live_kernels.py`` checks them row b
   :func:`legtrack.kinematics.angles.angles_from_orientations` for one row.
 
 The arrays are the engine's preallocated buffers; nothing is allocated per call. Layout of
-the state: :mod:`legtrack.fusion.layout`.
+the state: :mod:`legtrack.fusion.layout`. Floating-point errors follow NumPy
+(``error_model="numpy"``: a division by zero gives inf or NaN, as the references do).
 """
 from __future__ import annotations
 
@@ -26,17 +27,17 @@ from ..fusion.layout import IQ, IW, NM, NS
 KEEP, ACC_OK, MAG_OK = 1, 2, 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _finite3(v):
     return np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _norm3(v):
     return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def screen_sample(g, a, m, gyr_lim, acc_lim, field_norm_uT, field_down_uT, gravity_m_s2, mag_norm_tol,
                   dip_acc_tol_m_s2, dip_gyr_tol_rad_s, dip_tol_deg):
     """:func:`~legtrack.fusion.screening.screen_imu` for one sample with a usable time:
@@ -68,7 +69,7 @@ def screen_sample(g, a, m, gyr_lim, acc_lim, field_norm_uT, field_down_uT, gravi
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gradient_at(t, v, lo, hi, k, out):
     """``np.gradient(v[lo:hi], t[lo:hi], axis=0)[k - lo]`` (3 columns; zeros for one row):
     the second-order central difference inside, first order at the ends, the uniform
@@ -102,7 +103,7 @@ def _gradient_at(t, v, lo, hi, k, out):
         out[c] = ca * v[k - 1, c] + cb * v[k, c] + cc * v[k + 1, c]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _knee_ok(t, a, lo, hi, i, gap_s):
     """Row ``i`` of :func:`~legtrack.fusion.screening.knee_masked` on ``[lo, hi)``: its
     accelerometer finite and no interval longer than ``gap_s`` next to it."""
@@ -115,7 +116,7 @@ def _knee_ok(t, a, lo, hi, i, gap_s):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _interp(x, xp0, xp1, y0, y1):
     """``np.interp`` between two nodes ``xp0 < x < xp1`` (its formula and NaN retry)."""
     slope = (y1 - y0) / (xp1 - xp0)
@@ -127,7 +128,7 @@ def _interp(x, xp0, xp1, y0, y1):
     return r
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def knee_row(tt, gt, at, lo, hi, k, ts, gs, as_, lo_s, hi_s, t, gap_s, dw_max, f, dw, d0, d1):
     """The knee constraint's inputs at thigh row ``k`` (time ``t``, s), from the thigh
     samples ``[lo, hi)`` and the shank samples ``[lo_s, hi_s)`` of the buffers (times,
@@ -167,7 +168,7 @@ def knee_row(tt, gt, at, lo, hi, k, ts, gs, as_, lo_s, hi_s, t, gap_s, dw_max, f
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _qmul(p, q, out):
     pw, px, py, pz = p[0], p[1], p[2], p[3]
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
@@ -177,7 +178,7 @@ def _qmul(p, q, out):
     out[3] = pw * qz + px * qy - py * qx + pz * qw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mount_direction(x, o, u):
     """:func:`legtrack.fusion.model.mount_directions` of the states ``x[o:o + 2]``."""
     w1, w2 = x[o + 1], -x[o]
@@ -185,7 +186,7 @@ def _mount_direction(x, o, u):
     u[0], u[1], u[2] = 1.0 / nw, w1 / nw, w2 / nw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def segment_orientations(x, mo, q_segment_sensor, q_out, s1, s2, u):
     """``q_out (2, 4)``: ``q_world_segment`` of both segments from the state ``x`` (``mo``
     the mounting states' offset, -1 without), ``q_world_sensor * conj(q_segment_sensor)``
@@ -208,14 +209,14 @@ def segment_orientations(x, mo, q_segment_sensor, q_out, s1, s2, u):
                 q_out[s, c] = -q_out[s, c]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hip_input(x, mo, A0, p_knee0, axis0, tt, gt, at, lo, hi, k, gravity_m_s2, acc_max, out, r, w, d, c1, c2, v):
     """``out (3,)``: the hip acceleration in the world (m/s^2) at thigh row ``k`` of the
     buffers (its gyro's central difference over ``[lo, hi)``), NaN beyond ``acc_max``:
@@ -254,7 +255,7 @@ def hip_input(x, mo, A0, p_knee0, axis0, tt, gt, at, lo, hi, k, gravity_m_s2, ac
         out[0] = out[1] = out[2] = np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _signed_angle_deg(a, b, axis, s1, s2):
     """``legtrack.kinematics.angles._signed_angle_deg`` for one row (``a``, ``b`` changed)."""
     n = _norm3(axis)
@@ -271,7 +272,7 @@ def _signed_angle_deg(a, b, axis, s1, s2):
     return np.degrees(np.arctan2(s, c))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def joints_angles(p_hip, q_th, q_sh, length_m, joints, angles, sc):
     """One row's joints ``(3, 3)`` (hip, knee, ankle; world, m) from the hip ``(3,)`` and the
     segment orientations ``q_th, q_sh (4,)`` (segment -> world), and its hip and knee

@@ -237,10 +237,31 @@ class LiveFusion:
             if mode == "fusion" else None
 
     def warm_up(self) -> None:
-        """Load the compiled filter kernel (numba backend) before the stream starts, so that
-        the first sample is on time; the engine's state is not touched."""
-        if self.backend == "numba":
-            KernelFilter.warm_up(self.params, self.geometry)
+        """Load the compiled kernels (numba backend: the filter's and the per-sample ones of
+        :mod:`legtrack.live._kernels`) before the stream starts, so that the first sample is
+        on time: one second of a resting leg (and camera frames in fusion mode) through a
+        throw-away engine. This engine's state is not touched."""
+        if self.backend != "numba":
+            return
+        KernelFilter.warm_up(self.params, self.geometry)
+        eng = LiveFusion(self.params, self.geometry, self.imu_configs, self.mode, self.max_lag_s, "numba")
+        geo = self.geometry
+        acc = np.array([0.0, 0.0, -geo.gravity_m_s2])
+        with np.errstate(all="ignore"):
+            for k in range(100):
+                t = 0.01 * k
+                for s in range(2):
+                    eng.push_imu(s, t, np.zeros(3), acc, np.asarray(geo.field_world_uT, float))
+                if k % 3 == 0 and self.mode == "fusion":
+                    p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]])
+                    eng.push_camera(t, p, np.tile(1e-4 * np.eye(3), (3, 1, 1)))
+                eng.poll()
+            eng.end()
+            eng.poll()
+            # the read-only "no hip" input, as the rows without a hip pass it
+            _make_row(0.0, eng.ekf.x.copy(), np.array([1.0, 0, 0, 0]), np.array([1.0, 0, 0, 0]), _NAN3, geo, 0,
+                      eng._geo)
+            HipStepFilter(np.zeros(3), 0.0, 1.0, 1e-4).set_input(_NAN3)
 
     # -- input ------------------------------------------------------------------------------
     def push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)) -> None:
@@ -253,7 +274,7 @@ class LiveFusion:
         s = segment if isinstance(segment, int) else SEGMENTS.index(segment)
         sg = self.seg[s]
         t = float(t_s)
-        g, a, m = (np.asarray(v, float).reshape(3) for v in (gyr_rad_s, acc_m_s2, mag_uT))
+        g, a, m = (np.ascontiguousarray(v, float).reshape(3) for v in (gyr_rad_s, acc_m_s2, mag_uT))
         t_max = self.t_max_thigh if s == 0 else self.t_max_shank
         if not (np.isfinite(t) and t > t_max):
             return                      # an unusable time (screen_imu: time_ok)
@@ -565,7 +586,7 @@ class LiveFusion:
         th = self.seg[0]
         if i < 0:
             return _NAN3
-        if self._fast:
+        if self._fast and th.base <= i < th.n():
             lo, hi = th.span(i - 1, i + 2)
             g = self._geo
             out = np.empty(3)
