@@ -99,6 +99,50 @@ def _predict6(P, dt, q, Pn):
 
 
 @njit(cache=True)
+def _camera_update6(x, P, p, cov, floor, gate, n_rej, max_rejects, S, Si, K, yv, Rm, A, AP):
+    """A camera hip ``p (3,)`` with covariance ``cov (3, 3)`` (finite; ``+ floor I``) into the
+    hip filter's ``x (6,)``, ``P (6, 6)`` in place, behind the NIS gate with the
+    ``max_rejects`` rule (``n_rej`` the rejections in a row before). Returns ``(accepted,
+    n_rej)``; the other arrays are scratch."""
+    for i in range(3):
+        yv[i] = p[i] - x[i]
+        for j in range(3):
+            S[i, j] = P[i, j] + cov[i, j]
+        S[i, i] += floor
+    _inv3(S, Si)
+    nis = 0.0
+    for i in range(3):
+        for j in range(3):
+            nis += yv[i] * Si[i, j] * yv[j]
+    accept = nis <= gate or n_rej >= max_rejects
+    n_rej = 0 if accept else n_rej + 1
+    if accept:
+        _mm(P[:, :3], Si, K)
+        for i in range(6):
+            for k in range(3):
+                x[i] += K[i, k] * yv[k]
+        # Joseph: A P A^T + K R K^T with A = I - K [I 0] (explicit loops)
+        for i in range(6):
+            for j in range(6):
+                A[i, j] = 1.0 if i == j else 0.0
+            for k in range(3):
+                A[i, k] -= K[i, k]
+        for k in range(3):
+            for l in range(3):
+                Rm[k, l] = cov[k, l] + (floor if k == l else 0.0)
+        _mm(A, P, AP)
+        _mmt(AP, A, P)
+        for i in range(6):
+            for j in range(6):
+                s = 0.0
+                for k in range(3):
+                    for l in range(3):
+                        s += K[i, k] * Rm[k, l] * K[j, l]
+                P[i, j] += s
+    return accept, n_rej
+
+
+@njit(cache=True)
 def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     E = ts.shape[0]
     xs_f = np.empty((E, 6))
@@ -140,41 +184,8 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
                 u[k] = a[j0, k] if fin else 0.0
         else:
             j0 = idx[e]
-            for i in range(3):
-                yv[i] = pc[j0, i] - x[i]
-                for j in range(3):
-                    S[i, j] = P[i, j] + cc[j0, i, j]
-                S[i, i] += floor
-            _inv3(S, Si)
-            nis = 0.0
-            for i in range(3):
-                for j in range(3):
-                    nis += yv[i] * Si[i, j] * yv[j]
-            accept = nis <= gate or n_rej >= max_rejects
-            n_rej = 0 if accept else n_rej + 1
-            if accept:
-                _mm(P[:, :3], Si, K)
-                for i in range(6):
-                    for k in range(3):
-                        x[i] += K[i, k] * yv[k]
-                # Joseph: A P A^T + K R K^T with A = I - K [I 0] (explicit loops)
-                for i in range(6):
-                    for j in range(6):
-                        A[i, j] = 1.0 if i == j else 0.0
-                    for k in range(3):
-                        A[i, k] -= K[i, k]
-                for k in range(3):
-                    for l in range(3):
-                        Rm[k, l] = cc[j0, k, l] + (floor if k == l else 0.0)
-                _mm(A, P, AP)
-                _mmt(AP, A, P)
-                for i in range(6):
-                    for j in range(6):
-                        s = 0.0
-                        for k in range(3):
-                            for l in range(3):
-                                s += K[i, k] * Rm[k, l] * K[j, l]
-                        P[i, j] += s
+            _, n_rej = _camera_update6(x, P, pc[j0], cc[j0], floor, gate, n_rej, max_rejects, S, Si, K, yv, Rm, A,
+                                       AP)
         for i in range(6):
             xs_f[e, i] = x[i]
             for j in range(6):

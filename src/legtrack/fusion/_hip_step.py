@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._hip_kernel import _inv3, _mm, _mmt, _predict6
+from ._hip_kernel import _camera_update6, _predict6
 
 
 @njit(cache=True, error_model="numpy")
@@ -32,41 +32,14 @@ def _set_input(u, a):
 
 
 @njit(cache=True, error_model="numpy")
-def _update(x, P, n_rej, p, cov, floor, gate, max_rejects, S, Si, K, yv, Rm, A, AP):
+def _update(x, P, n_rej, p, cov, floor, gate, max_rejects, C, S, Si, K, yv, Rm, A, AP):
     """``HipFilter.update`` in place: a camera hip ``p (3,)``, covariance ``cov (3, 3)`` (NaN
     entries: 0); ``n_rej (1,)`` the rejections in a row. Returns whether it was accepted.
     The rest: scratch."""
     for i in range(3):
-        yv[i] = p[i] - x[i]
         for j in range(3):
-            Rm[i, j] = (cov[i, j] if np.isfinite(cov[i, j]) else 0.0) + (floor if i == j else 0.0)
-            S[i, j] = P[i, j] + Rm[i, j]
-    _inv3(S, Si)
-    nis = 0.0
-    for i in range(3):
-        for j in range(3):
-            nis += yv[i] * Si[i, j] * yv[j]
-    accept = nis <= gate or n_rej[0] >= max_rejects
-    n_rej[0] = 0 if accept else n_rej[0] + 1
-    if accept:
-        _mm(P[:, :3], Si, K)
-        for i in range(6):
-            for k in range(3):
-                x[i] += K[i, k] * yv[k]
-        for i in range(6):                      # Joseph form: A P A^T + K R K^T, A = I - K [I 0]
-            for j in range(6):
-                A[i, j] = 1.0 if i == j else 0.0
-            for k in range(3):
-                A[i, k] -= K[i, k]
-        _mm(A, P, AP)
-        _mmt(AP, A, P)
-        for i in range(6):
-            for j in range(6):
-                s = 0.0
-                for k in range(3):
-                    for l in range(3):
-                        s += K[i, k] * Rm[k, l] * K[j, l]
-                P[i, j] += s
+            C[i, j] = cov[i, j] if np.isfinite(cov[i, j]) else 0.0
+    accept, n_rej[0] = _camera_update6(x, P, p, C, floor, gate, n_rej[0], max_rejects, S, Si, K, yv, Rm, A, AP)
     return accept
 
 
@@ -88,8 +61,8 @@ class HipStepFilter:
         self.max_rejects = int(max_rejects)
         self._n_rej = np.zeros(1, np.int64)
         self._Pn = np.empty((6, 6))
-        self._scratch = (np.empty((3, 3)), np.empty((3, 3)), np.empty((6, 3)), np.empty(3), np.empty((3, 3)),
-                         np.empty((6, 6)), np.empty((6, 6)))
+        self._scratch = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((6, 3)), np.empty(3),
+                         np.empty((3, 3)), np.empty((6, 6)), np.empty((6, 6)))
 
     @property
     def t(self) -> float:
