@@ -206,28 +206,45 @@ def test_hip_step_filter_equals_hip_filter():
     assert any(accepted) and not all(accepted)
 
 
+_WARM_UP_CHECK = """
+import numpy as np
+from legtrack.fusion import FusionGeometry, _hip_step
+from legtrack.live import LiveFusion, live_params, _kernels as K
+from legtrack.pipeline import _fusion_params
+geo = FusionGeometry(q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]), p_world_camera_m=np.array([3.0, 0.0, -1.0]))
+eng = LiveFusion(live_params(_fusion_params("default"), "fusion"), geo)
+warm = eng.warm_up()
+kernels = [f for m in (K, _hip_step) for f in vars(m).values() if hasattr(f, "signatures")]
+before = {f.__name__: list(f.signatures) for f in kernels}
+rng = np.random.default_rng(0)
+acc = np.array([0.0, 0.0, -geo.gravity_m_s2])
+rows = []
+for k in range(150):
+    t = 0.01 * k
+    for s in range(2):
+        g = rng.normal(scale=0.01, size=3) if k != 40 else np.full(3, np.nan)
+        eng.push_imu(s, t, g.tolist(), acc + rng.normal(scale=0.01, size=3), np.full(3, np.nan))
+    if k % 3 == 1:
+        p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]]) + rng.normal(scale=1e-3, size=(3, 3))
+        eng.push_camera(t, p, np.tile(1e-4 * np.eye(3), (3, 1, 1)))
+    rows += eng.poll()
+eng.end()
+rows += eng.poll()
+new = {f.__name__: [s for s in f.signatures if s not in before[f.__name__]] for f in kernels}
+assert not any(new.values()), new
+assert warm._hip.filter is not None and np.isfinite(rows[-1].p_world_joints_m).all(), "no hip"
+print("warm", len(rows))
+"""
+
+
 def test_warm_up_compiles_every_kernel_the_stream_calls():
-    """After ``warm_up`` a stream (with a rejected sample, a NaN magnetometer and camera
-    frames) calls no kernel with a new signature: nothing is compiled or loaded mid-stream."""
-    from legtrack.fusion import _hip_step
-    rng = np.random.default_rng(RNG_SEED)
-    geo = _geometry(rng)
-    eng = _engines(geo)["numba"]
-    eng.warm_up()
-    kernels = [f for m in (K, _hip_step) for f in vars(m).values() if hasattr(f, "signatures")]
-    before = {f.__name__: len(f.signatures) for f in kernels}
-    assert before["screen_sample"] and before["knee_row"] and before["joints_angles"] and before["_update"]
-    acc = np.array([0.0, 0.0, -geo.gravity_m_s2])
-    for k in range(150):
-        t = 0.01 * k
-        for s in range(2):
-            g = rng.normal(scale=0.01, size=3) if k != 40 else np.full(3, np.nan)
-            eng.push_imu(s, t, g.tolist(), acc + rng.normal(scale=0.01, size=3), np.full(3, np.nan))
-        if k % 3 == 0:
-            p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]]) + rng.normal(scale=1e-3, size=(3, 3))
-            eng.push_camera(t, p, np.tile(1e-4 * np.eye(3), (3, 1, 1)))
-        eng.poll()
-    eng.end()
-    rows = eng.poll()
-    assert {f.__name__: len(f.signatures) for f in kernels} == before
-    assert rows is not None
+    """In a fresh process (the kernels' signatures are per process): after ``warm_up`` a
+    stream with camera frames (the hip filter running) and a rejected sample calls no
+    kernel with a new signature, so nothing is compiled or loaded mid-stream."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    r = subprocess.run([sys.executable, "-c", _WARM_UP_CHECK], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.startswith("warm ")

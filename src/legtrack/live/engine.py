@@ -236,13 +236,14 @@ class LiveFusion:
         self._hip = _HipStage(params, geometry, self.timing, self._geo if self._fast else None) \
             if mode == "fusion" else None
 
-    def warm_up(self) -> None:
+    def warm_up(self) -> "LiveFusion | None":
         """Load the compiled kernels (numba backend: the filter's and the per-sample ones of
         :mod:`legtrack.live._kernels`) before the stream starts, so that the first sample is
         on time: one second of a resting leg (and camera frames in fusion mode) through a
-        throw-away engine. This engine's state is not touched."""
+        throw-away engine, which is returned (None with the NumPy backend). This engine's
+        state is not touched."""
         if self.backend != "numba":
-            return
+            return None
         KernelFilter.warm_up(self.params, self.geometry)
         eng = LiveFusion(self.params, self.geometry, self.imu_configs, self.mode, self.max_lag_s, "numba")
         geo = self.geometry
@@ -252,8 +253,8 @@ class LiveFusion:
                 t = 0.01 * k
                 for s in range(2):
                     eng.push_imu(s, t, np.zeros(3), acc, np.asarray(geo.field_world_uT, float))
-                if k % 3 == 0 and self.mode == "fusion":
-                    p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]])
+                if k % 3 == 1 and self.mode == "fusion":     # frames after the start, each a new image
+                    p = np.array([[0.0, 0.0, 2.0], [0.0, 0.4, 2.0], [0.0, 0.8, 2.0]]) + 1e-4 * k
                     eng.push_camera(t, p, np.tile(1e-4 * np.eye(3), (3, 1, 1)))
                 eng.poll()
             eng.end()
@@ -262,6 +263,7 @@ class LiveFusion:
             _make_row(0.0, eng.ekf.x.copy(), np.array([1.0, 0, 0, 0]), np.array([1.0, 0, 0, 0]), _NAN3, geo, 0,
                       eng._geo)
             HipStepFilter(np.zeros(3), 0.0, 1.0, 1e-4).set_input(_NAN3)
+        return eng
 
     # -- input ------------------------------------------------------------------------------
     def push_imu(self, segment, t_s, gyr_rad_s, acc_m_s2, mag_uT=(np.nan, np.nan, np.nan)) -> None:
