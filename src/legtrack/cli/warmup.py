@@ -23,10 +23,11 @@ import time
 from pathlib import Path
 
 #: Commands that run numba kernels (the check before them is a file read).
-NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate")
+NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate", "live")
 #: Modules holding numba kernels (their sources key the stamp).
 KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
-                  "legtrack.imu.madgwick", "legtrack.imu.split", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
+                  "legtrack.imu.madgwick", "legtrack.imu.split", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel",
+                  "legtrack.fusion._hip_step", "legtrack.live._kernels")
 STAMP_NAME = "legtrack-warmup.json"
 
 
@@ -213,5 +214,19 @@ def _steps(tmp: Path):
     def orientation():
         _orientation_methods(state["session"])
 
+    def live():
+        import dataclasses
+
+        from ..fusion import FusionGeometry
+        from ..io import read_session
+        from ..live import LiveFusion, live_params
+        from ..simulate import read_truth
+        session, cam = read_session(state["session"]), read_truth(state["session"]).camera
+        geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=cam.q_world_camera,
+                                  p_world_camera_m=cam.p_world_camera_m)
+        for mode in ("fusion", "imu"):
+            LiveFusion(live_params(None, mode), geo, session.config.imus, mode=mode).warm_up()
+
     return [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
-            ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation)]
+            ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation),
+            ("live tracking", live)]
