@@ -9,7 +9,12 @@ the knee constraint's inputs (:func:`~legtrack.fusion.screening.knee_inputs` on 
 samples around the one needed), the camera vectors
 (:func:`~legtrack.fusion.ekf.camera_measurements`), the chain hips
 (:func:`~legtrack.fusion.chain.hip_camera_frames`) and the joints
-(:func:`~legtrack.fusion.chain.joint_positions`) are called on the few rows they need.
+(:func:`~legtrack.fusion.chain.joint_positions`) are called on the few rows they need
+(``backend="numpy"``). With ``backend="numba"`` (the default) the per-sample part of it
+runs in scalar kernels instead, one call per sample or row on preallocated buffers
+(:mod:`legtrack.live._kernels`; the causal hip's step:
+:class:`legtrack.fusion._hip_step.HipStepFilter`), each tested row by row against the
+batch function it stands for (tests/test_live_kernels.py).
 
 Events are processed in the batch order (time, then thigh, shank, knee, camera, output)
 once every source has delivered past them: a source's *watermark* is the time of its last
