@@ -31,12 +31,14 @@ def test_windowed_tracker_equals_the_whole_frame_search(name, shared_dir, simula
     s, frames = _frames(simulated(**SESSIONS[name]))
     cfg = s.config
     runs = {}
+    lost = 0
     for window in (False, True):
         tr = CameraTracker(cfg.camera, cfg.markers, cfg.subject, CameraParams(search_window=window))
         runs[window] = [tr.process(f, t) for f, t in zip(frames, s.frame_times_s)]
         if window:
             # most frames were searched in a window, and some were searched whole again
             assert tr.n_window_frames > 0.3 * len(frames), (tr.n_window_frames, len(frames))
+            lost = tr.n_window_frames_lost
     full, win = runs[False], runs[True]
     n_missing = 0
     for a, b in zip(full, win):
@@ -47,6 +49,8 @@ def test_windowed_tracker_equals_the_whole_frame_search(name, shared_dir, simula
         np.testing.assert_allclose(b.p_camera_joints_m, a.p_camera_joints_m, atol=1e-9, rtol=0)
         n_missing += a.status.count("ok") < 3
     assert n_missing > 0        # the sessions do lose markers (the comparison covers re-acquisition)
+    if name != "distractor":    # and frames after a loss were searched in a window
+        assert lost > 0, lost
 
 
 def test_frame_threshold_from_block_means_is_exact(shared_dir, simulated):

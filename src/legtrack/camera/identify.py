@@ -172,12 +172,17 @@ class Assignment:
         The candidate blobs (detections plus merged split pieces), indices refer to these.
     cost : float
         Cost of the chosen hypothesis.
+    local : bool
+        The same answer would come from any superset of these candidates lying outside
+        every marker's gate (see :meth:`MarkerIdentifier.assign`): what a search window
+        needs to stand for the whole frame.
     """
 
     blob: tuple
     reason: tuple
     candidates: Blobs
     cost: float
+    local: bool = False
 
 
 def _merge(blobs: Blobs, idx) -> tuple:
@@ -306,17 +311,19 @@ class MarkerIdentifier:
             if len(used) != len(set(used)):
                 continue
             c = sum(unary[m][k] for m, k in enumerate(combo))
-            c += self._pair_cost(cand, z_area, b, preds)
-            hyps.append((c, b))
+            pc, slack = self._pair_cost(cand, z_area, b, preds)
+            c += pc
+            hyps.append((c, b, slack))
             if best is None or c < best[0]:
                 best = (c, b)
         cost, chosen = best
+        local = self._local(hyps, cost, chosen)
         reasons = []
         chosen = list(chosen)
         for m in range(3):
             if chosen[m] >= 0:
                 amb = False
-                for c, b in hyps:
+                for c, b, _ in hyps:
                     if c - cost < p.ambiguity_margin and b[m] >= 0 and b[m] != chosen[m]:
                         if np.hypot(cand.u_px[b[m]] - cand.u_px[chosen[m]],
                                     cand.v_px[b[m]] - cand.v_px[chosen[m]]) > p.ambiguity_px:
@@ -337,9 +344,29 @@ class MarkerIdentifier:
                 reasons.append(REJECTED_SHAPE)
             else:
                 reasons.append(NOT_FOUND)
-        return Assignment(tuple(chosen), tuple(reasons), cand, float(cost))
+        return Assignment(tuple(chosen), tuple(reasons), cand, float(cost), local)
 
-    def _pair_cost(self, cand: Blobs, z_area, b, preds) -> float:
+    def _local(self, hyps, cost: float, chosen) -> bool:
+        """Whether blobs outside the markers' gates could change the answer.
+
+        Such blobs cannot be any marker's option (the options lie within the gates), but an
+        unusable one can refund a missing marker (:meth:`_explained`): ``slack = (lo, hi)``
+        bounds how much a hypothesis' cost can move with more blobs. The answer stands when
+        the chosen hypothesis cannot move and no movable one can come within
+        ``ambiguity_margin`` of it (so neither the choice nor an ambiguity changes).
+        """
+        m = self.p.ambiguity_margin
+        for c, b, (lo, hi) in hyps:
+            if b == chosen:
+                if lo != 0.0 or hi != 0.0:
+                    return False
+            elif (lo != 0.0 or hi != 0.0) and c - lo < cost + m:
+                return False
+        return True
+
+    def _pair_cost(self, cand: Blobs, z_area, b, preds):
+        """Geometry cost of hypothesis ``b`` and its slack ``(lo, hi)``: how much less (more) it
+        could cost with more candidates outside the gates (refunds, :meth:`_explained`)."""
         p = self.p
         c = 0.0
         areas = [cand.area_px[i] for i in b if i >= 0]
@@ -369,7 +396,8 @@ class MarkerIdentifier:
             dv = cand.v_px[b[0]] - cand.v_px[b[2]]  # hip above ankle: dv < 0
             if dv > -0.2 * L:
                 c += ((dv + 0.2 * L) / (0.1 * L)) ** 2
-        c -= self._explained(cand, z_area, b)
+        refund, slack = self._explained(cand, z_area, b)
+        c -= refund
         if b[0] >= 0 and b[1] >= 0:
             L = self.f_px * self.pair_distance_m[0] / z_area[b[0]]
             dv = cand.v_px[b[0]] - cand.v_px[b[1]]  # hip above knee: dv < 0
@@ -380,17 +408,22 @@ class MarkerIdentifier:
             dv = cand.v_px[b[1]] - cand.v_px[b[2]]  # knee above ankle: dv < 0 (mild)
             if dv > 0.3 * L:
                 c += ((dv - 0.3 * L) / (0.3 * L)) ** 2
-        return c
+        return c, slack
 
-    def _explained(self, cand: Blobs, z_area, b) -> float:
+    def _explained(self, cand: Blobs, z_area, b):
         """Cost refund for missing markers with an unusable blob (one that fits no marker's size or
-        shape) where their neighbours in the chain place them."""
+        shape) where their neighbours in the chain place them, and its slack ``(lo, hi)``.
+
+        A missing marker with a present neighbour and no refund could get one from a blob
+        not among the candidates (``lo``: refund that could be added). With two such markers
+        (hip and ankle around a knee) the greedy pairing depends on the blobs' order, so
+        a refund granted could also be lost (``hi``)."""
         p = self.p
         refund = 0.0
         free = self._unusable
-        if not free:
-            return 0.0
         taken = set()
+        gain = p.missing_cost - p.explained_missing_cost
+        n_open, n_granted = 0, 0
         for m in range(3):
             if b[m] >= 0:
                 continue
@@ -401,6 +434,9 @@ class MarkerIdentifier:
             if m < 2:
                 nb.append((b[m + 1], self.pair_distance_m[m], True))
             nb = [e for e in nb if e[0] >= 0]
+            if not nb:
+                continue
+            n_open += 1
             for i in free:
                 if i in taken or not nb:
                     continue
@@ -415,7 +451,10 @@ class MarkerIdentifier:
                         side_ok = dv < 0.3 * L if upper else dv > -0.3 * L
                     fits &= bool(side_ok and p.min_length_frac * L < d < (1 + p.length_tol) * L)
                 if fits:
-                    refund += p.missing_cost - p.explained_missing_cost
+                    refund += gain
                     taken.add(i)
+                    n_granted += 1
                     break
-        return refund
+        lo = gain * (n_open - n_granted)
+        hi = gain * n_granted if n_open >= 2 else 0.0
+        return refund, (float(lo), float(hi))

@@ -77,14 +77,15 @@ class CameraParams:
         than the median of the others); 0 disables.
     search_window : bool
         Track the markers in one window around their predicted positions instead of
-        searching the whole frame, when every marker was found in the previous frame and
-        has a tracked depth. The window covers each marker's continuity gate plus the
-        largest blob the size and shape tests accept; the frame's threshold still comes
-        from the whole frame. A frame is searched whole again when the window's best
-        hypothesis misses a marker or costs more than ``explained_missing_cost -
-        ambiguity_margin`` (then a blob outside the window could have changed the
-        answer), so the result equals a whole-frame search (only ``n_blobs`` counts the
-        window's candidates). Default True.
+        searching the whole frame, when every marker has a prediction and an expected size
+        (seen in the previous frame, or lost for at most ``identify.max_missing_frames``
+        frames). The window covers each marker's continuity gate (for a lost marker its
+        stale gate, ``stale_gate_sigmas`` sigmas, growing with the frames since the loss)
+        plus the largest blob the size and shape tests accept; the frame's threshold still
+        comes from the whole frame. A frame is searched whole again when a blob outside the
+        window could have changed the answer (``Assignment.local``: only through the refund
+        of a missing marker, bounded per hypothesis), so the result equals a whole-frame
+        search (only ``n_blobs`` counts the window's candidates). Default True.
     full_search_every_frames : int
         The whole frame is searched at least once in this many frames (nothing new is
         missed for long). Default 15 (twice a second at 30 frames/s).
@@ -215,8 +216,10 @@ class CameraTracker:
         self._R = None  # segment -> R_camera_segment from the last frame
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
-        #: Frames searched in a window, and windowed frames searched whole again (diagnostics).
+        #: Frames searched in a window, of which with a marker lost in the previous frame, and
+        #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
+        self.n_window_frames_lost = 0
         self.n_window_retries = 0
 
     # -- state ----------------------------------------------------------------------------
@@ -304,13 +307,22 @@ class CameraTracker:
         hi = np.full(2, -np.inf)
         k_gate = float(np.sqrt(ip.missing_cost))
         for pr in preds:
-            if pr.uv_px is None or pr.n_missing != 0 or pr.area_px is None or not np.all(np.isfinite(pr.uv_px)):
-                return None
+            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames \
+                    or not np.all(np.isfinite(pr.uv_px)):
+                return None  # a marker that may be acquired anywhere: the whole frame
             sig = ip.gate_px + ip.gate_speed_frac * pr.speed_px + ip.gate_accel_frac * pr.accel_px
             side = float(np.sqrt(max(pr.area_px, 1.0)))
+            if pr.n_missing == 0:
+                reach = k_gate * sig
+            else:
+                # a marker lost for n frames takes no blob beyond its stale gate, which grows
+                # with n; a looser expected size (coasted depth) admits larger blobs
+                reach = ip.stale_gate_sigmas * (sig + ip.gate_growth_px * pr.n_missing)
+                sa = ip.area_log_sigma_tracked if pr.area_log_sigma is None else pr.area_log_sigma
+                side *= float(np.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0)))
             # a candidate's centroid lies within the gate; its pixels (the largest, most
             # elongated blob the size and shape tests accept) within ~1.5 sides + the blur
-            r = k_gate * sig + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
+            r = reach + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
             lo = np.minimum(lo, pr.uv_px - r)
             hi = np.maximum(hi, pr.uv_px + r)
         u0, v0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
@@ -326,10 +338,10 @@ class CameraTracker:
         if win is not None:
             blobs = self.detector.detect(frame_bgr, win)
             asg = self.identifier.assign(blobs, preds)
-            ip = self.params.identify
-            if min(asg.blob) >= 0 and asg.cost + ip.ambiguity_margin < ip.explained_missing_cost:
+            if asg.local:
                 self._since_full += 1
                 self.n_window_frames += 1
+                self.n_window_frames_lost += any(pr.n_missing > 0 for pr in preds)
                 return asg
             self.n_window_retries += 1
         self._since_full = 0
