@@ -294,6 +294,15 @@ class DepthFilter:
         self.t = t_s
         if dt <= 0:
             return
+        F, Q = self._transition(dt)
+        self.x = F @ self.x
+        self.P = F @ self.P @ F.T + Q
+
+    def _transition(self, dt: float):
+        """``F`` and ``Q`` for a step of ``dt`` seconds (the last pair is kept: frames are evenly spaced)."""
+        cached = getattr(self, "_FQ", None)
+        if cached is not None and cached[0] == dt:
+            return cached[1], cached[2]
         F = np.eye(self.NX)
         F[:3, 3:6] = dt * np.eye(3)
         q = self.p.depth_accel_sigma_m_s2 ** 2
@@ -304,8 +313,8 @@ class DepthFilter:
         Q[6, 6] = self.p.area_scale_rw_per_sqrt_s ** 2 * dt
         if self.p.length_rel_sigma > 0:
             Q[7, 7] = Q[8, 8] = self.p.length_rw_per_sqrt_s ** 2 * dt
-        self.x = F @ self.x
-        self.P = F @ self.P @ F.T + Q
+        self._FQ = (dt, F, Q)
+        return F, Q
 
     def update(self, t_s: float, rays: np.ndarray, area_norm: np.ndarray, cos_tilt: np.ndarray,
                marker_area_m2: float, area_rel_sigma=None) -> DepthUpdate | None:
@@ -397,7 +406,7 @@ class DepthFilter:
         z = np.array(zs)
         xi, P, y0, S0, R, h_post, chi2 = _solve_kernel(
             np.ascontiguousarray(x_prior, float), np.ascontiguousarray(P_prior, float),
-            np.ascontiguousarray(np.nan_to_num(rays), float), z, np.array(Rs), np.array(kinds, np.int64),
+            np.where(np.isnan(rays), 0.0, rays), z, np.array(Rs), np.array(kinds, np.int64),
             int(self.p.iterations))
         return xi, P, y0, S0, tuple(_KINDS[k] for k in kinds), z, R, h_post, float(chi2)
 

@@ -27,6 +27,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .detect import Blobs
 
@@ -240,17 +241,60 @@ class MarkerIdentifier:
         3D distance between the hip and knee markers, and between the knee and ankle markers.
     image_wh : (int, int)
         Image width and height, pixels.
+    use_numba : bool
+        Search the hypotheses with the compiled kernel (default) or the readable Python
+        reference (the same answers; the tests compare them).
     """
 
-    def __init__(self, params: IdentifyParams, f_px: float, marker_area_m2: float, pair_distance_m, image_wh):
+    def __init__(self, params: IdentifyParams, f_px: float, marker_area_m2: float, pair_distance_m, image_wh,
+                 use_numba: bool = True):
         self.p = params
         self.f_px = float(f_px)
         self.marker_area_m2 = float(marker_area_m2)
         self.pair_distance_m = tuple(float(x) for x in pair_distance_m)
         self.image_wh = tuple(int(x) for x in image_wh)
+        self.use_numba = use_numba
+        p = params
+        self._kernel_params = np.array([
+            p.missing_cost, p.explained_missing_cost, p.min_length_frac, p.length_tol, p.area_log_sigma,
+            p.length_sigma, p.min_hip_ankle_frac, p.gate_px, p.gate_speed_frac, p.gate_accel_frac, p.gate_growth_px,
+            p.stale_gate_sigmas, p.stale_min_cost, p.continuity_cap_missing, p.acquire_cost, p.max_elongation,
+            p.ambiguity_margin, p.ambiguity_px], float)
+        self._D = np.array(self.pair_distance_m, float)
 
     def assign(self, blobs: Blobs, preds) -> Assignment:
         """Choose the cheapest hypothesis for this frame's blobs given the three predictions."""
+        if self.use_numba:
+            return self._assign_compiled(blobs, preds)
+        return self.assign_reference(blobs, preds)
+
+    def _assign_compiled(self, blobs: Blobs, preds) -> Assignment:
+        p = self.p
+        cand = _with_merged(blobs, preds)
+        has_uv = np.zeros(3, np.bool_)
+        pu, pv, parea, speed, accel = np.zeros(3), np.zeros(3), np.full(3, np.nan), np.zeros(3), np.zeros(3)
+        psig = np.full(3, p.area_log_sigma_tracked)
+        n_missing = np.zeros(3, np.int64)
+        for m, pr in enumerate(preds):
+            if pr.uv_px is not None:
+                has_uv[m] = True
+                pu[m], pv[m] = pr.uv_px[0], pr.uv_px[1]
+            if pr.area_px is not None:
+                parea[m] = pr.area_px
+            if pr.area_log_sigma is not None:
+                psig[m] = pr.area_log_sigma
+            speed[m], accel[m], n_missing[m] = pr.speed_px, pr.accel_px, pr.n_missing
+        W, H = self.image_wh
+        chosen, codes, cost, local = _assign_kernel(
+            np.ascontiguousarray(cand.u_px, float), np.ascontiguousarray(cand.v_px, float),
+            np.ascontiguousarray(cand.area_px, float), np.ascontiguousarray(cand.elongation, float), has_uv, pu, pv,
+            n_missing, parea, speed, accel, psig, self.f_px, self.marker_area_m2, self._D, float(W), float(H),
+            self._kernel_params, int(p.max_missing_frames), int(p.max_options))
+        return Assignment(tuple(int(b) for b in chosen), tuple(_REASON_OF_CODE[c] for c in codes), cand, float(cost),
+                          bool(local))
+
+    def assign_reference(self, blobs: Blobs, preds) -> Assignment:
+        """:meth:`assign` in plain Python (readable; the compiled kernel gives the same answers)."""
         p = self.p
         cand = _with_merged(blobs, preds)
         n = len(cand)
@@ -458,3 +502,259 @@ class MarkerIdentifier:
         lo = gain * (n_open - n_granted)
         hi = gain * n_granted if n_open >= 2 else 0.0
         return refund, (float(lo), float(hi))
+
+
+# ----------------------------------------------------------------------------------------
+# The hypothesis search compiled (MarkerIdentifier.assign with use_numba=False is the
+# readable reference; the tests compare the two frame by frame).
+# ----------------------------------------------------------------------------------------
+
+_REASON_OF_CODE = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW)
+
+
+@njit(cache=True)
+def _median_small(a, n):
+    """``np.median`` of ``a[:n]`` (n >= 1)."""
+    b = np.sort(a[:n])
+    h = n // 2
+    if n % 2 == 1:
+        return b[h]
+    return (b[h - 1] + b[h]) / 2.0
+
+
+@njit(cache=True)
+def _explained_kernel(u, v, z_area, b, free, nfree, f_px, D, pr):
+    """:meth:`MarkerIdentifier._explained`: (refund, lo, hi)."""
+    missing_cost, explained_cost, min_len, len_tol = pr[0], pr[1], pr[2], pr[3]
+    gain = missing_cost - explained_cost
+    refund = 0.0
+    taken = np.zeros(nfree, np.bool_)
+    n_open = 0
+    n_granted = 0
+    for m in range(3):
+        if b[m] >= 0:
+            continue
+        nb_j = np.empty(2, np.int64)
+        nb_d = np.empty(2)
+        nb_up = np.empty(2, np.bool_)
+        k = 0
+        if m > 0 and b[m - 1] >= 0:
+            nb_j[k], nb_d[k], nb_up[k] = b[m - 1], D[m - 1], False
+            k += 1
+        if m < 2 and b[m + 1] >= 0:
+            nb_j[k], nb_d[k], nb_up[k] = b[m + 1], D[m], True
+            k += 1
+        if k == 0:
+            continue
+        n_open += 1
+        for q in range(nfree):
+            if taken[q]:
+                continue
+            i = free[q]
+            fits = True
+            for e in range(k):
+                j, upper = nb_j[e], nb_up[e]
+                L = f_px * nb_d[e] / z_area[j]
+                d = np.hypot(u[i] - u[j], v[i] - v[j])
+                dv = v[i] - v[j]
+                if m == 0 or (m == 1 and not upper):
+                    side_ok = dv < -0.2 * L if upper else dv > 0.2 * L
+                else:
+                    side_ok = dv < 0.3 * L if upper else dv > -0.3 * L
+                fits = fits and side_ok and min_len * L < d < (1 + len_tol) * L
+            if fits:
+                refund += gain
+                taken[q] = True
+                n_granted += 1
+                break
+    lo = gain * (n_open - n_granted)
+    hi = gain * n_granted if n_open >= 2 else 0.0
+    return refund, lo, hi
+
+
+@njit(cache=True)
+def _pair_cost_kernel(u, v, area, z_area, b, all_area_unknown, free, nfree, f_px, D, pr):
+    """:meth:`MarkerIdentifier._pair_cost`: (cost, lo, hi)."""
+    area_log_sigma, length_sigma, len_tol, min_len, min_hip_ankle = pr[4], pr[5], pr[3], pr[2], pr[6]
+    c = 0.0
+    if all_area_unknown:
+        la = np.empty(3)
+        na = 0
+        for m in range(3):
+            if b[m] >= 0:
+                la[na] = np.log(area[b[m]])
+                na += 1
+        if na >= 2:
+            med = _median_small(la, na)
+            s = 0.0
+            for q in range(na):
+                s += ((la[q] - med) / area_log_sigma) ** 2
+            c += s
+    for k in range(2):
+        i, j = b[k], b[k + 1]
+        if i < 0 or j < 0:
+            continue
+        z = 0.5 * (z_area[i] + z_area[j])
+        L = f_px * D[k] / z
+        d = np.hypot(u[i] - u[j], v[i] - v[j])
+        rho = d / L
+        c += ((rho - 1) / length_sigma) ** 2
+        if rho > 1 + len_tol:
+            c += ((rho - 1 - len_tol) / 0.05) ** 2
+        elif rho < min_len:
+            c += ((min_len - rho) / 0.1) ** 2
+    if b[0] >= 0 and b[2] >= 0 and b[1] < 0:
+        z = 0.5 * (z_area[b[0]] + z_area[b[2]])
+        L = f_px * (D[0] + D[1]) / z
+        rho = np.hypot(u[b[0]] - u[b[2]], v[b[0]] - v[b[2]]) / L
+        if rho > 1 + len_tol:
+            c += ((rho - 1 - len_tol) / 0.05) ** 2
+        elif rho < min_hip_ankle:
+            c += ((min_hip_ankle - rho) / 0.05) ** 2
+        dv = v[b[0]] - v[b[2]]
+        if dv > -0.2 * L:
+            c += ((dv + 0.2 * L) / (0.1 * L)) ** 2
+    refund, lo, hi = _explained_kernel(u, v, z_area, b, free, nfree, f_px, D, pr)
+    c -= refund
+    if b[0] >= 0 and b[1] >= 0:
+        L = f_px * D[0] / z_area[b[0]]
+        dv = v[b[0]] - v[b[1]]
+        if dv > -0.2 * L:
+            c += ((dv + 0.2 * L) / (0.1 * L)) ** 2
+    if b[1] >= 0 and b[2] >= 0:
+        L = f_px * D[1] / z_area[b[1]]
+        dv = v[b[1]] - v[b[2]]
+        if dv > 0.3 * L:
+            c += ((dv - 0.3 * L) / (0.3 * L)) ** 2
+    return c, lo, hi
+
+
+@njit(cache=True)
+def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, accel, psig, f_px, marker_area_m2,
+                   D, W, H, pr, max_missing, max_options):
+    """:meth:`MarkerIdentifier.assign` on arrays. ``parea`` NaN: no expected area. ``pr``: the
+    float parameters (see :meth:`MarkerIdentifier._kernel_params`). Returns (chosen (3,),
+    reason codes (3,) indexing :data:`_REASON_OF_CODE`, cost, local)."""
+    missing_cost = pr[0]
+    gate_px, gsf, gaf, growth = pr[7], pr[8], pr[9], pr[10]
+    stale_sig, stale_min, cap = pr[11], pr[12], pr[13]
+    acquire, max_elong, margin, amb_px = pr[14], pr[15], pr[16], pr[17]
+    n = u.shape[0]
+    z_area = f_px * np.sqrt(marker_area_m2 / np.maximum(area, 1e-6))
+    opts = np.full((3, n + 1), -1, np.int64)
+    costs = np.zeros((3, n + 1))
+    nopt = np.zeros(3, np.int64)
+    near_rejected = np.zeros(3, np.bool_)
+    for m in range(3):
+        costs[m, 0] = missing_cost
+        k = 1
+        tracked = has_uv[m] and n_missing[m] <= max_missing
+        sig = gate_px + gsf * speed[m] + gaf * accel[m] + growth * n_missing[m]
+        for i in range(n):
+            side = np.sqrt(max(area[i], 1.0))
+            allow = max_elong + speed[m] / side
+            c = 0.0
+            if tracked:
+                d = np.hypot(u[i] - pu[m], v[i] - pv[m])
+                c += (d / sig) ** 2
+                if n_missing[m] >= 1 and d > stale_sig * sig:
+                    continue
+                if n_missing[m] >= 1:
+                    c = min(max(c, stale_min), cap)
+                if c > missing_cost:
+                    continue
+            else:
+                c += acquire
+            shape_bad = elong[i] > allow
+            area_c = 0.0
+            if not np.isnan(parea[m]):
+                area_c = (np.log(area[i] / parea[m]) / psig[m]) ** 2
+            if shape_bad or area_c > missing_cost:
+                if tracked:
+                    near_rejected[m] = True
+                continue
+            opts[m, k] = i
+            costs[m, k] = c + area_c
+            k += 1
+        if k > max_options + 1:
+            order = np.argsort(costs[m, 1:k], kind="mergesort")[:max_options]
+            o2 = opts[m, 1:k][order].copy()
+            c2 = costs[m, 1:k][order].copy()
+            opts[m, 1:1 + max_options] = o2
+            costs[m, 1:1 + max_options] = c2
+            k = max_options + 1
+        nopt[m] = k
+    usable = np.zeros(n, np.bool_)
+    for m in range(3):
+        for k in range(1, nopt[m]):
+            usable[opts[m, k]] = True
+    known = np.empty(3)
+    nk = 0
+    for m in range(3):
+        if not np.isnan(parea[m]):
+            known[nk] = parea[m]
+            nk += 1
+    if nk > 0:
+        ref = _median_small(known, nk)
+    elif n > 0:
+        ref = _median_small(area, n)
+    else:
+        ref = 0.0
+    free = np.empty(n, np.int64)
+    nfree = 0
+    for i in range(n):
+        if not usable[i] and area[i] < 1.3 * ref:
+            free[nfree] = i
+            nfree += 1
+    nh_max = nopt[0] * nopt[1] * nopt[2]
+    hc = np.empty(nh_max)
+    hb = np.empty((nh_max, 3), np.int64)
+    hlo = np.empty(nh_max)
+    hhi = np.empty(nh_max)
+    nh = 0
+    best_c = np.inf
+    best = -1
+    b = np.empty(3, np.int64)
+    all_unknown = nk == 0
+    for k0 in range(nopt[0]):
+        for k1 in range(nopt[1]):
+            for k2 in range(nopt[2]):
+                b[0], b[1], b[2] = opts[0, k0], opts[1, k1], opts[2, k2]
+                if (b[0] >= 0 and (b[0] == b[1] or b[0] == b[2])) or (b[1] >= 0 and b[1] == b[2]):
+                    continue
+                c = 0.0 + costs[0, k0] + costs[1, k1] + costs[2, k2]
+                pc, lo, hi = _pair_cost_kernel(u, v, area, z_area, b, all_unknown, free, nfree, f_px, D, pr)
+                c += pc
+                hc[nh] = c
+                hb[nh, 0], hb[nh, 1], hb[nh, 2] = b[0], b[1], b[2]
+                hlo[nh], hhi[nh] = lo, hi
+                if best < 0 or c < best_c:
+                    best_c, best = c, nh
+                nh += 1
+    chosen = hb[best].copy()
+    local = True
+    for h in range(nh):
+        movable = hlo[h] != 0.0 or hhi[h] != 0.0
+        if h == best or (hb[h, 0] == chosen[0] and hb[h, 1] == chosen[1] and hb[h, 2] == chosen[2]):
+            if movable:
+                local = False
+        elif movable and hc[h] - hlo[h] < best_c + margin:
+            local = False
+    reasons = np.zeros(3, np.int64)
+    for m in range(3):
+        if chosen[m] >= 0:
+            for h in range(nh):
+                bm = hb[h, m]
+                if hc[h] - best_c < margin and bm >= 0 and bm != chosen[m]:
+                    if np.hypot(u[bm] - u[chosen[m]], v[bm] - v[chosen[m]]) > amb_px:
+                        chosen[m] = -1
+                        reasons[m] = 2
+                        break
+            continue
+        if has_uv[m] and n_missing[m] <= max_missing and not (0 <= pu[m] < W and 0 <= pv[m] < H):
+            reasons[m] = 4
+        elif near_rejected[m]:
+            reasons[m] = 3
+        else:
+            reasons[m] = 1
+    return chosen, reasons, best_c, local

@@ -25,6 +25,19 @@ from .identify import MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier,
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
 
+_EYE3 = np.eye(3)
+_DIAG_110 = np.diag([1.0, 1.0, 0.0])
+
+
+def _median(values) -> float:
+    """``np.median`` of a few numbers (NaN if one is NaN), without NumPy's per-call cost."""
+    v = sorted(float(x) for x in values)
+    if any(x != x for x in v):
+        return float("nan")
+    h = len(v) // 2
+    return v[h] if len(v) % 2 else (v[h - 1] + v[h]) / 2.0
+
+
 @dataclass(frozen=True)
 class CameraParams:
     """All parameters of camera-only tracking.
@@ -253,7 +266,7 @@ class CameraTracker:
         loose = None  # size of a marker whose depth has coasted: from the leg's seen markers, loosely
         if zs is not None:
             seen = [zs[m] for m in range(3) if self._n_missing[m] == 0 and np.isfinite(zs[m]) and zs[m] > 0]
-            zl = float(np.median(seen)) if seen else float(np.median(zs))
+            zl = _median(seen) if seen else _median(zs)
             if np.isfinite(zl) and zl > 0:
                 loose = scale * self.f_px ** 2 * self.marker_area_m2 / zl ** 2
         for m in range(3):
@@ -434,7 +447,7 @@ class CameraTracker:
                 for m in back:  # back after a gap: forget the coasted depth
                     if steady:  # near the depth of the leg's markers seen all along (not its own area:
                         # a partly hidden marker would then agree with itself)
-                        z0 = float(np.median(self.depth.x[steady]))
+                        z0 = _median(self.depth.x[steady])
                         a_exp = self.depth.area_scale * self.marker_area_m2 * cos_tilt[m] / z0 ** 2
                         alone = not any(ok[k] for k in ((1,), (0, 2), (1,))[m])
                         if alone and area_norm[m] < p.return_min_area_ratio * a_exp:  # still partly hidden
@@ -475,18 +488,18 @@ class CameraTracker:
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
         cov = np.full((3, 3, 3), np.nan)
-        for m in range(3):
-            if ok[m] and np.isfinite(depth[m]):
-                r = rays[m]
-                lat = (depth[m] * p.centroid_sigma_px / self.f_px) ** 2
-                c = depth_sd[m] ** 2 * np.outer(r, r) + lat * np.diag([1.0, 1.0, 0.0])
-                c += p.offset_sigma_m ** 2 * np.eye(3)
-                cov[m] = c
-        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
         have = ok & np.isfinite(depth)
+        if have.any():
+            r = rays[have]
+            lat = (depth[have] * p.centroid_sigma_px / self.f_px) ** 2
+            c = (depth_sd[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
+                + lat[:, None, None] * _DIAG_110
+            c += p.offset_sigma_m ** 2 * _EYE3
+            cov[have] = c
+        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
         if cov_z is None:
             cov_z = np.diag(np.where(have, depth_sd, 0.0) ** 2)
-        cov_z = cov_z + p.offset_sigma_m ** 2 * np.eye(3)
+        cov_z = cov_z + p.offset_sigma_m ** 2 * _EYE3
         cov_z[~have, :] = np.nan
         cov_z[:, ~have] = np.nan
         self._update_tracks(t_s, uv)
