@@ -25,8 +25,9 @@ from pathlib import Path
 #: Commands that run numba kernels (the check before them is a file read).
 NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate")
 #: Modules holding numba kernels (their sources key the stamp).
-KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
-                  "legtrack.imu.madgwick", "legtrack.imu.split", "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
+KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.identify",
+                  "legtrack.imu.gradient_descent", "legtrack.imu.gyro", "legtrack.imu.madgwick", "legtrack.imu.split",
+                  "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel")
 STAMP_NAME = "legtrack-warmup.json"
 
 
