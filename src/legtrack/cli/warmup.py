@@ -139,17 +139,21 @@ def warm(force: bool = False, log=None) -> bool:
 
 
 def _compile_camera(tmp: str) -> None:
-    """Child of :func:`_compile_side_by_side`: the camera stage's kernels."""
+    """Child of :func:`_compile_side_by_side`: the camera stage's kernels, then the
+    single-IMU orientation filters (split, gradient descent, Madgwick), which the other child
+    then finds in the cache."""
     import warnings
 
     from ..pipeline import track as run_track
     warnings.simplefilter("ignore")
     run_track(Path(tmp) / "session", Path(tmp) / "side_camera", modes=("camera",), progress=False)
+    _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
 
 
 def _compile_imu_fusion(tmp: str) -> None:
-    """Child of :func:`_compile_side_by_side`: the IMU and fusion kernels, the camera's joints
-    taken from the simulator's truth so that no camera kernel is needed."""
+    """Child of :func:`_compile_side_by_side`: the EKF and the hip kernels, the camera's joints
+    taken from the simulator's truth so that no camera kernel is needed; the IMU-only mode
+    last, when the other child has cached the orientation filters it uses."""
     import dataclasses
     import warnings
 
@@ -159,7 +163,6 @@ def _compile_imu_fusion(tmp: str) -> None:
     from ..simulate import read_truth, synthesize_camera_joints
     warnings.simplefilter("ignore")
     session_dir = Path(tmp) / "session"
-    run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
     session = read_session(session_dir)
     truth = read_truth(session_dir)
     cam = synthesize_camera_joints(truth, seed=0)
@@ -167,24 +170,26 @@ def _compile_imu_fusion(tmp: str) -> None:
                               p_world_camera_m=truth.camera.p_world_camera_m)
     for params in (FusionParams.default(), FusionParams.paper()):
         run_fusion(session, cam, "fusion", params=params, geometry=geo)
-    _orientation_methods(session_dir)
+    run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
+    _orientation_methods(session_dir, methods=("ekf",))
 
 
-def _orientation_methods(session_dir) -> None:
-    """Every single-IMU orientation method of ``legtrack orientation``, with and without its options."""
+def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")) -> None:
+    """Single-IMU orientation ``methods`` of ``legtrack orientation``, with and without their options."""
     from ..io import read_session
     from ..orientation import DEFAULT_FIELD_NED_UT, estimate_orientation
     rec = read_session(session_dir, load_reference=False).imu["thigh"]
-    for method in ("split", "ekf", "gd", "madgwick"):
+    for method in methods:
         for bias, gate in (("rest", "default"), ("none", None)):
             estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, DEFAULT_FIELD_NED_UT,
                                  9.81, method=method, gyro_bias=bias, mag_gate=gate)
 
 
 def _compile_side_by_side(tmp: Path) -> None:
-    """Compile the camera kernels and the IMU/fusion kernels in two processes at once (the two
-    halves take about as long; numba compiles on one core). The sequential steps afterwards
-    load them from the cache and compile whatever these missed."""
+    """Compile in two processes at once (numba compiles on one core): the camera kernels and
+    the orientation filters in one, the EKF and hip kernels in the other (the halves take
+    about as long). The sequential steps afterwards load them from the cache and compile
+    whatever these missed."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
