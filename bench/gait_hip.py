@@ -119,8 +119,7 @@ def events(seed, tmp, scenario, realism, **kw):
                            render_video=False, **kw, variety="fixed")
     tr, s = read_truth(out), read_session(out)
     r = s.imu["shank"]
-    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
-                                                     s.config.subject.side))
+    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor))
     t_full = tr.static_s + tr.params["ramp_s"]
     # a toe-off is placed from the mid-swing peak after it (about 0.35 s later): events within
     # 0.5 s of the end cannot all be placed, nor the first after the ramp

@@ -18,8 +18,7 @@ def _events(path):
     from legtrack.simulate import read_truth
     tr, s = read_truth(path), read_session(path)
     r = s.imu["shank"]
-    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
-                                                     s.config.subject.side))
+    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor))
     return tr, s, ev
 
 
@@ -39,6 +38,19 @@ def test_gait_events_match_the_true_contacts(simulated, scenario):
         err, n_true, n_est = _errors_ms(est, true, lo, hi)
         assert n_true >= 4
         assert n_est == n_true                       # none missed, none extra
+        assert np.median(np.abs(err)) <= 20.0
+
+
+def test_gait_events_of_a_left_leg(simulated):
+    """Segment z points to the subject's left on either leg: a left shank swings forward
+    with the same sign of its z rate as a right one (a flipped sign puts every initial
+    contact near the true toe-off, about 0.4 s off)."""
+    path = simulated("walk", duration_s=9.0, seed=3, render_video=False, static_s=1.0, side="left")
+    tr, s, ev = _events(path)
+    assert s.config.subject.side == "left"
+    for est, true in ((ev.initial_contact_s, tr.initial_contact_s), (ev.toe_off_s, tr.toe_off_s)):
+        err, n_true, n_est = _errors_ms(est, true, tr.static_s + 1.3, 8.7)
+        assert n_true >= 4 and n_est == n_true
         assert np.median(np.abs(err)) <= 20.0
 
 

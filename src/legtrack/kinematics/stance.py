@@ -80,8 +80,12 @@ class GaitEvents:
     toe_off_s: np.ndarray
 
 
-def sagittal_rate(gyr_rad_s: np.ndarray, q_segment_sensor, side: str) -> np.ndarray:
+def sagittal_rate(gyr_rad_s: np.ndarray, q_segment_sensor) -> np.ndarray:
     """Sagittal angular rate of a segment, positive when its distal end swings forward.
+
+    Segment x points proximally, y anteriorly, z = x cross y to the subject's left on
+    either leg (docs/session-format.md): the distal end (-x) swings forward (+y) with a
+    negative rate about z, on a right leg and on a left leg alike.
 
     Parameters
     ----------
@@ -89,9 +93,6 @@ def sagittal_rate(gyr_rad_s: np.ndarray, q_segment_sensor, side: str) -> np.ndar
         Gyroscope, sensor frame, rad/s.
     q_segment_sensor : array (4,)
         Mounting (session.toml).
-    side : {"right", "left"}
-        Segment z points to the subject's left: forward swing is a negative rate about z
-        on a right leg, positive on a left leg.
 
     Returns
     -------
@@ -99,7 +100,7 @@ def sagittal_rate(gyr_rad_s: np.ndarray, q_segment_sensor, side: str) -> np.ndar
     """
     g = np.asarray(gyr_rad_s, float)
     w = quat_rotate(np.broadcast_to(np.asarray(q_segment_sensor, float), g.shape[:-1] + (4,)), g)[:, 2]
-    return -w if side == "right" else w
+    return -w
 
 
 def _lowpass(x: np.ndarray, fs_hz: float, fc_hz: float) -> np.ndarray:
