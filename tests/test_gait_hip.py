@@ -123,6 +123,49 @@ def _pendulum_walk(yaw_rad):
     return t, joints, q_th, (t - k) < 0.6, v, L
 
 
+def test_a_short_return_of_the_camera_between_two_gaps():
+    """The markers come back for 0.2 s between a 1 s gap and one that runs to the end: the
+    first gap's bridge ends at the last camera row before the second, which starts from
+    it; the two shifts do not add up (the fusion wanders at 0.3 m/s in both; added, the
+    second gap's hip would carry the first's wander again: metres)."""
+    t, joints, q_th, st, v, L = _pendulum_walk(np.zeros(1400))
+    cam = (t < 5.0) | ((t >= 6.0) & (t < 6.2))
+    wander = np.where(cam, 0.0, 0.3 * (t - 5.0))
+    fused = joints + np.array([0.0, 1.0, 0.0]) * wander[:, None, None]
+    out, method = bridge_camera_gaps(t, fused, q_th, q_th, (L, 0.0), cam, st)
+    assert np.all(method[~cam] == STANCE)
+    drift = np.linalg.norm(out[~cam, 0, :2] - joints[~cam, 0, :2], axis=1)
+    assert drift.max() < 0.01 * v * (t[-1] - 5.0)
+
+
+def test_overground_gap_one_stride_after_a_standing_start(simulated):
+    """The subject stands for 3 s, starts walking and leaves the view about one stride
+    later (the markers are lost to the end): too few whole strides with the camera to
+    calibrate the step on, so the stance kinematics are used as they are; the horizontal
+    drift stays within 5 % of the distance walked (a step calibrated against the speed of
+    the standing start is cut by 30 %: a third of the distance)."""
+    from legtrack.fusion import FusionGeometry, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("walk", duration_s=12.0, seed=6, render_video=False, overground_speed_m_s=0.9,
+                     marker_loss_s=((5.3, 12.0),))
+    tr, s = read_truth(path), read_session(path)
+    cj = synthesize_camera_joints(tr, seed=6)
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    br = bridge_fusion(s, res)
+    t = res.time_s
+    gap = t >= 5.5
+    assert np.all(br["method"][gap] == STANCE)
+    hip = tr.interp("p_world_joints_m", t)[:, 0, :2]
+    walked = np.linalg.norm(hip[gap][-1] - hip[gap][0])
+    drift = np.linalg.norm(br["p_world_joints_m"][gap, 0, :2] - hip[gap], axis=1)
+    assert walked > 5.0 and drift.max() < 0.05 * walked
+
+
 def test_walking_direction_ignores_heading_drift_and_follows_turns():
     """The fused thigh heading drifts by 4 deg over a 9 s gap (a magnetic disturbance) while
     the hip walks straight: the bridged hip stays within 1 % of the distance (following

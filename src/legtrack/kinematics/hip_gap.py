@@ -16,7 +16,8 @@ made (:data:`HIP_METHODS`):
   the first one), bounded by ``max_speed_m_s``. The stance step is calibrated once per
   gap against the camera: scaled by ``|v_pre|`` over the speed the stance kinematics
   gave over the same strides before the gap (within 0.7-1.3; it absorbs length and
-  mounting errors and the foot's roll). Only the part along the walking
+  mounting errors and the foot's roll), whole strides with the camera all along
+  (at least ``calibration_strides``; without them the step is not scaled). Only the part along the walking
   direction counts (the sway over one leg's stance is undone over the other's, which has
   no IMU): the direction is ``v_pre``'s, turned with the thigh's horizontal anterior
   axis (averaged over two strides) once that has turned by more than ``turn_deg[0]``
@@ -27,7 +28,9 @@ made (:data:`HIP_METHODS`):
   ``hold_tau_s`` (at most ``v_pre hold_tau_s`` away);
 - **back to the camera**: offline runs have the camera at both ends of a gap, so the
   propagation's closure error at the far anchor (the fused hip ``settle_s`` after the
-  markers return, when the filter has settled) is spread linearly over the gap. That is
+  markers return, when the filter has settled; the last row with the camera when the
+  markers are lost again sooner, so that each gap's rows end where the next gap's
+  begin) is spread linearly over the gap. That is
   the fixed-interval (forward-backward) smoother of a position error that grows as a
   random walk between two exact anchors, and it meets the camera without a jump; the
   rows between the return and the far anchor are marked ``blend``. The start of the gap
@@ -83,6 +86,10 @@ class HipGapParams:
     calibration_window_s : float
         ... over the whole strides of at most this long before the gap with the camera
         all along (s). Default 8.0.
+    calibration_strides : int
+        ... when there are at least this many of them; with fewer (the subject leaves the
+        view one stride after starting to walk) the step is not scaled: a speed measured
+        over part of a stride, or over a standing start, is no calibration. Default 2.
     turn_deg : (float, float)
         Overground, the walking direction follows the thigh's heading change since before
         the gap not at all below the first value, in full above the second, linearly in
@@ -100,6 +107,7 @@ class HipGapParams:
     settle_s: float = 0.5
     calibrate_step: bool = True
     calibration_window_s: float = 8.0
+    calibration_strides: int = 2
     turn_deg: tuple = (6.0, 20.0)
 
 
@@ -256,7 +264,8 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
     """
     p = params or HipGapParams()
     t = np.asarray(time_s, float)
-    P = np.array(p_world_joints_m, float, copy=True)
+    P0 = np.asarray(p_world_joints_m, float)
+    P = P0.copy()
     hip = P[:, 0].copy()
     cam = np.asarray(has_camera, bool)
     st = np.asarray(stance, bool)
@@ -288,13 +297,18 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 mean_pre = hp[whole].mean(axis=0)
                 span = (icp[0], icp[-1])
         v_pre[2] = 0.0
-        # far anchor: settle_s after the return, while the camera stays
+        # far anchor: settle_s after the return, while the camera stays; when the markers
+        # are lost again sooner, the last row before that (the next gap starts from it)
         b = None
         if i1 < N:
             j = i1
             while j < N and cam[j] and t[j] - t[i1] < p.settle_s:
                 j += 1
-            if j < N and cam[j] and finite[j]:
+            if not (j < N and cam[j]):
+                j -= 1
+            while j >= i1 and not finite[j]:
+                j -= 1
+            if j >= i1:
                 b = j
         stop = b if b is not None else N
         idx = np.arange(a, stop + (1 if b is not None else 0))
@@ -311,17 +325,18 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 c0 = a
                 while c0 > 0 and cam[c0 - 1] and t[a] - t[c0 - 1] <= p.calibration_window_s:
                     c0 -= 1
-                cspan, cspeed = span, speed
                 if initial_contact_s is not None:
                     icc = np.sort(np.asarray(initial_contact_s, float))
                     icc = icc[(icc >= t[c0]) & (icc <= t[a])]
                     ok_rows = cam[c0:a + 1] & finite[c0:a + 1]
-                    if icc.shape[0] >= 2 and ok_rows.sum() > 3:
+                    # whole strides only: the camera's and the stance kinematics' speeds over
+                    # the same strides (a standing start in the window is no stride)
+                    if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
                         tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
                         e0 = np.array([np.interp(icc[0], tc_, hc_[:, k]) for k in range(2)])
                         e1 = np.array([np.interp(icc[-1], tc_, hc_[:, k]) for k in range(2)])
-                        cspan, cspeed = (icc[0], icc[-1]), float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
-                gain = _stance_gain(t, chain, u, st, cspan, cspeed)
+                        cspeed = float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
+                        gain = _stance_gain(t, chain, u, st, (icc[0], icc[-1]), cspeed)
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
@@ -370,7 +385,7 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         rows = idx[1:-1] if b is not None else idx[1:]
         shift = prop[1:-1] - hip[rows] if b is not None else prop[1:] - hip[rows]
         good = np.all(np.isfinite(shift), axis=1)
-        P[rows[good]] += shift[good][:, None, :]
+        P[rows[good]] = P0[rows[good]] + shift[good][:, None, :]
         method[rows] = np.where(cam[rows], BLEND, kind)
     return P, method
 
@@ -403,7 +418,7 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     p = params or HipGapParams()
     cfg = session.config
     rec = session.imu["shank"]
-    rate = sagittal_rate(rec.gyr_rad_s, cfg.imus["shank"].q_segment_sensor, cfg.subject.side)
+    rate = sagittal_rate(rec.gyr_rad_s, cfg.imus["shank"].q_segment_sensor)
     events = detect_gait_events(rec.time_s, rate, event_params)
     t = np.asarray(result.time_s, float)
     stance = stance_mask(t, events)
