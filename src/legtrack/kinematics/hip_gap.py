@@ -277,10 +277,14 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         if i0 == 0 or t[i1 - 1] - t[i0] < p.min_gap_s:
             continue
         a = i0 - 1                                       # last row with the camera
-        pre = (t >= t[a] - p.pre_window_s) & (t <= t[a]) & cam & finite
+        # the window before the gap: rows with the camera, and the rows of an earlier gap
+        # as bridged (a short return of the camera between two gaps leaves few of its own)
+        hb = P[:, 0]
+        pre = (t >= t[a] - p.pre_window_s) & (t <= t[a]) & (cam | (method != CAMERA)) \
+            & np.all(np.isfinite(hb), axis=1)
         if pre.sum() < 3:
             continue
-        tp, hp = t[pre], hip[pre]
+        tp, hp = t[pre], hb[pre].copy()
         A = np.column_stack([np.ones_like(tp), tp - t[a]])
         coef = np.linalg.lstsq(A, hp, rcond=None)[0]    # (2, 3): mean at t_a, velocity
         v_pre = coef[1].copy()
@@ -294,7 +298,8 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 h1 = np.array([np.interp(icp[-1], tp, hp[:, k]) for k in range(3)])
                 v_pre = (h1 - h0) / (icp[-1] - icp[0])
                 whole = (tp >= icp[0]) & (tp < icp[-1])
-                mean_pre = hp[whole].mean(axis=0)
+                if whole.sum() >= 3:
+                    mean_pre = hp[whole].mean(axis=0)
                 span = (icp[0], icp[-1])
         v_pre[2] = 0.0
         # far anchor: settle_s after the return, while the camera stays; when the markers
