@@ -138,6 +138,24 @@ def test_a_short_return_of_the_camera_between_two_gaps():
     assert drift.max() < 0.01 * v * (t[-1] - 5.0)
 
 
+def test_a_bridge_that_misses_the_camera_is_rejected():
+    """A stance propagation with the leg three times too long walks three times too far
+    in a 5 s gap: it misses the camera hip at the far anchor by metres, and the gap gets
+    the straight line between the two camera hips instead, flagged ``linear``; with the
+    right length it is kept."""
+    from legtrack.kinematics.hip_gap import LINEAR
+    t, joints, q_th, st, v, L = _pendulum_walk(np.zeros(1400))
+    cam = (t < 5.0) | (t >= 10.0)
+    fused = joints.copy()
+    fused[~cam] += np.array([0.0, 0.3, 0.0]) * (t[~cam] - 5.0)[:, None, None]
+    out, method = bridge_camera_gaps(t, fused, q_th, q_th, (L, 0.0), cam, st)
+    assert np.all(method[~cam] == STANCE)
+    out3, method3 = bridge_camera_gaps(t, fused, q_th, q_th, (3 * L, 0.0), cam, st)
+    assert np.all(method3[~cam] == LINEAR)
+    err = np.linalg.norm(out3[~cam, 0, :2] - joints[~cam, 0, :2], axis=1)
+    assert err.max() < 0.02                 # the hip walks straight at a constant speed
+
+
 def test_overground_gap_one_stride_after_a_standing_start(simulated):
     """The subject stands for 3 s, starts walking and leaves the view about one stride
     later (the markers are lost to the end): too few whole strides with the camera to

@@ -35,8 +35,11 @@ made (:data:`HIP_METHODS`):
   random walk between two exact anchors, and it meets the camera without a jump; the
   rows between the return and the far anchor are marked ``blend``. The start of the gap
   moves from the last camera hip to the propagation over ``start_blend_s``
-  (exponentially). A gap that runs to the end of the recording has no far anchor: the
-  propagation is used as it is (causal).
+  (exponentially). A propagation that misses the far anchor by more than
+  ``closure_max_m + closure_max_fraction * distance`` is rejected for the straight line
+  between the two camera hips (``linear``: the plainer estimate, flagged as such). A gap
+  that runs to the end of the recording has no far anchor: the propagation is used as it
+  is (causal).
 
 Knee and ankle are moved with the hip (the same shift per row), so the fused chain
 (orientations, lever arms) is kept.
@@ -52,8 +55,8 @@ from ..rotations import quat_rotate
 from .stance import detect_gait_events, gait_parameters, sagittal_rate, stance_mask, write_gait_events_csv
 
 #: Per row: how the joints were made (``hip_method`` column, docs/session-format.md).
-CAMERA, STANCE, HELD, BLEND = 0, 1, 2, 3
-HIP_METHODS = ("camera", "stance", "held", "blend")
+CAMERA, STANCE, HELD, BLEND, LINEAR = 0, 1, 2, 3, 4
+HIP_METHODS = ("camera", "stance", "held", "blend", "linear")
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,13 @@ class HipGapParams:
         the gap not at all below the first value, in full above the second, linearly in
         between (deg). Default (6.0, 20.0): the fused heading drifts by a few degrees over
         10 s without the camera under magnetic disturbance; a turn is larger.
+    closure_max_m, closure_max_fraction : float
+        A propagation that misses the camera hip at the far anchor by more than
+        ``closure_max_m + closure_max_fraction * d`` horizontally (m; ``d`` the horizontal
+        distance between the camera hips at the two anchors) is rejected: the gap gets
+        the straight line between the two camera hips (``hip_method`` ``linear``). Defaults
+        0.3 m and 0.15: the stance propagation stays within 5 % of the distance walked,
+        the held hip within a few cm.
     """
 
     min_gap_s: float = 0.3
@@ -109,6 +119,8 @@ class HipGapParams:
     calibration_window_s: float = 8.0
     calibration_strides: int = 2
     turn_deg: tuple = (6.0, 20.0)
+    closure_max_m: float = 0.3
+    closure_max_fraction: float = 0.15
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -386,7 +398,15 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         prop = prop + w0 * (hip[a] - prop[0])[None, :]
         if b is not None:
             err = hip[b] - prop[-1]
-            prop = prop + (tt / tt[-1])[:, None] * err[None, :]
+            bound = p.closure_max_m + p.closure_max_fraction * float(np.linalg.norm((hip[b] - hip[a])[:2]))
+            if not np.linalg.norm(err[:2]) <= bound:
+                # the propagation disagrees with the camera at the far anchor: it went wrong
+                # (e.g. no stance where there was one); the plainer estimate is the straight
+                # line between the two camera hips
+                prop = hip[a][None, :] + (tt / tt[-1])[:, None] * (hip[b] - hip[a])[None, :]
+                kind = LINEAR
+            else:
+                prop = prop + (tt / tt[-1])[:, None] * err[None, :]
         rows = idx[1:-1] if b is not None else idx[1:]
         shift = prop[1:-1] - hip[rows] if b is not None else prop[1:] - hip[rows]
         good = np.all(np.isfinite(shift), axis=1)
@@ -439,7 +459,7 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     for i0, i1 in _runs(method != CAMERA):
         kinds = [HIP_METHODS[k] for k in np.unique(method[i0:i1]) if k != BLEND]
         gaps.append((float(t[i0]), float(t[i1 - 1]), "+".join(kinds) or "blend"))
-    camera_less = (method == STANCE) | (method == HELD)
+    camera_less = (method == STANCE) | (method == HELD) | (method == LINEAR)
     for i0, i1 in _runs(~has_cam):        # gaps left to the fusion (at the start: no anchor) count too
         if t[i1 - 1] - t[i0] >= p.min_gap_s:
             camera_less[i0:i1] = True
