@@ -156,6 +156,21 @@ def test_a_bridge_that_misses_the_camera_is_rejected():
     assert err.max() < 0.02                 # the hip walks straight at a constant speed
 
 
+def test_rows_where_the_fused_hip_leaves_the_camera_are_flagged():
+    from legtrack.kinematics.hip_gap import camera_disagreement
+    t = np.arange(0.0, 4.0, 0.01)
+    tf = np.arange(0.0, 4.0, 1 / 30)
+    hip_cam = np.column_stack([0.5 * tf, np.zeros_like(tf), np.full_like(tf, -0.9)])
+    hip_cam[(tf > 3.0) & (tf < 3.3)] = np.nan                   # frames without a hip
+    fused = np.column_stack([0.5 * t, np.zeros_like(t), np.full_like(t, -0.9)])
+    off = (t >= 1.0) & (t < 1.5)
+    fused[off, 1] += 0.5
+    has_cam = t < 3.8
+    d = camera_disagreement(t, fused, has_cam, tf, hip_cam)
+    np.testing.assert_array_equal(d, off)
+    assert not camera_disagreement(t, fused, np.zeros_like(has_cam), tf, hip_cam).any()
+
+
 def test_overground_gap_one_stride_after_a_standing_start(simulated):
     """The subject stands for 3 s, starts walking and leaves the view about one stride
     later (the markers are lost to the end): too few whole strides with the camera to

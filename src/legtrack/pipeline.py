@@ -12,7 +12,8 @@ asked for, runs the IMU-only and fusion modes, and writes per mode:
 - ``diagnostics_<mode>.npz`` (imu, fusion), ``camera_detections.csv`` (camera);
 - fusion: the joints bridged through camera gaps (:mod:`legtrack.kinematics.hip_gap`, put into the
   result before it is written),
-  ``fusion_flags_fusion.csv`` with the per-row ``hip_method`` and ``camera_less`` columns,
+  ``fusion_flags_fusion.csv`` with the per-row ``hip_method``, ``camera_less`` and
+  ``camera_disagree`` columns,
   and ``gait_events.csv`` (:mod:`legtrack.kinematics.stance`);
 
 and ``run.json`` (versions, parameters and their hash, session hash, timings, hip source,
@@ -52,7 +53,7 @@ from .io import read_session
 from .io.csvio import atomic_write_text
 from .io.opensim import OpenSimParams, params_from_session
 from .kinematics.angles import angles_from_joints, angles_from_orientations, write_angles_csv
-from .kinematics.hip_gap import bridge_fusion, flag_columns, write_gap_files
+from .kinematics.hip_gap import HipGapParams, bridge_fusion, flag_columns, write_gap_files
 from .kinematics.opensim import write_opensim_outputs
 
 MODES = ("imu", "camera", "fusion")
@@ -469,7 +470,14 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 timings[f"{step}_s"] = time.perf_counter() - ts
                 gaps, extra_flags = {}, None
                 if step == "fusion":            # the joints through camera gaps (kinematics.hip_gap)
-                    bridge = bridge_fusion(session, res)
+                    bridge = bridge_fusion(session, res, camera_hip=(np.asarray(camera_track.frame_times_s, float),
+                                                                     np.asarray(camera_track.p_world_joints_m,
+                                                                                float)[:, 0]))
+                    n_dis = int(bridge["camera_disagree"].sum())
+                    if n_dis:
+                        warnings.warn(f"fusion: the fused hip is more than {HipGapParams().camera_disagree_m:g} m "
+                                      f"from the camera's on {n_dis} row(s) with the camera "
+                                      "(fusion_flags_fusion.csv: camera_disagree)")
                     res.p_world_joints_m = bridge["p_world_joints_m"]
                     extra_flags = flag_columns(bridge)
                     gaps = write_gap_files(stage.dir, bridge)

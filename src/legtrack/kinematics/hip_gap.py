@@ -105,6 +105,10 @@ class HipGapParams:
         the straight line between the two camera hips (``hip_method`` ``linear``). Defaults
         0.3 m and 0.15: the stance propagation stays within 5 % of the distance walked,
         the held hip within a few cm.
+    camera_disagree_m : float
+        :func:`camera_disagreement`: a row with the camera whose fused hip is farther than
+        this from the camera's own hip is flagged (m). Default 0.3 (the camera hip's
+        depth error is 5-25 cm RMS on the wide scenes, the fused hip's 2-15 cm).
     """
 
     min_gap_s: float = 0.3
@@ -121,6 +125,7 @@ class HipGapParams:
     turn_deg: tuple = (6.0, 20.0)
     closure_max_m: float = 0.3
     closure_max_fraction: float = 0.15
+    camera_disagree_m: float = 0.3
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -415,7 +420,8 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
     return P, method
 
 
-def bridge_fusion(session, result, params: HipGapParams | None = None, event_params=None) -> dict:
+def bridge_fusion(session, result, params: HipGapParams | None = None, event_params=None,
+                  camera_hip=None) -> dict:
     """:func:`bridge_camera_gaps` on a fusion result of ``session``.
 
     The camera support comes from the frames the fusion accepted
@@ -429,6 +435,10 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         ``mode="fusion"``.
     params : HipGapParams, optional
     event_params : legtrack.kinematics.stance.GaitEventParams, optional
+    camera_hip : (ndarray (F,), ndarray (F, 3)), optional
+        The camera's own hip per frame (times s, world m; ``CameraTrack.frame_times_s``
+        and ``p_world_joints_m[:, 0]``): rows with the camera where the fused hip is more
+        than ``camera_disagree_m`` from it are flagged (``camera_disagree``).
 
     Returns
     -------
@@ -438,7 +448,8 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         least ``min_gap_s``, also one the bridge cannot take, e.g. at the start, where
         the fusion's estimate stays), ``events``
         (:class:`~legtrack.kinematics.stance.GaitEvents`), ``stance`` (N,) bool and
-        ``gaps`` (list of ``(start_s, end_s, method name)``).
+        ``gaps`` (list of ``(start_s, end_s, method name)``), ``camera_disagree`` (N,)
+        bool (all False without ``camera_hip``).
     """
     p = params or HipGapParams()
     cfg = session.config
@@ -466,8 +477,52 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
             if np.all(method[i0:i1] == CAMERA):
                 gaps.append((float(t[i0]), float(t[i1 - 1]), "fusion (not bridged)"))
     gaps.sort()
+    disagree = np.zeros(t.shape[0], bool)
+    if camera_hip is not None:
+        disagree = camera_disagreement(t, joints[:, 0], has_cam, *camera_hip, p)
     return {"p_world_joints_m": joints, "method": method, "camera_less": camera_less,
-            "events": events, "stance": stance, "gaps": gaps}
+            "events": events, "stance": stance, "gaps": gaps, "camera_disagree": disagree}
+
+
+def camera_disagreement(time_s, p_world_hip_m, has_camera, frame_time_s, p_world_camera_hip_m,
+                        params: HipGapParams | None = None) -> np.ndarray:
+    """(N,) bool: rows with the camera where the fused hip is more than
+    ``params.camera_disagree_m`` (3D) from the camera's hip of the nearest frame (within
+    ``params.camera_support_s``; frames without a hip are skipped).
+
+    Parameters
+    ----------
+    time_s : ndarray (N,)
+        Row times, s.
+    p_world_hip_m : ndarray (N, 3)
+        Fused hip, world, m.
+    has_camera : ndarray (N,) bool
+        :func:`camera_support` of the rows.
+    frame_time_s : ndarray (F,)
+        Camera frame times, s.
+    p_world_camera_hip_m : ndarray (F, 3)
+        The camera's hip per frame, world, m (NaN: not found).
+    params : HipGapParams, optional
+    """
+    p = params or HipGapParams()
+    t = np.asarray(time_s, float)
+    tf = np.asarray(frame_time_s, float)
+    hf = np.asarray(p_world_camera_hip_m, float)
+    ok = np.isfinite(tf) & np.all(np.isfinite(hf), axis=1)
+    out = np.zeros(t.shape[0], bool)
+    if not ok.any():
+        return out
+    tf, hf = tf[ok], hf[ok]
+    order = np.argsort(tf)
+    tf, hf = tf[order], hf[order]
+    k = np.clip(np.searchsorted(tf, t), 1, max(tf.shape[0] - 1, 1)) if tf.shape[0] > 1 else np.zeros(t.shape, int)
+    if tf.shape[0] > 1:
+        k = np.where(np.abs(t - tf[k - 1]) <= np.abs(t - tf[k]), k - 1, k)
+    near = np.abs(t - tf[k]) <= p.camera_support_s
+    d = np.linalg.norm(np.asarray(p_world_hip_m, float) - hf[k], axis=1)
+    with np.errstate(invalid="ignore"):
+        out = np.asarray(has_camera, bool) & near & (d > p.camera_disagree_m)
+    return out
 
 
 def flag_columns(bridge: dict) -> dict:
@@ -482,10 +537,13 @@ def flag_columns(bridge: dict) -> dict:
     Returns
     -------
     dict
-        ``hip_method`` ((N,) int, index into :data:`HIP_METHODS`) and ``camera_less``
-        ((N,) int, 1: the row's joints were made without the camera).
+        ``hip_method`` ((N,) int, index into :data:`HIP_METHODS`), ``camera_less``
+        ((N,) int, 1: the row's joints were made without the camera) and
+        ``camera_disagree`` ((N,) int, 1: a row with the camera whose fused hip is far from
+        the camera's, :func:`camera_disagreement`).
     """
-    return {"hip_method": np.asarray(bridge["method"]), "camera_less": bridge["camera_less"].astype(int)}
+    return {"hip_method": np.asarray(bridge["method"]), "camera_less": bridge["camera_less"].astype(int),
+            "camera_disagree": np.asarray(bridge["camera_disagree"]).astype(int)}
 
 
 def write_gap_files(out_dir, bridge: dict) -> dict:
@@ -505,8 +563,10 @@ def write_gap_files(out_dir, bridge: dict) -> dict:
     -------
     dict
         For ``run.json``: ``camera_gaps`` (``[{"start_s", "end_s", "method"}]``),
-        ``camera_less_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
+        ``camera_less_rows``, ``camera_disagree_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
     """
     write_gait_events_csv(Path(out_dir) / "gait_events.csv", bridge["events"])
     return {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in bridge["gaps"]],
-            "camera_less_rows": int(bridge["camera_less"].sum()), "gait": gait_parameters(bridge["events"])}
+            "camera_less_rows": int(bridge["camera_less"].sum()),
+            "camera_disagree_rows": int(np.asarray(bridge["camera_disagree"]).sum()),
+            "gait": gait_parameters(bridge["events"])}
