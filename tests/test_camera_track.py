@@ -56,6 +56,26 @@ def test_streaming_tracker_on_synthetic_leg():
     assert np.sqrt(np.nanmean(err[..., 2] ** 2)) < 0.025
 
 
+def test_markers_found_again_after_seconds_without_any():
+    """All markers hidden for 10 s while the depth filter carries a velocity (0.25 m/s, as a
+    leg leaving the view towards the camera's axis has): the predicted areas come from the
+    depths extrapolated over a few frames at most, not over the gap (2.5 m farther, a
+    third of the area: the returning markers would be rejected for seconds)."""
+    cam, mk = _cam(), _markers()
+    t = np.arange(28) / 30.0
+    pj, pm, Rt, Rs = leg_markers_camera(t, offsets_m=OFFS)
+    tr = CameraTracker(cam, mk, Subject())
+    for i in range(len(t)):
+        tr.process(render_leg_frame(cam, pm[i], [Rt[i], Rt[i], Rs[i]], seed=i, blur_sigma_px=0.7), t[i])
+    tr.depth.x[3:6] = 0.25
+    empty = np.full((cam.height_px, cam.width_px, 3), 120, np.uint8)     # the view blocked
+    for k, tk in enumerate(np.arange(1.0, 11.0, 0.25)):
+        assert "ok" not in tr.process(empty, tk).status
+    found = [tr.process(render_leg_frame(cam, pm[i], [Rt[i], Rt[i], Rs[i]], seed=50 + i, blur_sigma_px=0.7),
+                        11.0 + t[i]).status for i in range(6)]
+    assert all(s == ("ok", "ok", "ok") for s in found[1:]), found
+
+
 def _truth(path):
     from legtrack.simulate import read_truth
     return read_truth(path)

@@ -49,7 +49,9 @@ class CameraParams:
     depth_reset_after_frames : int
         A marker back after this many missing frames restarts its depth (the coasted
         constant-velocity depth is not trusted) at the median depth of the markers seen
-        all along, +- ``depth_reset_sigma_m``, or from its own area when none is. Default 3.
+        all along, +- ``depth_reset_sigma_m``, or from its own area when none is; a
+        marker's expected area is predicted from its depth extrapolated over at most this
+        many frame periods since it was last seen. Default 3.
     depth_reset_sigma_m : float
         Default 0.15 m (the spread of the leg's marker depths).
     blur_plateau_correction : bool
@@ -244,8 +246,15 @@ class CameraTracker:
         zs = None
         scale = 1.0
         if self.depth.x is not None:
-            dt = 0.0 if self.depth.t is None else t_s - self.depth.t
-            zs = self.depth.x[:3] + dt * self.depth.x[3:6]
+            # each marker's depth is extrapolated with the filter's velocity no further than
+            # the horizon after which a coasted depth is not trusted, counted from the
+            # marker's last sighting: the filter coasts through seconds without a marker,
+            # and its depths, metres off, would predict areas that reject the return
+            t_d = t_s if self.depth.t is None else self.depth.t
+            horizon = self.params.depth_reset_after_frames / self.cam.fps
+            since = np.array([t_d if lt is None else lt for lt in self._last_t], float)
+            ahead = np.minimum(t_s - since, horizon) - (t_d - since)
+            zs = self.depth.x[:3] + ahead * self.depth.x[3:6]
             scale = self.depth.area_scale
         loose = None  # size of a marker whose depth has coasted: from the leg's seen markers, loosely
         if zs is not None:
