@@ -22,6 +22,22 @@ def _events(path):
     return tr, s, ev
 
 
+def _fused_with_synthetic_camera(path, seed):
+    """``(truth, session, fusion result)``: the fusion of a simulated session with camera
+    measurements synthesised from its truth (the true camera pose)."""
+    from legtrack.fusion import FusionGeometry, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    tr, s = read_truth(path), read_session(path)
+    cj = synthesize_camera_joints(tr, seed=seed)
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    return tr, s, res
+
+
 def _errors_ms(est, true, lo, hi):
     true = true[(true >= lo) & (true <= hi)]
     est = est[(est >= lo - 0.15) & (est <= hi + 0.15)]
@@ -177,18 +193,9 @@ def test_overground_gap_one_stride_after_a_standing_start(simulated):
     calibrate the step on, so the stance kinematics are used as they are; the horizontal
     drift stays within 5 % of the distance walked (a step calibrated against the speed of
     the standing start is cut by 30 %: a third of the distance)."""
-    from legtrack.fusion import FusionGeometry, run_fusion
-    from legtrack.io import read_session
-    from legtrack.simulate import read_truth, synthesize_camera_joints
     path = simulated("walk", duration_s=12.0, seed=6, render_video=False, overground_speed_m_s=0.9,
                      marker_loss_s=((5.3, 12.0),))
-    tr, s = read_truth(path), read_session(path)
-    cj = synthesize_camera_joints(tr, seed=6)
-    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
-                              p_world_camera_m=tr.camera.p_world_camera_m)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    tr, s, res = _fused_with_synthetic_camera(path, seed=6)
     br = bridge_fusion(s, res)
     t = res.time_s
     gap = t >= 5.5
@@ -244,18 +251,9 @@ def test_held_hip_meets_the_camera_without_a_jump():
 
 
 def test_walking_in_place_through_marker_loss(simulated):
-    from legtrack.fusion import FusionGeometry, run_fusion
-    from legtrack.io import read_session
-    from legtrack.simulate import read_truth, synthesize_camera_joints
     path = simulated("walk", duration_s=14.0, seed=4, render_video=False, static_s=1.0, marker_loss_s=((6.0, 10.0),))
-    tr, s = read_truth(path), read_session(path)
+    tr, s, res = _fused_with_synthetic_camera(path, seed=4)
     assert np.all(tr.not_visible_reason[(tr.frame_true_time_s >= 6.0) & (tr.frame_true_time_s < 10.0)] == 4)
-    cj = synthesize_camera_joints(tr, seed=4)
-    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
-                              p_world_camera_m=tr.camera.p_world_camera_m)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = run_fusion(s, cj, mode="fusion", geometry=geo)
     br = bridge_fusion(s, res)
     t = res.time_s
     gap = (t >= 6.2) & (t < 9.85)       # rows within 0.1 s of a frame have the camera
