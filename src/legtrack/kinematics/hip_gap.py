@@ -91,8 +91,9 @@ class HipGapParams:
         all along (s). Default 8.0.
     calibration_strides : int
         ... when there are at least this many of them; with fewer (the subject leaves the
-        view one stride after starting to walk) the step is not scaled: a speed measured
-        over part of a stride, or over a standing start, is no calibration. Default 2.
+        view within a stride of starting to walk) the step is not scaled: a speed measured
+        over part of a stride, or over a standing start, is no calibration. Default 1 (2
+        leaves the slowest walkers of bench/gait_hip.py uncalibrated: drift 1.23 -> 2.07 %).
     turn_deg : (float, float)
         Overground, the walking direction follows the thigh's heading change since before
         the gap not at all below the first value, in full above the second, linearly in
@@ -121,7 +122,7 @@ class HipGapParams:
     settle_s: float = 0.5
     calibrate_step: bool = True
     calibration_window_s: float = 8.0
-    calibration_strides: int = 2
+    calibration_strides: int = 1
     turn_deg: tuple = (6.0, 20.0)
     closure_max_m: float = 0.3
     closure_max_fraction: float = 0.15
