@@ -188,9 +188,9 @@ def test_rows_where_the_fused_hip_leaves_the_camera_are_flagged():
 
 
 def test_overground_gap_one_stride_after_a_standing_start(simulated):
-    """The subject stands for 3 s, starts walking and leaves the view about one stride
-    later (the markers are lost to the end): too few whole strides with the camera to
-    calibrate the step on, so the stance kinematics are used as they are; the horizontal
+    """The subject stands for 3 s, starts walking and leaves the view within a stride
+    (the markers are lost to the end): no whole stride with the camera to calibrate the
+    step on, so the stance kinematics are used as they are; the horizontal
     drift stays within 5 % of the distance walked (a step calibrated against the speed of
     the standing start is cut by 30 %: a third of the distance)."""
     path = simulated("walk", duration_s=12.0, seed=6, render_video=False, overground_speed_m_s=0.9,
