@@ -18,9 +18,24 @@ def _events(path):
     from legtrack.simulate import read_truth
     tr, s = read_truth(path), read_session(path)
     r = s.imu["shank"]
-    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor,
-                                                     s.config.subject.side))
+    ev = detect_gait_events(r.time_s, sagittal_rate(r.gyr_rad_s, s.config.imus["shank"].q_segment_sensor))
     return tr, s, ev
+
+
+def _fused_with_synthetic_camera(path, seed):
+    """``(truth, session, fusion result)``: the fusion of a simulated session with camera
+    measurements synthesised from its truth (the true camera pose)."""
+    from legtrack.fusion import FusionGeometry, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    tr, s = read_truth(path), read_session(path)
+    cj = synthesize_camera_joints(tr, seed=seed)
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+    return tr, s, res
 
 
 def _errors_ms(est, true, lo, hi):
@@ -39,6 +54,19 @@ def test_gait_events_match_the_true_contacts(simulated, scenario):
         err, n_true, n_est = _errors_ms(est, true, lo, hi)
         assert n_true >= 4
         assert n_est == n_true                       # none missed, none extra
+        assert np.median(np.abs(err)) <= 20.0
+
+
+def test_gait_events_of_a_left_leg(simulated):
+    """Segment z points to the subject's left on either leg: a left shank swings forward
+    with the same sign of its z rate as a right one (a flipped sign puts every initial
+    contact near the true toe-off, about 0.4 s off)."""
+    path = simulated("walk", duration_s=9.0, seed=3, render_video=False, static_s=1.0, side="left")
+    tr, s, ev = _events(path)
+    assert s.config.subject.side == "left"
+    for est, true in ((ev.initial_contact_s, tr.initial_contact_s), (ev.toe_off_s, tr.toe_off_s)):
+        err, n_true, n_est = _errors_ms(est, true, tr.static_s + 1.3, 8.7)
+        assert n_true >= 4 and n_est == n_true
         assert np.median(np.abs(err)) <= 20.0
 
 
@@ -111,6 +139,73 @@ def _pendulum_walk(yaw_rad):
     return t, joints, q_th, (t - k) < 0.6, v, L
 
 
+def test_a_short_return_of_the_camera_between_two_gaps():
+    """The markers come back for 0.2 s between a 1 s gap and one that runs to the end: the
+    first gap's bridge ends at the last camera row before the second, which starts from
+    it; the two shifts do not add up (the fusion wanders at 0.3 m/s in both; added, the
+    second gap's hip would carry the first's wander again: metres)."""
+    t, joints, q_th, st, v, L = _pendulum_walk(np.zeros(1400))
+    cam = (t < 5.0) | ((t >= 6.0) & (t < 6.2))
+    wander = np.where(cam, 0.0, 0.3 * (t - 5.0))
+    fused = joints + np.array([0.0, 1.0, 0.0]) * wander[:, None, None]
+    out, method = bridge_camera_gaps(t, fused, q_th, q_th, (L, 0.0), cam, st)
+    assert np.all(method[~cam] == STANCE)
+    drift = np.linalg.norm(out[~cam, 0, :2] - joints[~cam, 0, :2], axis=1)
+    assert drift.max() < 0.01 * v * (t[-1] - 5.0)
+
+
+def test_a_bridge_that_misses_the_camera_is_rejected():
+    """A stance propagation with the leg three times too long walks three times too far
+    in a 5 s gap: it misses the camera hip at the far anchor by metres, and the gap gets
+    the straight line between the two camera hips instead, flagged ``linear``; with the
+    right length it is kept."""
+    from legtrack.kinematics.hip_gap import LINEAR
+    t, joints, q_th, st, v, L = _pendulum_walk(np.zeros(1400))
+    cam = (t < 5.0) | (t >= 10.0)
+    fused = joints.copy()
+    fused[~cam] += np.array([0.0, 0.3, 0.0]) * (t[~cam] - 5.0)[:, None, None]
+    out, method = bridge_camera_gaps(t, fused, q_th, q_th, (L, 0.0), cam, st)
+    assert np.all(method[~cam] == STANCE)
+    out3, method3 = bridge_camera_gaps(t, fused, q_th, q_th, (3 * L, 0.0), cam, st)
+    assert np.all(method3[~cam] == LINEAR)
+    err = np.linalg.norm(out3[~cam, 0, :2] - joints[~cam, 0, :2], axis=1)
+    assert err.max() < 0.02                 # the hip walks straight at a constant speed
+
+
+def test_rows_where_the_fused_hip_leaves_the_camera_are_flagged():
+    from legtrack.kinematics.hip_gap import camera_disagreement
+    t = np.arange(0.0, 4.0, 0.01)
+    tf = np.arange(0.0, 4.0, 1 / 30)
+    hip_cam = np.column_stack([0.5 * tf, np.zeros_like(tf), np.full_like(tf, -0.9)])
+    hip_cam[(tf > 3.0) & (tf < 3.3)] = np.nan                   # frames without a hip
+    fused = np.column_stack([0.5 * t, np.zeros_like(t), np.full_like(t, -0.9)])
+    off = (t >= 1.0) & (t < 1.5)
+    fused[off, 1] += 0.5
+    has_cam = t < 3.8
+    d = camera_disagreement(t, fused, has_cam, tf, hip_cam)
+    np.testing.assert_array_equal(d, off)
+    assert not camera_disagreement(t, fused, np.zeros_like(has_cam), tf, hip_cam).any()
+
+
+def test_overground_gap_one_stride_after_a_standing_start(simulated):
+    """The subject stands for 3 s, starts walking and leaves the view within a stride
+    (the markers are lost to the end): no whole stride with the camera to calibrate the
+    step on, so the stance kinematics are used as they are; the horizontal
+    drift stays within 5 % of the distance walked (a step calibrated against the speed of
+    the standing start is cut by 30 %: a third of the distance)."""
+    path = simulated("walk", duration_s=12.0, seed=6, render_video=False, overground_speed_m_s=0.9,
+                     marker_loss_s=((5.3, 12.0),))
+    tr, s, res = _fused_with_synthetic_camera(path, seed=6)
+    br = bridge_fusion(s, res)
+    t = res.time_s
+    gap = t >= 5.5
+    assert np.all(br["method"][gap] == STANCE)
+    hip = tr.interp("p_world_joints_m", t)[:, 0, :2]
+    walked = np.linalg.norm(hip[gap][-1] - hip[gap][0])
+    drift = np.linalg.norm(br["p_world_joints_m"][gap, 0, :2] - hip[gap], axis=1)
+    assert walked > 5.0 and drift.max() < 0.05 * walked
+
+
 def test_walking_direction_ignores_heading_drift_and_follows_turns():
     """The fused thigh heading drifts by 4 deg over a 9 s gap (a magnetic disturbance) while
     the hip walks straight: the bridged hip stays within 1 % of the distance (following
@@ -156,18 +251,9 @@ def test_held_hip_meets_the_camera_without_a_jump():
 
 
 def test_walking_in_place_through_marker_loss(simulated):
-    from legtrack.fusion import FusionGeometry, run_fusion
-    from legtrack.io import read_session
-    from legtrack.simulate import read_truth, synthesize_camera_joints
     path = simulated("walk", duration_s=14.0, seed=4, render_video=False, static_s=1.0, marker_loss_s=((6.0, 10.0),))
-    tr, s = read_truth(path), read_session(path)
+    tr, s, res = _fused_with_synthetic_camera(path, seed=4)
     assert np.all(tr.not_visible_reason[(tr.frame_true_time_s >= 6.0) & (tr.frame_true_time_s < 10.0)] == 4)
-    cj = synthesize_camera_joints(tr, seed=4)
-    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
-                              p_world_camera_m=tr.camera.p_world_camera_m)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = run_fusion(s, cj, mode="fusion", geometry=geo)
     br = bridge_fusion(s, res)
     t = res.time_s
     gap = (t >= 6.2) & (t < 9.85)       # rows within 0.1 s of a frame have the camera
