@@ -16,7 +16,8 @@ made (:data:`HIP_METHODS`):
   the first one), bounded by ``max_speed_m_s``. The stance step is calibrated once per
   gap against the camera: scaled by ``|v_pre|`` over the speed the stance kinematics
   gave over the same strides before the gap (within 0.7-1.3; it absorbs length and
-  mounting errors and the foot's roll). Only the part along the walking
+  mounting errors and the foot's roll), whole strides with the camera all along
+  (at least ``calibration_strides``; without them the step is not scaled). Only the part along the walking
   direction counts (the sway over one leg's stance is undone over the other's, which has
   no IMU): the direction is ``v_pre``'s, turned with the thigh's horizontal anterior
   axis (averaged over two strides) once that has turned by more than ``turn_deg[0]``
@@ -27,13 +28,18 @@ made (:data:`HIP_METHODS`):
   ``hold_tau_s`` (at most ``v_pre hold_tau_s`` away);
 - **back to the camera**: offline runs have the camera at both ends of a gap, so the
   propagation's closure error at the far anchor (the fused hip ``settle_s`` after the
-  markers return, when the filter has settled) is spread linearly over the gap. That is
+  markers return, when the filter has settled; the last row with the camera when the
+  markers are lost again sooner, so that each gap's rows end where the next gap's
+  begin) is spread linearly over the gap. That is
   the fixed-interval (forward-backward) smoother of a position error that grows as a
   random walk between two exact anchors, and it meets the camera without a jump; the
   rows between the return and the far anchor are marked ``blend``. The start of the gap
   moves from the last camera hip to the propagation over ``start_blend_s``
-  (exponentially). A gap that runs to the end of the recording has no far anchor: the
-  propagation is used as it is (causal).
+  (exponentially). A propagation that misses the far anchor by more than
+  ``closure_max_m + closure_max_fraction * distance`` is rejected for the straight line
+  between the two camera hips (``linear``: the plainer estimate, flagged as such). A gap
+  that runs to the end of the recording has no far anchor: the propagation is used as it
+  is (causal).
 
 Knee and ankle are moved with the hip (the same shift per row), so the fused chain
 (orientations, lever arms) is kept.
@@ -49,8 +55,8 @@ from ..rotations import quat_rotate
 from .stance import detect_gait_events, gait_parameters, sagittal_rate, stance_mask, write_gait_events_csv
 
 #: Per row: how the joints were made (``hip_method`` column, docs/session-format.md).
-CAMERA, STANCE, HELD, BLEND = 0, 1, 2, 3
-HIP_METHODS = ("camera", "stance", "held", "blend")
+CAMERA, STANCE, HELD, BLEND, LINEAR = 0, 1, 2, 3, 4
+HIP_METHODS = ("camera", "stance", "held", "blend", "linear")
 
 
 @dataclass(frozen=True)
@@ -83,11 +89,27 @@ class HipGapParams:
     calibration_window_s : float
         ... over the whole strides of at most this long before the gap with the camera
         all along (s). Default 8.0.
+    calibration_strides : int
+        ... when there are at least this many of them; with fewer (the subject leaves the
+        view within a stride of starting to walk) the step is not scaled: a speed measured
+        over part of a stride, or over a standing start, is no calibration. Default 1 (2
+        leaves the slowest walkers of bench/gait_hip.py uncalibrated: drift 1.23 -> 2.07 %).
     turn_deg : (float, float)
         Overground, the walking direction follows the thigh's heading change since before
         the gap not at all below the first value, in full above the second, linearly in
         between (deg). Default (6.0, 20.0): the fused heading drifts by a few degrees over
         10 s without the camera under magnetic disturbance; a turn is larger.
+    closure_max_m, closure_max_fraction : float
+        A propagation that misses the camera hip at the far anchor by more than
+        ``closure_max_m + closure_max_fraction * d`` horizontally (m; ``d`` the horizontal
+        distance between the camera hips at the two anchors) is rejected: the gap gets
+        the straight line between the two camera hips (``hip_method`` ``linear``). Defaults
+        0.3 m and 0.15: the stance propagation stays within 5 % of the distance walked,
+        the held hip within a few cm.
+    camera_disagree_m : float
+        :func:`camera_disagreement`: a row with the camera whose fused hip is farther than
+        this from the camera's own hip is flagged (m). Default 0.3 (the camera hip's
+        depth error is 5-25 cm RMS on the wide scenes, the fused hip's 2-15 cm).
     """
 
     min_gap_s: float = 0.3
@@ -100,7 +122,11 @@ class HipGapParams:
     settle_s: float = 0.5
     calibrate_step: bool = True
     calibration_window_s: float = 8.0
+    calibration_strides: int = 1
     turn_deg: tuple = (6.0, 20.0)
+    closure_max_m: float = 0.3
+    closure_max_fraction: float = 0.15
+    camera_disagree_m: float = 0.3
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -256,7 +282,8 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
     """
     p = params or HipGapParams()
     t = np.asarray(time_s, float)
-    P = np.array(p_world_joints_m, float, copy=True)
+    P0 = np.asarray(p_world_joints_m, float)
+    P = P0.copy()
     hip = P[:, 0].copy()
     cam = np.asarray(has_camera, bool)
     st = np.asarray(stance, bool)
@@ -268,10 +295,14 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         if i0 == 0 or t[i1 - 1] - t[i0] < p.min_gap_s:
             continue
         a = i0 - 1                                       # last row with the camera
-        pre = (t >= t[a] - p.pre_window_s) & (t <= t[a]) & cam & finite
+        # the window before the gap: rows with the camera, and the rows of an earlier gap
+        # as bridged (a short return of the camera between two gaps leaves few of its own)
+        hb = P[:, 0]
+        pre = (t >= t[a] - p.pre_window_s) & (t <= t[a]) & (cam | (method != CAMERA)) \
+            & np.all(np.isfinite(hb), axis=1)
         if pre.sum() < 3:
             continue
-        tp, hp = t[pre], hip[pre]
+        tp, hp = t[pre], hb[pre].copy()
         A = np.column_stack([np.ones_like(tp), tp - t[a]])
         coef = np.linalg.lstsq(A, hp, rcond=None)[0]    # (2, 3): mean at t_a, velocity
         v_pre = coef[1].copy()
@@ -285,16 +316,22 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 h1 = np.array([np.interp(icp[-1], tp, hp[:, k]) for k in range(3)])
                 v_pre = (h1 - h0) / (icp[-1] - icp[0])
                 whole = (tp >= icp[0]) & (tp < icp[-1])
-                mean_pre = hp[whole].mean(axis=0)
+                if whole.sum() >= 3:
+                    mean_pre = hp[whole].mean(axis=0)
                 span = (icp[0], icp[-1])
         v_pre[2] = 0.0
-        # far anchor: settle_s after the return, while the camera stays
+        # far anchor: settle_s after the return, while the camera stays; when the markers
+        # are lost again sooner, the last row before that (the next gap starts from it)
         b = None
         if i1 < N:
             j = i1
             while j < N and cam[j] and t[j] - t[i1] < p.settle_s:
                 j += 1
-            if j < N and cam[j] and finite[j]:
+            if not (j < N and cam[j]):
+                j -= 1
+            while j >= i1 and not finite[j]:
+                j -= 1
+            if j >= i1:
                 b = j
         stop = b if b is not None else N
         idx = np.arange(a, stop + (1 if b is not None else 0))
@@ -311,17 +348,18 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 c0 = a
                 while c0 > 0 and cam[c0 - 1] and t[a] - t[c0 - 1] <= p.calibration_window_s:
                     c0 -= 1
-                cspan, cspeed = span, speed
                 if initial_contact_s is not None:
                     icc = np.sort(np.asarray(initial_contact_s, float))
                     icc = icc[(icc >= t[c0]) & (icc <= t[a])]
                     ok_rows = cam[c0:a + 1] & finite[c0:a + 1]
-                    if icc.shape[0] >= 2 and ok_rows.sum() > 3:
+                    # whole strides only: the camera's and the stance kinematics' speeds over
+                    # the same strides (a standing start in the window is no stride)
+                    if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
                         tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
                         e0 = np.array([np.interp(icc[0], tc_, hc_[:, k]) for k in range(2)])
                         e1 = np.array([np.interp(icc[-1], tc_, hc_[:, k]) for k in range(2)])
-                        cspan, cspeed = (icc[0], icc[-1]), float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
-                gain = _stance_gain(t, chain, u, st, cspan, cspeed)
+                        cspeed = float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
+                        gain = _stance_gain(t, chain, u, st, (icc[0], icc[-1]), cspeed)
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
@@ -366,16 +404,25 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
         prop = prop + w0 * (hip[a] - prop[0])[None, :]
         if b is not None:
             err = hip[b] - prop[-1]
-            prop = prop + (tt / tt[-1])[:, None] * err[None, :]
+            bound = p.closure_max_m + p.closure_max_fraction * float(np.linalg.norm((hip[b] - hip[a])[:2]))
+            if not np.linalg.norm(err[:2]) <= bound:
+                # the propagation disagrees with the camera at the far anchor: it went wrong
+                # (e.g. no stance where there was one); the plainer estimate is the straight
+                # line between the two camera hips
+                prop = hip[a][None, :] + (tt / tt[-1])[:, None] * (hip[b] - hip[a])[None, :]
+                kind = LINEAR
+            else:
+                prop = prop + (tt / tt[-1])[:, None] * err[None, :]
         rows = idx[1:-1] if b is not None else idx[1:]
         shift = prop[1:-1] - hip[rows] if b is not None else prop[1:] - hip[rows]
         good = np.all(np.isfinite(shift), axis=1)
-        P[rows[good]] += shift[good][:, None, :]
+        P[rows[good]] = P0[rows[good]] + shift[good][:, None, :]
         method[rows] = np.where(cam[rows], BLEND, kind)
     return P, method
 
 
-def bridge_fusion(session, result, params: HipGapParams | None = None, event_params=None) -> dict:
+def bridge_fusion(session, result, params: HipGapParams | None = None, event_params=None,
+                  camera_hip=None) -> dict:
     """:func:`bridge_camera_gaps` on a fusion result of ``session``.
 
     The camera support comes from the frames the fusion accepted
@@ -389,6 +436,10 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         ``mode="fusion"``.
     params : HipGapParams, optional
     event_params : legtrack.kinematics.stance.GaitEventParams, optional
+    camera_hip : (ndarray (F,), ndarray (F, 3)), optional
+        The camera's own hip per frame (times s, world m; ``CameraTrack.frame_times_s``
+        and ``p_world_joints_m[:, 0]``): rows with the camera where the fused hip is more
+        than ``camera_disagree_m`` from it are flagged (``camera_disagree``).
 
     Returns
     -------
@@ -398,12 +449,13 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
         least ``min_gap_s``, also one the bridge cannot take, e.g. at the start, where
         the fusion's estimate stays), ``events``
         (:class:`~legtrack.kinematics.stance.GaitEvents`), ``stance`` (N,) bool and
-        ``gaps`` (list of ``(start_s, end_s, method name)``).
+        ``gaps`` (list of ``(start_s, end_s, method name)``), ``camera_disagree`` (N,)
+        bool (all False without ``camera_hip``).
     """
     p = params or HipGapParams()
     cfg = session.config
     rec = session.imu["shank"]
-    rate = sagittal_rate(rec.gyr_rad_s, cfg.imus["shank"].q_segment_sensor, cfg.subject.side)
+    rate = sagittal_rate(rec.gyr_rad_s, cfg.imus["shank"].q_segment_sensor)
     events = detect_gait_events(rec.time_s, rate, event_params)
     t = np.asarray(result.time_s, float)
     stance = stance_mask(t, events)
@@ -419,15 +471,59 @@ def bridge_fusion(session, result, params: HipGapParams | None = None, event_par
     for i0, i1 in _runs(method != CAMERA):
         kinds = [HIP_METHODS[k] for k in np.unique(method[i0:i1]) if k != BLEND]
         gaps.append((float(t[i0]), float(t[i1 - 1]), "+".join(kinds) or "blend"))
-    camera_less = (method == STANCE) | (method == HELD)
+    camera_less = (method == STANCE) | (method == HELD) | (method == LINEAR)
     for i0, i1 in _runs(~has_cam):        # gaps left to the fusion (at the start: no anchor) count too
         if t[i1 - 1] - t[i0] >= p.min_gap_s:
             camera_less[i0:i1] = True
             if np.all(method[i0:i1] == CAMERA):
                 gaps.append((float(t[i0]), float(t[i1 - 1]), "fusion (not bridged)"))
     gaps.sort()
+    disagree = np.zeros(t.shape[0], bool)
+    if camera_hip is not None:
+        disagree = camera_disagreement(t, joints[:, 0], has_cam, *camera_hip, p)
     return {"p_world_joints_m": joints, "method": method, "camera_less": camera_less,
-            "events": events, "stance": stance, "gaps": gaps}
+            "events": events, "stance": stance, "gaps": gaps, "camera_disagree": disagree}
+
+
+def camera_disagreement(time_s, p_world_hip_m, has_camera, frame_time_s, p_world_camera_hip_m,
+                        params: HipGapParams | None = None) -> np.ndarray:
+    """(N,) bool: rows with the camera where the fused hip is more than
+    ``params.camera_disagree_m`` (3D) from the camera's hip of the nearest frame (within
+    ``params.camera_support_s``; frames without a hip are skipped).
+
+    Parameters
+    ----------
+    time_s : ndarray (N,)
+        Row times, s.
+    p_world_hip_m : ndarray (N, 3)
+        Fused hip, world, m.
+    has_camera : ndarray (N,) bool
+        :func:`camera_support` of the rows.
+    frame_time_s : ndarray (F,)
+        Camera frame times, s.
+    p_world_camera_hip_m : ndarray (F, 3)
+        The camera's hip per frame, world, m (NaN: not found).
+    params : HipGapParams, optional
+    """
+    p = params or HipGapParams()
+    t = np.asarray(time_s, float)
+    tf = np.asarray(frame_time_s, float)
+    hf = np.asarray(p_world_camera_hip_m, float)
+    ok = np.isfinite(tf) & np.all(np.isfinite(hf), axis=1)
+    out = np.zeros(t.shape[0], bool)
+    if not ok.any():
+        return out
+    tf, hf = tf[ok], hf[ok]
+    order = np.argsort(tf)
+    tf, hf = tf[order], hf[order]
+    k = np.clip(np.searchsorted(tf, t), 1, max(tf.shape[0] - 1, 1)) if tf.shape[0] > 1 else np.zeros(t.shape, int)
+    if tf.shape[0] > 1:
+        k = np.where(np.abs(t - tf[k - 1]) <= np.abs(t - tf[k]), k - 1, k)
+    near = np.abs(t - tf[k]) <= p.camera_support_s
+    d = np.linalg.norm(np.asarray(p_world_hip_m, float) - hf[k], axis=1)
+    with np.errstate(invalid="ignore"):
+        out = np.asarray(has_camera, bool) & near & (d > p.camera_disagree_m)
+    return out
 
 
 def flag_columns(bridge: dict) -> dict:
@@ -442,10 +538,13 @@ def flag_columns(bridge: dict) -> dict:
     Returns
     -------
     dict
-        ``hip_method`` ((N,) int, index into :data:`HIP_METHODS`) and ``camera_less``
-        ((N,) int, 1: the row's joints were made without the camera).
+        ``hip_method`` ((N,) int, index into :data:`HIP_METHODS`), ``camera_less``
+        ((N,) int, 1: the row's joints were made without the camera) and
+        ``camera_disagree`` ((N,) int, 1: a row with the camera whose fused hip is far from
+        the camera's, :func:`camera_disagreement`).
     """
-    return {"hip_method": np.asarray(bridge["method"]), "camera_less": bridge["camera_less"].astype(int)}
+    return {"hip_method": np.asarray(bridge["method"]), "camera_less": bridge["camera_less"].astype(int),
+            "camera_disagree": np.asarray(bridge["camera_disagree"]).astype(int)}
 
 
 def write_gap_files(out_dir, bridge: dict) -> dict:
@@ -465,8 +564,10 @@ def write_gap_files(out_dir, bridge: dict) -> dict:
     -------
     dict
         For ``run.json``: ``camera_gaps`` (``[{"start_s", "end_s", "method"}]``),
-        ``camera_less_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
+        ``camera_less_rows``, ``camera_disagree_rows`` and ``gait`` (:func:`legtrack.kinematics.stance.gait_parameters`).
     """
     write_gait_events_csv(Path(out_dir) / "gait_events.csv", bridge["events"])
     return {"camera_gaps": [{"start_s": a, "end_s": b, "method": m} for a, b, m in bridge["gaps"]],
-            "camera_less_rows": int(bridge["camera_less"].sum()), "gait": gait_parameters(bridge["events"])}
+            "camera_less_rows": int(bridge["camera_less"].sum()),
+            "camera_disagree_rows": int(np.asarray(bridge["camera_disagree"]).sum()),
+            "gait": gait_parameters(bridge["events"])}
