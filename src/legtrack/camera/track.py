@@ -25,6 +25,19 @@ from .identify import MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier,
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
 
+_EYE3 = np.eye(3)
+_DIAG_110 = np.diag([1.0, 1.0, 0.0])
+
+
+def _median(values) -> float:
+    """``np.median`` of a few numbers (NaN if one is NaN), without NumPy's per-call cost."""
+    v = sorted(float(x) for x in values)
+    if any(x != x for x in v):
+        return float("nan")
+    h = len(v) // 2
+    return v[h] if len(v) % 2 else (v[h - 1] + v[h]) / 2.0
+
+
 @dataclass(frozen=True)
 class CameraParams:
     """All parameters of camera-only tracking.
@@ -49,7 +62,9 @@ class CameraParams:
     depth_reset_after_frames : int
         A marker back after this many missing frames restarts its depth (the coasted
         constant-velocity depth is not trusted) at the median depth of the markers seen
-        all along, +- ``depth_reset_sigma_m``, or from its own area when none is. Default 3.
+        all along, +- ``depth_reset_sigma_m``, or from its own area when none is; a
+        marker's expected area is predicted from its depth extrapolated over at most this
+        many frame periods since it was last seen. Default 3.
     depth_reset_sigma_m : float
         Default 0.15 m (the spread of the leg's marker depths).
     blur_plateau_correction : bool
@@ -77,14 +92,15 @@ class CameraParams:
         than the median of the others); 0 disables.
     search_window : bool
         Track the markers in one window around their predicted positions instead of
-        searching the whole frame, when every marker was found in the previous frame and
-        has a tracked depth. The window covers each marker's continuity gate plus the
-        largest blob the size and shape tests accept; the frame's threshold still comes
-        from the whole frame. A frame is searched whole again when the window's best
-        hypothesis misses a marker or costs more than ``explained_missing_cost -
-        ambiguity_margin`` (then a blob outside the window could have changed the
-        answer), so the result equals a whole-frame search (only ``n_blobs`` counts the
-        window's candidates). Default True.
+        searching the whole frame, when every marker has a prediction and an expected size
+        (seen in the previous frame, or lost for at most ``identify.max_missing_frames``
+        frames). The window covers each marker's continuity gate (for a lost marker its
+        stale gate, ``stale_gate_sigmas`` sigmas, growing with the frames since the loss)
+        plus the largest blob the size and shape tests accept; the frame's threshold still
+        comes from the whole frame. A frame is searched whole again when a blob outside the
+        window could have changed the answer (``Assignment.local``: only through the refund
+        of a missing marker, bounded per hypothesis), so the result equals a whole-frame
+        search (only ``n_blobs`` counts the window's candidates). Default True.
     full_search_every_frames : int
         The whole frame is searched at least once in this many frames (nothing new is
         missed for long). Default 15 (twice a second at 30 frames/s).
@@ -215,8 +231,10 @@ class CameraTracker:
         self._R = None  # segment -> R_camera_segment from the last frame
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
-        #: Frames searched in a window, and windowed frames searched whole again (diagnostics).
+        #: Frames searched in a window, of which with a marker lost in the previous frame, and
+        #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
+        self.n_window_frames_lost = 0
         self.n_window_retries = 0
 
     # -- state ----------------------------------------------------------------------------
@@ -244,13 +262,20 @@ class CameraTracker:
         zs = None
         scale = 1.0
         if self.depth.x is not None:
-            dt = 0.0 if self.depth.t is None else t_s - self.depth.t
-            zs = self.depth.x[:3] + dt * self.depth.x[3:6]
+            # each marker's depth is extrapolated with the filter's velocity no further than
+            # the horizon after which a coasted depth is not trusted, counted from the
+            # marker's last sighting: the filter coasts through seconds without a marker,
+            # and its depths, metres off, would predict areas that reject the return
+            t_d = t_s if self.depth.t is None else self.depth.t
+            horizon = self.params.depth_reset_after_frames / self.cam.fps
+            since = np.array([t_d if lt is None else lt for lt in self._last_t], float)
+            ahead = np.minimum(t_s - since, horizon) - (t_d - since)
+            zs = self.depth.x[:3] + ahead * self.depth.x[3:6]
             scale = self.depth.area_scale
         loose = None  # size of a marker whose depth has coasted: from the leg's seen markers, loosely
         if zs is not None:
             seen = [zs[m] for m in range(3) if self._n_missing[m] == 0 and np.isfinite(zs[m]) and zs[m] > 0]
-            zl = float(np.median(seen)) if seen else float(np.median(zs))
+            zl = _median(seen) if seen else _median(zs)
             if np.isfinite(zl) and zl > 0:
                 loose = scale * self.f_px ** 2 * self.marker_area_m2 / zl ** 2
         for m in range(3):
@@ -304,13 +329,22 @@ class CameraTracker:
         hi = np.full(2, -np.inf)
         k_gate = float(np.sqrt(ip.missing_cost))
         for pr in preds:
-            if pr.uv_px is None or pr.n_missing != 0 or pr.area_px is None or not np.all(np.isfinite(pr.uv_px)):
-                return None
+            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames \
+                    or not np.all(np.isfinite(pr.uv_px)):
+                return None  # a marker that may be acquired anywhere: the whole frame
             sig = ip.gate_px + ip.gate_speed_frac * pr.speed_px + ip.gate_accel_frac * pr.accel_px
             side = float(np.sqrt(max(pr.area_px, 1.0)))
+            if pr.n_missing == 0:
+                reach = k_gate * sig
+            else:
+                # a marker lost for n frames takes no blob beyond its stale gate, which grows
+                # with n; a looser expected size (coasted depth) admits larger blobs
+                reach = ip.stale_gate_sigmas * (sig + ip.gate_growth_px * pr.n_missing)
+                sa = ip.area_log_sigma_tracked if pr.area_log_sigma is None else pr.area_log_sigma
+                side *= float(np.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0)))
             # a candidate's centroid lies within the gate; its pixels (the largest, most
             # elongated blob the size and shape tests accept) within ~1.5 sides + the blur
-            r = k_gate * sig + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
+            r = reach + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
             lo = np.minimum(lo, pr.uv_px - r)
             hi = np.maximum(hi, pr.uv_px + r)
         u0, v0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
@@ -326,10 +360,10 @@ class CameraTracker:
         if win is not None:
             blobs = self.detector.detect(frame_bgr, win)
             asg = self.identifier.assign(blobs, preds)
-            ip = self.params.identify
-            if min(asg.blob) >= 0 and asg.cost + ip.ambiguity_margin < ip.explained_missing_cost:
+            if asg.local:
                 self._since_full += 1
                 self.n_window_frames += 1
+                self.n_window_frames_lost += any(pr.n_missing > 0 for pr in preds)
                 return asg
             self.n_window_retries += 1
         self._since_full = 0
@@ -422,7 +456,7 @@ class CameraTracker:
                 for m in back:  # back after a gap: forget the coasted depth
                     if steady:  # near the depth of the leg's markers seen all along (not its own area:
                         # a partly hidden marker would then agree with itself)
-                        z0 = float(np.median(self.depth.x[steady]))
+                        z0 = _median(self.depth.x[steady])
                         a_exp = self.depth.area_scale * self.marker_area_m2 * cos_tilt[m] / z0 ** 2
                         alone = not any(ok[k] for k in ((1,), (0, 2), (1,))[m])
                         if alone and area_norm[m] < p.return_min_area_ratio * a_exp:  # still partly hidden
@@ -463,18 +497,18 @@ class CameraTracker:
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
         cov = np.full((3, 3, 3), np.nan)
-        for m in range(3):
-            if ok[m] and np.isfinite(depth[m]):
-                r = rays[m]
-                lat = (depth[m] * p.centroid_sigma_px / self.f_px) ** 2
-                c = depth_sd[m] ** 2 * np.outer(r, r) + lat * np.diag([1.0, 1.0, 0.0])
-                c += p.offset_sigma_m ** 2 * np.eye(3)
-                cov[m] = c
-        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
         have = ok & np.isfinite(depth)
+        if have.any():
+            r = rays[have]
+            lat = (depth[have] * p.centroid_sigma_px / self.f_px) ** 2
+            c = (depth_sd[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
+                + lat[:, None, None] * _DIAG_110
+            c += p.offset_sigma_m ** 2 * _EYE3
+            cov[have] = c
+        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
         if cov_z is None:
             cov_z = np.diag(np.where(have, depth_sd, 0.0) ** 2)
-        cov_z = cov_z + p.offset_sigma_m ** 2 * np.eye(3)
+        cov_z = cov_z + p.offset_sigma_m ** 2 * _EYE3
         cov_z[~have, :] = np.nan
         cov_z[:, ~have] = np.nan
         self._update_tracks(t_s, uv)
