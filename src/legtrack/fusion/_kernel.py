@@ -625,7 +625,7 @@ def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
         _triad(x[o + IQ:o + IQ + 4], acc, mag, field, qn)
     else:
         _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
-                        pv[PV_GD_MIN_RATE], 0, qn, grad4)
+                        pv[PV_GD_MIN_RATE], np.int64(0), qn, grad4)
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -928,7 +928,7 @@ def _run(ev, st, inp, mdl, out, e_start):
             t = te
             # Health after the prediction, before the update can spread a bad block
             # (the caller recovers and resumes at this same event, without predicting).
-            if _health(x, P, nseg, False, fail, Lh):
+            if _health(x, P, nseg, np.bool_(False), fail, Lh):
                 ret = e
                 st.stage[0] = STAGE_AFTER_PREDICTION
                 break
@@ -966,7 +966,7 @@ def _run(ev, st, inp, mdl, out, e_start):
                     use_q = False
                     m = 3
             if not use_q:
-                nis, ok = _update(x, P, y, H1[s], R1[s], 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update(x, P, y, H1[s], R1[s], np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
             for k in range(7):
@@ -981,7 +981,7 @@ def _run(ev, st, inp, mdl, out, e_start):
                     wcnt[s] += 1
         elif typ == EV_KNEE:
             meas2(x, knee_f[idx], knee_dw[idx], lever, y, H2, a, r3, J, Mq, ek)
-            nis, ok = _update(x, P, y, H2, R2, 3, S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+            nis, ok = _update(x, P, y, H2, R2, np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
             for i in range(3):
