@@ -21,6 +21,7 @@ from ..rotations import quat_rotate
 from . import model as M
 from ._hip_kernel import _smooth
 from .chain import hip_camera_frames, hip_from_camera, hip_from_reference
+from .reprojection import hip_reprojection_frames
 from .screening import finite_rows, interp_cols, interp_finite, rows_within
 
 __all__ = ["hip_acceleration_world", "smooth_hip", "HipFilter", "select_hip", "HIP_ACC_MAX_M_S2", "HIP_SOURCES"]
@@ -232,6 +233,11 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
         t_f, p_f, c_f = hip_camera_frames(camera, geo.q_world_camera, geo.p_world_camera_m, q_th[ok],
                                           q_sh[ok], t_out[ok], geo.length_m,
                                           orientation_var_m2=params.hip_chain_var_m2)
+    if mode == "fusion" and params.hip_reprojection:
+        t_f, p_f, c_f = hip_reprojection_frames(
+            camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m, q_th[ok], q_sh[ok], t_out[ok],
+            geo.length_m, params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
+            params.hip_offset_var_m2, p_f, c_f)
     mo = M.mount_offset(xv.shape[1])
     if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
         A0 = geo.segment_frame_sensor_m()[0]

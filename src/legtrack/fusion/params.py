@@ -136,6 +136,19 @@ class FusionParams:
         The per-frame hip combines the hip marker with the knee and ankle markers carried
         back along the fused chain, each carried segment adding this variance (m^2);
         ``None`` = the hip marker alone.
+    hip_reprojection : bool
+        Fusion mode: the per-frame hip is the least-squares hip that reprojects the detected
+        marker centroids (``CameraJoints.uv_px``) through the fused chain (orientations,
+        lengths, marker offsets), with the camera's hip depth above as a weak prior
+        (:mod:`legtrack.fusion.reprojection`, docs/model.md, "Hip from the reprojection").
+        False: the camera's hip (or its chain combination above) as it is.
+    hip_centroid_sigma_px : float
+        1 sigma of a marker centroid in the reprojection, pixels.
+    hip_reprojection_chain_var_m2 : float
+        3D variance added per segment carried from the hip to a marker in the reprojection
+        (orientation and length errors of the fused chain), m^2.
+    hip_offset_var_m2 : float
+        3D variance of a marker's offset (placement, skin motion) in the reprojection, m^2.
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
     hip_var_floor_m2 : float
@@ -254,6 +267,10 @@ class FusionParams:
     hip_nis_gate: float = 30.0
     hip_mode: str = "smoothed"
     hip_chain_var_m2: float | None = 1e-4
+    hip_reprojection: bool = True
+    hip_centroid_sigma_px: float = 0.3
+    hip_reprojection_chain_var_m2: float = 1e-5
+    hip_offset_var_m2: float = 2.5e-5
     hip_acc_psd_m2_s3: float = 0.002
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-5
@@ -293,7 +310,8 @@ class FusionParams:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
-                     "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s"):
+                     "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
+                     "hip_reprojection_chain_var_m2", "hip_offset_var_m2"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -370,7 +388,7 @@ class FusionParams:
                    acc_gate_m_s2=0.2, gd_alpha=10.0, gd_min_rate_rad_s=0.0, knee_var_m2_s4=PAPER_KNEE_VAR_ACC_M2_S4,
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
                    quat_nis_gate=float("inf"),
-                   knee_var_fusion_m2_s4=None, hip_mode="interpolated", joint_refine_var_m2=None,
+                   knee_var_fusion_m2_s4=None, hip_mode="interpolated", hip_reprojection=False, joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
                    init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,

@@ -1,0 +1,228 @@
+"""The hip of each camera frame from the image and the fused chain (docs/model.md, "Hip from
+the reprojection").
+
+In fusion mode every marker's position relative to the hip joint centre is known in the
+world from the fused segment orientations, the segment lengths and the marker offsets
+(``session.toml``):
+
+    c_hip   = R_seg(hip) o_hip
+    c_knee  = R_thigh [-L_thigh, 0, 0] + R_seg(knee) o_knee
+    c_ankle = R_thigh [-L_thigh, 0, 0] + R_shank [-L_shank, 0, 0] + R_seg(ankle) o_ankle
+
+so in the camera frame marker ``m`` is at ``X_m = q + d_m`` with ``q = R_cw (p_hip - p_wc)``
+the hip (3 unknowns) and ``d_m = R_cw c_m`` known. Its undistorted normalised image point is
+``pi(X_m) = (X_m,x / X_m,z, X_m,y / X_m,z)``. Per frame ``q`` minimises
+
+    sum_m (u_m - pi(q + d_m))^T W_m (u_m - pi(q + d_m))  +  (q_z - z_0)^2 / v_0
+
+(``u_m`` the measured normalised centroids, ``W_m`` the inverse of their covariance; the
+second term is the camera's own hip depth as a weak prior, so that one marker still gives a
+hip). With two or three markers the known 3D separations fix the depth: the image
+separations scale with ``1 / Z``. Gauss-Newton with ``dpi/dX = [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]``
+(``x, y`` the predicted normalised point), started from the direct linear solution
+(``u_m,x (q_z + d_m,z) - (q_x + d_m,x) = 0`` and its ``y`` twin, linear in ``q``);
+the covariance of ``q`` is the inverse of the normal matrix at the solution.
+
+``W_m^-1 = sigma_px^2 J_m J_m^T + s_m^2 Pi_m Pi_m^T``: the centroid noise (``J_m`` the
+pixel -> normalised Jacobian of the lens) and the chain's error at the marker (isotropic
+variance ``s_m^2`` in 3D: the marker offset's and ``chain_var_m2`` per segment carried,
+linearised through ``Pi_m = dpi/dX``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
+from ..rotations import quat_rotate, quat_to_matrix
+from .chain import interp_quats
+
+__all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames"]
+
+#: Segments carried from the hip to each marker (hip, knee, ankle markers).
+_SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
+
+
+def marker_chain_offsets_world(q_world_thigh, q_world_shank, lengths_m, markers) -> np.ndarray:
+    """Each marker's position relative to the hip joint centre, world frame (module doc).
+
+    Parameters
+    ----------
+    q_world_thigh, q_world_shank : (F, 4) segment orientations (segment -> world).
+    lengths_m : (2,) thigh and shank lengths, m.
+    markers : legtrack.io.model.MarkersConfig (each placement's segment and offset, m).
+
+    Returns
+    -------
+    (F, 3, 3) ``c_m`` (hip, knee, ankle markers) x (x, y, z), m.
+    """
+    qt = np.asarray(q_world_thigh, float)
+    qs = np.asarray(q_world_shank, float)
+    F = qt.shape[0]
+    q_of = {"thigh": qt, "shank": qs}
+    lt = quat_rotate(qt, np.broadcast_to([-float(lengths_m[0]), 0.0, 0.0], (F, 3)))
+    ls = quat_rotate(qs, np.broadcast_to([-float(lengths_m[1]), 0.0, 0.0], (F, 3)))
+    joint = {"hip": np.zeros((F, 3)), "knee": lt, "ankle": lt + ls}
+    out = np.empty((F, 3, 3))
+    for m, name in enumerate(JOINTS):
+        pl = markers.placement(name)
+        o = np.broadcast_to(np.asarray(pl.offset_m, float), (F, 3))
+        out[:, m] = joint[name] + quat_rotate(q_of[pl.segment], o)
+    return out
+
+
+def _project(X):
+    """``pi(X)`` (..., 2) and ``dpi/dX`` (..., 2, 3) of camera-frame points X (..., 3)."""
+    iz = 1.0 / X[..., 2]
+    x = X[..., 0] * iz
+    y = X[..., 1] * iz
+    Pi = np.zeros(X.shape[:-1] + (2, 3))
+    Pi[..., 0, 0] = iz
+    Pi[..., 0, 2] = -x * iz
+    Pi[..., 1, 1] = iz
+    Pi[..., 1, 2] = -y * iz
+    return np.stack([x, y], axis=-1), Pi
+
+
+def _weights(Pi, cov_uv, var3d):
+    """``W_m`` (F, M, 2, 2): inverse of the centroid covariance plus ``var3d Pi Pi^T``."""
+    C = cov_uv + var3d[..., None, None] * (Pi @ np.swapaxes(Pi, -1, -2))
+    det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
+    W = np.empty_like(C)
+    W[..., 0, 0] = C[..., 1, 1] / det
+    W[..., 1, 1] = C[..., 0, 0] / det
+    W[..., 0, 1] = -C[..., 0, 1] / det
+    W[..., 1, 0] = -C[..., 1, 0] / det
+    return W
+
+
+def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5):
+    """Per-frame least-squares hip ``q`` (camera frame) from the markers' reprojection (module doc).
+
+    Parameters
+    ----------
+    u_norm : (F, M, 2) measured undistorted normalised centroids; NaN rows = marker missing.
+    cov_norm : (F, M, 2, 2) their covariance (normalised units^2).
+    d_camera_m : (F, M, 3) each marker relative to the hip, camera frame, m.
+    var3d_m2 : (M,) or (F, M) isotropic 3D variance of each ``d_m`` (chain and offset), m^2.
+    z0_m, var_z0_m2 : (F,) the depth prior ``q_z`` (m) and its variance (m^2); NaN or inf
+        variance = no prior.
+    iterations : Gauss-Newton iterations after the linear start.
+
+    Returns
+    -------
+    q_camera_hip_m : (F, 3); NaN where the frame has fewer than 3 equations (no marker, or
+        one marker without a prior) or the solution is behind the camera.
+    cov_camera_hip_m2 : (F, 3, 3) inverse normal matrix at the solution; NaN likewise.
+    """
+    u = np.asarray(u_norm, float)
+    d = np.asarray(d_camera_m, float)
+    F, M = u.shape[:2]
+    ok = np.all(np.isfinite(u), axis=-1) & np.all(np.isfinite(d), axis=-1)          # (F, M)
+    cov = np.where(ok[..., None, None], np.asarray(cov_norm, float), np.eye(2))
+    var3d = np.broadcast_to(np.asarray(var3d_m2, float), (F, M))
+    z0 = np.asarray(z0_m, float).reshape(F)
+    v0 = np.asarray(var_z0_m2, float).reshape(F)
+    has_prior = np.isfinite(z0) & np.isfinite(v0) & (v0 > 0)
+    w0 = np.where(has_prior, 1.0 / np.where(has_prior, v0, 1.0), 0.0)
+    z0 = np.where(has_prior, z0, 0.0)
+    us = np.where(ok[..., None], u, 0.0)
+    ds = np.where(ok[..., None], d, 0.0)
+    okf = ok.astype(float)
+    # Direct linear start: rows [-1, 0, u_x] q = d_x - u_x d_z, [0, -1, u_y] q = d_y - u_y d_z
+    # (scaled by an approximate 1 / Z from the prior), plus the prior on q_z.
+    A = np.zeros((F, M, 2, 3))
+    A[..., 0, 0] = -1.0
+    A[..., 1, 1] = -1.0
+    A[..., 0, 2] = us[..., 0]
+    A[..., 1, 2] = us[..., 1]
+    b = np.stack([ds[..., 0] - us[..., 0] * ds[..., 2], ds[..., 1] - us[..., 1] * ds[..., 2]], axis=-1)
+    zs = np.where(has_prior, z0, 3.0)[:, None, None]
+    Wl = _weights(np.zeros((F, M, 2, 3)), cov, np.zeros((F, M))) / zs[..., None] ** 2 * okf[..., None, None]
+    N = np.einsum("fmai,fmab,fmbj->fij", A, Wl, A)
+    g = np.einsum("fmai,fmab,fmb->fi", A, Wl, b)
+    N[:, 2, 2] += w0
+    g[:, 2] += w0 * z0
+    n_eq = 2 * ok.sum(axis=1) + has_prior
+    solvable = n_eq >= 3
+    N_safe = np.where(solvable[:, None, None], N, np.eye(3))
+    q = np.linalg.solve(N_safe, g[..., None])[..., 0]
+    for _ in range(max(1, int(iterations))):
+        X = q[:, None, :] + ds
+        X[..., 2] = np.where(ok, X[..., 2], 1.0)
+        pred, Pi = _project(X)
+        W = _weights(Pi, cov, var3d) * okf[..., None, None]
+        r = np.where(ok[..., None], us - pred, 0.0)
+        N = np.einsum("fmai,fmab,fmbj->fij", Pi, W, Pi)
+        g = np.einsum("fmai,fmab,fmb->fi", Pi, W, r)
+        N[:, 2, 2] += w0
+        g[:, 2] += w0 * (z0 - q[:, 2])
+        N_safe = np.where(solvable[:, None, None], N, np.eye(3))
+        q = q + np.linalg.solve(N_safe, g[..., None])[..., 0]
+    X = q[:, None, :] + ds
+    X[..., 2] = np.where(ok, X[..., 2], 1.0)
+    _, Pi = _project(X)
+    W = _weights(Pi, cov, var3d) * okf[..., None, None]
+    N = np.einsum("fmai,fmab,fmbj->fij", Pi, W, Pi)
+    N[:, 2, 2] += w0
+    good = solvable & np.all(np.isfinite(q), axis=1) & np.all((X[..., 2] > 0) | ~ok, axis=1)
+    good &= np.linalg.det(np.where(good[:, None, None], N, np.eye(3))) > 0
+    q_out = np.full((F, 3), np.nan)
+    c_out = np.full((F, 3, 3), np.nan)
+    q_out[good] = q[good]
+    c_out[good] = np.linalg.inv(N[good])
+    return q_out, c_out
+
+
+def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                            q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
+                            offset_var_m2: float, prior_p_world_hip_m=None,
+                            prior_cov_world_hip_m2=None, iterations: int = 5):
+    """The hip joint centre of every camera frame from the markers' reprojection (module doc).
+
+    Parameters
+    ----------
+    camera : legtrack.types.CameraJoints (``uv_px``: the measured centroids).
+    camera_config : legtrack.io.model.CameraConfig (intrinsics and lens distortion).
+    markers : legtrack.io.model.MarkersConfig.
+    q_world_camera, p_world_camera_m : the camera pose (4,), (3,) m.
+    q_world_thigh, q_world_shank : (N, 4) fused segment orientations at ``time_q_s`` (N,),
+        slerped to the frame times.
+    lengths_m : (2,) thigh, shank, m.
+    centroid_sigma_px : 1 sigma of a centroid, pixels.
+    chain_var_m2 : 3D variance added per segment carried from the hip to a marker, m^2.
+    offset_var_m2 : 3D variance of each marker's offset (placement, skin), m^2.
+    prior_p_world_hip_m, prior_cov_world_hip_m2 : (F, 3), (F, 3, 3) the camera's own hip per
+        frame (world) with its covariance, whose camera-frame depth is the weak prior; None =
+        no prior (frames with one marker then have no hip).
+    iterations : Gauss-Newton iterations.
+
+    Returns
+    -------
+    time_s : (F,) frame times.
+    p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution.
+    cov_world_hip_m2 : (F, 3, 3) m^2; NaN likewise.
+    """
+    t_f = np.asarray(camera.time_s, float)
+    uv = np.asarray(camera.uv_px, float)
+    F = t_f.shape[0]
+    R_wc = quat_to_matrix(q_world_camera)
+    p_wc = np.asarray(p_world_camera_m, float)
+    qt = interp_quats(time_q_s, q_world_thigh, t_f)
+    qs = interp_quats(time_q_s, q_world_shank, t_f)
+    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc             # (F, 3, 3) camera frame
+    seen = np.all(np.isfinite(uv), axis=-1)
+    u = np.full((F, 3, 2), np.nan)
+    J = np.zeros((F, 3, 2, 2))
+    if np.any(seen):
+        u[seen] = undistort_normalized(uv[seen], camera_config)
+        J[seen] = pixel_jacobian(uv[seen], camera_config)
+    cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
+    var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
+    z0 = np.full(F, np.nan)
+    v0 = np.full(F, np.nan)
+    if prior_p_world_hip_m is not None:
+        pc = (np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc                    # camera frame
+        cc = np.einsum("ai,fab,bj->fij", R_wc, np.asarray(prior_cov_world_hip_m2, float), R_wc)
+        z0, v0 = pc[:, 2], cc[:, 2, 2]
+    q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
+    return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T

@@ -1,0 +1,131 @@
+"""The hip from the markers' reprojection through the fused chain (legtrack.fusion.reprojection)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from legtrack.camera.geometry import project, world_to_camera
+from legtrack.fusion.reprojection import (_project, hip_reprojection_frames, marker_chain_offsets_world,
+                                          solve_hip_reprojection)
+from legtrack.io.model import CameraConfig, MarkerPlacement, MarkersConfig
+from legtrack.rotations import quat_from_rotvec, quat_mul, quat_to_matrix
+from legtrack.types import CameraJoints
+
+
+def _cam(dist=(-0.25, 0.08, 0.001, -0.0005, 0.0)):
+    # a side view 3 m away, yawed 20 deg: camera z (forward) horizontal, y down
+    q_side = np.array([0.5, 0.5, 0.5, 0.5])   # camera x -> world y, y -> z (down), z -> x
+    q = quat_mul(quat_from_rotvec(np.array([0.0, 0.0, np.radians(20.0)])), q_side)
+    return CameraConfig(file="video.mp4", fps=30.0, width_px=1280, height_px=720, fx_px=900.0, fy_px=905.0,
+                        cx_px=639.5, cy_px=359.5, distortion=np.array(dist, float), q_world_camera=q,
+                        p_world_camera_m=np.array([-3.0, 0.4, -0.8]))
+
+
+def _markers():
+    return MarkersConfig("green", 0.05, MarkerPlacement("thigh", np.array([-0.06, 0.01, -0.07])),
+                         MarkerPlacement("shank", np.array([0.05, 0.0, -0.05])),
+                         MarkerPlacement("shank", np.array([0.04, 0.01, -0.04])))
+
+
+def _chain(F, seed=0):
+    rng = np.random.default_rng(seed)
+    qt = quat_from_rotvec(rng.normal(0, 0.4, (F, 3)) + [0.0, np.pi / 2, 0.0])
+    qs = quat_from_rotvec(rng.normal(0, 0.4, (F, 3)) + [0.0, np.pi / 2, 0.0])
+    hip = np.array([0.0, 0.1, -0.9]) + rng.normal(0, 0.1, (F, 3))
+    return qt, qs, hip
+
+
+def _frames(cam, markers, qt, qs, hip, lengths=(0.44, 0.41)):
+    c = marker_chain_offsets_world(qt, qs, lengths, markers)
+    pw = hip[:, None, :] + c
+    uv = project(world_to_camera(pw.reshape(-1, 3), cam), cam).reshape(-1, 3, 2)
+    F = hip.shape[0]
+    nan = np.full((F, 3, 3), np.nan)
+    return CameraJoints(np.arange(F) / 30.0, nan, nan, np.full((F, 3, 3, 3), np.nan), uv)
+
+
+def test_marker_offsets_are_the_chain():
+    """``c_m`` against the chain written out with rotation matrices."""
+    qt, qs, _ = _chain(4, seed=3)
+    mk = _markers()
+    c = marker_chain_offsets_world(qt, qs, (0.44, 0.41), mk)
+    for f in range(4):
+        Rt, Rs = quat_to_matrix(qt[f]), quat_to_matrix(qs[f])
+        knee = Rt @ [-0.44, 0, 0]
+        ankle = knee + Rs @ [-0.41, 0, 0]
+        np.testing.assert_allclose(c[f, 0], Rt @ mk.hip.offset_m, atol=1e-12)
+        np.testing.assert_allclose(c[f, 1], knee + Rs @ mk.knee.offset_m, atol=1e-12)
+        np.testing.assert_allclose(c[f, 2], ankle + Rs @ mk.ankle.offset_m, atol=1e-12)
+
+
+def test_projection_jacobian_finite_differences():
+    rng = np.random.default_rng(1)
+    X = rng.normal(0, 0.5, (20, 3)) + [0.0, 0.0, 3.0]
+    _, Pi = _project(X)
+    h = 1e-6
+    for k in range(3):
+        dX = np.zeros(3)
+        dX[k] = h
+        fd = (_project(X + dX)[0] - _project(X - dX)[0]) / (2 * h)
+        np.testing.assert_allclose(Pi[:, :, k], fd, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_noise_free_chain_recovers_the_hip(with_prior):
+    """A known chain projected through the lens (distortion included): the hip back to 1e-9 m,
+    with or without a (wrong) depth prior, which a noise-free reprojection outweighs."""
+    cam, mk = _cam(), _markers()
+    qt, qs, hip = _chain(30)
+    cj = _frames(cam, mk, qt, qs, hip)
+    prior = cov = None
+    if with_prior:
+        prior = hip + [0.1, 0.0, 0.0]                       # 10 cm off, mostly in depth here
+        cov = np.broadcast_to(np.eye(3) * 0.05 ** 2, (30, 3, 3))
+    t, p, c = hip_reprojection_frames(cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s,
+                                      (0.44, 0.41), centroid_sigma_px=1e-6, chain_var_m2=0.0, offset_var_m2=0.0,
+                                      prior_p_world_hip_m=prior, prior_cov_world_hip_m2=cov, iterations=6)
+    np.testing.assert_allclose(p, hip, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(c) > 0)
+
+
+def test_one_marker_needs_the_prior_and_takes_its_depth():
+    """One marker: 2 equations, the prior supplies the depth; without it there is no hip."""
+    cam, mk = _cam(dist=(0, 0, 0, 0, 0)), _markers()
+    qt, qs, hip = _chain(5, seed=2)
+    cj = _frames(cam, mk, qt, qs, hip)
+    uv = cj.uv_px.copy()
+    uv[:, 1:] = np.nan
+    cj = CameraJoints(cj.time_s, cj.p_camera_joints_m, cj.p_camera_markers_m, cj.cov_camera_joints_m2, uv)
+    args = (cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, (0.44, 0.41), 0.3, 1e-5, 2.5e-5)
+    _, p, _ = hip_reprojection_frames(*args)
+    assert np.all(np.isnan(p))
+    R = quat_to_matrix(cam.q_world_camera)
+    q_true = (hip - cam.p_world_camera_m) @ R
+    prior_c = q_true * [1.0, 1.0, 1.05]                       # 5 % too deep
+    prior_w = prior_c @ R.T + cam.p_world_camera_m
+    cov = np.broadcast_to(np.diag([1e-4, 1e-4, 0.05 ** 2]), (5, 3, 3))
+    _, p, c = hip_reprojection_frames(*args, prior_p_world_hip_m=prior_w, prior_cov_world_hip_m2=cov)
+    q = (p - cam.p_world_camera_m) @ R
+    np.testing.assert_allclose(q[:, 2], prior_c[:, 2], rtol=1e-6)    # the prior's depth
+    d = (marker_chain_offsets_world(qt, qs, (0.44, 0.41), mk) @ R)[:, 0]
+    X, X_true = q + d, q_true + d                                      # the hip marker on its ray
+    np.testing.assert_allclose(X[:, :2] / X[:, 2:], X_true[:, :2] / X_true[:, 2:], atol=1e-9)
+    assert np.all(np.isfinite(c)) and np.all(np.sqrt(c[:, 2, 2]) < 0.05)
+
+
+def test_covariance_matches_the_scatter():
+    """The Gauss-Newton covariance against the scatter of 2000 noisy solutions (one frame
+    repeated): depth sd within 10 %."""
+    rng = np.random.default_rng(5)
+    F = 2000
+    d = np.broadcast_to(np.array([[0.0, 0.0, -0.07], [0.05, 0.44, -0.05], [0.1, 0.85, -0.04]]), (F, 3, 3))
+    q = np.array([0.1, -0.2, 3.0])
+    X = q + d
+    sigma = 0.5 / 900.0
+    u = X[..., :2] / X[..., 2:] + sigma * rng.standard_normal((F, 3, 2))
+    cov = np.broadcast_to(sigma ** 2 * np.eye(2), (F, 3, 2, 2))
+    qh, c = solve_hip_reprojection(u, cov, d, np.zeros(3), np.full(F, np.nan), np.full(F, np.nan))
+    sd_pred = np.sqrt(np.median(c[:, 2, 2]))
+    sd_obs = np.std(qh[:, 2])
+    assert abs(sd_obs / sd_pred - 1) < 0.1
+    assert abs(np.mean(qh[:, 2]) - 3.0) < 3 * sd_obs / np.sqrt(F) + 1e-3
