@@ -77,13 +77,10 @@ def test_noise_free_chain_recovers_the_hip(with_prior):
     cam, mk = _cam(), _markers()
     qt, qs, hip = _chain(30)
     cj = _frames(cam, mk, qt, qs, hip)
-    prior = cov = None
-    if with_prior:
-        prior = hip + [0.1, 0.0, 0.0]                       # 10 cm off, mostly in depth here
-        cov = np.broadcast_to(np.eye(3) * 0.05 ** 2, (30, 3, 3))
+    prior = hip + [0.1, 0.0, 0.0] if with_prior else None     # 10 cm off, mostly in depth here
     t, p, c = hip_reprojection_frames(cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s,
                                       (0.44, 0.41), centroid_sigma_px=1e-6, chain_var_m2=0.0, offset_var_m2=0.0,
-                                      prior_p_world_hip_m=prior, prior_cov_world_hip_m2=cov, iterations=6)
+                                      prior_p_world_hip_m=prior, prior_depth_sigma_m=0.05, iterations=6)
     np.testing.assert_allclose(p, hip, atol=1e-9)
     assert np.all(np.linalg.eigvalsh(c) > 0)
 
@@ -103,8 +100,7 @@ def test_one_marker_needs_the_prior_and_takes_its_depth():
     q_true = (hip - cam.p_world_camera_m) @ R
     prior_c = q_true * [1.0, 1.0, 1.05]                       # 5 % too deep
     prior_w = prior_c @ R.T + cam.p_world_camera_m
-    cov = np.broadcast_to(np.diag([1e-4, 1e-4, 0.05 ** 2]), (5, 3, 3))
-    _, p, c = hip_reprojection_frames(*args, prior_p_world_hip_m=prior_w, prior_cov_world_hip_m2=cov)
+    _, p, c = hip_reprojection_frames(*args, prior_p_world_hip_m=prior_w, prior_depth_sigma_m=0.05)
     q = (p - cam.p_world_camera_m) @ R
     np.testing.assert_allclose(q[:, 2], prior_c[:, 2], rtol=1e-6)    # the prior's depth
     d = (marker_chain_offsets_world(qt, qs, (0.44, 0.41), mk) @ R)[:, 0]

@@ -29,6 +29,7 @@ from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summa
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
 from .params import FusionGeometry, FusionParams
+from .reprojection import camera_with_chain_depths
 from .results import FusionResult
 from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
                         screen_imu, slice_camera)
@@ -129,7 +130,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     finite time, predicted where the sample was rejected; NaN only before the filter starts
     or where the time is not finite).
     """
+    params0 = params
     params, geo = _setup(session, camera, mode, params, geometry)
+    if mode == "fusion" and params.camera_depth_from_imu:
+        camera = _camera_depths_from_imu(session, camera, params0, params, geo, backend)
     tic = time.perf_counter()
     raw = (session.imu["thigh"], session.imu["shank"])
     scr = [screen_imu(rec, session.config.imus.get(name), geo, params) for name, rec in zip(_SEGMENTS, raw)]
@@ -186,6 +190,22 @@ def _setup(session, camera, mode, params, geometry):
     if mode == "fusion" and geo.q_world_camera is None:
         raise UsageError(f"session {session.root}: mode 'fusion' needs the [camera] section (q_world_camera)")
     return params, geo
+
+
+def _camera_depths_from_imu(session, camera, params0, params, geo, backend):
+    """The camera joints with the depths of the reprojection through the IMU-only chain
+    (``FusionParams.camera_depth_from_imu``); the IMU-only run's warnings are its own."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FusionWarning)
+        imu = run_fusion(session, None, "imu", params0, backend=backend, hip="none", geometry=geo)
+    ok = np.all(np.isfinite(imu.q_world_thigh), axis=1) & np.all(np.isfinite(imu.q_world_shank), axis=1)
+    cfg = session.config
+    if ok.sum() < 2 or cfg.camera is None or cfg.markers is None:
+        return camera
+    return camera_with_chain_depths(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
+                                    imu.q_world_thigh[ok], imu.q_world_shank[ok], imu.time_s[ok], geo.length_m,
+                                    params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
+                                    params.hip_offset_var_m2, params.hip_depth_prior_sigma_m)
 
 
 def _check_usable(session, recs):

@@ -142,6 +142,13 @@ class FusionParams:
         lengths, marker offsets), with the camera's hip depth above as a weak prior
         (:mod:`legtrack.fusion.reprojection`, docs/model.md, "Hip from the reprojection").
         False: the camera's hip (or its chain combination above) as it is.
+    camera_depth_from_imu : bool
+        Fusion mode: before the filter, the IMU-only mode is run and each detected marker's
+        depth is replaced by the depth the reprojection through that chain gives it
+        (:func:`legtrack.fusion.reprojection.camera_with_chain_depths`): the camera's segment
+        vectors then have the chain's scale, not the marker areas' (a common area-depth
+        error of 2 % tilts the fused segments by ~11 deg out of the image plane). Costs an
+        IMU-only run. False: the camera's depths as they are.
     hip_centroid_sigma_px : float
         1 sigma of a marker centroid in the reprojection, pixels.
     hip_reprojection_chain_var_m2 : float
@@ -149,6 +156,9 @@ class FusionParams:
         (orientation and length errors of the fused chain), m^2.
     hip_offset_var_m2 : float
         3D variance of a marker's offset (placement, skin motion) in the reprojection, m^2.
+    hip_depth_prior_sigma_m : float
+        1 sigma of the camera's hip depth as the reprojection's prior, m (weak: it decides
+        only frames with one marker in view).
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
     hip_var_floor_m2 : float
@@ -268,9 +278,11 @@ class FusionParams:
     hip_mode: str = "smoothed"
     hip_chain_var_m2: float | None = 1e-4
     hip_reprojection: bool = True
+    camera_depth_from_imu: bool = True
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-5
     hip_offset_var_m2: float = 2.5e-5
+    hip_depth_prior_sigma_m: float = 0.1
     hip_acc_psd_m2_s3: float = 0.002
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-5
@@ -311,7 +323,7 @@ class FusionParams:
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
-                     "hip_reprojection_chain_var_m2", "hip_offset_var_m2"):
+                     "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -388,7 +400,8 @@ class FusionParams:
                    acc_gate_m_s2=0.2, gd_alpha=10.0, gd_min_rate_rad_s=0.0, knee_var_m2_s4=PAPER_KNEE_VAR_ACC_M2_S4,
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
                    quat_nis_gate=float("inf"),
-                   knee_var_fusion_m2_s4=None, hip_mode="interpolated", hip_reprojection=False, joint_refine_var_m2=None,
+                   knee_var_fusion_m2_s4=None, hip_mode="interpolated", hip_reprojection=False,
+                   camera_depth_from_imu=False, joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
                    init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,

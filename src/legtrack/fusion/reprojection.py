@@ -16,8 +16,8 @@ the hip (3 unknowns) and ``d_m = R_cw c_m`` known. Its undistorted normalised im
     sum_m (u_m - pi(q + d_m))^T W_m (u_m - pi(q + d_m))  +  (q_z - z_0)^2 / v_0
 
 (``u_m`` the measured normalised centroids, ``W_m`` the inverse of their covariance; the
-second term is the camera's own hip depth as a weak prior, so that one marker still gives a
-hip). With two or three markers the known 3D separations fix the depth: the image
+second term is the camera's own hip depth as a weak prior, ``sqrt(v_0)`` ~ 10 cm, so that one
+marker still gives a hip). With two or three markers the known 3D separations fix the depth: the image
 separations scale with ``1 / Z``. Gauss-Newton with ``dpi/dX = [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]``
 (``x, y`` the predicted normalised point), started from the direct linear solution
 (``u_m,x (q_z + d_m,z) - (q_x + d_m,x) = 0`` and its ``y`` twin, linear in ``q``);
@@ -176,7 +176,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
 def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                             q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                             offset_var_m2: float, prior_p_world_hip_m=None,
-                            prior_cov_world_hip_m2=None, iterations: int = 5):
+                            prior_depth_sigma_m: float = 0.1, iterations: int = 5):
     """The hip joint centre of every camera frame from the markers' reprojection (module doc).
 
     Parameters
@@ -191,9 +191,11 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
     centroid_sigma_px : 1 sigma of a centroid, pixels.
     chain_var_m2 : 3D variance added per segment carried from the hip to a marker, m^2.
     offset_var_m2 : 3D variance of each marker's offset (placement, skin), m^2.
-    prior_p_world_hip_m, prior_cov_world_hip_m2 : (F, 3), (F, 3, 3) the camera's own hip per
-        frame (world) with its covariance, whose camera-frame depth is the weak prior; None =
-        no prior (frames with one marker then have no hip).
+    prior_p_world_hip_m : (F, 3) the camera's own hip per frame (world), whose camera-frame
+        depth is the weak prior; None = no prior (frames with one marker then have no hip).
+    prior_depth_sigma_m : float
+        1 sigma of that depth, m (not the camera's own covariance: the area depths share a
+        bias of several cm at range that their covariance does not know).
     iterations : Gauss-Newton iterations.
 
     Returns
@@ -221,8 +223,62 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
     z0 = np.full(F, np.nan)
     v0 = np.full(F, np.nan)
     if prior_p_world_hip_m is not None:
-        pc = (np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc                    # camera frame
-        cc = np.einsum("ai,fab,bj->fij", R_wc, np.asarray(prior_cov_world_hip_m2, float), R_wc)
-        z0, v0 = pc[:, 2], cc[:, 2, 2]
+        z0 = ((np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc)[:, 2]            # camera frame
+        v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
     q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
     return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T
+
+
+def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                             q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
+                             offset_var_m2: float, prior_depth_sigma_m: float = 0.1):
+    """The camera's joints with each marker's depth replaced by the depth the reprojection
+    through a chain gives it (docs/model.md, "Camera depths from the chain").
+
+    Per frame the reprojection hip (:func:`hip_reprojection_frames`, the camera's hip depth
+    as its prior) places every marker at ``q + d_m``; each detected marker, and its joint,
+    moves along its own ray to that depth (``p += (Z_m' - Z_m) p_marker / Z_m``), so its
+    image point, hence the camera's image-plane information, is unchanged, and the scale of
+    the camera's segment vectors (``Z`` times their image separation) becomes that of the
+    known 3D chain. The covariances are kept (the depths stay loosely weighted).
+
+    Parameters
+    ----------
+    As :func:`hip_reprojection_frames`; the chain is typically the IMU-only orientations.
+
+    Returns
+    -------
+    legtrack.types.CameraJoints (a copy; frames without a reprojection hip unchanged).
+    """
+    from ..types import CameraJoints
+    t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
+                                          q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
+                                          chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
+                                                                                          p_world_camera_m),
+                                          prior_depth_sigma_m)
+    R_wc = quat_to_matrix(q_world_camera)
+    q = (p_w - np.asarray(p_world_camera_m, float)) @ R_wc                               # (F, 3) camera frame
+    qt = interp_quats(time_q_s, q_world_thigh, t_f)
+    qs = interp_quats(time_q_s, q_world_shank, t_f)
+    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc
+    z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
+    pm = np.array(camera.p_camera_markers_m, float)
+    pj = np.array(camera.p_camera_joints_m, float)
+    z_old = pm[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        move = (z_new - z_old) / z_old
+        use = np.isfinite(move) & (z_new > 0) & np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1)
+    move = np.where(use, move, 0.0)[..., None]
+    shift = move * np.where(use[..., None], pm, 0.0)
+    return CameraJoints(camera.time_s, pj + shift, pm + shift, camera.cov_camera_joints_m2, camera.uv_px,
+                        camera.cov_depth_m2)
+
+
+def _camera_hip_world(camera, q_world_camera, p_world_camera_m):
+    """The camera's hip per frame (world): its hip joint, else the first joint it has, (F, 3)."""
+    P = np.asarray(camera.p_camera_joints_m, float)
+    hip = P[:, 0].copy()
+    for j in (1, 2):
+        miss = ~np.all(np.isfinite(hip), axis=1)
+        hip[miss] = P[miss, j]
+    return hip @ quat_to_matrix(q_world_camera).T + np.asarray(p_world_camera_m, float)
