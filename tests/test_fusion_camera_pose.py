@@ -73,7 +73,10 @@ def test_the_fusion_recovers_a_camera_pose_written_2_deg_off(wrong_pose, mount, 
     # The camera's weight these figures were measured with: the tuned defaults trust the camera
     # less (variance floor 3e-4 m^2, knee constraint 1.0), which leaves less to learn the pose
     # from; with the mounting states the error then goes only 1.28 -> 1.22 deg.
-    p = FusionParams.default().with_(mount_sigma0_rad=mount, camera_var_floor_m2=1e-4, knee_var_fusion_m2_s4=None)
+    # The camera's own depths: the chain's depths (camera_depth_from_imu) are placed with the
+    # written pose, which hides the tilt in the depth of the camera vectors (docs/model.md).
+    p = FusionParams.default().with_(mount_sigma0_rad=mount, camera_var_floor_m2=1e-4, knee_var_fusion_m2_s4=None,
+                                     camera_depth_from_imu="off")
     on = run_fusion(session, cam, "fusion", p.with_(camera_tilt_sigma0_rad=0.02))
     off = run_fusion(session, cam, "fusion", p)
     n = 20 + (4 if mount else 0)

@@ -132,8 +132,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     """
     params0 = params
     params, geo = _setup(session, camera, mode, params, geometry)
-    if mode == "fusion" and params.camera_depth_from_imu:
-        camera = _camera_depths_from_imu(session, camera, params0, params, geo, backend)
+    depths = None
+    if mode == "fusion" and params.camera_depth_from_imu != "off":
+        def depths(c):
+            return _camera_depths_from_imu(session, c, params0, params, geo, backend)
     tic = time.perf_counter()
     raw = (session.imu["thigh"], session.imu["shank"])
     scr = [screen_imu(rec, session.config.imus.get(name), geo, params) for name, rec in zip(_SEGMENTS, raw)]
@@ -144,7 +146,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     t_first = min(recs[0].time_s[0], recs[1].time_s[0])
     # Output rows: every thigh sample with a usable time from the filter's start on.
     rows_idx = np.flatnonzero(scr[0]["time_ok"] & (np.where(np.isfinite(t_out), t_out, -np.inf) >= t_first))
-    knee, cam, camera, cam_counts = _measurements(mode, recs, camera, t_first, params)
+    knee, cam, camera, camera_own, cam_counts = _measurements(mode, recs, camera, t_first, params, depths)
     extra = [(EV_KNEE, knee[0])] + ([(EV_CAMERA, camera.time_s)] if mode == "fusion" else [])
     extra.append((EV_OUTPUT, t_out[rows_idx[~scr[0]["keep"][rows_idx]]]))      # rows of rejected thigh samples
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
@@ -162,7 +164,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                              geo.length_m[1])
     joints[~valid] = np.nan
     if mode == "fusion" and params.joint_refine_var_m2 is not None:
-        joints[valid] = refine_joints_with_camera(t_out[valid], joints[valid], camera, geo.q_world_camera,
+        joints[valid] = refine_joints_with_camera(t_out[valid], joints[valid], camera_own, geo.q_world_camera,
                                                   geo.p_world_camera_m, params.joint_refine_var_m2,
                                                   0.0, joints=params.joint_refine_joints)
     diag = _diagnostics(out, mode, recs, knee, camera, cam[0], t_out, x, pd)
@@ -205,7 +207,8 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend):
     return camera_with_chain_depths(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
                                     imu.q_world_thigh[ok], imu.q_world_shank[ok], imu.time_s[ok], geo.length_m,
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
-                                    params.hip_offset_var_m2, params.hip_depth_prior_sigma_m)
+                                    params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
+                                    params.camera_depth_from_imu, params.camera_chain_depth_var_m2)
 
 
 def _check_usable(session, recs):
@@ -216,19 +219,21 @@ def _check_usable(session, recs):
             raise UsageError(f"session {session.root}: the {name} IMU has no usable accelerometer sample")
 
 
-def _measurements(mode, recs, camera, t_first, params):
+def _measurements(mode, recs, camera, t_first, params, depths=None):
     """The knee constraint's inputs ``(times, f, dw)`` (both accelerometers usable, no gap
     next to the samples used), the camera vectors ``(kind, z, R)``, the screened camera
-    frames and their counts."""
+    frames (with the depths of ``depths(camera)`` when given, else as they are), the same
+    frames as the camera gave them, and their counts."""
     th = recs[0]
     kf, kdw, kvalid = knee_inputs(*(knee_masked(r, params.imu_gap_s) for r in recs), th.time_s)
     knee = (th.time_s[kvalid], kf[kvalid], kdw[kvalid])
     if mode != "fusion":
-        return knee, (np.zeros(0, np.int64), np.zeros((0, 6)), np.zeros((0, 6, 6))), camera, {}
+        return knee, (np.zeros(0, np.int64), np.zeros((0, 6)), np.zeros((0, 6, 6))), camera, camera, {}
     cidx, cam_counts = screen_camera(camera, t_first)
-    camera = slice_camera(camera, cidx)
+    own = slice_camera(camera, cidx)
+    camera = own if depths is None else depths(own)
     cam = camera_measurements(camera.p_camera_joints_m, camera.cov_camera_joints_m2, params, camera.cov_depth_m2)
-    return knee, cam, camera, cam_counts
+    return knee, cam, camera, own, cam_counts
 
 
 def _initial_state(recs, params, geo):

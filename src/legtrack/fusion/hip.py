@@ -233,11 +233,14 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
         t_f, p_f, c_f = hip_camera_frames(camera, geo.q_world_camera, geo.p_world_camera_m, q_th[ok],
                                           q_sh[ok], t_out[ok], geo.length_m,
                                           orientation_var_m2=params.hip_chain_var_m2)
-    if mode == "fusion" and params.hip_reprojection:
-        t_f, p_f, c_f = hip_reprojection_frames(
+    if mode == "fusion" and params.hip_reprojection and cfg.camera is not None and cfg.markers is not None:
+        _, p_r, c_r = hip_reprojection_frames(
             camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m, q_th[ok], q_sh[ok], t_out[ok],
             geo.length_m, params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
             params.hip_offset_var_m2, p_f, params.hip_depth_prior_sigma_m)
+        got = finite_rows(p_r)                     # elsewhere (no centroids) the camera's hip stays
+        p_f, c_f = p_f.copy(), c_f.copy()
+        p_f[got], c_f[got] = p_r[got], c_r[got]
     mo = M.mount_offset(xv.shape[1])
     if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
         A0 = geo.segment_frame_sensor_m()[0]

@@ -278,14 +278,15 @@ class FusionParams:
     hip_mode: str = "smoothed"
     hip_chain_var_m2: float | None = 1e-4
     hip_reprojection: bool = True
-    camera_depth_from_imu: bool = True
+    camera_depth_from_imu: str = "markers"
+    camera_chain_depth_var_m2: float = 0.0
     hip_centroid_sigma_px: float = 0.3
-    hip_reprojection_chain_var_m2: float = 1e-5
+    hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 0.1
     hip_acc_psd_m2_s3: float = 0.002
     hip_var_floor_m2: float = 1e-6
-    joint_refine_var_m2: float | None = 3e-5
+    joint_refine_var_m2: float | None = 3e-6
     joint_refine_joints: tuple = (1, 2)
     mount_sigma0_rad: float = 0.087
     mount_psd_rad2_s: float = 1e-6
@@ -401,7 +402,7 @@ class FusionParams:
                    camera_fixed_var_m2=1e-8, camera_nis_gate=float("inf"), hip_nis_gate=float("inf"),
                    quat_nis_gate=float("inf"),
                    knee_var_fusion_m2_s4=None, hip_mode="interpolated", hip_reprojection=False,
-                   camera_depth_from_imu=False, joint_refine_var_m2=None,
+                   camera_depth_from_imu="off", joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
                    init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,

@@ -231,7 +231,8 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
 
 def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
-                             offset_var_m2: float, prior_depth_sigma_m: float = 0.1):
+                             offset_var_m2: float, prior_depth_sigma_m: float = 0.1, how: str = "markers",
+                             depth_var_m2: float = 0.0):
     """The camera's joints with each marker's depth replaced by the depth the reprojection
     through a chain gives it (docs/model.md, "Camera depths from the chain").
 
@@ -268,10 +269,26 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     with np.errstate(invalid="ignore", divide="ignore"):
         move = (z_new - z_old) / z_old
         use = np.isfinite(move) & (z_new > 0) & np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1)
-    move = np.where(use, move, 0.0)[..., None]
-    shift = move * np.where(use[..., None], pm, 0.0)
-    return CameraJoints(camera.time_s, pj + shift, pm + shift, camera.cov_camera_joints_m2, camera.uv_px,
-                        camera.cov_depth_m2)
+    move = np.where(use, move, 0.0)
+    if how == "scale":     # one factor per frame: the least-squares fit of z_new = k z_old
+        zo = np.where(use, z_old, 0.0)
+        num = np.sum(zo * np.where(use, z_new, 0.0), axis=1)
+        den = np.sum(zo * zo, axis=1)
+        k = np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0)
+        move = np.where(np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1), k[:, None] - 1.0, 0.0)
+    elif how != "markers":
+        raise ValueError(f"how must be 'scale' or 'markers', got {how!r}")
+    shift = move[..., None] * np.where(np.isfinite(pm), pm, 0.0)
+    cov = np.array(camera.cov_camera_joints_m2, float)
+    cov_z = None if camera.cov_depth_m2 is None else np.array(camera.cov_depth_m2, float)
+    if depth_var_m2 > 0:        # each joint's depth error, along its ray (a = p / Z), independent
+        pn = pj + shift
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a = pn / pn[..., 2:3]
+        cov = cov + depth_var_m2 * a[..., :, None] * a[..., None, :]
+        if cov_z is not None:
+            cov_z = cov_z + depth_var_m2 * np.eye(3)
+    return CameraJoints(camera.time_s, pj + shift, pm + shift, cov, camera.uv_px, cov_z)
 
 
 def _camera_hip_world(camera, q_world_camera, p_world_camera_m):
