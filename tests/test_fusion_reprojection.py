@@ -125,3 +125,25 @@ def test_covariance_matches_the_scatter():
     sd_obs = np.std(qh[:, 2])
     assert abs(sd_obs / sd_pred - 1) < 0.1
     assert abs(np.mean(qh[:, 2]) - 3.0) < 3 * sd_obs / np.sqrt(F) + 1e-3
+
+
+@pytest.mark.parametrize("how", ["markers", "scale"])
+def test_chain_depths_move_markers_along_their_rays(how):
+    """Camera markers 6 % too deep (the area depths' common error): with a noise-free chain
+    the markers ('markers': each; 'scale': the frame's common factor, exact here) come back
+    to their true depths, their image points unchanged, the joints moved with them."""
+    from legtrack.fusion.reprojection import camera_with_chain_depths
+    cam, mk = _cam(), _markers()
+    qt, qs, hip = _chain(12, seed=4)
+    cj = _frames(cam, mk, qt, qs, hip)
+    R = quat_to_matrix(cam.q_world_camera)
+    pm_true = (hip[:, None, :] + marker_chain_offsets_world(qt, qs, (0.44, 0.41), mk) - cam.p_world_camera_m) @ R
+    pj_true = pm_true + np.array([0.0, 0.0, 0.07])            # any joint offset from its marker
+    cov = np.broadcast_to(np.diag([1e-6, 1e-6, 4e-3]), (12, 3, 3, 3)).copy()
+    seen = CameraJoints(cj.time_s, 1.06 * pj_true, 1.06 * pm_true, cov, cj.uv_px)
+    out = camera_with_chain_depths(seen, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s,
+                                   (0.44, 0.41), 1e-6, 0.0, 0.0, how=how)
+    np.testing.assert_allclose(out.p_camera_markers_m, pm_true, atol=1e-9)
+    np.testing.assert_allclose(out.p_camera_joints_m, 1.06 * pj_true - 0.06 * pm_true, atol=1e-9)
+    np.testing.assert_array_equal(out.cov_camera_joints_m2, cov)
+    np.testing.assert_array_equal(out.uv_px, cj.uv_px)

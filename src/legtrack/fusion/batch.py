@@ -204,8 +204,9 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend):
     cfg = session.config
     if ok.sum() < 2 or cfg.camera is None or cfg.markers is None:
         return camera
+    q_th, q_sh = imu.q_world_thigh[ok], imu.q_world_shank[ok]
     return camera_with_chain_depths(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
-                                    imu.q_world_thigh[ok], imu.q_world_shank[ok], imu.time_s[ok], geo.length_m,
+                                    q_th, q_sh, imu.time_s[ok], geo.length_m,
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
                                     params.camera_depth_from_imu, params.camera_chain_depth_var_m2)

@@ -142,13 +142,19 @@ class FusionParams:
         lengths, marker offsets), with the camera's hip depth above as a weak prior
         (:mod:`legtrack.fusion.reprojection`, docs/model.md, "Hip from the reprojection").
         False: the camera's hip (or its chain combination above) as it is.
-    camera_depth_from_imu : bool
-        Fusion mode: before the filter, the IMU-only mode is run and each detected marker's
-        depth is replaced by the depth the reprojection through that chain gives it
-        (:func:`legtrack.fusion.reprojection.camera_with_chain_depths`): the camera's segment
-        vectors then have the chain's scale, not the marker areas' (a common area-depth
-        error of 2 % tilts the fused segments by ~11 deg out of the image plane). Costs an
-        IMU-only run. False: the camera's depths as they are.
+    camera_depth_from_imu : str
+        Fusion mode: ``"markers"`` (default): before the filter, the IMU-only mode is run and
+        each detected marker's depth is replaced by the depth the reprojection through that
+        chain gives it (:func:`legtrack.fusion.reprojection.camera_with_chain_depths`): the
+        camera's segment vectors then have the chain's scale, not the marker areas' (a
+        common area-depth error of 2 % tilts the fused segments by ~11 deg out of the image
+        plane). Costs an IMU-only run. ``"scale"``: one factor per frame instead (the
+        camera's own depth differences kept). ``"off"``: the camera's depths as they are
+        (needed with ``camera_tilt_sigma0_rad > 0``: the chain depths are placed with the
+        written camera pose). docs/model.md, section 7a.
+    camera_chain_depth_var_m2 : float
+        Variance added to each chain-depth joint along its ray (and to the joint-depth
+        covariance), m^2; 0 (default) keeps the camera's own covariance.
     hip_centroid_sigma_px : float
         1 sigma of a marker centroid in the reprojection, pixels.
     hip_reprojection_chain_var_m2 : float
@@ -324,7 +330,8 @@ class FusionParams:
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
-                     "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m"):
+                     "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
+                     "camera_chain_depth_var_m2"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -336,6 +343,9 @@ class FusionParams:
             raise ValueError(f"FusionParams.split_quat_var must be > 0, got {self.split_quat_var}")
         if self.split_quat_var_fusion is not None and not self.split_quat_var_fusion > 0:
             raise ValueError(f"FusionParams.split_quat_var_fusion must be > 0 or None, got {self.split_quat_var_fusion}")
+        if self.camera_depth_from_imu not in ("markers", "scale", "off"):
+            raise ValueError(f"FusionParams.camera_depth_from_imu must be 'markers', 'scale' or 'off', "
+                             f"got {self.camera_depth_from_imu!r}")
         if self.hip_mode not in ("smoothed", "interpolated", "filtered"):
             raise ValueError(f"FusionParams.hip_mode must be 'smoothed', 'interpolated' or 'filtered', "
                              f"got {self.hip_mode!r}")
