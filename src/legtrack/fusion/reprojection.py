@@ -95,6 +95,13 @@ def _weights(Pi, cov_uv, var3d):
     return W
 
 
+def _normal(A, W, r):
+    """``sum_m A_m^T W_m A_m`` (F, 3, 3) and ``sum_m A_m^T W_m r_m`` (F, 3) (matmuls: a
+    three-operand einsum is ~10x slower here)."""
+    AW = np.swapaxes(A, -1, -2) @ W                                                   # (F, M, 3, 2)
+    return (AW @ A).sum(axis=1), (AW @ r[..., None])[..., 0].sum(axis=1)
+
+
 def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5):
     """Per-frame least-squares hip ``q`` (camera frame) from the markers' reprojection (module doc).
 
@@ -138,8 +145,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     b = np.stack([ds[..., 0] - us[..., 0] * ds[..., 2], ds[..., 1] - us[..., 1] * ds[..., 2]], axis=-1)
     zs = np.where(has_prior, z0, 3.0)[:, None, None]
     Wl = _weights(np.zeros((F, M, 2, 3)), cov, np.zeros((F, M))) / zs[..., None] ** 2 * okf[..., None, None]
-    N = np.einsum("fmai,fmab,fmbj->fij", A, Wl, A)
-    g = np.einsum("fmai,fmab,fmb->fi", A, Wl, b)
+    N, g = _normal(A, Wl, b)
     N[:, 2, 2] += w0
     g[:, 2] += w0 * z0
     n_eq = 2 * ok.sum(axis=1) + has_prior
@@ -152,8 +158,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
         pred, Pi = _project(X)
         W = _weights(Pi, cov, var3d) * okf[..., None, None]
         r = np.where(ok[..., None], us - pred, 0.0)
-        N = np.einsum("fmai,fmab,fmbj->fij", Pi, W, Pi)
-        g = np.einsum("fmai,fmab,fmb->fi", Pi, W, r)
+        N, g = _normal(Pi, W, r)
         N[:, 2, 2] += w0
         g[:, 2] += w0 * (z0 - q[:, 2])
         N_safe = np.where(solvable[:, None, None], N, np.eye(3))
@@ -162,7 +167,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     X[..., 2] = np.where(ok, X[..., 2], 1.0)
     _, Pi = _project(X)
     W = _weights(Pi, cov, var3d) * okf[..., None, None]
-    N = np.einsum("fmai,fmab,fmbj->fij", Pi, W, Pi)
+    N, _ = _normal(Pi, W, np.zeros((F, M, 2)))
     N[:, 2, 2] += w0
     good = solvable & np.all(np.isfinite(q), axis=1) & np.all((X[..., 2] > 0) | ~ok, axis=1)
     good &= np.linalg.det(np.where(good[:, None, None], N, np.eye(3))) > 0
