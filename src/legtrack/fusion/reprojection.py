@@ -34,6 +34,7 @@ import numpy as np
 
 from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
 from ..rotations import quat_rotate, quat_to_matrix
+from ..types import CameraJoints
 from .chain import interp_quats
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames"]
@@ -256,7 +257,6 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     -------
     legtrack.types.CameraJoints (a copy; frames without a reprojection hip unchanged).
     """
-    from ..types import CameraJoints
     t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
                                           q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
                                           chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
