@@ -60,11 +60,13 @@ def live_params(params: FusionParams | None = None, mode: str = "fusion") -> Fus
     for ``mode``, with the causal hip (``hip_mode = "filtered"``) and without the joint
     refinement (it interpolates the camera's corrections between frames, so it looks ahead),
     and measurement 1 from the gradient-descent step in every mode (``imu_orientation =
-    "gd"``: the split filter of the IMU-only mode runs over a whole recording first).
+    "gd"``: the split filter of the IMU-only mode runs over a whole recording first), and
+    the camera's own depths and hip (``camera_depth_from_imu = "off"``, ``hip_reprojection =
+    False``: the chain depths need the IMU-only run over the whole recording first).
     ``run_fusion`` with these parameters is the offline twin of :class:`LiveFusion`."""
     p = (params if params is not None else FusionParams.default()).for_mode(mode)
     return replace(p, hip_mode="filtered", joint_refine_var_m2=None, imu_orientation="gd",
-                   imu_orientation_fusion=None)
+                   imu_orientation_fusion=None, camera_depth_from_imu="off", hip_reprojection=False)
 
 
 @dataclass
