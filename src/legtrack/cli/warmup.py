@@ -123,8 +123,9 @@ def warm(force: bool = False, log=None) -> bool:
         if (os.cpu_count() or 1) >= 2:
             t0 = time.perf_counter()
             say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
-            _compile_side_by_side(Path(tmp))
-            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s; loading what it cached...")
+            halves = _compile_side_by_side(Path(tmp))
+            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (camera and orientation "
+                f"{halves[0]:.1f} s, EKF, hip and live {halves[1]:.1f} s); loading what it cached...")
         for k, (what, fn) in enumerate(steps[1:], 2):
             t0 = time.perf_counter()
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
@@ -174,6 +175,22 @@ def _compile_imu_fusion(tmp: str) -> None:
         run_fusion(session, cam, "fusion", params=params, geometry=geo)
     run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
     _orientation_methods(session_dir, methods=("ekf",))
+    _live(session_dir)
+
+
+def _live(session_dir) -> None:
+    """The live engine's per-sample kernels, both modes (``LiveFusion.warm_up``)."""
+    import dataclasses
+
+    from ..fusion import FusionGeometry
+    from ..io import read_session
+    from ..live import LiveFusion, live_params
+    from ..simulate import read_truth
+    session, cam = read_session(session_dir), read_truth(session_dir).camera
+    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=cam.q_world_camera,
+                              p_world_camera_m=cam.p_world_camera_m)
+    for mode in ("fusion", "imu"):
+        LiveFusion(live_params(None, mode), geo, session.config.imus, mode=mode).warm_up()
 
 
 def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")) -> None:
@@ -187,18 +204,24 @@ def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")
                                  9.81, method=method, gyro_bias=bias, mag_gate=gate)
 
 
-def _compile_side_by_side(tmp: Path) -> None:
+def _compile_side_by_side(tmp: Path) -> list:
     """Compile in two processes at once (numba compiles on one core): the camera kernels and
-    the orientation filters in one, the EKF and hip kernels in the other (the halves take
-    about as long). The sequential steps afterwards load them from the cache and compile
+    the orientation filters in one, the EKF, hip and live kernels in the other (the halves
+    take about as long). The sequential steps afterwards load them from the cache and compile
     whatever these missed."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(_compile_camera, str(tmp)), pool.submit(_compile_imu_fusion, str(tmp))]
-        for j in jobs:
-            j.result()
+        jobs = [pool.submit(_timed, _compile_camera, str(tmp)), pool.submit(_timed, _compile_imu_fusion, str(tmp))]
+        return [j.result() for j in jobs]
+
+
+def _timed(fn, *args) -> float:
+    """Run ``fn(*args)`` in a child; its wall time, s."""
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
 
 
 def _steps(tmp: Path):
@@ -221,17 +244,7 @@ def _steps(tmp: Path):
         _orientation_methods(state["session"])
 
     def live():
-        import dataclasses
-
-        from ..fusion import FusionGeometry
-        from ..io import read_session
-        from ..live import LiveFusion, live_params
-        from ..simulate import read_truth
-        session, cam = read_session(state["session"]), read_truth(state["session"]).camera
-        geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=cam.q_world_camera,
-                                  p_world_camera_m=cam.p_world_camera_m)
-        for mode in ("fusion", "imu"):
-            LiveFusion(live_params(None, mode), geo, session.config.imus, mode=mode).warm_up()
+        _live(state["session"])
 
     return [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
             ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation),
