@@ -457,8 +457,34 @@ def _symmetrize(P):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
+def _nonzeros(H, m, nzk, nzc):
+    """The column indices of the nonzeros of the first ``m`` rows of ``H`` -> ``nzk`` (7, n)
+    int64, their count per row -> ``nzc`` (7) int64."""
+    n = H.shape[1]
+    for j in range(m):
+        c = 0
+        for k in range(n):
+            if H[j, k] != 0.0:
+                nzk[j, c] = k
+                c += 1
+        nzc[j] = c
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (eq. 25, eq. 26); returns (nis, accepted). S_out (m, m) receives S.
+
+    :func:`_nonzeros` of ``H`` into ``nzk, nzc``, then :func:`_update_nz`.
+    """
+    _nonzeros(H, m, nzk, nzc)
+    return _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc)
+
+
+@njit(cache=True, fastmath=_FM, error_model=_EM)
+def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
+    """EKF update (eq. 25, eq. 26) with the nonzeros of ``H`` given (``nzk (7, n), nzc (7)``
+    int64 from :func:`_nonzeros`: a constant Jacobian's are found once); returns (nis,
+    accepted). S_out (m, m) receives S.
 
     With ``S = L L^T`` (Cholesky) and ``W = P H^T L^-T`` (n, m) the update is
     ``x += W (L^-1 y)``, ``P -= W W^T`` and the NIS is ``|L^-1 y|^2``: the gain is the
@@ -472,50 +498,37 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric) from the nonzero columns of ``H``,
-    ``W^T = L^-1 U^T`` (forward substitution on whole rows). Scratch (m <= 7): ``Wmn``
-    (3, 7, n), ``Wmm`` (2, 7, 7), ``Wm`` (2, 7), ``nzk`` (7, n) and ``nzc`` (7) int64 (the
-    column indices of the nonzeros of H and their count per row).
+    ``W^T = L^-1 U^T`` (forward substitution on whole rows). Every loop indexes the 2-D
+    arrays directly (no row views: a view costs a reference-count round trip). Scratch
+    (m <= 7): ``Wmn`` (3, 7, n) (``U^T``, ``W^T``), ``Wmm`` (2, 7, 7) (``S``, ``L``), ``Wm`` (2,
+    7) (``L^-1 y``, ``1 / diag(L)``).
     """
     n = P.shape[0]
-    UT, WT = Wmn[0], Wmn[1]
-    S, Lc = Wmm[0], Wmm[1]
-    z = Wm[0]
-    # the nonzeros of H, row by row (Jacobians are sparse: selectors, quaternion blocks)
-    for j in range(m):
-        c = 0
-        for k in range(n):
-            if H[j, k] != 0.0:
-                nzk[j, c] = k
-                c += 1
-        nzc[j] = c
+    # U^T = Wmn[0], W^T = Wmn[1], S = Wmm[0], L = Wmm[1], z = L^-1 y = Wm[0], 1 / diag(L) = Wm[1]
     # U^T = H P, two nonzero columns of H (rows of P) at a time
     for j in range(m):
         c = nzc[j]
-        u = UT[j]
         if c == 0:
             for i in range(n):
-                u[i] = 0.0
+                Wmn[0, j, i] = 0.0
             continue
         t = 1
         k0 = nzk[j, 0]
         h0 = H[j, k0]
-        p0 = P[k0]
         if c % 2 == 0:
             k1 = nzk[j, 1]
             h1 = H[j, k1]
-            p1 = P[k1]
             for i in range(n):
-                u[i] = h0 * p0[i] + h1 * p1[i]
+                Wmn[0, j, i] = h0 * P[k0, i] + h1 * P[k1, i]
             t = 2
         else:
             for i in range(n):
-                u[i] = h0 * p0[i]
+                Wmn[0, j, i] = h0 * P[k0, i]
         while t < c:
             k0, k1 = nzk[j, t], nzk[j, t + 1]
             h0, h1 = H[j, k0], H[j, k1]
-            p0, p1 = P[k0], P[k1]
             for i in range(n):
-                u[i] += h0 * p0[i] + h1 * p1[i]
+                Wmn[0, j, i] += h0 * P[k0, i] + h1 * P[k1, i]
             t += 2
     # S = H U + R (upper triangle from the nonzeros of H, mirrored)
     for a in range(m):
@@ -523,75 +536,68 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
             acc = 0.5 * (R[a, b] + R[b, a])
             for t in range(nzc[a]):
                 k = nzk[a, t]
-                acc += H[a, k] * UT[b, k]
-            S[a, b] = acc
-            S[b, a] = acc
+                acc += H[a, k] * Wmn[0, b, k]
+            Wmm[0, a, b] = acc
+            Wmm[0, b, a] = acc
     for a in range(m):
         for b in range(m):
-            S_out[a, b] = S[a, b]
-    # Cholesky S = L L^T (lower triangle of Lc); z = L^-1 y, nis = |z|^2
+            S_out[a, b] = Wmm[0, a, b]
+    # Cholesky S = L L^T (lower triangle of L); z = L^-1 y, nis = |z|^2
     nis = 0.0
     for i in range(m):
         for j in range(i + 1):
-            acc = S[i, j]
+            acc = Wmm[0, i, j]
             for k in range(j):
-                acc -= Lc[i, k] * Lc[j, k]
+                acc -= Wmm[1, i, k] * Wmm[1, j, k]
             if i == j:
                 if not acc > 0.0:
                     return np.inf, False
-                Lc[i, i] = math.sqrt(acc)
+                d = math.sqrt(acc)
+                Wmm[1, i, i] = d
+                Wm[1, i] = 1.0 / d
             else:
-                Lc[i, j] = acc / Lc[j, j]
+                Wmm[1, i, j] = acc * Wm[1, j]
         acc = y[i]
         for k in range(i):
-            acc -= Lc[i, k] * z[k]
-        z[i] = acc / Lc[i, i]
-        nis += z[i] * z[i]
+            acc -= Wmm[1, i, k] * Wm[0, k]
+        Wm[0, i] = acc * Wm[1, i]
+        nis += Wm[0, i] * Wm[0, i]
     if not nis <= gate:
         return nis, False
     # W^T = L^-1 U^T (forward substitution on whole rows); x += W z
     for i in range(m):
-        w = WT[i]
-        u = UT[i]
-        inv = 1.0 / Lc[i, i]
         for c in range(n):
-            w[c] = u[c]
+            Wmn[1, i, c] = Wmn[0, i, c]
         for k in range(i):
-            lik = Lc[i, k]
-            wk = WT[k]
+            lik = Wmm[1, i, k]
             for c in range(n):
-                w[c] -= lik * wk[c]
-        zi = z[i]
+                Wmn[1, i, c] -= lik * Wmn[1, k, c]
+        inv = Wm[1, i]
+        zi = Wm[0, i]
         for c in range(n):
-            w[c] *= inv
-            x[c] += w[c] * zi
+            Wmn[1, i, c] *= inv
+            x[c] += Wmn[1, i, c] * zi
     # P -= W W^T, three (or fewer) columns of W at a time
     a = 0
     while a < m:
         r = m - a
         if r >= 3:
-            w0, w1, w2 = WT[a], WT[a + 1], WT[a + 2]
             for i in range(n):
-                c0, c1, c2 = w0[i], w1[i], w2[i]
-                pr = P[i]
+                c0, c1, c2 = Wmn[1, a, i], Wmn[1, a + 1, i], Wmn[1, a + 2, i]
                 for j in range(n):
-                    pr[j] -= c0 * w0[j] + c1 * w1[j] + c2 * w2[j]
+                    P[i, j] -= c0 * Wmn[1, a, j] + c1 * Wmn[1, a + 1, j] + c2 * Wmn[1, a + 2, j]
             a += 3
         elif r == 2:
-            w0, w1 = WT[a], WT[a + 1]
             for i in range(n):
-                c0, c1 = w0[i], w1[i]
-                pr = P[i]
+                c0, c1 = Wmn[1, a, i], Wmn[1, a + 1, i]
                 for j in range(n):
-                    pr[j] -= c0 * w0[j] + c1 * w1[j]
+                    P[i, j] -= c0 * Wmn[1, a, j] + c1 * Wmn[1, a + 1, j]
             a += 2
         else:
-            w0 = WT[a]
             for i in range(n):
-                c0 = w0[i]
-                pr = P[i]
+                c0 = Wmn[1, a, i]
                 for j in range(n):
-                    pr[j] -= c0 * w0[j]
+                    P[i, j] -= c0 * Wmn[1, a, j]
             a += 1
     # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
     # following normalisation and prediction mirror the rows they transform, and
@@ -861,6 +867,10 @@ def _run(ev, st, inp, mdl, out, e_start):
     H1 = np.zeros((nseg, 7, n))
     R1 = np.zeros((nseg, 7, 7))
     meas1_jacobians(nseg, n, pv, H1, R1)
+    nzk1 = np.empty((nseg, 7, n), np.int64)     # their nonzeros, found once
+    nzc1 = np.empty((nseg, 7), np.int64)
+    for s in range(nseg):
+        _nonzeros(H1[s], 7, nzk1[s], nzc1[s])
     # measurement 2: the columns written by meas2 are rewritten at every knee event
     H2 = np.zeros((3, n))
     R2 = np.zeros((3, 3))
@@ -961,12 +971,13 @@ def _run(ev, st, inp, mdl, out, e_start):
             ok = False
             nis = 0.0
             if use_q:
-                nis, ok = _update(x, P, y, H1[s], R1[s], 7, S, pv[PV_QUAT_NIS_GATE], Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update_nz(x, P, y, H1[s], R1[s], np.int64(7), S, pv[PV_QUAT_NIS_GATE], Wmn, Wmm, Wm,
+                                     nzk1[s], nzc1[s])
                 if not ok:
                     use_q = False
                     m = 3
             if not use_q:
-                nis, ok = _update(x, P, y, H1[s], R1[s], np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update_nz(x, P, y, H1[s], R1[s], np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk1[s], nzc1[s])
             if ok:
                 _normalize(x, P, nseg, qh)
             for k in range(7):
