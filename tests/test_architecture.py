@@ -23,7 +23,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PKG = SRC / "legtrack"
 
 #: The base: leaf modules every unit may import.
-BASE = frozenset({"legtrack", "errors", "types", "rotations", "constants"})
+BASE = frozenset({"legtrack", "errors", "types", "rotations", "constants", "sigproc"})
 
 #: unit -> the units it may import (besides itself and BASE). Lowest layer first.
 ALLOWED: dict[str, frozenset] = {
@@ -32,6 +32,7 @@ ALLOWED: dict[str, frozenset] = {
     "types": frozenset(),
     "rotations": frozenset(),
     "constants": frozenset(),
+    "sigproc": frozenset(),
     "io": frozenset(),
     "camera": frozenset({"io"}),
     "imu": frozenset({"io"}),

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..rotations import quat_conj, quat_mul, quat_to_rotvec
+from ..sigproc import butter2_lowpass, filtfilt
 
 UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
 
@@ -168,7 +169,6 @@ def accelerometer_rotation(time_s, gyr, acc, params: GyroUnitParams | None = Non
         ``{"observed": rms(du/dt), "gyro": rms(gyr x u), "rho": observed / gyro}`` (the first
         two in rad/s, the gyroscope read as rad/s), low-passed; None when too short.
     """
-    from scipy.signal import butter, filtfilt
     p = params or GyroUnitParams()
     t = np.asarray(time_s, float)
     ok = np.isfinite(gyr).all(1) & np.isfinite(acc).all(1)
@@ -179,7 +179,7 @@ def accelerometer_rotation(time_s, gyr, acc, params: GyroUnitParams | None = Non
     wn = p.lowpass_hz / (0.5 * fs)
     if not 0 < wn < 1:
         return None
-    b, a_coef = butter(2, wn)
+    b, a_coef = butter2_lowpass(wn)
     af = filtfilt(b, a_coef, a, axis=0)
     gf = filtfilt(b, a_coef, g, axis=0)
     n = np.linalg.norm(af, axis=1)

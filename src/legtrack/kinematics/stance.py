@@ -29,6 +29,7 @@ import numpy as np
 
 from ..io.csvio import atomic_write_text
 from ..rotations import quat_rotate
+from ..sigproc import butter2_lowpass, filtfilt, find_peaks
 
 
 @dataclass(frozen=True)
@@ -104,10 +105,9 @@ def sagittal_rate(gyr_rad_s: np.ndarray, q_segment_sensor) -> np.ndarray:
 
 
 def _lowpass(x: np.ndarray, fs_hz: float, fc_hz: float) -> np.ndarray:
-    from scipy.signal import butter, filtfilt
     if fc_hz >= 0.45 * fs_hz or len(x) < 16:
         return x
-    b, a = butter(2, fc_hz / (0.5 * fs_hz))
+    b, a = butter2_lowpass(fc_hz / (0.5 * fs_hz))
     return filtfilt(b, a, x)
 
 
@@ -139,7 +139,6 @@ def detect_gait_events(time_s: np.ndarray, rate_rad_s: np.ndarray,
         Events at sub-sample times (linear interpolation of the zero crossing, parabola
         through the minimum).
     """
-    from scipy.signal import find_peaks
     p = params or GaitEventParams()
     t = np.asarray(time_s, float)
     w = np.asarray(rate_rad_s, float)
@@ -152,8 +151,8 @@ def detect_gait_events(time_s: np.ndarray, rate_rad_s: np.ndarray,
     fs = 1.0 / dt
     tu = t[0] + np.arange(int(round((t[-1] - t[0]) * fs)) + 1) * dt   # uniform grid for the filter
     wu = _lowpass(np.interp(tu, t, w), fs, p.lowpass_hz)
-    pk, _ = find_peaks(wu, height=p.swing_peak_min_rad_s, prominence=p.swing_peak_prominence_rad_s,
-                       distance=max(1, int(p.min_stride_s * fs)))
+    pk = find_peaks(wu, height=p.swing_peak_min_rad_s, prominence=p.swing_peak_prominence_rad_s,
+                    distance=max(1, int(p.min_stride_s * fs)))
     if pk.shape[0] == 0:
         return empty
     stride = float(np.median(np.diff(pk))) * dt if pk.shape[0] > 1 else 1.0
