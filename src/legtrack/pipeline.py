@@ -37,7 +37,6 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 try:  # advisory locks: POSIX only; elsewhere stale staging folders are found by pid
     import fcntl
@@ -333,6 +332,25 @@ def parameters_sha256(preset: str, modes, opensim=None, sync: bool = True) -> st
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode("utf-8")).hexdigest()
 
 
+class _NoBar(list):
+    """The stages without a progress bar (``tqdm``'s calls as no-ops)."""
+
+    def set_postfix_str(self, _text) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _stage_bar(steps: list, progress: bool):
+    """A tqdm bar over ``steps`` on stderr, or the plain list (no tqdm import) without
+    ``progress``."""
+    if not progress:
+        return _NoBar(steps)
+    from tqdm import tqdm
+    return tqdm(steps, desc="legtrack track", unit="stage", file=sys.stderr, leave=False)
+
+
 def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: bool = True,
           sync: bool = True, opensim=None) -> dict:
     """Track a session in the given modes and write the results folder.
@@ -422,8 +440,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            bar = tqdm(steps, desc="legtrack track", unit="stage", disable=not progress, file=sys.stderr,
-                       leave=False)
+            bar = _stage_bar(steps, progress)
             camera_track = None
             if sync and session.reference is not None:
                 ts = time.perf_counter()
