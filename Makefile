@@ -6,7 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 RUNTIME := $(VENV)/.installed-runtime
 # numba's compiled kernels: one folder per environment (legtrack's own default for this venv),
-# filled once by `legtrack warmup` at install, so no later command compiles anything.
+# filled once by `legtrack warmup` at install, so no later command compiles anything (`make demo`
+# compiles the kernels of track and demo only; `make install`/`make test` the rest too).
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/var/cache/legtrack-numba
 export MPLBACKEND := Agg
 
@@ -19,14 +20,14 @@ $(RUNTIME): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --no-compile --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e .
-	$(BIN)/legtrack warmup
+	$(BIN)/legtrack warmup --scope track   # the kernels of track and demo; the rest at install below
 	touch $(RUNTIME)
 
 $(STAMP): $(RUNTIME)
 	$(BIN)/pip install --quiet -e ".[test,bench,dask]"
 	$(BIN)/pip install --quiet -e ".[opensim]" || echo "note: the opensim extra cannot be installed here; the tests that need it are skipped"
 	$(BIN)/pip install --quiet -e ".[live]" || echo "note: the live extra (pylsl) cannot be installed here; the LSL tests are skipped"
-	$(BIN)/legtrack warmup   # a no-op unless the extras changed numba's or NumPy's version
+	$(BIN)/legtrack warmup   # every kernel: the live and orientation ones too (the others load from the cache)
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -72,3 +72,68 @@ def test_read_only_inputs_do_not_compile_a_second_split_kernel():
     b = split_orientation(t, gyr, acc, mag, field, bias0_rad_s=bias0)
     assert len(_split_kernel.signatures) == before
     np.testing.assert_array_equal(a.q_world_sensor, b.q_world_sensor)
+
+
+def test_a_track_scope_stamp_covers_track_not_live(tmp_path, monkeypatch, capsys):
+    """``legtrack warmup --scope track`` (what ``make demo`` runs) covers the tracking commands;
+    ``live`` and ``orientation`` then say that they compile their own kernels on first use."""
+    from legtrack.cli import warmup
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("LEGTRACK_NO_WARMUP", raising=False)
+    (tmp_path / "legtrack_x").mkdir()
+    (tmp_path / "legtrack_x" / "k.nbi").write_bytes(b"")
+    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key(), "scope": "track"}))
+    assert warmup.is_warm("track") and not warmup.is_warm("all") and not warmup.is_warm()
+    for command in ("track", "batch", "demo", "overlay", "calibrate", "evaluate"):
+        warmup.ensure_warm(command)
+        assert capsys.readouterr().err == "", command
+    for command in ("live", "orientation"):
+        warmup.ensure_warm(command)
+        assert f"first `legtrack {command}` in this environment: numba compiles its kernels" in capsys.readouterr().err
+    # a full warm-up's stamp covers both; one written before scopes existed counts as full
+    for stamp in ({"key": warmup.stamp_key(), "scope": "all"}, {"key": warmup.stamp_key()}):
+        (tmp_path / warmup.STAMP_NAME).write_text(json.dumps(stamp))
+        assert warmup.is_warm("track") and warmup.is_warm("all")
+        warmup.ensure_warm("live")
+        assert capsys.readouterr().err == ""
+    # a narrower stamp does not stop a full warm-up: warm() goes on to compile (checked by its guard)
+    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key(), "scope": "track"}))
+    assert warmup.warm(scope="track") is False
+    import pytest
+    with pytest.raises(ValueError, match="expected one of track, all"):
+        warmup.warm(scope="everything")
+
+
+def test_track_scope_leaves_out_the_live_and_orientation_steps(tmp_path):
+    from legtrack.cli import warmup
+    assert [w for w, _ in warmup._steps(tmp_path, "track")] == [
+        "a 2 s simulated session", "tracking, default preset", "tracking, paper preset"]
+    assert [w for w, _ in warmup._steps(tmp_path, "all")][-2:] == ["IMU orientation methods", "live tracking"]
+
+
+def test_no_kernel_is_compiled_again_for_a_literal_argument():
+    """A constant passed from one kernel to another (``f(x, 3)``, ``n = 0`` then ``f(x, n)``)
+    makes numba compile a second copy of the callee typed for that literal: seconds of the
+    first run each. The kernels in this environment's cache (filled by ``legtrack warmup`` and
+    the tests before this one) must hold none."""
+    import pickle
+
+    import pytest
+
+    from legtrack.cli import warmup
+    d = warmup._cache_dir()
+    indexes = sorted(d.rglob("*.nbi")) if d is not None and d.is_dir() else []
+    indexes = [f for f in indexes if f.parent.name.split("_")[0] in {"camera", "imu", "fusion", "live"}]
+    if not indexes:
+        pytest.skip(f"no compiled legtrack kernel in the numba cache ({d}) to inspect")
+    literal = []
+    for f in indexes:
+        try:
+            with open(f, "rb") as fh:
+                pickle.load(fh)                # numba's version stamp
+                overloads = pickle.loads(fh.read())
+        except Exception as e:                 # another numba's private format: nothing to check
+            pytest.skip(f"numba's cache index {f.name} is not in the expected format ({e})")
+        if "Literal[" in repr(overloads):
+            literal.append(f"{f.parent.name}/{f.name}")
+    assert not literal, f"kernels compiled for a literal argument: {literal}"

@@ -382,7 +382,7 @@ def _measure_window(d, ring, own, near, erode, grow):
     if nring < 8 or nown == 0:
         out[10] = 0.0
         return out
-    coef, _ = _plane_fit(d, ring, False, np.zeros(3), 0.0)
+    coef, _ = _plane_fit(d, ring, np.bool_(False), np.zeros(3), 0.0)
     res = np.empty(nring)
     k = 0
     for y in range(h):
@@ -397,7 +397,7 @@ def _measure_window(d, ring, own, near, erode, grow):
         if abs(res[k]) <= thr:
             nkeep += 1
     if nkeep >= 8:
-        coef2, _ = _plane_fit(d, ring, True, coef, thr)
+        coef2, _ = _plane_fit(d, ring, np.bool_(True), coef, thr)
         ss = 0.0
         for y in range(h):
             for x in range(w):
@@ -427,7 +427,7 @@ def _measure_window(d, ring, own, near, erode, grow):
         for x in range(w):
             core[y, x] = near[y, x] and r[y, x] > 0.5 * p_hi
     for _ in range(erode):
-        core = _morph(core, False)
+        core = _morph(core, np.bool_(False))
     ncore = 0
     for y in range(h):
         for x in range(w):
@@ -455,7 +455,7 @@ def _measure_window(d, ring, own, near, erode, grow):
             if support[y, x]:
                 n_half += 1.0
     for _ in range(grow):
-        support = _morph(support, True)
+        support = _morph(support, np.bool_(True))
     for y in range(h):
         for x in range(w):
             support[y, x] = support[y, x] and near[y, x]
@@ -574,8 +574,8 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap):
             lab_w[y, x] = lab[ly, lx]
     other = (lab_w != k) & (lab_w != 0)
     if other.any():
-        other = _chessboard_distance(other, 3) <= 3
-    mine = _chessboard_distance(lab_w == k, 2) <= 2
+        other = _chessboard_distance(other, np.int64(3)) <= 3
+    mine = _chessboard_distance(lab_w == k, np.int64(2)) <= 2
     own = np.zeros((h, w), np.bool_)
     n_own = 0
     for y in range(h):

@@ -579,7 +579,7 @@ def _pair_cost_kernel(u, v, area, z_area, b, all_area_unknown, free, nfree, f_px
     c = 0.0
     if all_area_unknown:
         la = np.empty(3)
-        na = 0
+        na = np.int64(0)   # (a literal 0 would compile a second _median_small)
         for m in range(3):
             if b[m] >= 0:
                 la[na] = np.log(area[b[m]])
@@ -677,11 +677,18 @@ def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, a
             costs[m, k] = c + area_c
             k += 1
         if k > max_options + 1:
-            order = np.argsort(costs[m, 1:k], kind="mergesort")[:max_options]
-            o2 = opts[m, 1:k][order].copy()
-            c2 = costs[m, 1:k][order].copy()
-            opts[m, 1:1 + max_options] = o2
-            costs[m, 1:1 + max_options] = c2
+            # options 1..k-1 by cost, a stable insertion sort with NaN last (the order of
+            # np.argsort(kind="mergesort"), without compiling numba's sort and its shape checks)
+            for a in range(2, k):
+                ca = costs[m, a]
+                oa = opts[m, a]
+                j = a - 1
+                while j >= 1 and (ca < costs[m, j] or (ca == ca and costs[m, j] != costs[m, j])):
+                    costs[m, j + 1] = costs[m, j]
+                    opts[m, j + 1] = opts[m, j]
+                    j -= 1
+                costs[m, j + 1] = ca
+                opts[m, j + 1] = oa
             k = max_options + 1
         nopt[m] = k
     usable = np.zeros(n, np.bool_)
@@ -689,7 +696,7 @@ def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, a
         for k in range(1, nopt[m]):
             usable[opts[m, k]] = True
     known = np.empty(3)
-    nk = 0
+    nk = np.int64(0)
     for m in range(3):
         if not np.isnan(parea[m]):
             known[nk] = parea[m]
@@ -701,7 +708,7 @@ def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, a
     else:
         ref = 0.0
     free = np.empty(n, np.int64)
-    nfree = 0
+    nfree = np.int64(0)   # (a literal 0 would compile second copies of the cost kernels)
     for i in range(n):
         if not usable[i] and area[i] < 1.3 * ref:
             free[nfree] = i

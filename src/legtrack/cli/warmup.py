@@ -1,4 +1,4 @@
-"""``legtrack warmup [--force] [--quiet]``: compile the numerical kernels once for this environment.
+"""``legtrack warmup [--scope all|track] [--force] [--quiet]``: compile the numerical kernels once for this environment.
 
 legtrack's inner loops (IMU orientation, the EKF, the marker measurement) are numba
 kernels compiled on first use and cached on disk (``NUMBA_CACHE_DIR``; by default
@@ -11,7 +11,14 @@ goes, instead of a silent minute.
 How: a 2-second simulated running session (video included) is tracked in every mode with
 both presets and its IMU recordings run through every orientation method, so exactly the
 kernel signatures the commands use are compiled and cached. A stamp in the cache folder
-records the versions and sources it was made for.
+records the versions and sources it was made for, and the scope.
+
+Scopes: ``all`` (the default) compiles every kernel; ``track`` only those of ``legtrack
+track``, ``batch``, ``demo``, ``overlay`` and ``calibrate`` (the camera, the IMU-only chain, the
+EKF and the hip), which is what ``make demo`` needs: the live engine's per-sample kernels and
+the single-IMU orientation filters of ``legtrack orientation`` are then compiled (and cached)
+by the first ``legtrack live`` or ``legtrack orientation``, which says so on stderr, or by a
+later ``legtrack warmup`` (``make install`` runs it).
 """
 from __future__ import annotations
 
@@ -22,8 +29,12 @@ import sys
 import time
 from pathlib import Path
 
-#: Commands that run numba kernels (the check before them is a file read).
-NEEDS_KERNELS = ("track", "orientation", "demo", "overlay", "calibrate", "live")
+#: Commands that run numba kernels (the check before them is a file read), and the warm-up
+#: scope that covers each.
+NEEDS_KERNELS = {"track": "track", "batch": "track", "demo": "track", "overlay": "track", "calibrate": "track",
+                 "orientation": "all", "live": "all"}
+#: Warm-up scopes, each covering the ones before it.
+SCOPES = ("track", "all")
 #: Modules holding numba kernels (their sources key the stamp).
 KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.identify",
                   "legtrack.imu.gradient_descent", "legtrack.imu.gyro", "legtrack.imu.madgwick", "legtrack.imu.split",
@@ -35,13 +46,16 @@ STAMP_NAME = "legtrack-warmup.json"
 def register(subparsers) -> None:
     p = subparsers.add_parser("warmup", help="compile the numerical kernels once for this environment",
                               description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p.add_argument("--scope", choices=SCOPES, default="all",
+                   help="all: every kernel (default); track: those of track, batch and demo only (the live "
+                        "and orientation commands then compile theirs on first use)")
     p.add_argument("--force", action="store_true", help="compile again even when the stamp says it was done")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    done = warm(force=args.force, log=None if args.quiet else _log)
+    done = warm(force=args.force, log=None if args.quiet else _log, scope=args.scope)
     if not args.quiet and not done:
         _log("numba kernels already compiled for this environment (legtrack warmup --force compiles again)")
     return 0
@@ -73,15 +87,26 @@ def stamp_key() -> str:
     return h.hexdigest()[:20]
 
 
-def is_warm() -> bool:
-    """The stamp in the cache folder matches this environment (kernels compiled)."""
+def _stamp() -> dict:
+    """The warm-up stamp of the cache folder (empty when there is none or it is unreadable)."""
     d = _cache_dir()
     if d is None:
-        return False
+        return {}
     try:
-        return json.loads((d / STAMP_NAME).read_text()).get("key") == stamp_key()
+        st = json.loads((d / STAMP_NAME).read_text())
     except (OSError, ValueError):
+        return {}
+    return st if isinstance(st, dict) else {}
+
+
+def is_warm(scope: str = "all") -> bool:
+    """The stamp in the cache folder matches this environment and covers ``scope`` (one of
+    :data:`SCOPES`): the kernels of that scope are compiled."""
+    st = _stamp()
+    if st.get("key") != stamp_key():
         return False
+    done = st.get("scope", "all")          # (a stamp without a scope was written by a full warm-up)
+    return done in SCOPES and SCOPES.index(done) >= SCOPES.index(scope)
 
 
 def _cache_is_empty() -> bool:
@@ -99,15 +124,23 @@ def ensure_warm(command: str) -> None:
     first calls them; this line only keeps that minute from being silent. It is printed when
     the warm-up stamp does not match and the cache folder holds no compiled kernel at all.
     """
-    if command in NEEDS_KERNELS and not os.environ.get("LEGTRACK_NO_WARMUP") and not is_warm() \
-            and _cache_is_empty():
+    scope = NEEDS_KERNELS.get(command)
+    if scope is None or os.environ.get("LEGTRACK_NO_WARMUP") or is_warm(scope):
+        return
+    if _cache_is_empty():
         _log("first run in this environment: numba compiles the numerical kernels as they are first used "
              "(about a minute, once; `legtrack warmup` does it ahead of time)")
+    elif _stamp().get("key") == stamp_key():   # a narrower warm-up ran: this command's own kernels are new
+        _log(f"first `legtrack {command}` in this environment: numba compiles its kernels as they are first "
+             "used (up to half a minute, once; `legtrack warmup` does it ahead of time)")
 
 
-def warm(force: bool = False, log=None) -> bool:
-    """Compile (or load) every kernel the commands use; write the stamp. False if already warm."""
-    if not force and is_warm():
+def warm(force: bool = False, log=None, scope: str = "all") -> bool:
+    """Compile (or load) every kernel the commands of ``scope`` use (see :data:`SCOPES`); write
+    the stamp. False if already warm."""
+    if scope not in SCOPES:
+        raise ValueError(f"warm-up scope {scope!r}: expected one of {', '.join(SCOPES)}")
+    if not force and is_warm(scope):
         return False
     import tempfile
     import warnings
@@ -116,16 +149,17 @@ def warm(force: bool = False, log=None) -> bool:
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        steps = _steps(Path(tmp))
+        steps = _steps(Path(tmp), scope)
         what, fn = steps[0]
         say(f"compiling kernels 1/{len(steps)}: {what}...")
         fn()
         if (os.cpu_count() or 1) >= 2:
             t0 = time.perf_counter()
             say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
-            halves = _compile_side_by_side(Path(tmp))
+            halves = _compile_side_by_side(Path(tmp), scope)
             say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (camera and orientation "
-                f"{halves[0]:.1f} s, EKF, hip and live {halves[1]:.1f} s); loading what it cached...")
+                f"{halves[0]:.1f} s, EKF, hip{' and live' * (scope == 'all')} {halves[1]:.1f} s); "
+                "loading what it cached...")
         for k, (what, fn) in enumerate(steps[1:], 2):
             t0 = time.perf_counter()
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
@@ -135,7 +169,7 @@ def warm(force: bool = False, log=None) -> bool:
     if d is not None:
         from ..io.csvio import atomic_write_text
         d.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(d / STAMP_NAME, json.dumps({"key": stamp_key(), "compiled_s": round(
+        atomic_write_text(d / STAMP_NAME, json.dumps({"key": stamp_key(), "scope": scope, "compiled_s": round(
             time.perf_counter() - t_start, 1)}) + "\n")
     say(f"numba kernels ready in {time.perf_counter() - t_start:.1f} s (cache: {d})")
     return True
@@ -153,7 +187,7 @@ def _compile_camera(tmp: str) -> None:
     _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
 
 
-def _compile_imu_fusion(tmp: str) -> None:
+def _compile_imu_fusion(tmp: str, scope: str = "all") -> None:
     """Child of :func:`_compile_side_by_side`: the EKF and the hip kernels, the camera's joints
     taken from the simulator's truth so that no camera kernel is needed; the IMU-only mode
     last, when the other child has cached the orientation filters it uses."""
@@ -174,8 +208,9 @@ def _compile_imu_fusion(tmp: str) -> None:
     for params in (FusionParams.default(), FusionParams.paper()):
         run_fusion(session, cam, "fusion", params=params, geometry=geo)
     run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
-    _orientation_methods(session_dir, methods=("ekf",))
-    _live(session_dir)
+    if scope == "all":
+        _orientation_methods(session_dir, methods=("ekf",))
+        _live(session_dir)
 
 
 def _live(session_dir) -> None:
@@ -204,7 +239,7 @@ def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")
                                  9.81, method=method, gyro_bias=bias, mag_gate=gate)
 
 
-def _compile_side_by_side(tmp: Path) -> list:
+def _compile_side_by_side(tmp: Path, scope: str = "all") -> list:
     """Compile in two processes at once (numba compiles on one core): the camera kernels and
     the orientation filters in one, the EKF, hip and live kernels in the other (the halves
     take about as long). The sequential steps afterwards load them from the cache and compile
@@ -213,7 +248,8 @@ def _compile_side_by_side(tmp: Path) -> list:
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(_timed, _compile_camera, str(tmp)), pool.submit(_timed, _compile_imu_fusion, str(tmp))]
+        jobs = [pool.submit(_timed, _compile_camera, str(tmp)),
+                pool.submit(_timed, _compile_imu_fusion, str(tmp), scope)]
         return [j.result() for j in jobs]
 
 
@@ -224,8 +260,8 @@ def _timed(fn, *args) -> float:
     return time.perf_counter() - t0
 
 
-def _steps(tmp: Path):
-    """The warm-up steps: ``(description, callable)``."""
+def _steps(tmp: Path, scope: str = "all"):
+    """The warm-up steps of ``scope``: ``(description, callable)``."""
     state = {}
 
     def simulate():
@@ -246,6 +282,8 @@ def _steps(tmp: Path):
     def live():
         _live(state["session"])
 
-    return [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
-            ("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation),
-            ("live tracking", live)]
+    steps = [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
+             ("tracking, paper preset", track("paper"))]
+    if scope == "all":
+        steps += [("IMU orientation methods", orientation), ("live tracking", live)]
+    return steps

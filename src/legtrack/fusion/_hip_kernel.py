@@ -163,7 +163,7 @@ def _smooth(ts, kind, idx, a, pc, cc, q, floor, gate, max_rejects, out):
     Rm = np.empty((3, 3))
     A = np.empty((6, 6))
     AP = np.empty((6, 6))
-    n_rej = 0
+    n_rej = np.int64(0)   # (a literal 0 would compile a second _camera_update6)
     for e in range(E):
         dt = ts[e] - t_prev
         dts[e] = dt

@@ -961,7 +961,7 @@ def _run(ev, st, inp, mdl, out, e_start):
             ok = False
             nis = 0.0
             if use_q:
-                nis, ok = _update(x, P, y, H1[s], R1[s], 7, S, pv[PV_QUAT_NIS_GATE], Wmn, Wmm, Wm, nzk, nzc)
+                nis, ok = _update(x, P, y, H1[s], R1[s], np.int64(7), S, pv[PV_QUAT_NIS_GATE], Wmn, Wmm, Wm, nzk, nzc)
                 if not ok:
                     use_q = False
                     m = 3

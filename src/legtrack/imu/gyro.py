@@ -45,7 +45,8 @@ def _exp_mul_inplace(q, wx, wy, wz, dt, out):
 def _integrate_gyro_kernel(q0, time_s, gyr):
     n = time_s.shape[0]
     out = np.empty((n, 4))
-    out[0, :] = q0
+    for i in range(4):     # (a slice copy would compile numba's shape-error formatting)
+        out[0, i] = q0[i]
     for k in range(n - 1):
         dt = time_s[k + 1] - time_s[k]
         _exp_mul_inplace(out[k], gyr[k, 0], gyr[k, 1], gyr[k, 2], dt, out[k + 1])

@@ -478,7 +478,8 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                 s = math.sin(0.5 * ang) / wn
                 dq[0], dq[1], dq[2], dq[3] = c, s * wx, s * wy, s * wz
                 _qmul(q_gyr, dq, tmpq)
-                q_gyr[:] = tmpq
+                for i in range(4):          # (a slice copy would compile numba's shape-error formatting)
+                    q_gyr[i] = tmpq[i]
                 _qnorm(q_gyr)
         ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
         a_ok = math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az) and (ax != 0 or ay != 0 or az != 0)
@@ -509,7 +510,8 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                 else:
                     dq[0], dq[1], dq[2], dq[3] = 0.0, 1.0, 0.0, 0.0
                 _qmul(dq, q_acc, tmpq)
-                q_acc[:] = tmpq
+                for i in range(4):
+                    q_acc[i] = tmpq[i]
                 _qnorm(q_acc)
                 have_q = True
             if (motion_bias or rest_bias) and an > 0:
