@@ -15,10 +15,12 @@ export MPLBACKEND := Agg
 
 # The demo needs the package alone; the tests and benchmarks also need the extras.
 # --no-compile: no byte-compiling of every installed file (a third of the install's CPU);
-# Python compiles the modules it imports, once, as they are first used.
+# Python compiles the modules it imports, once, as they are first used. pip is upgraded only
+# when the venv's own is older than 21.3 (editable installs from pyproject.toml alone).
 $(RUNTIME): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --no-compile --upgrade pip
+	$(BIN)/python -c "import sys, pip; sys.exit(tuple(map(int, pip.__version__.split('.')[:2])) < (21, 3))" \
+		|| $(BIN)/pip install --quiet --no-compile --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e .
 	$(BIN)/legtrack warmup --scope track   # the kernels of track and demo; the rest at install below
 	touch $(RUNTIME)

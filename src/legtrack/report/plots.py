@@ -202,7 +202,7 @@ def plot_joints(data: PlotData, mode: str, path, window_s: float | None = 8.0) -
     axs[0, 0].legend(loc="best", fontsize=8)
     span = "" if (tw0, tw1) == (float(t[0]), float(t[-1])) else f" (t = {tw0:.0f}-{tw1:.0f} s of {t[0]:.0f}-{t[-1]:.0f} s)"
     fig.suptitle(f"{mode}: joint centres in the camera frame against the reference{span}", fontsize=11)
-    fig.tight_layout()
+    _margins(fig, 0.85, 0.15, 0.5, 0.6, wspace=0.3, hspace=0.12)
     return _save(fig, path)
 
 
@@ -246,7 +246,7 @@ def plot_acceleration(data: PlotData, path) -> Path:
         ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=8, ncol=4, frameon=False)
     axs[-1, 0].set_xlabel("time (s)")
     fig.suptitle("IMU acceleration magnitude and the fusion's accelerometer gate", fontsize=11)
-    fig.tight_layout()
+    _margins(fig, 0.85, 0.15, 0.5, 0.75, hspace=0.35)
     return _save(fig, path)
 
 
@@ -269,7 +269,7 @@ def plot_errors(data: PlotData, path) -> Path | None:
         ax.legend(loc="upper right", fontsize=8, ncol=3)
     axs[0].set_title("3D joint position error against the reference", fontsize=10)
     axs[-1].set_xlabel("time (s)")
-    fig.tight_layout()
+    _margins(fig, 0.85, 0.15, 0.5, 0.35, hspace=0.12)
     return _save(fig, path)
 
 
@@ -315,8 +315,17 @@ def plot_sticks(data: PlotData, path, n_instants: int = 6) -> Path:
     handles, labels = axs[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(series), fontsize=9)
     fig.suptitle("The leg in the image plane (hip at the top) at a few instants", fontsize=11)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
+    _margins(fig, 0.85, 0.15, 0.75, 0.6, wspace=0.1)
     return _save(fig, path)
+
+
+def _margins(fig, left_in: float, right_in: float, bottom_in: float, top_in: float,
+             wspace: float = 0.2, hspace: float = 0.2) -> None:
+    """Fixed margins in inches (``tight_layout`` measures every text box with a draw of its
+    own: a third of the report's plotting time; these figures' labels are known in advance)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left_in / w, right=1 - right_in / w, bottom=bottom_in / h, top=1 - top_in / h,
+                        wspace=wspace, hspace=hspace)
 
 
 def _save(fig, path) -> Path:
