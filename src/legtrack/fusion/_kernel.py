@@ -870,7 +870,7 @@ def _run(ev, st, inp, mdl, out, e_start):
     nzk1 = np.empty((nseg, 7, n), np.int64)     # their nonzeros, found once
     nzc1 = np.empty((nseg, 7), np.int64)
     for s in range(nseg):
-        _nonzeros(H1[s], 7, nzk1[s], nzc1[s])
+        _nonzeros(H1[s], np.int64(7), nzk1[s], nzc1[s])
     # measurement 2: the columns written by meas2 are rewritten at every knee event
     H2 = np.zeros((3, n))
     R2 = np.zeros((3, 3))
