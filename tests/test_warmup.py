@@ -114,26 +114,27 @@ def test_track_scope_leaves_out_the_live_and_orientation_steps(tmp_path):
 def test_no_kernel_is_compiled_again_for_a_literal_argument():
     """A constant passed from one kernel to another (``f(x, 3)``, ``n = 0`` then ``f(x, n)``)
     makes numba compile a second copy of the callee typed for that literal: seconds of the
-    first run each. The kernels in this environment's cache (filled by ``legtrack warmup`` and
-    the tests before this one) must hold none."""
-    import pickle
+    first run each. The kernels of these sources in this environment's cache (filled by
+    ``legtrack warmup`` and the tests before this one) must hold none."""
+    import importlib
 
     import pytest
+    from numba.core.dispatcher import Dispatcher
 
-    from legtrack.cli import warmup
-    d = warmup._cache_dir()
-    indexes = sorted(d.rglob("*.nbi")) if d is not None and d.is_dir() else []
-    indexes = [f for f in indexes if f.parent.name.split("_")[0] in {"camera", "imu", "fusion", "live"}]
-    if not indexes:
-        pytest.skip(f"no compiled legtrack kernel in the numba cache ({d}) to inspect")
-    literal = []
-    for f in indexes:
-        try:
-            with open(f, "rb") as fh:
-                pickle.load(fh)                # numba's version stamp
-                overloads = pickle.loads(fh.read())
-        except Exception as e:                 # another numba's private format: nothing to check
-            pytest.skip(f"numba's cache index {f.name} is not in the expected format ({e})")
-        if "Literal[" in repr(overloads):
-            literal.append(f"{f.parent.name}/{f.name}")
+    from legtrack.cli.warmup import KERNEL_MODULES
+    literal, checked = [], 0
+    for name in KERNEL_MODULES:
+        mod = importlib.import_module(name)
+        for attr, disp in sorted(vars(mod).items()):
+            if not isinstance(disp, Dispatcher) or disp.py_func.__module__ != name:
+                continue
+            try:    # numba's cache index, as numba reads it: empty when missing or made for older sources
+                index = disp._cache._cache_file._load_index()
+            except Exception as e:   # another numba's private layout: nothing to check
+                pytest.skip(f"numba's cache index of {name}.{attr} cannot be read here ({e!r})")
+            checked += bool(index)
+            if any("Literal[" in repr(key) for key in index):
+                literal.append(f"{name}.{attr}")
+    if not checked:
+        pytest.skip("no kernel of these sources in the numba cache to inspect")
     assert not literal, f"kernels compiled for a literal argument: {literal}"
