@@ -7,7 +7,10 @@ view exactly as in the video):
 - walking in place, 34 s, markers lost 12-22 s: knee and ankle 3D RMSE inside the gap
   (target <= 5 cm), and the error 1-1.5 s after the return against the session's normal
   error (RMSE with the camera before the gap; target <= 1.2x), and the same ratio on the same
-  session simulated without the marker loss (the control: the window's own spread);
+  session simulated without the marker loss (the control: the window's own spread); and
+  the paired figure: the distance between the tracks with and without the loss 1-1.5 s
+  after the return over the no-loss session's normal error (target <= sqrt(1.2^2 - 1) =
+  0.66, docs/gait.md "After the return");
 - overground walking at speeds spread evenly over 0.8-1.6 m/s, markers lost 7-17 s (the subject
   then walks out of the wide-angle view: no far anchor, the propagation is causal): hip
   horizontal drift, max over the gap / distance walked in it (target <= 5 %);
@@ -35,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _fusion(path, seed):
+def _fusion(path, seed, params=None):
     from legtrack.fusion import FusionGeometry, run_fusion
     from legtrack.io import read_session
     from legtrack.simulate import read_truth, synthesize_camera_joints
@@ -47,7 +50,7 @@ def _fusion(path, seed):
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = run_fusion(s, cj, mode="fusion", geometry=geo)
+        res = run_fusion(s, cj, mode="fusion", geometry=geo, params=params)
     return tr, s, res
 
 
@@ -55,38 +58,79 @@ def _rmse(e):
     return np.sqrt(np.nanmean(e ** 2, axis=0))
 
 
-def inplace(seed, tmp, realism):
+#: The paired target: an excess independent of the session's normal error ``n`` makes the
+#: error ``sqrt(n^2 + x^2)``, within 1.2x of ``n`` when ``x <= sqrt(1.2^2 - 1) n``.
+PAIRED_EXCESS_MAX = float(np.sqrt(1.2 ** 2 - 1.0))
+
+
+def _paired(t, p_loss, p_noloss, p_true, t_moving_s, t_return_s, windows_s=(1.0, 1.5, 2.0, 2.5, 3.0)):
+    """The loss's own error after the return, paired with the same session tracked without
+    the loss (the same IMU samples and camera noise: docs/gait.md, "After the return").
+
+    ``excess_cm`` (3,) per joint: RMS over [t_return + 1, t_return + 1.5) s of the distance
+    between the two tracks (what the loss changed, free of the window's own spread);
+    ``normal_no_loss_cm`` the no-loss track's RMSE over the whole moving part (from
+    ``t_moving_s``); ``paired_excess_ratio`` their quotient (target <= PAIRED_EXCESS_MAX);
+    ``excess_windows_cm`` (W, 3) the same excess over the 0.5 s windows from 0.5 s to 3 s."""
+    d = np.linalg.norm(p_loss - p_noloss, axis=-1) * 100
+    e_c = np.linalg.norm(p_noloss - p_true, axis=-1) * 100
+    normal = _rmse(e_c[t >= t_moving_s])
+    w = (t >= t_return_s + 1.0) & (t < t_return_s + 1.5)
+    exc = _rmse(d[w])
+    wins = [_rmse(d[(t >= t_return_s + a - 0.5) & (t < t_return_s + a)]).tolist() for a in windows_s]
+    return {"excess_cm": exc.tolist(), "normal_no_loss_cm": normal.tolist(),
+            "paired_excess_ratio": (exc / normal).tolist(), "excess_windows_cm": wins,
+            "excess_windows_end_s": list(windows_s)}
+
+
+def inplace(seed, tmp, realism, compare_off=True):
+    """Walking in place through 10 s of marker loss (module docstring); with ``compare_off``
+    also the figures after the return with the camera-return widening off
+    (``camera_return_rotation_rate_rad_s = 0``, docs/model.md), in ``"widening_off"``."""
+    from legtrack.fusion import FusionParams
     from legtrack.kinematics.hip_gap import bridge_fusion
     from legtrack.simulate import simulate_session
     g0, g1 = 12.0, 22.0
     out = simulate_session(Path(tmp) / f"inplace{seed}", "walk", seed=seed, duration_s=34.0, realism=realism,
                            render_video=False, marker_loss_s=((g0, g1),), variety="fixed")
-    tr, s, res = _fusion(out, seed)
-    br = bridge_fusion(s, res)
-    t = res.time_s
-    pt = tr.interp("p_world_joints_m", t)
-    e = np.linalg.norm(br["p_world_joints_m"] - pt, axis=-1) * 100
-    e_f = np.linalg.norm(res.p_world_joints_m - pt, axis=-1) * 100
-    normal = _rmse(e[(t >= tr.static_s + 1) & (t < g0)])
-    post = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 1.5)])
-    post_stride = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 2.2)])     # one stride from 1 s after the return
-    normal_f = _rmse(e_f[(t >= tr.static_s + 1) & (t < g0)])
-    post_f = _rmse(e_f[(t >= g1 + 1.0) & (t < g1 + 1.5)])
-    gap = (t >= g0) & (t < g1)
-    # control: the same session (same seed) without the marker loss, the same windows
+    # control: the same session (same seed: the same IMU samples and camera noise) without the marker loss
     out_c = simulate_session(Path(tmp) / f"inplace{seed}_nogap", "walk", seed=seed, duration_s=34.0, realism=realism,
                              render_video=False, variety="fixed")
-    tr_c, _, res_c = _fusion(out_c, seed)
-    t_c = res_c.time_s
-    e_c = np.linalg.norm(res_c.p_world_joints_m - tr_c.interp("p_world_joints_m", t_c), axis=-1) * 100
-    normal_c = _rmse(e_c[(t_c >= tr_c.static_s + 1) & (t_c < g0)])
-    post_c = _rmse(e_c[(t_c >= g1 + 1.0) & (t_c < g1 + 1.5)])
-    return {"seed": seed, "gap_rmse_cm": _rmse(e[gap]).tolist(), "gap_rmse_fused_only_cm": _rmse(e_f[gap]).tolist(),
-            "post_ratio_no_gap": (post_c / normal_c).tolist(), "post_rmse_no_gap_cm": post_c.tolist(),
-            "normal_rmse_cm": normal.tolist(), "post_1s_rmse_cm": post.tolist(),
-            "post_ratio": (post / normal).tolist(), "post_stride_ratio": (post_stride / normal).tolist(),
-            "post_ratio_fused_only": (post_f / normal_f).tolist(), "flagged_rows": int(br["camera_less"].sum()),
-            "gap_rows": int(gap.sum()), "flagged_outside_gap": int((br["camera_less"] & ~((t >= g0 - 0.2) & (t < g1 + 0.2))).sum())}
+    variants = {"": None}
+    if compare_off:
+        variants["widening_off"] = FusionParams(camera_return_rotation_rate_rad_s=0.0)
+    rows = {}
+    for name, params in variants.items():
+        tr, s, res = _fusion(out, seed, params)
+        br = bridge_fusion(s, res)
+        t = res.time_s
+        pt = tr.interp("p_world_joints_m", t)
+        e = np.linalg.norm(br["p_world_joints_m"] - pt, axis=-1) * 100
+        e_f = np.linalg.norm(res.p_world_joints_m - pt, axis=-1) * 100
+        normal = _rmse(e[(t >= tr.static_s + 1) & (t < g0)])
+        post = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 1.5)])
+        post_stride = _rmse(e[(t >= g1 + 1.0) & (t < g1 + 2.2)])     # one stride from 1 s after the return
+        normal_f = _rmse(e_f[(t >= tr.static_s + 1) & (t < g0)])
+        post_f = _rmse(e_f[(t >= g1 + 1.0) & (t < g1 + 1.5)])
+        gap = (t >= g0) & (t < g1)
+        tr_c, s_c, res_c = _fusion(out_c, seed, params)
+        t_c = res_c.time_s
+        e_c = np.linalg.norm(res_c.p_world_joints_m - tr_c.interp("p_world_joints_m", t_c), axis=-1) * 100
+        normal_c = _rmse(e_c[(t_c >= tr_c.static_s + 1) & (t_c < g0)])
+        post_c = _rmse(e_c[(t_c >= g1 + 1.0) & (t_c < g1 + 1.5)])
+        paired = _paired(t, br["p_world_joints_m"], bridge_fusion(s_c, res_c)["p_world_joints_m"], pt,
+                         tr.static_s + 1.0, g1)
+        rows[name] = {"seed": seed, "gap_rmse_cm": _rmse(e[gap]).tolist(),
+                      "gap_rmse_fused_only_cm": _rmse(e_f[gap]).tolist(),
+                      "post_ratio_no_gap": (post_c / normal_c).tolist(), "post_rmse_no_gap_cm": post_c.tolist(),
+                      **paired, "normal_rmse_cm": normal.tolist(), "post_1s_rmse_cm": post.tolist(),
+                      "post_ratio": (post / normal).tolist(), "post_stride_ratio": (post_stride / normal).tolist(),
+                      "post_ratio_fused_only": (post_f / normal_f).tolist(), "flagged_rows": int(br["camera_less"].sum()),
+                      "gap_rows": int(gap.sum()),
+                      "flagged_outside_gap": int((br["camera_less"] & ~((t >= g0 - 0.2) & (t < g1 + 0.2))).sum())}
+    row = rows.pop("")
+    row.update(rows)
+    return row
 
 
 def overground(seed, tmp, realism, v):
@@ -186,6 +230,9 @@ def _summ_events(rows):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--no-compare", action="store_true",
+                    help="in place: skip the runs with the camera-return widening off")
+    ap.add_argument("--first-seed", type=int, default=1, help="seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--realism", default="clean", choices=("clean", "lab"))
     ap.add_argument("--out", default=None)
     ap.add_argument("--only", default="inplace,overground,events",
@@ -193,18 +240,41 @@ def main(argv=None) -> int:
     ap.add_argument("--rendered-seeds", type=int, default=4, help="sessions of the rendered mode (the first seeds)")
     a = ap.parse_args(argv)
     only = set(a.only.split(","))
-    seeds = list(range(1, a.seeds + 1))
+    seeds = list(range(a.first_seed, a.first_seed + a.seeds))
     report: dict = {"seeds": seeds, "realism": a.realism}
     tic = time.time()
     with tempfile.TemporaryDirectory() as tmp:
         if "inplace" in only:
-            rows = [inplace(s, tmp, a.realism) for s in seeds]
+            rows = [inplace(s, tmp, a.realism, not a.no_compare) for s in seeds]
             g = np.array([r["gap_rmse_cm"] for r in rows])
             pr = np.array([r["post_ratio"] for r in rows])
             ps = np.array([r["post_stride_ratio"] for r in rows])
             pf = np.array([r["post_ratio_fused_only"] for r in rows])
             pc = np.array([r["post_ratio_no_gap"] for r in rows])
             g0 = np.array([r["gap_rmse_fused_only_cm"] for r in rows])
+            px = np.array([r["paired_excess_ratio"] for r in rows])
+            if all("widening_off" in r for r in rows):
+                off = [r["widening_off"] for r in rows]
+                pxo = np.array([r["paired_excess_ratio"] for r in off])
+                pro = np.array([r["post_ratio"] for r in off])
+                report["inplace_widening_off"] = {
+                    "post_ratio_median": np.median(pro, 0).tolist(), "post_ratio_max": pro.max(0).tolist(),
+                    "seeds_post_ratio_over_1.2": int(np.sum(np.any(pro > 1.2, axis=1))),
+                    "paired_excess_ratio_median": np.median(pxo, 0).tolist(),
+                    "paired_excess_ratio_max": pxo.max(0).tolist(),
+                    "seeds_over": int(np.sum(np.any(pxo > PAIRED_EXCESS_MAX, axis=1))),
+                    "seeds_over_strict_0.2": int(np.sum(np.any(pxo > 0.2, axis=1)))}
+                print("in place, widening off: post(1-1.5 s)/normal median", np.round(np.median(pro, 0), 2), "max",
+                      np.round(pro.max(0), 2), "sessions > 1.2x", report["inplace_widening_off"]["seeds_post_ratio_over_1.2"],
+                      "| paired median", np.round(np.median(pxo, 0), 2), "max", np.round(pxo.max(0), 2),
+                      "sessions > %.2f:" % PAIRED_EXCESS_MAX, report["inplace_widening_off"]["seeds_over"], "(> 0.2:",
+                      report["inplace_widening_off"]["seeds_over_strict_0.2"], ")", flush=True)
+            report["inplace_paired"] = {
+                "excess_max_ratio": PAIRED_EXCESS_MAX, "paired_excess_ratio_max": px.max(0).tolist(),
+                "paired_excess_ratio_median": np.median(px, 0).tolist(),
+                "excess_cm_max": np.max([r["excess_cm"] for r in rows], 0).tolist(),
+                "seeds_over": int(np.sum(np.any(px > PAIRED_EXCESS_MAX, axis=1))),
+                "seeds_over_strict_0.2": int(np.sum(np.any(px > 0.2, axis=1)))}
             report["inplace"] = {"rows": rows, "gap_rmse_cm_mean": g.mean(0).tolist(), "gap_rmse_cm_max": g.max(0).tolist(),
                                  "gap_rmse_fused_only_cm_mean": g0.mean(0).tolist(),
                                  "post_ratio_max": pr.max(0).tolist(), "post_ratio_median": np.median(pr, 0).tolist(),
@@ -220,6 +290,10 @@ def main(argv=None) -> int:
                   np.round(ps.max(0), 2), "| fusion alone post/normal max", np.round(pf.max(0), 2),
                   "| no marker loss, same windows: max", np.round(pc.max(0), 2), "sessions > 1.2x",
                   int(np.sum(np.any(pc > 1.2, axis=1))), "(with loss", int(np.sum(np.any(pr > 1.2, axis=1))), ")", flush=True)
+            print("in place, paired: loss excess 1-1.5 s after the return / no-loss normal error, hip/knee/ankle median",
+                  np.round(np.median(px, 0), 2), "max", np.round(px.max(0), 2), "sessions > %.2f:" % PAIRED_EXCESS_MAX,
+                  report["inplace_paired"]["seeds_over"], "(> 0.2:", report["inplace_paired"]["seeds_over_strict_0.2"],
+                  ")", flush=True)
         if "rendered" in only:
             rs = seeds[:a.rendered_seeds]
             rows = [inplace_rendered(s, tmp, a.realism) for s in rs]

@@ -16,6 +16,7 @@ from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, EV_OUTPUT, STAGE_AFTER_PREDIC
                      STAGE_SKIP_GAP_TEST, KernelEvents, KernelInputs, KernelModel, KernelOutputs, LoopState,
                      pack_params)
 from .params import FusionGeometry, FusionParams
+from .reacquire import camera_returns, widen_orientation
 
 __all__ = ["run_events", "KernelFilter"]
 
@@ -46,6 +47,10 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     vectors; ``n_out`` output rows (default the first segment's samples). Returns a dict:
     ``x``, ``pdiag`` per output row, the raw diagnostic arrays (``d1_*``, ``d2_*``,
     ``d3_*``) and the health log ``health`` (list of ``(t, segment, reasons)``).
+
+    At the camera's return after a loss (:mod:`~legtrack.fusion.reacquire`) the segments'
+    orientation covariance is widened before the returning frame's update
+    (``params.camera_return_rotation_rate_rad_s``; 0: never).
     """
     n = x0.shape[0]
     n_out = imu[0][0].shape[0] if n_out is None else int(n_out)
@@ -62,16 +67,24 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
         tim[s, :nsamp[s]] = imu_t[s]
     cam_kind, cam_z, cam_R = cam
     out = _outputs(n_out, n, nseg, nmax, knee_f.shape[0], cam_kind.shape[0])
+    returns = {}
+    if params.camera_return_rotation_rate_rad_s > 0:
+        r_ev, r_gap = camera_returns(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)
+        returns = {int(e): (params.camera_return_rotation_rate_rad_s * g) ** 2 for e, g in zip(r_ev, r_gap)}
     if backend == "numba":
-        _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out)
+        _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
+                   returns)
     elif backend == "numpy":
-        _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out)
+        _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
+                   returns)
     else:
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     return out
 
 
-def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out):
+def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
+               returns=None):
+    """``returns``: ``{event index: orientation variance per axis (rad^2)}`` widened before those events."""
     K = _kernel()
     cam_kind, cam_z, cam_R = cam
     Rcw = np.eye(3) if geometry.q_world_camera is None else \
@@ -96,26 +109,36 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
         return latest_usable_sample(imu[s], st.nxt[s], gap)
 
     E = ev.t.shape[0]
+    returns = returns or {}
     e = 0
-    while e < E:
-        e = K._run(kev, st, inp, mdl, kout, e)
-        if e < 0:
-            break
-        health.recover(st.x, st.P, st.fail, ev.t[e], sample_for, geometry.field_world_uT)
-        if st.stage[0] == STAGE_AFTER_PREDICTION:      # redo the event's update
-            st.stage[0] = STAGE_AFTER_UPDATE
-            continue
-        if st.stage[0] == STAGE_GAP_RESET:             # redo the event without the gap test
-            st.stage[0] = STAGE_SKIP_GAP_TEST
-            continue
-        if ev.row[e] >= 0:
-            out["x"][ev.row[e]] = st.x
-            out["pdiag"][ev.row[e]] = np.diag(st.P)
-        e += 1
+    for stop in sorted(k for k in returns if 0 < k < E) + [E]:
+        # the kernel runs to the next return (a run split into events equals one run)
+        kev_s = kev if stop == E else KernelEvents(ev.t[:stop], ev.type[:stop], ev.idx[:stop], ev.row[:stop])
+        while e < stop:
+            r = K._run(kev_s, st, inp, mdl, kout, e)
+            if r < 0:
+                e = stop
+                break
+            e = r
+            health.recover(st.x, st.P, st.fail, ev.t[e], sample_for, geometry.field_world_uT)
+            if st.stage[0] == STAGE_AFTER_PREDICTION:      # redo the event's update
+                st.stage[0] = STAGE_AFTER_UPDATE
+                continue
+            if st.stage[0] == STAGE_GAP_RESET:             # redo the event without the gap test
+                st.stage[0] = STAGE_SKIP_GAP_TEST
+                continue
+            if ev.row[e] >= 0:
+                out["x"][ev.row[e]] = st.x
+                out["pdiag"][ev.row[e]] = np.diag(st.P)
+            e += 1
+        if stop < E:
+            widen_orientation(st.x, st.P, nseg, returns[stop])
 
 
-def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out):
+def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
+               returns=None):
     cam_kind, cam_z, cam_R = cam
+    returns = returns or {}
     f = HybridEKF(params, geometry, nseg=nseg, health=True)
     # a recovery before any usable sample: the segment's first one (as the numba driver)
     first = [latest_usable_sample(imu[s], 0, False) for s in range(nseg)]
@@ -140,6 +163,8 @@ def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
                 f.update_knee(te, knee_f[i], knee_dw[i])
                 out["d2_y"][i], out["d2_s"][i], out["d2_nis"][i] = f.y, f.S, f.nis
             elif typ == EV_CAMERA:
+                if e in returns:
+                    widen_orientation(f.x, f.P, nseg, returns[e])
                 f.update_camera_vectors(int(cam_kind[i]), cam_z[i], cam_R[i], te)
                 if cam_kind[i] != 0:
                     m = f.y.shape[0]

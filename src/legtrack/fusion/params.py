@@ -248,7 +248,18 @@ class FusionParams:
     mag_dip_acc_tol_m_s2, mag_dip_gyr_tol_rad_s : float
     camera_lost_s : float
         Output rows farther than this (s) from the last accepted camera frame are flagged
-        ``camera_lost`` (fusion mode).
+        ``camera_lost`` (fusion mode). A camera frame with a segment vector after at least
+        this long without one is the camera's return (below).
+    camera_return_rotation_rate_rad_s : float
+        At the camera's return after a loss of ``T`` seconds each segment's orientation
+        covariance is widened by an isotropic rotation of variance ``(this * T)^2`` (rad^2
+        per axis; :mod:`legtrack.fusion.reacquire`): without the camera the orientation
+        drifts by degrees while the filter's standard deviation stays below one, and an
+        overconfident orientation hands part of the returning camera's innovation to the
+        mounting states. Default 0.0105 rad/s (0.6 deg/s; chosen on simulated lab walking
+        in place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0.3, 0.6 and 1 deg/s
+        and heading-only against isotropic; docs/model.md, "The camera's return");
+        0 = off (the paper).
     health_chol_every : int
         Filter health: a Cholesky test of ``P`` (plus ``1e-9 I``) every this many events
         (the cheap checks, finite state, unit quaternions and a non-negative diagonal, run
@@ -313,6 +324,7 @@ class FusionParams:
     split_quat_var: float = 1e-4
     split_quat_var_fusion: float | None = 1e-2
     camera_lost_s: float = 0.5
+    camera_return_rotation_rate_rad_s: float = 0.0105
     health_chol_every: int = 100
     health_nis_window: int = 100
     health_nis_max: float = 100.0
@@ -331,7 +343,7 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
-                     "camera_chain_depth_var_m2"):
+                     "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -415,7 +427,7 @@ class FusionParams:
                    camera_depth_from_imu="off", joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
-                   init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
+                   camera_return_rotation_rate_rad_s=0.0, init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
     def for_mode(self, mode: str) -> "FusionParams":
