@@ -83,7 +83,7 @@ def _paired(t, p_loss, p_noloss, p_true, t_moving_s, t_return_s, windows_s=(1.0,
             "excess_windows_end_s": list(windows_s)}
 
 
-def inplace(seed, tmp, realism, compare_off=True):
+def inplace(seed, tmp, realism, compare_off=True, scenario="walk"):
     """Walking in place through 10 s of marker loss (module docstring); with ``compare_off``
     also the figures after the return with the camera-return widening off
     (``camera_return_rotation_rate_rad_s = 0``, docs/model.md), in ``"widening_off"``."""
@@ -91,11 +91,11 @@ def inplace(seed, tmp, realism, compare_off=True):
     from legtrack.kinematics.hip_gap import bridge_fusion
     from legtrack.simulate import simulate_session
     g0, g1 = 12.0, 22.0
-    out = simulate_session(Path(tmp) / f"inplace{seed}", "walk", seed=seed, duration_s=34.0, realism=realism,
-                           render_video=False, marker_loss_s=((g0, g1),), variety="fixed")
+    out = simulate_session(Path(tmp) / f"inplace{scenario}{seed}", scenario, seed=seed, duration_s=34.0,
+                           realism=realism, render_video=False, marker_loss_s=((g0, g1),), variety="fixed")
     # control: the same session (same seed: the same IMU samples and camera noise) without the marker loss
-    out_c = simulate_session(Path(tmp) / f"inplace{seed}_nogap", "walk", seed=seed, duration_s=34.0, realism=realism,
-                             render_video=False, variety="fixed")
+    out_c = simulate_session(Path(tmp) / f"inplace{scenario}{seed}_nogap", scenario, seed=seed, duration_s=34.0,
+                             realism=realism, render_video=False, variety="fixed")
     variants = {"": None}
     if compare_off:
         variants["widening_off"] = FusionParams(camera_return_rotation_rate_rad_s=0.0)
@@ -230,6 +230,8 @@ def _summ_events(rows):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--scenario", default="walk", choices=("walk", "run"),
+                    help="in place: walking (default) or running in place through the marker loss")
     ap.add_argument("--no-compare", action="store_true",
                     help="in place: skip the runs with the camera-return widening off")
     ap.add_argument("--first-seed", type=int, default=1, help="seeds first-seed .. first-seed + seeds - 1")
@@ -241,11 +243,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     only = set(a.only.split(","))
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
-    report: dict = {"seeds": seeds, "realism": a.realism}
+    report: dict = {"seeds": seeds, "realism": a.realism, "inplace_scenario": a.scenario}
     tic = time.time()
     with tempfile.TemporaryDirectory() as tmp:
         if "inplace" in only:
-            rows = [inplace(s, tmp, a.realism, not a.no_compare) for s in seeds]
+            rows = [inplace(s, tmp, a.realism, not a.no_compare, a.scenario) for s in seeds]
             g = np.array([r["gap_rmse_cm"] for r in rows])
             pr = np.array([r["post_ratio"] for r in rows])
             ps = np.array([r["post_stride_ratio"] for r in rows])
