@@ -70,3 +70,35 @@ def test_lab_session_is_back_to_its_no_loss_track_after_the_return(simulated):
     w = (t >= 23.0) & (t < 23.5)
     excess = np.sqrt(np.mean(np.sum((p[True] - p[False])[w] ** 2, axis=-1), axis=0))     # hip, knee, ankle (m)
     assert np.all(excess < 0.002), excess
+
+
+def test_numba_and_numpy_widen_alike_at_a_return(simulated):
+    """A short lab walk whose frames 30-51 (0.73 s) have no marker: both backends widen the
+    orientation at the first frame after them, the same way."""
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("walk", duration_s=2.5, realism="lab", seed=4, render_video=False, static_s=0.5, ramp_s=0.5)
+    tr, session = read_truth(path), read_session(path)
+    cam = synthesize_camera_joints(tr, seed=4)
+    P, C = cam.p_camera_joints_m.copy(), cam.cov_camera_joints_m2.copy()
+    P[30:52], C[30:52] = np.nan, np.nan
+    cam = dataclasses.replace(cam, p_camera_joints_m=P, cov_camera_joints_m2=C)
+    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    runs = {}
+    for backend, rate in (("numba", 0.0), ("numba", 0.0105), ("numpy", 0.0105)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs[(backend, rate)] = run_fusion(session, cam, "fusion", FusionParams(camera_return_rotation_rate_rad_s=rate),
+                                               geometry=geo, backend=backend)
+    a, b, off = runs[("numba", 0.0105)], runs[("numpy", 0.0105)], runs[("numba", 0.0)]
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.p_diag, b.p_diag, rtol=1e-9, atol=1e-15)
+    t_back = float(cam.time_s[52])
+    before = a.time_s < t_back - 1e-9
+    np.testing.assert_array_equal(a.x[before], off.x[before])      # nothing changes before the return
+    # the frame's own update follows the widening: compare the row before it
+    i = np.flatnonzero(before)[-1]
+    assert np.all(a.p_diag[i, 6:10] == off.p_diag[i, 6:10])
+    j = np.searchsorted(a.time_s, t_back)
+    assert not np.allclose(a.x[j:j + 30], off.x[j:j + 30], rtol=0, atol=1e-6)
