@@ -18,6 +18,10 @@ view exactly as in the video):
   median |timing error| of initial contact and toe-off (target <= 20 ms), missed and
   extra events; standing: no event, no stance.
 
+- in place, each session is also tracked with the camera-return widening off
+  (``camera_return_rotation_rate_rad_s = 0``, docs/model.md "The camera's return"; ``widening_off``
+  in the results, ``--no-compare`` skips it); ``--scenario run`` runs in place instead of walking;
+
 - ``--only rendered`` (slow, about a minute per session): walking in place, 22 s, markers
   lost 6-16 s, the video rendered and tracked by ``legtrack.pipeline.track`` (fusion mode,
   the bridge included), ``joints_fusion.csv`` scored (``--rendered-seeds`` sessions).
