@@ -17,6 +17,7 @@ import pytest
 from legtrack.fusion import FusionGeometry, FusionParams, HybridEKF, run_fusion
 from legtrack.fusion import batch
 from legtrack.fusion.layout import EV_CAMERA, EV_KNEE, EV_N_IMU
+from legtrack.fusion.reacquire import camera_returns, widen_orientation
 
 
 def _with_imu(session, seg, rec, **cfg):
@@ -74,9 +75,13 @@ def _batch_with_inputs(monkeypatch, session, cam, geo, backend):
 
 def _stream(args, kw, split_at=None):
     """Feed the batch's events one by one to a streaming HybridEKF (health on); with
-    ``split_at``, save the state there and continue in a new filter."""
+    ``split_at``, save the state there and continue in a new filter. The batch driver's
+    widening at the camera's return after a loss (legtrack.fusion.reacquire) is applied
+    at the same events."""
     ev, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params, geometry, _ = args
     cam_kind, cam_z, cam_R = cam
+    r_ev, r_gap = camera_returns(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)
+    returns = dict(zip(r_ev.tolist(), ((params.camera_return_rotation_rate_rad_s * r_gap) ** 2).tolist()))
     f = HybridEKF(params, geometry, nseg=nseg, health=True)
     first = [np.flatnonzero(np.all(np.isfinite(a), axis=1))[0] for _, a, _ in imu]
     f.start(t0, x0, P0, np.array([imu[s][1][first[s]] for s in range(nseg)]),
@@ -101,6 +106,8 @@ def _stream(args, kw, split_at=None):
         elif typ == EV_KNEE:
             f.update_knee(te, knee_f[i], knee_dw[i])
         elif typ == EV_CAMERA:
+            if e in returns and returns[e] > 0:
+                widen_orientation(f.x, f.P, nseg, returns[e])
             f.update_camera_vectors(int(cam_kind[i]), cam_z[i], cam_R[i], te)
         else:
             f.advance(te)
