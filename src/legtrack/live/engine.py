@@ -70,11 +70,15 @@ def live_params(params: FusionParams | None = None, mode: str = "fusion") -> Fus
     and measurement 1 from the gradient-descent step in every mode (``imu_orientation =
     "gd"``: the split filter of the IMU-only mode runs over a whole recording first), and
     the camera's own depths and hip (``camera_depth_from_imu = "off"``, ``hip_reprojection =
-    False``: the chain depths need the IMU-only run over the whole recording first).
-    ``run_fusion`` with these parameters is the offline twin of :class:`LiveFusion`."""
+    False``: the chain depths need the IMU-only run over the whole recording first), and
+    without the batch driver's widening at the camera's return after a loss
+    (``camera_return_rotation_rate_rad_s = 0``, :mod:`legtrack.fusion.reacquire`: the live
+    filter does not do it). ``run_fusion`` with these parameters is the offline twin of
+    :class:`LiveFusion`."""
     p = (params if params is not None else FusionParams.default()).for_mode(mode)
     return replace(p, hip_mode="filtered", joint_refine_var_m2=None, imu_orientation="gd",
-                   imu_orientation_fusion=None, camera_depth_from_imu="off", hip_reprojection=False)
+                   imu_orientation_fusion=None, camera_depth_from_imu="off", hip_reprojection=False,
+                   camera_return_rotation_rate_rad_s=0.0)
 
 
 @dataclass
