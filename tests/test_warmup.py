@@ -122,19 +122,28 @@ def test_no_kernel_is_compiled_again_for_a_literal_argument():
     from numba.core.dispatcher import Dispatcher
 
     from legtrack.cli.warmup import KERNEL_MODULES
+    mods = [importlib.import_module(name) for name in KERNEL_MODULES]
+    # A callee's index keeps the entries an older version of its callers made (its own source
+    # did not change): only entries written since the newest kernel source count.
+    newest_source = max(Path(m.__file__).stat().st_mtime for m in mods)
     literal, checked = [], 0
-    for name in KERNEL_MODULES:
-        mod = importlib.import_module(name)
+    for name, mod in zip(KERNEL_MODULES, mods):
         for attr, disp in sorted(vars(mod).items()):
             if not isinstance(disp, Dispatcher) or disp.py_func.__module__ != name:
                 continue
             try:    # numba's cache index, as numba reads it: empty when missing or made for older sources
-                index = disp._cache._cache_file._load_index()
+                cache_file = disp._cache._cache_file
+                index = cache_file._load_index()
+                folder = Path(cache_file._cache_path)
             except Exception as e:   # another numba's private layout: nothing to check
                 pytest.skip(f"numba's cache index of {name}.{attr} cannot be read here ({e!r})")
-            checked += bool(index)
-            if any("Literal[" in repr(key) for key in index):
-                literal.append(f"{name}.{attr}")
+            for key, data_file in index.items():
+                data = folder / data_file
+                if not data.is_file() or data.stat().st_mtime < newest_source:
+                    continue
+                checked += 1
+                if "Literal[" in repr(key):
+                    literal.append(f"{name}.{attr}")
     if not checked:
         pytest.skip("no kernel of these sources in the numba cache to inspect")
     assert not literal, f"kernels compiled for a literal argument: {literal}"
