@@ -71,9 +71,18 @@ class DetectParams:
         the blur tails; more also sums more background texture). Default 2.
     ring_gap_px : int
         The background ring starts ``grow_px + ring_gap_px`` pixels from the thresholded
-        blob and runs to the window's edge (``margin_px``). Further out avoids compression
-        ringing but reaches other surfaces (the hip marker's shirt edge): on the simulated
-        walks 3 (with margin 8) is best. Default 3.
+        blob (chessboard distance greater than that). Default 1.
+    ring_width_px : int
+        The ring is ``ring_width_px`` pixels wide (chessboard distance ``grow_px + ring_gap_px
+        + 1`` to ``grow_px + ring_gap_px + ring_width_px``); 0 runs it to the window's edge
+        (``margin_px``). A marker sits on a limb a few marker sides wide: a ring reaching
+        past the limb's edge fits the plane to two surfaces (limb and wall, whose colour
+        differences differ by 10-25 grey levels), and the background under the marker comes
+        out too low by a few per cent of the contrast, summed over the support (measured
+        with the true projected area, ``bench/camera_error_budget.py``, 11 px markers, MJPG,
+        clean walk, tuning seed 100, knee / ankle: area ratio 1.039 / 1.042, sd 0.033 /
+        0.020 with the ring at gap 3 to the window edge; 1.001 / 1.009, sd 0.015 / 0.017
+        with gap 1, width 1). Default 1.
     """
 
     color: str = "green"
@@ -85,7 +94,8 @@ class DetectParams:
     margin_px: int = 8
     max_blobs: int = 24
     grow_px: int = 2
-    ring_gap_px: int = 3
+    ring_gap_px: int = 1
+    ring_width_px: int = 1
 
     def __post_init__(self):
         if self.color not in CHANNEL:
@@ -555,7 +565,7 @@ def _chessboard_distance(mask, cap):
 
 
 @njit(cache=True)
-def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap):
+def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
     """One blob's masks and measurement in its window (the compiled form of the NumPy/OpenCV
     steps in :meth:`MarkerDetector.detect` with ``use_numba=False``; the same masks).
 
@@ -587,9 +597,14 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap):
         out = np.full(_NOUT, np.nan)
         out[10] = -1.0
         return out
-    dist = _chessboard_distance(own, grow + gap)
-    near = (dist <= grow + 2) & ~other
-    ring = (dist > grow + gap) & ~other
+    if width > 0:
+        dist = _chessboard_distance(own, max(grow + gap + width, grow + 2))
+        near = (dist <= grow + 2) & ~other
+        ring = (dist > grow + gap) & (dist <= grow + gap + width) & ~other
+    else:
+        dist = _chessboard_distance(own, max(grow + gap, grow + 2))
+        near = (dist <= grow + 2) & ~other
+        ring = (dist > grow + gap) & ~other
     erode = 2 if n_own >= 64 else 1
     return _measure_window(d8.astype(np.float64), ring, own, near, erode, grow)
 
@@ -706,7 +721,7 @@ class MarkerDetector:
             d = cv2.transform(win, self._m)
             if self._use_numba:
                 res = _measure_blob(d, lab, int(k), int(u0), int(v0), int(xo), int(yo), float(T), int(p.grow_px),
-                                    int(p.ring_gap_px))
+                                    int(p.ring_gap_px), int(p.ring_width_px))
                 if res[10] == -1.0:
                     continue
                 if res[10] != 1.0 or res[3] < p.min_plateau_dn or not (p.min_area_px <= res[2] <= p.max_area_px):
@@ -728,6 +743,8 @@ class MarkerDetector:
             own8 = own.astype(np.uint8)
             near = (cv2.dilate(own8, _K3, iterations=p.grow_px + 2) > 0) & (other == 0)
             ring = (cv2.dilate(own8, _K3, iterations=p.grow_px + p.ring_gap_px) == 0) & (other == 0)
+            if p.ring_width_px > 0:
+                ring &= cv2.dilate(own8, _K3, iterations=p.grow_px + p.ring_gap_px + p.ring_width_px) > 0
             nthr = float(own.sum())
             erode = 2 if nthr >= 64 else 1
             res = self._measure(np.ascontiguousarray(d, dtype=np.float64), ring, own, near, erode, p.grow_px)

@@ -88,8 +88,10 @@ def marker_pair_distances_m(markers: MarkersConfig, subject: Subject) -> tuple[f
     return float(np.linalg.norm(d_hk)), float(np.linalg.norm(d_ka))
 
 
-def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camera: bool = True) -> np.ndarray:
-    """Rotation ``R_camera_segment`` (3, 3) estimated from the segment's long axis alone.
+def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camera: bool = True,
+                            lateral_camera=None) -> np.ndarray:
+    """Rotation ``R_camera_segment`` (3, 3) estimated from the segment's long axis and the
+    body's lateral direction.
 
     Parameters
     ----------
@@ -99,21 +101,33 @@ def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camer
         ``"right"`` or ``"left"``.
     lateral_faces_camera : bool
         The lateral side of the leg (where the markers are) faces the camera (the paper's
-        set-up). Then the segment z axis (subject's left) is the camera's optical axis
-        made orthogonal to x: ``+z_camera`` for a right leg, ``-z_camera`` for a left one.
+        set-up). Then, without ``lateral_camera``, the segment z axis (subject's left) is
+        the camera's optical axis made orthogonal to x: ``+z_camera`` for a right leg,
+        ``-z_camera`` for a left one.
+    lateral_camera : ndarray (3,), optional
+        The subject's left (the knee's flexion axis; :class:`~legtrack.camera.lateral.LateralEstimator`)
+        in the camera frame, unit; the segment z axis is it made orthogonal to x. Its sign
+        is the caller's (it must point the way the segment z axis does).
 
     Notes
     -----
     Rotation of the segment about its own long axis cannot be seen from three points on
-    a line per segment; it is taken as zero (markers facing the camera). The marker offsets
-    (mostly along z, i.e. along the optical axis) are insensitive to it to first order.
+    a line per segment: the z axis is taken as the body's lateral direction (or the optical
+    axis) made orthogonal to the long axis. A marker offset of 7 cm along z moves the joint
+    by 7 cm times the sine of the error of that direction (a camera yawed 15 deg from the
+    side view: 1.8 cm with the optical axis).
     """
     # (3-vector arithmetic written out: this runs 4 times a frame, np.cross/norm cost ~10x more)
     x0, x1, x2 = (float(c) for c in x_camera)
     n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     x0, x1, x2 = x0 / n, x1 / n, x2 / n
-    s = 1.0 if (side == "right") == lateral_faces_camera else -1.0
-    z0, z1, z2 = -s * x2 * x0, -s * x2 * x1, s - s * x2 * x2
+    if lateral_camera is None:
+        s = 1.0 if (side == "right") == lateral_faces_camera else -1.0
+        z0, z1, z2 = -s * x2 * x0, -s * x2 * x1, s - s * x2 * x2
+    else:
+        l0, l1, l2 = (float(c) for c in lateral_camera)
+        lx = l0 * x0 + l1 * x1 + l2 * x2
+        z0, z1, z2 = l0 - lx * x0, l1 - lx * x1, l2 - lx * x2
     nz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
     if nz < 1e-6:  # segment along the optical axis: any perpendicular will do (x cross [1, 0, 0])
         z0, z1, z2 = 0.0, x2, -x1
@@ -124,7 +138,7 @@ def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camer
 
 
 def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, side: str,
-                        lateral_faces_camera: bool = True, iterations: int = 2):
+                        lateral_faces_camera: bool = True, iterations: int = 2, lateral_camera=None):
     """Joint centres from marker centres (camera frame), removing the marker offsets.
 
     Parameters
@@ -133,6 +147,8 @@ def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, 
         Marker centres (hip, knee, ankle), NaN rows where missing.
     markers : MarkersConfig
     side : str
+    lateral_camera : ndarray (3,), optional
+        The body's lateral direction in the camera frame (:func:`segment_rotation_camera`).
 
     Returns
     -------
@@ -149,13 +165,14 @@ def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, 
         for seg, (a, b) in seg_pairs.items():
             d = pj[a] - pj[b]
             if np.isfinite(d).all() and float(d @ d) > 1e-12:
-                R[seg] = segment_rotation_camera(pj[a] - pj[b], side, lateral_faces_camera)
+                R[seg] = segment_rotation_camera(pj[a] - pj[b], side, lateral_faces_camera, lateral_camera)
         if R["thigh"] is None and R["shank"] is not None:
             R["thigh"] = R["shank"]
         if R["shank"] is None and R["thigh"] is not None:
             R["shank"] = R["thigh"]
         if R["thigh"] is None:  # no segment seen: facing the camera, vertical
-            R["thigh"] = R["shank"] = segment_rotation_camera(np.array([0.0, -1.0, 0.0]), side, lateral_faces_camera)
+            R["thigh"] = R["shank"] = segment_rotation_camera(np.array([0.0, -1.0, 0.0]), side, lateral_faces_camera,
+                                                              lateral_camera)
         new = pm.copy()
         for j, name in enumerate(JOINTS):
             pl = markers.placement(name)

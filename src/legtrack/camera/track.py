@@ -21,6 +21,7 @@ from . import geometry as geo
 from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments, distance_model_depths
 from .detect import Blobs, DetectParams, MarkerDetector
 from .identify import MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
+from .lateral import LateralEstimator, LateralParams
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
@@ -110,6 +111,13 @@ class CameraParams:
     max_window_fraction : float
         A window larger than this fraction of the frame is not worth it: the whole frame
         is searched. Default 0.6.
+    lateral_source : str
+        The segments' z axis (for the marker offsets and the markers' tilt): ``"motion"``
+        (default) the body's lateral direction, the normal of the plane the leg swings in
+        with the world's vertical from ``q_world_camera``
+        (:class:`~legtrack.camera.lateral.LateralEstimator`), made orthogonal to each
+        segment's long axis; ``"optical_axis"`` the optical axis made orthogonal to it.
+    lateral : LateralParams
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -132,6 +140,8 @@ class CameraParams:
     full_search_every_frames: int = 15
     window_margin_px: float = 24.0
     max_window_fraction: float = 0.6
+    lateral_source: str = "motion"
+    lateral: LateralParams = field(default_factory=LateralParams)
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -146,6 +156,8 @@ class CameraParams:
     def __post_init__(self):
         if self.area_source not in ("subpixel", "thresholded"):
             raise ValueError(f"area_source must be 'subpixel' or 'thresholded', got {self.area_source!r}")
+        if self.lateral_source not in ("motion", "optical_axis"):
+            raise ValueError(f"lateral_source must be 'motion' or 'optical_axis', got {self.lateral_source!r}")
 
 
 @dataclass
@@ -229,6 +241,8 @@ class CameraTracker:
         self._last_t = [None] * 3
         self._n_missing = [0] * 3
         self._R = None  # segment -> R_camera_segment from the last frame
+        sign = 1.0 if (subject.side == "right") == params.lateral_faces_camera else -1.0
+        self.lateral = LateralEstimator(camera.q_world_camera, sign, params.lateral)
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
@@ -244,7 +258,7 @@ class CameraTracker:
         return copy.deepcopy({"last_uv": self._last_uv, "vel": self._vel, "acc": self._acc,
                               "last_t": self._last_t, "n_missing": self._n_missing, "R": self._R,
                               "plateau_ref": self._plateau_ref, "since_full": self._since_full,
-                              "depth": self.depth.get_state()})
+                              "depth": self.depth.get_state(), "lateral": self.lateral.get_state()})
 
     def set_state(self, state: dict) -> None:
         """Restore a state from :meth:`get_state` (a run split in two equals one run)."""
@@ -255,6 +269,8 @@ class CameraTracker:
         self._plateau_ref = s["plateau_ref"]
         self._since_full = s.get("since_full", 0)
         self.depth.set_state(s["depth"])
+        if "lateral" in s:
+            self.lateral.set_state(s["lateral"])
 
     # -- 2D prediction ------------------------------------------------------------------
     def _predictions(self, t_s: float):
@@ -493,9 +509,13 @@ class CameraTracker:
                                                                         np.mean(self.pair_distance_m),
                                                                         self.pair_distance_m[1]])
         pm = depth[:, None] * rays
-        pj, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera)
+        lat = self.lateral.lateral_camera() if p.lateral_source == "motion" else None
+        pj, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera,
+                                        lateral_camera=lat)
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
+            self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
+                                      if ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
         cov = np.full((3, 3, 3), np.nan)
         have = ok & np.isfinite(depth)
         if have.any():

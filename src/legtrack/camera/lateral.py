@@ -1,0 +1,139 @@
+"""The body's lateral direction from the camera alone: the normal of the plane the legs swing in.
+
+Three markers, two per segment, fix each segment's long axis ``x`` but not its rotation
+about it; the marker offsets (mostly along the segment z axis, the knee's flexion axis) and
+the markers' tilt (their plane is the segment's x-y plane) need that axis. Walking and
+running, the knee's flexion axis is horizontal (within the few degrees of hip rotation and
+pelvic obliquity) and perpendicular to the direction of progression, and both segments'
+long axes swing in the sagittal plane. So, with the world's vertical known from
+``q_world_camera``:
+
+- the horizontal components of the segments' unit long axes vary, over a stride, along the
+  direction of progression ``w``. In a horizontal basis of the optical axis made horizontal
+  (``e1``, "depth") and ``e2 = down x e1`` (in the image plane), ``w = e2 + tan(psi) e1``
+  with ``psi`` the camera's yaw from the side view, so the depth component is
+  ``tan(psi)`` times the in-plane component: ``tan(psi)`` is the regression slope
+  ``cov(h1, h2) / var(h2)`` (exponentially weighted over ``memory_s``; the covariance,
+  not the second moment, so that a constant lean does not count). The in-plane component
+  comes from the image alone (centroids: 0.1 px); the depth component carries the depth
+  filter's noise, and noise in the regressand does not bias a regression slope (a
+  principal axis would be pulled towards the depth direction: standing, the noise alone
+  made one along it);
+- the lateral direction is ``l = w x down`` (horizontal, perpendicular to ``w``), signed
+  to point the way the segment z axis does: towards the camera when the lateral side faces
+  it (a left leg; away from it for a right leg, whose z axis is the subject's left).
+
+Until the swing is clear (the in-plane standard deviation at least ``min_swing``), and
+whenever ``|psi|`` comes out above ``max_yaw_deg`` (the lateral side faces the camera:
+the set-up's assumption), the lateral direction is the optical axis made horizontal
+(signed as above).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rotations import quat_to_matrix
+
+
+@dataclass(frozen=True)
+class LateralParams:
+    """Parameters of :class:`LateralEstimator`.
+
+    Attributes
+    ----------
+    memory_s : float
+        Time constant of the exponentially weighted mean and covariance of the long axes'
+        horizontal components, s. Default 4 (four strides walking).
+    min_swing : float
+        Smallest standard deviation of the in-plane horizontal component of the unit long
+        axes (about the swing angle in rad) for the estimate to be used. Default 0.15
+        (walking: 0.2-0.3).
+    max_yaw_deg : float
+        A larger estimated yaw from the side view is not used. Default 45.
+    """
+
+    memory_s: float = 4.0
+    min_swing: float = 0.15
+    max_yaw_deg: float = 45.0
+
+
+class LateralEstimator:
+    """Streaming estimate of the body's lateral direction in the camera frame (module docstring).
+
+    Parameters
+    ----------
+    q_world_camera : array_like (4,)
+        Camera orientation (world NED, z down).
+    sign : float
+        +1 when the segment z axis points along the optical axis in the side view (a right leg
+        with its lateral side facing the camera), -1 otherwise.
+    params : LateralParams
+    """
+
+    def __init__(self, q_world_camera, sign: float, params: LateralParams = LateralParams()):
+        self.params = params
+        self.sign = 1.0 if sign >= 0 else -1.0
+        down = quat_to_matrix(np.asarray(q_world_camera, float)).T @ np.array([0.0, 0.0, 1.0])
+        self.down_camera = down / np.linalg.norm(down)
+        e1 = np.array([0.0, 0.0, 1.0]) - float(self.down_camera[2]) * self.down_camera
+        n1 = float(np.linalg.norm(e1))
+        if n1 < 1e-6:  # camera looking straight down or up: any horizontal axis
+            e1 = np.array([1.0, 0.0, 0.0]) - float(self.down_camera[0]) * self.down_camera
+            n1 = float(np.linalg.norm(e1))
+        self.e1 = e1 / n1                       # the optical axis made horizontal
+        self.e2 = np.cross(self.down_camera, self.e1)
+        self._t = None
+        self._w = 0.0
+        self._mean = np.zeros(2)
+        self._cov = np.zeros((2, 2))
+
+    def get_state(self) -> dict:
+        """A copy of what the estimator remembers."""
+        return {"t": self._t, "w": self._w, "mean": self._mean.copy(), "cov": self._cov.copy()}
+
+    def set_state(self, s: dict) -> None:
+        """Restore :meth:`get_state`'s copy."""
+        self._t, self._w = s["t"], float(s["w"])
+        self._mean, self._cov = np.array(s["mean"], float), np.array(s["cov"], float)
+
+    def update(self, t_s: float, x_axes_camera) -> None:
+        """Add the unit long axes (camera frame, each (3,)) of the segments seen at ``t_s``."""
+        xs = [np.asarray(x, float) for x in x_axes_camera]
+        if not xs:
+            return
+        a = 1.0 if self._t is None else 1.0 - math.exp(-max(t_s - self._t, 0.0) / self.params.memory_s)
+        self._t = t_s
+        for x in xs:
+            n = float(np.linalg.norm(x))
+            if not n > 0:
+                continue
+            h = np.array([x @ self.e1, x @ self.e2]) / n
+            a_k = a / len(xs)
+            self._w = (1.0 - a_k) * self._w + a_k
+            d = h - self._mean
+            self._mean = self._mean + (a_k / self._w) * d
+            self._cov = (1.0 - a_k / self._w) * (self._cov + (a_k / self._w) * np.outer(d, d))
+
+    def swing(self) -> tuple[float, float]:
+        """Standard deviations ``(in-plane, depth)`` of the long axes' horizontal components."""
+        return float(np.sqrt(max(self._cov[1, 1], 0.0))), float(np.sqrt(max(self._cov[0, 0], 0.0)))
+
+    def yaw_rad(self) -> float:
+        """The camera's estimated yaw from the side view (rad), NaN until the swing is clear."""
+        if self._t is None or not self.swing()[0] >= self.params.min_swing:
+            return float("nan")
+        psi = math.atan(self._cov[0, 1] / self._cov[1, 1])
+        return psi if abs(psi) <= math.radians(self.params.max_yaw_deg) else float("nan")
+
+    def lateral_camera(self) -> np.ndarray:
+        """The lateral direction (3,), unit, camera frame, signed like the segment z axis."""
+        psi = self.yaw_rad()
+        if not np.isfinite(psi):
+            return self.sign * self.e1
+        w = self.e2 + math.tan(psi) * self.e1          # direction of progression (either sign)
+        lat = np.cross(w, self.down_camera)
+        lat /= np.linalg.norm(lat)
+        return lat if float(lat @ self.e1) * self.sign >= 0 else -lat
