@@ -82,7 +82,17 @@ class DepthParams:
         Where ``|n . r|`` comes from: ``"segment"`` (default) the marker normal taken as the
         segment's z axis of the previous frame's joints; ``"moments"`` the blob's own second
         moments (:func:`cos_tilt_from_moments`: any marker plane, also one turned on the
-        skin), on blobs that are not motion-blurred (those keep ``"segment"``).
+        skin), on blobs that are not motion-blurred (those keep ``"segment"``); ``"auto"``
+        (default) the two blended by the blob's size: the moments' weight rises linearly
+        from 0 at ``moments_side_px[0]`` to 1 at ``moments_side_px[1]`` (side = the square
+        root of the measured area, pixels; blurred blobs: 0). The segment's normal carries
+        the error of its estimated rotation (a few degrees: 2-7 % of ``|n . r|`` at
+        0.95), the moments the blob's pixel and codec noise, which falls with its size.
+        Measured (``bench/camera_error_budget.py``, wide tuning family, clean): 20 px
+        markers (lossless / mp4v) depth rms 0.4-1.8 cm from the moments, 2.5-7 cm from the
+        segment; 7.5 px (mp4v, running) 9-13 cm from the moments, 5-8 cm from the segment.
+    moments_side_px : tuple of float
+        The ``"auto"`` blend's ramp (pixels). Default (9, 15).
     area_scale_log_sigma : float
         Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.001:
         the measured sub-pixel areas set the absolute depth (they are unbiased to 0.1 % on
@@ -122,7 +132,8 @@ class DepthParams:
     initial_velocity_sigma_m_s: float = 0.5
     iterations: int = 4
     tilt_correction: bool = True
-    tilt_source: str = "segment"
+    tilt_source: str = "auto"
+    moments_side_px: tuple = (9.0, 15.0)
     area_scale_log_sigma: float = 0.001
     area_scale_rw_per_sqrt_s: float = 0.0
     outlier_gate: float = 4.0
@@ -132,8 +143,8 @@ class DepthParams:
     def __post_init__(self):
         if self.mode not in ("fused", "area", "distance"):
             raise ValueError(f"depth mode must be 'fused', 'area' or 'distance', got {self.mode!r}")
-        if self.tilt_source not in ("segment", "moments"):
-            raise ValueError(f"depth tilt_source must be 'segment' or 'moments', got {self.tilt_source!r}")
+        if self.tilt_source not in ("segment", "moments", "auto"):
+            raise ValueError(f"depth tilt_source must be 'segment', 'moments' or 'auto', got {self.tilt_source!r}")
 
 
 def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float = 0.2) -> np.ndarray:

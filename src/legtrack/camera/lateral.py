@@ -23,7 +23,8 @@ long axes swing in the sagittal plane. So, with the world's vertical known from
   to point the way the segment z axis does: towards the camera when the lateral side faces
   it (a left leg; away from it for a right leg, whose z axis is the subject's left).
 
-Until the swing is clear (the in-plane standard deviation at least ``min_swing``), and
+A camera pose whose optical axis is within 30 deg of the vertical is not a side view: the
+lateral direction is then the optical axis. Until the swing is clear (the in-plane standard deviation at least ``min_swing``), and
 whenever ``|psi|`` comes out above ``max_yaw_deg`` (the lateral side faces the camera:
 the set-up's assumption), the lateral direction is the optical axis made horizontal
 (signed as above).
@@ -78,12 +79,15 @@ class LateralEstimator:
         self.sign = 1.0 if sign >= 0 else -1.0
         down = quat_to_matrix(np.asarray(q_world_camera, float)).T @ np.array([0.0, 0.0, 1.0])
         self.down_camera = down / np.linalg.norm(down)
-        e1 = np.array([0.0, 0.0, 1.0]) - float(self.down_camera[2]) * self.down_camera
-        n1 = float(np.linalg.norm(e1))
-        if n1 < 1e-6:  # camera looking straight down or up: any horizontal axis
-            e1 = np.array([1.0, 0.0, 0.0]) - float(self.down_camera[0]) * self.down_camera
-            n1 = float(np.linalg.norm(e1))
-        self.e1 = e1 / n1                       # the optical axis made horizontal
+        #: the optical axis is at least 30 deg from the vertical (a camera looking at the
+        #: leg from the side); otherwise (a pose that is not a side view, e.g. the identity
+        #: of a set-up without a calibrated pose) the lateral direction is the optical axis
+        self.usable = abs(float(self.down_camera[2])) < math.cos(math.radians(30.0))
+        if self.usable:
+            e1 = np.array([0.0, 0.0, 1.0]) - float(self.down_camera[2]) * self.down_camera
+            self.e1 = e1 / float(np.linalg.norm(e1))     # the optical axis made horizontal
+        else:
+            self.e1 = np.array([0.0, 0.0, 1.0])
         self.e2 = np.cross(self.down_camera, self.e1)
         self._t = None
         self._w = 0.0
@@ -102,7 +106,7 @@ class LateralEstimator:
     def update(self, t_s: float, x_axes_camera) -> None:
         """Add the unit long axes (camera frame, each (3,)) of the segments seen at ``t_s``."""
         xs = [np.asarray(x, float) for x in x_axes_camera]
-        if not xs:
+        if not xs or not self.usable:
             return
         a = 1.0 if self._t is None else 1.0 - math.exp(-max(t_s - self._t, 0.0) / self.params.memory_s)
         self._t = t_s

@@ -451,15 +451,23 @@ class CameraTracker:
                 if ok[m]:
                     n = self._R[self.markers.placement(name).segment][:, 2]
                     cos_tilt[m] = max(abs(float(n @ rays[m])), 0.2)
-        if p.depth.tilt_correction and p.depth.tilt_source == "moments" and ok.any():
+        if p.depth.tilt_correction and p.depth.tilt_source != "segment" and ok.any():
             sharp = np.flatnonzero(ok & ~blurred)
+            if p.depth.tilt_source == "auto":
+                lo, hi = p.depth.moments_side_px
+                wm = np.clip((np.sqrt(np.maximum(area_px, 0.0)) - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+                if self._R is None:
+                    wm[:] = 1.0
+                sharp = sharp[wm[sharp] > 0]
+            else:
+                wm = np.ones(3)
             if sharp.shape[0]:
                 J = geo.pixel_jacobian(uv[sharp], self.cam)
                 cov_n = J @ cand.cov_px2[idx[sharp]] @ np.swapaxes(J, 1, 2)
                 cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
                 for k, m in enumerate(sharp):
                     if np.isfinite(cm[k]):
-                        cos_tilt[m] = float(cm[k])
+                        cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
         depth = nan3.copy()
         depth_sd = nan3.copy()
         cov_z = None
