@@ -88,11 +88,16 @@ class DepthParams:
         root of the measured area, pixels; blurred blobs: 0). The segment's normal carries
         the error of its estimated rotation (a few degrees: 2-7 % of ``|n . r|`` at
         0.95), the moments the blob's pixel and codec noise, which falls with its size.
-        Measured (``bench/camera_error_budget.py``, wide tuning family, clean): 20 px
-        markers (lossless / mp4v) depth rms 0.4-1.8 cm from the moments, 2.5-7 cm from the
-        segment; 7.5 px (mp4v, running) 9-13 cm from the moments, 5-8 cm from the segment.
+        Measured (``bench/camera_accuracy.py``, clean, marker depth rms hip / knee / ankle,
+        moments alone against the segment alone): wide tuning seed 105, 20 px, mp4v,
+        running 0.9 / 1.4 / 1.8 cm against 2.5 / 2.6 / 2.5; seed 104, 14 px, lossless
+        FFV1 0.8 / 0.6 / 0.4 against 4.7 / 7.0 / 4.6; seed 101, 7.5 px, mp4v 7.8 / 12.7 /
+        9.1 against 5.2 / 8.4 / 7.4; the fixed scene (``variety="fixed"``, walk seed 1,
+        13.6 px, mp4v, markers square to the camera) 2.8 / 3.1 / 1.7 (biased -2.5 cm: the
+        codec's 4:2:0 chroma elongates a blob, and an elongated blob reads as tilted)
+        against 1.2 / 1.3 / 1.1. The moments therefore count only from 14 px on.
     moments_side_px : tuple of float
-        The ``"auto"`` blend's ramp (pixels). Default (9, 15).
+        The ``"auto"`` blend's ramp (pixels). Default (14, 20).
     area_scale_log_sigma : float
         Initial 1 sigma of ``log s``, the common area scale (``"fused"`` only). Default 0.001:
         the measured sub-pixel areas set the absolute depth (they are unbiased to 0.1 % on
@@ -133,7 +138,7 @@ class DepthParams:
     iterations: int = 4
     tilt_correction: bool = True
     tilt_source: str = "auto"
-    moments_side_px: tuple = (9.0, 15.0)
+    moments_side_px: tuple = (14.0, 20.0)
     area_scale_log_sigma: float = 0.001
     area_scale_rw_per_sqrt_s: float = 0.0
     outlier_gate: float = 4.0
