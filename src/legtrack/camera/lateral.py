@@ -24,7 +24,8 @@ long axes swing in the sagittal plane. So, with the world's vertical known from
   it (a left leg; away from it for a right leg, whose z axis is the subject's left).
 
 A camera pose whose optical axis is within 30 deg of the vertical is not a side view: the
-lateral direction is then the optical axis. Until the swing is clear (the in-plane standard deviation at least ``min_swing``), and
+lateral direction is then the optical axis. Until the swing is clear (the in-plane standard deviation at least ``min_swing`` and at
+least the depth component's: else the depth noise dominates), and
 whenever ``|psi|`` comes out above ``max_yaw_deg`` (the lateral side faces the camera:
 the set-up's assumption), the lateral direction is the optical axis made horizontal
 (signed as above).
@@ -54,11 +55,18 @@ class LateralParams:
         (walking: 0.2-0.3).
     max_yaw_deg : float
         A larger estimated yaw from the side view is not used. Default 45.
+    max_depth_ratio : float
+        The estimate is used only while the depth component's standard deviation is at most
+        this times the in-plane one's. Within ``max_yaw_deg`` (45) a swing moves the in-plane
+        component more than the depth one; more depth scatter is the depth filter's noise
+        (8 px markers at 3.6 m: 0.29 against a swing of 0.18), and the slope then came out
+        -37 deg for a camera yawed 23 deg, and the markers were lost. Default 1.
     """
 
     memory_s: float = 4.0
     min_swing: float = 0.15
     max_yaw_deg: float = 45.0
+    max_depth_ratio: float = 1.0
 
 
 class LateralEstimator:
@@ -127,7 +135,8 @@ class LateralEstimator:
 
     def yaw_rad(self) -> float:
         """The camera's estimated yaw from the side view (rad), NaN until the swing is clear."""
-        if self._t is None or not self.swing()[0] >= self.params.min_swing:
+        in_plane, depth = self.swing()
+        if self._t is None or not in_plane >= self.params.min_swing or depth > self.params.max_depth_ratio * in_plane:
             return float("nan")
         psi = math.atan(self._cov[0, 1] / self._cov[1, 1])
         return psi if abs(psi) <= math.radians(self.params.max_yaw_deg) else float("nan")
