@@ -112,11 +112,15 @@ class CameraParams:
         A window larger than this fraction of the frame is not worth it: the whole frame
         is searched. Default 0.6.
     lateral_source : str
-        The segments' z axis (for the marker offsets and the markers' tilt): ``"motion"``
-        (default) the body's lateral direction, the normal of the plane the leg swings in
-        with the world's vertical from ``q_world_camera``
-        (:class:`~legtrack.camera.lateral.LateralEstimator`), made orthogonal to each
-        segment's long axis; ``"optical_axis"`` the optical axis made orthogonal to it.
+        The segments' z axis (for the marker offsets and the markers' tilt):
+        ``"optical_axis"`` (default) the optical axis made orthogonal to each segment's long
+        axis; ``"motion"`` the body's lateral direction, the normal of the plane the leg
+        swings in with the world's vertical from ``q_world_camera``
+        (:class:`~legtrack.camera.lateral.LateralEstimator`), made orthogonal to it. On
+        the wide validation family ``"motion"`` halves the camera-only 2D error (median
+        0.77 / 0.79 / 0.79 cm) but on far, yawed sessions with 8-11 px markers its yaw
+        comes out wrong and the tracker loses the markers (fusion 3D 1.1 -> 20 cm on one
+        clean run): it is not the default until that is solved (docs/camera.md).
     lateral : LateralParams
     """
 
@@ -140,7 +144,7 @@ class CameraParams:
     full_search_every_frames: int = 15
     window_margin_px: float = 24.0
     max_window_fraction: float = 0.6
-    lateral_source: str = "motion"
+    lateral_source: str = "optical_axis"
     lateral: LateralParams = field(default_factory=LateralParams)
 
     @classmethod
