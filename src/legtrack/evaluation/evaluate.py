@@ -22,7 +22,7 @@ from ..io.model import JOINTS, ORIENTATION_COLUMNS  # noqa: F401
 from ..io.results import read_joints_csv, read_orientations_csv
 from ..kinematics.angles import angles_from_joints, angles_from_orientations, read_angles_csv
 from ..simulate import read_truth
-from . import metrics
+from . import camera_split, metrics
 from .tables import evaluation_csv_rows, evaluation_markdown
 from .metrics import interp_gapped, relative_change, rmse_stats, world_to_camera_axes
 
@@ -67,6 +67,13 @@ class EvaluationResult:
     position_unaligned : dict
         ``position`` computed with the reference's times as written, when an estimated
         clock correction was applied (empty otherwise): both are reported, side by side.
+    camera_split : dict
+        The evaluation split by what the camera saw (:mod:`legtrack.evaluation.camera_split`;
+        empty when the results have neither fusion flags nor a camera mode): ``source`` (where
+        the per-row camera flags came from), ``position``: part -> ``{"with_camera": {mode:
+        {"joints", "overall", "overall_joints"}}, "without_camera": {...}}`` (as ``position``),
+        ``stretches`` (:func:`~legtrack.evaluation.camera_split.camera_less_stretches`) and
+        ``without_camera_s`` (their total duration).
     """
 
     session: str
@@ -85,6 +92,7 @@ class EvaluationResult:
     warnings: list = field(default_factory=list)
     reference_clock: dict = field(default_factory=dict)
     position_unaligned: dict = field(default_factory=dict)
+    camera_split: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return _jsonable(asdict(self))
@@ -276,6 +284,10 @@ def evaluate(session_dir, results_dir, experiment: str | None = None, align_refe
     counts, hip_source = {}, {}
     per_mode_err = {}
     run_modes = run.get("modes", {}) if isinstance(run.get("modes"), dict) else {}
+    cam_rows = camera_split.camera_rows(results_dir)
+    split = {"source": cam_rows[2], "position": {part: {"with_camera": {}, "without_camera": {}} for part in parts}} \
+        if cam_rows is not None else {}
+    hips = {}
     for mode in modes:
         t, p = read_joints_csv(results_dir / f"joints_{mode}.csv")
         hip_source[mode] = str(run_modes.get(mode, {}).get("hip_source", "unknown"))
@@ -298,10 +310,20 @@ def evaluate(session_dir, results_dir, experiment: str | None = None, align_refe
             idx = [JOINTS.index(j) for j in overall_joints]
             overall = rmse_stats(e_cam[sel][:, idx].reshape(-1, 3))
             position[part][mode] = {"joints": joints, "overall": overall, "overall_joints": list(overall_joints)}
+            if split:
+                sp = camera_split.split_stats(e_cam, sel, camera_split.has_camera_at(t, cam_rows), overall_joints,
+                                              JOINTS)
+                for k in sp:
+                    split["position"][part][k][mode] = sp[k]
             angles[part][mode] = {}
             for k, name in enumerate(("hip_flexion_deg", "knee_flexion_deg")):
                 r, n = metrics.rmse_deg(a_est[sel, k], a_ref[sel, k])
                 angles[part][mode][name] = {"rmse": r, "n": n}
+        if mode != "imu" and hip_source[mode] != "reference":
+            hips[mode] = (t, p[:, 0])
+    if split:
+        split["stretches"] = camera_split.camera_less_stretches(cam_rows, t_ref, p_ref_world[:, 0], hips)
+        split["without_camera_s"] = float(sum(s["duration_s"] for s in split["stretches"]))
 
     position_unaligned: dict = {}
     if reference_clock.get("applied") and reference_clock.get("source") == "estimated":
@@ -343,4 +365,5 @@ def evaluate(session_dir, results_dir, experiment: str | None = None, align_refe
                             hip_source=hip_source, position=position, comparisons=comparisons, angles=angles,
                             angle_reference=angle_reference, counts=counts, moving_start_s=moving_start,
                             moving_source=moving_source, experiment=experiment, warnings=warnings,
-                            reference_clock=reference_clock, position_unaligned=position_unaligned)
+                            reference_clock=reference_clock, position_unaligned=position_unaligned,
+                            camera_split=split)

@@ -160,6 +160,47 @@ def paper_comparison_markdown(res) -> str:
     return buf.getvalue()
 
 
+def camera_split_markdown(res) -> str:
+    """The tables of the evaluation split by what the camera saw (empty without a split):
+    3D RMSE per mode and joint over the rows with and without the camera (moving part when
+    known, else whole trial), then every stretch without the camera with its hip drift."""
+    split = getattr(res, "camera_split", None) or {}
+    if not split:
+        return ""
+    part = "moving" if "moving" in split["position"] else "all"
+    buf = io.StringIO()
+    where = f"moving part, t >= {res.moving_start_s:.2f} s" if part == "moving" else "whole trial"
+    buf.write(f"Rows with and without the camera ({where}); which rows had the camera: {split['source']}. "
+              "Cells: 3D RMSE in cm (n rows).\n\n")
+    rows = []
+    for mode in res.modes:
+        w, wo = split["position"][part]["with_camera"].get(mode), split["position"][part]["without_camera"].get(mode)
+        if w is None:
+            continue
+        for j in shown_joints(res, mode):
+            a, b = w["joints"][j], wo["joints"][j]
+            rows.append([mode, j, f"{f1(a['norm'], 2)} ({a['n']})", f"{f1(b['norm'], 2)} ({b['n']})",
+                         f"{f1(res.position[part][mode]['joints'][j]['norm'], 2)}"])
+    buf.write(_md_table(["Mode", "Joint", "with the camera", "without the camera", "whole (as above)"], rows) + "\n")
+    st = split.get("stretches") or []
+    if st:
+        modes = [m for m in res.modes if any(m in s["drift"] for s in st)]
+        header = ["Stretch without the camera (s)", "Duration (s)", "Distance walked (m)"] + \
+            [f"{m} hip drift at the end / max, cm (% of distance)" for m in modes]
+        rows = []
+        for s in st:
+            r = [f"{s['start_s']:.2f}-{s['end_s']:.2f}", f"{s['duration_s']:.2f}", f"{s['distance_m']:.2f}"]
+            for m in modes:
+                d = s["drift"].get(m)
+                r.append("-" if d is None else f"{f1(100 * d['end_m'])} ({f1(d['end_percent'])} %) / "
+                                               f"{f1(100 * d['max_m'])} ({f1(d['max_percent'])} %)")
+            rows.append(r)
+        buf.write(_md_table(header, rows) + "\n")
+        buf.write("Drift: the hip's horizontal error against the reference; distance: the horizontal path length of "
+                  "the reference hip over the stretch (no % below 0.5 m).\n\n")
+    return buf.getvalue()
+
+
 def evaluation_markdown(res) -> str:
     """The whole ``evaluation.md``."""
     buf = io.StringIO()
@@ -196,6 +237,9 @@ def evaluation_markdown(res) -> str:
         buf.write("The tables above use the reference aligned by the estimated clock offset and drift; these "
                   "use its times as recorded.\n\n")
         buf.write(mode_tables_markdown(res, "all", unaligned=True))
+    split_md = camera_split_markdown(res)
+    if split_md:
+        buf.write("## With and without the camera\n\n" + split_md)
     buf.write("## Joint angles\n\n")
     buf.write(f"Against: {res.angle_reference}. Whole trial:\n\n")
     buf.write(angles_markdown(res, "all") + "\n")

@@ -1,15 +1,17 @@
-"""Result files of a tracking run (spec, "Results"): ``joints_<mode>.csv`` and
-``orientations_<mode>.csv``.
+"""Result files of a tracking run (spec, "Results"): ``joints_<mode>.csv``,
+``orientations_<mode>.csv`` and (read only) ``fusion_flags_<mode>.csv``.
 
 Joint centres in the world frame (NED, metres), ``nan`` where a mode has no estimate.
 Writes are atomic: a reader sees the previous complete file or the new one.
 """
 from __future__ import annotations
 
+from pathlib import Path
 
 import numpy as np
 
-from .csvio import check_time_column, read_numeric_csv, write_numeric_csv
+from ..errors import InputError
+from .csvio import _read_text, check_time_column, read_numeric_csv, write_numeric_csv
 from .model import JOINT_COLUMNS, ORIENTATION_COLUMNS
 
 
@@ -48,3 +50,27 @@ def read_orientations_csv(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     a = read_numeric_csv(path, ORIENTATION_COLUMNS, allow_empty=ORIENTATION_COLUMNS[1:])
     check_time_column(path, a[:, 0])
     return a[:, 0].copy(), a[:, 1:5].copy(), a[:, 5:9].copy()
+
+
+def read_flags_csv(path) -> dict:
+    """Read a ``fusion_flags_<mode>.csv`` (``time_s``, ``flags``, one 0/1 column per flag, then
+    the fusion mode's per-row columns, docs/session-format.md) whatever its flag columns.
+
+    Returns
+    -------
+    dict
+        column name -> (N,) float64 array, in the file's column order.
+
+    Raises
+    ------
+    InputError
+        Not a flags file (its header does not start with ``time_s,flags``), a bad cell, or
+        times that do not increase.
+    """
+    first = _read_text(Path(path)).split("\n", 1)[0].strip()
+    header = [h.strip() for h in first.split(",")]
+    if header[:2] != ["time_s", "flags"]:
+        raise InputError(str(path), "line 1", f"expected a header starting with time_s,flags, found {first[:80]!r}")
+    a = read_numeric_csv(path, header)
+    check_time_column(path, a[:, 0])
+    return {h: a[:, k].copy() for k, h in enumerate(header)}
