@@ -268,9 +268,16 @@ def _num(x) -> float:
     return float(x) if isinstance(x, (int, float)) else float("nan")
 
 
-def session_figures(evaluation: dict, part: str = "moving") -> dict:
-    """``{mode: {joint: {metric: cm}}}`` from an ``evaluation.json`` (NaN where absent)."""
-    pos = (evaluation.get("position") or {}).get(part) or {}
+def session_figures(evaluation: dict, part: str = "moving", view: str = "whole") -> dict:
+    """``{mode: {joint: {metric: cm}}}`` from an ``evaluation.json`` (NaN where absent).
+
+    ``view``: ``"whole"`` (every row, ``position``), ``"in_view"`` / ``"out_of_view"`` (the rows
+    with / without the camera, ``camera_split``)."""
+    if view == "whole":
+        pos = (evaluation.get("position") or {}).get(part) or {}
+    else:
+        key = {"in_view": "with_camera", "out_of_view": "without_camera"}[view]
+        pos = ((((evaluation.get("camera_split") or {}).get("position") or {}).get(part) or {}).get(key)) or {}
     out = {}
     for m in MODES:
         joints = (pos.get(m) or {}).get("joints") or {}
@@ -278,15 +285,45 @@ def session_figures(evaluation: dict, part: str = "moving") -> dict:
     return out
 
 
-def stats(records: list) -> dict:
-    """Median and worst over sessions: ``{mode: {joint: {metric: {"median", "worst", "n"}}}}``."""
+#: Stretches without the camera shorter than this (m walked) are not judged by the drift target
+#: (in place a percentage of the distance means nothing; bench/gait_hip.py judges those gaps).
+DRIFT_MIN_DISTANCE_M = 1.0
+#: Issue 16's target: the hip's drift without the camera, % of the distance walked in the stretch.
+DRIFT_TARGET_PERCENT = 5.0
+
+
+def session_stretches(evaluation: dict, moving_start_s=None) -> list:
+    """The fusion's stretches without the camera of an ``evaluation.json`` (``camera_split.stretches``)
+    that start in the moving part: ``[{"start_s", "duration_s", "distance_m", "end_percent",
+    "max_percent", "end_cm", "max_cm"}]``."""
+    out = []
+    t0 = evaluation.get("moving_start_s") if moving_start_s is None else moving_start_s
+    for st in ((evaluation.get("camera_split") or {}).get("stretches") or []):
+        d = (st.get("drift") or {}).get("fusion")
+        if d is None or (t0 is not None and st["end_s"] < t0):
+            continue
+        out.append({"start_s": st["start_s"], "duration_s": st["duration_s"], "distance_m": st["distance_m"],
+                    "end_percent": _num(d.get("end_percent")), "max_percent": _num(d.get("max_percent")),
+                    "end_cm": 100 * _num(d.get("end_m")), "max_cm": 100 * _num(d.get("max_m"))})
+    return out
+
+
+def walked_stretches(records: list) -> list:
+    """``(record, stretch)`` of every stretch without the camera over at least :data:`DRIFT_MIN_DISTANCE_M`."""
+    return [(r, st) for r in records for st in r.get("stretches") or [] if st["distance_m"] >= DRIFT_MIN_DISTANCE_M]
+
+
+def stats(records: list, key: str = "figures") -> dict:
+    """Median and worst over sessions: ``{mode: {joint: {metric: {"median", "worst", "n"}}}}``;
+    ``key``: which figures of the records (``"figures"``: whole sessions, ``"figures_in_view"``,
+    ``"figures_out_of_view"``)."""
     out = {}
     for m in MODES:
         out[m] = {}
         for j in JOINTS:
             out[m][j] = {}
             for k in METRICS:
-                v = np.array([r["figures"][m][j][k] for r in records], float)
+                v = np.array([r[key][m][j][k] for r in records], float)
                 v = v[np.isfinite(v)]
                 out[m][j][k] = {"median": float(np.median(v)) if v.size else float("nan"),
                                 "worst": float(np.max(v)) if v.size else float("nan"), "n": int(v.size)}
@@ -299,8 +336,14 @@ def _check(name: str, met: bool, measured: str) -> dict:
     return {"name": name, "met": bool(met), "verdict": ("met" if met else "missed") + f" ({measured})"}
 
 
-def targets(records: list) -> list:
+def targets(records: list, key: str = "figures_in_view") -> list:
     """The accuracy targets, on the validation family: a list of ``{name, met, verdict}``.
+
+    ``key``: the figures judged: ``"figures_in_view"`` (default: the rows with the camera,
+    where the targets apply) or ``"figures"`` (whole sessions, shown beside them). With the
+    in-view figures the hip's drift without the camera is judged by its own target (issue
+    16): at most :data:`DRIFT_TARGET_PERCENT` % of the distance walked in every stretch of at
+    least :data:`DRIFT_MIN_DISTANCE_M`.
 
     - clean (walk and run pooled): fusion knee and ankle 3D median <= 0.8 cm and worst
       <= 1.5 cm; camera-only 2D median <= 0.8 cm and depth median <= 1.5 cm at every joint;
@@ -314,7 +357,7 @@ def targets(records: list) -> list:
     out = []
     clean = [r for r in val if r["realism"] == "clean" and not r["disturbed"]]
     if clean:
-        s = stats(clean)
+        s = stats(clean, key)
         for j in ("knee", "ankle"):
             f = s["fusion"][j]["3d"]
             out.append(common.target(f"validation clean ({len(clean)} sessions): fusion {j} 3D median <= 0.8 cm",
@@ -332,7 +375,7 @@ def targets(records: list) -> list:
     lab = [r for r in val if r["realism"] == "lab" and not r["disturbed"]]
     losses = []
     for r in lab:
-        f = r["figures"]
+        f = r[key]
         for j in JOINTS:
             for other in ("camera", "imu"):
                 if other == "imu" and j == "hip":
@@ -352,7 +395,7 @@ def targets(records: list) -> list:
             continue
         b = base[(r["scenario"], r["seed"])]
         for j in JOINTS:
-            q = r["figures"]["fusion"][j]["3d"] / b["figures"]["fusion"][j]["3d"]
+            q = r[key]["fusion"][j]["3d"] / b[key]["fusion"][j]["3d"]
             ratios.append(q)
             if worst is None or not q <= worst[0]:
                 worst = (q, f"{r['name']} {j}")
@@ -364,6 +407,19 @@ def targets(records: list) -> list:
         out.append(t)
     else:
         out.append(_check("validation lab disturbed: fusion within 1.5x", False, "not measured: no disturbed session"))
+    if key == "figures_in_view":
+        walked = walked_stretches([r for r in val if not r["disturbed"]])
+        if walked:
+            mx = [st["max_percent"] for _, st in walked]
+            worst = max(walked, key=lambda x: x[1]["max_percent"])
+            t = common.target(f"validation, without the camera ({len(walked)} stretches of >= "
+                              f"{DRIFT_MIN_DISTANCE_M:g} m, undisturbed): fusion hip drift (max over the stretch) "
+                              f"<= {DRIFT_TARGET_PERCENT:g} % of the distance walked", max(mx), DRIFT_TARGET_PERCENT,
+                              "%", higher_is_better=False)
+            t["verdict"] += f", worst: {worst[0]['name']}; median {np.median(mx):.2f} %"
+            out.append(t)
+        else:
+            out.append(_check("validation: hip drift without the camera", False, "not measured: no walked stretch"))
     return out
 
 
@@ -400,6 +456,16 @@ def summary_table(groups: dict) -> str:
     return md_table(["sessions"] + [f"{m} {j}" for m, j in cols], rows)
 
 
+def drift_table(records: list) -> str:
+    """One row per stretch without the camera of at least :data:`DRIFT_MIN_DISTANCE_M`: session,
+    start, duration, distance, the fusion hip's horizontal drift at the end and at its largest."""
+    rows = [[r["name"], f"{st['start_s']:.1f}", f"{st['duration_s']:.1f}", f"{st['distance_m']:.1f}",
+             f"{st['end_cm']:.1f} ({st['end_percent']:.2f} %)", f"{st['max_cm']:.1f} ({st['max_percent']:.2f} %)"]
+            for r, st in walked_stretches(records)]
+    return md_table(["session", "start (s)", "duration (s)", "walked (m)", "hip drift at the end, cm (%)",
+                     "hip drift max, cm (%)"], rows)
+
+
 def render_markdown(doc: dict) -> str:
     lines = [f"Command: `{doc['command']}` ({doc['wall_s']:.0f} s on this machine: simulate "
              f"{doc['simulate_s']:.0f} s, track + evaluate {doc['track_s']:.0f} s). Commit {doc['git_commit']}, "
@@ -412,10 +478,35 @@ def render_markdown(doc: dict) -> str:
              "A figure from the tuning family is not a result: parameters may have been chosen on it. "
              "The results are the validation family's.", "",
              "### Targets (validation family)", "",
-             md_table(["target", "verdict"], [[t["name"], t["verdict"]] for t in doc["targets"]]), ""]
+             "The 3D targets are judged on the rows **with the camera** (an accepted camera frame within 0.1 s: "
+             "`fusion_flags_fusion.csv` `camera_less` = 0, see docs/evaluation.md); the rows without it, where the "
+             "hip is dead-reckoned from the stance leg, are judged by the drift target (issue 16: <= 5 % of the "
+             "distance walked). Without an external position reference no method keeps cm-level position over "
+             "14 m of walking out of view, and the paper's own trials are in place. The whole-session figures "
+             "follow, judged by the same targets, and every table below has them.", "",
+             md_table(["target (rows with the camera; drift: rows without)", "verdict"],
+                      [[t["name"], t["verdict"]] for t in doc["targets"]]), ""]
+    if doc.get("targets_whole"):
+        lines += ["The same 3D targets over whole sessions (with and without the camera):", "",
+                  md_table(["target (whole sessions)", "verdict"],
+                           [[t["name"], t["verdict"]] for t in doc["targets_whole"]]), ""]
     if doc["groups"].get("validation"):
-        lines += ["### Summary: validation family, 3D RMSE median / worst (cm)", "",
+        lines += ["### Summary: validation family, 3D RMSE median / worst (cm), whole sessions", "",
                   summary_table(doc["groups"]["validation"]), ""]
+    if (doc.get("groups_in_view") or {}).get("validation"):
+        lines += ["### Summary: validation family, 3D RMSE median / worst (cm), rows with the camera", "",
+                  summary_table(doc["groups_in_view"]["validation"]), ""]
+    for fam in ("validation", "tuning"):
+        recs = [r for r in doc["sessions"] if r["family"] == fam and r["status"] != "failed"]
+        if walked_stretches(recs):
+            mx = [st["max_percent"] for _, st in walked_stretches(recs)]
+            en = [st["end_percent"] for _, st in walked_stretches(recs)]
+            lines += [f"### {fam.capitalize()} family: the hip without the camera (stretches of >= "
+                      f"{DRIFT_MIN_DISTANCE_M:g} m walked)", "",
+                      f"Fusion hip drift, % of the distance walked: max over the stretch median {np.median(mx):.2f} / "
+                      f"worst {np.max(mx):.2f}; at the stretch's end median {np.median(en):.2f} / worst "
+                      f"{np.max(en):.2f} (the end meets the camera again: offline, the bridge closes on it).", "",
+                      drift_table(recs), ""]
     for fam in ("validation", "tuning"):
         groups = doc["groups"].get(fam) or {}
         if not groups:
@@ -424,7 +515,10 @@ def render_markdown(doc: dict) -> str:
         lines += [f"### {fam.capitalize()} family (seeds {seeds[0]}-{seeds[-1]}, {len(seeds)} seeds)", ""]
         for g, st in groups.items():
             n = max(st["fusion"][j]["3d"]["n"] for j in JOINTS)
-            lines += [f"**{g}** ({n} session{'' if n == 1 else 's'})", "", group_table(st), ""]
+            lines += [f"**{g}** ({n} session{'' if n == 1 else 's'}), whole sessions", "", group_table(st), ""]
+            siv = (doc.get("groups_in_view") or {}).get(fam, {}).get(g)
+            if siv is not None:
+                lines += [f"**{g}**, rows with the camera", "", group_table(siv), ""]
     failed = [r for r in doc["sessions"] if r["status"] == "failed"]
     if failed:
         lines += ["Failed sessions:", ""] + [f"- {r['family']}/{r['name']}: {r['error']}" for r in failed] + [""]
@@ -468,8 +562,11 @@ def run_validation(specs: list, workdir: Path, cache: Path | None, variety: str,
         ev = json.loads(ev_path.read_text()) if ev_path.is_file() else {}
         records.append({**dataclasses.asdict(s), "name": s.name, "status": row["status"], "error": row.get("error"),
                         "wall_s": row.get("wall_s"), "figures": session_figures(ev, part),
-                        "session_dir": str(sessions.get(s))})
+                        "figures_in_view": session_figures(ev, part, "in_view"),
+                        "figures_out_of_view": session_figures(ev, part, "out_of_view"),
+                        "stretches": session_stretches(ev), "session_dir": str(sessions.get(s))})
     groups: dict = {}
+    groups_in_view: dict = {}
     for fam in FAMILY_SEEDS:
         fam_rec = [r for r in records if r["family"] == fam and r["status"] != "failed"]
         for real in ("clean", "lab"):
@@ -477,13 +574,16 @@ def run_validation(specs: list, workdir: Path, cache: Path | None, variety: str,
                 for dist in (False, True):
                     sel = [r for r in fam_rec if r["realism"] == real and r["scenario"] == scn and r["disturbed"] == dist]
                     if sel:
-                        groups.setdefault(fam, {})[f"{real} {scn}{' disturbed' if dist else ''}"] = stats(sel)
+                        g = f"{real} {scn}{' disturbed' if dist else ''}"
+                        groups.setdefault(fam, {})[g] = stats(sel)
+                        groups_in_view.setdefault(fam, {})[g] = stats(sel, "figures_in_view")
     machine = common.machine_info()
     doc = {"command": command, "date_utc": machine["date_utc"], "git_commit": machine["git_commit"],
            "loadavg": machine["loadavg"], "simulator": (f"`legtrack simulate --variety {var}`" if var else
                                                         "the simulator's fixed scenes (it has no --variety option)"),
            "variety": var, "duration_s": duration, "part": part, "session_cache": str(root),
-           "pose_error_deg": POSE_ERROR_DEG, "sessions": records, "groups": groups, "targets": targets(records),
+           "pose_error_deg": POSE_ERROR_DEG, "sessions": records, "groups": groups, "groups_in_view": groups_in_view,
+           "targets": targets(records), "targets_whole": targets(records, "figures"),
            "simulate_s": t_sim, "track_s": t_track, "wall_s": time.perf_counter() - t0}
     doc["markdown"] = render_markdown(doc)
     return doc
@@ -493,16 +593,27 @@ def section_from(doc: dict, quick: bool) -> dict:
     """The ``run_all`` section of a results document."""
     sec = new_section("validation", "6. Accuracy on the validation family (bench/validation.py)")
     figs = sec["figures"]
-    for fam, groups in doc["groups"].items():
-        for g, st in groups.items():
-            for m in MODES:
-                for j in JOINTS:
-                    for k in METRICS:
-                        for q in ("median", "worst"):
-                            v = st[m][j][k][q]
-                            if np.isfinite(v):
-                                figs[f"{fam}/{g.replace(' ', '_')}/{m}/{j}/{k}_{q}"] = common.figure(
-                                    v, "cm", f"{fam} {g}: {m} {j} {k} RMSE, {q} over sessions")
+    for view, all_groups in (("", doc["groups"]), ("in_view/", doc.get("groups_in_view") or {})):
+        for fam, groups in all_groups.items():
+            for g, st in groups.items():
+                for m in MODES:
+                    for j in JOINTS:
+                        for k in METRICS:
+                            for q in ("median", "worst"):
+                                v = st[m][j][k][q]
+                                if np.isfinite(v):
+                                    figs[f"{view}{fam}/{g.replace(' ', '_')}/{m}/{j}/{k}_{q}"] = common.figure(
+                                        v, "cm", f"{fam} {g}: {m} {j} {k} RMSE, {q} over sessions"
+                                        + (", rows with the camera" if view else ""))
+    for fam in FAMILY_SEEDS:
+        walked = walked_stretches([r for r in doc["sessions"] if r["family"] == fam and not r["disturbed"]
+                                   and r["status"] != "failed"])
+        if walked:
+            mx = [st["max_percent"] for _, st in walked]
+            figs[f"{fam}/drift_max_percent_median"] = common.figure(
+                float(np.median(mx)), "%", f"{fam}: fusion hip drift without the camera, median over stretches")
+            figs[f"{fam}/drift_max_percent_worst"] = common.figure(
+                float(np.max(mx)), "%", f"{fam}: fusion hip drift without the camera, worst stretch")
     figs["wall_s"] = common.figure(doc["wall_s"], "s", "bench/validation.py wall time")
     sec["targets"] = [] if quick else doc["targets"]
     failed = [r for r in doc["sessions"] if r["status"] == "failed"]
@@ -516,7 +627,7 @@ def section_from(doc: dict, quick: bool) -> dict:
 
 def run(quick: bool, workdir: Path, jobs: int = 2, variety: str = "auto", cache: Path | None = None,
         tuning_sessions: int = TUNING_SESSIONS, duration_s: float = DURATION_S, out: Path | None = None,
-        families=tuple(FAMILY_SEEDS)) -> dict:
+        families=tuple(FAMILY_SEEDS), tuning_seeds=None) -> dict:
     """Build the specs, run them, write ``out``.{md,json} (full runs: :data:`DEFAULT_OUT`); the section."""
     if quick:
         specs = family_specs("validation", QUICK["seeds"], QUICK["duration_s"])
@@ -526,12 +637,13 @@ def run(quick: bool, workdir: Path, jobs: int = 2, variety: str = "auto", cache:
         doc = run_validation(specs, workdir, None, "fixed" if variety == "auto" else variety, jobs, command=command)
     else:
         specs = ((family_specs("validation", None, duration_s, disturbed=True) if "validation" in families else [])
-                 + (family_specs("tuning", FAMILY_SEEDS["tuning"][:tuning_sessions], duration_s)
+                 + (family_specs("tuning", tuning_seeds or FAMILY_SEEDS["tuning"][:tuning_sessions], duration_s)
                     if "tuning" in families else []))
         command = "python bench/validation.py" + ("" if variety == "auto" else f" --variety {variety}") + \
             ("" if tuning_sessions == TUNING_SESSIONS else f" --tuning-sessions {tuning_sessions}") + \
             ("" if duration_s == DURATION_S else f" --duration {duration_s:g}") + \
-            ("" if set(families) == set(FAMILY_SEEDS) else f" --families {' '.join(families)}")
+            ("" if set(families) == set(FAMILY_SEEDS) else f" --families {' '.join(families)}") + \
+            (f" --tuning-seeds {' '.join(str(x) for x in tuning_seeds)}" if tuning_seeds else "")
         doc = run_validation(specs, workdir, cache if cache is not None else default_cache(), variety, jobs,
                              command=command)
         out = DEFAULT_OUT if out is None else out
@@ -565,6 +677,9 @@ def main(argv=None) -> int:
                    help="results prefix (default bench/validation_results; --quick: none unless given)")
     p.add_argument("--families", nargs="+", choices=tuple(FAMILY_SEEDS), default=list(FAMILY_SEEDS),
                    help="which families to run (default both; choosing a parameter: tuning alone)")
+    p.add_argument("--tuning-seeds", type=int, nargs="+", default=None,
+                   help="these seeds of the tuning family instead of its first --tuning-sessions (e.g. its "
+                        "overground walks)")
     p.add_argument("--render", type=Path, default=None, metavar="JSON",
                    help="only rewrite the .md of a results .json (no run)")
     a = p.parse_args(argv)
@@ -579,7 +694,7 @@ def main(argv=None) -> int:
         workdir = a.workdir or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
         sec = run(a.quick, workdir, a.jobs, a.variety, a.cache, a.tuning_sessions, a.duration, a.out,
-                  tuple(a.families))
+                  tuple(a.families), a.tuning_seeds)
     sec["elapsed_s"] = time.perf_counter() - t0
     sec["quick"] = a.quick
     print(common.render_section(sec))

@@ -29,10 +29,14 @@ def test_families_are_disjoint_and_the_validation_family_fills_every_cell():
         V.family_specs("validation", [100])
 
 
-def _record(name, realism, scenario, seed, fig, disturbed=False, family="validation"):
+def _record(name, realism, scenario, seed, fig, disturbed=False, family="validation", fig_in_view=None,
+            stretches=()):
     figures = {m: {j: {k: fig(m, j, k) for k in V.METRICS} for j in V.JOINTS} for m in V.MODES}
+    fiv = fig_in_view or fig
+    in_view = {m: {j: {k: fiv(m, j, k) for k in V.METRICS} for j in V.JOINTS} for m in V.MODES}
     return {"family": family, "name": name, "realism": realism, "scenario": scenario, "seed": seed,
-            "disturbed": disturbed, "status": "done", "figures": figures}
+            "disturbed": disturbed, "status": "done", "figures": figures, "figures_in_view": in_view,
+            "stretches": list(stretches)}
 
 
 def test_stats_median_and_worst():
@@ -53,7 +57,7 @@ def test_targets_known_answers():
             # the tuning family is never checked, however bad
             _record("walk-clean-100", "clean", "walk", 100, lambda m, j, k: 99.0, family="tuning")]
     recs[2]["figures"]["fusion"]["ankle"]["3d"] = 2.5            # loses to the IMU (2.0) and the camera (1.0)
-    ts = V.targets(recs)
+    ts = V.targets(recs, "figures")
     by = {t["name"]: t for t in ts}
     assert all(t["met"] for n, t in by.items() if n.startswith("validation clean")), ts
     lab = next(t for n, t in by.items() if n.startswith("validation lab, every session"))
@@ -62,7 +66,7 @@ def test_targets_known_answers():
     # knee and hip 1.4x, ankle 0.84 / 2.5: the worst ratio is 1.4
     assert dist["met"] and abs(dist["measured"] - 1.4) < 1e-9
     recs[3]["figures"]["fusion"]["knee"]["3d"] = 0.6 * 1.6
-    dist = next(t for t in V.targets(recs) if "within 1.5x" in t["name"])
+    dist = next(t for t in V.targets(recs, "figures") if "within 1.5x" in t["name"])
     assert not dist["met"] and "walk-lab-disturbed-902 knee" in dist["verdict"]
 
 
@@ -78,3 +82,51 @@ def test_group_table_shape():
     assert len(tab) == 2 + 7                                  # imu 3D, camera and fusion 3D/2D/depth
     assert tab[2].startswith("| imu 3D | (reference) | 1.00 / 1.00")
     assert np.isfinite(st["fusion"]["hip"]["depth"]["median"])
+
+
+def _stretch(distance_m, max_percent):
+    return {"start_s": 5.0, "duration_s": 10.0, "distance_m": distance_m, "end_percent": 0.1,
+            "max_percent": max_percent, "end_cm": 0.1, "max_cm": max_percent * distance_m}
+
+
+def test_targets_on_the_rows_with_the_camera_and_the_drift_without():
+    def whole(m, j, k):
+        return 30.0          # an overground walk: the whole session mixes the drift in
+
+    def in_view(m, j, k):
+        return {"imu": 2.0, "camera": 0.5 if k == "2d" else 1.0, "fusion": 0.6}[m]
+    walks = [_record("walk-clean-904", "clean", "walk", 904, whole, fig_in_view=in_view,
+                     stretches=[_stretch(14.0, 2.0), _stretch(0.3, 80.0)]),     # in place: not judged
+             _record("walk-clean-908", "clean", "walk", 908, in_view, stretches=[_stretch(12.0, 4.0)])]
+    by = {t["name"]: t for t in V.targets(walks)}
+    knee = next(t for n, t in by.items() if "fusion knee 3D worst" in n)
+    assert knee["met"] and knee["measured"] == pytest.approx(0.6)
+    drift = next(t for n, t in by.items() if "drift" in n)
+    assert "2 stretches" in drift["name"] and drift["met"] and drift["measured"] == pytest.approx(4.0)
+    assert "median 3.00 %" in drift["verdict"] and "walk-clean-908" in drift["verdict"]
+    whole_knee = next(t for t in V.targets(walks, "figures") if "fusion knee 3D worst" in t["name"])
+    assert not whole_knee["met"] and whole_knee["measured"] == pytest.approx(30.0)
+    assert not any("drift" in t["name"] for t in V.targets(walks, "figures"))
+    walks[1]["stretches"][0]["max_percent"] = 6.0
+    drift = next(t for t in V.targets(walks) if "drift" in t["name"])
+    assert not drift["met"] and drift["measured"] == pytest.approx(6.0)
+    table = V.drift_table(walks).splitlines()
+    assert len(table) == 2 + 2 and "walk-clean-904" in table[2]
+
+
+def test_session_figures_and_stretches_from_an_evaluation():
+    stats = {"norm": 1.5, "xz": 0.5, "Y": 1.2}
+    ev = {"moving_start_s": 3.0,
+          "position": {"moving": {"fusion": {"joints": {"knee": {"norm": 9.0, "xz": 9.0, "Y": 9.0}}}}},
+          "camera_split": {"position": {"moving": {"with_camera": {"fusion": {"joints": {"knee": stats}}},
+                                                   "without_camera": {}}},
+                           "stretches": [{"start_s": 1.0, "end_s": 2.0, "duration_s": 1.0, "distance_m": 0.0,
+                                          "drift": {"fusion": {"end_m": 0.01, "max_m": 0.02}}},
+                                         {"start_s": 6.0, "end_s": 16.0, "duration_s": 10.0, "distance_m": 12.0,
+                                          "drift": {"fusion": {"end_m": 0.01, "max_m": 0.24, "end_percent": 0.083,
+                                                               "max_percent": 2.0}}}]}}
+    assert V.session_figures(ev)["fusion"]["knee"]["3d"] == 9.0
+    assert V.session_figures(ev, view="in_view")["fusion"]["knee"] == {"3d": 1.5, "2d": 0.5, "depth": 1.2}
+    assert np.isnan(V.session_figures(ev, view="out_of_view")["fusion"]["knee"]["3d"])
+    st = V.session_stretches(ev)
+    assert len(st) == 1 and st[0]["max_cm"] == pytest.approx(24.0) and st[0]["max_percent"] == 2.0
