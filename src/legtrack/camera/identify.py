@@ -34,7 +34,10 @@ from .detect import Blobs
 MARKERS = ("hip", "knee", "ankle")
 FOUND, NOT_FOUND, AMBIGUOUS = "ok", "not_found", "ambiguous"
 REJECTED_SHAPE, OUT_OF_VIEW = "rejected_shape", "out_of_view"
-REASONS = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW)
+#: Set by the tracker (:class:`legtrack.camera.track.CameraTracker`), not here: the marker's
+#: blob touches the image border (cut by it: centroid and area both wrong).
+AT_BORDER = "at_border"
+REASONS = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW, AT_BORDER)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from ..types import CameraJoints
 from . import geometry as geo
 from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments, distance_model_depths
 from .detect import Blobs, DetectParams, MarkerDetector
-from .identify import MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
+from .identify import AT_BORDER, MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
@@ -110,6 +110,15 @@ class CameraParams:
     max_window_fraction : float
         A window larger than this fraction of the frame is not worth it: the whole frame
         is searched. Default 0.6.
+    border_px : float or None
+        A marker whose blob reaches within this many pixels of the image border is left
+        out of the frame (status ``at_border``): a marker cut by the border (entering or
+        leaving the view) has its centroid pulled inwards and its area too small, which
+        puts it far behind the leg (measured on the overground walks of the tuning family:
+        the camera hip up to 13 cm off at the view's edge). The blob's extent is its
+        centroid +- ``sqrt(3 var)`` along each image axis (a square's half side; a cut
+        marker's centroid and extent shrink together, so its extent still reaches the
+        edge). Default 1.0; None keeps every blob.
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -132,6 +141,7 @@ class CameraParams:
     full_search_every_frames: int = 15
     window_margin_px: float = 24.0
     max_window_fraction: float = 0.6
+    border_px: float | None = 1.0
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -192,6 +202,21 @@ class FrameResult:
     blob_of_marker: tuple
     nis: float
     cov_depth_m2: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
+
+
+def blob_at_border(blobs: Blobs, idx, width_px: int, height_px: int, border_px: float) -> np.ndarray:
+    """(k,) bool: the blobs ``idx`` reach within ``border_px`` of the image border.
+
+    A blob's extent is its centroid +- ``sqrt(3 var)`` along u and v (``var`` its second
+    central moment: a square of side ``s`` has ``s^2 / 12``, so the extent is its half side);
+    the image spans ``-0.5 .. W - 0.5`` (pixel centres at integers).
+    """
+    idx = np.asarray(idx, int)
+    u, v = blobs.u_px[idx], blobs.v_px[idx]
+    hu = np.sqrt(3.0 * np.maximum(blobs.cov_px2[idx, 0, 0], 0.0))
+    hv = np.sqrt(3.0 * np.maximum(blobs.cov_px2[idx, 1, 1], 0.0))
+    gap = np.minimum.reduce([u - hu + 0.5, v - hv + 0.5, width_px - 0.5 - (u + hu), height_px - 0.5 - (v + hv)])
+    return gap < border_px
 
 
 class CameraTracker:
@@ -395,6 +420,13 @@ class CameraTracker:
             thr_px[ok] = cand.n_thresholded_px[sel]
             contrast[ok] = cand.contrast_dn[sel]
             elong[ok] = cand.elongation[sel]
+        at_border = np.zeros(3, bool)
+        if p.border_px is not None and ok.any():
+            at_border[ok] = blob_at_border(cand, idx[ok], self.cam.width_px, self.cam.height_px, p.border_px)
+            for m in np.flatnonzero(at_border):
+                ok[m] = False
+                for arr in (uv, area_px, thr_px, contrast, elong):
+                    arr[m] = np.nan
         a_meas = (area_px if p.area_source == "subpixel" else thr_px).copy()
         area_sig = np.full(3, p.depth.area_rel_sigma)
         blurred = np.zeros(3, bool)
@@ -449,6 +481,8 @@ class CameraTracker:
         cov_z = None
         nis = float("nan")
         status = list(asg.reason)
+        for m in np.flatnonzero(at_border):
+            status[m] = AT_BORDER
         if p.depth.mode == "fused":
             if self.depth.x is not None:
                 back = [m for m in range(3) if ok[m] and self._n_missing[m] >= p.depth_reset_after_frames]
