@@ -98,6 +98,9 @@ def test_stretch_duration_distance_and_drift(folders):
     assert doc["position"]["all"]["fusion"]["joints"]["hip"]["n"] == len(t)   # the old keys stay
     md = paths["md"].read_text()
     assert "## With and without the camera" in md and "5.00 (" in md and "1.00 (" in md
+    from legtrack.report.html import markdown_to_html
+    page = markdown_to_html(md, shift=1)                    # what report.html embeds
+    assert "With and without the camera" in page and "<table" in page and "hip drift at the end" in page
 
 
 def test_without_fusion_flags_the_camera_mode_says_which_rows(folders):
