@@ -499,13 +499,20 @@ def render_markdown(doc: dict) -> str:
     for fam in ("validation", "tuning"):
         recs = [r for r in doc["sessions"] if r["family"] == fam and r["status"] != "failed"]
         if walked_stretches(recs):
-            mx = [st["max_percent"] for _, st in walked_stretches(recs)]
-            en = [st["end_percent"] for _, st in walked_stretches(recs)]
+            summary = []
+            for label, sel in (("undisturbed", [r for r in recs if not r["disturbed"]]),
+                               ("disturbed", [r for r in recs if r["disturbed"]])):
+                w = walked_stretches(sel)
+                if w:
+                    mx = [st["max_percent"] for _, st in w]
+                    en = [st["end_percent"] for _, st in w]
+                    summary.append(f"{label} ({len(w)}): max over the stretch median {np.median(mx):.2f} / worst "
+                                   f"{np.max(mx):.2f}, at its end median {np.median(en):.2f} / worst {np.max(en):.2f}")
             lines += [f"### {fam.capitalize()} family: the hip without the camera (stretches of >= "
                       f"{DRIFT_MIN_DISTANCE_M:g} m walked)", "",
-                      f"Fusion hip drift, % of the distance walked: max over the stretch median {np.median(mx):.2f} / "
-                      f"worst {np.max(mx):.2f}; at the stretch's end median {np.median(en):.2f} / worst "
-                      f"{np.max(en):.2f} (the end meets the camera again: offline, the bridge closes on it).", "",
+                      "Fusion hip drift, % of the distance walked, " + "; ".join(summary) + ". A stretch that runs to "
+                      "the end of the recording ends at its drift; one that meets the camera again ends near zero "
+                      "(offline, the bridge closes on the camera).", "",
                       drift_table(recs), ""]
     for fam in ("validation", "tuning"):
         groups = doc["groups"].get(fam) or {}
