@@ -37,6 +37,10 @@ VARIANTS = {
     "+ chain depths, refinement 3e-5": {"joint_refine_var_m2": 3e-5},
     "+ chain depths, no refinement": {"joint_refine_var_m2": None},
     "+ chain depths, refinement 3e-6 (default)": {},
+    "+ mountings of a first run (scale depths)": {"camera_depth_prepass": "scale"},
+    "+ mountings of a first run (area depths)": {"camera_depth_prepass": "off"},
+    "+ mountings of a first run (scale depths), chain sd weights": {"camera_depth_prepass": "scale",
+                                                                   "camera_chain_depth_sd_scale": 1.0},
 }
 
 
@@ -95,17 +99,23 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/legtrack-reprojection-tuning"),
                     help="where the camera joints are kept between runs")
     ap.add_argument("--json", type=Path, help="write the per-session figures here")
+    ap.add_argument("--only", nargs="+", type=int, default=None, metavar="I",
+                    help="run only these variants (indices into VARIANTS, from 0)")
+    ap.add_argument("--names", nargs="+", default=None, help="only these sessions (e.g. walk-lab-106)")
     a = ap.parse_args(argv)
+    variants = VARIANTS if a.only is None else {k: v for i, (k, v) in enumerate(VARIANTS.items()) if i in a.only}
     variety = V.simulator_variety("auto")
     root = V.cache_root(a.cache, variety, V.DURATION_S)
     specs = V.family_specs("tuning", V.FAMILY_SEEDS["tuning"][:a.sessions])
     rows = {}
     for spec in specs:
+        if a.names and spec.name not in a.names:
+            continue
         d = V.simulate_spec(spec, root, variety)
-        rows[spec.name] = evaluate(d, camera_joints(d, a.work), VARIANTS)
+        rows[spec.name] = evaluate(d, camera_joints(d, a.work), variants)
         print(spec.name, " | ".join(f"{e['3d'][1]:.2f}/{e['3d'][2]:.2f}" for e in rows[spec.name].values()),
               flush=True)
-    print(table(rows, VARIANTS))
+    print(table(rows, variants))
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -29,7 +29,7 @@ from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summa
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
 from .params import FusionGeometry, FusionParams
-from .reprojection import camera_with_chain_depths
+from .reprojection import camera_with_chain_depths, chain_depth_variance
 from .results import FusionResult
 from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
                         screen_imu, slice_camera)
@@ -97,7 +97,8 @@ def orientation_ekf(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=tup
 
 
 def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams | None = None, *,
-               backend: str = "numba", hip: str = "auto", geometry: FusionGeometry | None = None) -> FusionResult:
+               backend: str = "numba", hip: str = "auto", geometry: FusionGeometry | None = None,
+               imu: FusionResult | None = None) -> FusionResult:
     """Track a session with the hybrid EKF.
 
     Parameters
@@ -115,6 +116,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     geometry : FusionGeometry, optional
         Overrides :meth:`FusionGeometry.from_session` (e.g. a camera pose known
         elsewhere for a session written without its ``[camera]`` section).
+    imu : FusionResult, optional
+        Fusion mode with chain depths: the IMU-only result of the same session, parameters
+        and geometry (any ``hip``), whose orientations give the chain instead of a run of the
+        IMU-only mode here (the pipeline passes its own IMU-only mode's result).
 
     Faults (docs/model.md, "Faults and filter health"): samples with a non-finite or
     saturated gyro are rejected (the filter predicts through them), a non-finite or
@@ -134,8 +139,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     params, geo = _setup(session, camera, mode, params, geometry)
     depths = None
     if mode == "fusion" and params.camera_depth_from_imu != "off":
+        camera_in = camera
+
         def depths(c):
-            return _camera_depths_from_imu(session, c, params0, params, geo, backend)
+            return _camera_depths_from_imu(session, c, params0, params, geo, backend, imu, camera_in)
     tic = time.perf_counter()
     raw = (session.imu["thigh"], session.imu["shank"])
     scr = [screen_imu(rec, session.config.imus.get(name), geo, params) for name, rec in zip(_SEGMENTS, raw)]
@@ -194,22 +201,67 @@ def _setup(session, camera, mode, params, geometry):
     return params, geo
 
 
-def _camera_depths_from_imu(session, camera, params0, params, geo, backend):
+def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=None, camera_in=None):
     """The camera joints with the depths of the reprojection through the IMU-only chain
-    (``FusionParams.camera_depth_from_imu``); the IMU-only run's warnings are its own."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FusionWarning)
-        imu = run_fusion(session, None, "imu", params0, backend=backend, hip="none", geometry=geo)
-    ok = np.all(np.isfinite(imu.q_world_thigh), axis=1) & np.all(np.isfinite(imu.q_world_shank), axis=1)
+    (``FusionParams.camera_depth_from_imu``; ``imu``: that chain's run when already made);
+    with ``camera_depth_prepass`` the chain is first turned by the mountings, and the pose
+    corrected by the camera-pose estimate, of a fusion run on ``camera_in`` with the
+    camera's depth differences (docs/model.md, section 7a). The other runs' warnings are
+    their own."""
     cfg = session.config
-    if ok.sum() < 2 or cfg.camera is None or cfg.markers is None:
+    if cfg.camera is None or cfg.markers is None:
+        return camera
+    if imu is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FusionWarning)
+            imu = run_fusion(session, None, "imu", params0, backend=backend, hip="none", geometry=geo)
+    ok = np.all(np.isfinite(imu.q_world_thigh), axis=1) & np.all(np.isfinite(imu.q_world_shank), axis=1)
+    if ok.sum() < 2:
         return camera
     q_th, q_sh = imu.q_world_thigh[ok], imu.q_world_shank[ok]
-    return camera_with_chain_depths(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
+    q_wc, depth_var = geo.q_world_camera, params.camera_chain_depth_var_m2
+    if params.camera_depth_prepass is not None:
+        est = _prepass_estimates(session, camera if camera_in is None else camera_in, params0, params, geo, backend,
+                                 imu)
+        if est is not None:
+            q_s0s, q_wc, sd_mount, sd_pose = est
+            q_th, q_sh = quat_mul(q_th, q_s0s[0]), quat_mul(q_sh, q_s0s[1])
+            if params.camera_chain_depth_sd_scale > 0:
+                var = chain_depth_variance(camera.time_s, q_wc, imu.time_s[ok], q_th, q_sh, geo.length_m,
+                                           sd_mount, sd_pose)
+                depth_var = depth_var + params.camera_chain_depth_sd_scale ** 2 * var
+    return camera_with_chain_depths(camera, cfg.camera, cfg.markers, q_wc, geo.p_world_camera_m,
                                     q_th, q_sh, imu.time_s[ok], geo.length_m,
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
-                                    params.camera_depth_from_imu, params.camera_chain_depth_var_m2)
+                                    params.camera_depth_from_imu, depth_var)
+
+
+def _prepass_estimates(session, camera, params0, params, geo, backend, imu):
+    """The first run of ``camera_depth_prepass``: ``(q_segment0_segment (2, 4), q_world_camera
+    (4,), mounting sd (2, NM) rad, camera-pose sd (NC,) rad)`` at its last state, or None
+    without a finite one. The mounting rotation is the identity (sd 0) without mounting
+    states, the pose the written one (sd 0) without camera-pose states."""
+    p1 = replace(params0 if params0 is not None else FusionParams.default(),
+                 camera_depth_from_imu=params.camera_depth_prepass, camera_depth_prepass=None,
+                 joint_refine_var_m2=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FusionWarning)
+        pre = run_fusion(session, camera, "fusion", p1, backend=backend, hip="none", geometry=geo, imu=imu)
+    rows = np.flatnonzero(finite_rows(pre.x))
+    if rows.shape[0] == 0:
+        return None
+    x, pd = pre.x[rows[-1]], np.maximum(pre.p_diag[rows[-1]], 0.0)
+    q_s0s = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
+    sd_mount = np.zeros((2, M.NM))
+    mo = M.mount_offset(x.shape[0])
+    if mo >= 0:
+        q_s0s = np.concatenate([M.q_segment0_segment(x[None, mo + M.NM * s:mo + M.NM * (s + 1)]) for s in range(2)])
+        sd_mount = np.sqrt(pd[mo:mo + 2 * M.NM]).reshape(2, M.NM)
+    q_wc = _camera_pose_corrected(geo, x[None]).q_world_camera
+    co = M.camera_pose_offset(x.shape[0])
+    sd_pose = np.sqrt(pd[co:co + M.NC]) if co >= 0 else np.zeros(M.NC)
+    return q_s0s, q_wc, sd_mount, sd_pose
 
 
 def _check_usable(session, recs):

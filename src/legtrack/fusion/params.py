@@ -155,6 +155,18 @@ class FusionParams:
     camera_chain_depth_var_m2 : float
         Variance added to each chain-depth joint along its ray (and to the joint-depth
         covariance), m^2; 0 (default) keeps the camera's own covariance.
+    camera_depth_prepass : str or None
+        With chain depths: ``"scale"`` or ``"off"`` first runs the fusion once with that
+        ``camera_depth_from_imu`` (camera depth differences as measured, so the mounting
+        states, and the camera-pose states when on, see the IMU-only chain's out-of-plane
+        errors), then places the depths with the IMU-only chain turned by that run's final
+        mounting estimate and with the camera pose it estimated; the final run uses those
+        depths. Costs one more fusion run. None: the IMU-only chain and the written pose.
+        docs/model.md, section 7a.
+    camera_chain_depth_sd_scale : float
+        With ``camera_depth_prepass``: each placed joint's depth gets the variance of the
+        chain's depth there from the first run's mounting and camera-pose standard
+        deviations (carried along the chain), times this factor squared; 0 = not added.
     hip_centroid_sigma_px : float
         1 sigma of a marker centroid in the reprojection, pixels.
     hip_reprojection_chain_var_m2 : float
@@ -286,6 +298,8 @@ class FusionParams:
     hip_reprojection: bool = True
     camera_depth_from_imu: str = "markers"
     camera_chain_depth_var_m2: float = 0.0
+    camera_depth_prepass: str | None = None
+    camera_chain_depth_sd_scale: float = 0.0
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
@@ -331,7 +345,7 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
-                     "camera_chain_depth_var_m2"):
+                     "camera_chain_depth_var_m2", "camera_chain_depth_sd_scale"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -346,6 +360,9 @@ class FusionParams:
         if self.camera_depth_from_imu not in ("markers", "scale", "off"):
             raise ValueError(f"FusionParams.camera_depth_from_imu must be 'markers', 'scale' or 'off', "
                              f"got {self.camera_depth_from_imu!r}")
+        if self.camera_depth_prepass not in (None, "scale", "off"):
+            raise ValueError(f"FusionParams.camera_depth_prepass must be 'scale', 'off' or None, "
+                             f"got {self.camera_depth_prepass!r}")
         if self.hip_mode not in ("smoothed", "interpolated", "filtered"):
             raise ValueError(f"FusionParams.hip_mode must be 'smoothed', 'interpolated' or 'filtered', "
                              f"got {self.hip_mode!r}")

@@ -37,7 +37,8 @@ from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
 from .chain import interp_quats
 
-__all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames"]
+__all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames",
+           "camera_with_chain_depths", "chain_depth_variance"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -252,6 +253,9 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     Parameters
     ----------
     As :func:`hip_reprojection_frames`; the chain is typically the IMU-only orientations.
+    how : ``"markers"`` (each marker to its own depth) or ``"scale"`` (one factor per frame).
+    depth_var_m2 : float or (F, 3)
+        Variance added to each joint along its ray (and to the joint-depth covariance), m^2.
 
     Returns
     -------
@@ -286,14 +290,60 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     shift = move[..., None] * np.where(np.isfinite(pm), pm, 0.0)
     cov = np.array(camera.cov_camera_joints_m2, float)
     cov_z = None if camera.cov_depth_m2 is None else np.array(camera.cov_depth_m2, float)
-    if depth_var_m2 > 0:        # each joint's depth error, along its ray (a = p / Z), independent
+    dv = np.broadcast_to(np.asarray(depth_var_m2, float), pj.shape[:2])                 # (F, 3)
+    if np.any(dv > 0):          # each joint's depth error, along its ray (a = p / Z), independent
         pn = pj + shift
         with np.errstate(invalid="ignore", divide="ignore"):
             a = pn / pn[..., 2:3]
-        cov = cov + depth_var_m2 * a[..., :, None] * a[..., None, :]
+        cov = cov + dv[..., None, None] * a[..., :, None] * a[..., None, :]
         if cov_z is not None:
-            cov_z = cov_z + depth_var_m2 * np.eye(3)
+            cov_z = cov_z + dv[:, :, None] * np.eye(3)
     return CameraJoints(camera.time_s, pj + shift, pm + shift, cov, camera.uv_px, cov_z)
+
+
+def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
+                         sd_pose_rad) -> np.ndarray:
+    """Variance of each joint's depth relative to the hip's, as the chain places it, from
+    the standard deviations of the mounting and camera-pose estimates (docs/model.md,
+    section 7a, "Weights of the chain depths").
+
+    A mounting error ``(t_y, t_z)`` of segment ``s`` moves its vector ``-L_s R_s u`` by
+    ``L_s (t_y R_s e_z - t_z R_s e_y)``; a camera-pose error ``delta`` (world) moves a
+    vector ``c`` relative to the hip, in the camera frame, by ``R_cw [c]x delta``. Their
+    camera-z components, squared and weighted by the variances (independent), summed over
+    the segments carried (hip 0, knee thigh, ankle thigh and shank).
+
+    Parameters
+    ----------
+    time_s : (F,) frame times, s.
+    q_world_camera : (4,) the camera orientation used to place the depths.
+    time_q_s, q_world_thigh, q_world_shank : (N,), (N, 4) the chain (segment -> world).
+    lengths_m : (2,) thigh, shank, m.
+    sd_mount_rad : (2, 2) per segment the sd of ``(t_y, t_z)``, rad.
+    sd_pose_rad : (3,) the sd of ``delta`` (north, east, down), rad.
+
+    Returns
+    -------
+    (F, 3) variance of the hip, knee and ankle depths, m^2 (the hip's 0).
+    """
+    t_f = np.asarray(time_s, float)
+    F = t_f.shape[0]
+    R_cw = quat_to_matrix(q_world_camera).T
+    sd_m = np.asarray(sd_mount_rad, float).reshape(2, 2)
+    sd_p = np.asarray(sd_pose_rad, float).reshape(3)
+    var = np.zeros((F, 3))
+    c = np.zeros((F, 3))
+    for s, q in enumerate((q_world_thigh, q_world_shank)):
+        R = quat_to_matrix(interp_quats(time_q_s, q, t_f))                              # (F, 3, 3)
+        RcR = R_cw @ R                                                                   # segment -> camera
+        L = float(lengths_m[s])
+        v_s = L ** 2 * (sd_m[s, 0] ** 2 * RcR[:, 2, 2] ** 2 + sd_m[s, 1] ** 2 * RcR[:, 2, 1] ** 2)
+        c = c - L * R[:, :, 0]                                                           # the next joint, world
+        var[:, s + 1:] += v_s[:, None]
+        # camera pose: z row of R_cw [c]x, i.e. (c x R_cw[2])
+        dz = np.cross(c, R_cw[2])
+        var[:, s + 1] += dz ** 2 @ sd_p ** 2
+    return var
 
 
 def _camera_hip_world(camera, q_world_camera, p_world_camera_m):
