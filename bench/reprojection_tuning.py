@@ -41,6 +41,8 @@ VARIANTS = {
     "+ mountings of a first run (area depths)": {"camera_depth_prepass": "off"},
     "+ mountings of a first run (scale depths), chain sd weights": {"camera_depth_prepass": "scale",
                                                                    "camera_chain_depth_sd_scale": 1.0},
+    "+ half the mountings of a first run (scale depths)": {"camera_depth_prepass": "scale",
+                                                           "camera_depth_prepass_gain": 0.5},
 }
 
 

@@ -425,6 +425,7 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
             bar = tqdm(steps, desc="legtrack track", unit="stage", disable=not progress, file=sys.stderr,
                        leave=False)
             camera_track = None
+            imu_res = None
             if sync and session.reference is not None:
                 ts = time.perf_counter()
                 est = synchronise(session, "reference", session.reference.time_s, session.reference.points_m)
@@ -466,7 +467,11 @@ def track(session_dir, out_dir, modes=MODES, preset: str = "default", progress: 
                 fparams = _fusion_params(preset)
                 run["parameters"]["fusion"] = _plain(fparams)
                 cam_joints = camera_track.to_camera_joints() if step == "fusion" else None
-                res = run_fusion(session, cam_joints, mode=step, params=fparams)
+                # fusion's chain depths use the IMU-only mode's orientations when it ran (same parameters)
+                res = run_fusion(session, cam_joints, mode=step, params=fparams,
+                                 imu=imu_res if step == "fusion" else None)
+                if step == "imu":
+                    imu_res = res
                 timings[f"{step}_s"] = time.perf_counter() - ts
                 gaps, extra_flags = {}, None
                 if step == "fusion":            # the joints through camera gaps (kinematics.hip_gap)

@@ -256,7 +256,8 @@ def _prepass_estimates(session, camera, params0, params, geo, backend, imu):
     sd_mount = np.zeros((2, M.NM))
     mo = M.mount_offset(x.shape[0])
     if mo >= 0:
-        q_s0s = np.concatenate([M.q_segment0_segment(x[None, mo + M.NM * s:mo + M.NM * (s + 1)]) for s in range(2)])
+        theta = params.camera_depth_prepass_gain * x[mo:mo + 2 * M.NM].reshape(2, M.NM)
+        q_s0s = M.q_segment0_segment(theta)
         sd_mount = np.sqrt(pd[mo:mo + 2 * M.NM]).reshape(2, M.NM)
     q_wc = _camera_pose_corrected(geo, x[None]).q_world_camera
     co = M.camera_pose_offset(x.shape[0])

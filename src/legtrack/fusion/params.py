@@ -163,6 +163,9 @@ class FusionParams:
         mounting estimate and with the camera pose it estimated; the final run uses those
         depths. Costs one more fusion run. None: the IMU-only chain and the written pose.
         docs/model.md, section 7a.
+    camera_depth_prepass_gain : float
+        The fraction of the first run's mounting correction applied to the IMU-only chain
+        (1 = all of it; less shrinks it towards the written mounting).
     camera_chain_depth_sd_scale : float
         With ``camera_depth_prepass``: each placed joint's depth gets the variance of the
         chain's depth there from the first run's mounting and camera-pose standard
@@ -299,6 +302,7 @@ class FusionParams:
     camera_depth_from_imu: str = "markers"
     camera_chain_depth_var_m2: float = 0.0
     camera_depth_prepass: str | None = None
+    camera_depth_prepass_gain: float = 1.0
     camera_chain_depth_sd_scale: float = 0.0
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-6
@@ -345,7 +349,7 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
-                     "camera_chain_depth_var_m2", "camera_chain_depth_sd_scale"):
+                     "camera_chain_depth_var_m2", "camera_chain_depth_sd_scale", "camera_depth_prepass_gain"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
