@@ -179,3 +179,41 @@ def test_health_recovery_covers_the_camera_pose_states():
     assert np.all(fail == M.H_COV_NOT_PD)
     _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), [], 0.0)
     assert np.all(M.health_check(xb, Pb, chol=True) == 0)
+
+
+def test_chain_depths_are_placed_with_the_pose_a_first_run_estimates(wrong_pose):
+    """``camera_depth_prepass``: the first run (the camera's own depths) estimates the pose's
+    error, and the chain depths are placed with the corrected pose: the joints' depth
+    differences against the true camera frame's (where the synthesised joints are) get
+    closer than with the written pose (docs/model.md, section 7a)."""
+    from legtrack.fusion import FusionGeometry
+    from legtrack.fusion.batch import _camera_depths_from_imu, _prepass_estimates
+    from legtrack.rotations import quat_conj, quat_to_matrix, quat_to_rotvec
+    session, truth, cam, q_true = wrong_pose
+    p = FusionParams.default().with_(mount_sigma0_rad=0.0, camera_var_floor_m2=1e-4, knee_var_fusion_m2_s4=None,
+                                     camera_tilt_sigma0_rad=0.02, camera_depth_prepass="off")
+    geo = FusionGeometry.from_session(session)
+    q_s0s, q_wc, sd_mount, sd_pose = _prepass_estimates(session, cam, p, p.for_mode("fusion"), geo, "numba", None)
+    np.testing.assert_array_equal(q_s0s, np.tile([1.0, 0.0, 0.0, 0.0], (2, 1)))   # no mounting states
+    c_z = quat_to_matrix(geo.q_world_camera)[:, 2]
+
+    def perp_deg(q):
+        v = quat_to_rotvec(quat_mul(q_true, quat_conj(q)))
+        return float(np.degrees(np.linalg.norm(v - (v @ c_z) * c_z)))
+
+    assert perp_deg(geo.q_world_camera) > 1.0 and perp_deg(q_wc) < 0.6, (perp_deg(geo.q_world_camera), perp_deg(q_wc))
+    assert np.all(sd_pose > 0)
+
+    R_cw = quat_to_matrix(q_true).T
+    P = (truth.interp("p_world_joints_m", cam.time_s) - truth.camera.p_world_camera_m) @ R_cw.T
+    m = cam.time_s >= float(truth.static_s) + 1.0
+
+    def depth_err_cm(c):
+        e = (np.diff(np.asarray(c.p_camera_joints_m)[..., 2], axis=1) - np.diff(P[..., 2], axis=1))[m]
+        return 100 * np.sqrt(np.nanmean(e ** 2, axis=0))
+
+    pw = p.with_(camera_depth_prepass=None)
+    written = depth_err_cm(_camera_depths_from_imu(session, cam, pw, pw.for_mode("fusion"), geo, "numba"))
+    placed = depth_err_cm(_camera_depths_from_imu(session, cam, p, p.for_mode("fusion"), geo, "numba"))
+    print("depth-difference error written / estimated pose (cm)", written, placed)
+    assert np.all(placed < written), (written, placed)
