@@ -36,13 +36,15 @@ VARIANTS = {
     "+ chain depths per frame scale, refinement 3e-5": {"camera_depth_from_imu": "scale", "joint_refine_var_m2": 3e-5},
     "+ chain depths, refinement 3e-5": {"joint_refine_var_m2": 3e-5},
     "+ chain depths, no refinement": {"joint_refine_var_m2": None},
-    "+ chain depths, refinement 3e-6 (default)": {},
+    "+ chain depths, refinement 3e-6": {"camera_depth_tilt_from_gravity": False},
     "+ mountings of a first run (scale depths)": {"camera_depth_prepass": "scale"},
     "+ mountings of a first run (area depths)": {"camera_depth_prepass": "off"},
     "+ mountings of a first run (scale depths), chain sd weights": {"camera_depth_prepass": "scale",
                                                                    "camera_chain_depth_sd_scale": 1.0},
     "+ half the mountings of a first run (scale depths)": {"camera_depth_prepass": "scale",
                                                            "camera_depth_prepass_gain": 0.5},
+    "+ chain tilted by the standing gravity (default)": {},
+    "+ chain tilted by the standing gravity, mounting prior from it": {"mount_prior_from_gravity": True},
 }
 
 

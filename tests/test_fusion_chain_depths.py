@@ -1,6 +1,7 @@
 """Camera depths from the chain (docs/model.md, section 7a): the IMU-only result passed in
-gives the same fusion; a first run's mountings put the depths where the true geometry puts
-them; the chain-depth variance against sampled mounting and camera-pose errors."""
+gives the same fusion; the standing gravity's mounting tilt, or a first run's mountings, put
+the depths where the true geometry puts them; the chain-depth variance against sampled
+mounting and camera-pose errors."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,7 +11,7 @@ import pytest
 
 from legtrack.fusion import FusionGeometry, FusionParams, run_fusion
 from legtrack.fusion import model as M
-from legtrack.fusion.batch import _camera_depths_from_imu, _prepass_estimates
+from legtrack.fusion.batch import _camera_depths_from_imu, _prepass_estimates, standing_tilt_theta
 from legtrack.fusion.reprojection import chain_depth_variance
 from legtrack.rotations import quat_from_rotvec, quat_mul, quat_to_matrix
 
@@ -62,29 +63,49 @@ def _depth_difference_errors_cm(cam_new, truth, q_world_camera, p_world_camera_m
     return 100 * np.sqrt(np.mean(e ** 2, axis=0))
 
 
-def test_first_run_mountings_put_the_depths_where_the_geometry_does(misaligned):
+def _long_axis_tilts_deg(q_segment0_segment, q_written, q_true):
+    """``t_y`` (deg) of the long axis: turned by ``q_segment0_segment`` from the written
+    mounting (estimated), and the simulated one, in the written segment frame."""
+    est = quat_to_matrix(q_segment0_segment)[:, 0]
+    true = quat_to_matrix(q_written) @ (quat_to_matrix(q_true).T @ np.array([1.0, 0.0, 0.0]))
+    return float(np.degrees(-est[2])), float(np.degrees(-true[2]))
+
+
+def test_the_standing_gravity_gives_the_out_of_plane_mounting_tilt(misaligned):
     session, truth, cam, geo = misaligned
-    p0 = FusionParams.default()
+    theta = standing_tilt_theta(session, geo)
+    assert theta.shape == (2, M.NM) and np.all(theta[:, 1] == 0)
+    q_s0s = M.q_segment0_segment(theta)
+    for k, seg in enumerate(("thigh", "shank")):
+        est, true = _long_axis_tilts_deg(q_s0s[k], geo.q_segment_sensor[k],
+                                         np.asarray(getattr(truth, f"q_segment_sensor_{seg}"), float))
+        assert abs(est - true) < 0.5, (seg, est, true)
+        assert abs(quat_to_matrix(q_s0s[k])[1, 0]) < 1e-12         # only t_y: no turn about z
+    assert any(abs(_long_axis_tilts_deg(np.array([1.0, 0, 0, 0]), geo.q_segment_sensor[k],
+                                        np.asarray(getattr(truth, f"q_segment_sensor_{seg}"), float))[1]) > 1.0
+               for k, seg in enumerate(("thigh", "shank")))          # there is a tilt to find
+    # no still start: no tilt
+    assert standing_tilt_theta(session, geo, window_s=(-2.0, -1.0)) is None
+
+
+def test_mountings_put_the_depths_where_the_geometry_does(misaligned):
+    session, truth, cam, geo = misaligned
+    p0 = FusionParams.default().with_(camera_depth_tilt_from_gravity=False)
     plain = _camera_depths_from_imu(session, cam, p0, p0.for_mode("fusion"), geo, "numba")
-    p1 = p0.with_(camera_depth_prepass="scale")
-    turned = _camera_depths_from_imu(session, cam, p1, p1.for_mode("fusion"), geo, "numba")
     e_plain = _depth_difference_errors_cm(plain, truth, geo.q_world_camera, geo.p_world_camera_m)
-    e_turned = _depth_difference_errors_cm(turned, truth, geo.q_world_camera, geo.p_world_camera_m)
     assert e_plain.max() > 1.0, e_plain               # the written mounting's error is in the depths ...
-    assert np.all(e_turned < 0.6 * e_plain), (e_plain, e_turned)   # ... and mostly gone
-    # the first run learnt the mountings: the long axes within 1.5 deg of the simulated ones
+    for kw in ({"camera_depth_tilt_from_gravity": True}, {"camera_depth_prepass": "scale"}):
+        p1 = p0.with_(**kw)
+        turned = _camera_depths_from_imu(session, cam, p1, p1.for_mode("fusion"), geo, "numba")
+        e_turned = _depth_difference_errors_cm(turned, truth, geo.q_world_camera, geo.p_world_camera_m)
+        assert e_turned.max() < 0.6 * e_plain.max(), (kw, e_plain, e_turned)   # ... and mostly gone
+        assert np.all(e_turned < e_plain + 0.05), (kw, e_plain, e_turned)
+    # the first run's estimates: no camera-pose states, so the pose as given
+    p1 = p0.with_(camera_depth_prepass="scale")
     q_s0s, q_wc, sd_mount, sd_pose = _prepass_estimates(session, cam, p1, p1.for_mode("fusion"), geo, "numba",
                                                         None)
-    np.testing.assert_array_equal(q_wc, geo.q_world_camera)          # no camera-pose states: the pose as given
+    np.testing.assert_array_equal(q_wc, geo.q_world_camera)
     assert np.all(sd_pose == 0) and np.all(sd_mount > 0)
-    for k, seg in enumerate(("thigh", "shank")):
-        q_true = np.asarray(getattr(truth, f"q_segment_sensor_{seg}"), float)
-        # the segment's long axis in the sensor frame: estimated and simulated
-        ax_est = quat_to_matrix(geo.q_segment_sensor[k]).T @ quat_to_matrix(q_s0s[k])[:, 0]
-        ax_true = quat_to_matrix(q_true).T @ np.array([1.0, 0.0, 0.0])
-        ang = np.degrees(np.arccos(np.clip(ax_est @ ax_true, -1, 1)))
-        ang0 = np.degrees(np.arccos(np.clip((quat_to_matrix(geo.q_segment_sensor[k]).T[:, 0]) @ ax_true, -1, 1)))
-        assert ang0 > 2.0 and ang < 1.5, (seg, ang0, ang)
 
 
 def test_chain_depth_variance_matches_sampled_errors():

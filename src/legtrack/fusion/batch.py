@@ -19,7 +19,7 @@ import numpy as np
 
 from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
-from ..rotations import quat_mul, quat_positive
+from ..rotations import quat_mul, quat_positive, quat_rotate
 from . import model as M
 from .chain import joint_positions, q_world_segment_from_sensor, refine_joints_with_camera
 from .driver import run_events as _run_events
@@ -138,11 +138,15 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     params0 = params
     params, geo = _setup(session, camera, mode, params, geometry)
     depths = None
+    tilt = None
+    if mode == "fusion" and (params.mount_prior_from_gravity or (params.camera_depth_tilt_from_gravity and
+                                                                 params.camera_depth_from_imu != "off")):
+        tilt = standing_tilt_theta(session, geo)
     if mode == "fusion" and params.camera_depth_from_imu != "off":
         camera_in = camera
 
         def depths(c):
-            return _camera_depths_from_imu(session, c, params0, params, geo, backend, imu, camera_in)
+            return _camera_depths_from_imu(session, c, params0, params, geo, backend, imu, camera_in, tilt)
     tic = time.perf_counter()
     raw = (session.imu["thigh"], session.imu["shank"])
     scr = [screen_imu(rec, session.config.imus.get(name), geo, params) for name, rec in zip(_SEGMENTS, raw)]
@@ -158,6 +162,9 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     extra.append((EV_OUTPUT, t_out[rows_idx[~scr[0]["keep"][rows_idx]]]))      # rows of rejected thigh samples
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
     x0, P0 = _initial_state(recs, params, geo)
+    mo = M.mount_offset(x0.shape[0])
+    if params.mount_prior_from_gravity and tilt is not None and mo >= 0:     # the mounting prior's mean
+        x0[mo:mo + 2 * M.NM] = tilt.reshape(-1)
     m1_inputs, m1_params = measurement1_inputs(recs, params, geo)
     out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs], m1_inputs, knee[1], knee[2], cam, m1_params,
                       geo, backend, n_out=rows_idx.shape[0])
@@ -201,9 +208,10 @@ def _setup(session, camera, mode, params, geometry):
     return params, geo
 
 
-def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=None, camera_in=None):
+def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=None, camera_in=None, tilt=None):
     """The camera joints with the depths of the reprojection through the IMU-only chain
-    (``FusionParams.camera_depth_from_imu``; ``imu``: that chain's run when already made);
+    (``FusionParams.camera_depth_from_imu``; ``imu``: that chain's run when already made),
+    turned by the standing tilt ``tilt`` (:func:`standing_tilt_theta`) when given;
     with ``camera_depth_prepass`` the chain is first turned by the mountings, and the pose
     corrected by the camera-pose estimate, of a fusion run on ``camera_in`` with the
     camera's depth differences (docs/model.md, section 7a). The other runs' warnings are
@@ -220,6 +228,11 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
         return camera
     q_th, q_sh = imu.q_world_thigh[ok], imu.q_world_shank[ok]
     q_wc, depth_var = geo.q_world_camera, params.camera_chain_depth_var_m2
+    if tilt is None and params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None:
+        tilt = standing_tilt_theta(session, geo)
+    if params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None and tilt is not None:
+        q_s0s = M.q_segment0_segment(tilt)
+        q_th, q_sh = quat_mul(q_th, q_s0s[0]), quat_mul(q_sh, q_s0s[1])
     if params.camera_depth_prepass is not None:
         est = _prepass_estimates(session, camera if camera_in is None else camera_in, params0, params, geo, backend,
                                  imu)
@@ -235,6 +248,45 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
                                     params.camera_depth_from_imu, depth_var)
+
+
+def standing_tilt_theta(session, geo, window_s=None):
+    """Each segment's mounting tilt about its y axis from gravity over the still standing
+    start, as mounting states ``theta (2, NM)`` (``(t_y, 0)`` per segment; docs/model.md,
+    section 7a); None without a still window of both IMUs.
+
+    Standing, a segment's long axis ``x`` is "up", which the accelerometer reads as the
+    specific force's direction ``a``; in the written segment frame ``u = R_segment_sensor a
+    / |a|``, and the mounting states' ``t_y`` (the long axis' turn about the segment's y
+    axis, :func:`legtrack.fusion.model.mount_direction`: ``u ~ [1, t_z, -t_y]``) is
+    ``-atan2(u_z, u_x)``. Only ``t_y`` is taken: ``t_z`` (about the knee's axis) also holds
+    the standing pose's inclination (knee and hip flexion), and the camera measures it in
+    the image.
+
+    Parameters
+    ----------
+    session : legtrack.io.Session
+    geo : FusionGeometry (the written ``q_segment_sensor``, gravity).
+    window_s : (t0, t1) or None
+        The still window, s; None: the longest where both IMUs rest
+        (:func:`legtrack.calibration.mounting.find_static_window`).
+    """
+    from ..calibration.mounting import find_static_window
+    thigh, shank = session.imu["thigh"], session.imu["shank"]
+    if window_s is None:
+        try:
+            window_s = find_static_window(thigh, shank, geo.gravity_m_s2)
+        except ValueError:
+            return None
+    theta = np.zeros((2, M.NM))
+    for s, rec in enumerate((thigh, shank)):
+        sel = (rec.time_s >= window_s[0]) & (rec.time_s <= window_s[1]) & np.all(np.isfinite(rec.acc_m_s2), axis=1)
+        if sel.sum() < 2:
+            return None
+        a = rec.acc_m_s2[sel].mean(axis=0)
+        u = quat_rotate(np.asarray(geo.q_segment_sensor[s], float), a / np.linalg.norm(a))
+        theta[s, 0] = -np.arctan2(u[2], u[0])
+    return theta
 
 
 def _prepass_estimates(session, camera, params0, params, geo, backend, imu):
