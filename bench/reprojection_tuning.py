@@ -44,7 +44,6 @@ VARIANTS = {
     "+ half the mountings of a first run (scale depths)": {"camera_depth_prepass": "scale",
                                                            "camera_depth_prepass_gain": 0.5},
     "+ chain tilted by the standing gravity (default)": {},
-    "+ chain tilted by the standing gravity, mounting prior from it": {"mount_prior_from_gravity": True},
 }
 
 

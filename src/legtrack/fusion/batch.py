@@ -139,8 +139,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     params, geo = _setup(session, camera, mode, params, geometry)
     depths = None
     tilt = None
-    if mode == "fusion" and (params.mount_prior_from_gravity or (params.camera_depth_tilt_from_gravity and
-                                                                 params.camera_depth_from_imu != "off")):
+    if mode == "fusion" and params.camera_depth_tilt_from_gravity and params.camera_depth_from_imu != "off":
         tilt = standing_tilt_theta(session, geo)
     if mode == "fusion" and params.camera_depth_from_imu != "off":
         camera_in = camera
@@ -162,9 +161,6 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     extra.append((EV_OUTPUT, t_out[rows_idx[~scr[0]["keep"][rows_idx]]]))      # rows of rejected thigh samples
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
     x0, P0 = _initial_state(recs, params, geo)
-    mo = M.mount_offset(x0.shape[0])
-    if params.mount_prior_from_gravity and tilt is not None and mo >= 0:     # the mounting prior's mean
-        x0[mo:mo + 2 * M.NM] = tilt.reshape(-1)
     m1_inputs, m1_params = measurement1_inputs(recs, params, geo)
     out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs], m1_inputs, knee[1], knee[2], cam, m1_params,
                       geo, backend, n_out=rows_idx.shape[0])

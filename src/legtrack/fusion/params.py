@@ -161,9 +161,6 @@ class FusionParams:
         camera sees only in depth) is taken from the accelerometer's gravity over the still
         standing start (the segment's long axis is "up" there) and the IMU-only chain turned
         by it; no still window, no turn. docs/model.md, section 7a.
-    mount_prior_from_gravity : bool
-        Fusion mode with the mounting states: their prior mean is the standing tilt of
-        ``camera_depth_tilt_from_gravity`` (``t_y`` per segment; ``t_z`` 0) instead of 0.
     camera_depth_prepass : str or None
         With chain depths: ``"scale"`` or ``"off"`` first runs the fusion once with that
         ``camera_depth_from_imu`` (camera depth differences as measured, so the mounting
@@ -311,7 +308,6 @@ class FusionParams:
     camera_depth_from_imu: str = "markers"
     camera_chain_depth_var_m2: float = 0.0
     camera_depth_tilt_from_gravity: bool = True
-    mount_prior_from_gravity: bool = False
     camera_depth_prepass: str | None = None
     camera_depth_prepass_gain: float = 1.0
     camera_chain_depth_sd_scale: float = 0.0
