@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..imu.rest import RestParams, rest_gyro_bias
+from ..imu.rest import RestParams, common_rest_window, rest_gyro_bias
 from ..rotations import matrix_to_quat, quat_positive, quat_to_matrix
 
 __all__ = ["MountingParams", "HingeAxis", "MountingResult", "OnboardHingeCheck", "calibrate_mounting",
@@ -173,11 +173,6 @@ class MountingResult:
 # Static window
 # ---------------------------------------------------------------------------------------------
 
-def _runs(mask: np.ndarray) -> list:
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
-
-
 def find_static_window(thigh, shank, gravity_m_s2: float = 9.81, params: MountingParams | None = None) -> tuple:
     """The longest window where both IMUs are still (rest detector), ``(t0_s, t1_s)``.
 
@@ -193,20 +188,7 @@ def find_static_window(thigh, shank, gravity_m_s2: float = 9.81, params: Mountin
         No common still window of ``params.static_min_s`` or more.
     """
     p = params or MountingParams()
-    t = thigh.time_s
-    _, rest_t = rest_gyro_bias(t, thigh.gyr_rad_s, thigh.acc_m_s2, gravity_m_s2, p.rest)
-    _, rest_s = rest_gyro_bias(shank.time_s, shank.gyr_rad_s, shank.acc_m_s2, gravity_m_s2, p.rest)
-    rs = np.interp(t, shank.time_s, rest_s.astype(float)) > 0.999
-    both = rest_t & rs
-    best = None
-    for a, b in _runs(both):
-        t0, t1 = t[a] - p.rest.window_s, t[b - 1]    # each rest flag covers its trailing window
-        if best is None or t1 - t0 > best[1] - best[0]:
-            best = (max(float(t0), float(t[0])), float(t1))
-    if best is None or best[1] - best[0] < p.static_min_s:
-        found = "none" if best is None else f"the longest is {best[1] - best[0]:.2f} s"
-        raise ValueError(f"no still window of {p.static_min_s:g} s or more where both IMUs rest ({found})")
-    return best
+    return common_rest_window(thigh, shank, gravity_m_s2, p.rest, p.static_min_s)
 
 
 def _window(rec, t0: float, t1: float):

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
+from ..imu.rest import RestParams, common_rest_window
 from ..rotations import quat_mul, quat_positive, quat_rotate
 from . import model as M
 from .chain import joint_positions, q_world_segment_from_sensor, refine_joints_with_camera
@@ -38,6 +39,9 @@ from .state import initial_state
 __all__ = ["FusionResult", "run_fusion", "orientation_ekf", "MODES", "FLAG_NAMES", "FLAG", "FusionWarning"]
 
 MODES = ("imu", "fusion")
+#: The rest detector's thresholds for the standing start (those of
+#: :class:`legtrack.calibration.mounting.MountingParams`).
+STANDING_REST = RestParams(gyr_std_rad_s=0.03, gyr_mean_rad_s=0.05, acc_std_m_s2=0.2)
 _SEGMENTS = ("thigh", "shank")
 
 
@@ -265,13 +269,13 @@ def standing_tilt_theta(session, geo, window_s=None):
     geo : FusionGeometry (the written ``q_segment_sensor``, gravity).
     window_s : (t0, t1) or None
         The still window, s; None: the longest where both IMUs rest
-        (:func:`legtrack.calibration.mounting.find_static_window`).
+        (:func:`legtrack.imu.rest.common_rest_window` with :data:`STANDING_REST`, at least
+        1 s, as ``legtrack calibrate-mounting``).
     """
-    from ..calibration.mounting import find_static_window
     thigh, shank = session.imu["thigh"], session.imu["shank"]
     if window_s is None:
         try:
-            window_s = find_static_window(thigh, shank, geo.gravity_m_s2)
+            window_s = common_rest_window(thigh, shank, geo.gravity_m_s2, STANDING_REST, 1.0)
         except ValueError:
             return None
     theta = np.zeros((2, M.NM))

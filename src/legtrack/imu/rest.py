@@ -16,7 +16,7 @@ import numpy as np
 
 from ..constants import GRAVITY_M_S2
 
-__all__ = ["RestParams", "rest_gyro_bias"]
+__all__ = ["RestParams", "rest_gyro_bias", "common_rest_window"]
 
 
 @dataclass(frozen=True)
@@ -109,3 +109,38 @@ def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = GRAVITY_M_
     idx = np.maximum.accumulate(idx)
     bias = np.where((idx >= 0)[:, None], gm[np.maximum(idx, 0)], 0.0)
     return bias, rest
+
+
+def common_rest_window(thigh, shank, gravity_m_s2: float = GRAVITY_M_S2, params: RestParams | None = None,
+                       min_s: float = 1.0) -> tuple:
+    """The longest window where both IMUs rest (:func:`rest_gyro_bias`), ``(t0_s, t1_s)``.
+
+    Parameters
+    ----------
+    thigh, shank : legtrack.io.ImuRecording
+    gravity_m_s2 : float
+    params : RestParams
+    min_s : float
+        Shortest window accepted, s.
+
+    Raises
+    ------
+    ValueError
+        No common still window of ``min_s`` or more.
+    """
+    p = params or RestParams()
+    t = thigh.time_s
+    _, rest_t = rest_gyro_bias(t, thigh.gyr_rad_s, thigh.acc_m_s2, gravity_m_s2, p)
+    _, rest_s = rest_gyro_bias(shank.time_s, shank.gyr_rad_s, shank.acc_m_s2, gravity_m_s2, p)
+    rs = np.interp(t, shank.time_s, rest_s.astype(float)) > 0.999
+    both = rest_t & rs
+    d = np.diff(np.concatenate([[0], both.astype(np.int8), [0]]))
+    best = None
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        t0, t1 = t[a] - p.window_s, t[b - 1]    # each rest flag covers its trailing window
+        if best is None or t1 - t0 > best[1] - best[0]:
+            best = (max(float(t0), float(t[0])), float(t1))
+    if best is None or best[1] - best[0] < min_s:
+        found = "none" if best is None else f"the longest is {best[1] - best[0]:.2f} s"
+        raise ValueError(f"no still window of {min_s:g} s or more where both IMUs rest ({found})")
+    return best
