@@ -84,16 +84,19 @@ def fake_modules(fail_mode=None):
                                    self.q_world_shank)
             np.savez(out_dir / f"diagnostics_{mode}.npz", **self.diagnostics)
 
-    def run_fusion(session, camera, mode="fusion", params=None):
-        calls.append((mode, camera, params))
+    made = {}
+
+    def run_fusion(session, camera, mode="fusion", params=None, imu=None):
+        calls.append((mode, camera, params, imu))
         if mode == fail_mode:
             raise KeyboardInterrupt
         t = session.imu["thigh"].time_s
         p, th, kn = leg_motion(t)
-        return FusionResult(t, th, kn, p, mode)
+        made[mode] = FusionResult(t, th, kn, p, mode)
+        return made[mode]
 
     cam = types.SimpleNamespace(track_camera=track_camera, CameraParams=FakeParams)
-    fus = types.SimpleNamespace(run_fusion=run_fusion, FusionParams=FakeParams)
+    fus = types.SimpleNamespace(run_fusion=run_fusion, FusionParams=FakeParams, made=made)
     return cam, fus, calls
 
 
@@ -127,6 +130,8 @@ def test_track_writes_every_output(session, tmp_path, monkeypatch):
     # the fusion got the camera's joints, the imu mode none; the paper preset reached the fusion
     assert [c[0] for c in calls] == ["camera", "imu", "fusion"]
     assert calls[1][1] is None and calls[2][1][0] == "camera-joints" and calls[2][2].name == "paper"
+    # fusion's chain depths get the IMU-only mode's result instead of running that mode again
+    assert calls[1][3] is None and calls[2][3] is fus.made["imu"]
     assert calls[0][1].name == "paper"  # the camera's paper preset too
     run = json.loads((out / "run.json").read_text())
     assert run["modes"]["imu"]["hip_source"] == "reference" and run["modes"]["fusion"]["hip_source"] == "camera"
