@@ -2,6 +2,7 @@
 
     python bench/reprojection_tuning.py                    # the 8 cached tuning sessions of bench/validation.py
     python bench/reprojection_tuning.py --sessions 4
+    python bench/reprojection_tuning.py --only 5 10 --names walk-lab-106   # some variants, some sessions
 
 Each tuning session (``bench/validation.py``'s cache, simulated there when missing) is
 tracked once by :func:`legtrack.camera.track_camera` (default preset; the camera joints are
@@ -33,9 +34,10 @@ VARIANTS = {
     "before (area depths, camera hip, refinement 3e-5)": {"hip_reprojection": False, "camera_depth_from_imu": "off",
                                                           "joint_refine_var_m2": 3e-5},
     "reprojection hip, area depths, refinement 3e-5": {"camera_depth_from_imu": "off", "joint_refine_var_m2": 3e-5},
-    "+ chain depths per frame scale, refinement 3e-5": {"camera_depth_from_imu": "scale", "joint_refine_var_m2": 3e-5},
-    "+ chain depths, refinement 3e-5": {"joint_refine_var_m2": 3e-5},
-    "+ chain depths, no refinement": {"joint_refine_var_m2": None},
+    "+ chain depths per frame scale, refinement 3e-5": {"camera_depth_from_imu": "scale", "joint_refine_var_m2": 3e-5,
+                                                        "camera_depth_tilt_from_gravity": False},
+    "+ chain depths, refinement 3e-5": {"joint_refine_var_m2": 3e-5, "camera_depth_tilt_from_gravity": False},
+    "+ chain depths, no refinement": {"joint_refine_var_m2": None, "camera_depth_tilt_from_gravity": False},
     "+ chain depths, refinement 3e-6": {"camera_depth_tilt_from_gravity": False},
     "+ mountings of a first run (scale depths)": {"camera_depth_prepass": "scale"},
     "+ mountings of a first run (area depths)": {"camera_depth_prepass": "off"},
