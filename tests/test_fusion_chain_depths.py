@@ -86,6 +86,13 @@ def test_the_standing_gravity_gives_the_out_of_plane_mounting_tilt(misaligned):
                for k, seg in enumerate(("thigh", "shank")))          # there is a tilt to find
     # no still start: no tilt
     assert standing_tilt_theta(session, geo, window_s=(-2.0, -1.0)) is None
+    # a still window whose long axis is not near the vertical (here: the thigh's written
+    # mounting turned by 60 deg, as a seated pause would read): not a standing one, no tilt
+    q_turned = np.array(geo.q_segment_sensor, float).copy()
+    q_turned[0] = quat_mul(quat_from_rotvec(np.radians([0.0, 60.0, 0.0])), q_turned[0])
+    assert standing_tilt_theta(session, dataclasses.replace(geo, q_segment_sensor=q_turned)) is None
+    q_turned[0] = quat_mul(quat_from_rotvec(np.radians([0.0, 10.0, 0.0])), np.array(geo.q_segment_sensor[0], float))
+    assert standing_tilt_theta(session, dataclasses.replace(geo, q_segment_sensor=q_turned)) is not None
 
 
 def test_mountings_put_the_depths_where_the_geometry_does(misaligned):

@@ -102,3 +102,23 @@ def test_numba_and_numpy_widen_alike_at_a_return(simulated):
     assert np.all(a.p_diag[i, 6:10] == off.p_diag[i, 6:10])
     j = np.searchsorted(a.time_s, t_back)
     assert not np.allclose(a.x[j:j + 30], off.x[j:j + 30], rtol=0, atol=1e-6)
+
+
+def test_the_widening_is_capped_for_long_losses():
+    """The standard deviation grows with the loss up to ``camera_return_max_rad``: a minute
+    without the camera does not give the quaternion a variance near 1."""
+    from legtrack.fusion.reacquire import return_variances
+    p = FusionParams.default()
+    # camera frames (kind 1) at 0, 0.1, then after 5 s, after 60 s; IMU events between
+    t = np.array([0.0, 0.1, 2.0, 5.1, 30.0, 65.1])
+    typ = np.array([EV_CAMERA, EV_CAMERA, EV_THIGH, EV_CAMERA, EV_THIGH, EV_CAMERA])
+    idx = np.array([0, 1, 0, 2, 1, 3])
+    kind = np.ones(4, np.int64)
+    var = return_variances(t, typ, idx, kind, p)
+    assert sorted(var) == [3, 5]
+    assert np.isclose(var[3], (p.camera_return_rotation_rate_rad_s * 5.0) ** 2)      # below the cap
+    assert np.isclose(var[5], p.camera_return_max_rad ** 2)                          # 60 s: capped
+    assert np.isclose(p.camera_return_max_rad, np.radians(10.0), rtol=1e-3)
+    assert return_variances(t, typ, idx, kind, dataclasses.replace(p, camera_return_rotation_rate_rad_s=0.0)) == {}
+    with pytest.raises(ValueError, match="camera_return_max_rad"):
+        dataclasses.replace(p, camera_return_max_rad=-1.0)

@@ -42,6 +42,9 @@ MODES = ("imu", "fusion")
 #: The rest detector's thresholds for the standing start (those of
 #: :class:`legtrack.calibration.mounting.MountingParams`).
 STANDING_REST = RestParams(gyr_std_rad_s=0.03, gyr_mean_rad_s=0.05, acc_std_m_s2=0.2)
+#: A still window whose segment long axis is farther than this from the vertical (deg) is not
+#: a standing one (seated, lying, leaning): no tilt is taken from it.
+STANDING_MAX_TILT_DEG = 20.0
 _SEGMENTS = ("thigh", "shank")
 
 
@@ -259,7 +262,7 @@ def standing_tilt_theta(session, geo, window_s=None):
     specific force's direction ``a``; in the written segment frame ``u = R_segment_sensor a
     / |a|``, and the mounting states' ``t_y`` (the long axis' turn about the segment's y
     axis, :func:`legtrack.fusion.model.mount_direction`: ``u ~ [1, t_z, -t_y]``) is
-    ``-atan2(u_z, u_x)``. Only ``t_y`` is taken: ``t_z`` (about the knee's axis) also holds
+    ``-u_z / u_x``. Only ``t_y`` is taken: ``t_z`` (about the knee's axis) also holds
     the standing pose's inclination (knee and hip flexion), and the camera measures it in
     the image.
 
@@ -285,7 +288,9 @@ def standing_tilt_theta(session, geo, window_s=None):
             return None
         a = rec.acc_m_s2[sel].mean(axis=0)
         u = quat_rotate(np.asarray(geo.q_segment_sensor[s], float), a / np.linalg.norm(a))
-        theta[s, 0] = -np.arctan2(u[2], u[0])
+        if not u[0] >= np.cos(np.radians(STANDING_MAX_TILT_DEG)):
+            return None        # not standing upright in that window (seated, lying, leaning): no tilt
+        theta[s, 0] = -u[2] / u[0]
     return theta
 
 

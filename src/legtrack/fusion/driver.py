@@ -16,7 +16,7 @@ from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, EV_OUTPUT, STAGE_AFTER_PREDIC
                      STAGE_SKIP_GAP_TEST, KernelEvents, KernelInputs, KernelModel, KernelOutputs, LoopState,
                      pack_params)
 from .params import FusionGeometry, FusionParams
-from .reacquire import camera_returns, widen_orientation
+from .reacquire import return_variances, widen_orientation
 
 __all__ = ["run_events", "KernelFilter"]
 
@@ -67,10 +67,7 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
         tim[s, :nsamp[s]] = imu_t[s]
     cam_kind, cam_z, cam_R = cam
     out = _outputs(n_out, n, nseg, nmax, knee_f.shape[0], cam_kind.shape[0])
-    returns = {}
-    if params.camera_return_rotation_rate_rad_s > 0:
-        r_ev, r_gap = camera_returns(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)
-        returns = {int(e): (params.camera_return_rotation_rate_rad_s * g) ** 2 for e, g in zip(r_ev, r_gap)}
+    returns = return_variances(ev.t, ev.type, ev.idx, cam_kind, params)
     if backend == "numba":
         _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
                    returns)

@@ -281,6 +281,13 @@ class FusionParams:
         in place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0.3, 0.6 and 1 deg/s
         and heading-only against isotropic; docs/model.md, "The camera's return");
         0 = off (the paper).
+    camera_return_max_rad : float
+        The widening's standard deviation is at most this (rad): without the camera the tilt
+        is held by gravity and the heading by the magnetometer, so the drift levels off
+        rather than growing with the loss's length, and a quaternion variance near 1 would
+        make the returning frame's linearised update and its gate meaningless. Default
+        0.1745 (10 deg: a loss of 17 s at the default rate; the 10 s losses the rate was
+        chosen on are below it).
     health_chol_every : int
         Filter health: a Cholesky test of ``P`` (plus ``1e-9 I``) every this many events
         (the cheap checks, finite state, unit quaternions and a non-negative diagonal, run
@@ -350,6 +357,7 @@ class FusionParams:
     split_quat_var_fusion: float | None = 1e-2
     camera_lost_s: float = 0.5
     camera_return_rotation_rate_rad_s: float = 0.0105
+    camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
     health_nis_window: int = 100
     health_nis_max: float = 100.0
@@ -368,7 +376,8 @@ class FusionParams:
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
                      "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
-                     "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s", "camera_chain_depth_sd_scale",
+                     "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s", "camera_return_max_rad",
+                     "camera_chain_depth_sd_scale",
                      "camera_depth_prepass_gain"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")

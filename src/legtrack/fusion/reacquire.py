@@ -59,6 +59,18 @@ def camera_returns(ev_t, ev_type, ev_idx, cam_kind, min_gap_s: float) -> tuple[n
     return ce[k + 1].astype(np.int64), gap[k]
 
 
+def return_variances(ev_t, ev_type, ev_idx, cam_kind, params) -> dict:
+    """``{event index: widening variance (rad^2 per axis)}`` of every camera return
+    (:func:`camera_returns` with ``params.camera_lost_s``): ``min(rate T, max)^2`` with ``T``
+    the loss, ``rate = params.camera_return_rotation_rate_rad_s`` (empty when 0) and
+    ``max = params.camera_return_max_rad``."""
+    rate = params.camera_return_rotation_rate_rad_s
+    if not rate > 0:
+        return {}
+    ev, gap = camera_returns(ev_t, ev_type, ev_idx, cam_kind, params.camera_lost_s)
+    return {int(e): min(rate * float(g), params.camera_return_max_rad) ** 2 for e, g in zip(ev, gap)}
+
+
 def widen_orientation(x, P, nseg: int, var_rad2: float) -> None:
     """Add ``var_rad2`` (rad^2 per axis) of isotropic rotation to each segment's quaternion
     covariance, in place.
