@@ -49,6 +49,10 @@ def test_the_imu_only_result_passed_in_gives_the_same_fusion(misaligned):
     c = run_fusion(session, cam, "fusion", pp, geometry=geo)
     d = run_fusion(session, cam, "fusion", pp, geometry=geo, imu=imu)
     np.testing.assert_array_equal(c.p_world_joints_m, d.p_world_joints_m)
+    # a result of another mode is refused, not silently used as the chain
+    from legtrack.errors import UsageError
+    with pytest.raises(UsageError, match="expected this session's IMU-only result"):
+        run_fusion(session, cam, "fusion", p, geometry=geo, imu=a)
 
 
 def _depth_difference_errors_cm(cam_new, truth, q_world_camera, p_world_camera_m):

@@ -122,3 +122,10 @@ def test_the_widening_is_capped_for_long_losses():
     assert return_variances(t, typ, idx, kind, dataclasses.replace(p, camera_return_rotation_rate_rad_s=0.0)) == {}
     with pytest.raises(ValueError, match="camera_return_max_rad"):
         dataclasses.replace(p, camera_return_max_rad=-1.0)
+    # a segment without a finite quaternion (being re-initialised) is left as it is
+    x = np.zeros(20)
+    x[6] = 1.0
+    x[16:20] = np.nan
+    P = np.eye(20)
+    widen_orientation(x, P, 2, 0.01)
+    assert np.all(np.isfinite(P)) and np.array_equal(P[16:20, 16:20], np.eye(4)) and P[7, 7] > 1.0

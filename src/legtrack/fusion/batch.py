@@ -143,6 +143,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     or where the time is not finite).
     """
     params0 = params
+    if imu is not None and (imu.mode != "imu" or imu.time_s.shape[0] != np.count_nonzero(
+            np.isfinite(session.imu["thigh"].time_s))):
+        raise UsageError(f"run_fusion(imu=...): expected this session's IMU-only result (mode 'imu', one row per "
+                         f"thigh sample), got mode {imu.mode!r} with {imu.time_s.shape[0]} rows")
     params, geo = _setup(session, camera, mode, params, geometry)
     depths = None
     tilt = None

@@ -92,5 +92,8 @@ def widen_orientation(x, P, nseg: int, var_rad2: float) -> None:
     for s in range(nseg):
         o = s * NS + IQ
         q = np.asarray(x[o:o + 4], float)
-        q = q / np.linalg.norm(q)
+        nq = np.linalg.norm(q)
+        if not (np.isfinite(nq) and nq > 0):     # a segment being re-initialised: left as it is
+            continue
+        q = q / nq
         P[o:o + 4, o:o + 4] += 0.25 * var_rad2 * (np.eye(4) - np.outer(q, q))
