@@ -88,8 +88,14 @@ def test_a_track_scope_stamp_covers_track_not_live(tmp_path, monkeypatch, capsys
         warmup.ensure_warm(command)
         assert capsys.readouterr().err == "", command
     for command in ("live", "orientation"):
-        warmup.ensure_warm(command)
+        assert warmup.ensure_warm(command) is True
         assert f"first `legtrack {command}` in this environment: numba compiles its kernels" in capsys.readouterr().err
+    # said once: after a run of `legtrack live` to its end, only `orientation` is still new
+    warmup.note_first_use("live")
+    assert warmup.ensure_warm("live") is False and capsys.readouterr().err == ""
+    assert warmup.ensure_warm("orientation") is True
+    assert "first `legtrack orientation`" in capsys.readouterr().err
+    assert json.loads((tmp_path / warmup.STAMP_NAME).read_text())["scope"] == "track"
     # a full warm-up's stamp covers both; one written before scopes existed counts as full
     for stamp in ({"key": warmup.stamp_key(), "scope": "all"}, {"key": warmup.stamp_key()}):
         (tmp_path / warmup.STAMP_NAME).write_text(json.dumps(stamp))

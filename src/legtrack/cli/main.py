@@ -42,9 +42,11 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        from .warmup import ensure_warm
-        ensure_warm(args.command)   # numba's first compilation is announced, not silent
+        from .warmup import ensure_warm, note_first_use
+        first = ensure_warm(args.command)   # numba's first compilation is announced, not silent
         code = args.func(args)
+        if first and not code:
+            note_first_use(args.command)     # said once: its kernels are cached now
         return int(code or 0)
     except LegtrackError as e:
         print(f"legtrack {args.command}: error: {e}", file=sys.stderr)

@@ -99,6 +99,24 @@ def _stamp() -> dict:
     return st if isinstance(st, dict) else {}
 
 
+def _covers(command: str) -> bool:
+    """A command outside the stamp's scope has run to the end once since (its kernels cached)."""
+    st = _stamp()
+    return st.get("key") == stamp_key() and command in st.get("first_used", [])
+
+
+def note_first_use(command: str) -> None:
+    """Record in the stamp that ``command`` has compiled (and cached) its own kernels, so that
+    :func:`ensure_warm` does not announce them again."""
+    st = _stamp()
+    d = _cache_dir()
+    if d is None or st.get("key") != stamp_key() or command in st.get("first_used", []):
+        return
+    from ..io.csvio import atomic_write_text
+    st["first_used"] = sorted(set(st.get("first_used", [])) | {command})
+    atomic_write_text(d / STAMP_NAME, json.dumps(st) + "\n")
+
+
 def is_warm(scope: str = "all") -> bool:
     """The stamp in the cache folder matches this environment and covers ``scope`` (one of
     :data:`SCOPES`): the kernels of that scope are compiled."""
@@ -117,22 +135,27 @@ def _cache_is_empty() -> bool:
     return next(d.rglob("*.nbi"), None) is None
 
 
-def ensure_warm(command: str) -> None:
+def ensure_warm(command: str) -> bool:
     """Before a command that needs the kernels: say so on stderr when they will be compiled now.
 
     Nothing is compiled here: the command compiles (and caches) the kernels it uses as it
     first calls them; this line only keeps that minute from being silent. It is printed when
-    the warm-up stamp does not match and the cache folder holds no compiled kernel at all.
+    the warm-up stamp does not match and the cache folder holds no compiled kernel at all, or
+    when the stamp's scope leaves out this command and it has not yet run to the end here
+    (True then: the caller records that run with :func:`note_first_use`).
     """
     scope = NEEDS_KERNELS.get(command)
     if scope is None or os.environ.get("LEGTRACK_NO_WARMUP") or is_warm(scope):
-        return
+        return False
     if _cache_is_empty():
         _log("first run in this environment: numba compiles the numerical kernels as they are first used "
              "(about a minute, once; `legtrack warmup` does it ahead of time)")
-    elif _stamp().get("key") == stamp_key():   # a narrower warm-up ran: this command's own kernels are new
+    elif _stamp().get("key") == stamp_key() and not _covers(command):
+        # a narrower warm-up ran: this command's own kernels are new (said once: see note_first_use)
         _log(f"first `legtrack {command}` in this environment: numba compiles its kernels as they are first "
              "used (up to half a minute, once; `legtrack warmup` does it ahead of time)")
+        return True
+    return False
 
 
 def warm(force: bool = False, log=None, scope: str = "all") -> bool:
