@@ -480,7 +480,7 @@ def render_markdown(doc: dict) -> str:
              "### Targets (validation family)", "",
              "The 3D targets are judged on the rows **with the camera** (an accepted camera frame within 0.1 s: "
              "`fusion_flags_fusion.csv` `camera_less` = 0, see docs/evaluation.md); the rows without it, where the "
-             "hip is dead-reckoned from the stance leg, are judged by the drift target (issue 16: <= 5 % of the "
+             "hip is dead-reckoned from the stance leg, are judged by the drift target (the hip through marker loss, docs/gait.md: <= 5 % of the "
              "distance walked). Without an external position reference no method keeps cm-level position over "
              "14 m of walking out of view, and the paper's own trials are in place. The whole-session figures "
              "follow, judged by the same targets, and every table below has them.", "",
