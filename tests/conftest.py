@@ -48,3 +48,26 @@ def simulated(tmp_path_factory):
         return cache[key]
 
     return make
+
+
+def random_ekf_state(rng, n, *, extra_sd=None, p_scale=0.05, p_floor=1e-4):
+    """A random EKF state ``x (n,)`` of the two segment blocks (rates N(0, 1) rad/s, biases
+    N(0, 0.02), unit quaternions), the states after them N(0, ``extra_sd``) (zero when None),
+    and a symmetric positive-definite ``P = A A^T + p_floor I`` with ``A`` N(0, 1) times
+    ``p_scale``: a number, or ``"decades"`` for column scales spread over 1e-4..1e-1 (a badly
+    scaled P)."""
+    import numpy as np
+
+    from legtrack.fusion import model as M
+    x = np.zeros(n)
+    for s in range(2):
+        o = M.NS * s
+        x[o:o + 3] = rng.normal(0.0, 1.0, 3)
+        x[o + 3:o + 6] = rng.normal(0.0, 0.02, 3)
+        q = rng.normal(size=4)
+        x[o + 6:o + 10] = q / np.linalg.norm(q)
+    if extra_sd is not None:
+        x[2 * M.NS:] = rng.normal(0.0, extra_sd, n - 2 * M.NS)
+    A = rng.normal(size=(n, n))
+    A = A * (rng.uniform(1e-4, 1e-1, n) if p_scale == "decades" else p_scale)
+    return x, A @ A.T + p_floor * np.eye(n)

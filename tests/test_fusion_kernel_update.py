@@ -12,17 +12,11 @@ from legtrack.fusion import FusionGeometry, FusionParams, driver, run_fusion
 from legtrack.fusion import _kernel as K
 from legtrack.fusion import model as M
 
+from conftest import random_ekf_state
+
 
 def _spd_state(rng, n):
-    x = np.zeros(n)
-    for s in range(2):
-        o = M.NS * s
-        x[o:o + 3] = rng.normal(0.0, 1.0, 3)
-        x[o + 3:o + 6] = rng.normal(0.0, 0.02, 3)
-        q = rng.normal(size=4)
-        x[o + 6:o + 10] = q / np.linalg.norm(q)
-    A = rng.normal(size=(n, n)) * rng.uniform(1e-4, 1e-1, n)     # scales spread over 3 decades
-    return x, A @ A.T + 1e-10 * np.eye(n)
+    return random_ekf_state(rng, n, p_scale="decades", p_floor=1e-10)     # scales spread over 3 decades
 
 
 @pytest.mark.parametrize("m", [1, 2, 3, 4, 5, 6, 7])

@@ -20,21 +20,13 @@ from legtrack.fusion.chain import hip_camera_frames, joint_positions, refine_joi
 from legtrack.rotations import quat_from_rotvec, quat_to_matrix
 from legtrack.types import CameraJoints
 
+from conftest import random_ekf_state
+
 N_EXTRA = 4
 
 
 def _state(rng, n):
-    x = np.zeros(n)
-    for s in range(2):
-        o = M.NS * s
-        x[o:o + 3] = rng.normal(0.0, 1.0, 3)
-        x[o + 3:o + 6] = rng.normal(0.0, 0.02, 3)
-        q = rng.normal(size=4)
-        x[o + 6:o + 10] = q / np.linalg.norm(q)
-    x[2 * M.NS:] = rng.normal(0.0, 0.05, n - 2 * M.NS)
-    A = rng.normal(size=(n, n)) * 0.05
-    P = A @ A.T + 1e-4 * np.eye(n)
-    return x, P
+    return random_ekf_state(rng, n, extra_sd=0.05, p_scale=0.05, p_floor=1e-4)
 
 
 @pytest.mark.parametrize("frac", [0.0, 0.4])
