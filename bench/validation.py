@@ -288,7 +288,7 @@ def session_figures(evaluation: dict, part: str = "moving", view: str = "whole")
 #: Stretches without the camera shorter than this (m walked) are not judged by the drift target
 #: (in place a percentage of the distance means nothing; bench/gait_hip.py judges those gaps).
 DRIFT_MIN_DISTANCE_M = 1.0
-#: Issue 16's target: the hip's drift without the camera, % of the distance walked in the stretch.
+#: The target of the hip through marker loss (docs/gait.md): its drift without the camera, % of the distance walked in the stretch.
 DRIFT_TARGET_PERCENT = 5.0
 
 
