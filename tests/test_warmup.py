@@ -190,3 +190,17 @@ def test_a_background_warm_up_that_fails_is_one_line_and_the_command_goes_on(tmp
     w = warmup.BackgroundWarmup("track")
     assert w.wait() is False
     assert "the kernel warm-up stopped (exit code 3)" in capsys.readouterr().err
+
+
+def test_the_track_scope_compiles_no_orientation_filter_of_legtrack_orientation(tmp_path, monkeypatch):
+    """Gradient descent and Madgwick as single-IMU filters serve ``legtrack orientation`` only
+    (scope ``all``): the track scope's camera child leaves them out."""
+    import legtrack.pipeline
+    from legtrack.cli import warmup
+    ran = []
+    monkeypatch.setattr(legtrack.pipeline, "track", lambda *a, **kw: ran.append("camera"))
+    monkeypatch.setattr(warmup, "_orientation_methods", lambda d, methods: ran.append(methods))
+    warmup._compile_camera(str(tmp_path), "track")
+    assert ran == ["camera"]
+    warmup._compile_camera(str(tmp_path), "all")
+    assert ran == ["camera", "camera", ("split", "gd", "madgwick")]

@@ -215,7 +215,7 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
             t0 = time.perf_counter()
             say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
             halves = _compile_side_by_side(Path(tmp), scope)
-            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (camera and orientation "
+            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (camera{' and orientation' * (scope == 'all')} "
                 f"{halves[0]:.1f} s, EKF, hip{' and live' * (scope == 'all')} {halves[1]:.1f} s); "
                 "loading what it cached...")
         for k, (what, fn) in enumerate(steps[1:], 2):
@@ -233,16 +233,18 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
     return True
 
 
-def _compile_camera(tmp: str) -> None:
-    """Child of :func:`_compile_side_by_side`: the camera stage's kernels, then the
-    single-IMU orientation filters (split, gradient descent, Madgwick), which the other child
-    then finds in the cache."""
+def _compile_camera(tmp: str, scope: str = "all") -> None:
+    """Child of :func:`_compile_side_by_side`: the camera stage's kernels, then (scope
+    ``all``) the single-IMU orientation filters of ``legtrack orientation`` (split, gradient
+    descent, Madgwick), which the other child then finds in the cache. The tracking commands
+    use none of them but the split filter, which the other child's fusion runs compile."""
     import warnings
 
     from ..pipeline import track as run_track
     warnings.simplefilter("ignore")
     run_track(Path(tmp) / "session", Path(tmp) / "side_camera", modes=("camera",), progress=False)
-    _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
+    if scope == "all":
+        _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
 
 
 def _compile_imu_fusion(tmp: str, scope: str = "all") -> None:
@@ -298,15 +300,14 @@ def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")
 
 
 def _compile_side_by_side(tmp: Path, scope: str = "all") -> list:
-    """Compile in two processes at once (numba compiles on one core): the camera kernels and
-    the orientation filters in one, the EKF, hip and live kernels in the other (the halves
-    take about as long). The sequential steps afterwards load them from the cache and compile
+    """Compile in two processes at once (numba compiles on one core): the camera kernels (and
+    with scope ``all`` the orientation filters) in one, the EKF, hip and live kernels in the other. The sequential steps afterwards load them from the cache and compile
     whatever these missed."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(_timed, _compile_camera, str(tmp)),
+        jobs = [pool.submit(_timed, _compile_camera, str(tmp), scope),
                 pool.submit(_timed, _compile_imu_fusion, str(tmp), scope)]
         return [j.result() for j in jobs]
 

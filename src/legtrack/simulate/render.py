@@ -301,7 +301,9 @@ def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: boo
         cv2.fillPoly(a8, [np.round(ss).astype(np.int32).reshape(-1, 1, 2)], 255, lineType=cv2.LINE_AA, shift=SHIFT)
         a = a8.astype(np.float32) * np.float32(1.0 / 255.0)
     sub = img[v0:v1, u0:u1]
-    sub += a[..., None] * (color.astype(np.float32) - sub)
+    blend = np.subtract(color.astype(np.float32), sub)
+    blend *= a[..., None]
+    sub += blend
 
 
 def polygon_overlap_fraction(poly_a: np.ndarray, polys_b) -> float:

@@ -89,6 +89,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         # distinct patterns at the cost of two additions (a fresh draw costs ~25 ms a frame).
         bank = (rng_render.standard_normal((NOISE_BANK, H, W, 3), dtype=np.float32) * np.float32(
             p.pixel_noise_dn / np.sqrt(2.0))) if p.pixel_noise_dn > 0 else None
+        # per-frame buffers (each frame's image is computed in them, operation for operation)
+        frame = np.empty((H, W, 3), np.float32)
+        vig_gain = np.empty_like(vig)
     # the light: 1 m above the camera; shading is normalised to the standing pose
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
@@ -175,12 +178,17 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 allpts = np.concatenate(allpts)
                 u0 = int(np.clip(np.floor(allpts[:, 0].min()) - 2, 0, W)); u1 = int(np.clip(np.ceil(allpts[:, 0].max()) + 3, 0, W))
                 v0 = int(np.clip(np.floor(allpts[:, 1].min()) - 2, 0, H)); v1 = int(np.clip(np.ceil(allpts[:, 1].max()) + 3, 0, H))
-                frame = bg.copy()
+                t = tm[i]
+                gain = 1.0 + p.lighting_drift * (0.6 * np.sin(2 * np.pi * t / 23.0 + ph[0]) +
+                                                 0.4 * np.sin(2 * np.pi * t / 7.3 + ph[1]))
+                np.multiply(vig, np.float32(gain), out=vig_gain)
+                np.multiply(bg, vig_gain, out=frame)         # the background, lit (the moving box below)
                 if u1 > u0 and v1 > v0:
                     acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
+                    reg = np.empty_like(acc)
                     origin = np.array([u0, v0], float)
                     for s in range(n_sub):
-                        reg = bg[v0:v1, u0:u1].copy()
+                        np.copyto(reg, bg[v0:v1, u0:u1])
                         for P, col in polys:
                             fill_coverage(reg, P[i, s] - origin, col, exact=False)
                         for j in range(3 * (not hidden[i])):      # covered markers are not drawn
@@ -189,11 +197,8 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                         for a in arm_sub:
                             fill_coverage(reg, a[i, s] - origin, COLOR_SKIN, exact=False)
                         acc += reg
-                    frame[v0:v1, u0:u1] = acc / n_sub
-                t = tm[i]
-                gain = 1.0 + p.lighting_drift * (0.6 * np.sin(2 * np.pi * t / 23.0 + ph[0]) +
-                                                 0.4 * np.sin(2 * np.pi * t / 7.3 + ph[1]))
-                frame *= vig * np.float32(gain)
+                    np.divide(acc, n_sub, out=acc)
+                    np.multiply(acc, vig_gain[v0:v1, u0:u1], out=frame[v0:v1, u0:u1])
                 if bank is not None:
                     ia, ib = rng_render.integers(0, NOISE_BANK, 2)
                     sa, sb = rng_render.choice([-1.0, 1.0], 2)
@@ -205,7 +210,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                         frame += bank[ib]
                     else:
                         frame -= bank[ib]
-                img = np.clip(frame + 0.5, 0, 255).astype(np.uint8)
+                np.add(frame, np.float32(0.5), out=frame)
+                np.clip(frame, 0, 255, out=frame)
+                img = frame.astype(np.uint8)
                 if frame_callback is not None:
                     frame_callback(f0 + i, img)
                 writer.write(img)
