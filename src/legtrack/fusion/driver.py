@@ -16,6 +16,7 @@ from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, EV_OUTPUT, STAGE_AFTER_PREDIC
                      STAGE_SKIP_GAP_TEST, KernelEvents, KernelInputs, KernelModel, KernelOutputs, LoopState,
                      pack_params)
 from .params import FusionGeometry, FusionParams
+from .lost_camera import camera_losses, carry_orientation, loss_offsets
 from .reacquire import return_variances, widen_orientation
 
 __all__ = ["run_events", "KernelFilter"]
@@ -39,7 +40,7 @@ def _outputs(n_out, n, nseg, nmax, nk, F) -> dict:
 
 
 def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params: FusionParams,
-               geometry: FusionGeometry, backend, n_out=None) -> dict:
+               geometry: FusionGeometry, backend, n_out=None, q_lost_reference=None) -> dict:
     """Run the events from the state ``x0, P0`` at ``t0`` (s).
 
     ``imu_t`` per segment sample times, ``imu`` per segment ``(gyr, acc, mag)``; ``knee_f,
@@ -51,6 +52,11 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     At the camera's return after a loss (:mod:`~legtrack.fusion.reacquire`) the segments'
     orientation covariance is widened before the returning frame's update
     (``params.camera_return_rotation_rate_rad_s``; 0: never).
+
+    ``q_lost_reference``: per segment an orientation ``q_world_sensor (N_s, 4)`` at its sample
+    times (the split filter's) that measurement 1 follows while the camera is lost, carried
+    with its offset to the fused orientation before the loss (:mod:`~legtrack.fusion.lost_camera`;
+    None: the samples as they are). The run stops at each loss to measure the offset.
     """
     n = x0.shape[0]
     n_out = imu[0][0].shape[0] if n_out is None else int(n_out)
@@ -68,20 +74,33 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     cam_kind, cam_z, cam_R = cam
     out = _outputs(n_out, n, nseg, nmax, knee_f.shape[0], cam_kind.shape[0])
     returns = return_variances(ev.t, ev.type, ev.idx, cam_kind, params)
+    losses = {}
+    if q_lost_reference is not None:
+        row_t = np.full(n_out, np.nan)
+        has_row = ev.row >= 0
+        row_t[ev.row[has_row]] = ev.t[has_row]
+
+        def carry(t_last, t_start, t_end):
+            off = loss_offsets(row_t, out["x"], t_last, params.camera_lost_window_s, imu_t, q_lost_reference, nseg)
+            carry_orientation(acc, mag, tim, nsamp, q_lost_reference, off, t_start, t_end,
+                              params.camera_lost_offset_tau_s, geometry.field_world_uT, geometry.gravity_m_s2)
+        for e, t_last, t_start, t_end in camera_losses(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s):
+            losses[e] = (lambda a=t_last, b=t_start, c=t_end: carry(a, b, c))
     if backend == "numba":
         _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-                   returns)
+                   returns, losses)
     elif backend == "numpy":
         _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-                   returns)
+                   returns, losses)
     else:
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     return out
 
 
 def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-               returns=None):
-    """``returns``: ``{event index: orientation variance per axis (rad^2)}`` widened before those events."""
+               returns=None, losses=None):
+    """``returns``: ``{event index: orientation variance per axis (rad^2)}`` widened before those events;
+    ``losses``: ``{event index: callable}`` run before those events (the camera-loss inputs)."""
     K = _kernel()
     cam_kind, cam_z, cam_R = cam
     Rcw = np.eye(3) if geometry.q_world_camera is None else \
@@ -107,8 +126,9 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
 
     E = ev.t.shape[0]
     returns = returns or {}
+    losses = losses or {}
     e = 0
-    for stop in sorted(k for k in returns if 0 < k < E) + [E]:
+    for stop in sorted(k for k in set(returns) | set(losses) if 0 < k < E) + [E]:
         # the kernel runs to the next return (a run split into events equals one run)
         kev_s = kev if stop == E else KernelEvents(ev.t[:stop], ev.type[:stop], ev.idx[:stop], ev.row[:stop])
         while e < stop:
@@ -128,14 +148,17 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
                 out["x"][ev.row[e]] = st.x
                 out["pdiag"][ev.row[e]] = np.diag(st.P)
             e += 1
-        if stop < E:
+        if stop in losses:
+            losses[stop]()
+        if stop in returns:
             widen_orientation(st.x, st.P, nseg, returns[stop])
 
 
 def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-               returns=None):
+               returns=None, losses=None):
     cam_kind, cam_z, cam_R = cam
     returns = returns or {}
+    losses = losses or {}
     f = HybridEKF(params, geometry, nseg=nseg, health=True)
     # a recovery before any usable sample: the segment's first one (as the numba driver)
     first = [latest_usable_sample(imu[s], 0, False) for s in range(nseg)]
@@ -145,6 +168,8 @@ def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
     with np.errstate(all="ignore"):
         for e in range(ev.t.shape[0]):
             te, typ, i = ev.t[e], ev.type[e], ev.idx[e]
+            if e in losses:
+                losses[e]()
             for s in range(nseg):   # announce each segment's next sample (as the kernel looks ahead)
                 j = nxt[s]
                 f.set_next_gyro(s, tim[s, j] if j < nsamp[s] else None, gyr[s, j] if j < nsamp[s] else None)

@@ -271,6 +271,20 @@ class FusionParams:
         Output rows farther than this (s) from the last accepted camera frame are flagged
         ``camera_lost`` (fusion mode). A camera frame with a segment vector after at least
         this long without one is the camera's return (below).
+    camera_lost_orientation : str
+        Fusion mode, while the camera is lost (from ``camera_lost_s`` after its last frame with a
+        segment vector to the next one): ``"split"`` (default): measurement 1's gradient-descent
+        step pulls towards each IMU's split-filter orientation (:mod:`legtrack.imu.split`)
+        carried with its offset to the fused orientation over the last
+        ``camera_lost_window_s`` with the camera (:mod:`legtrack.fusion.lost_camera`);
+        ``"gd"``: the raw samples as with the camera (the paper). docs/model.md, "Without the
+        camera".
+    camera_lost_window_s : float
+        The window before the loss over which that offset is averaged (s). Default 2.0
+        (two to four strides).
+    camera_lost_offset_tau_s : float
+        The carried offset decays with this time constant (s) through the loss; ``inf``
+        (default): held.
     camera_return_rotation_rate_rad_s : float
         At the camera's return after a loss of ``T`` seconds each segment's orientation
         covariance is widened by an isotropic rotation of variance ``(this * T)^2`` (rad^2
@@ -356,6 +370,9 @@ class FusionParams:
     split_quat_var: float = 1e-4
     split_quat_var_fusion: float | None = 1e-2
     camera_lost_s: float = 0.5
+    camera_lost_orientation: str = "split"
+    camera_lost_window_s: float = 2.0
+    camera_lost_offset_tau_s: float = float("inf")
     camera_return_rotation_rate_rad_s: float = 0.0105
     camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
@@ -390,6 +407,9 @@ class FusionParams:
             raise ValueError(f"FusionParams.split_quat_var must be > 0, got {self.split_quat_var}")
         if self.split_quat_var_fusion is not None and not self.split_quat_var_fusion > 0:
             raise ValueError(f"FusionParams.split_quat_var_fusion must be > 0 or None, got {self.split_quat_var_fusion}")
+        if self.camera_lost_orientation not in ("split", "gd"):
+            raise ValueError(f"FusionParams.camera_lost_orientation must be 'split' or 'gd', "
+                             f"got {self.camera_lost_orientation!r}")
         if self.camera_depth_from_imu not in ("markers", "scale", "off"):
             raise ValueError(f"FusionParams.camera_depth_from_imu must be 'markers', 'scale' or 'off', "
                              f"got {self.camera_depth_from_imu!r}")
@@ -402,7 +422,7 @@ class FusionParams:
         if self.qnabla_mode not in ("gd_step", "triad"):
             raise ValueError(f"FusionParams.qnabla_mode must be 'gd_step' or 'triad', got {self.qnabla_mode!r}")
         for name in ("imu_gap_s", "imu_gap_reset_s", "mag_norm_tol", "mag_dip_tol_deg", "mag_dip_acc_tol_m_s2", "mag_dip_gyr_tol_rad_s",
-                     "camera_lost_s",
+                     "camera_lost_s", "camera_lost_window_s", "camera_lost_offset_tau_s",
                      "health_nis_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
@@ -465,7 +485,7 @@ class FusionParams:
                    camera_depth_from_imu="off", joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
-                   camera_return_rotation_rate_rad_s=0.0, init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
+                   camera_return_rotation_rate_rad_s=0.0, camera_lost_orientation="gd", init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
     def for_mode(self, mode: str) -> "FusionParams":
