@@ -50,9 +50,10 @@ def test_widened_orientation_is_the_covariance_of_a_small_world_rotation():
 @pytest.mark.slow
 def test_lab_session_is_back_to_its_no_loss_track_after_the_return(simulated):
     """Lab walking in place (the design of bench/gait_hip.py, tuning seed 11): every marker
-    hidden 12-22 s. Tracked without the widening, the ankle is 0.7 cm (RMS) from the same
-    session tracked without the loss 1-1.5 s after the return (the hip 0.3 cm); with it,
-    within 0.1 cm (docs/model.md, "The camera's return")."""
+    hidden 12-22 s. With the raw samples in the loss and without the widening, the ankle is
+    0.7 cm (RMS) from the same session tracked without the loss 1-1.5 s after the return (the
+    hip 0.3 cm); with the split filter's orientation carried through the loss, 0.17 cm without
+    the widening and 0.07 cm with it (docs/model.md, "The camera's return")."""
     from legtrack.io import read_session
     from legtrack.simulate import read_truth, synthesize_camera_joints
     p = {}
@@ -105,19 +106,19 @@ def test_numba_and_numpy_widen_alike_at_a_return(simulated):
 
 
 def test_the_widening_is_capped_for_long_losses():
-    """The standard deviation grows with the loss up to ``camera_return_max_rad``: a minute
-    without the camera does not give the quaternion a variance near 1."""
+    """The standard deviation grows with the loss up to ``camera_return_max_rad``: minutes
+    without the camera do not give the quaternion a variance near 1."""
     from legtrack.fusion.reacquire import return_variances
     p = FusionParams.default()
-    # camera frames (kind 1) at 0, 0.1, then after 5 s, after 60 s; IMU events between
-    t = np.array([0.0, 0.1, 2.0, 5.1, 30.0, 65.1])
+    # camera frames (kind 1) at 0, 0.1, then after 5 s, after 150 s; IMU events between
+    t = np.array([0.0, 0.1, 2.0, 5.1, 30.0, 155.1])
     typ = np.array([EV_CAMERA, EV_CAMERA, EV_THIGH, EV_CAMERA, EV_THIGH, EV_CAMERA])
     idx = np.array([0, 1, 0, 2, 1, 3])
     kind = np.ones(4, np.int64)
     var = return_variances(t, typ, idx, kind, p)
     assert sorted(var) == [3, 5]
     assert np.isclose(var[3], (p.camera_return_rotation_rate_rad_s * 5.0) ** 2)      # below the cap
-    assert np.isclose(var[5], p.camera_return_max_rad ** 2)                          # 60 s: capped
+    assert np.isclose(var[5], p.camera_return_max_rad ** 2)                          # 150 s: capped
     assert np.isclose(p.camera_return_max_rad, np.radians(10.0), rtol=1e-3)
     assert return_variances(t, typ, idx, kind, dataclasses.replace(p, camera_return_rotation_rate_rad_s=0.0)) == {}
     with pytest.raises(ValueError, match="camera_return_max_rad"):

@@ -291,17 +291,18 @@ class FusionParams:
         per axis; :mod:`legtrack.fusion.reacquire`): without the camera the orientation
         drifts by degrees while the filter's standard deviation stays below one, and an
         overconfident orientation hands part of the returning camera's innovation to the
-        mounting states. Default 0.0105 rad/s (0.6 deg/s; chosen on simulated lab walking
-        in place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0.3, 0.6 and 1 deg/s
-        and heading-only against isotropic; docs/model.md, "The camera's return");
+        mounting states. Default 0.00175 rad/s (0.1 deg/s: the drift left with
+        ``camera_lost_orientation = "split"``; chosen on simulated lab walking and running in
+        place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0, 0.1, 0.3 and 0.6 deg/s;
+        with ``"gd"`` the orientation drifts more and 0.0105, 0.6 deg/s, was the choice;
+        docs/model.md, "The camera's return");
         0 = off (the paper).
     camera_return_max_rad : float
         The widening's standard deviation is at most this (rad): without the camera the tilt
         is held by gravity and the heading by the magnetometer, so the drift levels off
         rather than growing with the loss's length, and a quaternion variance near 1 would
         make the returning frame's linearised update and its gate meaningless. Default
-        0.1745 (10 deg: a loss of 17 s at the default rate; the 10 s losses the rate was
-        chosen on are below it).
+        0.1745 (10 deg: a loss of 100 s at the default rate).
     health_chol_every : int
         Filter health: a Cholesky test of ``P`` (plus ``1e-9 I``) every this many events
         (the cheap checks, finite state, unit quaternions and a non-negative diagonal, run
@@ -373,7 +374,7 @@ class FusionParams:
     camera_lost_orientation: str = "split"
     camera_lost_window_s: float = 2.0
     camera_lost_offset_tau_s: float = float("inf")
-    camera_return_rotation_rate_rad_s: float = 0.0105
+    camera_return_rotation_rate_rad_s: float = 0.00175
     camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
     health_nis_window: int = 100
