@@ -83,7 +83,8 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
         def carry(t_last, t_start, t_end):
             off = loss_offsets(row_t, out["x"], t_last, params.camera_lost_window_s, imu_t, q_lost_reference, nseg)
             carry_orientation(acc, mag, tim, nsamp, q_lost_reference, off, t_start, t_end,
-                              params.camera_lost_offset_tau_s, geometry.field_world_uT, geometry.gravity_m_s2)
+                              params.camera_lost_offset_tau_s, geometry.field_world_uT, geometry.gravity_m_s2,
+                              params.camera_lost_every)
         for e, t_last, t_start, t_end in camera_losses(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s):
             losses[e] = (lambda a=t_last, b=t_start, c=t_end: carry(a, b, c))
     if backend == "numba":

@@ -113,15 +113,17 @@ def loss_offsets(row_t_s, x_rows, t_last_s: float, window_s: float, imu_t, q_spl
 
 
 def carry_orientation(acc, mag, imu_t, nsamp, q_split, offsets, t_start_s: float, t_end_s: float,
-                      tau_s: float, field_world_uT, gravity_m_s2: float) -> int:
+                      tau_s: float, field_world_uT, gravity_m_s2: float, every: int = 1) -> int:
     """Replace, in place, the accelerometer and magnetometer rows of the samples in
     ``[t_start_s, t_end_s)`` by the directions of ``exp(r(t)) q_split`` (module docstring).
 
     ``acc, mag (nseg, nmax, 3)`` the kernel's inputs, ``imu_t (nseg, nmax)`` its sample times,
     ``nsamp (nseg,)``, ``q_split`` per segment ``(N_s, 4)``, ``offsets (nseg, 3)`` rad (a NaN row:
-    that segment is left as it is), ``tau_s`` the offset's decay (``inf``: held). Samples
-    without a finite accelerometer stay without a quaternion update. Returns the number of
-    samples replaced."""
+    that segment is left as it is), ``tau_s`` the offset's decay (``inf``: held), ``every``:
+    only every this-many-th sample of the loss gets the target, the others a non-finite
+    accelerometer (the gyro part of measurement 1 alone: the pull weighted ``1 / every``).
+    Samples without a finite accelerometer stay without a quaternion update. Returns the number
+    of samples given the target."""
     n = 0
     for s in range(acc.shape[0]):
         if not np.all(np.isfinite(offsets[s])):
@@ -130,6 +132,9 @@ def carry_orientation(acc, mag, imu_t, nsamp, q_split, offsets, t_start_s: float
         k = np.flatnonzero((t >= t_start_s) & (t < t_end_s) & np.all(np.isfinite(acc[s, :nsamp[s]]), axis=1))
         if k.shape[0] == 0:
             continue
+        if every > 1:
+            acc[s, k[np.arange(k.shape[0]) % every != 0]] = np.nan
+            k = k[::every]
         decay = np.exp(-(t[k] - t_start_s) / tau_s) if np.isfinite(tau_s) else np.ones(k.shape[0])
         q = quat_mul(quat_exp(offsets[s][None, :] * decay[:, None]), q_split[s][k])
         a, m = directions_of(q, field_world_uT, gravity_m_s2)

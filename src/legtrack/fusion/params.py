@@ -285,6 +285,10 @@ class FusionParams:
     camera_lost_offset_tau_s : float
         The carried offset decays with this time constant (s) through the loss; ``inf``
         (default): held.
+    camera_lost_every : int
+        Only every this-many-th IMU sample of the loss gets the carried orientation as
+        measurement 1's quaternion, the others the gyro part alone (the pull weighted
+        ``1 / this``). Default 1.
     camera_return_rotation_rate_rad_s : float
         At the camera's return after a loss of ``T`` seconds each segment's orientation
         covariance is widened by an isotropic rotation of variance ``(this * T)^2`` (rad^2
@@ -374,6 +378,7 @@ class FusionParams:
     camera_lost_orientation: str = "split"
     camera_lost_window_s: float = 2.0
     camera_lost_offset_tau_s: float = float("inf")
+    camera_lost_every: int = 1
     camera_return_rotation_rate_rad_s: float = 0.00175
     camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
@@ -427,6 +432,8 @@ class FusionParams:
                      "health_nis_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.camera_lost_every < 1:
+            raise ValueError(f"FusionParams.camera_lost_every must be >= 1, got {self.camera_lost_every}")
         if self.health_chol_every < 0 or self.health_nis_window < 1:
             raise ValueError("FusionParams.health_chol_every must be >= 0 and health_nis_window >= 1")
         if not 0.0 <= self.camera_depth_correlation < 1.0:
