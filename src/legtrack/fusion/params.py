@@ -288,7 +288,8 @@ class FusionParams:
     camera_lost_every : int
         Only every this-many-th IMU sample of the loss gets the carried orientation as
         measurement 1's quaternion, the others the gyro part alone (the pull weighted
-        ``1 / this``). Default 1.
+        ``1 / this``). Default 4 (chosen on the tuning seeds 11-14 from 1, 4 and 10:
+        docs/model.md, "Without the camera").
     camera_return_rotation_rate_rad_s : float
         At the camera's return after a loss of ``T`` seconds each segment's orientation
         covariance is widened by an isotropic rotation of variance ``(this * T)^2`` (rad^2
@@ -378,7 +379,7 @@ class FusionParams:
     camera_lost_orientation: str = "split"
     camera_lost_window_s: float = 2.0
     camera_lost_offset_tau_s: float = float("inf")
-    camera_lost_every: int = 1
+    camera_lost_every: int = 4
     camera_return_rotation_rate_rad_s: float = 0.00175
     camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
