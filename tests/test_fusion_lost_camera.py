@@ -74,6 +74,14 @@ def test_the_carried_samples_are_what_a_resting_sensor_at_the_target_reads():
         q = initial_orientation(acc[0, i], mag[0, i], field)
         assert np.degrees(quat_angle_rad(q, target)) < 1e-6
         assert np.isclose(np.linalg.norm(acc[0, i]), g)                      # eq. 14's gate is open
+    # thinned: every third sample of the loss gets the target, the others no quaternion update
+    acc, mag = acc0.copy(), mag0.copy()
+    k = carry_orientation(acc, mag, tim, np.array([n, n]), q_ref, r, 1.0, 2.0, 0.5, field, g, every=3)
+    idx = np.flatnonzero(inside & np.all(np.isfinite(acc0[0]), axis=1))
+    assert k == idx[::3].shape[0]
+    assert np.allclose(np.linalg.norm(acc[0, idx[::3]], axis=1), g)
+    assert np.all(np.isnan(acc[0, np.setdiff1d(idx, idx[::3])]))
+    np.testing.assert_array_equal(acc[0, ~inside], acc0[0, ~inside])
 
 
 def _lab_run(simulated, seed, duration_s, loss):
@@ -109,7 +117,7 @@ def test_lab_run_in_place_keeps_the_shank_through_a_loss(simulated):
     """Lab running in place (floor disturbance, mountings, gyro biases), 16 s, every marker hidden
     10-14 s. The shank's long axis (what places the ankle) at the end of the loss: 2.1 deg from
     the truth with the raw samples (the gradient-descent step admits running's accelerations),
-    0.4 deg with the split filter's orientation carried (docs/model.md, "Without the camera")."""
+    0.3 deg with the split filter's orientation carried (docs/model.md, "Without the camera")."""
     tr, s, cj, geo = _lab_run(simulated, 5, 16.0, (10.0, 14.0))
     err = {}
     for how in ("gd", "split"):
