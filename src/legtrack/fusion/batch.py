@@ -29,7 +29,7 @@ from .events import Events, schedule_events
 from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summary
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
-from .lost_camera import split_references
+from .lost_camera import camera_losses, split_references
 from .params import FusionGeometry, FusionParams
 from .reprojection import camera_with_chain_depths, chain_depth_variance
 from .results import FusionResult
@@ -174,8 +174,10 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
     x0, P0 = _initial_state(recs, params, geo)
     m1_inputs, m1_params = measurement1_inputs(recs, params, geo)
-    q_lost = split_references(recs, geo.field_world_uT) if (
-        mode == "fusion" and params.camera_lost_orientation == "split") else None
+    q_lost = None
+    if mode == "fusion" and params.camera_lost_orientation == "split" and camera_losses(
+            ev.t, ev.type, ev.idx, cam[0], params.camera_lost_s):
+        q_lost = split_references(recs, geo.field_world_uT)      # only when the camera is lost somewhere
     out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs], m1_inputs, knee[1], knee[2], cam, m1_params,
                       geo, backend, n_out=rows_idx.shape[0], q_lost_reference=q_lost)
     toc = time.perf_counter()
