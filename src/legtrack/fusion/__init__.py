@@ -8,7 +8,8 @@ Modules, in the order the data flows: ``params`` (tuning and geometry), ``layout
 parameter-vector, event and health-bit layouts), ``model`` (the maths, NumPy) and
 ``_kernel`` (its numba twin), ``state`` (eq. 21, re-initialisation), ``health`` (the
 filter-health policy), ``ekf`` (the streaming filter and the camera measurement vectors),
-``screening`` (which samples and frames enter), ``events`` (scheduling), ``driver`` (the
+``screening`` (which samples and frames enter), ``events`` (scheduling), ``reacquire`` and
+``lost_camera`` (the camera's return and measurement 1 while it is lost), ``driver`` (the
 event loop of both backends), ``chain`` and ``hip`` (joints and hip from the fused
 orientations), ``faults`` (flags, counts, messages), ``results`` (the result record and its
 files), ``batch`` (:func:`run_fusion`, :func:`orientation_ekf`).
