@@ -17,6 +17,7 @@ import pytest
 from legtrack.fusion import FusionGeometry, FusionParams, HybridEKF, run_fusion
 from legtrack.fusion import batch
 from legtrack.fusion.layout import EV_CAMERA, EV_KNEE, EV_N_IMU
+from legtrack.fusion.lost_camera import camera_losses, carry_orientation, loss_offsets
 from legtrack.fusion.reacquire import camera_returns, widen_orientation
 
 
@@ -77,7 +78,8 @@ def _stream(args, kw, split_at=None):
     """Feed the batch's events one by one to a streaming HybridEKF (health on); with
     ``split_at``, save the state there and continue in a new filter. The batch driver's
     widening at the camera's return after a loss (legtrack.fusion.reacquire) is applied
-    at the same events."""
+    at the same events, and so is its measurement 1 while the camera is lost
+    (legtrack.fusion.lost_camera: the offset from the rows filtered so far)."""
     ev, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params, geometry, _ = args
     cam_kind, cam_z, cam_R = cam
     r_ev, r_gap = camera_returns(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)
@@ -89,7 +91,22 @@ def _stream(args, kw, split_at=None):
     nxt = np.zeros(nseg, np.int64)
     rows = np.full((kw["n_out"], x0.shape[0]), np.nan)
     nis1 = [np.full(g.shape[0], np.nan) for g, _, _ in imu]
+    nmax = max(g.shape[0] for g, _, _ in imu)
+    acc, mag = np.full((nseg, nmax, 3), np.nan), np.full((nseg, nmax, 3), np.nan)
+    tim, nsamp = np.full((nseg, nmax), np.inf), np.array([g.shape[0] for g, _, _ in imu])
+    for s in range(nseg):
+        acc[s, :nsamp[s]], mag[s, :nsamp[s]], tim[s, :nsamp[s]] = imu[s][1], imu[s][2], imu_t[s]
+    q_ref = kw.get("q_lost_reference")
+    losses = {} if q_ref is None else {
+        e: (a, b, c) for e, a, b, c in camera_losses(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)}
+    row_t = np.full(kw["n_out"], np.nan)
+    row_t[ev.row[ev.row >= 0]] = ev.t[ev.row >= 0]
     for e in range(ev.t.shape[0]):
+        if e in losses:
+            t_last, t_start, t_end = losses[e]
+            off = loss_offsets(row_t, rows, t_last, params.camera_lost_window_s, imu_t, q_ref, nseg)
+            carry_orientation(acc, mag, tim, nsamp, q_ref, off, t_start, t_end, params.camera_lost_offset_tau_s,
+                              geometry.field_world_uT, geometry.gravity_m_s2, params.camera_lost_every)
         if e == split_at:
             state = f.get_state()
             f = HybridEKF(params, geometry, nseg=nseg, health=True)
@@ -100,7 +117,7 @@ def _stream(args, kw, split_at=None):
             known = j < imu_t[s].shape[0]
             f.set_next_gyro(s, imu_t[s][j] if known else None, imu[s][0][j] if known else None)
         if typ < EV_N_IMU:
-            f.update_imu(typ, te, imu[typ][0][i], imu[typ][1][i], imu[typ][2][i])
+            f.update_imu(typ, te, imu[typ][0][i], acc[typ, i], mag[typ, i])
             nxt[typ] = i + 1
             nis1[typ][i] = f.nis
         elif typ == EV_KNEE:
