@@ -152,6 +152,12 @@ class FusionParams:
         camera's own depth differences kept). ``"off"``: the camera's depths as they are
         (needed with ``camera_tilt_sigma0_rad > 0``: the chain depths are placed with the
         written camera pose). docs/model.md, section 7a.
+    camera_joint_offsets_from_chain : bool
+        With chain depths: each camera joint is its marker minus the marker's offset turned
+        by the IMU-only chain's segment orientation (the IMUs know the segment's lateral
+        axis), instead of the camera's own removal, which takes that axis from the image
+        (the optical axis: a camera yawed by ``psi`` from the side view moves a joint by
+        the offset times ``sin psi`` across the image). docs/model.md, section 7a.
     camera_chain_depth_var_m2 : float
         Variance added to each chain-depth joint along its ray (and to the joint-depth
         covariance), m^2; 0 (default) keeps the camera's own covariance.
@@ -324,6 +330,7 @@ class FusionParams:
     hip_chain_var_m2: float | None = 1e-4
     hip_reprojection: bool = True
     camera_depth_from_imu: str = "markers"
+    camera_joint_offsets_from_chain: bool = True
     camera_chain_depth_var_m2: float = 0.0
     camera_depth_tilt_from_gravity: bool = True
     camera_depth_prepass: str | None = None

@@ -38,7 +38,7 @@ from ..types import CameraJoints
 from .chain import interp_quats
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames",
-           "camera_with_chain_depths", "chain_depth_variance"]
+           "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_camera"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -239,7 +239,7 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
 def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                              offset_var_m2: float, prior_depth_sigma_m: float = 0.1, how: str = "markers",
-                             depth_var_m2: float = 0.0):
+                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False):
     """The camera's joints with each marker's depth replaced by the depth the reprojection
     through a chain gives it (docs/model.md, "Camera depths from the chain").
 
@@ -249,6 +249,11 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     image point, hence the camera's image-plane information, is unchanged, and the scale of
     the camera's segment vectors (``Z`` times their image separation) becomes that of the
     known 3D chain. The covariances are kept (the depths stay loosely weighted).
+
+    With ``joint_offsets_from_chain`` each joint is its moved marker minus the marker's
+    offset turned by the chain's segment orientation, ``p_j = p_m - R_cw R_world_seg o_m``,
+    instead of the camera's own removal (which takes the segment's lateral axis from the
+    image: off by the camera's yaw from the side view, a 7 cm offset by 7 cm times its sine).
 
     Parameters
     ----------
@@ -288,17 +293,34 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     elif how != "markers":
         raise ValueError(f"how must be 'scale' or 'markers', got {how!r}")
     shift = move[..., None] * np.where(np.isfinite(pm), pm, 0.0)
+    pj_new = pj + shift
+    if joint_offsets_from_chain:
+        off = marker_offsets_camera(qt, qs, markers, R_wc)
+        seen = np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1)
+        pj_new = np.where(seen[..., None], pm + shift - off, pj_new)
     cov = np.array(camera.cov_camera_joints_m2, float)
     cov_z = None if camera.cov_depth_m2 is None else np.array(camera.cov_depth_m2, float)
     dv = np.broadcast_to(np.asarray(depth_var_m2, float), pj.shape[:2])                 # (F, 3)
     if np.any(dv > 0):          # each joint's depth error, along its ray (a = p / Z), independent
-        pn = pj + shift
+        pn = pj_new
         with np.errstate(invalid="ignore", divide="ignore"):
             a = pn / pn[..., 2:3]
         cov = cov + dv[..., None, None] * a[..., :, None] * a[..., None, :]
         if cov_z is not None:
             cov_z = cov_z + dv[:, :, None] * np.eye(3)
-    return CameraJoints(camera.time_s, pj + shift, pm + shift, cov, camera.uv_px, cov_z)
+    return CameraJoints(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z)
+
+
+def marker_offsets_camera(q_world_thigh, q_world_shank, markers, R_world_camera) -> np.ndarray:
+    """Each marker's offset from its joint, ``R_cw R_world_seg o_m``, camera frame (F, 3, 3) m
+    (hip, knee, ankle markers), from the segment orientations ``(F, 4)`` (segment -> world)."""
+    q_of = {"thigh": np.asarray(q_world_thigh, float), "shank": np.asarray(q_world_shank, float)}
+    F = q_of["thigh"].shape[0]
+    out = np.empty((F, 3, 3))
+    for m, name in enumerate(JOINTS):
+        pl = markers.placement(name)
+        out[:, m] = quat_rotate(q_of[pl.segment], np.broadcast_to(np.asarray(pl.offset_m, float), (F, 3)))
+    return out @ np.asarray(R_world_camera, float)
 
 
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
