@@ -190,8 +190,10 @@ class FusionParams:
     hip_offset_var_m2 : float
         3D variance of a marker's offset (placement, skin motion) in the reprojection, m^2.
     hip_depth_prior_sigma_m : float
-        1 sigma of the camera's hip depth as the reprojection's prior, m (weak: it decides
-        only frames with one marker in view).
+        1 sigma of the camera's hip depth as the reprojection's prior, m. Default 1 m: the
+        area depth of a frame with one marker in view (a leg entering or leaving the
+        view) is often decimetres off, so such a frame gives the hip's ray, not its depth,
+        and with two markers or more the chain's known separations alone fix the depth.
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
     hip_var_floor_m2 : float
@@ -339,7 +341,7 @@ class FusionParams:
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
-    hip_depth_prior_sigma_m: float = 0.1
+    hip_depth_prior_sigma_m: float = 1.0
     hip_acc_psd_m2_s3: float = 0.002
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6

@@ -16,8 +16,8 @@ the hip (3 unknowns) and ``d_m = R_cw c_m`` known. Its undistorted normalised im
     sum_m (u_m - pi(q + d_m))^T W_m (u_m - pi(q + d_m))  +  (q_z - z_0)^2 / v_0
 
 (``u_m`` the measured normalised centroids, ``W_m`` the inverse of their covariance; the
-second term is the camera's own hip depth as a weak prior, ``sqrt(v_0)`` ~ 10 cm, so that one
-marker still gives a hip). With two or three markers the known 3D separations fix the depth: the image
+second term is the camera's own hip depth as a weak prior, ``sqrt(v_0)`` ~ 1 m by default, so
+that one marker still gives a hip: its ray). With two or three markers the known 3D separations fix the depth: the image
 separations scale with ``1 / Z``. Gauss-Newton with ``dpi/dX = [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]``
 (``x, y`` the predicted normalised point), started from the direct linear solution
 (``u_m,x (q_z + d_m,z) - (q_x + d_m,x) = 0`` and its ``y`` twin, linear in ``q``);
