@@ -147,3 +147,59 @@ def test_chain_depths_move_markers_along_their_rays(how):
     np.testing.assert_allclose(out.p_camera_joints_m, 1.06 * pj_true - 0.06 * pm_true, atol=1e-9)
     np.testing.assert_array_equal(out.cov_camera_joints_m2, cov)
     np.testing.assert_array_equal(out.uv_px, cj.uv_px)
+
+
+def test_chain_offsets_put_the_joints_where_the_chain_does():
+    """The camera removes the marker offsets with the segment's lateral axis taken from the
+    image (:func:`legtrack.camera.geometry.joints_from_markers`, the optical axis), off by the
+    camera's yaw (20 deg here): its joints are centimetres off. With the offsets turned by a
+    noise-free chain the joints are the chain's to 1e-9 m, the markers unchanged."""
+    from legtrack.camera.geometry import joints_from_markers
+    from legtrack.fusion.reprojection import camera_with_chain_depths
+    cam, mk = _cam(), _markers()
+    F = 12
+    qt, qs, hip = _chain(F, seed=6)
+    cj = _frames(cam, mk, qt, qs, hip)
+    R = quat_to_matrix(cam.q_world_camera)
+    c = marker_chain_offsets_world(qt, qs, (0.44, 0.41), mk)
+    pm_true = (hip[:, None, :] + c - cam.p_world_camera_m) @ R
+    lt = np.einsum("fij,j->fi", quat_to_matrix(qt), [-0.44, 0.0, 0.0])
+    ls = np.einsum("fij,j->fi", quat_to_matrix(qs), [-0.41, 0.0, 0.0])
+    pj_true = (np.stack([hip, hip + lt, hip + lt + ls], axis=1) - cam.p_world_camera_m) @ R
+    pj_cam = np.stack([joints_from_markers(pm_true[f], mk, "right")[0] for f in range(F)])
+    assert np.sqrt(np.mean(np.sum((pj_cam - pj_true) ** 2, axis=-1))) > 0.01     # the camera's own: > 1 cm off
+    cov = np.broadcast_to(np.diag([1e-6, 1e-6, 4e-3]), (F, 3, 3, 3)).copy()
+    seen = CameraJoints(cj.time_s, pj_cam, pm_true, cov, cj.uv_px)
+    args = (seen, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, (0.44, 0.41), 1e-6, 0.0, 0.0)
+    out = camera_with_chain_depths(*args, joint_offsets_from_chain=True)
+    np.testing.assert_allclose(out.p_camera_joints_m, pj_true, atol=1e-9)
+    np.testing.assert_allclose(out.p_camera_markers_m, pm_true, atol=1e-9)
+    kept = camera_with_chain_depths(*args)                                       # the camera's offsets kept
+    np.testing.assert_allclose(kept.p_camera_joints_m, pj_cam, atol=1e-9)
+
+
+def test_the_default_prior_does_not_pull_a_solved_depth():
+    """Three markers fix the depth; a camera hip depth 30 cm off (a marker area's error at
+    range) as the prior with the default sigma moves the noise-free hip by < 1 mm; a
+    one-marker frame's hip then lies on its ray with a depth sd that covers the 30 cm."""
+    from legtrack.fusion.params import FusionParams
+    p = FusionParams.default()
+    cam, mk = _cam(), _markers()
+    qt, qs, hip = _chain(20, seed=7)
+    cj = _frames(cam, mk, qt, qs, hip)
+    R = quat_to_matrix(cam.q_world_camera)
+    q_true = (hip - cam.p_world_camera_m) @ R
+    prior_w = (q_true + [0.0, 0.0, 0.3]) @ R.T + cam.p_world_camera_m
+    args = (cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, (0.44, 0.41),
+            p.hip_centroid_sigma_px, p.hip_reprojection_chain_var_m2, p.hip_offset_var_m2)
+    _, ph, _ = hip_reprojection_frames(cj, *args, prior_p_world_hip_m=prior_w,
+                                       prior_depth_sigma_m=p.hip_depth_prior_sigma_m)
+    assert np.max(np.linalg.norm(ph - hip, axis=1)) < 1e-3
+    uv = cj.uv_px.copy()
+    uv[:, 1:] = np.nan
+    one = CameraJoints(cj.time_s, cj.p_camera_joints_m, cj.p_camera_markers_m, cj.cov_camera_joints_m2, uv)
+    _, p1, c1 = hip_reprojection_frames(one, *args, prior_p_world_hip_m=prior_w,
+                                        prior_depth_sigma_m=p.hip_depth_prior_sigma_m)
+    e = p1 - hip
+    nis = np.einsum("fi,fij,fj->f", e, np.linalg.inv(c1), e)
+    assert np.all(nis < 1.0)            # the 30 cm is within the stated uncertainty
