@@ -195,7 +195,10 @@ class FusionParams:
         view) is often decimetres off, so such a frame gives the hip's ray, not its depth,
         and with two markers or more the chain's known separations alone fix the depth.
     hip_acc_psd_m2_s3 : float
-        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
+        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
+        chosen on the tuning family's clean sessions, whose reprojection hips it follows
+        more closely than 0.002 did (``bench/clean_fusion_budget.py``, docs/model.md,
+        section 7b).
     hip_var_floor_m2 : float
         Isotropic variance added to each camera hip, m^2.
     joint_refine_var_m2 : float or None
@@ -342,7 +345,7 @@ class FusionParams:
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 1.0
-    hip_acc_psd_m2_s3: float = 0.002
+    hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
     joint_refine_joints: tuple = (1, 2)
