@@ -38,7 +38,7 @@ from ..types import CameraJoints
 from .chain import interp_quats
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames",
-           "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_camera"]
+           "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -60,15 +60,20 @@ def marker_chain_offsets_world(q_world_thigh, q_world_shank, lengths_m, markers)
     qt = np.asarray(q_world_thigh, float)
     qs = np.asarray(q_world_shank, float)
     F = qt.shape[0]
-    q_of = {"thigh": qt, "shank": qs}
     lt = quat_rotate(qt, np.broadcast_to([-float(lengths_m[0]), 0.0, 0.0], (F, 3)))
     ls = quat_rotate(qs, np.broadcast_to([-float(lengths_m[1]), 0.0, 0.0], (F, 3)))
-    joint = {"hip": np.zeros((F, 3)), "knee": lt, "ankle": lt + ls}
+    return np.stack([np.zeros((F, 3)), lt, lt + ls], axis=1) + marker_offsets_world(qt, qs, markers)
+
+
+def marker_offsets_world(q_world_thigh, q_world_shank, markers) -> np.ndarray:
+    """Each marker's offset from its joint, ``R_world_seg o_m``, world frame (F, 3, 3) m (hip,
+    knee, ankle markers), from the segment orientations ``(F, 4)`` (segment -> world)."""
+    q_of = {"thigh": np.asarray(q_world_thigh, float), "shank": np.asarray(q_world_shank, float)}
+    F = q_of["thigh"].shape[0]
     out = np.empty((F, 3, 3))
     for m, name in enumerate(JOINTS):
         pl = markers.placement(name)
-        o = np.broadcast_to(np.asarray(pl.offset_m, float), (F, 3))
-        out[:, m] = joint[name] + quat_rotate(q_of[pl.segment], o)
+        out[:, m] = quat_rotate(q_of[pl.segment], np.broadcast_to(np.asarray(pl.offset_m, float), (F, 3)))
     return out
 
 
@@ -295,7 +300,7 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     shift = move[..., None] * np.where(np.isfinite(pm), pm, 0.0)
     pj_new = pj + shift
     if joint_offsets_from_chain:
-        off = marker_offsets_camera(qt, qs, markers, R_wc)
+        off = marker_offsets_world(qt, qs, markers) @ R_wc           # R_cw R_world_seg o, camera frame
         seen = np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1)
         pj_new = np.where(seen[..., None], pm + shift - off, pj_new)
     cov = np.array(camera.cov_camera_joints_m2, float)
@@ -310,17 +315,6 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
             cov_z = cov_z + dv[:, :, None] * np.eye(3)
     return CameraJoints(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z)
 
-
-def marker_offsets_camera(q_world_thigh, q_world_shank, markers, R_world_camera) -> np.ndarray:
-    """Each marker's offset from its joint, ``R_cw R_world_seg o_m``, camera frame (F, 3, 3) m
-    (hip, knee, ankle markers), from the segment orientations ``(F, 4)`` (segment -> world)."""
-    q_of = {"thigh": np.asarray(q_world_thigh, float), "shank": np.asarray(q_world_shank, float)}
-    F = q_of["thigh"].shape[0]
-    out = np.empty((F, 3, 3))
-    for m, name in enumerate(JOINTS):
-        pl = markers.placement(name)
-        out[:, m] = quat_rotate(q_of[pl.segment], np.broadcast_to(np.asarray(pl.offset_m, float), (F, 3)))
-    return out @ np.asarray(R_world_camera, float)
 
 
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
