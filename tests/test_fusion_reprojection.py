@@ -176,6 +176,9 @@ def test_chain_offsets_put_the_joints_where_the_chain_does():
     np.testing.assert_allclose(out.p_camera_markers_m, pm_true, atol=1e-9)
     kept = camera_with_chain_depths(*args)                                       # the camera's offsets kept
     np.testing.assert_allclose(kept.p_camera_joints_m, pj_cam, atol=1e-9)
+    # the camera's own depths (the joint refinement's) with the same offsets: here the true joints
+    from legtrack.fusion.reprojection import own_depths_chain_offsets
+    np.testing.assert_allclose(own_depths_chain_offsets(seen, out).p_camera_joints_m, pj_true, atol=1e-9)
 
 
 def test_the_default_prior_does_not_pull_a_solved_depth():

@@ -30,7 +30,7 @@ from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summa
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
 from .params import FusionGeometry, FusionParams
-from .reprojection import camera_with_chain_depths, chain_depth_variance
+from .reprojection import camera_with_chain_depths, chain_depth_variance, own_depths_chain_offsets
 from .results import FusionResult
 from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
                         screen_imu, slice_camera)
@@ -339,7 +339,8 @@ def _measurements(mode, recs, camera, t_first, params, depths=None):
     """The knee constraint's inputs ``(times, f, dw)`` (both accelerometers usable, no gap
     next to the samples used), the camera vectors ``(kind, z, R)``, the screened camera
     frames (with the depths of ``depths(camera)`` when given, else as they are), the same
-    frames as the camera gave them, and their counts."""
+    frames with the camera's own depths (with ``camera_joint_offsets_from_chain``, their
+    joints from the markers with the chain's offsets), and their counts."""
     th = recs[0]
     kf, kdw, kvalid = knee_inputs(*(knee_masked(r, params.imu_gap_s) for r in recs), th.time_s)
     knee = (th.time_s[kvalid], kf[kvalid], kdw[kvalid])
@@ -348,6 +349,8 @@ def _measurements(mode, recs, camera, t_first, params, depths=None):
     cidx, cam_counts = screen_camera(camera, t_first)
     own = slice_camera(camera, cidx)
     camera = own if depths is None else depths(own)
+    if depths is not None and params.camera_joint_offsets_from_chain:
+        own = own_depths_chain_offsets(own, camera)
     cam = camera_measurements(camera.p_camera_joints_m, camera.cov_camera_joints_m2, params, camera.cov_depth_m2)
     return knee, cam, camera, own, cam_counts
 

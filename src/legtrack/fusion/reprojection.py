@@ -38,7 +38,8 @@ from ..types import CameraJoints
 from .chain import interp_quats
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames",
-           "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world"]
+           "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world",
+           "own_depths_chain_offsets"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -370,3 +371,15 @@ def _camera_hip_world(camera, q_world_camera, p_world_camera_m):
         miss = ~np.all(np.isfinite(hip), axis=1)
         hip[miss] = P[miss, j]
     return hip @ quat_to_matrix(q_world_camera).T + np.asarray(p_world_camera_m, float)
+
+
+def own_depths_chain_offsets(own, placed):
+    """The camera's own frames ``own`` (its depths) with each joint its marker minus the
+    marker's offset of ``placed`` (:func:`camera_with_chain_depths` with
+    ``joint_offsets_from_chain``: the offsets turned by the chain), where both have the marker
+    and the joint; elsewhere ``own`` as it is."""
+    pm, pj = np.asarray(own.p_camera_markers_m, float), np.asarray(own.p_camera_joints_m, float)
+    off = np.asarray(placed.p_camera_markers_m, float) - np.asarray(placed.p_camera_joints_m, float)
+    ok = np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1) & np.all(np.isfinite(off), axis=-1)
+    return CameraJoints(own.time_s, np.where(ok[..., None], pm - off, pj), pm, own.cov_camera_joints_m2, own.uv_px,
+                        own.cov_depth_m2)
