@@ -152,6 +152,12 @@ class FusionParams:
         camera's own depth differences kept). ``"off"``: the camera's depths as they are
         (needed with ``camera_tilt_sigma0_rad > 0``: the chain depths are placed with the
         written camera pose). docs/model.md, section 7a.
+    camera_joint_offsets_from_chain : bool
+        With chain depths: each camera joint is its marker minus the marker's offset turned
+        by the IMU-only chain's segment orientation (the IMUs know the segment's lateral
+        axis), instead of the camera's own removal, which takes that axis from the image
+        (the optical axis: a camera yawed by ``psi`` from the side view moves a joint by
+        the offset times ``sin psi`` across the image). docs/model.md, section 7a.
     camera_chain_depth_var_m2 : float
         Variance added to each chain-depth joint along its ray (and to the joint-depth
         covariance), m^2; 0 (default) keeps the camera's own covariance.
@@ -184,10 +190,15 @@ class FusionParams:
     hip_offset_var_m2 : float
         3D variance of a marker's offset (placement, skin motion) in the reprojection, m^2.
     hip_depth_prior_sigma_m : float
-        1 sigma of the camera's hip depth as the reprojection's prior, m (weak: it decides
-        only frames with one marker in view).
+        1 sigma of the camera's hip depth as the reprojection's prior, m. Default 1 m: the
+        area depth of a frame with one marker in view (a leg entering or leaving the
+        view) is often decimetres off, so such a frame gives the hip's ray, not its depth,
+        and with two markers or more the chain's known separations alone fix the depth.
     hip_acc_psd_m2_s3 : float
-        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
+        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
+        chosen on the tuning family's clean sessions, whose reprojection hips it follows
+        more closely than 0.002 did (``bench/clean_fusion_budget.py``, docs/model.md,
+        section 7b).
     hip_var_floor_m2 : float
         Isotropic variance added to each camera hip, m^2.
     joint_refine_var_m2 : float or None
@@ -344,6 +355,7 @@ class FusionParams:
     hip_chain_var_m2: float | None = 1e-4
     hip_reprojection: bool = True
     camera_depth_from_imu: str = "markers"
+    camera_joint_offsets_from_chain: bool = True
     camera_chain_depth_var_m2: float = 0.0
     camera_depth_tilt_from_gravity: bool = True
     camera_depth_prepass: str | None = None
@@ -352,8 +364,8 @@ class FusionParams:
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
-    hip_depth_prior_sigma_m: float = 0.1
-    hip_acc_psd_m2_s3: float = 0.002
+    hip_depth_prior_sigma_m: float = 1.0
+    hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
     joint_refine_joints: tuple = (1, 2)
