@@ -137,11 +137,34 @@ def test_helpers_against_known_answers():
     t = common.target("x", 50.0, 100.0, "u")
     assert not t["met"] and "missed by 50%" in t["verdict"]
     assert common.target("x", 150.0, 100.0, "u")["met"]
-    import time
-    tm = common.time_call(lambda: time.sleep(0.01), repeats=3, warmup=1)
-    assert tm["number"] >= 4 and 0.009 < tm["median_s"] < 0.05  # a 10 ms call, looped within each repeat
-    tm = common.time_call(lambda: time.sleep(0.06), repeats=3, warmup=1)
-    assert tm["number"] == 1 and 0.059 < tm["median_s"]
+
+
+class _FakeClock:
+    """A clock that a fake call advances by exactly its duration: timing without the machine's load."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        return self.now
+
+    def call(self, duration_s):
+        def fn():
+            self.now += duration_s
+        return fn
+
+
+def test_time_call_loops_fast_calls_and_reports_time_per_call(monkeypatch):
+    import common
+    clock = _FakeClock()
+    monkeypatch.setattr(common.time, "perf_counter", clock.perf_counter)
+    tm = common.time_call(clock.call(0.01), repeats=3, warmup=1)
+    # a 10 ms call is looped to one repeat of at least MIN_REPEAT_S (50 ms): 5 calls
+    assert tm["number"] == 5 and abs(tm["median_s"] - 0.01) < 1e-12 and tm["repeats"] == 3
+    tm = common.time_call(clock.call(0.06), repeats=3, warmup=1)
+    assert tm["number"] == 1 and abs(tm["median_s"] - 0.06) < 1e-12
+    tm = common.time_call(clock.call(0.01), repeats=2, warmup=0)
+    assert tm["number"] == 1 and abs(tm["median_s"] - 0.01) < 1e-12
 
 
 def test_filterpy_ekf_jacobians_match_finite_differences():
