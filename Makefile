@@ -6,10 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 RUNTIME := $(VENV)/.installed-runtime
 # numba's compiled kernels: one folder per environment (legtrack's own default for this venv),
-# filled once by `legtrack warmup`, so no later command compiles anything: `make demo`'s first
-# `legtrack demo` runs `legtrack warmup --scope track` itself, in the background while it
-# simulates its sessions (the kernels of track and demo only); `make install`/`make test` run
-# `legtrack warmup` for the rest.
+# filled once by `legtrack warmup` at install, so no later command compiles anything (`make demo`
+# compiles the kernels of track and demo only; `make install`/`make test` the rest too).
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/var/cache/legtrack-numba
 export MPLBACKEND := Agg
 
@@ -24,6 +22,7 @@ $(RUNTIME): pyproject.toml
 	$(BIN)/python -c "import sys, pip; sys.exit(tuple(map(int, pip.__version__.split('.')[:2])) < (21, 3))" \
 		|| $(BIN)/pip install --quiet --no-compile --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e .
+	$(BIN)/legtrack warmup --scope track   # the kernels of track and demo; the rest at install below
 	touch $(RUNTIME)
 
 $(STAMP): $(RUNTIME)

@@ -155,43 +155,6 @@ def test_no_kernel_is_compiled_again_for_a_literal_argument():
     assert not literal, f"kernels compiled for a literal argument: {literal}"
 
 
-def test_the_demo_starts_its_warm_up_itself_and_waits_for_it_before_tracking(tmp_path, monkeypatch, capsys):
-    """``legtrack demo`` in a cold environment: no first-run notice before it (it runs the
-    warm-up itself, with its progress lines); every session simulated before the warm-up is
-    waited for, and tracking only after; none started when warm or with ``LEGTRACK_NO_WARMUP``."""
-    from legtrack.cli import demo, warmup
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    monkeypatch.delenv("LEGTRACK_NO_WARMUP", raising=False)
-    assert warmup.ensure_warm("demo") is False and capsys.readouterr().err == ""
-    calls = []
-    monkeypatch.setattr(demo, "_simulate", lambda out, k, exp, *a, **kw: calls.append(("simulate", exp)) or (
-        tmp_path / exp, 1.0))
-    monkeypatch.setattr(demo, "_track_and_report", lambda out, k, exp, *a, **kw: calls.append(("track", exp)) or {})
-    demo.run_demo(tmp_path / "out", jobs=1, before_tracking=lambda: calls.append(("wait", None)))
-    assert calls == [("simulate", "walk"), ("simulate", "run"), ("wait", None), ("track", "walk"), ("track", "run")]
-    started = []
-    monkeypatch.setattr(warmup, "BackgroundWarmup", lambda scope: started.append(scope) or scope)
-    assert warmup.start_warmup("demo") == "track" and started == ["track"]
-    assert warmup.start_warmup("simulate") is None            # needs no kernel
-    monkeypatch.setenv("LEGTRACK_NO_WARMUP", "1")
-    assert warmup.start_warmup("demo") is None
-    monkeypatch.delenv("LEGTRACK_NO_WARMUP")
-    (tmp_path / warmup.STAMP_NAME).write_text(json.dumps({"key": warmup.stamp_key(), "scope": "track"}))
-    assert warmup.start_warmup("demo") is None and started == ["track"]
-
-
-def test_a_background_warm_up_that_fails_is_one_line_and_the_command_goes_on(tmp_path, monkeypatch, capsys):
-    import subprocess
-    import sys
-
-    from legtrack.cli import warmup
-    popen = subprocess.Popen
-    monkeypatch.setattr(subprocess, "Popen", lambda cmd: popen([sys.executable, "-c", "raise SystemExit(3)"]))
-    w = warmup.BackgroundWarmup("track")
-    assert w.wait() is False
-    assert "the kernel warm-up stopped (exit code 3)" in capsys.readouterr().err
-
-
 def test_the_track_scope_compiles_no_orientation_filter_of_legtrack_orientation(tmp_path, monkeypatch):
     """Gradient descent and Madgwick as single-IMU filters serve ``legtrack orientation`` only
     (scope ``all``): the track scope's camera child leaves them out."""

@@ -35,15 +35,12 @@ def register(subparsers) -> None:
 
 def run_demo(out, quick: bool = False, realism: str = "clean", duration_s: float | None = None,
              preset: str = "default", seed: int = 1, progress: bool = True, log=print,
-             jobs: int | None = None, before_tracking=None) -> dict:
+             jobs: int | None = None) -> dict:
     """Run the demo; returns ``{experiment: {"session", "results", "report", "evaluation"}}``.
 
     ``jobs``: experiments run at once, each in its own process (default: 2 when the machine
     has two cores or more, else 1). Side by side, the progress bars are left out and each
     experiment prints its steps as lines of its own (``log`` is used with ``jobs=1``).
-    Every session is simulated first, then ``before_tracking()`` is called (when given; the
-    command waits there for the kernels' warm-up, which compiles while the sessions are
-    simulated), then they are tracked, evaluated and reported.
     """
     import os
     out = Path(out)
@@ -52,48 +49,29 @@ def run_demo(out, quick: bool = False, realism: str = "clean", duration_s: float
         jobs = 2 if (os.cpu_count() or 1) >= 2 else 1
     args = [(out, k, exp, what, duration, realism, preset, seed) for k, (exp, what) in enumerate(EXPERIMENTS)]
     if jobs <= 1:
-        simulated = [_simulate(*a, progress=progress, log=log) for a in args]
-        if before_tracking is not None:
-            before_tracking()
-        return {a[2]: _track_and_report(*a, *sim, progress=progress, log=log) for a, sim in zip(args, simulated)}
+        return {a[2]: _experiment(*a, progress=progress, log=log) for a in args}
     from ..batch import process_pool
     with process_pool(min(jobs, len(args))) as pool:
-        simulated = [f.result() for f in [pool.submit(_simulate, *a, progress=False) for a in args]]
-        if before_tracking is not None:
-            before_tracking()
-        futures = [pool.submit(_track_and_report, *a, *sim, progress=False) for a, sim in zip(args, simulated)]
+        futures = [pool.submit(_experiment, *a, progress=False) for a in args]
         return {a[2]: f.result() for a, f in zip(args, futures)}
 
 
-def _logger(log):
-    if log is not None:
-        return log
-
-    def say(msg):
-        print(msg, flush=True)
-    return say
-
-
-def _simulate(out: Path, k: int, exp: str, what: str, duration: float, realism: str, preset: str, seed: int,
-              progress: bool = True, log=None) -> tuple:
-    """One experiment's session: ``(session folder, simulation wall time s)``."""
+def _experiment(out: Path, k: int, exp: str, what: str, duration: float, realism: str, preset: str, seed: int,
+                progress: bool = True, log=None) -> dict:
+    """One experiment: simulate, track (three modes), evaluate, report."""
+    from ..evaluation import evaluate
+    from ..pipeline import track
+    from ..report import write_report
     from ..simulate import simulate_session
-    log = _logger(log)
+
+    if log is None:
+        def log(msg):
+            print(msg, flush=True)
     t0 = time.perf_counter()
     log(f"[{exp}] {what}: simulating {duration:g} s ({realism})...")
     session = simulate_session(out / "sessions" / exp, scenario=exp, seed=seed + k, duration_s=duration,
                                realism=realism, render_video=True, progress=progress,
                                variety="fixed")
-    return Path(session), time.perf_counter() - t0
-
-
-def _track_and_report(out: Path, k: int, exp: str, what: str, duration: float, realism: str, preset: str, seed: int,
-                      session: Path, simulate_s: float, progress: bool = True, log=None) -> dict:
-    """One experiment after its simulation: track (three modes), evaluate, report."""
-    from ..evaluation import evaluate
-    from ..pipeline import track
-    from ..report import write_report
-    log = _logger(log)
     t1 = time.perf_counter()
     log(f"[{exp}] tracking (imu, camera, fusion; preset {preset})...")
     results = out / "results" / exp
@@ -103,7 +81,7 @@ def _track_and_report(out: Path, k: int, exp: str, what: str, duration: float, r
     res.write(results)
     report = write_report(results, session, progress=progress)
     t3 = time.perf_counter()
-    log(f"[{exp}] simulate {simulate_s:.0f} s, track {t2 - t1:.0f} s, evaluate+report {t3 - t2:.0f} s")
+    log(f"[{exp}] simulate {t1 - t0:.0f} s, track {t2 - t1:.0f} s, evaluate+report {t3 - t2:.0f} s")
     return {"session": Path(session), "results": results, "report": report, "evaluation": res}
 
 
@@ -172,12 +150,8 @@ def run(args) -> int:
     if args.duration is not None and args.duration < 5.0:
         raise UsageError(f"--duration {args.duration:g}: expected at least 5 s (3 s of it are standing)")
     out.mkdir(parents=True, exist_ok=True)
-    from .warmup import start_warmup
-    # the first run in this environment: the kernels compile while the sessions are simulated
-    warming = start_warmup("demo")
     done = run_demo(out, quick=args.quick, realism=args.realism, duration_s=args.duration, preset=args.preset,
-                    seed=args.seed, progress=not args.quiet, jobs=args.jobs,
-                    before_tracking=None if warming is None else warming.wait)
+                    seed=args.seed, progress=not args.quiet, jobs=args.jobs)
     dur = args.duration if args.duration is not None else (8.0 if args.quick else 22.0)
     md = summary_markdown(done, args.realism, f"{dur:g} s each, static start included")
     atomic_write_text(out / "demo_summary.md", md)

@@ -33,9 +33,6 @@ from pathlib import Path
 #: scope that covers each.
 NEEDS_KERNELS = {"track": "track", "batch": "track", "demo": "track", "overlay": "track", "calibrate": "track",
                  "orientation": "all", "live": "all"}
-#: Commands that run the warm-up themselves (:func:`start_warmup`) while they do work needing
-#: no kernel, with its progress lines: :func:`ensure_warm` says nothing before them.
-WARMS_UP_ITSELF = ("demo",)
 #: Warm-up scopes, each covering the ones before it.
 SCOPES = ("track", "all")
 #: Modules holding numba kernels (their sources key the stamp).
@@ -148,7 +145,7 @@ def ensure_warm(command: str) -> bool:
     (True then: the caller records that run with :func:`note_first_use`).
     """
     scope = NEEDS_KERNELS.get(command)
-    if scope is None or command in WARMS_UP_ITSELF or os.environ.get("LEGTRACK_NO_WARMUP") or is_warm(scope):
+    if scope is None or os.environ.get("LEGTRACK_NO_WARMUP") or is_warm(scope):
         return False
     if _cache_is_empty():
         _log("first run in this environment: numba compiles the numerical kernels as they are first used "
@@ -159,38 +156,6 @@ def ensure_warm(command: str) -> bool:
              "used (up to half a minute, once; `legtrack warmup` does it ahead of time)")
         return True
     return False
-
-
-class BackgroundWarmup:
-    """``legtrack warmup --scope SCOPE`` in a child process, started now, waited for later.
-
-    For a command that has work needing no kernel before the work that does (the demo
-    simulates its sessions first): the compiling runs on the cores meanwhile and its
-    progress lines go to this process's stderr. :meth:`wait` returns when it is done; a
-    warm-up that fails is reported on one line and the kernels are then compiled by their
-    first call, as without a warm-up.
-    """
-
-    def __init__(self, scope: str = "track"):
-        import subprocess
-        self.scope = scope
-        self._proc = subprocess.Popen([sys.executable, "-m", "legtrack.cli.main", "warmup", "--scope", scope])
-
-    def wait(self) -> bool:
-        """Block until the warm-up has finished; True when it succeeded."""
-        code = self._proc.wait()
-        if code != 0:
-            _log(f"the kernel warm-up stopped (exit code {code}): the kernels are compiled as they are first used")
-        return code == 0
-
-
-def start_warmup(command: str) -> "BackgroundWarmup | None":
-    """Start the warm-up covering ``command`` in the background when the kernels it needs are
-    not compiled for this environment yet (None when they are, or ``LEGTRACK_NO_WARMUP`` is set)."""
-    scope = NEEDS_KERNELS.get(command)
-    if scope is None or os.environ.get("LEGTRACK_NO_WARMUP") or is_warm(scope):
-        return None
-    return BackgroundWarmup(scope)
 
 
 def warm(force: bool = False, log=None, scope: str = "all") -> bool:
