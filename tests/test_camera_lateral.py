@@ -2,6 +2,7 @@
 frame built on it, and the marker area next to a limb's edge (the detector's background ring)."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -149,3 +150,27 @@ def test_area_of_a_marker_near_the_edge_of_its_limb():
     assert np.all(np.abs(np.array(new) - 1.0) < 0.015), new
     new, old = np.abs(np.array(new) - 1.0), np.abs(np.array(old) - 1.0)
     assert old.max() > 0.025 and old.mean() > 2 * new.mean(), (new, old)
+
+
+def test_lateral_yaw_from_the_shank_on_simulated_running(tmp_path):
+    """On the simulator's 3D running (pelvis rotation and hip rotation swing the thigh's plane
+    with the stride), the swing-plane yaw from the shank's long axis alone comes back within
+    2 deg of the camera's drawn yaw (wide tuning seed 113, yawed -18.2 deg): the default. The
+    thigh's axes pull it off (measured -22.7 deg with both segments, the shank alone -17.7)."""
+    from legtrack.simulate import read_truth, simulate_session
+    out = tmp_path / "run"
+    simulate_session(out, "run", seed=113, duration_s=10.0, realism="clean", render_video=False)
+    tr = read_truth(out)
+    drawn = json.loads(str(tr.params_json))["camera_yaw_deg"]
+    pm = tr.p_camera_markers_m
+    q = np.asarray(tr.q_world_camera_true, float)
+    yaws = {}
+    for segs in (LateralParams().segments, ("thigh", "shank")):
+        est = LateralEstimator(q, 1.0, LateralParams(segments=segs))
+        for k, t in enumerate(tr.frame_true_time_s):
+            axes = {"thigh": pm[k, 0] - pm[k, 1], "shank": pm[k, 1] - pm[k, 2]}
+            est.update(float(t), [axes[s] for s in segs])
+        yaws[segs] = abs(math.degrees(est.yaw_rad()))
+    assert LateralParams().segments == ("shank",)
+    assert yaws[("shank",)] == pytest.approx(abs(drawn), abs=2.0), yaws
+    assert abs(yaws[("thigh", "shank")] - abs(drawn)) > 3.0, yaws

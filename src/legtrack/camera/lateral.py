@@ -61,12 +61,22 @@ class LateralParams:
         component more than the depth one; more depth scatter is the depth filter's noise
         (8 px markers at 3.6 m: 0.29 against a swing of 0.18), and the slope then came out
         -37 deg for a camera yawed 23 deg, and the markers were lost. Default 1.
+    segments : tuple of str
+        Whose long axes are regressed: ``("shank",)`` (default; the knee marker -> ankle
+        marker direction) or ``("thigh", "shank")``. Pelvis and hip rotation turn the thigh's
+        plane with the stride, so its axes move along a direction 5-10 deg off the knee's
+        flexion axis (the simulator's 3D running, true marker positions: thigh -28.7 deg,
+        shank -18.0 deg for a segment z axis at -18.7 deg), and on the wide tuning family
+        the thigh's depth components, the noisier of the two on far markers, lost the
+        markers where the shank alone did not (walk seed 132: ankle found in 62 % of the
+        frames against 78 %, camera-only ankle 3D 23.3 against 7.1 cm; docs/camera.md).
     """
 
     memory_s: float = 4.0
     min_swing: float = 0.15
     max_yaw_deg: float = 45.0
     max_depth_ratio: float = 1.0
+    segments: tuple = ("shank",)
 
 
 class LateralEstimator:

@@ -112,15 +112,19 @@ class CameraParams:
         A window larger than this fraction of the frame is not worth it: the whole frame
         is searched. Default 0.6.
     lateral_source : str
-        The segments' z axis (for the marker offsets and the markers' tilt):
-        ``"optical_axis"`` (default) the optical axis made orthogonal to each segment's long
-        axis; ``"motion"`` the body's lateral direction, the normal of the plane the leg
-        swings in with the world's vertical from ``q_world_camera``
-        (:class:`~legtrack.camera.lateral.LateralEstimator`), made orthogonal to it. On
-        the wide validation family ``"motion"`` halves the camera-only 2D error (median
-        0.77 / 0.79 / 0.79 cm) but on far, yawed sessions with 8-11 px markers its yaw
-        comes out wrong and the tracker loses the markers (fusion 3D 1.1 -> 20 cm on one
-        clean run): it is not the default until that is solved (docs/camera.md).
+        The segments' z axis (for the marker offsets and the markers' tilt): ``"motion"``
+        (default) the body's lateral direction, the normal of the plane the shank swings in
+        with the world's vertical from ``q_world_camera``
+        (:class:`~legtrack.camera.lateral.LateralEstimator`), made orthogonal to each
+        segment's long axis; ``"optical_axis"`` the optical axis made orthogonal to it (the
+        lateral estimator's fallback while the swing is not clear). A camera yawed from the
+        side view by ``psi`` makes the optical axis ``psi`` off the markers' normal: the
+        tilt ``|n . r|`` is then ``1 / cos(psi)`` too large (+9 % at 24 deg, a depth 4.5 %
+        too far: 10-20 cm at 2-4 m) and a 3-8 cm marker offset is applied ``sin(psi)``
+        (40 %) off across the image. On the wide tuning family's clean sessions camera-only
+        3D goes from 2.6 / 2.5 / 2.7 to 1.1 / 1.0 / 1.4 cm (walk seed 112, 20.5 deg) and
+        from 23 / 20 / 21 to 9 / 10 / 9 cm (overground walk seed 140); docs/camera.md,
+        "Yawed cameras".
     lateral : LateralParams
         The lateral estimator's settings (used with ``lateral_source="motion"``).
     border_px : float or None
@@ -154,7 +158,7 @@ class CameraParams:
     full_search_every_frames: int = 15
     window_margin_px: float = 24.0
     max_window_fraction: float = 0.6
-    lateral_source: str = "optical_axis"
+    lateral_source: str = "motion"
     lateral: LateralParams = field(default_factory=LateralParams)
     border_px: float | None = 1.0
 
@@ -562,7 +566,8 @@ class CameraTracker:
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
             self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
-                                      if ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
+                                      if seg in p.lateral.segments
+                                      and ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
         cov = np.full((3, 3, 3), np.nan)
         have = ok & np.isfinite(depth)
         if have.any():
