@@ -107,6 +107,9 @@ class LateralEstimator:
         else:
             self.e1 = np.array([0.0, 0.0, 1.0])
         self.e2 = np.cross(self.down_camera, self.e1)
+        self._e1f = tuple(float(c) for c in self.e1)
+        self._e2f = tuple(float(c) for c in self.e2)
+        self._lateral = None
         self._t = None
         self._w = 0.0
         self._mean = np.zeros(2)
@@ -120,24 +123,39 @@ class LateralEstimator:
         """Restore :meth:`get_state`'s copy."""
         self._t, self._w = s["t"], float(s["w"])
         self._mean, self._cov = np.array(s["mean"], float), np.array(s["cov"], float)
+        self._lateral = None
 
     def update(self, t_s: float, x_axes_camera) -> None:
         """Add the unit long axes (camera frame, each (3,)) of the segments seen at ``t_s``."""
-        xs = [np.asarray(x, float) for x in x_axes_camera]
+        xs = list(x_axes_camera)
         if not xs or not self.usable:
             return
         a = 1.0 if self._t is None else 1.0 - math.exp(-max(t_s - self._t, 0.0) / self.params.memory_s)
         self._t = t_s
+        # (scalar arithmetic: this runs once a frame, NumPy's per-call cost dominates 2-vectors)
+        e1, e2 = self._e1f, self._e2f
+        w = self._w
+        m0, m1 = float(self._mean[0]), float(self._mean[1])
+        c00, c01, c11 = float(self._cov[0, 0]), float(self._cov[0, 1]), float(self._cov[1, 1])
+        a_k = a / len(xs)
         for x in xs:
-            n = float(np.linalg.norm(x))
+            x0, x1, x2 = (float(c) for c in x)
+            n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
             if not n > 0:
                 continue
-            h = np.array([x @ self.e1, x @ self.e2]) / n
-            a_k = a / len(xs)
-            self._w = (1.0 - a_k) * self._w + a_k
-            d = h - self._mean
-            self._mean = self._mean + (a_k / self._w) * d
-            self._cov = (1.0 - a_k / self._w) * (self._cov + (a_k / self._w) * np.outer(d, d))
+            h0 = (x0 * e1[0] + x1 * e1[1] + x2 * e1[2]) / n
+            h1 = (x0 * e2[0] + x1 * e2[1] + x2 * e2[2]) / n
+            w = (1.0 - a_k) * w + a_k
+            g = a_k / w
+            d0, d1 = h0 - m0, h1 - m1
+            m0, m1 = m0 + g * d0, m1 + g * d1
+            c00 = (1.0 - g) * (c00 + g * d0 * d0)
+            c01 = (1.0 - g) * (c01 + g * d0 * d1)
+            c11 = (1.0 - g) * (c11 + g * d1 * d1)
+        self._w = w
+        self._mean = np.array([m0, m1])
+        self._cov = np.array([[c00, c01], [c01, c11]])
+        self._lateral = None
 
     def swing(self) -> tuple[float, float]:
         """Standard deviations ``(in-plane, depth)`` of the long axes' horizontal components."""
@@ -153,6 +171,11 @@ class LateralEstimator:
 
     def lateral_camera(self) -> np.ndarray:
         """The lateral direction (3,), unit, camera frame, signed like the segment z axis."""
+        if self._lateral is None:
+            self._lateral = self._lateral_now()
+        return self._lateral.copy()
+
+    def _lateral_now(self) -> np.ndarray:
         psi = self.yaw_rad()
         if not np.isfinite(psi):
             return self.sign * self.e1

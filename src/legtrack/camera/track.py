@@ -127,6 +127,13 @@ class CameraParams:
         "Yawed cameras".
     lateral : LateralParams
         The lateral estimator's settings (used with ``lateral_source="motion"``).
+    tilt_from_lateral : bool
+        With ``lateral_source="motion"``, take the markers' tilt ``|n . r|`` from the lateral
+        direction too (True), or from the optical-axis frame (False, default: the lateral
+        direction moves the joints, i.e. the marker offsets, only). True corrects the tilt of
+        a yawed camera (``1 / cos(psi)``) but closes a loop: the lateral direction comes from
+        the depths, the depths from the tilt; on far 8 px markers it ran away and the tracker
+        lost the markers (docs/camera.md, "Yawed cameras").
     border_px : float or None
         A marker whose blob reaches within this many pixels of the image border is left
         out of the frame (status ``at_border``): a marker cut by the border (entering or
@@ -161,6 +168,7 @@ class CameraParams:
     lateral_source: str = "motion"
     lateral: LateralParams = field(default_factory=LateralParams)
     border_px: float | None = 1.0
+    tilt_from_lateral: bool = False
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -563,6 +571,10 @@ class CameraTracker:
         lat = self.lateral.lateral_camera() if p.lateral_source == "motion" else None
         pj, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera,
                                         lateral_camera=lat)
+        if lat is not None and not p.tilt_from_lateral:
+            # the next frame's tilt (and the lateral estimator's input) from the optical-axis
+            # frame: the lateral direction then moves the joints only, never the depths
+            _, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera)
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
             self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
