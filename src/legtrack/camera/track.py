@@ -121,10 +121,10 @@ class CameraParams:
         side view by ``psi`` makes the optical axis ``psi`` off the markers' normal: the
         tilt ``|n . r|`` is then ``1 / cos(psi)`` too large (+9 % at 24 deg, a depth 4.5 %
         too far: 10-20 cm at 2-4 m) and a 3-8 cm marker offset is applied ``sin(psi)``
-        (40 %) off across the image. On the wide tuning family's clean sessions camera-only
-        3D goes from 2.6 / 2.5 / 2.7 to 1.1 / 1.0 / 1.4 cm (walk seed 112, 20.5 deg) and
-        from 23 / 20 / 21 to 9 / 10 / 9 cm (overground walk seed 140); docs/camera.md,
-        "Yawed cameras".
+        (40 %) off across the image. The default corrects the offsets (``tilt_from_lateral``
+        False): wide tuning walk seed 112 (yawed 20.5 deg) camera-only 2D 1.31 / 1.15 /
+        1.32 -> 0.91 / 0.43 / 0.60 cm; with the tilt as well, 3D 2.6 / 2.5 / 2.7 -> 1.1 /
+        1.0 / 1.4 cm (docs/camera.md, "Yawed cameras").
     lateral : LateralParams
         The lateral estimator's settings (used with ``lateral_source="motion"``).
     tilt_from_lateral : bool
