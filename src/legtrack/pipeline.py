@@ -175,18 +175,29 @@ def _diag_summary(diag, prefix: str = "") -> dict:
 def _camera_pose_summary(diag) -> dict:
     """The correction of the written ``q_world_camera`` the fusion learnt (docs/model.md,
     "Camera-pose states") at the last output row: ``{"north_deg", "east_deg", "down_deg":
-    rotation vector (world), "angle_deg", "sd_deg": [3]}``; {} without it."""
+    rotation vector (world), "angle_deg", "sd_deg": [3]}``, with the states; and the batch
+    estimate from the image (``"image_estimate"``: ``{"pitch_heading_roll_deg"`` (camera
+    axes x, y, z), ``"sd_deg"``, ``"frames"``, ``"applied_deg"``, ``"applied_about"``:
+    "target", "camera" or "none"}``; {} without either."""
     c = (diag or {}).get("camera_pose") if isinstance(diag, dict) else None
     if not c:
         return {}
-    d, sd = np.asarray(c["delta_rad"], float), np.asarray(c["sd_rad"], float)
-    ok = np.flatnonzero(np.all(np.isfinite(d), axis=1))
-    if ok.shape[0] == 0:
-        return {}
-    i = ok[-1]
-    out = {k: round(float(np.degrees(d[i, j])), 3) for j, k in enumerate(("north_deg", "east_deg", "down_deg"))}
-    out["angle_deg"] = round(float(np.degrees(np.linalg.norm(d[i]))), 3)
-    out["sd_deg"] = [round(float(np.degrees(v)), 3) for v in sd[i]]
+    out = {}
+    if "delta_rad" in c:
+        d, sd = np.asarray(c["delta_rad"], float), np.asarray(c["sd_rad"], float)
+        ok = np.flatnonzero(np.all(np.isfinite(d), axis=1))
+        if ok.shape[0]:
+            i = ok[-1]
+            out = {k: round(float(np.degrees(d[i, j])), 3) for j, k in enumerate(("north_deg", "east_deg", "down_deg"))}
+            out["angle_deg"] = round(float(np.degrees(np.linalg.norm(d[i]))), 3)
+            out["sd_deg"] = [round(float(np.degrees(v)), 3) for v in sd[i]]
+    if "image_rotvec_camera_rad" in c:       # the batch estimate (docs/model.md, "The batch estimate")
+        def deg(v):
+            return [round(float(np.degrees(x)), 3) for x in np.asarray(v, float)]
+        out["image_estimate"] = {"pitch_heading_roll_deg": deg(c["image_rotvec_camera_rad"]),
+                                 "sd_deg": deg(c["image_sd_rad"]), "frames": int(c["image_frames"]),
+                                 "applied_deg": deg(c["applied_rotvec_camera_rad"]),
+                                 "applied_about": str(c["applied_about"])}
     return out
 
 

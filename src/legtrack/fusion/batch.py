@@ -30,6 +30,7 @@ from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summa
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
 from .params import FusionGeometry, FusionParams
+from .camera_pose import corrected_pose, estimate_camera_rotation
 from .reprojection import camera_with_chain_depths, chain_depth_variance
 from .results import FusionResult
 from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
@@ -150,8 +151,13 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     params, geo = _setup(session, camera, mode, params, geometry)
     depths = None
     tilt = None
-    if mode == "fusion" and params.camera_depth_tilt_from_gravity and params.camera_depth_from_imu != "off":
+    pose_image = None
+    chain_needed = mode == "fusion" and (params.camera_depth_from_imu != "off" or params.camera_pose_from_image != "off")
+    if chain_needed and params.camera_depth_tilt_from_gravity:
         tilt = standing_tilt_theta(session, geo)
+    if mode == "fusion" and params.camera_pose_from_image != "off":
+        imu = imu if imu is not None else _imu_only(session, params0, backend, geo)
+        pose_image, geo = _camera_pose_from_image(session, camera, params, geo, imu, tilt)
     if mode == "fusion" and params.camera_depth_from_imu != "off":
         camera_in = camera
 
@@ -189,6 +195,8 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
                                                   geo.p_world_camera_m, params.joint_refine_var_m2,
                                                   0.0, joints=params.joint_refine_joints)
     diag = _diagnostics(out, mode, recs, knee, camera, cam[0], t_out, x, pd)
+    if pose_image is not None:
+        diag.setdefault("camera_pose", {}).update(pose_image)
     flags, counts = fault_summary(mode, t_out, rows_idx, valid, raw, scr, recs, params, out["health"],
                                   diag.get("camera"), cam_counts)
     diag["faults"] = {name: (flags & FLAG[name]) != 0 for name in FLAG_NAMES}
@@ -227,19 +235,15 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
     if cfg.camera is None or cfg.markers is None:
         return camera
     if imu is None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FusionWarning)
-            imu = run_fusion(session, None, "imu", params0, backend=backend, hip="none", geometry=geo)
-    ok = np.all(np.isfinite(imu.q_world_thigh), axis=1) & np.all(np.isfinite(imu.q_world_shank), axis=1)
-    if ok.sum() < 2:
-        return camera
-    q_th, q_sh = imu.q_world_thigh[ok], imu.q_world_shank[ok]
-    q_wc, depth_var = geo.q_world_camera, params.camera_chain_depth_var_m2
-    if tilt is None and params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None:
+        imu = _imu_only(session, params0, backend, geo)
+    tilted = params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None
+    if tilt is None and tilted:
         tilt = standing_tilt_theta(session, geo)
-    if params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None and tilt is not None:
-        q_s0s = M.q_segment0_segment(tilt)
-        q_th, q_sh = quat_mul(q_th, q_s0s[0]), quat_mul(q_sh, q_s0s[1])
+    chain = _chain(imu, tilt if tilted else None)
+    if chain is None:
+        return camera
+    t_chain, q_th, q_sh = chain
+    q_wc, depth_var = geo.q_world_camera, params.camera_chain_depth_var_m2
     if params.camera_depth_prepass is not None:
         est = _prepass_estimates(session, camera if camera_in is None else camera_in, params0, params, geo, backend,
                                  imu)
@@ -247,14 +251,80 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
             q_s0s, q_wc, sd_mount, sd_pose = est
             q_th, q_sh = quat_mul(q_th, q_s0s[0]), quat_mul(q_sh, q_s0s[1])
             if params.camera_chain_depth_sd_scale > 0:
-                var = chain_depth_variance(camera.time_s, q_wc, imu.time_s[ok], q_th, q_sh, geo.length_m,
+                var = chain_depth_variance(camera.time_s, q_wc, t_chain, q_th, q_sh, geo.length_m,
                                            sd_mount, sd_pose)
                 depth_var = depth_var + params.camera_chain_depth_sd_scale ** 2 * var
     return camera_with_chain_depths(camera, cfg.camera, cfg.markers, q_wc, geo.p_world_camera_m,
-                                    q_th, q_sh, imu.time_s[ok], geo.length_m,
+                                    q_th, q_sh, t_chain, geo.length_m,
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
                                     params.camera_depth_from_imu, depth_var)
+
+
+def _imu_only(session, params0, backend, geo):
+    """The IMU-only mode's run of the session (the chain of the chain depths and of the
+    camera pose's batch estimate; its warnings are its own)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FusionWarning)
+        return run_fusion(session, None, "imu", params0, backend=backend, hip="none", geometry=geo)
+
+
+def _chain(imu, tilt):
+    """The IMU-only chain ``(time_s, q_world_thigh, q_world_shank)`` on its finite rows, turned
+    by the standing tilt ``tilt`` when given (docs/model.md, section 7a); None with < 2 rows."""
+    ok = np.all(np.isfinite(imu.q_world_thigh), axis=1) & np.all(np.isfinite(imu.q_world_shank), axis=1)
+    if ok.sum() < 2:
+        return None
+    q_th, q_sh = imu.q_world_thigh[ok], imu.q_world_shank[ok]
+    if tilt is not None:
+        q_s0s = M.q_segment0_segment(tilt)
+        q_th, q_sh = quat_mul(q_th, q_s0s[0]), quat_mul(q_sh, q_s0s[1])
+    return imu.time_s[ok], q_th, q_sh
+
+
+def _camera_pose_from_image(session, camera, params, geo, imu, tilt):
+    """The batch estimate of the written camera orientation's error
+    (:func:`legtrack.fusion.camera_pose.estimate_camera_rotation`, through the IMU-only chain
+    turned by the standing tilt) and the geometry to track with: corrected when
+    ``params.camera_pose_from_image`` is ``"target"`` or ``"camera"``, else ``geo``.
+
+    Returns
+    -------
+    (dict of the ``diagnostics["camera_pose"]`` keys, or None without an estimate), FusionGeometry
+    """
+    cfg = session.config
+    chain = _chain(imu, tilt)
+    if cfg.camera is None or cfg.markers is None or chain is None or camera is None:
+        return None, geo
+    try:
+        window = common_rest_window(session.imu["thigh"], session.imu["shank"], geo.gravity_m_s2, STANDING_REST, 1.0)
+    except ValueError:
+        window = None
+    est = estimate_camera_rotation(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
+                                   chain[1], chain[2], chain[0], geo.length_m, params.hip_centroid_sigma_px,
+                                   params.hip_reprojection_chain_var_m2, params.hip_offset_var_m2,
+                                   params.hip_depth_prior_sigma_m, standing_s=window)
+    if est is None:
+        return None, geo
+    c = est.rotvec_camera_rad
+    applied = np.zeros(3)
+    how = params.camera_pose_from_image
+    if how in ("target", "camera"):
+        for a in params.camera_pose_from_image_axes:
+            if abs(c[a]) <= params.camera_pose_from_image_max_rad:
+                applied[a] = c[a]
+    pivot = est.q_camera_hip_standing_m if how == "target" else None
+    if how == "target" and not np.all(np.isfinite(pivot)):
+        applied[:] = 0.0            # no standing hip to turn about: the pose as written
+    info = {"image_rotvec_camera_rad": c.copy(), "image_sd_rad": est.sd_rad.copy(), "image_frames": est.frames,
+            "applied_rotvec_camera_rad": applied, "applied_about": how if np.any(applied != 0) else "none",
+            "q_world_camera_written": np.asarray(geo.q_world_camera, float).copy(),
+            "p_world_camera_written_m": np.asarray(geo.p_world_camera_m, float).copy()}
+    if not np.any(applied != 0):
+        return info, geo
+    q_new, p_new = corrected_pose(geo.q_world_camera, geo.p_world_camera_m, applied,
+                                  pivot if how == "target" else None)
+    return info, replace(geo, q_world_camera=q_new, p_world_camera_m=p_new)
 
 
 def standing_tilt_theta(session, geo, window_s=None):
@@ -305,7 +375,7 @@ def _prepass_estimates(session, camera, params0, params, geo, backend, imu):
     states, the pose the written one (sd 0) without camera-pose states."""
     p1 = replace(params0 if params0 is not None else FusionParams.default(),
                  camera_depth_from_imu=params.camera_depth_prepass, camera_depth_prepass=None,
-                 joint_refine_var_m2=None)
+                 joint_refine_var_m2=None, camera_pose_from_image="off")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FusionWarning)
         pre = run_fusion(session, camera, "fusion", p1, backend=backend, hip="none", geometry=geo, imu=imu)

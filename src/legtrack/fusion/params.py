@@ -224,6 +224,25 @@ class FusionParams:
         this small unless the field is trusted; 0 = the heading as written.
     camera_pose_psd_rad2_s : float
         PSD of the random walk of the camera-pose states (rad^2/s); 0 = constant.
+    camera_pose_from_image : str
+        Fusion mode, the batch estimate of the written camera orientation's error from the
+        markers' reprojection through the IMU-only chain (:mod:`legtrack.fusion.camera_pose`,
+        docs/model.md, "The batch estimate"): ``"report"`` (default: estimated and reported in
+        ``diagnostics["camera_pose"]`` and ``run.json``, the pose used as written),
+        ``"target"`` (applied before the chain depths and the hip, the camera turned about the
+        standing hip, which stays where the written pose puts it: the error a calibration
+        against a target where the subject stands leaves), ``"camera"`` (applied, turned about
+        the camera's centre: the written position kept), ``"off"`` (not estimated). Not
+        applied by default: the estimate is precise (its block sd 0.1-0.8 deg) but carries the
+        IMU-only chain's world-fixed orientation error and the marker offsets' error one for
+        one, 0.4-14 deg on the tuning family's lab sessions.
+    camera_pose_from_image_axes : tuple of int
+        With ``"target"`` or ``"camera"``: which components of the estimate (camera axes:
+        0 pitch about the horizontal image axis, 1 heading about the vertical one, 2 roll
+        about the optical axis) are applied.
+    camera_pose_from_image_max_rad : float
+        ... and a component larger than this (rad) is not applied: a calibration is not that
+        far off, the chain is (default 0.035, 2 deg).
     init_rate_var_rad2_s2, init_bias_var_rad2_s2, init_quat_var : float
         Initial covariance (paper eq. 21: ``P0 = R_{0,1}``; the bias is not in ``R1``).
     imu_gap_s : float
@@ -342,6 +361,9 @@ class FusionParams:
     camera_tilt_sigma0_rad: float = 0.0
     camera_heading_sigma0_rad: float = 0.02
     camera_pose_psd_rad2_s: float = 0.0
+    camera_pose_from_image: str = "report"
+    camera_pose_from_image_axes: tuple = (0, 1, 2)
+    camera_pose_from_image_max_rad: float = 0.035
     init_rate_var_rad2_s2: float = 1e-2
     init_bias_var_rad2_s2: float = 4e-4
     init_quat_var: float = 1e-2
@@ -378,7 +400,7 @@ class FusionParams:
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
                      "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s", "camera_return_max_rad",
                      "camera_chain_depth_sd_scale",
-                     "camera_depth_prepass_gain"):
+                     "camera_depth_prepass_gain", "camera_pose_from_image_max_rad"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if self.imu_orientation not in ("gd", "split"):
@@ -396,6 +418,13 @@ class FusionParams:
         if self.camera_depth_prepass not in (None, "scale", "off"):
             raise ValueError(f"FusionParams.camera_depth_prepass must be 'scale', 'off' or None, "
                              f"got {self.camera_depth_prepass!r}")
+        if self.camera_pose_from_image not in ("off", "report", "target", "camera"):
+            raise ValueError(f"FusionParams.camera_pose_from_image must be 'off', 'report', 'target' or 'camera', "
+                             f"got {self.camera_pose_from_image!r}")
+        object.__setattr__(self, "camera_pose_from_image_axes", tuple(int(a) for a in self.camera_pose_from_image_axes))
+        if any(a not in (0, 1, 2) for a in self.camera_pose_from_image_axes):
+            raise ValueError(f"FusionParams.camera_pose_from_image_axes must be a subset of (0, 1, 2), "
+                             f"got {self.camera_pose_from_image_axes}")
         if self.hip_mode not in ("smoothed", "interpolated", "filtered"):
             raise ValueError(f"FusionParams.hip_mode must be 'smoothed', 'interpolated' or 'filtered', "
                              f"got {self.hip_mode!r}")
@@ -464,7 +493,7 @@ class FusionParams:
                    knee_var_fusion_m2_s4=None, hip_mode="interpolated", hip_reprojection=False,
                    camera_depth_from_imu="off", joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
-                   camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0,
+                   camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0, camera_pose_from_image="off",
                    camera_return_rotation_rate_rad_s=0.0, init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
