@@ -15,7 +15,13 @@ split into its parts: each rotation component applied about the camera's centre,
 translation ``c_w - c``; then what is left if the rotation were known exactly and removed
 about the camera's centre (the written position kept: ``c_w - c``) or about the standing
 target (the standing hip kept where the written pose puts it). With ``--results`` (a
-``bench/validation.py`` results .json) the fusion's hip 3D RMSE is shown beside. RMS cm.
+``bench/validation.py`` results .json) the fusion's hip 3D RMSE is shown beside; with
+``--tracked`` (its ``--workdir``'s ``results`` folder) the fusion's batch estimate of the
+correction (``run.json`` ``camera_pose_correction_deg.image_estimate``) against the true
+correction ``c`` (``R_true = R_written R(c)``). RMS cm, deg.
+
+    python bench/validation.py --variety wide --workdir W ...
+    python bench/camera_pose_errors.py --results OUT.json --tracked W/results
 """
 from __future__ import annotations
 
@@ -67,7 +73,7 @@ def pose_errors(session_dir: Path) -> dict:
     parts["translation"] = rms(np.broadcast_to(c_w - c, p.shape))
     # the rotation known and removed about the standing target: c' = c_w + (R_w - R) X0
     c_t = c_w + (R_w - R) @ X0
-    return {"rotvec_camera_deg": np.degrees(w).tolist(), "angle_deg": float(np.degrees(np.linalg.norm(w))),
+    return {"rotvec_camera_deg": np.degrees(w).tolist(), "correction_true_deg": (-np.degrees(w)).tolist(), "angle_deg": float(np.degrees(np.linalg.norm(w))),
             "position_error_cm": float(100 * np.linalg.norm(c_w - c)), "distance_m": float(np.linalg.norm(X0)),
             "hip_total_cm": rms(total), "hip_parts_cm": parts,
             "hip_rotation_removed_about_camera_cm": parts["translation"],
@@ -80,6 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variety", default="wide", choices=("wide", "fixed"))
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--results", type=Path, default=None, help="a bench/validation.py results .json")
+    ap.add_argument("--tracked", type=Path, default=None,
+                    help="a bench/validation.py --workdir's results folder (run.json per session)")
     ap.add_argument("--json", type=Path, default=None, help="write the rows here")
     a = ap.parse_args(argv)
     root = validation.cache_root(a.cache or validation.default_cache(), a.variety, validation.DURATION_S) / a.family
@@ -99,6 +107,18 @@ def main(argv=None) -> int:
               f"{e['distance_m']:.2f} | {e['hip_total_cm']:.2f} | {pp['pitch']:.2f} | {pp['heading']:.2f} | "
               f"{pp['roll']:.2f} | {pp['translation']:.2f} | {e['hip_rotation_removed_about_camera_cm']:.2f} / "
               f"{e['hip_rotation_removed_about_target_cm']:.2f} | {fig.get(d.name, float('nan')):.2f}")
+    if a.tracked is not None:
+        print("\nsession | true correction (pitch, heading, roll) deg | estimated | sd | estimated - true")
+        for e in rows:
+            run = a.tracked / a.family / e["session"] / "run.json"
+            est = (json.loads(run.read_text())["modes"]["fusion"].get("camera_pose_correction_deg") or {}).get(
+                "image_estimate") if run.is_file() else None
+            if not est:
+                continue
+            t, c = np.array(e["correction_true_deg"]), np.array(est["pitch_heading_roll_deg"])
+            e["image_estimate"] = est
+            print(f"{e['session']} | {', '.join(f'{x:+.2f}' for x in t)} | {', '.join(f'{x:+.2f}' for x in c)} | "
+                  f"{', '.join(f'{x:.2f}' for x in est['sd_deg'])} | {', '.join(f'{x:+.2f}' for x in c - t)}")
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     return 0
