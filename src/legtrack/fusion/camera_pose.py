@@ -33,11 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera.geometry import pixel_jacobian, undistort_normalized
 from ..rotations import quat_from_rotvec, quat_mul, quat_to_matrix, quat_to_rotvec
-from .chain import interp_quats
-from .reprojection import _SEGMENTS_CARRIED, _camera_hip_world, _normal, _project, _weights, \
-    marker_chain_offsets_world, solve_hip_reprojection
+from .reprojection import _camera_hip_world, _normal, _project, _solver_inputs, _weights, frame_inputs, \
+    solve_hip_reprojection
 
 __all__ = ["CameraRotationEstimate", "estimate_camera_rotation", "rotation_reprojection_fit", "corrected_pose"]
 
@@ -98,21 +96,15 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
     u = np.asarray(u_norm, float)
     d0 = np.asarray(d_camera_m, float)
     F, Mk = u.shape[:2]
-    ok = np.all(np.isfinite(u), axis=-1) & np.all(np.isfinite(d0), axis=-1)
+    ok, cov, var3d, _, w0, z0s, us = _solver_inputs(u, cov_norm, d0, var3d_m2, z0_m, var_z0_m2)
     use = ok.sum(axis=1) >= 2
     n = int(use.sum())
     nan3 = np.full(3, np.nan)
     if n < MIN_FRAMES:
         return nan3, np.full((3, 3), np.nan), np.full((F, 3), np.nan), n
     okf = (ok & use[:, None]).astype(float)
-    cov = np.where(ok[..., None, None], np.asarray(cov_norm, float), np.eye(2))
-    var3d = np.broadcast_to(np.asarray(var3d_m2, float), (F, Mk))
     z0 = np.asarray(z0_m, float).reshape(F)
     v0 = np.asarray(var_z0_m2, float).reshape(F)
-    has_prior = np.isfinite(z0) & np.isfinite(v0) & (v0 > 0)
-    w0 = np.where(has_prior, 1.0 / np.where(has_prior, v0, 1.0), 0.0)
-    z0s = np.where(has_prior, z0, 0.0)
-    us = np.where(ok[..., None], u, 0.0)
     c = np.zeros(3)
     rob = np.ones((F, Mk))
     cov_c = np.full((3, 3), np.nan)
@@ -182,24 +174,12 @@ def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_w
     -------
     CameraRotationEstimate, or None without :data:`MIN_FRAMES` frames of two markers.
     """
-    t_f = np.asarray(camera.time_s, float)
-    uv = np.asarray(camera.uv_px, float)
-    F = t_f.shape[0]
-    R_wc = quat_to_matrix(np.asarray(q_world_camera, float))
-    p_wc = np.asarray(p_world_camera_m, float)
-    qt = interp_quats(time_q_s, q_world_thigh, t_f)
-    qs = interp_quats(time_q_s, q_world_shank, t_f)
-    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc
-    seen = np.all(np.isfinite(uv), axis=-1) & np.all(np.isfinite(d_cam), axis=-1)
-    u = np.full((F, 3, 2), np.nan)
-    J = np.zeros((F, 3, 2, 2))
-    if np.any(seen):
-        u[seen] = undistort_normalized(uv[seen], camera_config)
-        J[seen] = pixel_jacobian(uv[seen], camera_config)
-    cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
-    var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
-    z0 = ((_camera_hip_world(camera, q_world_camera, p_wc) - p_wc) @ R_wc)[:, 2]
-    v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
+    q_wc = np.asarray(q_world_camera, float)
+    t_f, u, cov_u, d_cam, var3d, z0, v0 = frame_inputs(camera, camera_config, markers, q_wc, p_world_camera_m,
+                                                       q_world_thigh, q_world_shank, time_q_s, lengths_m,
+                                                       centroid_sigma_px, chain_var_m2, offset_var_m2,
+                                                       _camera_hip_world(camera, q_wc, p_world_camera_m),
+                                                       prior_depth_sigma_m)
     c, cov, q, n = rotation_reprojection_fit(u, cov_u, d_cam, var3d, z0, v0, huber_k=huber_k)
     if n < MIN_FRAMES or not np.all(np.isfinite(c)):
         return None

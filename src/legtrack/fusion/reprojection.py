@@ -37,7 +37,7 @@ from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
 from .chain import interp_quats
 
-__all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames",
+__all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames", "frame_inputs",
            "camera_with_chain_depths", "chain_depth_variance"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
@@ -104,6 +104,52 @@ def _normal(A, W, r):
     return (AW @ A).sum(axis=1), (AW @ r[..., None])[..., 0].sum(axis=1)
 
 
+def _solver_inputs(u, cov_norm, d, var3d_m2, z0_m, var_z0_m2):
+    """The reprojection's inputs checked and padded: ``ok (F, M)`` (marker and chain finite),
+    the covariances (identity where not ok), ``var3d (F, M)``, the depth prior's presence,
+    weight and value (0 without), and ``u`` with zeros where not ok."""
+    F, M = u.shape[:2]
+    ok = np.all(np.isfinite(u), axis=-1) & np.all(np.isfinite(d), axis=-1)          # (F, M)
+    cov = np.where(ok[..., None, None], np.asarray(cov_norm, float), np.eye(2))
+    var3d = np.broadcast_to(np.asarray(var3d_m2, float), (F, M))
+    z0 = np.asarray(z0_m, float).reshape(F)
+    v0 = np.asarray(var_z0_m2, float).reshape(F)
+    has_prior = np.isfinite(z0) & np.isfinite(v0) & (v0 > 0)
+    w0 = np.where(has_prior, 1.0 / np.where(has_prior, v0, 1.0), 0.0)
+    return ok, cov, var3d, has_prior, w0, np.where(has_prior, z0, 0.0), np.where(ok[..., None], u, 0.0)
+
+
+def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh, q_world_shank,
+                 time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float, offset_var_m2: float,
+                 prior_p_world_hip_m=None, prior_depth_sigma_m: float = 0.1):
+    """The per-frame inputs of the reprojection (arguments as :func:`hip_reprojection_frames`):
+    ``t_f (F,)``, the undistorted normalised centroids ``u (F, 3, 2)`` (NaN where missing),
+    their covariance ``(F, 3, 2, 2)``, the markers relative to the hip in the camera frame
+    ``d (F, 3, 3)`` m, ``var3d (3,)`` m^2, and the depth prior ``z0, v0 (F,)`` (NaN without)."""
+    t_f = np.asarray(camera.time_s, float)
+    uv = np.asarray(camera.uv_px, float)
+    F = t_f.shape[0]
+    R_wc = quat_to_matrix(q_world_camera)
+    p_wc = np.asarray(p_world_camera_m, float)
+    qt = interp_quats(time_q_s, q_world_thigh, t_f)
+    qs = interp_quats(time_q_s, q_world_shank, t_f)
+    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc             # (F, 3, 3) camera frame
+    seen = np.all(np.isfinite(uv), axis=-1)
+    u = np.full((F, 3, 2), np.nan)
+    J = np.zeros((F, 3, 2, 2))
+    if np.any(seen):
+        u[seen] = undistort_normalized(uv[seen], camera_config)
+        J[seen] = pixel_jacobian(uv[seen], camera_config)
+    cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
+    var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
+    z0 = np.full(F, np.nan)
+    v0 = np.full(F, np.nan)
+    if prior_p_world_hip_m is not None:
+        z0 = ((np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc)[:, 2]            # camera frame
+        v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
+    return t_f, u, cov_u, d_cam, var3d, z0, v0
+
+
 def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5):
     """Per-frame least-squares hip ``q`` (camera frame) from the markers' reprojection (module doc).
 
@@ -126,15 +172,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     u = np.asarray(u_norm, float)
     d = np.asarray(d_camera_m, float)
     F, M = u.shape[:2]
-    ok = np.all(np.isfinite(u), axis=-1) & np.all(np.isfinite(d), axis=-1)          # (F, M)
-    cov = np.where(ok[..., None, None], np.asarray(cov_norm, float), np.eye(2))
-    var3d = np.broadcast_to(np.asarray(var3d_m2, float), (F, M))
-    z0 = np.asarray(z0_m, float).reshape(F)
-    v0 = np.asarray(var_z0_m2, float).reshape(F)
-    has_prior = np.isfinite(z0) & np.isfinite(v0) & (v0 > 0)
-    w0 = np.where(has_prior, 1.0 / np.where(has_prior, v0, 1.0), 0.0)
-    z0 = np.where(has_prior, z0, 0.0)
-    us = np.where(ok[..., None], u, 0.0)
+    ok, cov, var3d, has_prior, w0, z0, us = _solver_inputs(u, cov_norm, d, var3d_m2, z0_m, var_z0_m2)
     ds = np.where(ok[..., None], d, 0.0)
     okf = ok.astype(float)
     # Direct linear start: rows [-1, 0, u_x] q = d_x - u_x d_z, [0, -1, u_y] q = d_y - u_y d_z
@@ -211,27 +249,12 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
     p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution.
     cov_world_hip_m2 : (F, 3, 3) m^2; NaN likewise.
     """
-    t_f = np.asarray(camera.time_s, float)
-    uv = np.asarray(camera.uv_px, float)
-    F = t_f.shape[0]
+    t_f, u, cov_u, d_cam, var3d, z0, v0 = frame_inputs(camera, camera_config, markers, q_world_camera,
+                                                       p_world_camera_m, q_world_thigh, q_world_shank, time_q_s,
+                                                       lengths_m, centroid_sigma_px, chain_var_m2, offset_var_m2,
+                                                       prior_p_world_hip_m, prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
     p_wc = np.asarray(p_world_camera_m, float)
-    qt = interp_quats(time_q_s, q_world_thigh, t_f)
-    qs = interp_quats(time_q_s, q_world_shank, t_f)
-    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc             # (F, 3, 3) camera frame
-    seen = np.all(np.isfinite(uv), axis=-1)
-    u = np.full((F, 3, 2), np.nan)
-    J = np.zeros((F, 3, 2, 2))
-    if np.any(seen):
-        u[seen] = undistort_normalized(uv[seen], camera_config)
-        J[seen] = pixel_jacobian(uv[seen], camera_config)
-    cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
-    var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
-    z0 = np.full(F, np.nan)
-    v0 = np.full(F, np.nan)
-    if prior_p_world_hip_m is not None:
-        z0 = ((np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc)[:, 2]            # camera frame
-        v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
     q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
     return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T
 
