@@ -75,7 +75,7 @@ def _skew_rows(d):
 
 
 def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 6,
-                              huber_k: float = 3.0):
+                              huber_k: float = 3.0, c0=None):
     """Gauss-Newton for the common rotation ``c`` (module doc) of frames ``F`` with markers ``M``.
 
     Parameters
@@ -85,6 +85,7 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
         written camera frame).
     iterations : Gauss-Newton steps on ``c``.
     huber_k : Huber threshold on each marker's normalised residual (inf: least squares).
+    c0 : (3,) or None, the starting rotation (rad; None: 0).
 
     Returns
     -------
@@ -105,23 +106,24 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
     okf = (ok & use[:, None]).astype(float)
     z0 = np.asarray(z0_m, float).reshape(F)
     v0 = np.asarray(var_z0_m2, float).reshape(F)
-    c = np.zeros(3)
+    c = np.zeros(3) if c0 is None else np.array(c0, float)
     rob = np.ones((F, Mk))
     cov_c = np.full((3, 3), np.nan)
     q = np.full((F, 3), np.nan)
+    # the hips at the starting rotation, then joint steps (the hips back-substituted)
+    d = np.where(ok[..., None], d0 @ quat_to_matrix(quat_from_rotvec(c)), 0.0)      # R(c)^T d0 per row
+    q, _ = solve_hip_reprojection(np.where(ok[..., None], u, np.nan), cov, d, var3d, z0, v0, 3)
+    good = use & np.all(np.isfinite(q), axis=1)
+    qs = np.where(good[:, None], q, [0.0, 0.0, 1.0])
     for it in range(max(1, int(iterations))):
-        Rc = quat_to_matrix(quat_from_rotvec(c))
-        d = np.where(ok[..., None], d0 @ Rc, 0.0)                    # R(c)^T d0 per row
-        q, _ = solve_hip_reprojection(np.where(ok[..., None], u, np.nan), cov, d, var3d, z0, v0, 3)
-        good = use & np.all(np.isfinite(q), axis=1)
-        qs = np.where(good[:, None], q, [0.0, 0.0, 1.0])
+        d = np.where(ok[..., None], d0 @ quat_to_matrix(quat_from_rotvec(c)), 0.0)
         X = qs[:, None, :] + d
         X[..., 2] = np.where(ok, X[..., 2], 1.0)
         pred, Pi = _project(X)
         W = _weights(Pi, cov, var3d) * (okf * good[:, None])[..., None, None]
         r = np.where(ok[..., None], us - pred, 0.0)
         e2 = np.einsum("fmi,fmij,fmj->fm", r, W, r)
-        if it > 0 and np.isfinite(huber_k):
+        if (it > 0 or c0 is not None) and np.isfinite(huber_k):
             e = np.sqrt(np.maximum(e2, 0.0))
             rob = np.where(e > huber_k, huber_k / np.maximum(e, 1e-12), 1.0)
         Wr = W * rob[..., None, None]
@@ -144,10 +146,12 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
         except np.linalg.LinAlgError:
             return nan3, np.full((3, 3), np.nan), np.full((F, 3), np.nan), n
         c = quat_to_rotvec(quat_mul(quat_from_rotvec(c), quat_from_rotvec(dc)))
+        qs = qs + np.where(good[:, None], Aig - (AiB @ dc[:, None])[..., 0], 0.0)
         dof = max(1, int(2 * (ok & good[:, None]).sum()) - 3 * int(good.sum()) - 3)
         cov_c = Ni * max(1.0, float(np.sum(rob * e2 * okf)) / dof)
         if np.linalg.norm(dc) < 1e-7:
             break
+    q = np.where(good[:, None], qs, np.nan)
     return c, cov_c, q, n
 
 
@@ -190,7 +194,7 @@ def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_w
         if part.shape[0] < MIN_FRAMES:
             continue
         cb, _, _, _ = rotation_reprojection_fit(u[part], cov_u[part], d_cam[part], var3d, z0[part], v0[part],
-                                                huber_k=huber_k)
+                                                iterations=3, huber_k=huber_k, c0=c)
         if np.all(np.isfinite(cb)):
             est.append(cb)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -235,7 +235,7 @@ class FusionParams:
         the camera's centre: the written position kept), ``"off"`` (not estimated). Not
         applied by default: the estimate is precise (its block sd 0.1-0.8 deg) but carries the
         IMU-only chain's world-fixed orientation error and the marker offsets' error one for
-        one, 0.4-14 deg on the tuning family's lab sessions.
+        one, 0.1-14 deg on the tuning family's lab sessions.
     camera_pose_from_image_axes : tuple of int
         With ``"target"`` or ``"camera"``: which components of the estimate (camera axes:
         0 pitch about the horizontal image axis, 1 heading about the vertical one, 2 roll
