@@ -49,8 +49,9 @@ def pose_errors(session_dir: Path) -> dict:
     from legtrack.simulate import read_truth
     truth = read_truth(session_dir)
     cam = read_session_config(session_dir).camera
-    R = quat_to_matrix(np.asarray(truth.q_world_camera_true, float))
-    c = np.asarray(truth.p_world_camera_true_m, float)
+    true = truth.camera_true                      # the pose the frames were taken from
+    R = quat_to_matrix(np.asarray(true.q_world_camera, float))
+    c = np.asarray(true.p_world_camera_m, float)
     R_w = quat_to_matrix(np.asarray(cam.q_world_camera, float))
     c_w = np.asarray(cam.p_world_camera_m, float)
     w = _rotvec_camera(R, R_w)
@@ -98,7 +99,8 @@ def main(argv=None) -> int:
     rows = []
     print("session | rotation (pitch, heading, roll) deg | position cm | D m | hip from the pose: total | "
           "pitch | heading | roll | translation | rotation removed about camera / about target | fusion hip")
-    for d in sorted(p for p in root.iterdir() if "lab" in p.name and (p / ".complete").is_file()):
+    for d in sorted(p for p in root.iterdir() if "lab" in p.name and not p.name.endswith("-novideo")
+                    and (p / ".complete").is_file()):
         e = pose_errors(d)
         e["session"] = d.name
         rows.append(e)
