@@ -22,6 +22,7 @@ from ..errors import UsageError
 from ..imu.rest import RestParams, common_rest_window
 from ..rotations import quat_mul, quat_positive, quat_rotate
 from . import model as M
+from .camera_pose import corrected_pose, estimate_camera_rotation
 from .chain import joint_positions, q_world_segment_from_sensor, refine_joints_with_camera
 from .driver import run_events as _run_events
 from .ekf import camera_measurements
@@ -29,9 +30,9 @@ from .events import Events, schedule_events
 from .faults import FLAG, FLAG_NAMES, FusionWarning, fault_messages, fault_summary
 from .hip import select_hip
 from .layout import EV_CAMERA, EV_KNEE, EV_OUTPUT
+from .lost_camera import camera_losses, split_references
 from .params import FusionGeometry, FusionParams
-from .camera_pose import corrected_pose, estimate_camera_rotation
-from .reprojection import camera_with_chain_depths, chain_depth_variance
+from .reprojection import camera_with_chain_depths, chain_depth_variance, own_depths_chain_offsets
 from .results import FusionResult
 from .screening import (clean_recording, finite_rows, knee_inputs, knee_masked, measurement1_inputs, screen_camera,
                         screen_imu, slice_camera)
@@ -179,8 +180,12 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     ev = schedule_events([recs[0].time_s, recs[1].time_s], extra, t_out[rows_idx])
     x0, P0 = _initial_state(recs, params, geo)
     m1_inputs, m1_params = measurement1_inputs(recs, params, geo)
+    q_lost = None
+    if mode == "fusion" and params.camera_lost_orientation == "split" and camera_losses(
+            ev.t, ev.type, ev.idx, cam[0], params.camera_lost_s):
+        q_lost = split_references(recs, geo.field_world_uT)      # only when the camera is lost somewhere
     out = _run_events(ev, 2, x0, P0, t_first, [r.time_s for r in recs], m1_inputs, knee[1], knee[2], cam, m1_params,
-                      geo, backend, n_out=rows_idx.shape[0])
+                      geo, backend, n_out=rows_idx.shape[0], q_lost_reference=q_lost)
     toc = time.perf_counter()
     x, pd, valid = _output_rows(out, rows_idx, N, x0.shape[0])
     xv = x if valid.all() else x[valid]
@@ -258,7 +263,8 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
                                     q_th, q_sh, t_chain, geo.length_m,
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
-                                    params.camera_depth_from_imu, depth_var)
+                                    params.camera_depth_from_imu, depth_var,
+                                    joint_offsets_from_chain=params.camera_joint_offsets_from_chain)
 
 
 def _imu_only(session, params0, backend, geo):
@@ -408,7 +414,8 @@ def _measurements(mode, recs, camera, t_first, params, depths=None):
     """The knee constraint's inputs ``(times, f, dw)`` (both accelerometers usable, no gap
     next to the samples used), the camera vectors ``(kind, z, R)``, the screened camera
     frames (with the depths of ``depths(camera)`` when given, else as they are), the same
-    frames as the camera gave them, and their counts."""
+    frames with the camera's own depths (with ``camera_joint_offsets_from_chain``, their
+    joints from the markers with the chain's offsets), and their counts."""
     th = recs[0]
     kf, kdw, kvalid = knee_inputs(*(knee_masked(r, params.imu_gap_s) for r in recs), th.time_s)
     knee = (th.time_s[kvalid], kf[kvalid], kdw[kvalid])
@@ -417,6 +424,8 @@ def _measurements(mode, recs, camera, t_first, params, depths=None):
     cidx, cam_counts = screen_camera(camera, t_first)
     own = slice_camera(camera, cidx)
     camera = own if depths is None else depths(own)
+    if depths is not None and params.camera_joint_offsets_from_chain:
+        own = own_depths_chain_offsets(own, camera)
     cam = camera_measurements(camera.p_camera_joints_m, camera.cov_camera_joints_m2, params, camera.cov_depth_m2)
     return knee, cam, camera, own, cam_counts
 

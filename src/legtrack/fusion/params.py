@@ -152,6 +152,12 @@ class FusionParams:
         camera's own depth differences kept). ``"off"``: the camera's depths as they are
         (needed with ``camera_tilt_sigma0_rad > 0``: the chain depths are placed with the
         written camera pose). docs/model.md, section 7a.
+    camera_joint_offsets_from_chain : bool
+        With chain depths: each camera joint is its marker minus the marker's offset turned
+        by the IMU-only chain's segment orientation (the IMUs know the segment's lateral
+        axis), instead of the camera's own removal, which takes that axis from the image
+        (the optical axis: a camera yawed by ``psi`` from the side view moves a joint by
+        the offset times ``sin psi`` across the image). docs/model.md, section 7a.
     camera_chain_depth_var_m2 : float
         Variance added to each chain-depth joint along its ray (and to the joint-depth
         covariance), m^2; 0 (default) keeps the camera's own covariance.
@@ -184,10 +190,15 @@ class FusionParams:
     hip_offset_var_m2 : float
         3D variance of a marker's offset (placement, skin motion) in the reprojection, m^2.
     hip_depth_prior_sigma_m : float
-        1 sigma of the camera's hip depth as the reprojection's prior, m (weak: it decides
-        only frames with one marker in view).
+        1 sigma of the camera's hip depth as the reprojection's prior, m. Default 1 m: the
+        area depth of a frame with one marker in view (a leg entering or leaving the
+        view) is often decimetres off, so such a frame gives the hip's ray, not its depth,
+        and with two markers or more the chain's known separations alone fix the depth.
     hip_acc_psd_m2_s3 : float
-        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz.
+        PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
+        chosen on the tuning family's clean sessions, whose reprojection hips it follows
+        more closely than 0.002 did (``bench/clean_fusion_budget.py``, docs/model.md,
+        section 7b).
     hip_var_floor_m2 : float
         Isotropic variance added to each camera hip, m^2.
     joint_refine_var_m2 : float or None
@@ -290,23 +301,43 @@ class FusionParams:
         Output rows farther than this (s) from the last accepted camera frame are flagged
         ``camera_lost`` (fusion mode). A camera frame with a segment vector after at least
         this long without one is the camera's return (below).
+    camera_lost_orientation : str
+        Fusion mode, while the camera is lost (from ``camera_lost_s`` after its last frame with a
+        segment vector to the next one): ``"split"`` (default): measurement 1's gradient-descent
+        step pulls towards each IMU's split-filter orientation (:mod:`legtrack.imu.split`)
+        carried with its offset to the fused orientation over the last
+        ``camera_lost_window_s`` with the camera (:mod:`legtrack.fusion.lost_camera`);
+        ``"gd"``: the raw samples as with the camera (the paper). docs/model.md, "Without the
+        camera".
+    camera_lost_window_s : float
+        The window before the loss over which that offset is averaged (s). Default 2.0
+        (two to four strides).
+    camera_lost_offset_tau_s : float
+        The carried offset decays with this time constant (s) through the loss; ``inf``
+        (default): held.
+    camera_lost_every : int
+        Only every this-many-th IMU sample of the loss gets the carried orientation as
+        measurement 1's quaternion, the others the gyro part alone (the pull weighted
+        ``1 / this``). Default 4 (chosen on the tuning seeds 11-14 from 1, 4 and 10:
+        docs/model.md, "Without the camera").
     camera_return_rotation_rate_rad_s : float
         At the camera's return after a loss of ``T`` seconds each segment's orientation
         covariance is widened by an isotropic rotation of variance ``(this * T)^2`` (rad^2
         per axis; :mod:`legtrack.fusion.reacquire`): without the camera the orientation
         drifts by degrees while the filter's standard deviation stays below one, and an
         overconfident orientation hands part of the returning camera's innovation to the
-        mounting states. Default 0.0105 rad/s (0.6 deg/s; chosen on simulated lab walking
-        in place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0.3, 0.6 and 1 deg/s
-        and heading-only against isotropic; docs/model.md, "The camera's return");
+        mounting states. Default 0.00175 rad/s (0.1 deg/s: the drift left with
+        ``camera_lost_orientation = "split"``; chosen on simulated lab walking and running in
+        place, seeds 11-14 of ``bench/gait_hip.py``'s design, from 0, 0.1, 0.3 and 0.6 deg/s;
+        with ``"gd"`` the orientation drifts more and 0.0105, 0.6 deg/s, was the choice;
+        docs/model.md, "The camera's return");
         0 = off (the paper).
     camera_return_max_rad : float
         The widening's standard deviation is at most this (rad): without the camera the tilt
         is held by gravity and the heading by the magnetometer, so the drift levels off
         rather than growing with the loss's length, and a quaternion variance near 1 would
         make the returning frame's linearised update and its gate meaningless. Default
-        0.1745 (10 deg: a loss of 17 s at the default rate; the 10 s losses the rate was
-        chosen on are below it).
+        0.1745 (10 deg: a loss of 100 s at the default rate).
     health_chol_every : int
         Filter health: a Cholesky test of ``P`` (plus ``1e-9 I``) every this many events
         (the cheap checks, finite state, unit quaternions and a non-negative diagonal, run
@@ -343,6 +374,7 @@ class FusionParams:
     hip_chain_var_m2: float | None = 1e-4
     hip_reprojection: bool = True
     camera_depth_from_imu: str = "markers"
+    camera_joint_offsets_from_chain: bool = True
     camera_chain_depth_var_m2: float = 0.0
     camera_depth_tilt_from_gravity: bool = True
     camera_depth_prepass: str | None = None
@@ -351,8 +383,8 @@ class FusionParams:
     hip_centroid_sigma_px: float = 0.3
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
-    hip_depth_prior_sigma_m: float = 0.1
-    hip_acc_psd_m2_s3: float = 0.002
+    hip_depth_prior_sigma_m: float = 1.0
+    hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
     joint_refine_joints: tuple = (1, 2)
@@ -378,7 +410,11 @@ class FusionParams:
     split_quat_var: float = 1e-4
     split_quat_var_fusion: float | None = 1e-2
     camera_lost_s: float = 0.5
-    camera_return_rotation_rate_rad_s: float = 0.0105
+    camera_lost_orientation: str = "split"
+    camera_lost_window_s: float = 2.0
+    camera_lost_offset_tau_s: float = float("inf")
+    camera_lost_every: int = 4
+    camera_return_rotation_rate_rad_s: float = 0.00175
     camera_return_max_rad: float = 0.1745
     health_chol_every: int = 100
     health_nis_window: int = 100
@@ -412,6 +448,9 @@ class FusionParams:
             raise ValueError(f"FusionParams.split_quat_var must be > 0, got {self.split_quat_var}")
         if self.split_quat_var_fusion is not None and not self.split_quat_var_fusion > 0:
             raise ValueError(f"FusionParams.split_quat_var_fusion must be > 0 or None, got {self.split_quat_var_fusion}")
+        if self.camera_lost_orientation not in ("split", "gd"):
+            raise ValueError(f"FusionParams.camera_lost_orientation must be 'split' or 'gd', "
+                             f"got {self.camera_lost_orientation!r}")
         if self.camera_depth_from_imu not in ("markers", "scale", "off"):
             raise ValueError(f"FusionParams.camera_depth_from_imu must be 'markers', 'scale' or 'off', "
                              f"got {self.camera_depth_from_imu!r}")
@@ -431,10 +470,12 @@ class FusionParams:
         if self.qnabla_mode not in ("gd_step", "triad"):
             raise ValueError(f"FusionParams.qnabla_mode must be 'gd_step' or 'triad', got {self.qnabla_mode!r}")
         for name in ("imu_gap_s", "imu_gap_reset_s", "mag_norm_tol", "mag_dip_tol_deg", "mag_dip_acc_tol_m_s2", "mag_dip_gyr_tol_rad_s",
-                     "camera_lost_s",
+                     "camera_lost_s", "camera_lost_window_s", "camera_lost_offset_tau_s",
                      "health_nis_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.camera_lost_every < 1:
+            raise ValueError(f"FusionParams.camera_lost_every must be >= 1, got {self.camera_lost_every}")
         if self.health_chol_every < 0 or self.health_nis_window < 1:
             raise ValueError("FusionParams.health_chol_every must be >= 0 and health_nis_window >= 1")
         if not 0.0 <= self.camera_depth_correlation < 1.0:
@@ -494,7 +535,7 @@ class FusionParams:
                    camera_depth_from_imu="off", joint_refine_var_m2=None,
                    mount_sigma0_rad=0.0, mount_psd_rad2_s=0.0, camera_tilt_sigma0_rad=0.0,
                    camera_heading_sigma0_rad=0.0, camera_pose_psd_rad2_s=0.0, camera_pose_from_image="off",
-                   camera_return_rotation_rate_rad_s=0.0, init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
+                   camera_return_rotation_rate_rad_s=0.0, camera_lost_orientation="gd", init_rate_var_rad2_s2=float(r1[0]), init_bias_var_rad2_s2=1e-4,
                    init_quat_var=float(r1[3]), health_nis_max=float("inf"))
 
     def for_mode(self, mode: str) -> "FusionParams":
