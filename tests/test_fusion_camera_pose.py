@@ -80,7 +80,7 @@ def test_the_fusion_recovers_a_camera_pose_written_2_deg_off(wrong_pose, mount, 
     on = run_fusion(session, cam, "fusion", p.with_(camera_tilt_sigma0_rad=0.02))
     off = run_fusion(session, cam, "fusion", p)
     n = 20 + (4 if mount else 0)
-    assert on.x.shape[1] == n + 3 and off.x.shape[1] == n and "delta_rad" not in off.diagnostics["camera_pose"]
+    assert on.x.shape[1] == n + 3 and off.x.shape[1] == n and "delta_rad" not in off.diagnostics.get("camera_pose", {})
     d = on.diagnostics["camera_pose"]
     delta = d["delta_rad"][-1]
     np.testing.assert_array_equal(delta, on.x[-1, n:n + 3])

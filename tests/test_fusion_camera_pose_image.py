@@ -91,16 +91,17 @@ def test_corrected_pose_turns_about_the_pivot():
 
 
 def test_fusion_reports_the_estimate_and_applies_it_only_on_request(yawed_walk, tmp_path):
-    """Default ``"report"``: the estimate is in the diagnostics and ``run.json``'s summary, the
-    joints are those of ``"off"``; ``"camera"`` with a pose written 2 deg off moves the joints
+    """Default ``"off"``; ``"report"``: the estimate is in the diagnostics and ``run.json``'s
+    summary, the joints are those of ``"off"``; ``"camera"`` with a pose written 2 deg off moves the joints
     towards the truth."""
     from legtrack.io import read_session
     from legtrack.io.session_io import read_session_config, write_session_config
     from legtrack.pipeline import _camera_pose_summary
     session, truth, cam = yawed_walk
-    assert FusionParams.default().camera_pose_from_image == "report"
-    rep = run_fusion(session, cam, "fusion")
-    off = run_fusion(session, cam, "fusion", FusionParams.default().with_(camera_pose_from_image="off"))
+    assert FusionParams.default().camera_pose_from_image == "off"
+    report = FusionParams.default().with_(camera_pose_from_image="report")
+    rep = run_fusion(session, cam, "fusion", report)
+    off = run_fusion(session, cam, "fusion")
     np.testing.assert_array_equal(rep.p_world_joints_m, off.p_world_joints_m)
     d = rep.diagnostics["camera_pose"]
     assert "camera_pose" not in off.diagnostics
@@ -127,7 +128,7 @@ def test_fusion_reports_the_estimate_and_applies_it_only_on_request(yawed_walk, 
         e = res.p_world_joints_m[m] - truth.interp("p_world_joints_m", res.time_s[m])
         return 100 * np.sqrt(np.mean(np.sum(e ** 2, axis=-1), axis=0))
 
-    as_written = run_fusion(wrong, cam, "fusion")
+    as_written = run_fusion(wrong, cam, "fusion", report)
     for how, kw in (("camera", {}), ("target", {}), ("camera", {"camera_pose_from_image_axes": (0, 2)})):
         fixed = run_fusion(wrong, cam, "fusion", FusionParams.default().with_(camera_pose_from_image=how, **kw))
         d = fixed.diagnostics["camera_pose"]

@@ -238,13 +238,15 @@ class FusionParams:
     camera_pose_from_image : str
         Fusion mode, the batch estimate of the written camera orientation's error from the
         markers' reprojection through the IMU-only chain (:mod:`legtrack.fusion.camera_pose`,
-        docs/model.md, "The batch estimate"): ``"report"`` (default: estimated and reported in
-        ``diagnostics["camera_pose"]`` and ``run.json``, the pose used as written),
+        docs/model.md, "The batch estimate"): ``"off"`` (default: not estimated, the pose used
+        as written), ``"report"`` (estimated and reported in ``diagnostics["camera_pose"]``
+        and ``run.json``, the pose used as written: a diagnostic, not a calibration),
         ``"target"`` (applied before the chain depths and the hip, the camera turned about the
         standing hip, which stays where the written pose puts it: the error a calibration
         against a target where the subject stands leaves), ``"camera"`` (applied, turned about
-        the camera's centre: the written position kept), ``"off"`` (not estimated). Not
-        applied by default: the estimate is precise (its block sd 0.1-0.8 deg) but carries the
+        the camera's centre: the written position kept). Off by default (it
+        would double fusion mode's time and report an error it cannot separate from the
+        chain's): the estimate is precise (its block sd 0.1-0.8 deg) but carries the
         IMU-only chain's world-fixed orientation error and the marker offsets' error one for
         one, 0.1-14 deg on the tuning family's lab sessions.
     camera_pose_from_image_axes : tuple of int
@@ -393,7 +395,7 @@ class FusionParams:
     camera_tilt_sigma0_rad: float = 0.0
     camera_heading_sigma0_rad: float = 0.02
     camera_pose_psd_rad2_s: float = 0.0
-    camera_pose_from_image: str = "report"
+    camera_pose_from_image: str = "off"
     camera_pose_from_image_axes: tuple = (0, 1, 2)
     camera_pose_from_image_max_rad: float = 0.035
     init_rate_var_rad2_s2: float = 1e-2
