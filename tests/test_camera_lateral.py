@@ -174,3 +174,13 @@ def test_lateral_yaw_from_the_shank_on_simulated_running(tmp_path):
     assert LateralParams().segments == ("shank",)
     assert yaws[("shank",)] == pytest.approx(abs(drawn), abs=2.0), yaws
     assert abs(yaws[("thigh", "shank")] - abs(drawn)) > 3.0, yaws
+
+
+def test_lateral_params_reject_unknown_segments():
+    import pytest
+    from legtrack.camera.lateral import LateralParams
+    assert LateralParams().segments == ("shank",)
+    LateralParams(segments=("thigh", "shank"))
+    for bad in ((), ("shin",), ("shank", "shank")):
+        with pytest.raises(ValueError, match="LateralParams.segments"):
+            LateralParams(segments=bad)

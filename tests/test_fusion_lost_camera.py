@@ -132,3 +132,12 @@ def test_lab_run_in_place_keeps_the_shank_through_a_loss(simulated):
         err[how] = float(np.degrees(np.mean(np.arccos(np.clip(np.sum(a_true * a_est, axis=1), -1.0, 1.0)))))
     assert err["split"] < 1.0, err
     assert err["gd"] > 1.5, err
+
+
+def test_camera_lost_every_must_be_a_positive_integer():
+    import pytest
+    from legtrack.fusion import FusionParams
+    FusionParams.default().with_(camera_lost_every=2)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="camera_lost_every"):
+            FusionParams.default().with_(camera_lost_every=bad)

@@ -369,3 +369,24 @@ def test_cli_view_without_display_is_a_usage_error(session_dir, tmp_path, capsys
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["live", str(session_dir), "--imu", str(session_dir), "--out", str(tmp_path), "--view"]) == 2
     assert "--view needs a display" in capsys.readouterr().err
+
+
+def test_live_replay_equals_offline_filter_through_a_marker_loss(simulated, tmp_path):
+    """With the markers hidden for 1 s the live rows are still the offline twin's: the batch
+    driver's carried orientation (``camera_lost_orientation``) is off in ``live_params``."""
+    session_dir = simulated(**{**SESSION, "seed": 2, "marker_loss_s": ((2.5, 3.6),)})
+    session = read_session(session_dir)
+    cam = track_camera(session).to_camera_joints()
+    params = live_params(_fusion_params("default"), "fusion")
+    assert params.camera_lost_orientation == "gd" and params.camera_pose_from_image == "off"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = run_fusion(session, cam, mode="fusion", params=params, backend="numpy")
+        fast = run_fusion(session, cam, mode="fusion", params=params, backend="numba")
+        carried = run_fusion(session, cam, mode="fusion", backend="numba",
+                             params=params.with_(camera_lost_orientation="split"))
+    # the loss is long enough for the carried orientation to act: the twin must not carry it
+    assert np.max(np.abs(carried.q_world_shank - fast.q_world_shank)) > 1e-9
+    clock = Clock(speed=np.inf)
+    rows, _ = _run(session_dir, session, SessionImuReplay(session, clock), tmp_path, clock, backend="numba")
+    _compare(rows, ref, fast, "numba")

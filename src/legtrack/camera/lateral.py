@@ -8,7 +8,8 @@ pelvic obliquity) and perpendicular to the direction of progression, and both se
 long axes swing in the sagittal plane. So, with the world's vertical known from
 ``q_world_camera``:
 
-- the horizontal components of the segments' unit long axes vary, over a stride, along the
+- the horizontal components of the segments' unit long axes (the shank's by default,
+  ``LateralParams.segments``) vary, over a stride, along the
   direction of progression ``w``. In a horizontal basis of the optical axis made horizontal
   (``e1``, "depth") and ``e2 = down x e1`` (in the image plane), ``w = e2 + tan(psi) e1``
   with ``psi`` the camera's yaw from the side view, so the depth component is
@@ -77,6 +78,12 @@ class LateralParams:
     max_yaw_deg: float = 45.0
     max_depth_ratio: float = 1.0
     segments: tuple = ("shank",)
+
+    def __post_init__(self):
+        segs = tuple(self.segments)
+        if not segs or len(set(segs)) != len(segs) or not set(segs) <= {"thigh", "shank"}:
+            raise ValueError(f"LateralParams.segments must be ('shank',), ('thigh',) or ('thigh', 'shank'), "
+                             f"got {self.segments!r}")
 
 
 class LateralEstimator:

@@ -476,8 +476,9 @@ class FusionParams:
                      "health_nis_max"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.camera_lost_every < 1:
-            raise ValueError(f"FusionParams.camera_lost_every must be >= 1, got {self.camera_lost_every}")
+        if isinstance(self.camera_lost_every, bool) or not isinstance(self.camera_lost_every, (int, np.integer)) \
+                or self.camera_lost_every < 1:
+            raise ValueError(f"FusionParams.camera_lost_every must be an integer >= 1, got {self.camera_lost_every!r}")
         if self.health_chol_every < 0 or self.health_nis_window < 1:
             raise ValueError("FusionParams.health_chol_every must be >= 0 and health_nis_window >= 1")
         if not 0.0 <= self.camera_depth_correlation < 1.0:

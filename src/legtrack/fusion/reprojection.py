@@ -293,7 +293,8 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
 
     Returns
     -------
-    legtrack.types.CameraJoints (a copy; frames without a reprojection hip unchanged).
+    legtrack.types.CameraJoints (a copy; frames without a reprojection hip keep the camera's
+    depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too).
     """
     t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
                                           q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,

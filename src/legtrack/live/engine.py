@@ -73,12 +73,16 @@ def live_params(params: FusionParams | None = None, mode: str = "fusion") -> Fus
     False``: the chain depths need the IMU-only run over the whole recording first), and
     without the batch driver's widening at the camera's return after a loss
     (``camera_return_rotation_rate_rad_s = 0``, :mod:`legtrack.fusion.reacquire`: the live
-    filter does not do it). ``run_fusion`` with these parameters is the offline twin of
-    :class:`LiveFusion`."""
+    filter does not do it), and measurement 1 fed as recorded while the camera is lost
+    (``camera_lost_orientation = "gd"``, :mod:`legtrack.fusion.lost_camera`: the carried
+    orientation needs the split filter over the whole recording), and no batch estimate of the
+    camera pose (``camera_pose_from_image = "off"``). ``run_fusion`` with these parameters is
+    the offline twin of :class:`LiveFusion`."""
     p = (params if params is not None else FusionParams.default()).for_mode(mode)
     return replace(p, hip_mode="filtered", joint_refine_var_m2=None, imu_orientation="gd",
                    imu_orientation_fusion=None, camera_depth_from_imu="off", hip_reprojection=False,
-                   camera_return_rotation_rate_rad_s=0.0)
+                   camera_return_rotation_rate_rad_s=0.0, camera_lost_orientation="gd",
+                   camera_pose_from_image="off")
 
 
 @dataclass

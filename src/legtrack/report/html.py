@@ -122,11 +122,18 @@ def _session_summary(session, run: dict) -> str:
                     f"about z (sd {max(d.get('sd_deg', [float('nan')])):.1f})" for seg, d in mc.items()
                     if isinstance(d, dict))))
             cp = info.get("camera_pose_correction_deg")
-            if isinstance(cp, dict) and cp:
+            if isinstance(cp, dict) and "north_deg" in cp:
                 rows.append((f"Camera pose learnt ({m})", "rotation of the written q_world_camera "
                              + ", ".join(f"{cp.get(k, float('nan')):+.2f} deg about {k[:-4]}"
                                          for k in ("north_deg", "east_deg", "down_deg"))
                              + f" (sd {max(cp.get('sd_deg', [float('nan')])):.2f})"))
+            ie = cp.get("image_estimate") if isinstance(cp, dict) else None
+            if isinstance(ie, dict) and ie.get("pitch_heading_roll_deg"):
+                rows.append((f"Camera pose from the image ({m})", "estimated error of the written q_world_camera "
+                             + ", ".join(f"{v:+.2f} deg {k}" for k, v in zip(("pitch", "heading", "roll"),
+                                                                          ie["pitch_heading_roll_deg"]))
+                             + f" (sd {max(ie.get('sd_deg', [float('nan')])):.2f}; applied about "
+                             + f"{ie.get('applied_about', 'none')}: a diagnostic, it carries the IMU chain's own error)"))
         tm = run.get("timings_s", {})
         if tm:
             rows.append(("Timings", ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in tm.items()
