@@ -7,6 +7,7 @@ import dataclasses
 import warnings
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 import pytest
 
 from legtrack.fusion import FusionGeometry, FusionParams, run_fusion
@@ -40,7 +41,12 @@ def test_the_offset_is_the_rotation_from_the_reference_to_the_fused_orientation(
     row_t = np.arange(n) * 0.01
     x = np.full((n, 24), np.nan)
     for s in range(2):
-        x[:, 10 * s + 6:10 * s + 10] = quat_mul(quat_from_rotvec(r0[s]), q_ref[s][np.clip(np.searchsorted(imu_t[s], row_t), 0, n - 1)])
+        # the reference at the row times: scipy's slerp between the segment's samples (the
+        # shank's are 4 ms off the rows' grid), held beyond its last sample
+        rot = Rotation.from_quat(q_ref[s][:, [1, 2, 3, 0]])
+        tq = np.clip(row_t, imu_t[s][0], imu_t[s][-1])
+        q_at = Slerp(imu_t[s], rot)(tq).as_quat()[:, [3, 0, 1, 2]]
+        x[:, 10 * s + 6:10 * s + 10] = quat_mul(quat_from_rotvec(r0[s]), q_at)
     off = loss_offsets(row_t, x, 1.5, 1.0, imu_t, q_ref, 2)
     np.testing.assert_allclose(off, r0, atol=1e-12)
     x[:, 16:20] = np.nan                                   # a segment without fused rows: no offset
@@ -141,3 +147,28 @@ def test_camera_lost_every_must_be_a_positive_integer():
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="camera_lost_every"):
             FusionParams.default().with_(camera_lost_every=bad)
+
+
+def test_numba_and_numpy_agree_on_a_recovery_inside_the_loss(simulated):
+    """The shank IMU silent 1.2 s (longer than ``imu_gap_reset_s``) inside a 3 s marker loss: both
+    backends re-initialise the shank from the measurement-1 inputs they were fed (the carried
+    rows), not one from the recorded accelerometer, and give the same states."""
+    from legtrack.fusion.layout import H_GAP
+    tr, s, cj, geo = _lab_run(simulated, 6, 5.0, (1.5, 4.5))
+    rec = s.imu["shank"]
+    n = rec.time_s.shape[0]
+    keep = ~((rec.time_s > 2.6) & (rec.time_s < 3.8))
+    fields = {f.name: getattr(rec, f.name)[keep] for f in dataclasses.fields(rec)
+              if isinstance(getattr(rec, f.name), np.ndarray) and getattr(rec, f.name).shape[:1] == (n,)}
+    s = dataclasses.replace(s, imu={**s.imu, "shank": dataclasses.replace(rec, **fields)})
+    runs = {}
+    for backend in ("numba", "numpy"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs[backend] = run_fusion(s, cj, "fusion", FusionParams(camera_lost_orientation="split"),
+                                       geometry=geo, backend=backend)
+    a, b = runs["numba"], runs["numpy"]
+    h = a.diagnostics["health"]
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    reset = (h["segment"] == 1) & ((h["reasons"] & H_GAP) != 0) & (h["time_s"] >= 3.8) & (h["time_s"] < 3.9)
+    assert np.any(reset), h

@@ -122,8 +122,12 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
     kout = KernelOutputs(out["x"], out["pdiag"], out["d1_y"], out["d1_s"], out["d1_nis"], out["d1_gate"],
                          out["d2_y"], out["d2_s"], out["d2_nis"], out["d3_y"], out["d3_s"], out["d3_nis"], out["d3_ok"])
 
+    # the kernel's own inputs (views): a camera loss rewrites measurement 1's rows in them, and a
+    # recovery inside the loss starts from what the filter was fed, as the NumPy path does
+    fed = [(gyr[s, :nsamp[s]], acc[s, :nsamp[s]], mag[s, :nsamp[s]]) for s in range(nseg)]
+
     def sample_for(s, gap):
-        return latest_usable_sample(imu[s], st.nxt[s], gap)
+        return latest_usable_sample(fed[s], st.nxt[s], gap)
 
     E = ev.t.shape[0]
     returns = returns or {}

@@ -34,6 +34,7 @@ import numpy as np
 
 from ..imu.split import split_orientation
 from ..rotations import quat_conj, quat_exp, quat_log, quat_mul
+from .chain import interp_quats
 from .layout import EV_CAMERA, IQ, NS
 from .screening import directions_of
 
@@ -106,8 +107,9 @@ def loss_offsets(row_t_s, x_rows, t_last_s: float, window_s: float, imu_t, q_spl
             continue
         q = q[ok] / np.linalg.norm(q[ok], axis=1, keepdims=True)
         t = row_t_s[w][ok]
-        k = np.clip(np.searchsorted(imu_t[s], t), 0, len(imu_t[s]) - 1)
-        r = quat_log(quat_mul(q, quat_conj(q_split[s][k])))
+        # the split orientation at the row times (a segment's samples need not be on the rows' grid)
+        q_ref = interp_quats(imu_t[s], q_split[s], t, backend="numpy")
+        r = quat_log(quat_mul(q, quat_conj(q_ref)))
         off[s] = r.mean(axis=0)
     return off
 
