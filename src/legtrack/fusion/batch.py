@@ -228,10 +228,17 @@ def _setup(session, camera, mode, params, geometry):
     return params, geo
 
 
-def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=None, camera_in=None, tilt=None):
+#: ``_camera_depths_from_imu(tilt=...)``'s default: look for the standing tilt (a caller that
+#: looked already passes what it found, None included).
+_FIND_TILT = object()
+
+
+def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=None, camera_in=None,
+                            tilt=_FIND_TILT):
     """The camera joints with the depths of the reprojection through the IMU-only chain
     (``FusionParams.camera_depth_from_imu``; ``imu``: that chain's run when already made),
-    turned by the standing tilt ``tilt`` (:func:`standing_tilt_theta`) when given;
+    turned by the standing tilt ``tilt`` (:func:`standing_tilt_theta`; by default looked for
+    here, None: no tilt);
     with ``camera_depth_prepass`` the chain is first turned by the mountings, and the pose
     corrected by the camera-pose estimate, of a fusion run on ``camera_in`` with the
     camera's depth differences (docs/model.md, section 7a). The other runs' warnings are
@@ -242,8 +249,8 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
     if imu is None:
         imu = _imu_only(session, params0, backend, geo)
     tilted = params.camera_depth_tilt_from_gravity and params.camera_depth_prepass is None
-    if tilt is None and tilted:
-        tilt = standing_tilt_theta(session, geo)
+    if tilt is _FIND_TILT:
+        tilt = standing_tilt_theta(session, geo) if tilted else None
     chain = _chain(imu, tilt if tilted else None)
     if chain is None:
         return camera

@@ -341,7 +341,6 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     return CameraJoints(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z)
 
 
-
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
                          sd_pose_rad) -> np.ndarray:
     """Variance of each joint's depth relative to the hip's, as the chain places it, from
