@@ -110,6 +110,16 @@ class HipGapParams:
         :func:`camera_disagreement`: a row with the camera whose fused hip is farther than
         this from the camera's own hip is flagged (m). Default 0.3 (the camera hip's
         depth error is 5-25 cm RMS on the wide scenes, the fused hip's 2-15 cm).
+    stride_length_from_camera : bool
+        Overground with a calibration (``calibration_strides`` whole strides with the
+        camera before the gap): the hip advances along the walking direction by the
+        camera's mean stride length over those strides once per stride of the instrumented
+        leg (:func:`cadence_speed`: the speed follows the cadence of the initial contacts),
+        instead of by the scaled stance pendulum, whose step follows the leg's swing
+        amplitude (docs/gait.md, "Overground drift, term by term"). Default True.
+    max_stride_s : float
+        :func:`cadence_speed`: a stride longer than this is a pause (s). Default 2.5 (as
+        :class:`~legtrack.kinematics.stance.GaitEventParams`).
     """
 
     min_gap_s: float = 0.3
@@ -127,6 +137,8 @@ class HipGapParams:
     closure_max_m: float = 0.3
     closure_max_fraction: float = 0.15
     camera_disagree_m: float = 0.3
+    stride_length_from_camera: bool = True
+    max_stride_s: float = 2.5
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -222,6 +234,30 @@ def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=No
     w = np.clip((np.abs(turn) - lo_rad) / (hi_rad - lo_rad), 0.0, 1.0)
     yaw = np.arctan2(v_pre[1], v_pre[0]) + w * turn
     return np.column_stack([np.cos(yaw), np.sin(yaw)])
+
+
+def cadence_speed(time_s, initial_contact_s, stride_length_m: float, max_stride_s: float = 2.5) -> np.ndarray:
+    """(N,) horizontal hip speed, m/s: ``stride_length_m`` per stride of the instrumented leg.
+
+    Each row's stride runs between the initial contacts around it (``stride_length_m /
+    T``, ``T`` its duration, s). After the last contact the last stride's time is kept for
+    ``max_stride_s`` (the recording ends within a stride); a stride longer than
+    ``max_stride_s`` is a pause, and rows with no stride around them (standing, or before
+    the first contact) have speed 0.
+    """
+    t = np.asarray(time_s, float)
+    ic = np.sort(np.asarray(initial_contact_s, float))
+    out = np.zeros(t.shape)
+    if ic.shape[0] < 2:
+        return out
+    T = np.diff(ic)
+    k = np.searchsorted(ic, t, side="right") - 1
+    inside = (k >= 0) & (k < ic.shape[0] - 1)
+    Tk = T[np.clip(k, 0, T.shape[0] - 1)]
+    out[inside] = np.where(Tk[inside] <= max_stride_s, stride_length_m / Tk[inside], 0.0)
+    last = (k == ic.shape[0] - 1) & (t - ic[-1] <= max_stride_s) & (T[-1] <= max_stride_s)
+    out[last] = stride_length_m / T[-1]
+    return out
 
 
 def _stance_gain(t, chain, u, stance, span, speed_m_s: float, limits=(0.7, 1.3)) -> float:
@@ -344,6 +380,7 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                 chain = hip_ankle_vector(q_world_thigh, q_world_shank, length_m)
             u = _walking_direction(t, q_world_thigh, v_pre, span, p.pre_window_s, initial_contact_s, p.turn_deg)
             gain = 1.0
+            stride_len = None
             if p.calibrate_step:
                 c0 = a
                 while c0 > 0 and cam[c0 - 1] and t[a] - t[c0 - 1] <= p.calibration_window_s:
@@ -360,15 +397,21 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                         e1 = np.array([np.interp(icc[-1], tc_, hc_[:, k]) for k in range(2)])
                         cspeed = float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
                         gain = _stance_gain(t, chain, u, st, (icc[0], icc[-1]), cspeed)
+                        stride_len = float(np.hypot(*(e1 - e0))) / (icc.shape[0] - 1)
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
             v = v_pre[:2].copy()
+            cad = None
+            if p.stride_length_from_camera and stride_len is not None and initial_contact_s is not None:
+                cad = cadence_speed(t[idx], initial_contact_s, stride_len, p.max_stride_s)
             st_start, st_disp = None, np.zeros(2)
             for k in range(1, idx.shape[0]):
                 i = idx[k]
                 dt = t[i] - t[i - 1]
-                if st[i] and st[i - 1] and np.all(np.isfinite(chain[[i - 1, i]])):
+                if cad is not None:                      # one calibrated stride per stride
+                    d = min(cad[k], p.max_speed_m_s) * u[i] * dt
+                elif st[i] and st[i - 1] and np.all(np.isfinite(chain[[i - 1, i]])):
                     d = -(chain[i, :2] - chain[i - 1, :2])
                     d = gain * (d @ u[i]) * u[i]         # along the walking direction only
                     if st_start is None:
