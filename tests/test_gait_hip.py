@@ -298,3 +298,45 @@ def test_simulate_cli_refuses_bad_gap_and_speed_options(tmp_path, args, words):
     assert r.returncode != 0 and "Traceback" not in r.stdout + r.stderr
     assert words in r.stdout + r.stderr
     assert not (tmp_path / "s" / "session.toml").exists()
+
+
+def test_cadence_speed_is_one_stride_length_per_stride():
+    """1.2 m per stride: 1 s strides give 1.2 m/s, 1.5 s strides 0.8 m/s; a 3 s stride is a
+    pause (0); before the first contact 0; after the last contact the last stride's speed
+    holds for ``max_stride_s``, then 0."""
+    from legtrack.kinematics.hip_gap import cadence_speed
+    ic = np.array([1.0, 2.0, 3.5, 6.5, 7.5])
+    t = np.array([0.5, 1.0, 1.9, 2.0, 3.4, 4.0, 6.9, 7.6, 9.9, 10.1])
+    np.testing.assert_allclose(cadence_speed(t, ic, 1.2, max_stride_s=2.5),
+                               [0.0, 1.2, 1.2, 0.8, 0.8, 0.0, 1.2, 1.2, 1.2, 0.0])
+    assert not cadence_speed(t, ic[:1], 1.2).any()
+
+
+def test_overground_stride_length_does_not_follow_the_swing_amplitude():
+    """A planted-foot pendulum (1.2 m per 1 s stride, 1 m long) whose leg sweeps 10 % further
+    from 6 s on (the stance foot slides: a swing the hip does not follow, as the lab
+    preset's stride-amplitude variability), markers lost from 5 s to the end: with the
+    initial contacts the hip advances one camera-calibrated stride per stride, within
+    0.5 % of the distance; the stance pendulum scaled before the gap walks 10 % too far
+    once the sweep has grown (more than 5 %)."""
+    from legtrack.kinematics.hip_gap import HipGapParams
+    from legtrack.rotations import quat_from_two_vectors
+    dt, v, L = 0.01, 1.2, 1.0
+    t = np.arange(0, 14, dt)
+    k = np.floor(t)
+    hip = np.column_stack([v * t, np.zeros_like(t), np.zeros_like(t)])
+    amp = 1.0 + 0.1 * np.clip(t - 6.0, 0.0, 1.0)
+    dx = amp * (hip[:, 0] - v * (k + 0.3))
+    vec = np.column_stack([-dx, np.zeros_like(t), np.sqrt(L ** 2 - dx ** 2)])
+    q_th = quat_from_two_vectors(np.broadcast_to([-1.0, 0.0, 0.0], vec.shape), vec / L)
+    joints = np.stack([hip, hip + 0.5 * vec, hip + vec], axis=1)
+    cam, st, ic = t < 5.0, (t - k) < 0.6, np.arange(1.0, 14.0)
+    gap = ~cam
+    walked = v * (t[-1] - 5.0)
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (L, 0.0), cam, st, initial_contact_s=ic)
+    assert np.all(method[gap] == STANCE)
+    drift = np.linalg.norm(out[gap, 0, :2] - hip[gap, :2], axis=1)
+    assert drift.max() < 0.005 * walked
+    old, _ = bridge_camera_gaps(t, joints, q_th, q_th, (L, 0.0), cam, st, HipGapParams(stride_length_from_camera=False),
+                                initial_contact_s=ic)
+    assert np.linalg.norm(old[gap, 0, :2] - hip[gap, :2], axis=1).max() > 0.05 * walked
