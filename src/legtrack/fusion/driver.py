@@ -40,7 +40,7 @@ def _outputs(n_out, n, nseg, nmax, nk, F) -> dict:
 
 
 def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params: FusionParams,
-               geometry: FusionGeometry, backend, n_out=None, q_lost_reference=None) -> dict:
+               geometry: FusionGeometry, backend, n_out=None, q_lost_reference=None, offsets_after=None) -> dict:
     """Run the events from the state ``x0, P0`` at ``t0`` (s).
 
     ``imu_t`` per segment sample times, ``imu`` per segment ``(gyr, acc, mag)``; ``knee_f,
@@ -56,7 +56,10 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     ``q_lost_reference``: per segment an orientation ``q_world_sensor (N_s, 4)`` at its sample
     times (the split filter's) that measurement 1 follows while the camera is lost, carried
     with its offset to the fused orientation before the loss (:mod:`~legtrack.fusion.lost_camera`;
-    None: the samples as they are). The run stops at each loss to measure the offset.
+    None: the samples as they are). The run stops at each loss to measure the offset. With
+    ``params.camera_lost_return_offset`` a loss the camera comes back from gets a second run,
+    the offset moving through the loss to the one the first run measured after the return
+    (``offsets_after``: ``{t_end_s: (nseg, 3) rad}``, :func:`~legtrack.fusion.lost_camera.carry_orientation`).
     """
     n = x0.shape[0]
     n_out = imu[0][0].shape[0] if n_out is None else int(n_out)
@@ -84,8 +87,9 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
             off = loss_offsets(row_t, out["x"], t_last, params.camera_lost_window_s, imu_t, q_lost_reference, nseg)
             carry_orientation(acc, mag, tim, nsamp, q_lost_reference, off, t_start, t_end,
                               params.camera_lost_offset_tau_s, geometry.field_world_uT, geometry.gravity_m_s2,
-                              params.camera_lost_every)
-        for e, t_last, t_start, t_end in camera_losses(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s):
+                              params.camera_lost_every, None if offsets_after is None else offsets_after.get(t_end))
+        loss_list = camera_losses(ev.t, ev.type, ev.idx, cam_kind, params.camera_lost_s)
+        for e, t_last, t_start, t_end in loss_list:
             losses[e] = (lambda a=t_last, b=t_start, c=t_end: carry(a, b, c))
     if backend == "numba":
         _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
@@ -95,6 +99,34 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
                    returns, losses)
     else:
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+    if q_lost_reference is not None and offsets_after is None and params.camera_lost_return_offset:
+        after = return_offsets(loss_list, row_t, out["x"], params, imu_t, q_lost_reference, nseg)
+        if after:
+            return run_events(ev, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params, geometry, backend,
+                              n_out, q_lost_reference, offsets_after=after)
+    return out
+
+
+def return_offsets(loss_list, row_t, x_rows, params: FusionParams, imu_t, q_split, nseg) -> dict:
+    """``{t_end_s: (nseg, 3) rad}``: per loss the camera comes back from, the split -> fused
+    offset (:func:`~legtrack.fusion.lost_camera.loss_offsets`) of a first run over
+    ``params.camera_lost_window_s`` ending ``camera_lost_return_delay_s + camera_lost_window_s``
+    after the return, when that window lies inside the recording and before the next loss
+    (its last camera frame); a loss without one is left out."""
+    out = {}
+    w, delay = params.camera_lost_window_s, params.camera_lost_return_delay_s
+    t_rows = np.asarray(row_t, float)
+    t_max = np.nanmax(t_rows) if np.isfinite(t_rows).any() else -np.inf
+    for k, (_, _, _, t_end) in enumerate(loss_list):
+        if not np.isfinite(t_end):
+            continue
+        hi = t_end + delay + w
+        nxt = loss_list[k + 1][1] if k + 1 < len(loss_list) else np.inf      # next loss's last camera frame
+        if hi > t_max or hi > nxt:
+            continue
+        off = loss_offsets(t_rows, x_rows, hi, w, imu_t, q_split, nseg)
+        if np.isfinite(off).any():
+            out[float(t_end)] = off
     return out
 
 

@@ -115,7 +115,8 @@ def loss_offsets(row_t_s, x_rows, t_last_s: float, window_s: float, imu_t, q_spl
 
 
 def carry_orientation(acc, mag, imu_t, nsamp, q_split, offsets, t_start_s: float, t_end_s: float,
-                      tau_s: float, field_world_uT, gravity_m_s2: float, every: int = 1) -> int:
+                      tau_s: float, field_world_uT, gravity_m_s2: float, every: int = 1,
+                      offsets_end=None) -> int:
     """Replace, in place, the accelerometer and magnetometer rows of the samples in
     ``[t_start_s, t_end_s)`` by the directions of ``exp(r(t)) q_split`` (module docstring).
 
@@ -124,6 +125,9 @@ def carry_orientation(acc, mag, imu_t, nsamp, q_split, offsets, t_start_s: float
     that segment is left as it is), ``tau_s`` the offset's decay (``inf``: held), ``every``:
     only every this-many-th sample of the loss gets the target, the others a non-finite
     accelerometer (the gyro part of measurement 1 alone: the pull weighted ``1 / every``).
+    ``offsets_end (nseg, 3)`` rad, optional: the offset measured after the camera's return (a
+    second pass); a segment with a finite row moves linearly from ``offsets`` at ``t_start_s``
+    to it at a finite ``t_end_s`` (``tau_s`` is then not used).
     Samples without a finite accelerometer stay without a quaternion update. Returns the number
     of samples given the target."""
     n = 0
@@ -137,8 +141,13 @@ def carry_orientation(acc, mag, imu_t, nsamp, q_split, offsets, t_start_s: float
         if every > 1:
             acc[s, k[np.arange(k.shape[0]) % every != 0]] = np.nan
             k = k[::every]
-        decay = np.exp(-(t[k] - t_start_s) / tau_s) if np.isfinite(tau_s) else np.ones(k.shape[0])
-        q = quat_mul(quat_exp(offsets[s][None, :] * decay[:, None]), q_split[s][k])
+        if offsets_end is not None and np.all(np.isfinite(offsets_end[s])) and np.isfinite(t_end_s):
+            f = np.clip((t[k] - t_start_s) / max(t_end_s - t_start_s, 1e-9), 0.0, 1.0)
+            r = offsets[s][None, :] + f[:, None] * (np.asarray(offsets_end[s], float) - offsets[s])[None, :]
+        else:
+            decay = np.exp(-(t[k] - t_start_s) / tau_s) if np.isfinite(tau_s) else np.ones(k.shape[0])
+            r = offsets[s][None, :] * decay[:, None]
+        q = quat_mul(quat_exp(r), q_split[s][k])
         a, m = directions_of(q, field_world_uT, gravity_m_s2)
         acc[s, k], mag[s, k] = a, m
         n += k.shape[0]

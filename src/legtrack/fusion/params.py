@@ -317,6 +317,17 @@ class FusionParams:
     camera_lost_offset_tau_s : float
         The carried offset decays with this time constant (s) through the loss; ``inf``
         (default): held.
+    camera_lost_return_offset : bool
+        Offline, a loss the camera comes back from gets a second pass: the offset is
+        measured again from the first pass over ``camera_lost_window_s`` ending
+        ``camera_lost_return_delay_s + camera_lost_window_s`` after the return (the camera
+        there all along), and the carried offset moves linearly from the one before the
+        loss to that one through the loss, so the orientation meets the returning camera
+        where the camera then holds it (docs/model.md, "The camera's return"). The fusion
+        runs twice when the camera is lost somewhere. Default True.
+    camera_lost_return_delay_s : float
+        See ``camera_lost_return_offset`` (s). Default 2.0 (the heading is still settling
+        in the first seconds after a return).
     camera_lost_every : int
         Only every this-many-th IMU sample of the loss gets the carried orientation as
         measurement 1's quaternion, the others the gyro part alone (the pull weighted
@@ -415,6 +426,8 @@ class FusionParams:
     camera_lost_orientation: str = "split"
     camera_lost_window_s: float = 2.0
     camera_lost_offset_tau_s: float = float("inf")
+    camera_lost_return_offset: bool = True
+    camera_lost_return_delay_s: float = 2.0
     camera_lost_every: int = 4
     camera_return_rotation_rate_rad_s: float = 0.00175
     camera_return_max_rad: float = 0.1745

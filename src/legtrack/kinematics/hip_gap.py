@@ -7,14 +7,18 @@ made (:data:`HIP_METHODS`):
 
 - **before the gap** (the last ``pre_window_s`` with the camera): the hip's mean
   velocity ``v_pre`` (least-squares line through the fused hip) and mean position;
-- **overground** (``|v_pre|`` horizontal >= ``inplace_speed_m_s``): stance propagation.
+- **overground** (``|v_pre|`` horizontal >= ``inplace_speed_m_s``): with whole strides
+  with the camera before the gap (at least ``calibration_strides``), the hip advances
+  along the walking direction by the camera's mean stride length over them once per
+  stride of the instrumented leg (:func:`cadence_speed`: the speed follows the cadence of
+  the initial contacts; ``stride_length_from_camera``). Without them, stance propagation.
   While the instrumented leg is in stance (:mod:`legtrack.kinematics.stance`) its ankle
   is nearly still, so the hip moves by minus the change of the hip -> ankle vector
   ``R_world_thigh [-L_thigh, 0, 0] + R_world_shank [-L_shank, 0, 0]`` (an inverted
   pendulum over the stance foot; horizontal part). Between stances (the other leg
   carries the body) the hip keeps the mean speed of the last stance (``|v_pre|`` before
-  the first one), bounded by ``max_speed_m_s``. The stance step is calibrated once per
-  gap against the camera: scaled by ``|v_pre|`` over the speed the stance kinematics
+  the first one), bounded by ``max_speed_m_s``. With ``stride_length_from_camera`` off,
+  the stance step is calibrated once per gap against the camera: scaled by ``|v_pre|`` over the speed the stance kinematics
   gave over the same strides before the gap (within 0.7-1.3; it absorbs length and
   mounting errors and the foot's roll), whole strides with the camera all along
   (at least ``calibration_strides``; without them the step is not scaled). Only the part along the walking
