@@ -87,7 +87,7 @@ def _paired(t, p_loss, p_noloss, p_true, t_moving_s, t_return_s, windows_s=(1.0,
             "excess_windows_end_s": list(windows_s)}
 
 
-def inplace(seed, tmp, realism, compare_off=True, scenario="walk"):
+def inplace(seed, tmp, realism, compare_off=True, scenario="walk", compare_return_offset=False):
     """Walking in place through 10 s of marker loss (module docstring); with ``compare_off``
     also the figures after the return with the camera-return widening off
     (``camera_return_rotation_rate_rad_s = 0``, docs/model.md), in ``"widening_off"``."""
@@ -103,6 +103,8 @@ def inplace(seed, tmp, realism, compare_off=True, scenario="walk"):
     variants = {"": None}
     if compare_off:
         variants["widening_off"] = FusionParams(camera_return_rotation_rate_rad_s=0.0)
+    if compare_return_offset:
+        variants["return_offset_off"] = FusionParams(camera_lost_return_offset=False)
     rows = {}
     for name, params in variants.items():
         tr, s, res = _fusion(out, seed, params)
@@ -138,7 +140,7 @@ def inplace(seed, tmp, realism, compare_off=True, scenario="walk"):
 
 
 def overground(seed, tmp, realism, v):
-    from legtrack.kinematics.hip_gap import bridge_fusion
+    from legtrack.kinematics.hip_gap import HipGapParams, bridge_fusion
     from legtrack.simulate import simulate_session
     g0, g1 = 7.0, 17.0
     out = simulate_session(Path(tmp) / f"over{seed}", "walk", seed=seed, duration_s=18.0, realism=realism,
@@ -152,10 +154,14 @@ def overground(seed, tmp, realism, v):
     gap = (t >= g0) & (t < g1)
     d = np.linalg.norm((br["p_world_joints_m"][:, 0] - pt[:, 0])[:, :2], axis=1)
     df = np.linalg.norm((res.p_world_joints_m[:, 0] - pt[:, 0])[:, :2], axis=1)
+    # the stance pendulum instead of the camera's stride length per stride (docs/gait.md, "Overground drift")
+    br_p = bridge_fusion(s, res, HipGapParams(stride_length_from_camera=False))
+    dp = np.linalg.norm((br_p["p_world_joints_m"][:, 0] - pt[:, 0])[:, :2], axis=1)
     dist = float(np.linalg.norm(pt[gap][-1, 0, :2] - pt[gap][0, 0, :2]))
     return {"seed": seed, "speed_m_s": v, "distance_m": dist, "drift_max_percent": 100 * float(d[gap].max()) / dist,
             "drift_end_percent": 100 * float(d[gap][-1]) / dist,
             "drift_fused_only_percent": 100 * float(df[gap].max()) / dist,
+            "drift_pendulum_percent": 100 * float(dp[gap].max()) / dist,
             "methods": sorted({m for _, _, m in br["gaps"]})}
 
 
@@ -238,6 +244,9 @@ def main(argv=None) -> int:
                     help="in place: walking (default) or running in place through the marker loss")
     ap.add_argument("--no-compare", action="store_true",
                     help="in place: skip the runs with the camera-return widening off")
+    ap.add_argument("--compare-return-offset", action="store_true",
+                    help="in place: also track with the second pass at the camera's return off "
+                         "(camera_lost_return_offset = False; 'return_offset_off' in the results)")
     ap.add_argument("--first-seed", type=int, default=1, help="seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--realism", default="clean", choices=("clean", "lab"))
     ap.add_argument("--out", default=None)
@@ -251,7 +260,7 @@ def main(argv=None) -> int:
     tic = time.time()
     with tempfile.TemporaryDirectory() as tmp:
         if "inplace" in only:
-            rows = [inplace(s, tmp, a.realism, not a.no_compare, a.scenario) for s in seeds]
+            rows = [inplace(s, tmp, a.realism, not a.no_compare, a.scenario, a.compare_return_offset) for s in seeds]
             g = np.array([r["gap_rmse_cm"] for r in rows])
             pr = np.array([r["post_ratio"] for r in rows])
             ps = np.array([r["post_stride_ratio"] for r in rows])
@@ -259,22 +268,26 @@ def main(argv=None) -> int:
             pc = np.array([r["post_ratio_no_gap"] for r in rows])
             g0 = np.array([r["gap_rmse_fused_only_cm"] for r in rows])
             px = np.array([r["paired_excess_ratio"] for r in rows])
-            if all("widening_off" in r for r in rows):
-                off = [r["widening_off"] for r in rows]
+            for vname in ("widening_off", "return_offset_off"):
+                if not all(vname in r for r in rows):
+                    continue
+                off = [r[vname] for r in rows]
                 pxo = np.array([r["paired_excess_ratio"] for r in off])
                 pro = np.array([r["post_ratio"] for r in off])
-                report["inplace_widening_off"] = {
+                report[f"inplace_{vname}"] = {
                     "post_ratio_median": np.median(pro, 0).tolist(), "post_ratio_max": pro.max(0).tolist(),
                     "seeds_post_ratio_over_1.2": int(np.sum(np.any(pro > 1.2, axis=1))),
                     "paired_excess_ratio_median": np.median(pxo, 0).tolist(),
                     "paired_excess_ratio_max": pxo.max(0).tolist(),
                     "seeds_over": int(np.sum(np.any(pxo > PAIRED_EXCESS_MAX, axis=1))),
-                    "seeds_over_strict_0.2": int(np.sum(np.any(pxo > 0.2, axis=1)))}
-                print("in place, widening off: post(1-1.5 s)/normal median", np.round(np.median(pro, 0), 2), "max",
-                      np.round(pro.max(0), 2), "sessions > 1.2x", report["inplace_widening_off"]["seeds_post_ratio_over_1.2"],
+                    "seeds_over_strict_0.2": int(np.sum(np.any(pxo > 0.2, axis=1))),
+                    "gap_rmse_cm_mean": np.mean([r["gap_rmse_cm"] for r in off], 0).tolist(),
+                    "gap_rmse_cm_max": np.max([r["gap_rmse_cm"] for r in off], 0).tolist()}
+                print(f"in place, {vname}: post(1-1.5 s)/normal median", np.round(np.median(pro, 0), 2), "max",
+                      np.round(pro.max(0), 2), "sessions > 1.2x", report[f"inplace_{vname}"]["seeds_post_ratio_over_1.2"],
                       "| paired median", np.round(np.median(pxo, 0), 2), "max", np.round(pxo.max(0), 2),
-                      "sessions > %.2f:" % PAIRED_EXCESS_MAX, report["inplace_widening_off"]["seeds_over"], "(> 0.2:",
-                      report["inplace_widening_off"]["seeds_over_strict_0.2"], ")", flush=True)
+                      "sessions > %.2f:" % PAIRED_EXCESS_MAX, report[f"inplace_{vname}"]["seeds_over"], "(> 0.2:",
+                      report[f"inplace_{vname}"]["seeds_over_strict_0.2"], ")", flush=True)
             report["inplace_paired"] = {
                 "excess_max_ratio": PAIRED_EXCESS_MAX, "paired_excess_ratio_max": px.max(0).tolist(),
                 "paired_excess_ratio_median": np.median(px, 0).tolist(),
@@ -321,9 +334,13 @@ def main(argv=None) -> int:
             report["overground"] = {"rows": rows, "drift_max_percent_median": float(np.median(d)),
                                     "drift_max_percent_max": float(d.max()),
                                     "drift_fused_only_percent_median": float(np.median(
-                                        [r["drift_fused_only_percent"] for r in rows]))}
-            print("overground: hip drift %% of distance (max over gap): median %.2f max %.2f; speeds %s" % (
-                np.median(d), d.max(), [round(r["speed_m_s"], 2) for r in rows]), flush=True)
+                                        [r["drift_fused_only_percent"] for r in rows])),
+                                    "drift_pendulum_percent_median": float(np.median([r["drift_pendulum_percent"] for r in rows])),
+                                    "drift_pendulum_percent_max": float(np.max([r["drift_pendulum_percent"] for r in rows]))}
+            print("overground: hip drift %% of distance (max over gap): median %.2f max %.2f (stance pendulum: median "
+                  "%.2f max %.2f); speeds %s" % (np.median(d), d.max(), report["overground"]["drift_pendulum_percent_median"],
+                                               report["overground"]["drift_pendulum_percent_max"],
+                                               [round(r["speed_m_s"], 2) for r in rows]), flush=True)
         if "events" in only:
             report["events"] = {}
             for label, scen, kw in (("walk_in_place", "walk", {}), ("walk_overground", "walk", {"overground": True}),
