@@ -172,3 +172,64 @@ def test_numba_and_numpy_agree_on_a_recovery_inside_the_loss(simulated):
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
     reset = (h["segment"] == 1) & ((h["reasons"] & H_GAP) != 0) & (h["time_s"] >= 3.8) & (h["time_s"] < 3.9)
     assert np.any(reset), h
+
+
+def test_the_carried_offset_moves_to_the_one_after_the_return():
+    """With ``offsets_end`` the target is ``exp(r0 + f (r1 - r0)) q_ref``, ``f`` the fraction of
+    the loss gone by; a segment whose end offset is NaN keeps ``r0``."""
+    rng = np.random.default_rng(7)
+    n, g = 300, 9.81
+    field = np.array([20.0, 0.0, 44.0])
+    t = np.arange(n) * 0.01
+    q_ref = [quat_normalize(rng.standard_normal((n, 4))) for _ in range(2)]
+    acc, mag = rng.standard_normal((2, n, 3)), rng.standard_normal((2, n, 3))
+    r0 = np.array([[0.03, 0.0, -0.02], [0.01, 0.02, 0.0]])
+    r1 = np.array([[-0.01, 0.02, 0.04], [np.nan, np.nan, np.nan]])
+    tim = np.vstack([t, t])
+    carry_orientation(acc, mag, tim, np.array([n, n]), q_ref, r0, 1.0, 2.0, np.inf, field, g, offsets_end=r1)
+    for i in (100, 150, 199):
+        f = (t[i] - 1.0) / 1.0
+        for s, r in ((0, r0[0] + f * (r1[0] - r0[0])), (1, r0[1])):
+            target = quat_mul(quat_from_rotvec(r), q_ref[s][i])
+            q = initial_orientation(acc[s, i], mag[s, i], field)
+            assert np.degrees(quat_angle_rad(q, target)) < 1e-6
+
+
+def test_the_offsets_after_the_return_are_measured_where_the_camera_stays():
+    """The offset after a return is measured over ``camera_lost_window_s`` ending
+    ``camera_lost_return_delay_s + camera_lost_window_s`` after it (a fused orientation offset
+    by 0.02 rad there is found), and only where that window lies inside the recording and before
+    the next loss's last camera frame; a loss without a return has none."""
+    from legtrack.fusion.driver import return_offsets
+    n = 2000
+    row_t = np.arange(n) * 0.01                                               # 0 .. 20 s
+    q_ref = [np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) for _ in range(2)]
+    x = np.full((n, 24), np.nan)
+    r_after = np.array([0.0, 0.0, 0.02])
+    for s in range(2):
+        x[:, 10 * s + 6:10 * s + 10] = np.where((row_t >= 6.0)[:, None], quat_from_rotvec(r_after)[None, :],
+                                                np.array([1.0, 0.0, 0.0, 0.0]))
+    p = FusionParams(camera_lost_window_s=1.0, camera_lost_return_delay_s=1.0)
+    losses = [(0, 2.0, 2.5, 5.0),            # back at 5 s: window 6-7 s, before the next loss (last frame 9 s)
+              (0, 9.0, 9.5, 10.0),           # back at 10 s: window 11-12 s crosses the next loss's last frame (11.5 s)
+              (0, 11.5, 12.0, 19.0),         # back at 19 s: window 20-21 s beyond the recording
+              (0, 19.5, 20.0, np.inf)]
+    out = return_offsets(losses, row_t, x, p, [row_t, row_t], q_ref, 2)
+    assert set(out) == {5.0}
+    np.testing.assert_allclose(out[5.0], np.tile(r_after, (2, 1)), atol=1e-12)
+
+
+def test_a_loss_the_camera_returns_from_is_run_twice(simulated):
+    """A short lab run hidden 2.0-3.0 s, 8 s: the offset after the return is measured over
+    5-7 s, and the second pass changes the loss (and what follows), not what comes before it."""
+    tr, s, cj, geo = _lab_run(simulated, 4, 8.0, (2.0, 3.0))
+    runs = {}
+    for on in (True, False):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs[on] = run_fusion(s, cj, "fusion", FusionParams(camera_lost_return_offset=on), geometry=geo)
+    a, b = runs[True], runs[False]
+    before = a.time_s < 2.0
+    np.testing.assert_array_equal(a.x[before], b.x[before])
+    inside = (a.time_s > 2.6) & (a.time_s < 3.0)
+    assert not np.allclose(a.x[inside], b.x[inside], rtol=0, atol=1e-6)
