@@ -206,3 +206,30 @@ def test_the_default_prior_does_not_pull_a_solved_depth():
     e = p1 - hip
     nis = np.einsum("fi,fij,fj->f", e, np.linalg.inv(c1), e)
     assert np.all(nis < 1.0)            # the 30 cm is within the stated uncertainty
+
+
+def test_numba_solver_equals_the_numpy_reference():
+    """Both backends of the reprojection solve frame by frame alike (to round-off) on noisy
+    frames with markers missing: three, two and one marker, with and without the depth
+    prior, the unsolvable ones NaN in both, and a frame behind the camera NaN in both."""
+    rng = np.random.default_rng(11)
+    F = 400
+    d = np.array([[0.0, 0.0, -0.07], [0.05, 0.44, -0.05], [0.1, 0.85, -0.04]]) + rng.normal(0, 0.03, (F, 3, 3))
+    q = np.array([0.1, -0.2, 3.0]) + rng.normal(0, 0.3, (F, 3))
+    q[7, 2] = -3.0                                                   # behind the camera
+    X = q[:, None, :] + d
+    u = X[..., :2] / X[..., 2:] + 1e-3 * rng.standard_normal((F, 3, 2))
+    u[rng.random((F, 3)) < 0.3] = np.nan
+    J = rng.normal(0, 1e-3, (F, 3, 2, 2))
+    cov = J @ np.swapaxes(J, -1, -2) + 1e-7 * np.eye(2)
+    z0 = np.where(rng.random(F) < 0.5, q[:, 2] + rng.normal(0, 0.1, F), np.nan)
+    v0 = np.full(F, 0.01)
+    var3d = np.array([1e-5, 2e-5, 3e-5])
+    qa, ca = solve_hip_reprojection(u, cov, d, var3d, z0, v0, backend="numba")
+    qb, cb = solve_hip_reprojection(u, cov, d, var3d, z0, v0, backend="numpy")
+    n_seen = np.sum(np.all(np.isfinite(u), axis=-1), axis=1)
+    assert np.array_equal(np.isnan(qa), np.isnan(qb)) and np.array_equal(np.isnan(ca), np.isnan(cb))
+    assert np.isnan(qa[7]).all() and not np.isnan(qb[n_seen == 3]).all()
+    assert {1, 2, 3} <= set(n_seen[np.isfinite(qa[:, 0])])
+    np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-15)

@@ -442,3 +442,154 @@ def _interp_rows(ts, ps, t_dst, max_gap, out):
                 if np.isnan(v) and ps[j, k] == ps[j + 1, k]:
                     v = ps[j, k]
             out[i, k] = v
+
+
+@njit(cache=True)
+def _lu3(N, LU, piv):
+    """LU factors of a 3x3 ``N`` with partial pivoting (LAPACK's ``getrf``) -> ``LU``, the row
+    order -> ``piv``; returns the determinant (0 when singular)."""
+    for i in range(3):
+        piv[i] = i
+        for j in range(3):
+            LU[i, j] = N[i, j]
+    det = 1.0
+    for k in range(3):
+        p = k
+        for i in range(k + 1, 3):
+            if abs(LU[i, k]) > abs(LU[p, k]):
+                p = i
+        if p != k:
+            for j in range(3):
+                LU[k, j], LU[p, j] = LU[p, j], LU[k, j]
+            piv[k], piv[p] = piv[p], piv[k]
+            det = -det
+        d = LU[k, k]
+        det *= d
+        if d == 0.0:
+            return 0.0
+        for i in range(k + 1, 3):
+            LU[i, k] /= d
+            for j in range(k + 1, 3):
+                LU[i, j] -= LU[i, k] * LU[k, j]
+    return det
+
+
+@njit(cache=True)
+def _lu3_solve(LU, piv, b, out):
+    """``out = N^-1 b`` from :func:`_lu3`'s factors."""
+    for i in range(3):
+        s = b[piv[i]]
+        for j in range(i):
+            s -= LU[i, j] * out[j]
+        out[i] = s
+    for i in range(2, -1, -1):
+        s = out[i]
+        for j in range(i + 1, 3):
+            s -= LU[i, j] * out[j]
+        out[i] = s / LU[i, i]
+
+
+@njit(cache=True)
+def _reprojection_normal(q, us, ds, ok, cov, var3d, f, linear, zs, N, g):
+    """The normal equations of frame ``f`` at ``q`` (``linear``: the direct linear start's,
+    weights divided by ``zs^2``; else the Gauss-Newton step's): ``N (3, 3)``, ``g (3,)``
+    summed over the frame's usable markers (:func:`legtrack.fusion.reprojection.solve_hip_reprojection`)."""
+    for i in range(3):
+        g[i] = 0.0
+        for j in range(3):
+            N[i, j] = 0.0
+    for m in range(us.shape[1]):
+        if not ok[f, m]:
+            continue
+        ux, uy = us[f, m, 0], us[f, m, 1]
+        dx, dy, dz = ds[f, m, 0], ds[f, m, 1], ds[f, m, 2]
+        c00, c01, c10, c11 = cov[f, m, 0, 0], cov[f, m, 0, 1], cov[f, m, 1, 0], cov[f, m, 1, 1]
+        if linear:
+            # rows [-1, 0, u_x] q = d_x - u_x d_z and [0, -1, u_y] q = d_y - u_y d_z
+            a00, a01, a02, a10, a11, a12 = -1.0, 0.0, ux, 0.0, -1.0, uy
+            r0, r1 = dx - ux * dz, dy - uy * dz
+        else:
+            X0, X1, X2 = q[0] + dx, q[1] + dy, q[2] + dz
+            iz = 1.0 / X2
+            x, y = X0 * iz, X1 * iz
+            a00, a01, a02, a10, a11, a12 = iz, 0.0, -x * iz, 0.0, iz, -y * iz
+            v = var3d[f, m]
+            c00 += v * (a00 * a00 + a01 * a01 + a02 * a02)
+            c01 += v * (a00 * a10 + a01 * a11 + a02 * a12)
+            c10 += v * (a10 * a00 + a11 * a01 + a12 * a02)
+            c11 += v * (a10 * a10 + a11 * a11 + a12 * a12)
+            r0, r1 = ux - x, uy - y
+        det = c00 * c11 - c01 * c10
+        w00, w11, w01, w10 = c11 / det, c00 / det, -c01 / det, -c10 / det
+        if linear:
+            s = zs * zs
+            w00, w11, w01, w10 = w00 / s, w11 / s, w01 / s, w10 / s
+        # A^T W (3, 2), then (A^T W) A and (A^T W) r
+        b00, b01 = a00 * w00 + a10 * w10, a00 * w01 + a10 * w11
+        b10, b11 = a01 * w00 + a11 * w10, a01 * w01 + a11 * w11
+        b20, b21 = a02 * w00 + a12 * w10, a02 * w01 + a12 * w11
+        N[0, 0] += b00 * a00 + b01 * a10
+        N[0, 1] += b00 * a01 + b01 * a11
+        N[0, 2] += b00 * a02 + b01 * a12
+        N[1, 0] += b10 * a00 + b11 * a10
+        N[1, 1] += b10 * a01 + b11 * a11
+        N[1, 2] += b10 * a02 + b11 * a12
+        N[2, 0] += b20 * a00 + b21 * a10
+        N[2, 1] += b20 * a01 + b21 * a11
+        N[2, 2] += b20 * a02 + b21 * a12
+        g[0] += b00 * r0 + b01 * r1
+        g[1] += b10 * r0 + b11 * r1
+        g[2] += b20 * r0 + b21 * r1
+
+
+@njit(cache=True)
+def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, iterations, q_out, c_out):
+    """Per frame the reprojection hip and its covariance (the numba twin of
+    :func:`legtrack.fusion.reprojection.solve_hip_reprojection`'s NumPy path, from its checked
+    inputs) -> ``q_out (F, 3)``, ``c_out (F, 3, 3)``, left NaN where the frame has no solution."""
+    N = np.empty((3, 3))
+    LU = np.empty((3, 3))
+    piv = np.empty(3, np.int64)
+    g = np.empty(3)
+    dq = np.empty(3)
+    q = np.empty(3)
+    e = np.empty(3)
+    col = np.empty(3)
+    for f in range(us.shape[0]):
+        if not solvable[f]:
+            continue
+        zs = z0[f] if has_prior[f] else 3.0
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, True, zs, N, g)
+        N[2, 2] += w0[f]
+        g[2] += w0[f] * z0[f]
+        _lu3(N, LU, piv)
+        _lu3_solve(LU, piv, g, q)
+        for _ in range(iterations):
+            _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+            N[2, 2] += w0[f]
+            g[2] += w0[f] * (z0[f] - q[2])
+            _lu3(N, LU, piv)
+            _lu3_solve(LU, piv, g, dq)
+            for i in range(3):
+                q[i] += dq[i]
+        good = True
+        for i in range(3):
+            if not np.isfinite(q[i]):
+                good = False
+        for m in range(us.shape[1]):
+            if ok[f, m] and not q[2] + ds[f, m, 2] > 0.0:
+                good = False
+        if not good:
+            continue
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+        N[2, 2] += w0[f]
+        if not _lu3(N, LU, piv) > 0.0:
+            continue
+        for i in range(3):
+            q_out[f, i] = q[i]
+        for j in range(3):
+            for i in range(3):
+                e[i] = 1.0 if i == j else 0.0
+            _lu3_solve(LU, piv, e, col)
+            for i in range(3):
+                c_out[f, i, j] = col[i]

@@ -21,6 +21,7 @@ from ..constants import EARTH_FIELD_NED_UT, GRAVITY_M_S2
 from ..errors import UsageError
 from ..imu.rest import RestParams, common_rest_window
 from ..rotations import quat_mul, quat_positive, quat_rotate
+from . import memo
 from . import model as M
 from .camera_pose import corrected_pose, estimate_camera_rotation
 from .chain import joint_positions, q_world_segment_from_sensor, refine_joints_with_camera
@@ -144,6 +145,12 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     finite time, predicted where the sample was rejected; NaN only before the filter starts
     or where the time is not finite).
     """
+    with memo.scope():      # the passes inside share what they compute on the same inputs
+        return _run_fusion(session, camera, mode, params, backend, hip, geometry, imu)
+
+
+def _run_fusion(session, camera, mode, params, backend, hip, geometry, imu) -> FusionResult:
+    """:func:`run_fusion` (arguments as there) inside its :func:`legtrack.fusion.memo.scope`."""
     params0 = params
     if imu is not None and (imu.mode != "imu" or imu.time_s.shape[0] != np.count_nonzero(
             np.isfinite(session.imu["thigh"].time_s))):
@@ -207,7 +214,7 @@ def run_fusion(session, camera=None, mode: str = "fusion", params: FusionParams 
     diag["faults"] = {name: (flags & FLAG[name]) != 0 for name in FLAG_NAMES}
     msgs = fault_messages(mode, counts)
     for msg in msgs:
-        warnings.warn(msg, FusionWarning, stacklevel=2)
+        warnings.warn(msg, FusionWarning, stacklevel=3)
     return FusionResult(mode=mode, time_s=t_out.copy(), q_world_thigh=q_th, q_world_shank=q_sh,
                         p_world_joints_m=joints, hip_source=source, x=x, p_diag=pd, diagnostics=diag,
                         params=params, timings_s={"filter_s": toc - tic}, flags=flags, fault_counts=counts,

@@ -32,11 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..imu.split import split_orientation
 from ..rotations import quat_conj, quat_exp, quat_log, quat_mul
 from .chain import interp_quats
 from .layout import EV_CAMERA, IQ, NS
-from .screening import directions_of
+from .screening import directions_of, split_of
 
 __all__ = ["split_references", "camera_losses", "loss_offsets", "carry_orientation"]
 
@@ -45,8 +44,7 @@ def split_references(recs, field_world_uT) -> list:
     """Per screened recording (``time_s``, ``gyr_rad_s``, ``acc_m_s2``, ``mag_uT``) its
     split-filter ``q_world_sensor (N, 4)``, the session's earth field as heading and
     disturbance reference (as :func:`legtrack.fusion.screening.measurement1_inputs`)."""
-    return [split_orientation(r.time_s, r.gyr_rad_s, r.acc_m_s2, r.mag_uT, field_world_uT).q_world_sensor
-            for r in recs]
+    return [split_of(r, field_world_uT).q_world_sensor for r in recs]
 
 
 def camera_losses(ev_t, ev_type, ev_idx, cam_kind, lost_s: float) -> list:

@@ -36,6 +36,7 @@ from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
 from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
 from .chain import interp_quats
+from .memo import reuse
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames", "frame_inputs",
            "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world",
@@ -144,8 +145,10 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     u = np.full((F, 3, 2), np.nan)
     J = np.zeros((F, 3, 2, 2))
     if np.any(seen):
-        u[seen] = undistort_normalized(uv[seen], camera_config)
-        J[seen] = pixel_jacobian(uv[seen], camera_config)
+        uvs = uv[seen]
+        u[seen], J[seen] = reuse("undistorted centroids", (uvs, np.asarray(camera_config.K, float),
+                                                           np.asarray(camera_config.distortion, float)),
+                                 lambda: (undistort_normalized(uvs, camera_config), pixel_jacobian(uvs, camera_config)))
     cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
     var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
     z0 = np.full(F, np.nan)
@@ -156,7 +159,8 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     return t_f, u, cov_u, d_cam, var3d, z0, v0
 
 
-def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5):
+def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5,
+                           backend: str = "numba"):
     """Per-frame least-squares hip ``q`` (camera frame) from the markers' reprojection (module doc).
 
     Parameters
@@ -168,6 +172,8 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     z0_m, var_z0_m2 : (F,) the depth prior ``q_z`` (m) and its variance (m^2); NaN or inf
         variance = no prior.
     iterations : Gauss-Newton iterations after the linear start.
+    backend : ``"numba"`` (``legtrack.fusion._hip_kernel._solve_reprojection``, frame by
+        frame) or ``"numpy"`` (all frames at once, the reference); equal to round-off.
 
     Returns
     -------
@@ -180,6 +186,18 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     F, M = u.shape[:2]
     ok, cov, var3d, has_prior, w0, z0, us = _solver_inputs(u, cov_norm, d, var3d_m2, z0_m, var_z0_m2)
     ds = np.where(ok[..., None], d, 0.0)
+    n_eq = 2 * ok.sum(axis=1) + has_prior
+    solvable = n_eq >= 3
+    if backend == "numba":
+        from ._hip_kernel import _solve_reprojection
+        q_out = np.full((F, 3), np.nan)
+        c_out = np.full((F, 3, 3), np.nan)
+        _solve_reprojection(np.ascontiguousarray(us), np.ascontiguousarray(ds), np.ascontiguousarray(ok),
+                            np.ascontiguousarray(cov), np.ascontiguousarray(var3d), has_prior, w0, z0, solvable,
+                            max(1, int(iterations)), q_out, c_out)
+        return q_out, c_out
+    if backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     okf = ok.astype(float)
     # Direct linear start: rows [-1, 0, u_x] q = d_x - u_x d_z, [0, -1, u_y] q = d_y - u_y d_z
     # (scaled by an approximate 1 / Z from the prior), plus the prior on q_z.
@@ -194,8 +212,6 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     N, g = _normal(A, Wl, b)
     N[:, 2, 2] += w0
     g[:, 2] += w0 * z0
-    n_eq = 2 * ok.sum(axis=1) + has_prior
-    solvable = n_eq >= 3
     N_safe = np.where(solvable[:, None, None], N, np.eye(3))
     q = np.linalg.solve(N_safe, g[..., None])[..., 0]
     for _ in range(max(1, int(iterations))):

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..imu.split import split_orientation
 from ..rotations import quat_conj, quat_rotate
+from .memo import reuse
 from .params import FusionGeometry, FusionParams
 
 __all__ = ["measurement1_inputs", "finite_rows", "rows_within", "norm_rows", "interp_cols", "interp_finite", "saturated", "screen_imu",
@@ -242,13 +243,23 @@ def measurement1_inputs(recs, params: FusionParams, geo: FusionGeometry):
         return [(r.gyr_rad_s, r.acc_m_s2, r.mag_uT) for r in recs], params
     out = []
     for r in recs:
-        sp = split_orientation(r.time_s, r.gyr_rad_s, r.acc_m_s2, r.mag_uT, geo.field_world_uT)
+        sp = split_of(r, geo.field_world_uT)
         acc, mag = directions_of(sp.q_world_sensor, geo.field_world_uT, geo.gravity_m_s2)
         if not np.any(finite_rows(r.mag_uT)):
             mag = np.full_like(mag, np.nan)      # no magnetometer: the heading stays the gyro's
         out.append((np.ascontiguousarray(r.gyr_rad_s - sp.bias_rad_s), acc, mag))
     qv = (float(params.split_quat_var),) * 4
     return out, params.with_(qnabla_mode="triad", acc_gate_m_s2=1e3, quat_nis_gate=float("inf"), quat_var=(qv, qv))
+
+
+def split_of(rec, field_world_uT):
+    """The split filter's :class:`~legtrack.imu.split.SplitResult` of a screened recording
+    (``time_s``, ``gyr_rad_s``, ``acc_m_s2``, ``mag_uT``), the earth field ``field_world_uT``
+    as heading and disturbance reference; inside a :func:`legtrack.fusion.memo.scope` the
+    result of an earlier pass on the same samples."""
+    field = np.asarray(field_world_uT, float)
+    return reuse("split filter", (rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field),
+                 lambda: split_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field))
 
 
 def directions_of(q_world_sensor, field_world_uT, gravity_m_s2: float):
