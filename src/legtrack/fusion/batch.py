@@ -431,7 +431,9 @@ def _measurements(mode, recs, camera, t_first, params, depths=None):
     frames with the camera's own depths (with ``camera_joint_offsets_from_chain``, their
     joints from the markers with the chain's offsets), and their counts."""
     th = recs[0]
-    kf, kdw, kvalid = knee_inputs(*(knee_masked(r, params.imu_gap_s) for r in recs), th.time_s)
+    kf, kdw, kvalid = memo.reuse("knee inputs", tuple(a for r in recs for a in (r.time_s, r.gyr_rad_s, r.acc_m_s2))
+                                 + (float(params.imu_gap_s),),
+                                 lambda: knee_inputs(*(knee_masked(r, params.imu_gap_s) for r in recs), th.time_s))
     knee = (th.time_s[kvalid], kf[kvalid], kdw[kvalid])
     if mode != "fusion":
         return knee, (np.zeros(0, np.int64), np.zeros((0, 6)), np.zeros((0, 6, 6))), camera, camera, {}

@@ -133,6 +133,16 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     ``t_f (F,)``, the undistorted normalised centroids ``u (F, 3, 2)`` (NaN where missing),
     their covariance ``(F, 3, 2, 2)``, the markers relative to the hip in the camera frame
     ``d (F, 3, 3)`` m, ``var3d (3,)`` m^2, and the depth prior ``z0, v0 (F,)`` (NaN without)."""
+    return _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                         q_world_shank, time_q_s, lengths_m, centroid_sigma_px, chain_var_m2, offset_var_m2,
+                         prior_p_world_hip_m, prior_depth_sigma_m)[:7]
+
+
+def _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh, q_world_shank,
+                  time_q_s, lengths_m, centroid_sigma_px, chain_var_m2, offset_var_m2, prior_p_world_hip_m,
+                  prior_depth_sigma_m):
+    """:func:`frame_inputs` and the chain slerped to the frame times, ``q_world_thigh,
+    q_world_shank (F, 4)``."""
     t_f = np.asarray(camera.time_s, float)
     uv = np.asarray(camera.uv_px, float)
     F = t_f.shape[0]
@@ -156,7 +166,7 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     if prior_p_world_hip_m is not None:
         z0 = ((np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc)[:, 2]            # camera frame
         v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
-    return t_f, u, cov_u, d_cam, var3d, z0, v0
+    return t_f, u, cov_u, d_cam, var3d, z0, v0, qt, qs
 
 
 def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5,
@@ -312,16 +322,14 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     legtrack.types.CameraJoints (a copy; frames without a reprojection hip keep the camera's
     depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too).
     """
-    t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
-                                          q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
-                                          chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
-                                                                                          p_world_camera_m),
-                                          prior_depth_sigma_m)
+    # the reprojection hip (hip_reprojection_frames, the camera's hip depth as its prior), camera frame
+    *inputs, qt, qs = _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                                    q_world_shank, time_q_s, lengths_m, centroid_sigma_px, chain_var_m2,
+                                    offset_var_m2, _camera_hip_world(camera, q_world_camera, p_world_camera_m),
+                                    prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
-    q = (p_w - np.asarray(p_world_camera_m, float)) @ R_wc                               # (F, 3) camera frame
-    qt = interp_quats(time_q_s, q_world_thigh, t_f)
-    qs = interp_quats(time_q_s, q_world_shank, t_f)
-    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc
+    d_cam = inputs[3]
+    q, _ = solve_hip_reprojection(*inputs[1:])                                            # (F, 3) camera frame
     z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
     pm = np.array(camera.p_camera_markers_m, float)
     pj = np.array(camera.p_camera_joints_m, float)
