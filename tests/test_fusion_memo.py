@@ -1,0 +1,77 @@
+"""Results shared by the passes of one run_fusion call (legtrack.fusion.memo): reused only
+for inputs equal by value, only inside a scope, and run_fusion computes each IMU's split
+filter once when both of its passes need it."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from legtrack.fusion import FusionParams, memo, run_fusion
+
+
+def _counting():
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return object()
+    return calls, compute
+
+
+def test_reuse_inside_a_scope_only_for_equal_inputs():
+    a = np.array([1.0, np.nan, 3.0])
+    calls, compute = _counting()
+    with memo.scope():
+        r1 = memo.reuse("k", (a, 2.0), compute)
+        assert memo.reuse("k", (a.copy(), 2.0), compute) is r1          # equal by value (NaN included)
+        b = a.copy()
+        b[0] = np.nextafter(1.0, 2.0)
+        assert memo.reuse("k", (b, 2.0), compute) is not r1             # one ulp off: computed again
+        assert memo.reuse("k", (a, 2.5), compute) is not r1
+        assert memo.reuse("other", (a, 2.0), compute) is not r1         # another kind
+        with memo.scope():                                              # a nested scope shares the outer one's
+            assert memo.reuse("k", (a, 2.0), compute) is r1
+        a[2] = 4.0                                                      # an input changed in place after the fact
+        assert memo.reuse("k", (a, 2.0), compute) is not r1
+    assert len(calls) == 5
+    memo.reuse("k", (a, 2.0), compute)                                  # outside a scope: always computed
+    memo.reuse("k", (a, 2.0), compute)
+    assert len(calls) == 7
+
+
+def test_run_fusion_runs_the_split_filter_once_per_imu(simulated, monkeypatch):
+    """Fusion mode with the split filter in both passes (the IMU-only chain and the fused
+    run): two split-filter runs (one per IMU), not four, and the same result as without
+    sharing."""
+    from legtrack.fusion import screening
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("run", duration_s=4.0, realism="clean", seed=3, render_video=False)
+    truth, session = read_truth(path), read_session(path)
+    session = dataclasses.replace(session, config=dataclasses.replace(session.config, camera=truth.camera))
+    cam = synthesize_camera_joints(truth, sigma_px=0.5, sigma_depth_m=0.02, seed=1)
+    params = FusionParams.default().with_(imu_orientation_fusion="split")
+    original = screening.split_orientation
+    runs = []
+
+    def counted(*a, **kw):
+        runs.append(1)
+        return original(*a, **kw)
+
+    monkeypatch.setattr(screening, "split_orientation", counted)
+    shared = run_fusion(session, cam, "fusion", params)
+    assert len(runs) == 2
+    monkeypatch.setattr(memo, "scope", _no_scope)
+    alone = run_fusion(session, cam, "fusion", params)
+    assert len(runs) == 6
+    np.testing.assert_array_equal(shared.x, alone.x)
+    np.testing.assert_array_equal(shared.p_world_joints_m, alone.p_world_joints_m)
+
+
+class _no_scope:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
