@@ -9,7 +9,10 @@ time is what other users of a loaded machine do not inflate by taking the core a
 * ``run_fusion``; the driver (``fusion.driver.run_events``: the padded inputs, the output
   arrays and the kernel); the numba kernel ``fusion._kernel._run`` alone on the same
   records;
-* the CPU time of each step of ``run_fusion`` (one run of every step timed separately).
+* the CPU time of each step of ``run_fusion`` (one run of every step timed separately),
+  with its passes: the IMU-only run inside it (``_imu_only``, the chain of the chain
+  depths; its own steps are counted in the steps' rows too), the chain depths'
+  reprojection (``camera_with_chain_depths``) and the standing tilt.
 
 ``--against SRC`` (a ``src`` folder of another checkout, e.g. the main branch's) runs this
 script on both source trees as child processes, alternately, and reports the medians of
@@ -32,7 +35,7 @@ import common  # noqa: E402
 from common import fmt, md_table, new_section  # noqa: E402
 
 #: The steps of ``legtrack.fusion.batch.run_fusion`` timed one by one (names in that module).
-STEPS = ("_setup", "screen_imu", "clean_recording", "_check_usable", "_measurements", "schedule_events",
+STEPS = ("_imu_only", "camera_with_chain_depths", "standing_tilt_theta", "_setup", "screen_imu", "clean_recording", "_check_usable", "_measurements", "schedule_events",
          "_initial_state", "measurement1_inputs", "_run_events", "_output_rows", "_segment_orientations",
          "_camera_pose_corrected", "select_hip", "joint_positions", "refine_joints_with_camera", "_diagnostics",
          "fault_summary", "fault_messages")

@@ -35,6 +35,7 @@ import numpy as np
 from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
 from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
+from ._hip_kernel import _solve_reprojection
 from .chain import interp_quats
 from .memo import reuse
 
@@ -199,7 +200,6 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     n_eq = 2 * ok.sum(axis=1) + has_prior
     solvable = n_eq >= 3
     if backend == "numba":
-        from ._hip_kernel import _solve_reprojection
         q_out = np.full((F, 3), np.nan)
         c_out = np.full((F, 3, 3), np.nan)
         _solve_reprojection(np.ascontiguousarray(us), np.ascontiguousarray(ds), np.ascontiguousarray(ok),
