@@ -233,3 +233,19 @@ def test_a_loss_the_camera_returns_from_is_run_twice(simulated):
     np.testing.assert_array_equal(a.x[before], b.x[before])
     inside = (a.time_s > 2.6) & (a.time_s < 3.0)
     assert not np.allclose(a.x[inside], b.x[inside], rtol=0, atol=1e-6)
+
+
+def test_the_return_parameters_must_be_a_bool_and_a_finite_delay():
+    """``camera_lost_return_offset`` only as a real bool (a truthy ``"no"`` must not turn it on),
+    ``camera_lost_return_delay_s`` only finite and >= 0; the hip reprojection's centroid sigma > 0."""
+    FusionParams(camera_lost_return_offset=False, camera_lost_return_delay_s=0.0)
+    for kw, name in ((dict(camera_lost_return_offset="no"), "camera_lost_return_offset"),
+                     (dict(camera_lost_return_offset=0.0), "camera_lost_return_offset"),
+                     (dict(camera_lost_return_offset=1), "camera_lost_return_offset"),
+                     (dict(camera_lost_return_delay_s=-5.0), "camera_lost_return_delay_s"),
+                     (dict(camera_lost_return_delay_s=float("nan")), "camera_lost_return_delay_s"),
+                     (dict(camera_lost_return_delay_s=float("inf")), "camera_lost_return_delay_s"),
+                     (dict(camera_lost_return_delay_s="2"), "camera_lost_return_delay_s"),
+                     (dict(hip_centroid_sigma_px=0.0), "hip_centroid_sigma_px")):
+        with pytest.raises(ValueError, match=name):
+            FusionParams(**kw)

@@ -211,7 +211,9 @@ def test_the_default_prior_does_not_pull_a_solved_depth():
 def test_numba_solver_equals_the_numpy_reference():
     """Both backends of the reprojection solve frame by frame alike (to round-off) on noisy
     frames with markers missing: three, two and one marker, with and without the depth
-    prior, the unsolvable ones NaN in both, and a frame behind the camera NaN in both."""
+    prior, the unsolvable ones NaN in both, a frame behind the camera NaN in both, and the
+    degenerate frames (a singular centroid covariance, a zero prior depth) NaN in both
+    without an exception."""
     rng = np.random.default_rng(11)
     F = 400
     d = np.array([[0.0, 0.0, -0.07], [0.05, 0.44, -0.05], [0.1, 0.85, -0.04]]) + rng.normal(0, 0.03, (F, 3, 3))
@@ -225,11 +227,18 @@ def test_numba_solver_equals_the_numpy_reference():
     z0 = np.where(rng.random(F) < 0.5, q[:, 2] + rng.normal(0, 0.1, F), np.nan)
     v0 = np.full(F, 0.01)
     var3d = np.array([1e-5, 2e-5, 3e-5])
+    degenerate = [20, 21, 22]
+    u[degenerate] = X[degenerate, :, :2] / X[degenerate, :, 2:]     # all three markers seen
+    cov[20] = 0.0                                                    # singular covariance, every marker
+    cov[22, 1] = 0.0                                                 # singular covariance, one marker
+    z0[21] = 0.0                                                     # a prior depth of zero
     qa, ca = solve_hip_reprojection(u, cov, d, var3d, z0, v0, backend="numba")
-    qb, cb = solve_hip_reprojection(u, cov, d, var3d, z0, v0, backend="numpy")
+    with np.errstate(all="ignore"):
+        qb, cb = solve_hip_reprojection(u, cov, d, var3d, z0, v0, backend="numpy")
     n_seen = np.sum(np.all(np.isfinite(u), axis=-1), axis=1)
     assert np.array_equal(np.isnan(qa), np.isnan(qb)) and np.array_equal(np.isnan(ca), np.isnan(cb))
     assert np.isnan(qa[7]).all() and not np.isnan(qb[n_seen == 3]).all()
+    assert np.isnan(qa[degenerate]).all() and np.isnan(ca[degenerate]).all()
     assert {1, 2, 3} <= set(n_seen[np.isfinite(qa[:, 0])])
     np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-15)

@@ -444,7 +444,7 @@ def _interp_rows(ts, ps, t_dst, max_gap, out):
             out[i, k] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lu3(N, LU, piv):
     """LU factors of a 3x3 ``N`` with partial pivoting (LAPACK's ``getrf``) -> ``LU``, the row
     order -> ``piv``; returns the determinant (0 when singular)."""
@@ -474,7 +474,7 @@ def _lu3(N, LU, piv):
     return det
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lu3_solve(LU, piv, b, out):
     """``out = N^-1 b`` from :func:`_lu3`'s factors."""
     for i in range(3):
@@ -489,7 +489,7 @@ def _lu3_solve(LU, piv, b, out):
         out[i] = s / LU[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reprojection_normal(q, us, ds, ok, cov, var3d, f, linear, zs, N, g):
     """The normal equations of frame ``f`` at ``q`` (``linear``: the direct linear start's,
     weights divided by ``zs^2``; else the Gauss-Newton step's): ``N (3, 3)``, ``g (3,)``
@@ -542,11 +542,15 @@ def _reprojection_normal(q, us, ds, ok, cov, var3d, f, linear, zs, N, g):
         g[2] += b20 * r0 + b21 * r1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, iterations, q_out, c_out):
     """Per frame the reprojection hip and its covariance (the numba twin of
     :func:`legtrack.fusion.reprojection.solve_hip_reprojection`'s NumPy path, from its checked
-    inputs) -> ``q_out (F, 3)``, ``c_out (F, 3, 3)``, left NaN where the frame has no solution."""
+    inputs) -> ``q_out (F, 3)``, ``c_out (F, 3, 3)``, left NaN where the frame has no solution.
+
+    Divisions follow IEEE arithmetic (``error_model="numpy"``): a singular centroid covariance
+    or a zero prior depth gives non-finite weights, hence a non-finite hip, and the frame is
+    left NaN as in the NumPy path; a zero pivot of a normal matrix leaves it NaN too."""
     N = np.empty((3, 3))
     LU = np.empty((3, 3))
     piv = np.empty(3, np.int64)
@@ -562,17 +566,23 @@ def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, ite
         _reprojection_normal(q, us, ds, ok, cov, var3d, f, True, zs, N, g)
         N[2, 2] += w0[f]
         g[2] += w0[f] * z0[f]
-        _lu3(N, LU, piv)
-        _lu3_solve(LU, piv, g, q)
+        good = _lu3(N, LU, piv) != 0.0           # a singular normal matrix: no solution
+        if good:
+            _lu3_solve(LU, piv, g, q)
         for _ in range(iterations):
+            if not good:
+                break
             _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
             N[2, 2] += w0[f]
             g[2] += w0[f] * (z0[f] - q[2])
-            _lu3(N, LU, piv)
+            if _lu3(N, LU, piv) == 0.0:
+                good = False
+                break
             _lu3_solve(LU, piv, g, dq)
             for i in range(3):
                 q[i] += dq[i]
-        good = True
+        if not good:
+            continue
         for i in range(3):
             if not np.isfinite(q[i]):
                 good = False

@@ -183,7 +183,8 @@ class FusionParams:
         chain's depth there from the first run's mounting and camera-pose standard
         deviations (carried along the chain), times this factor squared; 0 = not added.
     hip_centroid_sigma_px : float
-        1 sigma of a marker centroid in the reprojection, pixels.
+        1 sigma of a marker centroid in the reprojection, pixels (> 0: the centroid
+        covariance is inverted).
     hip_reprojection_chain_var_m2 : float
         3D variance added per segment carried from the hip to a marker in the reprojection
         (orientation and length errors of the fused chain), m^2.
@@ -326,7 +327,7 @@ class FusionParams:
         where the camera then holds it (docs/model.md, "The camera's return"). The fusion
         runs twice when the camera is lost somewhere. Default True.
     camera_lost_return_delay_s : float
-        See ``camera_lost_return_offset`` (s). Default 2.0 (the heading is still settling
+        See ``camera_lost_return_offset`` (s, finite, >= 0). Default 2.0 (the heading is still settling
         in the first seconds after a return).
     camera_lost_every : int
         Only every this-many-th IMU sample of the loss gets the carried orientation as
@@ -442,18 +443,27 @@ class FusionParams:
             raise ValueError("gyr_var_rad2_s2 must be 2 x 3 (thigh, shank) x (x, y, z)")
         if len(self.quat_var) != 2 or any(len(v) != 4 for v in self.quat_var):
             raise ValueError("quat_var must be 2 x 4 (thigh, shank) x (w, x, y, z)")
-        for name in ("bias_tau_s", "acc_gate_m_s2", "gd_alpha", "knee_var_m2_s4", "camera_cov_scale"):
+        for name in ("bias_tau_s", "acc_gate_m_s2", "gd_alpha", "knee_var_m2_s4", "camera_cov_scale",
+                     "hip_centroid_sigma_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",
                      "mount_sigma0_rad", "mount_psd_rad2_s", "camera_tilt_sigma0_rad",
-                     "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s", "hip_centroid_sigma_px",
+                     "camera_heading_sigma0_rad", "camera_pose_psd_rad2_s",
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
                      "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s", "camera_return_max_rad",
                      "camera_chain_depth_sd_scale",
                      "camera_depth_prepass_gain", "camera_pose_from_image_max_rad"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
+        if not isinstance(self.camera_lost_return_offset, (bool, np.bool_)):
+            raise ValueError(f"FusionParams.camera_lost_return_offset must be true or false, "
+                             f"got {self.camera_lost_return_offset!r}")
+        if not (isinstance(self.camera_lost_return_delay_s, (int, float, np.integer, np.floating))
+                and not isinstance(self.camera_lost_return_delay_s, bool)
+                and np.isfinite(self.camera_lost_return_delay_s) and self.camera_lost_return_delay_s >= 0):
+            raise ValueError(f"FusionParams.camera_lost_return_delay_s must be a finite number >= 0 (s), "
+                             f"got {self.camera_lost_return_delay_s!r}")
         if self.imu_orientation not in ("gd", "split"):
             raise ValueError(f"FusionParams.imu_orientation must be 'gd' or 'split', got {self.imu_orientation!r}")
         if self.imu_orientation_fusion not in (None, "gd", "split"):
