@@ -242,3 +242,35 @@ def test_numba_solver_equals_the_numpy_reference():
     assert {1, 2, 3} <= set(n_seen[np.isfinite(qa[:, 0])])
     np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-15)
+
+
+def test_the_numpy_backend_runs_no_numba_reprojection(simulated, monkeypatch):
+    """``run_fusion(backend="numpy")`` is the reference end to end: the chain depths, the camera
+    pose's image estimate, the reprojection hip and the hip smoother take the NumPy paths (the
+    numba kernels made to fail here), and the numba backend agrees with it to round-off."""
+    import dataclasses
+    import warnings
+    from legtrack.fusion import FusionGeometry, FusionParams, run_fusion
+    import legtrack.fusion.hip as hip_mod
+    import legtrack.fusion.reprojection as rep
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("run", duration_s=2.0, realism="lab", seed=4, render_video=False)
+    tr, s = read_truth(path), read_session(path)
+    cj = synthesize_camera_joints(tr, seed=4)
+    geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
+                              p_world_camera_m=tr.camera.p_world_camera_m)
+    p = FusionParams(camera_pose_from_image="report")
+    assert p.camera_depth_from_imu != "off" and p.hip_reprojection
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = run_fusion(s, cj, "fusion", p, geometry=geo, backend="numba")
+
+        def fail(*args, **kw):
+            raise AssertionError("a numba kernel ran in the NumPy backend")
+        monkeypatch.setattr(rep, "_solve_reprojection", fail)
+        monkeypatch.setattr(hip_mod, "_smooth", fail)
+        b = run_fusion(s, cj, "fusion", p, geometry=geo, backend="numpy")
+    assert np.isfinite(b.p_world_joints_m).all(axis=(1, 2)).mean() > 0.9
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.p_world_joints_m, b.p_world_joints_m, rtol=0, atol=1e-9)

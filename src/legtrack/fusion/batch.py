@@ -165,7 +165,7 @@ def _run_fusion(session, camera, mode, params, backend, hip, geometry, imu) -> F
         tilt = standing_tilt_theta(session, geo)
     if mode == "fusion" and params.camera_pose_from_image != "off":
         imu = imu if imu is not None else _imu_only(session, params0, backend, geo)
-        pose_image, geo = _camera_pose_from_image(session, camera, params, geo, imu, tilt)
+        pose_image, geo = _camera_pose_from_image(session, camera, params, geo, imu, tilt, backend)
     if mode == "fusion" and params.camera_depth_from_imu != "off":
         camera_in = camera
 
@@ -198,7 +198,8 @@ def _run_fusion(session, camera, mode, params, backend, hip, geometry, imu) -> F
     xv = x if valid.all() else x[valid]
     q_th, q_sh = _segment_orientations(xv, valid, geo)
     geo = _camera_pose_corrected(geo, xv)
-    p_hip, source = select_hip(hip, mode, session, camera, geo, params, t_out, valid, q_th, q_sh, xv, recs[0])
+    p_hip, source = select_hip(hip, mode, session, camera, geo, params, t_out, valid, q_th, q_sh, xv, recs[0],
+                               backend)
     joints = joint_positions(p_hip, np.nan_to_num(q_th, nan=1.0), np.nan_to_num(q_sh, nan=1.0), geo.length_m[0],
                              geo.length_m[1])
     joints[~valid] = np.nan
@@ -278,7 +279,8 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
                                     params.camera_depth_from_imu, depth_var,
-                                    joint_offsets_from_chain=params.camera_joint_offsets_from_chain)
+                                    joint_offsets_from_chain=params.camera_joint_offsets_from_chain,
+                                    backend=backend)
 
 
 def _imu_only(session, params0, backend, geo):
@@ -302,7 +304,7 @@ def _chain(imu, tilt):
     return imu.time_s[ok], q_th, q_sh
 
 
-def _camera_pose_from_image(session, camera, params, geo, imu, tilt):
+def _camera_pose_from_image(session, camera, params, geo, imu, tilt, backend="numba"):
     """The batch estimate of the written camera orientation's error
     (:func:`legtrack.fusion.camera_pose.estimate_camera_rotation`, through the IMU-only chain
     turned by the standing tilt) and the geometry to track with: corrected when
@@ -323,7 +325,7 @@ def _camera_pose_from_image(session, camera, params, geo, imu, tilt):
     est = estimate_camera_rotation(camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
                                    chain[1], chain[2], chain[0], geo.length_m, params.hip_centroid_sigma_px,
                                    params.hip_reprojection_chain_var_m2, params.hip_offset_var_m2,
-                                   params.hip_depth_prior_sigma_m, standing_s=window)
+                                   params.hip_depth_prior_sigma_m, standing_s=window, backend=backend)
     if est is None:
         return None, geo
     c = est.rotvec_camera_rad

@@ -75,7 +75,7 @@ def _skew_rows(d):
 
 
 def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 6,
-                              huber_k: float = 3.0, c0=None):
+                              huber_k: float = 3.0, c0=None, backend: str = "numba"):
     """Gauss-Newton for the common rotation ``c`` (module doc) of frames ``F`` with markers ``M``.
 
     Parameters
@@ -86,6 +86,7 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
     iterations : Gauss-Newton steps on ``c``.
     huber_k : Huber threshold on each marker's normalised residual (inf: least squares).
     c0 : (3,) or None, the starting rotation (rad; None: 0).
+    backend : the hips' solver, ``"numba"`` or ``"numpy"`` (the reference).
 
     Returns
     -------
@@ -112,7 +113,7 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
     q = np.full((F, 3), np.nan)
     # the hips at the starting rotation, then joint steps (the hips back-substituted)
     d = np.where(ok[..., None], d0 @ quat_to_matrix(quat_from_rotvec(c)), 0.0)      # R(c)^T d0 per row
-    q, _ = solve_hip_reprojection(np.where(ok[..., None], u, np.nan), cov, d, var3d, z0, v0, 3)
+    q, _ = solve_hip_reprojection(np.where(ok[..., None], u, np.nan), cov, d, var3d, z0, v0, 3, backend=backend)
     good = use & np.all(np.isfinite(q), axis=1)
     qs = np.where(good[:, None], q, [0.0, 0.0, 1.0])
     for it in range(max(1, int(iterations))):
@@ -158,7 +159,8 @@ def rotation_reprojection_fit(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_
 def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                              offset_var_m2: float, prior_depth_sigma_m: float = 0.1, standing_s=None,
-                             blocks: int = 4, huber_k: float = 3.0) -> CameraRotationEstimate | None:
+                             blocks: int = 4, huber_k: float = 3.0,
+                             backend: str = "numba") -> CameraRotationEstimate | None:
     """The batch estimate of the written camera orientation's error (module doc).
 
     Parameters
@@ -173,6 +175,7 @@ def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_w
     standing_s : (t0, t1) or None, the still standing window (its mean hip is reported).
     blocks : contiguous parts of the session whose estimates' spread gives the sd.
     huber_k : Huber threshold (normalised residual).
+    backend : the reprojection's solver, ``"numba"`` or ``"numpy"`` (the reference).
 
     Returns
     -------
@@ -184,7 +187,7 @@ def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_w
                                                        centroid_sigma_px, chain_var_m2, offset_var_m2,
                                                        _camera_hip_world(camera, q_wc, p_world_camera_m),
                                                        prior_depth_sigma_m)
-    c, cov, q, n = rotation_reprojection_fit(u, cov_u, d_cam, var3d, z0, v0, huber_k=huber_k)
+    c, cov, q, n = rotation_reprojection_fit(u, cov_u, d_cam, var3d, z0, v0, huber_k=huber_k, backend=backend)
     if n < MIN_FRAMES or not np.all(np.isfinite(c)):
         return None
     # the spread over contiguous blocks of frames that have two markers
@@ -194,7 +197,7 @@ def estimate_camera_rotation(camera, camera_config, markers, q_world_camera, p_w
         if part.shape[0] < MIN_FRAMES:
             continue
         cb, _, _, _ = rotation_reprojection_fit(u[part], cov_u[part], d_cam[part], var3d, z0[part], v0[part],
-                                                iterations=3, huber_k=huber_k, c0=c)
+                                                iterations=3, huber_k=huber_k, c0=c, backend=backend)
         if np.all(np.isfinite(cb)):
             est.append(cb)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -188,7 +188,7 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
 
 
 def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, q_world_thigh, q_world_shank, x_valid,
-               thigh):
+               thigh, backend: str = "numba"):
     """The hip of a batch run at the output times: ``(p_world_hip_m (N, 3), source)``.
 
     ``hip`` (:data:`HIP_SOURCES`): ``"auto"`` takes the camera in fusion mode; in imu mode
@@ -198,7 +198,8 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
     :func:`smooth_hip`), or ``"filtered"`` (the same filter's causal forward pass, without
     the RTS smoother: what ``legtrack live`` computes). ``valid (N,)`` the output rows with a state, ``q_world_thigh,
     q_world_shank (N, 4)`` the segment orientations, ``x_valid`` the states of the valid
-    rows, ``thigh`` the screened thigh recording. ``source``: ``"camera"``,
+    rows, ``thigh`` the screened thigh recording, ``backend`` the reprojection's and the
+    smoother's (``"numba"``, or ``"numpy"``: the reference). ``source``: ``"camera"``,
     ``"reference"`` or ``"none"``.
     """
     N = t_out.shape[0]
@@ -237,7 +238,7 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
         _, p_r, c_r = hip_reprojection_frames(
             camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m, q_th[ok], q_sh[ok], t_out[ok],
             geo.length_m, params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
-            params.hip_offset_var_m2, p_f, params.hip_depth_prior_sigma_m)
+            params.hip_offset_var_m2, p_f, params.hip_depth_prior_sigma_m, backend=backend)
         got = finite_rows(p_r)                     # elsewhere (no centroids) the camera's hip stays
         p_f, c_f = p_f.copy(), c_f.copy()
         p_f[got], c_f[got] = p_r[got], c_r[got]
@@ -261,5 +262,5 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
     p_hip = np.full((N, 3), np.nan)
     p_hip[ok] = smooth_hip(t_ok, a_hip, t_f, p_f, c_f, params.hip_acc_psd_m2_s3, params.hip_var_floor_m2,
                            nis_gate=params.hip_nis_gate, max_rejects=params.camera_max_rejects,
-                           rts=params.hip_mode != "filtered")
+                           backend=backend, rts=params.hip_mode != "filtered")
     return p_hip, "camera"

@@ -253,7 +253,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
 def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                             q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                             offset_var_m2: float, prior_p_world_hip_m=None,
-                            prior_depth_sigma_m: float = 0.1, iterations: int = 5):
+                            prior_depth_sigma_m: float = 0.1, iterations: int = 5, backend: str = "numba"):
     """The hip joint centre of every camera frame from the markers' reprojection (module doc).
 
     Parameters
@@ -274,6 +274,7 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
         1 sigma of that depth, m (not the camera's own covariance: the area depths share a
         bias of several cm at range that their covariance does not know).
     iterations : Gauss-Newton iterations.
+    backend : ``"numba"`` or ``"numpy"`` (the reference), as :func:`solve_hip_reprojection`.
 
     Returns
     -------
@@ -287,14 +288,15 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
                                                        prior_p_world_hip_m, prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
     p_wc = np.asarray(p_world_camera_m, float)
-    q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
+    q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations, backend=backend)
     return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T
 
 
 def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                              offset_var_m2: float, prior_depth_sigma_m: float = 0.1, how: str = "markers",
-                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False):
+                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False,
+                             backend: str = "numba"):
     """The camera's joints with each marker's depth replaced by the depth the reprojection
     through a chain gives it (docs/model.md, "Camera depths from the chain").
 
@@ -316,6 +318,7 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     how : ``"markers"`` (each marker to its own depth) or ``"scale"`` (one factor per frame).
     depth_var_m2 : float or (F, 3)
         Variance added to each joint along its ray (and to the joint-depth covariance), m^2.
+    backend : ``"numba"`` or ``"numpy"`` (the reference), as :func:`solve_hip_reprojection`.
 
     Returns
     -------
@@ -329,7 +332,7 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
                                     prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
     d_cam = inputs[3]
-    q, _ = solve_hip_reprojection(*inputs[1:])                                            # (F, 3) camera frame
+    q, _ = solve_hip_reprojection(*inputs[1:], backend=backend)                         # (F, 3) camera frame
     z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
     pm = np.array(camera.p_camera_markers_m, float)
     pj = np.array(camera.p_camera_joints_m, float)
