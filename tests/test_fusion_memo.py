@@ -75,3 +75,20 @@ class _no_scope:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_the_memo_keeps_digests_not_copies_of_its_inputs():
+    """Only a digest of each array input is kept (no array of the input's size), and arrays of
+    the same bytes but another shape or dtype are other inputs."""
+    a = np.arange(12.0)
+    calls, compute = _counting()
+    with memo.scope():
+        r1 = memo.reuse("k", (a,), compute)
+        kept = memo._SHARED.get()["k"][0][0]
+        assert not any(isinstance(k, np.ndarray) for k in kept)
+        assert sum(len(k[3]) for k in kept) == 32
+        assert memo.reuse("k", (a.reshape(3, 4),), compute) is not r1
+        assert memo.reuse("k", (a.view(np.int64),), compute) is not r1
+        assert memo.reuse("k", (a[::2],), compute) is not r1
+        assert memo.reuse("k", (np.arange(12.0)[::1],), compute) is r1
+    assert len(calls) == 4

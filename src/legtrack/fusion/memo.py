@@ -5,12 +5,14 @@ of the camera-pose estimate) and may run a first fusion pass (``camera_depth_pre
 these passes compute some things on exactly the same inputs: the split filter of each IMU,
 the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
 its passes) :func:`reuse` returns what an earlier pass computed from equal inputs instead
-of computing it again; outside a scope it always computes. Inputs are compared by value
-(a copy of them is kept), so a reused result is the one the computation would give.
-Everything is dropped when the outermost scope ends.
+of computing it again; outside a scope it always computes. Array inputs are compared by a
+digest of their bytes, shape and dtype (BLAKE2b, 32 bytes: no copy of an input is kept), so
+a reused result is the one the computation would give. The results themselves are kept until
+the outermost scope ends: a scope must not outlive one call.
 """
 from __future__ import annotations
 
+import hashlib
 from contextlib import contextmanager
 from contextvars import ContextVar
 
@@ -34,28 +36,31 @@ def scope():
         _SHARED.reset(token)
 
 
+def _key(a):
+    """What an input is compared by: an array's dtype, shape and the digest of its bytes
+    (C order); any other item itself (compared by identity or ``==``)."""
+    if isinstance(a, np.ndarray):
+        h = hashlib.blake2b(np.ascontiguousarray(a).view(np.uint8).reshape(-1) if a.size else b"", digest_size=32)
+        return ("array", a.dtype.str, a.shape, h.digest())
+    return a
+
+
 def _same(a, b) -> bool:
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        a, b = np.asarray(a), np.asarray(b)
-        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     return a is b or a == b
-
-
-def _kept(a):
-    return np.array(a, copy=True) if isinstance(a, np.ndarray) else a
 
 
 def reuse(kind: str, inputs: tuple, compute):
     """``compute()``, or the result an earlier pass of the scope got for ``kind`` from equal
-    ``inputs`` (arrays compared by value, other items by identity or ``==``). The result
-    is shared: callers must not modify it."""
+    ``inputs`` (arrays by the digest of their bytes, shape and dtype, other items by identity
+    or ``==``). The result is shared: callers must not modify it."""
     shared = _SHARED.get()
     if shared is None:
         return compute()
     seen = shared.setdefault(kind, [])
+    keys = tuple(_key(a) for a in inputs)
     for kept, result in seen:
-        if len(kept) == len(inputs) and all(_same(a, b) for a, b in zip(kept, inputs)):
+        if len(kept) == len(keys) and all(_same(a, b) for a, b in zip(kept, keys)):
             return result
     result = compute()
-    seen.append((tuple(_kept(a) for a in inputs), result))
+    seen.append((keys, result))
     return result
