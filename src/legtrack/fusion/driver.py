@@ -3,6 +3,7 @@ reference :class:`~legtrack.fusion.HybridEKF`, with the filter-health policy of
 :mod:`legtrack.fusion.health`, and collects the outputs and diagnostics."""
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 
@@ -40,7 +41,8 @@ def _outputs(n_out, n, nseg, nmax, nk, F) -> dict:
 
 
 def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params: FusionParams,
-               geometry: FusionGeometry, backend, n_out=None, q_lost_reference=None, offsets_after=None) -> dict:
+               geometry: FusionGeometry, backend, n_out=None, q_lost_reference=None, offsets_after=None,
+               restart_at_loss: bool = True, _resume=None) -> dict:
     """Run the events from the state ``x0, P0`` at ``t0`` (s).
 
     ``imu_t`` per segment sample times, ``imu`` per segment ``(gyr, acc, mag)``; ``knee_f,
@@ -60,6 +62,9 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     ``params.camera_lost_return_offset`` a loss the camera comes back from gets a second run,
     the offset moving through the loss to the one the first run measured after the return
     (``offsets_after``: ``{t_end_s: (nseg, 3) rad}``, :func:`~legtrack.fusion.lost_camera.carry_orientation`).
+    Nothing before the first loss with such an offset changes, so the second run starts from
+    the state the first one saved just before that loss (``restart_at_loss``; False: from
+    ``x0, P0`` at ``t0``, the same result to round-off).
     """
     n = x0.shape[0]
     n_out = imu[0][0].shape[0] if n_out is None else int(n_out)
@@ -75,7 +80,12 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
     for s in range(nseg):
         tim[s, :nsamp[s]] = imu_t[s]
     cam_kind, cam_z, cam_R = cam
-    out = _outputs(n_out, n, nseg, nmax, knee_f.shape[0], cam_kind.shape[0])
+    if _resume is None:
+        out = _outputs(n_out, n, nseg, nmax, knee_f.shape[0], cam_kind.shape[0])
+        resume = None
+    else:
+        out, resume = _resumed_outputs(ev, tim, acc, mag, *_resume)
+    saved = {}
     returns = return_variances(ev.t, ev.type, ev.idx, cam_kind, params)
     losses = {}
     if q_lost_reference is not None:
@@ -93,18 +103,45 @@ def run_events(ev: Events, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, p
             losses[e] = (lambda a=t_last, b=t_start, c=t_end: carry(a, b, c))
     if backend == "numba":
         _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-                   returns, losses)
+                   returns, losses, saved, resume)
     elif backend == "numpy":
         _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-                   returns, losses)
+                   returns, losses, saved, resume)
     else:
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     if q_lost_reference is not None and offsets_after is None and params.camera_lost_return_offset:
         after = return_offsets(loss_list, row_t, out["x"], params, imu_t, q_lost_reference, nseg)
         if after:
+            first = [(e, t_start) for e, _, t_start, t_end in loss_list if float(t_end) in after]
+            e0, t_start0 = min(first)
+            again = (e0, t_start0, saved[e0], out, acc, mag) if restart_at_loss and e0 in saved else None
             return run_events(ev, nseg, x0, P0, t0, imu_t, imu, knee_f, knee_dw, cam, params, geometry, backend,
-                              n_out, q_lost_reference, offsets_after=after)
+                              n_out, q_lost_reference, offsets_after=after, _resume=again)
     return out
+
+
+def _resumed_outputs(ev: Events, tim, acc, mag, e0, t_start_s, state, out, acc_first, mag_first):
+    """The outputs and inputs of a run resumed at event ``e0`` from a first run's: ``out`` with
+    everything events ``e0`` on wrote cleared (and the health log cut to where ``state`` was
+    saved), the carried measurement-1 rows of the losses before ``e0`` (samples before
+    ``t_start_s``) copied into ``acc, mag`` from the first run's ``acc_first, mag_first``.
+    Returns ``(out, (e0, state))``."""
+    before = tim < t_start_s
+    acc[before], mag[before] = acc_first[before], mag_first[before]
+    typ, idx, row = ev.type[e0:], ev.idx[e0:], ev.row[e0:]
+    r = row[row >= 0]
+    out["x"][r] = np.nan
+    out["pdiag"][r] = np.nan
+    imu_ev = typ < EV_N_IMU
+    for k in ("d1_y", "d1_s", "d1_nis"):
+        out[k][typ[imu_ev], idx[imu_ev]] = np.nan
+    out["d1_gate"][typ[imu_ev], idx[imu_ev]] = False
+    i = idx[typ == EV_KNEE]
+    out["d2_y"][i], out["d2_s"][i], out["d2_nis"][i] = np.nan, np.nan, np.nan
+    i = idx[typ == EV_CAMERA]
+    out["d3_y"][i], out["d3_s"][i], out["d3_nis"][i], out["d3_ok"][i] = np.nan, np.nan, np.nan, False
+    del out["health"][state["n_log"]:]
+    return out, (e0, state)
 
 
 def return_offsets(loss_list, row_t, x_rows, params: FusionParams, imu_t, q_split, nseg) -> dict:
@@ -131,9 +168,11 @@ def return_offsets(loss_list, row_t, x_rows, params: FusionParams, imu_t, q_spli
 
 
 def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-               returns=None, losses=None):
+               returns=None, losses=None, saved=None, resume=None):
     """``returns``: ``{event index: orientation variance per axis (rad^2)}`` widened before those events;
-    ``losses``: ``{event index: callable}`` run before those events (the camera-loss inputs)."""
+    ``losses``: ``{event index: callable}`` run before those events (the camera-loss inputs);
+    ``saved``: a dict that gets the filter's state just before each loss (``{event index: state}``);
+    ``resume``: ``(event index, state)`` one of them to start from instead of ``x0, P0`` at ``t0``."""
     K = _kernel()
     cam_kind, cam_z, cam_R = cam
     Rcw = np.eye(3) if geometry.q_world_camera is None else \
@@ -144,6 +183,11 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
                    t_last=np.full(nseg, np.nan), nxt=np.zeros(nseg, np.int64), n_rej=np.zeros(1, np.int64),
                    wcnt=health.wcnt, wpos=health.wpos, nis_buf=health.nis_buf,
                    stage=np.full(1, STAGE_AFTER_UPDATE, np.int64), lead=np.zeros(nseg), fail=np.zeros(nseg, np.int64))
+    e = 0
+    if resume is not None:
+        e, state = resume
+        st = LoopState(*(a.copy() for a in state["loop"]))
+        health.wcnt, health.wpos, health.nis_buf, health.n_events = st.wcnt, st.wpos, st.nis_buf, state["n_events"]
     kev = KernelEvents(ev.t, ev.type, ev.idx, ev.row)
     inp = KernelInputs(tim, nsamp, gyr, acc, mag, np.ascontiguousarray(knee_f, float),
                        np.ascontiguousarray(knee_dw, float), np.ascontiguousarray(cam_kind, np.int64),
@@ -164,8 +208,7 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
     E = ev.t.shape[0]
     returns = returns or {}
     losses = losses or {}
-    e = 0
-    for stop in sorted(k for k in set(returns) | set(losses) if 0 < k < E) + [E]:
+    for stop in sorted(k for k in set(returns) | set(losses) if e <= k < E and k > 0) + [E]:
         # the kernel runs to the next return (a run split into events equals one run)
         kev_s = kev if stop == E else KernelEvents(ev.t[:stop], ev.type[:stop], ev.idx[:stop], ev.row[:stop])
         while e < stop:
@@ -186,26 +229,38 @@ def _run_numba(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, kne
                 out["pdiag"][ev.row[e]] = np.diag(st.P)
             e += 1
         if stop in losses:
+            if saved is not None and resume is None:
+                saved[stop] = dict(loop=tuple(a.copy() for a in st), n_events=health.n_events, n_log=len(out["health"]))
             losses[stop]()
         if stop in returns:
             widen_orientation(st.x, st.P, nseg, returns[stop])
 
 
 def _run_numpy(ev, nseg, x0, P0, t0, tim, nsamp, gyr, acc, mag, imu, knee_f, knee_dw, cam, params, geometry, out,
-               returns=None, losses=None):
+               returns=None, losses=None, saved=None, resume=None):
+    """As :func:`_run_numba` (``saved``, ``resume``: the filter and the samples' positions)."""
     cam_kind, cam_z, cam_R = cam
     returns = returns or {}
     losses = losses or {}
-    f = HybridEKF(params, geometry, nseg=nseg, health=True)
-    # a recovery before any usable sample: the segment's first one (as the numba driver)
-    first = [latest_usable_sample(imu[s], 0, False) for s in range(nseg)]
-    f.start(t0, x0, P0, np.array([a for a, _ in first]), np.array([m for _, m in first]))
+    e_first = 0
+    if resume is None:
+        f = HybridEKF(params, geometry, nseg=nseg, health=True)
+        # a recovery before any usable sample: the segment's first one (as the numba driver)
+        first = [latest_usable_sample(imu[s], 0, False) for s in range(nseg)]
+        f.start(t0, x0, P0, np.array([a for a, _ in first]), np.array([m for _, m in first]))
+        nxt = np.zeros(nseg, np.int64)
+    else:
+        e_first, state = resume
+        f, nxt = copy.deepcopy(state["filter"]), state["nxt"].copy()
     f.health_monitor.log = out["health"]
-    nxt = np.zeros(nseg, np.int64)
     with np.errstate(all="ignore"):
-        for e in range(ev.t.shape[0]):
+        for e in range(e_first, ev.t.shape[0]):
             te, typ, i = ev.t[e], ev.type[e], ev.idx[e]
             if e in losses:
+                if saved is not None and resume is None:
+                    log, f.health_monitor.log = f.health_monitor.log, []
+                    saved[e] = dict(filter=copy.deepcopy(f), nxt=nxt.copy(), n_log=len(log))
+                    f.health_monitor.log = log
                 losses[e]()
             for s in range(nseg):   # announce each segment's next sample (as the kernel looks ahead)
                 j = nxt[s]
