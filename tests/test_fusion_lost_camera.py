@@ -91,9 +91,14 @@ def test_the_carried_samples_are_what_a_resting_sensor_at_the_target_reads():
 
 
 def _lab_run(simulated, seed, duration_s, loss):
+    return _lab_run2(simulated, seed, duration_s, (loss,))
+
+
+def _lab_run2(simulated, seed, duration_s, losses):
     from legtrack.io import read_session
     from legtrack.simulate import read_truth, synthesize_camera_joints
-    path = simulated("run", duration_s=duration_s, realism="lab", seed=seed, render_video=False, marker_loss_s=(loss,))
+    path = simulated("run", duration_s=duration_s, realism="lab", seed=seed, render_video=False,
+                     marker_loss_s=tuple(losses))
     tr, s = read_truth(path), read_session(path)
     cj = synthesize_camera_joints(tr, seed=seed)
     geo = dataclasses.replace(FusionGeometry.from_session(s), q_world_camera=tr.camera.q_world_camera,
@@ -249,3 +254,94 @@ def test_the_return_parameters_must_be_a_bool_and_a_finite_delay():
                      (dict(hip_centroid_sigma_px=0.0), "hip_centroid_sigma_px")):
         with pytest.raises(ValueError, match=name):
             FusionParams(**kw)
+
+
+def _angle_err_deg(res, tr, sel):
+    """Mean angle (deg) of each segment's orientation from the truth on the rows ``sel``."""
+    from legtrack.rotations import quat_angle_rad
+    t = res.time_s[sel]
+    return np.array([np.degrees(np.mean(quat_angle_rad(getattr(res, f"q_world_{seg}")[sel],
+                                                       tr.interp(f"q_world_{seg}", t))))
+                     for seg in ("thigh", "shank")])
+
+
+def _fused(s, cj, geo, backend="numba", **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return run_fusion(s, cj, "fusion", FusionParams(**kw), geometry=geo, backend=backend)
+
+
+def _full_second_pass(monkeypatch):
+    """run_fusion with the second pass rerun from the start (the reference of the restart)."""
+    import functools
+    import legtrack.fusion.batch as batch
+    from legtrack.fusion.driver import run_events
+    monkeypatch.setattr(batch, "_run_events", functools.partial(run_events, restart_at_loss=False))
+
+
+def test_the_second_pass_lowers_the_error_after_the_return(simulated):
+    """Lab running, 8 s, markers hidden 2.0-3.5 s: 1-1.5 s after the return both segments'
+    orientation error against the truth falls with the second pass (3.38 -> 3.06 deg thigh,
+    1.96 -> 1.49 deg shank when measured) and nothing before the loss changes."""
+    tr, s, cj, geo = _lab_run(simulated, 5, 8.0, (2.0, 3.5))
+    two, one = _fused(s, cj, geo), _fused(s, cj, geo, camera_lost_return_offset=False)
+    after = (two.time_s >= 4.5) & (two.time_s < 5.0)
+    e2, e1 = _angle_err_deg(two, tr, after), _angle_err_deg(one, tr, after)
+    assert np.all(e2 <= e1) and np.sum(e1 - e2) > 0.3, (e2, e1)
+    before = two.time_s < 2.0
+    np.testing.assert_array_equal(two.x[before], one.x[before])
+
+
+def test_the_second_pass_restarts_at_the_loss_it_changes(simulated, monkeypatch):
+    """Lab running, 12 s, markers hidden 2-3 s and 6-7 s: only the second loss gets an offset
+    after the return (the first one's window reaches into the second loss), so the second run
+    starts just before it; everything before it is the single pass's, and the result equals
+    a second run from the start to 1e-12."""
+    from legtrack.fusion import driver
+    import legtrack.fusion.batch as batch
+    tr, s, cj, geo = _lab_run2(simulated, 4, 12.0, ((2.0, 3.0), (6.0, 7.0)))
+    calls = []
+    original = driver.run_events
+
+    def counted(*a, **kw):
+        calls.append(kw.get("_resume"))
+        return original(*a, **kw)
+    monkeypatch.setattr(batch, "_run_events", counted)
+    monkeypatch.setattr(driver, "run_events", counted)              # the second run's call
+    two = _fused(s, cj, geo)
+    assert len(calls) == 2 and calls[0] is None and calls[1] is not None
+    assert 6.0 < calls[1][1] < 7.0                                    # resumed at the second loss's start
+    monkeypatch.setattr(batch, "_run_events", original)
+    monkeypatch.setattr(driver, "run_events", original)
+    one = _fused(s, cj, geo, camera_lost_return_offset=False)
+    _full_second_pass(monkeypatch)
+    full = _fused(s, cj, geo)
+    t = two.time_s
+    before = t < 6.0
+    np.testing.assert_array_equal(two.x[before], one.x[before])          # the first loss as in the single pass
+    assert not np.allclose(two.x[(t > 6.6) & (t < 7.0)], one.x[(t > 6.6) & (t < 7.0)], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(two.x, full.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.p_diag, full.p_diag, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(two.p_world_joints_m, full.p_world_joints_m, rtol=0, atol=1e-12)
+    for k in ("nis", "innovation"):
+        a, b = two.diagnostics["camera"].get(k), full.diagnostics["camera"].get(k)
+        if a is not None:
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_numba_and_numpy_agree_on_the_second_pass(simulated, monkeypatch):
+    """Lab running, 8 s, markers hidden 2.0-3.5 s (a returning loss with an offset after the
+    return): the NumPy backend's second pass started at the loss equals its second pass from
+    the start to 1e-12, and the numba backend's to 1e-9."""
+    tr, s, cj, geo = _lab_run(simulated, 5, 8.0, (2.0, 3.5))
+    a = _fused(s, cj, geo, "numba")
+    b = _fused(s, cj, geo, "numpy")
+    _full_second_pass(monkeypatch)
+    full = _fused(s, cj, geo, "numpy")
+    np.testing.assert_allclose(b.x, full.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.p_world_joints_m, full.p_world_joints_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    inside = (a.time_s > 3.0) & (a.time_s < 3.5)
+    one = _fused(s, cj, geo, "numba", camera_lost_return_offset=False)
+    assert not np.allclose(a.x[inside], one.x[inside], rtol=0, atol=1e-6)     # the second pass ran
