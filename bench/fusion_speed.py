@@ -18,7 +18,13 @@ time is what other users of a loaded machine do not inflate by taking the core a
 script on both source trees as child processes, alternately, and reports the medians of
 both and their ratio: a before/after comparison under the same machine load.
 
-Run alone: ``.venv/bin/python bench/fusion_speed.py [--quick] [--against ../main/src]``.
+``--second-pass`` times the second pass at the camera's return instead: a simulated lab run
+(60 s; ``--quick`` 12 s) whose markers are hidden for 2 s late in it, the fused run's
+driver (``_run_events``, CPU time, median of interleaved repeats) with one pass
+(``camera_lost_return_offset=False``), with the second pass started at the loss (the
+default) and with it rerun from the start (``run_events(restart_at_loss=False)``).
+
+Run alone: ``.venv/bin/python bench/fusion_speed.py [--quick] [--against ../main/src | --second-pass]``.
 """
 from __future__ import annotations
 
@@ -201,7 +207,60 @@ def compare(against: str, quick: bool, rounds: int) -> int:
     return 0
 
 
+def second_pass(quick: bool, repeats: int = 5) -> int:
+    """The second pass's cost (module doc, ``--second-pass``)."""
+    import dataclasses
+    import functools
+    import tempfile
+    import warnings
+    from legtrack.fusion import FusionGeometry, FusionParams, batch, driver, run_fusion
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    duration = 12.0 if quick else 60.0
+    loss = (duration - 14.0, duration - 12.0) if not quick else (6.0, 7.0)
+    with tempfile.TemporaryDirectory(prefix="legtrack-bench-") as tmp:
+        sd = common.simulate(Path(tmp), "run", duration, render_video=False, seed=4, realism="lab",
+                             marker_loss_s=(loss,))
+        truth, session = read_truth(sd), read_session(sd)
+    joints = synthesize_camera_joints(truth, seed=4)
+    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=truth.camera.q_world_camera,
+                              p_world_camera_m=truth.camera.p_world_camera_m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        imu = run_fusion(session, None, "imu", None, geometry=geo, hip="none")
+    cases = {"one pass": (FusionParams(camera_lost_return_offset=False), driver.run_events),
+             "second pass from the loss": (FusionParams(), driver.run_events),
+             "second pass from the start": (FusionParams(), functools.partial(driver.run_events,
+                                                                              restart_at_loss=False))}
+    cpu = {k: [] for k in cases}
+    for _ in range(repeats):
+        for name, (params, fn) in cases.items():
+            used = []
+
+            def timed(*a, _fn=fn, **kw):
+                c0 = time.process_time()
+                out = _fn(*a, **kw)
+                used.append(time.process_time() - c0)
+                return out
+            batch._run_events = timed
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    run_fusion(session, joints, "fusion", params, geometry=geo, imu=imu)
+            finally:
+                batch._run_events = driver.run_events
+            cpu[name].append(used[-1])          # the fused run's driver (the last call)
+    base = _median(cpu["one pass"])
+    rows = [[k, f"{_median(v) * 1e3:.1f} ms", f"{_median(v) / base:.2f}"] for k, v in cpu.items()]
+    print(f"lab run {duration:g} s, markers hidden {loss[0]:g}-{loss[1]:g} s, {repeats} interleaved repeats "
+          f"(CPU time of the fused run's driver, median):\n")
+    print(md_table(["driver", "CPU", "/ one pass"], rows))
+    return 0
+
+
 if __name__ == "__main__":
+    if "--second-pass" in sys.argv:
+        raise SystemExit(second_pass("--quick" in sys.argv))
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
         reps = int(sys.argv[sys.argv.index("--repeats") + 1]) if "--repeats" in sys.argv else 5
