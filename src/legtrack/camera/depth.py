@@ -536,26 +536,139 @@ def _h_and_H(x, rays, kinds):
 
 
 @njit(cache=True)
+def _solve_in_place(A, B):
+    """Solve ``A X = B`` for ``X`` (``A`` (n, n), ``B`` (n, m); both overwritten, ``X`` left
+    in ``B``) by Gauss elimination with partial pivoting, written out (numba compiles a few
+    loops instead of LAPACK's bindings)."""
+    n, m = B.shape
+    for c in range(n):
+        p = c
+        big = abs(A[c, c])
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > big:
+                p, big = r, abs(A[r, c])
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            for j in range(m):
+                B[c, j], B[p, j] = B[p, j], B[c, j]
+        for r in range(c + 1, n):
+            f = A[r, c] / A[c, c]
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    A[r, j] -= f * A[c, j]
+                for j in range(m):
+                    B[r, j] -= f * B[c, j]
+    for c in range(n - 1, -1, -1):
+        for j in range(m):
+            v = B[c, j]
+            for k in range(c + 1, n):
+                v -= A[c, k] * B[k, j]
+            B[c, j] = v / A[c, c]
+
+
+@njit(cache=True)
+def _sandwich(A, P, out):
+    """``out = A P A^T`` (A (m, n), P (n, n), out (m, m)), loops."""
+    m, n = A.shape
+    AP = np.zeros((m, n))
+    for i in range(m):
+        for k in range(n):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    AP[i, j] += a * P[k, j]
+    for i in range(m):
+        for j in range(m):
+            v = 0.0
+            for k in range(n):
+                v += AP[i, k] * A[j, k]
+            out[i, j] = v
+    return AP
+
+
+@njit(cache=True)
 def _solve_kernel(x_prior, P_prior, rays, z, Rdiag, kinds, iterations):
+    """The iterated-EKF update: (x, P (Joseph form), innovation at the prior, its covariance,
+    R, h at the posterior, chi-square of the fit). Small dense algebra written as loops."""
     nx = x_prior.shape[0]
-    R = np.diag(Rdiag)
+    nm = z.shape[0]
+    R = np.zeros((nm, nm))
+    for m in range(nm):
+        R[m, m] = Rdiag[m]
     xi = x_prior.copy()
-    K = np.zeros((nx, z.shape[0]))
-    H = np.zeros((z.shape[0], nx))
+    K = np.zeros((nx, nm))
+    H = np.zeros((nm, nx))
+    S = np.empty((nm, nm))
     for _ in range(max(1, iterations)):
         h, H = _h_and_H(xi, rays, kinds)
-        HP = H @ P_prior
-        S = HP @ H.T + R
-        K = np.linalg.solve(S, HP).T
-        xi = x_prior + K @ (z - h - H @ (x_prior - xi))  # iterated EKF (Gauss-Newton) step
+        HP = _sandwich(H, P_prior, S)
+        for m in range(nm):
+            S[m, m] += Rdiag[m]
+        _solve_in_place(S, HP)          # HP becomes S^-1 H P = K^T
+        for i in range(nx):
+            for m in range(nm):
+                K[i, m] = HP[m, i]
+        innov = np.empty(nm)                     # z - h - H (x_prior - xi)
+        for m in range(nm):
+            v = 0.0
+            for k in range(nx):
+                v += H[m, k] * (x_prior[k] - xi[k])
+            innov[m] = z[m] - h[m] - v
+        xn = np.empty(nx)
+        for i in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * innov[m]
+            xn[i] = x_prior[i] + v
+        xi = xn
     h0, H0 = _h_and_H(x_prior, rays, kinds)
-    y0 = z - h0
-    S0 = H0 @ P_prior @ H0.T + R
-    IKH = np.eye(nx) - K @ H
-    P = IKH @ P_prior @ IKH.T + K @ R @ K.T  # Joseph form
+    y0 = np.empty(nm)
+    for m in range(nm):
+        y0[m] = z[m] - h0[m]
+    S0 = np.empty((nm, nm))
+    _sandwich(H0, P_prior, S0)
+    for m in range(nm):
+        S0[m, m] += Rdiag[m]
+    IKH = np.zeros((nx, nx))
+    for i in range(nx):
+        IKH[i, i] = 1.0
+        for j in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * H[m, j]
+            IKH[i, j] -= v
+    P = np.empty((nx, nx))
+    _sandwich(IKH, P_prior, P)                   # Joseph form: (I - KH) P (I - KH)^T + K R K^T
+    for i in range(nx):
+        for j in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * Rdiag[m] * K[j, m]
+            P[i, j] += v
     h_post, _ = _h_and_H(xi, rays, kinds)
-    dx = xi - x_prior
-    rcond = 2.220446049250313e-16 * nx  # numpy's default
-    sol = np.ascontiguousarray(np.linalg.lstsq(P_prior, dx.reshape(-1, 1), rcond=rcond)[0][:, 0])
-    chi2 = np.sum((z - h_post) ** 2 / Rdiag) + dx @ sol
-    return xi, P, y0, S0, R, h_post, chi2
+    dx = np.empty(nx)
+    for i in range(nx):
+        dx[i] = xi[i] - x_prior[i]
+    # dx P_prior^-1 dx; states held fixed (a zero row and column of P_prior, e.g. the lengths
+    # with length_rel_sigma = 0) are left out, as the least-squares (minimum-norm) solution does
+    act = np.empty(nx, np.int64)
+    na = 0
+    for i in range(nx):
+        if P_prior[i, i] != 0.0:
+            act[na] = i
+            na += 1
+    A = np.empty((na, na))
+    sol = np.empty((na, 1))
+    for a in range(na):
+        sol[a, 0] = dx[act[a]]
+        for b in range(na):
+            A[a, b] = P_prior[act[a], act[b]]
+    _solve_in_place(A, sol)
+    fit = 0.0
+    for m in range(nm):
+        fit += (z[m] - h_post[m]) ** 2 / Rdiag[m]
+    prior = 0.0
+    for a in range(na):
+        prior += dx[act[a]] * sol[a, 0]
+    return xi, P, y0, S0, R, h_post, fit + prior

@@ -28,6 +28,7 @@ Per frame:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -305,11 +306,74 @@ def measure_window_reference(d: np.ndarray, ring: np.ndarray, own: np.ndarray, n
 
 
 @njit(cache=True)
+def _sort_in_place(a, n):
+    """Heapsort ``a[:n]`` (float64) ascending, NaN last: ``np.sort``'s values, written out so
+    that numba compiles a loop instead of its generic sort."""
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, start, n)
+    for end in range(n - 1, 0, -1):
+        t = a[0]
+        a[0] = a[end]
+        a[end] = t
+        _sift_down(a, np.int64(0), end)
+
+
+@njit(cache=True)
+def _sift_down(a, i, n):
+    while True:
+        c = 2 * i + 1
+        if c >= n:
+            return
+        if c + 1 < n and _less(a[c], a[c + 1]):
+            c += 1
+        if not _less(a[i], a[c]):
+            return
+        t = a[i]
+        a[i] = a[c]
+        a[c] = t
+        i = c
+
+
+@njit(cache=True)
+def _less(x, y):
+    # the order of np.sort: NaN after every number
+    return x < y or (y != y and x == x)
+
+
+@njit(cache=True)
+def _median_sorted(b, n):
+    """``np.median`` of the sorted ``b[:n]`` (n >= 1)."""
+    h = n // 2
+    if n % 2 == 1:
+        return b[h]
+    return (b[h - 1] + b[h]) / 2
+
+
+@njit(cache=True)
+def _percentile90_sorted(b, n):
+    """``np.percentile(b[:n], 90)`` (linear interpolation, NaN if any is NaN) of the sorted ``b[:n]``."""
+    if b[n - 1] != b[n - 1]:
+        return np.nan
+    if n == 1:
+        return b[0] if math.isfinite(b[0]) else np.nan
+    rank = 1 + (n - 1) * (90.0 / 100.0)
+    f = math.floor(rank)
+    m = rank - f
+    k = int(f - 1)
+    return b[k] * (1 - m) + b[k + 1] * m
+
+
+@njit(cache=True)
 def _trimmed_mean(a):
     # mean of the values between the 10th and 90th percentile (integer DN would quantise a median)
-    b = np.sort(a.ravel())
-    k = int(0.1 * b.size)
-    return np.mean(b[k:b.size - k])
+    n = a.shape[0]
+    b = a.copy()
+    _sort_in_place(b, n)
+    k = int(0.1 * n)
+    s = 0.0
+    for i in range(k, n - k):
+        s += b[i]
+    return s / (n - 2 * k)
 
 
 @njit(cache=True)
@@ -381,8 +445,8 @@ def _plane_fit(d, ring, keepmask_use, coef_prev, thresh):
 def _measure_window(d, ring, own, near, erode, grow):
     out = np.full(_NOUT, np.nan)
     h, w = d.shape
-    nring = 0
-    nown = 0
+    nring = np.int64(0)   # (a literal 0 would compile second copies of the helpers)
+    nown = np.int64(0)
     for y in range(h):
         for x in range(w):
             if ring[y, x]:
@@ -400,7 +464,13 @@ def _measure_window(d, ring, own, near, erode, grow):
             if ring[y, x]:
                 res[k] = d[y, x] - (coef[0] + coef[1] * x + coef[2] * y)
                 k += 1
-    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    srt = res.copy()
+    _sort_in_place(srt, nring)
+    med = _median_sorted(srt, nring)
+    for k in range(nring):
+        srt[k] = abs(res[k] - med)
+    _sort_in_place(srt, nring)
+    mad = 1.4826 * _median_sorted(srt, nring)
     thr = max(3.0 * mad, 0.5)
     nkeep = 0
     for k in range(nring):
@@ -419,7 +489,10 @@ def _measure_window(d, ring, own, near, erode, grow):
         coef = coef2
         noise = np.sqrt(ss / nkeep)
     else:
-        noise = np.sqrt(np.mean(res ** 2))
+        ss = 0.0
+        for k in range(nring):
+            ss += res[k] ** 2
+        noise = np.sqrt(ss / nring)
     r = np.empty((h, w))
     for y in range(h):
         for x in range(w):
@@ -431,7 +504,8 @@ def _measure_window(d, ring, own, near, erode, grow):
             if own[y, x]:
                 ov[k] = r[y, x]
                 k += 1
-    p_hi = np.percentile(ov, 90.0)
+    _sort_in_place(ov, nown)
+    p_hi = _percentile90_sorted(ov, nown)
     core = np.zeros((h, w), np.bool_)
     for y in range(h):
         for x in range(w):
@@ -576,37 +650,51 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
     """
     h, w = d8.shape
     lh, lw = lab.shape
-    lab_w = np.empty((h, w), np.int32)
+    # the half-resolution labels upsampled (nearest) to the window: this blob's and the others'
+    other = np.zeros((h, w), np.bool_)
+    mine = np.zeros((h, w), np.bool_)
+    any_other = False
     for y in range(h):
         ly = min(max((v0 + y) // 2 - yo, 0), lh - 1)
         for x in range(w):
-            lx = min(max((u0 + x) // 2 - xo, 0), lw - 1)
-            lab_w[y, x] = lab[ly, lx]
-    other = (lab_w != k) & (lab_w != 0)
-    if other.any():
-        other = _chessboard_distance(other, np.int64(3)) <= 3
-    mine = _chessboard_distance(lab_w == k, np.int64(2)) <= 2
+            q = lab[ly, min(max((u0 + x) // 2 - xo, 0), lw - 1)]
+            if q == k:
+                mine[y, x] = True
+            elif q != 0:
+                other[y, x] = True
+                any_other = True
+    if any_other:
+        dist = _chessboard_distance(other, np.int64(3))
+        for y in range(h):
+            for x in range(w):
+                other[y, x] = dist[y, x] <= 3
+    dist = _chessboard_distance(mine, np.int64(2))
     own = np.zeros((h, w), np.bool_)
     n_own = 0
     for y in range(h):
         for x in range(w):
-            if mine[y, x] and not other[y, x] and float(d8[y, x]) > T:
+            if dist[y, x] <= 2 and not other[y, x] and float(d8[y, x]) > T:
                 own[y, x] = True
                 n_own += 1
     if n_own == 0:
         out = np.full(_NOUT, np.nan)
         out[10] = -1.0
         return out
-    if width > 0:
-        dist = _chessboard_distance(own, max(grow + gap + width, grow + 2))
-        near = (dist <= grow + 2) & ~other
-        ring = (dist > grow + gap) & (dist <= grow + gap + width) & ~other
-    else:
-        dist = _chessboard_distance(own, max(grow + gap, grow + 2))
-        near = (dist <= grow + 2) & ~other
-        ring = (dist > grow + gap) & ~other
+    # near: within grow + 2 of the blob; ring: between grow + gap (exclusive) and grow + gap +
+    # width (inclusive; to the window's edge when width is 0); neither on another blob
+    dist = _chessboard_distance(own, max(grow + gap + width, grow + 2) if width > 0 else max(grow + gap, grow + 2))
+    near = np.zeros((h, w), np.bool_)
+    ring = np.zeros((h, w), np.bool_)
+    df = np.empty((h, w))
+    for y in range(h):
+        for x in range(w):
+            df[y, x] = d8[y, x]
+            if not other[y, x]:
+                e = dist[y, x]
+                near[y, x] = e <= grow + 2
+                ring[y, x] = e > grow + gap and (width <= 0 or e <= grow + gap + width)
     erode = 2 if n_own >= 64 else 1
-    return _measure_window(d8.astype(np.float64), ring, own, near, erode, grow)
+    return _measure_window(df, ring, own, near, erode, grow)
 
 
 #: Half-resolution pixels a blob must keep from the edge of a search window (the closing,

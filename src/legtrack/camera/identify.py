@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .detect import Blobs
+from .detect import Blobs, _median_sorted, _sort_in_place
 
 MARKERS = ("hip", "knee", "ankle")
 FOUND, NOT_FOUND, AMBIGUOUS = "ok", "not_found", "ambiguous"
@@ -518,11 +518,11 @@ _REASON_OF_CODE = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW)
 @njit(cache=True)
 def _median_small(a, n):
     """``np.median`` of ``a[:n]`` (n >= 1)."""
-    b = np.sort(a[:n])
-    h = n // 2
-    if n % 2 == 1:
-        return b[h]
-    return (b[h - 1] + b[h]) / 2.0
+    b = np.empty(n)
+    for i in range(n):
+        b[i] = a[i]
+    _sort_in_place(b, n)
+    return _median_sorted(b, n)
 
 
 @njit(cache=True)
@@ -643,7 +643,10 @@ def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, a
     stale_sig, stale_min, cap = pr[11], pr[12], pr[13]
     acquire, max_elong, margin, amb_px = pr[14], pr[15], pr[16], pr[17]
     n = u.shape[0]
-    z_area = f_px * np.sqrt(marker_area_m2 / np.maximum(area, 1e-6))
+    z_area = np.empty(n)
+    for i in range(n):
+        a = area[i]
+        z_area[i] = f_px * np.sqrt(marker_area_m2 / (a if not a < 1e-6 else 1e-6))   # (np.maximum: NaN stays)
     opts = np.full((3, n + 1), -1, np.int64)
     costs = np.zeros((3, n + 1))
     nopt = np.zeros(3, np.int64)

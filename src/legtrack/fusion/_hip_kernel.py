@@ -117,7 +117,12 @@ def _camera_update6(x, P, p, cov, floor, gate, n_rej, max_rejects, S, Si, K, yv,
     accept = nis <= gate or n_rej >= max_rejects
     n_rej = 0 if accept else n_rej + 1
     if accept:
-        _mm(P[:, :3], Si, K)
+        for i in range(6):                  # K = P[:, :3] Si (the sum over j in order, as _mm)
+            for k in range(3):
+                s = 0.0
+                for j in range(3):
+                    s += P[i, j] * Si[j, k]
+                K[i, k] = s
         for i in range(6):
             for k in range(3):
                 x[i] += K[i, k] * yv[k]

@@ -372,6 +372,47 @@ def _wrap(x):
 
 
 @njit(cache=True)
+def _mm3(A, B, out):
+    """``out = A B`` of 3x3 matrices, the sum over ``k`` in order."""
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def _mm3t(A, B, out):
+    """``out = A B^T`` of 3x3 matrices, the sum over ``k`` in order."""
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += A[i, k] * B[j, k]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def _inv3(A, out):
+    """Inverse of a 3x3 matrix by its adjugate."""
+    a, b, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 0], A[1, 1], A[1, 2]
+    g, h, i = A[2, 0], A[2, 1], A[2, 2]
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b * co1 + c * co2
+    out[0, 0] = co0 / det
+    out[1, 0] = co1 / det
+    out[2, 0] = co2 / det
+    out[0, 1] = (c * h - b * i) / det
+    out[1, 1] = (a * i - c * g) / det
+    out[2, 1] = (b * g - a * h) / det
+    out[0, 2] = (b * f - c * e) / det
+    out[1, 2] = (c * d - a * f) / det
+    out[2, 2] = (a * e - b * d) / det
+
+
+@njit(cache=True)
 def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_out, bsd_out, rest_out, dist_out,
                   delta_out):
     # parameters (order of SplitParams' fields)
@@ -417,7 +458,9 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     dq = np.empty(4)
     delta = 0.0
     bias = bias0.copy()
-    P = np.eye(3) * bias_p0
+    P = np.zeros((3, 3))
+    for i in range(3):
+        P[i, i] = bias_p0
     acc_st = np.full((2, 3), np.nan)
     r_st = np.full((2, 9), np.nan)
     bl_st = np.full((2, 2), np.nan)
@@ -438,6 +481,11 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     nd_lp = np.empty(2)
     e = np.empty(3)
     H = np.empty((3, 3))
+    S = np.empty((3, 3))
+    Si = np.empty((3, 3))
+    K = np.empty((3, 3))
+    M1 = np.empty((3, 3))
+    M2 = np.empty((3, 3))
     rest_t = 0.0
     rest_det = False
     # magnetic state
@@ -557,15 +605,21 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                     for i in range(3):
                         e[i] = min(max(e[i], -bias_clip), bias_clip) * deg100
                     # K = P H^T (W + H P H^T)^-1 (bias in units of 0.01 deg/s)
-                    S = H @ P @ H.T
+                    _mm3(H, P, M1)
+                    _mm3t(M1, H, S)                    # S = H P H^T + W
                     S[0, 0] += wd0
                     S[1, 1] += wd1
                     S[2, 2] += wd2
-                    K = P @ H.T @ np.linalg.inv(S)
-                    db = K @ e
+                    _inv3(S, Si)
+                    _mm3t(P, H, M1)
+                    _mm3(M1, Si, K)                    # K = P H^T S^-1
                     for i in range(3):
-                        bias[i] += db[i] / deg100
-                    P = P - K @ H @ P
+                        bias[i] += (K[i, 0] * e[0] + K[i, 1] * e[1] + K[i, 2] * e[2]) / deg100
+                    _mm3(K, H, M1)
+                    _mm3(M1, P, M2)                    # P = P - K H P
+                    for i in range(3):
+                        for j in range(3):
+                            P[i, j] -= M2[i, j]
                     for i in range(3):
                         bias[i] = min(max(bias[i], -bias_clip), bias_clip)
         _qmul(q_acc, q_gyr, q6)
