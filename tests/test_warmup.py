@@ -163,7 +163,8 @@ def test_the_track_scope_compiles_no_orientation_filter_of_legtrack_orientation(
     ran = []
     monkeypatch.setattr(legtrack.pipeline, "track", lambda *a, **kw: ran.append("camera"))
     monkeypatch.setattr(warmup, "_orientation_methods", lambda d, methods: ran.append(methods))
+    monkeypatch.setattr(warmup, "_hip_kernels", lambda d: ran.append("hip"))
     warmup._compile_camera(str(tmp_path), "track")
-    assert ran == ["camera"]
+    assert ran == ["hip", "camera"]
     warmup._compile_camera(str(tmp_path), "all")
-    assert ran == ["camera", "camera", ("split", "gd", "madgwick")]
+    assert ran == ["hip", "camera", "hip", "camera", ("split", "gd", "madgwick")]

@@ -180,8 +180,8 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
             t0 = time.perf_counter()
             say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
             halves = _compile_side_by_side(Path(tmp), scope)
-            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (camera{' and orientation' * (scope == 'all')} "
-                f"{halves[0]:.1f} s, EKF, hip{' and live' * (scope == 'all')} {halves[1]:.1f} s); "
+            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (hip, camera{' and orientation' * (scope == 'all')} "
+                f"{halves[0]:.1f} s, split filter, EKF{' and live' * (scope == 'all')} {halves[1]:.1f} s); "
                 "loading what it cached...")
         for k, (what, fn) in enumerate(steps[1:], 2):
             t0 = time.perf_counter()
@@ -199,23 +199,49 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
 
 
 def _compile_camera(tmp: str, scope: str = "all") -> None:
-    """Child of :func:`_compile_side_by_side`: the camera stage's kernels, then (scope
-    ``all``) the single-IMU orientation filters of ``legtrack orientation`` (split, gradient
-    descent, Madgwick), which the other child then finds in the cache. The tracking commands
-    use none of them but the split filter, which the other child's fusion runs compile."""
+    """Child of :func:`_compile_side_by_side`: the fusion's hip kernels (:func:`_hip_kernels`),
+    the camera stage's kernels, then (scope ``all``) the single-IMU orientation filters of
+    ``legtrack orientation`` (split, gradient descent, Madgwick), which the other child then
+    finds in the cache. The tracking commands use none of them but the split filter, which
+    the other child's fusion runs compile."""
     import warnings
 
     from ..pipeline import track as run_track
     warnings.simplefilter("ignore")
+    _hip_kernels(Path(tmp) / "session")
     run_track(Path(tmp) / "session", Path(tmp) / "side_camera", modes=("camera",), progress=False)
     if scope == "all":
         _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
 
 
+def _hip_kernels(session_dir) -> None:
+    """The fusion's hip kernels (the RTS-smoothed hip, the per-frame chain hip, the joint
+    refinement and their interpolations), called as :func:`legtrack.fusion.run_fusion` calls
+    them, on the simulator's truth: the camera child compiles them first, so that the EKF's
+    child finds them in the cache when its fusion runs get there (the two halves then take
+    about as long)."""
+    import numpy as np
+
+    from ..fusion.chain import hip_camera_frames, refine_joints_with_camera
+    from ..fusion.hip import smooth_hip
+    from ..simulate import read_truth, synthesize_camera_joints
+    truth = read_truth(session_dir)
+    cam = synthesize_camera_joints(truth, seed=0)
+    every = slice(None, None, 10)       # 100 Hz from the 1 kHz truth, as contiguous copies (the callers' layout)
+    t = truth.time_s[every].copy()
+    q_th, q_sh = truth.q_world_thigh[every].copy(), truth.q_world_shank[every].copy()
+    q_wc, p_wc = truth.camera.q_world_camera, truth.camera.p_world_camera_m
+    lengths = np.array([truth.thigh_length_m, truth.shank_length_m])
+    t_f, p_f, c_f = hip_camera_frames(cam, q_wc, p_wc, q_th, q_sh, t, lengths, orientation_var_m2=1e-4)
+    smooth_hip(t, np.zeros((t.shape[0], 3)), t_f, p_f, c_f, 1.0, 1e-4, 16.0, 5)
+    refine_joints_with_camera(t, truth.p_world_joints_m[every].copy(), cam, q_wc, p_wc, 3e-6, 0.0, joints=(1, 2))
+
+
 def _compile_imu_fusion(tmp: str, scope: str = "all") -> None:
-    """Child of :func:`_compile_side_by_side`: the EKF and the hip kernels, the camera's joints
-    taken from the simulator's truth so that no camera kernel is needed; the IMU-only mode
-    last, when the other child has cached the orientation filters it uses."""
+    """Child of :func:`_compile_side_by_side`: the split filter and the EKF (the hip kernels
+    come from the other child's cache by the time the fusion runs reach them), the camera's
+    joints taken from the simulator's truth so that no camera kernel is needed; the IMU-only
+    mode last, when the other child has cached the orientation filters it uses."""
     import dataclasses
     import warnings
 
@@ -265,9 +291,10 @@ def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")
 
 
 def _compile_side_by_side(tmp: Path, scope: str = "all") -> list:
-    """Compile in two processes at once (numba compiles on one core): the camera kernels (and
-    with scope ``all`` the orientation filters) in one, the EKF, hip and live kernels in the other. The sequential steps afterwards load them from the cache and compile
-    whatever these missed."""
+    """Compile in two processes at once (numba compiles on one core): the hip and camera
+    kernels (and with scope ``all`` the orientation filters) in one, the split filter, EKF
+    and live kernels in the other (about equal halves). The sequential steps afterwards load
+    them from the cache and compile whatever these missed."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
