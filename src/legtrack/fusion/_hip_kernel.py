@@ -7,25 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True)
-def _inv3(A, out):
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 0], A[1, 1], A[1, 2]
-    g, h, i = A[2, 0], A[2, 1], A[2, 2]
-    co0 = e * i - f * h
-    co1 = f * g - d * i
-    co2 = d * h - e * g
-    det = a * co0 + b * co1 + c * co2
-    out[0, 0] = co0 / det
-    out[1, 0] = co1 / det
-    out[2, 0] = co2 / det
-    out[0, 1] = (c * h - b * i) / det
-    out[1, 1] = (a * i - c * g) / det
-    out[2, 1] = (b * g - a * h) / det
-    out[0, 2] = (b * f - c * e) / det
-    out[1, 2] = (c * d - a * f) / det
-    out[2, 2] = (a * e - b * d) / det
+from ..imu.split import _inv3   # (the 3x3 inverse by the adjugate, shared with the split filter)
 
 
 @njit(cache=True)
