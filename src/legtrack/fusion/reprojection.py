@@ -35,7 +35,9 @@ import numpy as np
 from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
 from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
+from ._hip_kernel import _solve_reprojection
 from .chain import interp_quats
+from .memo import reuse
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames", "frame_inputs",
            "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world",
@@ -132,6 +134,16 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     ``t_f (F,)``, the undistorted normalised centroids ``u (F, 3, 2)`` (NaN where missing),
     their covariance ``(F, 3, 2, 2)``, the markers relative to the hip in the camera frame
     ``d (F, 3, 3)`` m, ``var3d (3,)`` m^2, and the depth prior ``z0, v0 (F,)`` (NaN without)."""
+    return _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                         q_world_shank, time_q_s, lengths_m, centroid_sigma_px, chain_var_m2, offset_var_m2,
+                         prior_p_world_hip_m, prior_depth_sigma_m)[:7]
+
+
+def _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh, q_world_shank,
+                  time_q_s, lengths_m, centroid_sigma_px, chain_var_m2, offset_var_m2, prior_p_world_hip_m,
+                  prior_depth_sigma_m):
+    """:func:`frame_inputs` and the chain slerped to the frame times, ``q_world_thigh,
+    q_world_shank (F, 4)``."""
     t_f = np.asarray(camera.time_s, float)
     uv = np.asarray(camera.uv_px, float)
     F = t_f.shape[0]
@@ -144,8 +156,10 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     u = np.full((F, 3, 2), np.nan)
     J = np.zeros((F, 3, 2, 2))
     if np.any(seen):
-        u[seen] = undistort_normalized(uv[seen], camera_config)
-        J[seen] = pixel_jacobian(uv[seen], camera_config)
+        uvs = uv[seen]
+        u[seen], J[seen] = reuse("undistorted centroids", (uvs, np.asarray(camera_config.K, float),
+                                                           np.asarray(camera_config.distortion, float)),
+                                 lambda: (undistort_normalized(uvs, camera_config), pixel_jacobian(uvs, camera_config)))
     cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
     var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
     z0 = np.full(F, np.nan)
@@ -153,10 +167,11 @@ def frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_
     if prior_p_world_hip_m is not None:
         z0 = ((np.asarray(prior_p_world_hip_m, float) - p_wc) @ R_wc)[:, 2]            # camera frame
         v0 = np.full(F, float(prior_depth_sigma_m) ** 2)
-    return t_f, u, cov_u, d_cam, var3d, z0, v0
+    return t_f, u, cov_u, d_cam, var3d, z0, v0, qt, qs
 
 
-def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5):
+def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_m2, iterations: int = 5,
+                           backend: str = "numba"):
     """Per-frame least-squares hip ``q`` (camera frame) from the markers' reprojection (module doc).
 
     Parameters
@@ -168,6 +183,8 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     z0_m, var_z0_m2 : (F,) the depth prior ``q_z`` (m) and its variance (m^2); NaN or inf
         variance = no prior.
     iterations : Gauss-Newton iterations after the linear start.
+    backend : ``"numba"`` (``legtrack.fusion._hip_kernel._solve_reprojection``, frame by
+        frame) or ``"numpy"`` (all frames at once, the reference); equal to round-off.
 
     Returns
     -------
@@ -180,6 +197,17 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     F, M = u.shape[:2]
     ok, cov, var3d, has_prior, w0, z0, us = _solver_inputs(u, cov_norm, d, var3d_m2, z0_m, var_z0_m2)
     ds = np.where(ok[..., None], d, 0.0)
+    n_eq = 2 * ok.sum(axis=1) + has_prior
+    solvable = n_eq >= 3
+    if backend == "numba":
+        q_out = np.full((F, 3), np.nan)
+        c_out = np.full((F, 3, 3), np.nan)
+        _solve_reprojection(np.ascontiguousarray(us), np.ascontiguousarray(ds), np.ascontiguousarray(ok),
+                            np.ascontiguousarray(cov), np.ascontiguousarray(var3d), has_prior, w0, z0, solvable,
+                            max(1, int(iterations)), q_out, c_out)
+        return q_out, c_out
+    if backend != "numpy":
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     okf = ok.astype(float)
     # Direct linear start: rows [-1, 0, u_x] q = d_x - u_x d_z, [0, -1, u_y] q = d_y - u_y d_z
     # (scaled by an approximate 1 / Z from the prior), plus the prior on q_z.
@@ -194,8 +222,6 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
     N, g = _normal(A, Wl, b)
     N[:, 2, 2] += w0
     g[:, 2] += w0 * z0
-    n_eq = 2 * ok.sum(axis=1) + has_prior
-    solvable = n_eq >= 3
     N_safe = np.where(solvable[:, None, None], N, np.eye(3))
     q = np.linalg.solve(N_safe, g[..., None])[..., 0]
     for _ in range(max(1, int(iterations))):
@@ -296,16 +322,14 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     legtrack.types.CameraJoints (a copy; frames without a reprojection hip keep the camera's
     depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too).
     """
-    t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
-                                          q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
-                                          chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
-                                                                                          p_world_camera_m),
-                                          prior_depth_sigma_m)
+    # the reprojection hip (hip_reprojection_frames, the camera's hip depth as its prior), camera frame
+    *inputs, qt, qs = _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
+                                    q_world_shank, time_q_s, lengths_m, centroid_sigma_px, chain_var_m2,
+                                    offset_var_m2, _camera_hip_world(camera, q_world_camera, p_world_camera_m),
+                                    prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
-    q = (p_w - np.asarray(p_world_camera_m, float)) @ R_wc                               # (F, 3) camera frame
-    qt = interp_quats(time_q_s, q_world_thigh, t_f)
-    qs = interp_quats(time_q_s, q_world_shank, t_f)
-    d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc
+    d_cam = inputs[3]
+    q, _ = solve_hip_reprojection(*inputs[1:])                                            # (F, 3) camera frame
     z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
     pm = np.array(camera.p_camera_markers_m, float)
     pj = np.array(camera.p_camera_joints_m, float)
