@@ -215,16 +215,21 @@ def _compile_camera(tmp: str, scope: str = "all") -> None:
 
 
 def _hip_kernels(session_dir) -> None:
-    """The fusion's hip kernels (the RTS-smoothed hip, the per-frame chain hip, the joint
-    refinement and their interpolations), called as :func:`legtrack.fusion.run_fusion` calls
+    """The fusion's hip kernels (the RTS-smoothed hip, the per-frame chain hip, the markers'
+    reprojection hip, the joint refinement and their interpolations), called as :func:`legtrack.fusion.run_fusion` calls
     them, on the simulator's truth: the camera child compiles them first, so that the EKF's
     child finds them in the cache when its fusion runs get there (the two halves then take
     about as long)."""
     import numpy as np
 
+    from ..fusion import FusionParams
     from ..fusion.chain import hip_camera_frames, refine_joints_with_camera
     from ..fusion.hip import smooth_hip
+    from ..fusion.reprojection import hip_reprojection_frames
+    from ..io import read_session
     from ..simulate import read_truth, synthesize_camera_joints
+    cfg = read_session(session_dir, load_reference=False).config
+    fp = FusionParams.default()
     truth = read_truth(session_dir)
     cam = synthesize_camera_joints(truth, seed=0)
     every = slice(None, None, 10)       # 100 Hz from the 1 kHz truth, as contiguous copies (the callers' layout)
@@ -233,6 +238,8 @@ def _hip_kernels(session_dir) -> None:
     q_wc, p_wc = truth.camera.q_world_camera, truth.camera.p_world_camera_m
     lengths = np.array([truth.thigh_length_m, truth.shank_length_m])
     t_f, p_f, c_f = hip_camera_frames(cam, q_wc, p_wc, q_th, q_sh, t, lengths, orientation_var_m2=1e-4)
+    hip_reprojection_frames(cam, cfg.camera, cfg.markers, q_wc, p_wc, q_th, q_sh, t, lengths, fp.hip_centroid_sigma_px,
+                            fp.hip_reprojection_chain_var_m2, fp.hip_offset_var_m2, p_f, fp.hip_depth_prior_sigma_m)
     smooth_hip(t, np.zeros((t.shape[0], 3)), t_f, p_f, c_f, 1.0, 1e-4, 16.0, 5)
     refine_joints_with_camera(t, truth.p_world_joints_m[every].copy(), cam, q_wc, p_wc, 3e-6, 0.0, joints=(1, 2))
 
