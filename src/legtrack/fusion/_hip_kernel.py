@@ -546,13 +546,13 @@ def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, ite
         if not solvable[f]:
             continue
         zs = z0[f] if has_prior[f] else 3.0
-        _reprojection_normal(q, us, ds, ok, cov, var3d, f, True, zs, N, g)
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(True), zs, N, g)   # (np.bool_: no literal copy)
         N[2, 2] += w0[f]
         g[2] += w0[f] * z0[f]
         _lu3(N, LU, piv)
         _lu3_solve(LU, piv, g, q)
         for _ in range(iterations):
-            _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+            _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(False), 1.0, N, g)
             N[2, 2] += w0[f]
             g[2] += w0[f] * (z0[f] - q[2])
             _lu3(N, LU, piv)
@@ -568,7 +568,7 @@ def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, ite
                 good = False
         if not good:
             continue
-        _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(False), 1.0, N, g)
         N[2, 2] += w0[f]
         if not _lu3(N, LU, piv) > 0.0:
             continue
