@@ -143,7 +143,7 @@ def budget(session_dir: Path, cam, params=None) -> dict:
         _, p_r, _ = hip_reprojection_frames(cam, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m,
                                             qa, qb, tq, L_w, params.hip_centroid_sigma_px,
                                             params.hip_reprojection_chain_var_m2, params.hip_offset_var_m2, p_prior,
-                                            params.hip_depth_prior_sigma_m)
+                                            params.hip_depth_prior_sigma_m, depth_gate=params.hip_depth_gate)
         e = p_r - H_f
         m = tf_ok & np.all(np.isfinite(e), axis=1)
         per_frame[label] = {"rms": _rms_cm(e, m), "depth": _rms_cm(e, m, R_cw),
@@ -169,11 +169,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=V.default_cache(), help="bench/validation.py's session cache")
     ap.add_argument("--work", type=Path, default=Path("/tmp/legtrack-clean-budget"),
                     help="where the camera joints are kept between runs")
-    ap.add_argument("--names", nargs="+", default=None, help="these tuning sessions (default: the cached clean ones)")
+    ap.add_argument("--names", nargs="+", default=None, help="these sessions (default: the family's cached clean ones)")
+    ap.add_argument("--family", choices=("tuning", "validation"), default="tuning",
+                    help="the family the sessions are read from (validation: to diagnose, never to choose)")
     ap.add_argument("--set", nargs="+", default=None, metavar="FIELD=VALUE", help="FusionParams fields changed")
     ap.add_argument("--json", type=Path, help="write the per-session figures here")
     a = ap.parse_args(argv)
-    root = V.cache_root(a.cache, V.simulator_variety("auto"), V.DURATION_S) / "tuning"
+    root = V.cache_root(a.cache, V.simulator_variety("auto"), V.DURATION_S) / a.family
     names = a.names or sorted(p.name for p in root.iterdir() if "-clean-" in p.name and (p / "truth.npz").is_file())
     params = dataclasses.replace(FusionParams.default(), **_parse_set(a.set))
     rows = []

@@ -271,7 +271,8 @@ def _camera_depths_from_imu(session, camera, params0, params, geo, backend, imu=
                                     params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
                                     params.hip_offset_var_m2, params.hip_depth_prior_sigma_m,
                                     params.camera_depth_from_imu, depth_var,
-                                    joint_offsets_from_chain=params.camera_joint_offsets_from_chain)
+                                    joint_offsets_from_chain=params.camera_joint_offsets_from_chain,
+                                    depth_gate=params.hip_depth_gate)
 
 
 def _imu_only(session, params0, backend, geo):

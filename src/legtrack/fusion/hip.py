@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UsageError
-from ..rotations import quat_rotate
+from ..rotations import quat_rotate, quat_to_matrix
 from . import model as M
 from ._hip_kernel import _smooth
 from .chain import hip_camera_frames, hip_from_camera, hip_from_reference
-from .reprojection import hip_reprojection_frames
+from .reprojection import depth_outliers, hip_reprojection_frames
 from .screening import finite_rows, interp_cols, interp_finite, rows_within
 
 __all__ = ["hip_acceleration_world", "smooth_hip", "HipFilter", "select_hip", "HIP_ACC_MAX_M_S2", "HIP_SOURCES"]
@@ -238,9 +238,13 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
             camera, cfg.camera, cfg.markers, geo.q_world_camera, geo.p_world_camera_m, q_th[ok], q_sh[ok], t_out[ok],
             geo.length_m, params.hip_centroid_sigma_px, params.hip_reprojection_chain_var_m2,
             params.hip_offset_var_m2, p_f, params.hip_depth_prior_sigma_m)
-        got = finite_rows(p_r)                     # elsewhere (no centroids) the camera's hip stays
-        p_f, c_f = p_f.copy(), c_f.copy()
+        R_wc = quat_to_matrix(geo.q_world_camera)
+        z_of = lambda p: (p - np.asarray(geo.p_world_camera_m, float)) @ R_wc[:, 2]   # noqa: E731 camera depth
+        bad = depth_outliers(z_of(p_r), z_of(p_f), params.hip_depth_gate)
+        got = finite_rows(p_r) & ~bad              # elsewhere (no centroids) the camera's hip stays,
+        p_f, c_f = p_f.copy(), c_f.copy()          # but not where the labels fail the depth gate
         p_f[got], c_f[got] = p_r[got], c_r[got]
+        p_f[bad], c_f[bad] = np.nan, np.nan
     mo = M.mount_offset(xv.shape[1])
     if mo >= 0:      # the hip in the sensor frame: knee minus the (corrected) thigh vector
         A0 = geo.segment_frame_sensor_m()[0]

@@ -194,6 +194,12 @@ class FusionParams:
         area depth of a frame with one marker in view (a leg entering or leaving the
         view) is often decimetres off, so such a frame gives the hip's ray, not its depth,
         and with two markers or more the chain's known separations alone fix the depth.
+    hip_depth_gate : float
+        A reprojection hip whose camera depth differs from the camera's own hip depth by more
+        than this fraction of it is dropped, from the hip smoother and from the chain depths
+        (:func:`legtrack.fusion.reprojection.depth_outliers`). Default 0.35: two markers
+        labelled as another pair scale the depth by ~2 or ~0.5, the area depth's own error is
+        within ~20 % (docs/model.md, section 7c); inf = no gate.
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
         chosen on the tuning family's clean sessions, whose reprojection hips it follows
@@ -386,6 +392,7 @@ class FusionParams:
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 1.0
+    hip_depth_gate: float = 0.35
     hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
@@ -429,7 +436,7 @@ class FusionParams:
             raise ValueError("gyr_var_rad2_s2 must be 2 x 3 (thigh, shank) x (x, y, z)")
         if len(self.quat_var) != 2 or any(len(v) != 4 for v in self.quat_var):
             raise ValueError("quat_var must be 2 x 4 (thigh, shank) x (w, x, y, z)")
-        for name in ("bias_tau_s", "acc_gate_m_s2", "gd_alpha", "knee_var_m2_s4", "camera_cov_scale"):
+        for name in ("bias_tau_s", "acc_gate_m_s2", "gd_alpha", "knee_var_m2_s4", "camera_cov_scale", "hip_depth_gate"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("rate_psd_rad2_s3", "bias_psd_rad2_s3", "quat_psd_1_s", "camera_var_floor_m2", "gd_min_rate_rad_s",

@@ -39,7 +39,7 @@ from .chain import interp_quats
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames", "frame_inputs",
            "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world",
-           "own_depths_chain_offsets"]
+           "own_depths_chain_offsets", "depth_outliers"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -227,7 +227,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
 def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                             q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                             offset_var_m2: float, prior_p_world_hip_m=None,
-                            prior_depth_sigma_m: float = 0.1, iterations: int = 5):
+                            prior_depth_sigma_m: float = 0.1, iterations: int = 5, depth_gate: float = np.inf):
     """The hip joint centre of every camera frame from the markers' reprojection (module doc).
 
     Parameters
@@ -248,11 +248,19 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
         1 sigma of that depth, m (not the camera's own covariance: the area depths share a
         bias of several cm at range that their covariance does not know).
     iterations : Gauss-Newton iterations.
+    depth_gate : float
+        A frame's hip whose camera depth ``q_z`` differs from the prior's ``z_0`` by more than
+        this fraction of ``z_0`` (``|q_z - z_0| > depth_gate z_0``) is NaN: two markers with
+        the labels of another pair (the knee's centroid called the ankle's) make the chain's
+        known separation that of the wrong pair, which scales the depth by ~2 or ~0.5, far
+        beyond the area depth's own error (docs/model.md, section 7c). inf (default) or no
+        prior: no gate.
 
     Returns
     -------
     time_s : (F,) frame times.
-    p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution.
+    p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution or fails the
+        depth gate.
     cov_world_hip_m2 : (F, 3, 3) m^2; NaN likewise.
     """
     t_f, u, cov_u, d_cam, var3d, z0, v0 = frame_inputs(camera, camera_config, markers, q_world_camera,
@@ -262,13 +270,27 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
     R_wc = quat_to_matrix(q_world_camera)
     p_wc = np.asarray(p_world_camera_m, float)
     q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
+    bad = depth_outliers(q[:, 2], z0, depth_gate)
+    q[bad] = np.nan
+    c[bad] = np.nan
     return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T
+
+
+def depth_outliers(z_m, z0_m, depth_gate: float) -> np.ndarray:
+    """``(F,)`` bool: the frames whose reprojection depth ``z_m (F,)`` differs from the prior's
+    ``z0_m (F,)`` (camera frame, m) by more than ``depth_gate`` times ``|z0|``
+    (:func:`hip_reprojection_frames`); a NaN depth or prior, or an infinite gate, is not one."""
+    z = np.asarray(z_m, float)
+    z0 = np.asarray(z0_m, float)
+    with np.errstate(invalid="ignore"):
+        return np.abs(z - z0) > float(depth_gate) * np.abs(z0)
 
 
 def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                              offset_var_m2: float, prior_depth_sigma_m: float = 0.1, how: str = "markers",
-                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False):
+                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False,
+                             depth_gate: float = np.inf):
     """The camera's joints with each marker's depth replaced by the depth the reprojection
     through a chain gives it (docs/model.md, "Camera depths from the chain").
 
@@ -290,6 +312,8 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     how : ``"markers"`` (each marker to its own depth) or ``"scale"`` (one factor per frame).
     depth_var_m2 : float or (F, 3)
         Variance added to each joint along its ray (and to the joint-depth covariance), m^2.
+    depth_gate : float
+        As :func:`hip_reprojection_frames` (a frame failing it keeps the camera's depths).
 
     Returns
     -------
@@ -300,7 +324,7 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
                                           q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
                                           chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
                                                                                           p_world_camera_m),
-                                          prior_depth_sigma_m)
+                                          prior_depth_sigma_m, depth_gate=depth_gate)
     R_wc = quat_to_matrix(q_world_camera)
     q = (p_w - np.asarray(p_world_camera_m, float)) @ R_wc                               # (F, 3) camera frame
     qt = interp_quats(time_q_s, q_world_thigh, t_f)
