@@ -206,3 +206,41 @@ def test_the_default_prior_does_not_pull_a_solved_depth():
     e = p1 - hip
     nis = np.einsum("fi,fij,fj->f", e, np.linalg.inv(c1), e)
     assert np.all(nis < 1.0)            # the 30 cm is within the stated uncertainty
+
+
+def test_depth_outliers_is_the_relative_gate():
+    from legtrack.fusion.reprojection import depth_outliers
+    z0 = np.array([2.0, 2.0, 2.0, 2.0, np.nan, 2.0])
+    z = np.array([2.6, 2.8, 1.4, 1.2, 5.0, np.nan])
+    np.testing.assert_array_equal(depth_outliers(z, z0, 0.35), [False, True, False, True, False, False])
+    assert not depth_outliers(z, z0, np.inf).any()
+
+
+def test_a_pair_labelled_as_another_fails_the_depth_gate():
+    """Two markers seen, the knee's centroid in the ankle's slot (the camera's labels shifted
+    by a missed marker): the chain's hip-ankle separation stands for the image's hip-knee one,
+    so the reprojection puts the hip at a depth scaled by ~2 (known answer: > 35 % off a prior
+    at the true depth); the default gate drops exactly those frames and keeps the others exact."""
+    from legtrack.fusion import FusionParams
+    cam, mk = _cam(dist=(0, 0, 0, 0, 0)), _markers()
+    qt, qs, hip = _chain(40, seed=4)
+    qt = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (40, 1)) + 0.1 * np.sin(np.arange(40))[:, None] * [0, 0, 1])
+    qs = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (40, 1)) - 0.3 * np.sin(np.arange(40))[:, None] * [0, 0, 1])
+    cj = _frames(cam, mk, qt, qs, hip)
+    uv = cj.uv_px.copy()
+    wrong = np.arange(40) % 4 == 1
+    uv[wrong, 2] = uv[wrong, 1]                       # the knee's centroid called the ankle's
+    uv[wrong, 1] = np.nan
+    right = np.arange(40) % 4 == 3
+    uv[right, 1] = np.nan                             # the knee missed, the others labelled right
+    cj = CameraJoints(cj.time_s, cj.p_camera_joints_m, cj.p_camera_markers_m, cj.cov_camera_joints_m2, uv)
+    args = (cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, (0.44, 0.41), 1e-6, 0.0, 0.0)
+    R = quat_to_matrix(cam.q_world_camera)
+    z_true = ((hip - cam.p_world_camera_m) @ R)[:, 2]
+    _, p_open, _ = hip_reprojection_frames(*args, prior_p_world_hip_m=hip, prior_depth_sigma_m=1.0)
+    z_open = ((p_open - cam.p_world_camera_m) @ R)[:, 2]
+    assert np.all(np.abs(z_open[wrong] / z_true[wrong] - 1) > 0.35)          # what the gate is for
+    gate = FusionParams.default().hip_depth_gate
+    _, p, c = hip_reprojection_frames(*args, prior_p_world_hip_m=hip, prior_depth_sigma_m=1.0, depth_gate=gate)
+    assert np.all(np.isnan(p[wrong])) and np.all(np.isnan(c[wrong]))
+    np.testing.assert_allclose(p[~wrong], hip[~wrong], atol=1e-6)
