@@ -197,9 +197,10 @@ class FusionParams:
     hip_depth_gate : float
         A reprojection hip whose camera depth differs from the camera's own hip depth by more
         than this fraction of it is dropped, from the hip smoother and from the chain depths
-        (:func:`legtrack.fusion.reprojection.depth_outliers`). Default 0.35: two markers
-        labelled as another pair scale the depth by ~2 or ~0.5, the area depth's own error is
-        within ~20 % (docs/model.md, section 7c); inf = no gate.
+        (:func:`legtrack.fusion.reprojection.depth_outliers`). Default 0.2: two markers
+        labelled as another pair scale the depth by ~2 or ~0.5, while on the tuning family
+        the frames whose labels are right stay within 0.11 of the camera's depth
+        (docs/model.md, section 7c); inf = no gate.
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
         chosen on the tuning family's clean sessions, whose reprojection hips it follows
@@ -392,7 +393,7 @@ class FusionParams:
     hip_reprojection_chain_var_m2: float = 1e-6
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 1.0
-    hip_depth_gate: float = 0.35
+    hip_depth_gate: float = 0.2
     hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
