@@ -2,6 +2,7 @@
 
     python bench/clean_fusion_budget.py                          # the tuning family's cached clean sessions
     python bench/clean_fusion_budget.py --names walk-clean-100 run-clean-101 --set hip_acc_psd_m2_s3=0.01
+    python bench/clean_fusion_budget.py --family validation --names run-lab-923   # a diagnosis
 
 The fused ankle is ``hip + R_thigh [-L_thigh, 0, 0] + R_shank [-L_shank, 0, 0]`` plus the
 joint refinement's correction (docs/model.md, section 7). Against ``truth.npz`` its error is
@@ -22,8 +23,9 @@ Per term the 3D RMSE over the moving part (after ``static_s + ramp_s``) and over
 term removed (``without``: the total minus the term; the terms are correlated, so the
 ``without`` column, not the terms' own RMSE, says what removing one would gain). The camera
 joints are tracked once by :func:`legtrack.camera.track_camera` (default preset) and kept in
-``--work`` (as ``bench/reprojection_tuning.py``). Tuning family only: a figure of the
-tuning family is not a result (docs/benchmarks.md).
+``--work`` (as ``bench/reprojection_tuning.py``). Tuning family by default: a figure of the
+tuning family is not a result (docs/benchmarks.md); ``--family validation --names ...``
+diagnoses a validation session (nothing is chosen on it; docs/model.md, section 7c).
 """
 from __future__ import annotations
 
