@@ -313,20 +313,23 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     depth_var_m2 : float or (F, 3)
         Variance added to each joint along its ray (and to the joint-depth covariance), m^2.
     depth_gate : float
-        As :func:`hip_reprojection_frames` (a frame failing it keeps the camera's depths).
+        As :func:`hip_reprojection_frames`. A frame failing it is dropped: its joints,
+        markers and centroids are NaN (its labels do not fit the chain, so none of its
+        joints can be trusted).
 
     Returns
     -------
     legtrack.types.CameraJoints (a copy; frames without a reprojection hip keep the camera's
-    depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too).
+    depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too;
+    frames failing the depth gate are NaN).
     """
+    prior_w = _camera_hip_world(camera, q_world_camera, p_world_camera_m)
     t_f, p_w, _ = hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m,
                                           q_world_thigh, q_world_shank, time_q_s, lengths_m, centroid_sigma_px,
-                                          chain_var_m2, offset_var_m2, _camera_hip_world(camera, q_world_camera,
-                                                                                          p_world_camera_m),
-                                          prior_depth_sigma_m, depth_gate=depth_gate)
+                                          chain_var_m2, offset_var_m2, prior_w, prior_depth_sigma_m)
     R_wc = quat_to_matrix(q_world_camera)
     q = (p_w - np.asarray(p_world_camera_m, float)) @ R_wc                               # (F, 3) camera frame
+    drop = depth_outliers(q[:, 2], ((prior_w - np.asarray(p_world_camera_m, float)) @ R_wc)[:, 2], depth_gate)
     qt = interp_quats(time_q_s, q_world_thigh, t_f)
     qs = interp_quats(time_q_s, q_world_shank, t_f)
     d_cam = marker_chain_offsets_world(qt, qs, lengths_m, markers) @ R_wc
@@ -362,7 +365,12 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
         cov = cov + dv[..., None, None] * a[..., :, None] * a[..., None, :]
         if cov_z is not None:
             cov_z = cov_z + dv[:, :, None] * np.eye(3)
-    return CameraJoints(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z)
+    pm_new, uv = pm + shift, np.array(camera.uv_px, float)
+    if np.any(drop):
+        pj_new, pm_new, cov = pj_new.copy(), pm_new.copy(), cov.copy()
+        for a in (pj_new, pm_new, cov, uv) + (() if cov_z is None else (cov_z,)):
+            a[drop] = np.nan
+    return CameraJoints(camera.time_s, pj_new, pm_new, cov, uv, cov_z)
 
 
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
@@ -424,9 +432,19 @@ def own_depths_chain_offsets(own, placed):
     """The camera's own frames ``own`` (its depths) with each joint its marker minus the
     marker's offset of ``placed`` (:func:`camera_with_chain_depths` with
     ``joint_offsets_from_chain``: the offsets turned by the chain), where both have the marker
-    and the joint; elsewhere ``own`` as it is."""
+    and the joint; a frame ``placed`` dropped (all its centroids NaN where ``own`` has one:
+    the depth gate) is NaN; elsewhere ``own`` as it is."""
     pm, pj = np.asarray(own.p_camera_markers_m, float), np.asarray(own.p_camera_joints_m, float)
     off = np.asarray(placed.p_camera_markers_m, float) - np.asarray(placed.p_camera_joints_m, float)
     ok = np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1) & np.all(np.isfinite(off), axis=-1)
-    return CameraJoints(own.time_s, np.where(ok[..., None], pm - off, pj), pm, own.cov_camera_joints_m2, own.uv_px,
-                        own.cov_depth_m2)
+    pj_out = np.where(ok[..., None], pm - off, pj)
+    uv_own = np.asarray(own.uv_px, float)
+    dropped = np.any(np.isfinite(uv_own), axis=(1, 2)) & ~np.any(np.isfinite(np.asarray(placed.uv_px, float)),
+                                                                  axis=(1, 2))
+    if not np.any(dropped):
+        return CameraJoints(own.time_s, pj_out, pm, own.cov_camera_joints_m2, own.uv_px, own.cov_depth_m2)
+    pm, cov, uv = pm.copy(), np.array(own.cov_camera_joints_m2, float), uv_own.copy()
+    cov_z = None if own.cov_depth_m2 is None else np.array(own.cov_depth_m2, float)
+    for a in (pj_out, pm, cov, uv) + (() if cov_z is None else (cov_z,)):
+        a[dropped] = np.nan
+    return CameraJoints(own.time_s, pj_out, pm, cov, uv, cov_z)
