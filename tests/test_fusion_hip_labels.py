@@ -1,6 +1,6 @@
 """The fused hip when the camera's labels shift: a missed knee marker whose centroid the
 camera calls the ankle's (docs/model.md, section 7c). The reprojection then scales the hip's
-depth by ~2; the depth gate keeps those frames out of the hip smoother."""
+depth by ~2; the depth gate drops those frames (filter, hip smoother, joint refinement)."""
 from __future__ import annotations
 
 import dataclasses
