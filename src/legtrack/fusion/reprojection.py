@@ -41,7 +41,7 @@ from .memo import reuse
 
 __all__ = ["marker_chain_offsets_world", "solve_hip_reprojection", "hip_reprojection_frames", "frame_inputs",
            "camera_with_chain_depths", "chain_depth_variance", "marker_offsets_world",
-           "own_depths_chain_offsets"]
+           "own_depths_chain_offsets", "depth_outliers"]
 
 #: Segments carried from the hip to each marker (hip, knee, ankle markers).
 _SEGMENTS_CARRIED = np.array([0.0, 1.0, 2.0])
@@ -253,7 +253,7 @@ def solve_hip_reprojection(u_norm, cov_norm, d_camera_m, var3d_m2, z0_m, var_z0_
 def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                             q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                             offset_var_m2: float, prior_p_world_hip_m=None,
-                            prior_depth_sigma_m: float = 0.1, iterations: int = 5):
+                            prior_depth_sigma_m: float = 0.1, iterations: int = 5, depth_gate: float = np.inf):
     """The hip joint centre of every camera frame from the markers' reprojection (module doc).
 
     Parameters
@@ -274,11 +274,19 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
         1 sigma of that depth, m (not the camera's own covariance: the area depths share a
         bias of several cm at range that their covariance does not know).
     iterations : Gauss-Newton iterations.
+    depth_gate : float
+        A frame's hip whose camera depth ``q_z`` differs from the prior's ``z_0`` by more than
+        this fraction of ``z_0`` (``|q_z - z_0| > depth_gate z_0``) is NaN: two markers with
+        the labels of another pair (the knee's centroid called the ankle's) make the chain's
+        known separation that of the wrong pair, which scales the depth by ~2 or ~0.5, far
+        beyond the area depth's own error (docs/model.md, section 7c). inf (default) or no
+        prior: no gate.
 
     Returns
     -------
     time_s : (F,) frame times.
-    p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution.
+    p_world_hip_m : (F, 3) world (NED), m; NaN where the frame has no solution or fails the
+        depth gate.
     cov_world_hip_m2 : (F, 3, 3) m^2; NaN likewise.
     """
     t_f, u, cov_u, d_cam, var3d, z0, v0 = frame_inputs(camera, camera_config, markers, q_world_camera,
@@ -288,13 +296,27 @@ def hip_reprojection_frames(camera, camera_config, markers, q_world_camera, p_wo
     R_wc = quat_to_matrix(q_world_camera)
     p_wc = np.asarray(p_world_camera_m, float)
     q, c = solve_hip_reprojection(u, cov_u, d_cam, var3d, z0, v0, iterations)
+    bad = depth_outliers(q[:, 2], z0, depth_gate)
+    q[bad] = np.nan
+    c[bad] = np.nan
     return t_f, q @ R_wc.T + p_wc, R_wc @ c @ R_wc.T
+
+
+def depth_outliers(z_m, z0_m, depth_gate: float) -> np.ndarray:
+    """``(F,)`` bool: the frames whose reprojection depth ``z_m (F,)`` differs from the prior's
+    ``z0_m (F,)`` (camera frame, m) by more than ``depth_gate`` times ``|z0|``
+    (:func:`hip_reprojection_frames`); a NaN depth or prior, or an infinite gate, is not one."""
+    z = np.asarray(z_m, float)
+    z0 = np.asarray(z0_m, float)
+    with np.errstate(invalid="ignore"):
+        return np.abs(z - z0) > float(depth_gate) * np.abs(z0)
 
 
 def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
                              q_world_shank, time_q_s, lengths_m, centroid_sigma_px: float, chain_var_m2: float,
                              offset_var_m2: float, prior_depth_sigma_m: float = 0.1, how: str = "markers",
-                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False):
+                             depth_var_m2: float = 0.0, joint_offsets_from_chain: bool = False,
+                             depth_gate: float = np.inf):
     """The camera's joints with each marker's depth replaced by the depth the reprojection
     through a chain gives it (docs/model.md, "Camera depths from the chain").
 
@@ -316,11 +338,16 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     how : ``"markers"`` (each marker to its own depth) or ``"scale"`` (one factor per frame).
     depth_var_m2 : float or (F, 3)
         Variance added to each joint along its ray (and to the joint-depth covariance), m^2.
+    depth_gate : float
+        As :func:`hip_reprojection_frames`. A frame failing it is dropped: its joints,
+        markers and centroids are NaN (its labels do not fit the chain, so none of its
+        joints can be trusted).
 
     Returns
     -------
     legtrack.types.CameraJoints (a copy; frames without a reprojection hip keep the camera's
-    depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too).
+    depths, but with ``joint_offsets_from_chain`` their joints take the chain's offsets too;
+    frames failing the depth gate are NaN).
     """
     # the reprojection hip (hip_reprojection_frames, the camera's hip depth as its prior), camera frame
     *inputs, qt, qs = _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera_m, q_world_thigh,
@@ -330,6 +357,7 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     R_wc = quat_to_matrix(q_world_camera)
     d_cam = inputs[3]
     q, _ = solve_hip_reprojection(*inputs[1:])                                            # (F, 3) camera frame
+    drop = depth_outliers(q[:, 2], inputs[5], depth_gate)                               # inputs[5]: z0
     z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
     pm = np.array(camera.p_camera_markers_m, float)
     pj = np.array(camera.p_camera_joints_m, float)
@@ -362,7 +390,12 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
         cov = cov + dv[..., None, None] * a[..., :, None] * a[..., None, :]
         if cov_z is not None:
             cov_z = cov_z + dv[:, :, None] * np.eye(3)
-    return CameraJoints(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z)
+    pm_new, uv = pm + shift, np.array(camera.uv_px, float)
+    if np.any(drop):
+        pj_new, pm_new, cov = pj_new.copy(), pm_new.copy(), cov.copy()
+        for a in (pj_new, pm_new, cov, uv) + (() if cov_z is None else (cov_z,)):
+            a[drop] = np.nan
+    return CameraJoints(camera.time_s, pj_new, pm_new, cov, uv, cov_z)
 
 
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
@@ -424,9 +457,19 @@ def own_depths_chain_offsets(own, placed):
     """The camera's own frames ``own`` (its depths) with each joint its marker minus the
     marker's offset of ``placed`` (:func:`camera_with_chain_depths` with
     ``joint_offsets_from_chain``: the offsets turned by the chain), where both have the marker
-    and the joint; elsewhere ``own`` as it is."""
+    and the joint; a frame ``placed`` dropped (all its centroids NaN where ``own`` has one:
+    the depth gate) is NaN; elsewhere ``own`` as it is."""
     pm, pj = np.asarray(own.p_camera_markers_m, float), np.asarray(own.p_camera_joints_m, float)
     off = np.asarray(placed.p_camera_markers_m, float) - np.asarray(placed.p_camera_joints_m, float)
     ok = np.all(np.isfinite(pm), axis=-1) & np.all(np.isfinite(pj), axis=-1) & np.all(np.isfinite(off), axis=-1)
-    return CameraJoints(own.time_s, np.where(ok[..., None], pm - off, pj), pm, own.cov_camera_joints_m2, own.uv_px,
-                        own.cov_depth_m2)
+    pj_out = np.where(ok[..., None], pm - off, pj)
+    uv_own = np.asarray(own.uv_px, float)
+    dropped = np.any(np.isfinite(uv_own), axis=(1, 2)) & ~np.any(np.isfinite(np.asarray(placed.uv_px, float)),
+                                                                  axis=(1, 2))
+    if not np.any(dropped):
+        return CameraJoints(own.time_s, pj_out, pm, own.cov_camera_joints_m2, own.uv_px, own.cov_depth_m2)
+    pm, cov, uv = pm.copy(), np.array(own.cov_camera_joints_m2, float), uv_own.copy()
+    cov_z = None if own.cov_depth_m2 is None else np.array(own.cov_depth_m2, float)
+    for a in (pj_out, pm, cov, uv) + (() if cov_z is None else (cov_z,)):
+        a[dropped] = np.nan
+    return CameraJoints(own.time_s, pj_out, pm, cov, uv, cov_z)
