@@ -99,3 +99,47 @@ def test_compiled_blob_masks_equal_the_opencv_ones(shared_dir, simulated):
         for name in ("u_px", "v_px", "area_px", "n_thresholded_px", "contrast_dn", "noise_dn", "cov_px2", "bbox"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert n > 40
+
+
+def test_compiled_frame_threshold_equals_the_histogram_rule():
+    """The compiled threshold equals :func:`_hist_threshold` to the last bit (random images:
+    narrow, wide, two-level and constant histograms)."""
+    from legtrack.camera.detect import DetectParams, _hist_threshold_kernel
+    rng = np.random.default_rng(5)
+    for params in (DetectParams(), DetectParams(threshold_k_mad=3.0, min_contrast_dn=4.0)):
+        for k in range(600):
+            n = int(rng.integers(1, 4000))
+            lo = int(rng.integers(0, 255))
+            d = rng.integers(lo, int(rng.integers(lo + 1, 257)), size=n).astype(np.uint8)
+            if k % 3 == 0:
+                d[: n // 2] = rng.integers(0, 256)
+            want = _hist_threshold(d, params)
+            assert _hist_threshold_kernel(d, params.threshold_k_mad, params.min_contrast_dn) == want
+
+
+def test_windows_that_overlap_are_searched_as_one():
+    from legtrack.camera.detect import even_windows
+    # rounded out to even pixels, clipped to the frame
+    assert even_windows((3, 5, 101, 99), 640, 480) == [(2, 4, 102, 100)]
+    assert even_windows([(-5, -3, 51, 51), (600, 400, 700, 500)], 640, 480) == [(0, 0, 52, 52), (600, 400, 640, 480)]
+    # overlapping (or touching) windows become their bounding box, transitively
+    got = even_windows([(0, 0, 50, 50), (200, 200, 260, 260), (40, 40, 120, 120), (120, 100, 210, 210)], 640, 480)
+    assert got == [(0, 0, 260, 260)]
+    assert even_windows([(0, 0, 50, 50), (60, 0, 100, 50)], 640, 480) == [(0, 0, 50, 50), (60, 0, 100, 50)]
+
+
+def test_several_windows_find_each_blob_as_the_whole_frame_does():
+    from legtrack.camera.synth import render
+    squares = [(200.3, 150.6, 14.0, 0.0), (330.8, 260.2, 14.0, 0.3), (450.1, 380.7, 14.0, 0.0)]
+    frame = render((480, 640), squares)
+    det = MarkerDetector()
+    full = det.detect(frame)
+    wins = [(int(u) - 40, int(v) - 40, int(u) + 40, int(v) + 40) for u, v, _, _ in squares]
+    got = det.detect(frame, wins)
+    assert len(got) == len(full) == 3
+    for k in range(3):
+        j = int(np.argmin(np.hypot(got.u_px - full.u_px[k], got.v_px - full.v_px[k])))
+        for name in ("u_px", "v_px", "area_px", "n_thresholded_px", "contrast_dn", "noise_dn", "cov_px2", "bbox"):
+            np.testing.assert_array_equal(getattr(got, name)[j], getattr(full, name)[k])
+    # a marker outside every window is not found
+    assert len(det.detect(frame, wins[:2])) == 2

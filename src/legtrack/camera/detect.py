@@ -202,6 +202,37 @@ def _hist_threshold(d_small: np.ndarray, p: DetectParams) -> float:
     return med + max(min(p.threshold_k_mad * 1.4826 * mad, 0.5 * (top - med)), p.min_contrast_dn)
 
 
+@njit(cache=True)
+def _hist_threshold_kernel(d_small, k_mad, min_contrast_dn):
+    """:func:`_hist_threshold` in one compiled pass (the same threshold, to the last bit):
+    the histogram of ``d_small`` (uint8, any shape), its median bin, the smallest distance
+    from it holding half the pixels (the MAD), its brightest bin."""
+    h = np.zeros(256, np.int64)
+    for x in d_small.ravel():
+        h[x] += 1
+    n = d_small.size
+    half = 0.5 * n
+    c = 0
+    med = 0
+    for i in range(256):
+        c += h[i]
+        if c >= half:
+            med = i
+            break
+    c = h[med]
+    mad = 0
+    while c < half:
+        mad += 1
+        if med - mad >= 0:
+            c += h[med - mad]
+        if med + mad <= 255:
+            c += h[med + mad]
+    top = 255
+    while top > 0 and h[top] == 0:
+        top -= 1
+    return med + max(min(k_mad * 1.4826 * mad, 0.5 * (top - med)), min_contrast_dn)
+
+
 # ----------------------------------------------------------------------------------------
 # Per-window measurement: NumPy reference and numba kernel (must agree, see tests).
 # ----------------------------------------------------------------------------------------
@@ -617,6 +648,43 @@ WINDOW_INTERIOR_HALF_PX = 8
 _K3 = np.ones((3, 3), np.uint8)
 
 
+def even_windows(window_px, width_px: int, height_px: int) -> list:
+    """Search windows rounded out to even pixels and clipped to the frame, those that overlap
+    (or touch) once rounded replaced by their bounding box, until none does.
+
+    Parameters
+    ----------
+    window_px : (int, int, int, int) or sequence of them
+        ``u0, v0, u1, v1`` (pixels, inclusive-exclusive).
+    width_px, height_px : int
+
+    Returns
+    -------
+    list of (int, int, int, int)
+        Disjoint windows, in the order of their first member.
+    """
+    wins = [window_px] if np.ndim(window_px) == 1 else list(window_px)
+    out = []
+    for w in wins:
+        u0, v0, u1, v1 = (int(x) for x in w)
+        out.append([max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2)),
+                    min(width_px, u1 + (u1 % 2)), min(height_px, v1 + (v1 % 2))])
+    merged = True
+    while merged and len(out) > 1:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    out[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [tuple(w) for w in out]
+
+
 class MarkerDetector:
     """Finds marker-coloured blobs in BGR frames (stateless apart from its parameters).
 
@@ -637,57 +705,77 @@ class MarkerDetector:
         """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
         H, W = frame_bgr.shape[:2]
         if H % 4 == 0 and W % 4 == 0:
-            return _hist_threshold(cv2.transform(_block_means_4(frame_bgr), self._m), self.params)
+            return self._threshold_of(cv2.transform(_block_means_4(frame_bgr), self._m))
         small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        return _hist_threshold(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]), self.params)
+        return self._threshold_of(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]))
+
+    def _threshold_of(self, d_small: np.ndarray) -> float:
+        # the compiled form of _hist_threshold (the tests compare them)
+        return float(_hist_threshold_kernel(d_small, float(self.params.threshold_k_mad),
+                                            float(self.params.min_contrast_dn)))
 
     def detect(self, frame_bgr: np.ndarray, window_px=None) -> Blobs:
-        """Blobs of one frame, or of one window of it.
+        """Blobs of one frame, or of windows of it.
 
         Parameters
         ----------
         frame_bgr : ndarray (H, W, 3) uint8
             The frame as OpenCV decodes it (BGR).
-        window_px : (int, int, int, int), optional
+        window_px : (int, int, int, int) or sequence of them, optional
             Search only ``u0, v0, u1, v1`` (pixels, inclusive-exclusive; rounded out to even
-            pixels). The threshold still comes from the whole frame, and every blob found
-            farther than :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside the
-            window's edges is measured exactly as a whole-frame search measures it; blobs
-            nearer the edge (cut by it) are left out. Needs H and W divisible by 4 (else the
-            whole frame is searched).
+            pixels), or only several such windows (windows that overlap once rounded are
+            searched as their bounding box, so that no blob is found twice). The threshold
+            still comes from the whole frame, and every blob found farther than
+            :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside a window's edges
+            is measured exactly as a whole-frame search measures it; blobs nearer the edge
+            (cut by it) are left out. Needs H and W divisible by 4 (else the whole frame is
+            searched).
 
         Returns
         -------
         Blobs
+            In a whole-frame search, in the raster order of the blobs' labels; from several
+            windows, window after window.
         """
         p = self.params
         if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
-        edge = None
         if window_px is not None and H % 4 == 0 and W % 4 == 0:
-            u0, v0, u1, v1 = (int(x) for x in window_px)
-            u0, v0 = max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2))
-            u1, v1 = min(W, u1 + (u1 % 2)), min(H, v1 + (v1 % 2))
-            if u1 - u0 < 8 or v1 - v0 < 8:
-                return Blobs.empty(self.threshold(frame_bgr))
             T = self.threshold(frame_bgr)
-            ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
-                                          interpolation=cv2.INTER_AREA), self._m)
-            xo, yo = u0 // 2, v0 // 2
-            # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+            rows = []
             k = WINDOW_INTERIOR_HALF_PX
-            edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
-                    xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+            for u0, v0, u1, v1 in even_windows(window_px, W, H):
+                if u1 - u0 < 8 or v1 - v0 < 8:
+                    continue
+                ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
+                                              interpolation=cv2.INTER_AREA), self._m)
+                xo, yo = u0 // 2, v0 // 2
+                # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+                edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
+                        xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+                rows += self._search(frame_bgr, ds, T, xo, yo, edge)
         else:
             small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
             ds = cv2.transform(small, self._m)
-            T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
-            xo = yo = 0
+            T = self._threshold_of(np.ascontiguousarray(ds[::2, ::2]))
+            rows = self._search(frame_bgr, ds, T, 0, 0, None)
+        if not rows:
+            return Blobs.empty(T)
+        a = np.array(rows)
+        cov = np.stack([np.stack([a[:, 7], a[:, 8]], -1), np.stack([a[:, 8], a[:, 9]], -1)], -2)
+        return Blobs(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], cov, a[:, 10:14].astype(int), T)
+
+    def _search(self, frame_bgr: np.ndarray, ds: np.ndarray, T: float, xo: int, yo: int, edge) -> list:
+        """Measured blobs (rows of 14 values) of the half-resolution difference image ``ds``
+        whose origin is ``(xo, yo)`` on the frame's half-resolution grid; with ``edge``
+        (half-resolution limits), only the blobs within them."""
+        p = self.params
+        H, W = frame_bgr.shape[:2]
         _, b = cv2.threshold(ds, min(T, 254.0), 255, cv2.THRESH_BINARY)
         pts = cv2.findNonZero(b)
         if pts is None:
-            return Blobs.empty(T)
+            return []
         # the rest only on the bounding box of the thresholded pixels (usually the leg)
         bx, by, bw, bh = cv2.boundingRect(pts)
         x0c, y0c = max(bx - 2, 0), max(by - 2, 0)
@@ -695,7 +783,7 @@ class MarkerDetector:
         bc = cv2.morphologyEx(b[y0c:y1c, x0c:x1c], cv2.MORPH_CLOSE, _K3)
         n, labc, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(bc, 8, cv2.CV_32S, cv2.CCL_GRANA)
         if n <= 1:
-            return Blobs.empty(T)
+            return []
         st = st.copy()
         st[:, 0] += x0c + xo
         st[:, 1] += y0c + yo
@@ -752,8 +840,4 @@ class MarkerDetector:
                 continue
             rows.append((res[0] + u0, res[1] + v0, res[2], res[11], res[3], res[4], res[5], res[6], res[7], res[8],
                          u0, v0, u1, v1))
-        if not rows:
-            return Blobs.empty(T)
-        a = np.array(rows)
-        cov = np.stack([np.stack([a[:, 7], a[:, 8]], -1), np.stack([a[:, 8], a[:, 9]], -1)], -2)
-        return Blobs(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], cov, a[:, 10:14].astype(int), T)
+        return rows

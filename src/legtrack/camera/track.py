@@ -6,6 +6,7 @@
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,14 +93,15 @@ class CameraParams:
         hidden while the knee was still missing). Default 0.85 (a marker 8.5 % farther
         than the median of the others); 0 disables.
     search_window : bool
-        Track the markers in one window around their predicted positions instead of
-        searching the whole frame, when every marker has a prediction and an expected size
+        Track the markers in windows around their predicted positions (one per marker)
+        instead of searching the whole frame, when every marker has a prediction and an expected size
         (seen in the previous frame, or lost for at most ``identify.max_missing_frames``
-        frames). The window covers each marker's continuity gate (for a lost marker its
+        frames). Each marker's window covers its continuity gate (for a lost marker its
         stale gate, ``stale_gate_sigmas`` sigmas, growing with the frames since the loss)
-        plus the largest blob the size and shape tests accept; the frame's threshold still
-        comes from the whole frame. A frame is searched whole again when a blob outside the
-        window could have changed the answer (``Assignment.local``: only through the refund
+        plus the largest blob the size and shape tests accept (windows that overlap are
+        searched as their bounding box); the frame's threshold still comes from the whole
+        frame. A frame is searched whole again when a blob outside the windows could have
+        changed the answer (``Assignment.local``: only through the refund
         of a missing marker, bounded per hypothesis), so the result equals a whole-frame
         search (only ``n_blobs`` counts the window's candidates). Default True.
     full_search_every_frames : int
@@ -109,8 +111,8 @@ class CameraParams:
         Added around each marker's gate, pixels (the detector's measurement margin and the
         window's interior band). Default 24.
     max_window_fraction : float
-        A window larger than this fraction of the frame is not worth it: the whole frame
-        is searched. Default 0.6.
+        Windows larger in all than this fraction of the frame are not worth it: the whole
+        frame is searched. Default 0.6.
     lateral_source : str
         The segments' z axis (for the marker offsets and the markers' tilt): ``"motion"``
         (default) the body's lateral direction, the normal of the plane the shank swings in
@@ -287,6 +289,7 @@ class CameraTracker:
         self.lateral = LateralEstimator(camera.q_world_camera, sign, params.lateral)
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
+        self._k_gate = math.sqrt(params.identify.missing_cost)
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -375,23 +378,26 @@ class CameraTracker:
                 if self._n_missing[m] > self.params.identify.max_missing_frames:
                     self._last_uv[m] = None
 
-    def search_window(self, preds) -> tuple | None:
-        """The window ``(u0, v0, u1, v1)`` (pixels) to search given the predictions, or None
-        when the whole frame must be searched (see ``CameraParams.search_window``)."""
+    def search_window(self, preds) -> list | None:
+        """The windows ``(u0, v0, u1, v1)`` (pixels), one per marker, to search given the
+        predictions, or None when the whole frame must be searched (see
+        ``CameraParams.search_window``)."""
         p = self.params
         if not p.search_window or self._since_full + 1 >= p.full_search_every_frames:
             return None
         W, H = self.cam.width_px, self.cam.height_px
         ip = p.identify
-        lo = np.full(2, np.inf)
-        hi = np.full(2, -np.inf)
-        k_gate = float(np.sqrt(ip.missing_cost))
+        k_gate = self._k_gate
+        wins = []
+        total = 0
         for pr in preds:
-            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames \
-                    or not np.all(np.isfinite(pr.uv_px)):
+            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames:
                 return None  # a marker that may be acquired anywhere: the whole frame
+            pu, pv = float(pr.uv_px[0]), float(pr.uv_px[1])
+            if not (math.isfinite(pu) and math.isfinite(pv)):
+                return None
             sig = ip.gate_px + ip.gate_speed_frac * pr.speed_px + ip.gate_accel_frac * pr.accel_px
-            side = float(np.sqrt(max(pr.area_px, 1.0)))
+            side = math.sqrt(max(pr.area_px, 1.0))
             if pr.n_missing == 0:
                 reach = k_gate * sig
             else:
@@ -399,17 +405,19 @@ class CameraTracker:
                 # with n; a looser expected size (coasted depth) admits larger blobs
                 reach = ip.stale_gate_sigmas * (sig + ip.gate_growth_px * pr.n_missing)
                 sa = ip.area_log_sigma_tracked if pr.area_log_sigma is None else pr.area_log_sigma
-                side *= float(np.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0)))
+                side *= math.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0))
             # a candidate's centroid lies within the gate; its pixels (the largest, most
             # elongated blob the size and shape tests accept) within ~1.5 sides + the blur
             r = reach + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
-            lo = np.minimum(lo, pr.uv_px - r)
-            hi = np.maximum(hi, pr.uv_px + r)
-        u0, v0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
-        u1, v1 = min(int(np.ceil(hi[0])) + 1, W), min(int(np.ceil(hi[1])) + 1, H)
-        if u1 <= u0 or v1 <= v0 or (u1 - u0) * (v1 - v0) > p.max_window_fraction * W * H:
+            u0, v0 = max(math.floor(pu - r), 0), max(math.floor(pv - r), 0)
+            u1, v1 = min(math.ceil(pu + r) + 1, W), min(math.ceil(pv + r) + 1, H)
+            if u1 <= u0 or v1 <= v0:
+                return None
+            wins.append((u0, v0, u1, v1))
+            total += (u1 - u0) * (v1 - v0)
+        if total > p.max_window_fraction * W * H:
             return None
-        return u0, v0, u1, v1
+        return wins
 
     def _detect_and_assign(self, frame_bgr: np.ndarray, preds):
         """Blobs and their assignment: in the predicted window when that gives the whole-frame
