@@ -11,6 +11,7 @@ import math
 
 import cv2
 import numpy as np
+from numba import njit
 
 from ..io.model import CameraConfig, MarkersConfig, Subject
 from ..rotations import quat_to_matrix
@@ -43,14 +44,20 @@ def pixel_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> n
     """``d(x', y') / d(u, v)`` at each point (N, 2, 2): how a pixel offset maps to the
     undistorted normalised image. ``diag(1 / fx, 1 / fy)`` without distortion; central
     differences of ``h_px``."""
+    return undistort_with_jacobian(uv_px, cam, h_px)[1]
+
+
+def undistort_with_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0):
+    """:func:`undistort_normalized` and :func:`pixel_jacobian` of the same points (N, 2) in
+    one undistortion: ``(xy (N, 2), J (N, 2, 2))``."""
     uv = np.asarray(uv_px, float).reshape(-1, 2)
     n = uv.shape[0]
-    st = np.concatenate([uv + [h_px, 0], uv - [h_px, 0], uv + [0, h_px], uv - [0, h_px]])
+    st = np.concatenate([uv, uv + [h_px, 0], uv - [h_px, 0], uv + [0, h_px], uv - [0, h_px]])
     xy = undistort_normalized(st, cam)
     J = np.empty((n, 2, 2))
-    J[:, :, 0] = (xy[:n] - xy[n:2 * n]) / (2 * h_px)
-    J[:, :, 1] = (xy[2 * n:3 * n] - xy[3 * n:]) / (2 * h_px)
-    return J
+    J[:, :, 0] = (xy[n:2 * n] - xy[2 * n:3 * n]) / (2 * h_px)
+    J[:, :, 1] = (xy[3 * n:4 * n] - xy[4 * n:]) / (2 * h_px)
+    return xy[:n], J
 
 
 def area_scale(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> np.ndarray:
@@ -58,7 +65,11 @@ def area_scale(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> np.nd
 
     Equals ``1 / (fx * fy)`` without distortion; central differences of ``h_px``.
     """
-    J = pixel_jacobian(uv_px, cam, h_px)
+    return jacobian_area(pixel_jacobian(uv_px, cam, h_px))
+
+
+def jacobian_area(J: np.ndarray) -> np.ndarray:
+    """``|det J|`` (N,) of pixel Jacobians (N, 2, 2) (:func:`pixel_jacobian`)."""
     return np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
 
 
@@ -117,24 +128,76 @@ def segment_rotation_camera(x_camera: np.ndarray, side: str, lateral_faces_camer
     by 7 cm times the sine of the error of that direction (a camera yawed 15 deg from the
     side view: 1.8 cm with the optical axis).
     """
-    # (3-vector arithmetic written out: this runs 4 times a frame, np.cross/norm cost ~10x more)
-    x0, x1, x2 = (float(c) for c in x_camera)
-    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    x0, x1, x2 = x0 / n, x1 / n, x2 / n
+    R = np.empty((3, 3))
+    x = np.asarray(x_camera, float)
     if lateral_camera is None:
         s = 1.0 if (side == "right") == lateral_faces_camera else -1.0
-        z0, z1, z2 = -s * x2 * x0, -s * x2 * x1, s - s * x2 * x2
+        _segment_rotation(float(x[0]), float(x[1]), float(x[2]), s, False, 0.0, 0.0, 0.0, R)
     else:
-        l0, l1, l2 = (float(c) for c in lateral_camera)
+        lat = np.asarray(lateral_camera, float)
+        _segment_rotation(float(x[0]), float(x[1]), float(x[2]), 0.0, True, float(lat[0]), float(lat[1]),
+                          float(lat[2]), R)
+    return R
+
+
+@njit(cache=True)
+def _segment_rotation(x0, x1, x2, s, use_lateral, l0, l1, l2, R):
+    # R_camera_segment into R (3, 3) from the long axis x and the lateral direction l (or,
+    # without it, the optical axis signed by s): segment_rotation_camera's arithmetic
+    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    x0, x1, x2 = x0 / n, x1 / n, x2 / n
+    if use_lateral:
         lx = l0 * x0 + l1 * x1 + l2 * x2
         z0, z1, z2 = l0 - lx * x0, l1 - lx * x1, l2 - lx * x2
+    else:
+        z0, z1, z2 = -s * x2 * x0, -s * x2 * x1, s - s * x2 * x2
     nz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
     if nz < 1e-6:  # segment along the optical axis: any perpendicular will do (x cross [1, 0, 0])
         z0, z1, z2 = 0.0, x2, -x1
         nz = math.sqrt(z1 * z1 + z2 * z2)
     z0, z1, z2 = z0 / nz, z1 / nz, z2 / nz
-    y0, y1, y2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
-    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
+    R[0, 0], R[1, 0], R[2, 0] = x0, x1, x2
+    R[0, 1], R[1, 1], R[2, 1] = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    R[0, 2], R[1, 2], R[2, 2] = z0, z1, z2
+
+
+@njit(cache=True)
+def joints_kernel(pm, offsets_m, segment_of, s, use_lateral, lateral, iterations):
+    """Joint centres ``(3, 3)`` and segment frames ``(2, 3, 3)`` (thigh, shank) from marker
+    centres ``pm`` (3, 3): :func:`joints_from_markers` compiled, its arguments as arrays
+    (:func:`marker_offsets`; ``s`` the optical axis' sign, see :func:`segment_rotation_camera`)."""
+    pj = pm.copy()
+    R = np.empty((2, 3, 3))
+    have = np.zeros(2, np.bool_)  # a frame is kept from an earlier iteration when not recomputed
+    for _ in range(iterations):
+        for seg in range(2):
+            a, b = seg, seg + 1
+            d0, d1, d2 = pj[a, 0] - pj[b, 0], pj[a, 1] - pj[b, 1], pj[a, 2] - pj[b, 2]
+            if math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2) and d0 * d0 + d1 * d1 + d2 * d2 > 1e-12:
+                _segment_rotation(d0, d1, d2, s, use_lateral, lateral[0], lateral[1], lateral[2], R[seg])
+                have[seg] = True
+        if not have[0] and have[1]:
+            R[0] = R[1]
+        elif not have[1] and have[0]:
+            R[1] = R[0]
+        elif not have[0]:  # no segment seen: facing the camera, vertical
+            _segment_rotation(0.0, -1.0, 0.0, s, use_lateral, lateral[0], lateral[1], lateral[2], R[0])
+            R[1] = R[0]
+        have[:] = True
+        for j in range(3):
+            Rs = R[segment_of[j]]
+            o = offsets_m[j]
+            for i in range(3):
+                pj[j, i] = pm[j, i] - (Rs[i, 0] * o[0] + Rs[i, 1] * o[1] + Rs[i, 2] * o[2])
+    return pj, R
+
+
+def marker_offsets(markers: MarkersConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The markers' offsets ``(3, 3)`` (m, segment frame; hip, knee, ankle) and the segment
+    each is on ``(3,)`` (0 thigh, 1 shank), as :func:`joints_kernel` takes them."""
+    off = np.array([np.asarray(markers.placement(j).offset_m, float) for j in JOINTS])
+    seg = np.array([0 if markers.placement(j).segment == "thigh" else 1 for j in JOINTS], np.int64)
+    return off, seg
 
 
 def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, side: str,
@@ -157,28 +220,12 @@ def joints_from_markers(p_camera_markers_m: np.ndarray, markers: MarkersConfig, 
     R : dict
         ``segment -> R_camera_segment`` (3, 3) or None when the segment's axis is unknown.
     """
-    pm = np.asarray(p_camera_markers_m, float)
-    pj = pm.copy()
-    R = {"thigh": None, "shank": None}
-    seg_pairs = {"thigh": (0, 1), "shank": (1, 2)}
-    for _ in range(iterations):
-        for seg, (a, b) in seg_pairs.items():
-            d = pj[a] - pj[b]
-            if np.isfinite(d).all() and float(d @ d) > 1e-12:
-                R[seg] = segment_rotation_camera(pj[a] - pj[b], side, lateral_faces_camera, lateral_camera)
-        if R["thigh"] is None and R["shank"] is not None:
-            R["thigh"] = R["shank"]
-        if R["shank"] is None and R["thigh"] is not None:
-            R["shank"] = R["thigh"]
-        if R["thigh"] is None:  # no segment seen: facing the camera, vertical
-            R["thigh"] = R["shank"] = segment_rotation_camera(np.array([0.0, -1.0, 0.0]), side, lateral_faces_camera,
-                                                              lateral_camera)
-        new = pm.copy()
-        for j, name in enumerate(JOINTS):
-            pl = markers.placement(name)
-            new[j] = pm[j] - R[pl.segment] @ np.asarray(pl.offset_m, float)
-        pj = new
-    return pj, R
+    off, seg = marker_offsets(markers)
+    s = 1.0 if (side == "right") == lateral_faces_camera else -1.0
+    lat = np.zeros(3) if lateral_camera is None else np.asarray(lateral_camera, float)
+    pj, R = joints_kernel(np.asarray(p_camera_markers_m, float).reshape(3, 3), off, seg, s,
+                          lateral_camera is not None, lat, int(iterations))
+    return pj, {"thigh": R[0], "shank": R[1]}
 
 
 def camera_to_world(p_camera_m: np.ndarray, cam: CameraConfig) -> np.ndarray:

@@ -28,6 +28,7 @@ SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
 
 _EYE3 = np.eye(3)
+_ZERO3 = np.zeros(3)
 _DIAG_110 = np.diag([1.0, 1.0, 0.0])
 
 
@@ -290,6 +291,9 @@ class CameraTracker:
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
         self._k_gate = math.sqrt(params.identify.missing_cost)
+        # the marker offsets and the optical axis' sign, as geometry.joints_kernel takes them
+        self._offsets = geo.marker_offsets(markers) + (1.0 if (subject.side == "right") == params.lateral_faces_camera
+                                                       else -1.0,)
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -497,11 +501,12 @@ class CameraTracker:
                 area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
         rays = np.full((3, 3), np.nan)
         area_norm = nan3.copy()
+        J = np.zeros((3, 2, 2))
         if ok.any():
-            xy = geo.undistort_normalized(uv[ok], self.cam)
+            xy, J[ok] = geo.undistort_with_jacobian(uv[ok], self.cam)
             rays[ok, :2] = xy
             rays[ok, 2] = 1.0
-            area_norm[ok] = a_meas[ok] * geo.area_scale(uv[ok], self.cam)
+            area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
         cos_tilt = np.ones(3)
         if p.depth.tilt_correction and self._R is not None:
             for m, name in enumerate(MARKERS):
@@ -519,8 +524,8 @@ class CameraTracker:
             else:
                 wm = np.ones(3)
             if sharp.shape[0]:
-                J = geo.pixel_jacobian(uv[sharp], self.cam)
-                cov_n = J @ cand.cov_px2[idx[sharp]] @ np.swapaxes(J, 1, 2)
+                Js = J[sharp]
+                cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
                 cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
                 for k, m in enumerate(sharp):
                     if np.isfinite(cm[k]):
@@ -576,13 +581,16 @@ class CameraTracker:
                                                                         np.mean(self.pair_distance_m),
                                                                         self.pair_distance_m[1]])
         pm = depth[:, None] * rays
-        lat = self.lateral.lateral_camera() if p.lateral_source == "motion" else None
-        pj, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera,
-                                        lateral_camera=lat)
-        if lat is not None and not p.tilt_from_lateral:
-            # the next frame's tilt (and the lateral estimator's input) from the optical-axis
-            # frame: the lateral direction then moves the joints only, never the depths
-            _, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera)
+        off, seg, s_axis = self._offsets
+        if p.lateral_source == "motion":
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, self.lateral.lateral_camera(), 2)
+            if not p.tilt_from_lateral:
+                # the next frame's tilt (and the lateral estimator's input) from the optical-axis
+                # frame: the lateral direction then moves the joints only, never the depths
+                _, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        else:
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        R = {"thigh": Rs[0], "shank": Rs[1]}
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
             self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
