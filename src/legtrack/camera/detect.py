@@ -202,7 +202,7 @@ def _hist_threshold(d_small: np.ndarray, p: DetectParams) -> float:
     return med + max(min(p.threshold_k_mad * 1.4826 * mad, 0.5 * (top - med)), p.min_contrast_dn)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _hist_threshold_kernel(d_small, k_mad, min_contrast_dn):
     """:func:`_hist_threshold` in one compiled pass (the same threshold, to the last bit):
     the histogram of ``d_small`` (uint8, any shape), its median bin, the smallest distance
@@ -702,7 +702,8 @@ class MarkerDetector:
         self._use_numba = use_numba
 
     def threshold(self, frame_bgr: np.ndarray) -> float:
-        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
+        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it
+        (compiled and OpenCV steps that release the GIL: it can run in a reader thread)."""
         H, W = frame_bgr.shape[:2]
         if H % 4 == 0 and W % 4 == 0:
             return self._threshold_of(cv2.transform(_block_means_4(frame_bgr), self._m))
@@ -714,7 +715,7 @@ class MarkerDetector:
         return float(_hist_threshold_kernel(d_small, float(self.params.threshold_k_mad),
                                             float(self.params.min_contrast_dn)))
 
-    def detect(self, frame_bgr: np.ndarray, window_px=None) -> Blobs:
+    def detect(self, frame_bgr: np.ndarray, window_px=None, threshold_dn: float | None = None) -> Blobs:
         """Blobs of one frame, or of windows of it.
 
         Parameters
@@ -730,6 +731,9 @@ class MarkerDetector:
             is measured exactly as a whole-frame search measures it; blobs nearer the edge
             (cut by it) are left out. Needs H and W divisible by 4 (else the whole frame is
             searched).
+        threshold_dn : float, optional
+            The frame's :meth:`threshold`, when already computed (e.g. by the video reader's
+            thread); the same blobs either way.
 
         Returns
         -------
@@ -742,7 +746,7 @@ class MarkerDetector:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
         if window_px is not None and H % 4 == 0 and W % 4 == 0:
-            T = self.threshold(frame_bgr)
+            T = self.threshold(frame_bgr) if threshold_dn is None else float(threshold_dn)
             rows = []
             k = WINDOW_INTERIOR_HALF_PX
             for u0, v0, u1, v1 in even_windows(window_px, W, H):
@@ -758,7 +762,7 @@ class MarkerDetector:
         else:
             small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
             ds = cv2.transform(small, self._m)
-            T = self._threshold_of(np.ascontiguousarray(ds[::2, ::2]))
+            T = self._threshold_of(np.ascontiguousarray(ds[::2, ::2])) if threshold_dn is None else float(threshold_dn)
             rows = self._search(frame_bgr, ds, T, 0, 0, None)
         if not rows:
             return Blobs.empty(T)

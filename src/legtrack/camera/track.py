@@ -423,12 +423,12 @@ class CameraTracker:
             return None
         return wins
 
-    def _detect_and_assign(self, frame_bgr: np.ndarray, preds):
+    def _detect_and_assign(self, frame_bgr: np.ndarray, preds, threshold_dn=None):
         """Blobs and their assignment: in the predicted window when that gives the whole-frame
         answer (see ``CameraParams.search_window``), else from the whole frame."""
         win = self.search_window(preds)
         if win is not None:
-            blobs = self.detector.detect(frame_bgr, win)
+            blobs = self.detector.detect(frame_bgr, win, threshold_dn)
             asg = self.identifier.assign(blobs, preds)
             if asg.local:
                 self._since_full += 1
@@ -437,7 +437,7 @@ class CameraTracker:
                 return asg
             self.n_window_retries += 1
         self._since_full = 0
-        return self.identifier.assign(self.detector.detect(frame_bgr), preds)
+        return self.identifier.assign(self.detector.detect(frame_bgr, None, threshold_dn), preds)
 
     @staticmethod
     def _along_motion(cov_px2: np.ndarray, vel: np.ndarray, min_cos: float = 0.7) -> bool:
@@ -447,11 +447,12 @@ class CameraTracker:
         return bool(n > 0 and abs(v[:, 1] @ vel) / n >= min_cos)
 
     # -- one frame ----------------------------------------------------------------------
-    def process(self, frame_bgr: np.ndarray, t_s: float) -> FrameResult:
-        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s)."""
+    def process(self, frame_bgr: np.ndarray, t_s: float, threshold_dn: float | None = None) -> FrameResult:
+        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s); ``threshold_dn``
+        the frame's ``self.detector.threshold(frame_bgr)`` when already computed (the same result)."""
         p = self.params
         preds = self._predictions(t_s)
-        asg = self._detect_and_assign(frame_bgr, preds)
+        asg = self._detect_and_assign(frame_bgr, preds, threshold_dn)
         cand = asg.candidates
         idx = np.array(asg.blob)
         ok = idx >= 0
@@ -726,10 +727,11 @@ def read_detections_csv(path) -> dict:
     return out
 
 
-def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0):
+def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0, prepare=None):
     """Yield ``(index, frame_bgr)`` from the session's video, one at a time (flat memory).
 
-    ``read_ahead`` frames are decoded ahead by a reader thread (see
+    ``read_ahead`` frames are decoded ahead by a reader thread, which also calls ``prepare``
+    on each frame (then ``(index, frame_bgr, prepare(frame_bgr))`` are yielded; see
     :class:`legtrack.io.video.VideoReader`).
 
     Raises
@@ -741,7 +743,7 @@ def iter_video_frames(session: Session, expected: int | None = None, read_ahead:
     cam = session.config.camera
     with VideoReader(session.video_path, (cam.width_px, cam.height_px), expected, read_ahead,
                      what="video file (named by key camera.file in session.toml)", size_from="session.toml",
-                     count_from="frames.csv") as video:
+                     count_from="frames.csv", prepare=prepare) as video:
         yield from video.frames()
 
 
@@ -774,13 +776,14 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
-    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)  # decoding overlaps tracking
+    # decoding and each frame's threshold (the whole frame's histogram) overlap tracking
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.threshold)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
-    for i, frame in it:
+    for i, frame, threshold_dn in it:
         t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
-        r = tracker.process(frame, t)
+        r = tracker.process(frame, t, threshold_dn)
         for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
                      ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),

@@ -76,6 +76,11 @@ class VideoReader:
     size_from, count_from : str, optional
         Where the expected size and count come from, for the messages (e.g.
         ``"session.toml"``, ``"frames.csv"``).
+    prepare : callable, optional
+        A function of a frame (BGR, of the expected size) called on every decoded frame in
+        the reader thread (with ``read_ahead``: work that overlaps the caller's, e.g. the
+        frame's detection threshold; it should release the GIL); :meth:`frames` then yields
+        ``(index, frame, prepare(frame))``.
 
     Raises
     ------
@@ -85,7 +90,7 @@ class VideoReader:
 
     def __init__(self, path, size_wh=None, expected_frames: int | None = None, read_ahead: int = 0,
                  decode_threads: int | None = None, what: str = "video file", size_from: str | None = None,
-                 count_from: str | None = None):
+                 count_from: str | None = None, prepare=None):
         import cv2
         self._size_from = f"{size_from} says" if size_from else "expected"
         self._count_from = f"{count_from} lists" if count_from else "expected"
@@ -94,6 +99,7 @@ class VideoReader:
         self.size_wh = None if size_wh is None else (int(size_wh[0]), int(size_wh[1]))
         self.expected_frames = None if expected_frames is None else int(expected_frames)
         self.read_ahead = max(int(read_ahead), 0)
+        self.prepare = prepare
         if not self.path.is_file():
             raise InputError(self.name, "", f"missing {what}, file not found")
         params = [] if decode_threads is None else [cv2.CAP_PROP_N_THREADS, int(decode_threads)]
@@ -125,8 +131,11 @@ class VideoReader:
 
     # -- reading -----------------------------------------------------------------------------
     def _raw(self, wanted=None):
-        """``(index, frame or None)`` in order; frames not in ``wanted`` are skipped (grabbed, not decoded)."""
+        """``(index, frame or None, prepared or None)`` in order; frames not in ``wanted`` are
+        skipped (grabbed, not decoded)."""
+        import cv2
         cap = self._cap
+        prepare = self.prepare
         i = 0
         last = None if wanted is None else max(wanted, default=-1)
         while last is None or i <= last:
@@ -134,11 +143,16 @@ class VideoReader:
                 ok, frame = cap.read()
                 if not ok or frame is None:
                     return
-                yield i, frame
+                if frame.ndim == 2:
+                    frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+                prep = None
+                if prepare is not None and (self.size_wh is None or (frame.shape[1], frame.shape[0]) == self.size_wh):
+                    prep = prepare(frame)
+                yield i, frame, prep
             else:
                 if not cap.grab():
                     return
-                yield i, None
+                yield i, None, None
             i += 1
 
     def _threaded(self, wanted=None):
@@ -193,6 +207,7 @@ class VideoReader:
         Yields
         ------
         (int, ndarray (H, W, 3) uint8)
+            With ``prepare``: ``(int, ndarray, prepare(frame))``.
 
         Raises
         ------
@@ -200,7 +215,6 @@ class VideoReader:
             No frame could be decoded, a frame has the wrong size, or (all frames read) the
             count differs from ``expected_frames``; each names the file and the frame.
         """
-        import cv2
         if self._cap is None:
             raise ValueError(f"{self.name}: the reader is closed")
         if self._used:
@@ -212,20 +226,18 @@ class VideoReader:
         n = 0
         last_i = -1
         try:
-            for i, frame in source:
+            for i, frame, prep in source:
                 last_i = i
                 if exp is not None and i >= exp:
                     raise InputError(self.name, f"frame {i}", f"video has more frames than {self._count_from} "
                                                                  f"({exp})")
                 if frame is None:
                     continue
-                if frame.ndim == 2:
-                    frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
                 if self.size_wh is not None and (frame.shape[1], frame.shape[0]) != self.size_wh:
                     raise InputError(self.name, f"frame {i}", f"frame is {frame.shape[1]}x{frame.shape[0]} px, "
                                                              f"{self._size_from} {self.size_wh[0]}x{self.size_wh[1]}")
                 n += 1
-                yield i, frame
+                yield (i, frame) if self.prepare is None else (i, frame, prep)
         finally:
             if hasattr(source, "close"):
                 source.close()
