@@ -543,7 +543,7 @@ def _measure_window(d, ring, own, near, erode, grow):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block_means_4(frame):
     """The frame's half-resolution (2x2 mean, OpenCV's INTER_AREA rounding) pixels at every 2nd
     row and column: ``cv2.resize(frame, (W/2, H/2), INTER_AREA)[::2, ::2]`` exactly, at a
