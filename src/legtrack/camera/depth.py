@@ -319,13 +319,20 @@ class DepthFilter:
         cached = getattr(self, "_FQ", None)
         if cached is not None and cached[0] == dt:
             return cached[1], cached[2]
-        F = np.eye(self.NX)
-        F[:3, 3:6] = dt * np.eye(3)
+        tpl = getattr(self, "_FQ_templates", None)
+        if tpl is None:  # unit patterns of F's and Q's blocks (scaled per step: the same numbers)
+            I3 = np.eye(3)
+            F1 = np.zeros((self.NX, self.NX))
+            F1[:3, 3:6] = I3
+            A, B, C = (np.zeros((self.NX, self.NX)) for _ in range(3))
+            A[:3, :3] = I3
+            B[:3, 3:6] = B[3:6, :3] = I3
+            C[3:6, 3:6] = I3
+            tpl = self._FQ_templates = (np.eye(self.NX), F1, A, B, C)
+        E, F1, A, B, C = tpl
+        F = E + dt * F1
         q = self.p.depth_accel_sigma_m_s2 ** 2
-        Q = np.zeros((self.NX, self.NX))
-        Q[:3, :3] = q * dt ** 4 / 4 * np.eye(3)
-        Q[:3, 3:6] = Q[3:6, :3] = q * dt ** 3 / 2 * np.eye(3)
-        Q[3:6, 3:6] = q * dt ** 2 * np.eye(3)
+        Q = (q * dt ** 4 / 4) * A + (q * dt ** 3 / 2) * B + (q * dt ** 2) * C
         Q[6, 6] = self.p.area_scale_rw_per_sqrt_s ** 2 * dt
         if self.p.length_rel_sigma > 0:
             Q[7, 7] = Q[8, 8] = self.p.length_rw_per_sqrt_s ** 2 * dt
@@ -393,7 +400,7 @@ class DepthFilter:
             ok[best_m] = False
             rejected.append(int(best_m))
         self.x, self.P = x, P
-        nis = float(y0 @ np.linalg.solve(S0, y0))
+        nis = float(_nis(y0, S0))
         return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), y0, S0, nis, tuple(kinds), tuple(rejected))
 
     @staticmethod
@@ -559,3 +566,9 @@ def _solve_kernel(x_prior, P_prior, rays, z, Rdiag, kinds, iterations):
     sol = np.ascontiguousarray(np.linalg.lstsq(P_prior, dx.reshape(-1, 1), rcond=rcond)[0][:, 0])
     chi2 = np.sum((z - h_post) ** 2 / Rdiag) + dx @ sol
     return xi, P, y0, S0, R, h_post, chi2
+
+
+@njit(cache=True)
+def _nis(y, S):
+    """Normalised innovation squared ``y^T S^-1 y``."""
+    return y @ np.linalg.solve(S, y)

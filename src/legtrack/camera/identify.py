@@ -208,14 +208,19 @@ def _merge(blobs: Blobs, idx) -> tuple:
 def _with_merged(blobs: Blobs, preds) -> Blobs:
     """Add merged candidates for pieces of one marker lying near its prediction."""
     extra = []
-    for pr in preds:
-        if pr.uv_px is None or pr.area_px is None or len(blobs) < 2:
-            continue
+    use = [pr for pr in preds if pr.uv_px is not None and pr.area_px is not None]
+    if len(blobs) < 2 or not use:
+        return blobs
+    # every prediction at once (the same comparisons as one by one)
+    pu = np.array([float(pr.uv_px[0]) for pr in use])[:, None]
+    pv = np.array([float(pr.uv_px[1]) for pr in use])[:, None]
+    pa = np.array([float(pr.area_px) for pr in use])[:, None]
+    reach = np.array([float(np.sqrt(pr.area_px)) * 1.5 + pr.speed_px for pr in use])[:, None]
+    near_all = (np.hypot(blobs.u_px - pu, blobs.v_px - pv) < reach) & (blobs.area_px < 0.8 * pa)
+    for k in np.flatnonzero(near_all.sum(axis=1) >= 2):
+        pr = use[k]
         side = np.sqrt(pr.area_px)
-        d = np.hypot(blobs.u_px - pr.uv_px[0], blobs.v_px - pr.uv_px[1])
-        near = np.flatnonzero((d < 1.5 * side + pr.speed_px) & (blobs.area_px < 0.8 * pr.area_px))
-        if near.size < 2:
-            continue
+        near = np.flatnonzero(near_all[k])
         m = _merge(blobs, near)
         span = max(m[8][2] - m[8][0], m[8][3] - m[8][1])
         if 0.5 * pr.area_px <= m[2] <= 1.5 * pr.area_px and span <= 2.5 * side + pr.speed_px + 12:
