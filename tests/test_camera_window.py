@@ -143,3 +143,25 @@ def test_several_windows_find_each_blob_as_the_whole_frame_does():
             np.testing.assert_array_equal(getattr(got, name)[j], getattr(full, name)[k])
     # a marker outside every window is not found
     assert len(det.detect(frame, wins[:2])) == 2
+
+
+def test_the_half_frame_computed_beforehand_gives_the_same_blobs(shared_dir, simulated):
+    """``detect`` with the frame's ``half_frame`` (as the video reader's thread computes it)
+    equals ``detect`` alone, whole frame and windows (textured wall, distractor, blur)."""
+    s, frames = _frames(simulated(**SESSIONS["fast_run_textured"]))
+    det = MarkerDetector()
+    rng = np.random.default_rng(3)
+    n = 0
+    for f in frames[::5]:
+        H, W = f.shape[:2]
+        half = det.half_frame(f)
+        assert half[1] == det.threshold(f)
+        u0, v0 = int(rng.integers(-10, W - 100)), int(rng.integers(-10, H - 100))
+        wins = [(u0, v0, u0 + int(rng.integers(60, 300)), v0 + int(rng.integers(60, 300))), (0, 0, 90, 90)]
+        for win in (None, wins):
+            a, b = det.detect(f, win), det.detect(f, win, half)
+            assert len(a) == len(b) and a.threshold_dn == b.threshold_dn
+            n += len(a)
+            for name in ("u_px", "v_px", "area_px", "n_thresholded_px", "contrast_dn", "noise_dn", "cov_px2", "bbox"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert n > 20

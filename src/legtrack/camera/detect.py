@@ -715,7 +715,20 @@ class MarkerDetector:
         return float(_hist_threshold_kernel(d_small, float(self.params.threshold_k_mad),
                                             float(self.params.min_contrast_dn)))
 
-    def detect(self, frame_bgr: np.ndarray, window_px=None, threshold_dn: float | None = None) -> Blobs:
+    def half_frame(self, frame_bgr: np.ndarray) -> tuple:
+        """The whole-frame part of :meth:`detect`: the half-resolution colour difference
+        ``(H/2, W/2)`` uint8 and the frame's threshold (:meth:`threshold`), ``(d_half, T)``.
+
+        Computed beforehand (OpenCV and compiled steps that release the GIL: e.g. on the video
+        reader's thread, beside the decoding) and handed to :meth:`detect`, it gives the same
+        blobs; a window's part of it is the window's own half-resolution image exactly (even
+        window corners, INTER_AREA's 2x2 means).
+        """
+        H, W = frame_bgr.shape[:2]
+        ds = cv2.transform(cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA), self._m)
+        return ds, self._threshold_of(np.ascontiguousarray(ds[::2, ::2]))
+
+    def detect(self, frame_bgr: np.ndarray, window_px=None, half=None) -> Blobs:
         """Blobs of one frame, or of windows of it.
 
         Parameters
@@ -731,8 +744,8 @@ class MarkerDetector:
             is measured exactly as a whole-frame search measures it; blobs nearer the edge
             (cut by it) are left out. Needs H and W divisible by 4 (else the whole frame is
             searched).
-        threshold_dn : float, optional
-            The frame's :meth:`threshold`, when already computed (e.g. by the video reader's
+        half : (ndarray, float), optional
+            The frame's :meth:`half_frame`, when already computed (e.g. by the video reader's
             thread); the same blobs either way.
 
         Returns
@@ -746,23 +759,24 @@ class MarkerDetector:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
         if window_px is not None and H % 4 == 0 and W % 4 == 0:
-            T = self.threshold(frame_bgr) if threshold_dn is None else float(threshold_dn)
+            T = self.threshold(frame_bgr) if half is None else float(half[1])
             rows = []
             k = WINDOW_INTERIOR_HALF_PX
             for u0, v0, u1, v1 in even_windows(window_px, W, H):
                 if u1 - u0 < 8 or v1 - v0 < 8:
                     continue
-                ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
-                                              interpolation=cv2.INTER_AREA), self._m)
+                if half is None:
+                    ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
+                                                  interpolation=cv2.INTER_AREA), self._m)
+                else:
+                    ds = half[0][v0 // 2:v1 // 2, u0 // 2:u1 // 2]
                 xo, yo = u0 // 2, v0 // 2
                 # half-resolution limits a measured blob must stay within (the frame's edges are exact)
                 edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
                         xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
                 rows += self._search(frame_bgr, ds, T, xo, yo, edge)
         else:
-            small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-            ds = cv2.transform(small, self._m)
-            T = self._threshold_of(np.ascontiguousarray(ds[::2, ::2])) if threshold_dn is None else float(threshold_dn)
+            ds, T = self.half_frame(frame_bgr) if half is None else (half[0], float(half[1]))
             rows = self._search(frame_bgr, ds, T, 0, 0, None)
         if not rows:
             return Blobs.empty(T)

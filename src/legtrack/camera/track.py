@@ -423,12 +423,12 @@ class CameraTracker:
             return None
         return wins
 
-    def _detect_and_assign(self, frame_bgr: np.ndarray, preds, threshold_dn=None):
+    def _detect_and_assign(self, frame_bgr: np.ndarray, preds, half=None):
         """Blobs and their assignment: in the predicted window when that gives the whole-frame
         answer (see ``CameraParams.search_window``), else from the whole frame."""
         win = self.search_window(preds)
         if win is not None:
-            blobs = self.detector.detect(frame_bgr, win, threshold_dn)
+            blobs = self.detector.detect(frame_bgr, win, half)
             asg = self.identifier.assign(blobs, preds)
             if asg.local:
                 self._since_full += 1
@@ -437,7 +437,7 @@ class CameraTracker:
                 return asg
             self.n_window_retries += 1
         self._since_full = 0
-        return self.identifier.assign(self.detector.detect(frame_bgr, None, threshold_dn), preds)
+        return self.identifier.assign(self.detector.detect(frame_bgr, None, half), preds)
 
     @staticmethod
     def _along_motion(cov_px2: np.ndarray, vel: np.ndarray, min_cos: float = 0.7) -> bool:
@@ -447,12 +447,12 @@ class CameraTracker:
         return bool(n > 0 and abs(v[:, 1] @ vel) / n >= min_cos)
 
     # -- one frame ----------------------------------------------------------------------
-    def process(self, frame_bgr: np.ndarray, t_s: float, threshold_dn: float | None = None) -> FrameResult:
-        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s); ``threshold_dn``
-        the frame's ``self.detector.threshold(frame_bgr)`` when already computed (the same result)."""
+    def process(self, frame_bgr: np.ndarray, t_s: float, half=None) -> FrameResult:
+        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s); ``half`` the
+        frame's ``self.detector.half_frame(frame_bgr)`` when already computed (the same result)."""
         p = self.params
         preds = self._predictions(t_s)
-        asg = self._detect_and_assign(frame_bgr, preds, threshold_dn)
+        asg = self._detect_and_assign(frame_bgr, preds, half)
         cand = asg.candidates
         idx = np.array(asg.blob)
         ok = idx >= 0
@@ -776,14 +776,15 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
-    # decoding and each frame's threshold (the whole frame's histogram) overlap tracking
-    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.threshold)
+    # decoding and each frame's half-resolution colour difference and threshold (the
+    # whole-frame part of the detection) overlap tracking, on the reader thread
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
-    for i, frame, threshold_dn in it:
+    for i, frame, half in it:
         t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
-        r = tracker.process(frame, t, threshold_dn)
+        r = tracker.process(frame, t, half)
         for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
                      ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),
