@@ -5,7 +5,10 @@ Decodes up to N frames of the session's video into memory first (or renders synt
 numba is single-threaded here):
 
 - ``detect``: :meth:`MarkerDetector.detect` alone (whole-frame part + per-blob kernel);
-- ``track``: :meth:`CameraTracker.process` (detection, identification, depth filter, joints).
+- ``track``: :meth:`CameraTracker.process` (detection, identification, depth filter, joints);
+- ``track_main_thread``: the same with each frame's :meth:`MarkerDetector.half_frame` computed
+  beforehand, as ``track_camera`` has the video reader's thread compute it beside the
+  decoding: what is left on the tracking thread.
 
 Prints frames per second for each, from the wall clock and from the process's CPU time
 (the latter is what one core delivers when the machine is shared).
@@ -77,6 +80,13 @@ def main(argv=None) -> int:
         det = MarkerDetector(DetectParams(color=s.config.markers.color))
         tr = CameraTracker(s.config.camera, s.config.markers, s.config.subject)
         res = measure(frames, det, tr, times)
+        halves = [det.half_frame(f) for f in frames]
+        tr = CameraTracker(s.config.camera, s.config.markers, s.config.subject)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for f, t, h in zip(frames, times, halves):
+            tr.process(f, t, h)
+        res["track_main_thread_fps"] = len(frames) / (time.perf_counter() - t0)
+        res["track_main_thread_fps_cpu_time"] = len(frames) / (time.process_time() - c0)
     else:
         frames = _synthetic(a.frames)
         res = measure(frames, MarkerDetector())

@@ -172,20 +172,34 @@ def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float =
     to ``[min_cos, |r|]`` (``|n . r| <= |r|``); NaN where ``Sigma`` is not finite or not
     positive definite.
     """
-    C = np.asarray(cov_norm, float).reshape(-1, 2, 2)
-    p = np.asarray(xy, float).reshape(-1, 2)
-    G = np.eye(2)[None] + p[:, :, None] * p[:, None, :]
-    det_c = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
-    # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
-    det_g = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] ** 2
-    tr = (G[:, 1, 1] * C[:, 0, 0] + G[:, 0, 0] * C[:, 1, 1] - 2.0 * G[:, 0, 1] * C[:, 0, 1]) / det_g
-    dt = det_c / det_g
-    with np.errstate(invalid="ignore"):
-        lam = 0.5 * (tr + np.sqrt(np.maximum(tr * tr - 4.0 * dt, 0.0)))
-        c = np.sqrt(det_c) / lam
-    r_len = np.sqrt(1.0 + np.sum(p * p, axis=1))
-    bad = ~(np.isfinite(c) & (det_c > 0) & (lam > 0))
-    return np.where(bad, np.nan, np.clip(c, min_cos, r_len))
+    C = np.ascontiguousarray(np.asarray(cov_norm, float).reshape(-1, 2, 2))
+    p = np.ascontiguousarray(np.asarray(xy, float).reshape(-1, 2))
+    return _cos_tilt_kernel(C, p, float(min_cos))
+
+
+@njit(cache=True, error_model="numpy")
+def _cos_tilt_kernel(C, p, min_cos):
+    # cos_tilt_from_moments per blob (the same arithmetic, in the same order; NumPy's
+    # division: x / 0 is inf or NaN, not an exception)
+    n = C.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        x, y = p[k, 0], p[k, 1]
+        g00, g01, g11 = 1.0 + x * x, x * y, 1.0 + y * y
+        c00, c01, c10, c11 = C[k, 0, 0], C[k, 0, 1], C[k, 1, 0], C[k, 1, 1]
+        det_c = c00 * c11 - c01 * c10
+        # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
+        det_g = g00 * g11 - g01 ** 2
+        tr = (g11 * c00 + g00 * c11 - 2.0 * g01 * c01) / det_g
+        dt = det_c / det_g
+        lam = 0.5 * (tr + np.sqrt(max(tr * tr - 4.0 * dt, 0.0)))
+        c = np.sqrt(det_c) / lam if det_c >= 0 else np.nan
+        r_len = np.sqrt(1.0 + (x * x + y * y))
+        if not (np.isfinite(c) and det_c > 0 and lam > 0):
+            out[k] = np.nan
+        else:
+            out[k] = min(max(c, min_cos), r_len)
+    return out
 
 
 def area_depth_m(area_norm: np.ndarray, marker_area_m2: float, cos_tilt=1.0) -> np.ndarray:
