@@ -750,6 +750,11 @@ def iter_video_frames(session: Session, expected: int | None = None, read_ahead:
 def track_camera(session: Session, params: CameraParams = CameraParams(), progress: bool = False) -> CameraTrack:
     """Camera-only tracking of a session (streams the video; memory stays flat in the frame count).
 
+    A reader thread decodes the video a few frames ahead and computes each frame's
+    :meth:`~legtrack.camera.detect.MarkerDetector.half_frame` (the whole-frame part of the
+    detection) beside the decoding, on the second core; the tracking thread searches the
+    markers' windows in it. The results equal :meth:`CameraTracker.process` frame by frame.
+
     Parameters
     ----------
     session : legtrack.io.Session
