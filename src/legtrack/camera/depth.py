@@ -172,20 +172,34 @@ def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float =
     to ``[min_cos, |r|]`` (``|n . r| <= |r|``); NaN where ``Sigma`` is not finite or not
     positive definite.
     """
-    C = np.asarray(cov_norm, float).reshape(-1, 2, 2)
-    p = np.asarray(xy, float).reshape(-1, 2)
-    G = np.eye(2)[None] + p[:, :, None] * p[:, None, :]
-    det_c = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
-    # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
-    det_g = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] ** 2
-    tr = (G[:, 1, 1] * C[:, 0, 0] + G[:, 0, 0] * C[:, 1, 1] - 2.0 * G[:, 0, 1] * C[:, 0, 1]) / det_g
-    dt = det_c / det_g
-    with np.errstate(invalid="ignore"):
-        lam = 0.5 * (tr + np.sqrt(np.maximum(tr * tr - 4.0 * dt, 0.0)))
-        c = np.sqrt(det_c) / lam
-    r_len = np.sqrt(1.0 + np.sum(p * p, axis=1))
-    bad = ~(np.isfinite(c) & (det_c > 0) & (lam > 0))
-    return np.where(bad, np.nan, np.clip(c, min_cos, r_len))
+    C = np.ascontiguousarray(np.asarray(cov_norm, float).reshape(-1, 2, 2))
+    p = np.ascontiguousarray(np.asarray(xy, float).reshape(-1, 2))
+    return _cos_tilt_kernel(C, p, float(min_cos))
+
+
+@njit(cache=True, error_model="numpy")
+def _cos_tilt_kernel(C, p, min_cos):
+    # cos_tilt_from_moments per blob (the same arithmetic, in the same order; NumPy's
+    # division: x / 0 is inf or NaN, not an exception)
+    n = C.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        x, y = p[k, 0], p[k, 1]
+        g00, g01, g11 = 1.0 + x * x, x * y, 1.0 + y * y
+        c00, c01, c10, c11 = C[k, 0, 0], C[k, 0, 1], C[k, 1, 0], C[k, 1, 1]
+        det_c = c00 * c11 - c01 * c10
+        # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
+        det_g = g00 * g11 - g01 ** 2
+        tr = (g11 * c00 + g00 * c11 - 2.0 * g01 * c01) / det_g
+        dt = det_c / det_g
+        lam = 0.5 * (tr + np.sqrt(max(tr * tr - 4.0 * dt, 0.0)))
+        c = np.sqrt(det_c) / lam if det_c >= 0 else np.nan
+        r_len = np.sqrt(1.0 + (x * x + y * y))
+        if not (np.isfinite(c) and det_c > 0 and lam > 0):
+            out[k] = np.nan
+        else:
+            out[k] = min(max(c, min_cos), r_len)
+    return out
 
 
 def area_depth_m(area_norm: np.ndarray, marker_area_m2: float, cos_tilt=1.0) -> np.ndarray:
@@ -319,13 +333,20 @@ class DepthFilter:
         cached = getattr(self, "_FQ", None)
         if cached is not None and cached[0] == dt:
             return cached[1], cached[2]
-        F = np.eye(self.NX)
-        F[:3, 3:6] = dt * np.eye(3)
+        tpl = getattr(self, "_FQ_templates", None)
+        if tpl is None:  # unit patterns of F's and Q's blocks (scaled per step: the same numbers)
+            I3 = np.eye(3)
+            F1 = np.zeros((self.NX, self.NX))
+            F1[:3, 3:6] = I3
+            A, B, C = (np.zeros((self.NX, self.NX)) for _ in range(3))
+            A[:3, :3] = I3
+            B[:3, 3:6] = B[3:6, :3] = I3
+            C[3:6, 3:6] = I3
+            tpl = self._FQ_templates = (np.eye(self.NX), F1, A, B, C)
+        E, F1, A, B, C = tpl
+        F = E + dt * F1
         q = self.p.depth_accel_sigma_m_s2 ** 2
-        Q = np.zeros((self.NX, self.NX))
-        Q[:3, :3] = q * dt ** 4 / 4 * np.eye(3)
-        Q[:3, 3:6] = Q[3:6, :3] = q * dt ** 3 / 2 * np.eye(3)
-        Q[3:6, 3:6] = q * dt ** 2 * np.eye(3)
+        Q = (q * dt ** 4 / 4) * A + (q * dt ** 3 / 2) * B + (q * dt ** 2) * C
         Q[6, 6] = self.p.area_scale_rw_per_sqrt_s ** 2 * dt
         if self.p.length_rel_sigma > 0:
             Q[7, 7] = Q[8, 8] = self.p.length_rw_per_sqrt_s ** 2 * dt
@@ -393,7 +414,7 @@ class DepthFilter:
             ok[best_m] = False
             rejected.append(int(best_m))
         self.x, self.P = x, P
-        nis = float(y0 @ np.linalg.solve(S0, y0))
+        nis = float(_nis(y0, S0))
         return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), y0, S0, nis, tuple(kinds), tuple(rejected))
 
     @staticmethod
@@ -672,3 +693,19 @@ def _solve_kernel(x_prior, P_prior, rays, z, Rdiag, kinds, iterations):
     for a in range(na):
         prior += dx[act[a]] * sol[a, 0]
     return xi, P, y0, S0, R, h_post, fit + prior
+
+
+@njit(cache=True)
+def _nis(y, S):
+    """Normalised innovation squared ``y^T S^-1 y`` (``y`` (m,), ``S`` (m, m)), by the same
+    written-out elimination as the update."""
+    m = y.shape[0]
+    A = S.copy()
+    b = np.empty((m, 1))
+    for i in range(m):
+        b[i, 0] = y[i]
+    _solve_in_place(A, b)
+    v = 0.0
+    for i in range(m):
+        v += y[i] * b[i, 0]
+    return v
