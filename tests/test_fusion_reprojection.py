@@ -271,3 +271,40 @@ def test_numba_solver_equals_the_numpy_reference():
     assert {1, 2, 3} <= set(n_seen[np.isfinite(qa[:, 0])])
     np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-15)
+
+
+def test_gate_refers_a_knee_and_ankle_frame_to_the_hip():
+    """Without the hip marker the gate's reference is the hip depth the knee marker implies
+    through the chain, not the knee's own depth: rightly labelled knee+ankle frames of a thigh
+    flexed toward a near frontal camera (its extent along the optical axis ~25 % of the depth)
+    are kept."""
+    import dataclasses
+
+    from legtrack.fusion.reprojection import camera_with_chain_depths
+
+    cam0, mk = _cam(dist=(0, 0, 0, 0, 0)), _markers()
+    cam = dataclasses.replace(cam0, q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]),
+                              p_world_camera_m=np.array([-1.6, 0.0, -0.9]))    # camera z = world x
+    F = 20
+    flex = np.radians(np.linspace(0, 70, F))
+    qt = quat_from_rotvec(np.c_[np.zeros(F), np.pi / 2 - flex, np.zeros(F)])
+    qs = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (F, 1)))
+    L = (0.44, 0.41)
+    hip = np.tile([0.0, 0.0, -0.9], (F, 1))
+    pm_w = hip[:, None] + marker_chain_offsets_world(qt, qs, L, mk)
+    knee = hip + quat_to_matrix(qt) @ [-L[0], 0, 0]
+    ankle = knee + quat_to_matrix(qs) @ [-L[1], 0, 0]
+    pj_w = np.stack([hip, knee, ankle], 1)
+    pm_c = world_to_camera(pm_w.reshape(-1, 3), cam).reshape(F, 3, 3)
+    pj_c = world_to_camera(pj_w.reshape(-1, 3), cam).reshape(F, 3, 3)
+    uv = project(pm_c.reshape(-1, 3), cam).reshape(F, 3, 2)
+    cov = np.tile(1e-4 * np.eye(3), (F, 3, 1, 1))
+    for a in (pm_c, pj_c, uv, cov):
+        a[:, 0] = np.nan                                  # the hip marker hidden
+    cj = CameraJoints(np.arange(F) / 30.0, pj_c, pm_c, cov, uv)
+    knee_extent = np.abs(pj_c[:, 1, 2] - world_to_camera(hip, cam)[:, 2]) / world_to_camera(hip, cam)[:, 2]
+    assert knee_extent.max() > 0.2                        # the old reference (the knee's depth) fails the gate
+    out = camera_with_chain_depths(cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, L,
+                                   1.0, 1e-6, 0.0, 1.0, depth_gate=0.2)
+    assert np.all(np.isfinite(out.uv_px[:, 1:]))
+    np.testing.assert_allclose(out.p_camera_joints_m[:, 1:], pj_c[:, 1:], atol=1e-4)

@@ -357,10 +357,10 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
     R_wc = quat_to_matrix(q_world_camera)
     d_cam = inputs[3]
     q, _ = solve_hip_reprojection(*inputs[1:])                                            # (F, 3) camera frame
-    drop = depth_outliers(q[:, 2], inputs[5], depth_gate)                               # inputs[5]: z0
     z_new = q[:, None, 2] + d_cam[..., 2]                                                 # (F, 3)
     pm = np.array(camera.p_camera_markers_m, float)
     pj = np.array(camera.p_camera_joints_m, float)
+    drop = depth_outliers(q[:, 2], _gate_reference_depth(inputs[5], pm, pj, d_cam), depth_gate)
     z_old = pm[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         move = (z_new - z_old) / z_old
@@ -441,6 +441,21 @@ def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_worl
         dz = np.cross(c, R_cw[2])
         var[:, s + 1] += dz ** 2 @ sd_p ** 2
     return var
+
+
+def _gate_reference_depth(z0_m, p_camera_markers_m, p_camera_joints_m, d_camera_m):
+    """``(F,)`` the camera's own hip depth the depth gate compares with (camera frame, m): the
+    prior's ``z0_m`` where the camera has its hip joint; where it has not (the prior then is
+    another joint's depth, off the hip by the segment's extent along the optical axis), the hip
+    depth the camera's first seen knee or ankle marker implies through the chain,
+    ``Z_m - d_m,z`` (``d_camera_m (F, 3, 3)``: each marker relative to the hip)."""
+    z = np.array(z0_m, float)
+    no_hip = ~np.all(np.isfinite(p_camera_joints_m[:, 0]), axis=1)
+    implied = p_camera_markers_m[..., 2] - d_camera_m[..., 2]                            # (F, 3)
+    for j in (2, 1):       # the knee's wins where both are seen
+        ok = no_hip & np.isfinite(implied[:, j])
+        z[ok] = implied[ok, j]
+    return z
 
 
 def _camera_hip_world(camera, q_world_camera, p_world_camera_m):
