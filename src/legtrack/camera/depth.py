@@ -172,20 +172,34 @@ def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float =
     to ``[min_cos, |r|]`` (``|n . r| <= |r|``); NaN where ``Sigma`` is not finite or not
     positive definite.
     """
-    C = np.asarray(cov_norm, float).reshape(-1, 2, 2)
-    p = np.asarray(xy, float).reshape(-1, 2)
-    G = np.eye(2)[None] + p[:, :, None] * p[:, None, :]
-    det_c = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
-    # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
-    det_g = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] ** 2
-    tr = (G[:, 1, 1] * C[:, 0, 0] + G[:, 0, 0] * C[:, 1, 1] - 2.0 * G[:, 0, 1] * C[:, 0, 1]) / det_g
-    dt = det_c / det_g
-    with np.errstate(invalid="ignore"):
-        lam = 0.5 * (tr + np.sqrt(np.maximum(tr * tr - 4.0 * dt, 0.0)))
-        c = np.sqrt(det_c) / lam
-    r_len = np.sqrt(1.0 + np.sum(p * p, axis=1))
-    bad = ~(np.isfinite(c) & (det_c > 0) & (lam > 0))
-    return np.where(bad, np.nan, np.clip(c, min_cos, r_len))
+    C = np.ascontiguousarray(np.asarray(cov_norm, float).reshape(-1, 2, 2))
+    p = np.ascontiguousarray(np.asarray(xy, float).reshape(-1, 2))
+    return _cos_tilt_kernel(C, p, float(min_cos))
+
+
+@njit(cache=True, error_model="numpy")
+def _cos_tilt_kernel(C, p, min_cos):
+    # cos_tilt_from_moments per blob (the same arithmetic, in the same order; NumPy's
+    # division: x / 0 is inf or NaN, not an exception)
+    n = C.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        x, y = p[k, 0], p[k, 1]
+        g00, g01, g11 = 1.0 + x * x, x * y, 1.0 + y * y
+        c00, c01, c10, c11 = C[k, 0, 0], C[k, 0, 1], C[k, 1, 0], C[k, 1, 1]
+        det_c = c00 * c11 - c01 * c10
+        # eigenvalues of G^-1 C: roots of det(C - l G) = 0 (both symmetric, G positive definite)
+        det_g = g00 * g11 - g01 ** 2
+        tr = (g11 * c00 + g00 * c11 - 2.0 * g01 * c01) / det_g
+        dt = det_c / det_g
+        lam = 0.5 * (tr + np.sqrt(max(tr * tr - 4.0 * dt, 0.0)))
+        c = np.sqrt(det_c) / lam if det_c >= 0 else np.nan
+        r_len = np.sqrt(1.0 + (x * x + y * y))
+        if not (np.isfinite(c) and det_c > 0 and lam > 0):
+            out[k] = np.nan
+        else:
+            out[k] = min(max(c, min_cos), r_len)
+    return out
 
 
 def area_depth_m(area_norm: np.ndarray, marker_area_m2: float, cos_tilt=1.0) -> np.ndarray:
@@ -319,13 +333,20 @@ class DepthFilter:
         cached = getattr(self, "_FQ", None)
         if cached is not None and cached[0] == dt:
             return cached[1], cached[2]
-        F = np.eye(self.NX)
-        F[:3, 3:6] = dt * np.eye(3)
+        tpl = getattr(self, "_FQ_templates", None)
+        if tpl is None:  # unit patterns of F's and Q's blocks (scaled per step: the same numbers)
+            I3 = np.eye(3)
+            F1 = np.zeros((self.NX, self.NX))
+            F1[:3, 3:6] = I3
+            A, B, C = (np.zeros((self.NX, self.NX)) for _ in range(3))
+            A[:3, :3] = I3
+            B[:3, 3:6] = B[3:6, :3] = I3
+            C[3:6, 3:6] = I3
+            tpl = self._FQ_templates = (np.eye(self.NX), F1, A, B, C)
+        E, F1, A, B, C = tpl
+        F = E + dt * F1
         q = self.p.depth_accel_sigma_m_s2 ** 2
-        Q = np.zeros((self.NX, self.NX))
-        Q[:3, :3] = q * dt ** 4 / 4 * np.eye(3)
-        Q[:3, 3:6] = Q[3:6, :3] = q * dt ** 3 / 2 * np.eye(3)
-        Q[3:6, 3:6] = q * dt ** 2 * np.eye(3)
+        Q = (q * dt ** 4 / 4) * A + (q * dt ** 3 / 2) * B + (q * dt ** 2) * C
         Q[6, 6] = self.p.area_scale_rw_per_sqrt_s ** 2 * dt
         if self.p.length_rel_sigma > 0:
             Q[7, 7] = Q[8, 8] = self.p.length_rw_per_sqrt_s ** 2 * dt
@@ -393,7 +414,7 @@ class DepthFilter:
             ok[best_m] = False
             rejected.append(int(best_m))
         self.x, self.P = x, P
-        nis = float(y0 @ np.linalg.solve(S0, y0))
+        nis = float(_nis(y0, S0))
         return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), y0, S0, nis, tuple(kinds), tuple(rejected))
 
     @staticmethod
@@ -536,26 +557,155 @@ def _h_and_H(x, rays, kinds):
 
 
 @njit(cache=True)
+def _solve_in_place(A, B):
+    """Solve ``A X = B`` for ``X`` (``A`` (n, n), ``B`` (n, m); both overwritten, ``X`` left
+    in ``B``) by Gauss elimination with partial pivoting, written out (numba compiles a few
+    loops instead of LAPACK's bindings)."""
+    n, m = B.shape
+    for c in range(n):
+        p = c
+        big = abs(A[c, c])
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > big:
+                p, big = r, abs(A[r, c])
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            for j in range(m):
+                B[c, j], B[p, j] = B[p, j], B[c, j]
+        for r in range(c + 1, n):
+            f = A[r, c] / A[c, c]
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    A[r, j] -= f * A[c, j]
+                for j in range(m):
+                    B[r, j] -= f * B[c, j]
+    for c in range(n - 1, -1, -1):
+        for j in range(m):
+            v = B[c, j]
+            for k in range(c + 1, n):
+                v -= A[c, k] * B[k, j]
+            B[c, j] = v / A[c, c]
+
+
+@njit(cache=True)
+def _sandwich(A, P, out):
+    """``out = A P A^T`` (A (m, n), P (n, n), out (m, m)), loops."""
+    m, n = A.shape
+    AP = np.zeros((m, n))
+    for i in range(m):
+        for k in range(n):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    AP[i, j] += a * P[k, j]
+    for i in range(m):
+        for j in range(m):
+            v = 0.0
+            for k in range(n):
+                v += AP[i, k] * A[j, k]
+            out[i, j] = v
+    return AP
+
+
+@njit(cache=True)
 def _solve_kernel(x_prior, P_prior, rays, z, Rdiag, kinds, iterations):
+    """The iterated-EKF update: (x, P (Joseph form), innovation at the prior, its covariance,
+    R, h at the posterior, chi-square of the fit). Small dense algebra written as loops."""
     nx = x_prior.shape[0]
-    R = np.diag(Rdiag)
+    nm = z.shape[0]
+    R = np.zeros((nm, nm))
+    for m in range(nm):
+        R[m, m] = Rdiag[m]
     xi = x_prior.copy()
-    K = np.zeros((nx, z.shape[0]))
-    H = np.zeros((z.shape[0], nx))
+    K = np.zeros((nx, nm))
+    H = np.zeros((nm, nx))
+    S = np.empty((nm, nm))
     for _ in range(max(1, iterations)):
         h, H = _h_and_H(xi, rays, kinds)
-        HP = H @ P_prior
-        S = HP @ H.T + R
-        K = np.linalg.solve(S, HP).T
-        xi = x_prior + K @ (z - h - H @ (x_prior - xi))  # iterated EKF (Gauss-Newton) step
+        HP = _sandwich(H, P_prior, S)
+        for m in range(nm):
+            S[m, m] += Rdiag[m]
+        _solve_in_place(S, HP)          # HP becomes S^-1 H P = K^T
+        for i in range(nx):
+            for m in range(nm):
+                K[i, m] = HP[m, i]
+        innov = np.empty(nm)                     # z - h - H (x_prior - xi)
+        for m in range(nm):
+            v = 0.0
+            for k in range(nx):
+                v += H[m, k] * (x_prior[k] - xi[k])
+            innov[m] = z[m] - h[m] - v
+        xn = np.empty(nx)
+        for i in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * innov[m]
+            xn[i] = x_prior[i] + v
+        xi = xn
     h0, H0 = _h_and_H(x_prior, rays, kinds)
-    y0 = z - h0
-    S0 = H0 @ P_prior @ H0.T + R
-    IKH = np.eye(nx) - K @ H
-    P = IKH @ P_prior @ IKH.T + K @ R @ K.T  # Joseph form
+    y0 = np.empty(nm)
+    for m in range(nm):
+        y0[m] = z[m] - h0[m]
+    S0 = np.empty((nm, nm))
+    _sandwich(H0, P_prior, S0)
+    for m in range(nm):
+        S0[m, m] += Rdiag[m]
+    IKH = np.zeros((nx, nx))
+    for i in range(nx):
+        IKH[i, i] = 1.0
+        for j in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * H[m, j]
+            IKH[i, j] -= v
+    P = np.empty((nx, nx))
+    _sandwich(IKH, P_prior, P)                   # Joseph form: (I - KH) P (I - KH)^T + K R K^T
+    for i in range(nx):
+        for j in range(nx):
+            v = 0.0
+            for m in range(nm):
+                v += K[i, m] * Rdiag[m] * K[j, m]
+            P[i, j] += v
     h_post, _ = _h_and_H(xi, rays, kinds)
-    dx = xi - x_prior
-    rcond = 2.220446049250313e-16 * nx  # numpy's default
-    sol = np.ascontiguousarray(np.linalg.lstsq(P_prior, dx.reshape(-1, 1), rcond=rcond)[0][:, 0])
-    chi2 = np.sum((z - h_post) ** 2 / Rdiag) + dx @ sol
-    return xi, P, y0, S0, R, h_post, chi2
+    dx = np.empty(nx)
+    for i in range(nx):
+        dx[i] = xi[i] - x_prior[i]
+    # dx P_prior^-1 dx; states held fixed (a zero row and column of P_prior, e.g. the lengths
+    # with length_rel_sigma = 0) are left out, as the least-squares (minimum-norm) solution does
+    act = np.empty(nx, np.int64)
+    na = 0
+    for i in range(nx):
+        if P_prior[i, i] != 0.0:
+            act[na] = i
+            na += 1
+    A = np.empty((na, na))
+    sol = np.empty((na, 1))
+    for a in range(na):
+        sol[a, 0] = dx[act[a]]
+        for b in range(na):
+            A[a, b] = P_prior[act[a], act[b]]
+    _solve_in_place(A, sol)
+    fit = 0.0
+    for m in range(nm):
+        fit += (z[m] - h_post[m]) ** 2 / Rdiag[m]
+    prior = 0.0
+    for a in range(na):
+        prior += dx[act[a]] * sol[a, 0]
+    return xi, P, y0, S0, R, h_post, fit + prior
+
+
+@njit(cache=True)
+def _nis(y, S):
+    """Normalised innovation squared ``y^T S^-1 y`` (``y`` (m,), ``S`` (m, m)), by the same
+    written-out elimination as the update."""
+    m = y.shape[0]
+    A = S.copy()
+    b = np.empty((m, 1))
+    for i in range(m):
+        b[i, 0] = y[i]
+    _solve_in_place(A, b)
+    v = 0.0
+    for i in range(m):
+        v += y[i] * b[i, 0]
+    return v

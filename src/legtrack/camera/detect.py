@@ -28,6 +28,7 @@ Per frame:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -202,6 +203,37 @@ def _hist_threshold(d_small: np.ndarray, p: DetectParams) -> float:
     return med + max(min(p.threshold_k_mad * 1.4826 * mad, 0.5 * (top - med)), p.min_contrast_dn)
 
 
+@njit(cache=True, nogil=True)
+def _hist_threshold_kernel(d_small, k_mad, min_contrast_dn):
+    """:func:`_hist_threshold` in one compiled pass (the same threshold, to the last bit):
+    the histogram of ``d_small`` (uint8, any shape), its median bin, the smallest distance
+    from it holding half the pixels (the MAD), its brightest bin."""
+    h = np.zeros(256, np.int64)
+    for x in d_small.ravel():
+        h[x] += 1
+    n = d_small.size
+    half = 0.5 * n
+    c = 0
+    med = 0
+    for i in range(256):
+        c += h[i]
+        if c >= half:
+            med = i
+            break
+    c = h[med]
+    mad = 0
+    while c < half:
+        mad += 1
+        if med - mad >= 0:
+            c += h[med - mad]
+        if med + mad <= 255:
+            c += h[med + mad]
+    top = 255
+    while top > 0 and h[top] == 0:
+        top -= 1
+    return med + max(min(k_mad * 1.4826 * mad, 0.5 * (top - med)), min_contrast_dn)
+
+
 # ----------------------------------------------------------------------------------------
 # Per-window measurement: NumPy reference and numba kernel (must agree, see tests).
 # ----------------------------------------------------------------------------------------
@@ -305,11 +337,74 @@ def measure_window_reference(d: np.ndarray, ring: np.ndarray, own: np.ndarray, n
 
 
 @njit(cache=True)
+def _sort_in_place(a, n):
+    """Heapsort ``a[:n]`` (float64) ascending, NaN last: ``np.sort``'s values, written out so
+    that numba compiles a loop instead of its generic sort."""
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, start, n)
+    for end in range(n - 1, 0, -1):
+        t = a[0]
+        a[0] = a[end]
+        a[end] = t
+        _sift_down(a, np.int64(0), end)
+
+
+@njit(cache=True)
+def _sift_down(a, i, n):
+    while True:
+        c = 2 * i + 1
+        if c >= n:
+            return
+        if c + 1 < n and _less(a[c], a[c + 1]):
+            c += 1
+        if not _less(a[i], a[c]):
+            return
+        t = a[i]
+        a[i] = a[c]
+        a[c] = t
+        i = c
+
+
+@njit(cache=True)
+def _less(x, y):
+    # the order of np.sort: NaN after every number
+    return x < y or (y != y and x == x)
+
+
+@njit(cache=True)
+def _median_sorted(b, n):
+    """``np.median`` of the sorted ``b[:n]`` (n >= 1)."""
+    h = n // 2
+    if n % 2 == 1:
+        return b[h]
+    return (b[h - 1] + b[h]) / 2
+
+
+@njit(cache=True)
+def _percentile90_sorted(b, n):
+    """``np.percentile(b[:n], 90)`` (linear interpolation, NaN if any is NaN) of the sorted ``b[:n]``."""
+    if b[n - 1] != b[n - 1]:
+        return np.nan
+    if n == 1:
+        return b[0] if math.isfinite(b[0]) else np.nan
+    rank = 1 + (n - 1) * (90.0 / 100.0)
+    f = math.floor(rank)
+    m = rank - f
+    k = int(f - 1)
+    return b[k] * (1 - m) + b[k + 1] * m
+
+
+@njit(cache=True)
 def _trimmed_mean(a):
     # mean of the values between the 10th and 90th percentile (integer DN would quantise a median)
-    b = np.sort(a.ravel())
-    k = int(0.1 * b.size)
-    return np.mean(b[k:b.size - k])
+    n = a.shape[0]
+    b = a.copy()
+    _sort_in_place(b, n)
+    k = int(0.1 * n)
+    s = 0.0
+    for i in range(k, n - k):
+        s += b[i]
+    return s / (n - 2 * k)
 
 
 @njit(cache=True)
@@ -381,8 +476,8 @@ def _plane_fit(d, ring, keepmask_use, coef_prev, thresh):
 def _measure_window(d, ring, own, near, erode, grow):
     out = np.full(_NOUT, np.nan)
     h, w = d.shape
-    nring = 0
-    nown = 0
+    nring = np.int64(0)   # (a literal 0 would compile second copies of the helpers)
+    nown = np.int64(0)
     for y in range(h):
         for x in range(w):
             if ring[y, x]:
@@ -400,7 +495,13 @@ def _measure_window(d, ring, own, near, erode, grow):
             if ring[y, x]:
                 res[k] = d[y, x] - (coef[0] + coef[1] * x + coef[2] * y)
                 k += 1
-    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    srt = res.copy()
+    _sort_in_place(srt, nring)
+    med = _median_sorted(srt, nring)
+    for k in range(nring):
+        srt[k] = abs(res[k] - med)
+    _sort_in_place(srt, nring)
+    mad = 1.4826 * _median_sorted(srt, nring)
     thr = max(3.0 * mad, 0.5)
     nkeep = 0
     for k in range(nring):
@@ -419,7 +520,10 @@ def _measure_window(d, ring, own, near, erode, grow):
         coef = coef2
         noise = np.sqrt(ss / nkeep)
     else:
-        noise = np.sqrt(np.mean(res ** 2))
+        ss = 0.0
+        for k in range(nring):
+            ss += res[k] ** 2
+        noise = np.sqrt(ss / nring)
     r = np.empty((h, w))
     for y in range(h):
         for x in range(w):
@@ -431,7 +535,8 @@ def _measure_window(d, ring, own, near, erode, grow):
             if own[y, x]:
                 ov[k] = r[y, x]
                 k += 1
-    p_hi = np.percentile(ov, 90.0)
+    _sort_in_place(ov, nown)
+    p_hi = _percentile90_sorted(ov, nown)
     core = np.zeros((h, w), np.bool_)
     for y in range(h):
         for x in range(w):
@@ -512,7 +617,7 @@ def _measure_window(d, ring, own, near, erode, grow):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block_means_4(frame):
     """The frame's half-resolution (2x2 mean, OpenCV's INTER_AREA rounding) pixels at every 2nd
     row and column: ``cv2.resize(frame, (W/2, H/2), INTER_AREA)[::2, ::2]`` exactly, at a
@@ -576,37 +681,51 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
     """
     h, w = d8.shape
     lh, lw = lab.shape
-    lab_w = np.empty((h, w), np.int32)
+    # the half-resolution labels upsampled (nearest) to the window: this blob's and the others'
+    other = np.zeros((h, w), np.bool_)
+    mine = np.zeros((h, w), np.bool_)
+    any_other = False
     for y in range(h):
         ly = min(max((v0 + y) // 2 - yo, 0), lh - 1)
         for x in range(w):
-            lx = min(max((u0 + x) // 2 - xo, 0), lw - 1)
-            lab_w[y, x] = lab[ly, lx]
-    other = (lab_w != k) & (lab_w != 0)
-    if other.any():
-        other = _chessboard_distance(other, np.int64(3)) <= 3
-    mine = _chessboard_distance(lab_w == k, np.int64(2)) <= 2
+            q = lab[ly, min(max((u0 + x) // 2 - xo, 0), lw - 1)]
+            if q == k:
+                mine[y, x] = True
+            elif q != 0:
+                other[y, x] = True
+                any_other = True
+    if any_other:
+        dist = _chessboard_distance(other, np.int64(3))
+        for y in range(h):
+            for x in range(w):
+                other[y, x] = dist[y, x] <= 3
+    dist = _chessboard_distance(mine, np.int64(2))
     own = np.zeros((h, w), np.bool_)
     n_own = 0
     for y in range(h):
         for x in range(w):
-            if mine[y, x] and not other[y, x] and float(d8[y, x]) > T:
+            if dist[y, x] <= 2 and not other[y, x] and float(d8[y, x]) > T:
                 own[y, x] = True
                 n_own += 1
     if n_own == 0:
         out = np.full(_NOUT, np.nan)
         out[10] = -1.0
         return out
-    if width > 0:
-        dist = _chessboard_distance(own, max(grow + gap + width, grow + 2))
-        near = (dist <= grow + 2) & ~other
-        ring = (dist > grow + gap) & (dist <= grow + gap + width) & ~other
-    else:
-        dist = _chessboard_distance(own, max(grow + gap, grow + 2))
-        near = (dist <= grow + 2) & ~other
-        ring = (dist > grow + gap) & ~other
+    # near: within grow + 2 of the blob; ring: between grow + gap (exclusive) and grow + gap +
+    # width (inclusive; to the window's edge when width is 0); neither on another blob
+    dist = _chessboard_distance(own, max(grow + gap + width, grow + 2) if width > 0 else max(grow + gap, grow + 2))
+    near = np.zeros((h, w), np.bool_)
+    ring = np.zeros((h, w), np.bool_)
+    df = np.empty((h, w))
+    for y in range(h):
+        for x in range(w):
+            df[y, x] = d8[y, x]
+            if not other[y, x]:
+                e = dist[y, x]
+                near[y, x] = e <= grow + 2
+                ring[y, x] = e > grow + gap and (width <= 0 or e <= grow + gap + width)
     erode = 2 if n_own >= 64 else 1
-    return _measure_window(d8.astype(np.float64), ring, own, near, erode, grow)
+    return _measure_window(df, ring, own, near, erode, grow)
 
 
 #: Half-resolution pixels a blob must keep from the edge of a search window (the closing,
@@ -615,6 +734,43 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
 WINDOW_INTERIOR_HALF_PX = 8
 
 _K3 = np.ones((3, 3), np.uint8)
+
+
+def even_windows(window_px, width_px: int, height_px: int) -> list:
+    """Search windows rounded out to even pixels and clipped to the frame, those that overlap
+    (or touch) once rounded replaced by their bounding box, until none does.
+
+    Parameters
+    ----------
+    window_px : (int, int, int, int) or sequence of them
+        ``u0, v0, u1, v1`` (pixels, inclusive-exclusive).
+    width_px, height_px : int
+
+    Returns
+    -------
+    list of (int, int, int, int)
+        Disjoint windows, in the order of their first member.
+    """
+    wins = [window_px] if np.ndim(window_px) == 1 else list(window_px)
+    out = []
+    for w in wins:
+        u0, v0, u1, v1 = (int(x) for x in w)
+        out.append([max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2)),
+                    min(width_px, u1 + (u1 % 2)), min(height_px, v1 + (v1 % 2))])
+    merged = True
+    while merged and len(out) > 1:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    out[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [tuple(w) for w in out]
 
 
 class MarkerDetector:
@@ -634,60 +790,98 @@ class MarkerDetector:
         self._use_numba = use_numba
 
     def threshold(self, frame_bgr: np.ndarray) -> float:
-        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it."""
+        """The frame's threshold (difference-image units, with the offset), as :meth:`detect` uses it
+        (compiled and OpenCV steps that release the GIL: it can run in a reader thread)."""
         H, W = frame_bgr.shape[:2]
         if H % 4 == 0 and W % 4 == 0:
-            return _hist_threshold(cv2.transform(_block_means_4(frame_bgr), self._m), self.params)
+            return self._threshold_of(cv2.transform(_block_means_4(frame_bgr), self._m))
         small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        return _hist_threshold(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]), self.params)
+        return self._threshold_of(np.ascontiguousarray(cv2.transform(small, self._m)[::2, ::2]))
 
-    def detect(self, frame_bgr: np.ndarray, window_px=None) -> Blobs:
-        """Blobs of one frame, or of one window of it.
+    def _threshold_of(self, d_small: np.ndarray) -> float:
+        # the compiled form of _hist_threshold (the tests compare them)
+        return float(_hist_threshold_kernel(d_small, float(self.params.threshold_k_mad),
+                                            float(self.params.min_contrast_dn)))
+
+    def half_frame(self, frame_bgr: np.ndarray) -> tuple:
+        """The whole-frame part of :meth:`detect`: the half-resolution colour difference
+        ``(H/2, W/2)`` uint8 and the frame's threshold (:meth:`threshold`), ``(d_half, T)``.
+
+        Computed beforehand (OpenCV and compiled steps that release the GIL: e.g. on the video
+        reader's thread, beside the decoding) and handed to :meth:`detect`, it gives the same
+        blobs; a window's part of it is the window's own half-resolution image exactly (even
+        window corners, INTER_AREA's 2x2 means).
+        """
+        H, W = frame_bgr.shape[:2]
+        ds = cv2.transform(cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA), self._m)
+        return ds, self._threshold_of(np.ascontiguousarray(ds[::2, ::2]))
+
+    def detect(self, frame_bgr: np.ndarray, window_px=None, half=None) -> Blobs:
+        """Blobs of one frame, or of windows of it.
 
         Parameters
         ----------
         frame_bgr : ndarray (H, W, 3) uint8
             The frame as OpenCV decodes it (BGR).
-        window_px : (int, int, int, int), optional
+        window_px : (int, int, int, int) or sequence of them, optional
             Search only ``u0, v0, u1, v1`` (pixels, inclusive-exclusive; rounded out to even
-            pixels). The threshold still comes from the whole frame, and every blob found
-            farther than :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside the
-            window's edges is measured exactly as a whole-frame search measures it; blobs
-            nearer the edge (cut by it) are left out. Needs H and W divisible by 4 (else the
-            whole frame is searched).
+            pixels), or only several such windows (windows that overlap once rounded are
+            searched as their bounding box, so that no blob is found twice). The threshold
+            still comes from the whole frame, and every blob found farther than
+            :data:`WINDOW_INTERIOR_HALF_PX` (half-resolution pixels) inside a window's edges
+            is measured exactly as a whole-frame search measures it; blobs nearer the edge
+            (cut by it) are left out. Needs H and W divisible by 4 (else the whole frame is
+            searched).
+        half : (ndarray, float), optional
+            The frame's :meth:`half_frame`, when already computed (e.g. by the video reader's
+            thread); the same blobs either way.
 
         Returns
         -------
         Blobs
+            In a whole-frame search, in the raster order of the blobs' labels; from several
+            windows, window after window.
         """
         p = self.params
         if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR frame, got {frame_bgr.shape} {frame_bgr.dtype}")
         H, W = frame_bgr.shape[:2]
-        edge = None
         if window_px is not None and H % 4 == 0 and W % 4 == 0:
-            u0, v0, u1, v1 = (int(x) for x in window_px)
-            u0, v0 = max(0, u0 - (u0 % 2)), max(0, v0 - (v0 % 2))
-            u1, v1 = min(W, u1 + (u1 % 2)), min(H, v1 + (v1 % 2))
-            if u1 - u0 < 8 or v1 - v0 < 8:
-                return Blobs.empty(self.threshold(frame_bgr))
-            T = self.threshold(frame_bgr)
-            ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
-                                          interpolation=cv2.INTER_AREA), self._m)
-            xo, yo = u0 // 2, v0 // 2
-            # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+            T = self.threshold(frame_bgr) if half is None else float(half[1])
+            rows = []
             k = WINDOW_INTERIOR_HALF_PX
-            edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
-                    xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+            for u0, v0, u1, v1 in even_windows(window_px, W, H):
+                if u1 - u0 < 8 or v1 - v0 < 8:
+                    continue
+                if half is None:
+                    ds = cv2.transform(cv2.resize(frame_bgr[v0:v1, u0:u1], ((u1 - u0) // 2, (v1 - v0) // 2),
+                                                  interpolation=cv2.INTER_AREA), self._m)
+                else:
+                    ds = half[0][v0 // 2:v1 // 2, u0 // 2:u1 // 2]
+                xo, yo = u0 // 2, v0 // 2
+                # half-resolution limits a measured blob must stay within (the frame's edges are exact)
+                edge = (xo + k if u0 > 0 else -1, yo + k if v0 > 0 else -1,
+                        xo + ds.shape[1] - k if u1 < W else 1 << 30, yo + ds.shape[0] - k if v1 < H else 1 << 30)
+                rows += self._search(frame_bgr, ds, T, xo, yo, edge)
         else:
-            small = cv2.resize(frame_bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-            ds = cv2.transform(small, self._m)
-            T = _hist_threshold(np.ascontiguousarray(ds[::2, ::2]), p)
-            xo = yo = 0
+            ds, T = self.half_frame(frame_bgr) if half is None else (half[0], float(half[1]))
+            rows = self._search(frame_bgr, ds, T, 0, 0, None)
+        if not rows:
+            return Blobs.empty(T)
+        a = np.array(rows)
+        cov = np.stack([np.stack([a[:, 7], a[:, 8]], -1), np.stack([a[:, 8], a[:, 9]], -1)], -2)
+        return Blobs(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], cov, a[:, 10:14].astype(int), T)
+
+    def _search(self, frame_bgr: np.ndarray, ds: np.ndarray, T: float, xo: int, yo: int, edge) -> list:
+        """Measured blobs (rows of 14 values) of the half-resolution difference image ``ds``
+        whose origin is ``(xo, yo)`` on the frame's half-resolution grid; with ``edge``
+        (half-resolution limits), only the blobs within them."""
+        p = self.params
+        H, W = frame_bgr.shape[:2]
         _, b = cv2.threshold(ds, min(T, 254.0), 255, cv2.THRESH_BINARY)
         pts = cv2.findNonZero(b)
         if pts is None:
-            return Blobs.empty(T)
+            return []
         # the rest only on the bounding box of the thresholded pixels (usually the leg)
         bx, by, bw, bh = cv2.boundingRect(pts)
         x0c, y0c = max(bx - 2, 0), max(by - 2, 0)
@@ -695,7 +889,7 @@ class MarkerDetector:
         bc = cv2.morphologyEx(b[y0c:y1c, x0c:x1c], cv2.MORPH_CLOSE, _K3)
         n, labc, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(bc, 8, cv2.CV_32S, cv2.CCL_GRANA)
         if n <= 1:
-            return Blobs.empty(T)
+            return []
         st = st.copy()
         st[:, 0] += x0c + xo
         st[:, 1] += y0c + yo
@@ -752,8 +946,4 @@ class MarkerDetector:
                 continue
             rows.append((res[0] + u0, res[1] + v0, res[2], res[11], res[3], res[4], res[5], res[6], res[7], res[8],
                          u0, v0, u1, v1))
-        if not rows:
-            return Blobs.empty(T)
-        a = np.array(rows)
-        cov = np.stack([np.stack([a[:, 7], a[:, 8]], -1), np.stack([a[:, 8], a[:, 9]], -1)], -2)
-        return Blobs(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], cov, a[:, 10:14].astype(int), T)
+        return rows

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .detect import Blobs
+from .detect import Blobs, _median_sorted, _sort_in_place
 
 MARKERS = ("hip", "knee", "ankle")
 FOUND, NOT_FOUND, AMBIGUOUS = "ok", "not_found", "ambiguous"
@@ -208,14 +208,19 @@ def _merge(blobs: Blobs, idx) -> tuple:
 def _with_merged(blobs: Blobs, preds) -> Blobs:
     """Add merged candidates for pieces of one marker lying near its prediction."""
     extra = []
-    for pr in preds:
-        if pr.uv_px is None or pr.area_px is None or len(blobs) < 2:
-            continue
+    use = [pr for pr in preds if pr.uv_px is not None and pr.area_px is not None]
+    if len(blobs) < 2 or not use:
+        return blobs
+    # every prediction at once (the same comparisons as one by one)
+    pu = np.array([float(pr.uv_px[0]) for pr in use])[:, None]
+    pv = np.array([float(pr.uv_px[1]) for pr in use])[:, None]
+    pa = np.array([float(pr.area_px) for pr in use])[:, None]
+    reach = np.array([float(np.sqrt(pr.area_px)) * 1.5 + pr.speed_px for pr in use])[:, None]
+    near_all = (np.hypot(blobs.u_px - pu, blobs.v_px - pv) < reach) & (blobs.area_px < 0.8 * pa)
+    for k in np.flatnonzero(near_all.sum(axis=1) >= 2):
+        pr = use[k]
         side = np.sqrt(pr.area_px)
-        d = np.hypot(blobs.u_px - pr.uv_px[0], blobs.v_px - pr.uv_px[1])
-        near = np.flatnonzero((d < 1.5 * side + pr.speed_px) & (blobs.area_px < 0.8 * pr.area_px))
-        if near.size < 2:
-            continue
+        near = np.flatnonzero(near_all[k])
         m = _merge(blobs, near)
         span = max(m[8][2] - m[8][0], m[8][3] - m[8][1])
         if 0.5 * pr.area_px <= m[2] <= 1.5 * pr.area_px and span <= 2.5 * side + pr.speed_px + 12:
@@ -518,11 +523,11 @@ _REASON_OF_CODE = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW)
 @njit(cache=True)
 def _median_small(a, n):
     """``np.median`` of ``a[:n]`` (n >= 1)."""
-    b = np.sort(a[:n])
-    h = n // 2
-    if n % 2 == 1:
-        return b[h]
-    return (b[h - 1] + b[h]) / 2.0
+    b = np.empty(n)
+    for i in range(n):
+        b[i] = a[i]
+    _sort_in_place(b, n)
+    return _median_sorted(b, n)
 
 
 @njit(cache=True)
@@ -643,7 +648,10 @@ def _assign_kernel(u, v, area, elong, has_uv, pu, pv, n_missing, parea, speed, a
     stale_sig, stale_min, cap = pr[11], pr[12], pr[13]
     acquire, max_elong, margin, amb_px = pr[14], pr[15], pr[16], pr[17]
     n = u.shape[0]
-    z_area = f_px * np.sqrt(marker_area_m2 / np.maximum(area, 1e-6))
+    z_area = np.empty(n)
+    for i in range(n):
+        a = area[i]
+        z_area[i] = f_px * np.sqrt(marker_area_m2 / (a if not a < 1e-6 else 1e-6))   # (np.maximum: NaN stays)
     opts = np.full((3, n + 1), -1, np.int64)
     costs = np.zeros((3, n + 1))
     nopt = np.zeros(3, np.int64)
