@@ -85,3 +85,27 @@ def test_three_by_three_products_and_inverse():
     _inv3(S, out)
     np.testing.assert_allclose(out, np.linalg.inv(S), rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(out @ S, np.eye(3), atol=1e-13)
+
+
+def test_gauss_elimination_on_a_singular_matrix_stays_finite():
+    """A rank-deficient ``A`` (a state the prior holds with no variance but not on the
+    diagonal alone) gives a finite answer that still solves the consistent system."""
+    v = np.array([[1.0], [2.0], [0.5]])
+    A = v @ v.T + np.diag([0.0, 0.0, 0.0])       # rank 1
+    x_true = np.array([[0.3], [0.0], [0.0]])
+    b = A @ x_true
+    Aw, bw = A.copy(), b.copy()
+    _solve_in_place(Aw, bw)
+    assert np.all(np.isfinite(bw))
+    np.testing.assert_allclose(A @ bw, b, atol=1e-12)
+    Z, bz = np.zeros((2, 2)), np.ones((2, 1))
+    _solve_in_place(Z, bz)
+    np.testing.assert_array_equal(bz, 0.0)
+
+
+def test_depth_noises_must_be_positive():
+    from legtrack.camera.depth import DepthParams
+    for name in ("area_rel_sigma", "distance_sigma_m"):
+        for bad in (0.0, -1.0, float("nan")):
+            with pytest.raises(ValueError, match=name):
+                DepthParams(**{name: bad})

@@ -150,6 +150,11 @@ class DepthParams:
             raise ValueError(f"depth mode must be 'fused', 'area' or 'distance', got {self.mode!r}")
         if self.tilt_source not in ("segment", "moments", "auto"):
             raise ValueError(f"depth tilt_source must be 'segment', 'moments' or 'auto', got {self.tilt_source!r}")
+        # measurement noises divide the fit's chi-square: zero would make the update singular
+        for name in ("area_rel_sigma", "distance_sigma_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"depth {name} must be a finite number > 0, got {v!r}")
 
 
 def cos_tilt_from_moments(cov_norm: np.ndarray, xy: np.ndarray, min_cos: float = 0.2) -> np.ndarray:
@@ -560,14 +565,24 @@ def _h_and_H(x, rays, kinds):
 def _solve_in_place(A, B):
     """Solve ``A X = B`` for ``X`` (``A`` (n, n), ``B`` (n, m); both overwritten, ``X`` left
     in ``B``) by Gauss elimination with partial pivoting, written out (numba compiles a few
-    loops instead of LAPACK's bindings)."""
+    loops instead of LAPACK's bindings). A pivot at round-off of the largest element (a
+    singular ``A``) leaves its unknown 0 instead of dividing by it: a bounded least-squares
+    answer, where LAPACK's ``lstsq`` gives the minimum-norm one."""
     n, m = B.shape
+    tol = 0.0
+    for i in range(n):
+        for j in range(n):
+            if abs(A[i, j]) > tol:
+                tol = abs(A[i, j])
+    tol *= n * 2.220446049250313e-16
     for c in range(n):
         p = c
         big = abs(A[c, c])
         for r in range(c + 1, n):
             if abs(A[r, c]) > big:
                 p, big = r, abs(A[r, c])
+        if big <= tol:
+            continue
         if p != c:
             for j in range(n):
                 A[c, j], A[p, j] = A[p, j], A[c, j]
@@ -585,7 +600,7 @@ def _solve_in_place(A, B):
             v = B[c, j]
             for k in range(c + 1, n):
                 v -= A[c, k] * B[k, j]
-            B[c, j] = v / A[c, c]
+            B[c, j] = v / A[c, c] if abs(A[c, c]) > tol else 0.0
 
 
 @njit(cache=True)
