@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..imu.split import _inv3   # (the 3x3 inverse by the adjugate, shared with the split filter)
+# the 3x3 inverse by the adjugate, shared with the split filter; numba's cache keys these
+# kernels on this file only, so an edit to it there needs the cache folder cleared
+from ..imu.split import _inv3
 
 
 @njit(cache=True)

@@ -76,8 +76,10 @@ def live_params(params: FusionParams | None = None, mode: str = "fusion") -> Fus
     filter does not do it), and measurement 1 fed as recorded while the camera is lost
     (``camera_lost_orientation = "gd"``, :mod:`legtrack.fusion.lost_camera`: the carried
     orientation needs the split filter over the whole recording), and no batch estimate of the
-    camera pose (``camera_pose_from_image = "off"``). ``run_fusion`` with these parameters is
-    the offline twin of :class:`LiveFusion`."""
+    camera pose (``camera_pose_from_image = "off"``). Without the chain depths and the
+    reprojection hip there is no depth gate live (``hip_depth_gate``): a frame whose camera
+    labelled two markers as another pair reaches the filter. ``run_fusion`` with these
+    parameters is the offline twin of :class:`LiveFusion`."""
     p = (params if params is not None else FusionParams.default()).for_mode(mode)
     return replace(p, hip_mode="filtered", joint_refine_var_m2=None, imu_orientation="gd",
                    imu_orientation_fusion=None, camera_depth_from_imu="off", hip_reprojection=False,
