@@ -62,3 +62,14 @@ def test_the_depth_gate_keeps_shifted_labels_out_of_the_hip(shifted):
     print(f"hip RMSE gated {gated:.2f} cm, open {open_:.2f} cm")
     assert gated < 1.0, gated            # the clean hip, as without the bursts
     assert open_ > 3 * gated, (open_, gated)
+
+
+def test_the_hip_smoother_gates_on_its_own(shifted):
+    """Without the chain depths (``camera_depth_from_imu = "off"``) the shifted frames reach the
+    smoother as they are; its own gate keeps them out of the hip."""
+    session, truth, cam, geo = shifted
+    p = FusionParams.default().with_(camera_depth_from_imu="off")
+    gated = _hip_rmse_cm(run_fusion(session, cam, "fusion", p, geometry=geo), truth)
+    open_ = _hip_rmse_cm(run_fusion(session, cam, "fusion", p.with_(hip_depth_gate=np.inf), geometry=geo), truth)
+    print(f"chain depths off: hip RMSE gated {gated:.2f} cm, open {open_:.2f} cm")
+    assert gated < 0.5 * open_, (open_, gated)
