@@ -122,8 +122,22 @@ class HipGapParams:
         instead of by the scaled stance pendulum, whose step follows the leg's swing
         amplitude (docs/gait.md, "Overground drift, term by term"). Default True.
     max_stride_s : float
-        :func:`cadence_speed`: a stride longer than this is a pause (s). Default 2.5 (as
+        :func:`cadence_speed`: a stride longer than this holds a pause (s); the camera's
+        stride length is taken over the strides after the last one. Default 2.5 (as
         :class:`~legtrack.kinematics.stance.GaitEventParams`).
+    stride_check : (float, float)
+        The camera's stride length (the path of the strides after the last heading change
+        before the gap, over their number) over ``|v_pre|`` times their mean stride time
+        must lie within these bounds; outside them the stance pendulum is used. Default
+        (0.7, 1.3), as the pendulum's calibration.
+    max_cadence_speed_m_s : float
+        Bound on the speed of :func:`cadence_speed` (m/s; ``max_speed_m_s`` bounds the
+        pendulum's). Default 7.0 (fast running; it guards against a spurious short stride).
+
+    Raises
+    ------
+    ValueError
+        A time, speed or bound that is not positive (or NaN), or a bad pair.
     """
 
     min_gap_s: float = 0.3
@@ -143,6 +157,25 @@ class HipGapParams:
     camera_disagree_m: float = 0.3
     stride_length_from_camera: bool = True
     max_stride_s: float = 2.5
+    stride_check: tuple = (0.7, 1.3)
+    max_cadence_speed_m_s: float = 7.0
+
+    def __post_init__(self):
+        for name in ("min_gap_s", "camera_support_s", "pre_window_s", "hold_tau_s", "max_speed_m_s", "start_blend_s",
+                     "calibration_window_s", "max_stride_s", "max_cadence_speed_m_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"HipGapParams.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("inplace_speed_m_s", "settle_s", "closure_max_m", "closure_max_fraction", "camera_disagree_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"HipGapParams.{name} must be >= 0, got {getattr(self, name)}")
+        if not (isinstance(self.calibration_strides, (int, np.integer)) and not isinstance(self.calibration_strides, bool)
+                and self.calibration_strides >= 1):
+            raise ValueError(f"HipGapParams.calibration_strides must be an integer >= 1, got {self.calibration_strides!r}")
+        for name in ("turn_deg", "stride_check"):
+            v = tuple(getattr(self, name))
+            if len(v) != 2 or not 0 <= v[0] < v[1]:
+                raise ValueError(f"HipGapParams.{name} must be (low, high) with 0 <= low < high, got {v!r}")
+            object.__setattr__(self, name, (float(v[0]), float(v[1])))
 
 
 def camera_support(time_s: np.ndarray, frame_times_ok_s: np.ndarray, within_s: float) -> np.ndarray:
@@ -240,14 +273,33 @@ def _walking_direction(t, q_world_thigh, v_pre, ref_span, window_s: float, ic=No
     return np.column_stack([np.cos(yaw), np.sin(yaw)])
 
 
-def cadence_speed(time_s, initial_contact_s, stride_length_m: float, max_stride_s: float = 2.5) -> np.ndarray:
+def cadence_speed(time_s, initial_contact_s, stride_length_m: float, max_stride_s: float = 2.5,
+                  stance=None) -> np.ndarray:
     """(N,) horizontal hip speed, m/s: ``stride_length_m`` per stride of the instrumented leg.
 
     Each row's stride runs between the initial contacts around it (``stride_length_m /
-    T``, ``T`` its duration, s). After the last contact the last stride's time is kept for
-    ``max_stride_s`` (the recording ends within a stride); a stride longer than
-    ``max_stride_s`` is a pause, and rows with no stride around them (standing, or before
-    the first contact) have speed 0.
+    T``, ``T`` its duration, s). A stride longer than ``max_stride_s`` holds a pause (the
+    subject stops and walks on): it still covers one stride length, half of it over the
+    first half of the walking stride before it (the other leg's last step) and half over
+    the last half of the walking stride after it (the first step), at those strides'
+    speeds, and nothing in between. After the last contact the last stride's speed is
+    kept for one stride (the recording ends within it), or for half a stride when
+    ``stance`` shows the leg on the ground for a whole stride from the last contact on
+    (the subject stopped: the other leg's last step). Rows with no stride around them
+    (before the first contact, after the last stride, standing) have speed 0.
+
+    Parameters
+    ----------
+    time_s : ndarray (N,)
+        Row times, s (increasing).
+    initial_contact_s : ndarray (K,)
+        Initial contacts of the instrumented leg, s.
+    stride_length_m : float
+        Distance the hip covers per stride, m.
+    max_stride_s : float
+        A longer stride holds a pause, s.
+    stance : ndarray (N,) bool, optional
+        The instrumented leg is in stance, per row.
     """
     t = np.asarray(time_s, float)
     ic = np.sort(np.asarray(initial_contact_s, float))
@@ -255,13 +307,62 @@ def cadence_speed(time_s, initial_contact_s, stride_length_m: float, max_stride_
     if ic.shape[0] < 2:
         return out
     T = np.diff(ic)
+    walk = T <= max_stride_s
     k = np.searchsorted(ic, t, side="right") - 1
     inside = (k >= 0) & (k < ic.shape[0] - 1)
     Tk = T[np.clip(k, 0, T.shape[0] - 1)]
-    out[inside] = np.where(Tk[inside] <= max_stride_s, stride_length_m / Tk[inside], 0.0)
-    last = (k == ic.shape[0] - 1) & (t - ic[-1] <= max_stride_s) & (T[-1] <= max_stride_s)
-    out[last] = stride_length_m / T[-1]
+    moving = inside & walk[np.clip(k, 0, T.shape[0] - 1)]
+    out[moving] = stride_length_m / Tk[moving]
+    # a pause: half a stride at each end, at the neighbouring walking strides' speeds
+    for j in np.flatnonzero(~walk):
+        before = T[j - 1] if j > 0 and walk[j - 1] else (T[j + 1] if j + 1 < T.shape[0] and walk[j + 1] else None)
+        after = T[j + 1] if j + 1 < T.shape[0] and walk[j + 1] else before
+        if before is None:
+            continue
+        r = k == j
+        first = r & (t - ic[j] <= 0.5 * before)
+        last = r & (ic[j + 1] - t < 0.5 * after) & ~first
+        out[first] = stride_length_m / before
+        out[last] = stride_length_m / after
+    if walk[-1]:
+        hold = T[-1]
+        if stance is not None:
+            st = np.asarray(stance, bool)
+            run = (t >= ic[-1]) & (t <= ic[-1] + T[-1])
+            if run.any() and t[run][-1] - ic[-1] >= 0.9 * T[-1] and st[run].all():
+                hold = 0.5 * T[-1]                      # stopped: the other leg's last step
+        last = (k == ic.shape[0] - 1) & (t - ic[-1] <= hold)
+        out[last] = stride_length_m / T[-1]
     return out
+
+
+def _straight_strides(tc, hc, ic, turn_deg: float, max_stride_s: float) -> np.ndarray:
+    """The contacts of the whole strides after the last heading change (s; a subset of
+    ``ic``, the last ones).
+
+    A stride's chord is the camera hip's horizontal displacement between its two contacts
+    (``tc`` (M,) s, ``hc`` (M, 3) m). Going back from the last stride, the strides are
+    kept while each chord turns by at most ``turn_deg`` (deg) from the next one and no
+    stride is longer than ``max_stride_s`` (a pause); where a turn is found, the stride
+    after it is dropped too (it may hold the end of the turn, e.g. an about-turn, whose
+    chord is short). An empty array when no whole stride is left."""
+    ic = np.asarray(ic, float)
+    if ic.shape[0] < 2:
+        return ic[:0]
+    e = np.column_stack([np.interp(ic, tc, hc[:, k]) for k in range(2)])
+    c = np.diff(e, axis=0)
+    yaw = np.arctan2(c[:, 1], c[:, 0])
+    T = np.diff(ic)
+    j = c.shape[0] - 1
+    if T[j] > max_stride_s:
+        return ic[:0]
+    while j > 0:
+        turn = abs(np.angle(np.exp(1j * (yaw[j] - yaw[j - 1]))))
+        if T[j - 1] > max_stride_s or turn > np.radians(turn_deg):
+            j += 1                                   # drop the stride after the change
+            break
+        j -= 1
+    return ic[j:]
 
 
 def _stance_gain(t, chain, u, stance, span, speed_m_s: float, limits=(0.7, 1.3)) -> float:
@@ -396,25 +497,33 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                     # whole strides only: the camera's and the stance kinematics' speeds over
                     # the same strides (a standing start in the window is no stride)
                     if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
+                        icc = _straight_strides(t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows], icc,
+                                                p.turn_deg[1], p.max_stride_s)
+                    if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
                         tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
-                        e0 = np.array([np.interp(icc[0], tc_, hc_[:, k]) for k in range(2)])
-                        e1 = np.array([np.interp(icc[-1], tc_, hc_[:, k]) for k in range(2)])
-                        cspeed = float(np.hypot(*(e1 - e0))) / (icc[-1] - icc[0])
+                        e = np.column_stack([np.interp(icc, tc_, hc_[:, k]) for k in range(2)])
+                        path_m = float(np.sum(np.hypot(*np.diff(e, axis=0).T)))
+                        cspeed = path_m / (icc[-1] - icc[0])
                         gain = _stance_gain(t, chain, u, st, (icc[0], icc[-1]), cspeed)
-                        stride_len = float(np.hypot(*(e1 - e0))) / (icc.shape[0] - 1)
+                        stride_len = path_m / (icc.shape[0] - 1)
+                        # the stride length must agree with the speed before the gap times
+                        # the mean stride time; otherwise the stance pendulum
+                        ratio = stride_len / (speed * (icc[-1] - icc[0]) / (icc.shape[0] - 1))
+                        if not p.stride_check[0] <= ratio <= p.stride_check[1]:
+                            stride_len = None
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
             prop[:, 2] = mean_pre[2]
             v = v_pre[:2].copy()
             cad = None
             if p.stride_length_from_camera and stride_len is not None and initial_contact_s is not None:
-                cad = cadence_speed(t[idx], initial_contact_s, stride_len, p.max_stride_s)
+                cad = cadence_speed(t[idx], initial_contact_s, stride_len, p.max_stride_s, st[idx])
             st_start, st_disp = None, np.zeros(2)
             for k in range(1, idx.shape[0]):
                 i = idx[k]
                 dt = t[i] - t[i - 1]
                 if cad is not None:                      # one calibrated stride per stride
-                    d = min(cad[k], p.max_speed_m_s) * u[i] * dt
+                    d = min(cad[k], p.max_cadence_speed_m_s) * u[i] * dt
                 elif st[i] and st[i - 1] and np.all(np.isfinite(chain[[i - 1, i]])):
                     d = -(chain[i, :2] - chain[i - 1, :2])
                     d = gain * (d @ u[i]) * u[i]         # along the walking direction only
