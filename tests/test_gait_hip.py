@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import warnings
 
 import numpy as np
@@ -301,15 +302,128 @@ def test_simulate_cli_refuses_bad_gap_and_speed_options(tmp_path, args, words):
 
 
 def test_cadence_speed_is_one_stride_length_per_stride():
-    """1.2 m per stride: 1 s strides give 1.2 m/s, 1.5 s strides 0.8 m/s; a 3 s stride is a
-    pause (0); before the first contact 0; after the last contact the last stride's speed
-    holds for ``max_stride_s``, then 0."""
+    """1.2 m per stride: 1 s strides give 1.2 m/s, 1.5 s strides 0.8 m/s; a 3 s stride (3.5
+    to 6.5 s) holds a pause: the first half of the stride before it at its speed (0.8 m/s
+    to 4.25 s), nothing, the last half of the stride after it (1.2 m/s from 6.0 s), one
+    stride length in all; before the first contact 0; after the last contact one stride
+    (1 s) at the last stride's speed, then 0."""
     from legtrack.kinematics.hip_gap import cadence_speed
     ic = np.array([1.0, 2.0, 3.5, 6.5, 7.5])
-    t = np.array([0.5, 1.0, 1.9, 2.0, 3.4, 4.0, 6.9, 7.6, 9.9, 10.1])
+    t = np.array([0.5, 1.0, 1.9, 2.0, 3.4, 4.0, 5.0, 6.1, 6.9, 7.6, 8.4, 8.6, 10.1])
     np.testing.assert_allclose(cadence_speed(t, ic, 1.2, max_stride_s=2.5),
-                               [0.0, 1.2, 1.2, 0.8, 0.8, 0.0, 1.2, 1.2, 1.2, 0.0])
+                               [0.0, 1.2, 1.2, 0.8, 0.8, 0.8, 0.0, 1.2, 1.2, 1.2, 1.2, 0.0, 0.0])
     assert not cadence_speed(t, ic[:1], 1.2).any()
+    tt = np.arange(0.0, 12.0, 0.001)
+    v = cadence_speed(tt, ic, 1.2)
+    paused = (tt >= 3.5) & (tt < 6.5)
+    assert abs(np.sum(v[paused]) * 0.001 - 1.2) < 0.01       # the paused stride keeps its length
+    # the leg on the ground for a whole stride after the last contact: the subject stopped,
+    # half a stride (the other leg's last step), then 0
+    stopped = cadence_speed(tt, ic, 1.2, stance=tt >= 7.5)
+    assert abs(np.sum(stopped[tt >= 7.5]) * 0.001 - 0.6) < 0.01
+    walking = cadence_speed(tt, ic, 1.2, stance=(tt >= 7.5) & (tt < 8.1))
+    assert abs(np.sum(walking[tt >= 7.5]) * 0.001 - 1.2) < 0.01
+
+
+def _pendulum_walk(t, x, moving, ph, L=1.0, v=1.2, sign=1.0):
+    """Joints and thigh orientation of a planted-foot pendulum (contacts at whole ``ph``,
+    leg ``L`` m, sweeping ``v`` m per unit phase, towards ``sign`` x): the hip at ``x`` (N,)
+    along world x."""
+    from legtrack.rotations import quat_from_two_vectors
+    k = np.floor(ph)
+    dx = np.where(moving, v * (ph - (k + 0.3)), 0.0)
+    hip = np.column_stack([x, np.zeros_like(t), np.zeros_like(t)])
+    vec = np.column_stack([-sign * dx, np.zeros_like(t), np.sqrt(L ** 2 - dx ** 2)])
+    q_th = quat_from_two_vectors(np.broadcast_to([-1.0, 0.0, 0.0], vec.shape), vec / L)
+    return hip, np.stack([hip, hip + 0.5 * vec, hip + vec], axis=1), q_th
+
+
+def test_overground_stride_length_survives_an_about_turn_before_the_gap():
+    """1.2 m/s, 1 s strides, an about-turn at 4.3 s (the end of a walkway), markers lost from
+    7.5 s to the end: the stride length is taken over the strides after the turn (the
+    straight chord over the 8 s window, across the turn, collapses to 0.12 m per stride),
+    so the hip is within 2 % of the 5.4 m walked at the end."""
+    dt, v = 0.01, 1.2
+    t = np.arange(0, 12, dt)
+    sig = np.where(t < 4.3, 1.0, -1.0)
+    x = np.cumsum(sig * v * dt)
+    x -= x[0]
+    hip, joints, q_th = _pendulum_walk(t, x, np.ones(t.shape, bool), t, sign=sig)
+    cam, st, ic = t < 7.5, (t - np.floor(t)) < 0.6, np.arange(1.0, 12.0)
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=ic)
+    assert np.all(method[~cam] == STANCE)
+    walked = v * (t[-1] - 7.5)
+    assert np.linalg.norm(out[-1, 0, :2] - hip[-1, :2]) < 0.02 * walked
+
+
+def test_overground_hip_stops_with_the_subject():
+    """Walking at 1.2 m/s, the last initial contact at 8 s, standing from 8.5 s (the leg
+    stays on the ground), markers lost from 6 s to the end: the hip stops half a stride
+    after the last contact (within 5 cm at the end), not a whole 2.5 s later (3 m on)."""
+    dt, v = 0.01, 1.2
+    t = np.arange(0, 12, dt)
+    tstop = 8.5
+    moving = t < tstop
+    hip, joints, q_th = _pendulum_walk(t, v * np.minimum(t, tstop), moving, t)
+    cam = t < 6.0
+    st = ((t - np.floor(t)) < 0.6) | ~moving
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=np.arange(1.0, 9.0))
+    assert np.all(method[~cam] == STANCE)
+    assert abs(out[-1, 0, 0] - hip[-1, 0]) < 0.05
+
+
+def test_overground_pause_inside_the_gap_keeps_its_stride():
+    """Walking to 8.5 s (last contact 8 s), standing 8.5-11 s, walking on (contacts 11.5,
+    12.5, ...), markers lost from 6 s to the end: the paused stride still covers one stride
+    length (the stop step and the first step), the hip is within 5 cm of the truth at the
+    end (speed 0 over the whole paused stride loses 1.2 m)."""
+    dt, v = 0.01, 1.2
+    t = np.arange(0, 16, dt)
+    moving = (t < 8.5) | (t >= 11.0)
+    x = np.concatenate([[0.0], np.cumsum(np.where(moving, v, 0.0)[1:] * dt)])
+    ph = np.where(t < 8.5, t, np.where(t >= 11.0, t - 2.5, 8.5))
+    hip, joints, q_th = _pendulum_walk(t, x, moving, ph)
+    cam = t < 6.0
+    st = ((ph - np.floor(ph)) < 0.6) | ~moving
+    ic = np.concatenate([np.arange(1.0, 9.0), np.arange(11.5, 16.0)])
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=ic)
+    assert np.all(method[~cam] == STANCE)
+    assert abs(out[-1, 0, 0] - hip[-1, 0]) < 0.05
+
+
+def test_overground_running_faster_than_the_pendulum_bound():
+    """Running at 4 m/s (2.8 m strides of 0.7 s), markers lost from 5 s to the end: the
+    cadence speed is not cut to the pendulum's 2.5 m/s bound (the hip within 1 % of the
+    distance; with the cadence bound at 2.5 m/s it falls 38 % behind)."""
+    from legtrack.kinematics.hip_gap import HipGapParams
+    dt, v, T = 0.005, 4.0, 0.7
+    t = np.arange(0, 12, dt)
+    hip, joints, q_th = _pendulum_walk(t, v * t, np.ones(t.shape, bool), t / T, L=1.0, v=v * T * 0.2)
+    ph = t / T
+    cam, st, ic = t < 5.0, (ph - np.floor(ph)) < 0.35, T * np.arange(1, 18)
+    walked = v * (t[-1] - 5.0)
+    out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=ic)
+    assert np.all(method[~cam] == STANCE)
+    assert np.linalg.norm(out[-1, 0, :2] - hip[-1, :2]) < 0.01 * walked
+    slow, _ = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, HipGapParams(max_cadence_speed_m_s=2.5),
+                                 initial_contact_s=ic)
+    assert hip[-1, 0] - slow[-1, 0, 0] > 0.3 * walked
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(max_stride_s=-1.0), "max_stride_s must be > 0"),
+    (dict(max_stride_s=float("nan")), "max_stride_s must be > 0"),
+    (dict(max_cadence_speed_m_s=0.0), "max_cadence_speed_m_s must be > 0"),
+    (dict(closure_max_m=-0.1), "closure_max_m must be >= 0"),
+    (dict(calibration_strides=0), "calibration_strides must be an integer >= 1"),
+    (dict(turn_deg=(20.0, 6.0)), "turn_deg must be (low, high)"),
+    (dict(stride_check=(0.7,)), "stride_check must be (low, high)"),
+])
+def test_hip_gap_params_refuse_bad_values(kw, words):
+    from legtrack.kinematics.hip_gap import HipGapParams
+    with pytest.raises(ValueError, match=re.escape(words)):
+        HipGapParams(**kw)
+    HipGapParams()                                   # the defaults are valid
 
 
 def test_overground_stride_length_does_not_follow_the_swing_amplitude():
