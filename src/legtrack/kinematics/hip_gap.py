@@ -11,7 +11,11 @@ made (:data:`HIP_METHODS`):
   with the camera before the gap (at least ``calibration_strides``), the hip advances
   along the walking direction by the camera's mean stride length over them once per
   stride of the instrumented leg (:func:`cadence_speed`: the speed follows the cadence of
-  the initial contacts; ``stride_length_from_camera``). Without them, stance propagation.
+  the initial contacts, the subject's stops and pauses; ``stride_length_from_camera``).
+  The stride length is the camera hip's path over the strides after the last heading
+  change (:func:`_straight_strides`), and must agree with ``|v_pre|`` times their mean
+  stride time (``stride_check``). Without them, or out of those bounds, stance
+  propagation.
   While the instrumented leg is in stance (:mod:`legtrack.kinematics.stance`) its ankle
   is nearly still, so the hip moves by minus the change of the hip -> ankle vector
   ``R_world_thigh [-L_thigh, 0, 0] + R_world_shank [-L_shank, 0, 0]`` (an inverted
