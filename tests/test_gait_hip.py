@@ -325,7 +325,7 @@ def test_cadence_speed_is_one_stride_length_per_stride():
     assert abs(np.sum(walking[tt >= 7.5]) * 0.001 - 1.2) < 0.01
 
 
-def _pendulum_walk(t, x, moving, ph, L=1.0, v=1.2, sign=1.0):
+def _planted_pendulum(t, x, moving, ph, L=1.0, v=1.2, sign=1.0):
     """Joints and thigh orientation of a planted-foot pendulum (contacts at whole ``ph``,
     leg ``L`` m, sweeping ``v`` m per unit phase, towards ``sign`` x): the hip at ``x`` (N,)
     along world x."""
@@ -348,7 +348,7 @@ def test_overground_stride_length_survives_an_about_turn_before_the_gap():
     sig = np.where(t < 4.3, 1.0, -1.0)
     x = np.cumsum(sig * v * dt)
     x -= x[0]
-    hip, joints, q_th = _pendulum_walk(t, x, np.ones(t.shape, bool), t, sign=sig)
+    hip, joints, q_th = _planted_pendulum(t, x, np.ones(t.shape, bool), t, sign=sig)
     cam, st, ic = t < 7.5, (t - np.floor(t)) < 0.6, np.arange(1.0, 12.0)
     out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=ic)
     assert np.all(method[~cam] == STANCE)
@@ -364,7 +364,7 @@ def test_overground_hip_stops_with_the_subject():
     t = np.arange(0, 12, dt)
     tstop = 8.5
     moving = t < tstop
-    hip, joints, q_th = _pendulum_walk(t, v * np.minimum(t, tstop), moving, t)
+    hip, joints, q_th = _planted_pendulum(t, v * np.minimum(t, tstop), moving, t)
     cam = t < 6.0
     st = ((t - np.floor(t)) < 0.6) | ~moving
     out, method = bridge_camera_gaps(t, joints, q_th, q_th, (1.0, 0.0), cam, st, initial_contact_s=np.arange(1.0, 9.0))
@@ -382,7 +382,7 @@ def test_overground_pause_inside_the_gap_keeps_its_stride():
     moving = (t < 8.5) | (t >= 11.0)
     x = np.concatenate([[0.0], np.cumsum(np.where(moving, v, 0.0)[1:] * dt)])
     ph = np.where(t < 8.5, t, np.where(t >= 11.0, t - 2.5, 8.5))
-    hip, joints, q_th = _pendulum_walk(t, x, moving, ph)
+    hip, joints, q_th = _planted_pendulum(t, x, moving, ph)
     cam = t < 6.0
     st = ((ph - np.floor(ph)) < 0.6) | ~moving
     ic = np.concatenate([np.arange(1.0, 9.0), np.arange(11.5, 16.0)])
@@ -398,7 +398,7 @@ def test_overground_running_faster_than_the_pendulum_bound():
     from legtrack.kinematics.hip_gap import HipGapParams
     dt, v, T = 0.005, 4.0, 0.7
     t = np.arange(0, 12, dt)
-    hip, joints, q_th = _pendulum_walk(t, v * t, np.ones(t.shape, bool), t / T, L=1.0, v=v * T * 0.2)
+    hip, joints, q_th = _planted_pendulum(t, v * t, np.ones(t.shape, bool), t / T, L=1.0, v=v * T * 0.2)
     ph = t / T
     cam, st, ic = t < 5.0, (ph - np.floor(ph)) < 0.35, T * np.arange(1, 18)
     walked = v * (t[-1] - 5.0)
