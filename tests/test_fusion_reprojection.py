@@ -208,6 +208,44 @@ def test_the_default_prior_does_not_pull_a_solved_depth():
     assert np.all(nis < 1.0)            # the 30 cm is within the stated uncertainty
 
 
+def test_depth_outliers_is_the_relative_gate():
+    from legtrack.fusion.reprojection import depth_outliers
+    z0 = np.array([2.0, 2.0, 2.0, 2.0, np.nan, 2.0])
+    z = np.array([2.6, 2.8, 1.4, 1.2, 5.0, np.nan])
+    np.testing.assert_array_equal(depth_outliers(z, z0, 0.35), [False, True, False, True, False, False])
+    assert not depth_outliers(z, z0, np.inf).any()
+
+
+def test_a_pair_labelled_as_another_fails_the_depth_gate():
+    """Two markers seen, the knee's centroid in the ankle's slot (the camera's labels shifted
+    by a missed marker): the chain's hip-ankle separation stands for the image's hip-knee one,
+    so the reprojection puts the hip at a depth scaled by ~2 (known answer: > 35 % off a prior
+    at the true depth); the default gate drops exactly those frames and keeps the others exact."""
+    from legtrack.fusion import FusionParams
+    cam, mk = _cam(dist=(0, 0, 0, 0, 0)), _markers()
+    qt, qs, hip = _chain(40, seed=4)
+    qt = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (40, 1)) + 0.1 * np.sin(np.arange(40))[:, None] * [0, 0, 1])
+    qs = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (40, 1)) - 0.3 * np.sin(np.arange(40))[:, None] * [0, 0, 1])
+    cj = _frames(cam, mk, qt, qs, hip)
+    uv = cj.uv_px.copy()
+    wrong = np.arange(40) % 4 == 1
+    uv[wrong, 2] = uv[wrong, 1]                       # the knee's centroid called the ankle's
+    uv[wrong, 1] = np.nan
+    right = np.arange(40) % 4 == 3
+    uv[right, 1] = np.nan                             # the knee missed, the others labelled right
+    cj = CameraJoints(cj.time_s, cj.p_camera_joints_m, cj.p_camera_markers_m, cj.cov_camera_joints_m2, uv)
+    args = (cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, (0.44, 0.41), 1e-6, 0.0, 0.0)
+    R = quat_to_matrix(cam.q_world_camera)
+    z_true = ((hip - cam.p_world_camera_m) @ R)[:, 2]
+    _, p_open, _ = hip_reprojection_frames(*args, prior_p_world_hip_m=hip, prior_depth_sigma_m=1.0)
+    z_open = ((p_open - cam.p_world_camera_m) @ R)[:, 2]
+    assert np.all(np.abs(z_open[wrong] / z_true[wrong] - 1) > 0.35)          # what the gate is for
+    gate = FusionParams.default().hip_depth_gate
+    _, p, c = hip_reprojection_frames(*args, prior_p_world_hip_m=hip, prior_depth_sigma_m=1.0, depth_gate=gate)
+    assert np.all(np.isnan(p[wrong])) and np.all(np.isnan(c[wrong]))
+    np.testing.assert_allclose(p[~wrong], hip[~wrong], atol=1e-6)
+
+
 def test_numba_solver_equals_the_numpy_reference():
     """Both backends of the reprojection solve frame by frame alike (to round-off) on noisy
     frames with markers missing: three, two and one marker, with and without the depth
@@ -233,3 +271,40 @@ def test_numba_solver_equals_the_numpy_reference():
     assert {1, 2, 3} <= set(n_seen[np.isfinite(qa[:, 0])])
     np.testing.assert_allclose(qa, qb, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-15)
+
+
+def test_gate_refers_a_knee_and_ankle_frame_to_the_hip():
+    """Without the hip marker the gate's reference is the hip depth the knee marker implies
+    through the chain, not the knee's own depth: rightly labelled knee+ankle frames of a thigh
+    flexed toward a near frontal camera (its extent along the optical axis ~25 % of the depth)
+    are kept."""
+    import dataclasses
+
+    from legtrack.fusion.reprojection import camera_with_chain_depths
+
+    cam0, mk = _cam(dist=(0, 0, 0, 0, 0)), _markers()
+    cam = dataclasses.replace(cam0, q_world_camera=np.array([0.5, 0.5, 0.5, 0.5]),
+                              p_world_camera_m=np.array([-1.6, 0.0, -0.9]))    # camera z = world x
+    F = 20
+    flex = np.radians(np.linspace(0, 70, F))
+    qt = quat_from_rotvec(np.c_[np.zeros(F), np.pi / 2 - flex, np.zeros(F)])
+    qs = quat_from_rotvec(np.tile([0.0, np.pi / 2, 0.0], (F, 1)))
+    L = (0.44, 0.41)
+    hip = np.tile([0.0, 0.0, -0.9], (F, 1))
+    pm_w = hip[:, None] + marker_chain_offsets_world(qt, qs, L, mk)
+    knee = hip + quat_to_matrix(qt) @ [-L[0], 0, 0]
+    ankle = knee + quat_to_matrix(qs) @ [-L[1], 0, 0]
+    pj_w = np.stack([hip, knee, ankle], 1)
+    pm_c = world_to_camera(pm_w.reshape(-1, 3), cam).reshape(F, 3, 3)
+    pj_c = world_to_camera(pj_w.reshape(-1, 3), cam).reshape(F, 3, 3)
+    uv = project(pm_c.reshape(-1, 3), cam).reshape(F, 3, 2)
+    cov = np.tile(1e-4 * np.eye(3), (F, 3, 1, 1))
+    for a in (pm_c, pj_c, uv, cov):
+        a[:, 0] = np.nan                                  # the hip marker hidden
+    cj = CameraJoints(np.arange(F) / 30.0, pj_c, pm_c, cov, uv)
+    knee_extent = np.abs(pj_c[:, 1, 2] - world_to_camera(hip, cam)[:, 2]) / world_to_camera(hip, cam)[:, 2]
+    assert knee_extent.max() > 0.2                        # the old reference (the knee's depth) fails the gate
+    out = camera_with_chain_depths(cj, cam, mk, cam.q_world_camera, cam.p_world_camera_m, qt, qs, cj.time_s, L,
+                                   1.0, 1e-6, 0.0, 1.0, depth_gate=0.2)
+    assert np.all(np.isfinite(out.uv_px[:, 1:]))
+    np.testing.assert_allclose(out.p_camera_joints_m[:, 1:], pj_c[:, 1:], atol=1e-4)

@@ -6,6 +6,7 @@
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
 
 _EYE3 = np.eye(3)
+_ZERO3 = np.zeros(3)
 _DIAG_110 = np.diag([1.0, 1.0, 0.0])
 
 
@@ -92,14 +94,15 @@ class CameraParams:
         hidden while the knee was still missing). Default 0.85 (a marker 8.5 % farther
         than the median of the others); 0 disables.
     search_window : bool
-        Track the markers in one window around their predicted positions instead of
-        searching the whole frame, when every marker has a prediction and an expected size
+        Track the markers in windows around their predicted positions (one per marker)
+        instead of searching the whole frame, when every marker has a prediction and an expected size
         (seen in the previous frame, or lost for at most ``identify.max_missing_frames``
-        frames). The window covers each marker's continuity gate (for a lost marker its
+        frames). Each marker's window covers its continuity gate (for a lost marker its
         stale gate, ``stale_gate_sigmas`` sigmas, growing with the frames since the loss)
-        plus the largest blob the size and shape tests accept; the frame's threshold still
-        comes from the whole frame. A frame is searched whole again when a blob outside the
-        window could have changed the answer (``Assignment.local``: only through the refund
+        plus the largest blob the size and shape tests accept (windows that overlap are
+        searched as their bounding box); the frame's threshold still comes from the whole
+        frame. A frame is searched whole again when a blob outside the windows could have
+        changed the answer (``Assignment.local``: only through the refund
         of a missing marker, bounded per hypothesis), so the result equals a whole-frame
         search (only ``n_blobs`` counts the window's candidates). Default True.
     full_search_every_frames : int
@@ -109,8 +112,8 @@ class CameraParams:
         Added around each marker's gate, pixels (the detector's measurement margin and the
         window's interior band). Default 24.
     max_window_fraction : float
-        A window larger than this fraction of the frame is not worth it: the whole frame
-        is searched. Default 0.6.
+        Windows larger in all than this fraction of the frame are not worth it: the whole
+        frame is searched. Default 0.6.
     lateral_source : str
         The segments' z axis (for the marker offsets and the markers' tilt): ``"motion"``
         (default) the body's lateral direction, the normal of the plane the shank swings in
@@ -287,6 +290,10 @@ class CameraTracker:
         self.lateral = LateralEstimator(camera.q_world_camera, sign, params.lateral)
         self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
         self._since_full = 0  # frames since the last whole-frame search
+        self._k_gate = math.sqrt(params.identify.missing_cost)
+        # the marker offsets and the optical axis' sign, as geometry.joints_kernel takes them
+        self._offsets = geo.marker_offsets(markers) + (1.0 if (subject.side == "right") == params.lateral_faces_camera
+                                                       else -1.0,)
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -375,23 +382,26 @@ class CameraTracker:
                 if self._n_missing[m] > self.params.identify.max_missing_frames:
                     self._last_uv[m] = None
 
-    def search_window(self, preds) -> tuple | None:
-        """The window ``(u0, v0, u1, v1)`` (pixels) to search given the predictions, or None
-        when the whole frame must be searched (see ``CameraParams.search_window``)."""
+    def search_window(self, preds) -> list | None:
+        """The windows ``(u0, v0, u1, v1)`` (pixels), one per marker, to search given the
+        predictions, or None when the whole frame must be searched (see
+        ``CameraParams.search_window``)."""
         p = self.params
         if not p.search_window or self._since_full + 1 >= p.full_search_every_frames:
             return None
         W, H = self.cam.width_px, self.cam.height_px
         ip = p.identify
-        lo = np.full(2, np.inf)
-        hi = np.full(2, -np.inf)
-        k_gate = float(np.sqrt(ip.missing_cost))
+        k_gate = self._k_gate
+        wins = []
+        total = 0
         for pr in preds:
-            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames \
-                    or not np.all(np.isfinite(pr.uv_px)):
+            if pr.uv_px is None or pr.area_px is None or pr.n_missing > ip.max_missing_frames:
                 return None  # a marker that may be acquired anywhere: the whole frame
+            pu, pv = float(pr.uv_px[0]), float(pr.uv_px[1])
+            if not (math.isfinite(pu) and math.isfinite(pv)):
+                return None
             sig = ip.gate_px + ip.gate_speed_frac * pr.speed_px + ip.gate_accel_frac * pr.accel_px
-            side = float(np.sqrt(max(pr.area_px, 1.0)))
+            side = math.sqrt(max(pr.area_px, 1.0))
             if pr.n_missing == 0:
                 reach = k_gate * sig
             else:
@@ -399,24 +409,26 @@ class CameraTracker:
                 # with n; a looser expected size (coasted depth) admits larger blobs
                 reach = ip.stale_gate_sigmas * (sig + ip.gate_growth_px * pr.n_missing)
                 sa = ip.area_log_sigma_tracked if pr.area_log_sigma is None else pr.area_log_sigma
-                side *= float(np.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0)))
+                side *= math.exp(0.5 * k_gate * max(sa - ip.area_log_sigma_tracked, 0.0))
             # a candidate's centroid lies within the gate; its pixels (the largest, most
             # elongated blob the size and shape tests accept) within ~1.5 sides + the blur
             r = reach + 1.5 * side * (ip.max_elongation / 2.5) + pr.speed_px + p.window_margin_px
-            lo = np.minimum(lo, pr.uv_px - r)
-            hi = np.maximum(hi, pr.uv_px + r)
-        u0, v0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
-        u1, v1 = min(int(np.ceil(hi[0])) + 1, W), min(int(np.ceil(hi[1])) + 1, H)
-        if u1 <= u0 or v1 <= v0 or (u1 - u0) * (v1 - v0) > p.max_window_fraction * W * H:
+            u0, v0 = max(math.floor(pu - r), 0), max(math.floor(pv - r), 0)
+            u1, v1 = min(math.ceil(pu + r) + 1, W), min(math.ceil(pv + r) + 1, H)
+            if u1 <= u0 or v1 <= v0:
+                return None
+            wins.append((u0, v0, u1, v1))
+            total += (u1 - u0) * (v1 - v0)
+        if total > p.max_window_fraction * W * H:
             return None
-        return u0, v0, u1, v1
+        return wins
 
-    def _detect_and_assign(self, frame_bgr: np.ndarray, preds):
+    def _detect_and_assign(self, frame_bgr: np.ndarray, preds, half=None):
         """Blobs and their assignment: in the predicted window when that gives the whole-frame
         answer (see ``CameraParams.search_window``), else from the whole frame."""
         win = self.search_window(preds)
         if win is not None:
-            blobs = self.detector.detect(frame_bgr, win)
+            blobs = self.detector.detect(frame_bgr, win, half)
             asg = self.identifier.assign(blobs, preds)
             if asg.local:
                 self._since_full += 1
@@ -425,7 +437,7 @@ class CameraTracker:
                 return asg
             self.n_window_retries += 1
         self._since_full = 0
-        return self.identifier.assign(self.detector.detect(frame_bgr), preds)
+        return self.identifier.assign(self.detector.detect(frame_bgr, None, half), preds)
 
     @staticmethod
     def _along_motion(cov_px2: np.ndarray, vel: np.ndarray, min_cos: float = 0.7) -> bool:
@@ -435,11 +447,12 @@ class CameraTracker:
         return bool(n > 0 and abs(v[:, 1] @ vel) / n >= min_cos)
 
     # -- one frame ----------------------------------------------------------------------
-    def process(self, frame_bgr: np.ndarray, t_s: float) -> FrameResult:
-        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s)."""
+    def process(self, frame_bgr: np.ndarray, t_s: float, half=None) -> FrameResult:
+        """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s); ``half`` the
+        frame's ``self.detector.half_frame(frame_bgr)`` when already computed (the same result)."""
         p = self.params
         preds = self._predictions(t_s)
-        asg = self._detect_and_assign(frame_bgr, preds)
+        asg = self._detect_and_assign(frame_bgr, preds, half)
         cand = asg.candidates
         idx = np.array(asg.blob)
         ok = idx >= 0
@@ -489,11 +502,12 @@ class CameraTracker:
                 area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
         rays = np.full((3, 3), np.nan)
         area_norm = nan3.copy()
+        J = np.zeros((3, 2, 2))
         if ok.any():
-            xy = geo.undistort_normalized(uv[ok], self.cam)
+            xy, J[ok] = geo.undistort_with_jacobian(uv[ok], self.cam)
             rays[ok, :2] = xy
             rays[ok, 2] = 1.0
-            area_norm[ok] = a_meas[ok] * geo.area_scale(uv[ok], self.cam)
+            area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
         cos_tilt = np.ones(3)
         if p.depth.tilt_correction and self._R is not None:
             for m, name in enumerate(MARKERS):
@@ -511,8 +525,8 @@ class CameraTracker:
             else:
                 wm = np.ones(3)
             if sharp.shape[0]:
-                J = geo.pixel_jacobian(uv[sharp], self.cam)
-                cov_n = J @ cand.cov_px2[idx[sharp]] @ np.swapaxes(J, 1, 2)
+                Js = J[sharp]
+                cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
                 cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
                 for k, m in enumerate(sharp):
                     if np.isfinite(cm[k]):
@@ -568,13 +582,16 @@ class CameraTracker:
                                                                         np.mean(self.pair_distance_m),
                                                                         self.pair_distance_m[1]])
         pm = depth[:, None] * rays
-        lat = self.lateral.lateral_camera() if p.lateral_source == "motion" else None
-        pj, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera,
-                                        lateral_camera=lat)
-        if lat is not None and not p.tilt_from_lateral:
-            # the next frame's tilt (and the lateral estimator's input) from the optical-axis
-            # frame: the lateral direction then moves the joints only, never the depths
-            _, R = geo.joints_from_markers(pm, self.markers, self.subject.side, p.lateral_faces_camera)
+        off, seg, s_axis = self._offsets
+        if p.lateral_source == "motion":
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, self.lateral.lateral_camera(), 2)
+            if not p.tilt_from_lateral:
+                # the next frame's tilt (and the lateral estimator's input) from the optical-axis
+                # frame: the lateral direction then moves the joints only, never the depths
+                _, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        else:
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        R = {"thigh": Rs[0], "shank": Rs[1]}
         if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
             self._R = R
             self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
@@ -710,10 +727,11 @@ def read_detections_csv(path) -> dict:
     return out
 
 
-def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0):
+def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0, prepare=None):
     """Yield ``(index, frame_bgr)`` from the session's video, one at a time (flat memory).
 
-    ``read_ahead`` frames are decoded ahead by a reader thread (see
+    ``read_ahead`` frames are decoded ahead by a reader thread, which also calls ``prepare``
+    on each frame (then ``(index, frame_bgr, prepare(frame_bgr))`` are yielded; see
     :class:`legtrack.io.video.VideoReader`).
 
     Raises
@@ -725,12 +743,17 @@ def iter_video_frames(session: Session, expected: int | None = None, read_ahead:
     cam = session.config.camera
     with VideoReader(session.video_path, (cam.width_px, cam.height_px), expected, read_ahead,
                      what="video file (named by key camera.file in session.toml)", size_from="session.toml",
-                     count_from="frames.csv") as video:
+                     count_from="frames.csv", prepare=prepare) as video:
         yield from video.frames()
 
 
 def track_camera(session: Session, params: CameraParams = CameraParams(), progress: bool = False) -> CameraTrack:
     """Camera-only tracking of a session (streams the video; memory stays flat in the frame count).
+
+    A reader thread decodes the video a few frames ahead and computes each frame's
+    :meth:`~legtrack.camera.detect.MarkerDetector.half_frame` (the whole-frame part of the
+    detection) beside the decoding, on the second core; the tracking thread searches the
+    markers' windows in it. The results equal :meth:`CameraTracker.process` frame by frame.
 
     Parameters
     ----------
@@ -758,13 +781,15 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
-    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES)  # decoding overlaps tracking
+    # decoding and each frame's half-resolution colour difference and threshold (the
+    # whole-frame part of the detection) overlap tracking, on the reader thread
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
-    for i, frame in it:
+    for i, frame, half in it:
         t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
-        r = tracker.process(frame, t)
+        r = tracker.process(frame, t, half)
         for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
                      ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),

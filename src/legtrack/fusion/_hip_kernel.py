@@ -7,25 +7,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True)
-def _inv3(A, out):
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 0], A[1, 1], A[1, 2]
-    g, h, i = A[2, 0], A[2, 1], A[2, 2]
-    co0 = e * i - f * h
-    co1 = f * g - d * i
-    co2 = d * h - e * g
-    det = a * co0 + b * co1 + c * co2
-    out[0, 0] = co0 / det
-    out[1, 0] = co1 / det
-    out[2, 0] = co2 / det
-    out[0, 1] = (c * h - b * i) / det
-    out[1, 1] = (a * i - c * g) / det
-    out[2, 1] = (b * g - a * h) / det
-    out[0, 2] = (b * f - c * e) / det
-    out[1, 2] = (c * d - a * f) / det
-    out[2, 2] = (a * e - b * d) / det
+# the 3x3 inverse by the adjugate, shared with the split filter; numba's cache keys these
+# kernels on this file only, so an edit to it there needs the cache folder cleared
+from ..imu.split import _inv3
 
 
 @njit(cache=True)
@@ -117,7 +101,12 @@ def _camera_update6(x, P, p, cov, floor, gate, n_rej, max_rejects, S, Si, K, yv,
     accept = nis <= gate or n_rej >= max_rejects
     n_rej = 0 if accept else n_rej + 1
     if accept:
-        _mm(P[:, :3], Si, K)
+        for i in range(6):                  # K = P[:, :3] Si (the sum over j in order, as _mm)
+            for k in range(3):
+                s = 0.0
+                for j in range(3):
+                    s += P[i, j] * Si[j, k]
+                K[i, k] = s
         for i in range(6):
             for k in range(3):
                 x[i] += K[i, k] * yv[k]
@@ -559,13 +548,13 @@ def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, ite
         if not solvable[f]:
             continue
         zs = z0[f] if has_prior[f] else 3.0
-        _reprojection_normal(q, us, ds, ok, cov, var3d, f, True, zs, N, g)
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(True), zs, N, g)   # (np.bool_: no literal copy)
         N[2, 2] += w0[f]
         g[2] += w0[f] * z0[f]
         _lu3(N, LU, piv)
         _lu3_solve(LU, piv, g, q)
         for _ in range(iterations):
-            _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+            _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(False), 1.0, N, g)
             N[2, 2] += w0[f]
             g[2] += w0[f] * (z0[f] - q[2])
             _lu3(N, LU, piv)
@@ -581,7 +570,7 @@ def _solve_reprojection(us, ds, ok, cov, var3d, has_prior, w0, z0, solvable, ite
                 good = False
         if not good:
             continue
-        _reprojection_normal(q, us, ds, ok, cov, var3d, f, False, 1.0, N, g)
+        _reprojection_normal(q, us, ds, ok, cov, var3d, f, np.bool_(False), 1.0, N, g)
         N[2, 2] += w0[f]
         if not _lu3(N, LU, piv) > 0.0:
             continue
