@@ -498,22 +498,21 @@ def bridge_camera_gaps(time_s, p_world_joints_m, q_world_thigh, q_world_shank, l
                     icc = np.sort(np.asarray(initial_contact_s, float))
                     icc = icc[(icc >= t[c0]) & (icc <= t[a])]
                     ok_rows = cam[c0:a + 1] & finite[c0:a + 1]
+                    tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
                     # whole strides only: the camera's and the stance kinematics' speeds over
                     # the same strides (a standing start in the window is no stride)
-                    if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
-                        icc = _straight_strides(t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows], icc,
-                                                p.turn_deg[1], p.max_stride_s)
-                    if icc.shape[0] >= p.calibration_strides + 1 and ok_rows.sum() > 3:
-                        tc_, hc_ = t[c0:a + 1][ok_rows], hip[c0:a + 1][ok_rows]
+                    if icc.shape[0] >= p.calibration_strides + 1 and tc_.shape[0] > 3:
+                        icc = _straight_strides(tc_, hc_, icc, p.turn_deg[1], p.max_stride_s)
+                    if icc.shape[0] >= p.calibration_strides + 1 and tc_.shape[0] > 3:
                         e = np.column_stack([np.interp(icc, tc_, hc_[:, k]) for k in range(2)])
                         path_m = float(np.sum(np.hypot(*np.diff(e, axis=0).T)))
                         cspeed = path_m / (icc[-1] - icc[0])
                         gain = _stance_gain(t, chain, u, st, (icc[0], icc[-1]), cspeed)
                         stride_len = path_m / (icc.shape[0] - 1)
-                        # the stride length must agree with the speed before the gap times
-                        # the mean stride time; otherwise the stance pendulum
-                        ratio = stride_len / (speed * (icc[-1] - icc[0]) / (icc.shape[0] - 1))
-                        if not p.stride_check[0] <= ratio <= p.stride_check[1]:
+                        # the stride length must agree with the speed before the gap times the
+                        # mean stride time (the path's speed with the speed before the gap);
+                        # otherwise the stance pendulum
+                        if not p.stride_check[0] <= cspeed / speed <= p.stride_check[1]:
                             stride_len = None
             prop = np.empty((idx.shape[0], 3))
             prop[0] = hip[a]
