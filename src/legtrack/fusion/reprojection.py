@@ -393,12 +393,17 @@ def camera_with_chain_depths(camera, camera_config, markers, q_world_camera, p_w
         cov = cov + dv[..., None, None] * a[..., :, None] * a[..., None, :]
         if cov_z is not None:
             cov_z = cov_z + dv[:, :, None] * np.eye(3)
-    pm_new, uv = pm + shift, np.array(camera.uv_px, float)
-    if np.any(drop):
-        pj_new, pm_new, cov = pj_new.copy(), pm_new.copy(), cov.copy()
-        for a in (pj_new, pm_new, cov, uv) + (() if cov_z is None else (cov_z,)):
-            a[drop] = np.nan
-    return CameraJoints(camera.time_s, pj_new, pm_new, cov, uv, cov_z)
+    return _without_frames(camera.time_s, pj_new, pm + shift, cov, camera.uv_px, cov_z, drop)
+
+
+def _without_frames(time_s, p_joints, p_markers, cov, uv_px, cov_depth, drop) -> CameraJoints:
+    """:class:`CameraJoints` of these arrays (copies) with the frames ``drop (F,)`` NaN (the
+    depth gate's: none of their joints can be trusted)."""
+    arrs = [np.array(a, float) for a in (p_joints, p_markers, cov, uv_px)]
+    cz = None if cov_depth is None else np.array(cov_depth, float)
+    for a in arrs + ([] if cz is None else [cz]):
+        a[drop] = np.nan
+    return CameraJoints(time_s, *arrs, cz)
 
 
 def chain_depth_variance(time_s, q_world_camera, time_q_s, q_world_thigh, q_world_shank, lengths_m, sd_mount_rad,
@@ -486,8 +491,4 @@ def own_depths_chain_offsets(own, placed):
                                                                   axis=(1, 2))
     if not np.any(dropped):
         return CameraJoints(own.time_s, pj_out, pm, own.cov_camera_joints_m2, own.uv_px, own.cov_depth_m2)
-    pm, cov, uv = pm.copy(), np.array(own.cov_camera_joints_m2, float), uv_own.copy()
-    cov_z = None if own.cov_depth_m2 is None else np.array(own.cov_depth_m2, float)
-    for a in (pj_out, pm, cov, uv) + (() if cov_z is None else (cov_z,)):
-        a[dropped] = np.nan
-    return CameraJoints(own.time_s, pj_out, pm, cov, uv, cov_z)
+    return _without_frames(own.time_s, pj_out, pm, own.cov_camera_joints_m2, uv_own, own.cov_depth_m2, dropped)
