@@ -163,86 +163,65 @@ def _drot_dq(q, v, J):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _conj(q, qc):
-    """Quaternion conjugate [w, -x, -y, -z] -> ``qc``."""
-    qc[0] = q[0]
-    qc[1] = -q[1]
-    qc[2] = -q[2]
-    qc[3] = -q[3]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
-def _rot_t(q, v, out, qc):
-    _conj(q, qc)
-    _rot(qc, v, out)
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _triad(q, acc, mag, field, out):
-    """See model.triad_measurement."""
+    """See model.triad_measurement (in scalars: no scratch)."""
     for i in range(4):
         out[i] = q[i]
     na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
     if not na > 0.0:
         return
-    d = np.zeros(3)
-    d[2] = -1.0
-    up = np.empty(3)
-    _rot_t(q, d, up, np.empty(4))
-    nu = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
-    a = np.empty(3)
-    for i in range(3):
-        up[i] /= nu
-        a[i] = acc[i] / na
-    dd = up[0] * a[0] + up[1] * a[1] + up[2] * a[2]
-    dq = np.empty(4)
+    # up = rot(conj(q), [0, 0, -1]) (the terms of _rot with v = [0, 0, -1])
+    w, ux, uy, uz = q[0], -q[1], -q[2], -q[3]
+    uv = -uz
+    aw = w * w - (ux * ux + uy * uy + uz * uz)
+    u0 = 2.0 * uv * ux + 2.0 * w * (-uy)
+    u1 = 2.0 * uv * uy + 2.0 * w * ux
+    u2 = -aw + 2.0 * uv * uz
+    nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    u0, u1, u2 = u0 / nu, u1 / nu, u2 / nu
+    a0, a1, a2 = acc[0] / na, acc[1] / na, acc[2] / na
+    dd = u0 * a0 + u1 * a1 + u2 * a2
     if 1.0 + dd < 1e-12:
-        k = 0
-        if abs(up[1]) < abs(up[k]):
-            k = 1
-        if abs(up[2]) < abs(up[k]):
-            k = 2
-        e = np.zeros(3)
-        e[k] = 1.0
-        ax0 = up[1] * e[2] - up[2] * e[1]
-        ax1 = up[2] * e[0] - up[0] * e[2]
-        ax2 = up[0] * e[1] - up[1] * e[0]
+        # antiparallel: a half turn about an axis normal to up (up x e_k, k its smallest entry)
+        au0, au1, au2 = abs(u0), abs(u1), abs(u2)
+        if au1 < au0 and au1 <= au2:
+            ax0, ax1, ax2 = -u2, 0.0, u0                # up x e_y
+        elif au2 < au0 and au2 < au1:
+            ax0, ax1, ax2 = u1, -u0, 0.0                # up x e_z
+        else:
+            ax0, ax1, ax2 = 0.0, u2, -u1                # up x e_x
         nn = math.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
-        dq[0], dq[1], dq[2], dq[3] = 0.0, ax0 / nn, ax1 / nn, ax2 / nn
+        d0, d1, d2, d3 = 0.0, ax0 / nn, ax1 / nn, ax2 / nn
     else:
-        dq[0] = 1.0 + dd
-        dq[1] = up[1] * a[2] - up[2] * a[1]
-        dq[2] = up[2] * a[0] - up[0] * a[2]
-        dq[3] = up[0] * a[1] - up[1] * a[0]
-        nn = math.sqrt(dq[0] * dq[0] + dq[1] * dq[1] + dq[2] * dq[2] + dq[3] * dq[3])
-        for i in range(4):
-            dq[i] /= nn
+        d0 = 1.0 + dd
+        d1 = u1 * a2 - u2 * a1
+        d2 = u2 * a0 - u0 * a2
+        d3 = u0 * a1 - u1 * a0
+        nn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3)
+        d0, d1, d2, d3 = d0 / nn, d1 / nn, d2 / nn, d3 / nn
     # q1 = q * conj(dq)
     pw, px, py, pz = q[0], q[1], q[2], q[3]
-    bw, bx, by, bz = dq[0], -dq[1], -dq[2], -dq[3]
-    q1 = np.empty(4)
-    q1[0] = pw * bw - px * bx - py * by - pz * bz
-    q1[1] = pw * bx + px * bw + py * bz - pz * by
-    q1[2] = pw * by - px * bz + py * bw + pz * bx
-    q1[3] = pw * bz + px * by - py * bx + pz * bw
+    bw, bx, by, bz = d0, -d1, -d2, -d3
+    e0 = pw * bw - px * bx - py * by - pz * bz
+    e1 = pw * bx + px * bw + py * bz - pz * by
+    e2 = pw * by - px * bz + py * bw + pz * bx
+    e3 = pw * bz + px * by - py * bx + pz * bw
     nm = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
     if nm > 0.0 and math.isfinite(nm):
-        mw = np.empty(3)
-        _rot(q1, mag, mw)
-        mx, my = mw[0], mw[1]
+        # rot(q1, mag), its first two entries (the terms of _rot)
+        vx, vy, vz = mag[0], mag[1], mag[2]
+        uv = e1 * vx + e2 * vy + e3 * vz
+        aw = e0 * e0 - (e1 * e1 + e2 * e2 + e3 * e3)
+        mx = aw * vx + 2.0 * uv * e1 + 2.0 * e0 * (e2 * vz - e3 * vy)
+        my = aw * vy + 2.0 * uv * e2 + 2.0 * e0 * (e3 * vx - e1 * vz)
         fx, fy = field[0], field[1]
         if mx * mx + my * my > 0.0 and fx * fx + fy * fy > 0.0:
             psi = math.atan2(mx * fy - my * fx, mx * fx + my * fy)
             cw, sz = math.cos(0.5 * psi), math.sin(0.5 * psi)
-            a0, a1, a2, a3 = q1[0], q1[1], q1[2], q1[3]
             # [cw, 0, 0, sz] * q1
-            q1[0] = cw * a0 - sz * a3
-            q1[1] = cw * a1 - sz * a2
-            q1[2] = cw * a2 + sz * a1
-            q1[3] = cw * a3 + sz * a0
-    nn = math.sqrt(q1[0] * q1[0] + q1[1] * q1[1] + q1[2] * q1[2] + q1[3] * q1[3])
-    for i in range(4):
-        out[i] = q1[i] / nn
+            e0, e1, e2, e3 = cw * e0 - sz * e3, cw * e1 - sz * e2, cw * e2 + sz * e1, cw * e3 + sz * e0
+    nn = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+    out[0], out[1], out[2], out[3] = e0 / nn, e1 / nn, e2 / nn, e3 / nn
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -577,7 +556,27 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
         for c in range(n):
             Wmn[1, i, c] *= inv
             x[c] += Wmn[1, i, c] * zi
-    # P -= W W^T, three (or fewer) columns of W at a time
+    # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
+    # following normalisation and prediction mirror the rows they transform, and
+    # :func:`_symmetrize` runs before every periodic Cholesky test)
+    # P -= W W^T: one pass over P for the row counts of measurements 1 and 3 (7, 6), else
+    # three (or fewer) columns of W at a time
+    if m == 7:
+        for i in range(n):
+            c0, c1, c2, c3 = Wmn[1, 0, i], Wmn[1, 1, i], Wmn[1, 2, i], Wmn[1, 3, i]
+            c4, c5, c6 = Wmn[1, 4, i], Wmn[1, 5, i], Wmn[1, 6, i]
+            for j in range(n):
+                P[i, j] -= (c0 * Wmn[1, 0, j] + c1 * Wmn[1, 1, j] + c2 * Wmn[1, 2, j] + c3 * Wmn[1, 3, j]
+                            + c4 * Wmn[1, 4, j] + c5 * Wmn[1, 5, j] + c6 * Wmn[1, 6, j])
+        return nis, True
+    if m == 6:
+        for i in range(n):
+            c0, c1, c2 = Wmn[1, 0, i], Wmn[1, 1, i], Wmn[1, 2, i]
+            c3, c4, c5 = Wmn[1, 3, i], Wmn[1, 4, i], Wmn[1, 5, i]
+            for j in range(n):
+                P[i, j] -= (c0 * Wmn[1, 0, j] + c1 * Wmn[1, 1, j] + c2 * Wmn[1, 2, j] + c3 * Wmn[1, 3, j]
+                            + c4 * Wmn[1, 4, j] + c5 * Wmn[1, 5, j])
+        return nis, True
     a = 0
     while a < m:
         r = m - a
@@ -599,9 +598,6 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
                 for j in range(n):
                     P[i, j] -= c0 * Wmn[1, a, j]
             a += 1
-    # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
-    # following normalisation and prediction mirror the rows they transform, and
-    # :func:`_symmetrize` runs before every periodic Cholesky test)
     return nis, True
 
 
@@ -683,8 +679,8 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
                 H2[i, o + IQ + k] = sign * J[i, k]
         # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
         for k in range(3):
-            ek[:] = 0.0
-            ek[k] = 1.0
+            for i in range(3):
+                ek[i] = 1.0 if i == k else 0.0
             _rot(q, ek, r3)
             for i in range(3):
                 Mq[i, k] = r3[i]
