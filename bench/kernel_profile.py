@@ -15,9 +15,10 @@ states) are captured; the kernel is run over them once, and the state it ends in
   ``_run`` on small records: the CPU time of numba's compilation of ``_run`` with its
   callees (``numba:compile`` events, thread CPU time) and the call's wall time.
 
-``--src SRC`` runs it on another tree's ``src`` (the helpers it calls are the kernel's
-private functions: the tree must have the same ones). Usage:
-``python bench/kernel_profile.py [--src OTHER/src] [--compile] [--rounds N]``.
+``--src SRC`` runs it on another tree's ``src``; ``--against SRC`` on both trees in
+alternating child processes, with the ratio other / this (the helpers it calls are the
+kernel's private functions: the trees must have the same ones). Usage:
+``python bench/kernel_profile.py [--src SRC] [--against OTHER/src] [--compile] [--rounds N]``.
 """
 from __future__ import annotations
 
@@ -247,25 +248,55 @@ def compile_time(src: str, duration_s: float = 2.0) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if "--child-steps" in argv:
-        rounds = int(argv[argv.index("--rounds") + 1]) if "--rounds" in argv else 5
-        print(json.dumps(steps(60.0, rounds, 20000)))
-        return 0
-    src = argv[argv.index("--src") + 1] if "--src" in argv else str(Path(__file__).resolve().parents[1] / "src")
-    if "--compile" in argv:
-        print(json.dumps(compile_time(src)))
-        return 0
-    rounds = argv[argv.index("--rounds") + 1] if "--rounds" in argv else "5"
+def _child_steps(src: str, rounds: int) -> dict:
     env = {**os.environ, "PYTHONPATH": src}
     env.setdefault("NUMBA_CACHE_DIR", str(Path(src).resolve().parent / ".numba_cache"))
-    res = subprocess.run([sys.executable, __file__, "--child-steps", "--rounds", rounds], env=env, check=True,
+    res = subprocess.run([sys.executable, __file__, "--child-steps", "--rounds", str(rounds)], env=env, check=True,
                          capture_output=True, text=True)
-    r = json.loads(res.stdout.strip().splitlines()[-1])
-    print(f"{r['n_states']} states, {r['events']} events, kernel {r['kernel_cpu_s'] * 1e3:.1f} ms CPU; {r['src']}")
-    for k, v in r["steps_us"].items():
-        print(f"  {k:40s} {v:7.3f} us")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    rounds = int(argv[argv.index("--rounds") + 1]) if "--rounds" in argv else 3
+    if "--child-steps" in argv:
+        print(json.dumps(steps(60.0, rounds, 20000)))
+        return 0
+    here = str(Path(__file__).resolve().parents[1] / "src")
+    src = argv[argv.index("--src") + 1] if "--src" in argv else here
+    against = argv[argv.index("--against") + 1] if "--against" in argv else None
+    trees = [src] + ([against] if against else [])
+    if "--compile" in argv:
+        # alternately, ``rounds`` fresh-cache first calls per tree
+        runs = {t: [] for t in trees}
+        for _ in range(rounds):
+            for t in trees:
+                runs[t].append(compile_time(t))
+        for t in trees:
+            c = [r["compile_cpu_s"] for r in runs[t]]
+            w = [r["first_call_wall_s"] for r in runs[t]]
+            print(f"{t}: compile CPU {', '.join(f'{v:.1f}' for v in c)} s (median {statistics.median(c):.1f}); "
+                  f"first call wall {', '.join(f'{v:.1f}' for v in w)} s; {runs[t][0]['functions_compiled']} "
+                  f"functions")
+        return 0
+    # alternately, one child process per tree per round, ``rounds`` timing rounds in each
+    runs = {t: [] for t in trees}
+    for _ in range(rounds):
+        for t in trees:
+            runs[t].append(_child_steps(t, 3))
+    r0 = runs[trees[0]][0]
+    print(f"{r0['n_states']} states, {r0['events']} events; {rounds} rounds of child processes, alternately "
+          f"{' and '.join(trees)}; microseconds per step, medians")
+    med = {t: {k: statistics.median(r["steps_us"][k] for r in runs[t]) for k in r0["steps_us"]} for t in trees}
+    kern = {t: statistics.median(r["kernel_cpu_s"] for r in runs[t]) for t in trees}
+    head = "| step | " + " | ".join(trees) + (" | ratio |" if against else " |")
+    print(head + "\n|---|" + "---|" * (len(trees) + (1 if against else 0)))
+    for k in r0["steps_us"]:
+        row = f"| {k} | " + " | ".join(f"{med[t][k]:.3f}" for t in trees)
+        print(row + (f" | {med[against][k] / med[src][k]:.2f} |" if against else " |"))
+    row = "| the kernel on the fused run's events (ms, once per process) | " + " | ".join(
+        f"{kern[t] * 1e3:.1f}" for t in trees)
+    print(row + (f" | {kern[against] / kern[src]:.2f} |" if against else " |"))
     return 0
 
 
