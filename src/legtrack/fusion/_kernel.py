@@ -12,7 +12,15 @@ Twins in :mod:`legtrack.fusion.model` (the NumPy reference): :func:`_predict_ws`
 ``model.predict`` (eq. 22, eq. 23, eq. 24), :func:`meas1` = ``model.meas1`` (eq. 12, eq. 13),
 :func:`meas2` = ``model.meas2`` (eq. 15, eq. 16, eq. 17, eq. 18), :func:`meas3` = ``model.meas3``
 (eq. 19, eq. 20), :func:`_update` = ``model.kf_update`` (eq. 26), :func:`_normalize` =
-``model.normalize``, :func:`_health` = ``model.health_check``.
+``model.normalize``, :func:`_health` = ``model.health_check``; ``q_nabla`` (eq. 12:
+``model.gd_step`` or ``model.triad_measurement``) is written in :func:`_run`.
+
+Compile cost: numba optimises each function once on its own and again in the module of
+every caller, with its callees linked in for inlining, so every level of calls costs a
+re-optimisation of all the code below it. The calls are kept one level deep where they
+can be: :func:`_run` calls :func:`_nonzeros` and :func:`_update_nz` itself (not through the
+:func:`_update` wrapper, kept for the tests), computes ``q_nabla`` inline, and the TRIAD
+measurement is written in scalars (no helpers, no scratch arrays).
 
 The layouts (the state of eq. 5, the parameter vector ``pv``, event types, health bits, resume
 stages) are those of :mod:`legtrack.fusion.layout`. :func:`_run` takes its arguments as
@@ -453,7 +461,8 @@ def _nonzeros(H, m, nzk, nzc):
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (eq. 25, eq. 26); returns (nis, accepted). S_out (m, m) receives S.
 
-    :func:`_nonzeros` of ``H`` into ``nzk, nzc``, then :func:`_update_nz`.
+    :func:`_nonzeros` of ``H`` into ``nzk, nzc``, then :func:`_update_nz` (:func:`_run`
+    calls those two itself: this wrapper would be compiled into it a second time).
     """
     _nonzeros(H, m, nzk, nzc)
     return _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc)
@@ -649,20 +658,6 @@ def meas1_jacobians(nseg, n, pv, H1, R1):
         for k in range(4):
             H1[s, 3 + k, o + IQ + k] = 1.0
             R1[s, 3 + k, 3 + k] = pv[PV_QUAT_VAR + 4 * s + k]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
-def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
-    """The quaternion measurement ``q_nabla`` of eq. 12 for the segment at offset ``o`` ->
-    ``qn``: one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior, or the static TRIAD
-    solution (``pv[PV_QNABLA_TRIAD]``); ``model.gd_step`` / ``model.triad_measurement``."""
-    for k in range(3):
-        gb[k] = gyr[k] - x[o + IB + k]
-    if pv[PV_QNABLA_TRIAD] == 1.0:
-        _triad(x[o + IQ:o + IQ + 4], acc, mag, field, qn)
-    else:
-        _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
-                        pv[PV_GD_MIN_RATE], np.int64(0), qn, grad4)
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -997,7 +992,15 @@ def _run(ev, st, inp, mdl, out, e_start):
             use_q = abs(na - pv[PV_GRAVITY]) <= pv[PV_ACC_GATE]          # eq. 14
             m = 7 if use_q else 3
             if use_q:
-                q_nabla(x, o, gyr, acc, imu_mag[s, idx], field, fdir, has_field, dt, pv, qn, gb, grad4)
+                # q_nabla (eq. 12): one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior,
+                # or the static TRIAD solution; model.gd_step / model.triad_measurement
+                if pv[PV_QNABLA_TRIAD] == 1.0:
+                    _triad(x[o + IQ:o + IQ + 4], acc, imu_mag[s, idx], field, qn)
+                else:
+                    for k in range(3):
+                        gb[k] = gyr[k] - x[o + IB + k]
+                    _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, imu_mag[s, idx], fdir, has_field, dt,
+                                    pv[PV_GD_ALPHA], pv[PV_GD_MIN_RATE], np.int64(0), qn, grad4)
             meas1(x, o, gyr, qn, use_q, y)
             ok = False
             nis = 0.0
@@ -1023,7 +1026,8 @@ def _run(ev, st, inp, mdl, out, e_start):
                     wcnt[s] += 1
         elif typ == EV_KNEE:
             meas2(x, knee_f[idx], knee_dw[idx], lever, y, H2, a, r3, J, Mq, ek)
-            nis, ok = _update(x, P, y, H2, R2, np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+            _nonzeros(H2, np.int64(3), nzk, nzc)
+            nis, ok = _update_nz(x, P, y, H2, R2, np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
             for i in range(3):
@@ -1039,7 +1043,8 @@ def _run(ev, st, inp, mdl, out, e_start):
             else:
                 m = meas3(x, kind, cam_z[idx], Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J, co, Reff, gw, dR)
                 gate = pv[PV_CAMERA_NIS_GATE] if n_rej < pv[PV_CAMERA_MAX_REJECTS] else np.inf
-                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
+                _nonzeros(Hc, m, nzk, nzc)
+                nis, ok = _update_nz(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
                     _normalize(x, P, nseg, qh)
