@@ -553,41 +553,36 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     if not nis <= gate:
         return nis, False
     # W^T = L^-1 U^T (forward substitution); x += W z. For 6 and 7 rows in one pass over
-    # the columns with L's entries in scalars, else on whole rows
+    # the columns with L's entries in scalars (6 rows as 7 with a zero seventh: its W row
+    # comes out zero and adds nothing below), else on whole rows
     if m >= 6:
-        i0, i1, i2, i3, i4, i5 = Wm[1, 0], Wm[1, 1], Wm[1, 2], Wm[1, 3], Wm[1, 4], Wm[1, 5]
-        z0, z1, z2, z3, z4, z5 = Wm[0, 0], Wm[0, 1], Wm[0, 2], Wm[0, 3], Wm[0, 4], Wm[0, 5]
+        if m == 6:
+            for c in range(n):
+                Wmn[0, 6, c] = 0.0
+            for k in range(6):
+                Wmm[1, 6, k] = 0.0
+            Wm[0, 6] = 0.0
+            Wm[1, 6] = 0.0
+        i0, i1, i2, i3, i4, i5, i6 = Wm[1, 0], Wm[1, 1], Wm[1, 2], Wm[1, 3], Wm[1, 4], Wm[1, 5], Wm[1, 6]
+        z0, z1, z2, z3, z4, z5, z6 = Wm[0, 0], Wm[0, 1], Wm[0, 2], Wm[0, 3], Wm[0, 4], Wm[0, 5], Wm[0, 6]
         l10 = Wmm[1, 1, 0]
         l20, l21 = Wmm[1, 2, 0], Wmm[1, 2, 1]
         l30, l31, l32 = Wmm[1, 3, 0], Wmm[1, 3, 1], Wmm[1, 3, 2]
         l40, l41, l42, l43 = Wmm[1, 4, 0], Wmm[1, 4, 1], Wmm[1, 4, 2], Wmm[1, 4, 3]
         l50, l51, l52, l53, l54 = Wmm[1, 5, 0], Wmm[1, 5, 1], Wmm[1, 5, 2], Wmm[1, 5, 3], Wmm[1, 5, 4]
-        if m == 7:
-            i6, z6 = Wm[1, 6], Wm[0, 6]
-            l60, l61, l62, l63 = Wmm[1, 6, 0], Wmm[1, 6, 1], Wmm[1, 6, 2], Wmm[1, 6, 3]
-            l64, l65 = Wmm[1, 6, 4], Wmm[1, 6, 5]
-            for c in range(n):
-                w0 = Wmn[0, 0, c] * i0
-                w1 = (Wmn[0, 1, c] - l10 * w0) * i1
-                w2 = (Wmn[0, 2, c] - l20 * w0 - l21 * w1) * i2
-                w3 = (Wmn[0, 3, c] - l30 * w0 - l31 * w1 - l32 * w2) * i3
-                w4 = (Wmn[0, 4, c] - l40 * w0 - l41 * w1 - l42 * w2 - l43 * w3) * i4
-                w5 = (Wmn[0, 5, c] - l50 * w0 - l51 * w1 - l52 * w2 - l53 * w3 - l54 * w4) * i5
-                w6 = (Wmn[0, 6, c] - l60 * w0 - l61 * w1 - l62 * w2 - l63 * w3 - l64 * w4 - l65 * w5) * i6
-                Wmn[1, 0, c], Wmn[1, 1, c], Wmn[1, 2, c], Wmn[1, 3, c] = w0, w1, w2, w3
-                Wmn[1, 4, c], Wmn[1, 5, c], Wmn[1, 6, c] = w4, w5, w6
-                x[c] += w0 * z0 + w1 * z1 + w2 * z2 + w3 * z3 + w4 * z4 + w5 * z5 + w6 * z6
-        else:
-            for c in range(n):
-                w0 = Wmn[0, 0, c] * i0
-                w1 = (Wmn[0, 1, c] - l10 * w0) * i1
-                w2 = (Wmn[0, 2, c] - l20 * w0 - l21 * w1) * i2
-                w3 = (Wmn[0, 3, c] - l30 * w0 - l31 * w1 - l32 * w2) * i3
-                w4 = (Wmn[0, 4, c] - l40 * w0 - l41 * w1 - l42 * w2 - l43 * w3) * i4
-                w5 = (Wmn[0, 5, c] - l50 * w0 - l51 * w1 - l52 * w2 - l53 * w3 - l54 * w4) * i5
-                Wmn[1, 0, c], Wmn[1, 1, c], Wmn[1, 2, c] = w0, w1, w2
-                Wmn[1, 3, c], Wmn[1, 4, c], Wmn[1, 5, c] = w3, w4, w5
-                x[c] += w0 * z0 + w1 * z1 + w2 * z2 + w3 * z3 + w4 * z4 + w5 * z5
+        l60, l61, l62, l63 = Wmm[1, 6, 0], Wmm[1, 6, 1], Wmm[1, 6, 2], Wmm[1, 6, 3]
+        l64, l65 = Wmm[1, 6, 4], Wmm[1, 6, 5]
+        for c in range(n):
+            w0 = Wmn[0, 0, c] * i0
+            w1 = (Wmn[0, 1, c] - l10 * w0) * i1
+            w2 = (Wmn[0, 2, c] - l20 * w0 - l21 * w1) * i2
+            w3 = (Wmn[0, 3, c] - l30 * w0 - l31 * w1 - l32 * w2) * i3
+            w4 = (Wmn[0, 4, c] - l40 * w0 - l41 * w1 - l42 * w2 - l43 * w3) * i4
+            w5 = (Wmn[0, 5, c] - l50 * w0 - l51 * w1 - l52 * w2 - l53 * w3 - l54 * w4) * i5
+            w6 = (Wmn[0, 6, c] - l60 * w0 - l61 * w1 - l62 * w2 - l63 * w3 - l64 * w4 - l65 * w5) * i6
+            Wmn[1, 0, c], Wmn[1, 1, c], Wmn[1, 2, c], Wmn[1, 3, c] = w0, w1, w2, w3
+            Wmn[1, 4, c], Wmn[1, 5, c], Wmn[1, 6, c] = w4, w5, w6
+            x[c] += w0 * z0 + w1 * z1 + w2 * z2 + w3 * z3 + w4 * z4 + w5 * z5 + w6 * z6
     for i in range(m if m < 6 else 0):
         for c in range(n):
             Wmn[1, i, c] = Wmn[0, i, c]
@@ -603,23 +598,15 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
     # following normalisation and prediction mirror the rows they transform, and
     # :func:`_symmetrize` runs before every periodic Cholesky test)
-    # P -= W W^T: one pass over P for the row counts of measurements 1 and 3 (7, 6), else
-    # three (or fewer) columns of W at a time
-    if m == 7:
+    # P -= W W^T: one pass over P for the row counts of measurements 1 and 3 (7, 6: W's
+    # seventh row zero), else three (or fewer) columns of W at a time
+    if m >= 6:
         for i in range(n):
             c0, c1, c2, c3 = Wmn[1, 0, i], Wmn[1, 1, i], Wmn[1, 2, i], Wmn[1, 3, i]
             c4, c5, c6 = Wmn[1, 4, i], Wmn[1, 5, i], Wmn[1, 6, i]
             for j in range(n):
                 P[i, j] -= (c0 * Wmn[1, 0, j] + c1 * Wmn[1, 1, j] + c2 * Wmn[1, 2, j] + c3 * Wmn[1, 3, j]
                             + c4 * Wmn[1, 4, j] + c5 * Wmn[1, 5, j] + c6 * Wmn[1, 6, j])
-        return nis, True
-    if m == 6:
-        for i in range(n):
-            c0, c1, c2 = Wmn[1, 0, i], Wmn[1, 1, i], Wmn[1, 2, i]
-            c3, c4, c5 = Wmn[1, 3, i], Wmn[1, 4, i], Wmn[1, 5, i]
-            for j in range(n):
-                P[i, j] -= (c0 * Wmn[1, 0, j] + c1 * Wmn[1, 1, j] + c2 * Wmn[1, 2, j] + c3 * Wmn[1, 3, j]
-                            + c4 * Wmn[1, 4, j] + c5 * Wmn[1, 5, j])
         return nis, True
     a = 0
     while a < m:
