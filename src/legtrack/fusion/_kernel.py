@@ -486,8 +486,12 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric) from the nonzero columns of ``H``,
-    ``W^T = L^-1 U^T`` (forward substitution on whole rows). Every loop indexes the 2-D
-    arrays directly (no row views: a view costs a reference-count round trip). Scratch
+    ``W^T = L^-1 U^T`` (forward substitution: on whole rows, or for 6 and 7 rows, the row
+    counts of measurements 3 and 1, in one pass over the columns with ``L`` in scalars; 6
+    rows run as 7 with a zero seventh row, which adds exact zeros), ``P -= W W^T`` in one
+    pass over ``P`` for 6 and 7 rows (three rows of ``W^T`` per pass otherwise). Every loop
+    indexes the 2-D arrays directly (no row views: a view costs a reference-count round
+    trip). Scratch
     (m <= 7): ``Wmn`` (3, 7, n) (``U^T``, ``W^T``), ``Wmm`` (2, 7, 7) (``S``, ``L``), ``Wm`` (2,
     7) (``L^-1 y``, ``1 / diag(L)``).
     """
