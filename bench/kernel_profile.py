@@ -10,7 +10,8 @@ states) are captured; the kernel is run over them once, and the state it ends in
   restored before every repeat; the restore alone is timed too and subtracted): the
   prediction of both segments, measurement 1's update with 7 and with 3 rows, the knee's
   (3 rows) and the camera's (6 rows) updates, the normalisation, the health check; per
-  step in microseconds, the median of interleaved rounds.
+  step in microseconds, the median of interleaved rounds; and the whole kernel over the
+  fused run's events (CPU time, the median of the rounds after one untimed run).
 * ``--compile``: in a child process with a fresh ``NUMBA_CACHE_DIR``, the first call of
   ``_run`` on small records: the CPU time of numba's compilation of ``_run`` with its
   callees (``numba:compile`` events, thread CPU time) and the call's wall time.
@@ -147,10 +148,13 @@ def steps(duration_s: float, rounds: int, reps: int) -> dict:
     import numpy as np
     from legtrack.fusion import _kernel as K
     ev, st0, inp, mdl, out = _records(duration_s)
-    st = st0._replace(**{k: v.copy() for k, v in st0._asdict().items()})
-    c0 = time.process_time()
-    K._run(ev, st, inp, mdl, out, 0)
-    kernel_s = time.process_time() - c0
+    kernel_runs = []
+    for _ in range(1 + rounds):              # the first run untimed (first touch of the outputs)
+        st = st0._replace(**{k: v.copy() for k, v in st0._asdict().items()})
+        c0 = time.process_time()
+        K._run(ev, st, inp, mdl, out, 0)
+        kernel_runs.append(time.process_time() - c0)
+    kernel_s = statistics.median(kernel_runs[1:])
     x0, P0 = st.x.copy(), st.P.copy()
     n, nseg = x0.shape[0], st.t_last.shape[0]
     mo, co = K._offsets(n, nseg)
@@ -294,7 +298,7 @@ def main(argv=None) -> int:
     for k in r0["steps_us"]:
         row = f"| {k} | " + " | ".join(f"{med[t][k]:.3f}" for t in trees)
         print(row + (f" | {med[against][k] / med[src][k]:.2f} |" if against else " |"))
-    row = "| the kernel on the fused run's events (ms, once per process) | " + " | ".join(
+    row = "| the kernel on the fused run's events (ms) | " + " | ".join(
         f"{kern[t] * 1e3:.1f}" for t in trees)
     print(row + (f" | {kern[against] / kern[src]:.2f} |" if against else " |"))
     return 0
