@@ -7,7 +7,8 @@ accelerometer reads "up" ``[0, 0, -1]`` at rest, the earth field's horizontal pa
 the reference azimuth) with a known earth field as the disturbance reference. Per sample:
 
 1. **Strapdown**: ``q_gyr <- q_gyr (x) exp((omega - b) dt / 2)`` (the bias-corrected gyro
-   integrated into an almost inertial frame).
+   integrated into an almost inertial frame; ``omega`` the mean of the interval's two samples,
+   ``gyro_trapezoid``).
 2. **Inclination (6D)**: the specific force is rotated into that frame, ``a_I = R(q_gyr) a``,
    and low-passed there (second-order Butterworth, time constant ``tau_acc_s``): accelerations
    of a body that does not travel far average out, gravity does not. The low-passed
@@ -63,7 +64,8 @@ class SplitParams:
     """Parameters of the split filter (defaults: VQF's, Laidig & Seel 2023, unless stated).
 
     ``SplitParams.vqf()`` gives VQF's defaults exactly (the reference taken from the data,
-    ``tau_mag_s`` 9 s, rests of 1.5 s within 2 deg/s); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
+    ``tau_mag_s`` 9 s, rests of 1.5 s within 2 deg/s, the strapdown with the rate at the end of each
+    interval); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
 
     Attributes
     ----------
@@ -128,6 +130,11 @@ class SplitParams:
     heading_rate_tau_s : float
         Drift rate of the heading offset, low-passed with this time constant while the field
         is trusted, carried on through a disturbance, s. Default 0 (off).
+    gyro_trapezoid : bool
+        Strapdown with the mean of the interval's two gyro samples (the trapezoidal rule;
+        the session format's samples are instantaneous rates). Default True (VQF: False, each
+        interval integrated with the rate at its end, which puts the estimate half a sample
+        ahead of the truth: ``|omega| dt / 2``, 2.9 deg at 10 rad/s and 100 Hz).
     """
 
     tau_acc_s: float = 3.0
@@ -157,6 +164,7 @@ class SplitParams:
     mag_rejection_factor: float = 2.0
     reference_from_field: bool = True
     heading_rate_tau_s: float = 0.0
+    gyro_trapezoid: bool = True
 
     def __post_init__(self):
         for f in fields(self):
@@ -173,7 +181,8 @@ class SplitParams:
     @classmethod
     def vqf(cls) -> "SplitParams":
         """VQF's default parameters (no reference from the given field, ``tau_mag_s`` 9 s)."""
-        return cls(tau_mag_s=9.0, reference_from_field=False, rest_min_s=1.5, rest_gyr_th_rad_s=2.0 * _DEG)
+        return cls(tau_mag_s=9.0, reference_from_field=False, rest_min_s=1.5, rest_gyr_th_rad_s=2.0 * _DEG,
+                   gyro_trapezoid=False)
 
     def with_(self, **kw) -> "SplitParams":
         from dataclasses import replace
@@ -424,7 +433,7 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     mag_cur_tau, mag_ref_tau, mag_norm_tol, mag_dip_tol = pv[15], pv[16], pv[17], pv[18]
     mag_new_time, mag_new_first, mag_new_min_gyr = pv[19], pv[20], pv[21]
     mag_min_undist, mag_max_rej, mag_rej_factor = pv[22], pv[23], pv[24]
-    ref_from_field, hr_tau = pv[25] != 0.0, pv[26]
+    ref_from_field, hr_tau, trapezoid = pv[25] != 0.0, pv[26], pv[27] != 0.0
     deg100 = 100.0 / (math.pi / 180.0)      # the KF works in units of 0.01 deg/s (as VQF)
 
     acc_b = np.empty(3)
@@ -501,6 +510,7 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     k_init = 1.0
     delta_rate = 0.0
     t_prev = np.nan
+    pgx = pgy = pgz = np.nan        # the previous finite gyro sample (trapezoidal strapdown)
     have_q = False
 
     for k in range(t.shape[0]):
@@ -518,7 +528,12 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                         max(abs(gyr_lp[0]), max(abs(gyr_lp[1]), abs(gyr_lp[2]))) > bias_clip:
                     rest_t = 0.0
                     rest_det = False
-            wx, wy, wz = gx - bias[0], gy - bias[1], gz - bias[2]
+            if trapezoid and math.isfinite(pgx):
+                # the samples are instantaneous rates: the interval's mean rate is the mean of its ends
+                wx, wy, wz = 0.5 * (gx + pgx) - bias[0], 0.5 * (gy + pgy) - bias[1], 0.5 * (gz + pgz) - bias[2]
+            else:
+                wx, wy, wz = gx - bias[0], gy - bias[1], gz - bias[2]
+            pgx, pgy, pgz = gx, gy, gz
             wn = math.sqrt(wx * wx + wy * wy + wz * wz)
             if wn > 1e-15:
                 ang = wn * dt
@@ -529,6 +544,8 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                 for i in range(4):          # (a slice copy would compile numba's shape-error formatting)
                     q_gyr[i] = tmpq[i]
                 _qnorm(q_gyr)
+        else:
+            pgx = pgy = pgz = np.nan
         ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
         a_ok = math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az) and (ax != 0 or ay != 0 or az != 0)
         if a_ok and g_ok:
