@@ -124,10 +124,25 @@ def _field(tr):
 GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 
 
+def broad_split_params(params=None):
+    """The split filter's parameters for BROAD: ``params`` (default ``SplitParams()``) with the
+    strapdown of samples that are the mean rate over the interval ending at their time stamp
+    (``gyro_trapezoid=False``): BROAD's gyro samples behave so (all 15 trials: 1.76 deg total
+    against 1.94 with the trapezoidal rule, which is right for the session format's
+    instantaneous samples)."""
+    from legtrack.imu.split import SplitParams
+    return (params or SplitParams()).with_(gyro_trapezoid=False)
+
+
 def _ours(tr, method, params):
+    kw = {}
+    if method == "split":
+        params = broad_split_params(params)
+    elif method == "ekf":
+        kw["split_params"] = broad_split_params()
     return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                            method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
-                                           mag_gate=GYRO_BIAS["mag_gate"]))
+                                           mag_gate=GYRO_BIAS["mag_gate"], **kw))
 
 
 def run_gd(tr, params: GradientDescentParams | None = None):
@@ -334,7 +349,7 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
 
     from legtrack.imu.split import SplitParams
 
-    sp = SplitParams()
+    sp = broad_split_params()
     evaluate("split", "VQF's parameters (SplitParams.vqf())", SplitParams.vqf(), None)
     evaluate("split", "VQF's parameters + 5 % pre-gate", SplitParams.vqf(), MagGateParams())
     for ref in (True, False):

@@ -185,3 +185,29 @@ def test_cli_split_is_the_default_and_reports(tmp_path, capsys):
     assert r.shape == (len(rec), 6) and set(np.unique(r[:, 4])) <= {0.0, 1.0}
     assert "gyro bias" in capsys.readouterr().err
     assert main(["orientation", str(src), "--out", str(out), "--method", "gd", "--report", str(rep)]) == 2
+
+
+def test_cli_gyro_samples_interval(tmp_path, capsys):
+    """A sensor spun up about the vertical (rate 10 t rad/s, no magnetometer) whose gyro samples
+    are the mean rate over the interval ending at each time stamp, as many IMUs output:
+    ``--gyro-samples interval`` integrates them exactly; read as instantaneous rates (the
+    default) the heading lags half a sample, |omega| dt / 2 = 2.9 deg at the end."""
+    rate, alpha = 100.0, 10.0
+    t = np.arange(101) / rate
+    angle = 0.5 * alpha * t ** 2
+    gyr = np.zeros((t.size, 3))
+    gyr[1:, 2] = np.diff(angle) * rate
+    q_true = quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (t.size, 1)), angle)
+    acc = quat_rotate(quat_conj(q_true), np.tile([0, 0, -G], (t.size, 1)))
+    src = tmp_path / "imu.csv"
+    write_imu_csv(src, ImuRecording(t, gyr, acc, np.full((t.size, 3), np.nan)))
+    errs = {}
+    for how in ("interval", "instant"):
+        out = tmp_path / f"q_{how}.csv"
+        assert main(["orientation", str(src), "--out", str(out), "--gyro-samples", how]) == 0
+        a = read_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"))
+        errs[how] = np.degrees(orientation_errors_rad(a[-1:, 1:], q_true[-1:])[0][0])
+    assert errs["interval"] < 0.01 and 2.5 < errs["instant"] < 3.2, errs
+    assert main(["orientation", str(src), "--out", str(tmp_path / "o.csv"), "--method", "gd",
+                 "--gyro-samples", "interval"]) == 2
+    assert "--gyro-samples applies" in capsys.readouterr().err

@@ -187,3 +187,46 @@ def test_params_are_checked():
         SplitParams(mag_norm_tol=float("nan"))
     with pytest.raises(ValueError):
         split_orientation(np.array([0.0, 0.0]), np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def test_instantaneous_gyro_samples_are_integrated_with_the_trapezoidal_rule():
+    """A resting-upright sensor spun up about the vertical, rate ``alpha t`` (10 rad/s after 1 s):
+    the true heading is ``alpha t^2 / 2``. The trapezoidal strapdown is exact for a linear rate;
+    the rate at each interval's end (VQF's) runs ``|omega| dt / 2`` = 2.9 deg ahead at the end."""
+    alpha = 10.0                                      # rad/s^2
+    n = int(RATE) + 1
+    t = np.arange(n) / RATE
+    angle = 0.5 * alpha * t ** 2
+    q = quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (n, 1)), angle)
+    acc, _ = directions_of(q, FIELD, G)
+    gyr = np.zeros((n, 3))
+    gyr[:, 2] = alpha * t
+    for trapezoid, lo, hi in ((True, 0.0, 1e-6), (False, 2.8, 3.0)):
+        r = split_orientation(t, gyr, acc, None, FIELD, SplitParams(gyro_trapezoid=trapezoid, rest_bias=False))
+        err = _heading_deg(r.q_world_sensor[-1]) - np.degrees(angle[-1])
+        err = (err + 180.0) % 360.0 - 180.0
+        assert lo <= abs(err) < hi, (trapezoid, err)
+
+
+def test_a_local_source_inside_the_old_tolerances_is_rejected():
+    """A steel object brought near a resting sensor (1 s ramps): its field turns the horizontal
+    part by 25 deg while the norm grows by only 6.5 % and the dip falls by 4 deg, inside the 10 %
+    and 10 deg the filter once allowed. With the 5 % norm tolerance it is flagged during the
+    ramp and the true heading (0) is kept; with 10 % the heading follows the object."""
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    n = int(30 * RATE)
+    t, gyr, acc, mag = _static(q, n)
+    nf = np.linalg.norm(FIELD)
+    dip0 = np.arcsin(FIELD[2] / nf)
+    s = np.clip(t - 10.0, 0.0, 1.0) * np.clip(18.0 - t, 0.0, 1.0)     # 0 -> 1 over 10-11 s, back over 17-18 s
+    s = s * s * (3.0 - 2.0 * s)
+    az, dip, norm = np.radians(25.0) * s, dip0 - np.radians(4.0) * s, nf * (1.0 + 0.065 * s)
+    mag = np.column_stack([norm * np.cos(dip) * np.cos(az), norm * np.cos(dip) * np.sin(az), norm * np.sin(dip)])
+    on = (t >= 10.0) & (t < 18.0)
+    r = split_orientation(t, gyr, acc, mag, FIELD)
+    assert r.mag_disturbed[(t >= 11.0) & (t < 17.0)].all()
+    assert np.abs(_heading_deg(r.q_world_sensor[on])).max() < 1.5
+    assert np.abs(_heading_deg(r.q_world_sensor[-1])) < 1.5
+    r10 = split_orientation(t, gyr, acc, mag, FIELD, SplitParams(mag_norm_tol=0.1))
+    assert not r10.mag_disturbed[on].any()
+    assert np.abs(_heading_deg(r10.q_world_sensor[on])).max() > 4.0

@@ -48,6 +48,10 @@ def register(subparsers) -> None:
                         "fraction before the method runs (default: off for split, gd and ekf, 0.05 for madgwick; "
                         "docs/orientation.md); 0 = keep every sample. The split filter's own disturbance "
                         "detector (norm and dip against the field, with a rejection timeout) always runs")
+    p.add_argument("--gyro-samples", choices=("instant", "interval"), default="instant",
+                   help="methods split/ekf: what a gyro sample is: instant (default, the session format's: the "
+                        "rate at its time stamp; the strapdown uses the trapezoidal rule) or interval (the mean "
+                        "rate over the interval ending at its time stamp, as many IMUs output, BROAD's among them)")
     p.add_argument("--report", metavar="FILE", default=None,
                    help="method split/ekf: also write time_s, the gyro bias (rad/s), rest and mag_disturbed (0/1) "
                         "per sample to FILE")
@@ -90,7 +94,7 @@ def run(args) -> int:
     import numpy as np
 
     from ..errors import UsageError
-    from ..imu import GradientDescentParams, MadgwickParams, MagGateParams, ned_to_enu
+    from ..imu import GradientDescentParams, MadgwickParams, MagGateParams, SplitParams, ned_to_enu
     from ..orientation import estimate_orientation
     from ..io.csvio import write_numeric_csv
     from ..io.session_io import read_imu_csv
@@ -132,6 +136,15 @@ def run(args) -> int:
     else:
         raise UsageError(f"--mag-norm-tol must be >= 0, got {args.mag_norm_tol}")
     params = None
+    split_kw = {}
+    if args.gyro_samples == "interval":
+        if args.method not in ("split", "ekf"):
+            raise UsageError("--gyro-samples applies to --method split and ekf only")
+        interval = SplitParams(gyro_trapezoid=False)
+        if args.method == "split":
+            params = interval
+        else:
+            split_kw["split_params"] = interval
     try:
         if args.method == "gd" and args.alpha is not None:
             params = GradientDescentParams(alpha=args.alpha)
@@ -142,7 +155,7 @@ def run(args) -> int:
     try:
         q, split = estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field, args.gravity,
                                         method=args.method, params=params, gyro_bias=args.gyro_bias, mag_gate=gate,
-                                        return_split=True)
+                                        return_split=True, **split_kw)
     except ValueError as e:   # e.g. no usable accelerometer sample at the start
         raise UsageError(f"{src}: {e}") from None
     if args.frame == "enu":

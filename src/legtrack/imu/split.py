@@ -64,8 +64,8 @@ class SplitParams:
     """Parameters of the split filter (defaults: VQF's, Laidig & Seel 2023, unless stated).
 
     ``SplitParams.vqf()`` gives VQF's defaults exactly (the reference taken from the data,
-    ``tau_mag_s`` 9 s, rests of 1.5 s within 2 deg/s, the strapdown with the rate at the end of each
-    interval); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
+    ``tau_mag_s`` 9 s, rests of 1.5 s within 2 deg/s, a 10 % norm tolerance, the strapdown with the
+    rate at the end of each interval); with it the filter reproduces ``vqf.VQF`` (tested to 0.02 deg on BROAD).
 
     Attributes
     ----------
@@ -107,7 +107,11 @@ class SplitParams:
     mag_ref_tau_s : float
         Time constant with which the reference follows the undisturbed field, s. Default 20.
     mag_norm_tol : float
-        Largest relative deviation of the norm from the reference. Default 0.1.
+        Largest relative deviation of the norm from the reference. Default 0.05 (VQF: 0.1; a
+        steel object that turns the field by 25-33 deg may change its norm by only 6-7 %: 0.05
+        took the simulated tuning family's mean knee / ankle error from 0.87 / 1.25 to
+        0.83 / 1.16 cm and left BROAD's tuning half at 1.77 deg against 1.76,
+        docs/orientation.md).
     mag_dip_tol_rad : float
         Largest deviation of the dip from the reference, rad. Default 10 deg.
     mag_new_time_s : float
@@ -134,7 +138,9 @@ class SplitParams:
         Strapdown with the mean of the interval's two gyro samples (the trapezoidal rule;
         the session format's samples are instantaneous rates). Default True (VQF: False, each
         interval integrated with the rate at its end, which puts the estimate half a sample
-        ahead of the truth: ``|omega| dt / 2``, 2.9 deg at 10 rad/s and 100 Hz).
+        ahead of the truth: ``|omega| dt / 2``, 2.9 deg at 10 rad/s and 100 Hz). ``False``
+        is right for an IMU whose samples are the mean rate over the interval ending at their
+        time stamp, as BROAD's behave (1.76 deg there against 1.94 with the trapezoid).
     """
 
     tau_acc_s: float = 3.0
@@ -154,7 +160,7 @@ class SplitParams:
     rest_acc_th_m_s2: float = 0.5
     mag_current_tau_s: float = 0.05
     mag_ref_tau_s: float = 20.0
-    mag_norm_tol: float = 0.1
+    mag_norm_tol: float = 0.05
     mag_dip_tol_rad: float = 10.0 * _DEG
     mag_new_time_s: float = 20.0
     mag_new_first_time_s: float = 5.0
@@ -182,7 +188,7 @@ class SplitParams:
     def vqf(cls) -> "SplitParams":
         """VQF's default parameters (no reference from the given field, ``tau_mag_s`` 9 s)."""
         return cls(tau_mag_s=9.0, reference_from_field=False, rest_min_s=1.5, rest_gyr_th_rad_s=2.0 * _DEG,
-                   gyro_trapezoid=False)
+                   mag_norm_tol=0.1, gyro_trapezoid=False)
 
     def with_(self, **kw) -> "SplitParams":
         from dataclasses import replace
