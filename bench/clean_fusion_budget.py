@@ -44,11 +44,13 @@ import validation as V  # noqa: E402
 from common import md_table  # noqa: E402
 from reprojection_tuning import camera_joints  # noqa: E402
 
-__all__ = ["TERMS", "budget", "main"]
+__all__ = ["KNEE_TERMS", "TERMS", "budget", "main"]
 
 #: The additive terms of the ankle's error, in table order.
 TERMS = ("hip", "thigh heading", "thigh tilt", "thigh length", "shank heading", "shank tilt", "shank length",
          "definition", "refinement")
+#: The additive terms of the knee's error, in table order.
+KNEE_TERMS = ("hip", "thigh heading", "thigh tilt", "thigh length", "definition", "refinement")
 #: A row is "with the camera" within this time of an accepted camera frame, s (as the evaluation).
 CAMERA_NEAR_S = 0.1
 
@@ -73,8 +75,14 @@ def _rms_cm(e, sel, R_cw=None):
     return float(100 * np.sqrt(np.mean(np.sum(x ** 2, axis=-1))))
 
 
-def budget(session_dir: Path, cam, params=None) -> dict:
-    """The ankle's error terms (module doc) of one session: ``{"terms": {name: {...}}, ...}``."""
+def budget(session_dir: Path, cam, params=None, geometry=None, session=None) -> dict:
+    """The ankle's error terms (module doc) of one session: ``{"terms": {name: {...}}, ...}``.
+
+    ``knee_terms`` holds the knee's own split (hip, thigh heading / tilt / length, its
+    definition and refinement). ``session`` (a :class:`legtrack.io.Session` of ``session_dir``,
+    e.g. with its ``session.toml`` values replaced by the truth) replaces the one read from
+    ``session_dir``, ``geometry`` (a :class:`legtrack.fusion.params.FusionGeometry`) its geometry.
+    """
     from legtrack.fusion import run_fusion
     from legtrack.fusion.params import FusionGeometry, FusionParams
     from legtrack.fusion.reprojection import hip_reprojection_frames
@@ -84,11 +92,11 @@ def budget(session_dir: Path, cam, params=None) -> dict:
     from legtrack.simulate import read_truth
     params = params if params is not None else FusionParams.default()
     truth = read_truth(session_dir)
-    session = read_session(session_dir)
-    geo = FusionGeometry.from_session(session)
+    session = read_session(session_dir) if session is None else session
+    geo = FusionGeometry.from_session(session) if geometry is None else geometry
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        r = run_fusion(session, cam, "fusion", params)
+        r = run_fusion(session, cam, "fusion", params, geometry=geo)
     t = r.time_s
     R_cw = quat_to_matrix(truth.camera.q_world_camera).T
     t_from = float(truth.static_s) + float(truth.params.get("ramp_s", 0.0))
@@ -111,6 +119,12 @@ def budget(session_dir: Path, cam, params=None) -> dict:
              + quat_rotate(qs_true, np.broadcast_to([-L_t[1], 0.0, 0.0], (t.shape[0], 3))))
     terms["definition"] = v_def - (P[:, 2] - P[:, 0])
     terms["refinement"] = joints[:, 2] - chain
+    knee_chain = hip + quat_rotate(r.q_world_thigh, np.broadcast_to([-L_w[0], 0.0, 0.0], (t.shape[0], 3)))
+    knee_terms = {k: terms[k] for k in ("hip", "thigh heading", "thigh tilt", "thigh length")}
+    knee_terms["definition"] = (quat_rotate(qt_true, np.broadcast_to([-L_t[0], 0.0, 0.0], (t.shape[0], 3)))
+                                - (P[:, 1] - P[:, 0]))
+    knee_terms["refinement"] = joints[:, 1] - knee_chain
+    knee_total = joints[:, 1] - P[:, 1]
     total = joints[:, 2] - P[:, 2]
     ok = np.all(np.isfinite(total), axis=1) & (t >= t_from)
     cd = r.diagnostics["camera"]
@@ -132,6 +146,13 @@ def budget(session_dir: Path, cam, params=None) -> dict:
         out["terms"][name] = {"rms": {k: _rms_cm(e, m) for k, m in rows.items()},
                               "depth": {k: _rms_cm(e, m, R_cw) for k, m in rows.items()},
                               "without": {k: _rms_cm(total - e, m) for k, m in rows.items()}}
+    out["knee_closure_cm"] = _rms_cm(knee_total - sum(knee_terms.values()), ok)
+    out["knee_terms"] = {name: {"rms": {k: _rms_cm(e, m) for k, m in rows.items()},
+                                "depth": {k: _rms_cm(e, m, R_cw) for k, m in rows.items()},
+                                "without": {k: _rms_cm(knee_total - e, m) for k, m in rows.items()}}
+                         for name, e in knee_terms.items()}
+    out["_rows"] = rows                       # (N,) masks and times, not written to --json
+    out["_time_s"] = t
     # the smoother's measurements: per-frame reprojection hips through the fused and the true chains
     cfg = session.config
     tf = np.asarray(cam.time_s, float)
@@ -199,7 +220,7 @@ def main(argv=None) -> int:
         print(f"\nRows {'with the camera' if which == 'camera' else 'of the moving part'}: 3D RMSE, cm")
         print(md_table(head, body))
     if a.json:
-        a.json.write_text(json.dumps(rows, indent=1))
+        a.json.write_text(json.dumps([{k: v for k, v in r.items() if not k.startswith("_")} for r in rows], indent=1))
     return 0
 
 
