@@ -170,7 +170,14 @@ def budget(session_dir: Path, cam, params=None, geometry=None, session=None) -> 
         e = p_r - H_f
         m = tf_ok & np.all(np.isfinite(e), axis=1)
         per_frame[label] = {"rms": _rms_cm(e, m), "depth": _rms_cm(e, m, R_cw),
-                            "bias_cam_cm": (100 * np.mean(e[m] @ R_cw.T, axis=0)).tolist() if m.any() else None}
+                            "bias_cam_cm": (100 * np.mean(e[m] @ R_cw.T, axis=0)).tolist() if m.any() else None,
+                            "by_markers": {}}
+        seen = np.all(np.isfinite(np.asarray(cam.uv_px, float)), axis=-1)          # (F, 3) hip, knee, ankle
+        for pattern in sorted({tuple(r) for r in seen[m].tolist()}, reverse=True):
+            mm = m & np.all(seen == np.array(pattern, bool), axis=1)
+            key = "+".join(j for j, on in zip(("hip", "knee", "ankle"), pattern) if on)
+            per_frame[label]["by_markers"][key] = {"frames": int(mm.sum()),
+                                                   "bias_cam_cm": (100 * np.mean(e[mm] @ R_cw.T, axis=0)).tolist()}
     out["hip_per_frame"] = per_frame
     return out
 

@@ -16,13 +16,17 @@ Beside them
   ``c_w + R_w R^T (p - c) - p`` (``bench/camera_pose_errors.py``), over the same rows; the
   camera's absolute position is observable from no data (docs/model.md, section 6b), so a
   fused joint carries about this much whatever the fusion does;
+- **subject floor**: the smallest mean error of the per-frame reprojection hips through the
+  TRUE chain with the true pose, over the sets of markers seen in >= 10 % of the frames: the
+  depth bias the written segment lengths and marker offsets leave (the image's separations
+  scale with them), which no data corrects;
 - **IMU-only**: the IMU-only mode (hip from the reference, i.e. exact) on the same rows;
 - the knee's and the ankle's error split term by term (``clean_fusion_budget.budget``) for
   each run, and the per-frame reprojection hips (the hip smoother's measurements).
 
 All figures are 3D RMSE (cm) over the rows with the camera (within 0.1 s of an accepted
-frame) of the moving part. A lost comparison is **unreachable** when the floor is at or above
-the IMU-only figure, **the pose's** when the true pose wins it, **the subject model's** when
+frame) of the moving part. A lost comparison is **unreachable** when a floor is at or above
+the other mode's figure, **the pose's** when the true pose wins it, **the subject model's** when
 the true pose and subject model win it, else **the fusion's own** (the terms say which).
 """
 from __future__ import annotations
@@ -42,8 +46,11 @@ from clean_fusion_budget import KNEE_TERMS, TERMS, _parse_set, _rms_cm, budget  
 from common import BENCH_DIR, md_table  # noqa: E402
 from reprojection_tuning import camera_joints  # noqa: E402
 
-__all__ = ["diagnose", "lost_comparisons", "main", "pose_floor_cm", "verdict"]
+__all__ = ["RUNS", "diagnose", "lost_comparisons", "main", "pose_floor_cm", "subject_floor_cm", "true_sessions",
+           "verdict"]
 
+#: A set of markers seen in fewer than this fraction of the frames does not set the subject floor.
+MIN_PATTERN_FRACTION = 0.1
 #: The sessions with a lost lab comparison in bench/validation_results.md (wide, rows with the camera).
 DEFAULT_NAMES = ("walk-lab-902", "run-lab-903", "walk-lab-906", "run-lab-907", "walk-lab-910", "walk-lab-922")
 
@@ -97,12 +104,28 @@ def lost_comparisons(record: dict) -> list:
     return out
 
 
-def verdict(floor_cm: float, true_pose_cm: float, true_all_cm: float, other_cm: float) -> str:
-    """``"unreachable"`` (the written pose's floor at or above the other mode's figure),
-    ``"pose"`` (the true pose wins it), ``"subject"`` (the true pose and subject model win it)
-    or ``"other"`` (the fusion's own)."""
+def subject_floor_cm(per_frame: dict, min_fraction: float = MIN_PATTERN_FRACTION) -> float:
+    """The written subject model's floor: the smallest length of the mean per-frame hip error
+    (``clean_fusion_budget.budget``'s ``hip_per_frame[...]``, through the true chain and the
+    true pose) over the sets of markers seen in at least ``min_fraction`` of the frames, cm.
+    A bias every such set shares is a depth no data corrects (the image's separations scale
+    with the written lengths and offsets)."""
+    sets = per_frame["by_markers"]
+    n = sum(v["frames"] for v in sets.values())
+    out = [float(np.linalg.norm(v["bias_cam_cm"])) for v in sets.values() if n and v["frames"] >= min_fraction * n]
+    return min(out) if out else float("nan")
+
+
+def verdict(floor_cm: float, true_pose_cm: float, true_all_cm: float, other_cm: float,
+            subject_floor_cm: float = float("nan")) -> str:
+    """``"unreachable: pose"`` (the written pose's floor at or above the other mode's figure),
+    ``"unreachable: subject"`` (the written subject model's floor at or above it), ``"pose"``
+    (the true pose wins it), ``"subject"`` (the true pose and subject model win it) or
+    ``"other"`` (the fusion's own)."""
     if floor_cm >= other_cm:
-        return "unreachable"
+        return "unreachable: pose"
+    if subject_floor_cm >= other_cm:
+        return "unreachable: subject"
     if true_pose_cm < other_cm:
         return "pose"
     return "subject" if true_all_cm < other_cm else "other"
@@ -191,11 +214,13 @@ def main(argv=None) -> int:
                    for run in RUNS]
             other = res["imu"][joint] if mode == "imu" else o_rec
             floor = res["floor"][joint if mode == "camera" else "hip"]
+            sub = subject_floor_cm(res["true pose"]["hip_per_frame"]["true chain"])
             body.append([name, f"{joint} vs {mode}", f"{f_rec:.2f} / {o_rec:.2f}"] + [f"{x:.2f}" for x in fig]
-                        + [f"{other:.2f}", f"{floor:.2f} ({res['floor']['hip_mean']:.2f})", verdict(floor, fig[1], fig[2], other)])
+                        + [f"{other:.2f}", f"{floor:.2f} ({res['floor']['hip_mean']:.2f})", f"{sub:.2f}",
+                           verdict(floor, fig[1], fig[2], other, sub)])
     print("\nLost comparisons (3D RMSE cm, rows with the camera; recorded: --results' fusion / other mode)")
     print(md_table(["session", "comparison", "recorded"] + [f"fusion, {r}" for r in RUNS]
-                   + ["other mode here", "floor: hip (mean)", "verdict"], body))
+                   + ["other mode here", "pose floor: hip (mean)", "subject floor", "verdict"], body))
     for key, names_, label in (("knee_terms", KNEE_TERMS, "knee"), ("terms", TERMS, "ankle")):
         body = []
         for res in out:
@@ -208,11 +233,14 @@ def main(argv=None) -> int:
     for res in out:
         for run in RUNS:
             hp = res[run]["hip_per_frame"]
+            by = hp["true chain"]["by_markers"]
             body.append([res["name"], run] + [f"{hp[k]['rms']:.2f} (depth {hp[k]['depth']:.2f}, bias camera "
                                                f"{', '.join(f'{x:+.1f}' for x in (hp[k]['bias_cam_cm'] or []))})"
-                                               for k in ("fused chain", "true chain")])
-    print("\nPer-frame reprojection hips (the smoother's measurements), cm")
-    print(md_table(["session", "run", "fused chain", "true chain"], body))
+                                               for k in ("fused chain", "true chain")]
+                        + ["; ".join(f"{k} {v['frames']}: {v['bias_cam_cm'][2]:+.1f}" for k, v in by.items())])
+    print("\nPer-frame reprojection hips (the smoother's measurements), cm; bias in the true camera frame "
+          "(x, y, depth); by the markers seen: frames and depth bias through the true chain")
+    print(md_table(["session", "run", "fused chain", "true chain", "true chain by markers"], body))
     if a.json:
         clean = [{k: ({kk: vv for kk, vv in v.items() if not kk.startswith("_")} if isinstance(v, dict) else v)
                   for k, v in r.items()} for r in out]

@@ -76,8 +76,18 @@ def test_lost_comparisons_are_the_five_of_the_target():
 
 
 def test_verdicts():
-    assert L.verdict(floor_cm=1.2, true_pose_cm=0.9, true_all_cm=0.8, other_cm=1.0) == "unreachable"
-    assert L.verdict(floor_cm=1.0, true_pose_cm=0.5, true_all_cm=0.4, other_cm=1.0) == "unreachable"
+    assert L.verdict(floor_cm=1.2, true_pose_cm=0.9, true_all_cm=0.8, other_cm=1.0) == "unreachable: pose"
+    assert L.verdict(floor_cm=1.0, true_pose_cm=0.5, true_all_cm=0.4, other_cm=1.0) == "unreachable: pose"
+    assert L.verdict(0.5, 1.5, 0.9, 1.0, subject_floor_cm=1.1) == "unreachable: subject"
     assert L.verdict(floor_cm=0.5, true_pose_cm=0.9, true_all_cm=2.0, other_cm=1.0) == "pose"
     assert L.verdict(floor_cm=0.5, true_pose_cm=1.5, true_all_cm=0.9, other_cm=1.0) == "subject"
     assert L.verdict(floor_cm=0.5, true_pose_cm=1.5, true_all_cm=1.2, other_cm=1.0) == "other"
+
+
+def test_subject_floor_is_the_smallest_bias_of_a_frequent_set():
+    per_frame = {"by_markers": {"hip+knee+ankle": {"frames": 50, "bias_cam_cm": [0.0, 3.0, -4.0]},
+                                "knee+ankle": {"frames": 45, "bias_cam_cm": [0.0, 0.0, -9.0]},
+                                "hip+knee": {"frames": 5, "bias_cam_cm": [0.0, 0.0, 0.1]}}}
+    assert L.subject_floor_cm(per_frame) == pytest.approx(5.0)        # the 5 % set does not count
+    assert L.subject_floor_cm(per_frame, min_fraction=0.0) == pytest.approx(0.1)
+    assert np.isnan(L.subject_floor_cm({"by_markers": {}}))
