@@ -20,14 +20,20 @@ Beside them
   TRUE chain with the true pose, over the sets of markers seen in >= 10 % of the frames: the
   depth bias the written segment lengths and marker offsets leave (the image's separations
   scale with them), which no data corrects;
+- **calibration floor**: the same through the true chain with the written pose and subject
+  model: what the image gives a fusion whose orientations were exact, with the calibration as
+  written (the pose's and the subject model's errors may cancel in part);
 - **IMU-only**: the IMU-only mode (hip from the reference, i.e. exact) on the same rows;
 - the knee's and the ankle's error split term by term (``clean_fusion_budget.budget``) for
   each run, and the per-frame reprojection hips (the hip smoother's measurements).
 
 All figures are 3D RMSE (cm) over the rows with the camera (within 0.1 s of an accepted
-frame) of the moving part. A lost comparison is **unreachable** when a floor is at or above
-the other mode's figure, **the pose's** when the true pose wins it, **the subject model's** when
-the true pose and subject model win it, else **the fusion's own** (the terms say which).
+frame) of the moving part. A floor is what the fusion carries if it is exact otherwise (its own
+errors may happen to cancel part of it). A lost comparison is **unreachable** when a floor is
+at or above the other mode's figure (the calibration floor decides; the pose's and the
+subject model's alone say what reaches it), else **the pose's** when the true pose wins it,
+**the subject model's** when the true pose and subject model win it, else **the fusion's own**
+(the terms say which).
 """
 from __future__ import annotations
 
@@ -42,7 +48,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import validation as V  # noqa: E402
-from clean_fusion_budget import KNEE_TERMS, TERMS, _parse_set, _rms_cm, budget  # noqa: E402
+from clean_fusion_budget import KNEE_TERMS, TERMS, _heading_split, _parse_set, _rms_cm, budget  # noqa: E402
 from common import BENCH_DIR, md_table  # noqa: E402
 from reprojection_tuning import camera_joints  # noqa: E402
 
@@ -76,7 +82,11 @@ def pose_floor_cm(truth, t_s, rows) -> dict:
 
 
 def _imu_only_cm(session, params, t_s, rows) -> dict:
+    """The IMU-only mode's knee and ankle, and its segments' heading and tilt terms (as the
+    budget's), over ``rows`` of the fusion's output times ``t_s``, cm."""
     from legtrack.fusion import run_fusion
+    from legtrack.fusion.params import FusionGeometry
+    from legtrack.rotations import quat_rotate
     from legtrack.simulate import read_truth
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -84,8 +94,16 @@ def _imu_only_cm(session, params, t_s, rows) -> dict:
     truth = read_truth(session.root)
     P = truth.interp("p_world_joints_m", r.time_s)
     J = r.p_world_joints_m
-    assert np.allclose(r.time_s, t_s), "the IMU-only rows are the fusion's (the thigh IMU's samples)"
-    return {name: _rms_cm(J[:, j] - P[:, j], rows) for j, name in ((1, "knee"), (2, "ankle"))}
+    if not np.allclose(r.time_s, t_s):
+        raise RuntimeError("the IMU-only rows are not the fusion's (the thigh IMU's samples)")
+    out = {name: _rms_cm(J[:, j] - P[:, j], rows) for j, name in ((1, "knee"), (2, "ankle"))}
+    L_w = FusionGeometry.from_session(session).length_m
+    for s, (seg, q) in enumerate((("thigh", r.q_world_thigh), ("shank", r.q_world_shank))):
+        q_true = truth.interp(f"q_world_{seg}", r.time_s)
+        v_true = quat_rotate(q_true, np.broadcast_to([-L_w[s], 0.0, 0.0], (q.shape[0], 3)))
+        e_head, e_tilt = _heading_split(q, q_true, v_true)
+        out[f"{seg} heading"], out[f"{seg} tilt"] = _rms_cm(e_head, rows), _rms_cm(e_tilt, rows)
+    return out
 
 
 def lost_comparisons(record: dict) -> list:
@@ -116,16 +134,19 @@ def subject_floor_cm(per_frame: dict, min_fraction: float = MIN_PATTERN_FRACTION
     return min(out) if out else float("nan")
 
 
-def verdict(floor_cm: float, true_pose_cm: float, true_all_cm: float, other_cm: float,
-            subject_floor_cm: float = float("nan")) -> str:
-    """``"unreachable: pose"`` (the written pose's floor at or above the other mode's figure),
-    ``"unreachable: subject"`` (the written subject model's floor at or above it), ``"pose"``
-    (the true pose wins it), ``"subject"`` (the true pose and subject model win it) or
-    ``"other"`` (the fusion's own)."""
-    if floor_cm >= other_cm:
-        return "unreachable: pose"
-    if subject_floor_cm >= other_cm:
-        return "unreachable: subject"
+def verdict(calibration_floor_cm: float, true_pose_cm: float, true_all_cm: float, other_cm: float,
+            pose_floor_cm: float = float("nan"), subject_floor_cm: float = float("nan")) -> str:
+    """What a lost comparison is lost to (module doc).
+
+    ``"unreachable: ..."`` when the floor of the calibration as written (pose and subject
+    model together) is at or above the other mode's figure ``other_cm``, with what alone
+    reaches it (``"pose"``, ``"subject"``, ``"pose, subject"``, or ``"pose and subject
+    together"`` when neither alone does); else ``"pose"`` (the true pose wins it),
+    ``"subject"`` (the true pose and subject model win it) or ``"other"`` (the fusion's own).
+    """
+    if calibration_floor_cm >= other_cm:
+        alone = [n for n, f in (("pose", pose_floor_cm), ("subject", subject_floor_cm)) if f >= other_cm]
+        return "unreachable: " + (", ".join(alone) if alone else "pose and subject together")
     if true_pose_cm < other_cm:
         return "pose"
     return "subject" if true_all_cm < other_cm else "other"
@@ -215,12 +236,13 @@ def main(argv=None) -> int:
             other = res["imu"][joint] if mode == "imu" else o_rec
             floor = res["floor"][joint if mode == "camera" else "hip"]
             sub = subject_floor_cm(res["true pose"]["hip_per_frame"]["true chain"])
+            both = subject_floor_cm(res["written"]["hip_per_frame"]["true chain"])
             body.append([name, f"{joint} vs {mode}", f"{f_rec:.2f} / {o_rec:.2f}"] + [f"{x:.2f}" for x in fig]
-                        + [f"{other:.2f}", f"{floor:.2f} ({res['floor']['hip_mean']:.2f})", f"{sub:.2f}",
-                           verdict(floor, fig[1], fig[2], other, sub)])
+                        + [f"{other:.2f}", f"{floor:.2f} ({res['floor']['hip_mean']:.2f})", f"{sub:.2f}", f"{both:.2f}",
+                           verdict(both, fig[1], fig[2], other, floor, sub)])
     print("\nLost comparisons (3D RMSE cm, rows with the camera; recorded: --results' fusion / other mode)")
     print(md_table(["session", "comparison", "recorded"] + [f"fusion, {r}" for r in RUNS]
-                   + ["other mode here", "pose floor: hip (mean)", "subject floor", "verdict"], body))
+                   + ["other mode here", "pose floor: hip (mean)", "subject floor", "calibration floor", "verdict"], body))
     for key, names_, label in (("knee_terms", KNEE_TERMS, "knee"), ("terms", TERMS, "ankle")):
         body = []
         for res in out:
@@ -229,6 +251,14 @@ def main(argv=None) -> int:
                 body.append([res["name"], run, f"{b[label]['camera']:.2f}", _terms_cell(b, key, names_)])
         print(f"\nThe {label}'s terms, rows with the camera (3D RMSE cm: {' / '.join(names_)})")
         print(md_table(["session", "run", label, "terms"], body))
+    body = []
+    segs = ("thigh heading", "thigh tilt", "shank heading", "shank tilt")
+    for res in out:
+        body.append([res["name"], "IMU-only"] + [f"{res['imu'][k]:.2f}" for k in segs])
+        for run in RUNS:
+            body.append([res["name"], f"fusion, {run}"] + [f"{res[run]['terms'][k]['rms']['camera']:.2f}" for k in segs])
+    print("\nThe segments' orientation terms, IMU-only against the fusion (3D RMSE cm at the segment's far end)")
+    print(md_table(["session", "mode"] + list(segs), body))
     body = []
     for res in out:
         for run in RUNS:

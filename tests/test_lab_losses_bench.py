@@ -76,12 +76,16 @@ def test_lost_comparisons_are_the_five_of_the_target():
 
 
 def test_verdicts():
-    assert L.verdict(floor_cm=1.2, true_pose_cm=0.9, true_all_cm=0.8, other_cm=1.0) == "unreachable: pose"
-    assert L.verdict(floor_cm=1.0, true_pose_cm=0.5, true_all_cm=0.4, other_cm=1.0) == "unreachable: pose"
-    assert L.verdict(0.5, 1.5, 0.9, 1.0, subject_floor_cm=1.1) == "unreachable: subject"
-    assert L.verdict(floor_cm=0.5, true_pose_cm=0.9, true_all_cm=2.0, other_cm=1.0) == "pose"
-    assert L.verdict(floor_cm=0.5, true_pose_cm=1.5, true_all_cm=0.9, other_cm=1.0) == "subject"
-    assert L.verdict(floor_cm=0.5, true_pose_cm=1.5, true_all_cm=1.2, other_cm=1.0) == "other"
+    # (calibration floor, fusion with the true pose, with the true pose and subject, the other mode)
+    assert L.verdict(1.2, 0.9, 0.8, 1.0, pose_floor_cm=1.1, subject_floor_cm=0.3) == "unreachable: pose"
+    assert L.verdict(1.0, 0.5, 0.4, 1.0, pose_floor_cm=0.2, subject_floor_cm=1.0) == "unreachable: subject"
+    assert L.verdict(1.5, 0.5, 0.4, 1.0, pose_floor_cm=1.2, subject_floor_cm=1.1) == "unreachable: pose, subject"
+    assert L.verdict(1.5, 0.5, 0.4, 1.0, pose_floor_cm=0.7, subject_floor_cm=0.6) == \
+        "unreachable: pose and subject together"
+    # a pose floor above the other mode is not enough when the calibration's errors cancel
+    assert L.verdict(0.5, 0.9, 2.0, 1.0, pose_floor_cm=2.9) == "pose"
+    assert L.verdict(0.5, 1.5, 0.9, 1.0) == "subject"
+    assert L.verdict(0.5, 1.5, 1.2, 1.0) == "other"
 
 
 def test_subject_floor_is_the_smallest_bias_of_a_frequent_set():
