@@ -44,7 +44,7 @@ import validation as V  # noqa: E402
 from common import md_table  # noqa: E402
 from reprojection_tuning import camera_joints  # noqa: E402
 
-__all__ = ["KNEE_TERMS", "TERMS", "budget", "main"]
+__all__ = ["KNEE_TERMS", "TERMS", "budget", "main", "tracked_sessions"]
 
 #: The additive terms of the ankle's error, in table order.
 TERMS = ("hip", "thigh heading", "thigh tilt", "thigh length", "shank heading", "shank tilt", "shank length",
@@ -182,6 +182,14 @@ def budget(session_dir: Path, cam, params=None, geometry=None, session=None) -> 
     return out
 
 
+def tracked_sessions(root: Path, names, work: Path):
+    """``(session_dir, camera_joints)`` of each of ``names`` under ``root``, the camera joints
+    tracked once and kept in ``work`` (``reprojection_tuning.camera_joints``)."""
+    for name in names:
+        d = root / name
+        yield d, camera_joints(d, work)
+
+
 def _parse_set(items):
     out = {}
     for it in items or ():
@@ -209,11 +217,10 @@ def main(argv=None) -> int:
     names = a.names or sorted(p.name for p in root.iterdir() if "-clean-" in p.name and (p / "truth.npz").is_file())
     params = dataclasses.replace(FusionParams.default(), **_parse_set(a.set))
     rows = []
-    for name in names:
-        d = root / name
-        b = budget(d, camera_joints(d, a.work), params)
+    for d, cam in tracked_sessions(root, names, a.work):
+        b = budget(d, cam, params)
         rows.append(b)
-        print(f"{name}: ankle {b['ankle']['camera']:.2f} cm with the camera ({100 * b['rows_camera_fraction']:.0f} % "
+        print(f"{d.name}: ankle {b['ankle']['camera']:.2f} cm with the camera ({100 * b['rows_camera_fraction']:.0f} % "
               f"of the moving rows), closure {b['closure_cm']:.1e} cm", flush=True)
     for which in ("camera", "moving"):
         head = ["term"] + [r["name"] for r in rows]

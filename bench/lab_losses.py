@@ -48,9 +48,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import validation as V  # noqa: E402
-from clean_fusion_budget import KNEE_TERMS, TERMS, _heading_split, _parse_set, _rms_cm, budget  # noqa: E402
+from clean_fusion_budget import (KNEE_TERMS, TERMS, _heading_split, _parse_set, _rms_cm, budget,  # noqa: E402
+                                 tracked_sessions)
 from common import BENCH_DIR, md_table  # noqa: E402
-from reprojection_tuning import camera_joints  # noqa: E402
 
 __all__ = ["RUNS", "diagnose", "lost_comparisons", "main", "pose_floor_cm", "subject_floor_cm", "true_sessions",
            "verdict"]
@@ -204,9 +204,11 @@ def main(argv=None) -> int:
     ap.add_argument("--family", choices=("tuning", "validation"), default="validation",
                     help="the family the sessions are read from (validation: to diagnose, never to choose)")
     ap.add_argument("--names", nargs="+", default=None,
-                    help=f"these sessions (default: those with a lost comparison in --results, else {' '.join(DEFAULT_NAMES)})")
+                    help="these sessions (default: those with a lost comparison in --results, else "
+                         f"{' '.join(DEFAULT_NAMES)})")
     ap.add_argument("--results", type=Path, default=BENCH_DIR / "validation_results.json",
-                    help="a bench/validation.py results .json: which comparisons were lost, and the camera-only figures")
+                    help="a bench/validation.py results .json: which comparisons were lost, and the "
+                         "camera-only figures")
     ap.add_argument("--set", nargs="+", default=None, metavar="FIELD=VALUE", help="FusionParams fields changed")
     ap.add_argument("--json", type=Path, help="write the per-session figures here")
     a = ap.parse_args(argv)
@@ -219,12 +221,11 @@ def main(argv=None) -> int:
     names = a.names or [n for n in sorted(lost) if lost[n]] or list(DEFAULT_NAMES)
     params = dataclasses.replace(FusionParams.default(), **_parse_set(a.set))
     out = []
-    for name in names:
-        d = root / name
-        res = diagnose(d, camera_joints(d, a.work), params)
+    for d, cam in tracked_sessions(root, names, a.work):
+        res = diagnose(d, cam, params)
         out.append(res)
-        print(f"{name}: knee written / true pose / and subject {res['written']['knee']['camera']:.2f} / "
-              f"{res['true pose']['knee']['camera']:.2f} / {res['true pose and subject']['knee']['camera']:.2f}, IMU-only {res['imu']['knee']:.2f}, floor (hip) "
+        knees = " / ".join(f"{res[run]['knee']['camera']:.2f}" for run in RUNS)
+        print(f"{d.name}: knee {knees} ({', '.join(RUNS)}), IMU-only {res['imu']['knee']:.2f}, pose floor (hip) "
               f"{res['floor']['hip']:.2f} cm", flush=True)
     body = []
     for res in out:
@@ -242,7 +243,8 @@ def main(argv=None) -> int:
                            verdict(both, fig[1], fig[2], other, floor, sub)])
     print("\nLost comparisons (3D RMSE cm, rows with the camera; recorded: --results' fusion / other mode)")
     print(md_table(["session", "comparison", "recorded"] + [f"fusion, {r}" for r in RUNS]
-                   + ["other mode here", "pose floor: hip (mean)", "subject floor", "calibration floor", "verdict"], body))
+                   + ["other mode here", "pose floor: hip (mean)", "subject floor", "calibration floor", "verdict"],
+                   body))
     for key, names_, label in (("knee_terms", KNEE_TERMS, "knee"), ("terms", TERMS, "ankle")):
         body = []
         for res in out:
@@ -256,7 +258,8 @@ def main(argv=None) -> int:
     for res in out:
         body.append([res["name"], "IMU-only"] + [f"{res['imu'][k]:.2f}" for k in segs])
         for run in RUNS:
-            body.append([res["name"], f"fusion, {run}"] + [f"{res[run]['terms'][k]['rms']['camera']:.2f}" for k in segs])
+            body.append([res["name"], f"fusion, {run}"]
+                        + [f"{res[run]['terms'][k]['rms']['camera']:.2f}" for k in segs])
     print("\nThe segments' orientation terms, IMU-only against the fusion (3D RMSE cm at the segment's far end)")
     print(md_table(["session", "mode"] + list(segs), body))
     body = []
