@@ -12,7 +12,15 @@ Twins in :mod:`legtrack.fusion.model` (the NumPy reference): :func:`_predict_ws`
 ``model.predict`` (eq. 22, eq. 23, eq. 24), :func:`meas1` = ``model.meas1`` (eq. 12, eq. 13),
 :func:`meas2` = ``model.meas2`` (eq. 15, eq. 16, eq. 17, eq. 18), :func:`meas3` = ``model.meas3``
 (eq. 19, eq. 20), :func:`_update` = ``model.kf_update`` (eq. 26), :func:`_normalize` =
-``model.normalize``, :func:`_health` = ``model.health_check``.
+``model.normalize``, :func:`_health` = ``model.health_check``; ``q_nabla`` (eq. 12:
+``model.gd_step`` or ``model.triad_measurement``) is written in :func:`_run`.
+
+Compile cost: numba optimises each function once on its own and again in the module of
+every caller, with its callees linked in for inlining, so every level of calls costs a
+re-optimisation of all the code below it. The calls are kept one level deep where they
+can be: :func:`_run` calls :func:`_nonzeros` and :func:`_update_nz` itself (not through the
+:func:`_update` wrapper, kept for the tests), computes ``q_nabla`` inline, and the TRIAD
+measurement is written in scalars (no helpers, no scratch arrays).
 
 The layouts (the state of eq. 5, the parameter vector ``pv``, event types, health bits, resume
 stages) are those of :mod:`legtrack.fusion.layout`. :func:`_run` takes its arguments as
@@ -163,86 +171,65 @@ def _drot_dq(q, v, J):
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
-def _conj(q, qc):
-    """Quaternion conjugate [w, -x, -y, -z] -> ``qc``."""
-    qc[0] = q[0]
-    qc[1] = -q[1]
-    qc[2] = -q[2]
-    qc[3] = -q[3]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
-def _rot_t(q, v, out, qc):
-    _conj(q, qc)
-    _rot(qc, v, out)
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
 def _triad(q, acc, mag, field, out):
-    """See model.triad_measurement."""
+    """See model.triad_measurement (in scalars: no scratch)."""
     for i in range(4):
         out[i] = q[i]
     na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
     if not na > 0.0:
         return
-    d = np.zeros(3)
-    d[2] = -1.0
-    up = np.empty(3)
-    _rot_t(q, d, up, np.empty(4))
-    nu = math.sqrt(up[0] * up[0] + up[1] * up[1] + up[2] * up[2])
-    a = np.empty(3)
-    for i in range(3):
-        up[i] /= nu
-        a[i] = acc[i] / na
-    dd = up[0] * a[0] + up[1] * a[1] + up[2] * a[2]
-    dq = np.empty(4)
+    # up = rot(conj(q), [0, 0, -1]) (the terms of _rot with v = [0, 0, -1])
+    w, ux, uy, uz = q[0], -q[1], -q[2], -q[3]
+    uv = -uz
+    aw = w * w - (ux * ux + uy * uy + uz * uz)
+    u0 = 2.0 * uv * ux + 2.0 * w * (-uy)
+    u1 = 2.0 * uv * uy + 2.0 * w * ux
+    u2 = -aw + 2.0 * uv * uz
+    nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    u0, u1, u2 = u0 / nu, u1 / nu, u2 / nu
+    a0, a1, a2 = acc[0] / na, acc[1] / na, acc[2] / na
+    dd = u0 * a0 + u1 * a1 + u2 * a2
     if 1.0 + dd < 1e-12:
-        k = 0
-        if abs(up[1]) < abs(up[k]):
-            k = 1
-        if abs(up[2]) < abs(up[k]):
-            k = 2
-        e = np.zeros(3)
-        e[k] = 1.0
-        ax0 = up[1] * e[2] - up[2] * e[1]
-        ax1 = up[2] * e[0] - up[0] * e[2]
-        ax2 = up[0] * e[1] - up[1] * e[0]
+        # antiparallel: a half turn about an axis normal to up (up x e_k, k its smallest entry)
+        au0, au1, au2 = abs(u0), abs(u1), abs(u2)
+        if au1 < au0 and au1 <= au2:
+            ax0, ax1, ax2 = -u2, 0.0, u0                # up x e_y
+        elif au2 < au0 and au2 < au1:
+            ax0, ax1, ax2 = u1, -u0, 0.0                # up x e_z
+        else:
+            ax0, ax1, ax2 = 0.0, u2, -u1                # up x e_x
         nn = math.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
-        dq[0], dq[1], dq[2], dq[3] = 0.0, ax0 / nn, ax1 / nn, ax2 / nn
+        d0, d1, d2, d3 = 0.0, ax0 / nn, ax1 / nn, ax2 / nn
     else:
-        dq[0] = 1.0 + dd
-        dq[1] = up[1] * a[2] - up[2] * a[1]
-        dq[2] = up[2] * a[0] - up[0] * a[2]
-        dq[3] = up[0] * a[1] - up[1] * a[0]
-        nn = math.sqrt(dq[0] * dq[0] + dq[1] * dq[1] + dq[2] * dq[2] + dq[3] * dq[3])
-        for i in range(4):
-            dq[i] /= nn
+        d0 = 1.0 + dd
+        d1 = u1 * a2 - u2 * a1
+        d2 = u2 * a0 - u0 * a2
+        d3 = u0 * a1 - u1 * a0
+        nn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3)
+        d0, d1, d2, d3 = d0 / nn, d1 / nn, d2 / nn, d3 / nn
     # q1 = q * conj(dq)
     pw, px, py, pz = q[0], q[1], q[2], q[3]
-    bw, bx, by, bz = dq[0], -dq[1], -dq[2], -dq[3]
-    q1 = np.empty(4)
-    q1[0] = pw * bw - px * bx - py * by - pz * bz
-    q1[1] = pw * bx + px * bw + py * bz - pz * by
-    q1[2] = pw * by - px * bz + py * bw + pz * bx
-    q1[3] = pw * bz + px * by - py * bx + pz * bw
+    bw, bx, by, bz = d0, -d1, -d2, -d3
+    e0 = pw * bw - px * bx - py * by - pz * bz
+    e1 = pw * bx + px * bw + py * bz - pz * by
+    e2 = pw * by - px * bz + py * bw + pz * bx
+    e3 = pw * bz + px * by - py * bx + pz * bw
     nm = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
     if nm > 0.0 and math.isfinite(nm):
-        mw = np.empty(3)
-        _rot(q1, mag, mw)
-        mx, my = mw[0], mw[1]
+        # rot(q1, mag), its first two entries (the terms of _rot)
+        vx, vy, vz = mag[0], mag[1], mag[2]
+        uv = e1 * vx + e2 * vy + e3 * vz
+        aw = e0 * e0 - (e1 * e1 + e2 * e2 + e3 * e3)
+        mx = aw * vx + 2.0 * uv * e1 + 2.0 * e0 * (e2 * vz - e3 * vy)
+        my = aw * vy + 2.0 * uv * e2 + 2.0 * e0 * (e3 * vx - e1 * vz)
         fx, fy = field[0], field[1]
         if mx * mx + my * my > 0.0 and fx * fx + fy * fy > 0.0:
             psi = math.atan2(mx * fy - my * fx, mx * fx + my * fy)
             cw, sz = math.cos(0.5 * psi), math.sin(0.5 * psi)
-            a0, a1, a2, a3 = q1[0], q1[1], q1[2], q1[3]
             # [cw, 0, 0, sz] * q1
-            q1[0] = cw * a0 - sz * a3
-            q1[1] = cw * a1 - sz * a2
-            q1[2] = cw * a2 + sz * a1
-            q1[3] = cw * a3 + sz * a0
-    nn = math.sqrt(q1[0] * q1[0] + q1[1] * q1[1] + q1[2] * q1[2] + q1[3] * q1[3])
-    for i in range(4):
-        out[i] = q1[i] / nn
+            e0, e1, e2, e3 = cw * e0 - sz * e3, cw * e1 - sz * e2, cw * e2 + sz * e1, cw * e3 + sz * e0
+    nn = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+    out[0], out[1], out[2], out[3] = e0 / nn, e1 / nn, e2 / nn, e3 / nn
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -474,7 +461,8 @@ def _nonzeros(H, m, nzk, nzc):
 def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (eq. 25, eq. 26); returns (nis, accepted). S_out (m, m) receives S.
 
-    :func:`_nonzeros` of ``H`` into ``nzk, nzc``, then :func:`_update_nz`.
+    :func:`_nonzeros` of ``H`` into ``nzk, nzc``, then :func:`_update_nz` (:func:`_run`
+    calls those two itself: this wrapper would be compiled into it a second time).
     """
     _nonzeros(H, m, nzk, nzc)
     return _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc)
@@ -498,8 +486,12 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
 
     Arrays are kept as (m, n) (transposed) so that every inner loop runs along a
     contiguous row: ``U^T = H P`` (P symmetric) from the nonzero columns of ``H``,
-    ``W^T = L^-1 U^T`` (forward substitution on whole rows). Every loop indexes the 2-D
-    arrays directly (no row views: a view costs a reference-count round trip). Scratch
+    ``W^T = L^-1 U^T`` (forward substitution: on whole rows, or for 6 and 7 rows, the row
+    counts of measurements 3 and 1, in one pass over the columns with ``L`` in scalars; 6
+    rows run as 7 with a zero seventh row, which adds exact zeros), ``P -= W W^T`` in one
+    pass over ``P`` for 6 and 7 rows (three rows of ``W^T`` per pass otherwise). Every loop
+    indexes the 2-D arrays directly (no row views: a view costs a reference-count round
+    trip). Scratch
     (m <= 7): ``Wmn`` (3, 7, n) (``U^T``, ``W^T``), ``Wmm`` (2, 7, 7) (``S``, ``L``), ``Wm`` (2,
     7) (``L^-1 y``, ``1 / diag(L)``).
     """
@@ -564,8 +556,38 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
         nis += Wm[0, i] * Wm[0, i]
     if not nis <= gate:
         return nis, False
-    # W^T = L^-1 U^T (forward substitution on whole rows); x += W z
-    for i in range(m):
+    # W^T = L^-1 U^T (forward substitution); x += W z. For 6 and 7 rows in one pass over
+    # the columns with L's entries in scalars (6 rows as 7 with a zero seventh: its W row
+    # comes out zero and adds nothing below), else on whole rows
+    if m >= 6:
+        if m == 6:
+            for c in range(n):
+                Wmn[0, 6, c] = 0.0
+            for k in range(6):
+                Wmm[1, 6, k] = 0.0
+            Wm[0, 6] = 0.0
+            Wm[1, 6] = 0.0
+        i0, i1, i2, i3, i4, i5, i6 = Wm[1, 0], Wm[1, 1], Wm[1, 2], Wm[1, 3], Wm[1, 4], Wm[1, 5], Wm[1, 6]
+        z0, z1, z2, z3, z4, z5, z6 = Wm[0, 0], Wm[0, 1], Wm[0, 2], Wm[0, 3], Wm[0, 4], Wm[0, 5], Wm[0, 6]
+        l10 = Wmm[1, 1, 0]
+        l20, l21 = Wmm[1, 2, 0], Wmm[1, 2, 1]
+        l30, l31, l32 = Wmm[1, 3, 0], Wmm[1, 3, 1], Wmm[1, 3, 2]
+        l40, l41, l42, l43 = Wmm[1, 4, 0], Wmm[1, 4, 1], Wmm[1, 4, 2], Wmm[1, 4, 3]
+        l50, l51, l52, l53, l54 = Wmm[1, 5, 0], Wmm[1, 5, 1], Wmm[1, 5, 2], Wmm[1, 5, 3], Wmm[1, 5, 4]
+        l60, l61, l62, l63 = Wmm[1, 6, 0], Wmm[1, 6, 1], Wmm[1, 6, 2], Wmm[1, 6, 3]
+        l64, l65 = Wmm[1, 6, 4], Wmm[1, 6, 5]
+        for c in range(n):
+            w0 = Wmn[0, 0, c] * i0
+            w1 = (Wmn[0, 1, c] - l10 * w0) * i1
+            w2 = (Wmn[0, 2, c] - l20 * w0 - l21 * w1) * i2
+            w3 = (Wmn[0, 3, c] - l30 * w0 - l31 * w1 - l32 * w2) * i3
+            w4 = (Wmn[0, 4, c] - l40 * w0 - l41 * w1 - l42 * w2 - l43 * w3) * i4
+            w5 = (Wmn[0, 5, c] - l50 * w0 - l51 * w1 - l52 * w2 - l53 * w3 - l54 * w4) * i5
+            w6 = (Wmn[0, 6, c] - l60 * w0 - l61 * w1 - l62 * w2 - l63 * w3 - l64 * w4 - l65 * w5) * i6
+            Wmn[1, 0, c], Wmn[1, 1, c], Wmn[1, 2, c], Wmn[1, 3, c] = w0, w1, w2, w3
+            Wmn[1, 4, c], Wmn[1, 5, c], Wmn[1, 6, c] = w4, w5, w6
+            x[c] += w0 * z0 + w1 * z1 + w2 * z2 + w3 * z3 + w4 * z4 + w5 * z5 + w6 * z6
+    for i in range(m if m < 6 else 0):
         for c in range(n):
             Wmn[1, i, c] = Wmn[0, i, c]
         for k in range(i):
@@ -577,7 +599,19 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
         for c in range(n):
             Wmn[1, i, c] *= inv
             x[c] += Wmn[1, i, c] * zi
-    # P -= W W^T, three (or fewer) columns of W at a time
+    # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
+    # following normalisation and prediction mirror the rows they transform, and
+    # :func:`_symmetrize` runs before every periodic Cholesky test)
+    # P -= W W^T: one pass over P for the row counts of measurements 1 and 3 (7, 6: W's
+    # seventh row zero), else three (or fewer) columns of W at a time
+    if m >= 6:
+        for i in range(n):
+            c0, c1, c2, c3 = Wmn[1, 0, i], Wmn[1, 1, i], Wmn[1, 2, i], Wmn[1, 3, i]
+            c4, c5, c6 = Wmn[1, 4, i], Wmn[1, 5, i], Wmn[1, 6, i]
+            for j in range(n):
+                P[i, j] -= (c0 * Wmn[1, 0, j] + c1 * Wmn[1, 1, j] + c2 * Wmn[1, 2, j] + c3 * Wmn[1, 3, j]
+                            + c4 * Wmn[1, 4, j] + c5 * Wmn[1, 5, j] + c6 * Wmn[1, 6, j])
+        return nis, True
     a = 0
     while a < m:
         r = m - a
@@ -599,9 +633,6 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
                 for j in range(n):
                     P[i, j] -= c0 * Wmn[1, a, j]
             a += 1
-    # (no symmetrisation here: P[i, j] and P[j, i] subtract the same products, the
-    # following normalisation and prediction mirror the rows they transform, and
-    # :func:`_symmetrize` runs before every periodic Cholesky test)
     return nis, True
 
 
@@ -618,20 +649,6 @@ def meas1_jacobians(nseg, n, pv, H1, R1):
         for k in range(4):
             H1[s, 3 + k, o + IQ + k] = 1.0
             R1[s, 3 + k, 3 + k] = pv[PV_QUAT_VAR + 4 * s + k]
-
-
-@njit(cache=True, fastmath=_FM, error_model=_EM)
-def q_nabla(x, o, gyr, acc, mag, field, fdir, has_field, dt, pv, qn, gb, grad4):
-    """The quaternion measurement ``q_nabla`` of eq. 12 for the segment at offset ``o`` ->
-    ``qn``: one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior, or the static TRIAD
-    solution (``pv[PV_QNABLA_TRIAD]``); ``model.gd_step`` / ``model.triad_measurement``."""
-    for k in range(3):
-        gb[k] = gyr[k] - x[o + IB + k]
-    if pv[PV_QNABLA_TRIAD] == 1.0:
-        _triad(x[o + IQ:o + IQ + 4], acc, mag, field, qn)
-    else:
-        _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, mag, fdir, has_field, dt, pv[PV_GD_ALPHA],
-                        pv[PV_GD_MIN_RATE], np.int64(0), qn, grad4)
 
 
 @njit(cache=True, fastmath=_FM, error_model=_EM)
@@ -683,8 +700,8 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
                 H2[i, o + IQ + k] = sign * J[i, k]
         # d/dw: Mq @ Jw, Mq columns = rot(q, e_k), Jw = (w.r) I + w r^T - 2 r w^T
         for k in range(3):
-            ek[:] = 0.0
-            ek[k] = 1.0
+            for i in range(3):
+                ek[i] = 1.0 if i == k else 0.0
             _rot(q, ek, r3)
             for i in range(3):
                 Mq[i, k] = r3[i]
@@ -966,7 +983,15 @@ def _run(ev, st, inp, mdl, out, e_start):
             use_q = abs(na - pv[PV_GRAVITY]) <= pv[PV_ACC_GATE]          # eq. 14
             m = 7 if use_q else 3
             if use_q:
-                q_nabla(x, o, gyr, acc, imu_mag[s, idx], field, fdir, has_field, dt, pv, qn, gb, grad4)
+                # q_nabla (eq. 12): one gradient-descent step (eq. 9, eq. 10, eq. 11) from the prior,
+                # or the static TRIAD solution; model.gd_step / model.triad_measurement
+                if pv[PV_QNABLA_TRIAD] == 1.0:
+                    _triad(x[o + IQ:o + IQ + 4], acc, imu_mag[s, idx], field, qn)
+                else:
+                    for k in range(3):
+                        gb[k] = gyr[k] - x[o + IB + k]
+                    _gd_step_kernel(x[o + IQ:o + IQ + 4], gb, acc, imu_mag[s, idx], fdir, has_field, dt,
+                                    pv[PV_GD_ALPHA], pv[PV_GD_MIN_RATE], np.int64(0), qn, grad4)
             meas1(x, o, gyr, qn, use_q, y)
             ok = False
             nis = 0.0
@@ -992,7 +1017,8 @@ def _run(ev, st, inp, mdl, out, e_start):
                     wcnt[s] += 1
         elif typ == EV_KNEE:
             meas2(x, knee_f[idx], knee_dw[idx], lever, y, H2, a, r3, J, Mq, ek)
-            nis, ok = _update(x, P, y, H2, R2, np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
+            _nonzeros(H2, np.int64(3), nzk, nzc)
+            nis, ok = _update_nz(x, P, y, H2, R2, np.int64(3), S, np.inf, Wmn, Wmm, Wm, nzk, nzc)
             if ok:
                 _normalize(x, P, nseg, qh)
             for i in range(3):
@@ -1008,7 +1034,8 @@ def _run(ev, st, inp, mdl, out, e_start):
             else:
                 m = meas3(x, kind, cam_z[idx], Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J, co, Reff, gw, dR)
                 gate = pv[PV_CAMERA_NIS_GATE] if n_rej < pv[PV_CAMERA_MAX_REJECTS] else np.inf
-                nis, ok = _update(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
+                _nonzeros(Hc, m, nzk, nzc)
+                nis, ok = _update_nz(x, P, yc, Hc, cam_R[idx], m, Sc, gate, Wmn, Wmm, Wm, nzk, nzc)
                 n_rej = 0 if ok else n_rej + 1
                 if ok:
                     _normalize(x, P, nseg, qh)
