@@ -28,6 +28,7 @@ Per frame:
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -145,9 +146,9 @@ class Blobs:
     def __len__(self) -> int:
         return int(self.u_px.shape[0])
 
-    @property
+    @functools.cached_property
     def elongation(self) -> np.ndarray:
-        """(n,) ratio of the larger to the smaller principal std (1 for a square)."""
+        """(n,) ratio of the larger to the smaller principal std (1 for a square; computed once)."""
         if len(self) == 0:
             return np.zeros(0)
         a, b, c = self.cov_px2[:, 0, 0], self.cov_px2[:, 0, 1], self.cov_px2[:, 1, 1]
@@ -868,9 +869,10 @@ class MarkerDetector:
             rows = self._search(frame_bgr, ds, T, 0, 0, None)
         if not rows:
             return Blobs.empty(T)
-        a = np.array(rows)
-        cov = np.stack([np.stack([a[:, 7], a[:, 8]], -1), np.stack([a[:, 8], a[:, 9]], -1)], -2)
-        return Blobs(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], cov, a[:, 10:14].astype(int), T)
+        a = np.array(rows).T.copy()          # (14, n): each quantity contiguous, as the kernels take it
+        cov = np.empty((a.shape[1], 2, 2))
+        cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1] = a[7], a[8], a[8], a[9]
+        return Blobs(a[0], a[1], a[2], a[3], a[4], a[5], a[6], cov, a[10:14].T.astype(int), T)
 
     def _search(self, frame_bgr: np.ndarray, ds: np.ndarray, T: float, xo: int, yo: int, edge) -> list:
         """Measured blobs (rows of 14 values) of the half-resolution difference image ``ds``

@@ -186,7 +186,13 @@ class LateralEstimator:
         psi = self.yaw_rad()
         if not np.isfinite(psi):
             return self.sign * self.e1
-        w = self.e2 + math.tan(psi) * self.e1          # direction of progression (either sign)
-        lat = np.cross(w, self.down_camera)
-        lat /= np.linalg.norm(lat)
-        return lat if float(lat @ self.e1) * self.sign >= 0 else -lat
+        # (scalar arithmetic, once a frame: NumPy's per-call cost dominates 3-vectors)
+        tp = math.tan(psi)
+        e1, e2 = self._e1f, self._e2f
+        w0, w1, w2 = e2[0] + tp * e1[0], e2[1] + tp * e1[1], e2[2] + tp * e1[2]  # progression (either sign)
+        d0, d1, d2 = (float(c) for c in self.down_camera)
+        l0, l1, l2 = w1 * d2 - w2 * d1, w2 * d0 - w0 * d2, w0 * d1 - w1 * d0    # w x down
+        n = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        l0, l1, l2 = l0 / n, l1 / n, l2 / n
+        s = 1.0 if (l0 * e1[0] + l1 * e1[1] + l2 * e1[2]) * self.sign >= 0 else -1.0
+        return np.array([s * l0, s * l1, s * l2])

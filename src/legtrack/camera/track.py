@@ -18,6 +18,7 @@ from ..io.model import CameraConfig, MarkersConfig, Session, Subject
 from ..io.video import READ_AHEAD_FRAMES, VideoReader
 from ..io.results import write_joints_csv
 from ..types import CameraJoints
+from . import frame_kernels as fk
 from . import geometry as geo
 from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments, distance_model_depths
 from .detect import Blobs, DetectParams, MarkerDetector
@@ -268,8 +269,9 @@ class CameraTracker:
     """
 
     def __init__(self, camera: CameraConfig, markers: MarkersConfig, subject: Subject,
-                 params: CameraParams = CameraParams()):
+                 params: CameraParams = CameraParams(), compiled: bool = True):
         import dataclasses
+        self.compiled = compiled
         self.cam, self.markers, self.subject = camera, markers, subject
         dp = dataclasses.replace(params.detect, color=markers.color)
         self.params = dataclasses.replace(params, detect=dp)
@@ -280,20 +282,30 @@ class CameraTracker:
         self.identifier = MarkerIdentifier(params.identify, self.f_px, self.marker_area_m2, self.pair_distance_m,
                                            (camera.width_px, camera.height_px))
         self.depth = DepthFilter(params.depth, self.pair_distance_m)
-        self._last_uv = [None] * 3
-        self._vel = [np.zeros(2)] * 3
-        self._acc = [0.0] * 3
-        self._last_t = [None] * 3
-        self._n_missing = [0] * 3
+        # per marker: last centroid (px; valid where _has_last), image velocity (px/s), its last
+        # change (px/frame), when last seen (s, NaN before the first sighting), frames missing
+        self._last_uv = np.full((3, 2), np.nan)
+        self._has_last = np.zeros(3, np.bool_)
+        self._vel = np.zeros((3, 2))
+        self._acc = np.zeros(3)
+        self._last_t = np.full(3, np.nan)
+        self._n_missing = np.zeros(3, np.int64)
         self._R = None  # segment -> R_camera_segment from the last frame
         sign = 1.0 if (subject.side == "right") == params.lateral_faces_camera else -1.0
         self.lateral = LateralEstimator(camera.q_world_camera, sign, params.lateral)
-        self._plateau_ref = [None] * 3  # each marker's contrast when sharp (EMA)
+        self._plateau_ref = np.full(3, np.nan)  # each marker's contrast when sharp (EMA; NaN: none yet)
         self._since_full = 0  # frames since the last whole-frame search
         self._k_gate = math.sqrt(params.identify.missing_cost)
         # the marker offsets and the optical axis' sign, as geometry.joints_kernel takes them
         self._offsets = geo.marker_offsets(markers) + (1.0 if (subject.side == "right") == params.lateral_faces_camera
                                                        else -1.0,)
+        dpp = params.depth
+        # the compiled steps' parameters as arrays (frame_kernels)
+        self._measure_prm = np.array([params.sharp_elongation, params.plateau_memory, params.blur_min_speed_frac,
+                                      float(params.blur_plateau_correction), params.area_sigma_per_elongation,
+                                      dpp.area_rel_sigma], float)
+        self._tilt_source = ("segment", "moments", "auto").index(dpp.tilt_source)
+        self._R_arr = np.zeros((2, 3, 3))  # self._R as the kernels take it (thigh, shank)
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -304,8 +316,8 @@ class CameraTracker:
     def get_state(self) -> dict:
         """Everything the tracker remembers between frames (a copy; see :meth:`set_state`)."""
         import copy
-        return copy.deepcopy({"last_uv": self._last_uv, "vel": self._vel, "acc": self._acc,
-                              "last_t": self._last_t, "n_missing": self._n_missing, "R": self._R,
+        return copy.deepcopy({"last_uv": self._last_uv, "has_last": self._has_last, "vel": self._vel,
+                              "acc": self._acc, "last_t": self._last_t, "n_missing": self._n_missing, "R": self._R,
                               "plateau_ref": self._plateau_ref, "since_full": self._since_full,
                               "depth": self.depth.get_state(), "lateral": self.lateral.get_state()})
 
@@ -313,13 +325,20 @@ class CameraTracker:
         """Restore a state from :meth:`get_state` (a run split in two equals one run)."""
         import copy
         s = copy.deepcopy(state)
-        self._last_uv, self._vel, self._acc = s["last_uv"], s["vel"], s["acc"]
-        self._last_t, self._n_missing, self._R = s["last_t"], s["n_missing"], s["R"]
+        self._last_uv, self._has_last, self._vel, self._acc = s["last_uv"], s["has_last"], s["vel"], s["acc"]
+        self._last_t, self._n_missing = s["last_t"], s["n_missing"]
+        self._set_R(s["R"])
         self._plateau_ref = s["plateau_ref"]
         self._since_full = s.get("since_full", 0)
         self.depth.set_state(s["depth"])
         if "lateral" in s:
             self.lateral.set_state(s["lateral"])
+
+    def _set_R(self, R) -> None:
+        """The segment frames of the last frame with a segment seen (dict or None)."""
+        self._R = R
+        if R is not None:
+            self._R_arr = np.ascontiguousarray(np.stack([R["thigh"], R["shank"]]), dtype=float)
 
     # -- 2D prediction ------------------------------------------------------------------
     def _predictions(self, t_s: float):
@@ -333,54 +352,68 @@ class CameraTracker:
             # and its depths, metres off, would predict areas that reject the return
             t_d = t_s if self.depth.t is None else self.depth.t
             horizon = self.params.depth_reset_after_frames / self.cam.fps
-            since = np.array([t_d if lt is None else lt for lt in self._last_t], float)
-            ahead = np.minimum(t_s - since, horizon) - (t_d - since)
-            zs = self.depth.x[:3] + ahead * self.depth.x[3:6]
+            x = self.depth.x
+            zs = []
+            for m in range(3):
+                lt = float(self._last_t[m])
+                since = t_d if lt != lt else lt
+                ahead = min(t_s - since, horizon) - (t_d - since)
+                zs.append(float(x[m]) + ahead * float(x[m + 3]))
             scale = self.depth.area_scale
         loose = None  # size of a marker whose depth has coasted: from the leg's seen markers, loosely
         if zs is not None:
-            seen = [zs[m] for m in range(3) if self._n_missing[m] == 0 and np.isfinite(zs[m]) and zs[m] > 0]
+            seen = [zs[m] for m in range(3) if self._n_missing[m] == 0 and math.isfinite(zs[m]) and zs[m] > 0]
             zl = _median(seen) if seen else _median(zs)
-            if np.isfinite(zl) and zl > 0:
+            if math.isfinite(zl) and zl > 0:
                 loose = scale * self.f_px ** 2 * self.marker_area_m2 / zl ** 2
+        fps_dt = 1.0 / self.cam.fps
+        ip = self.params.identify
         for m in range(3):
-            coasted = self._n_missing[m] >= self.params.depth_reset_after_frames
-            if self._last_uv[m] is None:
-                preds.append(MarkerPrediction(None, self._n_missing[m], loose, 0.0,
-                                              self.params.identify.area_log_sigma_coasted))
+            n_missing = int(self._n_missing[m])
+            coasted = n_missing >= self.params.depth_reset_after_frames
+            if not self._has_last[m]:
+                preds.append(MarkerPrediction(None, n_missing, loose, 0.0, ip.area_log_sigma_coasted))
                 continue
-            dt = t_s - self._last_t[m]
-            fps_dt = 1.0 / self.cam.fps
-            uv = self._last_uv[m] + self._vel[m] * dt
+            dt = t_s - float(self._last_t[m])
+            vu, vv = float(self._vel[m, 0]), float(self._vel[m, 1])
+            uv = np.array([float(self._last_uv[m, 0]) + vu * dt, float(self._last_uv[m, 1]) + vv * dt])
             area, sa = None, None
             if coasted:
-                area, sa = loose, self.params.identify.area_log_sigma_coasted
-            elif zs is not None and np.isfinite(zs[m]) and zs[m] > 0:
+                area, sa = loose, ip.area_log_sigma_coasted
+            elif zs is not None and math.isfinite(zs[m]) and zs[m] > 0:
                 area = scale * self.f_px ** 2 * self.marker_area_m2 / zs[m] ** 2
-            speed = float(np.linalg.norm(self._vel[m]) * fps_dt)
-            preds.append(MarkerPrediction(uv, self._n_missing[m], area, speed, sa, self._acc[m]))
+            speed = math.sqrt(vu * vu + vv * vv) * fps_dt
+            preds.append(MarkerPrediction(uv, n_missing, area, speed, sa, float(self._acc[m])))
         return preds
 
     def _update_tracks(self, t_s: float, uv: np.ndarray):
         a = self.params.velocity_smoothing
+        max_missing = self.params.identify.max_missing_frames
         for m in range(3):
-            if np.all(np.isfinite(uv[m])):
-                if self._last_uv[m] is not None and self._n_missing[m] <= self.params.identify.max_missing_frames:
-                    dt = t_s - self._last_t[m]
+            u, v = float(uv[m, 0]), float(uv[m, 1])
+            if math.isfinite(u) and math.isfinite(v):
+                if self._has_last[m] and self._n_missing[m] <= max_missing:
+                    dt = t_s - float(self._last_t[m])
                     if dt > 0:
-                        v_new = (uv[m] - self._last_uv[m]) / dt
-                        self._acc[m] = float(np.linalg.norm(v_new - self._vel[m]) / self.cam.fps)
-                        self._vel[m] = a * v_new + (1 - a) * self._vel[m] if self._n_missing[m] == 0 else v_new
+                        nu, nv = (u - float(self._last_uv[m, 0])) / dt, (v - float(self._last_uv[m, 1])) / dt
+                        ou, ov = float(self._vel[m, 0]), float(self._vel[m, 1])
+                        du, dv = nu - ou, nv - ov
+                        self._acc[m] = math.sqrt(du * du + dv * dv) / self.cam.fps
+                        if self._n_missing[m] == 0:
+                            nu, nv = a * nu + (1 - a) * ou, a * nv + (1 - a) * ov
+                        self._vel[m, 0], self._vel[m, 1] = nu, nv
                 else:
-                    self._vel[m] = np.zeros(2)
+                    self._vel[m] = 0.0
                     self._acc[m] = 0.0
-                self._last_uv[m] = uv[m].copy()
+                self._last_uv[m, 0], self._last_uv[m, 1] = u, v
+                self._has_last[m] = True
                 self._last_t[m] = t_s
                 self._n_missing[m] = 0
             else:
                 self._n_missing[m] += 1
-                if self._n_missing[m] > self.params.identify.max_missing_frames:
-                    self._last_uv[m] = None
+                if self._n_missing[m] > max_missing:
+                    self._has_last[m] = False
+                    self._last_uv[m] = np.nan
 
     def search_window(self, preds) -> list | None:
         """The windows ``(u0, v0, u1, v1)`` (pixels), one per marker, to search given the
@@ -454,83 +487,38 @@ class CameraTracker:
         preds = self._predictions(t_s)
         asg = self._detect_and_assign(frame_bgr, preds, half)
         cand = asg.candidates
-        idx = np.array(asg.blob)
-        ok = idx >= 0
-        nan3 = np.full(3, np.nan)
-        uv = np.full((3, 2), np.nan)
-        area_px, thr_px, contrast, elong = nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy()
-        if ok.any():
-            sel = idx[ok]
-            uv[ok, 0], uv[ok, 1] = cand.u_px[sel], cand.v_px[sel]
-            area_px[ok] = cand.area_px[sel]
-            thr_px[ok] = cand.n_thresholded_px[sel]
-            contrast[ok] = cand.contrast_dn[sel]
-            elong[ok] = cand.elongation[sel]
-        at_border = np.zeros(3, bool)
-        if p.border_px is not None and ok.any():
-            at_border[ok] = blob_at_border(cand, idx[ok], self.cam.width_px, self.cam.height_px, p.border_px)
-            for m in np.flatnonzero(at_border):
-                ok[m] = False
-                for arr in (uv, area_px, thr_px, contrast, elong):
-                    arr[m] = np.nan
-        a_meas = (area_px if p.area_source == "subpixel" else thr_px).copy()
-        area_sig = np.full(3, p.depth.area_rel_sigma)
-        blurred = np.zeros(3, bool)
-        for m in range(3):
-            if not ok[m] or p.area_source != "subpixel":
-                continue
-            # motion over the last frame interval, ending at this frame
-            if self._last_uv[m] is not None and self._n_missing[m] == 0 and t_s > self._last_t[m]:
-                vel = (uv[m] - self._last_uv[m]) / (t_s - self._last_t[m])
-            else:
-                vel = self._vel[m]
-            speed_px = float(np.linalg.norm(vel)) / self.cam.fps
-            if elong[m] <= p.sharp_elongation:  # a sharp marker: remember its plateau
-                ref = self._plateau_ref[m]
-                self._plateau_ref[m] = contrast[m] if ref is None else \
-                    (1 - p.plateau_memory) * ref + p.plateau_memory * contrast[m]
-            elif speed_px >= p.blur_min_speed_frac * np.sqrt(max(area_px[m], 1.0)) and \
-                    self._along_motion(cand.cov_px2[idx[m]], vel):
-                # (elongated along its motion AND fast: motion blur, not a partly hidden
-                # marker nor one touching something)
-                blurred[m] = True
-                # motion blur longer than the plateau: the blob's own plateau is too low and
-                # its area too large; use the plateau of the same marker when it was sharp
-                ref = self._plateau_ref[m]
-                if p.blur_plateau_correction and ref is not None and contrast[m] < ref:
-                    a_meas[m] *= contrast[m] / ref
-                area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
+        idx = np.array(asg.blob, np.int64)
+        if self.compiled:
+            out, flags = fk.measure_markers(
+                cand.u_px, cand.v_px, cand.area_px, cand.n_thresholded_px, cand.contrast_dn, cand.cov_px2, idx,
+                float(self.cam.width_px), float(self.cam.height_px),
+                float("nan") if p.border_px is None else float(p.border_px), p.area_source == "subpixel", t_s,
+                float(self.cam.fps), self._last_uv, self._has_last, self._n_missing, self._last_t, self._vel,
+                self._plateau_ref, self._measure_prm)
+            ok, at_border, blurred = flags[:, 0] == 1, flags[:, 1] == 1, flags[:, 2] == 1
+            uv = out[:, :2].copy()
+            area_px, thr_px, contrast, elong, a_meas, area_sig = (out[:, k].copy() for k in range(2, 8))
+        else:
+            ok, at_border, blurred, uv, area_px, thr_px, contrast, elong, a_meas, area_sig = \
+                self._measure_reference(cand, idx, t_s)
         rays = np.full((3, 3), np.nan)
-        area_norm = nan3.copy()
         J = np.zeros((3, 2, 2))
-        if ok.any():
+        n_ok = int(ok.sum())
+        if n_ok:
             xy, J[ok] = geo.undistort_with_jacobian(uv[ok], self.cam)
             rays[ok, :2] = xy
             rays[ok, 2] = 1.0
-            area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
-        cos_tilt = np.ones(3)
-        if p.depth.tilt_correction and self._R is not None:
-            for m, name in enumerate(MARKERS):
-                if ok[m]:
-                    n = self._R[self.markers.placement(name).segment][:, 2]
-                    cos_tilt[m] = max(abs(float(n @ rays[m])), 0.2)
-        if p.depth.tilt_correction and p.depth.tilt_source != "segment" and ok.any():
-            sharp = np.flatnonzero(ok & ~blurred)
-            if p.depth.tilt_source == "auto":
-                lo, hi = p.depth.moments_side_px
-                wm = np.clip((np.sqrt(np.maximum(area_px, 0.0)) - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
-                if self._R is None:
-                    wm[:] = 1.0
-                sharp = sharp[wm[sharp] > 0]
-            else:
-                wm = np.ones(3)
-            if sharp.shape[0]:
-                Js = J[sharp]
-                cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
-                cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
-                for k, m in enumerate(sharp):
-                    if np.isfinite(cm[k]):
-                        cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
+        if self.compiled:
+            cov_blob = np.zeros((3, 2, 2))
+            if n_ok:
+                cov_blob[ok] = cand.cov_px2[idx[ok]]
+            lo, hi = p.depth.moments_side_px
+            area_norm, cos_tilt = fk.tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_blob, self._R_arr,
+                                                   self._R is not None, self._offsets[1], p.depth.tilt_correction,
+                                                   self._tilt_source, float(lo), float(hi))
+        else:
+            area_norm, cos_tilt = self._tilt_reference(cand, idx, ok, blurred, a_meas, area_px, rays, J)
+        nan3 = np.full(3, np.nan)
         depth = nan3.copy()
         depth_sd = nan3.copy()
         cov_z = None
@@ -591,14 +579,108 @@ class CameraTracker:
                 _, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
         else:
             pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
-        R = {"thigh": Rs[0], "shank": Rs[1]}
-        if np.sum(ok[:2]) == 2 or np.sum(ok[1:]) == 2:
-            self._R = R
-            self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
-                                      if seg in p.lateral.segments
-                                      and ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
-        cov = np.full((3, 3, 3), np.nan)
         have = ok & np.isfinite(depth)
+        if (ok[0] and ok[1]) or (ok[1] and ok[2]):
+            self._R = {"thigh": Rs[0], "shank": Rs[1]}
+            self._R_arr = Rs
+            self.lateral.update(t_s, [Rs[k][:, 0] for k, seg_name in ((0, "thigh"), (1, "shank"))
+                                      if seg_name in p.lateral.segments and have[k] and have[k + 1]])
+        if self.compiled:
+            cov, cov_z = fk.joint_covariances(have, depth, depth_sd, rays, _EYE3 if cov_z is None else cov_z,
+                                              cov_z is not None, self.f_px, p.centroid_sigma_px, p.offset_sigma_m)
+        else:
+            cov, cov_z = self._covariances_reference(have, depth, depth_sd, rays, cov_z)
+        self._update_tracks(t_s, uv)
+        blob_of = tuple(int(idx[m]) if ok[m] else -1 for m in range(3))
+        return FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj, cov,
+                           cand, blob_of, nis, cov_z)
+
+    # -- the NumPy reference of the compiled steps (CameraTracker(..., compiled=False)) -------
+    def _measure_reference(self, cand: Blobs, idx: np.ndarray, t_s: float):
+        """:func:`legtrack.camera.frame_kernels.measure_markers` in NumPy (updates the plateaus)."""
+        p = self.params
+        ok = idx >= 0
+        nan3 = np.full(3, np.nan)
+        uv = np.full((3, 2), np.nan)
+        area_px, thr_px, contrast, elong = nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy()
+        if ok.any():
+            sel = idx[ok]
+            uv[ok, 0], uv[ok, 1] = cand.u_px[sel], cand.v_px[sel]
+            area_px[ok] = cand.area_px[sel]
+            thr_px[ok] = cand.n_thresholded_px[sel]
+            contrast[ok] = cand.contrast_dn[sel]
+            elong[ok] = cand.elongation[sel]
+        at_border = np.zeros(3, bool)
+        if p.border_px is not None and ok.any():
+            at_border[ok] = blob_at_border(cand, idx[ok], self.cam.width_px, self.cam.height_px, p.border_px)
+            for m in np.flatnonzero(at_border):
+                ok[m] = False
+                for arr in (uv, area_px, thr_px, contrast, elong):
+                    arr[m] = np.nan
+        a_meas = (area_px if p.area_source == "subpixel" else thr_px).copy()
+        area_sig = np.full(3, p.depth.area_rel_sigma)
+        blurred = np.zeros(3, bool)
+        for m in range(3):
+            if not ok[m] or p.area_source != "subpixel":
+                continue
+            # motion over the last frame interval, ending at this frame
+            if self._has_last[m] and self._n_missing[m] == 0 and t_s > self._last_t[m]:
+                vel = (uv[m] - self._last_uv[m]) / (t_s - self._last_t[m])
+            else:
+                vel = self._vel[m]
+            speed_px = float(np.linalg.norm(vel)) / self.cam.fps
+            if elong[m] <= p.sharp_elongation:  # a sharp marker: remember its plateau
+                ref = self._plateau_ref[m]
+                self._plateau_ref[m] = contrast[m] if np.isnan(ref) else \
+                    (1 - p.plateau_memory) * ref + p.plateau_memory * contrast[m]
+            elif speed_px >= p.blur_min_speed_frac * np.sqrt(max(area_px[m], 1.0)) and \
+                    self._along_motion(cand.cov_px2[idx[m]], vel):
+                # (elongated along its motion AND fast: motion blur, not a partly hidden
+                # marker nor one touching something)
+                blurred[m] = True
+                # motion blur longer than the plateau: the blob's own plateau is too low and
+                # its area too large; use the plateau of the same marker when it was sharp
+                ref = self._plateau_ref[m]
+                if p.blur_plateau_correction and not np.isnan(ref) and contrast[m] < ref:
+                    a_meas[m] *= contrast[m] / ref
+                area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
+        return ok, at_border, blurred, uv, area_px, thr_px, contrast, elong, a_meas, area_sig
+
+    def _tilt_reference(self, cand: Blobs, idx, ok, blurred, a_meas, area_px, rays, J):
+        """:func:`legtrack.camera.frame_kernels.tilt_and_area` in NumPy."""
+        p = self.params
+        area_norm = np.full(3, np.nan)
+        if ok.any():
+            area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
+        cos_tilt = np.ones(3)
+        if p.depth.tilt_correction and self._R is not None:
+            for m, name in enumerate(MARKERS):
+                if ok[m]:
+                    n = self._R[self.markers.placement(name).segment][:, 2]
+                    cos_tilt[m] = max(abs(float(n @ rays[m])), 0.2)
+        if p.depth.tilt_correction and p.depth.tilt_source != "segment" and ok.any():
+            sharp = np.flatnonzero(ok & ~blurred)
+            if p.depth.tilt_source == "auto":
+                lo, hi = p.depth.moments_side_px
+                wm = np.clip((np.sqrt(np.maximum(area_px, 0.0)) - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+                if self._R is None:
+                    wm[:] = 1.0
+                sharp = sharp[wm[sharp] > 0]
+            else:
+                wm = np.ones(3)
+            if sharp.shape[0]:
+                Js = J[sharp]
+                cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
+                cm = cos_tilt_from_moments(cov_n, rays[sharp, :2])
+                for k, m in enumerate(sharp):
+                    if np.isfinite(cm[k]):
+                        cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
+        return area_norm, cos_tilt
+
+    def _covariances_reference(self, have, depth, depth_sd, rays, cov_z):
+        """:func:`legtrack.camera.frame_kernels.joint_covariances` in NumPy."""
+        p = self.params
+        cov = np.full((3, 3, 3), np.nan)
         if have.any():
             r = rays[have]
             lat = (depth[have] * p.centroid_sigma_px / self.f_px) ** 2
@@ -612,10 +694,7 @@ class CameraTracker:
         cov_z = cov_z + p.offset_sigma_m ** 2 * _EYE3
         cov_z[~have, :] = np.nan
         cov_z[:, ~have] = np.nan
-        self._update_tracks(t_s, uv)
-        blob_of = tuple(int(b) if ok[m] else -1 for m, b in enumerate(asg.blob))
-        return FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj, cov,
-                           cand, blob_of, nis, cov_z)
+        return cov, cov_z
 
 
 # ----------------------------------------------------------------------------------------
