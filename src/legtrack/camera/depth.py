@@ -280,9 +280,13 @@ class DepthFilter:
 
     NX = 9
 
-    def __init__(self, params: DepthParams, pair_distance_m):
+    def __init__(self, params: DepthParams, pair_distance_m, compiled: bool = True):
         self.p = params
         self.D = tuple(float(d) for d in pair_distance_m)
+        self._D = np.array(self.D, float)
+        #: The update's solve and outlier search in one compiled call (False: the Python loop
+        #: around the compiled solve; the same answers, the tests compare them).
+        self.compiled = compiled
         self.x = None
         self.P = None
         self.t = None
@@ -392,6 +396,18 @@ class DepthFilter:
         else:
             self.predict(t_s)
         x_prior, P_prior = self.x.copy(), self.P.copy()
+        if self.compiled:
+            x, P, y0, S0, codes, rej, n_rej, nis, solved = _update_kernel(
+                x_prior, P_prior, np.where(np.isnan(rays), 0.0, rays), z_area, ok, self._D,
+                float(self.p.distance_sigma_m), np.ascontiguousarray(self._area_sigma), int(self.p.iterations),
+                float(self.p.outlier_gate))
+            rejected = tuple(int(m) for m in rej[:n_rej])
+            if not solved:
+                return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), np.zeros(0), np.zeros((0, 0)),
+                                   float("nan"), (), rejected)
+            self.x, self.P = x, P
+            return DepthUpdate(x_prior, x.copy(), P_prior, P.copy(), y0, S0, float(nis),
+                               tuple(_KINDS[k] for k in codes), rejected)
         rejected = []
         while True:
             res = self._solve(x_prior, P_prior, rays, z_area, ok)
@@ -724,3 +740,70 @@ def _nis(y, S):
     for i in range(m):
         v += y[i] * b[i, 0]
     return v
+
+
+@njit(cache=True)
+def _measurements(ok, z_area, D, distance_sigma_m, area_sigma):
+    """The visible markers' measurements as :meth:`DepthFilter._solve` stacks them: kind codes
+    (:data:`_KINDS`), values and variances."""
+    kinds = np.empty(5, np.int64)
+    z = np.empty(5)
+    R = np.empty(5)
+    n = 0
+    for k in range(2):
+        if ok[k] and ok[k + 1]:
+            kinds[n], z[n], R[n] = k, D[k], distance_sigma_m ** 2
+            n += 1
+    for i in range(3):
+        if ok[i]:
+            kinds[n], z[n], R[n] = 2 + i, z_area[i], (0.5 * area_sigma[i] * z_area[i]) ** 2
+            n += 1
+    return kinds[:n].copy(), z[:n].copy(), R[:n].copy()
+
+
+@njit(cache=True)
+def _update_kernel(x_prior, P_prior, rays, z_area, ok_in, D, distance_sigma_m, area_sigma, iterations, gate):
+    """:meth:`DepthFilter.update` after the prediction, in one call: the iterated-EKF solve and,
+    while an area depth misses the fit by more than ``gate`` sigmas, the outlier search
+    (each visible marker left out in turn; the most consistent rest wins). Returns ``x, P,
+    y0, S0, kind codes, rejected markers (3,), their count, NIS, solved`` (``solved`` False:
+    nothing left to update with; ``x, P`` then are the prior)."""
+    ok = ok_in.copy()
+    rejected = np.full(3, -1, np.int64)
+    n_rej = 0
+    while True:
+        kinds, z, Rd = _measurements(ok, z_area, D, distance_sigma_m, area_sigma)
+        nm = kinds.shape[0]
+        if nm == 0:
+            return (x_prior.copy(), P_prior.copy(), np.zeros(0), np.zeros((0, 0)), kinds, rejected, n_rej, np.nan,
+                    False)
+        x, P, y0, S0, R, h, _ = _solve_kernel(x_prior, P_prior, rays, z, Rd, kinds, iterations)
+        n_ok = 0
+        for m in range(3):
+            n_ok += 1 if ok[m] else 0
+        worst = 0.0
+        if nm > 1:
+            for q in range(nm):
+                if kinds[q] >= 2:
+                    v = abs(z[q] - h[q]) / np.sqrt(R[q, q])
+                    if v > worst:
+                        worst = v
+        if n_ok <= 1 or worst <= gate:
+            break
+        best_m, best_v = -1, np.inf
+        for m in range(3):
+            if not ok[m]:
+                continue
+            ok2 = ok.copy()
+            ok2[m] = False
+            k2, z2, R2 = _measurements(ok2, z_area, D, distance_sigma_m, area_sigma)
+            v = 0.0
+            if k2.shape[0] > 0:
+                v = _solve_kernel(x_prior, P_prior, rays, z2, R2, k2, iterations)[6]
+            v += gate ** 2 * (nm - k2.shape[0])
+            if v < best_v:
+                best_m, best_v = m, v
+        ok[best_m] = False
+        rejected[n_rej] = best_m
+        n_rej += 1
+    return x, P, y0, S0, kinds, rejected, n_rej, _nis(y0, S0), True

@@ -26,6 +26,8 @@ from .identify import AT_BORDER, MARKERS, REJECTED_SHAPE, IdentifyParams, Marker
 from .lateral import LateralEstimator, LateralParams
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
+#: FFmpeg decoding threads of :func:`track_camera`'s reader.
+DECODE_THREADS = 1
 
 
 _EYE3 = np.eye(3)
@@ -281,7 +283,7 @@ class CameraTracker:
         self.pair_distance_m = geo.marker_pair_distances_m(markers, subject)
         self.identifier = MarkerIdentifier(params.identify, self.f_px, self.marker_area_m2, self.pair_distance_m,
                                            (camera.width_px, camera.height_px))
-        self.depth = DepthFilter(params.depth, self.pair_distance_m)
+        self.depth = DepthFilter(params.depth, self.pair_distance_m, compiled=compiled)
         # per marker: last centroid (px; valid where _has_last), image velocity (px/s), its last
         # change (px/frame), when last seen (s, NaN before the first sighting), frames missing
         self._last_uv = np.full((3, 2), np.nan)
@@ -806,12 +808,14 @@ def read_detections_csv(path) -> dict:
     return out
 
 
-def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0, prepare=None):
+def iter_video_frames(session: Session, expected: int | None = None, read_ahead: int = 0, prepare=None,
+                      decode_threads: int | None = None):
     """Yield ``(index, frame_bgr)`` from the session's video, one at a time (flat memory).
 
     ``read_ahead`` frames are decoded ahead by a reader thread, which also calls ``prepare``
     on each frame (then ``(index, frame_bgr, prepare(frame_bgr))`` are yielded; see
-    :class:`legtrack.io.video.VideoReader`).
+    :class:`legtrack.io.video.VideoReader`); ``decode_threads``: FFmpeg's decoding threads
+    (None: OpenCV's default).
 
     Raises
     ------
@@ -822,7 +826,7 @@ def iter_video_frames(session: Session, expected: int | None = None, read_ahead:
     cam = session.config.camera
     with VideoReader(session.video_path, (cam.width_px, cam.height_px), expected, read_ahead,
                      what="video file (named by key camera.file in session.toml)", size_from="session.toml",
-                     count_from="frames.csv", prepare=prepare) as video:
+                     count_from="frames.csv", prepare=prepare, decode_threads=decode_threads) as video:
         yield from video.frames()
 
 
@@ -861,8 +865,11 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
     # decoding and each frame's half-resolution colour difference and threshold (the
-    # whole-frame part of the detection) overlap tracking, on the reader thread
-    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame)
+    # whole-frame part of the detection) overlap tracking, on the reader thread. One FFmpeg
+    # thread: the reader thread is the second core already, and FFmpeg's frame threads cost
+    # more CPU in all (textured walk: 0.5-0.6 ms a frame less over all threads)
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame,
+                           decode_threads=DECODE_THREADS)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
