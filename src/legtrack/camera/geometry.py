@@ -19,7 +19,18 @@ from ..rotations import quat_to_matrix
 JOINTS = ("hip", "knee", "ankle")
 
 
-def undistort_normalized(uv_px: np.ndarray, cam: CameraConfig) -> np.ndarray:
+def intrinsics(cam: CameraConfig) -> tuple:
+    """``(K (3, 3), distortion (k,))`` of the camera as OpenCV takes them (float64), to build
+    once and pass to :func:`undistort_normalized` / :func:`undistort_with_jacobian` per frame."""
+    return cam.K, np.ascontiguousarray(cam.distortion, np.float64)
+
+
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
+#: The points of :func:`undistort_with_jacobian`'s central differences, in steps of ``h_px``.
+_STENCIL = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+
+
+def undistort_normalized(uv_px: np.ndarray, cam: CameraConfig, intrinsics_=None) -> np.ndarray:
     """Undistorted normalised coordinates ``(x', y')`` of pixel points.
 
     Parameters
@@ -27,6 +38,8 @@ def undistort_normalized(uv_px: np.ndarray, cam: CameraConfig) -> np.ndarray:
     uv_px : ndarray (N, 2)
         Pixel coordinates (u = column, v = row) as measured in the (distorted) image.
     cam : CameraConfig
+    intrinsics_ : tuple, optional
+        :func:`intrinsics` of ``cam``, when already built.
 
     Returns
     -------
@@ -35,8 +48,8 @@ def undistort_normalized(uv_px: np.ndarray, cam: CameraConfig) -> np.ndarray:
     uv = np.ascontiguousarray(np.asarray(uv_px, np.float64).reshape(-1, 1, 2))
     if uv.shape[0] == 0:
         return np.zeros((0, 2))
-    out = cv2.undistortPoints(uv, cam.K, np.asarray(cam.distortion, np.float64),
-                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10))
+    K, dist = intrinsics(cam) if intrinsics_ is None else intrinsics_
+    out = cv2.undistortPoints(uv, K, dist, criteria=_UNDISTORT_CRITERIA)
     return out.reshape(-1, 2)
 
 
@@ -47,13 +60,13 @@ def pixel_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0) -> n
     return undistort_with_jacobian(uv_px, cam, h_px)[1]
 
 
-def undistort_with_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0):
+def undistort_with_jacobian(uv_px: np.ndarray, cam: CameraConfig, h_px: float = 1.0, intrinsics_=None):
     """:func:`undistort_normalized` and :func:`pixel_jacobian` of the same points (N, 2) in
-    one undistortion: ``(xy (N, 2), J (N, 2, 2))``."""
+    one undistortion: ``(xy (N, 2), J (N, 2, 2))``; ``intrinsics_`` as there."""
     uv = np.asarray(uv_px, float).reshape(-1, 2)
     n = uv.shape[0]
-    st = np.concatenate([uv, uv + [h_px, 0], uv - [h_px, 0], uv + [0, h_px], uv - [0, h_px]])
-    xy = undistort_normalized(st, cam)
+    st = (uv[None, :, :] + h_px * _STENCIL[:, None, :]).reshape(-1, 2)   # uv, u + h, u - h, v + h, v - h
+    xy = undistort_normalized(st, cam, intrinsics_)
     J = np.empty((n, 2, 2))
     J[:, :, 0] = (xy[n:2 * n] - xy[2 * n:3 * n]) / (2 * h_px)
     J[:, :, 1] = (xy[3 * n:4 * n] - xy[4 * n:]) / (2 * h_px)

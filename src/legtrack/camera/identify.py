@@ -211,6 +211,11 @@ def _with_merged(blobs: Blobs, preds) -> Blobs:
     use = [pr for pr in preds if pr.uv_px is not None and pr.area_px is not None]
     if len(blobs) < 2 or not use:
         return blobs
+    # pieces are smaller than 0.8 of the expected area: no prediction with two such blobs, no
+    # merge (the usual frame; a plain loop, without the arrays below)
+    areas = blobs.area_px.tolist()
+    if all(sum(a < 0.8 * float(pr.area_px) for a in areas) < 2 for pr in use):
+        return blobs
     # every prediction at once (the same comparisons as one by one)
     pu = np.array([float(pr.uv_px[0]) for pr in use])[:, None]
     pv = np.array([float(pr.uv_px[1]) for pr in use])[:, None]

@@ -308,6 +308,7 @@ class CameraTracker:
                                       dpp.area_rel_sigma], float)
         self._tilt_source = ("segment", "moments", "auto").index(dpp.tilt_source)
         self._R_arr = np.zeros((2, 3, 3))  # self._R as the kernels take it (thigh, shank)
+        self._intrinsics = geo.intrinsics(camera)
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -507,7 +508,7 @@ class CameraTracker:
         J = np.zeros((3, 2, 2))
         n_ok = int(ok.sum())
         if n_ok:
-            xy, J[ok] = geo.undistort_with_jacobian(uv[ok], self.cam)
+            xy, J[ok] = geo.undistort_with_jacobian(uv[ok], self.cam, 1.0, self._intrinsics)
             rays[ok, :2] = xy
             rays[ok, 2] = 1.0
         if self.compiled:
