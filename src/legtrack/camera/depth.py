@@ -767,42 +767,53 @@ def _update_kernel(x_prior, P_prior, rays, z_area, ok_in, D, distance_sigma_m, a
     while an area depth misses the fit by more than ``gate`` sigmas, the outlier search
     (each visible marker left out in turn; the most consistent rest wins). Returns ``x, P,
     y0, S0, kind codes, rejected markers (3,), their count, NIS, solved`` (``solved`` False:
-    nothing left to update with; ``x, P`` then are the prior)."""
+    nothing left to update with; ``x, P`` then are the prior).
+
+    (One call site of the solve, trial -1 the frame's markers and trial m those without
+    marker m: each call site of a kernel is compiled anew.)"""
     ok = ok_in.copy()
     rejected = np.full(3, -1, np.int64)
     n_rej = 0
+    x, P, y0, S0 = x_prior, P_prior, np.zeros(0), np.zeros((0, 0))
+    kinds = np.zeros(0, np.int64)
     while True:
-        kinds, z, Rd = _measurements(ok, z_area, D, distance_sigma_m, area_sigma)
-        nm = kinds.shape[0]
-        if nm == 0:
-            return (x_prior.copy(), P_prior.copy(), np.zeros(0), np.zeros((0, 0)), kinds, rejected, n_rej, np.nan,
-                    False)
-        x, P, y0, S0, R, h, _ = _solve_kernel(x_prior, P_prior, rays, z, Rd, kinds, iterations)
-        n_ok = 0
-        for m in range(3):
-            n_ok += 1 if ok[m] else 0
-        worst = 0.0
-        if nm > 1:
-            for q in range(nm):
-                if kinds[q] >= 2:
-                    v = abs(z[q] - h[q]) / np.sqrt(R[q, q])
-                    if v > worst:
-                        worst = v
-        if n_ok <= 1 or worst <= gate:
-            break
+        nm = 0
+        search = False
         best_m, best_v = -1, np.inf
-        for m in range(3):
-            if not ok[m]:
+        for trial in range(-1, 3):
+            if trial >= 0 and not (search and ok[trial]):
                 continue
             ok2 = ok.copy()
-            ok2[m] = False
+            if trial >= 0:
+                ok2[trial] = False
             k2, z2, R2 = _measurements(ok2, z_area, D, distance_sigma_m, area_sigma)
-            v = 0.0
-            if k2.shape[0] > 0:
-                v = _solve_kernel(x_prior, P_prior, rays, z2, R2, k2, iterations)[6]
-            v += gate ** 2 * (nm - k2.shape[0])
-            if v < best_v:
-                best_m, best_v = m, v
+            if k2.shape[0] == 0:
+                if trial < 0:
+                    return (x_prior.copy(), P_prior.copy(), y0, S0, k2, rejected, n_rej, np.nan, False)
+                v = 0.0
+            else:
+                xt, Pt, yt, St, Rt, ht, chi2 = _solve_kernel(x_prior, P_prior, rays, z2, R2, k2, iterations)
+                v = chi2
+                if trial < 0:
+                    x, P, y0, S0, kinds = xt, Pt, yt, St, k2
+                    nm = k2.shape[0]
+                    n_ok = 0
+                    for m in range(3):
+                        n_ok += 1 if ok[m] else 0
+                    worst = 0.0
+                    if nm > 1:
+                        for q in range(nm):
+                            if k2[q] >= 2:
+                                w = abs(z2[q] - ht[q]) / np.sqrt(Rt[q, q])
+                                if w > worst:
+                                    worst = w
+                    search = n_ok > 1 and worst > gate
+            if trial >= 0:
+                v += gate ** 2 * (nm - k2.shape[0])
+                if v < best_v:
+                    best_m, best_v = trial, v
+        if not search:
+            break
         ok[best_m] = False
         rejected[n_rej] = best_m
         n_rej += 1

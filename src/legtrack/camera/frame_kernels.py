@@ -7,8 +7,11 @@ runs the readable NumPy steps instead; the tests compare the two frame by frame)
 - :func:`measure_markers`: the assigned blobs' measurements, the border test, and the
   motion-blur correction of the area (with the markers' remembered sharp plateaus);
 - :func:`tilt_and_area`: the normalised-image areas and the markers' tilt ``|n . r|`` from
-  the previous frame's segments and, on sharp blobs, from their moments;
-- :func:`joint_covariances`: the joints' 3D covariances and the joint-depth covariance.
+  the previous frame's segments and, on sharp blobs, from their moments.
+
+The depth filter's update is one compiled call too (``legtrack.camera.depth._update_kernel``);
+the joints' covariances, which nothing of the next frame needs, :func:`track_camera
+<legtrack.camera.track.track_camera>` computes for all frames at once after the loop.
 
 Arrays are float64 and contiguous; missing markers are NaN rows. Units: pixels in, metres
 and normalised-image units out, as named.
@@ -26,7 +29,7 @@ M_U, M_V, M_AREA, M_THR, M_CONTRAST, M_ELONG, M_A_MEAS, M_AREA_SIG = range(8)
 F_OK, F_BORDER, F_BLURRED = range(3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_markers(u, v, area, n_thr, contrast, cov, idx, width_px, height_px, border_px, subpixel, t_s, fps,
                     last_uv, has_last, n_missing, last_t, vel, plateau_ref, prm):
     """One frame's marker measurements from the assigned candidates.
@@ -118,7 +121,7 @@ def measure_markers(u, v, area, n_thr, contrast, cov, idx, width_px, height_px, 
     return out, flags
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_px2, R, has_R, seg_of, tilt_correction, tilt_source,
                   moments_lo_px, moments_hi_px):
     """Normalised-image areas and the markers' tilt ``|n . r|``.
@@ -197,56 +200,3 @@ def tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_px2, R, has_R, seg_
         cm = min(max(cm, 0.2), math.sqrt(1.0 + (x * x + y * y)))
         cos_tilt[m] = wm * cm + (1.0 - wm) * cos_tilt[m]
     return area_norm, cos_tilt
-
-
-@njit(cache=True)
-def joint_covariances(have, depth, depth_sd, rays, cov_z_in, has_cov_z, f_px, centroid_sigma_px, offset_sigma_m):
-    """The joints' covariances.
-
-    Parameters
-    ----------
-    have : ndarray (3,) bool
-        The joint has a depth.
-    depth, depth_sd : ndarray (3,)
-        Marker depth and its 1 sigma, m.
-    rays : ndarray (3, 3)
-    cov_z_in : ndarray (3, 3)
-        The depth filter's marker-depth covariance, m^2 (used when ``has_cov_z``; else the
-        depth sigmas' squares on the diagonal).
-    f_px, centroid_sigma_px, offset_sigma_m : float
-
-    Returns
-    -------
-    cov : ndarray (3, 3, 3)
-        Per joint: depth variance along its ray, the centroid's lateral variance
-        (``(Z sigma_px / f)^2`` on x and y) and the offset variance on the diagonal, m^2; NaN
-        for joints without a depth.
-    cov_z : ndarray (3, 3)
-        Joint-depth covariance (filter's + offsets on the diagonal), NaN rows/columns for
-        joints without a depth.
-    """
-    cov = np.full((3, 3, 3), np.nan)
-    off2 = offset_sigma_m ** 2
-    for m in range(3):
-        if not have[m]:
-            continue
-        sd2 = depth_sd[m] ** 2
-        lat = (depth[m] * centroid_sigma_px / f_px) ** 2
-        for i in range(3):
-            for j in range(3):
-                c = sd2 * (rays[m, i] * rays[m, j]) + lat * (1.0 if (i == j and i < 2) else 0.0)
-                cov[m, i, j] = c + off2 * (1.0 if i == j else 0.0)
-    cov_z = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            if has_cov_z:
-                base = cov_z_in[i, j]
-            else:
-                base = (depth_sd[i] if have[i] else 0.0) ** 2 if i == j else 0.0
-            cov_z[i, j] = base + off2 * (1.0 if i == j else 0.0)
-    for i in range(3):
-        if not have[i]:
-            for j in range(3):
-                cov_z[i, j] = np.nan
-                cov_z[j, i] = np.nan
-    return cov, cov_z

@@ -254,6 +254,58 @@ def blob_at_border(blobs: Blobs, idx, width_px: int, height_px: int, border_px: 
     return gap < border_px
 
 
+_NAN333 = np.full((3, 3, 3), np.nan)
+_NAN33 = np.full((3, 3), np.nan)
+
+
+def joint_covariances(have, depth_m, depth_sigma_m, rays, cov_filter_m2, has_filter, f_px: float,
+                      centroid_sigma_px: float, offset_sigma_m: float):
+    """The joints' covariances of F frames (vectorised; one frame is F = 1).
+
+    Parameters
+    ----------
+    have : ndarray (F, 3) bool
+        The joint has a depth.
+    depth_m, depth_sigma_m : ndarray (F, 3)
+        Marker depth and its 1 sigma, m.
+    rays : ndarray (F, 3, 3)
+        ``(x', y', 1)`` per marker.
+    cov_filter_m2 : ndarray (F, 3, 3) or None
+        The depth filter's marker-depth covariance where ``has_filter`` (F,) (else, and when
+        None, the depth sigmas' squares on the diagonal).
+    f_px, centroid_sigma_px, offset_sigma_m : float
+        See :class:`CameraParams`.
+
+    Returns
+    -------
+    cov : ndarray (F, 3, 3, 3)
+        Per joint: the depth variance along its ray, the centroid's lateral variance
+        (``(Z sigma_px / f)^2`` on x and y) and the offset variance on the diagonal, m^2; NaN
+        for joints without a depth.
+    cov_z : ndarray (F, 3, 3)
+        Joint-depth covariance (the filter's, cross-correlated, plus the offsets' variance on
+        the diagonal), NaN rows and columns for joints without a depth.
+    """
+    have = np.asarray(have, bool)
+    F = have.shape[0]
+    cov = np.full((F, 3, 3, 3), np.nan)
+    if have.any():
+        r = rays[have]
+        lat = (depth_m[have] * centroid_sigma_px / f_px) ** 2
+        c = (depth_sigma_m[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
+            + lat[:, None, None] * _DIAG_110
+        c += offset_sigma_m ** 2 * _EYE3
+        cov[have] = c
+    sd2 = np.where(have, depth_sigma_m, 0.0) ** 2
+    cov_z = sd2[:, :, None] * _EYE3
+    if cov_filter_m2 is not None and np.any(has_filter):
+        cov_z[has_filter] = cov_filter_m2[has_filter]
+    cov_z = cov_z + offset_sigma_m ** 2 * _EYE3
+    cov_z[np.broadcast_to(~have[:, :, None], cov_z.shape)] = np.nan
+    cov_z[np.broadcast_to(~have[:, None, :], cov_z.shape)] = np.nan
+    return cov, cov_z
+
+
 class CameraTracker:
     """Streaming camera-only tracker.
 
@@ -486,6 +538,19 @@ class CameraTracker:
     def process(self, frame_bgr: np.ndarray, t_s: float, half=None) -> FrameResult:
         """Track one frame (BGR uint8, (H, W, 3)) taken at session time ``t_s`` (s); ``half`` the
         frame's ``self.detector.half_frame(frame_bgr)`` when already computed (the same result)."""
+        r, rays, cov_filter = self._process(frame_bgr, t_s, half)
+        have = np.isfinite(r.depth_m)[None]
+        cov, cov_z = joint_covariances(have, r.depth_m[None], r.depth_sigma_m[None], rays[None],
+                                       None if cov_filter is None else cov_filter[None],
+                                       np.array([cov_filter is not None]), self.f_px, self.params.centroid_sigma_px,
+                                       self.params.offset_sigma_m)
+        r.cov_camera_joints_m2, r.cov_depth_m2 = cov[0], cov_z[0]
+        return r
+
+    def _process(self, frame_bgr: np.ndarray, t_s: float, half=None):
+        """:meth:`process` without the joints' covariances: ``(result with NaN covariances, rays
+        (3, 3), the depth filter's marker-depth covariance (3, 3) or None)``, what
+        :func:`joint_covariances` needs (:func:`track_camera` computes them after the loop)."""
         p = self.params
         preds = self._predictions(t_s)
         asg = self._detect_and_assign(frame_bgr, preds, half)
@@ -588,15 +653,11 @@ class CameraTracker:
             self._R_arr = Rs
             self.lateral.update(t_s, [Rs[k][:, 0] for k, seg_name in ((0, "thigh"), (1, "shank"))
                                       if seg_name in p.lateral.segments and have[k] and have[k + 1]])
-        if self.compiled:
-            cov, cov_z = fk.joint_covariances(have, depth, depth_sd, rays, _EYE3 if cov_z is None else cov_z,
-                                              cov_z is not None, self.f_px, p.centroid_sigma_px, p.offset_sigma_m)
-        else:
-            cov, cov_z = self._covariances_reference(have, depth, depth_sd, rays, cov_z)
         self._update_tracks(t_s, uv)
         blob_of = tuple(int(idx[m]) if ok[m] else -1 for m in range(3))
-        return FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj, cov,
-                           cand, blob_of, nis, cov_z)
+        # (have == isfinite(depth): depth is NaN wherever a marker is not ok)
+        return (FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj,
+                            _NAN333, cand, blob_of, nis, _NAN33), rays, cov_z)
 
     # -- the NumPy reference of the compiled steps (CameraTracker(..., compiled=False)) -------
     def _measure_reference(self, cand: Blobs, idx: np.ndarray, t_s: float):
@@ -679,26 +740,6 @@ class CameraTracker:
                     if np.isfinite(cm[k]):
                         cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
         return area_norm, cos_tilt
-
-    def _covariances_reference(self, have, depth, depth_sd, rays, cov_z):
-        """:func:`legtrack.camera.frame_kernels.joint_covariances` in NumPy."""
-        p = self.params
-        cov = np.full((3, 3, 3), np.nan)
-        if have.any():
-            r = rays[have]
-            lat = (depth[have] * p.centroid_sigma_px / self.f_px) ** 2
-            c = (depth_sd[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
-                + lat[:, None, None] * _DIAG_110
-            c += p.offset_sigma_m ** 2 * _EYE3
-            cov[have] = c
-        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
-        if cov_z is None:
-            cov_z = np.diag(np.where(have, depth_sd, 0.0) ** 2)
-        cov_z = cov_z + p.offset_sigma_m ** 2 * _EYE3
-        cov_z[~have, :] = np.nan
-        cov_z[:, ~have] = np.nan
-        return cov, cov_z
-
 
 # ----------------------------------------------------------------------------------------
 # Batch
@@ -863,12 +904,12 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     times = session.frame_times_s
     expected = None if times is None or cam.frames is None else len(times)
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
-    cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
-                            "nb", "nis", "covz")}
+    cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "nb", "nis",
+                            "rays", "covf")}
     # decoding and each frame's half-resolution colour difference and threshold (the
     # whole-frame part of the detection) overlap tracking, on the reader thread. One FFmpeg
     # thread: the reader thread is the second core already, and FFmpeg's frame threads cost
-    # more CPU in all (textured walk: 0.5-0.6 ms a frame less over all threads)
+    # more CPU in all (textured walk: 0.3-0.5 ms a frame less over all threads)
     it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame,
                            decode_threads=DECODE_THREADS)
     if progress:
@@ -876,15 +917,22 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
         it = tqdm(it, total=expected, desc="camera", unit="frame")
     for i, frame, half in it:
         t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
-        r = tracker.process(frame, t, half)
+        r, rays, cov_filter = tracker._process(frame, t, half)
         for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
                      ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
-                     ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),
-                     ("nb", len(r.blobs)), ("nis", r.nis), ("covz", r.cov_depth_m2)):
+                     ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("nb", len(r.blobs)), ("nis", r.nis),
+                     ("rays", rays), ("covf", _NAN33 if cov_filter is None else cov_filter)):
             cols[k].append(v)
-    pj = np.array(cols["pj"])
-    return CameraTrack(np.array(cols["t"]), pj, geo.camera_to_world(pj, cam), np.array(cols["pm"]),
-                       np.array(cols["cov"]), np.array(cols["uv"]), np.array(cols["area"]), np.array(cols["thr"]),
-                       np.array(cols["con"]), np.array(cols["elo"]), np.array(cols["dep"]), np.array(cols["dsd"]),
-                       np.array(cols["status"], dtype=object), np.array(cols["nb"], int), np.array(cols["nis"]), cam,
-                       np.array(cols["covz"]).reshape(-1, 3, 3))
+    pj = np.array(cols["pj"]).reshape(-1, 3, 3)
+    depth, depth_sd = np.array(cols["dep"]).reshape(-1, 3), np.array(cols["dsd"]).reshape(-1, 3)
+    # the covariances of all frames at once (nothing of them feeds the next frame)
+    cov_filter = np.array(cols["covf"]).reshape(-1, 3, 3)
+    cov, cov_z = joint_covariances(np.isfinite(depth), depth, depth_sd, np.array(cols["rays"]).reshape(-1, 3, 3),
+                                   cov_filter, ~np.isnan(cov_filter[:, 0, 0]), tracker.f_px, params.centroid_sigma_px,
+                                   params.offset_sigma_m)
+    return CameraTrack(np.array(cols["t"]), pj, geo.camera_to_world(pj, cam), np.array(cols["pm"]).reshape(-1, 3, 3),
+                       cov, np.array(cols["uv"]).reshape(-1, 3, 2), np.array(cols["area"]).reshape(-1, 3),
+                       np.array(cols["thr"]).reshape(-1, 3), np.array(cols["con"]).reshape(-1, 3),
+                       np.array(cols["elo"]).reshape(-1, 3), depth, depth_sd,
+                       np.array(cols["status"], dtype=object).reshape(-1, 3), np.array(cols["nb"], int),
+                       np.array(cols["nis"], float), cam, cov_z)
