@@ -1,6 +1,5 @@
-"""The tracker's compiled per-frame steps (legtrack.camera.frame_kernels, the depth filter's
-compiled update) equal the NumPy reference (``CameraTracker(..., compiled=False)``) frame by
-frame."""
+"""The tracker's compiled per-frame steps (legtrack.camera.frame_kernels) equal the NumPy
+reference (``CameraTracker(..., compiled=False)``) frame by frame."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +7,6 @@ import pytest
 
 from legtrack.camera import frame_kernels as fk
 from legtrack.camera import track as track_mod
-from legtrack.camera.depth import DepthFilter, DepthParams
 from legtrack.camera.track import CameraTracker, iter_video_frames
 from legtrack.io import read_session
 
@@ -39,7 +37,6 @@ def test_compiled_frame_steps_equal_the_numpy_reference(name, shared_dir, simula
     monkeypatch.setattr(track_mod.fk, "measure_markers", counting)
     fast = CameraTracker(cfg.camera, cfg.markers, cfg.subject)
     ref = CameraTracker(cfg.camera, cfg.markers, cfg.subject, compiled=False)
-    assert not ref.depth.compiled and fast.depth.compiled
     n_missing = 0
     for (_, f), t in zip(iter_video_frames(s, len(s.frame_times_s)), s.frame_times_s):
         a, b = fast.process(f, float(t)), ref.process(f, float(t))
@@ -56,36 +53,3 @@ def test_compiled_frame_steps_equal_the_numpy_reference(name, shared_dir, simula
     if name == "fast_run_textured":
         assert flags_seen[fk.F_BLURRED] > 10, flags_seen  # the motion-blur correction is covered
 
-
-def test_compiled_depth_update_equals_the_python_loop_with_outliers():
-    """Random frames, some with one marker's area depth far off: the same posterior, innovation,
-    NIS and rejected markers from the compiled update and the Python loop."""
-    rng = np.random.default_rng(3)
-    D = (0.42, 0.40)
-    fa, fb = DepthFilter(DepthParams(), D, compiled=True), DepthFilter(DepthParams(), D, compiled=False)
-    n_rejected = 0
-    for k in range(300):
-        t = k / 30.0
-        z = 2.5 + 0.05 * np.sin(t) + rng.normal(0, 0.01, 3)
-        xy = np.array([[0.0, -0.1], [0.02, 0.05], [0.0, 0.2]]) + rng.normal(0, 0.002, (3, 2))
-        rays = np.c_[xy, np.ones(3)]
-        area = 0.05 ** 2 / z ** 2 * rng.normal(1.0, 0.02, 3)
-        if rng.random() < 0.15:
-            area[rng.integers(0, 3)] *= 0.4            # a partly hidden marker
-        for m in range(3):
-            if rng.random() < 0.1:
-                rays[m] = np.nan
-                area[m] = np.nan
-        sig = np.full(3, 0.03) + rng.uniform(0, 0.02, 3)
-        ua = fa.update(t, rays, area, np.ones(3), 0.05 ** 2, sig)
-        ub = fb.update(t, rays, area, np.ones(3), 0.05 ** 2, sig)
-        if ub is None:
-            assert ua is None
-            continue
-        assert ua.rejected == ub.rejected and ua.kinds == ub.kinds
-        n_rejected += len(ub.rejected)
-        np.testing.assert_allclose(fa.x, fb.x, atol=1e-12, rtol=0)
-        np.testing.assert_allclose(fa.P, fb.P, atol=1e-12, rtol=0)
-        np.testing.assert_allclose(ua.innovation, ub.innovation, atol=1e-12, rtol=0)
-        assert (np.isnan(ua.nis) and np.isnan(ub.nis)) or abs(ua.nis - ub.nis) <= 1e-9 * max(1.0, ub.nis)
-    assert n_rejected > 10, n_rejected

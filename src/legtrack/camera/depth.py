@@ -280,13 +280,9 @@ class DepthFilter:
 
     NX = 9
 
-    def __init__(self, params: DepthParams, pair_distance_m, compiled: bool = True):
+    def __init__(self, params: DepthParams, pair_distance_m):
         self.p = params
         self.D = tuple(float(d) for d in pair_distance_m)
-        self._D = np.array(self.D, float)
-        #: The update's solve and outlier search in one compiled call (False: the Python loop
-        #: around the compiled solve; the same answers, the tests compare them).
-        self.compiled = compiled
         self.x = None
         self.P = None
         self.t = None
@@ -396,18 +392,6 @@ class DepthFilter:
         else:
             self.predict(t_s)
         x_prior, P_prior = self.x.copy(), self.P.copy()
-        if self.compiled:
-            x, P, y0, S0, codes, rej, n_rej, nis, solved = _update_kernel(
-                x_prior, P_prior, np.where(np.isnan(rays), 0.0, rays), z_area, ok, self._D,
-                float(self.p.distance_sigma_m), np.ascontiguousarray(self._area_sigma), int(self.p.iterations),
-                float(self.p.outlier_gate))
-            rejected = tuple(int(m) for m in rej[:n_rej])
-            if not solved:
-                return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), np.zeros(0), np.zeros((0, 0)),
-                                   float("nan"), (), rejected)
-            self.x, self.P = x, P
-            return DepthUpdate(x_prior, x.copy(), P_prior, P.copy(), y0, S0, float(nis),
-                               tuple(_KINDS[k] for k in codes), rejected)
         rejected = []
         while True:
             res = self._solve(x_prior, P_prior, rays, z_area, ok)
@@ -740,81 +724,3 @@ def _nis(y, S):
     for i in range(m):
         v += y[i] * b[i, 0]
     return v
-
-
-@njit(cache=True)
-def _measurements(ok, z_area, D, distance_sigma_m, area_sigma):
-    """The visible markers' measurements as :meth:`DepthFilter._solve` stacks them: kind codes
-    (:data:`_KINDS`), values and variances."""
-    kinds = np.empty(5, np.int64)
-    z = np.empty(5)
-    R = np.empty(5)
-    n = 0
-    for k in range(2):
-        if ok[k] and ok[k + 1]:
-            kinds[n], z[n], R[n] = k, D[k], distance_sigma_m ** 2
-            n += 1
-    for i in range(3):
-        if ok[i]:
-            kinds[n], z[n], R[n] = 2 + i, z_area[i], (0.5 * area_sigma[i] * z_area[i]) ** 2
-            n += 1
-    return kinds[:n].copy(), z[:n].copy(), R[:n].copy()
-
-
-@njit(cache=True)
-def _update_kernel(x_prior, P_prior, rays, z_area, ok_in, D, distance_sigma_m, area_sigma, iterations, gate):
-    """:meth:`DepthFilter.update` after the prediction, in one call: the iterated-EKF solve and,
-    while an area depth misses the fit by more than ``gate`` sigmas, the outlier search
-    (each visible marker left out in turn; the most consistent rest wins). Returns ``x, P,
-    y0, S0, kind codes, rejected markers (3,), their count, NIS, solved`` (``solved`` False:
-    nothing left to update with; ``x, P`` then are the prior).
-
-    (One call site of the solve, trial -1 the frame's markers and trial m those without
-    marker m: each call site of a kernel is compiled anew.)"""
-    ok = ok_in.copy()
-    rejected = np.full(3, -1, np.int64)
-    n_rej = 0
-    x, P, y0, S0 = x_prior, P_prior, np.zeros(0), np.zeros((0, 0))
-    kinds = np.zeros(0, np.int64)
-    while True:
-        nm = 0
-        search = False
-        best_m, best_v = -1, np.inf
-        for trial in range(-1, 3):
-            if trial >= 0 and not (search and ok[trial]):
-                continue
-            ok2 = ok.copy()
-            if trial >= 0:
-                ok2[trial] = False
-            k2, z2, R2 = _measurements(ok2, z_area, D, distance_sigma_m, area_sigma)
-            if k2.shape[0] == 0:
-                if trial < 0:
-                    return (x_prior.copy(), P_prior.copy(), y0, S0, k2, rejected, n_rej, np.nan, False)
-                v = 0.0
-            else:
-                xt, Pt, yt, St, Rt, ht, chi2 = _solve_kernel(x_prior, P_prior, rays, z2, R2, k2, iterations)
-                v = chi2
-                if trial < 0:
-                    x, P, y0, S0, kinds = xt, Pt, yt, St, k2
-                    nm = k2.shape[0]
-                    n_ok = 0
-                    for m in range(3):
-                        n_ok += 1 if ok[m] else 0
-                    worst = 0.0
-                    if nm > 1:
-                        for q in range(nm):
-                            if k2[q] >= 2:
-                                w = abs(z2[q] - ht[q]) / np.sqrt(Rt[q, q])
-                                if w > worst:
-                                    worst = w
-                    search = n_ok > 1 and worst > gate
-            if trial >= 0:
-                v += gate ** 2 * (nm - k2.shape[0])
-                if v < best_v:
-                    best_m, best_v = trial, v
-        if not search:
-            break
-        ok[best_m] = False
-        rejected[n_rej] = best_m
-        n_rej += 1
-    return x, P, y0, S0, kinds, rejected, n_rej, _nis(y0, S0), True

@@ -9,8 +9,8 @@ runs the readable NumPy steps instead; the tests compare the two frame by frame)
 - :func:`tilt_and_area`: the normalised-image areas and the markers' tilt ``|n . r|`` from
   the previous frame's segments and, on sharp blobs, from their moments.
 
-The depth filter's update is one compiled call too (``legtrack.camera.depth._update_kernel``);
-the joints' covariances, which nothing of the next frame needs, :func:`track_camera
+The depth filter's solve is compiled in :mod:`legtrack.camera.depth`; the joints'
+covariances, which nothing of the next frame needs, :func:`track_camera
 <legtrack.camera.track.track_camera>` computes for all frames at once after the loop.
 
 Arrays are float64 and contiguous; missing markers are NaN rows. Units: pixels in, metres

@@ -335,7 +335,7 @@ class CameraTracker:
         self.pair_distance_m = geo.marker_pair_distances_m(markers, subject)
         self.identifier = MarkerIdentifier(params.identify, self.f_px, self.marker_area_m2, self.pair_distance_m,
                                            (camera.width_px, camera.height_px))
-        self.depth = DepthFilter(params.depth, self.pair_distance_m, compiled=compiled)
+        self.depth = DepthFilter(params.depth, self.pair_distance_m)
         # per marker: last centroid (px; valid where _has_last), image velocity (px/s), its last
         # change (px/frame), when last seen (s, NaN before the first sighting), frames missing
         self._last_uv = np.full((3, 2), np.nan)

@@ -36,8 +36,9 @@ NEEDS_KERNELS = {"track": "track", "batch": "track", "demo": "track", "overlay":
 #: Warm-up scopes, each covering the ones before it.
 SCOPES = ("track", "all")
 #: Modules holding numba kernels (their sources key the stamp).
-KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.geometry",
-                  "legtrack.camera.identify", "legtrack.imu.gradient_descent", "legtrack.imu.gyro",
+KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.frame_kernels",
+                  "legtrack.camera.geometry", "legtrack.camera.identify", "legtrack.imu.gradient_descent",
+                  "legtrack.imu.gyro",
                   "legtrack.imu.madgwick", "legtrack.imu.split",
                   "legtrack.fusion._kernel", "legtrack.fusion._hip_kernel", "legtrack.fusion._hip_step",
                   "legtrack.live._kernels")
