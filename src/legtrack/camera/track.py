@@ -26,8 +26,6 @@ from .identify import AT_BORDER, MARKERS, REJECTED_SHAPE, IdentifyParams, Marker
 from .lateral import LateralEstimator, LateralParams
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
-#: FFmpeg decoding threads of :func:`track_camera`'s reader.
-DECODE_THREADS = 1
 
 
 _EYE3 = np.eye(3)
@@ -907,11 +905,10 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "nb", "nis",
                             "rays", "covf")}
     # decoding and each frame's half-resolution colour difference and threshold (the
-    # whole-frame part of the detection) overlap tracking, on the reader thread. One FFmpeg
-    # thread: the reader thread is the second core already, and FFmpeg's frame threads cost
-    # more CPU in all (textured walk: 0.3-0.5 ms a frame less over all threads)
-    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame,
-                           decode_threads=DECODE_THREADS)
+    # whole-frame part of the detection) overlap tracking, on the reader thread. FFmpeg's own
+    # threads are left at OpenCV's default: with one, the reader thread (decoding and the half
+    # frame, 1.4-2.0 ms a frame on a loaded 2-core machine) paced the whole stage
+    it = iter_video_frames(session, expected, read_ahead=READ_AHEAD_FRAMES, prepare=tracker.detector.half_frame)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
