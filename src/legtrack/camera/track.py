@@ -313,6 +313,10 @@ class CameraTracker:
     markers : MarkersConfig
     subject : Subject
     params : CameraParams
+    compiled : bool
+        Run the per-frame arithmetic on the three markers in the compiled kernels of
+        :mod:`legtrack.camera.frame_kernels` (default) or in the readable NumPy steps (the same
+        results within 1e-9 px and m; the tests compare them).
 
     Examples
     --------
