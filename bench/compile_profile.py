@@ -8,7 +8,12 @@ callee is counted where it was compiled first) and inclusive. Prints every compi
 function, the kernels with more than one signature, and the per-kernel table of
 docs/benchmarks.md ("First run").
 
-Usage: ``python bench/compile_profile.py [--json OUT]``
+With ``--units``: the warm-up's units (``legtrack.cli.warmup.UNITS``) one after the other on
+the same session, each unit's compile CPU seconds and the kernels it compiled, then the
+session tracked with both presets (which should compile nothing more): the figures of
+``UNIT_COST_S``, the input of the warm-up's assignment.
+
+Usage: ``python bench/compile_profile.py [--units] [--json OUT]``
 """
 from __future__ import annotations
 
@@ -39,6 +44,7 @@ GROUPS = {
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, help="write the per-function times here")
+    ap.add_argument("--units", action="store_true", help="the warm-up's units, each on its own, then both presets")
     args = ap.parse_args(argv)
     os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="legtrack-compile-profile-")
     os.environ["LEGTRACK_NO_WARMUP"] = "1"
@@ -67,6 +73,8 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="legtrack-compile-profile-"))
     session = simulate_session(tmp / "session", scenario="run", seed=0, duration_s=2.0, realism="lab", static_s=1.0,
                                render_video=True, variety="fixed")
+    if args.units:
+        return _units(session, tmp, excl, incl, track)
     for preset in ("default", "paper"):
         track(session, tmp / f"results_{preset}", modes=("imu", "camera", "fusion"), preset=preset, progress=False)
     total = sum(excl.values())
@@ -81,6 +89,28 @@ def main(argv=None) -> int:
         print(f"| {g} | {v:.1f} ({100 * v / total:.0f} %) |")
     if args.json:
         args.json.write_text(json.dumps({"excl": excl, "incl": incl}, indent=1) + "\n")
+    return 0
+
+
+def _units(session, tmp, excl, incl, track) -> int:
+    """The ``--units`` table: per unit its compile CPU (the sum of the exclusive times of what
+    it compiled) and its largest kernels (callees included); then what tracking with both
+    presets still compiles (nothing, when the units cover the commands)."""
+    from legtrack.cli.warmup import UNIT_COST_S, UNITS, run_unit
+
+    print("| unit | compile CPU s | largest kernels (CPU s, callees included) | `UNIT_COST_S` |\n|---|---|---|---|")
+    for name in list(UNITS) + ["tracking, both presets"]:
+        before_excl, before_incl = dict(excl), dict(incl)
+        if name in UNITS:
+            run_unit(name, session)
+        else:
+            for preset in ("default", "paper"):
+                track(session, tmp / f"results_{preset}", modes=("imu", "camera", "fusion"), preset=preset,
+                      progress=False)
+        total = sum(v - before_excl.get(k, 0.0) for k, v in excl.items())
+        new = {k: v - before_incl.get(k, 0.0) for k, v in incl.items() if v - before_incl.get(k, 0.0) > 0.05}
+        shown = ", ".join(f"`{k.replace('legtrack.', '')}` {v:.1f}" for k, v in sorted(new.items(), key=lambda kv: -kv[1])[:4])
+        print(f"| {name} | {total:.1f} | {shown or '-'} | {UNIT_COST_S.get(name, '-')} |", flush=True)
     return 0
 
 

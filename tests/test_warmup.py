@@ -113,8 +113,96 @@ def test_a_track_scope_stamp_covers_track_not_live(tmp_path, monkeypatch, capsys
 def test_track_scope_leaves_out_the_live_and_orientation_steps(tmp_path):
     from legtrack.cli import warmup
     assert [w for w, _ in warmup._steps(tmp_path, "track")] == [
-        "a 2 s simulated session", "tracking, default preset", "tracking, paper preset"]
-    assert [w for w, _ in warmup._steps(tmp_path, "all")][-2:] == ["IMU orientation methods", "live tracking"]
+        "a 2 s simulated session", "tracking, default preset", "the report's modules"]
+    assert [w for w, _ in warmup._steps(tmp_path, "all")][1:-1] == [
+        "tracking, default preset", "tracking, paper preset", "IMU orientation methods", "live tracking"]
+    assert warmup.units_of("track") == ("ekf", "camera", "hip", "split")
+    assert warmup.units_of("all") == tuple(warmup.UNITS)
+
+
+def test_assignment_longest_processing_time_first():
+    """Known answers: the largest unit alone when it outweighs the rest's best split; every
+    unit once; a following unit with the one it follows; the same answer every time."""
+    from legtrack.cli.warmup import assign
+    costs = {"ekf": 21.0, "camera": 17.0, "hip": 8.0, "split": 7.0, "orientation": 4.0, "live": 6.0}
+    # 21 | 17 -> hip to 17 (25) -> split to 21 (28) -> LPT's answer, loads 28 and 25
+    assert assign(("ekf", "camera", "hip", "split"), 2, costs) == (("ekf", "split"), ("camera", "hip"))
+    assert assign(("ekf", "camera", "hip", "split"), 1, costs) == (("ekf", "camera", "hip", "split"),)
+    assert assign(("ekf", "camera", "hip", "split"), 4, costs) == (("ekf",), ("camera",), ("hip",), ("split",))
+    assert assign(("ekf", "hip"), 4, costs) == (("ekf",), ("hip",))          # no empty process
+    # the EKF outweighing everything else together: alone in its process
+    big = dict(costs, ekf=40.0)
+    assert assign(("ekf", "camera", "hip", "split"), 2, big) == (("ekf",), ("camera", "hip", "split"))
+    # live follows the EKF: one group of 27 (ekf 21 + live 6) first, then 17, 8, 7, 4
+    assert assign(tuple(costs), 2, costs) == (("ekf", "live", "orientation"), ("camera", "hip", "split"))
+    # equal costs: the order of the units decides, so the answer does not depend on the dict's order
+    flat = dict.fromkeys(costs, 1.0)
+    assert assign(("ekf", "camera", "hip", "split"), 2, flat) == (("ekf", "hip"), ("camera", "split"))
+    import pytest
+    with pytest.raises(ValueError, match="at least 1"):
+        assign(("ekf",), 0, costs)
+
+
+def test_assignment_covers_every_unit_once_for_any_costs():
+    from hypothesis import given, settings, strategies as st
+
+    from legtrack.cli.warmup import FOLLOWS, UNITS, assign, units_of
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(st.floats(0.0, 100.0), min_size=len(UNITS), max_size=len(UNITS)), st.integers(1, 6),
+           st.sampled_from(("track", "all")))
+    def check(values, n, scope):
+        costs = dict(zip(UNITS, values))
+        units = units_of(scope)
+        plan = assign(units, n, costs)
+        assert plan == assign(units, n, dict(reversed(list(costs.items()))))     # deterministic
+        flat = [u for p in plan for u in p]
+        assert sorted(flat) == sorted(units) and len(plan) <= n and all(plan)
+        for u, first in FOLLOWS.items():       # a following unit runs after its unit, in its process
+            if u in units:
+                p = next(p for p in plan if u in p)
+                assert first in p and p.index(first) < p.index(u)
+        # LPT's bound: no process above the mean load plus the largest group
+        loads = [sum(costs[u] for u in p) for p in plan]
+        groups = [costs[u] + sum(costs[v] for v, f in FOLLOWS.items() if f == u and v in units)
+                  for u in units if u not in FOLLOWS or FOLLOWS[u] not in units]
+        assert max(loads) <= sum(loads) / len(plan) + max(groups) + 1e-9
+    check()
+
+
+def test_the_unit_costs_name_every_unit_and_unknown_units_are_refused(tmp_path):
+    import pytest
+
+    from legtrack.cli import warmup
+    assert set(warmup.UNIT_COST_S) == set(warmup.UNITS)
+    assert all(v > 0 for v in warmup.UNIT_COST_S.values())
+    assert set(warmup.FOLLOWS) <= set(warmup.UNITS) and set(warmup.FOLLOWS.values()) <= set(warmup.UNITS)
+    with pytest.raises(ValueError, match="expected one of ekf, camera"):
+        warmup.run_unit("everything", tmp_path)
+
+
+def test_bytecode_is_written_where_python_does_not(tmp_path, monkeypatch):
+    """``PYTHONDONTWRITEBYTECODE``: the warm-up writes the bytecode of the modules imported."""
+    import importlib
+    import importlib.util
+    import sys
+
+    from legtrack.cli import warmup
+    src = tmp_path / "legtrack_bytecode_probe.py"
+    src.write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    importlib.invalidate_caches()
+    mod = importlib.import_module("legtrack_bytecode_probe")
+    cfile = Path(importlib.util.cache_from_source(str(src)))
+    assert mod.X == 1 and not cfile.exists()
+    warmup._write_bytecode()
+    assert cfile.is_file()
+    sys.modules.pop("legtrack_bytecode_probe")
+    cfile.unlink()
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)   # Python writes it itself: nothing to do
+    importlib.import_module("legtrack_bytecode_probe")
+    sys.modules.pop("legtrack_bytecode_probe")
 
 
 def test_no_kernel_is_compiled_again_for_a_literal_argument():
@@ -157,14 +245,22 @@ def test_no_kernel_is_compiled_again_for_a_literal_argument():
 
 def test_the_track_scope_compiles_no_orientation_filter_of_legtrack_orientation(tmp_path, monkeypatch):
     """Gradient descent and Madgwick as single-IMU filters serve ``legtrack orientation`` only
-    (scope ``all``): the track scope's camera child leaves them out."""
-    import legtrack.pipeline
+    (scope ``all``); the EKF unit runs neither the split filter nor a hip kernel."""
+    import legtrack.fusion
     from legtrack.cli import warmup
     ran = []
-    monkeypatch.setattr(legtrack.pipeline, "track", lambda *a, **kw: ran.append("camera"))
     monkeypatch.setattr(warmup, "_orientation_methods", lambda d, methods: ran.append(methods))
     monkeypatch.setattr(warmup, "_hip_kernels", lambda d: ran.append("hip"))
-    warmup._compile_camera(str(tmp_path), "track")
-    assert ran == ["hip", "camera"]
-    warmup._compile_camera(str(tmp_path), "all")
-    assert ran == ["hip", "camera", "hip", "camera", ("split", "gd", "madgwick")]
+    monkeypatch.setattr(warmup, "_live", lambda d: ran.append("live"))
+    monkeypatch.setattr(legtrack.fusion, "run_fusion", lambda *a, **kw: ran.append((a[2], kw)))
+    monkeypatch.setattr("legtrack.io.read_session", lambda *a, **kw: None)
+    for u in warmup.units_of("track"):
+        if u != "camera":
+            warmup.run_unit(u, tmp_path)
+    assert ran[1:] == ["hip", ("split",)]
+    mode, kw = ran[0]
+    assert mode == "imu" and kw["hip"] == "none" and kw["params"].imu_orientation == "gd"
+    ran.clear()
+    for u in ("orientation", "live"):
+        warmup.run_unit(u, tmp_path)
+    assert ran == [("gd", "madgwick"), ("ekf",), "live"]

@@ -8,10 +8,18 @@ command pays it. A command that needs the kernels and finds the cache empty (ano
 install, a cleared cache) prints one line on stderr saying that it compiles them as it
 goes, instead of a silent minute.
 
-How: a 2-second simulated running session (video included) is tracked in every mode with
-both presets and its IMU recordings run through every orientation method, so exactly the
-kernel signatures the commands use are compiled and cached. A stamp in the cache folder
-records the versions and sources it was made for, and the scope.
+How: a 2-second simulated running session (video included) is made; the kernels are then
+compiled in units (:data:`UNITS`: the EKF, the camera stage, the hip kernels, the split
+filter, and with scope ``all`` the single-IMU filters and the live engine), each compiling
+its own kernels only, shared out among one process per core (at most 4; numba compiles on
+one core) by their measured compile times, longest first (:func:`assign`: the same split
+every time). Each process prints its CPU and wall time. The session is then tracked in every
+mode (with both presets in scope ``all``), which loads what the units cached and compiles
+whatever they missed, so that exactly the kernel signatures the commands use are in the
+cache. A stamp in the cache folder records the versions and sources it was made for, and the
+scope. Where Python does not write bytecode as it imports (``PYTHONDONTWRITEBYTECODE``,
+``python -B``), the warm-up writes that of the modules it imported (the report's too), so
+that later processes do not compile those sources again.
 
 Scopes: ``all`` (the default) compiles every kernel; ``track`` only those of ``legtrack
 track``, ``batch``, ``demo``, ``overlay`` and ``calibrate`` (the camera, the IMU-only chain, the
@@ -159,6 +167,76 @@ def ensure_warm(command: str) -> bool:
     return False
 
 
+#: The warm-up's units of work, each compiling its own kernels only (none of another unit's),
+#: so that they can go to the compiling processes in any split: name -> (scope, description).
+UNITS = {
+    "ekf": ("track", "the EKF (fusion._kernel)"),
+    "camera": ("track", "the camera stage (detection, identification, depth)"),
+    "hip": ("track", "the hip kernels (fusion._hip_kernel)"),
+    "split": ("track", "the split filter (imu.split)"),
+    "orientation": ("all", "the single-IMU filters of `legtrack orientation` (gradient descent, Madgwick)"),
+    "live": ("all", "the live engine's per-sample kernels"),
+}
+#: The CPU seconds each unit compiles for, measured (``bench/compile_profile.py --units``, one
+#: process, a fresh cache): the assignment's input, of which only the ratios matter.
+UNIT_COST_S = {"ekf": 21.1, "camera": 26.3, "hip": 11.6, "split": 7.4, "orientation": 4.0, "live": 6.0}
+#: Units that call another unit's kernels: they run after it, in the same process.
+FOLLOWS = {"live": "ekf"}
+
+
+def units_of(scope: str) -> tuple:
+    """The units of ``scope`` (those of the scopes before it included), in :data:`UNITS` order."""
+    return tuple(u for u, (s, _) in UNITS.items() if SCOPES.index(s) <= SCOPES.index(scope))
+
+
+def assign(units, n_processes: int, costs=None) -> tuple:
+    """The units shared out among ``n_processes`` compiling processes, longest processing time
+    first: the units (a unit of :data:`FOLLOWS` with the one it follows, their costs added) in
+    decreasing cost, each to the process with the least cost so far (of equals, the one with
+    fewer units, then the first).
+
+    Parameters
+    ----------
+    units : sequence of str
+        Names of :data:`UNITS`.
+    n_processes : int
+        At least 1.
+    costs : mapping, optional
+        CPU seconds per unit (default :data:`UNIT_COST_S`).
+
+    Returns
+    -------
+    tuple of tuple of str
+        Per process its units in the order to run them; every unit exactly once, no empty
+        process (fewer processes than asked when there are fewer groups). The same arguments
+        give the same assignment.
+    """
+    costs = UNIT_COST_S if costs is None else costs
+    if n_processes < 1:
+        raise ValueError(f"n_processes {n_processes}: expected at least 1")
+    units = list(dict.fromkeys(units))
+    groups = {u: [u] for u in units if FOLLOWS.get(u) not in units}
+    for u in units:
+        if u not in groups:
+            root = FOLLOWS[u]
+            while root not in groups:
+                root = FOLLOWS[root]
+            groups[root].append(u)
+    order = sorted(groups, key=lambda g: (-sum(costs[u] for u in groups[g]), units.index(g)))
+    procs = [[] for _ in range(min(n_processes, len(order)))]
+    load = [0.0] * len(procs)
+    for g in order:
+        k = min(range(len(procs)), key=lambda i: (load[i], len(procs[i]), i))
+        procs[k] += groups[g]
+        load[k] += sum(costs[u] for u in groups[g])
+    return tuple(tuple(p) for p in procs)
+
+
+def n_processes() -> int:
+    """Compiling processes: one per core, at most 4 (numba compiles on one core)."""
+    return max(1, min(os.cpu_count() or 1, 4))
+
+
 def warm(force: bool = False, log=None, scope: str = "all") -> bool:
     """Compile (or load) every kernel the commands of ``scope`` use (see :data:`SCOPES`); write
     the stamp. False if already warm."""
@@ -177,18 +255,24 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
         what, fn = steps[0]
         say(f"compiling kernels 1/{len(steps)}: {what}...")
         fn()
-        if (os.cpu_count() or 1) >= 2:
-            t0 = time.perf_counter()
-            say("compiling the camera and the IMU/fusion kernels side by side, in two processes...")
-            halves = _compile_side_by_side(Path(tmp), scope)
-            say(f"side-by-side compiling done in {time.perf_counter() - t0:.1f} s (hip, camera{' and orientation' * (scope == 'all')} "
-                f"{halves[0]:.1f} s, split filter, EKF{' and live' * (scope == 'all')} {halves[1]:.1f} s); "
-                "loading what it cached...")
+        plan = assign(units_of(scope), n_processes())
+        t0 = time.perf_counter()
+        say(f"compiling the kernels in {len(plan)} process{'es' * (len(plan) > 1)}: "
+            + "; ".join(f"{k + 1}: {', '.join(p)}" for k, p in enumerate(plan)) + "...")
+        done = _compile_units_side_by_side(Path(tmp), plan)
+        say(f"compiling done in {time.perf_counter() - t0:.1f} s ("
+            + "; ".join(f"{k + 1}: {len(d['compiled'])} kernels, {d['cpu_s']:.1f} s CPU, {d['wall_s']:.1f} s"
+                        for k, d in enumerate(done)) + "); loading what it cached...")
+        twice = sorted({f for d in done for f in d["compiled"]
+                        if sum(f in e["compiled"] for e in done) > 1})
+        if twice:
+            say(f"compiled in more than one process: {', '.join(twice)}")
         for k, (what, fn) in enumerate(steps[1:], 2):
             t0 = time.perf_counter()
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
             fn()
             say(f"compiling kernels {k}/{len(steps)}: {what} done in {time.perf_counter() - t0:.1f} s")
+        _write_bytecode()
     d = _cache_dir()
     if d is not None:
         from ..io.csvio import atomic_write_text
@@ -199,28 +283,102 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
     return True
 
 
-def _compile_camera(tmp: str, scope: str = "all") -> None:
-    """Child of :func:`_compile_side_by_side`: the fusion's hip kernels (:func:`_hip_kernels`),
-    the camera stage's kernels, then (scope ``all``) the single-IMU orientation filters of
-    ``legtrack orientation`` (split, gradient descent, Madgwick), which the other child then
-    finds in the cache. The tracking commands use none of them but the split filter, which
-    the other child's fusion runs compile."""
+def run_unit(name: str, session_dir) -> None:
+    """Compile (or load) the kernels of unit ``name`` (:data:`UNITS`) on the warm-up's simulated
+    session ``session_dir`` (a running session with video, ``truth.npz`` beside it)."""
     import warnings
-
-    from ..pipeline import track as run_track
     warnings.simplefilter("ignore")
-    _hip_kernels(Path(tmp) / "session")
-    run_track(Path(tmp) / "session", Path(tmp) / "side_camera", modes=("camera",), progress=False)
-    if scope == "all":
-        _orientation_methods(Path(tmp) / "session", methods=("split", "gd", "madgwick"))
+    session_dir = Path(session_dir)
+    if name == "ekf":
+        _ekf_kernel(session_dir)
+    elif name == "camera":
+        from ..pipeline import track as run_track
+        run_track(session_dir, session_dir.parent / "unit_camera", modes=("camera",), progress=False)
+    elif name == "hip":
+        _hip_kernels(session_dir)
+    elif name == "split":
+        _orientation_methods(session_dir, methods=("split",))
+    elif name == "orientation":
+        _orientation_methods(session_dir, methods=("gd", "madgwick"))
+    elif name == "live":
+        _orientation_methods(session_dir, methods=("ekf",))
+        _live(session_dir)
+    else:
+        raise ValueError(f"warm-up unit {name!r}: expected one of {', '.join(UNITS)}")
+
+
+def _ekf_kernel(session_dir) -> None:
+    """The EKF kernel alone: the IMU-only mode with the gradient-descent measurement 1 (no split
+    filter) and no hip (no hip kernel); the fusion mode runs the same kernel signature."""
+    from ..fusion import FusionParams, run_fusion
+    from ..io import read_session
+    session = read_session(session_dir, load_reference=False)
+    run_fusion(session, None, "imu", params=FusionParams.default().with_(imu_orientation="gd"), hip="none")
+
+
+def _compile_units(tmp: str, units) -> dict:
+    """A compiling process: run ``units`` in order; ``{"wall_s", "cpu_s", "compiled"}``, the
+    kernels it compiled (top-level compilations: those nested in them are included)."""
+    from numba.core import event
+
+    compiled, depth = [], [0]
+
+    class Listener(event.Listener):
+        def on_start(self, ev):
+            depth[0] += 1
+
+        def on_end(self, ev):
+            depth[0] -= 1
+            if not depth[0]:
+                f = ev.data["dispatcher"].py_func
+                compiled.append(f"{f.__module__}.{f.__qualname__}")
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    with event.install_listener("numba:compile", Listener()):
+        for u in units:
+            run_unit(u, Path(tmp) / "session")
+    _write_bytecode()
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "compiled": compiled}
+
+
+def _compile_units_side_by_side(tmp: Path, plan) -> list:
+    """Run :func:`_compile_units` for each process of ``plan`` (:func:`assign`) at once, each in
+    a process of its own (numba compiles on one core); in this process when there is one."""
+    if len(plan) == 1:
+        return [_compile_units(str(tmp), plan[0])]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=len(plan), mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [pool.submit(_compile_units, str(tmp), units) for units in plan]
+        return [j.result() for j in jobs]
+
+
+def _write_bytecode() -> None:
+    """Python's bytecode of every module this process imported, where it is missing: an
+    environment that does not write it as it imports (``PYTHONDONTWRITEBYTECODE``, ``python
+    -B``; ``make`` installs with ``pip --no-compile``) would compile the same sources again in
+    every later process. Folders that cannot be written are left as they are."""
+    if not sys.dont_write_bytecode:
+        return
+    import importlib.util
+    import py_compile
+    for mod in list(sys.modules.values()):
+        src = getattr(mod, "__file__", None)
+        if not src or not src.endswith(".py"):
+            continue
+        try:
+            cfile = importlib.util.cache_from_source(src)
+            if not os.path.exists(cfile):
+                py_compile.compile(src, cfile=cfile, doraise=True)
+        except (OSError, ValueError, py_compile.PyCompileError, NotImplementedError):
+            continue
 
 
 def _hip_kernels(session_dir) -> None:
     """The fusion's hip kernels (the RTS-smoothed hip, the per-frame chain hip, the markers'
     reprojection hip, the joint refinement and their interpolations), called as :func:`legtrack.fusion.run_fusion` calls
-    them, on the simulator's truth: the camera child compiles them first, so that the EKF's
-    child finds them in the cache when its fusion runs get there (the two halves then take
-    about as long)."""
+    them, on the simulator's truth (so that no camera, split-filter or EKF kernel runs)."""
     import numpy as np
 
     from ..fusion import FusionParams
@@ -243,33 +401,6 @@ def _hip_kernels(session_dir) -> None:
                             fp.hip_reprojection_chain_var_m2, fp.hip_offset_var_m2, p_f, fp.hip_depth_prior_sigma_m)
     smooth_hip(t, np.zeros((t.shape[0], 3)), t_f, p_f, c_f, 1.0, 1e-4, 16.0, 5)
     refine_joints_with_camera(t, truth.p_world_joints_m[every].copy(), cam, q_wc, p_wc, 3e-6, 0.0, joints=(1, 2))
-
-
-def _compile_imu_fusion(tmp: str, scope: str = "all") -> None:
-    """Child of :func:`_compile_side_by_side`: the split filter and the EKF (the hip kernels
-    come from the other child's cache by the time the fusion runs reach them), the camera's
-    joints taken from the simulator's truth so that no camera kernel is needed; the IMU-only
-    mode last, when the other child has cached the orientation filters it uses."""
-    import dataclasses
-    import warnings
-
-    from ..fusion import FusionGeometry, FusionParams, run_fusion
-    from ..io import read_session
-    from ..pipeline import track as run_track
-    from ..simulate import read_truth, synthesize_camera_joints
-    warnings.simplefilter("ignore")
-    session_dir = Path(tmp) / "session"
-    session = read_session(session_dir)
-    truth = read_truth(session_dir)
-    cam = synthesize_camera_joints(truth, seed=0)
-    geo = dataclasses.replace(FusionGeometry.from_session(session), q_world_camera=truth.camera.q_world_camera,
-                              p_world_camera_m=truth.camera.p_world_camera_m)
-    for params in (FusionParams.default(), FusionParams.paper()):
-        run_fusion(session, cam, "fusion", params=params, geometry=geo)
-    run_track(session_dir, Path(tmp) / "side_imu", modes=("imu",), progress=False)
-    if scope == "all":
-        _orientation_methods(session_dir, methods=("ekf",))
-        _live(session_dir)
 
 
 def _live(session_dir) -> None:
@@ -298,27 +429,6 @@ def _orientation_methods(session_dir, methods=("split", "ekf", "gd", "madgwick")
                                  9.81, method=method, gyro_bias=bias, mag_gate=gate)
 
 
-def _compile_side_by_side(tmp: Path, scope: str = "all") -> list:
-    """Compile in two processes at once (numba compiles on one core): the hip and camera
-    kernels (and with scope ``all`` the orientation filters) in one, the split filter, EKF
-    and live kernels in the other (about equal halves). The sequential steps afterwards load
-    them from the cache and compile whatever these missed."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(_timed, _compile_camera, str(tmp), scope),
-                pool.submit(_timed, _compile_imu_fusion, str(tmp), scope)]
-        return [j.result() for j in jobs]
-
-
-def _timed(fn, *args) -> float:
-    """Run ``fn(*args)`` in a child; its wall time, s."""
-    t0 = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - t0
-
-
 def _steps(tmp: Path, scope: str = "all"):
     """The warm-up steps of ``scope``: ``(description, callable)``."""
     state = {}
@@ -341,8 +451,14 @@ def _steps(tmp: Path, scope: str = "all"):
     def live():
         _live(state["session"])
 
-    steps = [("a 2 s simulated session", simulate), ("tracking, default preset", track("default")),
-             ("tracking, paper preset", track("paper"))]
+    def report_modules():           # imported only, for their bytecode (:func:`_write_bytecode`)
+        from ..evaluation import evaluate  # noqa: F401
+        from ..report import write_report  # noqa: F401
+        from ..report.plots import _plt
+        _plt()
+
+    steps = [("a 2 s simulated session", simulate), ("tracking, default preset", track("default"))]
     if scope == "all":
-        steps += [("IMU orientation methods", orientation), ("live tracking", live)]
-    return steps
+        steps += [("tracking, paper preset", track("paper")), ("IMU orientation methods", orientation),
+                  ("live tracking", live)]
+    return steps + [("the report's modules", report_modules)]
