@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 
 def register(sub) -> None:
     m = sub.add_parser("mounting", help="q_segment_sensor of both IMUs from a standing pose and walking",
@@ -65,6 +63,8 @@ def standing_angles_deg(time_s, p_world_joints_m, static_window_s, margin_s: flo
     (hip_flexion_deg, knee_flexion_deg, frames) : float, float, int
         NaN and 0 frames when no frame there shows the whole leg.
     """
+    import numpy as np
+
     from ..kinematics.angles import angles_from_joints
     t = np.asarray(time_s, float)
     t0, t1 = (float(x) for x in static_window_s)

@@ -23,8 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import tomli_w
-import tomlkit
-from tomlkit.items import InlineTable, Table
 
 from .csvio import atomic_write_text
 
@@ -79,6 +77,8 @@ def _same(a, b) -> bool:
 
 
 def _merge(node, new: dict, delete, path: tuple = ()) -> None:
+    import tomlkit
+    from tomlkit.items import InlineTable, Table
     for k, v in new.items():
         if k in node:
             old = node[k]
@@ -123,6 +123,7 @@ def edit(text: str, doc: dict, delete=_keep) -> str:
     str
         The edited text.
     """
+    import tomlkit
     tree = tomlkit.parse(text)
     _merge(tree, plain(doc), delete)
     return tomlkit.dumps(tree)
