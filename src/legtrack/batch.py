@@ -34,11 +34,9 @@ import numpy as np
 from tqdm import tqdm
 
 from .errors import LegtrackError, UsageError
-from .evaluation.evaluate import evaluate
 from .io import read_session
 from .io.csvio import atomic_write_text
 from .io.opensim import OpenSimParams
-from .pipeline import MODES, parameters_sha256, session_hash, track
 
 #: Summary columns, in order (then one ``rmse_<mode>_<joint>_cm`` column per mode and joint).
 BASE_COLUMNS = ("session", "status", "duration_s", "modes", "mount_thigh_deg", "mount_shank_deg",
@@ -116,6 +114,8 @@ def run_session(session_dir: str, out_dir: str, key: str, params: BatchParams) -
         The session's summary row (:data:`COLUMNS`); ``status`` is ``"done"``, ``"skipped"``
         or ``"failed"`` (then ``error`` holds the one-line message).
     """
+    from .evaluation.evaluate import evaluate
+    from .pipeline import MODES, parameters_sha256, session_hash, track
     t0 = time.perf_counter()
     row: dict = {"session": key, "status": "failed"}
     try:
