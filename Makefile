@@ -7,7 +7,8 @@ STAMP := $(VENV)/.installed
 RUNTIME := $(VENV)/.installed-runtime
 # numba's compiled kernels: one folder per environment (legtrack's own default for this venv),
 # filled once by `legtrack warmup` at install, so no later command compiles anything (`make demo`
-# compiles the kernels of track and demo only; `make install`/`make test` the rest too).
+# compiles the kernels of track and demo only, in one process per core; `make install`/`make test`
+# the rest too).
 export NUMBA_CACHE_DIR ?= $(CURDIR)/$(VENV)/var/cache/legtrack-numba
 export MPLBACKEND := Agg
 
@@ -15,8 +16,10 @@ export MPLBACKEND := Agg
 
 # The demo needs the package alone; the tests and benchmarks also need the extras.
 # --no-compile: no byte-compiling of every installed file (a third of the install's CPU);
-# Python compiles the modules it imports, once, as they are first used. pip is upgraded only
-# when the venv's own is older than 21.3 (editable installs from pyproject.toml alone).
+# Python compiles the modules it imports, once, as they are first used, and where it writes no
+# bytecode itself (PYTHONDONTWRITEBYTECODE) `legtrack warmup` writes that of the modules the
+# commands import. pip is upgraded only when the venv's own is older than 21.3 (editable
+# installs from pyproject.toml alone).
 $(RUNTIME): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -c "import sys, pip; sys.exit(tuple(map(int, pip.__version__.split('.')[:2])) < (21, 3))" \
