@@ -68,6 +68,8 @@ LOCAL_IMPORTS = {
                     "imports what it runs when it runs (cli/main.py)",
     "legtrack.fusion.driver": "the numba kernel is imported on first use, after the default NUMBA_CACHE_DIR "
                               "is set (fusion/driver.py:_kernel)",
+    "legtrack.batch": "`legtrack demo`'s own process uses the process pool only: the pipeline (numba, OpenCV) "
+                      "and the evaluation are imported where a session is run (batch.py:run_session)",
 }
 
 
