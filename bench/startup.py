@@ -68,7 +68,8 @@ def timed(self, sig, target_context):
     try:
         return orig(self, sig, target_context)
     finally:
-        loads[self._name] += time.thread_time() - t0
+        f = self._py_func
+        loads[f"{f.__module__}.{f.__qualname__}"] += time.thread_time() - t0
 caching.Cache.load_overload = timed
 from legtrack.cli.main import main
 c0 = time.process_time()
