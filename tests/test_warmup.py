@@ -200,8 +200,11 @@ def test_bytecode_is_written_where_python_does_not(tmp_path, monkeypatch):
     assert cfile.is_file()
     sys.modules.pop("legtrack_bytecode_probe")
     cfile.unlink()
-    monkeypatch.setattr(sys, "dont_write_bytecode", False)   # Python writes it itself: nothing to do
-    importlib.import_module("legtrack_bytecode_probe")
+    # inside the warm-up Python writes it as it imports; the flag is put back after
+    with warmup._bytecode():
+        assert not sys.dont_write_bytecode
+        importlib.import_module("legtrack_bytecode_probe")
+    assert sys.dont_write_bytecode and cfile.is_file()
     sys.modules.pop("legtrack_bytecode_probe")
 
 

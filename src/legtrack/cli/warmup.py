@@ -30,6 +30,7 @@ later ``legtrack warmup`` (``make install`` runs it).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -249,7 +250,7 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
 
     say = log or (lambda msg: None)
     t_start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings():
+    with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings(), _bytecode():
         warnings.simplefilter("ignore")
         steps = _steps(Path(tmp), scope)
         what, fn = steps[0]
@@ -272,7 +273,6 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
             fn()
             say(f"compiling kernels {k}/{len(steps)}: {what} done in {time.perf_counter() - t0:.1f} s")
-        _write_bytecode()
     d = _cache_dir()
     if d is not None:
         from ..io.csvio import atomic_write_text
@@ -334,10 +334,9 @@ def _compile_units(tmp: str, units) -> dict:
                 compiled.append(f"{f.__module__}.{f.__qualname__}")
 
     t0, c0 = time.perf_counter(), time.process_time()
-    with event.install_listener("numba:compile", Listener()):
+    with event.install_listener("numba:compile", Listener()), _bytecode():
         for u in units:
             run_unit(u, Path(tmp) / "session")
-    _write_bytecode()
     return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "compiled": compiled}
 
 
@@ -354,12 +353,27 @@ def _compile_units_side_by_side(tmp: Path, plan) -> list:
         return [j.result() for j in jobs]
 
 
-def _write_bytecode() -> None:
+@contextlib.contextmanager
+def _bytecode():
+    """Python writes the bytecode of the modules imported inside (as it compiles them: no
+    second compilation), and on leaving :func:`_write_bytecode` that of those imported
+    before; where it writes it anyway, nothing changes."""
+    saved = sys.dont_write_bytecode
+    sys.dont_write_bytecode = False
+    try:
+        yield
+    finally:
+        sys.dont_write_bytecode = saved
+        if saved:
+            _write_bytecode(force=True)
+
+
+def _write_bytecode(force: bool = False) -> None:
     """Python's bytecode of every module this process imported, where it is missing: an
     environment that does not write it as it imports (``PYTHONDONTWRITEBYTECODE``, ``python
     -B``; ``make`` installs with ``pip --no-compile``) would compile the same sources again in
     every later process. Folders that cannot be written are left as they are."""
-    if not sys.dont_write_bytecode:
+    if not (sys.dont_write_bytecode or force):
         return
     import importlib.util
     import py_compile
