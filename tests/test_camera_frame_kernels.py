@@ -53,3 +53,60 @@ def test_compiled_frame_steps_equal_the_numpy_reference(name, shared_dir, simula
     if name == "fast_run_textured":
         assert flags_seen[fk.F_BLURRED] > 10, flags_seen  # the motion-blur correction is covered
 
+
+
+def test_measure_markers_equals_the_reference_on_random_candidates(shared_dir, simulated):
+    """Random candidate sets and tracker states, NaN and zero areas, NaN and degenerate blob
+    moments, blobs across the border, both area sources: the kernel equals the NumPy step."""
+    import dataclasses
+
+    from legtrack.camera.depth import DepthParams
+    from legtrack.camera.detect import Blobs
+    from legtrack.camera.track import CameraParams
+
+    cfg = read_session(simulated(**SESSIONS["lab_occlusions"])).config
+    W, H = cfg.camera.width_px, cfg.camera.height_px
+    rng = np.random.default_rng(0)
+    n_nan_moments = 0
+    for trial in range(300):
+        src = str(rng.choice(["subpixel", "thresholded"]))
+        border = [None, 1.0, 5.0][int(rng.integers(0, 3))]
+        params = CameraParams(area_source=src, border_px=border, depth=dataclasses.replace(DepthParams()))
+        tr = CameraTracker(cfg.camera, cfg.markers, cfg.subject, params, compiled=False)
+        n = int(rng.integers(0, 5))
+        u, v = rng.uniform(-2, W + 2, n), rng.uniform(-2, H + 2, n)
+        area = rng.choice([0.0, np.nan, 1.0, 50.0, 300.0], n) if rng.random() < 0.3 else rng.uniform(0, 400, n)
+        A = rng.normal(size=(n, 2, 2)) * rng.uniform(0.5, 6, (n, 1, 1))
+        cov = A @ np.swapaxes(A, 1, 2)
+        if n and rng.random() < 0.2:
+            cov[0] = np.diag([rng.uniform(0, 5), 0.0])
+        if n and rng.random() < 0.2:
+            cov[-1] = np.nan
+            n_nan_moments += 1
+        blobs = Blobs(u, v, area, rng.uniform(0, 400, n), rng.uniform(-5, 80, n), np.zeros(n), np.ones(n), cov,
+                      np.zeros((n, 4), int), 10.0)
+        idx = np.array([rng.integers(-1, n) if n else -1 for _ in range(3)], np.int64)
+        tr._has_last[:] = rng.random(3) < 0.7
+        tr._last_uv[:] = np.where(tr._has_last[:, None], rng.uniform(0, W, (3, 2)), np.nan)
+        tr._last_t[:] = np.where(tr._has_last | (rng.random(3) < 0.5), rng.uniform(0, 1, 3), np.nan)
+        tr._n_missing[:] = rng.integers(0, 3, 3)
+        tr._vel[:] = rng.normal(size=(3, 2)) * rng.choice([0, 100, 2000])
+        tr._plateau_ref[:] = np.where(rng.random(3) < 0.5, rng.uniform(0, 80, 3), np.nan)
+        t_s = float(rng.uniform(0, 1.2))
+        plateau0 = tr._plateau_ref.copy()
+        ref = tr._measure_reference(blobs, idx.copy(), t_s)
+        plateau_ref = tr._plateau_ref.copy()
+        tr._plateau_ref[:] = plateau0
+        out, flags = fk.measure_markers(blobs.u_px, blobs.v_px, blobs.area_px, blobs.n_thresholded_px,
+                                        blobs.contrast_dn, blobs.cov_px2, idx, float(W), float(H),
+                                        float("nan") if border is None else float(border), src == "subpixel", t_s,
+                                        float(cfg.camera.fps), tr._last_uv, tr._has_last, tr._n_missing,
+                                        tr._last_t, tr._vel, tr._plateau_ref, tr._measure_prm)
+        got = [flags[:, 0] == 1, flags[:, 1] == 1, flags[:, 2] == 1, out[:, :2], *[out[:, k] for k in range(2, 8)]]
+        names = "ok at_border blurred uv area thr contrast elong a_meas area_sig".split()
+        for name, a, b in zip(names, ref, got):
+            a, b = np.asarray(a, float), np.asarray(b, float)
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=f"trial {trial}: {name}")
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=f"trial {trial}: {name}")
+        np.testing.assert_allclose(plateau_ref, tr._plateau_ref, rtol=1e-12, err_msg=f"trial {trial}: plateau")
+    assert n_nan_moments > 20

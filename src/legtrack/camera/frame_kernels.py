@@ -81,7 +81,7 @@ def measure_markers(u, v, area, n_thr, contrast, cov, idx, width_px, height_px, 
         mm, r = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
         lo = mm - r
         hi = mm + r
-        elong = math.sqrt((hi if hi > 1e-9 else 1e-9) / (lo if lo > 1e-9 else 1e-9))
+        elong = math.sqrt(max(hi, 1e-9) / max(lo, 1e-9))   # (max keeps a NaN, as np.maximum does)
         if not math.isnan(border_px):
             hu = math.sqrt(3.0 * max(a, 0.0))
             hv = math.sqrt(3.0 * max(c, 0.0))
