@@ -249,6 +249,11 @@ class DepthUpdate:
         What each measurement is: ``"d_hk"``, ``"d_ka"``, ``"a_hip"``, ...
     rejected : tuple of int
         Markers dropped as outliers in this frame (see ``DepthParams.outlier_gate``).
+    A : ndarray (9, 9) or None
+        The linear map from the previous frame's posterior to this prior
+        (``x_prior = A x_post_previous + c``): the constant-velocity step after any
+        marker reset (:meth:`DepthFilter.reset_marker`); None at the filter's first frame.
+        What the offline smoother (:mod:`legtrack.camera.smooth`) needs.
     """
 
     x_prior: np.ndarray
@@ -260,6 +265,7 @@ class DepthUpdate:
     nis: float
     kinds: tuple
     rejected: tuple = ()
+    A: np.ndarray | None = None
 
 
 class DepthFilter:
@@ -286,6 +292,7 @@ class DepthFilter:
         self.x = None
         self.P = None
         self.t = None
+        self._T = None  # the resets since the last update: x' = T x + u (rows of T zeroed)
 
     @property
     def area_scale(self) -> float:
@@ -305,7 +312,10 @@ class DepthFilter:
         """Forget marker ``i``'s depth (after a gap): depth ``z_m`` +- ``sigma_m``, rate 0, uncorrelated."""
         if self.x is None:
             return
+        if self._T is None:
+            self._T = np.eye(self.NX)
         for k in (i, i + 3):
+            self._T[k, :] = 0.0
             self.P[k, :] = 0.0
             self.P[:, k] = 0.0
         self.x[i], self.x[i + 3] = z_m, 0.0
@@ -320,18 +330,20 @@ class DepthFilter:
         self.P = np.diag(np.r_[sd ** 2, np.full(3, self.p.initial_velocity_sigma_m_s ** 2),
                                self.p.area_scale_log_sigma ** 2, np.full(2, self.p.length_rel_sigma ** 2)])
 
-    def predict(self, t_s: float) -> None:
-        """Constant-velocity prediction to time ``t_s`` (``log s``: random walk)."""
+    def predict(self, t_s: float) -> np.ndarray | None:
+        """Constant-velocity prediction to time ``t_s`` (``log s``: random walk); returns the
+        transition ``F`` (9, 9) applied, None when the time did not advance."""
         if self.t is None:
             self.t = t_s
-            return
+            return None
         dt = float(t_s - self.t)
         self.t = t_s
         if dt <= 0:
-            return
+            return None
         F, Q = self._transition(dt)
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
+        return F
 
     def _transition(self, dt: float):
         """``F`` and ``Q`` for a step of ``dt`` seconds (the last pair is kept: frames are evenly spaced)."""
@@ -389,15 +401,20 @@ class DepthFilter:
                 return None
             self._init(z_area, ok)
             self.t = t_s
+            A = None
         else:
-            self.predict(t_s)
+            F = self.predict(t_s)
+            A = np.eye(self.NX) if F is None else F
+            if self._T is not None:
+                A = A @ self._T
+        self._T = None
         x_prior, P_prior = self.x.copy(), self.P.copy()
         rejected = []
         while True:
             res = self._solve(x_prior, P_prior, rays, z_area, ok)
             if res is None:
                 return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), np.zeros(0), np.zeros((0, 0)),
-                                   float("nan"), (), tuple(rejected))
+                                   float("nan"), (), tuple(rejected), A)
             x, P, y0, S0, kinds, z, R, h, _ = res
             if ok.sum() <= 1 or self._worst_area_residual(kinds, z, R, h) <= self.p.outlier_gate:
                 break
@@ -420,7 +437,8 @@ class DepthFilter:
             rejected.append(int(best_m))
         self.x, self.P = x, P
         nis = float(_nis(y0, S0))
-        return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), y0, S0, nis, tuple(kinds), tuple(rejected))
+        return DepthUpdate(x_prior, self.x.copy(), P_prior, self.P.copy(), y0, S0, nis, tuple(kinds), tuple(rejected),
+                           A)
 
     @staticmethod
     def _worst_area_residual(kinds, z, R, h) -> float:

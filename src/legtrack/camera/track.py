@@ -23,6 +23,7 @@ from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments
 from .detect import Blobs, DetectParams, MarkerDetector
 from .identify import AT_BORDER, MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
 from .lateral import LateralEstimator, LateralParams
+from .smooth import smooth_depth_log
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
@@ -146,6 +147,13 @@ class CameraParams:
         centroid +- ``sqrt(3 var)`` along each image axis (a square's half side; a cut
         marker's centroid and extent shrink together, so its extent still reaches the
         edge). Default 1.0; None keeps every blob.
+    smooth_depth : bool
+        Batch tracking (:func:`track_camera`) only: after the last frame, a Rauch-Tung-Striebel
+        backward pass over the depth filter's stored states (:mod:`legtrack.camera.smooth`)
+        gives every frame's marker depths, the joints and their covariances from the frames
+        before and after it (``depth.mode = "fused"``). The streaming tracker
+        (:class:`CameraTracker`, ``legtrack live``) stays causal. Default True
+        (docs/camera.md, "Offline smoothing").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -172,6 +180,7 @@ class CameraParams:
     lateral: LateralParams = field(default_factory=LateralParams)
     border_px: float | None = 1.0
     tilt_from_lateral: bool = False
+    smooth_depth: bool = True
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -236,6 +245,50 @@ class FrameResult:
     cov_depth_m2: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
 
 
+def joint_covariances(have: np.ndarray, depth_m: np.ndarray, depth_sigma_m: np.ndarray, rays: np.ndarray,
+                      cov_depth_m2, f_px: float, params: "CameraParams"):
+    """One frame's joint covariances (camera frame) from its marker depths.
+
+    Parameters
+    ----------
+    have : ndarray (3,) bool
+        Joints with an estimate.
+    depth_m, depth_sigma_m : ndarray (3,)
+        Marker depths and their 1 sigma, m.
+    rays : ndarray (3, 3)
+        ``(x', y', 1)`` per marker.
+    cov_depth_m2 : ndarray (3, 3) or None
+        The depth filter's covariance of the three marker depths, m^2 (None: diagonal from
+        ``depth_sigma_m``).
+    f_px : float
+    params : CameraParams
+        ``centroid_sigma_px`` and ``offset_sigma_m``.
+
+    Returns
+    -------
+    cov : ndarray (3, 3, 3)
+        Per joint: ``sigma_Z^2 r r^T + (Z sigma_px / f)^2 diag(1, 1, 0) + sigma_offset^2 I``, m^2.
+    cov_z : ndarray (3, 3)
+        The joints' depth covariance (the markers' plus the offsets' variance on the
+        diagonal), m^2; NaN rows and columns for missing joints.
+    """
+    cov = np.full((3, 3, 3), np.nan)
+    if have.any():
+        r = rays[have]
+        lat = (depth_m[have] * params.centroid_sigma_px / f_px) ** 2
+        c = (depth_sigma_m[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
+            + lat[:, None, None] * _DIAG_110
+        c += params.offset_sigma_m ** 2 * _EYE3
+        cov[have] = c
+    # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
+    if cov_depth_m2 is None:
+        cov_depth_m2 = np.diag(np.where(have, depth_sigma_m, 0.0) ** 2)
+    cov_z = cov_depth_m2 + params.offset_sigma_m ** 2 * _EYE3
+    cov_z[~have, :] = np.nan
+    cov_z[:, ~have] = np.nan
+    return cov, cov_z
+
+
 def blob_at_border(blobs: Blobs, idx, width_px: int, height_px: int, border_px: float) -> np.ndarray:
     """(k,) bool: the blobs ``idx`` reach within ``border_px`` of the image border.
 
@@ -294,6 +347,10 @@ class CameraTracker:
         # the marker offsets and the optical axis' sign, as geometry.joints_kernel takes them
         self._offsets = geo.marker_offsets(markers) + (1.0 if (subject.side == "right") == params.lateral_faces_camera
                                                        else -1.0,)
+        #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None)``
+        #: while a list (the batch tracker's record for the offline smoother); None keeps
+        #: nothing (streaming).
+        self.depth_log = None
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -535,6 +592,7 @@ class CameraTracker:
         depth_sd = nan3.copy()
         cov_z = None
         nis = float("nan")
+        upd = None
         status = list(asg.reason)
         for m in np.flatnonzero(at_border):
             status[m] = AT_BORDER
@@ -583,8 +641,10 @@ class CameraTracker:
                                                                         self.pair_distance_m[1]])
         pm = depth[:, None] * rays
         off, seg, s_axis = self._offsets
+        lateral_used = None
         if p.lateral_source == "motion":
-            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, self.lateral.lateral_camera(), 2)
+            lateral_used = self.lateral.lateral_camera()
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, lateral_used, 2)
             if not p.tilt_from_lateral:
                 # the next frame's tilt (and the lateral estimator's input) from the optical-axis
                 # frame: the lateral direction then moves the joints only, never the depths
@@ -597,21 +657,9 @@ class CameraTracker:
             self.lateral.update(t_s, [R[seg][:, 0] for seg, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2)))
                                       if seg in p.lateral.segments
                                       and ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
-        cov = np.full((3, 3, 3), np.nan)
-        have = ok & np.isfinite(depth)
-        if have.any():
-            r = rays[have]
-            lat = (depth[have] * p.centroid_sigma_px / self.f_px) ** 2
-            c = (depth_sd[have] ** 2)[:, None, None] * (r[:, :, None] * r[:, None, :]) \
-                + lat[:, None, None] * _DIAG_110
-            c += p.offset_sigma_m ** 2 * _EYE3
-            cov[have] = c
-        # joint depth covariance: the filter's (cross-correlated) marker depths + offsets
-        if cov_z is None:
-            cov_z = np.diag(np.where(have, depth_sd, 0.0) ** 2)
-        cov_z = cov_z + p.offset_sigma_m ** 2 * _EYE3
-        cov_z[~have, :] = np.nan
-        cov_z[:, ~have] = np.nan
+        cov, cov_z = joint_covariances(ok & np.isfinite(depth), depth, depth_sd, rays, cov_z, self.f_px, p)
+        if self.depth_log is not None:
+            self.depth_log.append((upd if p.depth.mode == "fused" else None, lateral_used))
         self._update_tracks(t_s, uv)
         blob_of = tuple(int(b) if ok[m] else -1 for m, b in enumerate(asg.blob))
         return FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj, cov,
@@ -779,6 +827,8 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     times = session.frame_times_s
     expected = None if times is None or cam.frames is None else len(times)
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
+    if params.smooth_depth and params.depth.mode == "fused":
+        tracker.depth_log = []
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "cov",
                             "nb", "nis", "covz")}
     # decoding and each frame's half-resolution colour difference and threshold (the
@@ -795,9 +845,41 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),
                      ("nb", len(r.blobs)), ("nis", r.nis), ("covz", r.cov_depth_m2)):
             cols[k].append(v)
+    if params.smooth_depth and params.depth.mode == "fused":
+        _smooth_columns(cols, tracker)
     pj = np.array(cols["pj"])
     return CameraTrack(np.array(cols["t"]), pj, geo.camera_to_world(pj, cam), np.array(cols["pm"]),
                        np.array(cols["cov"]), np.array(cols["uv"]), np.array(cols["area"]), np.array(cols["thr"]),
                        np.array(cols["con"]), np.array(cols["elo"]), np.array(cols["dep"]), np.array(cols["dsd"]),
                        np.array(cols["status"], dtype=object), np.array(cols["nb"], int), np.array(cols["nis"]), cam,
                        np.array(cols["covz"]).reshape(-1, 3, 3))
+
+
+def _smooth_columns(cols: dict, tracker: CameraTracker) -> None:
+    """Replace the per-frame depths, markers, joints and covariances in ``cols`` (lists, one
+    entry per frame, as :func:`track_camera` collects them) by those of the depth filter's
+    smoothed states (:func:`legtrack.camera.smooth.smooth_depth_log`); the frames' statuses,
+    centroids and areas stay."""
+    log = tracker.depth_log
+    have, xs, Ps = smooth_depth_log([u for u, _ in log])
+    off, seg, s_axis = tracker._offsets
+    p = tracker.params
+    for i in np.flatnonzero(have):
+        dep = cols["dep"][i]
+        ok = np.isfinite(dep)
+        if not ok.any():
+            continue
+        pm0 = cols["pm"][i]
+        rays = np.full((3, 3), np.nan)
+        rays[ok] = pm0[ok] / pm0[ok, 2:3]
+        depth = np.where(ok, xs[i, :3], np.nan)
+        depth_sd = np.where(ok, np.sqrt(np.maximum(np.diag(Ps[i])[:3], 0.0)), np.nan)
+        pm = depth[:, None] * rays
+        lat = log[i][1]
+        if lat is None:
+            pj, _ = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        else:
+            pj, _ = geo.joints_kernel(pm, off, seg, s_axis, True, lat, 2)
+        cov, cov_z = joint_covariances(ok, depth, depth_sd, rays, Ps[i, :3, :3].copy(), tracker.f_px, p)
+        cols["dep"][i], cols["dsd"][i], cols["pm"][i], cols["pj"][i] = depth, depth_sd, pm, pj
+        cols["cov"][i], cols["covz"][i] = cov, cov_z

@@ -1,0 +1,206 @@
+"""Offline smoothing of the camera's depth filter (``legtrack.camera.smooth``).
+
+Known answers:
+
+- the RTS smoother on a linear Gaussian model (with a reset of part of the state in the
+  middle, as ``DepthFilter.reset_marker`` does) equals the brute-force batch
+  least-squares solution over all states, means and covariances, to 1e-9;
+- the depth filter alone on a swinging leg (exact rays, noisy areas): the smoothed depth
+  error is below the filtered one;
+- the whole batch tracker on a simulated walk: the smoothed joint depths are nearer the
+  ground truth than the causal ones, and the streaming tracker's results are unchanged.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from legtrack.camera.depth import DepthFilter, DepthParams
+from legtrack.camera.smooth import rts_smooth, smooth_depth_log
+
+
+def _linear_model(seed: int = 3, N: int = 40, n: int = 4, m: int = 2):
+    """A random linear Gaussian model, simulated; a reset of states 0 and 2 before step 25."""
+    rng = np.random.default_rng(seed)
+    F = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    L = 0.2 * rng.normal(size=(n, n))
+    Q = L @ L.T + 0.01 * np.eye(n)
+    H = rng.normal(size=(m, n))
+    R = np.diag(rng.uniform(0.05, 0.3, m))
+    m0, P0 = rng.normal(size=n), np.diag(rng.uniform(0.5, 2.0, n))
+    reset_at, reset_idx = 25, [0, 2]
+    T = np.eye(n)
+    T[reset_idx, :] = 0.0
+    u = np.zeros(n)
+    u[reset_idx] = rng.normal(size=2)
+    W = np.zeros((n, n))
+    W[reset_idx, reset_idx] = [0.7, 0.4]
+    # the model: x_k = F (T_k x_{k-1} + u_k + w_reset) + w,  z_k = H x_k + v
+    x = rng.multivariate_normal(m0, P0)
+    zs = []
+    for k in range(N):
+        if k > 0:
+            if k == reset_at:
+                x = T @ x + u + rng.multivariate_normal(np.zeros(n), W)
+            x = F @ x + rng.multivariate_normal(np.zeros(n), Q)
+        zs.append(H @ x + rng.multivariate_normal(np.zeros(m), R))
+    return dict(F=F, Q=Q, H=H, R=R, m0=m0, P0=P0, T=T, u=u, W=W, reset_at=reset_at, z=np.array(zs))
+
+
+def _kalman(mod):
+    """Forward Kalman filter storing priors, posteriors and the maps A_k (the reset inside A)."""
+    F, Q, H, R = mod["F"], mod["Q"], mod["H"], mod["R"]
+    xp, Pp, xo, Po, A = [], [], [], [], []
+    x, P = mod["m0"], mod["P0"]
+    for k, z in enumerate(mod["z"]):
+        if k == 0:
+            Ak = np.eye(len(x))
+        else:
+            if k == mod["reset_at"]:
+                x, P = mod["T"] @ x + mod["u"], mod["T"] @ P @ mod["T"].T + mod["W"]
+                Ak = F @ mod["T"]
+            else:
+                Ak = F
+            x, P = F @ x, F @ P @ F.T + Q
+        xp.append(x)
+        Pp.append(P)
+        A.append(Ak)
+        S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T
+        x = x + K @ (z - H @ x)
+        P = (np.eye(len(x)) - K @ H) @ P
+        xo.append(x)
+        Po.append(P)
+    return tuple(np.array(v) for v in (xp, Pp, xo, Po, A))
+
+
+def _batch_least_squares(mod):
+    """All states at once: minimise the prior, process and measurement terms (normal equations);
+    mean = the solution, covariance = the inverse of the information matrix."""
+    F, Q, H, R = mod["F"], mod["Q"], mod["H"], mod["R"]
+    N, n = len(mod["z"]), len(mod["m0"])
+    info = np.zeros((N * n, N * n))
+    vec = np.zeros(N * n)
+
+    def add(G, c, Cov):
+        # a term (G x - c)^T Cov^-1 (G x - c), G (r, N n)
+        Wi = np.linalg.inv(Cov)
+        info[:] += G.T @ Wi @ G
+        vec[:] += G.T @ Wi @ c
+
+    G = np.zeros((n, N * n))
+    G[:, :n] = np.eye(n)
+    add(G, mod["m0"], mod["P0"])
+    for k in range(1, N):
+        if k == mod["reset_at"]:
+            Ak, ck, Ck = F @ mod["T"], F @ mod["u"], F @ mod["W"] @ F.T + Q
+        else:
+            Ak, ck, Ck = F, np.zeros(n), Q
+        G = np.zeros((n, N * n))
+        G[:, k * n:(k + 1) * n] = np.eye(n)
+        G[:, (k - 1) * n:k * n] = -Ak
+        add(G, ck, Ck)
+    for k in range(N):
+        G = np.zeros((H.shape[0], N * n))
+        G[:, k * n:(k + 1) * n] = H
+        add(G, mod["z"][k], R)
+    cov = np.linalg.inv(info)
+    mean = cov @ vec
+    return mean.reshape(N, n), np.array([cov[k * n:(k + 1) * n, k * n:(k + 1) * n] for k in range(N)])
+
+
+def test_rts_equals_batch_least_squares_with_a_reset():
+    mod = _linear_model()
+    xp, Pp, xo, Po, A = _kalman(mod)
+    start = np.zeros(len(xp), bool)
+    start[0] = True
+    xs, Ps = rts_smooth(xp, Pp, xo, Po, A, start)
+    mean, cov = _batch_least_squares(mod)
+    np.testing.assert_allclose(xs, mean, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(Ps, cov, atol=1e-9, rtol=0)
+    # the last step is the filter's own posterior; every earlier one is tighter than the filter
+    np.testing.assert_allclose(xs[-1], xo[-1], atol=1e-12)
+    assert all(np.trace(Ps[k]) < np.trace(Po[k]) - 1e-6 for k in range(len(xp) - 1))
+
+
+def test_rts_stretches_are_independent():
+    """A stretch start cuts the link: each stretch smoothed alone gives the same answer."""
+    mod = _linear_model(seed=5, N=30)
+    xp, Pp, xo, Po, A = _kalman(mod)
+    start = np.zeros(30, bool)
+    start[[0, 12]] = True
+    xs, Ps = rts_smooth(xp, Pp, xo, Po, A, start)
+    a = rts_smooth(xp[:12], Pp[:12], xo[:12], Po[:12], A[:12], start[:12])
+    b = rts_smooth(xp[12:], Pp[12:], xo[12:], Po[12:], A[12:], start[12:])
+    np.testing.assert_allclose(xs, np.r_[a[0], b[0]], atol=1e-12)
+    np.testing.assert_allclose(Ps, np.r_[a[1], b[1]], atol=1e-12)
+    np.testing.assert_allclose(xs[11], xo[11], atol=1e-12)
+
+
+def test_smoothed_depth_filter_beats_the_forward_one_on_a_swinging_leg():
+    from legtrack.camera.synth import leg_markers_camera
+    rng = np.random.default_rng(1)
+    t = np.arange(240) / 30.0
+    _, pm, _, _ = leg_markers_camera(t, offsets_m=((0, 0, 0),) * 3, out_of_plane_rad=0.05)
+    A = 0.05 ** 2
+    D = (np.linalg.norm(pm[0, 0] - pm[0, 1]), np.linalg.norm(pm[0, 1] - pm[0, 2]))
+    f = DepthFilter(DepthParams(), D)
+    log, filt = [], []
+    for i in range(len(t)):
+        a = A / pm[i][:, 2] ** 2 * (1 + 0.03 * rng.normal(size=3))
+        if i == 120:
+            f.reset_marker(1, float(np.median(f.x[:3])), 0.15)    # a reset, as after a gap
+        log.append(f.update(t[i], pm[i] / pm[i][:, 2:3], a, np.ones(3), A))
+        filt.append(f.x[:3].copy())
+    assert log[0].A is None and log[1].A is not None
+    have, xs, Ps = smooth_depth_log(log)
+    assert have.all()
+    z = pm[..., 2]
+    rms_f = np.sqrt(np.mean((np.array(filt) - z)[30:] ** 2, axis=0))
+    rms_s = np.sqrt(np.mean((xs[:, :3] - z)[30:] ** 2, axis=0))
+    assert np.all(rms_s < 0.9 * rms_f), (rms_s, rms_f)    # measured 0.80 / 0.96 / 0.93 against 1.42 / 1.55 / 1.12 cm
+    # the smoother's own sd is below the filter's, and it predicts its error (within 2x)
+    sd_s = np.sqrt(np.median(np.diagonal(Ps, axis1=1, axis2=2)[30:, :3], axis=0))
+    sd_f = np.sqrt(np.median(np.array([np.diag(u.P_post)[:3] for u in log])[30:], axis=0))
+    assert np.all(sd_s < sd_f)
+    assert np.all((rms_s > 0.5 * sd_s) & (rms_s < 2.0 * sd_s)), (rms_s, sd_s)
+
+
+def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
+    import dataclasses
+    from legtrack.camera import CameraParams, CameraTracker, track_camera
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth
+    path = simulated("run", duration_s=6.0, realism="clean", seed=2)
+    s = read_session(path, load_reference=False)
+    truth = read_truth(path)
+    smoothed = track_camera(s)
+    causal = track_camera(s, dataclasses.replace(CameraParams(), smooth_depth=False))
+    moving = truth.frame_true_time_s >= float(truth.static_s)
+    zt = truth.p_camera_joints_m[moving, :, 2]
+
+    def rms(tr):
+        return np.sqrt(np.nanmean((tr.p_camera_joints_m[moving, :, 2] - zt) ** 2, axis=0))
+
+    r_s, r_c = rms(smoothed), rms(causal)
+    assert np.all(r_s < r_c), (r_s, r_c)
+    # only the depths (and what follows from them) change: statuses and centroids are the same
+    assert np.array_equal(smoothed.status, causal.status)
+    np.testing.assert_array_equal(smoothed.uv_px, causal.uv_px)
+    np.testing.assert_array_equal(np.isfinite(smoothed.depth_m), np.isfinite(causal.depth_m))
+    # covariance outputs consistent with the depths: cov_depth_m2's diagonal is the joint's z variance
+    d = np.diagonal(smoothed.cov_depth_m2, axis1=1, axis2=2)
+    np.testing.assert_allclose(d, smoothed.cov_camera_joints_m2[..., 2, 2], rtol=1e-12, equal_nan=True)
+    ok = np.isfinite(d)
+    np.testing.assert_allclose(d[ok], (smoothed.depth_sigma_m ** 2 + 0.005 ** 2)[ok], rtol=1e-9)
+    assert np.nanmedian(smoothed.depth_sigma_m) < np.nanmedian(causal.depth_sigma_m)
+    # the streaming tracker is the causal one, frame by frame
+    cfg = s.config
+    trk = CameraTracker(cfg.camera, cfg.markers, cfg.subject)
+    assert trk.depth_log is None
+    from legtrack.camera.track import iter_video_frames
+    for i, frame in iter_video_frames(s):
+        if i == 40:
+            r = trk.process(frame, float(s.frame_times_s[i]))
+            break
+        trk.process(frame, float(s.frame_times_s[i]))
+    np.testing.assert_allclose(r.depth_m, causal.depth_m[40], rtol=0, atol=1e-12, equal_nan=True)
