@@ -1,9 +1,11 @@
 """Camera-only depth with and without the offline smoother: ``python bench/camera_smoother.py SESSION...``.
 
 For each simulated session (``truth.npz`` beside it) the camera is tracked twice,
-``CameraParams(smooth_depth=False)`` (the causal filter, as ``legtrack live``) and the
-default (the RTS backward pass after the last frame), optionally with further
-``--variant NAME=FIELD:VALUE,...`` settings of ``CameraParams``; per joint (hip, knee,
+once (the forward pass), then finished as ``CameraParams(smooth_depth=False)`` (the causal
+filter, as ``legtrack live``), ``smooth_depth`` alone (the RTS backward pass after the last
+frame, ``offline_tilt=False``) and the default (smoothed, with the offline tilt),
+optionally with further ``--variant NAME=FIELD:VALUE,...`` offline settings of
+``CameraParams``; per joint (hip, knee,
 ankle), over the moving part (after the standing start), frames with an estimate, cm:
 
 - ``depth``: joint depth (camera z) rms against the truth, per variant;
@@ -58,8 +60,11 @@ def pixel_bound_m(session_dir) -> dict:
 
 
 def evaluate(session_dir, variants=()) -> dict:
+    """Track once (the forward pass keeps the depth filter's record), then finish the track
+    causal, smoothed (the defaults) and with each variant's offline settings."""
     import dataclasses
-    from legtrack.camera import CameraParams, track_camera
+    from legtrack.camera import CameraParams
+    from legtrack.camera.track import finish_track, track_frames
     from legtrack.io import read_session
     from legtrack.simulate import read_truth
     s = read_session(session_dir, load_reference=False)
@@ -68,11 +73,14 @@ def evaluate(session_dir, variants=()) -> dict:
     zt = truth.p_camera_joints_m[..., 2]
     zm = truth.p_camera_markers_m[..., 2]
     out = {"session": str(session_dir).rstrip("/").split("/")[-1], "bound": pixel_bound_m(session_dir)}
-    runs = [("causal", {"smooth_depth": False}), ("smoothed", {})] + list(variants)
-    for name, kw in runs:
+    t0 = time.process_time()
+    cols, tracker = track_frames(s, CameraParams())
+    out["cpu_s_forward"] = time.process_time() - t0
+    runs = [("causal", {"smooth_depth": False}), ("smoothed", {"offline_tilt": False}), ("default", {})]
+    for name, kw in runs + list(variants):
         p = dataclasses.replace(CameraParams(), **kw)
         t0 = time.process_time()
-        tr = track_camera(s, p)
+        tr = finish_track(cols, tracker, p)
         dt = time.process_time() - t0
         e = np.where(moving[:, None], tr.p_camera_joints_m[..., 2] - zt, np.nan)
         em = np.where(moving[:, None], tr.depth_m - zm, np.nan)
@@ -82,7 +90,8 @@ def evaluate(session_dir, variants=()) -> dict:
                      "marker_depth_m": np.sqrt(np.nanmean(em ** 2, 0)).tolist(),
                      "sd_m": np.nanmedian(np.where(moving[:, None], tr.depth_sigma_m, np.nan), 0).tolist(),
                      "2d_m": np.sqrt(np.nanmean(np.sum(e2 ** 2, -1), 0)).tolist(),
-                     "cpu_s_per_frame": dt / len(tr.frame_times_s)}
+                     "cpu_s_offline": dt, "frames": len(tr.frame_times_s),
+                     "yaw_deg": (float(np.degrees(tracker.offline_yaw[0])) if tracker.offline_yaw else float("nan"))}
     return out
 
 
@@ -94,24 +103,25 @@ def main(argv=None) -> int:
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     variants = [_parse_variant(v) for v in a.variant]
-    names = ["causal", "smoothed"] + [n for n, _ in variants]
+    names = ["causal", "smoothed", "default"] + [n for n, _ in variants]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(evaluate, a.sessions, [variants] * len(a.sessions)))
-    print("| session | Z m | side px | codec | yaw deg | per-frame bound cm | " + " | ".join(f"{n} depth cm" for n in names)
+    print("| session | Z m | side px | codec | yaw deg (offline estimate) | per-frame bound cm | " + " | ".join(f"{n} depth cm" for n in names)
           + " | smoothed sd cm | smoothed bias cm | " + " | ".join(f"{n} 2D cm" for n in names) + " |")
     print("|" + " --- |" * (7 + 2 * len(names) + 2))
     for r in res:
         b = r["bound"]
         cells = [" / ".join(f"{100 * v:.2f}" for v in r[n]["depth_m"]) for n in names]
         cells2 = [" / ".join(f"{100 * v:.2f}" for v in r[n]["2d_m"]) for n in names]
-        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {b['yaw_deg']:+.1f} | {100 * b['depth_m']:.1f} | "
+        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {b['yaw_deg']:+.1f} ({r['default']['yaw_deg']:+.1f}) | {100 * b['depth_m']:.1f} | "
               + " | ".join(cells) + " | " + " / ".join(f"{100 * v:.2f}" for v in r["smoothed"]["sd_m"]) + " | "
               + " / ".join(f"{100 * v:+.2f}" for v in r["smoothed"]["bias_m"]) + " | " + " | ".join(cells2) + " |")
     for n in names:
         d = np.array([r[n]["depth_m"] for r in res])
         print(f"{n}: depth median {' / '.join(f'{100 * v:.2f}' for v in np.median(d, 0))}, "
               f"worst {' / '.join(f'{100 * v:.2f}' for v in d.max(0))} cm; "
-              f"CPU {1e3 * np.median([r[n]['cpu_s_per_frame'] for r in res]):.2f} ms/frame (median)")
+              f"offline CPU {1e3 * np.median([r[n]['cpu_s_offline'] / r[n]['frames'] for r in res]):.3f} ms/frame, "
+              f"forward {1e3 * np.median([r['cpu_s_forward'] / r[n]['frames'] for r in res]):.2f} ms/frame (medians)")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(res, fh, indent=1)

@@ -183,10 +183,58 @@ class LateralEstimator:
         return self._lateral.copy()
 
     def _lateral_now(self) -> np.ndarray:
-        psi = self.yaw_rad()
-        if not np.isfinite(psi):
+        return self.lateral_for_yaw(self.yaw_rad())
+
+    def lateral_for_yaw(self, psi_rad: float) -> np.ndarray:
+        """The lateral direction (3,), unit, camera frame, for a yaw ``psi_rad`` from the side
+        view (the optical axis made horizontal, signed, when ``psi_rad`` is NaN)."""
+        if not np.isfinite(psi_rad):
             return self.sign * self.e1
-        w = self.e2 + math.tan(psi) * self.e1          # direction of progression (either sign)
+        w = self.e2 + math.tan(psi_rad) * self.e1          # direction of progression (either sign)
         lat = np.cross(w, self.down_camera)
         lat /= np.linalg.norm(lat)
         return lat if float(lat @ self.e1) * self.sign >= 0 else -lat
+
+    def session_yaw_rad(self, x_axes_camera: np.ndarray, max_split_deg: float) -> tuple[float, dict]:
+        """The yaw from the side view from a whole recording at once (offline).
+
+        Parameters
+        ----------
+        x_axes_camera : ndarray (N, 3)
+            The segments' long axes (camera frame) over the recording, in time order; rows
+            with NaN are left out.
+        max_split_deg : float
+            The two halves of the recording, each regressed alone, must agree within this
+            (deg): a slope that the depth noise makes moves between them.
+
+        Returns
+        -------
+        psi : float
+            Yaw, rad; NaN when the swing is not clear (``min_swing``, ``max_depth_ratio``),
+            the yaw is above ``max_yaw_deg``, the halves disagree, or the view is no side view.
+        info : dict
+            ``in_plane``, ``depth`` (standard deviations of the horizontal components),
+            ``psi_halves_deg``.
+        """
+        x = np.asarray(x_axes_camera, float).reshape(-1, 3)
+        x = x[np.all(np.isfinite(x), axis=1)]
+        info = {"in_plane": float("nan"), "depth": float("nan"), "psi_halves_deg": (float("nan"), float("nan"))}
+        if not self.usable or x.shape[0] < 20:
+            return float("nan"), info
+        x = x / np.linalg.norm(x, axis=1, keepdims=True)
+        h1, h2 = x @ self.e1, x @ self.e2
+
+        def slope(a, b):
+            b0 = b - b.mean()
+            return float(np.sum((a - a.mean()) * b0) / max(np.sum(b0 * b0), 1e-300))
+
+        sd2, sd1 = float(np.std(h2)), float(np.std(h1))
+        half = x.shape[0] // 2
+        halves = tuple(math.degrees(math.atan(slope(h1[sl], h2[sl]))) for sl in (slice(0, half), slice(half, None)))
+        info = {"in_plane": sd2, "depth": sd1, "psi_halves_deg": halves}
+        if not sd2 >= self.params.min_swing or sd1 > self.params.max_depth_ratio * sd2:
+            return float("nan"), info
+        psi = math.atan(slope(h1, h2))
+        if abs(psi) > math.radians(self.params.max_yaw_deg) or not abs(halves[0] - halves[1]) <= max_split_deg:
+            return float("nan"), info
+        return psi, info

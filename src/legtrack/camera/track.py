@@ -154,6 +154,23 @@ class CameraParams:
         before and after it (``depth.mode = "fused"``). The streaming tracker
         (:class:`CameraTracker`, ``legtrack live``) stays causal. Default True
         (docs/camera.md, "Offline smoothing").
+    offline_tilt : bool
+        With ``smooth_depth`` and ``lateral_source="motion"``: after the smoothing, the
+        camera's yaw from the side view is estimated from the whole recording at once
+        (:meth:`~legtrack.camera.lateral.LateralEstimator.session_yaw_rad`, the shank's
+        smoothed long axes), and, when that estimate is clear, the depth filter is run
+        again over the frames' stored measurements with the markers' tilt ``|n . r|``
+        from the lateral direction of that yaw (the segment z axis of each frame's own
+        smoothed markers; the blob moments' share as before), then smoothed. The causal
+        loop of ``tilt_from_lateral`` (lateral from the depths, depths from the tilt) is
+        not closed: the identification, the statuses and the yaw come from the first
+        pass. Default True (docs/camera.md, "Offline smoothing").
+    offline_tilt_max_split_deg : float
+        The offline yaw is used only when the two halves of the recording give yaws within
+        this many degrees of each other. Default 4.
+    offline_lateral_joints : bool
+        With the offline tilt in use, the marker offsets (the joints) are applied with its
+        lateral direction too, instead of the causal estimate of each frame. Default False.
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -181,6 +198,9 @@ class CameraParams:
     border_px: float | None = 1.0
     tilt_from_lateral: bool = False
     smooth_depth: bool = True
+    offline_tilt: bool = True
+    offline_tilt_max_split_deg: float = 4.0
+    offline_lateral_joints: bool = False
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -351,6 +371,9 @@ class CameraTracker:
         #: while a list (the batch tracker's record for the offline smoother); None keeps
         #: nothing (streaming).
         self.depth_log = None
+        #: The offline tilt's record and its yaw ``(psi_rad, info)`` (``CameraParams.offline_tilt``).
+        self.depth_log_refined = None
+        self.offline_yaw = None
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -566,6 +589,7 @@ class CameraTracker:
             rays[ok, 2] = 1.0
             area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
         cos_tilt = np.ones(3)
+        c_mom, w_seg = np.zeros(3), np.ones(3)  # cos_tilt = c_mom + w_seg * (the segment's |n . r|)
         if p.depth.tilt_correction and self._R is not None:
             for m, name in enumerate(MARKERS):
                 if ok[m]:
@@ -588,6 +612,7 @@ class CameraTracker:
                 for k, m in enumerate(sharp):
                     if np.isfinite(cm[k]):
                         cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
+                        c_mom[m], w_seg[m] = wm[m] * cm[k], 1.0 - wm[m]
         depth = nan3.copy()
         depth_sd = nan3.copy()
         cov_z = None
@@ -596,6 +621,7 @@ class CameraTracker:
         status = list(asg.reason)
         for m in np.flatnonzero(at_border):
             status[m] = AT_BORDER
+        resets = []
         if p.depth.mode == "fused":
             if self.depth.x is not None:
                 back = [m for m in range(3) if ok[m] and self._n_missing[m] >= p.depth_reset_after_frames]
@@ -613,9 +639,13 @@ class CameraTracker:
                                 arr[m] = np.nan
                             continue
                         self.depth.reset_marker(m, z0, p.depth_reset_sigma_m)
+                        resets.append((m, tuple(steady)))
                     else:
                         z0 = float(area_depth_m(area_norm[m], self.marker_area_m2, cos_tilt[m]))
                         self.depth.reset_marker(m, z0 * np.sqrt(self.depth.area_scale), 0.1 * z0)
+                        resets.append((m, ()))
+            inputs = None if self.depth_log is None else (t_s, rays.copy(), area_norm.copy(), area_sig.copy(),
+                                                          c_mom, w_seg, resets)
             upd = self.depth.update(t_s, rays, area_norm, cos_tilt, self.marker_area_m2, area_sig)
             for m in (upd.rejected if upd is not None else ()):
                 ok[m] = False
@@ -659,7 +689,10 @@ class CameraTracker:
                                       and ok[a] and ok[b] and np.isfinite(depth[a]) and np.isfinite(depth[b])])
         cov, cov_z = joint_covariances(ok & np.isfinite(depth), depth, depth_sd, rays, cov_z, self.f_px, p)
         if self.depth_log is not None:
-            self.depth_log.append((upd if p.depth.mode == "fused" else None, lateral_used))
+            if upd is not None and upd.rejected:
+                inputs[2][list(upd.rejected)] = np.nan   # the filter's inputs, less what it rejected
+            self.depth_log.append((upd if p.depth.mode == "fused" else None, lateral_used,
+                                   inputs if p.depth.mode == "fused" else None))
         self._update_tracks(t_s, uv)
         blob_of = tuple(int(b) if ok[m] else -1 for m, b in enumerate(asg.blob))
         return FrameResult(t_s, tuple(status), uv, area_px, thr_px, contrast, elong, depth, depth_sd, pm, pj, cov,
@@ -820,6 +853,20 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     InputError
         No camera section, or a missing/corrupt/truncated video (the file and the frame).
     """
+    cols, tracker = track_frames(session, params, progress)
+    return finish_track(cols, tracker, params)
+
+
+def track_frames(session: Session, params: CameraParams = CameraParams(), progress: bool = False):
+    """:func:`track_camera`'s forward pass: every frame through a :class:`CameraTracker` that
+    keeps the depth filter's record (``depth_log``) when ``params.smooth_depth``.
+
+    Returns
+    -------
+    cols : dict of lists
+        The per-frame results, for :func:`finish_track`.
+    tracker : CameraTracker
+    """
     cfg = session.config
     if cfg.camera is None or cfg.markers is None:
         raise UsageError(f"session {session.root}: no [camera] section, camera-only tracking is impossible")
@@ -845,8 +892,19 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("cov", r.cov_camera_joints_m2),
                      ("nb", len(r.blobs)), ("nis", r.nis), ("covz", r.cov_depth_m2)):
             cols[k].append(v)
-    if params.smooth_depth and params.depth.mode == "fused":
-        _smooth_columns(cols, tracker)
+    return cols, tracker
+
+
+def finish_track(cols: dict, tracker: CameraTracker, params: CameraParams | None = None) -> CameraTrack:
+    """The :class:`CameraTrack` of :func:`track_frames`' results, smoothed offline when
+    ``params.smooth_depth`` (``params``: the tracker's own when None; its offline settings,
+    ``smooth_depth`` and ``offline_tilt*``, may differ from the forward pass' as long as
+    the forward pass kept its record). ``cols`` is left unchanged."""
+    params = tracker.params if params is None else params
+    cam = tracker.cam
+    if params.smooth_depth and params.depth.mode == "fused" and tracker.depth_log is not None:
+        cols = {k: list(v) for k, v in cols.items()}
+        _smooth_columns(cols, tracker, params)
     pj = np.array(cols["pj"])
     return CameraTrack(np.array(cols["t"]), pj, geo.camera_to_world(pj, cam), np.array(cols["pm"]),
                        np.array(cols["cov"]), np.array(cols["uv"]), np.array(cols["area"]), np.array(cols["thr"]),
@@ -855,15 +913,19 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
                        np.array(cols["covz"]).reshape(-1, 3, 3))
 
 
-def _smooth_columns(cols: dict, tracker: CameraTracker) -> None:
+def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None:
     """Replace the per-frame depths, markers, joints and covariances in ``cols`` (lists, one
     entry per frame, as :func:`track_camera` collects them) by those of the depth filter's
     smoothed states (:func:`legtrack.camera.smooth.smooth_depth_log`); the frames' statuses,
     centroids and areas stay."""
     log = tracker.depth_log
-    have, xs, Ps = smooth_depth_log([u for u, _ in log])
+    have, xs, Ps = smooth_depth_log([u for u, _, _ in log])
     off, seg, s_axis = tracker._offsets
-    p = tracker.params
+    lateral_all = None
+    if p.offline_tilt and p.lateral_source == "motion" and have.any():
+        lateral_all = _offline_tilt(cols, tracker, have, xs, p)
+        if lateral_all is not None:
+            have, xs, Ps = smooth_depth_log(tracker.depth_log_refined)
     for i in np.flatnonzero(have):
         dep = cols["dep"][i]
         ok = np.isfinite(dep)
@@ -875,7 +937,7 @@ def _smooth_columns(cols: dict, tracker: CameraTracker) -> None:
         depth = np.where(ok, xs[i, :3], np.nan)
         depth_sd = np.where(ok, np.sqrt(np.maximum(np.diag(Ps[i])[:3], 0.0)), np.nan)
         pm = depth[:, None] * rays
-        lat = log[i][1]
+        lat = lateral_all if lateral_all is not None and p.offline_lateral_joints else log[i][1]
         if lat is None:
             pj, _ = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
         else:
@@ -883,3 +945,68 @@ def _smooth_columns(cols: dict, tracker: CameraTracker) -> None:
         cov, cov_z = joint_covariances(ok, depth, depth_sd, rays, Ps[i, :3, :3].copy(), tracker.f_px, p)
         cols["dep"][i], cols["dsd"][i], cols["pm"][i], cols["pj"][i] = depth, depth_sd, pm, pj
         cols["cov"][i], cols["covz"][i] = cov, cov_z
+
+
+def _smoothed_markers(cols: dict, xs: np.ndarray, i: int) -> np.ndarray:
+    """Frame ``i``'s marker centres (3, 3) at the smoothed depths ``xs[i, :3]`` (NaN if missing)."""
+    dep = cols["dep"][i]
+    ok = np.isfinite(dep)
+    pm = np.full((3, 3), np.nan)
+    if ok.any():
+        pm0 = cols["pm"][i]
+        pm[ok] = pm0[ok] / pm0[ok, 2:3] * xs[i, :3][ok, None]
+    return pm
+
+
+def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.ndarray, p: CameraParams):
+    """The offline tilt (``CameraParams.offline_tilt``): the recording's yaw from the smoothed
+    shank axes; when it is clear, the depth filter run again over the stored measurements with
+    the tilt from the lateral direction of that yaw, its record left in
+    ``tracker.depth_log_refined``. Returns the lateral direction (3,) used, or None (the yaw
+    is not clear: nothing changes)."""
+    import dataclasses
+    log = tracker.depth_log
+    F = len(log)
+    pms = [(_smoothed_markers(cols, xs, i) if have[i] else np.full((3, 3), np.nan)) for i in range(F)]
+    axes = []
+    for pm in pms:
+        for seg_name, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2))):
+            if seg_name in p.lateral.segments:
+                axes.append(pm[a] - pm[b])
+    psi, info = tracker.lateral.session_yaw_rad(np.array(axes).reshape(-1, 3), p.offline_tilt_max_split_deg)
+    tracker.offline_yaw = (psi, info)
+    if not np.isfinite(psi):
+        return None
+    lat = tracker.lateral.lateral_for_yaw(psi)
+    off, seg, s_axis = tracker._offsets
+    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"))
+    filt = DepthFilter(dp, tracker.pair_distance_m)
+    A_m2 = tracker.marker_area_m2
+    seg_of = [0 if tracker.markers.placement(name).segment == "thigh" else 1 for name in MARKERS]
+    refined = []
+    for i in range(F):
+        inp = log[i][2]
+        if inp is None or log[i][0] is None:
+            refined.append(None)
+            continue
+        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets = inp
+        ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
+        cos_tilt = np.ones(3)
+        if p.depth.tilt_correction and ok.any():
+            _, Rs = geo.joints_kernel(pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan),
+                                      off, seg, s_axis, True, lat, 2)
+            for m in np.flatnonzero(ok):
+                c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
+                cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
+        if filt.x is not None:
+            for m, steady in resets:
+                if not ok[m]:
+                    continue
+                if steady:
+                    filt.reset_marker(m, _median(filt.x[list(steady)]), p.depth_reset_sigma_m)
+                else:
+                    z0 = float(area_depth_m(area_norm[m], A_m2, cos_tilt[m]))
+                    filt.reset_marker(m, z0 * np.sqrt(filt.area_scale), 0.1 * z0)
+        refined.append(filt.update(t_s, rays, area_norm, cos_tilt, A_m2, area_sig))
+    tracker.depth_log_refined = refined
+    return lat
