@@ -170,7 +170,9 @@ class CameraParams:
         this many degrees of each other. Default 4.
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
-        lateral direction too, instead of the causal estimate of each frame. Default False.
+        lateral direction too, instead of the causal estimate of each frame. Default True
+        (wide tuning family, 10 clean sessions, camera-only 2D median hip / knee / ankle
+        1.21 / 0.94 / 0.91 -> 0.87 / 0.90 / 0.74 cm; docs/camera.md, "Offline smoothing").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -200,7 +202,7 @@ class CameraParams:
     smooth_depth: bool = True
     offline_tilt: bool = True
     offline_tilt_max_split_deg: float = 4.0
-    offline_lateral_joints: bool = False
+    offline_lateral_joints: bool = True
 
     @classmethod
     def paper(cls) -> "CameraParams":
