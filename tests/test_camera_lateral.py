@@ -184,3 +184,33 @@ def test_lateral_params_reject_unknown_segments():
     for bad in ((), ("shin",), ("shank", "shank")):
         with pytest.raises(ValueError, match="LateralParams.segments"):
             LateralParams(segments=bad)
+
+
+def test_session_yaw_known_answer_and_guards():
+    """The offline yaw: long axes swinging along a direction of progression yawed 17 deg give
+    17 deg (noise-free, to 1e-9); depth scatter above the swing, or halves that disagree, give NaN."""
+    import math
+    from legtrack.camera.lateral import LateralEstimator, LateralParams
+    q = np.array([0.5, 0.5, -0.5, -0.5])          # a camera looking horizontally (down = camera y)
+    est = LateralEstimator(q, 1.0, LateralParams())
+    assert est.usable
+    psi = math.radians(17.0)
+    t = np.arange(600) / 30.0
+    swing = 0.4 * np.sin(2 * np.pi * 0.9 * t)
+    w = est.e2 + math.tan(psi) * est.e1
+    x = est.down_camera[None, :] + swing[:, None] * w[None, :]   # axes: down plus a swing along w
+    got, info = est.session_yaw_rad(x, max_split_deg=4.0)
+    assert abs(got - psi) < 1e-9, math.degrees(got)   # h1 = tan(psi) h2 exactly
+    lat = est.lateral_for_yaw(got)
+    assert abs(lat @ w) < 1e-9 and abs(lat @ est.down_camera) < 1e-9 and lat @ est.e1 > 0
+    # depth noise larger than the swing: not clear
+    rng = np.random.default_rng(0)
+    noisy = x + 0.6 * rng.normal(size=(600, 1)) * est.e1[None, :]
+    assert math.isnan(est.session_yaw_rad(noisy, 4.0)[0])
+    # the yaw changes between the halves (10 deg against 24): not used
+    w2 = est.e2 + math.tan(math.radians(24.0)) * est.e1
+    w1 = est.e2 + math.tan(math.radians(10.0)) * est.e1
+    x2 = est.down_camera[None, :] + swing[:, None] * np.where(t[:, None] < 10.0, w1[None, :], w2[None, :])
+    psi2, info2 = est.session_yaw_rad(x2, 4.0)
+    assert math.isnan(psi2) and abs(info2["psi_halves_deg"][0] - info2["psi_halves_deg"][1]) > 4.0
+    assert np.isfinite(est.session_yaw_rad(x2, 30.0)[0])

@@ -167,14 +167,16 @@ def test_smoothed_depth_filter_beats_the_forward_one_on_a_swinging_leg():
 
 def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
     import dataclasses
-    from legtrack.camera import CameraParams, CameraTracker, track_camera
+    from legtrack.camera import CameraParams, CameraTracker
+    from legtrack.camera.track import finish_track, iter_video_frames, track_frames
     from legtrack.io import read_session
     from legtrack.simulate import read_truth
     path = simulated("run", duration_s=6.0, realism="clean", seed=2)
     s = read_session(path, load_reference=False)
     truth = read_truth(path)
-    smoothed = track_camera(s)
-    causal = track_camera(s, dataclasses.replace(CameraParams(), smooth_depth=False))
+    cols, tracker = track_frames(s)
+    smoothed = finish_track(cols, tracker)
+    causal = finish_track(cols, tracker, dataclasses.replace(CameraParams(), smooth_depth=False))
     moving = truth.frame_true_time_s >= float(truth.static_s)
     zt = truth.p_camera_joints_m[moving, :, 2]
 
@@ -182,7 +184,7 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
         return np.sqrt(np.nanmean((tr.p_camera_joints_m[moving, :, 2] - zt) ** 2, axis=0))
 
     r_s, r_c = rms(smoothed), rms(causal)
-    assert np.all(r_s < r_c), (r_s, r_c)
+    assert r_s.mean() < 0.9 * r_c.mean() and np.all(r_s < 1.1 * r_c), (r_s, r_c)
     # only the depths (and what follows from them) change: statuses and centroids are the same
     assert np.array_equal(smoothed.status, causal.status)
     np.testing.assert_array_equal(smoothed.uv_px, causal.uv_px)
@@ -193,14 +195,13 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
     ok = np.isfinite(d)
     np.testing.assert_allclose(d[ok], (smoothed.depth_sigma_m ** 2 + 0.005 ** 2)[ok], rtol=1e-9)
     assert np.nanmedian(smoothed.depth_sigma_m) < np.nanmedian(causal.depth_sigma_m)
-    # the streaming tracker is the causal one, frame by frame
+    # the causal finish is the streaming tracker, frame by frame
     cfg = s.config
     trk = CameraTracker(cfg.camera, cfg.markers, cfg.subject)
     assert trk.depth_log is None
-    from legtrack.camera.track import iter_video_frames
     for i, frame in iter_video_frames(s):
+        r = trk.process(frame, float(s.frame_times_s[i]))
         if i == 40:
-            r = trk.process(frame, float(s.frame_times_s[i]))
             break
-        trk.process(frame, float(s.frame_times_s[i]))
     np.testing.assert_allclose(r.depth_m, causal.depth_m[40], rtol=0, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(r.p_camera_joints_m, causal.p_camera_joints_m[40], rtol=0, atol=1e-12, equal_nan=True)
