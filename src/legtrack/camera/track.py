@@ -168,6 +168,13 @@ class CameraParams:
     offline_tilt_max_split_deg : float
         The offline yaw is used only when the two halves of the recording give yaws within
         this many degrees of each other. Default 4.
+    offline_tilt_min_side_px : float
+        The offline tilt is used only when the markers' median side over the recording (the
+        square root of the measured area) is at least this, pixels. Smaller blobs through
+        4:2:0 chroma are measured several per cent too large, which the yaw's tilt error
+        (``1 / cos(psi)``, the other way) happened to offset: removing only the tilt made
+        those depths worse (wide tuning runs 113, 7.3 px, and 101, 7.8 px: knee depth 27.1
+        -> 28.0 and 7.3 -> 8.9 cm; run 133, 8.7 px: 11.3 -> 7.8 cm). Default 8.5.
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
         lateral direction too, instead of the causal estimate of each frame. Default True
@@ -202,6 +209,7 @@ class CameraParams:
     smooth_depth: bool = True
     offline_tilt: bool = True
     offline_tilt_max_split_deg: float = 4.0
+    offline_tilt_min_side_px: float = 8.5
     offline_lateral_joints: bool = True
 
     @classmethod
@@ -976,8 +984,10 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
             if seg_name in p.lateral.segments:
                 axes.append(pm[a] - pm[b])
     psi, info = tracker.lateral.session_yaw_rad(np.array(axes).reshape(-1, 3), p.offline_tilt_max_split_deg)
+    area = np.array(cols["area"], float)
+    info["side_px"] = float(np.sqrt(np.nanmedian(area))) if np.isfinite(area).any() else float("nan")
     tracker.offline_yaw = (psi, info)
-    if not np.isfinite(psi):
+    if not np.isfinite(psi) or not info["side_px"] >= p.offline_tilt_min_side_px:
         return None
     lat = tracker.lateral.lateral_for_yaw(psi)
     off, seg, s_axis = tracker._offsets
