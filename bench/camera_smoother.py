@@ -91,7 +91,11 @@ def evaluate(session_dir, variants=()) -> dict:
                      "sd_m": np.nanmedian(np.where(moving[:, None], tr.depth_sigma_m, np.nan), 0).tolist(),
                      "2d_m": np.sqrt(np.nanmean(np.sum(e2 ** 2, -1), 0)).tolist(),
                      "cpu_s_offline": dt, "frames": len(tr.frame_times_s),
-                     "yaw_deg": (float(np.degrees(tracker.offline_yaw[0])) if tracker.offline_yaw else float("nan"))}
+                     "yaw_deg": (float(np.degrees(tracker.offline_yaw[0])) if tracker.offline_yaw else float("nan")),
+                     "offline": (None if not tracker.offline_yaw or name != "default" else
+                                 {k: (list(v) if isinstance(v, tuple) else v) for k, v in tracker.offline_yaw[1].items()}),
+                     "offline_used": tracker.depth_log_refined is not None and name == "default"}
+        tracker.depth_log_refined = None
     return out
 
 
@@ -113,7 +117,7 @@ def main(argv=None) -> int:
         b = r["bound"]
         cells = [" / ".join(f"{100 * v:.2f}" for v in r[n]["depth_m"]) for n in names]
         cells2 = [" / ".join(f"{100 * v:.2f}" for v in r[n]["2d_m"]) for n in names]
-        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {b['yaw_deg']:+.1f} ({r['default']['yaw_deg']:+.1f}) | {100 * b['depth_m']:.1f} | "
+        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {b['yaw_deg']:+.1f} ({r['default']['yaw_deg']:+.1f}{'' if r['default']['offline_used'] else ', unused'}) | {100 * b['depth_m']:.1f} | "
               + " | ".join(cells) + " | " + " / ".join(f"{100 * v:.2f}" for v in r["smoothed"]["sd_m"]) + " | "
               + " / ".join(f"{100 * v:+.2f}" for v in r["smoothed"]["bias_m"]) + " | " + " | ".join(cells2) + " |")
     for n in names:
