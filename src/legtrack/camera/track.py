@@ -377,8 +377,11 @@ class CameraTracker:
         # the marker offsets and the optical axis' sign, as geometry.joints_kernel takes them
         self._offsets = geo.marker_offsets(markers) + (1.0 if (subject.side == "right") == params.lateral_faces_camera
                                                        else -1.0,)
-        #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None)``
-        #: while a list (the batch tracker's record for the offline smoother); None keeps
+        #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None,
+        #: the update's inputs or None)`` while a list (the batch tracker's record for the
+        #: offline smoother; the inputs ``(t_s, rays, area_norm, area_sigma, c_mom, w_seg,
+        #: resets)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter rejected
+        #: have a NaN area, ``resets`` lists ``(marker, the steady markers)``); None keeps
         #: nothing (streaming).
         self.depth_log = None
         #: The offline tilt's record and its yaw ``(psi_rad, info)`` (``CameraParams.offline_tilt``).
