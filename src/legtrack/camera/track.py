@@ -173,8 +173,9 @@ class CameraParams:
         square root of the measured area) is at least this, pixels. Smaller blobs through
         4:2:0 chroma are measured several per cent too large, which the yaw's tilt error
         (``1 / cos(psi)``, the other way) happened to offset: removing only the tilt made
-        those depths worse (wide tuning runs 113, 7.3 px, and 101, 7.8 px: knee depth 27.1
-        -> 28.0 and 7.3 -> 8.9 cm; run 133, 8.7 px: 11.3 -> 7.8 cm). Default 8.5.
+        those depths worse (wide tuning runs 113, 7.2 px measured, and 101, 7.9 px: knee
+        depth 27.1 -> 28.0 and 7.3 -> 8.9 cm; run 133, 8.3 px: 11.3 -> 7.8 cm). Default 8.1,
+        between the two.
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
         lateral direction too, instead of the causal estimate of each frame. Default True
@@ -209,7 +210,7 @@ class CameraParams:
     smooth_depth: bool = True
     offline_tilt: bool = True
     offline_tilt_max_split_deg: float = 4.0
-    offline_tilt_min_side_px: float = 8.5
+    offline_tilt_min_side_px: float = 8.1
     offline_lateral_joints: bool = True
 
     @classmethod
