@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from legtrack.camera import track_camera
+from legtrack.camera import CameraParams, track_camera
 from legtrack.fusion import run_fusion
 from legtrack.io import read_session
 from legtrack.live import ROW_FLAGS, live_params
@@ -29,10 +29,10 @@ def session_dir(simulated):
 
 @pytest.fixture(scope="module")
 def offline(session_dir):
-    """The offline filter-only output (no smoother, no joint refinement) of ``track``'s inputs,
+    """The offline filter-only output (no smoother, no joint refinement, the causal camera) of ``track``'s inputs,
     with the NumPy reference filter and the numba kernel."""
     session = read_session(session_dir)
-    cam = track_camera(session).to_camera_joints()
+    cam = track_camera(session, CameraParams(smooth_depth=False)).to_camera_joints()   # live: causal
     params = live_params(_fusion_params("default"), "fusion")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -376,7 +376,7 @@ def test_live_replay_equals_offline_filter_through_a_marker_loss(simulated, tmp_
     driver's carried orientation (``camera_lost_orientation``) is off in ``live_params``."""
     session_dir = simulated(**{**SESSION, "seed": 2, "marker_loss_s": ((2.5, 3.6),)})
     session = read_session(session_dir)
-    cam = track_camera(session).to_camera_joints()
+    cam = track_camera(session, CameraParams(smooth_depth=False)).to_camera_joints()   # live: causal
     params = live_params(_fusion_params("default"), "fusion")
     assert params.camera_lost_orientation == "gd" and params.camera_pose_from_image == "off"
     with warnings.catch_warnings():
