@@ -152,14 +152,20 @@ def tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_px2, R, has_R, seg_
     area_norm : ndarray (3,)
         NaN where not ``ok``.
     cos_tilt : ndarray (3,)
+    c_mom, w_seg : ndarray (3,)
+        The tilt's parts: ``cos_tilt = c_mom + w_seg * (the segment's |n . r|)`` where the
+        tilt is corrected (0 and 1 where the moments take no part), for a tilt recomputed
+        later with another segment frame (the offline tilt).
     """
     area_norm = np.full(3, np.nan)
     cos_tilt = np.ones(3)
+    c_mom = np.zeros(3)
+    w_seg = np.ones(3)
     for m in range(3):
         if ok[m]:
             area_norm[m] = a_meas[m] * abs(J[m, 0, 0] * J[m, 1, 1] - J[m, 0, 1] * J[m, 1, 0])
     if not tilt_correction:
-        return area_norm, cos_tilt
+        return area_norm, cos_tilt, c_mom, w_seg
     if has_R:
         for m in range(3):
             if ok[m]:
@@ -167,7 +173,7 @@ def tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_px2, R, has_R, seg_
                 d = R[s, 0, 2] * rays[m, 0] + R[s, 1, 2] * rays[m, 1] + R[s, 2, 2] * rays[m, 2]
                 cos_tilt[m] = max(abs(d), 0.2)
     if tilt_source == 0:
-        return area_norm, cos_tilt
+        return area_norm, cos_tilt, c_mom, w_seg
     for m in range(3):
         if not ok[m] or blurred[m]:
             continue
@@ -199,4 +205,5 @@ def tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_px2, R, has_R, seg_
             continue
         cm = min(max(cm, 0.2), math.sqrt(1.0 + (x * x + y * y)))
         cos_tilt[m] = wm * cm + (1.0 - wm) * cos_tilt[m]
-    return area_norm, cos_tilt
+        c_mom[m], w_seg[m] = wm * cm, 1.0 - wm
+    return area_norm, cos_tilt, c_mom, w_seg

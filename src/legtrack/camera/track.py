@@ -24,6 +24,7 @@ from .depth import DepthFilter, DepthParams, area_depth_m, cos_tilt_from_moments
 from .detect import Blobs, DetectParams, MarkerDetector
 from .identify import AT_BORDER, MARKERS, REJECTED_SHAPE, IdentifyParams, MarkerIdentifier, MarkerPrediction
 from .lateral import LateralEstimator, LateralParams
+from .smooth import smooth_depth_log
 
 SEG_OF = {"hip": "thigh", "knee": "thigh", "ankle": "shank"}
 
@@ -147,6 +148,40 @@ class CameraParams:
         centroid +- ``sqrt(3 var)`` along each image axis (a square's half side; a cut
         marker's centroid and extent shrink together, so its extent still reaches the
         edge). Default 1.0; None keeps every blob.
+    smooth_depth : bool
+        Batch tracking (:func:`track_camera`) only: after the last frame, a Rauch-Tung-Striebel
+        backward pass over the depth filter's stored states (:mod:`legtrack.camera.smooth`)
+        gives every frame's marker depths, the joints and their covariances from the frames
+        before and after it (``depth.mode = "fused"``). The streaming tracker
+        (:class:`CameraTracker`, ``legtrack live``) stays causal. Default True
+        (docs/camera.md, "Offline smoothing").
+    offline_tilt : bool
+        With ``smooth_depth`` and ``lateral_source="motion"``: after the smoothing, the
+        camera's yaw from the side view is estimated from the whole recording at once
+        (:meth:`~legtrack.camera.lateral.LateralEstimator.session_yaw_rad`, the shank's
+        smoothed long axes), and, when that estimate is clear, the depth filter is run
+        again over the frames' stored measurements with the markers' tilt ``|n . r|``
+        from the lateral direction of that yaw (the segment z axis of each frame's own
+        smoothed markers; the blob moments' share as before), then smoothed. The causal
+        loop of ``tilt_from_lateral`` (lateral from the depths, depths from the tilt) is
+        not closed: the identification, the statuses and the yaw come from the first
+        pass. Default True (docs/camera.md, "Offline smoothing").
+    offline_tilt_max_split_deg : float
+        The offline yaw is used only when the two halves of the recording give yaws within
+        this many degrees of each other. Default 4.
+    offline_tilt_min_side_px : float
+        The offline tilt is used only when the markers' median side over the recording (the
+        square root of the measured area) is at least this, pixels. Smaller blobs through
+        4:2:0 chroma are measured several per cent too large, which the yaw's tilt error
+        (``1 / cos(psi)``, the other way) happened to offset: removing only the tilt made
+        those depths worse (wide tuning runs 113, 7.2 px measured, and 101, 7.9 px: knee
+        depth 27.1 -> 28.0 and 7.3 -> 8.9 cm; run 133, 8.3 px: 11.3 -> 7.8 cm). Default 8.1,
+        between the two.
+    offline_lateral_joints : bool
+        With the offline tilt in use, the marker offsets (the joints) are applied with its
+        lateral direction too, instead of the causal estimate of each frame. Default True
+        (wide tuning family, 10 clean sessions, camera-only 2D median hip / knee / ankle
+        1.21 / 0.94 / 0.91 -> 0.87 / 0.90 / 0.74 cm; docs/camera.md, "Offline smoothing").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -173,6 +208,11 @@ class CameraParams:
     lateral: LateralParams = field(default_factory=LateralParams)
     border_px: float | None = 1.0
     tilt_from_lateral: bool = False
+    smooth_depth: bool = True
+    offline_tilt: bool = True
+    offline_tilt_max_split_deg: float = 4.0
+    offline_tilt_min_side_px: float = 8.1
+    offline_lateral_joints: bool = True
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -363,6 +403,16 @@ class CameraTracker:
         self._tilt_source = ("segment", "moments", "auto").index(dpp.tilt_source)
         self._R_arr = np.zeros((2, 3, 3))  # self._R as the kernels take it (thigh, shank)
         self._intrinsics = geo.intrinsics(camera)
+        #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None,
+        #: the update's inputs or None)`` while a list (the batch tracker's record for the
+        #: offline smoother; the inputs ``(t_s, rays, area_norm, area_sigma, c_mom, w_seg,
+        #: resets)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter rejected
+        #: have a NaN area, ``resets`` lists ``(marker, the steady markers)``); None keeps
+        #: nothing (streaming).
+        self.depth_log = None
+        #: The offline tilt's record and its yaw ``(psi_rad, info)`` (``CameraParams.offline_tilt``).
+        self.depth_log_refined = None
+        self.offline_yaw = None
         #: Frames searched in a window, of which with a marker lost in the previous frame, and
         #: windowed frames searched whole again (diagnostics).
         self.n_window_frames = 0
@@ -583,19 +633,21 @@ class CameraTracker:
             if n_ok:
                 cov_blob[ok] = cand.cov_px2[idx[ok]]
             lo, hi = p.depth.moments_side_px
-            area_norm, cos_tilt = fk.tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_blob, self._R_arr,
+            area_norm, cos_tilt, c_mom, w_seg = fk.tilt_and_area(ok, blurred, a_meas, area_px, rays, J, cov_blob, self._R_arr,
                                                    self._R is not None, self._offsets[1], p.depth.tilt_correction,
                                                    self._tilt_source, float(lo), float(hi))
         else:
-            area_norm, cos_tilt = self._tilt_reference(cand, idx, ok, blurred, a_meas, area_px, rays, J)
+            area_norm, cos_tilt, c_mom, w_seg = self._tilt_reference(cand, idx, ok, blurred, a_meas, area_px, rays, J)
         nan3 = np.full(3, np.nan)
         depth = nan3.copy()
         depth_sd = nan3.copy()
         cov_z = None
         nis = float("nan")
+        upd = None
         status = list(asg.reason)
         for m in np.flatnonzero(at_border):
             status[m] = AT_BORDER
+        resets = []
         if p.depth.mode == "fused":
             if self.depth.x is not None:
                 back = [m for m in range(3) if ok[m] and self._n_missing[m] >= p.depth_reset_after_frames]
@@ -613,9 +665,13 @@ class CameraTracker:
                                 arr[m] = np.nan
                             continue
                         self.depth.reset_marker(m, z0, p.depth_reset_sigma_m)
+                        resets.append((m, tuple(steady)))
                     else:
                         z0 = float(area_depth_m(area_norm[m], self.marker_area_m2, cos_tilt[m]))
                         self.depth.reset_marker(m, z0 * np.sqrt(self.depth.area_scale), 0.1 * z0)
+                        resets.append((m, ()))
+            inputs = None if self.depth_log is None else (t_s, rays.copy(), area_norm.copy(), area_sig.copy(),
+                                                          c_mom, w_seg, resets)
             upd = self.depth.update(t_s, rays, area_norm, cos_tilt, self.marker_area_m2, area_sig)
             for m in (upd.rejected if upd is not None else ()):
                 ok[m] = False
@@ -641,8 +697,10 @@ class CameraTracker:
                                                                         self.pair_distance_m[1]])
         pm = depth[:, None] * rays
         off, seg, s_axis = self._offsets
+        lateral_used = None
         if p.lateral_source == "motion":
-            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, self.lateral.lateral_camera(), 2)
+            lateral_used = self.lateral.lateral_camera()
+            pj, Rs = geo.joints_kernel(pm, off, seg, s_axis, True, lateral_used, 2)
             if not p.tilt_from_lateral:
                 # the next frame's tilt (and the lateral estimator's input) from the optical-axis
                 # frame: the lateral direction then moves the joints only, never the depths
@@ -655,6 +713,11 @@ class CameraTracker:
             self._R_arr = Rs
             self.lateral.update(t_s, [Rs[k][:, 0] for k, seg_name in ((0, "thigh"), (1, "shank"))
                                       if seg_name in p.lateral.segments and have[k] and have[k + 1]])
+        if self.depth_log is not None:
+            if upd is not None and upd.rejected:
+                inputs[2][list(upd.rejected)] = np.nan   # the filter's inputs, less what it rejected
+            self.depth_log.append((upd if p.depth.mode == "fused" else None, lateral_used,
+                                   inputs if p.depth.mode == "fused" else None))
         self._update_tracks(t_s, uv)
         blob_of = tuple(int(idx[m]) if ok[m] else -1 for m in range(3))
         # (have == isfinite(depth): depth is NaN wherever a marker is not ok)
@@ -719,6 +782,7 @@ class CameraTracker:
         if ok.any():
             area_norm[ok] = a_meas[ok] * geo.jacobian_area(J[ok])
         cos_tilt = np.ones(3)
+        c_mom, w_seg = np.zeros(3), np.ones(3)  # cos_tilt = c_mom + w_seg * (the segment's |n . r|)
         if p.depth.tilt_correction and self._R is not None:
             for m, name in enumerate(MARKERS):
                 if ok[m]:
@@ -741,7 +805,8 @@ class CameraTracker:
                 for k, m in enumerate(sharp):
                     if np.isfinite(cm[k]):
                         cos_tilt[m] = float(wm[m] * cm[k] + (1.0 - wm[m]) * cos_tilt[m])
-        return area_norm, cos_tilt
+                        c_mom[m], w_seg[m] = wm[m] * cm[k], 1.0 - wm[m]
+        return area_norm, cos_tilt, c_mom, w_seg
 
 # ----------------------------------------------------------------------------------------
 # Batch
@@ -899,6 +964,20 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     InputError
         No camera section, or a missing/corrupt/truncated video (the file and the frame).
     """
+    cols, tracker = track_frames(session, params, progress)
+    return finish_track(cols, tracker, params)
+
+
+def track_frames(session: Session, params: CameraParams = CameraParams(), progress: bool = False):
+    """:func:`track_camera`'s forward pass: every frame through a :class:`CameraTracker` that
+    keeps the depth filter's record (``depth_log``) when ``params.smooth_depth``.
+
+    Returns
+    -------
+    cols : dict of lists
+        The per-frame results, for :func:`finish_track`.
+    tracker : CameraTracker
+    """
     cfg = session.config
     if cfg.camera is None or cfg.markers is None:
         raise UsageError(f"session {session.root}: no [camera] section, camera-only tracking is impossible")
@@ -906,8 +985,10 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
     times = session.frame_times_s
     expected = None if times is None or cam.frames is None else len(times)
     tracker = CameraTracker(cam, cfg.markers, cfg.subject, params)
+    if params.smooth_depth and params.depth.mode == "fused":
+        tracker.depth_log = []
     cols = {k: [] for k in ("t", "status", "uv", "area", "thr", "con", "elo", "dep", "dsd", "pm", "pj", "nb", "nis",
-                            "rays", "covf")}
+                            "rays", "covf", "hasf")}
     # decoding and each frame's half-resolution colour difference and threshold (the
     # whole-frame part of the detection) overlap tracking, on the reader thread. FFmpeg's own
     # threads are left at OpenCV's default: with one, the reader thread (decoding and the half
@@ -922,18 +1003,131 @@ def track_camera(session: Session, params: CameraParams = CameraParams(), progre
         for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
                      ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
                      ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("nb", len(r.blobs)), ("nis", r.nis),
-                     ("rays", rays), ("covf", _NAN33 if cov_filter is None else cov_filter)):
+                     ("rays", rays), ("covf", _NAN33 if cov_filter is None else cov_filter),
+                     ("hasf", cov_filter is not None)):
             cols[k].append(v)
+    return cols, tracker
+
+
+def finish_track(cols: dict, tracker: CameraTracker, params: CameraParams | None = None) -> CameraTrack:
+    """The :class:`CameraTrack` of :func:`track_frames`' results, smoothed offline when
+    ``params.smooth_depth`` (``params``: the tracker's own when None; its offline settings,
+    ``smooth_depth`` and ``offline_tilt*``, may differ from the forward pass' as long as
+    the forward pass kept its record). ``cols`` is left unchanged."""
+    params = tracker.params if params is None else params
+    cam = tracker.cam
+    if params.smooth_depth and params.depth.mode == "fused" and tracker.depth_log is not None:
+        cols = {k: list(v) for k, v in cols.items()}
+        _smooth_columns(cols, tracker, params)
     pj = np.array(cols["pj"]).reshape(-1, 3, 3)
     depth, depth_sd = np.array(cols["dep"]).reshape(-1, 3), np.array(cols["dsd"]).reshape(-1, 3)
     # the covariances of all frames at once (nothing of them feeds the next frame)
-    cov_filter = np.array(cols["covf"]).reshape(-1, 3, 3)
     cov, cov_z = joint_covariances(np.isfinite(depth), depth, depth_sd, np.array(cols["rays"]).reshape(-1, 3, 3),
-                                   cov_filter, ~np.isnan(cov_filter[:, 0, 0]), tracker.f_px, params.centroid_sigma_px,
-                                   params.offset_sigma_m)
+                                   np.array(cols["covf"]).reshape(-1, 3, 3), np.array(cols["hasf"], bool),
+                                   tracker.f_px, params.centroid_sigma_px, params.offset_sigma_m)
     return CameraTrack(np.array(cols["t"]), pj, geo.camera_to_world(pj, cam), np.array(cols["pm"]).reshape(-1, 3, 3),
                        cov, np.array(cols["uv"]).reshape(-1, 3, 2), np.array(cols["area"]).reshape(-1, 3),
                        np.array(cols["thr"]).reshape(-1, 3), np.array(cols["con"]).reshape(-1, 3),
                        np.array(cols["elo"]).reshape(-1, 3), depth, depth_sd,
                        np.array(cols["status"], dtype=object).reshape(-1, 3), np.array(cols["nb"], int),
                        np.array(cols["nis"], float), cam, cov_z)
+
+
+def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None:
+    """Replace the per-frame depths, markers, joints and covariances in ``cols`` (lists, one
+    entry per frame, as :func:`track_camera` collects them) by those of the depth filter's
+    smoothed states (:func:`legtrack.camera.smooth.smooth_depth_log`); the frames' statuses,
+    centroids and areas stay."""
+    log = tracker.depth_log
+    have, xs, Ps = smooth_depth_log([u for u, _, _ in log])
+    off, seg, s_axis = tracker._offsets
+    lateral_all = None
+    if p.offline_tilt and p.lateral_source == "motion" and have.any():
+        lateral_all = _offline_tilt(cols, tracker, have, xs, p)
+        if lateral_all is not None:
+            have, xs, Ps = smooth_depth_log(tracker.depth_log_refined)
+    for i in np.flatnonzero(have):
+        dep = cols["dep"][i]
+        ok = np.isfinite(dep)
+        if not ok.any():
+            continue
+        pm0 = cols["pm"][i]
+        rays = np.full((3, 3), np.nan)
+        rays[ok] = pm0[ok] / pm0[ok, 2:3]
+        depth = np.where(ok, xs[i, :3], np.nan)
+        depth_sd = np.where(ok, np.sqrt(np.maximum(np.diag(Ps[i])[:3], 0.0)), np.nan)
+        pm = depth[:, None] * rays
+        lat = lateral_all if lateral_all is not None and p.offline_lateral_joints else log[i][1]
+        if lat is None:
+            pj, _ = geo.joints_kernel(pm, off, seg, s_axis, False, _ZERO3, 2)
+        else:
+            pj, _ = geo.joints_kernel(pm, off, seg, s_axis, True, lat, 2)
+        cols["dep"][i], cols["dsd"][i], cols["pm"][i], cols["pj"][i] = depth, depth_sd, pm, pj
+        cols["covf"][i], cols["hasf"][i] = Ps[i, :3, :3].copy(), True
+
+
+def _smoothed_markers(cols: dict, xs: np.ndarray, i: int) -> np.ndarray:
+    """Frame ``i``'s marker centres (3, 3) at the smoothed depths ``xs[i, :3]`` (NaN if missing)."""
+    dep = cols["dep"][i]
+    ok = np.isfinite(dep)
+    pm = np.full((3, 3), np.nan)
+    if ok.any():
+        pm0 = cols["pm"][i]
+        pm[ok] = pm0[ok] / pm0[ok, 2:3] * xs[i, :3][ok, None]
+    return pm
+
+
+def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.ndarray, p: CameraParams):
+    """The offline tilt (``CameraParams.offline_tilt``): the recording's yaw from the smoothed
+    shank axes; when it is clear, the depth filter run again over the stored measurements with
+    the tilt from the lateral direction of that yaw, its record left in
+    ``tracker.depth_log_refined``. Returns the lateral direction (3,) used, or None (the yaw
+    is not clear: nothing changes)."""
+    import dataclasses
+    log = tracker.depth_log
+    F = len(log)
+    pms = [(_smoothed_markers(cols, xs, i) if have[i] else np.full((3, 3), np.nan)) for i in range(F)]
+    axes = []
+    for pm in pms:
+        for seg_name, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2))):
+            if seg_name in p.lateral.segments:
+                axes.append(pm[a] - pm[b])
+    psi, info = tracker.lateral.session_yaw_rad(np.array(axes).reshape(-1, 3), p.offline_tilt_max_split_deg)
+    area = np.array(cols["area"], float)
+    info["side_px"] = float(np.sqrt(np.nanmedian(area))) if np.isfinite(area).any() else float("nan")
+    tracker.offline_yaw = (psi, info)
+    if not np.isfinite(psi) or not info["side_px"] >= p.offline_tilt_min_side_px:
+        return None
+    lat = tracker.lateral.lateral_for_yaw(psi)
+    off, seg, s_axis = tracker._offsets
+    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"))
+    filt = DepthFilter(dp, tracker.pair_distance_m)
+    A_m2 = tracker.marker_area_m2
+    seg_of = [0 if tracker.markers.placement(name).segment == "thigh" else 1 for name in MARKERS]
+    refined = []
+    for i in range(F):
+        inp = log[i][2]
+        if inp is None or log[i][0] is None:
+            refined.append(None)
+            continue
+        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets = inp
+        ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
+        cos_tilt = np.ones(3)
+        if p.depth.tilt_correction and ok.any():
+            _, Rs = geo.joints_kernel(pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan),
+                                      off, seg, s_axis, True, lat, 2)
+            for m in np.flatnonzero(ok):
+                c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
+                cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
+        if filt.x is not None:
+            for m, steady in resets:
+                if not ok[m]:
+                    continue
+                if steady:
+                    filt.reset_marker(m, _median(filt.x[list(steady)]), p.depth_reset_sigma_m)
+                else:
+                    z0 = float(area_depth_m(area_norm[m], A_m2, cos_tilt[m]))
+                    filt.reset_marker(m, z0 * np.sqrt(filt.area_scale), 0.1 * z0)
+        refined.append(filt.update(t_s, rays, area_norm, cos_tilt, A_m2, area_sig))
+    tracker.depth_log_refined = refined
+    return lat
