@@ -214,3 +214,36 @@ def test_session_yaw_known_answer_and_guards():
     psi2, info2 = est.session_yaw_rad(x2, 4.0)
     assert math.isnan(psi2) and abs(info2["psi_halves_deg"][0] - info2["psi_halves_deg"][1]) > 4.0
     assert np.isfinite(est.session_yaw_rad(x2, 30.0)[0])
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+@pytest.mark.parametrize("camera_yaw_deg", [20.0, -20.0])
+def test_session_yaw_against_the_simulators_camera_pose(side, camera_yaw_deg):
+    """The offline yaw from the true shank long axes of the simulator's running, seen from its
+    camera pose (``legtrack.simulate.camera_pose``, turned ``camera_yaw_deg`` round the subject):
+    ``psi = -sign * camera_yaw_deg`` (``sign`` the estimator's, +1 for a right leg whose lateral
+    side faces the camera) within 4 deg, and the lateral direction for it is within 4 deg of the
+    true shank z axis (the knee's flexion axis). Built from the simulator's geometry, not from the
+    estimator's own basis."""
+    from legtrack.simulate.camera_pose import camera_pose
+    from legtrack.simulate.leg import LegModel
+    from legtrack.simulate.params import SimParams
+
+    p = SimParams(side=side, camera_yaw_deg=camera_yaw_deg)
+    model = LegModel("run", p, {}, np.zeros((3, 3)))
+    q_wc, _ = camera_pose(p, model)
+    R_wc = quat_to_matrix(q_wc)
+    t = np.arange(0.0, 10.0, 1.0 / 30.0)
+    _, q_seg, *_ = model.positions(t)
+    R_ws = quat_to_matrix(q_seg["shank"])                        # (N, 3, 3) world <- shank
+    R_cs = np.einsum("ji,njk->nik", R_wc, R_ws)                  # camera <- shank
+    x_axes, z_true = R_cs[:, :, 0], R_cs[:, :, 2].mean(axis=0)
+    z_true /= np.linalg.norm(z_true)
+    sign = 1.0 if side == "right" else -1.0
+    est = LateralEstimator(q_wc, sign, LateralParams())
+    psi, info = est.session_yaw_rad(x_axes, max_split_deg=4.0)
+    assert math.degrees(psi) == pytest.approx(-sign * camera_yaw_deg, abs=4.0), (math.degrees(psi), info)
+    lat = est.lateral_for_yaw(psi)
+    assert math.degrees(math.acos(min(1.0, float(lat @ z_true)))) < 4.0, (lat, z_true)
+    # the optical axis (no yaw) is 20 deg off: the test tells the two apart
+    assert math.degrees(math.acos(min(1.0, float(est.lateral_for_yaw(float("nan")) @ z_true)))) > 12.0
