@@ -76,6 +76,9 @@ def evaluate(session_dir, variants=()) -> dict:
     t0 = time.process_time()
     cols, tracker = track_frames(s, CameraParams())
     out["cpu_s_forward"] = time.process_time() - t0
+    # the simulator's yaw (positive: towards the subject's front) in the estimator's convention
+    # (LateralEstimator: the slope of the depth component on the in-image one), as it estimates it
+    out["yaw_deg_estimator"] = -tracker.lateral.sign * out["bound"]["yaw_deg"]
     runs = [("causal", {"smooth_depth": False}), ("smoothed", {"offline_tilt": False}), ("default", {})]
     for name, kw in runs + list(variants):
         p = dataclasses.replace(CameraParams(), **kw)
@@ -110,14 +113,14 @@ def main(argv=None) -> int:
     names = ["causal", "smoothed", "default"] + [n for n, _ in variants]
     with ProcessPoolExecutor(a.jobs) as ex:
         res = list(ex.map(evaluate, a.sessions, [variants] * len(a.sessions)))
-    print("| session | Z m | side px | codec | yaw deg (offline estimate) | per-frame bound cm | " + " | ".join(f"{n} depth cm" for n in names)
+    print("| session | Z m | side px | codec | yaw deg, estimator's convention: -sign x camera_yaw_deg (offline estimate) | per-frame bound cm | " + " | ".join(f"{n} depth cm" for n in names)
           + " | smoothed sd cm | smoothed bias cm | " + " | ".join(f"{n} 2D cm" for n in names) + " |")
     print("|" + " --- |" * (7 + 2 * len(names) + 2))
     for r in res:
         b = r["bound"]
         cells = [" / ".join(f"{100 * v:.2f}" for v in r[n]["depth_m"]) for n in names]
         cells2 = [" / ".join(f"{100 * v:.2f}" for v in r[n]["2d_m"]) for n in names]
-        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {b['yaw_deg']:+.1f} ({r['default']['yaw_deg']:+.1f}{'' if r['default']['offline_used'] else ', unused'}) | {100 * b['depth_m']:.1f} | "
+        print(f"| {r['session']} | {b['z_m']:.2f} | {b['side_px']:.1f} | {b['codec']} | {r['yaw_deg_estimator']:+.1f} ({r['default']['yaw_deg']:+.1f}{'' if r['default']['offline_used'] else ', unused'}) | {100 * b['depth_m']:.1f} | "
               + " | ".join(cells) + " | " + " / ".join(f"{100 * v:.2f}" for v in r["smoothed"]["sd_m"]) + " | "
               + " / ".join(f"{100 * v:+.2f}" for v in r["smoothed"]["bias_m"]) + " | " + " | ".join(cells2) + " |")
     for n in names:

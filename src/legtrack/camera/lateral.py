@@ -17,9 +17,14 @@ long axes swing in the sagittal plane. So, with the world's vertical known from
   ``cov(h1, h2) / var(h2)`` (exponentially weighted over ``memory_s``; the covariance,
   not the second moment, so that a constant lean does not count). The in-plane component
   comes from the image alone (centroids: 0.1 px); the depth component carries the depth
-  filter's noise, and noise in the regressand does not bias a regression slope (a
-  principal axis would be pulled towards the depth direction: standing, the noise alone
-  made one along it);
+  filter's error. Its zero-mean noise, uncorrelated with the swing, does not bias a
+  regression slope (a principal axis would be pulled towards the depth direction: standing,
+  the noise alone made one along it). Its systematic part does: the marker distances are
+  fixed, so depths that are too far squeeze the long axes' depth component by an amount that
+  moves with the swing, and the slope of the depth error on the in-image component (measured
+  +0.27 and -0.45 on the smoothed shank axes of two simulated runs yawed 22-24 deg, 10-11 px
+  markers) adds to ``tan(psi)``: the estimate is pulled towards 0 or past it (docs/camera.md,
+  "Offline smoothing");
 - the lateral direction is ``l = w x down`` (horizontal, perpendicular to ``w``), signed
   to point the way the segment z axis does: towards the camera when the lateral side faces
   it (a left leg; away from it for a right leg, whose z axis is the subject's left).

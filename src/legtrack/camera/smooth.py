@@ -21,8 +21,12 @@ frame of a stretch::
 A reset is part of ``A`` (the reset marker's past gets nothing from its new track, the
 other markers keep their link), so a stretch ends only where the filter has no
 predecessor (its first frame). The measurement model (the iterated EKF's linearisation
-and its outlier rejection) enters only through the stored posteriors, as in any RTS
-smoother of an (iterated) EKF.
+and its outlier rejection) enters only through the stored posteriors: this is an EKF-RTS
+smoother, the measurements linearised once, at the forward pass's posteriors, not at the
+smoothed states. That is an approximation where the distance equations are curved over the
+posterior's spread (far, small markers); the consistent version is an iterated smoother
+(re-linearise at the smoothed states, filter and smooth again until they stop moving), which
+this is not.
 """
 from __future__ import annotations
 
