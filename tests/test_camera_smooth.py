@@ -6,13 +6,18 @@ Known answers:
   middle, as ``DepthFilter.reset_marker`` does) equals the brute-force batch
   least-squares solution over all states, means and covariances, to 1e-9;
 - the depth filter alone on a swinging leg (exact rays, noisy areas): the smoothed depth
-  error is below the filtered one;
-- the whole batch tracker on a simulated walk: the smoothed joint depths are nearer the
-  ground truth than the causal ones, and the streaming tracker's results are unchanged.
+  error is below the filtered one; at a marker reset the recorded map ``A`` and prior are
+  ``P_prior = A P_post A^T + F W F^T + Q``;
+- the whole batch tracker on a simulated run seen by a yawed camera: the offline tilt runs,
+  the smoothed joint depths are nearer the ground truth than the causal ones and than those
+  smoothed without the tilt, and the streaming tracker's results are unchanged.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 
 from legtrack.camera.depth import DepthFilter, DepthParams
 from legtrack.camera.smooth import rts_smooth, smooth_depth_log
@@ -152,6 +157,19 @@ def test_smoothed_depth_filter_beats_the_forward_one_on_a_swinging_leg():
         log.append(f.update(t[i], pm[i] / pm[i][:, 2:3], a, np.ones(3), A))
         filt.append(f.x[:3].copy())
     assert log[0].A is None and log[1].A is not None
+    # at the reset, the recorded map and priors are the reset then the constant-velocity step:
+    # P_prior = A P_post A^T + F W F^T + Q (W the reset's own variance), x_prior = A x_post + F u
+    F, Q = f._transition(float(t[120] - t[119]))
+    u, W = np.zeros(9), np.zeros((9, 9))
+    u[1] = log[120].x_prior[1] - log[120].x_prior[4] * float(t[120] - t[119])   # the reset's depth
+    W[1, 1], W[4, 4] = 0.15 ** 2, DepthParams().initial_velocity_sigma_m_s ** 2
+    Ar, post = log[120].A, log[119]
+    T = np.eye(9)
+    T[[1, 4]] = 0.0
+    np.testing.assert_allclose(Ar, F @ T, atol=1e-15)
+    np.testing.assert_allclose(log[120].P_prior, Ar @ post.P_post @ Ar.T + F @ W @ F.T + Q, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(log[120].x_prior, Ar @ post.x_post + F @ u, rtol=1e-12, atol=1e-15)
+    assert log[120].x_prior[4] == 0.0 and u[1] == pytest.approx(float(np.median(post.x_post[:3])), rel=1e-12)
     have, xs, Ps = smooth_depth_log(log)
     assert have.all()
     z = pm[..., 2]
@@ -171,11 +189,20 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
     from legtrack.camera.track import finish_track, iter_video_frames, track_frames
     from legtrack.io import read_session
     from legtrack.simulate import read_truth
-    path = simulated("run", duration_s=6.0, realism="clean", seed=2)
+    path = simulated("run", duration_s=12.0, realism="clean", seed=2, camera_yaw_deg=-15.0)
     s = read_session(path, load_reference=False)
     truth = read_truth(path)
     cols, tracker = track_frames(s)
     smoothed = finish_track(cols, tracker)
+    # the offline tilt ran: the recording's yaw was clear (the simulator's -15 deg for a right
+    # leg is +15 in the estimator's convention; measured +11.0) and the depth filter ran again
+    psi, info = tracker.offline_yaw
+    assert tracker.lateral.sign == 1.0 and 5.0 < math.degrees(psi) < 20.0, (psi, info)
+    refined = tracker.depth_log_refined
+    assert refined is not None and len(refined) == len(tracker.depth_log)
+    tracker.depth_log_refined = None
+    no_tilt = finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt=False))
+    assert tracker.depth_log_refined is None
     causal = finish_track(cols, tracker, dataclasses.replace(CameraParams(), smooth_depth=False))
     moving = truth.frame_true_time_s >= float(truth.static_s)
     zt = truth.p_camera_joints_m[moving, :, 2]
@@ -183,8 +210,10 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
     def rms(tr):
         return np.sqrt(np.nanmean((tr.p_camera_joints_m[moving, :, 2] - zt) ** 2, axis=0))
 
-    r_s, r_c = rms(smoothed), rms(causal)
+    r_s, r_c, r_n = rms(smoothed), rms(causal), rms(no_tilt)
+    # measured 2.2 / 3.1 / 3.6 (default), 4.0 / 5.2 / 5.2 (smoothed without the tilt), 4.4 / 4.5 / 4.9 cm (causal)
     assert r_s.mean() < 0.9 * r_c.mean() and np.all(r_s < 1.1 * r_c), (r_s, r_c)
+    assert np.all(r_s < 0.9 * r_n), (r_s, r_n)
     # only the depths (and what follows from them) change: statuses and centroids are the same
     assert np.array_equal(smoothed.status, causal.status)
     np.testing.assert_array_equal(smoothed.uv_px, causal.uv_px)
