@@ -177,6 +177,13 @@ class CameraParams:
         those depths worse (wide tuning runs 113, 7.2 px measured, and 101, 7.9 px: knee
         depth 27.1 -> 28.0 and 7.3 -> 8.9 cm; run 133, 8.3 px: 11.3 -> 7.8 cm). Default 8.1,
         between the two.
+    offline_tilt_iterations : int
+        Passes of the offline tilt: after each, the yaw is estimated again from the
+        re-run's smoothed shank axes, and the filter re-run with it, until the yaw moves
+        less than 0.5 deg, the new estimate is not clear (the last clear one is kept), or
+        this many passes ran. Depths that are systematically too far pull the yaw towards
+        0 (``legtrack.camera.lateral``); a pass with less of the yaw's tilt error moves it
+        back part of the way. Default 1 (docs/camera.md, "Offline smoothing").
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
         lateral direction too, instead of the causal estimate of each frame. Default True
@@ -212,6 +219,7 @@ class CameraParams:
     offline_tilt: bool = True
     offline_tilt_max_split_deg: float = 4.0
     offline_tilt_min_side_px: float = 8.1
+    offline_tilt_iterations: int = 1
     offline_lateral_joints: bool = True
 
     @classmethod
@@ -1083,22 +1091,49 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
     the tilt from the lateral direction of that yaw, its record left in
     ``tracker.depth_log_refined``. Returns the lateral direction (3,) used, or None (the yaw
     is not clear: nothing changes)."""
-    import dataclasses
     log = tracker.depth_log
     F = len(log)
-    pms = [(_smoothed_markers(cols, xs, i) if have[i] else np.full((3, 3), np.nan)) for i in range(F)]
-    axes = []
-    for pm in pms:
-        for seg_name, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2))):
-            if seg_name in p.lateral.segments:
-                axes.append(pm[a] - pm[b])
-    psi, info = tracker.lateral.session_yaw_rad(np.array(axes).reshape(-1, 3), p.offline_tilt_max_split_deg)
+
+    def markers_and_yaw(have, xs):
+        pms = [(_smoothed_markers(cols, xs, i) if have[i] else np.full((3, 3), np.nan)) for i in range(F)]
+        axes = []
+        for pm in pms:
+            for seg_name, (a, b) in (("thigh", (0, 1)), ("shank", (1, 2))):
+                if seg_name in p.lateral.segments:
+                    axes.append(pm[a] - pm[b])
+        psi, info = tracker.lateral.session_yaw_rad(np.array(axes).reshape(-1, 3), p.offline_tilt_max_split_deg)
+        return pms, psi, info
+
+    pms, psi, info = markers_and_yaw(have, xs)
     area = np.array(cols["area"], float)
     info["side_px"] = float(np.sqrt(np.nanmedian(area))) if np.isfinite(area).any() else float("nan")
+    info["psi_passes_deg"] = [math.degrees(psi)]
     tracker.offline_yaw = (psi, info)
     if not np.isfinite(psi) or not info["side_px"] >= p.offline_tilt_min_side_px:
         return None
-    lat = tracker.lateral.lateral_for_yaw(psi)
+    for k in range(max(int(p.offline_tilt_iterations), 1)):
+        lat = tracker.lateral.lateral_for_yaw(psi)
+        refined = _refilter(cols, tracker, pms, lat, p)
+        if k + 1 >= p.offline_tilt_iterations:
+            break
+        have2, xs2, _ = smooth_depth_log(refined)
+        pms2, psi2, _ = markers_and_yaw(have2, xs2)
+        info["psi_passes_deg"].append(math.degrees(psi2))
+        if not np.isfinite(psi2) or abs(psi2 - psi) < math.radians(0.5):
+            break
+        pms, psi = pms2, psi2
+    tracker.offline_yaw = (psi, info)
+    tracker.depth_log_refined = refined
+    return lat
+
+
+def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray, p: CameraParams) -> list:
+    """The depth filter run again over the forward pass's stored measurements with the tilt
+    ``|n . r|`` from the lateral direction ``lat`` (3,) and each frame's markers ``pms[i]``
+    (3, 3); returns its per-frame record (as ``tracker.depth_log``'s first entries)."""
+    import dataclasses
+    log = tracker.depth_log
+    F = len(log)
     off, seg, s_axis = tracker._offsets
     dp = dataclasses.replace(p.depth, outlier_gate=float("inf"))
     filt = DepthFilter(dp, tracker.pair_distance_m)
@@ -1129,5 +1164,4 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
                     z0 = float(area_depth_m(area_norm[m], A_m2, cos_tilt[m]))
                     filt.reset_marker(m, z0 * np.sqrt(filt.area_scale), 0.1 * z0)
         refined.append(filt.update(t_s, rays, area_norm, cos_tilt, A_m2, area_sig))
-    tracker.depth_log_refined = refined
-    return lat
+    return refined
