@@ -184,6 +184,11 @@ class CameraParams:
         this many passes ran. Depths that are systematically too far pull the yaw towards
         0 (``legtrack.camera.lateral``); a pass with less of the yaw's tilt error moves it
         back part of the way. Default 1 (docs/camera.md, "Offline smoothing").
+    offline_tilt_nis_check : bool
+        The offline tilt's yaw is kept only when the re-run filter's total normalised
+        innovation squared with it is below that with its negative and with the optical
+        axis (no yaw): a yaw of the wrong sign, or one the measurements do not support, is
+        left out. Default False (docs/camera.md, "Offline smoothing").
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
         lateral direction too, instead of the causal estimate of each frame. Default True
@@ -220,6 +225,7 @@ class CameraParams:
     offline_tilt_max_split_deg: float = 4.0
     offline_tilt_min_side_px: float = 8.1
     offline_tilt_iterations: int = 1
+    offline_tilt_nis_check: bool = False
     offline_lateral_joints: bool = True
 
     @classmethod
@@ -1122,6 +1128,17 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
         if not np.isfinite(psi2) or abs(psi2 - psi) < math.radians(0.5):
             break
         pms, psi = pms2, psi2
+    if p.offline_tilt_nis_check:
+        def total_nis(log_):
+            return float(sum(u.nis for u in log_ if u is not None and np.isfinite(u.nis)))
+        nis = {"yaw": total_nis(refined)}
+        for name, cand in (("negative", -psi), ("optical_axis", float("nan"))):
+            nis[name] = total_nis(_refilter(cols, tracker, pms, tracker.lateral.lateral_for_yaw(cand), p))
+        info["nis"] = nis
+        if not nis["yaw"] < min(nis["negative"], nis["optical_axis"]):
+            info["nis_rejected"] = True
+            tracker.offline_yaw = (float("nan"), info)
+            return None
     tracker.offline_yaw = (psi, info)
     tracker.depth_log_refined = refined
     return lat
