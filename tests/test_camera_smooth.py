@@ -200,6 +200,18 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
     assert tracker.lateral.sign == 1.0 and 5.0 < math.degrees(psi) < 20.0, (psi, info)
     refined = tracker.depth_log_refined
     assert refined is not None and len(refined) == len(tracker.depth_log)
+    assert info["psi_passes_deg"] == [math.degrees(psi)]          # one pass by default
+    # the NIS check keeps this yaw (the right sign, below its negative and the optical axis)
+    tracker.depth_log_refined = None
+    checked = finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt_nis_check=True))
+    nis = tracker.offline_yaw[1]["nis"]
+    assert nis["yaw"] < min(nis["negative"], nis["optical_axis"]), nis
+    np.testing.assert_array_equal(checked.depth_m, smoothed.depth_m)
+    # further passes: each pass's yaw recorded, at most the number asked for
+    tracker.depth_log_refined = None
+    finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt_iterations=3))
+    assert 1 <= len(tracker.offline_yaw[1]["psi_passes_deg"]) <= 3
+    assert tracker.offline_yaw[1]["psi_passes_deg"][0] == math.degrees(psi)
     tracker.depth_log_refined = None
     no_tilt = finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt=False))
     assert tracker.depth_log_refined is None
