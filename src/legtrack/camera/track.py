@@ -183,12 +183,14 @@ class CameraParams:
         less than 0.5 deg, the new estimate is not clear (the last clear one is kept), or
         this many passes ran. Depths that are systematically too far pull the yaw towards
         0 (``legtrack.camera.lateral``); a pass with less of the yaw's tilt error moves it
-        back part of the way. Default 1 (docs/camera.md, "Offline smoothing").
+        back part of the way on some recordings and away on others (wide tuning family: no
+        consistent gain). Default 1 (docs/camera.md, "Offline smoothing").
     offline_tilt_nis_check : bool
         The offline tilt's yaw is kept only when the re-run filter's total normalised
         innovation squared with it is below that with its negative and with the optical
         axis (no yaw): a yaw of the wrong sign, or one the measurements do not support, is
-        left out. Default False (docs/camera.md, "Offline smoothing").
+        left out. It rejected right-signed yaws that lowered the depth error on the wide
+        tuning family. Default False (docs/camera.md, "Offline smoothing").
     offline_lateral_joints : bool
         With the offline tilt in use, the marker offsets (the joints) are applied with its
         lateral direction too, instead of the causal estimate of each frame. Default True
