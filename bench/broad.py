@@ -124,14 +124,53 @@ def _field(tr):
 GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 
 
+#: BROAD's gyro convention: the strapdown rule and the lag of the gyro behind its time stamps,
+#: chosen by :func:`tune_gyro` on the tuning half (``python bench/broad.py --tune-gyro``,
+#: bench/broad_gyro_tuning.md).
+BROAD_GYRO = {"gyro_trapezoid": True, "gyro_delay_s": 0.0}
+#: The delays tried by :func:`tune_gyro`, in samples of the original 285.7 Hz.
+GYRO_DELAY_GRID_SAMPLES = (0.0, 0.5, 0.75, 1.0, 1.125, 1.25, 1.5)
+BROAD_RATE_HZ = 285.7
+
+
 def broad_split_params(params=None):
-    """The split filter's parameters for BROAD: ``params`` (default ``SplitParams()``) with the
-    strapdown of samples that are the mean rate over the interval ending at their time stamp
-    (``gyro_trapezoid=False``): BROAD's gyro samples behave so (all 15 trials: 1.76 deg total
-    against 1.94 with the trapezoidal rule, which is right for the session format's
-    instantaneous samples)."""
+    """The split filter's parameters for BROAD: ``params`` (default ``SplitParams()``) with
+    BROAD's gyro convention (:data:`BROAD_GYRO`: the strapdown rule and gyro lag chosen on the
+    tuning half)."""
     from legtrack.imu.split import SplitParams
-    return (params or SplitParams()).with_(gyro_trapezoid=False)
+    return (params or SplitParams()).with_(**BROAD_GYRO)
+
+
+def tune_gyro(trials_data: dict, log=print) -> list:
+    """The strapdown rule (trapezoid or end sample) and the gyro lag of BROAD, chosen on the tuning half.
+
+    Every pair of ``gyro_trapezoid`` in (True, False) and ``gyro_delay_s`` in
+    :data:`GYRO_DELAY_GRID_SAMPLES` (samples of 285.7 Hz) runs the split filter (otherwise
+    ``SplitParams()``) on the tuning trials. Returns ``[(mean total RMSE deg, trapezoid,
+    delay_s, per-trial list), ...]`` best first; the held-out half is not looked at.
+    """
+    from legtrack.imu.split import SplitParams
+
+    tune_set = [t for t in trials_data if t[:2] in TUNE_TRIALS]
+    rows = []
+    for trap in (True, False):
+        for ds in GYRO_DELAY_GRID_SAMPLES:
+            delay = ds / BROAD_RATE_HZ
+            v = [score(trials_data[t], run_split_with(trials_data[t], SplitParams(gyro_trapezoid=trap,
+                                                                                   gyro_delay_s=delay)))
+                 ["total_rmse_deg"] for t in tune_set]
+            rows.append((float(np.mean(v)), trap, delay, v))
+            log(f"  trapezoid={trap!s:5s} delay {ds:5.3f} samples ({1e3 * delay:.2f} ms): {rows[-1][0]:.3f} deg "
+                f"[{' '.join(f'{x:.2f}' for x in v)}]")
+    rows.sort(key=lambda r: r[0])
+    return rows
+
+
+def run_split_with(tr, params):
+    """The split filter with exactly ``params`` (no BROAD convention applied)."""
+    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+                                           method="split", params=params, gyro_bias=GYRO_BIAS["mode"],
+                                           mag_gate=GYRO_BIAS["mag_gate"]))
 
 
 def _ours(tr, method, params):
@@ -414,6 +453,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="first 60 s of each trial; no 100 Hz case, no offline VQF")
     ap.add_argument("--no-100hz", action="store_true", help="skip the resampled 100 Hz case")
     ap.add_argument("--tune", action="store_true", help="print the parameter search on the tuning half")
+    ap.add_argument("--tune-gyro", action="store_true",
+                    help="only choose the gyro convention (strapdown rule, lag) on the tuning half and write "
+                         "broad_gyro_tuning.md/.json")
     ap.add_argument("--methods", default=None, help="comma-separated subset of " + ",".join(METHOD_FUNCS))
     ap.add_argument("--gyro-bias", choices=("default", "rest", "none"), default="default",
                     help="gyro-bias preprocessing of our methods (default: none for the split filter and the EKF on "
@@ -453,6 +495,8 @@ def main(argv=None) -> int:
     groups = load_groups(data_dir)
 
     data = {n: load_trial(n, data_dir, duration) for n in names}
+    if args.tune_gyro:
+        return write_gyro_tuning(data, Path(args.out_dir), argv)
     if args.tune:
         res = tune(data)
         for k, rows in res.items():
@@ -509,6 +553,48 @@ def main(argv=None) -> int:
     _atomic_write(out_dir / f"{stem}.md", "\n".join(md))
     _atomic_write(out_dir / f"{stem}.json", json.dumps(report, indent=1, default=_jsonable))
     print(f"wrote {out_dir / (stem + '.md')} and .json")
+    return 0
+
+
+def write_gyro_tuning(data: dict, out_dir: Path, argv) -> int:
+    """Run :func:`tune_gyro`; score its best, the trapezoid and the end-sample rule (no lag) on the
+    held-out half too; write ``broad_gyro_tuning.md`` / ``.json``."""
+    from legtrack.imu.split import SplitParams
+
+    rows = tune_gyro(data)
+    held = [t for t in data if t[:2] not in TUNE_TRIALS]
+    best = rows[0]
+    picks = {"chosen": (best[1], best[2]), "trapezoid, no lag": (True, 0.0), "end sample, no lag": (False, 0.0)}
+    held_scores = {}
+    for k, (trap, delay) in picks.items():
+        held_scores[k] = [score(data[t], run_split_with(data[t], SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)))
+                          ["total_rmse_deg"] for t in held]
+        print(f"held-out {k}: {np.mean(held_scores[k]):.3f} deg", flush=True)
+    tune_mean = {(r[1], r[2]): r[0] for r in rows}
+    md = ["# BROAD: the gyro convention chosen on the tuning half", "",
+          f"`{' '.join(['python', 'bench/broad.py'] + list(argv if argv is not None else sys.argv[1:]))}`"
+          f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})", "",
+          "The split filter (`SplitParams()` otherwise) with each strapdown rule and gyro lag "
+          "(`gyro_delay_s`, in samples of 285.7 Hz) on the tuning half "
+          f"({', '.join(t for t in data if t[:2] in TUNE_TRIALS)}): mean total RMSE, deg. The held-out half "
+          "was scored only for the chosen pair and the two rules without lag.", "",
+          "| rule | lag (samples) | lag (ms) | tuning half | held-out half |", "|---|---|---|---|---|"]
+    for m, trap, delay, _ in sorted(rows, key=lambda r: (not r[1], r[2])):
+        h = next((np.mean(v) for k, v in held_scores.items() if picks[k] == (trap, delay)), None)
+        md.append(f"| {'trapezoid' if trap else 'end sample'} | {delay * BROAD_RATE_HZ:.3f} | {1e3 * delay:.2f} | "
+                  f"{m:.3f} | {'' if h is None else f'{h:.3f}'} |")
+    md += ["", f"Chosen: `gyro_trapezoid={best[1]}`, `gyro_delay_s={best[2]:.6f}` "
+               f"(tuning half {best[0]:.3f} deg, held-out half {np.mean(held_scores['chosen']):.3f} deg).", ""]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out_dir / "broad_gyro_tuning.md", "\n".join(md))
+    _atomic_write(out_dir / "broad_gyro_tuning.json", json.dumps(
+        {"tuning": [{"trapezoid": r[1], "gyro_delay_s": r[2], "mean_deg": r[0], "per_trial": r[3]} for r in rows],
+         "tuning_trials": [t for t in data if t[:2] in TUNE_TRIALS], "held_out_trials": held,
+         "held_out": {k: {"trapezoid": picks[k][0], "gyro_delay_s": picks[k][1], "per_trial": v,
+                          "mean_deg": float(np.mean(v))} for k, v in held_scores.items()},
+         "chosen": {"gyro_trapezoid": best[1], "gyro_delay_s": best[2]}, "tune_mean": {str(k): v for k, v in tune_mean.items()}},
+        indent=1, default=_jsonable))
+    print("\n".join(md))
     return 0
 
 

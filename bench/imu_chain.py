@@ -23,7 +23,11 @@ orientations) is the floor that the skin artefact leaves. Methods:
 - ``split``: ``legtrack.orientation.estimate_orientation(method="split")`` (the default);
 - ``ekf``: the single-IMU EKF on the split filter's quaternion (``method="ekf"``);
 - ``ekf_gd``: the EKF with the gradient-descent step (``ekf_measurement="gd"``);
-- ``vqf``: ``vqf.VQF(Ts).updateBatch(...)["quat9D"]`` (online, default parameters);
+- ``vqf``: ``vqf.VQF(Ts).updateBatch(...)["quat9D"]`` (online, default parameters) on the
+  simulator's instantaneous gyro samples (VQF integrates each interval with the rate at its end:
+  on instantaneous samples half a sample ahead);
+- ``vqf_mean``: the same on ``(g_{k-1} + g_k) / 2`` (the interval's mean rate, the samples VQF's
+  rule expects; the first sample as it is);
 - ``vqf_offline``: ``vqf.offlineVQF`` (acausal, for reference);
 - ``imu_mode`` / ``imu_mode_gd`` (``--mounting nominal`` only): the whole IMU-only mode,
   ``legtrack.fusion.run_fusion(session, None, "imu")`` with the default parameters (measurement 1
@@ -59,7 +63,7 @@ from legtrack.rotations import quat_mul  # noqa: E402
 #: ``q_ned_enu``: maps East-North-Up vectors (VQF's earth frame) to North-East-Down.
 Q_NED_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 SEGMENTS = ("thigh", "shank")
-METHODS = ("split", "ekf", "ekf_gd", "vqf", "vqf_offline", "imu_mode", "imu_mode_gd")
+METHODS = ("split", "ekf", "ekf_gd", "vqf", "vqf_mean", "vqf_offline", "imu_mode", "imu_mode_gd")
 #: Seeds the parameters may be chosen on; the held-out family.
 TUNING_SEEDS = range(100, 150)
 VALIDATION_SEEDS = range(900, 924)
@@ -94,6 +98,10 @@ def orientation(method: str, rec, field, gravity) -> np.ndarray:
     g, a, m = (np.ascontiguousarray(x, float) for x in (g, a, m))
     if method == "vqf":
         q = vqf.VQF(ts).updateBatch(g, a, m)["quat9D"]
+    elif method == "vqf_mean":
+        gm = g.copy()
+        gm[1:] = 0.5 * (g[1:] + g[:-1])
+        q = vqf.VQF(ts).updateBatch(np.ascontiguousarray(gm), a, m)["quat9D"]
     elif method == "vqf_offline":
         q = vqf.offlineVQF(g, a, m, ts)["quat9D"]
     else:
@@ -190,14 +198,16 @@ def summarise(sessions: list[dict], methods) -> dict:
                     continue
                 d[k] = {"median": float(np.nanmedian(v)), "worst": float(np.nanmax(v)), "mean": float(np.nanmean(v))}
             out[gname][m] = d
-        # per-session comparison with VQF online: sessions where ours is not worse
-        if "vqf" in methods:
+        # per-session comparison with VQF online (on the samples as they are, and on interval means)
+        for ref in ("vqf", "vqf_mean"):
+            if ref not in methods:
+                continue
             for m in methods:
                 if m.startswith("vqf") or m not in sessions[0]["methods"]:
                     continue
-                wins = [all(s["methods"][m][k] <= s["methods"]["vqf"][k] + 1e-9 for k in ("knee_cm", "ankle_cm"))
+                wins = [all(s["methods"][m][k] <= s["methods"][ref][k] + 1e-9 for k in ("knee_cm", "ankle_cm"))
                         for s in g]
-                out[gname][f"{m}_not_worse_than_vqf"] = f"{sum(wins)}/{len(wins)}"
+                out[gname][f"{m}_not_worse_than_{ref}"] = f"{sum(wins)}/{len(wins)}"
     return out
 
 
@@ -221,9 +231,11 @@ def render(sessions, summary, methods, argv) -> str:
         md.append(f"| {g} ({d['n']}) | " + " | ".join(cell(m) for m in cols) + " |")
     md += [""]
     for g, d in summary.items():
-        wins = [f"{k.replace('_not_worse_than_vqf', '')} {v}" for k, v in d.items() if k.endswith("_not_worse_than_vqf")]
-        if wins:
-            md.append(f"- {g}: knee and ankle not worse than VQF online in " + ", ".join(wins) + " sessions")
+        for ref, what in (("vqf", "VQF online"), ("vqf_mean", "VQF online on interval means")):
+            tag = f"_not_worse_than_{ref}"
+            wins = [f"{k[:-len(tag)]} {v}" for k, v in d.items() if k.endswith(tag)]
+            if wins:
+                md.append(f"- {g}: knee and ankle not worse than {what} (`{ref}`) in " + ", ".join(wins) + " sessions")
     md += ["", "## Per session: knee / ankle cm; thigh / shank total deg", "",
            "| seed | kind | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 2)]
     for s in sessions:

@@ -54,7 +54,7 @@ from numba import njit
 
 from ..constants import EARTH_FIELD_NED_UT
 
-__all__ = ["SplitParams", "SplitResult", "split_orientation"]
+__all__ = ["SplitParams", "SplitResult", "delay_corrected", "split_orientation"]
 
 _DEG = math.pi / 180.0
 
@@ -135,12 +135,24 @@ class SplitParams:
         Drift rate of the heading offset, low-passed with this time constant while the field
         is trusted, carried on through a disturbance, s. Default 0 (off).
     gyro_trapezoid : bool
-        Strapdown with the mean of the interval's two gyro samples (the trapezoidal rule;
-        the session format's samples are instantaneous rates). Default True (VQF: False, each
-        interval integrated with the rate at its end, which puts the estimate half a sample
-        ahead of the truth: ``|omega| dt / 2``, 2.9 deg at 10 rad/s and 100 Hz). ``False``
-        is right for an IMU whose samples are the mean rate over the interval ending at their
-        time stamp, as BROAD's behave (1.76 deg there against 1.94 with the trapezoid).
+        Strapdown with the mean of the interval's two gyro samples (the trapezoidal rule; the
+        session format's samples are instantaneous rates). Default True. The rule is exact for a
+        rate that changes linearly about a fixed axis; a turning axis leaves the coning term
+        ``dt^2 / 12 omega_{k-1} x omega_k`` (second order in the step). The first finite sample
+        is not integrated (no interval ends there); a non-finite sample is bridged: the next
+        finite one is integrated with the last over the whole span. ``False``: VQF's rule, each
+        interval integrated with the rate at its end; on instantaneous samples that acts as an
+        advance of the gyro by half a sample (``|omega| dt / 2`` ahead of the truth: 2.9 deg at
+        10 rad/s and 100 Hz), right only for samples that are the mean rate over the interval
+        ending at their time stamp.
+    gyro_delay_s : float
+        Time by which the gyro samples lag their time stamps, s: a sample stamped ``t`` is the
+        rate at ``t - gyro_delay_s``. Default 0. The rates at the stamps are linearly
+        interpolated from the later samples before the strapdown (exact for a rate linear
+        between samples; the last ``gyro_delay_s`` holds the last sample; a non-finite sample
+        makes its neighbouring interval non-finite). The filter then looks ``gyro_delay_s``
+        ahead: online it answers that much later. BROAD's gyro lags its optical reference by
+        about 1.1 samples (3.9 ms at 285.7 Hz, all 15 trials): ``bench/broad.py`` tunes it.
     """
 
     tau_acc_s: float = 3.0
@@ -171,12 +183,17 @@ class SplitParams:
     reference_from_field: bool = True
     heading_rate_tau_s: float = 0.0
     gyro_trapezoid: bool = True
+    gyro_delay_s: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool):
+            if f.type in (bool, "bool"):
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"SplitParams.{f.name} must be True or False, got {v!r}")
                 continue
+            if isinstance(v, (bool, np.bool_)):
+                raise ValueError(f"SplitParams.{f.name} must be a number >= 0, got {v!r}")
             if not (isinstance(v, (int, float)) and not math.isnan(v) and v >= 0):
                 raise ValueError(f"SplitParams.{f.name} must be a number >= 0, got {v!r}")
         for name in ("tau_acc_s", "rest_filter_tau_s", "mag_norm_tol", "mag_dip_tol_rad", "mag_rejection_factor",
@@ -272,6 +289,8 @@ def split_orientation(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=E
     if not (np.all(np.isfinite(f)) and np.linalg.norm(f) > 0):
         raise ValueError("field_world_uT must be finite and non-zero")
     ts = float(np.median(np.diff(t))) if n > 1 else 0.01
+    if p.gyro_delay_s > 0 and n > 1:
+        g = delay_corrected(t, g, p.gyro_delay_s)
     b0 = np.zeros(3) if bias0_rad_s is None else np.array(bias0_rad_s, float).reshape(3)
     q9 = np.empty((n, 4))
     q6 = np.empty((n, 4))
@@ -282,6 +301,38 @@ def split_orientation(time_s, gyr_rad_s, acc_m_s2, mag_uT=None, field_world_uT=E
     delta = np.empty(n)
     _split_kernel(t, g, a, m, f, ts, _pack(p), b0, q9, q6, bias, bsd, rest, dist, delta)
     return SplitResult(q9, q6, bias, bsd, rest, dist, delta)
+
+
+def delay_corrected(time_s, gyr_rad_s, delay_s: float) -> np.ndarray:
+    """Gyro rates at their time stamps from samples that lag them by ``delay_s``.
+
+    Parameters
+    ----------
+    time_s : ndarray, shape (N,)
+        Time stamps, s, increasing.
+    gyr_rad_s : ndarray, shape (N, 3)
+        Samples; the one stamped ``t`` is the rate at ``t - delay_s``.
+    delay_s : float
+        Lag of the samples behind their stamps, s (>= 0).
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        The rate at each stamp, linearly interpolated between the samples taken as measured at
+        ``time_s - delay_s`` (past the last one: the last). Non-finite samples make the
+        intervals next to them non-finite.
+    """
+    t = np.asarray(time_s, float)
+    g = np.asarray(gyr_rad_s, float)
+    x = t + float(delay_s)
+    j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, len(t) - 1)
+    j1 = np.minimum(j + 1, len(t) - 1)
+    span = t[j1] - t[j]
+    u = np.where(span > 0, (x - t[j]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
+    out = g[j] + u * (g[j1] - g[j])
+    exact = (u[:, 0] == 0.0)
+    out[exact] = g[j[exact]]
+    return np.ascontiguousarray(out)
 
 
 # ------------------------------------------------------------------------------------------ kernel
@@ -516,7 +567,8 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
     k_init = 1.0
     delta_rate = 0.0
     t_prev = np.nan
-    pgx = pgy = pgz = np.nan        # the previous finite gyro sample (trapezoidal strapdown)
+    pgx = pgy = pgz = np.nan        # the last finite gyro sample ...
+    t_g = np.nan                    # ... and its time: the strapdown bridges non-finite samples
     have_q = False
 
     for k in range(t.shape[0]):
@@ -534,15 +586,23 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                         max(abs(gyr_lp[0]), max(abs(gyr_lp[1]), abs(gyr_lp[2]))) > bias_clip:
                     rest_t = 0.0
                     rest_det = False
-            if trapezoid and math.isfinite(pgx):
-                # the samples are instantaneous rates: the interval's mean rate is the mean of its ends
-                wx, wy, wz = 0.5 * (gx + pgx) - bias[0], 0.5 * (gy + pgy) - bias[1], 0.5 * (gz + pgz) - bias[2]
+            if trapezoid:
+                # the samples are instantaneous rates: the interval's mean rate is the mean of its
+                # ends; the interval runs from the last finite sample (nothing before the first)
+                if math.isfinite(pgx):
+                    wx, wy, wz = 0.5 * (gx + pgx) - bias[0], 0.5 * (gy + pgy) - bias[1], 0.5 * (gz + pgz) - bias[2]
+                    dt_g = t[k] - t_g
+                else:
+                    wx = wy = wz = 0.0
+                    dt_g = 0.0
             else:
                 wx, wy, wz = gx - bias[0], gy - bias[1], gz - bias[2]
+                dt_g = ts if math.isnan(t_g) else t[k] - t_g
             pgx, pgy, pgz = gx, gy, gz
+            t_g = t[k]
             wn = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if wn > 1e-15:
-                ang = wn * dt
+            if wn > 1e-15 and dt_g > 0.0:
+                ang = wn * dt_g
                 c = math.cos(0.5 * ang)
                 s = math.sin(0.5 * ang) / wn
                 dq[0], dq[1], dq[2], dq[3] = c, s * wx, s * wy, s * wz
@@ -550,8 +610,6 @@ def _split_kernel(t, gyr, acc, mag, field, ts, pv, bias0, q9_out, q6_out, bias_o
                 for i in range(4):          # (a slice copy would compile numba's shape-error formatting)
                     q_gyr[i] = tmpq[i]
                 _qnorm(q_gyr)
-        else:
-            pgx = pgy = pgz = np.nan
         ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
         a_ok = math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az) and (ax != 0 or ay != 0 or az != 0)
         if a_ok and g_ok:
