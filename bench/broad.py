@@ -127,10 +127,10 @@ GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 #: BROAD's gyro convention: the strapdown rule and the lag of the gyro behind its time stamps,
 #: chosen by :func:`tune_gyro` on the tuning half (``python bench/broad.py --tune-gyro``,
 #: bench/broad_gyro_tuning.md).
-BROAD_GYRO = {"gyro_trapezoid": True, "gyro_delay_s": 0.0}
+BROAD_RATE_HZ = 285.7
+BROAD_GYRO = {"gyro_trapezoid": True, "gyro_delay_s": 1.0 / BROAD_RATE_HZ}
 #: The delays tried by :func:`tune_gyro`, in samples of the original 285.7 Hz.
 GYRO_DELAY_GRID_SAMPLES = (0.0, 0.5, 0.75, 1.0, 1.125, 1.25, 1.5)
-BROAD_RATE_HZ = 285.7
 
 
 def broad_split_params(params=None):
@@ -388,7 +388,11 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
 
     from legtrack.imu.split import SplitParams
 
-    sp = broad_split_params()
+    gyro = tune_gyro(trials_data, log)
+    out["gyro"] = [(m, f"gyro_trapezoid={trap} gyro_delay_s={delay:.6f}", v) for m, trap, delay, v in gyro]
+    if (gyro[0][1], gyro[0][2]) != (BROAD_GYRO["gyro_trapezoid"], BROAD_GYRO["gyro_delay_s"]):
+        log(f"  note: the tuning half's gyro convention ({out['gyro'][0][1]}) is not BROAD_GYRO ({BROAD_GYRO})")
+    sp = SplitParams(gyro_trapezoid=gyro[0][1], gyro_delay_s=gyro[0][2])
     evaluate("split", "VQF's parameters (SplitParams.vqf())", SplitParams.vqf(), None)
     evaluate("split", "VQF's parameters + 5 % pre-gate", SplitParams.vqf(), MagGateParams())
     for ref in (True, False):

@@ -230,3 +230,104 @@ def test_a_local_source_inside_the_old_tolerances_is_rejected():
     r10 = split_orientation(t, gyr, acc, mag, FIELD, SplitParams(mag_norm_tol=0.1))
     assert not r10.mag_disturbed[on].any()
     assert np.abs(_heading_deg(r10.q_world_sensor[on])).max() > 4.0
+
+
+def _spin(rate_fn, n=101, t0=0.0):
+    """A resting-upright sensor turning about the vertical with rate ``rate_fn(t)`` from ``t0``
+    (no magnetometer): times, gyro, specific force and the true heading, deg."""
+    t = t0 + np.arange(n) / RATE
+    w = rate_fn(t)
+    angle = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t))])   # exact for linear rates
+    q = quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (n, 1)), angle)
+    acc, _ = directions_of(q, FIELD, G)
+    gyr = np.zeros((n, 3))
+    gyr[:, 2] = w
+    return t, gyr, acc, np.degrees(angle)
+
+
+def _heading_err_deg(r, truth_deg, k=-1):
+    e = _heading_deg(r.q_world_sensor[k]) - truth_deg[k]
+    return abs((e + 180.0) % 360.0 - 180.0)
+
+
+NO_BIAS = SplitParams(rest_bias=False, motion_bias=False)
+
+
+def test_the_first_sample_is_not_integrated():
+    """Constant 5 rad/s from the first sample: the heading after 1 s is 5 rad exactly; integrating
+    the first sample over a nominal interval would put it 5 * 0.01 rad = 2.86 deg ahead."""
+    t, gyr, acc, truth = _spin(lambda t: np.full_like(t, 5.0), t0=3.0)
+    r = split_orientation(t, gyr, acc, None, FIELD, NO_BIAS)
+    assert abs(_heading_deg(r.q_world_sensor[0])) < 1e-9
+    assert _heading_err_deg(r, truth) < 1e-6
+
+
+def test_a_non_finite_gyro_sample_is_bridged():
+    """Constant 5 rad/s with one NaN gyro sample: the next sample is integrated with the last
+    finite one over both intervals; nothing is lost (dropping the interval loses 2.86 deg)."""
+    t, gyr, acc, truth = _spin(lambda t: np.full_like(t, 5.0))
+    gyr[50] = np.nan
+    r = split_orientation(t, gyr, acc, None, FIELD, NO_BIAS)
+    assert _heading_err_deg(r, truth) < 1e-6
+    gyr[50:53] = np.nan                              # three in a row
+    assert _heading_err_deg(split_orientation(t, gyr, acc, None, FIELD, NO_BIAS), truth) < 1e-6
+
+
+def test_a_time_gap_with_a_linear_rate_is_integrated_exactly():
+    """Rate 10 t rad/s with 6 samples missing from the time stamps: the trapezoid over the gap
+    is exact for a linear rate about a fixed axis."""
+    t, gyr, acc, truth = _spin(lambda t: 10.0 * t)
+    keep = np.ones(t.size, bool)
+    keep[40:46] = False
+    r = split_orientation(t[keep], gyr[keep], acc[keep], None, FIELD, NO_BIAS)
+    assert _heading_err_deg(r, truth[keep]) < 1e-6
+
+
+def test_a_known_bias_is_removed_by_the_trapezoid():
+    """Rate 10 t rad/s about z plus a constant bias given as ``bias0_rad_s`` (not estimated):
+    exact; without it the heading is off by the bias' z part over 1 s (0.02 rad = 1.15 deg)."""
+    t, gyr, acc, truth = _spin(lambda t: 10.0 * t)
+    b = np.array([0.0, 0.0, 0.02])
+    r = split_orientation(t, gyr + b, acc, None, FIELD, NO_BIAS, bias0_rad_s=b)
+    assert _heading_err_deg(r, truth) < 1e-6
+    r0 = split_orientation(t, gyr + b, acc, None, FIELD, NO_BIAS)
+    assert 1.1 < _heading_err_deg(r0, truth) < 1.2
+
+
+def test_gyro_delay_is_undone():
+    """Rate 10 t rad/s whose samples lag their stamps by 0.35 samples (3.5 ms): with
+    ``gyro_delay_s`` = 3.5 ms the strapdown is exact (up to the last 3.5 ms, held); without, the
+    heading trails by the rate error 10 * 3.5 ms integrated: 2.0 deg at 0.99 s."""
+    d = 0.0035
+    t, _, acc, truth = _spin(lambda t: 10.0 * t)
+    gyr = np.zeros((t.size, 3))
+    gyr[:, 2] = 10.0 * (t - d)                       # the sample stamped t is the rate at t - d
+    r = split_orientation(t, gyr, acc, None, FIELD, NO_BIAS.with_(gyro_delay_s=d))
+    assert _heading_err_deg(r, truth, k=-2) < 1e-6
+    r0 = split_orientation(t, gyr, acc, None, FIELD, NO_BIAS)
+    expected = np.degrees(10.0 * d * (t[-2] - t[0]))      # the lag's rate error 10 d, integrated
+    assert abs(_heading_err_deg(r0, truth, k=-2) - expected) < 1e-3 * expected
+
+
+def test_delay_corrected_interpolates_and_holds_the_end():
+    from legtrack.imu.split import delay_corrected
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    g = np.column_stack([t * 2.0, np.ones(4), [0.0, 1.0, np.nan, 3.0]])
+    out = delay_corrected(t, g, 0.5)
+    np.testing.assert_allclose(out[:, 0], [1.0, 3.0, 5.0, 8.0])     # 2 (t + 0.5); the end held
+    np.testing.assert_allclose(out[:, 1], 1.0)
+    assert out[0, 2] == 0.5 and np.isnan(out[1, 2]) and np.isnan(out[2, 2]) and out[3, 2] == 3.0
+
+
+@pytest.mark.parametrize("name", ["gyro_trapezoid", "reference_from_field", "rest_bias"])
+@pytest.mark.parametrize("value", [1, 0.0, "yes", None])
+def test_bool_parameters_must_be_true_or_false(name, value):
+    with pytest.raises(ValueError, match=f"SplitParams.{name} must be True or False"):
+        SplitParams(**{name: value})
+
+
+def test_number_parameters_reject_bools():
+    with pytest.raises(ValueError, match="gyro_delay_s must be a number"):
+        SplitParams(gyro_delay_s=True)
+    with pytest.raises(ValueError, match="gyro_delay_s must be a number"):
+        SplitParams(gyro_delay_s=-0.001)
