@@ -175,11 +175,15 @@ def run_split_with(tr, params):
 
 def _ours(tr, method, params):
     kw = {}
+    gyr = tr["gyr"]
     if method == "split":
         params = broad_split_params(params)
     elif method == "ekf":
-        kw["split_params"] = broad_split_params()
-    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+        # the EKF propagates the gyro itself: the lag is undone on the samples, for both filters
+        from legtrack.imu.split import delay_corrected
+        gyr = delay_corrected(tr["time_s"], gyr, BROAD_GYRO["gyro_delay_s"])
+        kw["split_params"] = broad_split_params().with_(gyro_delay_s=0.0)
+    return ned_to_enu(estimate_orientation(tr["time_s"], gyr, tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                            method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
                                            mag_gate=GYRO_BIAS["mag_gate"], **kw))
 

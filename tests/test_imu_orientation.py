@@ -187,6 +187,60 @@ def test_cli_split_is_the_default_and_reports(tmp_path, capsys):
     assert main(["orientation", str(src), "--out", str(out), "--method", "gd", "--report", str(rep)]) == 2
 
 
+def _spin_up(rate=100.0, alpha=10.0, n=101):
+    """A resting-upright sensor spun up about the vertical, rate ``alpha t``: times, true
+    orientation and specific force (no magnetometer)."""
+    t = np.arange(n) / rate
+    q_true = quat_from_axis_angle(np.tile([0.0, 0.0, 1.0], (n, 1)), 0.5 * alpha * t ** 2)
+    acc = quat_rotate(quat_conj(q_true), np.tile([0, 0, -G], (n, 1)))
+    return t, q_true, acc
+
+
+@pytest.mark.parametrize("method", ["split", "ekf"])
+def test_cli_gyro_delay(tmp_path, capsys, method):
+    """Gyro samples of the spin-up that lag their stamps by 3.5 ms: ``--gyro-delay-s 0.0035``
+    moves them onto their stamps for either method (exact up to the last 3.5 ms, where the last
+    sample is held); without it the heading trails by 10 rad/s^2 * 3.5 ms * t, 1.99 deg at 0.99 s."""
+    if method == "ekf" and not ekf_available():
+        pytest.skip("legtrack.fusion not in this build")
+    t, q_true, acc = _spin_up()
+    gyr = np.zeros((t.size, 3))
+    gyr[:, 2] = 10.0 * (t - 0.0035)
+    src = tmp_path / "imu.csv"
+    write_imu_csv(src, ImuRecording(t, gyr, acc, np.full((t.size, 3), np.nan)))
+    errs = {}
+    for d in ("0", "0.0035"):
+        out = tmp_path / f"q_{d}.csv"
+        assert main(["orientation", str(src), "--out", str(out), "--method", method, "--gyro-delay-s", d]) == 0
+        a = read_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"))
+        errs[d] = np.degrees(orientation_errors_rad(a[-2:-1, 1:], q_true[-2:-1])[0][0])
+    assert errs["0.0035"] < 1e-3 and 1.95 < errs["0"] < 2.02, errs
+    assert main(["orientation", str(src), "--out", str(tmp_path / "o.csv"), "--gyro-delay-s", "-1"]) == 2
+    assert "--gyro-delay-s must be" in capsys.readouterr().err
+
+
+def test_cli_gyro_samples_interval_reaches_the_ekf_through_the_split_filter(tmp_path):
+    """``--method ekf --gyro-samples interval`` on interval-mean samples of the spin-up: the split
+    filter feeding the EKF integrates them exactly and the EKF follows it (0.04 deg left by its
+    own propagation, which takes the samples as instantaneous); read as instantaneous rates both
+    trail by half a sample, 2.9 deg."""
+    if not ekf_available():
+        pytest.skip("legtrack.fusion not in this build")
+    t, q_true, acc = _spin_up()
+    angle = 5.0 * t ** 2
+    gyr = np.zeros((t.size, 3))
+    gyr[1:, 2] = np.diff(angle) * 100.0
+    src = tmp_path / "imu.csv"
+    write_imu_csv(src, ImuRecording(t, gyr, acc, np.full((t.size, 3), np.nan)))
+    errs = {}
+    for how in ("interval", "instant"):
+        out = tmp_path / f"q_{how}.csv"
+        assert main(["orientation", str(src), "--out", str(out), "--method", "ekf", "--gyro-samples", how]) == 0
+        a = read_numeric_csv(out, ("time_s", "qw", "qx", "qy", "qz"))
+        errs[how] = np.degrees(orientation_errors_rad(a[-1:, 1:], q_true[-1:])[0][0])
+    assert errs["interval"] < 0.1 and 2.5 < errs["instant"] < 3.2, errs
+
+
 def test_cli_gyro_samples_interval(tmp_path, capsys):
     """A sensor spun up about the vertical (rate 10 t rad/s, no magnetometer) whose gyro samples
     are the mean rate over the interval ending at each time stamp, as many IMUs output:

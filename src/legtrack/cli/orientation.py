@@ -51,7 +51,16 @@ def register(subparsers) -> None:
     p.add_argument("--gyro-samples", choices=("instant", "interval"), default="instant",
                    help="methods split/ekf: what a gyro sample is: instant (default, the session format's: the "
                         "rate at its time stamp; the strapdown uses the trapezoidal rule) or interval (the mean "
-                        "rate over the interval ending at its time stamp, as many IMUs output, BROAD's among them)")
+                        "rate over the interval ending at its time stamp, for an IMU documented to output that; "
+                        "the strapdown then uses each interval's end sample, VQF's rule, which on instantaneous "
+                        "samples acts as a half-sample advance). With --method ekf it sets the split filter that "
+                        "feeds the EKF; the EKF's own propagation takes every sample as the rate at its stamp")
+    p.add_argument("--gyro-delay-s", type=float, default=0.0, metavar="S",
+                   help="lag of the gyro samples behind their time stamps, s (default 0): the sample stamped t "
+                        "is taken as the rate at t - S and the rates at the stamps are interpolated linearly "
+                        "from the later samples before any method runs (the estimate then needs S of look-ahead). "
+                        "BROAD's gyro lags its optical reference by about 1.1 samples (3.9 ms); "
+                        "docs/orientation.md")
     p.add_argument("--report", metavar="FILE", default=None,
                    help="method split/ekf: also write time_s, the gyro bias (rad/s), rest and mag_disturbed (0/1) "
                         "per sample to FILE")
@@ -135,6 +144,12 @@ def run(args) -> int:
         gate = MagGateParams(norm_tol=args.mag_norm_tol)
     else:
         raise UsageError(f"--mag-norm-tol must be >= 0, got {args.mag_norm_tol}")
+    if not (np.isfinite(args.gyro_delay_s) and args.gyro_delay_s >= 0):
+        raise UsageError(f"--gyro-delay-s must be a number of seconds >= 0, got {args.gyro_delay_s}")
+    gyr = rec.gyr_rad_s
+    if args.gyro_delay_s > 0:
+        from ..imu.split import delay_corrected
+        gyr = delay_corrected(rec.time_s, gyr, args.gyro_delay_s)
     params = None
     split_kw = {}
     if args.gyro_samples == "interval":
@@ -153,7 +168,7 @@ def run(args) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     try:
-        q, split = estimate_orientation(rec.time_s, rec.gyr_rad_s, rec.acc_m_s2, rec.mag_uT, field, args.gravity,
+        q, split = estimate_orientation(rec.time_s, gyr, rec.acc_m_s2, rec.mag_uT, field, args.gravity,
                                         method=args.method, params=params, gyro_bias=args.gyro_bias, mag_gate=gate,
                                         return_split=True, **split_kw)
     except ValueError as e:   # e.g. no usable accelerometer sample at the start
