@@ -2,12 +2,14 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/broad.py [TRIAL ...] [--quick] [--no-100hz] [--tune] [--out-dir bench]
+    .venv/bin/python bench/broad.py [TRIAL ...] [--quick] [--no-100hz] [--tune] [--tune-gyro] [--out-dir bench]
 
 ``TRIAL`` is a trial name or its number prefix (``01``, ``24_disturbed_tapping_A``); default all
 trials found in ``../shared/data/broad``. ``--quick`` scores the first 60 s of each trial and
 skips the 100 Hz case and the offline VQF. ``--tune`` runs the parameter search on the tuning
 half of the trials (see ``TUNE_TRIALS``) and prints it; it does not change any default.
+``--tune-gyro`` only chooses BROAD's gyro convention (strapdown rule and gyro lag, ``BROAD_GYRO``)
+on the tuning half and writes ``bench/broad_gyro_tuning.md`` / ``.json``.
 
 Per trial (each at 285.7 Hz, and resampled to 100 Hz as a second case) it runs:
 

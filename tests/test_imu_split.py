@@ -316,7 +316,14 @@ def test_delay_corrected_interpolates_and_holds_the_end():
     out = delay_corrected(t, g, 0.5)
     np.testing.assert_allclose(out[:, 0], [1.0, 3.0, 5.0, 8.0])     # 2 (t + 0.5); the end held
     np.testing.assert_allclose(out[:, 1], 1.0)
-    assert out[0, 2] == 0.5 and np.isnan(out[1, 2]) and np.isnan(out[2, 2]) and out[3, 2] == 3.0
+    assert np.isnan(out[:3, 2]).all() and out[3, 2] == 3.0           # within two samples of the NaN
+    np.testing.assert_array_equal(delay_corrected(t, g, 0.0), g)       # no lag: the samples
+    tu = np.arange(50) * 0.01                                          # uniform: a quadratic exactly
+    gq = np.column_stack([tu ** 2, -3.0 * tu ** 2 + tu, np.zeros(50)])
+    out = delay_corrected(tu, gq, 0.0037)
+    x = tu[:-2] + 0.0037
+    np.testing.assert_allclose(out[1:-2, 0], x[1:] ** 2, atol=1e-12)
+    np.testing.assert_allclose(out[1:-2, 1], -3.0 * x[1:] ** 2 + x[1:], atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["gyro_trapezoid", "reference_from_field", "rest_bias"])

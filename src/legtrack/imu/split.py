@@ -8,7 +8,8 @@ the reference azimuth) with a known earth field as the disturbance reference. Pe
 
 1. **Strapdown**: ``q_gyr <- q_gyr (x) exp((omega - b) dt / 2)`` (the bias-corrected gyro
    integrated into an almost inertial frame; ``omega`` the mean of the interval's two samples,
-   ``gyro_trapezoid``).
+   ``gyro_trapezoid``, the interval running from the last finite sample; the samples first
+   moved onto their time stamps when they lag them, ``gyro_delay_s``).
 2. **Inclination (6D)**: the specific force is rotated into that frame, ``a_I = R(q_gyr) a``,
    and low-passed there (second-order Butterworth, time constant ``tau_acc_s``): accelerations
    of a body that does not travel far average out, gravity does not. The low-passed
@@ -40,7 +41,7 @@ the reference azimuth) with a known earth field as the disturbance reference. Pe
    times, through the slow forgetting of ``bias_vertical_forgetting``).
 
 Any sample rate: the filter coefficients are computed from the median sample interval,
-the strapdown uses every interval. Non-finite gyro samples hold the estimate; non-finite
+the strapdown uses every interval. Non-finite gyro samples are bridged by the strapdown; non-finite
 accelerometer or magnetometer samples skip their step. NumPy-free numba kernel
 (:func:`_split_kernel`).
 """
@@ -107,11 +108,12 @@ class SplitParams:
     mag_ref_tau_s : float
         Time constant with which the reference follows the undisturbed field, s. Default 20.
     mag_norm_tol : float
-        Largest relative deviation of the norm from the reference. Default 0.05 (VQF: 0.1; a
-        steel object that turns the field by 25-33 deg may change its norm by only 6-7 %: 0.05
-        took the simulated tuning family's mean knee / ankle error from 0.87 / 1.25 to
-        0.83 / 1.16 cm and left BROAD's tuning half at 1.77 deg against 1.76,
-        docs/orientation.md).
+        Largest relative deviation of the norm from the reference. Default 0.05 (VQF: 0.1, a
+        documented option). The choice rests on the simulator's model of steel objects, which
+        turn the field by 25-33 deg while changing its norm by only 6-7 %: 0.05 took the
+        simulated tuning family's mean knee / ankle error from 0.87 / 1.25 to 0.83 / 1.16 cm.
+        BROAD does not support it: its tuning half is level (1.693 deg against 1.699 with 0.1)
+        and the attached 3 cm magnet (trial 34) costs 1.15 deg (docs/orientation.md).
     mag_dip_tol_rad : float
         Largest deviation of the dip from the reference, rad. Default 10 deg.
     mag_new_time_s : float
@@ -147,10 +149,10 @@ class SplitParams:
         ending at their time stamp.
     gyro_delay_s : float
         Time by which the gyro samples lag their time stamps, s: a sample stamped ``t`` is the
-        rate at ``t - gyro_delay_s``. Default 0. The rates at the stamps are linearly
-        interpolated from the later samples before the strapdown (exact for a rate linear
-        between samples; the last ``gyro_delay_s`` holds the last sample; a non-finite sample
-        makes its neighbouring interval non-finite). The filter then looks ``gyro_delay_s``
+        rate at ``t - gyro_delay_s``. Default 0. The rates at the stamps are interpolated
+        from the later samples before the strapdown (:func:`delay_corrected`: cubic, exact for
+        a rate linear in time; the last ``gyro_delay_s`` holds the last sample; a non-finite
+        sample makes the rates within two samples of it non-finite). The filter then looks ``gyro_delay_s``
         ahead: online it answers that much later. BROAD's gyro lags its optical reference by
         about 1.1 samples (3.9 ms at 285.7 Hz, all 15 trials): ``bench/broad.py`` tunes it.
     """
@@ -318,19 +320,31 @@ def delay_corrected(time_s, gyr_rad_s, delay_s: float) -> np.ndarray:
     Returns
     -------
     ndarray, shape (N, 3)
-        The rate at each stamp, linearly interpolated between the samples taken as measured at
-        ``time_s - delay_s`` (past the last one: the last). Non-finite samples make the
-        intervals next to them non-finite.
+        The rate at each stamp, interpolated between the samples taken as measured at
+        ``time_s - delay_s`` by the cubic Hermite (Catmull-Rom) curve whose slopes are the
+        central differences: exact for a rate linear in time (and for a quadratic one on
+        uniform samples), with no low-pass at a fractional offset (linear interpolation at half
+        a sample weighs the trapezoid's rates ``(1, 2, 1) / 4``: -10 % at 10 Hz and 100 Hz).
+        Past the last sample: the last. A non-finite sample makes the rates within two samples
+        of it non-finite (where they depend on it).
     """
     t = np.asarray(time_s, float)
     g = np.asarray(gyr_rad_s, float)
+    n = len(t)
     x = t + float(delay_s)
-    j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, len(t) - 1)
-    j1 = np.minimum(j + 1, len(t) - 1)
-    span = t[j1] - t[j]
-    u = np.where(span > 0, (x - t[j]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
-    out = g[j] + u * (g[j1] - g[j])
-    exact = (u[:, 0] == 0.0)
+    j = np.clip(np.searchsorted(t, x, side="right") - 1, 0, n - 1)
+    jm, j1, j2 = np.maximum(j - 1, 0), np.minimum(j + 1, n - 1), np.minimum(j + 2, n - 1)
+
+    def slope(lo, hi):
+        dt = t[hi] - t[lo]
+        return (g[hi] - g[lo]) / np.where(dt > 0, dt, 1.0)[:, None]
+
+    h = t[j1] - t[j]
+    u = np.where(h > 0, (x - t[j]) / np.where(h > 0, h, 1.0), 0.0)[:, None]
+    m1, m2 = slope(jm, j1) * h[:, None], slope(j, j2) * h[:, None]
+    u2, u3 = u * u, u * u * u
+    out = (2 * u3 - 3 * u2 + 1) * g[j] + (u3 - 2 * u2 + u) * m1 + (-2 * u3 + 3 * u2) * g[j1] + (u3 - u2) * m2
+    exact = u[:, 0] == 0.0
     out[exact] = g[j[exact]]
     return np.ascontiguousarray(out)
 
