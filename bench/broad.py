@@ -148,22 +148,27 @@ def tune_gyro(trials_data: dict, log=print) -> list:
 
     Every pair of ``gyro_trapezoid`` in (True, False) and ``gyro_delay_s`` in
     :data:`GYRO_DELAY_GRID_SAMPLES` (samples of 285.7 Hz) runs the split filter (otherwise
-    ``SplitParams()``) on the tuning trials. Returns ``[(mean total RMSE deg, trapezoid,
-    delay_s, per-trial list), ...]`` best first; the held-out half is not looked at.
+    ``SplitParams()``) on the tuning trials at 285.7 Hz and resampled to 100 Hz: the lag is the
+    sensor's, in seconds, and the convention must hold at any rate (the end-sample rule's
+    half-sample advance is 1.75 ms at 285.7 Hz but 5 ms at 100 Hz). The criterion is the mean of
+    the two rates' tuning-half means. Returns ``[(criterion deg, trapezoid, delay_s, {rate:
+    per-trial list}), ...]`` best first; the held-out half is not looked at.
     """
     from legtrack.imu.split import SplitParams
 
     tune_set = [t for t in trials_data if t[:2] in TUNE_TRIALS]
+    cases = {"285.7 Hz": {t: trials_data[t] for t in tune_set},
+             "100 Hz": {t: resample_trial(trials_data[t]) for t in tune_set}}
     rows = []
     for trap in (True, False):
         for ds in GYRO_DELAY_GRID_SAMPLES:
             delay = ds / BROAD_RATE_HZ
-            v = [score(trials_data[t], run_split_with(trials_data[t], SplitParams(gyro_trapezoid=trap,
-                                                                                   gyro_delay_s=delay)))
-                 ["total_rmse_deg"] for t in tune_set]
-            rows.append((float(np.mean(v)), trap, delay, v))
+            p = SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)
+            v = {c: [score(trs[t], run_split_with(trs[t], p))["total_rmse_deg"] for t in tune_set]
+                 for c, trs in cases.items()}
+            rows.append((float(np.mean([np.mean(x) for x in v.values()])), trap, delay, v))
             log(f"  trapezoid={trap!s:5s} delay {ds:5.3f} samples ({1e3 * delay:.2f} ms): {rows[-1][0]:.3f} deg "
-                f"[{' '.join(f'{x:.2f}' for x in v)}]")
+                + "  ".join(f"{c} {np.mean(x):.3f}" for c, x in v.items()))
     rows.sort(key=lambda r: r[0])
     return rows
 
@@ -395,7 +400,7 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
     from legtrack.imu.split import SplitParams
 
     gyro = tune_gyro(trials_data, log)
-    out["gyro"] = [(m, f"gyro_trapezoid={trap} gyro_delay_s={delay:.6f}", v) for m, trap, delay, v in gyro]
+    out["gyro"] = [(m, f"gyro_trapezoid={trap} gyro_delay_s={delay:.6f}", v["285.7 Hz"]) for m, trap, delay, v in gyro]
     if (gyro[0][1], gyro[0][2]) != (BROAD_GYRO["gyro_trapezoid"], BROAD_GYRO["gyro_delay_s"]):
         log(f"  note: the tuning half's gyro convention ({out['gyro'][0][1]}) is not BROAD_GYRO ({BROAD_GYRO})")
     sp = SplitParams(gyro_trapezoid=gyro[0][1], gyro_delay_s=gyro[0][2])
@@ -567,43 +572,49 @@ def main(argv=None) -> int:
 
 
 def write_gyro_tuning(data: dict, out_dir: Path, argv) -> int:
-    """Run :func:`tune_gyro`; score its best, the trapezoid and the end-sample rule (no lag) on the
-    held-out half too; write ``broad_gyro_tuning.md`` / ``.json``."""
+    """Run :func:`tune_gyro`; score its best, the best at 285.7 Hz alone, the trapezoid and the
+    end-sample rule (no lag) on the held-out half too; write ``broad_gyro_tuning.md`` / ``.json``."""
     from legtrack.imu.split import SplitParams
 
     rows = tune_gyro(data)
     held = [t for t in data if t[:2] not in TUNE_TRIALS]
     best = rows[0]
-    picks = {"chosen": (best[1], best[2]), "trapezoid, no lag": (True, 0.0), "end sample, no lag": (False, 0.0)}
+    best285 = min(rows, key=lambda r: np.mean(r[3]["285.7 Hz"]))
+    picks = {"chosen": (best[1], best[2]), "best at 285.7 Hz alone": (best285[1], best285[2]),
+             "trapezoid, no lag": (True, 0.0), "end sample, no lag": (False, 0.0)}
+    held_cases = {"285.7 Hz": {t: data[t] for t in held}, "100 Hz": {t: resample_trial(data[t]) for t in held}}
     held_scores = {}
     for k, (trap, delay) in picks.items():
-        held_scores[k] = [score(data[t], run_split_with(data[t], SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)))
-                          ["total_rmse_deg"] for t in held]
-        print(f"held-out {k}: {np.mean(held_scores[k]):.3f} deg", flush=True)
-    tune_mean = {(r[1], r[2]): r[0] for r in rows}
+        p = SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)
+        held_scores[k] = {c: [score(trs[t], run_split_with(trs[t], p))["total_rmse_deg"] for t in held]
+                          for c, trs in held_cases.items()}
+        print(f"held-out {k}: " + "  ".join(f"{c} {np.mean(v):.3f}" for c, v in held_scores[k].items()), flush=True)
     md = ["# BROAD: the gyro convention chosen on the tuning half", "",
           f"`{' '.join(['python', 'bench/broad.py'] + list(argv if argv is not None else sys.argv[1:]))}`"
           f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})", "",
           "The split filter (`SplitParams()` otherwise) with each strapdown rule and gyro lag "
           "(`gyro_delay_s`, in samples of 285.7 Hz) on the tuning half "
-          f"({', '.join(t for t in data if t[:2] in TUNE_TRIALS)}): mean total RMSE, deg. The held-out half "
-          "was scored only for the chosen pair and the two rules without lag.", "",
-          "| rule | lag (samples) | lag (ms) | tuning half | held-out half |", "|---|---|---|---|---|"]
-    for m, trap, delay, _ in sorted(rows, key=lambda r: (not r[1], r[2])):
-        h = next((np.mean(v) for k, v in held_scores.items() if picks[k] == (trap, delay)), None)
+          f"({', '.join(t for t in data if t[:2] in TUNE_TRIALS)}) at 285.7 Hz and resampled to 100 Hz: mean "
+          "total RMSE, deg; the criterion is the mean of the two. The held-out half was scored only for the "
+          "pairs named below the table.", "",
+          "| rule | lag (samples) | lag (ms) | tuning 285.7 Hz | tuning 100 Hz | criterion |", "|---|---|---|---|---|---|"]
+    for m, trap, delay, v in sorted(rows, key=lambda r: (not r[1], r[2])):
         md.append(f"| {'trapezoid' if trap else 'end sample'} | {delay * BROAD_RATE_HZ:.3f} | {1e3 * delay:.2f} | "
-                  f"{m:.3f} | {'' if h is None else f'{h:.3f}'} |")
-    md += ["", f"Chosen: `gyro_trapezoid={best[1]}`, `gyro_delay_s={best[2]:.6f}` "
-               f"(tuning half {best[0]:.3f} deg, held-out half {np.mean(held_scores['chosen']):.3f} deg).", ""]
+                  f"{np.mean(v['285.7 Hz']):.3f} | {np.mean(v['100 Hz']):.3f} | {m:.3f} |")
+    md += ["", "Held-out half (mean total RMSE, deg):", "", "| pair | rule, lag (ms) | 285.7 Hz | 100 Hz |",
+           "|---|---|---|---|"]
+    for k, (trap, delay) in picks.items():
+        md.append(f"| {k} | {'trapezoid' if trap else 'end sample'}, {1e3 * delay:.2f} | "
+                  f"{np.mean(held_scores[k]['285.7 Hz']):.3f} | {np.mean(held_scores[k]['100 Hz']):.3f} |")
+    md += ["", f"Chosen: `gyro_trapezoid={best[1]}`, `gyro_delay_s={best[2]:.6f}`.", ""]
     out_dir.mkdir(parents=True, exist_ok=True)
     _atomic_write(out_dir / "broad_gyro_tuning.md", "\n".join(md))
     _atomic_write(out_dir / "broad_gyro_tuning.json", json.dumps(
-        {"tuning": [{"trapezoid": r[1], "gyro_delay_s": r[2], "mean_deg": r[0], "per_trial": r[3]} for r in rows],
+        {"tuning": [{"trapezoid": r[1], "gyro_delay_s": r[2], "criterion_deg": r[0], "per_trial": r[3]} for r in rows],
          "tuning_trials": [t for t in data if t[:2] in TUNE_TRIALS], "held_out_trials": held,
-         "held_out": {k: {"trapezoid": picks[k][0], "gyro_delay_s": picks[k][1], "per_trial": v,
-                          "mean_deg": float(np.mean(v))} for k, v in held_scores.items()},
-         "chosen": {"gyro_trapezoid": best[1], "gyro_delay_s": best[2]}, "tune_mean": {str(k): v for k, v in tune_mean.items()}},
-        indent=1, default=_jsonable))
+         "held_out": {k: {"trapezoid": picks[k][0], "gyro_delay_s": picks[k][1], "per_trial": v}
+                      for k, v in held_scores.items()},
+         "chosen": {"gyro_trapezoid": best[1], "gyro_delay_s": best[2]}}, indent=1, default=_jsonable))
     print("\n".join(md))
     return 0
 

@@ -57,7 +57,7 @@ def register(subparsers) -> None:
                         "feeds the EKF; the EKF's own propagation takes every sample as the rate at its stamp")
     p.add_argument("--gyro-delay-s", type=float, default=0.0, metavar="S",
                    help="lag of the gyro samples behind their time stamps, s (default 0): the sample stamped t "
-                        "is taken as the rate at t - S and the rates at the stamps are interpolated linearly "
+                        "is taken as the rate at t - S and the rates at the stamps are interpolated (cubic) "
                         "from the later samples before any method runs (the estimate then needs S of look-ahead). "
                         "BROAD's gyro lags its optical reference by about 1.1 samples (3.9 ms); "
                         "docs/orientation.md")

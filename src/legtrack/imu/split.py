@@ -154,7 +154,8 @@ class SplitParams:
         a rate linear in time; the last ``gyro_delay_s`` holds the last sample; a non-finite
         sample makes the rates within two samples of it non-finite). The filter then looks ``gyro_delay_s``
         ahead: online it answers that much later. BROAD's gyro lags its optical reference by
-        about 1.1 samples (3.9 ms at 285.7 Hz, all 15 trials): ``bench/broad.py`` tunes it.
+        1.125 samples (3.9 ms at 285.7 Hz) in 14 of 15 trials; ``bench/broad.py`` chooses
+        1 sample on its tuning half.
     """
 
     tau_acc_s: float = 3.0
