@@ -2,12 +2,14 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/broad.py [TRIAL ...] [--quick] [--no-100hz] [--tune] [--out-dir bench]
+    .venv/bin/python bench/broad.py [TRIAL ...] [--quick] [--no-100hz] [--tune] [--tune-gyro] [--out-dir bench]
 
 ``TRIAL`` is a trial name or its number prefix (``01``, ``24_disturbed_tapping_A``); default all
 trials found in ``../shared/data/broad``. ``--quick`` scores the first 60 s of each trial and
 skips the 100 Hz case and the offline VQF. ``--tune`` runs the parameter search on the tuning
 half of the trials (see ``TUNE_TRIALS``) and prints it; it does not change any default.
+``--tune-gyro`` only chooses BROAD's gyro convention (strapdown rule and gyro lag, ``BROAD_GYRO``)
+on the tuning half and writes ``bench/broad_gyro_tuning.md`` / ``.json``.
 
 Per trial (each at 285.7 Hz, and resampled to 100 Hz as a second case) it runs:
 
@@ -124,23 +126,71 @@ def _field(tr):
 GYRO_BIAS = {"mode": "default", "mag_gate": "default"}
 
 
+#: BROAD's gyro convention: the strapdown rule and the lag of the gyro behind its time stamps,
+#: chosen by :func:`tune_gyro` on the tuning half (``python bench/broad.py --tune-gyro``,
+#: bench/broad_gyro_tuning.md).
+BROAD_RATE_HZ = 285.7
+BROAD_GYRO = {"gyro_trapezoid": True, "gyro_delay_s": 1.0 / BROAD_RATE_HZ}
+#: The delays tried by :func:`tune_gyro`, in samples of the original 285.7 Hz.
+GYRO_DELAY_GRID_SAMPLES = (0.0, 0.5, 0.75, 1.0, 1.125, 1.25, 1.5)
+
+
 def broad_split_params(params=None):
-    """The split filter's parameters for BROAD: ``params`` (default ``SplitParams()``) with the
-    strapdown of samples that are the mean rate over the interval ending at their time stamp
-    (``gyro_trapezoid=False``): BROAD's gyro samples behave so (all 15 trials: 1.76 deg total
-    against 1.94 with the trapezoidal rule, which is right for the session format's
-    instantaneous samples)."""
+    """The split filter's parameters for BROAD: ``params`` (default ``SplitParams()``) with
+    BROAD's gyro convention (:data:`BROAD_GYRO`: the strapdown rule and gyro lag chosen on the
+    tuning half)."""
     from legtrack.imu.split import SplitParams
-    return (params or SplitParams()).with_(gyro_trapezoid=False)
+    return (params or SplitParams()).with_(**BROAD_GYRO)
+
+
+def tune_gyro(trials_data: dict, log=print) -> list:
+    """The strapdown rule (trapezoid or end sample) and the gyro lag of BROAD, chosen on the tuning half.
+
+    Every pair of ``gyro_trapezoid`` in (True, False) and ``gyro_delay_s`` in
+    :data:`GYRO_DELAY_GRID_SAMPLES` (samples of 285.7 Hz) runs the split filter (otherwise
+    ``SplitParams()``) on the tuning trials at 285.7 Hz and resampled to 100 Hz: the lag is the
+    sensor's, in seconds, and the convention must hold at any rate (the end-sample rule's
+    half-sample advance is 1.75 ms at 285.7 Hz but 5 ms at 100 Hz). The criterion is the mean of
+    the two rates' tuning-half means. Returns ``[(criterion deg, trapezoid, delay_s, {rate:
+    per-trial list}), ...]`` best first; the held-out half is not looked at.
+    """
+    from legtrack.imu.split import SplitParams
+
+    tune_set = [t for t in trials_data if t[:2] in TUNE_TRIALS]
+    cases = {"285.7 Hz": {t: trials_data[t] for t in tune_set},
+             "100 Hz": {t: resample_trial(trials_data[t]) for t in tune_set}}
+    rows = []
+    for trap in (True, False):
+        for ds in GYRO_DELAY_GRID_SAMPLES:
+            delay = ds / BROAD_RATE_HZ
+            p = SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)
+            v = {c: [score(trs[t], run_split_with(trs[t], p))["total_rmse_deg"] for t in tune_set]
+                 for c, trs in cases.items()}
+            rows.append((float(np.mean([np.mean(x) for x in v.values()])), trap, delay, v))
+            log(f"  trapezoid={trap!s:5s} delay {ds:5.3f} samples ({1e3 * delay:.2f} ms): {rows[-1][0]:.3f} deg "
+                + "  ".join(f"{c} {np.mean(x):.3f}" for c, x in v.items()))
+    rows.sort(key=lambda r: r[0])
+    return rows
+
+
+def run_split_with(tr, params):
+    """The split filter with exactly ``params`` (no BROAD convention applied)."""
+    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+                                           method="split", params=params, gyro_bias=GYRO_BIAS["mode"],
+                                           mag_gate=GYRO_BIAS["mag_gate"]))
 
 
 def _ours(tr, method, params):
     kw = {}
+    gyr = tr["gyr"]
     if method == "split":
         params = broad_split_params(params)
     elif method == "ekf":
-        kw["split_params"] = broad_split_params()
-    return ned_to_enu(estimate_orientation(tr["time_s"], tr["gyr"], tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
+        # the EKF propagates the gyro itself: the lag is undone on the samples, for both filters
+        from legtrack.imu.split import delay_corrected
+        gyr = delay_corrected(tr["time_s"], gyr, BROAD_GYRO["gyro_delay_s"])
+        kw["split_params"] = broad_split_params().with_(gyro_delay_s=0.0)
+    return ned_to_enu(estimate_orientation(tr["time_s"], gyr, tr["acc"], tr["mag"], _field(tr), GRAVITY_M_S2,
                                            method=method, params=params, gyro_bias=GYRO_BIAS["mode"],
                                            mag_gate=GYRO_BIAS["mag_gate"], **kw))
 
@@ -349,7 +399,11 @@ def tune(trials_data: dict, log=print, ekf: bool = True) -> dict:
 
     from legtrack.imu.split import SplitParams
 
-    sp = broad_split_params()
+    gyro = tune_gyro(trials_data, log)
+    out["gyro"] = [(m, f"gyro_trapezoid={trap} gyro_delay_s={delay:.6f}", v["285.7 Hz"]) for m, trap, delay, v in gyro]
+    if (gyro[0][1], gyro[0][2]) != (BROAD_GYRO["gyro_trapezoid"], BROAD_GYRO["gyro_delay_s"]):
+        log(f"  note: the tuning half's gyro convention ({out['gyro'][0][1]}) is not BROAD_GYRO ({BROAD_GYRO})")
+    sp = SplitParams(gyro_trapezoid=gyro[0][1], gyro_delay_s=gyro[0][2])
     evaluate("split", "VQF's parameters (SplitParams.vqf())", SplitParams.vqf(), None)
     evaluate("split", "VQF's parameters + 5 % pre-gate", SplitParams.vqf(), MagGateParams())
     for ref in (True, False):
@@ -414,6 +468,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="first 60 s of each trial; no 100 Hz case, no offline VQF")
     ap.add_argument("--no-100hz", action="store_true", help="skip the resampled 100 Hz case")
     ap.add_argument("--tune", action="store_true", help="print the parameter search on the tuning half")
+    ap.add_argument("--tune-gyro", action="store_true",
+                    help="only choose the gyro convention (strapdown rule, lag) on the tuning half and write "
+                         "broad_gyro_tuning.md/.json")
     ap.add_argument("--methods", default=None, help="comma-separated subset of " + ",".join(METHOD_FUNCS))
     ap.add_argument("--gyro-bias", choices=("default", "rest", "none"), default="default",
                     help="gyro-bias preprocessing of our methods (default: none for the split filter and the EKF on "
@@ -453,6 +510,8 @@ def main(argv=None) -> int:
     groups = load_groups(data_dir)
 
     data = {n: load_trial(n, data_dir, duration) for n in names}
+    if args.tune_gyro:
+        return write_gyro_tuning(data, Path(args.out_dir), argv)
     if args.tune:
         res = tune(data)
         for k, rows in res.items():
@@ -509,6 +568,54 @@ def main(argv=None) -> int:
     _atomic_write(out_dir / f"{stem}.md", "\n".join(md))
     _atomic_write(out_dir / f"{stem}.json", json.dumps(report, indent=1, default=_jsonable))
     print(f"wrote {out_dir / (stem + '.md')} and .json")
+    return 0
+
+
+def write_gyro_tuning(data: dict, out_dir: Path, argv) -> int:
+    """Run :func:`tune_gyro`; score its best, the best at 285.7 Hz alone, the trapezoid and the
+    end-sample rule (no lag) on the held-out half too; write ``broad_gyro_tuning.md`` / ``.json``."""
+    from legtrack.imu.split import SplitParams
+
+    rows = tune_gyro(data)
+    held = [t for t in data if t[:2] not in TUNE_TRIALS]
+    best = rows[0]
+    best285 = min(rows, key=lambda r: np.mean(r[3]["285.7 Hz"]))
+    picks = {"chosen": (best[1], best[2]), "best at 285.7 Hz alone": (best285[1], best285[2]),
+             "trapezoid, no lag": (True, 0.0), "end sample, no lag": (False, 0.0)}
+    held_cases = {"285.7 Hz": {t: data[t] for t in held}, "100 Hz": {t: resample_trial(data[t]) for t in held}}
+    held_scores = {}
+    for k, (trap, delay) in picks.items():
+        p = SplitParams(gyro_trapezoid=trap, gyro_delay_s=delay)
+        held_scores[k] = {c: [score(trs[t], run_split_with(trs[t], p))["total_rmse_deg"] for t in held]
+                          for c, trs in held_cases.items()}
+        print(f"held-out {k}: " + "  ".join(f"{c} {np.mean(v):.3f}" for c, v in held_scores[k].items()), flush=True)
+    md = ["# BROAD: the gyro convention chosen on the tuning half", "",
+          f"`{' '.join(['python', 'bench/broad.py'] + list(argv if argv is not None else sys.argv[1:]))}`"
+          f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})", "",
+          "The split filter (`SplitParams()` otherwise) with each strapdown rule and gyro lag "
+          "(`gyro_delay_s`, in samples of 285.7 Hz) on the tuning half "
+          f"({', '.join(t for t in data if t[:2] in TUNE_TRIALS)}) at 285.7 Hz and resampled to 100 Hz: mean "
+          "total RMSE, deg; the criterion is the mean of the two. The held-out half was scored only for the "
+          "pairs named below the table.", "",
+          "| rule | lag (samples) | lag (ms) | tuning 285.7 Hz | tuning 100 Hz | criterion |", "|---|---|---|---|---|---|"]
+    for m, trap, delay, v in sorted(rows, key=lambda r: (not r[1], r[2])):
+        md.append(f"| {'trapezoid' if trap else 'end sample'} | {delay * BROAD_RATE_HZ:.3f} | {1e3 * delay:.2f} | "
+                  f"{np.mean(v['285.7 Hz']):.3f} | {np.mean(v['100 Hz']):.3f} | {m:.3f} |")
+    md += ["", "Held-out half (mean total RMSE, deg):", "", "| pair | rule, lag (ms) | 285.7 Hz | 100 Hz |",
+           "|---|---|---|---|"]
+    for k, (trap, delay) in picks.items():
+        md.append(f"| {k} | {'trapezoid' if trap else 'end sample'}, {1e3 * delay:.2f} | "
+                  f"{np.mean(held_scores[k]['285.7 Hz']):.3f} | {np.mean(held_scores[k]['100 Hz']):.3f} |")
+    md += ["", f"Chosen: `gyro_trapezoid={best[1]}`, `gyro_delay_s={best[2]:.6f}`.", ""]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out_dir / "broad_gyro_tuning.md", "\n".join(md))
+    _atomic_write(out_dir / "broad_gyro_tuning.json", json.dumps(
+        {"tuning": [{"trapezoid": r[1], "gyro_delay_s": r[2], "criterion_deg": r[0], "per_trial": r[3]} for r in rows],
+         "tuning_trials": [t for t in data if t[:2] in TUNE_TRIALS], "held_out_trials": held,
+         "held_out": {k: {"trapezoid": picks[k][0], "gyro_delay_s": picks[k][1], "per_trial": v}
+                      for k, v in held_scores.items()},
+         "chosen": {"gyro_trapezoid": best[1], "gyro_delay_s": best[2]}}, indent=1, default=_jsonable))
+    print("\n".join(md))
     return 0
 
 
