@@ -175,6 +175,15 @@ def _segment_rotation(x0, x1, x2, s, use_lateral, l0, l1, l2, R):
 
 
 @njit(cache=True)
+def _copy33(src, dst):
+    """``dst[:] = src`` for (3, 3) arrays, written out (an array assignment compiles numba's
+    shape check and its error message: seconds of compiling)."""
+    for i in range(3):
+        for k in range(3):
+            dst[i, k] = src[i, k]
+
+
+@njit(cache=True)
 def joints_kernel(pm, offsets_m, segment_of, s, use_lateral, lateral, iterations):
     """Joint centres ``(3, 3)`` and segment frames ``(2, 3, 3)`` (thigh, shank) from marker
     centres ``pm`` (3, 3): :func:`joints_from_markers` compiled, its arguments as arrays
@@ -190,12 +199,12 @@ def joints_kernel(pm, offsets_m, segment_of, s, use_lateral, lateral, iterations
                 _segment_rotation(d0, d1, d2, s, use_lateral, lateral[0], lateral[1], lateral[2], R[seg])
                 have[seg] = True
         if not have[0] and have[1]:
-            R[0] = R[1]
+            _copy33(R[1], R[0])
         elif not have[1] and have[0]:
-            R[1] = R[0]
+            _copy33(R[0], R[1])
         elif not have[0]:  # no segment seen: facing the camera, vertical
             _segment_rotation(0.0, -1.0, 0.0, s, use_lateral, lateral[0], lateral[1], lateral[2], R[0])
-            R[1] = R[0]
+            _copy33(R[0], R[1])
         have[:] = True
         for j in range(3):
             Rs = R[segment_of[j]]

@@ -181,7 +181,7 @@ UNITS = {
 }
 #: The CPU seconds each unit compiles for, measured (``bench/compile_profile.py --units``, one
 #: process, a fresh cache): the assignment's input, of which only the ratios matter.
-UNIT_COST_S = {"ekf": 23.3, "camera": 29.3, "hip": 11.8, "split": 8.2, "orientation": 1.9, "live": 8.1}
+UNIT_COST_S = {"ekf": 23.3, "camera": 25.4, "hip": 11.8, "split": 8.2, "orientation": 1.9, "live": 8.1}
 #: Units that call another unit's kernels: they run after it, in the same process.
 FOLLOWS = {"live": "ekf"}
 
