@@ -1067,9 +1067,7 @@ def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None
         ok = np.isfinite(dep)
         if not ok.any():
             continue
-        pm0 = cols["pm"][i]
-        rays = np.full((3, 3), np.nan)
-        rays[ok] = pm0[ok] / pm0[ok, 2:3]
+        rays = cols["rays"][i]
         depth = np.where(ok, xs[i, :3], np.nan)
         depth_sd = np.where(ok, np.sqrt(np.maximum(np.diag(Ps[i])[:3], 0.0)), np.nan)
         pm = depth[:, None] * rays
@@ -1084,13 +1082,8 @@ def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None
 
 def _smoothed_markers(cols: dict, xs: np.ndarray, i: int) -> np.ndarray:
     """Frame ``i``'s marker centres (3, 3) at the smoothed depths ``xs[i, :3]`` (NaN if missing)."""
-    dep = cols["dep"][i]
-    ok = np.isfinite(dep)
-    pm = np.full((3, 3), np.nan)
-    if ok.any():
-        pm0 = cols["pm"][i]
-        pm[ok] = pm0[ok] / pm0[ok, 2:3] * xs[i, :3][ok, None]
-    return pm
+    ok = np.isfinite(cols["dep"][i])
+    return np.where(ok[:, None], cols["rays"][i] * xs[i, :3, None], np.nan)
 
 
 def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.ndarray, p: CameraParams):
