@@ -165,3 +165,27 @@ def test_the_half_frame_computed_beforehand_gives_the_same_blobs(shared_dir, sim
             for name in ("u_px", "v_px", "area_px", "n_thresholded_px", "contrast_dn", "noise_dn", "cov_px2", "bbox"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert n > 20
+
+
+def test_compiled_binarisation_equals_opencvs_threshold_and_bounding_box():
+    """``_binarize`` gives OpenCV's ``THRESH_BINARY`` image (fractional thresholds floored) and
+    ``boundingRect(findNonZero)`` of it, on random images, sparse ones and empty ones."""
+    from legtrack.camera.detect import _binarize
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        h, w = int(rng.integers(1, 60)), int(rng.integers(1, 80))
+        ds = rng.integers(0, 256, size=(h, w)).astype(np.uint8)
+        if k % 3 == 0:   # a few bright pixels on a dark image
+            ds = (ds // 8).astype(np.uint8)
+            for _ in range(int(rng.integers(0, 4))):
+                ds[int(rng.integers(0, h)), int(rng.integers(0, w))] = 200
+        t = float(rng.uniform(0, 254)) if k % 2 else float(rng.integers(0, 255))
+        _, want = cv2.threshold(ds, t, 255, cv2.THRESH_BINARY)
+        b, x0, y0, x1, y1 = _binarize(ds, t)
+        np.testing.assert_array_equal(b, want)
+        pts = cv2.findNonZero(want)
+        if pts is None:
+            assert x1 == -1
+        else:
+            bx, by, bw, bh = cv2.boundingRect(pts)
+            assert (x0, y0, x1, y1) == (bx, by, bx + bw, by + bh)

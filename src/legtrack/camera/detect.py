@@ -670,26 +670,32 @@ def _chessboard_distance(mask, cap):
     return d
 
 
-@njit(cache=True)
-def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
+@njit(cache=True, nogil=True)
+def _measure_blob(d8, labc, k, u0, v0, xo, yo, lh, lw, x0c, y0c, T, grow, gap, width):
     """One blob's masks and measurement in its window (the compiled form of the NumPy/OpenCV
     steps in :meth:`MarkerDetector.detect` with ``use_numba=False``; the same masks).
 
-    ``d8`` (h, w) uint8: colour difference in the window at ``(u0, v0)``; ``lab``: labels on
-    the half-resolution grid with origin ``(xo, yo)``; ``k``: this blob's label. Returns
-    :func:`_measure_window`'s 12 values; ``out[10] == -1`` when the blob has no pixel above
-    the threshold in its window.
+    ``d8`` (h, w) uint8: colour difference in the window at ``(u0, v0)``; the labels are those
+    of a searched ``(lh, lw)`` part of the half-resolution grid with origin ``(xo, yo)``, of
+    which ``labc`` holds the labelled crop at ``(x0c, y0c)`` (0 elsewhere); ``k``: this blob's
+    label. Returns :func:`_measure_window`'s 12 values; ``out[10] == -1`` when the blob has no
+    pixel above the threshold in its window.
     """
     h, w = d8.shape
-    lh, lw = lab.shape
+    ch, cw = labc.shape
     # the half-resolution labels upsampled (nearest) to the window: this blob's and the others'
     other = np.zeros((h, w), np.bool_)
     mine = np.zeros((h, w), np.bool_)
     any_other = False
     for y in range(h):
-        ly = min(max((v0 + y) // 2 - yo, 0), lh - 1)
+        cy = min(max((v0 + y) // 2 - yo, 0), lh - 1) - y0c
+        if cy < 0 or cy >= ch:
+            continue
         for x in range(w):
-            q = lab[ly, min(max((u0 + x) // 2 - xo, 0), lw - 1)]
+            cx = min(max((u0 + x) // 2 - xo, 0), lw - 1) - x0c
+            if cx < 0 or cx >= cw:
+                continue
+            q = labc[cy, cx]
             if q == k:
                 mine[y, x] = True
             elif q != 0:
@@ -727,6 +733,35 @@ def _measure_blob(d8, lab, k, u0, v0, xo, yo, T, grow, gap, width):
                 ring[y, x] = e > grow + gap and (width <= 0 or e <= grow + gap + width)
     erode = 2 if n_own >= 64 else 1
     return _measure_window(df, ring, own, near, erode, grow)
+
+
+@njit(cache=True, nogil=True)
+def _binarize(ds, thresh):
+    """``cv2.threshold(ds, thresh, 255, THRESH_BINARY)`` of a uint8 image (255 where ``ds >
+    floor(thresh)``, OpenCV's integer rule) and the bounding box ``x0, y0, x1, y1``
+    (inclusive-exclusive) of its set pixels, ``x1 == -1`` when there are none: one pass for
+    OpenCV's threshold, ``findNonZero`` and ``boundingRect``."""
+    h, w = ds.shape
+    t = np.int64(math.floor(thresh))
+    b = np.empty((h, w), np.uint8)
+    x0, y0, x1, y1 = w, h, -1, -1
+    for y in range(h):
+        lo, hi = w, -1
+        for x in range(w):
+            if ds[y, x] > t:
+                b[y, x] = 255
+                if lo == w:
+                    lo = x
+                hi = x
+            else:
+                b[y, x] = 0
+        if hi >= 0:
+            if y0 == h:
+                y0 = y
+            y1 = y + 1
+            x0 = min(x0, lo)
+            x1 = max(x1, hi + 1)
+    return b, x0, y0, x1, y1
 
 
 #: Half-resolution pixels a blob must keep from the edge of a search window (the closing,
@@ -880,14 +915,13 @@ class MarkerDetector:
         (half-resolution limits), only the blobs within them."""
         p = self.params
         H, W = frame_bgr.shape[:2]
-        _, b = cv2.threshold(ds, min(T, 254.0), 255, cv2.THRESH_BINARY)
-        pts = cv2.findNonZero(b)
-        if pts is None:
+        b, bx0, by0, bx1, by1 = _binarize(ds, min(T, 254.0))
+        if bx1 < 0:
             return []
         # the rest only on the bounding box of the thresholded pixels (usually the leg)
-        bx, by, bw, bh = cv2.boundingRect(pts)
-        x0c, y0c = max(bx - 2, 0), max(by - 2, 0)
-        x1c, y1c = min(bx + bw + 2, b.shape[1]), min(by + bh + 2, b.shape[0])
+        lh, lw = b.shape
+        x0c, y0c = max(bx0 - 2, 0), max(by0 - 2, 0)
+        x1c, y1c = min(bx1 + 2, lw), min(by1 + 2, lh)
         bc = cv2.morphologyEx(b[y0c:y1c, x0c:x1c], cv2.MORPH_CLOSE, _K3)
         n, labc, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(bc, 8, cv2.CV_32S, cv2.CCL_GRANA)
         if n <= 1:
@@ -895,9 +929,6 @@ class MarkerDetector:
         st = st.copy()
         st[:, 0] += x0c + xo
         st[:, 1] += y0c + yo
-        # labels on the searched part of the half-resolution grid, origin (xo, yo)
-        lab = np.zeros(b.shape, np.int32)
-        lab[y0c:y1c, x0c:x1c] = labc
         ids = np.arange(1, n)
         areas = st[1:, cv2.CC_STAT_AREA] * 4.0
         ok = (areas >= p.min_area_px * 0.5) & (areas <= p.max_area_px * 2)
@@ -909,6 +940,7 @@ class MarkerDetector:
             ids = ids[np.argsort(-areas[ok], kind="stable")[:p.max_blobs]]
         rows = []
         M = p.margin_px
+        lab = None
         for k in ids:
             x0, y0, w, h = st[k, 0], st[k, 1], st[k, 2], st[k, 3]
             u0, v0 = max(0, 2 * x0 - M), max(0, 2 * y0 - M)
@@ -916,8 +948,8 @@ class MarkerDetector:
             win = frame_bgr[v0:v1, u0:u1]
             d = cv2.transform(win, self._m)
             if self._use_numba:
-                res = _measure_blob(d, lab, int(k), int(u0), int(v0), int(xo), int(yo), float(T), int(p.grow_px),
-                                    int(p.ring_gap_px), int(p.ring_width_px))
+                res = _measure_blob(d, labc, int(k), int(u0), int(v0), int(xo), int(yo), lh, lw, x0c, y0c, float(T),
+                                    int(p.grow_px), int(p.ring_gap_px), int(p.ring_width_px))
                 if res[10] == -1.0:
                     continue
                 if res[10] != 1.0 or res[3] < p.min_plateau_dn or not (p.min_area_px <= res[2] <= p.max_area_px):
@@ -925,7 +957,10 @@ class MarkerDetector:
                 rows.append((res[0] + u0, res[1] + v0, res[2], res[11], res[3], res[4], res[5], res[6], res[7],
                              res[8], u0, v0, u1, v1))
                 continue
-            # half-resolution labels upsampled (nearest) to the window
+            if lab is None:  # labels on the searched part of the half-resolution grid, origin (xo, yo)
+                lab = np.zeros((lh, lw), np.int32)
+                lab[y0c:y1c, x0c:x1c] = labc
+            # upsampled (nearest) to the window
             ys = np.arange(v0, v1) // 2 - yo
             xs = np.arange(u0, u1) // 2 - xo
             lab_w = lab[np.clip(ys, 0, lab.shape[0] - 1)][:, np.clip(xs, 0, lab.shape[1] - 1)]

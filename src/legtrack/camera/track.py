@@ -6,6 +6,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -1013,16 +1014,37 @@ def track_frames(session: Session, params: CameraParams = CameraParams(), progre
     if progress:
         from tqdm import tqdm
         it = tqdm(it, total=expected, desc="camera", unit="frame")
-    for i, frame, half in it:
-        t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
-        r, rays, cov_filter = tracker._process(frame, t, half)
-        for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px), ("thr", r.thresholded_px),
-                     ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m), ("dsd", r.depth_sigma_m),
-                     ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m), ("nb", len(r.blobs)), ("nis", r.nis),
-                     ("rays", rays), ("covf", _NAN33 if cov_filter is None else cov_filter),
-                     ("hasf", cov_filter is not None)):
-            cols[k].append(v)
+    with opencv_threads(1):
+        for i, frame, half in it:
+            t = float(times[i]) if expected is not None else cam.t0_s + i / cam.fps
+            r, rays, cov_filter = tracker._process(frame, t, half)
+            for k, v in (("t", t), ("status", r.status), ("uv", r.uv_px), ("area", r.area_px),
+                         ("thr", r.thresholded_px), ("con", r.contrast_dn), ("elo", r.elongation), ("dep", r.depth_m),
+                         ("dsd", r.depth_sigma_m), ("pm", r.p_camera_markers_m), ("pj", r.p_camera_joints_m),
+                         ("nb", len(r.blobs)), ("nis", r.nis), ("rays", rays),
+                         ("covf", _NAN33 if cov_filter is None else cov_filter), ("hasf", cov_filter is not None)):
+                cols[k].append(v)
     return cols, tracker
+
+
+@contextlib.contextmanager
+def opencv_threads(n: int):
+    """OpenCV's own worker threads (``cv2.setNumThreads``) limited to ``n`` while the block
+    runs, restored after (the setting is the process's).
+
+    The per-frame OpenCV calls of the camera stage (resizes, thresholds, closings and labelling
+    of images of 0.01-0.3 megapixels) gain nothing from OpenCV's pool: with its default of one
+    thread per core, its workers wait actively between calls and cost 0.3-0.4 ms of CPU a frame
+    on 640x480 video for the same results (``docs/benchmarks.md``). FFmpeg's decoding threads
+    are set apart (:class:`~legtrack.io.video.VideoReader`'s ``decode_threads``) and unaffected.
+    """
+    import cv2
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(int(n))
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def finish_track(cols: dict, tracker: CameraTracker, params: CameraParams | None = None) -> CameraTrack:
