@@ -738,27 +738,33 @@ def _measure_blob(d8, labc, k, u0, v0, xo, yo, lh, lw, x0c, y0c, T, grow, gap, w
 @njit(cache=True, nogil=True)
 def _binarize(ds, thresh):
     """``cv2.threshold(ds, thresh, 255, THRESH_BINARY)`` of a uint8 image (255 where ``ds >
-    floor(thresh)``, OpenCV's integer rule) and the bounding box ``x0, y0, x1, y1``
-    (inclusive-exclusive) of its set pixels, ``x1 == -1`` when there are none: one pass for
-    OpenCV's threshold, ``findNonZero`` and ``boundingRect``."""
+    floor(thresh)``, OpenCV's integer rule; ``0 <= thresh < 255``) and the bounding box ``x0,
+    y0, x1, y1`` (inclusive-exclusive) of its set pixels, ``x1 == -1`` when there are none:
+    one pass for OpenCV's threshold, ``findNonZero`` and ``boundingRect``."""
     h, w = ds.shape
-    t = np.int64(math.floor(thresh))
+    t = np.uint8(math.floor(thresh))
+    on = np.uint8(255)
+    off = np.uint8(0)
     b = np.empty((h, w), np.uint8)
     x0, y0, x1, y1 = w, h, -1, -1
     for y in range(h):
-        lo, hi = w, -1
-        for x in range(w):
-            if ds[y, x] > t:
-                b[y, x] = 255
-                if lo == w:
-                    lo = x
-                hi = x
-            else:
-                b[y, x] = 0
-        if hi >= 0:
+        row = ds[y]
+        out = b[y]
+        acc = off
+        for x in range(w):   # a loop the compiler vectorises
+            v = on if row[x] > t else off
+            out[x] = v
+            acc |= v
+        if acc:
             if y0 == h:
                 y0 = y
             y1 = y + 1
+            lo = 0
+            while out[lo] == 0:
+                lo += 1
+            hi = w - 1
+            while out[hi] == 0:
+                hi -= 1
             x0 = min(x0, lo)
             x1 = max(x1, hi + 1)
     return b, x0, y0, x1, y1
