@@ -349,3 +349,41 @@ def test_marker_like_distractor_next_to_the_knee():
                 found += 1
                 assert np.linalg.norm(r.uv_px[m] - uv[i, m]) < 1.0, (i, m)
     assert found >= 0.8 * 3 * len(t)
+
+
+def test_frame_loop_runs_opencv_on_one_thread_and_restores_it(short_walk, tmp_path, monkeypatch):
+    """``track_frames`` holds OpenCV's pool to one thread while it tracks (the same results as
+    the default pool: OpenCV's calls are deterministic) and restores the caller's setting, also
+    when the video breaks off with an InputError."""
+    import cv2
+    from legtrack.camera import track as T
+    seen = []
+    process = T.CameraTracker._process
+
+    def spy(self, *a, **k):
+        seen.append(cv2.getNumThreads())
+        return process(self, *a, **k)
+
+    monkeypatch.setattr(T.CameraTracker, "_process", spy)
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        s = read_session(short_walk)
+        cols, _ = T.track_frames(s)
+        assert len(seen) == len(s.frame_times_s) and set(seen) == {1}
+        assert cv2.getNumThreads() == 2
+        # the same results as with the caller's pool
+        monkeypatch.setattr(T, "opencv_threads", lambda n: __import__("contextlib").nullcontext())
+        cols2, _ = T.track_frames(s)
+        assert set(seen[len(s.frame_times_s):]) == {2}
+        for k in ("uv", "dep", "pj"):
+            np.testing.assert_array_equal(np.array(cols[k]), np.array(cols2[k]))
+        monkeypatch.undo()
+        d = _copy(short_walk, tmp_path / "s")
+        v = d / "video.mp4"
+        v.write_bytes(v.read_bytes()[: v.stat().st_size // 2])
+        with pytest.raises(InputError):
+            track_camera(read_session(d))
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
