@@ -6,7 +6,7 @@ these passes compute some things on exactly the same inputs: the split filter of
 the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
 its passes) :func:`reuse` returns what an earlier pass computed from equal inputs instead
 of computing it again; outside a scope it always computes. Array inputs are compared by a
-digest of their bytes, shape and dtype (BLAKE2b, 32 bytes: no copy of an input is kept), so
+digest of their bytes, shape and dtype (SHA-256: no copy of an input is kept), so
 a reused result is the one the computation would give. The results themselves are kept until
 the outermost scope ends: a scope must not outlive one call.
 """
@@ -40,7 +40,8 @@ def _key(a):
     """What an input is compared by: an array's dtype, shape and the digest of its bytes
     (C order); any other item itself (compared by identity or ``==``)."""
     if isinstance(a, np.ndarray):
-        h = hashlib.blake2b(np.ascontiguousarray(a).view(np.uint8).reshape(-1) if a.size else b"", digest_size=32)
+        # SHA-256 (hardware-accelerated on current CPUs: ~2x the speed of BLAKE2b here)
+        h = hashlib.sha256(np.ascontiguousarray(a).view(np.uint8).reshape(-1) if a.size else b"")
         return ("array", a.dtype.str, a.shape, h.digest())
     return a
 

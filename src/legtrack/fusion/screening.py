@@ -244,12 +244,21 @@ def measurement1_inputs(recs, params: FusionParams, geo: FusionGeometry):
     out = []
     for r in recs:
         sp = split_of(r, geo.field_world_uT)
-        acc, mag = directions_of(sp.q_world_sensor, geo.field_world_uT, geo.gravity_m_s2)
-        if not np.any(finite_rows(r.mag_uT)):
-            mag = np.full_like(mag, np.nan)      # no magnetometer: the heading stays the gyro's
-        out.append((np.ascontiguousarray(r.gyr_rad_s - sp.bias_rad_s), acc, mag))
+        # keyed by the split result itself (a scope keeps it, so its id names it until the scope ends)
+        out.append(reuse("measurement 1 inputs", (id(sp), np.asarray(geo.field_world_uT, float),
+                                                  float(geo.gravity_m_s2)),
+                         lambda r=r, sp=sp: _split_inputs(r, sp, geo)))
     qv = (float(params.split_quat_var),) * 4
     return out, params.with_(qnabla_mode="triad", acc_gate_m_s2=1e3, quat_nis_gate=float("inf"), quat_var=(qv, qv))
+
+
+def _split_inputs(rec, sp, geo: FusionGeometry):
+    """Measurement 1's ``(gyr, acc, mag)`` of one IMU from its split-filter result ``sp``
+    (:func:`measurement1_inputs`)."""
+    acc, mag = directions_of(sp.q_world_sensor, geo.field_world_uT, geo.gravity_m_s2)
+    if not np.any(finite_rows(rec.mag_uT)):
+        mag = np.full_like(mag, np.nan)      # no magnetometer: the heading stays the gyro's
+    return np.ascontiguousarray(rec.gyr_rad_s - sp.bias_rad_s), acc, mag
 
 
 def split_of(rec, field_world_uT):

@@ -6,6 +6,7 @@ import numpy as np
 from ..imu.gradient_descent import initial_orientation
 from ..rotations import quat_to_matrix
 from . import model as M
+from .memo import reuse
 from .params import FusionParams
 
 __all__ = ["initial_state", "reinitialize_segment", "has_mount_states", "has_camera_pose_states",
@@ -75,7 +76,9 @@ def initial_state(params: FusionParams, gyr, acc, mag, field_world, q_world_came
         P[co:co + M.NC, co:co + M.NC] = camera_pose_prior(params, q_world_camera)
     for s in range(nseg):
         o = M.NS * s
-        q = initial_orientation(acc[s], mag[s], field_world, heading_weight=INIT_HEADING_WEIGHT)
+        a_s, m_s, f_w = acc[s], mag[s], np.asarray(field_world, float)
+        q = reuse("initial orientation", (a_s, m_s, f_w),       # the passes of one run_fusion start alike
+                  lambda: initial_orientation(a_s, m_s, f_w, heading_weight=INIT_HEADING_WEIGHT))
         x[o + M.IW:o + M.IW + 3] = gyr[s]
         x[o + M.IQ:o + M.IQ + 4] = q
         P[o + M.IW:o + M.IW + 3, o + M.IW:o + M.IW + 3] = params.init_rate_var_rad2_s2 * np.eye(3)

@@ -55,13 +55,16 @@ class RestParams:
 
 def _trailing(x, lo):
     """Trailing-window mean and std of ``x`` (N, 3) over samples ``lo[k] .. k`` (inclusive)."""
-    c1 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    c2 = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
-    k = np.arange(x.shape[0])
-    cnt = (k + 1 - lo)[:, None].astype(float)
-    mean = (c1[k + 1] - c1[lo]) / cnt
-    var = (c2[k + 1] - c2[lo]) / cnt - mean * mean
-    return mean, np.sqrt(np.maximum(var, 0.0))
+    n, d = x.shape
+    c1 = np.empty((n + 1, d))
+    c2 = np.empty((n + 1, d))
+    c1[0] = c2[0] = 0.0
+    np.cumsum(x, axis=0, out=c1[1:])
+    np.cumsum(x * x, axis=0, out=c2[1:])
+    cnt = (np.arange(1, n + 1) - lo)[:, None].astype(float)
+    mean = (c1[1:] - c1[lo]) / cnt
+    var = (c2[1:] - c2[lo]) / cnt - mean * mean
+    return mean, np.sqrt(np.maximum(var, 0.0, out=var), out=var)
 
 
 def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = GRAVITY_M_S2, params: RestParams | None = None):
