@@ -92,3 +92,35 @@ def test_the_memo_keeps_digests_not_copies_of_its_inputs():
         assert memo.reuse("k", (a[::2],), compute) is not r1
         assert memo.reuse("k", (np.arange(12.0)[::1],), compute) is r1
     assert len(calls) == 4
+
+
+def test_run_fusion_shares_measurement1_inputs_and_initial_orientations(simulated, monkeypatch):
+    """Fusion mode with the split filter in both passes: measurement 1's directions and the
+    initial orientation are computed once per IMU (two each, not four), and the result is
+    the one without sharing."""
+    from legtrack.fusion import screening, state
+    from legtrack.io import read_session
+    from legtrack.simulate import read_truth, synthesize_camera_joints
+    path = simulated("run", duration_s=4.0, realism="clean", seed=3, render_video=False)
+    truth, session = read_truth(path), read_session(path)
+    session = dataclasses.replace(session, config=dataclasses.replace(session.config, camera=truth.camera))
+    cam = synthesize_camera_joints(truth, sigma_px=0.5, sigma_depth_m=0.02, seed=1)
+    params = FusionParams.default().with_(imu_orientation_fusion="split")
+    counts = {"directions": 0, "initial": 0}
+
+    def counting(name, fn):
+        def counted(*a, **kw):
+            counts[name] += 1
+            return fn(*a, **kw)
+        return counted
+
+    monkeypatch.setattr(screening, "directions_of", counting("directions", screening.directions_of))
+    monkeypatch.setattr(state, "initial_orientation", counting("initial", state.initial_orientation))
+    shared = run_fusion(session, cam, "fusion", params)
+    assert counts == {"directions": 2, "initial": 2}
+    monkeypatch.setattr(memo, "scope", _no_scope)
+    alone = run_fusion(session, cam, "fusion", params)
+    assert counts == {"directions": 6, "initial": 6}
+    np.testing.assert_array_equal(shared.x, alone.x)
+    np.testing.assert_array_equal(shared.p_diag, alone.p_diag)
+    np.testing.assert_array_equal(shared.p_world_joints_m, alone.p_world_joints_m)

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera.geometry import JOINTS, pixel_jacobian, undistort_normalized
+from ..camera.geometry import JOINTS, undistort_with_jacobian
 from ..rotations import quat_rotate, quat_to_matrix
 from ..types import CameraJoints
 from ._hip_kernel import _solve_reprojection
@@ -159,7 +159,7 @@ def _frame_inputs(camera, camera_config, markers, q_world_camera, p_world_camera
         uvs = uv[seen]
         u[seen], J[seen] = reuse("undistorted centroids", (uvs, np.asarray(camera_config.K, float),
                                                            np.asarray(camera_config.distortion, float)),
-                                 lambda: (undistort_normalized(uvs, camera_config), pixel_jacobian(uvs, camera_config)))
+                                 lambda: undistort_with_jacobian(uvs, camera_config))
     cov_u = float(centroid_sigma_px) ** 2 * (J @ np.swapaxes(J, -1, -2))
     var3d = float(offset_var_m2) + float(chain_var_m2) * _SEGMENTS_CARRIED
     z0 = np.full(F, np.nan)
