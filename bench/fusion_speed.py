@@ -156,8 +156,16 @@ def _section(res: dict, other: dict | None = None, other_src: str | None = None)
     steps = sorted(res["steps_cpu_s"].items(), key=lambda kv: -kv[1])
     srows = [[k, f"{v * 1e3:.2f} ms", f"{100 * v / tot:.0f} %"] for k, v in steps if v * 1e3 >= 0.05]
     srows.append(["(of _run_events) the kernel", f"{kern * 1e3:.2f} ms", f"{100 * kern / tot:.0f} %"])
+    shead = ["step", "CPU", "share"]
+    if other is not None:       # the other tree's profile beside this one's (same load, alternated)
+        otot, okern = other["run_fusion_cpu_s"], _median(other["runs"]["kernel"]["cpu_s"])
+        ov = [other["steps_cpu_s"].get(k) for k, v in steps if v * 1e3 >= 0.05] + [okern]
+        for row, v in zip(srows, ov):
+            row += ["-", "-"] if v is None else [f"{v * 1e3:.2f} ms", f"{100 * v / otot:.0f} %"]
+        srows.append(["run_fusion (the steps' runs)", f"{tot * 1e3:.2f} ms", "100 %", f"{otot * 1e3:.2f} ms", "100 %"])
+        shead += ["other: CPU", "other: share"]
     md += [f"run_fusion's steps, CPU time per call ({tot * 1e3:.1f} ms in all):", "",
-           md_table(["step", "CPU", "share"], srows)]
+           md_table(shead, srows)]
     section["markdown"] = "\n".join(md)
     section["notes"].append(f"{n} thigh samples (two IMUs), {res['camera_frames']} camera frames, {res['events']} "
                             f"events, {res['n_states']} states; this tree: {res['src']}"

@@ -53,6 +53,15 @@ class RestParams:
                 raise ValueError(f"RestParams.{name} must be > 0, got {v}")
 
 
+def _all_cols(b):
+    """(N,) rows of the boolean ``b`` (N, k) true in every column (column by column: several
+    times faster than ``np.all(b, axis=1)`` on narrow arrays)."""
+    out = b[:, 0].copy()
+    for k in range(1, b.shape[1]):
+        out &= b[:, k]
+    return out
+
+
 def _trailing(x, lo):
     """Trailing-window mean and std of ``x`` (N, 3) over samples ``lo[k] .. k`` (inclusive)."""
     n, d = x.shape
@@ -94,7 +103,7 @@ def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = GRAVITY_M_
     n = t.shape[0]
     if n == 0:
         return np.zeros((0, 3)), np.zeros(0, bool)
-    finite = np.all(np.isfinite(g), axis=1) & np.all(np.isfinite(a), axis=1)
+    finite = _all_cols(np.isfinite(g)) & _all_cols(np.isfinite(a))
     g0 = np.where(finite[:, None], g, 0.0)
     a0 = np.where(finite[:, None], a, 0.0)
     lo = np.searchsorted(t, t - p.window_s, side="right")   # first sample inside the window
@@ -103,9 +112,9 @@ def rest_gyro_bias(time_s, gyr_rad_s, acc_m_s2, gravity_m_s2: float = GRAVITY_M_
     clean = (nbad[np.arange(n) + 1] - nbad[lo]) == 0
     gm, gs = _trailing(g0, lo)
     am, as_ = _trailing(a0, lo)
-    rest = (full & clean & np.all(gs < p.gyr_std_rad_s, axis=1)
+    rest = (full & clean & _all_cols(gs < p.gyr_std_rad_s)
             & (np.linalg.norm(gm, axis=1) < p.gyr_mean_rad_s)
-            & np.all(as_ < p.acc_std_m_s2, axis=1)
+            & _all_cols(as_ < p.acc_std_m_s2)
             & (np.abs(np.linalg.norm(am, axis=1) - gravity_m_s2) < p.acc_norm_tol_m_s2))
     # hold the last rest estimate (forward fill); zero before the first rest
     idx = np.where(rest, np.arange(n), -1)
