@@ -2,8 +2,9 @@
 
 A fusion-mode call runs the IMU-only mode inside itself (the chain of the chain depths and
 of the camera-pose estimate) and may run a first fusion pass (``camera_depth_prepass``);
-these passes compute some things on exactly the same inputs: the split filter of each IMU,
-the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
+these passes compute some things on exactly the same inputs: the split filter of each IMU
+and measurement 1's directions from it, the knee constraint's inputs, each segment's initial
+orientation, the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
 its passes) :func:`reuse` returns what an earlier pass computed from equal inputs instead
 of computing it again; outside a scope it always computes. Array inputs are compared by a
 digest of their bytes, shape and dtype (SHA-256: no copy of an input is kept), so
