@@ -2,11 +2,12 @@
 
 A fusion-mode call runs the IMU-only mode inside itself (the chain of the chain depths and
 of the camera-pose estimate) and may run a first fusion pass (``camera_depth_prepass``);
-these passes compute some things on exactly the same inputs: the split filter of each IMU,
-the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
+these passes compute some things on exactly the same inputs: the split filter of each IMU
+and measurement 1's directions from it, the knee constraint's inputs, each segment's initial
+orientation, the camera centroids' undistortion. Inside :func:`scope` (``run_fusion`` opens one around
 its passes) :func:`reuse` returns what an earlier pass computed from equal inputs instead
 of computing it again; outside a scope it always computes. Array inputs are compared by a
-digest of their bytes, shape and dtype (BLAKE2b, 32 bytes: no copy of an input is kept), so
+digest of their bytes, shape and dtype (SHA-256: no copy of an input is kept), so
 a reused result is the one the computation would give. The results themselves are kept until
 the outermost scope ends: a scope must not outlive one call.
 """
@@ -40,7 +41,8 @@ def _key(a):
     """What an input is compared by: an array's dtype, shape and the digest of its bytes
     (C order); any other item itself (compared by identity or ``==``)."""
     if isinstance(a, np.ndarray):
-        h = hashlib.blake2b(np.ascontiguousarray(a).view(np.uint8).reshape(-1) if a.size else b"", digest_size=32)
+        # SHA-256 (hardware-accelerated on current CPUs: ~2x the speed of BLAKE2b here)
+        h = hashlib.sha256(np.ascontiguousarray(a).view(np.uint8).reshape(-1) if a.size else b"")
         return ("array", a.dtype.str, a.shape, h.digest())
     return a
 
