@@ -199,7 +199,7 @@ def _run_fusion(session, camera, mode, params, backend, hip, geometry, imu) -> F
     q_th, q_sh = _segment_orientations(xv, valid, geo)
     geo = _camera_pose_corrected(geo, xv)
     p_hip, source = select_hip(hip, mode, session, camera, geo, params, t_out, valid, q_th, q_sh, xv, recs[0],
-                               backend)
+                               backend, camera_own=camera_own)
     joints = joint_positions(p_hip, np.nan_to_num(q_th, nan=1.0), np.nan_to_num(q_sh, nan=1.0), geo.length_m[0],
                              geo.length_m[1])
     joints[~valid] = np.nan

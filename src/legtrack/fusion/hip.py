@@ -21,6 +21,7 @@ from ..rotations import quat_rotate, quat_to_matrix
 from . import model as M
 from ._hip_kernel import _smooth
 from .chain import hip_camera_frames, hip_from_camera, hip_from_reference
+from .hip_scale import marker_patterns, reprojection_depth_scale
 from .reprojection import depth_outliers, hip_reprojection_frames
 from .screening import finite_rows, interp_cols, interp_finite, rows_within
 
@@ -187,8 +188,23 @@ def smooth_hip(time_s, a_world_m_s2, t_cam_s, p_cam_m, cov_cam_m2, acc_psd_m2_s3
     return out
 
 
+def _scaled_to_camera_depths(p_r, c_r, bad, camera, camera_own, geo, params):
+    """The reprojection hips ``p_r (F, 3)`` (world) and covariances ``c_r (F, 3, 3)`` scaled
+    about the camera centre by the session depth scale of the camera's own hip depths
+    (:func:`legtrack.fusion.hip_scale.reprojection_depth_scale`; frames ``bad`` (F,) of the
+    depth gate left out of the estimate)."""
+    R_wc = quat_to_matrix(geo.q_world_camera)
+    p_wc = np.asarray(geo.p_world_camera_m, float)
+    z_r = (p_r - p_wc) @ R_wc[:, 2]
+    z_r = np.where(bad, np.nan, z_r)
+    z_a = np.asarray(camera_own.p_camera_joints_m, float)[:, 0, 2]
+    k = reprojection_depth_scale(camera.time_s, z_r, z_a, marker_patterns(camera.uv_px),
+                                 params.hip_depth_scale_sigma, params.hip_camera_depth_scale_sigma).factor
+    return p_wc + k[:, None] * (p_r - p_wc), k[:, None, None] ** 2 * c_r
+
+
 def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, q_world_thigh, q_world_shank, x_valid,
-               thigh, backend: str = "numba"):
+               thigh, backend: str = "numba", camera_own=None):
     """The hip of a batch run at the output times: ``(p_world_hip_m (N, 3), source)``.
 
     ``hip`` (:data:`HIP_SOURCES`): ``"auto"`` takes the camera in fusion mode; in imu mode
@@ -199,8 +215,11 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
     the RTS smoother: what ``legtrack live`` computes). ``valid (N,)`` the output rows with a state, ``q_world_thigh,
     q_world_shank (N, 4)`` the segment orientations, ``x_valid`` the states of the valid
     rows, ``thigh`` the screened thigh recording, ``backend`` the reprojection's and the
-    smoother's (``"numba"``, or ``"numpy"``: the reference). ``source``: ``"camera"``,
-    ``"reference"`` or ``"none"``.
+    smoother's (``"numba"``, or ``"numpy"``: the reference), ``camera_own`` the same frames
+    with the camera's own depths (``camera`` may carry the chain's): with
+    ``params.hip_depth_scale_sigma > 0`` the reprojection hips take the session depth scale of
+    its hip depths (:func:`legtrack.fusion.hip_scale.reprojection_depth_scale`, docs/model.md
+    section 7e). ``source``: ``"camera"``, ``"reference"`` or ``"none"``.
     """
     N = t_out.shape[0]
     cfg = session.config
@@ -242,6 +261,8 @@ def select_hip(hip: str, mode: str, session, camera, geo, params, t_out, valid, 
         R_wc = quat_to_matrix(geo.q_world_camera)
         z_of = lambda p: (p - np.asarray(geo.p_world_camera_m, float)) @ R_wc[:, 2]   # noqa: E731 camera depth
         bad = depth_outliers(z_of(p_r), z_of(p_f), params.hip_depth_gate)
+        if params.hip_depth_scale_sigma > 0 and camera_own is not None:
+            p_r, c_r = _scaled_to_camera_depths(p_r, c_r, bad, camera, camera_own, geo, params)
         got = finite_rows(p_r) & ~bad              # elsewhere (no centroids) the camera's hip stays,
         p_f, c_f = p_f.copy(), c_f.copy()          # but not where the labels fail the depth gate
         p_f[got], c_f[got] = p_r[got], c_r[got]

@@ -202,6 +202,16 @@ class FusionParams:
         labelled as another pair scale the depth by ~2 or ~0.5, while on the tuning family
         the frames whose labels are right stay within 0.11 of the camera's depth
         (docs/model.md, section 7c); inf = no gate.
+    hip_depth_scale_sigma : float
+        Fusion mode, batch: prior sd of the relative scale error of the reprojection hips'
+        depths (the written segment lengths and marker offsets scale the chain's separations,
+        hence the depth). The camera's own (smoothed) hip depths over the session estimate it
+        against ``hip_camera_depth_scale_sigma``, and the reprojection hips are scaled about
+        the camera centre by the posterior mean (:mod:`legtrack.fusion.hip_scale`,
+        docs/model.md section 7e). 0 = not done.
+    hip_camera_depth_scale_sigma : float
+        Prior sd of the relative scale error of the camera's own hip depths over a session
+        (the marker area's common error).
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
         chosen on the tuning family's clean sessions, whose reprojection hips it follows
@@ -406,6 +416,8 @@ class FusionParams:
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 1.0
     hip_depth_gate: float = 0.2
+    hip_depth_scale_sigma: float = 0.02
+    hip_camera_depth_scale_sigma: float = 0.005
     hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
     joint_refine_var_m2: float | None = 3e-6
@@ -461,7 +473,8 @@ class FusionParams:
                      "hip_reprojection_chain_var_m2", "hip_offset_var_m2", "hip_depth_prior_sigma_m",
                      "camera_chain_depth_var_m2", "camera_return_rotation_rate_rad_s", "camera_return_max_rad",
                      "camera_chain_depth_sd_scale",
-                     "camera_depth_prepass_gain", "camera_pose_from_image_max_rad"):
+                     "camera_depth_prepass_gain", "camera_pose_from_image_max_rad", "hip_depth_scale_sigma",
+                     "hip_camera_depth_scale_sigma"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"FusionParams.{name} must be >= 0, got {getattr(self, name)}")
         if not isinstance(self.camera_lost_return_offset, (bool, np.bool_)):
