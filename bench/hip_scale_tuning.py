@@ -33,11 +33,11 @@ from reprojection_tuning import camera_joints  # noqa: E402
 
 #: name -> FusionParams fields changed from the default.
 VARIANTS = {
-    "off": {"hip_depth_scale_sigma": 0.0},
-    "sigma_r 0.02, sigma_a 0.001": {"hip_camera_depth_scale_sigma": 0.001},
-    "sigma_r 0.02, sigma_a 0.005": {"hip_camera_depth_scale_sigma": 0.005},
-    "sigma_r 0.02, sigma_a 0.01": {"hip_camera_depth_scale_sigma": 0.01},
-    "sigma_r 0.02, sigma_a 0.02": {"hip_camera_depth_scale_sigma": 0.02},
+    "off (default)": {},
+    "sigma_r 0.02, sigma_a 0.001": {"hip_depth_scale_sigma": 0.02, "hip_camera_depth_scale_sigma": 0.001},
+    "sigma_r 0.02, sigma_a 0.005": {"hip_depth_scale_sigma": 0.02, "hip_camera_depth_scale_sigma": 0.005},
+    "sigma_r 0.02, sigma_a 0.01": {"hip_depth_scale_sigma": 0.02, "hip_camera_depth_scale_sigma": 0.01},
+    "sigma_r 0.02, sigma_a 0.02": {"hip_depth_scale_sigma": 0.02, "hip_camera_depth_scale_sigma": 0.02},
 }
 JOINTS = ("hip", "knee", "ankle")
 

@@ -208,10 +208,14 @@ class FusionParams:
         hence the depth). The camera's own (smoothed) hip depths over the session estimate it
         against ``hip_camera_depth_scale_sigma``, and the reprojection hips are scaled about
         the camera centre by the posterior mean (:mod:`legtrack.fusion.hip_scale`,
-        docs/model.md section 7e). 0 = not done.
+        docs/model.md section 7e). 0 (default) = not done: on the wide tuning scenes the
+        camera's area depths carry session scale errors of 1-2.4 %, as large as the written
+        subject model's, and the correction costs the clean sessions 1-4 cm; on fixed side
+        views (area depths within 0.2 %) 0.02 wins 17 of 20 lab comparisons against 11.
     hip_camera_depth_scale_sigma : float
         Prior sd of the relative scale error of the camera's own hip depths over a session
-        (the marker area's common error).
+        (the marker area's common error). Default 0.005 (fixed side views: within 0.2 % on
+        the tuning family).
     hip_acc_psd_m2_s3 : float
         PSD of the error of the IMU-derived hip acceleration, (m/s^2)^2/Hz. Default 0.03:
         chosen on the tuning family's clean sessions, whose reprojection hips it follows
@@ -416,7 +420,7 @@ class FusionParams:
     hip_offset_var_m2: float = 2.5e-5
     hip_depth_prior_sigma_m: float = 1.0
     hip_depth_gate: float = 0.2
-    hip_depth_scale_sigma: float = 0.02
+    hip_depth_scale_sigma: float = 0.0
     hip_camera_depth_scale_sigma: float = 0.005
     hip_acc_psd_m2_s3: float = 0.03
     hip_var_floor_m2: float = 1e-6
