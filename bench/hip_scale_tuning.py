@@ -55,6 +55,8 @@ def _rows_with_camera(r, t_from):
 
 
 def _rms3(e):
+    """3D RMSE (cm) over the finite rows of ``e (n, 3)`` m (a reference hip has gaps)."""
+    e = e[np.all(np.isfinite(e), axis=1)]
     return float(100 * np.sqrt(np.mean(np.sum(e ** 2, axis=-1)))) if e.shape[0] else float("nan")
 
 
