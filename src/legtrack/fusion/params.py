@@ -210,9 +210,9 @@ class FusionParams:
         the camera centre by the posterior mean (:mod:`legtrack.fusion.hip_scale`,
         docs/model.md section 7e). 0 (default) = not done: on the wide tuning scenes the
         camera's area depths carry session scale errors of 1-2.4 %, as large as the written
-        subject model's, and the correction costs three of the four clean ones 2-4 cm at the knee
-        (0.005); on fixed side
-        views (area depths within 0.2 %) 0.02 wins 17 of 20 lab comparisons against 11.
+        subject model's, and the correction costs three of the four clean ones 2-4 cm at the
+        knee (with 0.02 / 0.005); on fixed side views (area depths within 0.2 %) 0.02 wins 17
+        of 20 lab comparisons against 11.
     hip_camera_depth_scale_sigma : float
         Prior sd of the relative scale error of the camera's own hip depths over a session
         (the marker area's common error). Default 0.005 (fixed side views: within 0.2 % on
