@@ -422,9 +422,10 @@ class CameraTracker:
         #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None,
         #: the update's inputs or None)`` while a list (the batch tracker's record for the
         #: offline smoother; the inputs ``(t_s, rays, area_norm, area_sigma, c_mom, w_seg,
-        #: resets)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter rejected
-        #: have a NaN area, ``resets`` lists ``(marker, the steady markers)``); None keeps
-        #: nothing (streaming).
+        #: resets, cos_moments)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter
+        #: rejected have a NaN area, ``resets`` lists ``(marker, the steady markers)``,
+        #: ``cos_moments`` the blobs' own ``|n . r|`` from their moments whatever their size
+        #: (NaN when blurred or missing)); None keeps nothing (streaming).
         self.depth_log = None
         #: The offline tilt's record and its yaw ``(psi_rad, info)`` (``CameraParams.offline_tilt``).
         self.depth_log_refined = None
@@ -687,7 +688,8 @@ class CameraTracker:
                         self.depth.reset_marker(m, z0 * np.sqrt(self.depth.area_scale), 0.1 * z0)
                         resets.append((m, ()))
             inputs = None if self.depth_log is None else (t_s, rays.copy(), area_norm.copy(), area_sig.copy(),
-                                                          c_mom, w_seg, resets)
+                                                          c_mom, w_seg, resets,
+                                                          self._moments_cos(ok, blurred, rays, J, cand, idx))
             upd = self.depth.update(t_s, rays, area_norm, cos_tilt, self.marker_area_m2, area_sig)
             for m in (upd.rejected if upd is not None else ()):
                 ok[m] = False
@@ -790,6 +792,18 @@ class CameraTracker:
                     a_meas[m] *= contrast[m] / ref
                 area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
         return ok, at_border, blurred, uv, area_px, thr_px, contrast, elong, a_meas, area_sig
+
+    @staticmethod
+    def _moments_cos(ok, blurred, rays, J, cand: Blobs, idx) -> np.ndarray:
+        """Each sharp blob's ``|n . r|`` from its second moments (3,), NaN where missing or
+        motion-blurred (the offline tilt's input, :func:`legtrack.camera.depth.cos_tilt_from_moments`)."""
+        out = np.full(3, np.nan)
+        sharp = np.flatnonzero(ok & ~np.asarray(blurred, bool))
+        if sharp.shape[0]:
+            Js = J[sharp]
+            cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
+            out[sharp] = cos_tilt_from_moments(cov_n, rays[sharp, :2])
+        return out
 
     def _tilt_reference(self, cand: Blobs, idx, ok, blurred, a_meas, area_px, rays, J):
         """:func:`legtrack.camera.frame_kernels.tilt_and_area` in NumPy."""
@@ -1157,7 +1171,7 @@ def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray, p:
         if inp is None or log[i][0] is None:
             refined.append(None)
             continue
-        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets = inp
+        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, _ = inp
         ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
         cos_tilt = np.ones(3)
         if p.depth.tilt_correction and ok.any():
