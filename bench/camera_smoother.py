@@ -5,7 +5,7 @@ once (the forward pass), then finished as ``CameraParams(smooth_depth=False)`` (
 filter, as ``legtrack live``), ``smooth_depth`` alone (the RTS backward pass after the last
 frame, ``offline_tilt=False``) and the default (smoothed, with the offline tilt),
 optionally with further ``--variant NAME=FIELD:VALUE,...`` offline settings of
-``CameraParams``; per joint (hip, knee,
+``CameraParams`` (a tuple as ``4/25/25``); per joint (hip, knee,
 ankle), over the moving part (after the standing start), frames with an estimate, cm:
 
 - ``depth``: joint depth (camera z) rms against the truth, per variant;
@@ -34,7 +34,9 @@ def _parse_variant(text: str):
     for item in filter(None, spec.split(",")):
         k, _, v = item.partition(":")
         kw[k] = {"true": True, "false": False}.get(v.lower(), v)
-        if isinstance(kw[k], str):
+        if isinstance(kw[k], str) and "/" in v:   # a tuple: 4/25/25
+            kw[k] = tuple(float(x) for x in v.split("/"))
+        elif isinstance(kw[k], str):
             try:
                 kw[k] = float(v)
             except ValueError:
@@ -97,7 +99,8 @@ def evaluate(session_dir, variants=()) -> dict:
                      "yaw_deg": (float(np.degrees(tracker.offline_yaw[0])) if tracker.offline_yaw else float("nan")),
                      "offline": (None if not tracker.offline_yaw or name != "default" else
                                  {k: (list(v) if isinstance(v, tuple) else v) for k, v in tracker.offline_yaw[1].items()}),
-                     "offline_used": tracker.depth_log_refined is not None and name == "default"}
+                     "offline_used": (tracker.depth_log_refined is not None and name == "default"
+                                      and bool(tracker.offline_yaw) and bool(np.isfinite(tracker.offline_yaw[0])))}
         tracker.depth_log_refined = None
     return out
 

@@ -70,8 +70,9 @@ class DepthParams:
     distance_sigma_m : float
         1 sigma of the frame-to-frame noise of a 3D marker-to-marker distance (skin motion).
         Default 0.006.
-    depth_accel_sigma_m_s2 : float
-        Process noise: 1 sigma of the depth acceleration of a marker (white). Default 4.
+    depth_accel_sigma_m_s2 : float or (float, float, float)
+        Process noise: 1 sigma of the depth acceleration of a marker (white), one for all
+        three markers or one each (hip, knee, ankle), m/s^2. Default 4.
     initial_velocity_sigma_m_s : float
         Default 0.5.
     iterations : int
@@ -362,8 +363,14 @@ class DepthFilter:
             tpl = self._FQ_templates = (np.eye(self.NX), F1, A, B, C)
         E, F1, A, B, C = tpl
         F = E + dt * F1
-        q = self.p.depth_accel_sigma_m_s2 ** 2
-        Q = (q * dt ** 4 / 4) * A + (q * dt ** 3 / 2) * B + (q * dt ** 2) * C
+        q = np.asarray(self.p.depth_accel_sigma_m_s2, float) ** 2
+        if q.ndim == 0:
+            Q = (q * dt ** 4 / 4) * A + (q * dt ** 3 / 2) * B + (q * dt ** 2) * C
+        else:  # one per marker: the same blocks, scaled per marker
+            qd = np.zeros(self.NX)
+            qd[:3] = qd[3:6] = np.sqrt(q)
+            S = np.outer(qd, qd)
+            Q = S * ((dt ** 4 / 4) * A + (dt ** 3 / 2) * B + dt ** 2 * C)
         Q[6, 6] = self.p.area_scale_rw_per_sqrt_s ** 2 * dt
         if self.p.length_rel_sigma > 0:
             Q[7, 7] = Q[8, 8] = self.p.length_rw_per_sqrt_s ** 2 * dt

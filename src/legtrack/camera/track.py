@@ -196,6 +196,24 @@ class CameraParams:
         lateral direction too, instead of the causal estimate of each frame. Default True
         (wide tuning family, 10 clean sessions, camera-only 2D median hip / knee / ankle
         1.21 / 0.94 / 0.91 -> 0.87 / 0.90 / 0.74 cm; docs/camera.md, "Offline smoothing").
+    offline_tilt_moments : bool
+        With ``offline_tilt``: the offline re-run of the depth filter (made whether or not
+        the yaw is clear) takes each sharp blob's ``|n . r|`` as the inverse-variance blend
+        of its moments' (:func:`legtrack.camera.depth.cos_tilt_from_moments`) and the
+        segment frame's, whatever the blob's size: the moments' weight is
+        ``sigma_seg^2 / (sigma_seg^2 + sigma_mom^2)``, ``sigma_mom`` the moments' own
+        frame-to-frame scatter over the recording (per marker, from second differences),
+        ``sigma_seg`` = ``offline_segment_tilt_sigma``. The segment frame cannot see the
+        segment's rotation about its long axis (hip rotation, a camera yawed from the side
+        view), the moments can. Default True (docs/camera.md, "Depth error by term").
+    offline_segment_tilt_sigma : float
+        1 sigma of the segment frame's ``|n . r|`` (its error over a recording: 1-7 % on
+        the wide tuning family's clean sessions, median 3 %). Default 0.04.
+    offline_depth_accel_sigma_m_s2 : tuple of float
+        The offline re-run's process noise per marker (hip, knee, ankle; m/s^2): the knee
+        and ankle swing (running: +-0.3-0.5 m at 1.4 strides/s, 20-40 m/s^2), the hip does
+        not; the forward pass keeps ``depth.depth_accel_sigma_m_s2`` (its predictions feed
+        the identification). Default (4, 25, 25) (docs/camera.md, "Depth error by term").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -229,6 +247,9 @@ class CameraParams:
     offline_tilt_iterations: int = 1
     offline_tilt_nis_check: bool = False
     offline_lateral_joints: bool = True
+    offline_tilt_moments: bool = True
+    offline_segment_tilt_sigma: float = 0.04
+    offline_depth_accel_sigma_m_s2: tuple = (4.0, 25.0, 25.0)
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -1125,6 +1146,8 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
     info["psi_passes_deg"] = [math.degrees(psi)]
     tracker.offline_yaw = (psi, info)
     if not np.isfinite(psi) or not info["side_px"] >= p.offline_tilt_min_side_px:
+        if p.offline_tilt_moments:  # the moments' tilt on the optical-axis frame's
+            tracker.depth_log_refined = _refilter(cols, tracker, pms, None, p)
         return None
     for k in range(max(int(p.offline_tilt_iterations), 1)):
         lat = tracker.lateral.lateral_for_yaw(psi)
@@ -1147,21 +1170,61 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
         if not nis["yaw"] < min(nis["negative"], nis["optical_axis"]):
             info["nis_rejected"] = True
             tracker.offline_yaw = (float("nan"), info)
+            if p.offline_tilt_moments:
+                tracker.depth_log_refined = _refilter(cols, tracker, pms, None, p)
             return None
     tracker.offline_yaw = (psi, info)
     tracker.depth_log_refined = refined
     return lat
 
 
-def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray, p: CameraParams) -> list:
+def moments_weights(cos_moments: np.ndarray, segment_sigma: float, min_samples: int = 20) -> np.ndarray:
+    """The moments' weight in the offline tilt per marker (``CameraParams.offline_tilt_moments``).
+
+    Parameters
+    ----------
+    cos_moments : ndarray (F, 3)
+        Each frame's ``|n . r|`` from the blob moments (NaN where missing or blurred).
+    segment_sigma : float
+        1 sigma of the segment frame's ``|n . r|``.
+    min_samples : int
+        Fewer runs of three consecutive frames with moments than this give weight 0.
+
+    Returns
+    -------
+    ndarray (3,): ``segment_sigma^2 / (segment_sigma^2 + sigma_mom^2)``, ``sigma_mom`` the
+    robust scatter of the second differences over ``sqrt(6)`` (white noise ``sigma`` has
+    second differences of ``sqrt(6) sigma``).
+    """
+    c = np.asarray(cos_moments, float).reshape(-1, 3)
+    w = np.zeros(3)
+    if c.shape[0] < 3:
+        return w
+    d2 = c[2:] - 2.0 * c[1:-1] + c[:-2]
+    for m in range(3):
+        v = d2[np.isfinite(d2[:, m]), m]
+        if v.shape[0] >= min_samples:
+            sd = 1.4826 * float(np.median(np.abs(v))) / math.sqrt(6.0)
+            w[m] = segment_sigma ** 2 / (segment_sigma ** 2 + sd ** 2)
+    return w
+
+
+def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | None, p: CameraParams) -> list:
     """The depth filter run again over the forward pass's stored measurements with the tilt
-    ``|n . r|`` from the lateral direction ``lat`` (3,) and each frame's markers ``pms[i]``
-    (3, 3); returns its per-frame record (as ``tracker.depth_log``'s first entries)."""
+    ``|n . r|`` from the lateral direction ``lat`` (3,; None: the optical-axis frame) and each
+    frame's markers ``pms[i]`` (3, 3), blended with the blob moments' when
+    ``p.offline_tilt_moments``, and the offline process noise; returns its per-frame record
+    (as ``tracker.depth_log``'s first entries)."""
     import dataclasses
     log = tracker.depth_log
     F = len(log)
     off, seg, s_axis = tracker._offsets
-    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"))
+    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"),
+                             depth_accel_sigma_m_s2=tuple(float(v) for v in p.offline_depth_accel_sigma_m_s2))
+    w_mom = np.zeros(3)
+    if p.offline_tilt_moments and p.depth.tilt_correction:
+        w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),
+                                p.offline_segment_tilt_sigma)
     filt = DepthFilter(dp, tracker.pair_distance_m)
     A_m2 = tracker.marker_area_m2
     seg_of = [0 if tracker.markers.placement(name).segment == "thigh" else 1 for name in MARKERS]
@@ -1171,15 +1234,18 @@ def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray, p:
         if inp is None or log[i][0] is None:
             refined.append(None)
             continue
-        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, _ = inp
+        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, cos_mom = inp
         ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
         cos_tilt = np.ones(3)
         if p.depth.tilt_correction and ok.any():
             _, Rs = geo.joints_kernel(pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan),
-                                      off, seg, s_axis, True, lat, 2)
+                                      off, seg, s_axis, lat is not None, _ZERO3 if lat is None else lat, 2)
             for m in np.flatnonzero(ok):
                 c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
-                cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
+                if w_mom[m] > 0 and np.isfinite(cos_mom[m]):
+                    cos_tilt[m] = w_mom[m] * cos_mom[m] + (1.0 - w_mom[m]) * c_seg
+                else:
+                    cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
         if filt.x is not None:
             for m, steady in resets:
                 if not ok[m]:
