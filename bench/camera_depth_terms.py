@@ -7,7 +7,8 @@ run again over the stored measurements with one input at a time replaced by the 
 the change in the joint depth error is that input's share:
 
 - ``rerun``: nothing replaced (the estimated tilt of the default finish: the offline yaw's
-  lateral direction when it was used, else the optical-axis frame), the reference;
+  lateral direction when it was used, else the optical-axis frame, blended with the blob
+  moments' as ``CameraParams.offline_tilt_moments`` says; the offline process noise), the reference;
 - ``tilt``: ``|n . r|`` from the true segment z axes (the marker's true normal);
 - ``area``: the true projected areas ``A |n . r| / Z^2`` in place of the measured ones;
 - ``area+tilt``: both, what is left is the distance equations, the centroids and the filter;
@@ -45,7 +46,14 @@ def _rerun(cols, tracker, p, lat, pms, cos_true=None, area_true=None, rays_true=
     from legtrack.camera.track import _median
     log = tracker.depth_log
     off, seg, s_axis = tracker._offsets
-    filt = DepthFilter(dataclasses.replace(p.depth, outlier_gate=float("inf")), tracker.pair_distance_m)
+    from legtrack.camera.track import moments_weights
+    filt = DepthFilter(dataclasses.replace(p.depth, outlier_gate=float("inf"),
+                                           depth_accel_sigma_m_s2=tuple(p.offline_depth_accel_sigma_m_s2)),
+                       tracker.pair_distance_m)
+    w_mom = np.zeros(3)
+    if p.offline_tilt_moments:
+        w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),
+                                p.offline_segment_tilt_sigma)
     A_m2 = tracker.marker_area_m2
     seg_of = [0 if tracker.markers.placement(n).segment == "thigh" else 1 for n in MARKERS]
     rec = []
@@ -68,7 +76,9 @@ def _rerun(cols, tracker, p, lat, pms, cos_true=None, area_true=None, rays_true=
             _, Rs = geo.joints_kernel(pm, off, seg, s_axis, lat is not None,
                                       np.zeros(3) if lat is None else lat, 2)
             for m in np.flatnonzero(ok):
-                cos_tilt[m] = c_mom[m] + w_seg[m] * max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
+                c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
+                cos_tilt[m] = (w_mom[m] * cos_mom[m] + (1 - w_mom[m]) * c_seg
+                               if w_mom[m] > 0 and np.isfinite(cos_mom[m]) else c_mom[m] + w_seg[m] * c_seg)
         if dist_true is not None and np.all(np.isfinite(dist_true[i])):
             filt.D = tuple(float(d) for d in dist_true[i])
         if filt.x is not None:
@@ -109,7 +119,7 @@ def terms(session_dir) -> dict:
     area_t = tracker.marker_area_m2 * cos_t / z_t ** 2
     dist_t = np.stack([np.linalg.norm(pm_t[:, 0] - pm_t[:, 1], axis=-1),
                        np.linalg.norm(pm_t[:, 1] - pm_t[:, 2], axis=-1)], 1)
-    used = tracker.depth_log_refined is not None
+    used = bool(tracker.offline_yaw) and bool(np.isfinite(tracker.offline_yaw[0])) and tracker.depth_log_refined is not None
     lat = tracker.lateral.lateral_for_yaw(tracker.offline_yaw[0]) if used else None
     # the smoothed markers the default's tilt came from
     dep_d = np.asarray(tr.depth_m)

@@ -1094,8 +1094,9 @@ def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None
     off, seg, s_axis = tracker._offsets
     lateral_all = None
     if p.offline_tilt and p.lateral_source == "motion" and have.any():
+        tracker.depth_log_refined = None
         lateral_all = _offline_tilt(cols, tracker, have, xs, p)
-        if lateral_all is not None:
+        if tracker.depth_log_refined is not None:   # the yaw's tilt, or the moments' alone
             have, xs, Ps = smooth_depth_log(tracker.depth_log_refined)
     for i in np.flatnonzero(have):
         dep = cols["dep"][i]
@@ -1126,7 +1127,8 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
     shank axes; when it is clear, the depth filter run again over the stored measurements with
     the tilt from the lateral direction of that yaw, its record left in
     ``tracker.depth_log_refined``. Returns the lateral direction (3,) used, or None (the yaw
-    is not clear: nothing changes)."""
+    is not clear: the tilt stays on the optical-axis frame, and the depth filter runs again
+    only for the moments' tilt, ``CameraParams.offline_tilt_moments``)."""
     log = tracker.depth_log
     F = len(log)
 
