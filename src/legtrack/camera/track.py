@@ -211,9 +211,10 @@ class CameraParams:
         the wide tuning family's clean sessions, median 3 %). Default 0.04.
     offline_depth_accel_sigma_m_s2 : tuple of float
         The offline re-run's process noise per marker (hip, knee, ankle; m/s^2): the knee
-        and ankle swing (running: +-0.3-0.5 m at 1.4 strides/s, 20-40 m/s^2), the hip does
-        not; the forward pass keeps ``depth.depth_accel_sigma_m_s2`` (its predictions feed
-        the identification). Default (4, 25, 25) (docs/camera.md, "Depth error by term").
+        and ankle swing (running: +-0.3-0.5 m at 1.4 strides/s, 20-40 m/s^2 peak), the hip
+        does not; the forward pass keeps ``depth.depth_accel_sigma_m_s2`` (its predictions
+        feed the identification). Default (4, 15, 15), chosen on the wide tuning family
+        against (4, 25, 25) and (4, 4, 4) (docs/camera.md, "Depth error by term").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -249,7 +250,7 @@ class CameraParams:
     offline_lateral_joints: bool = True
     offline_tilt_moments: bool = True
     offline_segment_tilt_sigma: float = 0.04
-    offline_depth_accel_sigma_m_s2: tuple = (4.0, 25.0, 25.0)
+    offline_depth_accel_sigma_m_s2: tuple = (4.0, 15.0, 15.0)
 
     @classmethod
     def paper(cls) -> "CameraParams":
