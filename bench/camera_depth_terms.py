@@ -37,59 +37,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _rerun(cols, tracker, p, lat, pms, cos_true=None, area_true=None, rays_true=None, dist_true=None):
-    """The offline filter over the stored measurements with inputs replaced; smoothed marker depths (F, 3)."""
-    import dataclasses
-    from legtrack.camera import geometry as geo
-    from legtrack.camera.depth import DepthFilter, area_depth_m
-    from legtrack.camera.identify import MARKERS
+    """The offline filter (``finish_track``'s re-run) over the stored measurements with inputs
+    replaced; the smoothed marker depths (F, 3)."""
     from legtrack.camera.smooth import smooth_depth_log
-    from legtrack.camera.track import _median
-    log = tracker.depth_log
-    off, seg, s_axis = tracker._offsets
-    from legtrack.camera.track import moments_weights
-    filt = DepthFilter(dataclasses.replace(p.depth, outlier_gate=float("inf"),
-                                           depth_accel_sigma_m_s2=tuple(p.offline_depth_accel_sigma_m_s2)),
-                       tracker.pair_distance_m)
-    w_mom = np.zeros(3)
-    if p.offline_tilt_moments:
-        w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),
-                                p.offline_segment_tilt_sigma)
-    A_m2 = tracker.marker_area_m2
-    seg_of = [0 if tracker.markers.placement(n).segment == "thigh" else 1 for n in MARKERS]
-    rec = []
-    for i in range(len(log)):
-        inp = log[i][2]
-        if inp is None or log[i][0] is None:
-            rec.append(None)
-            continue
-        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, cos_mom = inp
-        ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
-        if rays_true is not None:
-            rays = np.where(ok[:, None], rays_true[i], np.nan)
-        if area_true is not None:
-            area_norm = np.where(ok, area_true[i], np.nan)
-        if cos_true is not None:
-            cos_tilt = np.where(ok, cos_true[i], 1.0)
-        else:
-            cos_tilt = np.ones(3)
-            pm = pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan)
-            _, Rs = geo.joints_kernel(pm, off, seg, s_axis, lat is not None,
-                                      np.zeros(3) if lat is None else lat, 2)
-            for m in np.flatnonzero(ok):
-                c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
-                cos_tilt[m] = (w_mom[m] * cos_mom[m] + (1 - w_mom[m]) * c_seg
-                               if w_mom[m] > 0 and np.isfinite(cos_mom[m]) else c_mom[m] + w_seg[m] * c_seg)
-        if dist_true is not None and np.all(np.isfinite(dist_true[i])):
-            filt.D = tuple(float(d) for d in dist_true[i])
-        if filt.x is not None:
-            for m, steady in resets:
-                if ok[m]:
-                    if steady:
-                        filt.reset_marker(m, _median(filt.x[list(steady)]), p.depth_reset_sigma_m)
-                    else:
-                        z0 = float(area_depth_m(area_norm[m], A_m2, cos_tilt[m]))
-                        filt.reset_marker(m, z0 * np.sqrt(filt.area_scale), 0.1 * z0)
-        rec.append(filt.update(t_s, rays, area_norm, cos_tilt, A_m2, area_sig))
+    from legtrack.camera.track import _refilter
+    inputs = []
+    for i, u in enumerate(tracker.depth_log):
+        inp = u[2]
+        if inp is not None and (rays_true is not None or area_true is not None):
+            t_s, rays, area_norm, *rest = inp
+            ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
+            if rays_true is not None:
+                rays = np.where(ok[:, None], rays_true[i], np.nan)
+            if area_true is not None:
+                area_norm = np.where(ok, area_true[i], np.nan)
+            inp = (t_s, rays, area_norm, *rest)
+        inputs.append(inp)
+    rec = _refilter(cols, tracker, pms, lat, p, inputs=inputs, tilts=cos_true, pair_distances_m=dist_true)
     have, xs, _ = smooth_depth_log(rec)
     return np.where(have[:, None], xs[:, :3], np.nan)
 

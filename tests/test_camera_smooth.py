@@ -9,9 +9,9 @@ Known answers:
   error is below the filtered one; at a marker reset the recorded map ``A`` and prior are
   ``P_prior = A P_post A^T + F W F^T + Q``;
 - the whole batch tracker on a simulated run seen by a yawed camera: the offline tilt runs,
-  the smoothed joint depths are nearer the ground truth than the causal ones, than those
-  smoothed without the tilt and than those with the yaw's tilt alone (without the blob
-  moments' tilt and the knee's and ankle's own process noise), and the streaming tracker's
+  the smoothed joint depths are nearer the ground truth than the causal ones and than those
+  smoothed without the tilt, the knee's and ankle's own process noise brings theirs nearer,
+  so does the blob moments' tilt (``offline_tilt_moments``), and the streaming tracker's
   results are unchanged.
 """
 from __future__ import annotations
@@ -225,20 +225,22 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
         return np.sqrt(np.nanmean((tr.p_camera_joints_m[moving, :, 2] - zt) ** 2, axis=0))
 
     r_s, r_c, r_n = rms(smoothed), rms(causal), rms(no_tilt)
-    # measured 0.97 / 1.26 / 1.81 (default), 4.0 / 5.2 / 5.2 (smoothed without the tilt), 4.4 / 4.5 / 4.9 cm (causal)
+    # measured 2.28 / 2.57 / 2.90 (default), 4.0 / 5.2 / 5.2 (smoothed without the tilt), 4.4 / 4.5 / 4.9 cm (causal)
     assert r_s.mean() < 0.9 * r_c.mean() and np.all(r_s < 1.1 * r_c), (r_s, r_c)
     assert np.all(r_s < 0.9 * r_n), (r_s, r_n)
-    # the moments' tilt and the knee's and ankle's own process noise: these 13.6 px blobs'
-    # moments scatter ~1 % frame to frame, so they weigh > 0.9 against the segment's 4 %;
-    # without either (the yaw's tilt alone, one process noise): 2.24 / 3.09 / 3.65 cm
+    # the knee's and ankle's own process noise: with the hip's 4 m/s^2 for all three
+    # 2.24 / 3.09 / 3.65 cm
+    r_y = rms(finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_depth_accel_sigma_m_s2=(4.0, 4.0, 4.0))))
+    assert np.all(r_s[1:] < 0.9 * r_y[1:]) and r_s[0] < 1.05 * r_y[0], (r_s, r_y)
+    # the moments' tilt (off by default): these 13.6 px blobs, turned 15 deg from the camera,
+    # have moments that scatter ~1 % frame to frame, so they weigh > 0.9 against the
+    # segment's 4 %, and the depths come nearer (measured 0.97 / 1.26 / 1.81 cm)
     from legtrack.camera.track import moments_weights
     w = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in tracker.depth_log]),
                         CameraParams().offline_segment_tilt_sigma)
     assert np.all(w > 0.9), w
-    yaw_only = finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt_moments=False,
-                                                               offline_depth_accel_sigma_m_s2=(4.0, 4.0, 4.0)))
-    r_y = rms(yaw_only)
-    assert np.all(r_s < 0.7 * r_y), (r_s, r_y)
+    r_m = rms(finish_track(cols, tracker, dataclasses.replace(CameraParams(), offline_tilt_moments=True)))
+    assert np.all(r_m < 0.7 * r_y), (r_m, r_y)
     # only the depths (and what follows from them) change: statuses and centroids are the same
     assert np.array_equal(smoothed.status, causal.status)
     np.testing.assert_array_equal(smoothed.uv_px, causal.uv_px)

@@ -205,7 +205,12 @@ class CameraParams:
         frame-to-frame scatter over the recording (per marker, from second differences),
         ``sigma_seg`` = ``offline_segment_tilt_sigma``. The segment frame cannot see the
         segment's rotation about its long axis (hip rotation, a camera yawed from the side
-        view), the moments can. Default True (docs/camera.md, "Depth error by term").
+        view), the moments can. Default False: it lowers the wide tuning family's clean
+        depth medians (4.29 / 6.37 / 4.61 -> 2.48 / 1.91 / 1.96 cm), but the moments'
+        ``|n . r| = sqrt(lambda_min / lambda_max)`` is biased low by any anisotropy the codec
+        adds, most where the marker faces the camera, and that bias does not show in the
+        frame-to-frame scatter: on the fixed scene's mp4v blobs the depths went 0.56 / 0.87 /
+        1.09 -> 1.61 / 2.25 / 1.50 cm (docs/camera.md, "Depth error by term").
     offline_segment_tilt_sigma : float
         1 sigma of the segment frame's ``|n . r|`` (its error over a recording: 1-7 % on
         the wide tuning family's clean sessions, median 3 %). Default 0.04.
@@ -248,7 +253,7 @@ class CameraParams:
     offline_tilt_iterations: int = 1
     offline_tilt_nis_check: bool = False
     offline_lateral_joints: bool = True
-    offline_tilt_moments: bool = True
+    offline_tilt_moments: bool = False
     offline_segment_tilt_sigma: float = 0.04
     offline_depth_accel_sigma_m_s2: tuple = (4.0, 15.0, 15.0)
 
@@ -1212,12 +1217,17 @@ def moments_weights(cos_moments: np.ndarray, segment_sigma: float, min_samples: 
     return w
 
 
-def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | None, p: CameraParams) -> list:
+def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | None, p: CameraParams,
+              inputs: list | None = None, tilts: np.ndarray | None = None,
+              pair_distances_m: np.ndarray | None = None) -> list:
     """The depth filter run again over the forward pass's stored measurements with the tilt
     ``|n . r|`` from the lateral direction ``lat`` (3,; None: the optical-axis frame) and each
     frame's markers ``pms[i]`` (3, 3), blended with the blob moments' when
     ``p.offline_tilt_moments``, and the offline process noise; returns its per-frame record
-    (as ``tracker.depth_log``'s first entries)."""
+    (as ``tracker.depth_log``'s first entries). ``inputs`` (per frame, as the record's),
+    ``tilts`` (F, 3) and ``pair_distances_m`` (F, 2), when given, are used instead of the
+    record's measurements, the computed tilts and the written distances (the error budget's
+    substitutions, ``bench/camera_depth_terms.py``)."""
     import dataclasses
     log = tracker.depth_log
     F = len(log)
@@ -1228,19 +1238,25 @@ def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | N
     if p.offline_tilt_moments and p.depth.tilt_correction:
         w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),
                                 p.offline_segment_tilt_sigma)
+    if inputs is None:
+        inputs = [u[2] for u in log]
     filt = DepthFilter(dp, tracker.pair_distance_m)
     A_m2 = tracker.marker_area_m2
     seg_of = [0 if tracker.markers.placement(name).segment == "thigh" else 1 for name in MARKERS]
     refined = []
     for i in range(F):
-        inp = log[i][2]
+        inp = inputs[i]
         if inp is None or log[i][0] is None:
             refined.append(None)
             continue
         t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, cos_mom = inp
         ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
         cos_tilt = np.ones(3)
-        if p.depth.tilt_correction and ok.any():
+        if pair_distances_m is not None and np.all(np.isfinite(pair_distances_m[i])):
+            filt.D = (float(pair_distances_m[i][0]), float(pair_distances_m[i][1]))
+        if tilts is not None:
+            cos_tilt = np.where(ok, tilts[i], 1.0)
+        elif p.depth.tilt_correction and ok.any():
             _, Rs = geo.joints_kernel(pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan),
                                       off, seg, s_axis, lat is not None, _ZERO3 if lat is None else lat, 2)
             for m in np.flatnonzero(ok):
