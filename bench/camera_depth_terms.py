@@ -155,13 +155,13 @@ def main(argv=None) -> int:
               f"{' / '.join(f'{100 * x:+.2f}' for x in r['bias'])} | {f(r['sd'])} | "
               + " | ".join(f(r[n]) for n in names)
               + f" | {1e3 * r['dist_sd_m'][0]:.1f} / {1e3 * r['dist_sd_m'][1]:.1f} |")
-    for n in names:
-        d = np.array([r[n] for r in res])
-        print(f"{n}: median {' / '.join(f'{100 * v:.2f}' for v in np.median(d, 0))}, "
-              f"worst {' / '.join(f'{100 * v:.2f}' for v in d.max(0))} cm")
+    # the summary rows of the same table: median, mean and worst over the sessions
+    for label, stat in (("median", lambda d: np.median(d, 0)), ("mean", lambda d: d.mean(0)),
+                        ("worst", lambda d: d.max(0))):
+        cells = [" / ".join(f"{100 * v:.2f}" for v in stat(np.array([r[n] for r in res]))) for n in names]
+        print(f"| **{label}** | | | | " + " | ".join(cells) + " | |")
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+        Path(a.json).write_text(json.dumps(res, indent=1))
     return 0
 
 
