@@ -196,6 +196,30 @@ class CameraParams:
         lateral direction too, instead of the causal estimate of each frame. Default True
         (wide tuning family, 10 clean sessions, camera-only 2D median hip / knee / ankle
         1.21 / 0.94 / 0.91 -> 0.87 / 0.90 / 0.74 cm; docs/camera.md, "Offline smoothing").
+    offline_tilt_moments : bool
+        With ``offline_tilt``: the offline re-run of the depth filter (made whether or not
+        the yaw is clear) takes each sharp blob's ``|n . r|`` as the inverse-variance blend
+        of its moments' (:func:`legtrack.camera.depth.cos_tilt_from_moments`) and the
+        segment frame's, whatever the blob's size: the moments' weight is
+        ``sigma_seg^2 / (sigma_seg^2 + sigma_mom^2)``, ``sigma_mom`` the moments' own
+        frame-to-frame scatter over the recording (per marker, from second differences),
+        ``sigma_seg`` = ``offline_segment_tilt_sigma``. The segment frame cannot see the
+        segment's rotation about its long axis (hip rotation, a camera yawed from the side
+        view), the moments can. Default False: it lowers the wide tuning family's clean
+        depth medians (4.29 / 6.37 / 4.61 -> 2.48 / 1.91 / 1.96 cm), but the moments'
+        ``|n . r| = sqrt(lambda_min / lambda_max)`` is biased low by any anisotropy the codec
+        adds, most where the marker faces the camera, and that bias does not show in the
+        frame-to-frame scatter: on the fixed scene's mp4v blobs the depths went 0.56 / 0.87 /
+        1.09 -> 1.61 / 2.25 / 1.50 cm (docs/camera.md, "Depth error by term").
+    offline_segment_tilt_sigma : float
+        1 sigma of the segment frame's ``|n . r|`` (its error over a recording: 1-7 % on
+        the wide tuning family's clean sessions, median 3 %). Default 0.04.
+    offline_depth_accel_sigma_m_s2 : tuple of float
+        The offline re-run's process noise per marker (hip, knee, ankle; m/s^2): the knee
+        and ankle swing (running: +-0.3-0.5 m at 1.4 strides/s, 20-40 m/s^2 peak), the hip
+        does not; the forward pass keeps ``depth.depth_accel_sigma_m_s2`` (its predictions
+        feed the identification). Default (4, 15, 15), chosen on the wide tuning family
+        against (4, 25, 25) and (4, 4, 4) (docs/camera.md, "Depth error by term").
     """
 
     detect: DetectParams = field(default_factory=DetectParams)
@@ -229,6 +253,9 @@ class CameraParams:
     offline_tilt_iterations: int = 1
     offline_tilt_nis_check: bool = False
     offline_lateral_joints: bool = True
+    offline_tilt_moments: bool = False
+    offline_segment_tilt_sigma: float = 0.04
+    offline_depth_accel_sigma_m_s2: tuple = (4.0, 15.0, 15.0)
 
     @classmethod
     def paper(cls) -> "CameraParams":
@@ -422,9 +449,10 @@ class CameraTracker:
         #: Per frame, ``(DepthUpdate or None, the lateral direction the joints used or None,
         #: the update's inputs or None)`` while a list (the batch tracker's record for the
         #: offline smoother; the inputs ``(t_s, rays, area_norm, area_sigma, c_mom, w_seg,
-        #: resets)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter rejected
-        #: have a NaN area, ``resets`` lists ``(marker, the steady markers)``); None keeps
-        #: nothing (streaming).
+        #: resets, cos_moments)``: the tilt was ``c_mom + w_seg |n . r|``, the markers the filter
+        #: rejected have a NaN area, ``resets`` lists ``(marker, the steady markers)``,
+        #: ``cos_moments`` the blobs' own ``|n . r|`` from their moments whatever their size
+        #: (NaN when blurred or missing)); None keeps nothing (streaming).
         self.depth_log = None
         #: The offline tilt's record and its yaw ``(psi_rad, info)`` (``CameraParams.offline_tilt``).
         self.depth_log_refined = None
@@ -687,7 +715,8 @@ class CameraTracker:
                         self.depth.reset_marker(m, z0 * np.sqrt(self.depth.area_scale), 0.1 * z0)
                         resets.append((m, ()))
             inputs = None if self.depth_log is None else (t_s, rays.copy(), area_norm.copy(), area_sig.copy(),
-                                                          c_mom, w_seg, resets)
+                                                          c_mom, w_seg, resets,
+                                                          self._moments_cos(ok, blurred, rays, J, cand, idx))
             upd = self.depth.update(t_s, rays, area_norm, cos_tilt, self.marker_area_m2, area_sig)
             for m in (upd.rejected if upd is not None else ()):
                 ok[m] = False
@@ -790,6 +819,18 @@ class CameraTracker:
                     a_meas[m] *= contrast[m] / ref
                 area_sig[m] += p.area_sigma_per_elongation * (elong[m] - 1.0)
         return ok, at_border, blurred, uv, area_px, thr_px, contrast, elong, a_meas, area_sig
+
+    @staticmethod
+    def _moments_cos(ok, blurred, rays, J, cand: Blobs, idx) -> np.ndarray:
+        """Each sharp blob's ``|n . r|`` from its second moments (3,), NaN where missing or
+        motion-blurred (the offline tilt's input, :func:`legtrack.camera.depth.cos_tilt_from_moments`)."""
+        out = np.full(3, np.nan)
+        sharp = np.flatnonzero(ok & ~np.asarray(blurred, bool))
+        if sharp.shape[0]:
+            Js = J[sharp]
+            cov_n = Js @ cand.cov_px2[idx[sharp]] @ np.swapaxes(Js, 1, 2)
+            out[sharp] = cos_tilt_from_moments(cov_n, rays[sharp, :2])
+        return out
 
     def _tilt_reference(self, cand: Blobs, idx, ok, blurred, a_meas, area_px, rays, J):
         """:func:`legtrack.camera.frame_kernels.tilt_and_area` in NumPy."""
@@ -1059,8 +1100,9 @@ def _smooth_columns(cols: dict, tracker: CameraTracker, p: CameraParams) -> None
     off, seg, s_axis = tracker._offsets
     lateral_all = None
     if p.offline_tilt and p.lateral_source == "motion" and have.any():
+        tracker.depth_log_refined = None
         lateral_all = _offline_tilt(cols, tracker, have, xs, p)
-        if lateral_all is not None:
+        if tracker.depth_log_refined is not None:   # the yaw's tilt, or the moments' alone
             have, xs, Ps = smooth_depth_log(tracker.depth_log_refined)
     for i in np.flatnonzero(have):
         dep = cols["dep"][i]
@@ -1091,7 +1133,8 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
     shank axes; when it is clear, the depth filter run again over the stored measurements with
     the tilt from the lateral direction of that yaw, its record left in
     ``tracker.depth_log_refined``. Returns the lateral direction (3,) used, or None (the yaw
-    is not clear: nothing changes)."""
+    is not clear: the tilt stays on the optical-axis frame, and the depth filter runs again
+    only for the moments' tilt, ``CameraParams.offline_tilt_moments``)."""
     log = tracker.depth_log
     F = len(log)
 
@@ -1111,6 +1154,8 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
     info["psi_passes_deg"] = [math.degrees(psi)]
     tracker.offline_yaw = (psi, info)
     if not np.isfinite(psi) or not info["side_px"] >= p.offline_tilt_min_side_px:
+        if p.offline_tilt_moments:  # the moments' tilt on the optical-axis frame's
+            tracker.depth_log_refined = _refilter(cols, tracker, pms, None, p)
         return None
     for k in range(max(int(p.offline_tilt_iterations), 1)):
         lat = tracker.lateral.lateral_for_yaw(psi)
@@ -1133,39 +1178,93 @@ def _offline_tilt(cols: dict, tracker: CameraTracker, have: np.ndarray, xs: np.n
         if not nis["yaw"] < min(nis["negative"], nis["optical_axis"]):
             info["nis_rejected"] = True
             tracker.offline_yaw = (float("nan"), info)
+            if p.offline_tilt_moments:
+                tracker.depth_log_refined = _refilter(cols, tracker, pms, None, p)
             return None
     tracker.offline_yaw = (psi, info)
     tracker.depth_log_refined = refined
     return lat
 
 
-def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray, p: CameraParams) -> list:
+def moments_weights(cos_moments: np.ndarray, segment_sigma: float, min_samples: int = 20) -> np.ndarray:
+    """The moments' weight in the offline tilt per marker (``CameraParams.offline_tilt_moments``).
+
+    Parameters
+    ----------
+    cos_moments : ndarray (F, 3)
+        Each frame's ``|n . r|`` from the blob moments (NaN where missing or blurred).
+    segment_sigma : float
+        1 sigma of the segment frame's ``|n . r|``.
+    min_samples : int
+        Fewer runs of three consecutive frames with moments than this give weight 0.
+
+    Returns
+    -------
+    ndarray (3,): ``segment_sigma^2 / (segment_sigma^2 + sigma_mom^2)``, ``sigma_mom`` the
+    robust scatter of the second differences over ``sqrt(6)`` (white noise ``sigma`` has
+    second differences of ``sqrt(6) sigma``).
+    """
+    c = np.asarray(cos_moments, float).reshape(-1, 3)
+    w = np.zeros(3)
+    if c.shape[0] < 3:
+        return w
+    d2 = c[2:] - 2.0 * c[1:-1] + c[:-2]
+    for m in range(3):
+        v = d2[np.isfinite(d2[:, m]), m]
+        if v.shape[0] >= min_samples:
+            sd = 1.4826 * float(np.median(np.abs(v))) / math.sqrt(6.0)
+            w[m] = segment_sigma ** 2 / (segment_sigma ** 2 + sd ** 2)
+    return w
+
+
+def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | None, p: CameraParams,
+              inputs: list | None = None, tilts: np.ndarray | None = None,
+              pair_distances_m: np.ndarray | None = None) -> list:
     """The depth filter run again over the forward pass's stored measurements with the tilt
-    ``|n . r|`` from the lateral direction ``lat`` (3,) and each frame's markers ``pms[i]``
-    (3, 3); returns its per-frame record (as ``tracker.depth_log``'s first entries)."""
+    ``|n . r|`` from the lateral direction ``lat`` (3,; None: the optical-axis frame) and each
+    frame's markers ``pms[i]`` (3, 3), blended with the blob moments' when
+    ``p.offline_tilt_moments``, and the offline process noise; returns its per-frame record
+    (as ``tracker.depth_log``'s first entries). ``inputs`` (per frame, as the record's),
+    ``tilts`` (F, 3) and ``pair_distances_m`` (F, 2), when given, are used instead of the
+    record's measurements, the computed tilts and the written distances (the error budget's
+    substitutions, ``bench/camera_depth_terms.py``)."""
     import dataclasses
     log = tracker.depth_log
     F = len(log)
     off, seg, s_axis = tracker._offsets
-    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"))
+    dp = dataclasses.replace(p.depth, outlier_gate=float("inf"),
+                             depth_accel_sigma_m_s2=tuple(float(v) for v in p.offline_depth_accel_sigma_m_s2))
+    w_mom = np.zeros(3)
+    if p.offline_tilt_moments and p.depth.tilt_correction:
+        w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),
+                                p.offline_segment_tilt_sigma)
+    if inputs is None:
+        inputs = [u[2] for u in log]
     filt = DepthFilter(dp, tracker.pair_distance_m)
     A_m2 = tracker.marker_area_m2
     seg_of = [0 if tracker.markers.placement(name).segment == "thigh" else 1 for name in MARKERS]
     refined = []
     for i in range(F):
-        inp = log[i][2]
+        inp = inputs[i]
         if inp is None or log[i][0] is None:
             refined.append(None)
             continue
-        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets = inp
+        t_s, rays, area_norm, area_sig, c_mom, w_seg, resets, cos_mom = inp
         ok = np.isfinite(area_norm) & np.all(np.isfinite(rays), axis=1)
         cos_tilt = np.ones(3)
-        if p.depth.tilt_correction and ok.any():
+        if pair_distances_m is not None and np.all(np.isfinite(pair_distances_m[i])):
+            filt.D = (float(pair_distances_m[i][0]), float(pair_distances_m[i][1]))
+        if tilts is not None:
+            cos_tilt = np.where(ok, tilts[i], 1.0)
+        elif p.depth.tilt_correction and ok.any():
             _, Rs = geo.joints_kernel(pms[i] if np.isfinite(pms[i]).any() else np.where(ok[:, None], rays, np.nan),
-                                      off, seg, s_axis, True, lat, 2)
+                                      off, seg, s_axis, lat is not None, _ZERO3 if lat is None else lat, 2)
             for m in np.flatnonzero(ok):
                 c_seg = max(abs(float(Rs[seg_of[m]][:, 2] @ rays[m])), 0.2)
-                cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
+                if w_mom[m] > 0 and np.isfinite(cos_mom[m]):
+                    cos_tilt[m] = w_mom[m] * cos_mom[m] + (1.0 - w_mom[m]) * c_seg
+                else:
+                    cos_tilt[m] = c_mom[m] + w_seg[m] * c_seg
         if filt.x is not None:
             for m, steady in resets:
                 if not ok[m]:
