@@ -285,6 +285,9 @@ def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: boo
     its edges are approximate, which is harmless there).
     """
     H, W = img.shape[:2]
+    if img.strides[1:] != (3 * img.itemsize, img.itemsize):
+        raise ValueError("fill_coverage: img must have contiguous pixels of 3 channels (an H x W x 3 array or a "
+                         "block of one)")
     if not np.all(np.isfinite(uv)):
         return
     u0 = int(np.floor(uv[:, 0].min() - 1)); u1 = int(np.ceil(uv[:, 0].max() + 2))
@@ -293,16 +296,21 @@ def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: boo
     u1, v1 = min(u1, W), min(v1, H)
     if u1 <= u0 or v1 <= v0:
         return
+    h, w = v1 - v0, u1 - u0
     if exact:
-        a = polygon_coverage(uv - [u0, v0], (v1 - v0, u1 - u0))
+        a = np.repeat(polygon_coverage(uv - [u0, v0], (h, w)), 3, axis=1)
     else:
         ss = (uv - [u0, v0]) * (1 << SHIFT)
-        a8 = np.zeros((v1 - v0, u1 - u0), np.uint8)
+        a8 = np.zeros((h, w), np.uint8)
         cv2.fillPoly(a8, [np.round(ss).astype(np.int32).reshape(-1, 1, 2)], 255, lineType=cv2.LINE_AA, shift=SHIFT)
-        a = a8.astype(np.float32) * np.float32(1.0 / 255.0)
-    sub = img[v0:v1, u0:u1]
-    blend = np.subtract(color.astype(np.float32), sub)
-    blend *= a[..., None]
+        a = np.repeat(a8, 3, axis=1).astype(np.float32)
+        a *= np.float32(1.0 / 255.0)
+    # (h, w * 3) views, each pixel's alpha repeated over its channels and the colour tiled along
+    # the row: contiguous inner loops (a broadcast over a trailing axis of 3 runs numpy's inner
+    # loop once per pixel, several times slower); the same operations on the same values.
+    sub = img[v0:v1, u0:u1].reshape(h, w * 3)
+    blend = np.subtract(np.tile(color.astype(np.float32), w), sub)
+    blend *= a
     sub += blend
 
 

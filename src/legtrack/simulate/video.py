@@ -82,7 +82,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
             pts = np.array([c + 0.1 * fwd + 0.1 * up, c - 0.1 * fwd + 0.1 * up, c - 0.1 * fwd - 0.1 * up,
                             c + 0.1 * fwd - 0.1 * up])
             fill_coverage(bg, cam.project(pts)[0], COLOR_DISTRACTOR)
-        vig = vignette_map(W, H, p.vignetting)
+        # the vignetting over the 3 channels as a whole array: products with the frame run in
+        # contiguous inner loops (a broadcast over the channel axis is several times slower)
+        vig = np.repeat(vignette_map(W, H, p.vignetting), 3, axis=2)
         ph = rng_render.uniform(0, 2 * np.pi, 2)
         # Pixel noise: every frame adds (+-A_i +- B_j) / sqrt(2) from a bank of NOISE_BANK
         # unit-variance Gaussian frames (i, j and the signs random per frame): 4 * NOISE_BANK^2
@@ -92,6 +94,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         # per-frame buffers (each frame's image is computed in them, operation for operation)
         frame = np.empty((H, W, 3), np.float32)
         vig_gain = np.empty_like(vig)
+        lit, lit_gain = np.empty_like(frame), None   # the background times vig_gain, for gain lit_gain
     # the light: 1 m above the camera; shading is normalised to the standing pose
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
@@ -181,8 +184,11 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 t = tm[i]
                 gain = 1.0 + p.lighting_drift * (0.6 * np.sin(2 * np.pi * t / 23.0 + ph[0]) +
                                                  0.4 * np.sin(2 * np.pi * t / 7.3 + ph[1]))
-                np.multiply(vig, np.float32(gain), out=vig_gain)
-                np.multiply(bg, vig_gain, out=frame)         # the background, lit (the moving box below)
+                if gain != lit_gain:                         # (the same light as the last frame: kept)
+                    np.multiply(vig, np.float32(gain), out=vig_gain)
+                    np.multiply(bg, vig_gain, out=lit)
+                    lit_gain = gain
+                np.copyto(frame, lit)                        # the background, lit (the moving box below)
                 if u1 > u0 and v1 > v0:
                     acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
                     reg = np.empty_like(acc)
