@@ -309,7 +309,9 @@ def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: boo
     # the row: contiguous inner loops (a broadcast over a trailing axis of 3 runs numpy's inner
     # loop once per pixel, several times slower); the same operations on the same values.
     sub = img[v0:v1, u0:u1].reshape(h, w * 3)
-    blend = np.subtract(np.tile(color.astype(np.float32), w), sub)
+    row = np.empty((w, 3), np.float32)
+    row[:] = color
+    blend = np.subtract(row.reshape(w * 3), sub)
     blend *= a
     sub += blend
 

@@ -95,6 +95,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         frame = np.empty((H, W, 3), np.float32)
         vig_gain = np.empty_like(vig)
         lit, lit_gain = np.empty_like(frame), None   # the background times vig_gain, for gain lit_gain
+        lit_noisy = {}                               # (i, sign > 0) -> lit +- A_i, while the light is steady
     # the light: 1 m above the camera; shading is normalised to the standing pose
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
@@ -184,11 +185,26 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 t = tm[i]
                 gain = 1.0 + p.lighting_drift * (0.6 * np.sin(2 * np.pi * t / 23.0 + ph[0]) +
                                                  0.4 * np.sin(2 * np.pi * t / 7.3 + ph[1]))
-                if gain != lit_gain:                         # (the same light as the last frame: kept)
+                steady = gain == lit_gain
+                if not steady:                               # (the same light as the last frame: kept)
                     np.multiply(vig, np.float32(gain), out=vig_gain)
                     np.multiply(bg, vig_gain, out=lit)
                     lit_gain = gain
-                np.copyto(frame, lit)                        # the background, lit (the moving box below)
+                    lit_noisy.clear()
+                if bank is not None:
+                    ia, ib = rng_render.integers(0, NOISE_BANK, 2)
+                    sa, sb = rng_render.choice([-1.0, 1.0], 2)
+                # Under a steady light the background outside the moving box is (lit +- A_i) +- B_j:
+                # the first sum is kept per (i, sign) (at most 2 NOISE_BANK frames), one addition a frame.
+                pre = None
+                if bank is not None and steady:
+                    pre = lit_noisy.get((int(ia), sa > 0))
+                    if pre is None:
+                        pre = lit_noisy[int(ia), sa > 0] = np.add(lit, bank[ia]) if sa > 0 else np.subtract(lit, bank[ia])
+                if pre is None:
+                    np.copyto(frame, lit)                    # the background, lit (the moving box below)
+                else:
+                    (np.add if sb > 0 else np.subtract)(pre, bank[ib], out=frame)
                 if u1 > u0 and v1 > v0:
                     acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
                     reg = np.empty_like(acc)
@@ -204,10 +220,12 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                             fill_coverage(reg, a[i, s] - origin, COLOR_SKIN, exact=False)
                         acc += reg
                     np.divide(acc, n_sub, out=acc)
-                    np.multiply(acc, vig_gain[v0:v1, u0:u1], out=frame[v0:v1, u0:u1])
-                if bank is not None:
-                    ia, ib = rng_render.integers(0, NOISE_BANK, 2)
-                    sa, sb = rng_render.choice([-1.0, 1.0], 2)
+                    box = frame[v0:v1, u0:u1]
+                    np.multiply(acc, vig_gain[v0:v1, u0:u1], out=box)
+                    if pre is not None:                      # the box's noise, in the same order
+                        (np.add if sa > 0 else np.subtract)(box, bank[ia, v0:v1, u0:u1], out=box)
+                        (np.add if sb > 0 else np.subtract)(box, bank[ib, v0:v1, u0:u1], out=box)
+                if bank is not None and pre is None:
                     if sa > 0:
                         frame += bank[ia]
                     else:
