@@ -15,6 +15,10 @@ from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
 FRAME_CHUNK = 60
 NOISE_BANK = 16
+#: Under a steady light (no lighting drift), keep the lit background plus each noise frame (per
+#: bank frame and sign, at most ``2 * NOISE_BANK`` frames of memory) so that a frame adds one
+#: noise frame instead of two; False adds both every frame. The same frames either way.
+KEEP_NOISY_BACKGROUND = True
 THIGH_R = (0.085, 0.058)
 SHANK_R = (0.052, 0.036)
 
@@ -197,7 +201,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 # Under a steady light the background outside the moving box is (lit +- A_i) +- B_j:
                 # the first sum is kept per (i, sign) (at most 2 NOISE_BANK frames), one addition a frame.
                 pre = None
-                if bank is not None and steady:
+                if bank is not None and steady and KEEP_NOISY_BACKGROUND:
                     pre = lit_noisy.get((int(ia), sa > 0))
                     if pre is None:
                         pre = lit_noisy[int(ia), sa > 0] = np.add(lit, bank[ia]) if sa > 0 else np.subtract(lit, bank[ia])
