@@ -18,13 +18,21 @@ export MPLBACKEND := Agg
 # --no-compile: no byte-compiling of every installed file (a third of the install's CPU);
 # Python compiles the modules it imports, once, as they are first used, and where it writes no
 # bytecode itself (PYTHONDONTWRITEBYTECODE) `legtrack warmup` writes that of the modules the
-# commands import. pip is upgraded only when the venv's own is older than 21.3 (editable
-# installs from pyproject.toml alone).
+# commands import. Where $(PY) has a pip of 22.3 or later, that pip installs into the new venv
+# (`pip --python`), pip itself included (unpacked, not byte-compiled): the venv is made without
+# ensurepip's own install of pip and setuptools (5 s of CPU). Otherwise the venv's bundled pip
+# installs, upgraded first when it is older than 21.3 (editable installs from pyproject.toml).
+OUTER_PIP := $(shell $(PY) -c "import sys, pip; sys.exit(tuple(map(int, pip.__version__.split('.')[:2])) < (22, 3))" 2>/dev/null && echo yes)
 $(RUNTIME): pyproject.toml
+ifeq ($(OUTER_PIP),yes)
+	$(PY) -m venv --without-pip $(VENV)
+	$(PY) -m pip --python $(BIN)/python install --quiet --no-compile pip -e .
+else
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -c "import sys, pip; sys.exit(tuple(map(int, pip.__version__.split('.')[:2])) < (21, 3))" \
 		|| $(BIN)/pip install --quiet --no-compile --upgrade pip
 	$(BIN)/pip install --quiet --no-compile -e .
+endif
 	$(BIN)/legtrack warmup --scope track   # the kernels of track and demo; the rest at install below
 	touch $(RUNTIME)
 

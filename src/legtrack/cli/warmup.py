@@ -254,14 +254,29 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
     with tempfile.TemporaryDirectory(prefix="legtrack-warmup-") as tmp, warnings.catch_warnings(), _bytecode():
         warnings.simplefilter("ignore")
         steps = _steps(Path(tmp), scope)
-        what, fn = steps[0]
-        say(f"compiling kernels 1/{len(steps)}: {what}...")
-        fn()
         plan = assign(units_of(scope), n_processes())
-        t0 = time.perf_counter()
-        say(f"compiling the kernels in {len(plan)} process{'es' * (len(plan) > 1)}: "
-            + "; ".join(f"{k + 1}: {', '.join(p)}" for k, p in enumerate(plan)) + "...")
-        done = _compile_units_side_by_side(Path(tmp), plan)
+        # With two processes or more they start first and import the kernels' modules while this
+        # one simulates the session; this one then imports the report's modules (the last step)
+        # while they compile, instead of after them.
+        aside = len(plan) > 1
+        with _compiling_processes(len(plan) if aside else 0) as pool:
+            ready = [pool.submit(_import_unit_modules) for _ in plan] if aside else []
+            what, fn = steps[0]
+            say(f"compiling kernels 1/{len(steps)}: {what}...")
+            fn()
+            t0 = time.perf_counter()
+            say(f"compiling the kernels in {len(plan)} process{'es' * aside}: "
+                + "; ".join(f"{k + 1}: {', '.join(p)}" for k, p in enumerate(plan)) + "...")
+            if aside:
+                for r in ready:
+                    r.result()
+                jobs = [pool.submit(_compile_units, str(tmp), units) for units in plan]
+                what, fn = steps[-1]
+                say(f"compiling kernels {len(steps)}/{len(steps)}: {what} (while the kernels compile)...")
+                fn()
+                done = [j.result() for j in jobs]
+            else:
+                done = [_compile_units(str(tmp), plan[0])]
         say(f"compiling done in {time.perf_counter() - t0:.1f} s ("
             + "; ".join(f"{k + 1}: {len(d['compiled'])} kernels, {d['cpu_s']:.1f} s CPU, {d['wall_s']:.1f} s"
                         for k, d in enumerate(done)) + "); loading what it cached...")
@@ -269,7 +284,7 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
                         if sum(f in e["compiled"] for e in done) > 1})
         if twice:
             say(f"compiled in more than one process: {', '.join(twice)}")
-        for k, (what, fn) in enumerate(steps[1:], 2):
+        for k, (what, fn) in enumerate(steps[1:len(steps) - aside], 2):
             t0 = time.perf_counter()
             say(f"compiling kernels {k}/{len(steps)}: {what}...")
             fn()
@@ -341,17 +356,29 @@ def _compile_units(tmp: str, units) -> dict:
     return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "compiled": compiled}
 
 
-def _compile_units_side_by_side(tmp: Path, plan) -> list:
-    """Run :func:`_compile_units` for each process of ``plan`` (:func:`assign`) at once, each in
-    a process of its own (numba compiles on one core); in this process when there is one."""
-    if len(plan) == 1:
-        return [_compile_units(str(tmp), plan[0])]
+@contextlib.contextmanager
+def _compiling_processes(n: int):
+    """A pool of ``n`` spawned processes for :func:`_compile_units` (numba compiles on one core:
+    one unit list per process), or ``None`` for ``n`` 0."""
+    if n < 1:
+        yield None
+        return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=len(plan), mp_context=multiprocessing.get_context("spawn")) as pool:
-        jobs = [pool.submit(_compile_units, str(tmp), units) for units in plan]
-        return [j.result() for j in jobs]
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield pool
+
+
+def _import_unit_modules() -> None:
+    """Import what the units run (NumPy, numba, SciPy, OpenCV, the pipeline): a compiling
+    process does it while the session is simulated."""
+    import warnings
+    warnings.simplefilter("ignore")
+    with _bytecode():
+        from ..fusion import run_fusion  # noqa: F401
+        from ..pipeline import track  # noqa: F401
+        from ..simulate import read_truth  # noqa: F401
 
 
 @contextlib.contextmanager
