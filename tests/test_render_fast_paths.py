@@ -70,3 +70,21 @@ def test_the_steady_light_background_gives_the_same_frames(tmp_path, monkeypatch
     plain = _frame_hashes(tmp_path, "plain", realism=realism)
     assert len(kept) == 45 and kept == plain
     assert len(set(kept)) == len(kept)          # every frame its own noise
+
+
+def test_coverages_computed_together_equal_each_alone_bit_for_bit():
+    from legtrack.simulate.render import polygon_coverages
+    rng = np.random.default_rng(8)
+    uvs, shapes = [], []
+    for _ in range(9):
+        shp = (int(rng.integers(8, 25)), int(rng.integers(8, 25)))
+        c = rng.uniform(2, 6, 2) + rng.uniform(0, 1, 2) * (np.array(shp[::-1]) - 8)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, 4))[::int(rng.choice([-1, 1]))]   # either winding
+        uvs.append(c + rng.uniform(2, 7) * np.stack([np.cos(ang), np.sin(ang)], -1))
+        shapes.append(shp)
+    together = polygon_coverages(uvs, shapes)
+    for uv, shp, cov in zip(uvs, shapes, together):
+        alone = polygon_coverage(uv, shp)
+        assert cov.shape == shp and cov.dtype == np.float32
+        assert np.array_equal(cov.view(np.uint32), alone.view(np.uint32))
+    assert sum(float(c.sum()) for c in together) > 9 * 10.0      # polygons of some area, inside their grids

@@ -232,73 +232,126 @@ def polygon_coverage(uv: np.ndarray, shape_hw) -> np.ndarray:
     a pixel's coverage is the second difference of ``A`` at its four corners. Exact to
     rounding (float64), any winding, no boundary-pixel bias (unlike a rasteriser's fill).
     """
-    H, W = int(shape_hw[0]), int(shape_hw[1])
-    uv = np.asarray(uv, float)
-    # orient so that the integral of u dv is positive
-    a, b = uv, np.roll(uv, -1, axis=0)
-    if np.sum((a[:, 0] + b[:, 0]) * (b[:, 1] - a[:, 1])) < 0:
-        uv = uv[::-1]
+    return polygon_coverages([uv], [shape_hw])[0]
+
+
+def polygon_coverages(uvs, shapes_hw) -> list:
+    """:func:`polygon_coverage` of each convex polygon ``uvs[m]`` (K, 2) over its own
+    ``shapes_hw[m]``, the polygons of one K computed together (one set of array operations on
+    a grid of the largest shape; each pixel's value is the same as alone, bit for bit).
+
+    Returns
+    -------
+    list of ndarray
+        Per polygon its (H, W) float32 coverage.
+    """
+    uvs = [np.asarray(uv, float) for uv in uvs]
+    if len({uv.shape for uv in uvs}) > 1:
+        return [polygon_coverages([uv], [shp])[0] for uv, shp in zip(uvs, shapes_hw)]
+    oriented = []
+    for uv in uvs:              # orient so that the integral of u dv is positive
         a, b = uv, np.roll(uv, -1, axis=0)
+        oriented.append(uv[::-1] if np.sum((a[:, 0] + b[:, 0]) * (b[:, 1] - a[:, 1])) < 0 else uv)
+    a = np.stack(oriented)                          # (M, K, 2)
+    b = np.roll(a, -1, axis=1)
+    H = max(int(shp[0]) for shp in shapes_hw)
+    W = max(int(shp[1]) for shp in shapes_hw)
     xs = np.arange(W + 1) - 0.5                     # pixel corner columns
     ys = np.arange(H + 1) - 0.5                     # pixel corner rows
-    du, dv = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]   # (K,)
+    du, dv = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]   # (M, K)
 
     def t_range(p0, d, bound):
-        """Parameter interval [lo, hi] (K, n) of the edges where p0 + t d <= bound."""
+        """Parameter interval [lo, hi] (M, K, n) of the edges where p0 + t d <= bound."""
         with np.errstate(divide="ignore", invalid="ignore"):
-            tb = (bound[None, :] - p0[:, None]) / d[:, None]
-        lo = np.where(d[:, None] < 0, tb, 0.0)
-        hi = np.where(d[:, None] > 0, tb, 1.0)
-        flat = (d[:, None] == 0)
-        inside = p0[:, None] <= bound[None, :]
+            tb = (bound[None, None, :] - p0[..., None]) / d[..., None]
+        lo = np.where(d[..., None] < 0, tb, 0.0)
+        hi = np.where(d[..., None] > 0, tb, 1.0)
+        flat = (d[..., None] == 0)
+        inside = p0[..., None] <= bound[None, None, :]
         lo = np.where(flat, np.where(inside, 0.0, 1.0), lo)
         hi = np.where(flat, np.where(inside, 1.0, 0.0), hi)
         return np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0)
 
-    ulo, uhi = t_range(a[:, 0], du, xs)             # (K, W+1)
-    vlo, vhi = t_range(a[:, 1], dv, ys)             # (K, H+1)
-    t0 = np.maximum(ulo[:, None, :], vlo[:, :, None])          # (K, H+1, W+1)
-    t1 = np.minimum(uhi[:, None, :], vhi[:, :, None])
+    ulo, uhi = t_range(a[..., 0], du, xs)           # (M, K, W+1)
+    vlo, vhi = t_range(a[..., 1], dv, ys)           # (M, K, H+1)
+    t0 = np.maximum(ulo[:, :, None, :], vlo[:, :, :, None])    # (M, K, H+1, W+1)
+    t1 = np.minimum(uhi[:, :, None, :], vhi[:, :, :, None])
     t1 = np.maximum(t1, t0)
-    u_mid = a[:, 0, None, None] + 0.5 * (t0 + t1) * du[:, None, None]
-    A = np.sum(u_mid * (t1 - t0) * dv[:, None, None], axis=0)   # (H+1, W+1)
+    u_mid = a[..., 0, None, None] + 0.5 * (t0 + t1) * du[..., None, None]
+    A = np.sum(u_mid * (t1 - t0) * dv[..., None, None], axis=1)   # (M, H+1, W+1)
     # the chord of the polygon on u = x: [c_lo, c_hi]
     with np.errstate(divide="ignore", invalid="ignore"):
-        tx = (xs[None, :] - a[:, 0, None]) / du[:, None]        # (K, W+1)
-    hit = (du[:, None] != 0) & (tx >= 0) & (tx <= 1)
-    vc = a[:, 1, None] + tx * dv[:, None]
-    c_lo = np.min(np.where(hit, vc, np.inf), axis=0)
-    c_hi = np.max(np.where(hit, vc, -np.inf), axis=0)
-    chord = np.clip(np.minimum(c_hi[None, :], ys[:, None]) - c_lo[None, :], 0.0, None)
+        tx = (xs[None, None, :] - a[..., 0, None]) / du[..., None]  # (M, K, W+1)
+    hit = (du[..., None] != 0) & (tx >= 0) & (tx <= 1)
+    vc = a[..., 1, None] + tx * dv[..., None]
+    c_lo = np.min(np.where(hit, vc, np.inf), axis=1)          # (M, W+1)
+    c_hi = np.max(np.where(hit, vc, -np.inf), axis=1)
+    chord = np.clip(np.minimum(c_hi[:, None, :], ys[None, :, None]) - c_lo[:, None, :], 0.0, None)
     chord = np.where(np.isfinite(chord), chord, 0.0)
-    A += xs[None, :] * chord
-    cov = A[1:, 1:] - A[:-1, 1:] - A[1:, :-1] + A[:-1, :-1]
-    return np.clip(cov, 0.0, 1.0).astype(np.float32)
+    A += xs[None, None, :] * chord
+    cov = A[:, 1:, 1:] - A[:, :-1, 1:] - A[:, 1:, :-1] + A[:, :-1, :-1]
+    cov = np.clip(cov, 0.0, 1.0).astype(np.float32)
+    return [np.ascontiguousarray(cov[m, :int(shp[0]), :int(shp[1])]) for m, shp in enumerate(shapes_hw)]
 
 
-def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: bool = True) -> None:
-    """Blend ``color`` into ``img`` (float32 H x W x 3) over polygon ``uv`` (K, 2), in place.
-
-    ``exact``: the alpha of each pixel is the convex polygon's coverage of the pixel
-    (:func:`polygon_coverage`; used for markers, whose centroids and areas are measured).
-    Otherwise OpenCV's anti-aliased fill at native resolution (silhouettes, any polygon;
-    its edges are approximate, which is harmless there).
-    """
-    H, W = img.shape[:2]
-    if img.strides[1:] != (3 * img.itemsize, img.itemsize):
-        raise ValueError("fill_coverage: img must have contiguous pixels of 3 channels (an H x W x 3 array or a "
-                         "block of one)")
+def coverage_box(uv: np.ndarray, shape_hw):
+    """The block ``(u0, u1, v0, v1)`` of an image of ``shape_hw`` that :func:`fill_coverage`
+    blends polygon ``uv`` (K, 2) into (its bounding box, a pixel wider, clipped to the image),
+    or ``None`` when it draws nothing (a coordinate not finite, or the box outside)."""
+    H, W = int(shape_hw[0]), int(shape_hw[1])
     if not np.all(np.isfinite(uv)):
-        return
+        return None
     u0 = int(np.floor(uv[:, 0].min() - 1)); u1 = int(np.ceil(uv[:, 0].max() + 2))
     v0 = int(np.floor(uv[:, 1].min() - 1)); v1 = int(np.ceil(uv[:, 1].max() + 2))
     u0, v0 = max(u0, 0), max(v0, 0)
     u1, v1 = min(u1, W), min(v1, H)
     if u1 <= u0 or v1 <= v0:
-        return
+        return None
+    return u0, u1, v0, v1
+
+
+def exact_coverages(uvs, shape_hw) -> list:
+    """For each convex polygon of ``uvs``: ``(box, coverage)``, what :func:`fill_coverage`
+    computes for it (``exact=True``) in an image of ``shape_hw``, all computed together
+    (:func:`polygon_coverages`); ``None`` for one that draws nothing. Pass each as
+    ``fill_coverage(..., coverage=...)``."""
+    boxes = [coverage_box(uv, shape_hw) for uv in uvs]
+    todo = [k for k, bx in enumerate(boxes) if bx is not None]
+    covs = polygon_coverages([np.asarray(uvs[k], float) - [boxes[k][0], boxes[k][2]] for k in todo],
+                             [(boxes[k][3] - boxes[k][2], boxes[k][1] - boxes[k][0]) for k in todo]) if todo else []
+    out = [None] * len(uvs)
+    for k, c in zip(todo, covs):
+        out[k] = (boxes[k], c)
+    return out
+
+
+def fill_coverage(img: np.ndarray, uv: np.ndarray, color: np.ndarray, exact: bool = True,
+                  coverage=False) -> None:
+    """Blend ``color`` into ``img`` (float32 H x W x 3) over polygon ``uv`` (K, 2), in place.
+
+    ``exact``: the alpha of each pixel is the convex polygon's coverage of the pixel
+    (:func:`polygon_coverage`; used for markers, whose centroids and areas are measured).
+    Otherwise OpenCV's anti-aliased fill at native resolution (silhouettes, any polygon;
+    its edges are approximate, which is harmless there). ``coverage``: with ``exact``, the
+    polygon's entry of :func:`exact_coverages` for this image's shape, computed beforehand.
+    """
+    if img.strides[1:] != (3 * img.itemsize, img.itemsize):
+        raise ValueError("fill_coverage: img must have contiguous pixels of 3 channels (an H x W x 3 array or a "
+                         "block of one)")
+    if exact and coverage is not False:
+        if coverage is None:
+            return
+        (u0, u1, v0, v1), cov = coverage
+    else:
+        box = coverage_box(uv, img.shape[:2])
+        if box is None:
+            return
+        u0, u1, v0, v1 = box
     h, w = v1 - v0, u1 - u0
     if exact:
-        a = np.repeat(polygon_coverage(uv - [u0, v0], (h, w)), 3, axis=1)
+        if coverage is False:
+            cov = polygon_coverage(uv - [u0, v0], (h, w))
+        a = np.repeat(cov, 3, axis=1)
     else:
         ss = (uv - [u0, v0]) * (1 << SHIFT)
         a8 = np.zeros((h, w), np.uint8)

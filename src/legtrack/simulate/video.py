@@ -8,7 +8,7 @@ import numpy as np
 from ..errors import UsageError
 from ..rotations import quat_rotate
 from .render import (COLOR_DISTRACTOR, COLOR_FAR_LEG, COLOR_GLARE, COLOR_MARKER, COLOR_NEAR_LEG, COLOR_SHOE,
-                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, fill_coverage, foot_points, limb_points,
+                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, exact_coverages, fill_coverage, foot_points, limb_points,
                      make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
                      segment_points, vignette_map)
 from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
@@ -213,13 +213,16 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                     acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
                     reg = np.empty_like(acc)
                     origin = np.array([u0, v0], float)
+                    drawn = [(s, j) for s in range(n_sub) for j in range(3 * (not hidden[i]))]  # covered: not drawn
+                    mk_cov = dict(zip(drawn, exact_coverages([s_uv_mk[i, s, j] - origin for s, j in drawn],
+                                                             reg.shape[:2])))
                     for s in range(n_sub):
                         np.copyto(reg, bg[v0:v1, u0:u1])
                         for P, col in polys:
                             fill_coverage(reg, P[i, s] - origin, col, exact=False)
-                        for j in range(3 * (not hidden[i])):      # covered markers are not drawn
+                        for j in range(3 * (not hidden[i])):
                             col = COLOR_GLARE if drop[f0 + i, j] else np.minimum(COLOR_MARKER * shade[i, s, j], 255.0)
-                            fill_coverage(reg, s_uv_mk[i, s, j] - origin, col)
+                            fill_coverage(reg, s_uv_mk[i, s, j] - origin, col, coverage=mk_cov[s, j])
                         for a in arm_sub:
                             fill_coverage(reg, a[i, s] - origin, COLOR_SKIN, exact=False)
                         acc += reg
