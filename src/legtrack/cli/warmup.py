@@ -273,7 +273,9 @@ def warm(force: bool = False, log=None, scope: str = "all") -> bool:
                 jobs = [pool.submit(_compile_units, str(tmp), units) for units in plan]
                 what, fn = steps[-1]
                 say(f"compiling kernels {len(steps)}/{len(steps)}: {what} (while the kernels compile)...")
+                t1 = time.perf_counter()
                 fn()
+                say(f"compiling kernels {len(steps)}/{len(steps)}: {what} done in {time.perf_counter() - t1:.1f} s")
                 done = [j.result() for j in jobs]
             else:
                 done = [_compile_units(str(tmp), plan[0])]

@@ -8,8 +8,8 @@ import numpy as np
 from ..errors import UsageError
 from ..rotations import quat_rotate
 from .render import (COLOR_DISTRACTOR, COLOR_FAR_LEG, COLOR_GLARE, COLOR_MARKER, COLOR_NEAR_LEG, COLOR_SHOE,
-                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, exact_coverages, fill_coverage, foot_points, limb_points,
-                     make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
+                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, exact_coverages, fill_coverage, foot_points,
+                     limb_points, make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
                      segment_points, vignette_map)
 from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
@@ -204,7 +204,8 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 if bank is not None and steady and KEEP_NOISY_BACKGROUND:
                     pre = lit_noisy.get((int(ia), sa > 0))
                     if pre is None:
-                        pre = lit_noisy[int(ia), sa > 0] = np.add(lit, bank[ia]) if sa > 0 else np.subtract(lit, bank[ia])
+                        pre = (np.add if sa > 0 else np.subtract)(lit, bank[ia])
+                        lit_noisy[int(ia), sa > 0] = pre
                 if pre is None:
                     np.copyto(frame, lit)                    # the background, lit (the moving box below)
                 else:
