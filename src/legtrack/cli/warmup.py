@@ -13,7 +13,9 @@ compiled in units (:data:`UNITS`: the EKF, the camera stage, the hip kernels, th
 filter, and with scope ``all`` the single-IMU filters and the live engine), each compiling
 its own kernels only, shared out among one process per core (at most 4; numba compiles on
 one core) by their measured compile times, longest first (:func:`assign`: the same split
-every time). Each process prints its CPU and wall time. The session is then tracked in every
+every time; the processes start first and import the kernels' modules while this one
+simulates the session, and this one imports the report's modules while they compile). Each
+process prints its CPU and wall time. The session is then tracked in every
 mode (with both presets in scope ``all``), which loads what the units cached and compiles
 whatever they missed, so that exactly the kernel signatures the commands use are in the
 cache. A stamp in the cache folder records the versions and sources it was made for, and the
