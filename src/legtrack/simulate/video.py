@@ -19,6 +19,8 @@ NOISE_BANK = 16
 #: bank frame and sign, at most ``2 * NOISE_BANK`` frames of memory) so that a frame adds one
 #: noise frame instead of two; False adds both every frame. The same frames either way.
 KEEP_NOISY_BACKGROUND = True
+#: The most memory those kept frames may take (bytes; 118 MB at 640 x 480): larger videos add both.
+NOISY_BACKGROUND_BUDGET_BYTES = 256 * 2 ** 20
 THIGH_R = (0.085, 0.058)
 SHANK_R = (0.052, 0.036)
 
@@ -100,6 +102,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         vig_gain = np.empty_like(vig)
         lit, lit_gain = np.empty_like(frame), None   # the background times vig_gain, for gain lit_gain
         lit_noisy = {}                               # (i, sign > 0) -> lit +- A_i, while the light is steady
+        keep_noisy = KEEP_NOISY_BACKGROUND and 2 * NOISE_BANK * frame.nbytes <= NOISY_BACKGROUND_BUDGET_BYTES
     # the light: 1 m above the camera; shading is normalised to the standing pose
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
@@ -201,7 +204,7 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 # Under a steady light the background outside the moving box is (lit +- A_i) +- B_j:
                 # the first sum is kept per (i, sign) (at most 2 NOISE_BANK frames), one addition a frame.
                 pre = None
-                if bank is not None and steady and KEEP_NOISY_BACKGROUND:
+                if bank is not None and steady and keep_noisy:
                     pre = lit_noisy.get((int(ia), sa > 0))
                     if pre is None:
                         pre = (np.add if sa > 0 else np.subtract)(lit, bank[ia])
