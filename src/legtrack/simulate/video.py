@@ -8,13 +8,19 @@ import numpy as np
 from ..errors import UsageError
 from ..rotations import quat_rotate
 from .render import (COLOR_DISTRACTOR, COLOR_FAR_LEG, COLOR_GLARE, COLOR_MARKER, COLOR_NEAR_LEG, COLOR_SHOE,
-                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, fill_coverage, foot_points, limb_points,
-                     make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
+                     COLOR_SKIN, COLOR_TRUNK, Camera, capsule_outline, exact_coverages, fill_coverage, foot_points,
+                     limb_points, make_background, make_textured_background, marker_corners, polygon_overlap_fraction,
                      segment_points, vignette_map)
 from .truth import DROPOUT, MARKER_LOSS, OCCLUSION, OUT_OF_VIEW, VISIBLE
 
 FRAME_CHUNK = 60
 NOISE_BANK = 16
+#: Under a steady light (no lighting drift), keep the lit background plus each noise frame (per
+#: bank frame and sign, at most ``2 * NOISE_BANK`` frames of memory) so that a frame adds one
+#: noise frame instead of two; False adds both every frame. The same frames either way.
+KEEP_NOISY_BACKGROUND = True
+#: The most memory those kept frames may take (bytes; 118 MB at 640 x 480): larger videos add both.
+NOISY_BACKGROUND_BUDGET_BYTES = 256 * 2 ** 20
 THIGH_R = (0.085, 0.058)
 SHANK_R = (0.052, 0.036)
 
@@ -82,7 +88,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
             pts = np.array([c + 0.1 * fwd + 0.1 * up, c - 0.1 * fwd + 0.1 * up, c - 0.1 * fwd - 0.1 * up,
                             c + 0.1 * fwd - 0.1 * up])
             fill_coverage(bg, cam.project(pts)[0], COLOR_DISTRACTOR)
-        vig = vignette_map(W, H, p.vignetting)
+        # the vignetting over the 3 channels as a whole array: products with the frame run in
+        # contiguous inner loops (a broadcast over the channel axis is several times slower)
+        vig = np.repeat(vignette_map(W, H, p.vignetting), 3, axis=2)
         ph = rng_render.uniform(0, 2 * np.pi, 2)
         # Pixel noise: every frame adds (+-A_i +- B_j) / sqrt(2) from a bank of NOISE_BANK
         # unit-variance Gaussian frames (i, j and the signs random per frame): 4 * NOISE_BANK^2
@@ -92,6 +100,9 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
         # per-frame buffers (each frame's image is computed in them, operation for operation)
         frame = np.empty((H, W, 3), np.float32)
         vig_gain = np.empty_like(vig)
+        lit, lit_gain = np.empty_like(frame), None   # the background times vig_gain, for gain lit_gain
+        lit_noisy = {}                               # (i, sign > 0) -> lit +- A_i, while the light is steady
+        keep_noisy = KEEP_NOISY_BACKGROUND and 2 * NOISE_BANK * frame.nbytes <= NOISY_BACKGROUND_BUDGET_BYTES
     # the light: 1 m above the camera; shading is normalised to the standing pose
     light = toward_cam * p.camera_distance_m + np.array([0.0, 0.0, -1.0])
     light /= np.linalg.norm(light)
@@ -181,27 +192,51 @@ def render_frames(video_path, model, p, cam_cfg, frame_t, rng_render, rng_drop, 
                 t = tm[i]
                 gain = 1.0 + p.lighting_drift * (0.6 * np.sin(2 * np.pi * t / 23.0 + ph[0]) +
                                                  0.4 * np.sin(2 * np.pi * t / 7.3 + ph[1]))
-                np.multiply(vig, np.float32(gain), out=vig_gain)
-                np.multiply(bg, vig_gain, out=frame)         # the background, lit (the moving box below)
+                steady = gain == lit_gain
+                if not steady:                               # (the same light as the last frame: kept)
+                    np.multiply(vig, np.float32(gain), out=vig_gain)
+                    np.multiply(bg, vig_gain, out=lit)
+                    lit_gain = gain
+                    lit_noisy.clear()
+                if bank is not None:
+                    ia, ib = rng_render.integers(0, NOISE_BANK, 2)
+                    sa, sb = rng_render.choice([-1.0, 1.0], 2)
+                # Under a steady light the background outside the moving box is (lit +- A_i) +- B_j:
+                # the first sum is kept per (i, sign) (at most 2 NOISE_BANK frames), one addition a frame.
+                pre = None
+                if bank is not None and steady and keep_noisy:
+                    pre = lit_noisy.get((int(ia), sa > 0))
+                    if pre is None:
+                        pre = (np.add if sa > 0 else np.subtract)(lit, bank[ia])
+                        lit_noisy[int(ia), sa > 0] = pre
+                if pre is None:
+                    np.copyto(frame, lit)                    # the background, lit (the moving box below)
+                else:
+                    (np.add if sb > 0 else np.subtract)(pre, bank[ib], out=frame)
                 if u1 > u0 and v1 > v0:
                     acc = np.zeros((v1 - v0, u1 - u0, 3), np.float32)
                     reg = np.empty_like(acc)
                     origin = np.array([u0, v0], float)
+                    drawn = [(s, j) for s in range(n_sub) for j in range(3 * (not hidden[i]))]  # covered: not drawn
+                    mk_cov = dict(zip(drawn, exact_coverages([s_uv_mk[i, s, j] - origin for s, j in drawn],
+                                                             reg.shape[:2])))
                     for s in range(n_sub):
                         np.copyto(reg, bg[v0:v1, u0:u1])
                         for P, col in polys:
                             fill_coverage(reg, P[i, s] - origin, col, exact=False)
-                        for j in range(3 * (not hidden[i])):      # covered markers are not drawn
+                        for j in range(3 * (not hidden[i])):
                             col = COLOR_GLARE if drop[f0 + i, j] else np.minimum(COLOR_MARKER * shade[i, s, j], 255.0)
-                            fill_coverage(reg, s_uv_mk[i, s, j] - origin, col)
+                            fill_coverage(reg, s_uv_mk[i, s, j] - origin, col, coverage=mk_cov[s, j])
                         for a in arm_sub:
                             fill_coverage(reg, a[i, s] - origin, COLOR_SKIN, exact=False)
                         acc += reg
                     np.divide(acc, n_sub, out=acc)
-                    np.multiply(acc, vig_gain[v0:v1, u0:u1], out=frame[v0:v1, u0:u1])
-                if bank is not None:
-                    ia, ib = rng_render.integers(0, NOISE_BANK, 2)
-                    sa, sb = rng_render.choice([-1.0, 1.0], 2)
+                    box = frame[v0:v1, u0:u1]
+                    np.multiply(acc, vig_gain[v0:v1, u0:u1], out=box)
+                    if pre is not None:                      # the box's noise, in the same order
+                        (np.add if sa > 0 else np.subtract)(box, bank[ia, v0:v1, u0:u1], out=box)
+                        (np.add if sb > 0 else np.subtract)(box, bank[ib, v0:v1, u0:u1], out=box)
+                if bank is not None and pre is None:
                     if sa > 0:
                         frame += bank[ia]
                     else:
