@@ -146,6 +146,7 @@ def _loops():
 def steps(duration_s: float, rounds: int, reps: int) -> dict:
     """Microseconds per step (module doc), ``{step: us}``, and the kernel's total."""
     import numpy as np
+    from legtrack._jit import from_python
     from legtrack.fusion import _kernel as K
     ev, st0, inp, mdl, out = _records(duration_s)
     kernel_runs = []
@@ -157,12 +158,12 @@ def steps(duration_s: float, rounds: int, reps: int) -> dict:
     kernel_s = statistics.median(kernel_runs[1:])
     x0, P0 = st.x.copy(), st.P.copy()
     n, nseg = x0.shape[0], st.t_last.shape[0]
-    mo, co = K._offsets(n, nseg)
+    mo, co = from_python(K._offsets)(n, nseg)
     pv = mdl.pv
     restore, predict, update, normalize, health, jacobians = _loops()
     x, P = x0.copy(), P0.copy()
     H1, R1 = np.zeros((nseg, 7, n)), np.zeros((nseg, 7, 7))
-    K.meas1_jacobians(nseg, n, pv, H1, R1)
+    from_python(K.meas1_jacobians)(nseg, n, pv, H1, R1)
     y1 = np.array([1e-3, -2e-3, 1e-3, 1e-4, -2e-4, 1e-4, 1e-4])
     kidx = inp.knee_f.shape[0] // 2
     fidx = int(np.flatnonzero(inp.cam_kind == 3)[len(np.flatnonzero(inp.cam_kind == 3)) // 2])

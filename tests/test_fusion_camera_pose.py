@@ -151,6 +151,7 @@ def test_health_recovery_covers_the_camera_pose_states():
     recovery; a camera-pose block correlated beyond 1 with a segment is repaired; the
     kernel's health check agrees with the reference."""
     from legtrack.fusion import FusionGeometry
+    from legtrack._jit import from_python
     from legtrack.fusion import _kernel as K
     from legtrack.fusion.health import recover as _recover
     from legtrack.fusion.state import initial_state
@@ -165,7 +166,7 @@ def test_health_recovery_covers_the_camera_pose_states():
     fail = M.health_check(xb, Pb)
     assert np.all(fail & M.H_NONFINITE)
     fk = np.zeros(2, np.int64)
-    assert K._health(xb, Pb, 2, False, fk, np.empty((27, 27)))
+    assert from_python(K._health)(xb, Pb, 2, False, fk, np.empty((27, 27)))
     np.testing.assert_array_equal(fk, fail)
     _recover(xb, Pb, fail, np.array([3, 3]), imu, p, FusionGeometry(), [], 0.0)
     assert np.all(M.health_check(xb, Pb, chol=True) == 0)

@@ -129,12 +129,13 @@ def test_camera_measurement_jacobian(kind, mount, pose):
 
 
 def _kernel_meas3(x, kind, z, Rcw, A):
+    from legtrack._jit import from_python
     from legtrack.fusion import _kernel as K
     n = x.shape[0]
-    mo, co = K._offsets(n, 2)
+    mo, co = from_python(K._offsets)(n, 2)
     yc, Hc = np.zeros(6), np.zeros((6, n))
-    m = K.meas3(x, kind, z, A, Rcw, 2, mo, yc, Hc, np.zeros((2, 3)), np.zeros((2, 3, 2)), np.empty(3),
-                np.empty(3), np.empty((3, 4)), co, np.empty((3, 3)), np.empty(3), np.empty((3, 3)))
+    m = from_python(K.meas3)(x, kind, z, A, Rcw, 2, mo, yc, Hc, np.zeros((2, 3)), np.zeros((2, 3, 2)), np.empty(3),
+                             np.empty(3), np.empty((3, 4)), co, np.empty((3, 3)), np.empty(3), np.empty((3, 3)))
     return yc[:m], Hc[:m]
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from legtrack._jit import from_python
 from legtrack.fusion import _kernel as K
 from legtrack.fusion import model as M
 from legtrack.rotations import quat_rotate
@@ -15,7 +16,7 @@ FIELD = np.array([20.0, 1.5, 44.0])
 
 def _kernel_triad(q, acc, mag):
     out = np.empty(4)
-    K._triad(q, acc, mag, FIELD, out)
+    from_python(K._triad)(q, acc, mag, FIELD, out)
     return out
 
 

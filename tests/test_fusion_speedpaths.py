@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from legtrack.fusion import FusionParams
+from legtrack._jit import from_python
 from legtrack.fusion import _kernel as K
 from legtrack.fusion import model as M
 from legtrack.fusion.chain import hip_camera_frames, joint_positions, refine_joints_with_camera
@@ -78,7 +79,7 @@ def test_normalize_with_states_after_the_segments():
         x_want[i:i + 4] = q / nq
     P_want = T @ P @ T.T
     xk, Pk = x.copy(), P.copy()
-    K._normalize(xk, Pk, 2, np.empty(4))
+    from_python(K._normalize)(xk, Pk, 2, np.empty(4))
     np.testing.assert_allclose(xk, x_want, atol=1e-15)
     np.testing.assert_allclose(Pk, P_want, rtol=1e-12, atol=1e-16)
     assert np.array_equal(Pk, Pk.T)
@@ -111,7 +112,7 @@ def test_update_with_states_after_the_segments(m, n_extra):
     np.testing.assert_allclose(Pk, P_want, rtol=1e-9, atol=1e-14)
     # symmetric up to rounding (the kernel symmetrises before its periodic Cholesky test)
     np.testing.assert_allclose(Pk, Pk.T, rtol=0, atol=2e-15 * np.abs(Pk).max())
-    K._symmetrize(Pk)
+    from_python(K._symmetrize)(Pk)
     assert np.array_equal(Pk, Pk.T)
 
 

@@ -8,10 +8,16 @@ import numpy as np
 import pytest
 from numba import njit
 
-from legtrack.camera.depth import _solve_in_place
-from legtrack.camera.detect import _median_sorted, _percentile90_sorted, _sort_in_place, _trimmed_mean
-from legtrack.camera.identify import _median_small
-from legtrack.imu.split import _inv3, _mm3, _mm3t
+from legtrack import _jit
+from legtrack.camera import depth, detect, identify
+from legtrack.imu import split
+
+# (compiled for the kernels only: their Python-callable forms)
+_solve_in_place, _median_small = _jit.from_python(depth._solve_in_place), _jit.from_python(identify._median_small)
+_median_sorted, _percentile90_sorted, _sort_in_place = map(_jit.from_python, (
+    detect._median_sorted, detect._percentile90_sorted, detect._sort_in_place))
+_trimmed_mean = detect._trimmed_mean
+_inv3, _mm3, _mm3t = map(_jit.from_python, (split._inv3, split._mm3, split._mm3t))
 
 
 @njit

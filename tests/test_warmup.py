@@ -20,8 +20,9 @@ def test_every_numba_kernel_is_cached_on_disk():
 def test_the_kernel_modules_list_is_complete():
     from legtrack.cli.warmup import KERNEL_MODULES
     with_njit = sorted("legtrack." + ".".join(f.relative_to(SRC).with_suffix("").parts)
-                       for f in SRC.rglob("*.py") if "@njit" in f.read_text() or "@numba.njit" in f.read_text())
-    assert with_njit == sorted(KERNEL_MODULES)
+                       for f in SRC.rglob("*.py") if any(d in f.read_text() for d in ("@njit", "@numba.njit", "@inner(")))
+    # (legtrack._jit too: its compile options are part of every helper's compiled code)
+    assert sorted(with_njit + ["legtrack._jit"]) == sorted(KERNEL_MODULES)
 
 
 def test_stamp_decides_and_first_run_says_so(tmp_path, monkeypatch, capsys):

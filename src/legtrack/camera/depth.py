@@ -53,6 +53,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._jit import inner
+
 
 @dataclass(frozen=True)
 class DepthParams:
@@ -556,7 +558,7 @@ def distance_model_depths(rays: np.ndarray, pair_distance_m) -> np.ndarray:
 _KINDS = ("d_hk", "d_ka", "a_hip", "a_knee", "a_ankle")
 
 
-@njit(cache=True)
+@inner()
 def _h_and_H(x, rays, kinds):
     """Measurement function and Jacobian; ``kinds`` codes index :data:`_KINDS`."""
     nm = kinds.shape[0]
@@ -586,7 +588,7 @@ def _h_and_H(x, rays, kinds):
     return h, H
 
 
-@njit(cache=True)
+@inner()
 def _solve_in_place(A, B):
     """Solve ``A X = B`` for ``X`` (``A`` (n, n), ``B`` (n, m); both overwritten, ``X`` left
     in ``B``) by Gauss elimination with partial pivoting, written out (numba compiles a few
@@ -628,7 +630,7 @@ def _solve_in_place(A, B):
             B[c, j] = v / A[c, c] if abs(A[c, c]) > tol else 0.0
 
 
-@njit(cache=True)
+@inner()
 def _sandwich(A, P, out):
     """``out = A P A^T`` (A (m, n), P (n, n), out (m, m)), loops."""
     m, n = A.shape

@@ -37,6 +37,8 @@ import numpy as np
 
 from numba import njit
 
+from .._jit import inner
+
 #: BGR channel index of each marker colour.
 CHANNEL = {"blue": 0, "green": 1, "red": 2}
 #: Offset added to the colour difference so that negative values survive in uint8.
@@ -337,7 +339,7 @@ def measure_window_reference(d: np.ndarray, ring: np.ndarray, own: np.ndarray, n
     return out
 
 
-@njit(cache=True)
+@inner()
 def _sort_in_place(a, n):
     """Heapsort ``a[:n]`` (float64) ascending, NaN last: ``np.sort``'s values, written out so
     that numba compiles a loop instead of its generic sort."""
@@ -350,7 +352,7 @@ def _sort_in_place(a, n):
         _sift_down(a, np.int64(0), end)
 
 
-@njit(cache=True)
+@inner()
 def _sift_down(a, i, n):
     while True:
         c = 2 * i + 1
@@ -366,13 +368,13 @@ def _sift_down(a, i, n):
         i = c
 
 
-@njit(cache=True)
+@inner()
 def _less(x, y):
     # the order of np.sort: NaN after every number
     return x < y or (y != y and x == x)
 
 
-@njit(cache=True)
+@inner()
 def _median_sorted(b, n):
     """``np.median`` of the sorted ``b[:n]`` (n >= 1)."""
     h = n // 2
@@ -381,7 +383,7 @@ def _median_sorted(b, n):
     return (b[h - 1] + b[h]) / 2
 
 
-@njit(cache=True)
+@inner()
 def _percentile90_sorted(b, n):
     """``np.percentile(b[:n], 90)`` (linear interpolation, NaN if any is NaN) of the sorted ``b[:n]``."""
     if b[n - 1] != b[n - 1]:
@@ -408,7 +410,7 @@ def _trimmed_mean(a):
     return s / (n - 2 * k)
 
 
-@njit(cache=True)
+@inner()
 def _morph(mask, dilate):
     h, w = mask.shape
     out = mask.copy()
@@ -429,7 +431,7 @@ def _morph(mask, dilate):
     return out
 
 
-@njit(cache=True)
+@inner()
 def _solve3(M, b):
     # Cramer's rule for the 3x3 normal equations.
     a, bb, c = M[0, 0], M[0, 1], M[0, 2]
@@ -443,7 +445,7 @@ def _solve3(M, b):
     return x
 
 
-@njit(cache=True)
+@inner()
 def _plane_fit(d, ring, keepmask_use, coef_prev, thresh):
     h, w = d.shape
     M = np.zeros((3, 3))
@@ -633,7 +635,7 @@ def _block_means_4(frame):
     return out
 
 
-@njit(cache=True)
+@inner()
 def _chessboard_distance(mask, cap):
     """Chessboard (L-infinity) distance of every pixel to the nearest True of ``mask`` within the
     window, capped at ``cap + 1``: ``dist <= n`` is ``cv2.dilate(mask, 3x3, iterations=n)``."""
@@ -921,7 +923,9 @@ class MarkerDetector:
         (half-resolution limits), only the blobs within them."""
         p = self.params
         H, W = frame_bgr.shape[:2]
-        b, bx0, by0, bx1, by1 = _binarize(ds, min(T, 254.0))
+        # (a window of the half frame is a strided view: made contiguous, so that one signature of
+        # the kernel is compiled, not a second one for the strided layout)
+        b, bx0, by0, bx1, by1 = _binarize(np.ascontiguousarray(ds), min(T, 254.0))
         if bx1 < 0:
             return []
         # the rest only on the bounding box of the thresholded pixels (usually the leg)

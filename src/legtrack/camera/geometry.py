@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..io.model import CameraConfig, MarkersConfig, Subject
 from ..rotations import quat_to_matrix
 
@@ -174,7 +175,7 @@ def _segment_rotation(x0, x1, x2, s, use_lateral, l0, l1, l2, R):
     R[0, 2], R[1, 2], R[2, 2] = z0, z1, z2
 
 
-@njit(cache=True)
+@inner()
 def _copy33(src, dst):
     """``dst[:] = src`` for (3, 3) arrays, written out (an array assignment compiles numba's
     shape check and its error message: seconds of compiling)."""

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from .detect import Blobs, _median_sorted, _sort_in_place
 
 MARKERS = ("hip", "knee", "ankle")
@@ -525,7 +526,7 @@ class MarkerIdentifier:
 _REASON_OF_CODE = (FOUND, NOT_FOUND, AMBIGUOUS, REJECTED_SHAPE, OUT_OF_VIEW)
 
 
-@njit(cache=True)
+@inner()
 def _median_small(a, n):
     """``np.median`` of ``a[:n]`` (n >= 1)."""
     b = np.empty(n)
@@ -535,7 +536,7 @@ def _median_small(a, n):
     return _median_sorted(b, n)
 
 
-@njit(cache=True)
+@inner()
 def _explained_kernel(u, v, z_area, b, free, nfree, f_px, D, pr):
     """:meth:`MarkerIdentifier._explained`: (refund, lo, hi)."""
     missing_cost, explained_cost, min_len, len_tol = pr[0], pr[1], pr[2], pr[3]
@@ -585,7 +586,7 @@ def _explained_kernel(u, v, z_area, b, free, nfree, f_px, D, pr):
     return refund, lo, hi
 
 
-@njit(cache=True)
+@inner()
 def _pair_cost_kernel(u, v, area, z_area, b, all_area_unknown, free, nfree, f_px, D, pr):
     """:meth:`MarkerIdentifier._pair_cost`: (cost, lo, hi)."""
     area_log_sigma, length_sigma, len_tol, min_len, min_hip_ankle = pr[4], pr[5], pr[3], pr[2], pr[6]

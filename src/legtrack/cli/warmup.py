@@ -47,7 +47,7 @@ NEEDS_KERNELS = {"track": "track", "batch": "track", "demo": "track", "overlay":
 #: Warm-up scopes, each covering the ones before it.
 SCOPES = ("track", "all")
 #: Modules holding numba kernels (their sources key the stamp).
-KERNEL_MODULES = ("legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.frame_kernels",
+KERNEL_MODULES = ("legtrack._jit", "legtrack.camera.detect", "legtrack.camera.depth", "legtrack.camera.frame_kernels",
                   "legtrack.camera.geometry", "legtrack.camera.identify", "legtrack.imu.gradient_descent",
                   "legtrack.imu.gyro",
                   "legtrack.imu.madgwick", "legtrack.imu.split",

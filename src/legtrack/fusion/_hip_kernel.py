@@ -7,12 +7,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 # the 3x3 inverse by the adjugate, shared with the split filter; numba's cache keys these
 # kernels on this file only, so an edit to it there needs the cache folder cleared
 from ..imu.split import _inv3
 
 
-@njit(cache=True)
+@inner()
 def _mm(A, B, out):
     """``out = A B`` (explicit loops, the sum over ``k`` in order)."""
     for i in range(A.shape[0]):
@@ -23,7 +24,7 @@ def _mm(A, B, out):
             out[i, j] = s
 
 
-@njit(cache=True)
+@inner()
 def _mmt(A, B, out):
     """``out = A B^T`` (explicit loops, the sum over ``k`` in order)."""
     for i in range(A.shape[0]):
@@ -34,7 +35,7 @@ def _mmt(A, B, out):
             out[i, j] = s
 
 
-@njit(cache=True)
+@inner()
 def _affine3(R, v, p, out):
     """``out = p + R v`` (3-vectors)."""
     for i in range(3):
@@ -44,7 +45,7 @@ def _affine3(R, v, p, out):
         out[i] = s
 
 
-@njit(cache=True)
+@inner()
 def _chol6(A, L):
     """Lower Cholesky factor of a symmetric positive definite 6x6 matrix (lower triangle
     of ``L`` written)."""
@@ -59,7 +60,7 @@ def _chol6(A, L):
                 L[i, j] = s / L[j, j]
 
 
-@njit(cache=True)
+@inner()
 def _predict6(P, dt, q, Pn):
     """``P = F P F^T + Q`` in place (``F = [[I, dt I], [0, I]]``, white-acceleration ``Q``);
     ``Pn`` (6, 6) scratch. The RTS pass recomputes the predicted covariances with it
@@ -82,7 +83,7 @@ def _predict6(P, dt, q, Pn):
         P[3 + k, 3 + k] += q * dt
 
 
-@njit(cache=True)
+@inner()
 def _camera_update6(x, P, p, cov, floor, gate, n_rej, max_rejects, S, Si, K, yv, Rm, A, AP):
     """A camera hip ``p (3,)`` with covariance ``cov (3, 3)`` (finite; ``+ floor I``) into the
     hip filter's ``x (6,)``, ``P (6, 6)`` in place, behind the NIS gate with the
@@ -433,7 +434,7 @@ def _interp_rows(ts, ps, t_dst, max_gap, out):
             out[i, k] = v
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _lu3(N, LU, piv):
     """LU factors of a 3x3 ``N`` with partial pivoting (LAPACK's ``getrf``) -> ``LU``, the row
     order -> ``piv``; returns the determinant (0 when singular)."""
@@ -463,7 +464,7 @@ def _lu3(N, LU, piv):
     return det
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _lu3_solve(LU, piv, b, out):
     """``out = N^-1 b`` from :func:`_lu3`'s factors."""
     for i in range(3):
@@ -478,7 +479,7 @@ def _lu3_solve(LU, piv, b, out):
         out[i] = s / LU[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _reprojection_normal(q, us, ds, ok, cov, var3d, f, linear, zs, N, g):
     """The normal equations of frame ``f`` at ``q`` (``linear``: the direct linear start's,
     weights divided by ``zs^2``; else the Gauss-Newton step's): ``N (3, 3)``, ``g (3,)``

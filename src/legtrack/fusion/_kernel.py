@@ -41,6 +41,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..imu.gradient_descent import _gd_step_kernel   # eq. 9, eq. 10, eq. 11 (shared with legtrack.imu)
 from .layout import (EV_CAMERA, EV_KNEE, EV_N_IMU, H_COV_NEGATIVE, H_COV_NOT_PD, H_GAP, H_NIS, H_NONFINITE,
                      H_QUAT_NORM, IB, IQ, IW, NC, NM, NS, PV_ACC_GATE, PV_BIAS_PSD, PV_BIAS_TAU, PV_CAMERA_MAX_REJECTS,
@@ -58,7 +59,7 @@ _FM = {"reassoc", "contract", "nsz", "arcp"}
 _EM = "numpy"
 
 
-@njit(cache=True)
+@inner()
 def _offsets(n, nseg):
     """``layout.mount_offset(n), layout.camera_pose_offset(n)`` (-1: not in the state)."""
     extra = n - NS * nseg
@@ -71,7 +72,7 @@ def _offsets(n, nseg):
     return mo, co
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _health(x, P, nseg, chol, fail, L):
     """Cheap checks per segment (finite state and diagonal, unit quaternion, diagonal
     >= -1e-12), O(n); with ``chol`` also a Cholesky attempt of ``P + 1e-9 I`` (O(n^3),
@@ -132,7 +133,7 @@ def _health(x, P, nseg, chol, fail, L):
     return False
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _rot(q, v, out):
     w, ux, uy, uz = q[0], q[1], q[2], q[3]
     uu = ux * ux + uy * uy + uz * uz
@@ -146,7 +147,7 @@ def _rot(q, v, out):
     out[2] = a * v[2] + 2.0 * uv * uz + 2.0 * w * cz
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _drot_dq(q, v, J):
     """J (3, 4) = d rot(q, v) / dq."""
     w, ux, uy, uz = q[0], q[1], q[2], q[3]
@@ -170,7 +171,7 @@ def _drot_dq(q, v, J):
     J[2, 2] -= 2.0 * w * v[0]
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _triad(q, acc, mag, field, out):
     """See model.triad_measurement (in scalars: no scratch)."""
     for i in range(4):
@@ -240,7 +241,7 @@ def _predict(x, P, dt, nseg, pv, gnext, frac):
                 np.empty((3, 4)), np.empty((NS, P.shape[0])))
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4, T):
     """x, P over dt (in place): the process model (eq. 2, eq. 3, eq. 4; eq. 6) discretised
     (eq. 22, eq. 23, eq. 24). Block-diagonal Phi, see model.propagate_segment.
@@ -388,7 +389,7 @@ def _predict_ws(x, P, dt, nseg, pv, gnext, frac, lead, M44, M43, V4, T):
                 P[j, i] = v
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _normalize(x, P, nseg, qh):
     """Unit quaternions, ``P`` through the normalisation's Jacobian (symmetric ``P`` on
     entry; only the quaternion rows are transformed, their columns mirrored).
@@ -432,7 +433,7 @@ def _normalize(x, P, nseg, qh):
             x[i0 + i] = qh[i]
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _symmetrize(P):
     """``P <- (P + P^T) / 2`` in place."""
     n = P.shape[0]
@@ -443,7 +444,7 @@ def _symmetrize(P):
             P[j, i] = v
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _nonzeros(H, m, nzk, nzc):
     """The column indices of the nonzeros of the first ``m`` rows of ``H`` -> ``nzk`` (7, n)
     int64, their count per row -> ``nzc`` (7) int64."""
@@ -468,7 +469,7 @@ def _update(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     return _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc)
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     """EKF update (eq. 25, eq. 26) with the nonzeros of ``H`` given (``nzk (7, n), nzc (7)``
     int64 from :func:`_nonzeros`: a constant Jacobian's are found once); returns (nis,
@@ -636,7 +637,7 @@ def _update_nz(x, P, y, H, R, m, S_out, gate, Wmn, Wmm, Wm, nzk, nzc):
     return nis, True
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def meas1_jacobians(nseg, n, pv, H1, R1):
     """Measurement 1's Jacobians ``H1 (nseg, 7, n)`` and noises ``R1 (nseg, 7, 7)`` (eq. 13),
     constant per segment (0/1 selectors): gyro rows ``w + b``, quaternion rows ``q``."""
@@ -651,7 +652,7 @@ def meas1_jacobians(nseg, n, pv, H1, R1):
             R1[s, 3 + k, 3 + k] = pv[PV_QUAT_VAR + 4 * s + k]
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def meas1(x, o, gyr, qn, use_q, y):
     """Measurement 1 (eq. 12, eq. 13) of the segment at offset ``o``, ``model.meas1``: the
     innovation ``y = [gyr - (w + b), q_nabla - q]`` (7,), or its first 3 entries without
@@ -668,7 +669,7 @@ def meas1(x, o, gyr, qn, use_q, y):
             y[3 + k] = sg * qn[k] - x[o + IQ + k]
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
     """Measurement 2 (eq. 15, eq. 16, eq. 17, eq. 18: the knee constraint in acceleration form),
     ``model.meas2``:
@@ -716,7 +717,7 @@ def meas2(x, f, dw, lever, y, H2, a, r3, J, Mq, ek):
                 H2[i, o + IW + j] = sign * sacc
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def _pose_rot(x, co, g, r, dr):
     """``model.camera_pose_rotation``: ``r = R(delta)^T g`` (3,) and ``dr = d r / d delta``
     (3, 3), ``delta = x[co:co + 3]``."""
@@ -747,7 +748,7 @@ def _pose_rot(x, co, g, r, dr):
     dr[2, 1] += g[0] / n2
 
 
-@njit(cache=True, fastmath=_FM, error_model=_EM)
+@inner(fastmath=_FM, error_model=_EM)
 def meas3(x, kind, z, Amat, Rcw, nseg, mo, yc, Hc, vs, dvs, uu, r3, J, co, Reff, gw, dR):
     """Measurement 3 (eq. 19, eq. 20; camera joint-difference vectors), ``model.meas3``.
 

@@ -65,6 +65,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..rotations import davenport_q_method, quat_from_two_vectors, quat_normalize, quat_rotate
 
 __all__ = ["GradientDescentParams", "GradientDescent", "gd_step", "gradient_descent_orientation",
@@ -217,7 +218,7 @@ def _gradient_descent_numpy(q0, time_s, gyr, acc, mag, field_world_uT, alpha, mi
 # numba kernel (private; same maths as gd_step)
 # ----------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@inner()
 def _add_grad(q, dx, dy, dz, sx, sy, sz, grad):
     w, x, y, z = q[0], q[1], q[2], q[3]
     f0 = (1 - 2 * (y * y + z * z)) * dx + 2 * (x * y + w * z) * dy + 2 * (x * z - w * y) * dz - sx
@@ -233,7 +234,7 @@ def _add_grad(q, dx, dy, dz, sx, sy, sz, grad):
                       + (x * dx + y * dy) * f2)
 
 
-@njit(cache=True)
+@inner()
 def _gd_step_kernel(q, g, a, m, fdir, has_field, dt, alpha, min_rate, mode, out, grad):
     """Write ``gd_step`` of ``q`` into ``out`` (all float64 arrays; ``grad`` is scratch (4,))."""
     for i in range(4):

@@ -16,12 +16,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..rotations import quat_from_rotvec, quat_mul, quat_normalize
 
 __all__ = ["integrate_gyro"]
 
 
-@njit(cache=True)
+@inner()
 def _exp_mul_inplace(q, wx, wy, wz, dt, out):
     """``out = q (x) exp([wx, wy, wz] dt / 2)`` (q, out: length-4 float64)."""
     ax, ay, az = wx * dt, wy * dt, wz * dt

@@ -53,6 +53,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..constants import EARTH_FIELD_NED_UT
 
 __all__ = ["SplitParams", "SplitResult", "delay_corrected", "split_orientation"]
@@ -352,7 +353,7 @@ def delay_corrected(time_s, gyr_rad_s, delay_s: float) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------------ kernel
 
-@njit(cache=True)
+@inner()
 def _qmul(a, b, out):
     w = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
     x = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
@@ -361,7 +362,7 @@ def _qmul(a, b, out):
     out[0], out[1], out[2], out[3] = w, x, y, z
 
 
-@njit(cache=True)
+@inner()
 def _qnorm(q):
     s = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if s > 0.0:
@@ -369,7 +370,7 @@ def _qnorm(q):
             q[i] /= s
 
 
-@njit(cache=True)
+@inner()
 def _qrot(q, v, out):
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
     x = (1 - 2 * q2 * q2 - 2 * q3 * q3) * v[0] + 2 * v[1] * (q2 * q1 - q0 * q3) + 2 * v[2] * (q0 * q2 + q3 * q1)
@@ -378,7 +379,7 @@ def _qrot(q, v, out):
     out[0], out[1], out[2] = x, y, z
 
 
-@njit(cache=True)
+@inner()
 def _qdelta(delta, q, out):
     """``[cos d/2, 0, 0, sin d/2] (x) q`` (a heading rotation about the world z axis)."""
     c = math.cos(0.5 * delta)
@@ -389,7 +390,7 @@ def _qdelta(delta, q, out):
     out[3] = c * q[3] + s * q[0]
 
 
-@njit(cache=True)
+@inner()
 def _butter(tau, ts, b, a):
     """Second-order Butterworth low-pass (cut-off ``sqrt 2 / (2 pi tau)``); passthrough when
     ``tau < ts / 2``."""
@@ -407,7 +408,7 @@ def _butter(tau, ts, b, a):
     a[1] = (1.0 - math.sqrt(2.0) * c + c * c) / d
 
 
-@njit(cache=True)
+@inner()
 def _lp(x, tau, ts, b, a, st, out):
     """Low-pass of vector ``x`` (k,) with state ``st`` (2, k): the running mean for the first
     ``tau`` seconds, then the filter started in its steady state at that mean."""
@@ -436,14 +437,14 @@ def _lp(x, tau, ts, b, a, st, out):
         out[i] = y
 
 
-@njit(cache=True)
+@inner()
 def _gain(tau, ts):
     if tau <= 0.0:
         return 1.0
     return 1.0 - math.exp(-ts / tau)
 
 
-@njit(cache=True)
+@inner()
 def _wrap(x):
     if x > math.pi:
         return x - 2.0 * math.pi
@@ -452,7 +453,7 @@ def _wrap(x):
     return x
 
 
-@njit(cache=True)
+@inner()
 def _mm3(A, B, out):
     """``out = A B`` of 3x3 matrices, the sum over ``k`` in order."""
     for i in range(3):
@@ -463,7 +464,7 @@ def _mm3(A, B, out):
             out[i, j] = s
 
 
-@njit(cache=True)
+@inner()
 def _mm3t(A, B, out):
     """``out = A B^T`` of 3x3 matrices, the sum over ``k`` in order."""
     for i in range(3):
@@ -474,7 +475,7 @@ def _mm3t(A, B, out):
             out[i, j] = s
 
 
-@njit(cache=True)
+@inner()
 def _inv3(A, out):
     """Inverse of a 3x3 matrix by its adjugate."""
     a, b, c = A[0, 0], A[0, 1], A[0, 2]

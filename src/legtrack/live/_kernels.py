@@ -21,18 +21,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._jit import inner
 from ..fusion.layout import IQ, IW, NM, NS
 
 #: Bits returned by :func:`screen_sample`.
 KEEP, ACC_OK, MAG_OK = 1, 2, 4
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _finite3(v):
     return np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _norm3(v):
     return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
@@ -69,7 +70,7 @@ def screen_sample(g, a, m, gyr_lim, acc_lim, field_norm_uT, field_down_uT, gravi
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _gradient_at(t, v, lo, hi, k, out):
     """``np.gradient(v[lo:hi], t[lo:hi], axis=0)[k - lo]`` (3 columns; zeros for one row):
     the second-order central difference inside, first order at the ends, the uniform
@@ -103,7 +104,7 @@ def _gradient_at(t, v, lo, hi, k, out):
         out[c] = ca * v[k - 1, c] + cb * v[k, c] + cc * v[k + 1, c]
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _knee_ok(t, a, lo, hi, i, gap_s):
     """Row ``i`` of :func:`~legtrack.fusion.screening.knee_masked` on ``[lo, hi)``: its
     accelerometer finite and no interval longer than ``gap_s`` next to it."""
@@ -116,7 +117,7 @@ def _knee_ok(t, a, lo, hi, i, gap_s):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _interp(x, xp0, xp1, y0, y1):
     """``np.interp`` between two nodes ``xp0 < x < xp1`` (its formula and NaN retry)."""
     slope = (y1 - y0) / (xp1 - xp0)
@@ -168,7 +169,7 @@ def knee_row(tt, gt, at, lo, hi, k, ts, gs, as_, lo_s, hi_s, t, gap_s, dw_max, f
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _qmul(p, q, out):
     pw, px, py, pz = p[0], p[1], p[2], p[3]
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
@@ -178,7 +179,7 @@ def _qmul(p, q, out):
     out[3] = pw * qz + px * qy - py * qx + pz * qw
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _mount_direction(x, o, u):
     """:func:`legtrack.fusion.model.mount_directions` of the states ``x[o:o + 2]``."""
     w1, w2 = x[o + 1], -x[o]
@@ -209,7 +210,7 @@ def segment_orientations(x, mo, q_segment_sensor, q_out, s1, s2, u):
                 q_out[s, c] = -q_out[s, c]
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
@@ -255,7 +256,7 @@ def hip_input(x, mo, A0, p_knee0, axis0, tt, gt, at, lo, hi, k, gravity_m_s2, ac
         out[0] = out[1] = out[2] = np.nan
 
 
-@njit(cache=True, error_model="numpy")
+@inner(error_model="numpy")
 def _signed_angle_deg(a, b, axis, s1, s2):
     """``legtrack.kinematics.angles._signed_angle_deg`` for one row (``a``, ``b`` changed)."""
     n = _norm3(axis)
