@@ -46,6 +46,18 @@ def test_the_estimate_is_the_posterior_mean_by_hand():
     assert np.all(off.factor == 1.0) and off.by_pattern == {}
 
 
+
+def test_a_set_seen_in_a_few_isolated_frames_takes_the_pooled_estimate():
+    t, _, z_r, z_a = _frames(0.03, 0.0)
+    pat = np.full(t.shape, 7)
+    pat[[40, 100, 160]] = 5                       # three frames, three blocks: too few frames
+    z_r[[40, 100, 160]] *= 1.2                    # their own scale would be far off
+    ds = reprojection_depth_scale(t, z_r, z_a, pat, 0.02, 0.005, min_blocks=3)
+    assert 5 not in ds.by_pattern
+    np.testing.assert_allclose(ds.factor[pat == 5], 1 / (1 + ds.by_pattern[-1]["rho"]))
+    own = reprojection_depth_scale(t, z_r, z_a, pat, 0.02, 0.005, min_blocks=3, min_frames=3)
+    assert own.by_pattern[5]["blocks"] == 3 and own.by_pattern[5]["rho"] > 0.1
+
 def test_the_posterior_variance_is_the_error_over_sessions():
     """Sessions drawn from the priors: the corrected scale's error has the stated variance,
     below both the uncorrected (sigma_r^2) and the fully corrected (sigma_a^2 + v) ones."""

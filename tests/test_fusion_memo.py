@@ -40,6 +40,20 @@ def test_reuse_inside_a_scope_only_for_equal_inputs():
     assert len(calls) == 7
 
 
+
+def test_an_input_by_identity_is_never_taken_for_a_later_object():
+    calls, compute = _counting()
+    with memo.scope():
+        results = []
+        for k in range(50):
+            obj = type("Split", (), {})()                 # dropped after each round: CPython reuses ids
+            results.append(memo.reuse("k", (memo.ByIdentity(obj), 1.0), compute))
+            held = memo.ByIdentity(obj)
+            assert memo.reuse("k", (held, 1.0), compute) is results[-1]   # the same object: reused
+            del obj, held
+        assert len({id(r) for r in results}) == 50 and len(calls) == 50
+    assert memo.ByIdentity(1) != 1 and memo.ByIdentity(results) == memo.ByIdentity(results)
+
 def test_run_fusion_runs_the_split_filter_once_per_imu(simulated, monkeypatch):
     """Fusion mode with the split filter in both passes (the IMU-only chain and the fused
     run): two split-filter runs (one per IMU), not four, and the same result as without

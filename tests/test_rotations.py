@@ -77,6 +77,20 @@ def test_rotate_known_answer():
     np.testing.assert_allclose(q, [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], atol=1e-15)
 
 
+
+@pytest.mark.parametrize("call", [
+    lambda: r.quat_rotate([1.0, 0, 0, 0], [1.0, 2.0, 3.0, 4.0]),
+    lambda: r.quat_rotate(np.ones(5), [1.0, 0, 0]),
+    lambda: r.quat_rotate(np.ones((3, 3)), np.ones((3, 3))),
+    lambda: r.quat_mul(np.ones(5), r.IDENTITY),
+    lambda: r.quat_mul(r.IDENTITY, np.ones((2, 3))),
+    lambda: r.quat_mul(1.0, r.IDENTITY),
+])
+def test_products_reject_a_wrong_last_axis(call):
+    # The per-component products would silently read the first components of a longer axis.
+    with pytest.raises(ValueError, match=r"must have shape \(\.\.\., [34]\)"):
+        call()
+
 @SETTINGS
 @given(quat_raw)
 def test_to_matrix_matches_scipy_and_back(q):

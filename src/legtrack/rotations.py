@@ -30,9 +30,17 @@ def _f(a) -> np.ndarray:
     return np.asarray(a, dtype=float)
 
 
+def _last_axis(a: np.ndarray, n: int, name: str) -> None:
+    # The per-component products below would read the first n components of any longer axis.
+    if a.ndim == 0 or a.shape[-1] != n:
+        raise ValueError(f"{name} must have shape (..., {n}), got {a.shape}")
+
+
 def quat_mul(p, q) -> np.ndarray:
-    """Hamilton product ``p * q``, shape ``(..., 4)``."""
+    """Hamilton product ``p * q``, shape ``(..., 4)`` (the exact bilinear product, unit or not)."""
     p, q = _f(p), _f(q)
+    _last_axis(p, 4, "p")
+    _last_axis(q, 4, "q")
     pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
     qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(np.broadcast_shapes(p.shape[:-1], q.shape[:-1]) + (4,))
@@ -106,8 +114,14 @@ def matrix_to_quat(R) -> np.ndarray:
 
 
 def quat_rotate(q, v) -> np.ndarray:
-    """Rotate vectors: ``q * v * conj(q)``, i.e. ``R(q) @ v``; shapes ``(..., 4)``, ``(..., 3)``."""
+    """Rotate vectors by unit quaternions: ``R(q) @ v``; shapes ``(..., 4)``, ``(..., 3)``.
+
+    ``q`` must be of unit norm: the formula (``v + w t + u x t``, ``t = 2 u x v``) equals the
+    sandwich ``q * v * conj(q)`` only on the unit sphere, and is not normalised here.
+    """
     q, v = _f(q), _f(v)
+    _last_axis(q, 4, "q")
+    _last_axis(v, 3, "v")
     # v + w t + u x t with t = 2 u x v, the cross products written out per component
     # (the same products and sums as np.cross, without its axis moves)
     w, ux, uy, uz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]

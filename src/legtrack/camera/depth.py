@@ -71,8 +71,13 @@ class DepthParams:
         1 sigma of the frame-to-frame noise of a 3D marker-to-marker distance (skin motion).
         Default 0.006.
     depth_accel_sigma_m_s2 : float or (float, float, float)
-        Process noise: 1 sigma of the depth acceleration of a marker (white), one for all
-        three markers or one each (hip, knee, ankle), m/s^2. Default 4.
+        Process noise: 1 sigma of the depth acceleration of a marker, one for all
+        three markers or one each (hip, knee, ankle), m/s^2. Default 4. It is the discrete
+        white-noise-acceleration model, constant over each frame step
+        (``Q = sigma^2 [dt^4/4, dt^3/2; dt^3/2, dt^2]``): its equivalent spectral density is
+        ``sigma^2 dt``, so a value tuned at 30 frames/s (as the defaults are) means half the
+        density at 60 frames/s, and a skipped frame's single step of ``2 dt`` gives twice the
+        velocity variance of two steps.
     initial_velocity_sigma_m_s : float
         Default 0.5.
     iterations : int

@@ -215,8 +215,9 @@ class CameraParams:
     offline_segment_tilt_sigma : float
         1 sigma of the segment frame's ``|n . r|`` (its error over a recording: 1-7 % on
         the wide tuning family's clean sessions, median 3 %). Default 0.04.
-    offline_depth_accel_sigma_m_s2 : tuple of float
-        The offline re-run's process noise per marker (hip, knee, ankle; m/s^2): the knee
+    offline_depth_accel_sigma_m_s2 : float or tuple of float
+        The offline re-run's process noise per marker (hip, knee, ankle; m/s^2; one value
+        for all three is broadcast; applied where the re-run is made): the knee
         and ankle swing (running: +-0.3-0.5 m at 1.4 strides/s, 20-40 m/s^2 peak), the hip
         does not; the forward pass keeps ``depth.depth_accel_sigma_m_s2`` (its predictions
         feed the identification). Default (4, 15, 15), chosen on the wide tuning family
@@ -1255,7 +1256,8 @@ def _refilter(cols: dict, tracker: CameraTracker, pms: list, lat: np.ndarray | N
     F = len(log)
     off, seg, s_axis = tracker._offsets
     dp = dataclasses.replace(p.depth, outlier_gate=float("inf"),
-                             depth_accel_sigma_m_s2=tuple(float(v) for v in p.offline_depth_accel_sigma_m_s2))
+                             depth_accel_sigma_m_s2=tuple(float(v) for v in np.broadcast_to(
+                                 np.asarray(p.offline_depth_accel_sigma_m_s2, float), (3,))))
     w_mom = np.zeros(3)
     if p.offline_tilt_moments and p.depth.tilt_correction:
         w_mom = moments_weights(np.array([np.full(3, np.nan) if u[2] is None else u[2][7] for u in log]),

@@ -21,7 +21,8 @@ camera centre: their image points, hence all the image-plane information, are un
 ``v``: the frame residuals are correlated over time (the smoothed area depths, the chain's
 slow orientation errors), so ``d`` is the median of the block means over ``block_s`` and ``v``
 ``pi / 2`` times their variance over the number of blocks (the median's variance for normal
-blocks). The median, not the mean: the standing start's blocks differ from the moving part's
+blocks, while the residuals' correlation time is well below ``block_s``; longer correlations
+make ``v`` too small: 2x at a correlation time of ``block_s``, docs/model.md section 7e). The median, not the mean: the standing start's blocks differ from the moving part's
 by ~0.6 % on the tuning sessions (docs/model.md, section 7e), and a few frames of another
 kind must not set the session's scale.
 
@@ -77,7 +78,8 @@ def _estimate(t, d, block_s):
 
 
 def reprojection_depth_scale(time_s, z_reprojection_m, z_camera_m, patterns, scale_sigma: float,
-                             camera_scale_sigma: float, block_s: float = 1.0, min_blocks: int = 3) -> DepthScale:
+                             camera_scale_sigma: float, block_s: float = 1.0, min_blocks: int = 3,
+                             min_frames: int = 30) -> DepthScale:
     """The per-frame factor of the reprojection hips' camera-frame positions (module doc).
 
     Parameters
@@ -95,6 +97,9 @@ def reprojection_depth_scale(time_s, z_reprojection_m, z_camera_m, patterns, sca
         Block length of the mean's variance, s.
     min_blocks : int
         A set of markers with fewer blocks than this takes the pooled estimate.
+    min_frames : int
+        ... or with fewer frames than this (three isolated frames make three "blocks" and a
+        variance of two degrees of freedom).
 
     Returns
     -------
@@ -131,7 +136,7 @@ def reprojection_depth_scale(time_s, z_reprojection_m, z_camera_m, patterns, sca
     for p in np.unique(pat[both]):
         sel = both & (pat == p)
         est = rho(sel)
-        if est["blocks"] >= min_blocks:
+        if est["blocks"] >= min_blocks and est["frames"] >= min_frames:
             out[int(p)] = est
             factor[pat == p] = 1.0 / (1.0 + est["rho"])
     return DepthScale(factor, out)

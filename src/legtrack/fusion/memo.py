@@ -47,6 +47,21 @@ def _key(a):
     return a
 
 
+class ByIdentity:
+    """An input compared by the identity of the object it holds (which it keeps alive, so no
+    later object can take its ``id`` while the scope keeps the key)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ByIdentity) and other.obj is self.obj
+
+    __hash__ = None
+
+
 def _same(a, b) -> bool:
     return a is b or a == b
 

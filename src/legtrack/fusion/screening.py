@@ -15,7 +15,7 @@ import numpy as np
 
 from ..imu.split import split_orientation
 from ..rotations import quat_conj, quat_rotate
-from .memo import reuse
+from .memo import ByIdentity, reuse
 from .params import FusionGeometry, FusionParams
 
 __all__ = ["measurement1_inputs", "finite_rows", "rows_within", "norm_rows", "interp_cols", "interp_finite", "saturated", "screen_imu",
@@ -244,8 +244,8 @@ def measurement1_inputs(recs, params: FusionParams, geo: FusionGeometry):
     out = []
     for r in recs:
         sp = split_of(r, geo.field_world_uT)
-        # keyed by the split result itself (a scope keeps it, so its id names it until the scope ends)
-        out.append(reuse("measurement 1 inputs", (id(sp), np.asarray(geo.field_world_uT, float),
+        # keyed by the split result itself: the key holds it, so no other object takes its place
+        out.append(reuse("measurement 1 inputs", (ByIdentity(sp), np.asarray(geo.field_world_uT, float),
                                                   float(geo.gravity_m_s2)),
                          lambda r=r, sp=sp: _split_inputs(r, sp, geo)))
     qv = (float(params.split_quat_var),) * 4
