@@ -221,3 +221,16 @@ def test_broadcasting_over_leading_axes():
     np.testing.assert_allclose(r.quat_mul(q, r.quat_conj(q))[..., 0], 1.0)
     with pytest.raises(ValueError):
         r.quat_normalize(np.zeros(4))
+
+
+def test_angle_between_orientations_is_exact_near_zero_and_pi():
+    rng = np.random.default_rng(11)
+    q = r.quat_normalize(rng.standard_normal((500, 4)))
+    assert np.all(r.quat_angle_rad(q, q) < 1e-14)
+    assert np.all(r.quat_angle_rad(q, -q) < 1e-14)                    # the same rotation
+    for ang in (1e-9, 1e-4, 1.0, np.pi - 1e-6):
+        axis = rng.standard_normal((500, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        p = r.quat_mul(q, r.quat_from_rotvec(axis * ang))
+        np.testing.assert_allclose(r.quat_angle_rad(q, p), ang, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(r.quat_angle_rad(q, p), (_sp(q).inv() * _sp(p)).magnitude(), rtol=1e-9, atol=1e-15)

@@ -181,9 +181,13 @@ def quat_from_axis_angle(axis, angle_rad) -> np.ndarray:
 
 
 def quat_angle_rad(q_a, q_b) -> np.ndarray:
-    """Angle (rad, in [0, pi]) of the rotation between two orientations."""
-    d = np.abs(np.sum(quat_normalize(q_a) * quat_normalize(q_b), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    """Angle (rad, in [0, pi]) of the rotation between two orientations.
+
+    ``2 atan2(|v|, |w|)`` of the relative quaternion ``conj(q_a) q_b``: exact to round-off at
+    every angle (``2 acos(|q_a . q_b|)`` loses half the digits near 0: ~3e-8 rad for equal
+    inputs)."""
+    rel = quat_mul(quat_conj(quat_normalize(q_a)), quat_normalize(q_b))
+    return 2.0 * np.arctan2(np.sqrt(np.sum(rel[..., 1:] ** 2, axis=-1)), np.abs(rel[..., 0]))
 
 
 def quat_slerp(q0, q1, t) -> np.ndarray:
