@@ -77,6 +77,20 @@ def test_rotate_known_answer():
     np.testing.assert_allclose(q, [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], atol=1e-15)
 
 
+
+@pytest.mark.parametrize("call", [
+    lambda: r.quat_rotate([1.0, 0, 0, 0], [1.0, 2.0, 3.0, 4.0]),
+    lambda: r.quat_rotate(np.ones(5), [1.0, 0, 0]),
+    lambda: r.quat_rotate(np.ones((3, 3)), np.ones((3, 3))),
+    lambda: r.quat_mul(np.ones(5), r.IDENTITY),
+    lambda: r.quat_mul(r.IDENTITY, np.ones((2, 3))),
+    lambda: r.quat_mul(1.0, r.IDENTITY),
+])
+def test_products_reject_a_wrong_last_axis(call):
+    # The per-component products would silently read the first components of a longer axis.
+    with pytest.raises(ValueError, match=r"must have shape \(\.\.\., [34]\)"):
+        call()
+
 @SETTINGS
 @given(quat_raw)
 def test_to_matrix_matches_scipy_and_back(q):
@@ -207,3 +221,16 @@ def test_broadcasting_over_leading_axes():
     np.testing.assert_allclose(r.quat_mul(q, r.quat_conj(q))[..., 0], 1.0)
     with pytest.raises(ValueError):
         r.quat_normalize(np.zeros(4))
+
+
+def test_angle_between_orientations_is_exact_near_zero_and_pi():
+    rng = np.random.default_rng(11)
+    q = r.quat_normalize(rng.standard_normal((500, 4)))
+    assert np.all(r.quat_angle_rad(q, q) < 1e-14)
+    assert np.all(r.quat_angle_rad(q, -q) < 1e-14)                    # the same rotation
+    for ang in (1e-9, 1e-4, 1.0, np.pi - 1e-6):
+        axis = rng.standard_normal((500, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        p = r.quat_mul(q, r.quat_from_rotvec(axis * ang))
+        np.testing.assert_allclose(r.quat_angle_rad(q, p), ang, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(r.quat_angle_rad(q, p), (_sp(q).inv() * _sp(p)).magnitude(), rtol=1e-9, atol=1e-15)
