@@ -115,3 +115,12 @@ def test_depth_noises_must_be_positive():
         for bad in (0.0, -1.0, float("nan")):
             with pytest.raises(ValueError, match=name):
                 DepthParams(**{name: bad})
+
+
+def test_helpers_compiled_for_kernels_only_refuse_python_calls():
+    # (compiled without numba's Python wrapper: a direct call would jump to a missing entry point)
+    with pytest.raises(TypeError, match="from_python"):
+        split._mm3(np.eye(3), np.eye(3), np.empty((3, 3)))
+    out = np.empty((3, 3))
+    _mm3(np.diag([1.0, 2.0, 3.0]), np.full((3, 3), 2.0), out)
+    np.testing.assert_array_equal(out, [[2.0] * 3, [4.0] * 3, [6.0] * 3])
