@@ -96,3 +96,38 @@ def test_collecting_mode_reports_every_cell(tmp_path):
     assert probs[-1].message == "... and 11 more unreadable cells or rows"
     collected: list = []
     assert read_numeric_csv(p, COLS, problems=collected) is not None and len(collected) == 21
+
+
+def _tricky(n=400, k=7, seed=3):
+    """Values whose text is easy to get wrong: signed zeros, NaN, infinities, integers, tiny and huge."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n, k)) * 10.0 ** rng.integers(-20, 20, size=(n, k))
+    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1.0, -1.0, 123456789.0, 0.1, 1e16, 5e-324, 2.0 ** 53])
+    a.flat[rng.choice(a.size, a.size // 3, replace=False)] = rng.choice(special, a.size // 3)
+    return a
+
+
+def test_format_table_is_each_cell_formatted_alone():
+    import io
+    from legtrack.io.csvio import format_table
+    a = _tricky()
+    # np.savetxt's text (format_rows before it formatted whole rows), NaN and inf included
+    b = np.where(np.isfinite(a), a, 0.0)
+    b[:, 0] = np.round(b[:, 0] * 1e-15)
+    buf = io.StringIO()
+    np.savetxt(buf, b, delimiter=",", fmt=["%d"] + ["%.9g"] * 6)
+    assert format_rows(b, int_columns=(0,)) == buf.getvalue()
+    buf = io.StringIO()
+    np.savetxt(buf, a, delimiter=",", fmt="%.9g")
+    assert format_rows(a) == buf.getvalue()
+    # the per-cell f-strings of the OpenSim and TRC writers, with a text for non-finite cells
+    for sub in ("NaN", ""):
+        want = ["\t".join(f"{x:.10g}" if np.isfinite(x) else sub for x in row) for row in a]
+        assert format_table(a, "%.10g", "\t", sub) == want
+    seps = ["\t", ",", ",", ",", "\t", ","]
+    want = ["".join(c + s for c, s in zip([f"{x:.6g}" if np.isfinite(x) else "" for x in row], seps + [""]))
+            for row in a]
+    assert format_table(a, "%.6g", seps, "") == want
+    # one column left to its format's own text of NaN, the others replaced
+    want = ["\t".join(f"{x:.9g}" if j == 0 or np.isfinite(x) else "NaN" for j, x in enumerate(row)) for row in a]
+    assert format_table(a, "%.9g", "\t", [None] + ["NaN"] * 6) == want

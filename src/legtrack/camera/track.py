@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import InputError, UsageError
 from ..io.model import CameraConfig, MarkersConfig, Session, Subject
 from ..io.video import READ_AHEAD_FRAMES, VideoReader
+from ..io.csvio import format_table
 from ..io.results import write_joints_csv
 from ..types import CameraJoints
 from . import frame_kernels as fk
@@ -933,20 +934,20 @@ class CameraTrack:
         write_detections_csv(out / "camera_detections.csv", self)
 
 
-def _fmt(x: float) -> str:
-    return "" if not np.isfinite(x) else f"{x:.6g}"
-
-
 def write_detections_csv(path, tr: CameraTrack) -> None:
     """``camera_detections.csv``: one row per frame and marker (columns :data:`DETECTION_COLUMNS`)."""
     path = Path(path)
+    F, M = len(tr.frame_times_s), len(MARKERS)
+    # the numeric cells of each row (frame, marker): %.6g, empty when not finite
+    cells = np.stack([tr.uv_px[..., 0], tr.uv_px[..., 1], tr.area_px, tr.thresholded_px, tr.contrast_dn,
+                      tr.elongation, tr.depth_m], axis=-1).reshape(F * M, 7)
+    num = format_table(cells, "%.6g", ",", "")
+    times = format_table(np.asarray(tr.frame_times_s, float).reshape(F, 1), "%.9g", ",")
+    n_blobs = [str(int(b)) for b in tr.n_blobs]
     lines = [",".join(DETECTION_COLUMNS)]
-    for f in range(len(tr.frame_times_s)):
+    for f in range(F):
         for m, name in enumerate(MARKERS):
-            lines.append(",".join([str(f), f"{tr.frame_times_s[f]:.9g}", name, str(tr.status[f, m]),
-                                   _fmt(tr.uv_px[f, m, 0]), _fmt(tr.uv_px[f, m, 1]), _fmt(tr.area_px[f, m]),
-                                   _fmt(tr.thresholded_px[f, m]), _fmt(tr.contrast_dn[f, m]),
-                                   _fmt(tr.elongation[f, m]), _fmt(tr.depth_m[f, m]), str(int(tr.n_blobs[f]))]))
+            lines.append(f"{f},{times[f]},{name},{tr.status[f, m]},{num[f * M + m]},{n_blobs[f]}")
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
         fh.write("\n".join(lines) + "\n")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import difflib
 import io
+import math
 import os
 import re
 import warnings
@@ -176,15 +177,62 @@ def _read_slow(path: Path, body, columns, allow_empty):
     return out, unreadable, found
 
 
+def format_table(data, formats, separators, nonfinite=None) -> list:
+    """The rows of a numeric table as text, one string a row (no line ends).
+
+    Each cell is ``format % value`` (printf-style, e.g. ``"%.9g"``, ``"%d"``), the cells of a row
+    joined by ``separators``; the whole row is formatted by one ``%`` operation on the row's
+    Python floats, which gives the same text as formatting each value on its own
+    (``f"{x:.9g}" == "%.9g" % x``), at a third of the cost.
+
+    Parameters
+    ----------
+    data : array (N, K)
+    formats : str or sequence of K str
+        One printf-style format for every column, or one per column.
+    separators : str or sequence of K - 1 str
+        What goes between the cells: one string, or one per gap.
+    nonfinite : str or sequence of K (str or None), optional
+        The text of a NaN or infinite cell instead of its format (e.g. ``""``, ``"NaN"``), for
+        every column or one per column; None: the format's own (``nan``, ``inf``).
+
+    Returns
+    -------
+    list of N str
+    """
+    a = np.asarray(data, float)
+    if a.ndim != 2:
+        raise ValueError(f"data must be (N, K), got shape {a.shape}")
+    k = a.shape[1]
+    fmts = [formats] * k if isinstance(formats, str) else list(formats)
+    seps = [separators] * max(k - 1, 0) if isinstance(separators, str) else list(separators)
+    subs = [nonfinite] * k if nonfinite is None or isinstance(nonfinite, str) else list(nonfinite)
+    if len(fmts) != k or len(seps) != max(k - 1, 0) or len(subs) != k:
+        raise ValueError(f"{k} columns need {k} formats, {max(k - 1, 0)} separators and {k} non-finite texts")
+    row = "".join(f + s for f, s in zip(fmts, seps + [""]))
+    rows = a.tolist()
+    cols = [j for j in range(k) if subs[j] is not None]
+    bad = ~np.isfinite(a[:, cols])
+    bad_rows = bad.any(axis=1).tolist() if cols else [False] * len(rows)
+    if not any(bad_rows):
+        return [row % tuple(r) for r in rows]
+    out = []
+    for r, br in zip(rows, bad_rows):
+        if not br:
+            out.append(row % tuple(r))
+            continue
+        cells = [f % x if sub is None or math.isfinite(x) else sub for f, x, sub in zip(fmts, r, subs)]
+        out.append("".join(c + s for c, s in zip(cells, seps + [""])))
+    return out
+
+
 def format_rows(data: np.ndarray, int_columns=(), empty_nan: bool = False, digits: int = 9) -> str:
-    """Deterministic text for numeric rows: ``%.{digits}g``, integers as integers."""
+    """Deterministic text for numeric rows: ``%.{digits}g``, integers as integers (the text of
+    ``np.savetxt(..., delimiter=",", fmt=...)``, each line ended by a newline)."""
     data = np.asarray(data, float)
-    fmt = []
-    for j in range(data.shape[1]):
-        fmt.append("%d" if j in int_columns else f"%.{digits}g")
-    buf = io.StringIO()
-    np.savetxt(buf, data, delimiter=",", fmt=fmt)
-    s = buf.getvalue()
+    fmt = ["%d" if j in int_columns else f"%.{digits}g" for j in range(data.shape[1])]
+    lines = format_table(data, fmt, ",")
+    s = "".join(line + "\n" for line in lines)
     if empty_nan:
         s = re.sub(r"(?<=,)nan(?=,|\n)", "", s)
     return s

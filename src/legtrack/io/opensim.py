@@ -44,7 +44,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..rotations import matrix_to_quat, quat_mul, quat_positive
-from .csvio import _read_text, atomic_write_text
+from .csvio import _read_text, atomic_write_text, format_table
 
 #: Up in the world (NED) frame.
 UP_WORLD = np.array([0.0, 0.0, -1.0])
@@ -213,8 +213,8 @@ def _header_lines(comments) -> list:
     return lines
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.10g}" if math.isfinite(x) else "NaN"
+#: A cell of the storage files (NaN and infinities are written as ``NaN``).
+_FMT = "%.10g"
 
 
 def _check_time(t: np.ndarray) -> None:
@@ -247,7 +247,7 @@ def write_mot(path, time_s, columns: dict, in_degrees: bool = True, comments=())
     head = [path.name, "version=1", f"nRows={len(t)}", f"nColumns={len(names) + 1}",
             f"inDegrees={'yes' if in_degrees else 'no'}"] + _header_lines(comments) + ["endheader",
                                                                                      "\t".join(["time"] + names)]
-    body = ["\t".join([_fmt(t[i])] + [_fmt(v[i]) for v in vals]) for i in range(len(t))]
+    body = format_table(np.column_stack([t] + vals), _FMT, "\t", "NaN")
     atomic_write_text(path, "\n".join(head + body) + "\n")
 
 
@@ -275,7 +275,8 @@ def write_quaternion_sto(path, time_s, quaternions: dict, comments=()) -> None:
     rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     head = [f"DataRate={rate:.6f}", "DataType=Quaternion", "version=3", "OpenSimVersion=4.5"] + \
         _header_lines(comments) + ["endheader", "\t".join(["time"] + names)]
-    body = ["\t".join([_fmt(t[i])] + [",".join(_fmt(x) for x in q[i]) for q in qs]) for i in range(len(t))]
+    seps = ["\t"] + [",", ",", ",", "\t"] * len(qs)
+    body = format_table(np.column_stack([t] + qs), _FMT, seps[:4 * len(qs)], "NaN")
     atomic_write_text(path, "\n".join(head + body) + "\n")
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .csvio import _read_text, atomic_write_text, check_time_column
+from .csvio import _read_text, atomic_write_text, check_time_column, format_table
 from .model import JOINTS, Reference
 
 UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -191,8 +191,9 @@ def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m", missing: s
         "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(m)),
         "",
     ]
-    q = p / UNITS_M[units]
-    for i in range(n):
-        vals = [missing if not np.isfinite(x) else f"{x:.9g}" for x in q[i].ravel()]
-        rows.append(f"{i + 1}\t{t[i]:.9g}\t" + "\t".join(vals))
+    q = (p / UNITS_M[units]).reshape(n, 3 * m)
+    # the frame number, the time (finite: checked above) and the coordinates, NaN as `missing`
+    body = format_table(np.column_stack([np.arange(1, n + 1), t, q]), ["%d", "%.9g"] + ["%.9g"] * (3 * m), "\t",
+                        [None, None] + [missing] * (3 * m))
+    rows += body if m else [r + "\t" for r in body]
     atomic_write_text(path, "\n".join(rows) + "\n")
