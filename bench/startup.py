@@ -7,6 +7,9 @@ system of the child, ``resource.getrusage``) and wall seconds, medians:
 - ``python -c pass``: the interpreter alone;
 - ``import numpy, cv2``, ``import numpy, cv2, numba, scipy``: the libraries;
 - ``import legtrack.pipeline``: everything ``legtrack track`` imports before it reads a file;
+- the same and the first call of one kernel from numba's cache: numba's start-up (its
+  registries and its BLAS check, which imports ``scipy.linalg``), paid once by any process at
+  the first kernel it loads;
 - decoding every frame of the session's video (``legtrack.io.video.VideoReader``), one FFmpeg
   thread and two: interpreter, imports and decode, the floor of any tracker that reads every
   frame of this video;
@@ -23,6 +26,7 @@ environment, else one folder per source under the system's temporary folder).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -53,6 +57,18 @@ def decode_code(video: Path, threads: int) -> str:
             f"with VideoReader({str(video)!r}, decode_threads={threads}) as v:\n"
             "    n = sum(1 for _ in v.frames())\n"
             "print(n)\n")
+
+
+def first_kernel_code(session: Path) -> str:
+    """Imports, then the first call of one cached kernel (the camera's half-frame threshold, as
+    the reader thread makes it on the first frame): numba's own start-up, which happens at the
+    first kernel a process loads from the cache, not at ``import numba``."""
+    return ("import numpy as np\n"
+            "from legtrack.camera import CameraTracker\n"
+            "from legtrack.io import read_session_config\n"
+            f"cfg = read_session_config({str(session)!r})\n"
+            "tr = CameraTracker(cfg.camera, cfg.markers, cfg.subject)\n"
+            "tr.detector.half_frame(np.zeros((cfg.camera.height_px, cfg.camera.width_px, 3), np.uint8))\n")
 
 
 #: A child that runs ``legtrack track`` in-process with numba's cache loads timed (CPU of the
@@ -102,7 +118,9 @@ def main(argv=None) -> int:
     def env_for(src):
         e = {**base_env, "PYTHONPATH": src}
         if "NUMBA_CACHE_DIR" not in os.environ:
-            e["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"legtrack-startup-{abs(hash(src)):x}")
+            # (a stable name: Python's own str hash differs from process to process)
+            tag = hashlib.sha256(str(Path(src).resolve()).encode()).hexdigest()[:12]
+            e["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"legtrack-startup-{tag}")
         return e
 
     out_root = Path(tempfile.mkdtemp(prefix="legtrack-startup-"))
@@ -114,6 +132,7 @@ def main(argv=None) -> int:
         "import numpy, cv2": ([py, "-c", "import numpy, cv2"], base_env),
         "import numpy, cv2, numba, scipy": ([py, "-c", "import numpy, cv2, numba, scipy"], base_env),
         "import legtrack.pipeline": ([py, "-c", "import legtrack.pipeline"], first),
+        "import legtrack.pipeline, first cached kernel": ([py, "-c", first_kernel_code(args.session)], first),
         f"decode {frames} frames, 1 thread (process)": ([py, "-c", decode_code(video, 1)], first),
         f"decode {frames} frames, 2 threads (process)": ([py, "-c", decode_code(video, 2)], first),
     }

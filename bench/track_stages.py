@@ -125,7 +125,8 @@ def _patch_detail():
                  "resample_no_gaps", "interp_gapped"):
         if hasattr(ko, name):
             wrap(ko, name, f"opensim.{name}")
-    wrap(io_osim, "_fmt", "opensim._fmt")
+    if hasattr(io_osim, "_fmt"):
+        wrap(io_osim, "_fmt", "opensim._fmt")
     gc_t = {}
 
     def cb(phase, info):
