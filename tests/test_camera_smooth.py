@@ -261,3 +261,26 @@ def test_batch_tracker_smoothed_depths_nearer_the_truth(simulated):
             break
     np.testing.assert_allclose(r.depth_m, causal.depth_m[40], rtol=0, atol=1e-12, equal_nan=True)
     np.testing.assert_allclose(r.p_camera_joints_m, causal.p_camera_joints_m[40], rtol=0, atol=1e-12, equal_nan=True)
+
+
+def test_stacked_gains_equal_step_by_step_solves_bit_for_bit():
+    """``gains_transposed`` solves all steps at once; each gain is the one solved alone."""
+    from legtrack.camera.smooth import gains_transposed
+    mod = _linear_model(seed=7, N=40)
+    xp, Pp, xo, Po, A = _kalman(mod)
+    Pp = Pp.copy()
+    Pp[20:30, 0, :] = Pp[20:30, :, 0] = 0.0      # a state held fixed on some steps (no prior variance)
+    Pp[33] = 0.0                                  # and a step with no variance at all
+    start = np.zeros(40, bool)
+    start[[0, 12]] = True
+    got = gains_transposed(Pp, Po, A, start)
+    for k in range(39):
+        act = np.flatnonzero(np.diag(Pp[k + 1]) > 0.0)
+        if start[k + 1] or act.size == 0:
+            assert got[k] is None
+            continue
+        AP = A[k + 1] @ Po[k]
+        want = np.zeros_like(AP)
+        want[act] = np.linalg.solve(Pp[k + 1][np.ix_(act, act)], AP[act])
+        assert got[k].tobytes() == want.tobytes()
+    assert got[39] is None

@@ -65,22 +65,55 @@ def rts_smooth(x_prior: np.ndarray, P_prior: np.ndarray, x_post: np.ndarray, P_p
     start = np.asarray(start, bool)
     N = x_post.shape[0]
     x_s, P_s = x_post.copy(), P_post.copy()
+    Ct_all = gains_transposed(P_prior, P_post, A, start)
     for k in range(N - 2, -1, -1):
-        if start[k + 1]:
-            continue  # k is the last step of its stretch: the smoothed state is the posterior
-        Pp = P_prior[k + 1]
-        act = np.flatnonzero(np.diag(Pp) > 0.0)
-        if act.size == 0:
-            continue
-        # C^T = Pp^-1 (A P_post)  on the states with a variance (Pp symmetric)
-        AP = A[k + 1] @ P_post[k]
-        Ct = np.zeros_like(AP)
-        Ct[act] = np.linalg.solve(Pp[np.ix_(act, act)], AP[act])
+        Ct = Ct_all[k]
+        if Ct is None:
+            continue  # the last step of its stretch (the smoothed state is the posterior), or nothing to carry
         C = Ct.T
         x_s[k] = x_post[k] + C @ (x_s[k + 1] - x_prior[k + 1])
-        P = P_post[k] + C @ (P_s[k + 1] - Pp) @ Ct
+        P = P_post[k] + C @ (P_s[k + 1] - P_prior[k + 1]) @ Ct
         P_s[k] = 0.5 * (P + P.T)
     return x_s, P_s
+
+
+def gains_transposed(P_prior: np.ndarray, P_post: np.ndarray, A: np.ndarray, start: np.ndarray) -> list:
+    """The smoother's gains ``C[k]^T = P_prior[k+1]^-1 A[k+1] P_post[k]`` of every step (on the
+    states with a prior variance; ``P_prior`` symmetric), None where ``start[k + 1]`` or no
+    state has a variance (and at the last step).
+
+    They use the forward pass's states only, so they are solved before the backward pass, all
+    steps with the same states held fixed in one stacked ``np.linalg.solve`` and ``A P_post`` in
+    one stacked product: NumPy runs the same LAPACK and BLAS call on each matrix of a stack as
+    on one matrix alone, so every gain is the same to the bit as solved step by step.
+
+    Returns
+    -------
+    list of N (ndarray (n, n) or None)
+    """
+    N = P_post.shape[0]
+    out: list = [None] * N
+    if N < 2:
+        return out
+    ks = np.flatnonzero(~start[1:])                      # steps k whose k + 1 continues the stretch
+    if ks.size == 0:
+        return out
+    act_mask = np.diagonal(P_prior[ks + 1], axis1=1, axis2=2) > 0.0
+    AP = A[ks + 1] @ P_post[ks]
+    groups: dict = {}
+    for j, m in enumerate(act_mask):
+        groups.setdefault(m.tobytes(), []).append(j)
+    for key, js in groups.items():
+        act = np.flatnonzero(np.frombuffer(key, bool))
+        if act.size == 0:
+            continue
+        js = np.asarray(js)
+        sel = ks[js] + 1
+        Ct = np.zeros_like(AP[js])
+        Ct[:, act] = np.linalg.solve(P_prior[sel][:, act][:, :, act], AP[js][:, act])
+        for j, c in zip(js.tolist(), Ct):
+            out[int(ks[j])] = c.copy()   # (a matrix of its own, as a gain solved alone is)
+    return out
 
 
 def smooth_depth_log(log: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
