@@ -27,6 +27,7 @@ CPU0 = time.process_time()   # the interpreter's start-up and site imports, befo
 import argparse  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
+import resource  # noqa: E402
 import sys  # noqa: E402
 from collections import defaultdict  # noqa: E402
 
@@ -36,10 +37,14 @@ RECORD: dict = defaultdict(list)
 LOADS: dict = defaultdict(float)
 LOAD_STAGE: dict = {}
 OPEN: list = []
+#: seconds from the start of each track_frames to its first frame on the tracking thread
+FIRST_FRAME_S: list = []
 
 
 def _clock():
-    return time.process_time(), time.thread_time(), time.perf_counter()
+    """Process CPU, thread CPU, wall, system CPU (s) and minor page faults of the process."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return time.process_time(), time.thread_time(), time.perf_counter(), r.ru_stime, r.ru_minflt
 
 
 class timed:
@@ -105,6 +110,23 @@ def _patch_stages():
                  "smooth_depth_log", "joint_covariances"):
         wrap(ct, name, f"camera.{name}")
     wrap(ct.CameraTracker, "_process", "camera.CameraTracker._process")
+    # when the first frame reaches the tracking thread (the reader thread's first frame and its
+    # half frame, numba's start-up included), seconds after track_frames starts
+    frames, process = ct.track_frames, ct.CameraTracker._process
+    first: dict = {}
+
+    def track_frames(*a, **kw):
+        first.clear()
+        first["t0"] = time.perf_counter()
+        return frames(*a, **kw)
+
+    def _process(self, *a, **kw):
+        if "t0" in first and "seen" not in first:
+            first["seen"] = True
+            FIRST_FRAME_S.append(time.perf_counter() - first["t0"])
+        return process(self, *a, **kw)
+
+    ct.track_frames, ct.CameraTracker._process = track_frames, _process
     wrap(ct.CameraTracker, "__init__", "camera.CameraTracker.__init__")
     wrap(ct.CameraTrack, "write", "camera.CameraTrack.write")
     wrap(FusionResult, "write", "fusion.FusionResult.write")
@@ -139,12 +161,9 @@ def _patch_detail():
 
 
 def _row(name, calls):
-    p = [c[0] for c in calls]
-    t = [c[1] for c in calls]
-    w = [c[2] for c in calls]
-    out = {"calls": len(calls), "cpu_s": sum(p), "thread_s": sum(t), "wall_s": sum(w),
-           "first_cpu_s": p[0], "first_thread_s": t[0], "first_wall_s": w[0]}
-    return out
+    p, t, w, sy, fl = ([c[i] for c in calls] for i in range(5))
+    return {"calls": len(calls), "cpu_s": sum(p), "thread_s": sum(t), "wall_s": sum(w), "sys_s": sum(sy),
+            "minflt": sum(fl), "first_cpu_s": p[0], "first_thread_s": t[0], "first_wall_s": w[0]}
 
 
 def main(argv=None) -> int:
@@ -185,12 +204,13 @@ def main(argv=None) -> int:
             c0 = _clock()
             track_camera(s, CameraParams())
             warm.append(tuple(b - a for a, b in zip(c0, _clock())))
+    first_frame = list(FIRST_FRAME_S)
     rows = {k: _row(k, v) for k, v in cold.items()}
     warm_rows = {k: _row(k, v[len(cold.get(k, [])):]) for k, v in RECORD.items()
                  if len(v) > len(cold.get(k, []))}
     res = {"start_cpu_s": CPU0, "process_cpu_s": cpu_track_end, "process_wall_s": wall_track_end - T_WALL0,
            "stages": rows, "numba_loads_s": dict(LOADS), "numba_load_stage": LOAD_STAGE,
-           "warm_camera": warm, "warm_stages": warm_rows, "load": os.getloadavg()}
+           "warm_camera": warm, "warm_stages": warm_rows, "first_frame_s": first_frame, "load": os.getloadavg()}
     print(f"interpreter start: {CPU0:.2f} s CPU; the track process to its end: {cpu_track_end:.2f} s CPU, "
           f"{wall_track_end - T_WALL0:.2f} s wall (without the interpreter's start before this script's first line)")
     print("| stage | calls | process CPU s | thread CPU s | wall s | first call: process CPU / wall s |")
@@ -206,8 +226,15 @@ def main(argv=None) -> int:
         print(f"  in {st}: {v:.3f} s")
     for k, v in sorted(LOADS.items(), key=lambda kv: -kv[1])[:10]:
         print(f"  {v:.3f} {k} ({LOAD_STAGE[k]})")
-    for i, (p, t, w) in enumerate(warm):
-        print(f"warm track_camera {i + 1}: {p:.3f} s process CPU, {t:.3f} s thread CPU, {w:.3f} s wall")
+    cam = rows.get("pipeline.track_camera")
+    if cam:
+        print(f"camera stage in the track: {cam['cpu_s']:.3f} s process CPU ({cam['sys_s']:.3f} system, "
+              f"{cam['minflt']} minor page faults), {cam['wall_s']:.3f} s wall")
+    for i, (p, t, w, sy, fl) in enumerate(warm):
+        print(f"warm track_camera {i + 1}: {p:.3f} s process CPU ({sy:.3f} system, {fl} minor page faults), "
+              f"{t:.3f} s thread CPU, {w:.3f} s wall")
+    print("first frame on the tracking thread, s after track_frames started: "
+          + ", ".join(f"{v:.3f}" for v in FIRST_FRAME_S))
     if warm_rows:
         print("warm runs, all together:")
         for k, r in warm_rows.items():
