@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, UsageError
+from ..io.csvio import format_table
 from ..io.model import CameraConfig, MarkersConfig, Session, Subject
 from ..io.video import READ_AHEAD_FRAMES, VideoReader
-from ..io.csvio import format_table
 from ..io.results import write_joints_csv
 from ..types import CameraJoints
 from . import frame_kernels as fk

@@ -192,7 +192,7 @@ def write_trc(path, time_s, points_m, names=JOINTS, units: str = "m", missing: s
         "",
     ]
     q = (p / UNITS_M[units]).reshape(n, 3 * m)
-    # the frame number, the time (finite: checked above) and the coordinates, NaN as `missing`
+    # the frame number, the time and the coordinates (a non-finite coordinate as `missing`)
     body = format_table(np.column_stack([np.arange(1, n + 1), t, q]), ["%d", "%.9g"] + ["%.9g"] * (3 * m), "\t",
                         [None, None] + [missing] * (3 * m))
     rows += body if m else [r + "\t" for r in body]
