@@ -4,11 +4,11 @@ numba compiles every jitted function with two wrappers besides its own code: the
 wrapper (unboxing each argument from Python objects, boxing the result: for a helper with many
 array arguments, as much code as a small kernel) and a C-ABI wrapper. A helper that only other
 kernels call needs neither: a kernel calls the helper's own code, and the compiled kernel
-(cached) contains its callees. :func:`inner` compiles without the two (about a tenth of the
-warm-up's compile CPU), the code of the function itself unchanged; calling such a helper from
-Python raises ``TypeError`` (numba would jump to the missing wrapper), and :func:`from_python`
-gives the tests and benchmarks a Python-callable form of it (a compiled trampoline, not cached:
-numba does not cache closures).
+(cached) contains its callees. :func:`inner` compiles without the two (9 % less compiled code,
+a few per cent of the warm-up's compile CPU: docs/benchmarks.md, "The compile"), the code of
+the function itself unchanged; calling such a helper from Python raises ``TypeError`` (numba
+would jump to the missing wrapper), and :func:`from_python` gives the tests and benchmarks a
+Python-callable form of it (a compiled trampoline, not cached: numba does not cache closures).
 """
 from __future__ import annotations
 
