@@ -23,7 +23,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PKG = SRC / "legtrack"
 
 #: The base: leaf modules every unit may import.
-BASE = frozenset({"legtrack", "errors", "types", "rotations", "constants", "sigproc"})
+BASE = frozenset({"legtrack", "errors", "types", "rotations", "constants", "sigproc", "_jit"})
 
 #: unit -> the units it may import (besides itself and BASE). Lowest layer first.
 ALLOWED: dict[str, frozenset] = {
@@ -33,6 +33,7 @@ ALLOWED: dict[str, frozenset] = {
     "rotations": frozenset(),
     "constants": frozenset(),
     "sigproc": frozenset(),
+    "_jit": frozenset(),                           # numba decorators of the kernels
     "io": frozenset(),
     "camera": frozenset({"io"}),
     "imu": frozenset({"io"}),
