@@ -65,6 +65,22 @@ FULL_BROAD_S = 150.0
 #: 2-core machine: 206 s to track and evaluate its 44 cached sessions; a cold cache adds
 #: 38 minutes of simulation; docs/benchmarks.md).
 VALIDATION_BUDGET_S = 3600.0
+#: The whole-run budget when the session cache holds no session of the current simulator (a
+#: fresh clone, or the simulator changed): the scripts then simulate their sessions first (the
+#: 60-minute scaling walk, the peers' sessions), which the default budget, measured with the
+#: sessions cached, does not hold (on a freshly booted machine `scaling` and `peers` ran out of
+#: it). The 10-minute target is judged on a run with the sessions cached.
+COLD_CACHE_BUDGET_S = 1500.0
+
+
+def cold_session_cache(cache) -> bool:
+    """True when ``cache`` (a folder, or None for no cache) holds no session simulated by the
+    current simulator source (the cache keys end with its hash)."""
+    if cache is None:
+        return False
+    cache = Path(cache)
+    tag = common._simulator_hash()
+    return not (cache.is_dir() and any(p.name.endswith(tag) for p in cache.iterdir()))
 
 
 def run_script(name: str, quick: bool, workdir: Path, timeout_s: float) -> dict:
@@ -182,7 +198,9 @@ def render(machine: dict, machine_end: dict, sections: list, total_s: float, qui
                ("met" if core_s < 600 else f"missed by {100 * (core_s - 600) / 600:.0f}%") + f" ({core_s:.0f} s"
                + (f"; the validation family took {val_s:.0f} s more" if val_s else "") + ")"
                + (" (quick mode: not the real figure)" if quick else "")
-               + (" (not every script ran: not the real figure)" if partial else "")])
+               + (" (not every script ran: not the real figure)" if partial else "")
+               + (" (the session cache was cold: sessions simulated in this run, not the real figure)"
+                  if machine.get("session_cache_cold") else "")])
     lines += [md_table(["target", "verdict"], tr), ""]
     head = []
     figs = {(s["name"], k): f for s in sections for k, f in s.get("figures", {}).items()}
@@ -204,7 +222,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description="Run all legtrack benchmarks")
     p.add_argument("--quick", action="store_true", help="smoke sizes (seconds per script)")
     p.add_argument("--only", nargs="+", choices=SCRIPTS, help="run only these scripts")
-    p.add_argument("--budget-s", type=float, default=570.0, help="whole-run time budget, s (default 570)")
+    p.add_argument("--budget-s", type=float, default=None,
+                   help=f"whole-run time budget, s (default 570; {COLD_CACHE_BUDGET_S:.0f} when the session cache is cold)")
     p.add_argument("--out", type=Path, help="output prefix (default bench/results; quick: a temporary folder)")
     p.add_argument("--workdir", type=Path, help="scratch folder (default: temporary)")
     p.add_argument("--no-cache", action="store_true",
@@ -218,6 +237,13 @@ def main() -> int:
     elif args.quick:
         os.environ.pop("LEGTRACK_BENCH_CACHE", None)
     machine["session_cache"] = os.environ.get("LEGTRACK_BENCH_CACHE")
+    machine["session_cache_cold"] = cold = (not args.quick) and cold_session_cache(machine["session_cache"])
+    if args.budget_s is None:
+        args.budget_s = COLD_CACHE_BUDGET_S if cold else 570.0
+        if cold:
+            print(f"[bench] no session of this simulator in {machine['session_cache']}: the scripts simulate "
+                  f"theirs first; budget {args.budget_s:.0f} s (the 10-minute target needs the sessions cached: "
+                  "run `make bench` again)", flush=True)
     # the least each later script needs (s, a full run on the 2-core machine): a script may
     # use the remaining budget minus what the later ones need
     reserve = {"stages": 60.0, "scaling": 60.0, "peers": 45.0, "accuracy": 45.0, "broad": 20.0, "batch": 60.0,

@@ -217,3 +217,14 @@ def test_filterpy_ekf_jacobians_match_finite_differences():
     rv = Rotation.from_rotvec(w * 0.05).as_quat()
     assert np.allclose(delta, [rv[3], rv[0], rv[1], rv[2]], atol=1e-12)
     assert np.allclose(D, fd(lambda z: F.quat_increment(z, 0.05)[0], w), atol=1e-8)
+
+
+def test_a_cold_session_cache_is_told_from_a_warm_one(tmp_path):
+    run_all = importlib.import_module("run_all")
+    tag = importlib.import_module("common")._simulator_hash()
+    assert run_all.cold_session_cache(None) is False                  # no cache: nothing to warm
+    assert run_all.cold_session_cache(tmp_path / "absent")
+    (tmp_path / "walk_20s_clean_video_1_0123456789").mkdir()          # another simulator's session
+    assert run_all.cold_session_cache(tmp_path)
+    (tmp_path / f"walk_20s_clean_video_1_{tag}").mkdir()
+    assert not run_all.cold_session_cache(tmp_path)
